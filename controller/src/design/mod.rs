@@ -1,0 +1,3 @@
+//! The offline section of Algorithm 1.
+
+pub mod riccati;

@@ -1,0 +1,306 @@
+//! The scenario file: fleet, topology, formation, reference path, initial conditions,
+//! disturbances, limits and every parameter of Algorithm 1 (offline and online).
+
+use crate::expr::Num;
+use crate::ids::RobotId;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+/// One experiment, as read from a scenario file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Short name, used in reports and file names.
+    pub name: String,
+    /// Free text describing where the numbers come from.
+    #[serde(default)]
+    pub description: String,
+    /// Sampling period T_s in seconds (Section IV: 0.05 s).
+    pub sampling_period: Num,
+    /// Number of control steps of an experiment run.
+    pub steps: u32,
+    /// Seed for every random generator of a run.
+    #[serde(default)]
+    pub seed: u64,
+    /// Communication topology and formation.
+    pub fleet: Fleet,
+    /// The reference path the virtual robots (VMRs) follow, eq. (1).
+    pub reference: Reference,
+    /// Robot actuator limits and the input box U of (19c).
+    pub limits: Limits,
+    /// One entry per robot, in any order; ids must be unique.
+    pub robots: Vec<RobotSpec>,
+    /// Parameters of the offline section of Algorithm 1.
+    pub design: DesignParams,
+}
+
+/// The undirected communication graph and the desired formation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Fleet {
+    /// Undirected edges (a_ij = a_ji = 1), each with the desired angle difference theta^r_ij.
+    pub edges: Vec<Edge>,
+}
+
+/// One undirected edge i - j of the topology, with theta^r_ij = theta_i - theta_j desired.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Edge {
+    pub i: RobotId,
+    pub j: RobotId,
+    /// Desired difference theta_i - theta_j in radians (theta^r_ji = -theta^r_ij).
+    pub theta_r: Num,
+}
+
+/// The reference path of the VMRs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Reference {
+    /// Counter-clockwise circle travelled with constant v_v and w_v (v_v = w_v * radius).
+    Circle {
+        centre: [Num; 2],
+        radius: Num,
+        /// Reference linear velocity v_v (m/s).
+        v: Num,
+        /// Reference angular velocity w_v (rad/s).
+        w: Num,
+    },
+}
+
+impl Reference {
+    /// (v_v, w_v), the linearisation point of the error model (5).
+    pub fn velocities(&self) -> (f64, f64) {
+        match self {
+            Reference::Circle { v, w, .. } => (v.get(), w.get()),
+        }
+    }
+}
+
+/// Actuator limits of the robot and the input box U on u_e.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    /// Maximum |v_a| in m/s (TurtleBot 2: 0.7).
+    pub v_max: Num,
+    /// Maximum |w_a| in rad/s (TurtleBot 2: 3.14).
+    pub w_max: Num,
+    /// Lower corner of U, the box on u_e = [v_v cos(theta_e) - v_a, w_v - w_a].
+    pub u_e_min: [Num; 2],
+    /// Upper corner of U.
+    pub u_e_max: [Num; 2],
+}
+
+/// One robot: its VMR, its start pose, its disturbance and its estimator's start.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSpec {
+    pub id: RobotId,
+    /// Pinning gain g_i (the diagonal of G).
+    pub pinning: Num,
+    /// VMR start state (x, y, theta) in the world frame.
+    pub vmr_start: [Num; 3],
+    /// Robot start pose as an offset (dx, dy, dtheta) from its VMR start state, world frame.
+    pub start_offset: [Num; 3],
+    /// Angular-velocity disturbance f_di of (2).
+    #[serde(default)]
+    pub disturbance: Disturbance,
+    /// Initial estimates of the observers.
+    #[serde(default)]
+    pub estimator_start: EstimatorStart,
+}
+
+/// Initial estimates of the DIE (10): phi_hat(0) and f_hat(0).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorStart {
+    #[serde(default)]
+    pub phi_hat: [Num; 3],
+    #[serde(default)]
+    pub f_hat: Num,
+}
+
+/// A disturbance profile f_d(k), evaluated at the step index k. Each profile is zero for
+/// k <= `after_step` (the paper writes "f_d1 = 0.2, k > 50").
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Disturbance {
+    #[default]
+    None,
+    /// f_d(k) = amplitude for k > after_step.
+    Step { amplitude: Num, after_step: u32 },
+    /// f_d(k) = amplitude sin(rad_per_step k + phase) for k > after_step.
+    Sine {
+        amplitude: Num,
+        rad_per_step: Num,
+        #[serde(default)]
+        phase: Num,
+        after_step: u32,
+    },
+    /// f_d(k) = amplitude cos(rad_per_step k + phase) for k > after_step.
+    Cosine {
+        amplitude: Num,
+        rad_per_step: Num,
+        #[serde(default)]
+        phase: Num,
+        after_step: u32,
+    },
+}
+
+impl Disturbance {
+    /// f_d(k).
+    pub fn at(&self, k: u64) -> f64 {
+        match *self {
+            Disturbance::None => 0.0,
+            Disturbance::Step {
+                amplitude,
+                after_step,
+            } => {
+                if k > u64::from(after_step) {
+                    amplitude.get()
+                } else {
+                    0.0
+                }
+            }
+            Disturbance::Sine {
+                amplitude,
+                rad_per_step,
+                phase,
+                after_step,
+            } => {
+                if k > u64::from(after_step) {
+                    amplitude.get() * (rad_per_step.get() * k as f64 + phase.get()).sin()
+                } else {
+                    0.0
+                }
+            }
+            Disturbance::Cosine {
+                amplitude,
+                rad_per_step,
+                phase,
+                after_step,
+            } => {
+                if k > u64::from(after_step) {
+                    amplitude.get() * (rad_per_step.get() * k as f64 + phase.get()).cos()
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
+
+    /// The largest |f_d(k)| the profile can take.
+    pub fn bound(&self) -> f64 {
+        match *self {
+            Disturbance::None => 0.0,
+            Disturbance::Step { amplitude, .. }
+            | Disturbance::Sine { amplitude, .. }
+            | Disturbance::Cosine { amplitude, .. } => amplitude.get().abs(),
+        }
+    }
+}
+
+/// Parameters of the offline section of Algorithm 1 and of the cost (14).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct DesignParams {
+    /// DIE tuning parameter varpi of (9)-(10).
+    pub varpi: Num,
+    /// Prediction horizon P of (14).
+    pub horizon: u32,
+    /// Diagonal of the state weight Q.
+    pub q: [Num; 3],
+    /// Diagonal of the input weight R.
+    pub r: [Num; 2],
+    /// Contraction rate h in (0, 1) of (16) and (18).
+    pub h: Num,
+    /// Nash stopping tolerance kappa of Algorithm 1 step 6.
+    pub kappa: Num,
+    /// Assumed bound eta on the estimation error ||e_phi|| in Theorems 2-3.
+    pub eta: Num,
+    /// Assumed bound mu on ||f_hat|| in Theorem 3.
+    pub mu: Num,
+    /// Maximum number of Nash iterations q_max.
+    pub q_max: u32,
+    /// Young's-inequality weight epsilon of (13).
+    pub epsilon: Num,
+    /// Margin tau that makes the strict LMI (13) solvable: the LMI is imposed as Theta <= -tau I.
+    #[serde(default = "default_lmi_margin")]
+    pub lmi_margin: Num,
+    /// Named corrections of the printed formulation (see the README, "Offline design").
+    #[serde(default)]
+    pub corrections: Corrections,
+}
+
+fn default_lmi_margin() -> Num {
+    Num(1e-6)
+}
+
+/// Corrections of the printed problems (13), (16) and (18). The design tool always solves each
+/// problem as printed first and reports what it finds; these select what it solves afterwards.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Corrections {
+    /// (13): normalisation that makes max log det P1 bounded.
+    #[serde(default)]
+    pub die_normalisation: DieNormalisation,
+    /// (16): add the input-admissibility LMIs [u_j^2, K_j W3; *, W3] >= 0, so that the terminal
+    /// controller (15) respects U inside E_tcs.
+    #[serde(default = "yes")]
+    pub terminal_set_input_lmis: bool,
+    /// Room on u_e2 that E_tcs leaves for the compensation term -H1 f_hat of (15): the input LMIs
+    /// bound |K_2 phi| by the box's half-width minus this value.
+    #[serde(default = "default_f_hat_margin")]
+    pub terminal_set_f_hat_margin: Num,
+    /// (16): keep or drop the estimation-error LMI [(1-sqrt h)^2/(eta lambda^2) I, *; HC, W3] >= 0.
+    #[serde(default = "drop_lmi")]
+    pub terminal_set_estimation_lmi: EstimationLmi,
+    /// (18): keep or drop the estimation-error LMI [(1-sqrt h)^2/(eta lambda^2) I, *; HC, W4] >= 0.
+    #[serde(default = "drop_lmi")]
+    pub terminal_penalty_estimation_lmi: EstimationLmi,
+}
+
+fn yes() -> bool {
+    true
+}
+fn default_f_hat_margin() -> Num {
+    Num(0.3)
+}
+fn drop_lmi() -> EstimationLmi {
+    EstimationLmi::Drop
+}
+
+impl Default for Corrections {
+    fn default() -> Self {
+        Corrections {
+            die_normalisation: DieNormalisation::default(),
+            terminal_set_input_lmis: true,
+            terminal_set_f_hat_margin: default_f_hat_margin(),
+            terminal_set_estimation_lmi: EstimationLmi::Drop,
+            terminal_penalty_estimation_lmi: EstimationLmi::Drop,
+        }
+    }
+}
+
+/// Normalisation of (13).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum DieNormalisation {
+    /// Solve (13) as printed (unbounded: the design then fails).
+    None,
+    /// Add P1 <= c I.
+    P1UpperBound { c: Num },
+}
+
+impl Default for DieNormalisation {
+    fn default() -> Self {
+        DieNormalisation::P1UpperBound { c: Num(1.0) }
+    }
+}
+
+/// Whether an estimation-error LMI of (16) or (18) is kept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimationLmi {
+    Keep,
+    Drop,
+}

@@ -1,0 +1,365 @@
+//! Reading and validating scenario files.
+
+use super::scenario::*;
+use crate::expr::Num;
+use crate::ids::RobotId;
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// One field that failed validation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FieldError {
+    /// Dotted path of the field, e.g. `design.h` or `robots[2].pinning`.
+    pub field: String,
+    /// What the field must satisfy.
+    pub message: String,
+}
+
+impl fmt::Display for FieldError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "field `{}`: {}", self.field, self.message)
+    }
+}
+
+/// Why a scenario file could not be used. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        file: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{file}: {message}")]
+    Parse { file: PathBuf, message: String },
+    #[error("{file}: {} invalid field(s):\n{}", .errors.len(), list(.errors))]
+    Invalid {
+        file: PathBuf,
+        errors: Vec<FieldError>,
+    },
+}
+
+fn list(errors: &[FieldError]) -> String {
+    errors
+        .iter()
+        .map(|e| format!("  - {e}"))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+impl ConfigError {
+    /// The fields that failed validation (empty for I/O and syntax errors).
+    pub fn fields(&self) -> Vec<&str> {
+        match self {
+            ConfigError::Invalid { errors, .. } => {
+                errors.iter().map(|e| e.field.as_str()).collect()
+            }
+            _ => Vec::new(),
+        }
+    }
+}
+
+impl Scenario {
+    /// Reads and validates a scenario file.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<Scenario, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            file: path.to_owned(),
+            source,
+        })?;
+        Scenario::from_toml_str(&text, path)
+    }
+
+    /// Parses and validates scenario text; `file` is only used in messages.
+    pub fn from_toml_str(text: &str, file: impl AsRef<Path>) -> Result<Scenario, ConfigError> {
+        let file = file.as_ref().to_owned();
+        let scenario: Scenario = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: file.clone(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        let errors = scenario.validate();
+        if errors.is_empty() {
+            Ok(scenario)
+        } else {
+            Err(ConfigError::Invalid { file, errors })
+        }
+    }
+
+    /// Index of each robot id in `robots` order (the row of M = L + G).
+    pub fn robot_index(&self) -> BTreeMap<RobotId, usize> {
+        self.robots
+            .iter()
+            .enumerate()
+            .map(|(n, r)| (r.id, n))
+            .collect()
+    }
+
+    /// Number of robots N.
+    pub fn n_robots(&self) -> usize {
+        self.robots.len()
+    }
+
+    /// Every semantic check, as a list of field errors (empty when valid).
+    pub fn validate(&self) -> Vec<FieldError> {
+        let mut v = Checker::default();
+        v.positive("sampling_period", self.sampling_period);
+        if self.steps == 0 {
+            v.err("steps", "must be at least 1");
+        }
+        if self.name.trim().is_empty() {
+            v.err("name", "must not be empty");
+        }
+
+        // Robots.
+        if self.robots.is_empty() {
+            v.err("robots", "at least one robot is required");
+        }
+        let mut ids = BTreeSet::new();
+        for (n, r) in self.robots.iter().enumerate() {
+            let at = format!("robots[{n}]");
+            if !ids.insert(r.id) {
+                v.err(
+                    format!("{at}.id"),
+                    format!("robot id {} appears twice", r.id),
+                );
+            }
+            v.range(
+                &format!("{at}.pinning"),
+                r.pinning,
+                0.0,
+                f64::INFINITY,
+                "[0, inf)",
+            );
+            for (c, x) in r.vmr_start.iter().chain(&r.start_offset).enumerate() {
+                let field = if c < 3 {
+                    format!("{at}.vmr_start[{c}]")
+                } else {
+                    format!("{at}.start_offset[{}]", c - 3)
+                };
+                v.finite(&field, *x);
+            }
+            match &r.disturbance {
+                Disturbance::None | Disturbance::Step { .. } => {}
+                Disturbance::Sine { rad_per_step, .. }
+                | Disturbance::Cosine { rad_per_step, .. } => {
+                    v.finite(&format!("{at}.disturbance.rad_per_step"), *rad_per_step)
+                }
+            }
+            v.finite(
+                &format!("{at}.disturbance.amplitude"),
+                Num(r.disturbance.bound()),
+            );
+        }
+
+        // Topology.
+        let mut seen = BTreeSet::new();
+        for (n, e) in self.fleet.edges.iter().enumerate() {
+            let at = format!("fleet.edges[{n}]");
+            for (end, id) in [("i", e.i), ("j", e.j)] {
+                if !ids.contains(&id) {
+                    v.err(
+                        format!("{at}.{end}"),
+                        format!("robot {id} is not listed in `robots`"),
+                    );
+                }
+            }
+            if e.i == e.j {
+                v.err(format!("{at}.j"), "an edge must join two different robots");
+            }
+            if !seen.insert((e.i.min(e.j), e.i.max(e.j))) {
+                v.err(at.clone(), format!("edge {}-{} appears twice", e.i, e.j));
+            }
+            v.finite(&format!("{at}.theta_r"), e.theta_r);
+        }
+        // M = L + G is nonsingular iff every connected component has a pinned robot.
+        if v.errors.is_empty() {
+            for comp in self.components() {
+                if comp.iter().all(|id| {
+                    self.robots
+                        .iter()
+                        .find(|r| r.id == *id)
+                        .is_some_and(|r| r.pinning.get() == 0.0)
+                }) {
+                    let names: Vec<String> = comp.iter().map(|id| id.to_string()).collect();
+                    v.err(
+                        "robots[].pinning",
+                        format!(
+                            "robots {{{}}} form a component with no pinned robot (g_i > 0): \
+                             M = L + G would be singular",
+                            names.join(", ")
+                        ),
+                    );
+                }
+            }
+        }
+
+        // Reference and its consistency with the VMR starts and the formation.
+        let (vv, wv) = self.reference.velocities();
+        match &self.reference {
+            Reference::Circle { centre, radius, .. } => {
+                v.positive("reference.radius", *radius);
+                v.positive("reference.v", Num(vv));
+                v.positive("reference.w", Num(wv));
+                v.finite("reference.centre[0]", centre[0]);
+                v.finite("reference.centre[1]", centre[1]);
+                if v.errors.is_empty() {
+                    let r = radius.get();
+                    if ((vv / wv) - r).abs() > 1e-6 * r {
+                        v.err(
+                            "reference.v",
+                            format!(
+                                "v / w = {:.6} must equal the radius {r} for a circle",
+                                vv / wv
+                            ),
+                        );
+                    }
+                    for (n, rb) in self.robots.iter().enumerate() {
+                        let [x, y, th] = rb.vmr_start.map(Num::get);
+                        let (dx, dy) = (x - centre[0].get(), y - centre[1].get());
+                        let dist = dx.hypot(dy);
+                        if (dist - r).abs() > 1e-6 * r.max(1.0) {
+                            v.err(
+                                format!("robots[{n}].vmr_start"),
+                                format!("is {dist:.6} m from the centre, not on the circle of radius {r}"),
+                            );
+                        } else {
+                            // Counter-clockwise tangent heading.
+                            let tangent = dy.atan2(dx) + std::f64::consts::FRAC_PI_2;
+                            if crate::angle::wrap(th - tangent).abs() > 1e-6 {
+                                v.err(
+                                    format!("robots[{n}].vmr_start[2]"),
+                                    format!(
+                                        "heading {th:.6} is not the counter-clockwise tangent {:.6}",
+                                        crate::angle::wrap(tangent)
+                                    ),
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+        }
+
+        // Limits.
+        v.positive("limits.v_max", self.limits.v_max);
+        v.positive("limits.w_max", self.limits.w_max);
+        for c in 0..2 {
+            let (lo, hi) = (self.limits.u_e_min[c].get(), self.limits.u_e_max[c].get());
+            // Zero must be an interior point of U, else u_e = 0 (on the path) is not admissible.
+            if !(lo < 0.0 && hi > 0.0 && lo.is_finite() && hi.is_finite()) {
+                v.err(
+                    format!("limits.u_e_min[{c}]"),
+                    format!(
+                        "U = [{lo}, {hi}] on u_e{} must contain 0 in its interior",
+                        c + 1
+                    ),
+                );
+            }
+        }
+
+        // Algorithm parameters.
+        let d = &self.design;
+        v.positive("design.varpi", d.varpi);
+        if d.horizon == 0 || d.horizon > 100 {
+            v.err(
+                "design.horizon",
+                format!("{} is out of range [1, 100]", d.horizon),
+            );
+        }
+        for c in 0..3 {
+            v.positive(&format!("design.q[{c}]"), d.q[c]);
+        }
+        for c in 0..2 {
+            v.positive(&format!("design.r[{c}]"), d.r[c]);
+        }
+        v.open_range("design.h", d.h, 0.0, 1.0);
+        v.positive("design.kappa", d.kappa);
+        v.positive("design.eta", d.eta);
+        v.range("design.mu", d.mu, 0.0, f64::INFINITY, "[0, inf)");
+        if d.q_max == 0 {
+            v.err("design.q_max", "must be at least 1");
+        }
+        v.positive("design.epsilon", d.epsilon);
+        v.open_range(
+            "design.lmi_margin",
+            d.lmi_margin,
+            0.0,
+            d.epsilon.get().min(1.0),
+        );
+        if let DieNormalisation::P1UpperBound { c } = d.corrections.die_normalisation {
+            v.positive("design.corrections.die_normalisation.c", c);
+        }
+        let half_width = (-self.limits.u_e_min[1].get()).min(self.limits.u_e_max[1].get());
+        let m = d.corrections.terminal_set_f_hat_margin.get();
+        if !(m >= 0.0 && m < half_width) {
+            v.err(
+                "design.corrections.terminal_set_f_hat_margin",
+                format!("{m} is out of range [0, {half_width}) (the half-width of U on u_e2)"),
+            );
+        }
+        v.errors
+    }
+
+    /// Connected components of the topology, as sets of robot ids.
+    pub fn components(&self) -> Vec<BTreeSet<RobotId>> {
+        let mut comps: Vec<BTreeSet<RobotId>> = Vec::new();
+        let mut unvisited: BTreeSet<RobotId> = self.robots.iter().map(|r| r.id).collect();
+        while let Some(&start) = unvisited.iter().next() {
+            let mut comp = BTreeSet::new();
+            let mut stack = vec![start];
+            while let Some(id) = stack.pop() {
+                if !unvisited.remove(&id) {
+                    continue;
+                }
+                comp.insert(id);
+                for e in &self.fleet.edges {
+                    if e.i == id {
+                        stack.push(e.j);
+                    } else if e.j == id {
+                        stack.push(e.i);
+                    }
+                }
+            }
+            comps.push(comp);
+        }
+        comps
+    }
+}
+
+#[derive(Default)]
+struct Checker {
+    errors: Vec<FieldError>,
+}
+
+impl Checker {
+    fn err(&mut self, field: impl Into<String>, message: impl Into<String>) {
+        self.errors.push(FieldError {
+            field: field.into(),
+            message: message.into(),
+        });
+    }
+    fn finite(&mut self, field: &str, x: Num) {
+        if !x.get().is_finite() {
+            self.err(field, format!("{} is not a finite number", x.get()));
+        }
+    }
+    fn positive(&mut self, field: &str, x: Num) {
+        let x = x.get();
+        if !(x.is_finite() && x > 0.0) {
+            self.err(field, format!("{x} is out of range (0, inf)"));
+        }
+    }
+    fn open_range(&mut self, field: &str, x: Num, lo: f64, hi: f64) {
+        let x = x.get();
+        if !(x > lo && x < hi) {
+            self.err(field, format!("{x} is out of range ({lo}, {hi})"));
+        }
+    }
+    fn range(&mut self, field: &str, x: Num, lo: f64, hi: f64, shown: &str) {
+        let x = x.get();
+        if x.is_nan() || x < lo || x > hi {
+            self.err(field, format!("{x} is out of range {shown}"));
+        }
+    }
+}

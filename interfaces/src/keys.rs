@@ -1,0 +1,137 @@
+//! Key expressions: `<namespace>/robot/<id>/<stream>`. Every key is built here and nowhere else.
+
+use crate::ids::{Component, RobotId};
+
+/// The namespace used when none is configured.
+pub const DEFAULT_NAMESPACE: &str = "adrfc";
+
+/// The per-robot streams.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Stream {
+    /// camera -> controller
+    Pose,
+    /// controller -> bridge
+    Cmd,
+    /// bridge -> anyone
+    Odom,
+    /// controller -> neighbours (Nash iterates)
+    Plan,
+    /// controller -> anyone (estimates, solver health)
+    State,
+    /// simulated base only: the true pose
+    Truth,
+    /// 1 Hz heartbeat of every component
+    Heartbeat,
+    /// status of every component
+    Status,
+}
+
+impl Stream {
+    pub const ALL: [Stream; 8] = [
+        Stream::Pose,
+        Stream::Cmd,
+        Stream::Odom,
+        Stream::Plan,
+        Stream::State,
+        Stream::Truth,
+        Stream::Heartbeat,
+        Stream::Status,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Stream::Pose => "pose",
+            Stream::Cmd => "cmd",
+            Stream::Odom => "odom",
+            Stream::Plan => "plan",
+            Stream::State => "state",
+            Stream::Truth => "truth",
+            Stream::Heartbeat => "telemetry/heartbeat",
+            Stream::Status => "telemetry/status",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Stream> {
+        Stream::ALL.into_iter().find(|st| st.as_str() == s)
+    }
+}
+
+/// Builds the key expressions of one namespace.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Keys {
+    namespace: String,
+}
+
+impl Default for Keys {
+    fn default() -> Self {
+        Keys::new(DEFAULT_NAMESPACE)
+    }
+}
+
+impl Keys {
+    pub fn new(namespace: impl Into<String>) -> Keys {
+        Keys {
+            namespace: namespace.into().trim_matches('/').to_owned(),
+        }
+    }
+
+    pub fn namespace(&self) -> &str {
+        &self.namespace
+    }
+
+    /// `<ns>/robot/<id>/<stream>`
+    pub fn robot(&self, id: RobotId, stream: Stream) -> String {
+        format!("{}/robot/{}/{}", self.namespace, id, stream.as_str())
+    }
+
+    /// `<ns>/robot/*/<stream>`: one stream of every robot.
+    pub fn all_robots(&self, stream: Stream) -> String {
+        format!("{}/robot/*/{}", self.namespace, stream.as_str())
+    }
+
+    /// `<ns>/**`: everything in the namespace.
+    pub fn everything(&self) -> String {
+        format!("{}/**", self.namespace)
+    }
+
+    /// Liveliness token of a running component: `<ns>/alive/<system>/<component>`.
+    pub fn liveliness(&self, system: u16, component: Component) -> String {
+        format!("{}/alive/{}/{}", self.namespace, system, component.as_str())
+    }
+
+    /// Splits a robot key back into (id, stream); `None` for other keys.
+    pub fn parse_robot(&self, key: &str) -> Option<(RobotId, Stream)> {
+        let rest = key.strip_prefix(&self.namespace)?.strip_prefix("/robot/")?;
+        let (id, stream) = rest.split_once('/')?;
+        Some((RobotId(id.parse().ok()?), Stream::parse(stream)?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builds_and_parses_robot_keys() {
+        let k = Keys::new("lab/");
+        assert_eq!(k.robot(RobotId(3), Stream::Pose), "lab/robot/3/pose");
+        assert_eq!(
+            k.robot(RobotId(1), Stream::Heartbeat),
+            "lab/robot/1/telemetry/heartbeat"
+        );
+        assert_eq!(k.all_robots(Stream::Plan), "lab/robot/*/plan");
+        for s in Stream::ALL {
+            assert_eq!(
+                k.parse_robot(&k.robot(RobotId(12), s)),
+                Some((RobotId(12), s))
+            );
+        }
+        assert_eq!(k.parse_robot("lab/robot/x/pose"), None);
+        assert_eq!(k.parse_robot("other/robot/1/pose"), None);
+        assert_eq!(k.parse_robot("lab/robot/1/nothing"), None);
+        assert_eq!(
+            k.liveliness(2, Component::RobotBridge),
+            "lab/alive/2/robot-bridge"
+        );
+    }
+}

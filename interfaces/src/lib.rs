@@ -1,0 +1,12 @@
+//! The contract of the stack: messages, key expressions, codec, scenario configuration, ids and
+//! stamps. This crate does no I/O except reading a configuration file on request.
+
+pub mod angle;
+pub mod codec;
+pub mod config;
+pub mod expr;
+pub mod ids;
+pub mod keys;
+pub mod msg;
+
+pub use ids::{Component, Header, RobotId, Sender, Stamp};

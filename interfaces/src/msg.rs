@@ -1,0 +1,101 @@
+//! Message types exchanged between services. Units are SI; angles are radians in (-pi, pi].
+
+use crate::ids::{Header, RobotId, Stamp};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+/// A robot's planar pose from the localiser (camera -> controller). `frame` is the camera frame
+/// number k, the fleet's tick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Pose {
+    pub header: Header,
+    pub robot: RobotId,
+    pub frame: u64,
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    /// Detection quality in [0, 1] (1 for simulated poses).
+    pub quality: f64,
+}
+
+/// A velocity command (controller -> bridge), valid until `valid_until`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Command {
+    pub header: Header,
+    pub robot: RobotId,
+    /// Control step k the command was computed for.
+    pub step: u64,
+    /// Linear velocity v_a (m/s).
+    pub v: f64,
+    /// Angular velocity w_a (rad/s).
+    pub w: f64,
+    /// The bridge must not apply this command after this time.
+    pub valid_until: Stamp,
+}
+
+/// A Nash iterate (controller -> neighbours): the predicted trajectory of round q at step k.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Plan {
+    pub header: Header,
+    pub robot: RobotId,
+    pub step: u64,
+    /// Nash round q (0 for the first).
+    pub round: u32,
+    /// Predicted estimated error states phi_hat(k+l|k), l = 0..P.
+    pub phi_hat: Vec<[f64; 3]>,
+    /// Planned inputs u_e(k+l|k), l = 0..P-1.
+    pub u_e: Vec<[f64; 2]>,
+}
+
+/// How a controller chose its input at a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ControlMode {
+    /// Terminal controller (15): the estimate was inside E_tcs.
+    Terminal,
+    /// The SOCP of (24) was solved.
+    Mpc,
+    /// The SOCP failed; a documented fallback input was used.
+    Fallback,
+    /// State feedback (the FB methods of Table I).
+    Feedback,
+}
+
+/// Outcome of one solver call, as reported to others.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveStatus {
+    Solved,
+    AlmostSolved,
+    Infeasible,
+    Unbounded,
+    MaxIterations,
+    NumericalError,
+    NotRun,
+}
+
+/// A controller's estimates and solver health at one step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ControllerState {
+    pub header: Header,
+    pub robot: RobotId,
+    pub step: u64,
+    /// Measured tracking error phi_e of (3).
+    pub phi_e: [f64; 3],
+    /// DIE estimate phi_hat.
+    pub phi_hat: [f64; 3],
+    /// Disturbance estimate f_hat.
+    pub f_hat: f64,
+    /// Applied u_e (before the inverse map).
+    pub u_e: [f64; 2],
+    /// Applied (v_a, w_a) after the inverse map and the actuator limits.
+    pub v: f64,
+    pub w: f64,
+    pub mode: ControlMode,
+    pub solver_status: SolveStatus,
+    /// Time spent in the step's solves (seconds).
+    pub solve_time: f64,
+    pub nash_rounds: u32,
+    /// Fallbacks since start.
+    pub fallbacks: u64,
+}

@@ -1,0 +1,129 @@
+//! The shipped scenario files parse and validate, and bad files give errors that name the field.
+
+use interfaces::config::{ConfigError, Disturbance, Scenario};
+use std::path::PathBuf;
+
+fn scenario_path(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../scenarios")
+        .join(name)
+}
+
+fn paper_text() -> String {
+    std::fs::read_to_string(scenario_path("paper.toml")).unwrap()
+}
+
+#[test]
+fn paper_scenario_matches_section_iv() {
+    let s = Scenario::from_file(scenario_path("paper.toml")).unwrap();
+    assert_eq!(s.n_robots(), 4);
+    assert_eq!(s.steps, 600);
+    assert_eq!(s.sampling_period.get(), 0.05);
+    let (v, w) = s.reference.velocities();
+    assert!((v - 4.0 * std::f64::consts::PI / 25.0).abs() < 1e-15);
+    assert!((w - 2.0 * std::f64::consts::PI / 25.0).abs() < 1e-15);
+    assert_eq!(s.fleet.edges.len(), 3);
+    // f_d1 = 0.2 for k > 50; f_d3 = 0.25 sin(pi k / 75) for k > 75.
+    let r = &s.robots;
+    assert_eq!(r[0].disturbance.at(50), 0.0);
+    assert_eq!(r[0].disturbance.at(51), 0.2);
+    assert_eq!(r[2].disturbance.at(75), 0.0);
+    let k = 100.0;
+    assert!(
+        (r[2].disturbance.at(100) - 0.25 * (std::f64::consts::PI * k / 75.0).sin()).abs() < 1e-15
+    );
+    assert!(matches!(r[3].disturbance, Disturbance::Cosine { .. }));
+    assert_eq!(r[0].start_offset.map(|x| x.get()), [0.30, -0.25, -0.25]);
+}
+
+fn expect_invalid(text: &str, field: &str) -> String {
+    match Scenario::from_toml_str(text, "bad.toml") {
+        Err(e @ ConfigError::Invalid { .. }) => {
+            assert!(e.fields().contains(&field), "{e}");
+            let msg = e.to_string();
+            assert!(msg.starts_with("bad.toml:"), "{msg}");
+            msg
+        }
+        Err(e) => panic!("expected a validation error naming {field}, got: {e}"),
+        Ok(_) => panic!("expected a validation error naming {field}"),
+    }
+}
+
+#[test]
+fn out_of_range_fields_are_named_with_their_range() {
+    let msg = expect_invalid(&paper_text().replace("h = 0.99", "h = 1.5"), "design.h");
+    assert!(msg.contains("(0, 1)"), "{msg}");
+    expect_invalid(
+        &paper_text().replace("horizon = 8", "horizon = 0"),
+        "design.horizon",
+    );
+    expect_invalid(
+        &paper_text().replace(
+            "pinning = 1.0\nvmr_start = [1.0, 3.0",
+            "pinning = -1.0\nvmr_start = [1.0, 3.0",
+        ),
+        "robots[1].pinning",
+    );
+    expect_invalid(
+        &paper_text().replace("{ i = 3, j = 4,", "{ i = 3, j = 9,"),
+        "fleet.edges[2].j",
+    );
+    expect_invalid(
+        &paper_text().replace(
+            "vmr_start = [3.0, 1.0, \"pi/2\"]",
+            "vmr_start = [3.0, 1.5, \"pi/2\"]",
+        ),
+        "robots[3].vmr_start",
+    );
+    expect_invalid(
+        &paper_text().replace("u_e_min = [-0.5487, -0.4743]", "u_e_min = [0.1, -0.4743]"),
+        "limits.u_e_min[0]",
+    );
+}
+
+#[test]
+fn a_disconnected_unpinned_robot_is_refused() {
+    let text = paper_text()
+        .replace("    { i = 3, j = 4, theta_r = \"pi/4\" },\n", "")
+        .replace(
+            "pinning = 1.0\nvmr_start = [3.0",
+            "pinning = 0.0\nvmr_start = [3.0",
+        );
+    expect_invalid(&text, "robots[].pinning");
+}
+
+#[test]
+fn unknown_or_mistyped_fields_are_named() {
+    let e = Scenario::from_toml_str(
+        &paper_text().replace("kappa = 0.01", "kapa = 0.01"),
+        "bad.toml",
+    )
+    .unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, ConfigError::Parse { .. }));
+    assert!(
+        msg.starts_with("bad.toml:") && msg.contains("kapa"),
+        "{msg}"
+    );
+
+    let e = Scenario::from_toml_str(
+        &paper_text().replace("w = \"2*pi/25\"", "w = \"2*pie/25\""),
+        "bad.toml",
+    )
+    .unwrap_err();
+    let msg = e.to_string();
+    assert!(msg.contains("pie") && msg.contains("w"), "{msg}");
+
+    let e = Scenario::from_toml_str(
+        &paper_text().replace("steps = 600", "steps = \"many\""),
+        "bad.toml",
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("steps"), "{e}");
+}
+
+#[test]
+fn a_missing_file_is_named() {
+    let e = Scenario::from_file("/nonexistent/scenario.toml").unwrap_err();
+    assert!(e.to_string().contains("/nonexistent/scenario.toml"), "{e}");
+}

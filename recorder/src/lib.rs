@@ -1,0 +1,1 @@
+//! MCAP and Rerun recording, replay and conversion. Not written yet: see README.md.

@@ -1,3 +1,493 @@
-//! The offline section of Algorithm 1.
+//! The offline section of Algorithm 1 (step 2): terminal gain K, DIE gain H, terminal set E_tcs
+//! (W3 = P3^-1) and terminal penalty P4, each printed problem solved as printed first, then the
+//! named corrections the scenario selects, and certificates that accept the result.
 
+pub mod certificates;
+pub mod problems;
 pub mod riccati;
+pub mod sdp;
+
+use crate::graph::Topology;
+use crate::linalg::{diag, dlyap, from_rows, inv, max_abs, min_eig, sqrt_psd, sym, t};
+use crate::model::ErrorModel;
+use certificates::{certify, die_stability, Candidate, Certificate, Context};
+use faer::Mat;
+use interfaces::config::{DieNormalisation, EstimationLmi, Scenario};
+use problems::{Boundedness, DieMatrices, Verdict};
+use serde::Serialize;
+
+/// The gains printed in Section IV, for comparison.
+pub fn printed_k() -> Mat<f64> {
+    from_rows(&[&[10.7664, -1.1841, -0.0906], &[-0.1636, 14.1103, 3.9854]])
+}
+
+/// The printed H (the extraction merged it into K's matrix; rows 3-5 there).
+pub fn printed_h() -> Mat<f64> {
+    from_rows(&[
+        &[-0.2048, 0.0026, 0.0],
+        &[-0.0026, 0.2048, 0.0051],
+        &[0.0, 0.0, 0.2238],
+    ])
+}
+
+/// The printed W3.
+pub fn printed_w3() -> Mat<f64> {
+    from_rows(&[
+        &[1.3878, 0.0545, -0.0543],
+        &[0.0545, 0.2894, -0.3853],
+        &[-0.0543, -0.3853, 2.4933],
+    ])
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DesignError {
+    #[error("terminal gain K: {0}")]
+    Riccati(#[from] riccati::RiccatiError),
+    #[error("M = L + G is not positive definite (smallest eigenvalue {0:e}); every connected component needs a pinned robot")]
+    SingularM(f64),
+    #[error("problem ({problem}) with the selected corrections was not solved: Clarabel status {status:?} after {iterations} iterations")]
+    Unsolved {
+        problem: &'static str,
+        status: sdp::SdpStatus,
+        iterations: u32,
+    },
+    #[error("problem ({problem}) with the selected corrections is {verdict:?}: {evidence}. Select a correction in [design.corrections] (see the README)")]
+    NotWellPosed {
+        problem: &'static str,
+        verdict: Verdict,
+        evidence: String,
+    },
+}
+
+/// One correction of the printed formulation that was applied.
+#[derive(Debug, Clone, Serialize)]
+pub struct Correction {
+    pub problem: &'static str,
+    pub name: &'static str,
+    pub setting: String,
+    pub why: String,
+}
+
+/// What solving each printed problem as printed showed.
+#[derive(Debug, Clone, Serialize)]
+pub struct AsPrinted {
+    /// (13) with min -log det P1.
+    pub die_13: Boundedness,
+    /// (16) with the H of the corrected (13).
+    pub terminal_set_16: Boundedness,
+    /// (16) plus the input-admissibility LMIs, keeping the estimation-error LMI.
+    pub terminal_set_16_with_input_lmis: Boundedness,
+    /// (18) with the corrected P3.
+    pub terminal_penalty_18: Boundedness,
+}
+
+/// CM1's ingredients: P4 from the plain Lyapunov equation of A_e - B_e K, E_tcs the largest
+/// input-admissible level set {x'P4x <= level}, so P3 = P4 / level.
+#[derive(Debug, Clone)]
+pub struct Cm1 {
+    pub p3: Mat<f64>,
+    pub p4: Mat<f64>,
+    pub level: f64,
+}
+
+/// The printed values checked against the problems they should solve.
+#[derive(Debug, Clone, Serialize)]
+pub struct PaperChecks {
+    pub printed_k: Vec<Vec<f64>>,
+    /// max |K_lqr - K_printed|
+    pub k_max_abs_difference: f64,
+    pub printed_h: Vec<Vec<f64>>,
+    /// The DIE stability certificates evaluated with the printed H (expected to fail).
+    pub printed_h_certificates: Vec<Certificate>,
+    pub printed_w3: Vec<Vec<f64>>,
+    /// Smallest eigenvalue of the first LMI of (16) at the printed W3 and K (>= 0 when satisfied).
+    pub printed_w3_lmi16_invariance_min_eig: f64,
+    /// Smallest eigenvalue of the second LMI of (16) at the printed W3 and H.
+    pub printed_w3_lmi16_estimation_min_eig: f64,
+    /// max |K_j x| over the printed E_tcs, per input, with the printed K.
+    pub printed_w3_input_reach: [f64; 2],
+    pub input_half_widths: [f64; 2],
+}
+
+/// A finished offline design.
+#[derive(Debug, Clone)]
+pub struct Design {
+    pub model: ErrorModel,
+    pub q: Mat<f64>,
+    pub r: Mat<f64>,
+    pub topology: Topology,
+    pub eigenvalues_m: Vec<f64>,
+    pub lqr: riccati::Lqr,
+    pub die: DieMatrices,
+    pub p1: Mat<f64>,
+    pub p2: Mat<f64>,
+    pub h: Mat<f64>,
+    pub w3: Mat<f64>,
+    pub p3: Mat<f64>,
+    pub w4: Mat<f64>,
+    pub p4: Mat<f64>,
+    pub upsilon: Mat<f64>,
+    pub cm1: Cm1,
+    pub half_widths: [f64; 2],
+    pub input_margins: [f64; 2],
+    pub as_printed: AsPrinted,
+    pub corrections: Vec<Correction>,
+    pub certificates: Vec<Certificate>,
+    pub paper: PaperChecks,
+}
+
+impl Design {
+    /// The terminal gain K of (15).
+    pub fn k(&self) -> &Mat<f64> {
+        &self.lqr.k
+    }
+
+    pub fn all_certificates_pass(&self) -> bool {
+        self.certificates.iter().all(|c| c.passed)
+    }
+}
+
+fn require_bounded(problem: &'static str, b: &Boundedness) -> Result<(), DesignError> {
+    if b.verdict == Verdict::Bounded {
+        Ok(())
+    } else {
+        Err(DesignError::NotWellPosed {
+            problem,
+            verdict: b.verdict,
+            evidence: b.evidence.clone(),
+        })
+    }
+}
+
+fn solved(problem: &'static str, b: &problems::Built) -> Result<Vec<Mat<f64>>, DesignError> {
+    match problems::solve_handles(b) {
+        (_, _, Some(v)) => Ok(v),
+        (status, iterations, None) => Err(DesignError::Unsolved {
+            problem,
+            status,
+            iterations,
+        }),
+    }
+}
+
+/// Runs the offline section of Algorithm 1 for a scenario.
+pub fn run(s: &Scenario) -> Result<Design, DesignError> {
+    let d = &s.design;
+    let (v_v, w_v) = s.reference.velocities();
+    let model = ErrorModel::eq5(s.sampling_period.get(), v_v, w_v);
+    let q = diag(&d.q.map(|x| x.get()));
+    let r = diag(&d.r.map(|x| x.get()));
+    let topology = Topology::from_scenario(s);
+    let m = topology.m();
+    let eigenvalues_m = topology.eigenvalues_m();
+    let lambda_min = eigenvalues_m.first().copied().unwrap_or(f64::NAN);
+    if lambda_min.is_nan() || lambda_min <= 1e-9 {
+        return Err(DesignError::SingularM(lambda_min));
+    }
+    let lambda_max = eigenvalues_m.last().copied().unwrap_or(f64::NAN);
+    let h = d.h.get();
+    let eta = d.eta.get();
+    let mu = d.mu.get();
+    let c = &d.corrections;
+    let mut corrections = Vec::new();
+
+    // K: discrete LQR of (5).
+    let lqr = riccati::dlqr(&model.a_e, &model.b_e, &q, &r)?;
+    let k = lqr.k.clone();
+
+    // H: Theorem 1, LMI (13).
+    let die = problems::die_matrices(&model, d.varpi.get());
+    let (eps, tau) = (d.epsilon.get(), d.lmi_margin.get());
+    let die_13_printed = problems::check_boundedness(&|tb| {
+        problems::lmi_13(&model, &die, &eigenvalues_m, eps, tau, None, tb)
+    });
+    let p1_bound = match c.die_normalisation {
+        DieNormalisation::None => None,
+        DieNormalisation::P1UpperBound { c } => {
+            corrections.push(Correction {
+                problem: "13",
+                name: "die_normalisation",
+                setting: format!("p1_upper_bound, c = {}", c.get()),
+                why: "max log det P1 is unbounded as printed; P1 <= c I makes it well posed".into(),
+            });
+            Some(c.get())
+        }
+    };
+    let die_13 = problems::check_boundedness(&|tb| {
+        problems::lmi_13(&model, &die, &eigenvalues_m, eps, tau, p1_bound, tb)
+    });
+    require_bounded("13", &die_13)?;
+    let sol = solved(
+        "13",
+        &problems::lmi_13(&model, &die, &eigenvalues_m, eps, tau, p1_bound, None),
+    )?;
+    let (p1, p2, w) = (sym(&sol[0]), sym(&sol[1]), sol[2].clone());
+    let h_gain = &inv(&p1) * &w;
+
+    // E_tcs: Theorem 2, problem (16).
+    let est_c = problems::estimation_constant(h, eta, lambda_max);
+    let u_min = s.limits.u_e_min.map(|x| x.get());
+    let u_max = s.limits.u_e_max.map(|x| x.get());
+    let half_widths = [u_max[0].min(-u_min[0]), u_max[1].min(-u_min[1])];
+    let f_margin = c.terminal_set_f_hat_margin.get();
+    let input_margins = [0.0, f_margin];
+    let input_bounds = [
+        half_widths[0] - input_margins[0],
+        half_widths[1] - input_margins[1],
+    ];
+    let printed16 = problems::Options16 {
+        estimation: Some(est_c),
+        input_bounds: None,
+    };
+    let terminal_set_16 = problems::check_boundedness(&|tb| {
+        problems::problem_16(&model, &k, &h_gain, h, printed16, tb, 1.0)
+    });
+    let with_inputs = problems::Options16 {
+        estimation: Some(est_c),
+        input_bounds: Some(input_bounds),
+    };
+    let terminal_set_16_with_input_lmis = problems::check_boundedness(&|tb| {
+        problems::problem_16(&model, &k, &h_gain, h, with_inputs, tb, 1.0)
+    });
+    let opts16 = problems::Options16 {
+        estimation: match c.terminal_set_estimation_lmi {
+            EstimationLmi::Keep => Some(est_c),
+            EstimationLmi::Drop => None,
+        },
+        input_bounds: c.terminal_set_input_lmis.then_some(input_bounds),
+    };
+    if c.terminal_set_input_lmis {
+        corrections.push(Correction {
+            problem: "16",
+            name: "terminal_set_input_lmis",
+            setting: format!(
+                "[u_j^2, K_j W3; *, W3] >= 0 with u = [{:.4}, {:.4}] (half-widths of U less the f_hat margin {f_margin})",
+                input_bounds[0], input_bounds[1]
+            ),
+            why: "(16) has no input constraint, yet Theorem 4 needs (15) to respect U inside E_tcs; the LMIs also bound W3 from above".into(),
+        });
+    }
+    if c.terminal_set_estimation_lmi == EstimationLmi::Drop {
+        corrections.push(Correction {
+            problem: "16",
+            name: "terminal_set_estimation_lmi",
+            setting: "drop".into(),
+            why: format!(
+                "its constant (1 - sqrt h)^2/(eta lambda^2) = {est_c:.3e} demands W3 >= H H'/{est_c:.1e}, which no input-admissible set meets"
+            ),
+        });
+    }
+    // Variable scale: the input LMIs bound W3 by about u_j^2 / |K_j|^2.
+    let s16 = if c.terminal_set_input_lmis {
+        (0..2)
+            .map(|j| input_bounds[j].powi(2) / (0..3).map(|c| k[(j, c)].powi(2)).sum::<f64>())
+            .fold(f64::INFINITY, f64::min)
+    } else {
+        1.0
+    };
+    let ts16 = problems::check_boundedness(&|tb| {
+        problems::problem_16(&model, &k, &h_gain, h, opts16, tb, s16)
+    });
+    require_bounded("16", &ts16)?;
+    let w3 = sym(&solved(
+        "16",
+        &problems::problem_16(&model, &k, &h_gain, h, opts16, None, s16),
+    )?[0]);
+    let p3 = sym(&inv(&w3));
+
+    // P4: Theorem 3, problem (18).
+    let upsilon = sqrt_psd(&problems::upsilon_squared(
+        &model, &k, &q, &r, &p3, h, mu, lambda_max,
+    ));
+    let terminal_penalty_18 = problems::check_boundedness(&|tb| {
+        problems::problem_18(
+            &model,
+            &k,
+            &h_gain,
+            &upsilon,
+            h,
+            Some(est_c),
+            tb,
+            &crate::linalg::eye(3),
+        )
+    });
+    let est18 = match c.terminal_penalty_estimation_lmi {
+        EstimationLmi::Keep => Some(est_c),
+        EstimationLmi::Drop => {
+            corrections.push(Correction {
+                problem: "18",
+                name: "terminal_penalty_estimation_lmi",
+                setting: "drop".into(),
+                why: "its first LMI forces P4 above Q while the second forces W4 >= H H'/c, far larger: infeasible together".into(),
+            });
+            None
+        }
+    };
+    // Variable scale: without the estimation LMI the optimum of (18) is the Lyapunov solution X
+    // of (A_K / h^(1/4))' X (A_K / h^(1/4)) - X + Upsilon^2 = 0, so W4 is about X^-1.
+    let a_k = &model.a_e - &(&model.b_e * &k);
+    let x_lyap = dlyap(
+        &crate::linalg::scale(h.powf(-0.25), &a_k),
+        &(&upsilon * &upsilon),
+    );
+    // Balanced coordinates: W4 = T W T' with T = L^-T, X = L L', so the solver's W is near I.
+    let basis18 = match x_lyap.llt(faer::Side::Lower) {
+        Ok(llt) => t(&inv(&llt.L().to_owned())),
+        Err(_) => crate::linalg::scale(
+            1.0 / crate::linalg::max_eig(&x_lyap).sqrt(),
+            &crate::linalg::eye(3),
+        ),
+    };
+    let tp18 = problems::check_boundedness(&|tb| {
+        problems::problem_18(&model, &k, &h_gain, &upsilon, h, est18, tb, &basis18)
+    });
+    require_bounded("18", &tp18)?;
+    let w4 = sym(&solved(
+        "18",
+        &problems::problem_18(&model, &k, &h_gain, &upsilon, h, est18, None, &basis18),
+    )?[0]);
+    let p4 = sym(&inv(&w4));
+
+    // CM1: plain Lyapunov penalty and the largest input-admissible level set.
+    let h2h2 = &t(&model.h2) * &model.h2;
+    let q_bar =
+        &(&q + &(&(&t(&k) * &r) * &k)) + &crate::linalg::scale(lambda_max * lambda_max, &h2h2);
+    let p4_cm1 = dlyap(&a_k, &q_bar);
+    let w4_cm1 = inv(&p4_cm1);
+    let level = (0..2)
+        .map(|j| {
+            let kj = Mat::from_fn(1, 3, |_, col| k[(j, col)]);
+            input_bounds[j].powi(2) / (&(&kj * &w4_cm1) * &t(&kj))[(0, 0)]
+        })
+        .fold(f64::INFINITY, f64::min);
+    let cm1 = Cm1 {
+        p3: crate::linalg::scale(1.0 / level, &p4_cm1),
+        p4: p4_cm1,
+        level,
+    };
+
+    // Certificates.
+    let ctx = Context {
+        model: &model,
+        die: &die,
+        m: &m,
+        lambdas: &eigenvalues_m,
+        q: &q,
+        r: &r,
+        half_widths,
+        input_margins,
+    };
+    let mut certs = certify(
+        &ctx,
+        Candidate {
+            k: &k,
+            h: &h_gain,
+            p3: &p3,
+            p4: &p4,
+        },
+        "",
+    );
+    let cm1_certs = certify(
+        &ctx,
+        Candidate {
+            k: &k,
+            h: &h_gain,
+            p3: &cm1.p3,
+            p4: &cm1.p4,
+        },
+        "cm1.",
+    );
+    // The DIE certificates are the same for CM1 (same H); keep only its own ones.
+    certs.extend(
+        cm1_certs
+            .into_iter()
+            .filter(|c| !c.name.starts_with("cm1.die_")),
+    );
+
+    // The printed values.
+    let pk = printed_k();
+    let ph = printed_h();
+    let pw3 = printed_w3();
+    let pa_k = &model.a_e - &(&model.b_e * &pk);
+    let lmi_a = Affine16::invariance(&pa_k, &pw3, h);
+    let lmi_b = Affine16::estimation(&(&ph * &model.c_e), &pw3, est_c);
+    let reach = [0, 1].map(|j| {
+        let kj = Mat::from_fn(1, 3, |_, col| pk[(j, col)]);
+        (&(&kj * &pw3) * &t(&kj))[(0, 0)].max(0.0).sqrt()
+    });
+    let paper = PaperChecks {
+        printed_k: crate::linalg::to_rows(&pk),
+        k_max_abs_difference: max_abs(&(&k - &pk)),
+        printed_h: crate::linalg::to_rows(&ph),
+        printed_h_certificates: die_stability(&ctx, &ph, "printed_h."),
+        printed_w3: crate::linalg::to_rows(&pw3),
+        printed_w3_lmi16_invariance_min_eig: min_eig(&lmi_a),
+        printed_w3_lmi16_estimation_min_eig: min_eig(&lmi_b),
+        printed_w3_input_reach: reach,
+        input_half_widths: half_widths,
+    };
+
+    Ok(Design {
+        model,
+        q,
+        r,
+        topology,
+        eigenvalues_m,
+        lqr,
+        die,
+        p1,
+        p2,
+        h: h_gain,
+        w3,
+        p3,
+        w4,
+        p4,
+        upsilon,
+        cm1,
+        half_widths,
+        input_margins,
+        as_printed: AsPrinted {
+            die_13: die_13_printed,
+            terminal_set_16,
+            terminal_set_16_with_input_lmis,
+            terminal_penalty_18,
+        },
+        corrections,
+        certificates: certs,
+        paper,
+    })
+}
+
+/// The two LMIs of (16) evaluated at given matrices (for checking printed values).
+struct Affine16;
+
+impl Affine16 {
+    /// [h W3, W3 A_K'; A_K W3, W3]
+    fn invariance(a_k: &Mat<f64>, w3: &Mat<f64>, h: f64) -> Mat<f64> {
+        let tl = crate::linalg::scale(h, w3);
+        let bl = a_k * w3;
+        Mat::from_fn(6, 6, |i, j| match (i < 3, j < 3) {
+            (true, true) => tl[(i, j)],
+            (false, true) => bl[(i - 3, j)],
+            (true, false) => bl[(j - 3, i)],
+            (false, false) => w3[(i - 3, j - 3)],
+        })
+    }
+
+    /// [c I, (HC)'; HC, W3]
+    fn estimation(hc: &Mat<f64>, w3: &Mat<f64>, c: f64) -> Mat<f64> {
+        Mat::from_fn(6, 6, |i, j| match (i < 3, j < 3) {
+            (true, true) => {
+                if i == j {
+                    c
+                } else {
+                    0.0
+                }
+            }
+            (false, true) => hc[(i - 3, j)],
+            (true, false) => hc[(j - 3, i)],
+            (false, false) => w3[(i - 3, j - 3)],
+        })
+    }
+}
+pub mod report;

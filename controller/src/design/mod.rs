@@ -2,6 +2,7 @@
 //! (W3 = P3^-1) and terminal penalty P4, each printed problem solved as printed first, then the
 //! named corrections the scenario selects, and certificates that accept the result.
 
+mod blas;
 pub mod certificates;
 pub mod problems;
 pub mod riccati;
@@ -128,6 +129,10 @@ pub struct Design {
     pub p4: Mat<f64>,
     pub upsilon: Mat<f64>,
     pub cm1: Cm1,
+    /// Largest ||e_phi|| for which E_tcs stays invariant under (15) with the estimation error
+    /// term (M (x) HC) e_phi of (32): (1 - sqrt(rho)) / (lambda_max ||P3^1/2 H C||), rho the
+    /// invariance certificate's value. Reported in place of the dropped estimation-error LMI.
+    pub tolerated_estimation_error: f64,
     pub half_widths: [f64; 2],
     pub input_margins: [f64; 2],
     pub as_printed: AsPrinted,
@@ -172,6 +177,7 @@ fn solved(problem: &'static str, b: &problems::Built) -> Result<Vec<Mat<f64>>, D
 
 /// Runs the offline section of Algorithm 1 for a scenario.
 pub fn run(s: &Scenario) -> Result<Design, DesignError> {
+    blas::single_threaded_unless_configured();
     let d = &s.design;
     let (v_v, w_v) = s.reference.velocities();
     let model = ErrorModel::eq5(s.sampling_period.get(), v_v, w_v);
@@ -427,6 +433,14 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         input_half_widths: half_widths,
     };
 
+    let rho = certs
+        .iter()
+        .find(|c| c.name == "terminal_set_invariance")
+        .map_or(f64::NAN, |c| c.value);
+    let shc = &sqrt_psd(&p3) * &(&h_gain * &model.c_e);
+    let shc_norm = crate::linalg::max_eig(&(&t(&shc) * &shc)).max(0.0).sqrt();
+    let tolerated_estimation_error = (1.0 - rho.max(0.0).sqrt()) / (lambda_max * shc_norm);
+
     Ok(Design {
         model,
         q,
@@ -444,6 +458,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         p4,
         upsilon,
         cm1,
+        tolerated_estimation_error,
         half_widths,
         input_margins,
         as_printed: AsPrinted {

@@ -66,6 +66,7 @@ pub struct DesignJson<'a> {
     upsilon: Rows,
     input_half_widths: [f64; 2],
     input_margins: [f64; 2],
+    tolerated_estimation_error: f64,
     cm1: Cm1Json,
     as_printed: &'a super::AsPrinted,
     corrections: &'a [super::Correction],
@@ -105,6 +106,7 @@ impl Design {
             upsilon: to_rows(&self.upsilon),
             input_half_widths: self.half_widths,
             input_margins: self.input_margins,
+            tolerated_estimation_error: self.tolerated_estimation_error,
             cm1: Cm1Json {
                 p3: to_rows(&self.cm1.p3),
                 p4: to_rows(&self.cm1.p4),
@@ -177,6 +179,11 @@ impl Design {
         m(&mut o, "W3", to_rows(&self.w3));
         m(&mut o, "P3 = W3^-1", to_rows(&self.p3));
         m(&mut o, "P4 = W4^-1", to_rows(&self.p4));
+        let _ = writeln!(
+            o,
+            "  E_tcs stays invariant under (15) for estimation errors ||e_phi|| <= {:.3e}",
+            self.tolerated_estimation_error
+        );
         let _ = writeln!(
             o,
             "  CM1: level {:.5e} of x'P4x (plain Lyapunov P4)",

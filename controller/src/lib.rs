@@ -6,3 +6,4 @@ pub mod design;
 pub mod graph;
 pub mod linalg;
 pub mod model;
+pub mod online;

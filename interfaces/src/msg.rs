@@ -39,8 +39,12 @@ pub struct Plan {
     pub header: Header,
     pub robot: RobotId,
     pub step: u64,
-    /// Nash round q (0 for the first).
+    /// Nash round q: 0 for the warm start (the previous plan shifted), then 1, 2, ...
     pub round: u32,
+    /// Measured output y_e(k) = C_e phi_e(k) of the sender, for the DIE correction Y of (10).
+    pub y_e: [f64; 3],
+    /// The sender's output estimate y_hat(k) = C_e phi_hat(k).
+    pub y_hat: [f64; 3],
     /// Predicted estimated error states phi_hat(k+l|k), l = 0..P.
     pub phi_hat: Vec<[f64; 3]>,
     /// Planned inputs u_e(k+l|k), l = 0..P-1.

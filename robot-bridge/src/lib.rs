@@ -1,1 +1,4 @@
-//! Kobuki (TurtleBot 2) base protocol, simulated base and bridge service. Not written yet: see README.md.
+//! Robot bridge: the simulated base (plant) for now; the Kobuki protocol and the bridge service
+//! come later (see README.md).
+
+pub mod plant;

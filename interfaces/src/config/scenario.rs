@@ -32,6 +32,131 @@ pub struct Scenario {
     pub robots: Vec<RobotSpec>,
     /// Parameters of the offline section of Algorithm 1.
     pub design: DesignParams,
+    /// Parameters of the online section of Algorithm 1 and of the comparison methods.
+    #[serde(default)]
+    pub online: OnlineParams,
+    /// What the experiment runner runs and how it scores it.
+    #[serde(default)]
+    pub experiment: ExperimentParams,
+}
+
+/// The methods of Table I.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, JsonSchema,
+)]
+pub enum Method {
+    /// DIE + IDMPC, integrated compensation, terminal set and penalty from (16) and (18).
+    #[serde(rename = "ADRFC")]
+    Adrfc,
+    /// As ADRFC with CM1's plain Lyapunov terminal penalty and level-set terminal set.
+    #[serde(rename = "CM1")]
+    Cm1,
+    /// DIE + state feedback (15), independent compensation.
+    #[serde(rename = "CM2")]
+    Cm2,
+    /// ESO + state feedback (15), independent compensation.
+    #[serde(rename = "CM3")]
+    Cm3,
+    /// DIE + IDMPC on the nominal model, compensation added independently.
+    #[serde(rename = "CM4")]
+    Cm4,
+    /// ESO + IDMPC on the nominal model, compensation added independently.
+    #[serde(rename = "CM5")]
+    Cm5,
+    /// DIE + IDMPC without any disturbance rejection.
+    #[serde(rename = "CM6")]
+    Cm6,
+}
+
+impl Method {
+    pub const ALL: [Method; 7] = [
+        Method::Adrfc,
+        Method::Cm1,
+        Method::Cm2,
+        Method::Cm3,
+        Method::Cm4,
+        Method::Cm5,
+        Method::Cm6,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Adrfc => "ADRFC",
+            Method::Cm1 => "CM1",
+            Method::Cm2 => "CM2",
+            Method::Cm3 => "CM3",
+            Method::Cm4 => "CM4",
+            Method::Cm5 => "CM5",
+            Method::Cm6 => "CM6",
+        }
+    }
+}
+
+/// Which of the two equivalent conic forms of the IDMPC problem is solved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum MpcForm {
+    /// (24) exactly: min gamma under the epigraph cone of (23).
+    Socp,
+    /// The same minimiser with the cost as a quadratic objective.
+    Quadratic,
+}
+
+/// Online parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct OnlineParams {
+    /// Bandwidth omega_o (rad/s) of the linear ESO of CM3 and CM5: both observer poles at
+    /// 1 - omega_o T_s.
+    #[serde(default = "default_eso_bandwidth")]
+    pub eso_bandwidth: Num,
+    /// Conic form of the IDMPC problem.
+    #[serde(default = "default_mpc_form")]
+    pub mpc_form: MpcForm,
+}
+
+fn default_eso_bandwidth() -> Num {
+    Num(5.0)
+}
+fn default_mpc_form() -> MpcForm {
+    MpcForm::Quadratic
+}
+
+impl Default for OnlineParams {
+    fn default() -> Self {
+        OnlineParams {
+            eso_bandwidth: default_eso_bandwidth(),
+            mpc_form: default_mpc_form(),
+        }
+    }
+}
+
+/// Experiment runner parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentParams {
+    /// Methods to run, in order.
+    #[serde(default = "all_methods")]
+    pub methods: Vec<Method>,
+    /// E_f threshold of the convergence step.
+    #[serde(default = "default_threshold")]
+    pub convergence_threshold: Num,
+}
+
+fn all_methods() -> Vec<Method> {
+    Method::ALL.to_vec()
+}
+fn default_threshold() -> Num {
+    Num(0.05)
+}
+
+impl Default for ExperimentParams {
+    fn default() -> Self {
+        ExperimentParams {
+            methods: all_methods(),
+            convergence_threshold: default_threshold(),
+        }
+    }
 }
 
 /// The undirected communication graph and the desired formation.

@@ -298,6 +298,24 @@ impl Scenario {
                 format!("{m} is out of range [0, {half_width}) (the half-width of U on u_e2)"),
             );
         }
+        let wo = self.online.eso_bandwidth.get() * self.sampling_period.get();
+        if !(wo > 0.0 && wo < 1.0) {
+            v.err(
+                "online.eso_bandwidth",
+                format!(
+                    "{} is out of range (0, {}) (omega_o T_s must lie in (0, 1))",
+                    self.online.eso_bandwidth.get(),
+                    1.0 / self.sampling_period.get()
+                ),
+            );
+        }
+        if self.experiment.methods.is_empty() {
+            v.err("experiment.methods", "at least one method is required");
+        }
+        v.positive(
+            "experiment.convergence_threshold",
+            self.experiment.convergence_threshold,
+        );
         v.errors
     }
 

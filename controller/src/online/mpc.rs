@@ -1,0 +1,513 @@
+//! The IDMPC problem of one robot: prediction (20), cost (14), input box (19c) on u_e over the
+//! whole horizon, terminal constraint (19d), as the SOCP (24) or as the same problem with a
+//! quadratic objective. Each conic problem is built once; between solves only its data vectors
+//! (b, and q for the quadratic form) change.
+
+use super::{V2, V3};
+use crate::linalg::{sqrt_psd, t};
+use crate::model::ErrorModel;
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use faer::Mat;
+use interfaces::config::MpcForm;
+use interfaces::msg::SolveStatus;
+
+/// Why an IDMPC problem could not be built.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum MpcError {
+    #[error("the prediction horizon must be at least 1")]
+    Horizon,
+    #[error("Clarabel rejected the IDMPC problem data: {0}")]
+    Rejected(String),
+}
+
+/// The fixed data of one robot's problem.
+#[derive(Debug, Clone)]
+pub struct MpcSetup {
+    pub horizon: usize,
+    pub q: Mat<f64>,
+    pub r: Mat<f64>,
+    /// Terminal penalty P4 of (14).
+    pub p4: Mat<f64>,
+    /// Terminal set E_tcs = {x : x'P3x <= 1} of (19d).
+    pub p3: Mat<f64>,
+    pub u_min: V2,
+    pub u_max: V2,
+    /// m_ii = sum_j a_ij + g_i, the weight of the robot's own heading in psi of (14).
+    pub m_ii: f64,
+    pub form: MpcForm,
+}
+
+/// The data that changes from solve to solve.
+#[derive(Debug, Clone)]
+pub struct MpcData {
+    /// phi_hat(k|k).
+    pub phi_hat: V3,
+    /// The term held constant over the horizon in (19a): B_f f_hat(k) + H Y(k) (integrated
+    /// designs), H Y(k) (nominal prediction with DIE) or zero.
+    pub drift: V3,
+    /// s_l = sum_j a_ij H2 phi_hat_j(k+l|k) for l = 1..P-1, from the neighbours' plans.
+    pub neighbour_heading: Vec<f64>,
+}
+
+/// A solve's outcome.
+#[derive(Debug, Clone)]
+pub struct MpcSolution {
+    pub status: SolveStatus,
+    /// u_e(k+l|k), l = 0..P-1 (clipped into U against solver rounding).
+    pub u: Vec<V2>,
+    /// phi_hat(k+l|k), l = 0..P.
+    pub phi: Vec<V3>,
+    pub iterations: u32,
+    /// Cost (14) without its constant l = 0 terms.
+    pub cost: f64,
+}
+
+fn status_of(s: SolverStatus) -> SolveStatus {
+    match s {
+        SolverStatus::Solved => SolveStatus::Solved,
+        SolverStatus::AlmostSolved => SolveStatus::AlmostSolved,
+        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+            SolveStatus::Infeasible
+        }
+        SolverStatus::DualInfeasible | SolverStatus::AlmostDualInfeasible => SolveStatus::Unbounded,
+        SolverStatus::MaxIterations | SolverStatus::MaxTime => SolveStatus::MaxIterations,
+        _ => SolveStatus::NumericalError,
+    }
+}
+
+/// Dense-to-CSC with explicit zeros kept, so that data updates stay allowed.
+fn csc(m: &Mat<f64>, upper_only: bool) -> CscMatrix<f64> {
+    let (mut ri, mut cj, mut v) = (Vec::new(), Vec::new(), Vec::new());
+    for j in 0..m.ncols() {
+        for i in 0..m.nrows() {
+            if upper_only && i > j {
+                continue;
+            }
+            if m[(i, j)] != 0.0 || upper_only {
+                ri.push(i);
+                cj.push(j);
+                v.push(m[(i, j)]);
+            }
+        }
+    }
+    CscMatrix::new_from_triplets(m.nrows(), m.ncols(), ri, cj, v)
+}
+
+/// One robot's IDMPC problem, built once.
+pub struct Mpc {
+    pub setup: MpcSetup,
+    n_u: usize,
+    /// Prediction (20): Phi = A_bar phi_hat + B_bar U + D_bar d (3P rows).
+    a_bar: Mat<f64>,
+    b_bar: Mat<f64>,
+    d_bar: Mat<f64>,
+    /// Q_tilde^1/2 = blockdiag(Q^1/2, ..., Q^1/2, P4^1/2) and P3^1/2.
+    q_half: Mat<f64>,
+    p3_half: Mat<f64>,
+    /// S_psi: rows l = 1..P-1 pick m_ii H2 phi(k+l).
+    s_psi: Mat<f64>,
+    /// Q_tilde (3P x 3P) and B_bar' Q_tilde, B_bar' S' for the quadratic form.
+    q_tilde: Mat<f64>,
+    main: DefaultSolver<f64>,
+    relaxed: DefaultSolver<f64>,
+}
+
+impl std::fmt::Debug for Mpc {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Mpc")
+            .field("setup", &self.setup)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Which problem to solve.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Variant {
+    /// With the terminal constraint (19d).
+    Full,
+    /// Without (19d): the first fallback when (19d) cannot be met.
+    Relaxed,
+}
+
+impl Mpc {
+    pub fn new(model: &ErrorModel, setup: MpcSetup) -> Result<Mpc, MpcError> {
+        if setup.horizon == 0 {
+            return Err(MpcError::Horizon);
+        }
+        let p = setup.horizon;
+        let n_u = 2 * p;
+        let a = &model.a_e;
+        let b = &model.b_e;
+        // Powers A^l, l = 0..P.
+        let mut pow = vec![Mat::<f64>::identity(3, 3)];
+        for l in 1..=p {
+            pow.push(a * &pow[l - 1]);
+        }
+        let mut a_bar = Mat::zeros(3 * p, 3);
+        let mut b_bar = Mat::zeros(3 * p, n_u);
+        let mut d_bar = Mat::zeros(3 * p, 3);
+        for l in 1..=p {
+            let mut dsum = Mat::<f64>::zeros(3, 3);
+            for j in 0..l {
+                dsum = &dsum + &pow[j];
+            }
+            for r in 0..3 {
+                for c in 0..3 {
+                    a_bar[(3 * (l - 1) + r, c)] = pow[l][(r, c)];
+                    d_bar[(3 * (l - 1) + r, c)] = dsum[(r, c)];
+                }
+                // phi(k+l) depends on u(k+j), j < l, through A^(l-1-j) B_e.
+                for j in 0..l {
+                    let ab = &pow[l - 1 - j] * b;
+                    for c in 0..2 {
+                        b_bar[(3 * (l - 1) + r, 2 * j + c)] = ab[(r, c)];
+                    }
+                }
+            }
+        }
+        let qh = sqrt_psd(&setup.q);
+        let p4h = sqrt_psd(&setup.p4);
+        let mut q_half = Mat::zeros(3 * p, 3 * p);
+        let mut q_tilde = Mat::zeros(3 * p, 3 * p);
+        for l in 0..p {
+            let (blk, full) = if l + 1 == p {
+                (&p4h, &setup.p4)
+            } else {
+                (&qh, &setup.q)
+            };
+            for r in 0..3 {
+                for c in 0..3 {
+                    q_half[(3 * l + r, 3 * l + c)] = blk[(r, c)];
+                    q_tilde[(3 * l + r, 3 * l + c)] = full[(r, c)];
+                }
+            }
+        }
+        let mut s_psi = Mat::zeros(p.saturating_sub(1), 3 * p);
+        for l in 1..p {
+            s_psi[(l - 1, 3 * (l - 1) + 2)] = setup.m_ii;
+        }
+        let p3_half = sqrt_psd(&setup.p3);
+        let r_half = sqrt_psd(&setup.r);
+        let build = |terminal: bool| {
+            build_solver(
+                &setup, &b_bar, &q_tilde, &q_half, &r_half, &s_psi, &p3_half, terminal,
+            )
+        };
+        let main = build(true)?;
+        let relaxed = build(false)?;
+        Ok(Mpc {
+            setup,
+            n_u,
+            a_bar,
+            b_bar,
+            d_bar,
+            q_half,
+            p3_half,
+            s_psi,
+            q_tilde,
+            main,
+            relaxed,
+        })
+    }
+
+    /// F = A_bar phi_hat + D_bar d: the prediction (20) with U = 0.
+    fn free_response(&self, data: &MpcData) -> Vec<f64> {
+        let n = self.a_bar.nrows();
+        (0..n)
+            .map(|i| {
+                (0..3)
+                    .map(|c| {
+                        self.a_bar[(i, c)] * data.phi_hat[c] + self.d_bar[(i, c)] * data.drift[c]
+                    })
+                    .sum()
+            })
+            .collect()
+    }
+
+    fn mat_vec(m: &Mat<f64>, v: &[f64]) -> Vec<f64> {
+        (0..m.nrows())
+            .map(|i| (0..m.ncols()).map(|j| m[(i, j)] * v[j]).sum())
+            .collect()
+    }
+
+    /// The b vector (and, in the quadratic form, q) for the current data.
+    fn vectors(&self, data: &MpcData, terminal: bool) -> (Vec<f64>, Option<Vec<f64>>) {
+        let p = self.setup.horizon;
+        let f = self.free_response(data);
+        let s: Vec<f64> = (0..p.saturating_sub(1))
+            .map(|l| data.neighbour_heading.get(l).copied().unwrap_or(0.0))
+            .collect();
+        let sf = Self::mat_vec(&self.s_psi, &f);
+        // psi residual at U = 0: s - S F.
+        let resid: Vec<f64> = s.iter().zip(&sf).map(|(a, b)| a - b).collect();
+        let mut b = Vec::new();
+        let mut q = None;
+        match self.setup.form {
+            MpcForm::Socp => {
+                let qf = Self::mat_vec(&self.q_half, &f);
+                b.push(1.0);
+                b.extend(qf.iter().map(|x| 2.0 * x));
+                b.extend(std::iter::repeat_n(0.0, self.n_u));
+                b.extend(resid.iter().map(|x| 2.0 * x));
+                b.push(1.0);
+            }
+            MpcForm::Quadratic => {
+                // q = 2 (B_bar' Q_tilde F - B_bar' S' (s - S F))
+                let qtf = Self::mat_vec(&self.q_tilde, &f);
+                let st_r: Vec<f64> = (0..3 * p)
+                    .map(|i| {
+                        (0..resid.len())
+                            .map(|l| self.s_psi[(l, i)] * resid[l])
+                            .sum()
+                    })
+                    .collect();
+                let w: Vec<f64> = qtf.iter().zip(&st_r).map(|(a, b)| a - b).collect();
+                q = Some(
+                    (0..self.n_u)
+                        .map(|j| 2.0 * (0..3 * p).map(|i| self.b_bar[(i, j)] * w[i]).sum::<f64>())
+                        .collect(),
+                );
+            }
+        }
+        if terminal {
+            let fp = &f[3 * (p - 1)..3 * p];
+            b.push(1.0);
+            for r in 0..3 {
+                b.push((0..3).map(|c| self.p3_half[(r, c)] * fp[c]).sum());
+            }
+        }
+        for j in 0..self.n_u {
+            b.push(self.setup.u_max[j % 2]);
+        }
+        for j in 0..self.n_u {
+            b.push(-self.setup.u_min[j % 2]);
+        }
+        (b, q)
+    }
+
+    /// Solves the problem for the given data.
+    pub fn solve(&mut self, data: &MpcData, variant: Variant) -> MpcSolution {
+        let terminal = variant == Variant::Full;
+        let (b, q) = self.vectors(data, terminal);
+        let solver = if terminal {
+            &mut self.main
+        } else {
+            &mut self.relaxed
+        };
+        let updated =
+            solver.update_b(&b).is_ok() && q.as_ref().is_none_or(|q| solver.update_q(q).is_ok());
+        if !updated {
+            return self.failed(data);
+        }
+        solver.solve();
+        let sol = &solver.solution;
+        let status = status_of(sol.status);
+        let iterations = sol.iterations;
+        if !matches!(status, SolveStatus::Solved | SolveStatus::AlmostSolved) {
+            return MpcSolution {
+                status,
+                iterations,
+                ..self.failed(data)
+            };
+        }
+        let u: Vec<V2> = (0..self.setup.horizon)
+            .map(|l| {
+                [
+                    sol.x[2 * l].clamp(self.setup.u_min[0], self.setup.u_max[0]),
+                    sol.x[2 * l + 1].clamp(self.setup.u_min[1], self.setup.u_max[1]),
+                ]
+            })
+            .collect();
+        let phi = self.rollout(data, &u);
+        let cost = self.cost(data, &u, &phi);
+        MpcSolution {
+            status,
+            u,
+            phi,
+            iterations,
+            cost,
+        }
+    }
+
+    fn failed(&self, data: &MpcData) -> MpcSolution {
+        MpcSolution {
+            status: SolveStatus::NumericalError,
+            u: Vec::new(),
+            phi: vec![data.phi_hat],
+            iterations: 0,
+            cost: f64::NAN,
+        }
+    }
+
+    /// phi(k+l|k), l = 0..P, from (19a) with the drift held constant.
+    pub fn rollout(&self, data: &MpcData, u: &[V2]) -> Vec<V3> {
+        let mut uu = vec![0.0; self.n_u];
+        for (l, ul) in u.iter().enumerate().take(self.setup.horizon) {
+            uu[2 * l] = ul[0];
+            uu[2 * l + 1] = ul[1];
+        }
+        let f = self.free_response(data);
+        let bu = Self::mat_vec(&self.b_bar, &uu);
+        let mut phi = vec![data.phi_hat];
+        for l in 0..self.setup.horizon {
+            phi.push([
+                f[3 * l] + bu[3 * l],
+                f[3 * l + 1] + bu[3 * l + 1],
+                f[3 * l + 2] + bu[3 * l + 2],
+            ]);
+        }
+        phi
+    }
+
+    /// The decision-dependent part of (14): sum_{l=1}^{P-1} (|phi|_Q^2 + psi^2) +
+    /// sum_{l=0}^{P-1} |u|_R^2 + |phi(k+P)|_P4^2.
+    pub fn cost(&self, data: &MpcData, u: &[V2], phi: &[V3]) -> f64 {
+        let p = self.setup.horizon;
+        let quad = |m: &Mat<f64>, x: &[f64]| -> f64 {
+            (0..x.len())
+                .map(|i| (0..x.len()).map(|j| x[i] * m[(i, j)] * x[j]).sum::<f64>())
+                .sum()
+        };
+        let mut j = 0.0;
+        for l in 1..=p {
+            let m = if l == p {
+                &self.setup.p4
+            } else {
+                &self.setup.q
+            };
+            j += quad(m, &phi[l]);
+            if l < p {
+                let s = data.neighbour_heading.get(l - 1).copied().unwrap_or(0.0);
+                j += (s - self.setup.m_ii * phi[l][2]).powi(2);
+            }
+        }
+        for ul in u {
+            j += quad(&self.setup.r, ul);
+        }
+        j
+    }
+}
+
+/// Builds one Clarabel solver (A, P, cones fixed; b and q set at each solve).
+#[allow(clippy::too_many_arguments)]
+fn build_solver(
+    setup: &MpcSetup,
+    b_bar: &Mat<f64>,
+    q_tilde: &Mat<f64>,
+    q_half: &Mat<f64>,
+    r_half: &Mat<f64>,
+    s_psi: &Mat<f64>,
+    p3_half: &Mat<f64>,
+    terminal: bool,
+) -> Result<DefaultSolver<f64>, MpcError> {
+    let p = setup.horizon;
+    let n_u = 2 * p;
+    let socp = setup.form == MpcForm::Socp;
+    let n = if socp { n_u + 1 } else { n_u };
+    let mut rows: Vec<Vec<f64>> = Vec::new();
+    let mut cones = Vec::new();
+    let row = |coef_u: &[f64], coef_g: f64| -> Vec<f64> {
+        let mut r = coef_u.to_vec();
+        if socp {
+            r.push(coef_g);
+        }
+        r
+    };
+    if socp {
+        // || [2 Q^1/2 Phi; 2 R^1/2 U; 2 Psi; 1 - gamma] || <= 1 + gamma, s = b - A x.
+        rows.push(row(&vec![0.0; n_u], -1.0));
+        let qb = q_half * b_bar;
+        for i in 0..qb.nrows() {
+            let c: Vec<f64> = (0..n_u).map(|j| -2.0 * qb[(i, j)]).collect();
+            rows.push(row(&c, 0.0));
+        }
+        for l in 0..p {
+            for r in 0..2 {
+                let mut c = vec![0.0; n_u];
+                for cc in 0..2 {
+                    c[2 * l + cc] = -2.0 * r_half[(r, cc)];
+                }
+                rows.push(row(&c, 0.0));
+            }
+        }
+        // Psi = s - S (B U + F): the U coefficient in s - A x form is +2 S B.
+        let sb = s_psi * b_bar;
+        for i in 0..sb.nrows() {
+            let c: Vec<f64> = (0..n_u).map(|j| 2.0 * sb[(i, j)]).collect();
+            rows.push(row(&c, 0.0));
+        }
+        rows.push(row(&vec![0.0; n_u], 1.0));
+        cones.push(SupportedConeT::SecondOrderConeT(
+            1 + 3 * p + n_u + p.saturating_sub(1) + 1,
+        ));
+    }
+    if terminal {
+        rows.push(row(&vec![0.0; n_u], 0.0));
+        let pb: Vec<Vec<f64>> = (0..3)
+            .map(|r| {
+                (0..n_u)
+                    .map(|j| {
+                        -(0..3)
+                            .map(|c| p3_half[(r, c)] * b_bar[(3 * (p - 1) + c, j)])
+                            .sum::<f64>()
+                    })
+                    .collect()
+            })
+            .collect();
+        for c in pb {
+            rows.push(row(&c, 0.0));
+        }
+        cones.push(SupportedConeT::SecondOrderConeT(4));
+    }
+    // Box (19c) on u_e over the whole horizon: u <= u_max, -u <= -u_min.
+    for j in 0..n_u {
+        let mut c = vec![0.0; n_u];
+        c[j] = 1.0;
+        rows.push(row(&c, 0.0));
+    }
+    for j in 0..n_u {
+        let mut c = vec![0.0; n_u];
+        c[j] = -1.0;
+        rows.push(row(&c, 0.0));
+    }
+    cones.push(SupportedConeT::NonnegativeConeT(2 * n_u));
+    let a = Mat::from_fn(rows.len(), n, |i, j| rows[i][j]);
+    let (pm, q) = if socp {
+        let mut q = vec![0.0; n];
+        q[n_u] = 1.0;
+        (Mat::zeros(n, n), q)
+    } else {
+        // P = 2 (B' Q_tilde B + R_tilde + B' S' S B)
+        let sb = s_psi * b_bar;
+        let mut r_tilde = Mat::zeros(n_u, n_u);
+        for l in 0..p {
+            for r in 0..2 {
+                for c in 0..2 {
+                    r_tilde[(2 * l + r, 2 * l + c)] = setup.r[(r, c)];
+                }
+            }
+        }
+        let h = &(&(&t(b_bar) * q_tilde) * b_bar) + &(&r_tilde + &(&t(&sb) * &sb));
+        (
+            crate::linalg::scale(2.0, &crate::linalg::sym(&h)),
+            vec![0.0; n],
+        )
+    };
+    let b = vec![0.0; rows.len()];
+    let settings = DefaultSettings {
+        verbose: false,
+        presolve_enable: false,
+        chordal_decomposition_enable: false,
+        input_sparse_dropzeros: false,
+        max_iter: 100,
+        ..DefaultSettings::default()
+    };
+    let pcsc = if socp {
+        CscMatrix::zeros((n, n))
+    } else {
+        csc(&pm, true)
+    };
+    DefaultSolver::new(&pcsc, &q, &csc(&a, false), &b, &cones, settings)
+        .map_err(|e| MpcError::Rejected(format!("{e:?}")))
+}

@@ -1,0 +1,297 @@
+//! The experiment of Section IV: every selected method on the same scenario, the Table II
+//! comparison, `results.json` and the figures.
+
+use crate::metrics::{self, Metrics};
+use crate::plot::{Figure, Line, Panel, PALETTE};
+use crate::world::{self, RunError, Series};
+use controller::design::Design;
+use interfaces::config::{Method, Scenario};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fmt::Write;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct MethodResult {
+    pub metrics: Metrics,
+    pub series: Series,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Results {
+    pub scenario: String,
+    pub steps: u64,
+    pub convergence_threshold: f64,
+    pub methods: BTreeMap<String, MethodResult>,
+    /// Method names in the order they ran.
+    pub order: Vec<String>,
+}
+
+/// Runs the methods in order; `progress(method, k)` after each step.
+pub fn run(
+    s: &Scenario,
+    d: &Design,
+    methods: &[Method],
+    steps: u64,
+    mut progress: impl FnMut(Method, u64),
+) -> Result<Results, RunError> {
+    let threshold = s.experiment.convergence_threshold.get();
+    let mut out = BTreeMap::new();
+    let mut order = Vec::new();
+    for &m in methods {
+        let series = world::run_method(s, d, m, steps, |k| progress(m, k))?;
+        let metrics = metrics::compute(&series, threshold);
+        out.insert(m.name().to_owned(), MethodResult { metrics, series });
+        order.push(m.name().to_owned());
+    }
+    Ok(Results {
+        scenario: s.name.clone(),
+        steps,
+        convergence_threshold: threshold,
+        methods: out,
+        order,
+    })
+}
+
+fn opt(v: Option<usize>) -> String {
+    v.map_or("never".into(), |x| x.to_string())
+}
+
+/// The Table II comparison as text.
+pub fn table(r: &Results) -> String {
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "{:<6} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>6} {:>6}",
+        "method",
+        "conv.",
+        "trans.",
+        "steady",
+        "rms pos",
+        "rms head",
+        "max e_f",
+        "late e_f",
+        "mean ms",
+        "max ms",
+        "nash",
+        "fallb."
+    );
+    for name in &r.order {
+        let m = &r.methods[name].metrics;
+        let _ = writeln!(
+            o,
+            "{:<6} {:>8} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>8.3} {:>8.3} {:>6.2} {:>6}",
+            name,
+            opt(m.convergence_step),
+            m.transient_peak,
+            m.steady_state_peak,
+            m.rms_position_error,
+            m.rms_heading_error,
+            m.max_disturbance_error,
+            m.max_disturbance_error_last_quarter,
+            m.mean_step_ms,
+            m.max_step_ms,
+            m.mean_nash_rounds,
+            m.fallbacks
+        );
+    }
+    let _ = writeln!(
+        o,
+        "conv.: first step after which E_f stays below {}; trans./steady: max E_f before/after it;\n\
+         max e_f: max |f_d - f_hat|, late e_f: the same over the last quarter; ms: per robot and step.",
+        r.convergence_threshold
+    );
+    o
+}
+
+/// The figures of Section IV, as (file name, SVG text).
+pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
+    let mut figs = Vec::new();
+    let main = r.order.iter().find(|n| *n == "ADRFC").or(r.order.first());
+    let Some(main) = main else {
+        return figs;
+    };
+    let run = &r.methods[main].series;
+    let robots = &run.robots;
+    let panel = |title: String, ylabel: &str, lines: Vec<Line>| Panel {
+        title,
+        xlabel: "step k".into(),
+        ylabel: ylabel.into(),
+        lines,
+        equal_aspect: false,
+    };
+
+    // Fig. 4: trajectories.
+    let mut lines = Vec::new();
+    for (i, rb) in robots.iter().enumerate() {
+        let c = PALETTE[i % PALETTE.len()];
+        lines.push(Line::new(
+            format!("MR{}", rb.id),
+            rb.x.iter().copied().zip(rb.y.iter().copied()).collect(),
+            c,
+        ));
+        lines.push(
+            Line::new(
+                format!("VMR{}", rb.id),
+                rb.x_ref
+                    .iter()
+                    .copied()
+                    .zip(rb.y_ref.iter().copied())
+                    .collect(),
+                c,
+            )
+            .dashed(),
+        );
+    }
+    figs.push((
+        "fig4_trajectories.svg".into(),
+        Figure {
+            title: format!("Fig. 4: trajectories ({main})"),
+            columns: 1,
+            panels: vec![Panel {
+                title: "robots (solid) and virtual robots (dashed)".into(),
+                xlabel: "x (m)".into(),
+                ylabel: "y (m)".into(),
+                lines,
+                equal_aspect: true,
+            }],
+        }
+        .to_svg(),
+    ));
+
+    let per_robot =
+        |title: &str, ylabel: &str, f: &dyn Fn(&world::RobotSeries) -> Vec<Line>| Figure {
+            title: format!("{title} ({main})"),
+            columns: 2,
+            panels: robots
+                .iter()
+                .map(|rb| panel(format!("robot {}", rb.id), ylabel, f(rb)))
+                .collect(),
+        };
+    figs.push((
+        "fig5_heading_error.svg".into(),
+        per_robot("Fig. 5: heading error and its estimate", "rad", &|rb| {
+            vec![
+                Line::steps("theta_e", &rb.theta_e, PALETTE[0]),
+                Line::steps("estimate", &rb.theta_e_hat, PALETTE[1]).dashed(),
+            ]
+        })
+        .to_svg(),
+    ));
+    figs.push((
+        "fig6_disturbance.svg".into(),
+        per_robot("Fig. 6: disturbance and its estimate", "rad/s", &|rb| {
+            vec![
+                Line::steps("f_d", &rb.f_d, PALETTE[0]),
+                Line::steps("f_hat", &rb.f_hat, PALETTE[1]).dashed(),
+            ]
+        })
+        .to_svg(),
+    ));
+    let (vm, wm) = (s.limits.v_max.get(), s.limits.w_max.get());
+    figs.push((
+        "fig7_velocities.svg".into(),
+        per_robot("Fig. 7: velocities and limits", "m/s, rad/s", &|rb| {
+            let n = rb.v.len();
+            let flat = |v: f64| vec![(0.0, v), (n as f64, v)];
+            vec![
+                Line::steps("v_a", &rb.v, PALETTE[0]),
+                Line::steps("w_a", &rb.w, PALETTE[1]),
+                Line::new("v limits", flat(vm), PALETTE[0]).dashed(),
+                Line::new("", flat(-vm), PALETTE[0]).dashed(),
+                Line::new("w limits", flat(wm), PALETTE[1]).dashed(),
+                Line::new("", flat(-wm), PALETTE[1]).dashed(),
+            ]
+        })
+        .to_svg(),
+    ));
+    let all = |f: &dyn Fn(&MethodResult) -> &[f64]| -> Vec<Line> {
+        r.order
+            .iter()
+            .enumerate()
+            .map(|(i, n)| Line::steps(n.clone(), f(&r.methods[n]), PALETTE[i % PALETTE.len()]))
+            .collect()
+    };
+    figs.push((
+        "fig8_formation_error.svg".into(),
+        Figure {
+            title: "Fig. 8: formation error E_f".into(),
+            columns: 1,
+            panels: vec![panel(
+                "all methods".into(),
+                "E_f (rad)",
+                all(&|m| &m.series.e_f),
+            )],
+        }
+        .to_svg(),
+    ));
+    // Fig. 9: estimation errors of every method's observer, per robot.
+    let err_panels = (0..robots.len())
+        .map(|i| {
+            let lines = r
+                .order
+                .iter()
+                .enumerate()
+                .map(|(c, n)| {
+                    let rb = &r.methods[n].series.robots[i];
+                    let e: Vec<f64> = rb.f_d.iter().zip(&rb.f_hat).map(|(a, b)| a - b).collect();
+                    Line::steps(n.clone(), &e, PALETTE[c % PALETTE.len()])
+                })
+                .collect();
+            panel(
+                format!("robot {}", robots[i].id),
+                "f_d - f_hat (rad/s)",
+                lines,
+            )
+        })
+        .collect();
+    figs.push((
+        "fig9_estimation_error.svg".into(),
+        Figure {
+            title: "Fig. 9: disturbance estimation error".into(),
+            columns: 2,
+            panels: err_panels,
+        }
+        .to_svg(),
+    ));
+    figs.push((
+        "fig10_theta_a1.svg".into(),
+        Figure {
+            title: "Fig. 10: heading of robot 1".into(),
+            columns: 1,
+            panels: vec![panel(
+                "theta_a1, all methods".into(),
+                "rad",
+                all(&|m| m.series.robots.first().map_or(&[][..], |rb| &rb.theta)),
+            )],
+        }
+        .to_svg(),
+    ));
+    let timing: Vec<Line> = r
+        .order
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| *n == "ADRFC" || *n == "CM4")
+        .map(|(i, n)| {
+            let rbs = &r.methods[n].series.robots;
+            let steps = rbs.first().map_or(0, |rb| rb.step_ms.len());
+            let mean: Vec<f64> = (0..steps)
+                .map(|k| rbs.iter().map(|rb| rb.step_ms[k]).sum::<f64>() / rbs.len() as f64)
+                .collect();
+            Line::steps(n.clone(), &mean, PALETTE[i % PALETTE.len()])
+        })
+        .collect();
+    figs.push((
+        "fig11_iteration_time.svg".into(),
+        Figure {
+            title: "Fig. 11: compute time per robot and step".into(),
+            columns: 1,
+            panels: vec![panel(
+                "ADRFC and CM4 (mean over robots)".into(),
+                "ms",
+                timing,
+            )],
+        }
+        .to_svg(),
+    ));
+    figs
+}

@@ -1,0 +1,242 @@
+//! The lockstep world: simulated clock, in-memory bus (every message still goes through the
+//! real codec), the plant of (2) and the VMRs of (1). Bit-for-bit repeatable: nothing here reads
+//! a clock except the timing of each controller call, which is reported and never fed back.
+
+use controller::design::Design;
+use controller::online::node::RobotController;
+use controller::online::transform::tracking_error;
+use interfaces::angle::wrap;
+use interfaces::codec::{self, CodecError};
+use interfaces::config::{Method, Scenario};
+use interfaces::msg::{Command, ControlMode, Plan, Pose, SolveStatus};
+use interfaces::{Component, Header, Sender, Stamp};
+use robot_bridge::plant::{Pose2, Unicycle, VirtualRobot};
+use serde::{de::DeserializeOwned, Serialize};
+use std::time::Instant;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("building the controller of robot {robot}: {source}")]
+    Build {
+        robot: u16,
+        #[source]
+        source: controller::online::mpc::MpcError,
+    },
+    #[error("bus: {0}")]
+    Bus(#[from] CodecError),
+}
+
+/// Sends a message over the in-memory bus: encoded and decoded with the real codec.
+pub fn wire<T: Serialize + DeserializeOwned>(msg: &T) -> Result<T, CodecError> {
+    codec::decode(&codec::encode(msg)?)
+}
+
+/// Per-robot time series of a run, one entry per step.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RobotSeries {
+    pub id: u16,
+    pub x: Vec<f64>,
+    pub y: Vec<f64>,
+    pub theta: Vec<f64>,
+    pub x_ref: Vec<f64>,
+    pub y_ref: Vec<f64>,
+    pub theta_ref: Vec<f64>,
+    pub v: Vec<f64>,
+    pub w: Vec<f64>,
+    pub u_e1: Vec<f64>,
+    pub u_e2: Vec<f64>,
+    pub f_d: Vec<f64>,
+    pub f_hat: Vec<f64>,
+    pub x_e: Vec<f64>,
+    pub y_e: Vec<f64>,
+    pub theta_e: Vec<f64>,
+    pub theta_e_hat: Vec<f64>,
+    pub mode: Vec<ControlMode>,
+    pub solver_status: Vec<SolveStatus>,
+    pub nash_rounds: Vec<u32>,
+    pub step_ms: Vec<f64>,
+}
+
+/// A method's run.
+#[derive(Debug, Clone, Serialize)]
+pub struct Series {
+    #[serde(rename = "E_f")]
+    pub e_f: Vec<f64>,
+    pub robots: Vec<RobotSeries>,
+}
+
+/// E_f of Section IV-B: sqrt(sum_i (sum_j a_ij |theta_i - theta_j - theta^r_ij|)^2), angles wrapped.
+pub fn formation_error(d: &Design, theta: &[f64]) -> f64 {
+    let n = theta.len();
+    let mut total = 0.0;
+    for i in 0..n {
+        let mut s = 0.0;
+        for j in 0..n {
+            let a = d.topology.adjacency[(i, j)];
+            if a != 0.0 {
+                s += a * wrap(theta[i] - theta[j] - d.topology.theta_r[(i, j)]).abs();
+            }
+        }
+        total += s * s;
+    }
+    total.sqrt()
+}
+
+/// Runs one method of Table I for the scenario's number of steps. `on_step` is called after
+/// every step (progress output).
+pub fn run_method(
+    s: &Scenario,
+    d: &Design,
+    method: Method,
+    steps: u64,
+    mut on_step: impl FnMut(u64),
+) -> Result<Series, RunError> {
+    let ts = s.sampling_period.get();
+    let (v_v, w_v) = s.reference.velocities();
+    let n = s.n_robots();
+    let mut ctrls = Vec::with_capacity(n);
+    for i in 0..n {
+        ctrls.push(
+            RobotController::new(s, d, method, i).map_err(|source| RunError::Build {
+                robot: s.robots[i].id.0,
+                source,
+            })?,
+        );
+    }
+    let mut vmrs: Vec<VirtualRobot> = s
+        .robots
+        .iter()
+        .map(|r| {
+            let [x, y, th] = r.vmr_start.map(|x| x.get());
+            VirtualRobot {
+                pose: Pose2 {
+                    x,
+                    y,
+                    theta: wrap(th),
+                },
+                v: v_v,
+                w: w_v,
+            }
+        })
+        .collect();
+    let mut robots: Vec<Unicycle> = s
+        .robots
+        .iter()
+        .zip(&vmrs)
+        .map(|(r, v)| {
+            let [dx, dy, dth] = r.start_offset.map(|x| x.get());
+            Unicycle::new(Pose2 {
+                x: v.pose.x + dx,
+                y: v.pose.y + dy,
+                theta: wrap(v.pose.theta + dth),
+            })
+        })
+        .collect();
+    let mut series: Vec<RobotSeries> = s
+        .robots
+        .iter()
+        .map(|r| RobotSeries {
+            id: r.id.0,
+            ..RobotSeries::default()
+        })
+        .collect();
+    let mut e_f = Vec::with_capacity(steps as usize);
+    let kappa = s.design.kappa.get();
+    let q_max = s.design.q_max;
+    let camera = Sender {
+        system: 0,
+        component: Component::CameraLocalizer,
+    };
+
+    for k in 0..steps {
+        let stamp = Stamp::of_step(k, ts);
+        let mut ms = vec![0.0f64; n];
+        let thetas: Vec<f64> = robots.iter().map(|r| r.pose.theta).collect();
+        e_f.push(formation_error(d, &thetas));
+
+        // Step 3: poses from the (simulated) camera, tracking errors, warm-start plans.
+        let mut plans = Vec::with_capacity(n);
+        for i in 0..n {
+            let pose = wire(&Pose {
+                header: Header {
+                    stamp,
+                    seq: k,
+                    sender: camera,
+                },
+                robot: s.robots[i].id,
+                frame: k,
+                x: robots[i].pose.x,
+                y: robots[i].pose.y,
+                theta: robots[i].pose.theta,
+                quality: 1.0,
+            })?;
+            let vmr = vmrs[i].pose;
+            let y_e = tracking_error([vmr.x, vmr.y, vmr.theta], [pose.x, pose.y, pose.theta]);
+            let t0 = Instant::now();
+            let plan = ctrls[i].begin_step(k, stamp, y_e);
+            ms[i] += t0.elapsed().as_secs_f64() * 1e3;
+            plans.push(wire(&plan)?);
+        }
+        // Steps 4-6: Nash rounds until every robot's first input moves by at most kappa.
+        for q in 1..=q_max {
+            let mut next: Vec<Plan> = Vec::with_capacity(n);
+            let mut converged = true;
+            for i in 0..n {
+                let t0 = Instant::now();
+                let r = ctrls[i].nash_round(q, &plans);
+                ms[i] += t0.elapsed().as_secs_f64() * 1e3;
+                converged &= r.change <= kappa;
+                next.push(wire(&r.plan)?);
+            }
+            plans = next;
+            if converged {
+                break;
+            }
+        }
+        // Step 7: commands to the bases; the plant and the VMRs move one sample.
+        for i in 0..n {
+            let t0 = Instant::now();
+            let out = ctrls[i].finish_step();
+            ms[i] += t0.elapsed().as_secs_f64() * 1e3;
+            let cmd = wire(&Command {
+                header: out.state.header,
+                robot: s.robots[i].id,
+                step: k,
+                v: out.v,
+                w: out.w,
+                valid_until: Stamp::of_step(k + 1, ts),
+            })?;
+            let f_d = s.robots[i].disturbance.at(k);
+            let st = &out.state;
+            let rs = &mut series[i];
+            let vmr = vmrs[i].pose;
+            rs.x.push(robots[i].pose.x);
+            rs.y.push(robots[i].pose.y);
+            rs.theta.push(robots[i].pose.theta);
+            rs.x_ref.push(vmr.x);
+            rs.y_ref.push(vmr.y);
+            rs.theta_ref.push(vmr.theta);
+            rs.v.push(cmd.v);
+            rs.w.push(cmd.w);
+            rs.u_e1.push(out.u_e[0]);
+            rs.u_e2.push(out.u_e[1]);
+            rs.f_d.push(f_d);
+            rs.f_hat.push(st.f_hat);
+            rs.x_e.push(st.phi_e[0]);
+            rs.y_e.push(st.phi_e[1]);
+            rs.theta_e.push(st.phi_e[2]);
+            rs.theta_e_hat.push(st.phi_hat[2]);
+            rs.mode.push(st.mode);
+            rs.solver_status.push(st.solver_status);
+            rs.nash_rounds.push(st.nash_rounds);
+            rs.step_ms.push(ms[i]);
+            robots[i].step(cmd.v, cmd.w, f_d, ts);
+            vmrs[i].step(ts);
+        }
+        on_step(k);
+    }
+    Ok(Series {
+        e_f,
+        robots: series,
+    })
+}

@@ -38,7 +38,7 @@ pub fn run(
     let mut out = BTreeMap::new();
     let mut order = Vec::new();
     for &m in methods {
-        let series = world::run_method(s, d, m, steps, |k| progress(m, k))?;
+        let series = world::run_method(s, d, m, steps, |k, _| progress(m, k))?;
         let metrics = metrics::compute(&series, threshold);
         out.insert(m.name().to_owned(), MethodResult { metrics, series });
         order.push(m.name().to_owned());

@@ -40,11 +40,43 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Benchmark the online controller on a scenario: one IDMPC solve in each conic form on the
+    /// problems ADRFC solves, one robot's control step, and the whole experiment of every method.
+    /// Prints a table and writes the numbers as JSON to <OUT> if given.
+    Bench {
+        scenario: PathBuf,
+        /// Solves of every recorded problem per form.
+        #[arg(long, default_value_t = 20)]
+        repeats: usize,
+        /// Write the report as JSON here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Bench {
+            scenario,
+            repeats,
+            out,
+        } => {
+            let s = match Scenario::from_file(&scenario) {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            match bench(&s, &scenario, repeats, out.as_deref()) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(1)
+                }
+            }
+        }
         Command::Experiment {
             scenario,
             out,
@@ -75,6 +107,35 @@ fn main() -> ExitCode {
             }
         }
     }
+}
+
+fn bench(s: &Scenario, file: &Path, repeats: usize, out: Option<&Path>) -> anyhow::Result<()> {
+    let d = controller::design::run(s).with_context(|| format!("design of {}", file.display()))?;
+    eprintln!("benchmarking (ADRFC run, {repeats} solves per recorded problem and form, then every method)...");
+    let r = fleet::bench::run(s, &d, repeats)?;
+    let row = |name: &str, st: &fleet::bench::Stats| {
+        println!(
+            "{name:<34} {:>7} {:>10.1} {:>10.1} {:>10.1} {:>10.1}",
+            st.samples, st.median_us, st.p90_us, st.mean_us, st.max_us
+        );
+    };
+    println!(
+        "{:<34} {:>7} {:>10} {:>10} {:>10} {:>10}",
+        "us", "n", "median", "p90", "mean", "max"
+    );
+    row("IDMPC solve, SOCP (24)", &r.solve_socp);
+    row("IDMPC solve, quadratic objective", &r.solve_quadratic);
+    row("control step, one robot (all)", &r.control_step);
+    row("control step, one robot (SOCP)", &r.control_step_mpc);
+    println!(
+        "experiment: {} methods x {} steps in {:.2} s",
+        r.experiment_methods, r.experiment_steps, r.experiment_seconds
+    );
+    if let Some(p) = out {
+        std::fs::write(p, serde_json::to_vec_pretty(&r)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
 }
 
 fn parse_methods(arg: Option<Vec<String>>, s: &Scenario) -> Result<Vec<Method>, String> {

@@ -82,14 +82,14 @@ pub fn formation_error(d: &Design, theta: &[f64]) -> f64 {
     total.sqrt()
 }
 
-/// Runs one method of Table I for the scenario's number of steps. `on_step` is called after
-/// every step (progress output).
+/// Runs one method of Table I for `steps` steps. `on_step(k, controllers)` is called after every
+/// step's Nash rounds, before the robots move (progress output, recording).
 pub fn run_method(
     s: &Scenario,
     d: &Design,
     method: Method,
     steps: u64,
-    mut on_step: impl FnMut(u64),
+    mut on_step: impl FnMut(u64, &[RobotController]),
 ) -> Result<Series, RunError> {
     let ts = s.sampling_period.get();
     let (v_v, w_v) = s.reference.velocities();
@@ -193,6 +193,7 @@ pub fn run_method(
                 break;
             }
         }
+        on_step(k, &ctrls);
         // Step 7: commands to the bases; the plant and the VMRs move one sample.
         for i in 0..n {
             let t0 = Instant::now();
@@ -233,7 +234,6 @@ pub fn run_method(
             robots[i].step(cmd.v, cmd.w, f_d, ts);
             vmrs[i].step(ts);
         }
-        on_step(k);
     }
     Ok(Series {
         e_f,

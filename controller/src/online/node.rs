@@ -80,6 +80,8 @@ pub struct RobotController {
     rounds: u32,
     solver_iterations: u32,
     fallbacks: u64,
+    /// The data of the last IDMPC solve (for recording and re-solving).
+    last_mpc: Option<MpcData>,
 }
 
 impl RobotController {
@@ -167,6 +169,7 @@ impl RobotController {
             rounds: 0,
             solver_iterations: 0,
             fallbacks: 0,
+            last_mpc: None,
         })
     }
 
@@ -190,6 +193,21 @@ impl RobotController {
 
     pub fn fallbacks(&self) -> u64 {
         self.fallbacks
+    }
+
+    /// The IDMPC problem's fixed data (None for the feedback methods).
+    pub fn mpc_setup(&self) -> Option<&MpcSetup> {
+        self.mpc.as_ref().map(|m| &m.setup)
+    }
+
+    /// The data of the last IDMPC solve of the current step, if one ran.
+    pub fn last_mpc_data(&self) -> Option<&MpcData> {
+        self.last_mpc.as_ref()
+    }
+
+    /// How the current step's input was chosen.
+    pub fn mode(&self) -> ControlMode {
+        self.mode
     }
 
     fn header(&mut self) -> Header {
@@ -288,6 +306,7 @@ impl RobotController {
         self.rounds = 0;
         self.solver_iterations = 0;
         self.status = SolveStatus::NotRun;
+        self.last_mpc = None;
         let mut u: Vec<V2> = self.u_plan.iter().skip(1).copied().collect();
         let last = u.last().copied().unwrap_or([0.0; 2]);
         u.resize(self.horizon, last);
@@ -372,6 +391,7 @@ impl RobotController {
                 };
             };
             let full = mpc.solve(&data, Variant::Full);
+            self.last_mpc = Some(data.clone());
             self.solver_iterations += full.iterations;
             let solved =
                 |s: SolveStatus| matches!(s, SolveStatus::Solved | SolveStatus::AlmostSolved);

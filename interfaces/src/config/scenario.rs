@@ -245,21 +245,22 @@ pub struct EstimatorStart {
 }
 
 /// A disturbance profile f_d(k), evaluated at the step index k. Each profile is zero for
-/// k <= `after_step` (the paper writes "f_d1 = 0.2, k > 50").
+/// k <= `after_step` (the paper writes "f_d1 = 0.2, k > 50"); `after_step = -1` makes it act
+/// from step 0.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Disturbance {
     #[default]
     None,
     /// f_d(k) = amplitude for k > after_step.
-    Step { amplitude: Num, after_step: u32 },
+    Step { amplitude: Num, after_step: i64 },
     /// f_d(k) = amplitude sin(rad_per_step k + phase) for k > after_step.
     Sine {
         amplitude: Num,
         rad_per_step: Num,
         #[serde(default)]
         phase: Num,
-        after_step: u32,
+        after_step: i64,
     },
     /// f_d(k) = amplitude cos(rad_per_step k + phase) for k > after_step.
     Cosine {
@@ -267,7 +268,7 @@ pub enum Disturbance {
         rad_per_step: Num,
         #[serde(default)]
         phase: Num,
-        after_step: u32,
+        after_step: i64,
     },
 }
 
@@ -280,7 +281,7 @@ impl Disturbance {
                 amplitude,
                 after_step,
             } => {
-                if k > u64::from(after_step) {
+                if (k as i64) > after_step {
                     amplitude.get()
                 } else {
                     0.0
@@ -292,7 +293,7 @@ impl Disturbance {
                 phase,
                 after_step,
             } => {
-                if k > u64::from(after_step) {
+                if (k as i64) > after_step {
                     amplitude.get() * (rad_per_step.get() * k as f64 + phase.get()).sin()
                 } else {
                     0.0
@@ -304,7 +305,7 @@ impl Disturbance {
                 phase,
                 after_step,
             } => {
-                if k > u64::from(after_step) {
+                if (k as i64) > after_step {
                     amplitude.get() * (rad_per_step.get() * k as f64 + phase.get()).cos()
                 } else {
                     0.0

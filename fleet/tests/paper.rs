@@ -153,6 +153,7 @@ fn socp_and_quadratic_forms_give_the_same_first_input() {
         Mpc::new(&d.model, st).unwrap()
     };
     let mut worst = 0.0f64;
+    let (mut viol_socp, mut viol_quad) = (0.0f64, 0.0f64);
     for i in 0..s.n_robots() {
         let mut socp = setup(i, MpcForm::Socp);
         let mut quad = setup(i, MpcForm::Quadratic);
@@ -161,6 +162,16 @@ fn socp_and_quadratic_forms_give_the_same_first_input() {
             let b = quad.solve(data, Variant::Full);
             assert_eq!(a.status, SolveStatus::Solved);
             assert_eq!(b.status, SolveStatus::Solved);
+            // The solver's own answers respect U (19c) to its feasibility tolerance (measured: up
+            // to 5.7e-7 in the SOCP form, none in the quadratic one).
+            assert!(
+                a.box_violation < 1e-6 && b.box_violation < 1e-6,
+                "{} {}",
+                a.box_violation,
+                b.box_violation
+            );
+            viol_socp = viol_socp.max(a.box_violation);
+            viol_quad = viol_quad.max(b.box_violation);
             let du = (a.u[0][0] - b.u[0][0]).hypot(a.u[0][1] - b.u[0][1]);
             worst = worst.max(du);
             // Same cost to solver tolerance, relative to its size.
@@ -175,7 +186,7 @@ fn socp_and_quadratic_forms_give_the_same_first_input() {
     // Clarabel stops at a relative duality gap of 1e-8; on costs of order 1e3 with input
     // curvature 2R = 40 that leaves the minimiser determined to a few 1e-4.
     eprintln!(
-        "{} problems, first inputs differ by at most {worst:.2e}",
+        "{} problems, first inputs differ by at most {worst:.2e}; box violations {viol_socp:.1e} (SOCP), {viol_quad:.1e} (quadratic)",
         recorded.len()
     );
     assert!(worst < 1e-3, "first inputs differ by up to {worst}");

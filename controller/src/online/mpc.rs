@@ -61,6 +61,8 @@ pub struct MpcSolution {
     pub iterations: u32,
     /// Cost (14) without its constant l = 0 terms.
     pub cost: f64,
+    /// Largest amount by which the solver's own answer left U (before the clip to U).
+    pub box_violation: f64,
 }
 
 fn status_of(s: SolverStatus) -> SolveStatus {
@@ -311,6 +313,12 @@ impl Mpc {
                 ..self.failed(data)
             };
         }
+        let box_violation = (0..self.n_u)
+            .map(|j| {
+                let (lo, hi) = (self.setup.u_min[j % 2], self.setup.u_max[j % 2]);
+                (lo - sol.x[j]).max(sol.x[j] - hi).max(0.0)
+            })
+            .fold(0.0, f64::max);
         let u: Vec<V2> = (0..self.setup.horizon)
             .map(|l| {
                 [
@@ -327,6 +335,7 @@ impl Mpc {
             phi,
             iterations,
             cost,
+            box_violation,
         }
     }
 
@@ -337,6 +346,7 @@ impl Mpc {
             phi: vec![data.phi_hat],
             iterations: 0,
             cost: f64::NAN,
+            box_violation: 0.0,
         }
     }
 

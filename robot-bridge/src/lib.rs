@@ -1,4 +1,5 @@
-//! Robot bridge: the simulated base (plant) for now; the Kobuki protocol and the bridge service
-//! come later (see README.md).
+//! Robot bridge: the Kobuki (TurtleBot 2) protocol (sans-IO), the simulated base (plant), the
+//! simulated Kobuki firmware, and the host side over a serial port.
 
+pub mod kobuki;
 pub mod plant;

@@ -1,5 +1,7 @@
 //! Robot bridge: the Kobuki (TurtleBot 2) protocol (sans-IO), the simulated base (plant), the
 //! simulated Kobuki firmware, and the host side over a serial port.
 
+pub mod host;
 pub mod kobuki;
 pub mod plant;
+pub mod sim;

@@ -140,7 +140,11 @@ impl HostCore {
                 }
             }
             if let (false, Some((hardware, firmware, udid))) = (had_versions, self.versions()) {
-                events.push(HostEvent::Versions { hardware, firmware, udid });
+                events.push(HostEvent::Versions {
+                    hardware,
+                    firmware,
+                    udid,
+                });
             }
             if let Some(b) = f.basic() {
                 self.basic = Some(*b);
@@ -181,7 +185,12 @@ mod tests {
             sim.on_bytes(t, &out);
             t += 0.02;
         }
-        assert!(events.iter().any(|e| matches!(e, HostEvent::Versions { .. })), "{events:?}");
+        assert!(
+            events
+                .iter()
+                .any(|e| matches!(e, HostEvent::Versions { .. })),
+            "{events:?}"
+        );
         assert!(events.iter().any(|e| matches!(e, HostEvent::Gains { .. })));
         let o = host.odometry().unwrap();
         // 99 frames of 20 ms at 0.2 m/s, less the first frame's latency.
@@ -192,7 +201,11 @@ mod tests {
     #[test]
     fn refuses_firmware_2() {
         let mut sim = SimKobuki::new(SimConfig {
-            firmware: Version { major: 2, minor: 0, patch: 0 },
+            firmware: Version {
+                major: 2,
+                minor: 0,
+                patch: 0,
+            },
             ..SimConfig::default()
         });
         let mut host = HostCore::new(true);
@@ -200,7 +213,11 @@ mod tests {
         let (out, _) = host.on_bytes(0.0, &sim.tick(0.0));
         sim.on_bytes(0.0, &out);
         let (out, ev) = host.on_bytes(0.02, &sim.tick(0.02));
-        assert!(ev.contains(&HostEvent::Incompatible(Version { major: 2, minor: 0, patch: 0 })));
+        assert!(ev.contains(&HostEvent::Incompatible(Version {
+            major: 2,
+            minor: 0,
+            patch: 0
+        })));
         assert!(out.is_empty());
         let (out, _) = host.on_bytes(0.04, &sim.tick(0.04));
         assert!(out.is_empty());

@@ -4,4 +4,6 @@
 pub mod host;
 pub mod kobuki;
 pub mod plant;
+pub mod pty;
+pub mod serial;
 pub mod sim;

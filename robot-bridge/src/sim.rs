@@ -30,8 +30,16 @@ pub struct SimConfig {
 impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
-            hardware: Version { major: 1, minor: 0, patch: 4 },
-            firmware: Version { major: 1, minor: 2, patch: 0 },
+            hardware: Version {
+                major: 1,
+                minor: 0,
+                patch: 4,
+            },
+            firmware: Version {
+                major: 1,
+                minor: 2,
+                patch: 0,
+            },
             udid: [97713968, 842422349, 1361404194],
             command_timeout: 5.0,
             disturbance: 0.0,
@@ -77,7 +85,11 @@ impl SimKobuki {
         SimKobuki {
             cfg,
             decoder: FrameDecoder::new(),
-            plant: Unicycle::new(Pose2 { x: 0.0, y: 0.0, theta: 0.0 }),
+            plant: Unicycle::new(Pose2 {
+                x: 0.0,
+                y: 0.0,
+                theta: 0.0,
+            }),
             t: 0.0,
             last_command_at: None,
             cmd: (0.0, 0.0),
@@ -95,7 +107,8 @@ impl SimKobuki {
     /// Bytes from the host, received at time `now` (s).
     pub fn on_bytes(&mut self, now: f64, bytes: &[u8]) {
         let mut cmds = Vec::new();
-        self.decoder.push(bytes, |p| cmds.extend(decode_commands(p).0));
+        self.decoder
+            .push(bytes, |p| cmds.extend(decode_commands(p).0));
         for c in cmds {
             match c {
                 Command::BaseControl { speed, radius } => {
@@ -117,7 +130,11 @@ impl SimKobuki {
     }
 
     pub fn state(&self) -> SimState {
-        let (v, w) = if self.timed_out(self.t) { (0.0, 0.0) } else { self.cmd };
+        let (v, w) = if self.timed_out(self.t) {
+            (0.0, 0.0)
+        } else {
+            self.cmd
+        };
         SimState {
             t: self.t,
             pose: self.plant.pose,
@@ -135,11 +152,23 @@ impl SimKobuki {
 
     /// Advances the base to `now` and returns the feedback frame to write (one write per frame).
     pub fn tick(&mut self, now: f64) -> Vec<u8> {
-        let dt = if self.started { (now - self.t).max(0.0) } else { 0.0 };
+        let dt = if self.started {
+            (now - self.t).max(0.0)
+        } else {
+            0.0
+        };
         self.started = true;
-        let (v, w) = if self.timed_out(now) { (0.0, 0.0) } else { self.cmd };
+        let (v, w) = if self.timed_out(now) {
+            (0.0, 0.0)
+        } else {
+            self.cmd
+        };
         // The disturbance acts on a moving base only: a stopped Kobuki does not spin.
-        let f_d = if v != 0.0 || w != 0.0 { self.cfg.disturbance } else { 0.0 };
+        let f_d = if v != 0.0 || w != 0.0 {
+            self.cfg.disturbance
+        } else {
+            0.0
+        };
         self.plant.step(v, w, f_d, dt);
         let w_true = w + f_d;
         // Wheels follow the true motion of the base.
@@ -151,9 +180,13 @@ impl SimKobuki {
         let ticks = |rad: f64| ((rad / TICK_TO_RAD).round() as i64).rem_euclid(65536) as u16;
         let ms = ((now * 1000.0).round() as i64).rem_euclid(65536) as u16;
         let angle = (self.gyro_angle_deg + 180.0).rem_euclid(360.0) - 180.0;
-        let rate_raw = (w_true.to_degrees() * 100.0).round().clamp(-32768.0, 32767.0) as i16;
+        let rate_raw = (w_true.to_degrees() * 100.0)
+            .round()
+            .clamp(-32768.0, 32767.0) as i16;
         // Raw gyro: robot z = +0.00875 z_raw deg/s; x, y rotated (zero here).
-        let z_raw = (w_true.to_degrees() / 0.00875).round().clamp(-32768.0, 32767.0) as i16;
+        let z_raw = (w_true.to_degrees() / 0.00875)
+            .round()
+            .clamp(-32768.0, 32767.0) as i16;
         self.gyro_frame = self.gyro_frame.wrapping_add(1);
         let mut items = vec![
             Feedback::BasicSensor(BasicSensorData {
@@ -165,19 +198,34 @@ impl SimKobuki {
                 battery: (self.battery() * 10.0).round().clamp(0.0, 255.0) as u8,
                 ..BasicSensorData::default()
             }),
-            Feedback::DockingIr { right: 0, central: 0, left: 0 },
+            Feedback::DockingIr {
+                right: 0,
+                central: 0,
+                left: 0,
+            },
             Feedback::Inertial {
                 angle: (angle * 100.0).round() as i16,
                 angle_rate: rate_raw,
                 unused: [0; 3],
             },
-            Feedback::Cliff { right: 2000, central: 2000, left: 2000 },
+            Feedback::Cliff {
+                right: 2000,
+                central: 2000,
+                left: 2000,
+            },
             Feedback::Current {
                 left: (vl.abs() * 20.0) as u8,
                 right: (vr.abs() * 20.0) as u8,
             },
-            Feedback::RawGyro { frame_id: self.gyro_frame, samples: vec![[0, 0, z_raw]; 2] },
-            Feedback::GpInput { digital: 0, analog: [0; 4], unused: [0; 3] },
+            Feedback::RawGyro {
+                frame_id: self.gyro_frame,
+                samples: vec![[0, 0, z_raw]; 2],
+            },
+            Feedback::GpInput {
+                digital: 0,
+                analog: [0; 4],
+                unused: [0; 3],
+            },
         ];
         // Replies ride in this cycle's frame: hardware, firmware, then UDID.
         if self.pending_extra & EXTRA_HARDWARE_VERSION != 0 {
@@ -215,30 +263,54 @@ mod tests {
         let mut d = FrameDecoder::new();
         let p = d.push_collect(&f);
         let items = decode_feedback(&p[0]).items;
-        assert!(items.contains(&Feedback::FirmwareVersion(Version { major: 1, minor: 2, patch: 0 })));
+        assert!(items.contains(&Feedback::FirmwareVersion(Version {
+            major: 1,
+            minor: 2,
+            patch: 0
+        })));
         assert!(items.iter().any(|i| matches!(i, Feedback::Udid(_))));
-        assert!(items.iter().any(|i| matches!(i, Feedback::ControllerInfo { p: 100_000, .. })));
+        assert!(items
+            .iter()
+            .any(|i| matches!(i, Feedback::ControllerInfo { p: 100_000, .. })));
         // Answered once.
         assert_eq!(sim.tick(0.04)[2], 77);
     }
 
     #[test]
     fn drives_and_times_out() {
-        let mut sim = SimKobuki::new(SimConfig { command_timeout: 0.5, ..SimConfig::default() });
+        let mut sim = SimKobuki::new(SimConfig {
+            command_timeout: 0.5,
+            ..SimConfig::default()
+        });
         sim.tick(0.0);
-        sim.on_bytes(0.0, &Command::BaseControl { speed: 200, radius: 0 }.to_frame());
+        sim.on_bytes(
+            0.0,
+            &Command::BaseControl {
+                speed: 200,
+                radius: 0,
+            }
+            .to_frame(),
+        );
         let mut t = 0.0;
         while t < 0.4 {
             t += 0.02;
             sim.tick(t);
         }
-        assert!((sim.state().pose.x - 0.08).abs() < 1e-9, "{:?}", sim.state());
+        assert!(
+            (sim.state().pose.x - 0.08).abs() < 1e-9,
+            "{:?}",
+            sim.state()
+        );
         while t < 1.0 {
             t += 0.02;
             sim.tick(t);
         }
         let s = sim.state();
         assert!(s.timed_out && s.v == 0.0);
-        assert!((s.pose.x - 0.1).abs() < 0.005, "stopped about 0.5 s after the command: {}", s.pose.x);
+        assert!(
+            (s.pose.x - 0.1).abs() < 0.005,
+            "stopped about 0.5 s after the command: {}",
+            s.pose.x
+        );
     }
 }

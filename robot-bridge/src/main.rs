@@ -1,0 +1,200 @@
+//! `robot-bridge`: the simulated Kobuki on a pseudo-terminal, and host diagnostics.
+
+use anyhow::{bail, Context as _};
+use clap::{Parser, Subcommand};
+use robot_bridge::host::HostEvent;
+use robot_bridge::kobuki::feedback::Version;
+use robot_bridge::serial::{LinkEvent, SerialHost};
+use robot_bridge::sim::{SimConfig, SimKobuki};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "robot-bridge",
+    version,
+    about = "Kobuki (TurtleBot 2) bridge: simulated base on a pseudo-terminal and host diagnostics"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run a simulated Kobuki firmware on a pseudo-terminal whose device end is linked at
+    /// <LINK>: 50 Hz feedback, version and gain replies, the unicycle plant driven by the
+    /// commanded wheel speeds, and a firmware command timeout.
+    SimKobuki {
+        /// Path of the device link to create (replaced if it exists), e.g. /tmp/kobuki.
+        #[arg(long)]
+        link: PathBuf,
+        /// The firmware stops the wheels this long after the last Base Control (s).
+        #[arg(long, default_value_t = 5.0)]
+        cmd_timeout: f64,
+        /// Angular-velocity disturbance on the moving base (rad/s).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        disturbance: f64,
+        /// Firmware version to report, e.g. 1.2.0.
+        #[arg(long, default_value = "1.2.0")]
+        firmware: String,
+        /// Print the true state as a JSON line this often (s); 0: never.
+        #[arg(long, default_value_t = 0.0)]
+        status_every: f64,
+        /// Stop after this many seconds (0: run until killed).
+        #[arg(long, default_value_t = 0.0)]
+        duration: f64,
+    },
+    /// Open a Kobuki serial port, print the base's versions, drive with (v, w) for a while
+    /// printing odometry as JSON lines, then stop the base.
+    Drive {
+        /// Serial device, e.g. /dev/kobuki or a sim-kobuki link.
+        #[arg(long)]
+        port: String,
+        /// Linear velocity (m/s).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        v: f64,
+        /// Angular velocity (rad/s).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        w: f64,
+        /// How long to drive (s).
+        #[arg(long = "for", default_value_t = 1.0)]
+        duration: f64,
+        /// Integrate the wheel heading instead of taking the gyro's.
+        #[arg(long)]
+        wheel_heading: bool,
+    },
+}
+
+fn parse_version(s: &str) -> anyhow::Result<Version> {
+    let parts: Vec<&str> = s.split('.').collect();
+    if parts.len() != 3 {
+        bail!("--firmware `{s}`: expected major.minor.patch");
+    }
+    let n = |p: &str| {
+        p.parse::<u8>()
+            .with_context(|| format!("--firmware `{s}`: `{p}` is not 0..255"))
+    };
+    Ok(Version {
+        major: n(parts[0])?,
+        minor: n(parts[1])?,
+        patch: n(parts[2])?,
+    })
+}
+
+fn main() -> std::process::ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::from(1)
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::SimKobuki {
+            link,
+            cmd_timeout,
+            disturbance,
+            firmware,
+            status_every,
+            duration,
+        } => {
+            let cfg = SimConfig {
+                command_timeout: cmd_timeout,
+                disturbance,
+                firmware: parse_version(&firmware)?,
+                ..SimConfig::default()
+            };
+            let mut pty = robot_bridge::pty::Pty::open(&link)
+                .with_context(|| format!("creating {}", link.display()))?;
+            eprintln!("sim-kobuki: device linked at {}", link.display());
+            let mut sim = SimKobuki::new(cfg);
+            let start = Instant::now();
+            let every = (status_every > 0.0).then(|| Duration::from_secs_f64(status_every));
+            robot_bridge::pty::run(
+                &mut pty,
+                &mut sim,
+                every,
+                |s| {
+                    println!(
+                        "{}",
+                        serde_json::json!({"t": s.t, "x": s.pose.x, "y": s.pose.y, "theta": s.pose.theta,
+                            "v": s.v, "w": s.w, "battery": s.battery, "commands": s.commands, "timed_out": s.timed_out})
+                    );
+                },
+                || duration > 0.0 && start.elapsed().as_secs_f64() >= duration,
+            );
+            Ok(())
+        }
+        Command::Drive {
+            port,
+            v,
+            w,
+            duration,
+            wheel_heading,
+        } => drive(&port, v, w, duration, wheel_heading),
+    }
+}
+
+fn drive(port: &str, v: f64, w: f64, duration: f64, wheel_heading: bool) -> anyhow::Result<()> {
+    let mut host = SerialHost::new(port, !wheel_heading);
+    // Versions first.
+    let deadline = Instant::now() + Duration::from_secs(3);
+    loop {
+        for e in host.poll() {
+            match e {
+                LinkEvent::OpenFailed(msg) => bail!("cannot open {msg}"),
+                LinkEvent::Host(HostEvent::Incompatible(v)) => {
+                    bail!("{port}: firmware {v} is not supported (major version must be 1)")
+                }
+                LinkEvent::Host(HostEvent::Versions {
+                    hardware,
+                    firmware,
+                    udid,
+                }) => {
+                    println!(
+                        "{}",
+                        serde_json::json!({"hardware": hardware.to_string(), "firmware": firmware.to_string(),
+                            "udid": format!("{}-{}-{}", udid[0], udid[1], udid[2])})
+                    );
+                }
+                _ => {}
+            }
+        }
+        if host.core.versions().is_some() {
+            break;
+        }
+        if Instant::now() > deadline {
+            bail!("{port}: no version reply within 3 s (is a Kobuki there?)");
+        }
+    }
+    host.core.set_velocity(v, w);
+    let t0 = host.now();
+    let mut last_ts = None;
+    while host.now() - t0 < duration {
+        host.poll();
+        if let Some(o) = host.core.odometry() {
+            if last_ts != Some(o.timestamp) {
+                last_ts = Some(o.timestamp);
+                println!(
+                    "{}",
+                    serde_json::json!({"time": host.now() - t0, "x": o.x, "y": o.y, "theta": o.theta,
+                        "v": o.v, "w": o.w, "left_encoder": o.left_encoder, "right_encoder": o.right_encoder})
+                );
+            }
+        }
+        if !host.core.is_alive(host.now()) && host.now() - t0 > 0.5 {
+            eprintln!("warning: {port}: no valid frame for more than 0.1 s");
+        }
+    }
+    // Stop: the next frames carry (0, 0); keep answering for a moment so the base gets them.
+    host.stop_now();
+    let t1 = host.now();
+    while host.now() - t1 < 0.2 {
+        host.poll();
+    }
+    Ok(())
+}

@@ -2,7 +2,7 @@
 //! against it, as separate processes talking over the device link.
 
 use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -14,6 +14,7 @@ fn link(name: &str) -> PathBuf {
     std::env::temp_dir().join(format!("adrfc-kobuki-{}-{name}", std::process::id()))
 }
 
+/// A child process that is killed and reaped when dropped.
 struct Sim(Child);
 
 impl Drop for Sim {
@@ -23,7 +24,7 @@ impl Drop for Sim {
     }
 }
 
-fn start_sim(link: &PathBuf, extra: &[&str]) -> Sim {
+fn start_sim(link: &Path, extra: &[&str]) -> Sim {
     let child = bin()
         .args(["sim-kobuki", "--link", link.to_str().unwrap()])
         .args(extra)
@@ -133,7 +134,7 @@ fn a_refused_firmware_fails_drive() {
 fn killing_the_host_leaves_the_base_stopped_after_the_firmware_timeout() {
     let l = link("kill");
     let mut sim = start_sim(&l, &["--cmd-timeout", "0.3", "--status-every", "0.05"]);
-    let mut host = bin()
+    let mut host = Sim(bin()
         .args([
             "drive",
             "--port",
@@ -145,7 +146,7 @@ fn killing_the_host_leaves_the_base_stopped_after_the_firmware_timeout() {
         ])
         .stdout(Stdio::null())
         .spawn()
-        .unwrap();
+        .unwrap());
     let lines = BufReader::new(sim.0.stdout.take().unwrap()).lines();
     let mut killed_at = None;
     let mut moving_seen = false;
@@ -156,8 +157,8 @@ fn killing_the_host_leaves_the_base_stopped_after_the_firmware_timeout() {
         if v > 0.0 && killed_at.is_none() {
             moving_seen = true;
             if t > 1.0 {
-                host.kill().unwrap();
-                host.wait().unwrap();
+                host.0.kill().unwrap();
+                host.0.wait().unwrap();
                 killed_at = Some(t);
             }
         }

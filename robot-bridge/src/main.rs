@@ -45,6 +45,16 @@ enum Command {
         #[arg(long, default_value_t = 0.0)]
         duration: f64,
     },
+    /// Benchmark the streaming decoder on the default 77-byte-payload feedback frame: frames per
+    /// second for framing alone and for framing plus decoding every sub-payload.
+    BenchDecoder {
+        /// Frames in the stream.
+        #[arg(long, default_value_t = 200_000)]
+        frames: usize,
+        /// Bytes per read.
+        #[arg(long, default_value_t = 4096)]
+        chunk: usize,
+    },
     /// Open a Kobuki serial port, print the base's versions, drive with (v, w) for a while
     /// printing odometry as JSON lines, then stop the base.
     Drive {
@@ -136,6 +146,55 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             duration,
             wheel_heading,
         } => drive(&port, v, w, duration, wheel_heading),
+        Command::BenchDecoder { frames, chunk } => {
+            bench_decoder(frames, chunk.max(1));
+            Ok(())
+        }
+    }
+}
+
+fn bench_decoder(frames: usize, chunk: usize) {
+    use robot_bridge::kobuki::feedback::decode_feedback;
+    use robot_bridge::kobuki::frame::FrameDecoder;
+    let mut sim = SimKobuki::new(SimConfig::default());
+    let frame = sim.tick(0.0);
+    let stream: Vec<u8> = frame
+        .iter()
+        .copied()
+        .cycle()
+        .take(frame.len() * frames)
+        .collect();
+    for full in [false, true] {
+        let mut best = f64::INFINITY;
+        let mut decoded = 0u64;
+        for _ in 0..5 {
+            let mut d = FrameDecoder::new();
+            let mut items = 0usize;
+            let t0 = Instant::now();
+            for c in stream.chunks(chunk) {
+                d.push(c, |p| {
+                    if full {
+                        items += decode_feedback(p).items.len();
+                    }
+                });
+            }
+            best = best.min(t0.elapsed().as_secs_f64());
+            decoded = d.stats().frames;
+            std::hint::black_box(items);
+        }
+        println!(
+            "{}: {} frames of {} bytes in {:.3} s (best of 5): {:.2} M frames/s, {:.0} MB/s",
+            if full {
+                "framing + sub-payloads"
+            } else {
+                "framing only"
+            },
+            decoded,
+            frame.len(),
+            best,
+            decoded as f64 / best / 1e6,
+            stream.len() as f64 / best / 1e6
+        );
     }
 }
 

@@ -20,6 +20,8 @@ pub enum Stream {
     State,
     /// simulated base only: the true pose
     Truth,
+    /// bridge events (refused or clamped commands, watchdog stops)
+    Event,
     /// 1 Hz heartbeat of every component
     Heartbeat,
     /// status of every component
@@ -27,13 +29,14 @@ pub enum Stream {
 }
 
 impl Stream {
-    pub const ALL: [Stream; 8] = [
+    pub const ALL: [Stream; 9] = [
         Stream::Pose,
         Stream::Cmd,
         Stream::Odom,
         Stream::Plan,
         Stream::State,
         Stream::Truth,
+        Stream::Event,
         Stream::Heartbeat,
         Stream::Status,
     ];
@@ -46,6 +49,7 @@ impl Stream {
             Stream::Plan => "plan",
             Stream::State => "state",
             Stream::Truth => "truth",
+            Stream::Event => "event",
             Stream::Heartbeat => "telemetry/heartbeat",
             Stream::Status => "telemetry/status",
         }

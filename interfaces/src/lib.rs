@@ -8,5 +8,6 @@ pub mod expr;
 pub mod ids;
 pub mod keys;
 pub mod msg;
+pub mod net;
 
 pub use ids::{Component, Header, RobotId, Sender, Stamp};

@@ -103,3 +103,53 @@ pub struct ControllerState {
     /// Fallbacks since start.
     pub fallbacks: u64,
 }
+
+/// Odometry and base sensors from a bridge.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Odom {
+    pub header: Header,
+    pub robot: RobotId,
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    pub v: f64,
+    pub w: f64,
+    /// Battery voltage (V).
+    pub battery: f64,
+    /// Bumper bits: 1 right, 2 centre, 4 left.
+    pub bumpers: u8,
+    /// Wheel-drop bits: 1 right, 2 left.
+    pub wheel_drops: u8,
+    /// Cliff bits: 1 right, 2 centre, 4 left.
+    pub cliffs: u8,
+}
+
+/// Something a bridge did about its commands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum BridgeEventKind {
+    /// A command beyond the limits was clamped.
+    Clamped,
+    /// A command with a non-finite field was refused.
+    RejectedNotFinite,
+    /// A command past its validity was refused.
+    RejectedStale,
+    /// A command that could not be decoded was refused.
+    RejectedMalformed,
+    /// No valid command within the timeout: the base was stopped.
+    WatchdogStop,
+    /// The bridge stopped the base on shutdown.
+    ShutdownStop,
+    /// The base link came up or went down.
+    LinkUp,
+    LinkDown,
+}
+
+/// A bridge event, with a human-readable detail.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct BridgeEvent {
+    pub header: Header,
+    pub robot: RobotId,
+    pub kind: BridgeEventKind,
+    pub detail: String,
+}

@@ -9,6 +9,10 @@ use robot_bridge::sim::{SimConfig, SimKobuki};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+/// The TurtleBot 2 limit as the paper states it: 3.14 rad/s, a rated figure, not pi.
+#[allow(clippy::approx_constant)]
+const W_MAX: f64 = 3.14;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "robot-bridge",
@@ -42,6 +46,54 @@ enum Command {
         #[arg(long, default_value_t = 0.0)]
         status_every: f64,
         /// Stop after this many seconds (0: run until killed).
+        #[arg(long, default_value_t = 0.0)]
+        duration: f64,
+    },
+    /// The bridge service over Zenoh: subscribes `<ns>/robot/<id>/cmd`, drives the base, publishes
+    /// `odom` (and `truth` with --sim) and reports refused, clamped and watchdog events on
+    /// `event`. Stops the base when no valid command arrived within --cmd-timeout, and on
+    /// SIGINT / SIGTERM. With no network flags it works on one machine.
+    Run {
+        /// Robot id.
+        #[arg(long)]
+        robot: u16,
+        /// Serial device of the Kobuki (e.g. /dev/kobuki, or a sim-kobuki link).
+        #[arg(long, conflicts_with = "sim", required_unless_present = "sim")]
+        port: Option<String>,
+        /// Drive the simulated plant directly instead of a serial base.
+        #[arg(long)]
+        sim: bool,
+        /// Angular-velocity disturbance of the simulated plant (rad/s).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        disturbance: f64,
+        /// Key namespace.
+        #[arg(long, default_value = interfaces::keys::DEFAULT_NAMESPACE)]
+        namespace: String,
+        /// Zenoh mode: peer or client.
+        #[arg(long, default_value = "peer")]
+        mode: String,
+        /// Zenoh endpoints to listen on (repeatable); default tcp/127.0.0.1:7447.
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Zenoh endpoints to connect to (repeatable); default tcp/127.0.0.1:7447.
+        #[arg(long)]
+        connect: Vec<String>,
+        /// Enable multicast scouting.
+        #[arg(long)]
+        multicast: bool,
+        /// Linear velocity limit (m/s).
+        #[arg(long, default_value_t = 0.7)]
+        v_max: f64,
+        /// Angular velocity limit (rad/s).
+        #[arg(long, default_value_t = W_MAX)]
+        w_max: f64,
+        /// Stop the base when no valid command arrived for this long (s).
+        #[arg(long, default_value_t = 0.2)]
+        cmd_timeout: f64,
+        /// Integrate the wheel heading instead of the gyro's (serial base).
+        #[arg(long)]
+        wheel_heading: bool,
+        /// Stop after this many seconds (0: run until SIGINT / SIGTERM).
         #[arg(long, default_value_t = 0.0)]
         duration: f64,
     },
@@ -146,6 +198,70 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             duration,
             wheel_heading,
         } => drive(&port, v, w, duration, wheel_heading),
+        Command::Run {
+            robot,
+            port,
+            sim,
+            disturbance,
+            namespace,
+            mode,
+            listen,
+            connect,
+            multicast,
+            v_max,
+            w_max,
+            cmd_timeout,
+            wheel_heading,
+            duration,
+        } => {
+            use robot_bridge::service;
+            use std::sync::atomic::AtomicBool;
+            use std::sync::Arc;
+            if !(v_max > 0.0 && w_max > 0.0 && cmd_timeout > 0.0) {
+                bail!("--v-max, --w-max and --cmd-timeout must be positive");
+            }
+            let mut net = interfaces::net::NetSettings {
+                mode,
+                multicast,
+                ..Default::default()
+            };
+            if !listen.is_empty() {
+                net.listen = listen;
+            }
+            if !connect.is_empty() {
+                net.connect = connect;
+            }
+            let stop = Arc::new(AtomicBool::new(false));
+            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                signal_hook::flag::register(sig, Arc::clone(&stop))
+                    .context("installing signal handlers")?;
+            }
+            let base = match (sim, port) {
+                (true, _) => service::sim_base(disturbance),
+                (false, Some(p)) => {
+                    service::Base::Serial(Box::new(SerialHost::new(&p, !wheel_heading)))
+                }
+                (false, None) => bail!("give --port <device> or --sim"),
+            };
+            let cfg = service::ServiceConfig {
+                bridge: robot_bridge::bridge::BridgeConfig {
+                    robot: interfaces::RobotId(robot),
+                    v_max,
+                    w_max,
+                    command_timeout: cmd_timeout,
+                },
+                keys: interfaces::keys::Keys::new(namespace),
+                net,
+                duration: (duration > 0.0).then(|| Duration::from_secs_f64(duration)),
+            };
+            eprintln!(
+                "robot-bridge[{robot}]: running ({})",
+                if sim { "simulated base" } else { "serial base" }
+            );
+            let events = service::run(cfg, base, stop)?;
+            eprintln!("robot-bridge[{robot}]: stopped after {events} events");
+            Ok(())
+        }
         Command::BenchDecoder { frames, chunk } => {
             bench_decoder(frames, chunk.max(1));
             Ok(())

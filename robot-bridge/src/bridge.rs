@@ -1,0 +1,210 @@
+//! The bridge's command handling, sans-IO: every command is checked (decodable, for this robot,
+//! finite, still valid), clamped to the limits, and the base is stopped when no valid command
+//! arrived within the timeout. Time comes in as nanoseconds on the bridge's clock.
+
+use interfaces::codec;
+use interfaces::msg::{BridgeEventKind, Command};
+use interfaces::{RobotId, Stamp};
+
+#[derive(Debug, Clone, Copy)]
+pub struct BridgeConfig {
+    pub robot: RobotId,
+    pub v_max: f64,
+    pub w_max: f64,
+    /// Stop the base when no valid command arrived for this long (s).
+    pub command_timeout: f64,
+}
+
+#[derive(Debug)]
+pub struct BridgeCore {
+    cfg: BridgeConfig,
+    last_valid: Option<Stamp>,
+    current: (f64, f64),
+    watchdog_stopped: bool,
+}
+
+/// What the bridge reports.
+pub type Report = (BridgeEventKind, String);
+
+impl BridgeCore {
+    pub fn new(cfg: BridgeConfig) -> BridgeCore {
+        BridgeCore {
+            cfg,
+            last_valid: None,
+            current: (0.0, 0.0),
+            watchdog_stopped: false,
+        }
+    }
+
+    /// A `cmd` payload arrived at `now`.
+    pub fn on_command(&mut self, now: Stamp, payload: &[u8]) -> Vec<Report> {
+        let mut out = Vec::new();
+        // Look at v and w before typed decoding: a NaN sent by a non-Rust client arrives as
+        // null (or as a string), which must be reported as such, not as garbage.
+        if let Ok(value) = serde_json::from_slice::<serde_json::Value>(payload) {
+            for f in ["v", "w"] {
+                if value.get(f).is_some_and(|x| !x.is_number()) {
+                    out.push((
+                        BridgeEventKind::RejectedNotFinite,
+                        format!("command field `{f}` is {} (not a finite number)", value[f]),
+                    ));
+                    return out;
+                }
+            }
+        }
+        let cmd: Command = match codec::decode(payload) {
+            Ok(c) => c,
+            Err(e) => {
+                out.push((BridgeEventKind::RejectedMalformed, e.to_string()));
+                return out;
+            }
+        };
+        if cmd.robot != self.cfg.robot {
+            out.push((
+                BridgeEventKind::RejectedMalformed,
+                format!(
+                    "command for robot {} on robot {}'s key",
+                    cmd.robot, self.cfg.robot
+                ),
+            ));
+            return out;
+        }
+        if !(cmd.v.is_finite() && cmd.w.is_finite()) {
+            out.push((
+                BridgeEventKind::RejectedNotFinite,
+                format!("v = {}, w = {}", cmd.v, cmd.w),
+            ));
+            return out;
+        }
+        if cmd.valid_until < now {
+            out.push((
+                BridgeEventKind::RejectedStale,
+                format!(
+                    "command of step {} expired {:.3} s ago",
+                    cmd.step,
+                    (now.0 - cmd.valid_until.0) as f64 * 1e-9
+                ),
+            ));
+            return out;
+        }
+        let v = cmd.v.clamp(-self.cfg.v_max, self.cfg.v_max);
+        let w = cmd.w.clamp(-self.cfg.w_max, self.cfg.w_max);
+        if v != cmd.v || w != cmd.w {
+            out.push((
+                BridgeEventKind::Clamped,
+                format!("({}, {}) clamped to ({v}, {w})", cmd.v, cmd.w),
+            ));
+        }
+        self.current = (v, w);
+        self.last_valid = Some(now);
+        self.watchdog_stopped = false;
+        out
+    }
+
+    /// The velocity to apply at `now`, and a report when the watchdog has just stopped the base.
+    pub fn tick(&mut self, now: Stamp) -> ((f64, f64), Option<Report>) {
+        let fresh = self
+            .last_valid
+            .is_some_and(|t| now.0.saturating_sub(t.0) as f64 * 1e-9 <= self.cfg.command_timeout);
+        if fresh {
+            return (self.current, None);
+        }
+        let report = (!self.watchdog_stopped && self.last_valid.is_some()).then(|| {
+            (
+                BridgeEventKind::WatchdogStop,
+                format!(
+                    "no valid command for {} s: base stopped",
+                    self.cfg.command_timeout
+                ),
+            )
+        });
+        self.watchdog_stopped = true;
+        self.current = (0.0, 0.0);
+        ((0.0, 0.0), report)
+    }
+
+    /// Stops the base for shutdown.
+    pub fn shutdown(&mut self) -> Report {
+        self.current = (0.0, 0.0);
+        (
+            BridgeEventKind::ShutdownStop,
+            "bridge shutting down: base stopped".into(),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use interfaces::{Component, Header, Sender};
+
+    fn cmd(v: f64, w: f64, valid_until: u64, robot: u16) -> Vec<u8> {
+        codec::encode(&Command {
+            header: Header {
+                stamp: Stamp(0),
+                seq: 1,
+                sender: Sender {
+                    system: robot,
+                    component: Component::Controller,
+                },
+            },
+            robot: RobotId(robot),
+            step: 0,
+            v,
+            w,
+            valid_until: Stamp(valid_until),
+        })
+        .unwrap()
+    }
+
+    fn core() -> BridgeCore {
+        BridgeCore::new(BridgeConfig {
+            robot: RobotId(1),
+            v_max: 0.7,
+            w_max: 3.0,
+            command_timeout: 0.2,
+        })
+    }
+
+    #[test]
+    fn accepts_clamps_refuses_and_stops() {
+        let mut b = core();
+        let s = |ms: u64| Stamp(ms * 1_000_000);
+        assert!(b
+            .on_command(s(0), &cmd(0.3, 0.1, 1_000_000_000, 1))
+            .is_empty());
+        assert_eq!(b.tick(s(100)).0, (0.3, 0.1));
+        let r = b.on_command(s(100), &cmd(2.0, -9.0, 1_000_000_000, 1));
+        assert_eq!(r[0].0, BridgeEventKind::Clamped);
+        assert_eq!(b.tick(s(150)).0, (0.7, -3.0));
+        assert_eq!(
+            b.on_command(s(150), &cmd(0.1, 0.0, 10, 1))[0].0,
+            BridgeEventKind::RejectedStale
+        );
+        assert_eq!(
+            b.on_command(s(150), &cmd(0.1, 0.0, 1_000_000_000, 2))[0].0,
+            BridgeEventKind::RejectedMalformed
+        );
+        let nan = br#"{"header":{"stamp":0,"seq":1,"sender":{"system":1,"component":"controller"}},"robot":1,"step":0,"v":null,"w":0.0,"valid_until":1000000000}"#;
+        assert_eq!(
+            b.on_command(s(150), nan)[0].0,
+            BridgeEventKind::RejectedNotFinite
+        );
+        assert_eq!(
+            b.on_command(s(150), b"\xff\x00garbage")[0].0,
+            BridgeEventKind::RejectedMalformed
+        );
+        // Still the clamped command until the timeout; then a single watchdog report.
+        assert_eq!(b.tick(s(290)).0, (0.7, -3.0));
+        let (vw, r) = b.tick(s(400));
+        assert_eq!(vw, (0.0, 0.0));
+        assert_eq!(r.unwrap().0, BridgeEventKind::WatchdogStop);
+        assert!(b.tick(s(500)).1.is_none());
+    }
+
+    #[test]
+    fn never_moves_before_a_command() {
+        let mut b = core();
+        assert_eq!(b.tick(Stamp(5)), ((0.0, 0.0), None));
+    }
+}

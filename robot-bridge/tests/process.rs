@@ -173,3 +173,41 @@ fn killing_the_host_leaves_the_base_stopped_after_the_firmware_timeout() {
     }
     assert!(moving_seen && killed_at.is_some());
 }
+
+#[test]
+fn the_host_reopens_the_port_after_the_device_disappears() {
+    let l = link("reopen");
+    let first = start_sim(&l, &[]);
+    let _host = Sim(bin()
+        .args([
+            "drive",
+            "--port",
+            l.to_str().unwrap(),
+            "--v",
+            "0.1",
+            "--for",
+            "8",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap());
+    std::thread::sleep(Duration::from_millis(1500));
+    drop(first); // the device disappears
+    let _ = std::fs::remove_file(&l);
+    std::thread::sleep(Duration::from_millis(300));
+    let mut second = start_sim(&l, &["--status-every", "0.1"]);
+    let lines = BufReader::new(second.0.stdout.take().unwrap()).lines();
+    let t0 = Instant::now();
+    for line in lines {
+        let s: serde_json::Value = serde_json::from_str(&line.unwrap()).unwrap();
+        if s["commands"].as_u64().unwrap() > 10 && s["v"].as_f64().unwrap() > 0.0 {
+            return;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "the host did not come back: {s}"
+        );
+    }
+    panic!("the second base closed its status stream");
+}

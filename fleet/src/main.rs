@@ -62,12 +62,9 @@ fn main() -> ExitCode {
             repeats,
             out,
         } => {
-            let s = match Scenario::from_file(&scenario) {
+            let s = match load(&scenario) {
                 Ok(s) => s,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
+                Err(code) => return code,
             };
             match bench(&s, &scenario, repeats, out.as_deref()) {
                 Ok(()) => ExitCode::SUCCESS,
@@ -84,12 +81,9 @@ fn main() -> ExitCode {
             steps,
             quiet,
         } => {
-            let s = match Scenario::from_file(&scenario) {
+            let s = match load(&scenario) {
                 Ok(s) => s,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
+                Err(code) => return code,
             };
             let methods = match parse_methods(methods, &s) {
                 Ok(m) => m,
@@ -107,6 +101,14 @@ fn main() -> ExitCode {
             }
         }
     }
+}
+
+/// Reads a scenario; an invalid one is reported and gives exit code 2.
+fn load(path: &Path) -> Result<Scenario, ExitCode> {
+    Scenario::from_file(path).map_err(|e| {
+        eprintln!("error: {e}");
+        ExitCode::from(2)
+    })
 }
 
 fn bench(s: &Scenario, file: &Path, repeats: usize, out: Option<&Path>) -> anyhow::Result<()> {

@@ -182,12 +182,7 @@ pub fn decode_commands(payload: &[u8]) -> (Vec<Command>, usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn hex(s: &str) -> Vec<u8> {
-        s.split_whitespace()
-            .map(|b| u8::from_str_radix(b, 16).unwrap())
-            .collect()
-    }
+    use crate::kobuki::hex;
 
     #[test]
     fn golden_command_frames() {

@@ -397,12 +397,7 @@ pub fn encode_feedback(items: &[Feedback]) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn hex(s: &str) -> Vec<u8> {
-        s.split_whitespace()
-            .map(|b| u8::from_str_radix(b, 16).unwrap())
-            .collect()
-    }
+    use crate::kobuki::hex;
 
     /// The default 50 Hz frame of the spec (ts 0x1234, encoders 1000/65000, 16.0 V, angle 9000,
     /// rate -150, cliffs 1000/2000/3000, currents 5/7, two gyro samples, analog 100..400).

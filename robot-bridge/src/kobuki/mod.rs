@@ -46,3 +46,11 @@ impl<'a> Reader<'a> {
         u32::from_le_bytes([self.u8(), self.u8(), self.u8(), self.u8()])
     }
 }
+
+/// Parses a spec-style byte vector ("AA 55 06 ...") for the golden tests.
+#[cfg(test)]
+pub(crate) fn hex(s: &str) -> Vec<u8> {
+    s.split_whitespace()
+        .map(|b| u8::from_str_radix(b, 16).unwrap_or(0))
+        .collect()
+}

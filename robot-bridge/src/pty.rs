@@ -82,8 +82,7 @@ pub fn run(
     stop: impl Fn() -> bool,
 ) {
     let start = Instant::now();
-    let period = Duration::from_millis(20);
-    let mut next = start;
+    let mut pacer = crate::pace::Pacer::new(Duration::from_millis(20));
     let mut next_status = start;
     let mut buf = [0u8; 1024];
     while !stop() {
@@ -105,12 +104,6 @@ pub fn run(
                 next_status += every;
             }
         }
-        next += period;
-        let now = Instant::now();
-        if next > now {
-            std::thread::sleep(next - now);
-        } else {
-            next = now;
-        }
+        pacer.wait();
     }
 }

@@ -101,8 +101,7 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> anyhow:
         }
     };
     let start = Instant::now();
-    let period = Duration::from_millis(20);
-    let mut next = Instant::now();
+    let mut pacer = crate::pace::Pacer::new(Duration::from_millis(20));
     let mut last = Instant::now();
     while !stop.load(Ordering::Relaxed) && cfg.duration.is_none_or(|d| start.elapsed() < d) {
         while let Ok(Some(sample)) = sub.try_recv() {
@@ -159,7 +158,7 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> anyhow:
             }
             Base::Serial(host) => {
                 host.core.set_velocity(v, w);
-                let until = Instant::now() + period;
+                let until = Instant::now() + pacer.period();
                 while Instant::now() < until {
                     for e in host.poll() {
                         let r = match e {
@@ -199,13 +198,7 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> anyhow:
                 }
             }
         }
-        next += period;
-        let now = Instant::now();
-        if next > now {
-            std::thread::sleep(next - now);
-        } else {
-            next = now;
-        }
+        pacer.wait();
     }
     // Shutdown: stop the base and say so.
     let r = core.shutdown();

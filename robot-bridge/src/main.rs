@@ -349,8 +349,7 @@ fn drive(port: &str, v: f64, w: f64, duration: f64, wheel_heading: bool) -> anyh
     host.core.set_velocity(v, w);
     let t0 = host.now();
     let mut last_ts = None;
-    while host.now() - t0 < duration {
-        host.poll();
+    let mut print_new_odometry = |host: &SerialHost| {
         if let Some(o) = host.core.odometry() {
             if last_ts != Some(o.timestamp) {
                 last_ts = Some(o.timestamp);
@@ -361,15 +360,22 @@ fn drive(port: &str, v: f64, w: f64, duration: f64, wheel_heading: bool) -> anyh
                 );
             }
         }
+    };
+    while host.now() - t0 < duration {
+        host.poll();
+        print_new_odometry(&host);
         if !host.core.is_alive(host.now()) && host.now() - t0 > 0.5 {
             eprintln!("warning: {port}: no valid frame for more than 0.1 s");
         }
     }
-    // Stop: the next frames carry (0, 0); keep answering for a moment so the base gets them.
+    // Stop: the next frames carry (0, 0). Keep answering, and reporting odometry, until the base
+    // has come to rest: the stop takes effect with the same latency as the start did, so the
+    // resting pose is the one the command produced.
     host.stop_now();
     let t1 = host.now();
     while host.now() - t1 < 0.2 {
         host.poll();
+        print_new_odometry(&host);
     }
     Ok(())
 }

@@ -1,0 +1,147 @@
+//! Reading a recording back: channels, schemas, message counts and time span. A file cut short
+//! (a killed recorder) is read up to its last complete chunk.
+
+use std::collections::BTreeMap;
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ChannelInfo {
+    pub schema: Option<String>,
+    pub messages: u64,
+    pub first_log_time: u64,
+    pub last_log_time: u64,
+    /// publish_time never went backwards on this channel.
+    pub monotonic: bool,
+}
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Info {
+    pub channels: BTreeMap<String, ChannelInfo>,
+    /// The reading stopped early: the file is incomplete after this point.
+    pub truncated: Option<String>,
+}
+
+/// Reads every message of an MCAP file held in memory.
+pub fn read(bytes: &[u8]) -> Info {
+    let mut info = Info::default();
+    let stream = match mcap::MessageStream::new(bytes) {
+        Ok(s) => s,
+        Err(e) => {
+            info.truncated = Some(e.to_string());
+            return info;
+        }
+    };
+    let mut last_publish: BTreeMap<String, u64> = BTreeMap::new();
+    for m in stream {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                info.truncated = Some(e.to_string());
+                break;
+            }
+        };
+        let c = info
+            .channels
+            .entry(m.channel.topic.clone())
+            .or_insert_with(|| ChannelInfo {
+                schema: m.channel.schema.as_ref().map(|s| s.name.clone()),
+                first_log_time: m.log_time,
+                monotonic: true,
+                ..ChannelInfo::default()
+            });
+        c.messages += 1;
+        c.last_log_time = m.log_time;
+        let last = last_publish.entry(m.channel.topic.clone()).or_insert(0);
+        if m.publish_time < *last {
+            c.monotonic = false;
+        }
+        *last = m.publish_time;
+    }
+    info
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sink::McapSink;
+    use interfaces::keys::{Keys, Stream};
+    use interfaces::msg::Pose;
+    use interfaces::{Component, Header, RobotId, Sender, Stamp};
+
+    fn pose(k: u64) -> Vec<u8> {
+        interfaces::codec::encode(&Pose {
+            header: Header {
+                stamp: Stamp(k * 50_000_000),
+                seq: k,
+                sender: Sender {
+                    system: 0,
+                    component: Component::CameraLocalizer,
+                },
+            },
+            robot: RobotId(1),
+            frame: k,
+            x: k as f64,
+            y: 0.0,
+            theta: 0.1,
+            quality: 1.0,
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn written_channels_read_back_with_schemas_counts_and_order() {
+        let dir = std::env::temp_dir().join(format!("adrfc-rec-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("a.mcap");
+        let keys = Keys::new("t");
+        let key = keys.robot(RobotId(1), Stream::Pose);
+        let mut sink = McapSink::create(&path, keys.clone(), Default::default()).unwrap();
+        for k in 0..100 {
+            sink.record(&key, &pose(k), 1_000 + k).unwrap();
+        }
+        sink.record("t/robot/1/telemetry/heartbeat", b"{}", 5_000)
+            .unwrap();
+        let counts = sink.finish().unwrap();
+        assert_eq!(counts.messages[&key], 100);
+        let info = read(&std::fs::read(&path).unwrap());
+        assert!(info.truncated.is_none(), "{:?}", info.truncated);
+        let c = &info.channels[&key];
+        assert_eq!(
+            (c.messages, c.schema.as_deref(), c.monotonic),
+            (100, Some("adrfc.Pose"), true)
+        );
+        let f = &info.channels[&format!("{key}/foxglove")];
+        assert_eq!(
+            (f.messages, f.schema.as_deref()),
+            (100, Some("foxglove.PoseInFrame"))
+        );
+        assert_eq!(info.channels["t/robot/1/telemetry/heartbeat"].schema, None);
+    }
+
+    #[test]
+    fn a_file_cut_after_a_flush_keeps_every_flushed_message() {
+        let dir = std::env::temp_dir().join(format!("adrfc-rec-cut-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("b.mcap");
+        let keys = Keys::new("t");
+        let key = keys.robot(RobotId(1), Stream::Pose);
+        let mut sink = McapSink::create(&path, keys, Default::default()).unwrap();
+        for k in 0..60 {
+            sink.record(&key, &pose(k), k).unwrap();
+            if k % 20 == 19 {
+                sink.flush().unwrap();
+            }
+        }
+        let flushed_len = std::fs::metadata(&path).unwrap().len() as usize;
+        for k in 60..70 {
+            sink.record(&key, &pose(k), k).unwrap();
+        }
+        // As if killed here: the file ends after the last flushed chunk, plus a partial write.
+        let mut bytes = std::fs::read(&path).unwrap();
+        bytes.truncate(flushed_len);
+        bytes.extend_from_slice(&[0x06, 0x12, 0x00]);
+        let info = read(&bytes);
+        assert_eq!(info.channels[&key].messages, 60);
+        assert!(info.truncated.is_some());
+        drop(sink);
+    }
+}

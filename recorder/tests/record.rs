@@ -1,0 +1,171 @@
+//! `recorder record` over Zenoh on loopback: what was published is in the file, with schemas,
+//! counts and monotonic stamps; SIGTERM closes the file, SIGKILL loses only the open chunk.
+
+use interfaces::codec;
+use interfaces::keys::{Keys, Stream};
+use interfaces::msg::{Command, Pose};
+use interfaces::net::NetSettings;
+use interfaces::{Component, Header, RobotId, Sender, Stamp};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command as Process, Stdio};
+use std::time::Duration;
+use zenoh::Wait;
+
+struct Reaped(Child);
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn header(k: u64) -> Header {
+    Header {
+        stamp: Stamp(1_000_000_000 + k * 50_000_000),
+        seq: k,
+        sender: Sender {
+            system: 2,
+            component: Component::Controller,
+        },
+    }
+}
+
+/// Starts a recorder connected to a fresh test session; returns both once it is recording.
+fn start(name: &str, extra: &[&str]) -> (zenoh::Session, Keys, Reaped, PathBuf) {
+    let (p_test, p_rec) = (free_port(), free_port());
+    let ns = format!("rec{}{name}", std::process::id());
+    let dir = std::env::temp_dir().join(&ns);
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("run.mcap");
+    let mut config = zenoh::Config::default();
+    let net = NetSettings {
+        listen: vec![format!("tcp/127.0.0.1:{p_test}")],
+        connect: vec![],
+        ..NetSettings::default()
+    };
+    for (k, v) in net.config_pairs() {
+        config.insert_json5(&k, &v).unwrap();
+    }
+    let session = zenoh::open(config).wait().unwrap();
+    let mut child = Process::new(env!("CARGO_BIN_EXE_recorder"))
+        .args(["record", "--out", out.to_str().unwrap(), "--namespace", &ns])
+        .args([
+            "--listen",
+            &format!("tcp/127.0.0.1:{p_rec}"),
+            "--connect",
+            &format!("tcp/127.0.0.1:{p_test}"),
+        ])
+        .args(extra)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    assert!(lines.next().unwrap().unwrap().contains("recording"));
+    // Keep draining stderr, so that the recorder's last words do not hit a closed pipe.
+    std::thread::spawn(move || for _ in lines {});
+    // Let the subscription reach the publisher's session.
+    std::thread::sleep(Duration::from_millis(800));
+    (session, Keys::new(ns), Reaped(child), out)
+}
+
+fn publish(session: &zenoh::Session, keys: &Keys, poses: u64, commands: u64) {
+    for k in 0..poses.max(commands) {
+        if k < poses {
+            let p = Pose {
+                header: header(k),
+                robot: RobotId(2),
+                frame: k,
+                x: 0.1 * k as f64,
+                y: 0.0,
+                theta: 0.2,
+                quality: 1.0,
+            };
+            session
+                .put(
+                    keys.robot(RobotId(2), Stream::Pose),
+                    codec::encode(&p).unwrap(),
+                )
+                .wait()
+                .unwrap();
+        }
+        if k < commands {
+            let c = Command {
+                header: header(k),
+                robot: RobotId(2),
+                step: k,
+                v: 0.1,
+                w: 0.0,
+                valid_until: Stamp(0),
+            };
+            session
+                .put(
+                    keys.robot(RobotId(2), Stream::Cmd),
+                    codec::encode(&c).unwrap(),
+                )
+                .wait()
+                .unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn signal(child: &Child, sig: &str) {
+    let ok = Process::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+}
+
+fn read(path: &Path) -> recorder::info::Info {
+    recorder::info::read(&std::fs::read(path).unwrap())
+}
+
+#[test]
+fn what_was_published_is_recorded() {
+    let (session, keys, mut rec, out) = start("term", &[]);
+    publish(&session, &keys, 50, 30);
+    std::thread::sleep(Duration::from_millis(500));
+    signal(&rec.0, "-TERM");
+    assert!(rec.0.wait().unwrap().success());
+    let info = read(&out);
+    assert!(info.truncated.is_none(), "{:?}", info.truncated);
+    let pose = &info.channels[&keys.robot(RobotId(2), Stream::Pose)];
+    let cmd = &info.channels[&keys.robot(RobotId(2), Stream::Cmd)];
+    let fox = &info.channels[&format!("{}/foxglove", keys.robot(RobotId(2), Stream::Pose))];
+    assert_eq!((pose.messages, cmd.messages, fox.messages), (50, 30, 50));
+    assert_eq!(pose.schema.as_deref(), Some("adrfc.Pose"));
+    assert_eq!(cmd.schema.as_deref(), Some("adrfc.Command"));
+    assert_eq!(fox.schema.as_deref(), Some("foxglove.PoseInFrame"));
+    assert!(pose.monotonic && cmd.monotonic && fox.monotonic);
+    let _ = session.close().wait();
+}
+
+#[test]
+fn a_killed_recorder_leaves_its_flushed_chunks_readable() {
+    let (session, keys, mut rec, out) = start("kill", &["--flush-every", "0.2"]);
+    publish(&session, &keys, 40, 0);
+    std::thread::sleep(Duration::from_millis(800));
+    signal(&rec.0, "-KILL");
+    let _ = rec.0.wait();
+    let info = read(&out);
+    assert_eq!(
+        info.channels[&keys.robot(RobotId(2), Stream::Pose)].messages,
+        40
+    );
+    assert!(
+        info.truncated.is_some(),
+        "a killed recorder writes no summary"
+    );
+    let _ = session.close().wait();
+}

@@ -39,6 +39,21 @@ fn json_list(v: &[String]) -> String {
 }
 
 impl NetSettings {
+    /// The defaults, with whatever endpoints a command line gave (an empty list keeps the
+    /// default for that side).
+    pub fn with_endpoints(listen: Vec<String>, connect: Vec<String>) -> NetSettings {
+        let d = NetSettings::default();
+        NetSettings {
+            listen: if listen.is_empty() { d.listen } else { listen },
+            connect: if connect.is_empty() {
+                d.connect
+            } else {
+                connect
+            },
+            ..d
+        }
+    }
+
     /// (key, JSON5 value) pairs for `zenoh::Config::insert_json5`.
     pub fn config_pairs(&self) -> Vec<(String, String)> {
         vec![

@@ -60,13 +60,7 @@ fn main() -> ExitCode {
         } => {
             use std::sync::atomic::AtomicBool;
             use std::sync::Arc;
-            let mut net = interfaces::net::NetSettings::default();
-            if !listen.is_empty() {
-                net.listen = listen;
-            }
-            if !connect.is_empty() {
-                net.connect = connect;
-            }
+            let net = interfaces::net::NetSettings::with_endpoints(listen, connect);
             let stop = Arc::new(AtomicBool::new(false));
             for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
                 if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {

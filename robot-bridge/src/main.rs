@@ -220,17 +220,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if !(v_max > 0.0 && w_max > 0.0 && cmd_timeout > 0.0) {
                 bail!("--v-max, --w-max and --cmd-timeout must be positive");
             }
-            let mut net = interfaces::net::NetSettings {
+            let net = interfaces::net::NetSettings {
                 mode,
                 multicast,
-                ..Default::default()
+                ..interfaces::net::NetSettings::with_endpoints(listen, connect)
             };
-            if !listen.is_empty() {
-                net.listen = listen;
-            }
-            if !connect.is_empty() {
-                net.connect = connect;
-            }
             let stop = Arc::new(AtomicBool::new(false));
             for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
                 signal_hook::flag::register(sig, Arc::clone(&stop))

@@ -54,24 +54,20 @@ fn last_odometry(stdout: &[u8]) -> serde_json::Value {
     serde_json::from_str(line).unwrap()
 }
 
+/// Runs `robot-bridge drive` against a link and waits for it.
+fn drive(link: &Path, v: &str, w: &str, secs: &str) -> std::process::Output {
+    bin()
+        .args(["drive", "--port", link.to_str().unwrap()])
+        .args(["--v", v, "--w", w, "--for", secs])
+        .output()
+        .unwrap()
+}
+
 #[test]
 fn driving_straight_moves_the_odometry_by_v_times_t() {
     let l = link("straight");
     let _sim = start_sim(&l, &[]);
-    let o = bin()
-        .args([
-            "drive",
-            "--port",
-            l.to_str().unwrap(),
-            "--v",
-            "0.2",
-            "--w",
-            "0",
-            "--for",
-            "2",
-        ])
-        .output()
-        .unwrap();
+    let o = drive(&l, "0.2", "0", "2");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(
@@ -89,20 +85,7 @@ fn driving_straight_moves_the_odometry_by_v_times_t() {
 fn a_pure_rotation_turns_w_times_t() {
     let l = link("rotate");
     let _sim = start_sim(&l, &[]);
-    let o = bin()
-        .args([
-            "drive",
-            "--port",
-            l.to_str().unwrap(),
-            "--v",
-            "0",
-            "--w",
-            "1.0",
-            "--for",
-            "2",
-        ])
-        .output()
-        .unwrap();
+    let o = drive(&l, "0", "1.0", "2");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let last = last_odometry(&o.stdout);
     let theta = last["theta"].as_f64().unwrap();
@@ -114,18 +97,7 @@ fn a_pure_rotation_turns_w_times_t() {
 fn a_refused_firmware_fails_drive() {
     let l = link("fw2");
     let _sim = start_sim(&l, &["--firmware", "2.0.0"]);
-    let o = bin()
-        .args([
-            "drive",
-            "--port",
-            l.to_str().unwrap(),
-            "--v",
-            "0.2",
-            "--for",
-            "1",
-        ])
-        .output()
-        .unwrap();
+    let o = drive(&l, "0.2", "0", "1");
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("2.0.0"));
 }

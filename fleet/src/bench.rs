@@ -64,6 +64,8 @@ pub enum BenchError {
     Run(#[from] RunError),
     #[error(transparent)]
     Mpc(#[from] MpcError),
+    #[error(transparent)]
+    Experiment(#[from] experiment::ExperimentError),
 }
 
 /// Runs the benchmarks; `repeats` solves of every recorded problem per form.
@@ -119,7 +121,7 @@ pub fn run(s: &Scenario, d: &Design, repeats: usize) -> Result<BenchReport, Benc
             .collect(),
     );
     let t0 = Instant::now();
-    let all = experiment::run(s, d, &Method::ALL, steps, |_, _| {})?;
+    let all = experiment::run(s, d, &Method::ALL, steps, |_, _| {}, None)?;
     let experiment_seconds = t0.elapsed().as_secs_f64();
     std::hint::black_box(all);
     Ok(BenchReport {

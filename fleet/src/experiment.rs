@@ -26,19 +26,65 @@ pub struct Results {
     pub order: Vec<String>,
 }
 
-/// Runs the methods in order; `progress(method, k)` after each step.
+/// Where and what `run` records: `<dir>/<METHOD>.mcap`, and `.rrd` when `rrd`.
+#[derive(Debug, Clone)]
+pub struct RecordTo<'a> {
+    pub dir: &'a std::path::Path,
+    /// The scenario file's name and its text, and `design.json`, for the metadata.
+    pub scenario_file: &'a str,
+    pub scenario_text: &'a str,
+    pub design_json: &'a str,
+    pub rrd: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    #[error(transparent)]
+    Run(#[from] RunError),
+    #[error("recording {method}: {source}")]
+    Record {
+        method: String,
+        #[source]
+        source: crate::record::RecordError,
+    },
+}
+
+/// Runs the methods in order; `progress(method, k)` after each step; recorded when `record`.
 pub fn run(
     s: &Scenario,
     d: &Design,
     methods: &[Method],
     steps: u64,
     mut progress: impl FnMut(Method, u64),
-) -> Result<Results, RunError> {
+    record: Option<&RecordTo<'_>>,
+) -> Result<Results, ExperimentError> {
     let threshold = s.experiment.convergence_threshold.get();
     let mut out = BTreeMap::new();
     let mut order = Vec::new();
     for &m in methods {
-        let series = world::run_method(s, d, m, steps, |k, _| progress(m, k))?;
+        let series = match record {
+            None => world::run_method(s, d, m, steps, |k, _| progress(m, k))?,
+            Some(r) => {
+                let rec_err = |source| ExperimentError::Record {
+                    method: m.name().to_owned(),
+                    source,
+                };
+                let meta = recorder::sink::metadata(
+                    interfaces::keys::DEFAULT_NAMESPACE,
+                    Some((r.scenario_file, r.scenario_text)),
+                    Some(r.design_json),
+                    Some(m.name()),
+                );
+                let mut rec =
+                    crate::record::Recording::create(r.dir, m.name(), meta, s, r.rrd, |k| {
+                        progress(m, k)
+                    })
+                    .map_err(rec_err)?;
+                let series = world::run_method_with(s, d, m, steps, &mut rec)?;
+                rec.finish().map_err(rec_err)?;
+                series
+            }
+        };
         let metrics = metrics::compute(&series, threshold);
         out.insert(m.name().to_owned(), MethodResult { metrics, series });
         order.push(m.name().to_owned());

@@ -1,8 +1,11 @@
 //! The launcher and experiment runner: a lockstep world that runs the controllers, the plant and
-//! the virtual robots on a simulated clock, the Table II metrics, and the figures of Section IV.
+//! the virtual robots on a simulated clock, the Table II metrics, the figures of Section IV,
+//! recordings of lockstep runs and re-simulation of recordings.
 
 pub mod bench;
 pub mod experiment;
 pub mod metrics;
 pub mod plot;
+pub mod record;
+pub mod resim;
 pub mod world;

@@ -39,6 +39,31 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// Also record each method's run as the live stack would: <OUT>/<METHOD>.mcap (with the
+        /// step traces `fleet resim` replays) and <OUT>/<METHOD>.rrd for the Rerun viewer.
+        #[arg(long)]
+        record: bool,
+        /// With --record: no .rrd files.
+        #[arg(long, requires = "record")]
+        no_rrd: bool,
+    },
+    /// Re-simulate a recording: feed each controller step's recorded inputs to fresh controllers
+    /// and report the first step and field where the outputs differ (none for a lockstep
+    /// recording made by this version). With --scenario, "what if": the controllers are built
+    /// from that scenario instead of the recorded one (open loop: the recorded inputs are
+    /// replayed whatever the new outputs). Exit status 3 when outputs differ.
+    Resim {
+        /// The .mcap recording (e.g. out/experiment/ADRFC.mcap).
+        file: PathBuf,
+        /// Scenario (TOML) to build the controllers from instead of the recording's.
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Method of Table I, if the recording does not name one.
+        #[arg(long)]
+        method: Option<String>,
+        /// Write the report as JSON here.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Benchmark the online controller on a scenario: one IDMPC solve in each conic form on the
     /// problems ADRFC solves, one robot's control step, and the whole experiment of every method.
@@ -80,6 +105,8 @@ fn main() -> ExitCode {
             methods,
             steps,
             quiet,
+            record,
+            no_rrd,
         } => {
             let s = match load(&scenario) {
                 Ok(s) => s,
@@ -92,7 +119,8 @@ fn main() -> ExitCode {
                     return ExitCode::from(2);
                 }
             };
-            match run_experiment(&s, &scenario, &out, &methods, steps, quiet) {
+            let rec = record.then_some(!no_rrd);
+            match run_experiment(&s, &scenario, &out, &methods, steps, quiet, rec) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {
                     eprintln!("error: {e:#}");
@@ -100,7 +128,109 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Command::Resim {
+            file,
+            scenario,
+            method,
+            out,
+        } => match resim(&file, scenario.as_deref(), method.as_deref(), out.as_deref()) {
+            Ok(code) => code,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(1)
+            }
+        },
     }
+}
+
+fn resim(
+    file: &Path,
+    scenario: Option<&Path>,
+    method: Option<&str>,
+    out: Option<&Path>,
+) -> anyhow::Result<ExitCode> {
+    let rec = recorder::read::load(file)?;
+    if let Some(cut) = &rec.truncated {
+        eprintln!("{} is incomplete ({cut}); re-simulating what it holds", file.display());
+    }
+    let (s, origin) = match scenario {
+        Some(p) => (Scenario::from_file(p)?, p.display().to_string()),
+        None => (
+            recorder::convert::scenario_of(&rec)?.with_context(|| {
+                format!(
+                    "{} holds no scenario in its metadata; give one with --scenario",
+                    file.display()
+                )
+            })?,
+            format!("the scenario recorded in {}", file.display()),
+        ),
+    };
+    let name = match method {
+        Some(m) => m.to_owned(),
+        None => rec
+            .metadata
+            .get(recorder::sink::meta::METHOD)
+            .cloned()
+            .with_context(|| {
+                format!("{} names no method; give one with --method", file.display())
+            })?,
+    };
+    let method = Method::ALL
+        .into_iter()
+        .find(|m| m.name().eq_ignore_ascii_case(&name))
+        .with_context(|| format!("unknown method `{name}` (known: ADRFC, CM1..CM6)"))?;
+    let keys = recorder::convert::keys_of(&rec);
+    let mut traces = Vec::new();
+    for m in &rec.messages {
+        if let Some((_, interfaces::keys::Stream::Trace)) = keys.parse_robot(&m.topic) {
+            let t = interfaces::codec::decode::<interfaces::msg::StepTrace>(&m.data)
+                .with_context(|| format!("{}: a message on {}", file.display(), m.topic))?;
+            traces.push(t);
+        }
+    }
+    let d = controller::design::run(&s).with_context(|| format!("design of {origin}"))?;
+    eprintln!(
+        "re-simulating {} step traces of {} with {} controllers from {origin}",
+        traces.len(),
+        file.display(),
+        method.name()
+    );
+    let r = fleet::resim::run(&s, &d, method, &traces)?;
+    println!(
+        "{:>6} {:>7} {:>9} {:>12} {:>12}  first difference",
+        "robot", "steps", "differing", "max |dv|", "max |dw|"
+    );
+    for rr in &r.robots {
+        let first = rr.first.as_ref().map_or("none".to_owned(), |d| {
+            format!(
+                "step {} field {}: recorded {} re-simulated {}",
+                d.step, d.field, d.recorded, d.resimulated
+            )
+        });
+        println!(
+            "{:>6} {:>7} {:>9} {:>12.3e} {:>12.3e}  {first}",
+            rr.robot, rr.steps, rr.differing_steps, rr.max_abs_dv, rr.max_abs_dw
+        );
+        if let Some(why) = &rr.stopped {
+            println!("       stopped: {why}");
+        }
+    }
+    match r.first() {
+        None => println!("no differences"),
+        Some(d) => println!(
+            "first difference: robot {} step {} field {}",
+            d.robot, d.step, d.field
+        ),
+    }
+    if let Some(p) = out {
+        std::fs::write(p, serde_json::to_vec_pretty(&r)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(if r.first().is_none() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    })
 }
 
 /// Reads a scenario; an invalid one is reported and gives exit code 2.
@@ -162,6 +292,7 @@ fn run_experiment(
     methods: &[Method],
     steps: Option<u64>,
     quiet: bool,
+    record: Option<bool>,
 ) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let d = controller::design::run(s).with_context(|| format!("design of {}", file.display()))?;
@@ -181,10 +312,29 @@ fn run_experiment(
             .unwrap_or_else(|_| ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
-    let results = experiment::run(s, &d, methods, steps, |m, _| {
-        bar.set_prefix(m.name());
-        bar.inc(1);
-    })?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let scenario_text = std::fs::read_to_string(file)
+        .with_context(|| format!("reading {}", file.display()))?;
+    let design_json = serde_json::to_string(&d.to_json(&s.name, 0.0))?;
+    let file_name = file.display().to_string();
+    let to = record.map(|rrd| experiment::RecordTo {
+        dir: out,
+        scenario_file: &file_name,
+        scenario_text: &scenario_text,
+        design_json: &design_json,
+        rrd,
+    });
+    let results = experiment::run(
+        s,
+        &d,
+        methods,
+        steps,
+        |m, _| {
+            bar.set_prefix(m.name());
+            bar.inc(1);
+        },
+        to.as_ref(),
+    )?;
     bar.finish_and_clear();
     let seconds = t0.elapsed().as_secs_f64();
     print!("{}", experiment::table(&results));
@@ -201,5 +351,14 @@ fn run_experiment(
         methods.len(),
         path.display()
     );
+    if let Some(rrd) = record {
+        let names: Vec<&str> = methods.iter().map(|m| m.name()).collect();
+        println!(
+            "recorded {}/{{{}}}.mcap{}",
+            out.display(),
+            names.join(","),
+            if rrd { " and .rrd" } else { "" }
+        );
+    }
     Ok(())
 }

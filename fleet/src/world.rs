@@ -8,8 +8,9 @@ use controller::online::transform::tracking_error;
 use interfaces::angle::wrap;
 use interfaces::codec::{self, CodecError};
 use interfaces::config::{Method, Scenario};
-use interfaces::msg::{Command, ControlMode, Plan, Pose, SolveStatus};
-use interfaces::{Component, Header, Sender, Stamp};
+use interfaces::keys::Stream;
+use interfaces::msg::{Command, ControlMode, Plan, Pose, SolveStatus, StepTrace, TraceRound};
+use interfaces::{Component, Header, RobotId, Sender, Stamp};
 use robot_bridge::plant::{Pose2, Unicycle, VirtualRobot};
 use serde::{de::DeserializeOwned, Serialize};
 use std::time::Instant;
@@ -26,9 +27,51 @@ pub enum RunError {
     Bus(#[from] CodecError),
 }
 
-/// Sends a message over the in-memory bus: encoded and decoded with the real codec.
-pub fn wire<T: Serialize + DeserializeOwned>(msg: &T) -> Result<T, CodecError> {
-    codec::decode(&codec::encode(msg)?)
+
+/// Whoever watches a lockstep run: progress output, benchmarks, recordings.
+pub trait Watch {
+    /// After every step's Nash rounds, before the robots move.
+    fn step(&mut self, _k: u64, _ctrls: &[RobotController]) {}
+    /// Whether `message` wants to be called (encoding costs nothing extra: every message goes
+    /// through the codec anyway).
+    fn wants_messages(&self) -> bool {
+        false
+    }
+    /// Every message the live stack would publish for `robot` on `stream`, exactly as encoded on
+    /// the wire, with the simulated receive time in ns. Includes one [`StepTrace`] per robot
+    /// and step.
+    fn message(&mut self, _robot: RobotId, _stream: Stream, _payload: &[u8], _time_ns: u64) {}
+}
+
+impl<F: FnMut(u64, &[RobotController])> Watch for F {
+    fn step(&mut self, k: u64, ctrls: &[RobotController]) {
+        self(k, ctrls)
+    }
+}
+
+/// Sends a message over the in-memory bus and shows it to the watcher.
+fn publish<T: Serialize + DeserializeOwned>(
+    watch: &mut dyn Watch,
+    robot: RobotId,
+    stream: Stream,
+    time_ns: u64,
+    msg: &T,
+) -> Result<T, CodecError> {
+    let bytes = codec::encode(msg)?;
+    if watch.wants_messages() {
+        watch.message(robot, stream, &bytes, time_ns);
+    }
+    codec::decode(&bytes)
+}
+
+/// A step trace being filled in.
+#[derive(Debug, Clone)]
+struct Pending {
+    warm_start: Plan,
+    y_e: [f64; 3],
+    pose: [f64; 3],
+    reference: [f64; 3],
+    rounds: Vec<TraceRound>,
 }
 
 /// Per-robot time series of a run, one entry per step.
@@ -82,15 +125,27 @@ pub fn formation_error(d: &Design, theta: &[f64]) -> f64 {
     total.sqrt()
 }
 
-/// Runs one method of Table I for `steps` steps. `on_step(k, controllers)` is called after every
-/// step's Nash rounds, before the robots move (progress output, recording).
+/// Runs one method of Table I for `steps` steps, shown to `watch` (a closure
+/// `|k, controllers|` is called after every step's Nash rounds, before the robots move).
 pub fn run_method(
     s: &Scenario,
     d: &Design,
     method: Method,
     steps: u64,
-    mut on_step: impl FnMut(u64, &[RobotController]),
+    mut watch: impl Watch,
 ) -> Result<Series, RunError> {
+    run_method_with(s, d, method, steps, &mut watch)
+}
+
+/// [`run_method`] with a borrowed watcher (recordings are closed by their owner afterwards).
+pub fn run_method_with(
+    s: &Scenario,
+    d: &Design,
+    method: Method,
+    steps: u64,
+    watch: &mut dyn Watch,
+) -> Result<Series, RunError> {
+    let tracing = watch.wants_messages();
     let ts = s.sampling_period.get();
     let (v_v, w_v) = s.reference.velocities();
     let n = s.n_robots();
@@ -147,6 +202,10 @@ pub fn run_method(
         system: 0,
         component: Component::CameraLocalizer,
     };
+    let bridge = Sender {
+        system: 0,
+        component: Component::RobotBridge,
+    };
 
     for k in 0..steps {
         let stamp = Stamp::of_step(k, ts);
@@ -156,26 +215,49 @@ pub fn run_method(
 
         // Step 3: poses from the (simulated) camera, tracking errors, warm-start plans.
         let mut plans = Vec::with_capacity(n);
+        // Per robot: (warm start, y_e, pose, reference, rounds) until the step's outputs exist.
+        let mut traces: Vec<Option<Pending>> = vec![None; n];
         for i in 0..n {
-            let pose = wire(&Pose {
+            let id = s.robots[i].id;
+            let true_pose = Pose {
                 header: Header {
                     stamp,
                     seq: k,
                     sender: camera,
                 },
-                robot: s.robots[i].id,
+                robot: id,
                 frame: k,
                 x: robots[i].pose.x,
                 y: robots[i].pose.y,
                 theta: robots[i].pose.theta,
                 quality: 1.0,
-            })?;
+            };
+            if tracing {
+                let truth = Pose {
+                    header: Header {
+                        sender: bridge,
+                        ..true_pose.header
+                    },
+                    ..true_pose.clone()
+                };
+                publish(watch, id, Stream::Truth, stamp.0, &truth)?;
+            }
+            let pose = publish(watch, id, Stream::Pose, stamp.0, &true_pose)?;
             let vmr = vmrs[i].pose;
             let y_e = tracking_error([vmr.x, vmr.y, vmr.theta], [pose.x, pose.y, pose.theta]);
             let t0 = Instant::now();
             let plan = ctrls[i].begin_step(k, stamp, y_e);
             ms[i] += t0.elapsed().as_secs_f64() * 1e3;
-            plans.push(wire(&plan)?);
+            if tracing {
+                traces[i] = Some(Pending {
+                    warm_start: plan.clone(),
+                    y_e,
+                    pose: [pose.x, pose.y, pose.theta],
+                    reference: [vmr.x, vmr.y, vmr.theta],
+                    rounds: Vec::new(),
+                });
+            }
+            plans.push(publish(watch, id, Stream::Plan, stamp.0, &plan)?);
         }
         // Steps 4-6: Nash rounds until every robot's first input moves by at most kappa.
         for q in 1..=q_max {
@@ -186,27 +268,68 @@ pub fn run_method(
                 let r = ctrls[i].nash_round(q, &plans);
                 ms[i] += t0.elapsed().as_secs_f64() * 1e3;
                 converged &= r.change <= kappa;
-                next.push(wire(&r.plan)?);
+                if let Some(t) = traces[i].as_mut() {
+                    let ids: Vec<RobotId> = ctrls[i].neighbours().iter().map(|nb| nb.id).collect();
+                    t.rounds.push(TraceRound {
+                        q,
+                        neighbours: plans
+                            .iter()
+                            .filter(|p| ids.contains(&p.robot))
+                            .cloned()
+                            .collect(),
+                        plan: r.plan.clone(),
+                        change: r.change,
+                    });
+                }
+                next.push(publish(watch, s.robots[i].id, Stream::Plan, stamp.0, &r.plan)?);
             }
             plans = next;
             if converged {
                 break;
             }
         }
-        on_step(k, &ctrls);
+        watch.step(k, &ctrls);
         // Step 7: commands to the bases; the plant and the VMRs move one sample.
         for i in 0..n {
+            let id = s.robots[i].id;
             let t0 = Instant::now();
             let out = ctrls[i].finish_step();
             ms[i] += t0.elapsed().as_secs_f64() * 1e3;
-            let cmd = wire(&Command {
-                header: out.state.header,
-                robot: s.robots[i].id,
-                step: k,
-                v: out.v,
-                w: out.w,
-                valid_until: Stamp::of_step(k + 1, ts),
-            })?;
+            let cmd = publish(
+                watch,
+                id,
+                Stream::Cmd,
+                stamp.0,
+                &Command {
+                    header: out.state.header,
+                    robot: id,
+                    step: k,
+                    v: out.v,
+                    w: out.w,
+                    valid_until: Stamp::of_step(k + 1, ts),
+                },
+            )?;
+            if tracing {
+                publish(watch, id, Stream::State, stamp.0, &out.state)?;
+                if let Some(p) = traces[i].take() {
+                    let t = StepTrace {
+                        header: out.state.header,
+                        robot: id,
+                        step: k,
+                        stamp,
+                        y_e: p.y_e,
+                        pose: p.pose,
+                        reference: p.reference,
+                        warm_start: p.warm_start,
+                        rounds: p.rounds,
+                        v: out.v,
+                        w: out.w,
+                        u_e: out.u_e,
+                        state: out.state.clone(),
+                    };
+                    publish(watch, id, Stream::Trace, stamp.0, &t)?;
+                }
+            }
             let f_d = s.robots[i].disturbance.at(k);
             let st = &out.state;
             let rs = &mut series[i];

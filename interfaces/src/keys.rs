@@ -22,6 +22,8 @@ pub enum Stream {
     Truth,
     /// bridge events (refused or clamped commands, watchdog stops)
     Event,
+    /// controller -> recorder: each step's inputs and outputs (re-simulation)
+    Trace,
     /// 1 Hz heartbeat of every component
     Heartbeat,
     /// status of every component
@@ -29,7 +31,7 @@ pub enum Stream {
 }
 
 impl Stream {
-    pub const ALL: [Stream; 9] = [
+    pub const ALL: [Stream; 10] = [
         Stream::Pose,
         Stream::Cmd,
         Stream::Odom,
@@ -37,6 +39,7 @@ impl Stream {
         Stream::State,
         Stream::Truth,
         Stream::Event,
+        Stream::Trace,
         Stream::Heartbeat,
         Stream::Status,
     ];
@@ -50,6 +53,7 @@ impl Stream {
             Stream::State => "state",
             Stream::Truth => "truth",
             Stream::Event => "event",
+            Stream::Trace => "trace",
             Stream::Heartbeat => "telemetry/heartbeat",
             Stream::Status => "telemetry/status",
         }

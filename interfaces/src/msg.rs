@@ -153,3 +153,39 @@ pub struct BridgeEvent {
     pub kind: BridgeEventKind,
     pub detail: String,
 }
+
+/// One Nash round as a controller saw it: the neighbours' plans it was given and what it answered.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct TraceRound {
+    pub q: u32,
+    pub neighbours: Vec<Plan>,
+    pub plan: Plan,
+    /// ||u^{q+1}(k) - u^q(k)|| of Algorithm 1 step 6.
+    pub change: f64,
+}
+
+/// Everything that went into and came out of one controller step, so that a fresh controller fed
+/// the same inputs can be checked against the recorded outputs (re-simulation).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct StepTrace {
+    pub header: Header,
+    pub robot: RobotId,
+    pub step: u64,
+    /// Input of the step: the stamp the step ran for.
+    pub stamp: Stamp,
+    /// Input of the step: the measured tracking error (3).
+    pub y_e: [f64; 3],
+    /// The measured pose and the virtual robot's pose y_e was taken from (context for viewers;
+    /// re-simulation uses `y_e`).
+    pub pose: [f64; 3],
+    pub reference: [f64; 3],
+    /// Output: the warm-start plan published before the first round.
+    pub warm_start: Plan,
+    /// Inputs and outputs of each Nash round.
+    pub rounds: Vec<TraceRound>,
+    /// Outputs of the step.
+    pub v: f64,
+    pub w: f64,
+    pub u_e: [f64; 2],
+    pub state: ControllerState,
+}

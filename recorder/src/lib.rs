@@ -1,8 +1,15 @@
 //! Recordings of the stack's messages: an MCAP sink (one channel per key, JSON messages, the
 //! JSON Schema of each message type, Foxglove `PoseInFrame` twins of the poses, zstd chunks
-//! closed often for crash safety), a reader for `recorder info`, and the Zenoh `record` loop.
-//! Rerun output, replay and re-simulation are not written yet.
+//! closed often for crash safety), the pure message-to-Rerun mapping and its sinks (file, live
+//! viewer), the Zenoh `record` loop, reading back, conversion to `.rrd`, replay, and the
+//! throughput benchmark.
 
+pub mod bench;
+pub mod convert;
 pub mod info;
+pub mod read;
 pub mod record;
+pub mod replay;
+pub mod rerun_sink;
 pub mod sink;
+pub mod visual;

@@ -1,14 +1,21 @@
-//! `recorder`: MCAP recordings (only `info` so far).
+//! `recorder`: MCAP and Rerun recordings of the stack's messages.
 
+use anyhow::Context as _;
 use clap::{Parser, Subcommand};
-use std::path::PathBuf;
+use interfaces::config::Scenario;
+use interfaces::keys::Keys;
+use recorder::rerun_sink::Target;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
 
 #[derive(Parser, Debug)]
 #[command(
     name = "recorder",
     version,
-    about = "MCAP recordings of the stack's messages"
+    about = "MCAP and Rerun recordings of the stack's messages: record, info, convert, replay, bench"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -19,11 +26,29 @@ struct Cli {
 enum Command {
     /// Record everything under the namespace on Zenoh into an MCAP file: one channel per key,
     /// JSON messages with their JSON Schemas, poses also as foxglove.PoseInFrame, zstd chunks
-    /// closed every --flush-every seconds. SIGINT / SIGTERM close the file with its summary.
+    /// closed every --flush-every seconds; optionally also to Rerun (file, running or spawned
+    /// viewer). SIGINT / SIGTERM close the file with its summary. Exit code 3: stopped because
+    /// free disk space ran low (the files are closed and complete).
     Record {
-        /// Output file.
+        /// Output file (with --split-*: <stem>-000.mcap, <stem>-001.mcap, ...).
         #[arg(long)]
         out: PathBuf,
+        /// Also write a Rerun recording here.
+        #[arg(long)]
+        rrd: Option<PathBuf>,
+        /// Also stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
+        #[arg(long)]
+        rerun_connect: Option<String>,
+        /// Also start a Rerun viewer (the `rerun` program on PATH) and stream to it.
+        #[arg(long)]
+        rerun_spawn: bool,
+        /// Scenario (TOML) of the run: stored in the metadata; gives Rerun the formation edges,
+        /// the input limits and f_d.
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// design.json of `controller design`, stored in the metadata.
+        #[arg(long)]
+        design: Option<PathBuf>,
         /// Key namespace.
         #[arg(long, default_value = interfaces::keys::DEFAULT_NAMESPACE)]
         namespace: String,
@@ -39,69 +64,214 @@ enum Command {
         /// Stop after this many seconds (0: until SIGINT / SIGTERM).
         #[arg(long, default_value_t = 0.0)]
         duration: f64,
+        /// Roll over to the next numbered file once the current one has this many bytes on disk
+        /// (suffixes k, M, G: 500M). Checked at every flush.
+        #[arg(long, value_parser = parse_size)]
+        split_size: Option<u64>,
+        /// Roll over to the next numbered file after this many seconds.
+        #[arg(long)]
+        split_duration: Option<f64>,
+        /// Stop cleanly when the output's file system has less than this many MiB free.
+        #[arg(long, default_value_t = 200)]
+        min_free_mb: u64,
+        /// Messages queued between Zenoh and the writer; beyond, messages are dropped and counted.
+        #[arg(long, default_value_t = 100_000)]
+        queue: usize,
     },
-    /// Print a recording's channels, schemas, message counts and time span. A file cut short by a
-    /// crash is read up to its last complete chunk, and the cut is reported.
+    /// Print a recording's metadata keys, channels, schemas, message counts and time span. A
+    /// file cut short by a crash is read up to its last complete chunk, and the cut is reported.
     Info {
         /// The .mcap file.
         file: PathBuf,
     },
+    /// Convert an MCAP recording into a Rerun .rrd file (the mapping of the live viewer; the
+    /// scenario comes from the recording's metadata unless --scenario is given).
+    Convert {
+        /// The .mcap file.
+        file: PathBuf,
+        /// Output .rrd file.
+        #[arg(long)]
+        rrd: PathBuf,
+        /// Scenario (TOML) to use instead of the recording's.
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+    },
+    /// Republish a recording's messages on Zenoh with their original spacing.
+    Replay {
+        /// The .mcap file.
+        file: PathBuf,
+        /// Time scale: 2 replays twice as fast.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Start again from the beginning at the end, until SIGINT / SIGTERM.
+        #[arg(long = "loop")]
+        looped: bool,
+        /// Zenoh endpoints to listen on (repeatable); default tcp/127.0.0.1:7447.
+        #[arg(long)]
+        listen: Vec<String>,
+        /// Zenoh endpoints to connect to (repeatable); default tcp/127.0.0.1:7447.
+        #[arg(long)]
+        connect: Vec<String>,
+    },
+    /// Benchmark sustained recording throughput: the recorder's MCAP sink against the raw mcap
+    /// writer on the same messages (a 4-robot formation's traffic), zstd, 1 MiB chunks.
+    Bench {
+        /// Steps of 4-robot traffic (20 messages per step).
+        #[arg(long, default_value_t = 10_000)]
+        steps: u64,
+        /// Runs; the best of each is reported.
+        #[arg(long, default_value_t = 3)]
+        runs: usize,
+        /// Scratch directory for the two files.
+        #[arg(long, default_value = "out/recorder-bench")]
+        dir: PathBuf,
+    },
+}
+
+/// `500M`, `20k`, `1G` or plain bytes.
+fn parse_size(s: &str) -> Result<u64, String> {
+    let s = s.trim();
+    let (num, mult) = match s.char_indices().last() {
+        Some((i, 'k' | 'K')) => (&s[..i], 1u64 << 10),
+        Some((i, 'm' | 'M')) => (&s[..i], 1 << 20),
+        Some((i, 'g' | 'G')) => (&s[..i], 1 << 30),
+        _ => (s, 1),
+    };
+    num.trim()
+        .parse::<u64>()
+        .ok()
+        .and_then(|n| n.checked_mul(mult))
+        .filter(|&n| n > 0)
+        .ok_or_else(|| format!("`{s}` is not a size (a positive integer, optionally k, M or G)"))
+}
+
+fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handlers")?;
+    }
+    Ok(stop)
+}
+
+fn read_text(path: &Path, what: &str) -> anyhow::Result<String> {
+    std::fs::read_to_string(path).with_context(|| format!("reading the {what} {}", path.display()))
 }
 
 fn main() -> ExitCode {
-    match Cli::parse().command {
+    match run(Cli::parse().command) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run(command: Command) -> anyhow::Result<ExitCode> {
+    match command {
         Command::Record {
             out,
+            rrd,
+            rerun_connect,
+            rerun_spawn,
+            scenario,
+            design,
             namespace,
             listen,
             connect,
             flush_every,
             duration,
+            split_size,
+            split_duration,
+            min_free_mb,
+            queue,
         } => {
-            use std::sync::atomic::AtomicBool;
-            use std::sync::Arc;
             let net = interfaces::net::NetSettings::with_endpoints(listen, connect);
-            let stop = Arc::new(AtomicBool::new(false));
-            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-                if let Err(e) = signal_hook::flag::register(sig, Arc::clone(&stop)) {
-                    eprintln!("error: installing signal handlers: {e}");
-                    return ExitCode::from(1);
+            let stop = stop_flag()?;
+            let scenario_path = scenario;
+            let (scenario_text, scenario) = match &scenario_path {
+                Some(p) => {
+                    let text = read_text(p, "scenario")?;
+                    let s = Scenario::from_toml_str(&text, p)?;
+                    (Some(text), Some(s))
                 }
+                None => (None, None),
+            };
+            let design_text = design
+                .as_deref()
+                .map(|p| read_text(p, "design"))
+                .transpose()?;
+            let scenario_file = scenario_path.as_ref().map(|p| p.display().to_string());
+            let metadata = recorder::sink::metadata(
+                &namespace,
+                scenario_file
+                    .as_deref()
+                    .zip(scenario_text.as_deref()),
+                design_text.as_deref(),
+                None,
+            );
+            let mut targets = Vec::new();
+            if let Some(p) = rrd {
+                targets.push(Target::File(p));
             }
-            let every = std::time::Duration::from_secs_f64(flush_every.max(0.01));
-            let duration = (duration > 0.0).then(|| std::time::Duration::from_secs_f64(duration));
-            match recorder::record::record(
-                &out,
-                interfaces::keys::Keys::new(namespace),
-                &net,
-                every,
-                duration,
-                stop,
-            ) {
-                Ok(counts) => {
-                    let total: u64 = counts.messages.values().sum();
-                    eprintln!(
-                        "recorder: {total} messages on {} channels in {}",
-                        counts.messages.len(),
-                        out.display()
-                    );
-                    ExitCode::SUCCESS
-                }
-                Err(e) => {
-                    eprintln!("error: {}: {e}", out.display());
-                    ExitCode::from(1)
-                }
+            if let Some(url) = rerun_connect {
+                targets.push(Target::Connect(url));
             }
+            if rerun_spawn {
+                targets.push(Target::Spawn);
+            }
+            let opts = recorder::record::RecordOptions {
+                out: out.clone(),
+                keys: Keys::new(namespace),
+                flush_every: Duration::from_secs_f64(flush_every.max(0.01)),
+                duration: (duration > 0.0).then(|| Duration::from_secs_f64(duration)),
+                split: recorder::record::Split {
+                    size: split_size,
+                    duration: split_duration
+                        .filter(|d| *d > 0.0)
+                        .map(Duration::from_secs_f64),
+                },
+                min_free: min_free_mb << 20,
+                metadata,
+                rerun: targets,
+                scenario,
+                queue,
+            };
+            let r = recorder::record::record(opts, &net, stop)
+                .with_context(|| format!("recording into {}", out.display()))?;
+            let total: u64 = r.counts.messages.values().sum();
+            let files: Vec<String> = r.files.iter().map(|p| p.display().to_string()).collect();
+            eprintln!(
+                "recorder: {total} messages on {} channels in {}; {} dropped (queue full){}",
+                r.counts.messages.len(),
+                files.join(", "),
+                r.dropped,
+                if r.rerun_entries > 0 {
+                    format!("; {} Rerun entries", r.rerun_entries)
+                } else {
+                    String::new()
+                }
+            );
+            if let Some(why) = r.stopped {
+                eprintln!("recorder: {why}");
+                return Ok(ExitCode::from(3));
+            }
+            Ok(ExitCode::SUCCESS)
         }
         Command::Info { file } => {
-            let bytes = match std::fs::read(&file) {
-                Ok(b) => b,
-                Err(e) => {
-                    eprintln!("error: {}: {e}", file.display());
-                    return ExitCode::from(2);
-                }
-            };
+            let bytes = std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
             let info = recorder::info::read(&bytes);
+            if let Ok(rec) = recorder::read::parse(&bytes) {
+                for (k, v) in &rec.metadata {
+                    let first = v.lines().next().unwrap_or("");
+                    let more = if v.lines().count() > 1 {
+                        format!(" ... ({} bytes)", v.len())
+                    } else {
+                        String::new()
+                    };
+                    println!("metadata {k}: {first}{more}");
+                }
+            }
             println!(
                 "{:<48} {:<24} {:>9} {:>14} {:>10}",
                 "channel", "schema", "messages", "span (s)", "monotonic"
@@ -121,7 +291,90 @@ fn main() -> ExitCode {
                     file.display()
                 );
             }
-            ExitCode::SUCCESS
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Convert {
+            file,
+            rrd,
+            scenario,
+        } => {
+            let rec = recorder::read::load(&file)?;
+            if let Some(cut) = &rec.truncated {
+                eprintln!(
+                    "recorder: {} is incomplete ({cut}); converting what it holds",
+                    file.display()
+                );
+            }
+            let scenario = scenario.map(Scenario::from_file).transpose()?;
+            let r = recorder::convert::to_rrd(&rec, &rrd, scenario)
+                .with_context(|| format!("converting {} into {}", file.display(), rrd.display()))?;
+            eprintln!(
+                "recorder: {} messages ({} outside the robot streams) -> {} Rerun entries in {}",
+                r.messages,
+                r.unmapped,
+                r.entries,
+                rrd.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Replay {
+            file,
+            speed,
+            looped,
+            listen,
+            connect,
+        } => {
+            use zenoh::Wait;
+            let rec = recorder::read::load(&file)?;
+            let stop = stop_flag()?;
+            let net = interfaces::net::NetSettings::with_endpoints(listen, connect);
+            let mut config = zenoh::Config::default();
+            for (k, v) in net.config_pairs() {
+                config
+                    .insert_json5(&k, &v)
+                    .map_err(|e| anyhow::anyhow!("Zenoh config {k}: {e}"))?;
+            }
+            let session = zenoh::open(config)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
+            let total = rec
+                .messages
+                .iter()
+                .filter(|m| !m.topic.ends_with("/foxglove"))
+                .count();
+            eprintln!(
+                "recorder: replaying {total} messages of {} at {speed}x{}",
+                file.display(),
+                if looped { ", looping" } else { "" }
+            );
+            let sent = recorder::replay::replay(&rec, &session, speed, looped, &stop, |n| {
+                if n % 10_000 == 0 {
+                    eprintln!("recorder: {n} sent");
+                }
+            })?;
+            let _ = session.close().wait();
+            eprintln!("recorder: replay done, {sent} messages sent");
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { steps, runs, dir } => {
+            let r = recorder::bench::run(&dir, steps, runs)?;
+            println!(
+                "{} messages ({:.1} MB of JSON), best of {runs}:",
+                r.messages,
+                r.payload_bytes as f64 / 1e6
+            );
+            println!(
+                "  recorder sink  {:>10.0} msg/s  file {:.1} MB (with Foxglove twins and schemas)",
+                r.sink_msgs_per_s,
+                r.sink_file_bytes as f64 / 1e6
+            );
+            println!(
+                "  raw mcap       {:>10.0} msg/s  file {:.1} MB",
+                r.raw_msgs_per_s,
+                r.raw_file_bytes as f64 / 1e6
+            );
+            println!("  sink / raw     {:>10.2}", r.ratio);
+            Ok(ExitCode::SUCCESS)
         }
     }
 }

@@ -1,12 +1,20 @@
-//! The recording loop: everything under the namespace on Zenoh into the MCAP sink, with the
-//! current chunk closed every `flush_every` so that a killed recorder loses at most that much.
+//! The recording loop: everything under the namespace on Zenoh into the MCAP sink (and the Rerun
+//! targets), with the current chunk closed every `flush_every` so that a killed recorder loses
+//! at most that much, files rolled over by size or duration, and a free-disk guard.
+//!
+//! Messages go from Zenoh's callback into a bounded queue that the writer drains. Named choice:
+//! when the queue is full the message is dropped and counted (Zenoh's own reception is never
+//! blocked by a slow disk), and the count is reported at the end and on every file roll-over.
 
+use crate::rerun_sink::{RerunError, RerunSink, Target};
 use crate::sink::{Counts, McapSink, SinkError};
+use interfaces::config::Scenario;
 use interfaces::keys::Keys;
 use interfaces::net::NetSettings;
 use std::collections::BTreeMap;
-use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, RecvTimeoutError, TrySendError};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use zenoh::Wait;
@@ -15,8 +23,58 @@ use zenoh::Wait;
 pub enum RecordError {
     #[error(transparent)]
     Sink(#[from] SinkError),
+    #[error(transparent)]
+    Rerun(#[from] RerunError),
     #[error("Zenoh: {0}")]
     Zenoh(String),
+}
+
+/// When to roll over to the next numbered file.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Split {
+    /// Bytes on disk of the current file.
+    pub size: Option<u64>,
+    pub duration: Option<Duration>,
+}
+
+impl Split {
+    pub fn active(&self) -> bool {
+        self.size.is_some() || self.duration.is_some()
+    }
+}
+
+/// Everything `record` needs besides the network.
+#[derive(Debug, Clone)]
+pub struct RecordOptions {
+    pub out: PathBuf,
+    pub keys: Keys,
+    pub flush_every: Duration,
+    /// Stop after this long (None: until `stop`).
+    pub duration: Option<Duration>,
+    pub split: Split,
+    /// Stop cleanly when the free space of the output's file system falls below this (bytes).
+    pub min_free: u64,
+    /// Metadata record of every file (see [`crate::sink::metadata`]).
+    pub metadata: BTreeMap<String, String>,
+    pub rerun: Vec<Target>,
+    /// Scenario for the Rerun mapping (edges, limits, f_d).
+    pub scenario: Option<Scenario>,
+    /// Capacity of the queue between Zenoh and the writer (messages).
+    pub queue: usize,
+}
+
+/// What a recording did.
+#[derive(Debug, Clone, Default)]
+pub struct RecordReport {
+    /// Messages per channel over all files.
+    pub counts: Counts,
+    pub files: Vec<PathBuf>,
+    /// Messages dropped because the queue was full.
+    pub dropped: u64,
+    /// Why recording stopped before `stop` or `duration`, if it did (low disk space).
+    pub stopped: Option<String>,
+    /// Entries logged to Rerun.
+    pub rerun_entries: u64,
 }
 
 fn now_ns() -> u64 {
@@ -25,53 +83,195 @@ fn now_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
-/// Records until `stop` is set or `duration` has passed; returns the per-channel counts.
+/// `<stem>-<n>.mcap` beside `out` (three digits, so that the files sort).
+pub fn numbered(out: &Path, n: usize) -> PathBuf {
+    let stem = out
+        .file_stem()
+        .map_or_else(|| "recording".into(), |s| s.to_string_lossy().into_owned());
+    let ext = out
+        .extension()
+        .map_or_else(|| "mcap".into(), |s| s.to_string_lossy().into_owned());
+    out.with_file_name(format!("{stem}-{n:03}.{ext}"))
+}
+
+/// Free bytes for unprivileged users on the file system holding `path` (its directory).
+pub fn free_bytes(path: &Path) -> Option<u64> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let st = nix::sys::statvfs::statvfs(dir).ok()?;
+    Some(st.blocks_available() as u64 * st.fragment_size() as u64)
+}
+
+struct Rolling {
+    opts: RecordOptions,
+    sink: Option<McapSink>,
+    path: PathBuf,
+    opened: Instant,
+    index: usize,
+    report: RecordReport,
+}
+
+impl Rolling {
+    fn open(opts: RecordOptions) -> Result<Rolling, SinkError> {
+        let path = if opts.split.active() {
+            numbered(&opts.out, 0)
+        } else {
+            opts.out.clone()
+        };
+        let sink = McapSink::create(&path, opts.keys.clone(), opts.metadata.clone())?;
+        let mut report = RecordReport::default();
+        report.files.push(path.clone());
+        Ok(Rolling {
+            opts,
+            sink: Some(sink),
+            path,
+            opened: Instant::now(),
+            index: 0,
+            report,
+        })
+    }
+
+    fn sink(&mut self) -> &mut McapSink {
+        self.sink.as_mut().expect("a sink is open until finish")
+    }
+
+    fn close_current(&mut self) -> Result<(), SinkError> {
+        if let Some(s) = self.sink.take() {
+            for (k, v) in s.finish()?.messages {
+                *self.report.counts.messages.entry(k).or_insert(0) += v;
+            }
+        }
+        Ok(())
+    }
+
+    /// Rolls over when the current file is past its size or age.
+    fn maybe_roll(&mut self, dropped: u64) -> Result<(), SinkError> {
+        let split = self.opts.split;
+        let big = split.size.is_some_and(|max| {
+            std::fs::metadata(&self.path).is_ok_and(|m| m.len() >= max)
+        });
+        let old = split.duration.is_some_and(|d| self.opened.elapsed() >= d);
+        if !(big || old) {
+            return Ok(());
+        }
+        self.close_current()?;
+        self.index += 1;
+        self.path = numbered(&self.opts.out, self.index);
+        self.sink = Some(McapSink::create(
+            &self.path,
+            self.opts.keys.clone(),
+            self.opts.metadata.clone(),
+        )?);
+        self.opened = Instant::now();
+        self.report.files.push(self.path.clone());
+        eprintln!(
+            "recorder: now writing {} ({dropped} dropped so far)",
+            self.path.display()
+        );
+        Ok(())
+    }
+}
+
+/// Records until `stop` is set, `opts.duration` has passed or free disk space runs low.
 pub fn record(
-    out: &Path,
-    keys: Keys,
+    opts: RecordOptions,
     net: &NetSettings,
-    flush_every: Duration,
-    duration: Option<Duration>,
     stop: Arc<AtomicBool>,
-) -> Result<Counts, RecordError> {
+) -> Result<RecordReport, RecordError> {
     let z = |e: zenoh::Error| RecordError::Zenoh(e.to_string());
     let mut config = zenoh::Config::default();
     for (k, v) in net.config_pairs() {
         config.insert_json5(&k, &v).map_err(z)?;
     }
+    let recording_name = opts
+        .out
+        .file_stem()
+        .map_or_else(|| "recording".into(), |s| s.to_string_lossy().into_owned());
+    let mut rerun = if opts.rerun.is_empty() {
+        None
+    } else {
+        Some(RerunSink::open(
+            &opts.rerun,
+            &recording_name,
+            opts.scenario.clone(),
+        )?)
+    };
     let session = zenoh::open(config).wait().map_err(z)?;
+    let (tx, rx) = sync_channel::<(String, Vec<u8>, u64)>(opts.queue.max(1));
+    let dropped = Arc::new(AtomicU64::new(0));
+    let d2 = Arc::clone(&dropped);
     let sub = session
-        .declare_subscriber(keys.everything())
+        .declare_subscriber(opts.keys.everything())
+        .callback(move |sample| {
+            let item = (
+                sample.key_expr().as_str().to_owned(),
+                sample.payload().to_bytes().into_owned(),
+                now_ns(),
+            );
+            if let Err(TrySendError::Full(_)) = tx.try_send(item) {
+                d2.fetch_add(1, Ordering::Relaxed);
+            }
+        })
         .wait()
         .map_err(z)?;
-    let mut meta = BTreeMap::new();
-    meta.insert(
-        "software_version".to_owned(),
-        env!("CARGO_PKG_VERSION").to_owned(),
-    );
-    meta.insert("namespace".to_owned(), keys.namespace().to_owned());
-    let mut sink = McapSink::create(out, keys, meta)?;
-    eprintln!("recorder: recording into {}", out.display());
+    let keys = opts.keys.clone();
+    let (flush_every, duration, min_free) = (opts.flush_every, opts.duration, opts.min_free);
+    let mut files = Rolling::open(opts)?;
+    eprintln!("recorder: recording into {}", files.path.display());
     let start = Instant::now();
     let mut last_flush = Instant::now();
+    let mut stopped = None;
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| start.elapsed() < d) {
-        if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(20)) {
-            sink.record(
-                sample.key_expr().as_str(),
-                &sample.payload().to_bytes(),
-                now_ns(),
-            )?;
-            // Take whatever else is already queued before checking the clock again.
-            while let Ok(Some(s)) = sub.try_recv() {
-                sink.record(s.key_expr().as_str(), &s.payload().to_bytes(), now_ns())?;
+        match rx.recv_timeout(Duration::from_millis(20)) {
+            Ok(first) => {
+                // Take whatever else is already queued before checking the clock again.
+                for (key, payload, t) in std::iter::once(first).chain(rx.try_iter()) {
+                    files.sink().record(&key, &payload, t)?;
+                    if let (Some(r), Some((robot, stream))) =
+                        (rerun.as_mut(), keys.parse_robot(&key))
+                    {
+                        r.ingest(robot, stream, &payload)?;
+                    }
+                }
             }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
         }
         if last_flush.elapsed() >= flush_every {
-            sink.flush()?;
+            files.sink().flush()?;
             last_flush = Instant::now();
+            if let Some(free) = free_bytes(&files.path) {
+                if free < min_free {
+                    stopped = Some(format!(
+                        "free disk space on the file system of {} fell to {} MiB, below the \
+                         --min-free-mb limit of {} MiB; recording stopped",
+                        files.path.display(),
+                        free >> 20,
+                        min_free >> 20
+                    ));
+                    break;
+                }
+            }
+            files.maybe_roll(dropped.load(Ordering::Relaxed))?;
         }
     }
     drop(sub);
     let _ = session.close().wait();
-    Ok(sink.finish()?)
+    // What was queued before the subscriber went away is still recorded.
+    for (key, payload, t) in rx.try_iter() {
+        files.sink().record(&key, &payload, t)?;
+        if let (Some(r), Some((robot, stream))) = (rerun.as_mut(), keys.parse_robot(&key)) {
+            r.ingest(robot, stream, &payload)?;
+        }
+    }
+    files.close_current()?;
+    let mut report = files.report;
+    report.dropped = dropped.load(Ordering::Relaxed);
+    report.stopped = stopped;
+    if let Some(r) = rerun {
+        report.rerun_entries = r.finish()?;
+    }
+    Ok(report)
 }

@@ -2,7 +2,7 @@
 
 use interfaces::codec;
 use interfaces::keys::{Keys, Stream};
-use interfaces::msg::{BridgeEvent, Command, ControllerState, Odom, Plan, Pose};
+use interfaces::msg::{BridgeEvent, Command, ControllerState, Odom, Plan, Pose, StepTrace};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
@@ -35,6 +35,7 @@ pub fn schema_of(stream: Stream) -> Option<(String, String)> {
         Stream::Plan => s::<Plan>(),
         Stream::State => s::<ControllerState>(),
         Stream::Event => s::<BridgeEvent>(),
+        Stream::Trace => s::<StepTrace>(),
         Stream::Heartbeat | Stream::Status => None,
     }
 }
@@ -49,10 +50,60 @@ pub fn pose_in_frame(p: &Pose) -> serde_json::Value {
     })
 }
 
+/// Keys of the `adrfc` metadata record.
+pub mod meta {
+    pub const SOFTWARE_VERSION: &str = "software_version";
+    pub const NAMESPACE: &str = "namespace";
+    /// The scenario's TOML text, and the file it came from.
+    pub const SCENARIO: &str = "scenario";
+    pub const SCENARIO_FILE: &str = "scenario_file";
+    /// `design.json` of `controller design`.
+    pub const DESIGN: &str = "design";
+    /// The method of Table I the controllers ran (lockstep recordings).
+    pub const METHOD: &str = "method";
+}
+
+/// The metadata record: software version and namespace, plus what is known of the run.
+pub fn metadata(
+    namespace: &str,
+    scenario: Option<(&str, &str)>,
+    design: Option<&str>,
+    method: Option<&str>,
+) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    m.insert(
+        meta::SOFTWARE_VERSION.to_owned(),
+        env!("CARGO_PKG_VERSION").to_owned(),
+    );
+    m.insert(meta::NAMESPACE.to_owned(), namespace.to_owned());
+    if let Some((file, text)) = scenario {
+        m.insert(meta::SCENARIO_FILE.to_owned(), file.to_owned());
+        m.insert(meta::SCENARIO.to_owned(), text.to_owned());
+    }
+    if let Some(d) = design {
+        m.insert(meta::DESIGN.to_owned(), d.to_owned());
+    }
+    if let Some(x) = method {
+        m.insert(meta::METHOD.to_owned(), x.to_owned());
+    }
+    m
+}
+
 /// Per-channel counters.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct Counts {
     pub messages: BTreeMap<String, u64>,
+}
+
+/// Just the stamp of a message (the other fields are skipped, not built).
+#[derive(serde::Deserialize)]
+struct Stamped {
+    header: Option<StampOnly>,
+}
+
+#[derive(serde::Deserialize)]
+struct StampOnly {
+    stamp: u64,
 }
 
 pub struct McapSink {
@@ -149,9 +200,9 @@ impl McapSink {
     /// message's own stamp when it has one, else the receive time.
     pub fn record(&mut self, key: &str, payload: &[u8], log_time: u64) -> Result<(), SinkError> {
         let stream = self.keys.parse_robot(key).map(|(_, s)| s);
-        let stamp = serde_json::from_slice::<serde_json::Value>(payload)
+        let stamp = serde_json::from_slice::<Stamped>(payload)
             .ok()
-            .and_then(|v| v.get("header")?.get("stamp")?.as_u64());
+            .and_then(|s| Some(s.header?.stamp));
         let publish_time = stamp.unwrap_or(log_time);
         self.put(
             key,

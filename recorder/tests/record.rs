@@ -39,8 +39,9 @@ fn header(k: u64) -> Header {
     }
 }
 
-/// Starts a recorder connected to a fresh test session; returns both once it is recording.
-fn start(name: &str, extra: &[&str]) -> (zenoh::Session, Keys, Reaped, PathBuf) {
+/// Starts a recorder connected to a fresh test session; returns both once it is recording, with
+/// the test session's port. `{dir}` in `extra` stands for the recording's directory.
+fn start(name: &str, extra: &[&str]) -> (zenoh::Session, Keys, Reaped, PathBuf, u16) {
     let (p_test, p_rec) = (free_port(), free_port());
     let ns = format!("rec{}{name}", std::process::id());
     let dir = std::env::temp_dir().join(&ns);
@@ -64,7 +65,7 @@ fn start(name: &str, extra: &[&str]) -> (zenoh::Session, Keys, Reaped, PathBuf) 
             "--connect",
             &format!("tcp/127.0.0.1:{p_test}"),
         ])
-        .args(extra)
+        .args(extra.iter().map(|a| a.replace("{dir}", dir.to_str().unwrap())))
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -74,7 +75,7 @@ fn start(name: &str, extra: &[&str]) -> (zenoh::Session, Keys, Reaped, PathBuf) 
     std::thread::spawn(move || for _ in lines {});
     // Let the subscription reach the publisher's session.
     std::thread::sleep(Duration::from_millis(800));
-    (session, Keys::new(ns), Reaped(child), out)
+    (session, Keys::new(ns), Reaped(child), out, p_test)
 }
 
 fn publish(session: &zenoh::Session, keys: &Keys, poses: u64, commands: u64) {
@@ -133,7 +134,7 @@ fn read(path: &Path) -> recorder::info::Info {
 
 #[test]
 fn what_was_published_is_recorded() {
-    let (session, keys, mut rec, out) = start("term", &[]);
+    let (session, keys, mut rec, out, _) = start("term", &[]);
     publish(&session, &keys, 50, 30);
     std::thread::sleep(Duration::from_millis(500));
     signal(&rec.0, "-TERM");
@@ -153,7 +154,7 @@ fn what_was_published_is_recorded() {
 
 #[test]
 fn a_killed_recorder_leaves_its_flushed_chunks_readable() {
-    let (session, keys, mut rec, out) = start("kill", &["--flush-every", "0.2"]);
+    let (session, keys, mut rec, out, _) = start("kill", &["--flush-every", "0.2"]);
     publish(&session, &keys, 40, 0);
     std::thread::sleep(Duration::from_millis(800));
     signal(&rec.0, "-KILL");
@@ -166,6 +167,107 @@ fn a_killed_recorder_leaves_its_flushed_chunks_readable() {
     assert!(
         info.truncated.is_some(),
         "a killed recorder writes no summary"
+    );
+    let _ = session.close().wait();
+}
+
+fn total(info: &recorder::info::Info, topic: &str) -> u64 {
+    info.channels.get(topic).map_or(0, |c| c.messages)
+}
+
+#[test]
+fn live_rerun_file_and_split_files_hold_everything() {
+    let (session, keys, mut rec, out, _) = start(
+        "split",
+        &[
+            "--split-size",
+            "4k",
+            "--flush-every",
+            "0.05",
+            "--rrd",
+            "{dir}/live.rrd",
+        ],
+    );
+    publish(&session, &keys, 120, 120);
+    std::thread::sleep(Duration::from_millis(500));
+    signal(&rec.0, "-INT");
+    assert!(rec.0.wait().unwrap().success());
+    let dir = out.parent().unwrap();
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("run-")
+        })
+        .collect();
+    files.sort();
+    assert!(files.len() >= 2, "split into {files:?}");
+    let pose = keys.robot(RobotId(2), Stream::Pose);
+    let cmd = keys.robot(RobotId(2), Stream::Cmd);
+    let (mut poses, mut cmds) = (0, 0);
+    for f in &files {
+        let info = read(f);
+        assert!(info.truncated.is_none(), "{f:?}: {:?}", info.truncated);
+        poses += total(&info, &pose);
+        cmds += total(&info, &cmd);
+    }
+    assert_eq!((poses, cmds), (120, 120));
+    // The live Rerun file sink decodes.
+    let rrd = std::fs::File::open(dir.join("live.rrd")).unwrap();
+    let n = re_log_encoding::DecoderApp::decode_lazy(BufReader::new(rrd))
+        .map(|m| m.unwrap())
+        .count();
+    assert!(n > 2, "{n} Rerun messages");
+    let _ = session.close().wait();
+}
+
+#[test]
+fn low_disk_space_stops_the_recording_cleanly() {
+    let (session, keys, mut rec, out, _) = start(
+        "disk",
+        &["--min-free-mb", "999999999", "--flush-every", "0.1"],
+    );
+    publish(&session, &keys, 5, 0);
+    let status = rec.0.wait().unwrap();
+    assert_eq!(status.code(), Some(3));
+    // The file is closed with its summary.
+    let info = read(&out);
+    assert!(info.truncated.is_none(), "{:?}", info.truncated);
+    let _ = session.close().wait();
+}
+
+#[test]
+fn replay_republishes_with_the_recorded_spacing() {
+    let (session, keys, mut rec, out, port) = start("replay", &[]);
+    publish(&session, &keys, 30, 10);
+    std::thread::sleep(Duration::from_millis(300));
+    signal(&rec.0, "-TERM");
+    assert!(rec.0.wait().unwrap().success());
+    // Replay into the test session, at double speed, and count what arrives.
+    let sub = session
+        .declare_subscriber(format!("{}/**", keys.namespace()))
+        .wait()
+        .unwrap();
+    let o = Process::new(env!("CARGO_BIN_EXE_recorder"))
+        .args(["replay", out.to_str().unwrap(), "--speed", "2"])
+        .args(["--listen", &format!("tcp/127.0.0.1:{}", free_port())])
+        .args(["--connect", &format!("tcp/127.0.0.1:{port}")])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::thread::sleep(Duration::from_millis(300));
+    let mut got = std::collections::BTreeMap::<String, u64>::new();
+    while let Ok(Some(s)) = sub.try_recv() {
+        *got.entry(s.key_expr().as_str().to_owned()).or_insert(0) += 1;
+    }
+    assert_eq!(got.get(&keys.robot(RobotId(2), Stream::Pose)), Some(&30), "{got:?}");
+    assert_eq!(got.get(&keys.robot(RobotId(2), Stream::Cmd)), Some(&10));
+    assert!(
+        got.keys().all(|k| !k.ends_with("/foxglove")),
+        "twins are not republished"
     );
     let _ = session.close().wait();
 }

@@ -1,0 +1,231 @@
+//! Rerun output: the shapes of [`crate::visual`] as archetypes, on the `step` and `time`
+//! timelines, to a `.rrd` file, a running viewer (`--rerun-connect`) or a spawned one
+//! (`--rerun-spawn`), with a blueprint sent from code.
+
+use crate::visual::{Entry, Frame, Level, Mapper, Shape};
+use interfaces::config::Scenario;
+use interfaces::keys::Stream;
+use interfaces::RobotId;
+use rerun::blueprint::{
+    Blueprint, BlueprintActivation, Horizontal, Spatial2DView, Tabs, TextLogView,
+    TimeSeriesView, Vertical,
+};
+use rerun::{RecordingStream, RecordingStreamBuilder};
+use std::path::Path;
+
+/// The application id the viewer groups recordings under.
+pub const APP_ID: &str = "adrfc";
+
+#[derive(Debug, thiserror::Error)]
+pub enum RerunError {
+    #[error("Rerun: {0}")]
+    Stream(#[from] rerun::RecordingStreamError),
+    #[error("Rerun file {path}: {source}")]
+    File {
+        path: String,
+        #[source]
+        source: rerun::sink::FileSinkError,
+    },
+    #[error("Rerun flush: {0}")]
+    Flush(String),
+}
+
+/// Where Rerun data goes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Target {
+    File(std::path::PathBuf),
+    /// A viewer's gRPC proxy, e.g. `rerun+http://127.0.0.1:9876/proxy`.
+    Connect(String),
+    /// Start the `rerun` viewer (on PATH) and connect to it.
+    Spawn,
+}
+
+/// The viewer layout: the world on the left; E_f, the per-quantity plots and the events on the
+/// right.
+pub fn blueprint() -> Blueprint {
+    let plots = |name: &str, origin: &str| TimeSeriesView::new(name).with_origin(origin).into();
+    Blueprint::new(Horizontal::new([
+        Spatial2DView::new("world").with_origin("/world").into(),
+        Vertical::new([
+            plots("formation error E_f", "/plots/formation"),
+            Tabs::new([
+                plots("tracking errors", "/plots/error"),
+                plots("disturbance f_d and estimate", "/plots/disturbance"),
+                plots("inputs v_a, w_a and limits", "/plots/input"),
+                plots("solver", "/plots/solver"),
+            ])
+            .into(),
+            TextLogView::new("events").with_origin("/events").into(),
+        ])
+        .into(),
+    ]))
+}
+
+fn color(c: [u8; 4]) -> rerun::Color {
+    rerun::Color::from_unmultiplied_rgba(c[0], c[1], c[2], c[3])
+}
+
+/// Logs one entry; the stream's timeline cursor is already set.
+fn log_entry(rec: &RecordingStream, en: &Entry) -> rerun::RecordingStreamResult<()> {
+    let path = en.path.as_str();
+    match &en.shape {
+        Shape::Points {
+            positions,
+            radius,
+            color: c,
+            label,
+        } => {
+            let mut p = rerun::Points2D::new(positions.iter().copied())
+                .with_radii([*radius])
+                .with_colors([color(*c)]);
+            if let Some(l) = label {
+                p = p.with_labels([l.as_str()]);
+            }
+            rec.log(path, &p)
+        }
+        Shape::Arrows {
+            origins,
+            vectors,
+            color: c,
+        } => rec.log(
+            path,
+            &rerun::Arrows2D::from_vectors(vectors.iter().copied())
+                .with_origins(origins.iter().copied())
+                .with_colors([color(*c)]),
+        ),
+        Shape::Lines {
+            strips,
+            colors,
+            radius,
+        } => rec.log(
+            path,
+            &rerun::LineStrips2D::new(strips.iter().map(|s| s.iter().copied()))
+                .with_colors(colors.iter().map(|c| color(*c)))
+                .with_radii([*radius]),
+        ),
+        Shape::Scalar(v) => rec.log(path, &rerun::Scalars::single(*v)),
+        Shape::Text { level, text } => {
+            let l = match level {
+                Level::Info => rerun::TextLogLevel::INFO,
+                Level::Warn => rerun::TextLogLevel::WARN,
+                Level::Error => rerun::TextLogLevel::ERROR,
+            };
+            rec.log(path, &rerun::TextLog::new(text.as_str()).with_level(l))
+        }
+        Shape::SeriesStyle { name, color: c } => rec.log_static(
+            path,
+            &rerun::SeriesLines::new()
+                .with_names([name.as_str()])
+                .with_colors([color(*c)]),
+        ),
+    }
+}
+
+/// The mapping and the streams it feeds (one per target).
+pub struct RerunSink {
+    mapper: Mapper,
+    streams: Vec<RecordingStream>,
+    /// Entries logged.
+    pub logged: u64,
+}
+
+impl std::fmt::Debug for RerunSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RerunSink")
+            .field("streams", &self.streams.len())
+            .field("logged", &self.logged)
+            .finish_non_exhaustive()
+    }
+}
+
+impl RerunSink {
+    /// Opens every target and sends the blueprint and the static styling to each.
+    pub fn open(
+        targets: &[Target],
+        recording_name: &str,
+        scenario: Option<Scenario>,
+    ) -> Result<RerunSink, RerunError> {
+        let mut streams = Vec::new();
+        for t in targets {
+            let b = RecordingStreamBuilder::new(APP_ID).recording_name(recording_name);
+            let rec = match t {
+                Target::File(p) => b.save(p).map_err(|e| match e {
+                    rerun::RecordingStreamError::FileSink(source) => RerunError::File {
+                        path: p.display().to_string(),
+                        source,
+                    },
+                    other => RerunError::Stream(other),
+                })?,
+                Target::Connect(url) => b.connect_grpc_opts(url.clone())?,
+                Target::Spawn => b.spawn()?,
+            };
+            blueprint().send(&rec, BlueprintActivation::default())?;
+            streams.push(rec);
+        }
+        let mut sink = RerunSink {
+            mapper: Mapper::new(scenario),
+            streams,
+            logged: 0,
+        };
+        let statics = sink.mapper.statics();
+        for rec in &sink.streams {
+            for en in &statics {
+                log_entry(rec, en)?;
+            }
+        }
+        sink.logged += statics.len() as u64;
+        Ok(sink)
+    }
+
+    /// A sink writing one `.rrd` file.
+    pub fn file(
+        path: &Path,
+        recording_name: &str,
+        scenario: Option<Scenario>,
+    ) -> Result<RerunSink, RerunError> {
+        RerunSink::open(&[Target::File(path.into())], recording_name, scenario)
+    }
+
+    fn log_frame(&mut self, f: &Frame) -> Result<(), RerunError> {
+        for rec in &self.streams {
+            rec.reset_time();
+            if let Some(k) = f.step {
+                rec.set_time_sequence("step", k as i64);
+            }
+            rec.set_duration_secs("time", f.time);
+            for en in &f.entries {
+                log_entry(rec, en)?;
+            }
+        }
+        self.logged += f.entries.len() as u64;
+        Ok(())
+    }
+
+    /// Maps and logs one message.
+    pub fn ingest(
+        &mut self,
+        robot: RobotId,
+        stream: Stream,
+        payload: &[u8],
+    ) -> Result<(), RerunError> {
+        match self.mapper.ingest(robot, stream, payload) {
+            Some(f) => self.log_frame(&f),
+            None => Ok(()),
+        }
+    }
+
+    /// A lost peer as a text event.
+    pub fn peer_lost(&mut self, robot: RobotId, who: &str, stamp: u64) -> Result<(), RerunError> {
+        let f = self.mapper.peer_lost(robot, who, stamp);
+        self.log_frame(&f)
+    }
+
+    /// Flushes every stream (the file is complete and readable afterwards).
+    pub fn finish(self) -> Result<u64, RerunError> {
+        for rec in &self.streams {
+            rec.flush_blocking()
+                .map_err(|e| RerunError::Flush(e.to_string()))?;
+        }
+        Ok(self.logged)
+    }
+}

@@ -1,0 +1,592 @@
+//! The pure mapping from the stack's messages to what the Rerun viewer shows. No I/O and no
+//! Rerun types: [`Mapper::ingest`] turns one message into [`Entry`]s (an entity path and a
+//! [`Shape`]); `rerun_sink` turns shapes into archetypes and logs them. The live sink, the file
+//! sink and `recorder convert` all go through this one mapping.
+//!
+//! Entity layout (the blueprint of `rerun_sink` lays these out):
+//! - `world/robots/<id>` position and label, `.../heading` arrow, `.../trail` path;
+//!   `world/vmr/<id>` virtual robot, `world/reference/<id>` its path; `world/truth/<id>` the
+//!   simulated base's true pose; `world/formation` the edges coloured by their heading error;
+//! - `plots/formation/E_f`; `plots/error/<id>/{x_e,y_e,theta_e,theta_e_hat}`;
+//!   `plots/disturbance/<id>/{f_d,f_hat}`; `plots/input/<id>/{v_a,v_max,v_min,w_a,w_max,w_min}`;
+//!   `plots/solver/<id>/{solve_time_ms,nash_rounds,fallbacks}`;
+//! - `events/<id>` text: bridge events, infeasible solves, fallbacks, lost peers.
+
+use interfaces::angle::wrap;
+use interfaces::codec;
+use interfaces::config::Scenario;
+use interfaces::keys::Stream;
+use interfaces::msg::{
+    BridgeEvent, BridgeEventKind, Command, ControlMode, ControllerState, Odom, Pose, SolveStatus,
+    StepTrace,
+};
+use interfaces::RobotId;
+use std::collections::BTreeMap;
+
+/// Longest trail and reference path kept per robot (points).
+pub const TRAIL_POINTS: usize = 4000;
+
+/// RGBA.
+pub type Rgba = [u8; 4];
+
+/// Severity of a text event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Level {
+    Info,
+    Warn,
+    Error,
+}
+
+/// What one entity shows at one time.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Shape {
+    Points {
+        positions: Vec<[f32; 2]>,
+        radius: f32,
+        color: Rgba,
+        label: Option<String>,
+    },
+    Arrows {
+        origins: Vec<[f32; 2]>,
+        vectors: Vec<[f32; 2]>,
+        color: Rgba,
+    },
+    Lines {
+        strips: Vec<Vec<[f32; 2]>>,
+        colors: Vec<Rgba>,
+        radius: f32,
+    },
+    Scalar(f64),
+    Text {
+        level: Level,
+        text: String,
+    },
+    /// Static styling of a time series: its name and colour.
+    SeriesStyle {
+        name: String,
+        color: Rgba,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Entry {
+    pub path: String,
+    pub shape: Shape,
+}
+
+/// The entries of one message, with its place on the `step` and `time` timelines.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Frame {
+    pub step: Option<u64>,
+    /// Seconds since the first stamp the mapper saw (named choice: live stamps are wall-clock
+    /// nanoseconds, lockstep ones start at zero; relative time reads the same for both).
+    pub time: f64,
+    pub entries: Vec<Entry>,
+}
+
+/// A colour per robot, cycling.
+pub fn robot_color(id: RobotId) -> Rgba {
+    const P: [Rgba; 6] = [
+        [31, 119, 180, 255],
+        [255, 127, 14, 255],
+        [44, 160, 44, 255],
+        [214, 39, 40, 255],
+        [148, 103, 189, 255],
+        [140, 86, 75, 255],
+    ];
+    P[usize::from(id.0) % P.len()]
+}
+
+/// Green at zero heading error, red from `full` radians on.
+pub fn error_color(err: f64, full: f64) -> Rgba {
+    let t = (err.abs() / full).clamp(0.0, 1.0);
+    [(40.0 + 200.0 * t) as u8, (180.0 * (1.0 - t) + 30.0) as u8, 40, 255]
+}
+
+const GREY: Rgba = [150, 150, 150, 255];
+const FORMATION_RED_AT: f64 = 0.5;
+
+/// The stateful mapping (trails, the latest pose of every robot, the time origin).
+#[derive(Debug, Clone, Default)]
+pub struct Mapper {
+    scenario: Option<Scenario>,
+    t0: Option<u64>,
+    poses: BTreeMap<RobotId, (u64, [f64; 3])>,
+    trails: BTreeMap<RobotId, Vec<[f32; 2]>>,
+    paths: BTreeMap<RobotId, Vec<[f32; 2]>>,
+    last_ef_step: Option<u64>,
+}
+
+fn push_bounded(v: &mut Vec<[f32; 2]>, p: [f32; 2]) {
+    if v.len() >= TRAIL_POINTS {
+        v.drain(..TRAIL_POINTS / 4);
+    }
+    v.push(p);
+}
+
+fn p2(x: f64, y: f64) -> [f32; 2] {
+    [x as f32, y as f32]
+}
+
+fn e(path: String, shape: Shape) -> Entry {
+    Entry { path, shape }
+}
+
+fn scalar(path: String, v: f64) -> Entry {
+    e(path, Shape::Scalar(v))
+}
+
+fn text(id: RobotId, level: Level, t: String) -> Entry {
+    e(format!("events/{}", id.0), Shape::Text { level, text: t })
+}
+
+impl Mapper {
+    /// `scenario` (from the recording's metadata or the command line) adds what messages do
+    /// not carry: the formation edges and E_f, the input limits, the simulated disturbance f_d.
+    pub fn new(scenario: Option<Scenario>) -> Mapper {
+        Mapper {
+            scenario,
+            ..Mapper::default()
+        }
+    }
+
+    /// Static entries: names and colours of the time series. Logged once, before anything else.
+    pub fn statics(&self) -> Vec<Entry> {
+        let mut out = vec![e(
+            "plots/formation/E_f".into(),
+            Shape::SeriesStyle {
+                name: "E_f".into(),
+                color: [0, 0, 0, 255],
+            },
+        )];
+        let Some(s) = &self.scenario else {
+            return out;
+        };
+        for r in &s.robots {
+            let id = r.id.0;
+            let c = robot_color(r.id);
+            let mut style = |path: String, name: &str, color: Rgba| {
+                out.push(e(
+                    path,
+                    Shape::SeriesStyle {
+                        name: format!("{name} {id}"),
+                        color,
+                    },
+                ))
+            };
+            for q in ["x_e", "y_e", "theta_e", "theta_e_hat"] {
+                style(format!("plots/error/{id}/{q}"), q, c);
+            }
+            style(format!("plots/disturbance/{id}/f_d"), "f_d", c);
+            style(format!("plots/disturbance/{id}/f_hat"), "f_hat", GREY);
+            for q in ["v_a", "w_a"] {
+                style(format!("plots/input/{id}/{q}"), q, c);
+            }
+            for q in ["v_max", "v_min", "w_max", "w_min"] {
+                style(format!("plots/input/{id}/{q}"), q, GREY);
+            }
+            for q in ["solve_time_ms", "nash_rounds", "fallbacks"] {
+                style(format!("plots/solver/{id}/{q}"), q, c);
+            }
+        }
+        out
+    }
+
+    fn time(&mut self, stamp: u64) -> f64 {
+        let t0 = *self.t0.get_or_insert(stamp);
+        stamp.saturating_sub(t0) as f64 * 1e-9
+    }
+
+    /// Maps one message received on `stream` of `robot`. Payloads that do not decode as their
+    /// stream's type map to one warning event (nothing is dropped silently).
+    pub fn ingest(&mut self, robot: RobotId, stream: Stream, payload: &[u8]) -> Option<Frame> {
+        let bad = |what: &str, err: String| Frame {
+            entries: vec![text(
+                robot,
+                Level::Warn,
+                format!("undecodable {what} message: {err}"),
+            )],
+            ..Frame::default()
+        };
+        macro_rules! decode {
+            ($t:ty, $what:expr) => {
+                match codec::decode::<$t>(payload) {
+                    Ok(m) => m,
+                    Err(err) => return Some(bad($what, err.to_string())),
+                }
+            };
+        }
+        match stream {
+            Stream::Pose => Some(self.pose(decode!(Pose, "pose"))),
+            Stream::Truth => Some(self.truth(decode!(Pose, "truth"))),
+            Stream::Cmd => Some(self.command(decode!(Command, "cmd"))),
+            Stream::State => Some(self.state(decode!(ControllerState, "state"))),
+            Stream::Trace => Some(self.trace(decode!(StepTrace, "trace"))),
+            Stream::Event => Some(self.event(decode!(BridgeEvent, "event"))),
+            Stream::Odom => Some(self.odom(decode!(Odom, "odom"))),
+            // Plans are exchanged between neighbours; their content is in the trace and the
+            // state. Telemetry has no shapes yet.
+            Stream::Plan | Stream::Heartbeat | Stream::Status => None,
+        }
+    }
+
+    /// A peer's liveliness token went away.
+    pub fn peer_lost(&mut self, robot: RobotId, who: &str, stamp: u64) -> Frame {
+        Frame {
+            step: None,
+            time: self.time(stamp),
+            entries: vec![text(robot, Level::Error, format!("lost peer {who}"))],
+        }
+    }
+
+    fn pose(&mut self, p: Pose) -> Frame {
+        let id = p.robot;
+        let time = self.time(p.header.stamp.0);
+        let c = robot_color(id);
+        let at = p2(p.x, p.y);
+        let trail = self.trails.entry(id).or_default();
+        push_bounded(trail, at);
+        let mut entries = vec![
+            e(
+                format!("world/robots/{}", id.0),
+                Shape::Points {
+                    positions: vec![at],
+                    radius: 0.06,
+                    color: c,
+                    label: Some(format!("robot {}", id.0)),
+                },
+            ),
+            e(
+                format!("world/robots/{}/heading", id.0),
+                Shape::Arrows {
+                    origins: vec![at],
+                    vectors: vec![p2(0.25 * p.theta.cos(), 0.25 * p.theta.sin())],
+                    color: c,
+                },
+            ),
+            e(
+                format!("world/robots/{}/trail", id.0),
+                Shape::Lines {
+                    strips: vec![trail.clone()],
+                    colors: vec![c],
+                    radius: 0.01,
+                },
+            ),
+        ];
+        self.poses.insert(id, (p.frame, [p.x, p.y, p.theta]));
+        entries.extend(self.formation(p.frame));
+        Frame {
+            step: Some(p.frame),
+            time,
+            entries,
+        }
+    }
+
+    /// Formation edges and E_f of Section IV-B, once every robot of the scenario has a pose of
+    /// step `k`.
+    fn formation(&mut self, k: u64) -> Vec<Entry> {
+        let Some(s) = &self.scenario else {
+            return Vec::new();
+        };
+        if self.last_ef_step == Some(k)
+            || !s
+                .robots
+                .iter()
+                .all(|r| self.poses.get(&r.id).is_some_and(|(f, _)| *f == k))
+        {
+            return Vec::new();
+        }
+        self.last_ef_step = Some(k);
+        let mut sums: BTreeMap<RobotId, f64> = BTreeMap::new();
+        let (mut strips, mut colors) = (Vec::new(), Vec::new());
+        for edge in &s.fleet.edges {
+            let (a, b) = (self.poses[&edge.i].1, self.poses[&edge.j].1);
+            let err = wrap(a[2] - b[2] - edge.theta_r.get()).abs();
+            *sums.entry(edge.i).or_default() += err;
+            *sums.entry(edge.j).or_default() += err;
+            strips.push(vec![p2(a[0], a[1]), p2(b[0], b[1])]);
+            colors.push(error_color(err, FORMATION_RED_AT));
+        }
+        let e_f = sums.values().map(|x| x * x).sum::<f64>().sqrt();
+        vec![
+            e(
+                "world/formation".into(),
+                Shape::Lines {
+                    strips,
+                    colors,
+                    radius: 0.015,
+                },
+            ),
+            scalar("plots/formation/E_f".into(), e_f),
+        ]
+    }
+
+    fn truth(&mut self, p: Pose) -> Frame {
+        Frame {
+            step: Some(p.frame),
+            time: self.time(p.header.stamp.0),
+            entries: vec![e(
+                format!("world/truth/{}", p.robot.0),
+                Shape::Points {
+                    positions: vec![p2(p.x, p.y)],
+                    radius: 0.03,
+                    color: GREY,
+                    label: None,
+                },
+            )],
+        }
+    }
+
+    fn command(&mut self, c: Command) -> Frame {
+        let id = c.robot.0;
+        let mut entries = vec![
+            scalar(format!("plots/input/{id}/v_a"), c.v),
+            scalar(format!("plots/input/{id}/w_a"), c.w),
+        ];
+        if let Some(s) = &self.scenario {
+            let (v, w) = (s.limits.v_max.get(), s.limits.w_max.get());
+            entries.extend([
+                scalar(format!("plots/input/{id}/v_max"), v),
+                scalar(format!("plots/input/{id}/v_min"), -v),
+                scalar(format!("plots/input/{id}/w_max"), w),
+                scalar(format!("plots/input/{id}/w_min"), -w),
+            ]);
+        }
+        Frame {
+            step: Some(c.step),
+            time: self.time(c.header.stamp.0),
+            entries,
+        }
+    }
+
+    fn state(&mut self, st: ControllerState) -> Frame {
+        let id = st.robot;
+        let n = id.0;
+        let mut entries = vec![
+            scalar(format!("plots/error/{n}/x_e"), st.phi_e[0]),
+            scalar(format!("plots/error/{n}/y_e"), st.phi_e[1]),
+            scalar(format!("plots/error/{n}/theta_e"), st.phi_e[2]),
+            scalar(format!("plots/error/{n}/theta_e_hat"), st.phi_hat[2]),
+            scalar(format!("plots/disturbance/{n}/f_hat"), st.f_hat),
+            scalar(
+                format!("plots/solver/{n}/solve_time_ms"),
+                st.solve_time * 1e3,
+            ),
+            scalar(
+                format!("plots/solver/{n}/nash_rounds"),
+                f64::from(st.nash_rounds),
+            ),
+            scalar(format!("plots/solver/{n}/fallbacks"), st.fallbacks as f64),
+        ];
+        if let Some(s) = &self.scenario {
+            if let Some(r) = s.robots.iter().find(|r| r.id == id) {
+                entries.push(scalar(
+                    format!("plots/disturbance/{n}/f_d"),
+                    r.disturbance.at(st.step),
+                ));
+            }
+        }
+        if matches!(
+            st.solver_status,
+            SolveStatus::Infeasible | SolveStatus::NumericalError | SolveStatus::Unbounded
+        ) {
+            entries.push(text(
+                id,
+                Level::Warn,
+                format!("step {}: IDMPC solve {:?}", st.step, st.solver_status),
+            ));
+        }
+        if st.mode == ControlMode::Fallback {
+            entries.push(text(
+                id,
+                Level::Warn,
+                format!(
+                    "step {}: fallback control (fallbacks so far: {})",
+                    st.step, st.fallbacks
+                ),
+            ));
+        }
+        Frame {
+            step: Some(st.step),
+            time: self.time(st.header.stamp.0),
+            entries,
+        }
+    }
+
+    fn trace(&mut self, t: StepTrace) -> Frame {
+        let id = t.robot;
+        let time = self.time(t.stamp.0);
+        let at = p2(t.reference[0], t.reference[1]);
+        let path = self.paths.entry(id).or_default();
+        push_bounded(path, at);
+        let c = robot_color(id);
+        let faded = [c[0], c[1], c[2], 110];
+        Frame {
+            step: Some(t.step),
+            time,
+            entries: vec![
+                e(
+                    format!("world/vmr/{}", id.0),
+                    Shape::Points {
+                        positions: vec![at],
+                        radius: 0.04,
+                        color: faded,
+                        label: Some(format!("VMR {}", id.0)),
+                    },
+                ),
+                e(
+                    format!("world/reference/{}", id.0),
+                    Shape::Lines {
+                        strips: vec![path.clone()],
+                        colors: vec![faded],
+                        radius: 0.005,
+                    },
+                ),
+            ],
+        }
+    }
+
+    fn event(&mut self, ev: BridgeEvent) -> Frame {
+        let level = match ev.kind {
+            BridgeEventKind::LinkUp | BridgeEventKind::Clamped => Level::Info,
+            BridgeEventKind::LinkDown => Level::Error,
+            _ => Level::Warn,
+        };
+        let kind = serde_json::to_value(ev.kind)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_default();
+        Frame {
+            step: None,
+            time: self.time(ev.header.stamp.0),
+            entries: vec![text(ev.robot, level, format!("{kind}: {}", ev.detail))],
+        }
+    }
+
+    fn odom(&mut self, o: Odom) -> Frame {
+        Frame {
+            step: None,
+            time: self.time(o.header.stamp.0),
+            entries: vec![e(
+                format!("world/odom/{}", o.robot.0),
+                Shape::Points {
+                    positions: vec![p2(o.x, o.y)],
+                    radius: 0.02,
+                    color: robot_color(o.robot),
+                    label: None,
+                },
+            )],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use interfaces::{Component, Header, Sender, Stamp};
+
+    fn scenario() -> Scenario {
+        Scenario::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper.toml"))
+            .unwrap()
+    }
+
+    fn pose(id: u16, k: u64, theta: f64) -> Vec<u8> {
+        codec::encode(&Pose {
+            header: Header {
+                stamp: Stamp(5_000_000_000 + k * 50_000_000),
+                seq: k,
+                sender: Sender {
+                    system: 0,
+                    component: Component::CameraLocalizer,
+                },
+            },
+            robot: RobotId(id),
+            frame: k,
+            x: f64::from(id),
+            y: 0.0,
+            theta,
+            quality: 1.0,
+        })
+        .unwrap()
+    }
+
+    fn find<'a>(f: &'a Frame, path: &str) -> Option<&'a Shape> {
+        f.entries.iter().find(|e| e.path == path).map(|e| &e.shape)
+    }
+
+    #[test]
+    fn formation_error_once_every_robot_has_a_pose_of_the_step() {
+        let mut m = Mapper::new(Some(scenario()));
+        let q = std::f64::consts::FRAC_PI_4;
+        // Headings 3q, 2q, q, 0.1: edges 1-2 and 2-3 are exact, 3-4 is off by 0.1 rad.
+        let thetas = [3.0 * q, 2.0 * q, q, 0.1];
+        for (i, th) in thetas.iter().enumerate() {
+            let f = m
+                .ingest(RobotId(i as u16 + 1), Stream::Pose, &pose(i as u16 + 1, 7, *th))
+                .unwrap();
+            assert_eq!(f.step, Some(7));
+            assert!(find(&f, &format!("world/robots/{}", i + 1)).is_some());
+            let ef = find(&f, "plots/formation/E_f");
+            if i < 3 {
+                assert!(ef.is_none(), "E_f before robot 4's pose of step 7");
+            } else {
+                // Robot 3 and robot 4 each see 0.1: sqrt(0.1^2 + 0.1^2).
+                let Some(Shape::Scalar(v)) = ef else { panic!("{ef:?}") };
+                assert!((v - (0.02f64).sqrt()).abs() < 1e-12, "{v}");
+                let Some(Shape::Lines { strips, colors, .. }) = find(&f, "world/formation") else {
+                    panic!()
+                };
+                assert_eq!(strips.len(), 3);
+                assert_eq!(colors[0], error_color(0.0, FORMATION_RED_AT));
+                assert_ne!(colors[2], colors[0]);
+            }
+        }
+        // Time runs from the first stamp.
+        let f = m.ingest(RobotId(1), Stream::Pose, &pose(1, 8, 0.0)).unwrap();
+        assert!((f.time - 0.05).abs() < 1e-12);
+        let Some(Shape::Lines { strips, .. }) = find(&f, "world/robots/1/trail") else {
+            panic!()
+        };
+        assert_eq!(strips[0].len(), 2);
+    }
+
+    #[test]
+    fn limits_need_the_scenario_and_bad_payloads_become_warnings() {
+        let cmd = codec::encode(&Command {
+            header: Header {
+                stamp: Stamp(0),
+                seq: 1,
+                sender: Sender {
+                    system: 1,
+                    component: Component::Controller,
+                },
+            },
+            robot: RobotId(1),
+            step: 3,
+            v: 0.2,
+            w: -0.1,
+            valid_until: Stamp(1),
+        })
+        .unwrap();
+        let with = Mapper::new(Some(scenario()))
+            .ingest(RobotId(1), Stream::Cmd, &cmd)
+            .unwrap();
+        assert_eq!(
+            find(&with, "plots/input/1/w_min"),
+            Some(&Shape::Scalar(-3.14))
+        );
+        let without = Mapper::new(None)
+            .ingest(RobotId(1), Stream::Cmd, &cmd)
+            .unwrap();
+        assert_eq!(find(&without, "plots/input/1/v_a"), Some(&Shape::Scalar(0.2)));
+        assert!(find(&without, "plots/input/1/v_max").is_none());
+        let bad = Mapper::new(None)
+            .ingest(RobotId(1), Stream::State, b"{\"not\": 1}")
+            .unwrap();
+        assert!(matches!(
+            find(&bad, "events/1"),
+            Some(Shape::Text { level: Level::Warn, text }) if text.contains("undecodable state")
+        ));
+        assert!(Mapper::new(None).ingest(RobotId(1), Stream::Plan, b"{}").is_none());
+    }
+}

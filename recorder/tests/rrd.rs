@@ -1,0 +1,121 @@
+//! A recording converted to `.rrd` and decoded again with Rerun's own decoder: the blueprint,
+//! the world, the plots and the events are all there, on the expected entities.
+
+use interfaces::codec;
+use interfaces::keys::{Keys, Stream};
+use interfaces::msg::{BridgeEvent, BridgeEventKind, Command, Pose};
+use interfaces::{Component, Header, RobotId, Sender, Stamp};
+use recorder::sink::{metadata, McapSink};
+use rerun::log::{Chunk, LogMsg};
+use std::collections::BTreeMap;
+use std::io::BufReader;
+
+const STEPS: u64 = 20;
+
+fn header(k: u64, c: Component) -> Header {
+    Header {
+        stamp: Stamp(k * 50_000_000),
+        seq: k,
+        sender: Sender {
+            system: 1,
+            component: c,
+        },
+    }
+}
+
+/// Entity path -> rows, for the recording store and the blueprint store.
+fn decode(path: &std::path::Path) -> (BTreeMap<String, u64>, u64) {
+    let file = std::fs::File::open(path).unwrap();
+    let mut rows = BTreeMap::new();
+    let mut blueprint_msgs = 0;
+    for msg in re_log_encoding::DecoderApp::decode_lazy(BufReader::new(file)) {
+        let msg = msg.unwrap();
+        if msg.store_id().kind() == rerun::StoreKind::Blueprint {
+            blueprint_msgs += 1;
+            continue;
+        }
+        if let LogMsg::ArrowMsg(_, arrow) = &msg {
+            let chunk = Chunk::from_arrow_msg(arrow).unwrap();
+            *rows.entry(chunk.entity_path().to_string()).or_insert(0) += chunk.num_rows() as u64;
+        }
+    }
+    (rows, blueprint_msgs)
+}
+
+#[test]
+fn converted_recording_decodes_with_rerun() {
+    let dir = std::env::temp_dir().join(format!("rrd{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (mcap, rrd) = (dir.join("run.mcap"), dir.join("run.rrd"));
+    let scenario_path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper.toml");
+    let text = std::fs::read_to_string(scenario_path).unwrap();
+    let keys = Keys::default();
+    let mut sink = McapSink::create(
+        &mcap,
+        keys.clone(),
+        metadata(keys.namespace(), Some(("paper.toml", &text)), None, None),
+    )
+    .unwrap();
+    for k in 0..STEPS {
+        for r in 1..=4u16 {
+            let id = RobotId(r);
+            let pose = Pose {
+                header: header(k, Component::CameraLocalizer),
+                robot: id,
+                frame: k,
+                x: f64::from(r) + 0.01 * k as f64,
+                y: 0.0,
+                theta: 0.1 * f64::from(r),
+                quality: 1.0,
+            };
+            let t = k * 50_000_000;
+            sink.record(&keys.robot(id, Stream::Pose), &codec::encode(&pose).unwrap(), t)
+                .unwrap();
+            let cmd = Command {
+                header: header(k, Component::Controller),
+                robot: id,
+                step: k,
+                v: 0.3,
+                w: 0.0,
+                valid_until: Stamp(t + 50_000_000),
+            };
+            sink.record(&keys.robot(id, Stream::Cmd), &codec::encode(&cmd).unwrap(), t)
+                .unwrap();
+        }
+    }
+    let ev = BridgeEvent {
+        header: header(3, Component::RobotBridge),
+        robot: RobotId(2),
+        kind: BridgeEventKind::WatchdogStop,
+        detail: "no command for 0.5 s".into(),
+    };
+    sink.record(&keys.robot(RobotId(2), Stream::Event), &codec::encode(&ev).unwrap(), 1)
+        .unwrap();
+    // Not a pose: converted into a warning, not lost.
+    sink.record(&keys.robot(RobotId(3), Stream::Pose), b"{\"garbage\":true}", 2)
+        .unwrap();
+    sink.finish().unwrap();
+
+    let rec = recorder::read::load(&mcap).unwrap();
+    assert!(rec.truncated.is_none());
+    let report = recorder::convert::to_rrd(&rec, &rrd, None).unwrap();
+    assert_eq!(report.messages, STEPS * 8 + 2);
+    assert_eq!(report.unmapped, 0);
+
+    let (rows, blueprint) = decode(&rrd);
+    assert!(blueprint > 0, "the blueprint is in the file");
+    for r in 1..=4 {
+        assert_eq!(rows.get(&format!("/world/robots/{r}")), Some(&STEPS), "{rows:?}");
+        assert_eq!(rows.get(&format!("/world/robots/{r}/heading")), Some(&STEPS));
+        // One value per step plus the static series style (name and colour, from the scenario).
+        assert_eq!(rows.get(&format!("/plots/input/{r}/v_a")), Some(&(STEPS + 1)));
+        // The limits come from the scenario in the metadata.
+        assert_eq!(rows.get(&format!("/plots/input/{r}/w_max")), Some(&(STEPS + 1)));
+    }
+    // One E_f per step (robot 3's garbage pose does not complete a step), plus its style.
+    assert_eq!(rows.get("/plots/formation/E_f"), Some(&(STEPS + 1)));
+    assert_eq!(rows.get("/world/formation"), Some(&STEPS));
+    // The watchdog stop and the undecodable pose.
+    assert_eq!(rows.get("/events/2"), Some(&1));
+    assert_eq!(rows.get("/events/3"), Some(&1));
+}

@@ -43,9 +43,12 @@ pub trait Watch {
     fn message(&mut self, _robot: RobotId, _stream: Stream, _payload: &[u8], _time_ns: u64) {}
 }
 
-impl<F: FnMut(u64, &[RobotController])> Watch for F {
+/// A closure called after every step's Nash rounds.
+struct OnStep<F>(F);
+
+impl<F: FnMut(u64, &[RobotController])> Watch for OnStep<F> {
     fn step(&mut self, k: u64, ctrls: &[RobotController]) {
-        self(k, ctrls)
+        (self.0)(k, ctrls)
     }
 }
 
@@ -125,19 +128,19 @@ pub fn formation_error(d: &Design, theta: &[f64]) -> f64 {
     total.sqrt()
 }
 
-/// Runs one method of Table I for `steps` steps, shown to `watch` (a closure
-/// `|k, controllers|` is called after every step's Nash rounds, before the robots move).
+/// Runs one method of Table I for `steps` steps. `on_step(k, controllers)` is called after every
+/// step's Nash rounds, before the robots move (progress output, benchmarks).
 pub fn run_method(
     s: &Scenario,
     d: &Design,
     method: Method,
     steps: u64,
-    mut watch: impl Watch,
+    on_step: impl FnMut(u64, &[RobotController]),
 ) -> Result<Series, RunError> {
-    run_method_with(s, d, method, steps, &mut watch)
+    run_method_with(s, d, method, steps, &mut OnStep(on_step))
 }
 
-/// [`run_method`] with a borrowed watcher (recordings are closed by their owner afterwards).
+/// [`run_method`] shown to any [`Watch`] (a recording sees every message).
 pub fn run_method_with(
     s: &Scenario,
     d: &Design,

@@ -40,14 +40,65 @@ pub fn schema_of(stream: Stream) -> Option<(String, String)> {
     }
 }
 
-/// `foxglove.PoseInFrame` for a pose message (frame `world`, yaw as a quaternion).
-pub fn pose_in_frame(p: &Pose) -> serde_json::Value {
+#[derive(serde::Serialize)]
+struct FoxTime {
+    sec: u64,
+    nsec: u64,
+}
+
+#[derive(serde::Serialize)]
+struct FoxXyz {
+    x: f64,
+    y: f64,
+    z: f64,
+}
+
+#[derive(serde::Serialize)]
+struct FoxQuat {
+    x: f64,
+    y: f64,
+    z: f64,
+    w: f64,
+}
+
+#[derive(serde::Serialize)]
+struct FoxPose {
+    position: FoxXyz,
+    orientation: FoxQuat,
+}
+
+#[derive(serde::Serialize)]
+struct FoxPoseInFrame {
+    timestamp: FoxTime,
+    frame_id: &'static str,
+    pose: FoxPose,
+}
+
+/// `foxglove.PoseInFrame` (JSON) for a pose message: frame `world`, yaw as a quaternion.
+pub fn pose_in_frame(p: &Pose) -> Vec<u8> {
     let (s, c) = (0.5 * p.theta).sin_cos();
-    serde_json::json!({
-        "timestamp": {"sec": p.header.stamp.0 / 1_000_000_000, "nsec": p.header.stamp.0 % 1_000_000_000},
-        "frame_id": "world",
-        "pose": {"position": {"x": p.x, "y": p.y, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": s, "w": c}},
-    })
+    let twin = FoxPoseInFrame {
+        timestamp: FoxTime {
+            sec: p.header.stamp.0 / 1_000_000_000,
+            nsec: p.header.stamp.0 % 1_000_000_000,
+        },
+        frame_id: "world",
+        pose: FoxPose {
+            position: FoxXyz {
+                x: p.x,
+                y: p.y,
+                z: 0.0,
+            },
+            orientation: FoxQuat {
+                x: 0.0,
+                y: 0.0,
+                z: s,
+                w: c,
+            },
+        },
+    };
+    // Finite by construction (the pose decoded through the codec, which refuses NaN).
+    serde_json::to_vec(&twin).unwrap_or_default()
 }
 
 /// Keys of the `adrfc` metadata record.
@@ -95,6 +146,79 @@ pub struct Counts {
     pub messages: BTreeMap<String, u64>,
 }
 
+/// The `header.stamp` of a JSON message: a scan that stops at the stamp (the codec writes keys
+/// in sorted order, so the header comes before any large field), with a full parse as fallback
+/// for layouts the scan does not follow.
+pub fn stamp_of(payload: &[u8]) -> Option<u64> {
+    scan_stamp(payload).or_else(|| {
+        serde_json::from_slice::<Stamped>(payload)
+            .ok()
+            .and_then(|s| Some(s.header?.stamp))
+    })
+}
+
+fn skip_ws(p: &[u8], mut j: usize) -> usize {
+    while j < p.len() && p[j].is_ascii_whitespace() {
+        j += 1;
+    }
+    j
+}
+
+/// Walks the top-level object to key `header`, then its object to key `stamp`, and reads the
+/// integer there. No allocation; None for anything unexpected.
+fn scan_stamp(p: &[u8]) -> Option<u64> {
+    let (mut i, mut depth, mut in_header) = (0usize, 0i32, false);
+    while i < p.len() {
+        match p[i] {
+            b'"' => {
+                let start = i + 1;
+                i = start;
+                while i < p.len() && p[i] != b'"' {
+                    i += if p[i] == b'\\' { 2 } else { 1 };
+                }
+                let key = p.get(start..i)?;
+                i += 1;
+                let j = skip_ws(p, i);
+                if p.get(j) != Some(&b':') {
+                    continue;
+                }
+                let j = skip_ws(p, j + 1);
+                if depth == 1 && key == b"header" {
+                    if p.get(j) != Some(&b'{') {
+                        return None;
+                    }
+                    in_header = true;
+                    depth += 1;
+                    i = j + 1;
+                } else if depth == 2 && in_header && key == b"stamp" {
+                    let digits = p[j..].iter().take_while(|b| b.is_ascii_digit()).count();
+                    let end = skip_ws(p, j + digits);
+                    if !matches!(p.get(end), Some(b',' | b'}')) {
+                        return None;
+                    }
+                    let text = std::str::from_utf8(&p[j..j + digits]).ok()?;
+                    return text.parse().ok();
+                } else {
+                    i = j;
+                }
+            }
+            b'{' | b'[' => {
+                depth += 1;
+                i += 1;
+            }
+            b'}' | b']' => {
+                depth -= 1;
+                if in_header && depth < 2 {
+                    return None;
+                }
+                i += 1;
+            }
+            _ => i += 1,
+        }
+    }
+    None
+}
+
 /// Just the stamp of a message (the other fields are skipped, not built).
 #[derive(serde::Deserialize)]
 struct Stamped {
@@ -106,18 +230,32 @@ struct StampOnly {
     stamp: u64,
 }
 
+/// One channel: its id and the messages written (the MCAP sequence), and for poses the
+/// channel of the Foxglove twin.
+#[derive(Debug)]
+struct Chan {
+    id: u16,
+    seq: u32,
+    twin: Option<Twin>,
+}
+
+#[derive(Debug)]
+struct Twin {
+    topic: String,
+    id: u16,
+    seq: u32,
+}
+
 pub struct McapSink {
     writer: mcap::Writer<BufWriter<File>>,
     keys: Keys,
-    channels: HashMap<String, u16>,
-    seq: HashMap<u16, u32>,
-    pub counts: Counts,
+    channels: HashMap<String, Chan>,
 }
 
 impl std::fmt::Debug for McapSink {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("McapSink")
-            .field("counts", &self.counts)
+            .field("channels", &self.channels.len())
             .finish_non_exhaustive()
     }
 }
@@ -146,15 +284,10 @@ impl McapSink {
             writer,
             keys,
             channels: HashMap::new(),
-            seq: HashMap::new(),
-            counts: Counts::default(),
         })
     }
 
-    fn channel(&mut self, topic: &str, schema: Option<(String, String)>) -> Result<u16, SinkError> {
-        if let Some(&id) = self.channels.get(topic) {
-            return Ok(id);
-        }
+    fn add_channel(&mut self, topic: &str, schema: Option<(String, String)>) -> Result<u16, SinkError> {
         let schema_id = match schema {
             Some((name, text)) => {
                 self.writer
@@ -162,72 +295,93 @@ impl McapSink {
             }
             None => 0,
         };
-        let id = self.writer.add_channel(
+        Ok(self.writer.add_channel(
             schema_id,
             topic,
             codec::MCAP_MESSAGE_ENCODING,
             &BTreeMap::new(),
-        )?;
-        self.channels.insert(topic.to_owned(), id);
-        Ok(id)
+        )?)
     }
 
-    fn put(
-        &mut self,
-        topic: &str,
-        schema: Option<(String, String)>,
-        data: &[u8],
-        log_time: u64,
-        publish_time: u64,
-    ) -> Result<(), SinkError> {
-        let channel_id = self.channel(topic, schema)?;
-        let seq = self.seq.entry(channel_id).or_insert(0);
-        *seq += 1;
-        self.writer.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id,
-                sequence: *seq,
-                log_time,
-                publish_time,
+    /// Creates the channel of `key` (and of its Foxglove twin for poses).
+    fn new_channel(&mut self, key: &str) -> Result<(), SinkError> {
+        let stream = self.keys.parse_robot(key).map(|(_, s)| s);
+        let id = self.add_channel(key, stream.and_then(schema_of))?;
+        let twin = if matches!(stream, Some(Stream::Pose | Stream::Truth)) {
+            let topic = format!("{key}/foxglove");
+            let schema = (
+                "foxglove.PoseInFrame".to_owned(),
+                POSE_IN_FRAME_SCHEMA.to_owned(),
+            );
+            let tid = self.add_channel(&topic, Some(schema))?;
+            Some(Twin {
+                topic,
+                id: tid,
+                seq: 0,
+            })
+        } else {
+            None
+        };
+        self.channels.insert(
+            key.to_owned(),
+            Chan {
+                id,
+                seq: 0,
+                twin,
             },
-            data,
-        )?;
-        *self.counts.messages.entry(topic.to_owned()).or_insert(0) += 1;
+        );
         Ok(())
     }
 
     /// Records one message received on `key` at `log_time` (ns). `publish_time` is the
     /// message's own stamp when it has one, else the receive time.
     pub fn record(&mut self, key: &str, payload: &[u8], log_time: u64) -> Result<(), SinkError> {
-        let stream = self.keys.parse_robot(key).map(|(_, s)| s);
-        let stamp = serde_json::from_slice::<Stamped>(payload)
-            .ok()
-            .and_then(|s| Some(s.header?.stamp));
-        let publish_time = stamp.unwrap_or(log_time);
-        self.put(
-            key,
-            stream.and_then(schema_of),
-            payload,
+        let publish_time = stamp_of(payload).unwrap_or(log_time);
+        if !self.channels.contains_key(key) {
+            self.new_channel(key)?;
+        }
+        let Some(c) = self.channels.get_mut(key) else {
+            return Ok(());
+        };
+        c.seq += 1;
+        let header = mcap::records::MessageHeader {
+            channel_id: c.id,
+            sequence: c.seq,
             log_time,
             publish_time,
-        )?;
-        if matches!(stream, Some(Stream::Pose | Stream::Truth)) {
-            if let Ok(p) = codec::decode::<Pose>(payload) {
-                let twin = serde_json::to_vec(&pose_in_frame(&p)).unwrap_or_default();
-                let schema = Some((
-                    "foxglove.PoseInFrame".to_owned(),
-                    POSE_IN_FRAME_SCHEMA.to_owned(),
-                ));
-                self.put(
-                    &format!("{key}/foxglove"),
-                    schema,
-                    &twin,
+        };
+        let twin = c.twin.as_mut().and_then(|t| {
+            let p = codec::decode::<Pose>(payload).ok()?;
+            t.seq += 1;
+            Some((
+                mcap::records::MessageHeader {
+                    channel_id: t.id,
+                    sequence: t.seq,
                     log_time,
                     publish_time,
-                )?;
-            }
+                },
+                pose_in_frame(&p),
+            ))
+        });
+        self.writer.write_to_known_channel(&header, payload)?;
+        if let Some((h, data)) = twin {
+            self.writer.write_to_known_channel(&h, &data)?;
         }
         Ok(())
+    }
+
+    /// Messages recorded so far, per channel.
+    pub fn counts(&self) -> Counts {
+        Counts {
+            messages: self
+                .channels
+                .iter()
+                .flat_map(|(k, c)| {
+                    let twin = c.twin.as_ref().map(|t| (t.topic.clone(), u64::from(t.seq)));
+                    std::iter::once((k.clone(), u64::from(c.seq))).chain(twin)
+                })
+                .collect(),
+        }
     }
 
     /// Closes the current chunk and flushes it to disk: everything recorded so far survives a
@@ -239,6 +393,46 @@ impl McapSink {
     /// Writes the summary and closes the file.
     pub fn finish(mut self) -> Result<Counts, SinkError> {
         self.writer.finish()?;
-        Ok(self.counts)
+        Ok(self.counts())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stamps_are_read_off_the_front_or_parsed() {
+        assert_eq!(stamp_of(br#"{"header":{"stamp":123,"seq":1},"x":1}"#), Some(123));
+        // Another field order, whitespace: the slow path.
+        assert_eq!(
+            stamp_of(br#"{ "x": 1, "header": { "seq": 1, "stamp": 77 } }"#),
+            Some(77)
+        );
+        // The codec's own layout: sorted keys, nested objects before the stamp.
+        assert_eq!(
+            stamp_of(br#"{"frame":3,"header":{"sender":{"component":"x","system":0},"seq":4,"stamp":55},"x":{"stamp":1}}"#),
+            Some(55)
+        );
+        assert_eq!(scan_stamp(br#"{"a":{"header":{"stamp":5}},"header":{"stamp":6}}"#), Some(6));
+        assert_eq!(scan_stamp(br#"{"d":"\"header\":{","header":{"stamp":7}}"#), Some(7));
+        assert_eq!(stamp_of(br#"{"header":{"stamp":12a}}"#), None);
+        assert_eq!(stamp_of(br#"{"x":1}"#), None);
+        assert_eq!(stamp_of(b"not json"), None);
+        assert_eq!(stamp_of(br#"{"header":{"stamp":99999999999999999999999}}"#), None);
+    }
+
+    #[test]
+    fn the_pose_twin_has_foxgloves_fields() {
+        let p: Pose = codec::decode(
+            br#"{"header":{"stamp":1500000000,"seq":1,"sender":{"system":0,"component":"camera-localizer"}},"robot":1,"frame":3,"x":1.0,"y":2.0,"theta":0.0,"quality":1.0}"#,
+        )
+        .unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&pose_in_frame(&p)).unwrap();
+        assert_eq!(v["timestamp"]["sec"], 1);
+        assert_eq!(v["timestamp"]["nsec"], 500_000_000);
+        assert_eq!(v["frame_id"], "world");
+        assert_eq!(v["pose"]["position"]["y"], 2.0);
+        assert_eq!(v["pose"]["orientation"]["w"], 1.0);
     }
 }

@@ -133,7 +133,12 @@ fn main() -> ExitCode {
             scenario,
             method,
             out,
-        } => match resim(&file, scenario.as_deref(), method.as_deref(), out.as_deref()) {
+        } => match resim(
+            &file,
+            scenario.as_deref(),
+            method.as_deref(),
+            out.as_deref(),
+        ) {
             Ok(code) => code,
             Err(e) => {
                 eprintln!("error: {e:#}");
@@ -151,7 +156,10 @@ fn resim(
 ) -> anyhow::Result<ExitCode> {
     let rec = recorder::read::load(file)?;
     if let Some(cut) = &rec.truncated {
-        eprintln!("{} is incomplete ({cut}); re-simulating what it holds", file.display());
+        eprintln!(
+            "{} is incomplete ({cut}); re-simulating what it holds",
+            file.display()
+        );
     }
     let (s, origin) = match scenario {
         Some(p) => (Scenario::from_file(p)?, p.display().to_string()),
@@ -313,8 +321,8 @@ fn run_experiment(
             .progress_chars("=> "),
     );
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let scenario_text = std::fs::read_to_string(file)
-        .with_context(|| format!("reading {}", file.display()))?;
+    let scenario_text =
+        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
     let design_json = serde_json::to_string(&d.to_json(&s.name, 0.0))?;
     let file_name = file.display().to_string();
     let to = record.map(|rrd| experiment::RecordTo {

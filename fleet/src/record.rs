@@ -44,12 +44,7 @@ pub struct Written {
 }
 
 impl<P: FnMut(u64)> Recording<P> {
-    pub fn new(
-        keys: Keys,
-        mcap: McapSink,
-        rerun: Option<RerunSink>,
-        progress: P,
-    ) -> Recording<P> {
+    pub fn new(keys: Keys, mcap: McapSink, rerun: Option<RerunSink>, progress: P) -> Recording<P> {
         Recording {
             keys,
             mcap: Some(mcap),
@@ -97,7 +92,13 @@ impl<P: FnMut(u64)> Recording<P> {
         Ok(w)
     }
 
-    fn write(&mut self, robot: RobotId, stream: Stream, payload: &[u8], t: u64) -> Result<(), RecordError> {
+    fn write(
+        &mut self,
+        robot: RobotId,
+        stream: Stream,
+        payload: &[u8],
+        t: u64,
+    ) -> Result<(), RecordError> {
         if let Some(m) = self.mcap.as_mut() {
             m.record(&self.keys.robot(robot, stream), payload, t)?;
         }

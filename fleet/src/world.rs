@@ -27,7 +27,6 @@ pub enum RunError {
     Bus(#[from] CodecError),
 }
 
-
 /// Whoever watches a lockstep run: progress output, benchmarks, recordings.
 pub trait Watch {
     /// After every step's Nash rounds, before the robots move.
@@ -284,7 +283,13 @@ pub fn run_method_with(
                         change: r.change,
                     });
                 }
-                next.push(publish(watch, s.robots[i].id, Stream::Plan, stamp.0, &r.plan)?);
+                next.push(publish(
+                    watch,
+                    s.robots[i].id,
+                    Stream::Plan,
+                    stamp.0,
+                    &r.plan,
+                )?);
             }
             plans = next;
             if converged {

@@ -63,7 +63,11 @@ fn recorded_experiment_reads_back_complete_and_resimulates_exactly() {
     let mut traces = 0u64;
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
-        let schema = m.channel.schema.as_ref().expect("every channel has a schema");
+        let schema = m
+            .channel
+            .schema
+            .as_ref()
+            .expect("every channel has a schema");
         assert!(!schema.data.is_empty());
         let e = per_topic.entry(m.channel.topic.clone()).or_insert((0, 0));
         assert!(m.publish_time >= e.1, "{} went backwards", m.channel.topic);
@@ -77,7 +81,15 @@ fn recorded_experiment_reads_back_complete_and_resimulates_exactly() {
     let steps: u64 = STEPS.parse().unwrap();
     assert_eq!(traces, 4 * steps);
     for r in 1..=4 {
-        for s in ["pose", "pose/foxglove", "truth", "truth/foxglove", "cmd", "state", "trace"] {
+        for s in [
+            "pose",
+            "pose/foxglove",
+            "truth",
+            "truth/foxglove",
+            "cmd",
+            "state",
+            "trace",
+        ] {
             let key = format!("adrfc/robot/{r}/{s}");
             assert_eq!(per_topic.get(&key).map(|c| c.0), Some(steps), "{key}");
         }
@@ -89,7 +101,10 @@ fn recorded_experiment_reads_back_complete_and_resimulates_exactly() {
 
     // The metadata carries the scenario, the design and the method.
     let rec = recorder::read::parse(&bytes).unwrap();
-    assert_eq!(rec.metadata.get("method").map(String::as_str), Some("ADRFC"));
+    assert_eq!(
+        rec.metadata.get("method").map(String::as_str),
+        Some("ADRFC")
+    );
     assert!(rec.metadata["scenario"].contains("[design]"));
     assert!(rec.metadata["design"].contains("certificates"));
 
@@ -126,7 +141,9 @@ fn recorded_experiment_reads_back_complete_and_resimulates_exactly() {
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let robots = r["robots"].as_array().unwrap();
     assert_eq!(robots.len(), 4);
-    assert!(robots.iter().any(|x| x["differing_steps"].as_u64().unwrap() > 0));
+    assert!(robots
+        .iter()
+        .any(|x| x["differing_steps"].as_u64().unwrap() > 0));
     assert!(robots.iter().all(|x| x["steps"].as_u64() == Some(steps)));
 }
 
@@ -140,7 +157,12 @@ fn resim_refuses_a_recording_without_traces() {
         .unwrap()
         .finish()
         .unwrap();
-    let o = fleet(&["resim", f.to_str().unwrap(), "--scenario", scenario().to_str().unwrap()]);
+    let o = fleet(&[
+        "resim",
+        f.to_str().unwrap(),
+        "--scenario",
+        scenario().to_str().unwrap(),
+    ]);
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("no step traces"), "{}", text(&o));
 }

@@ -107,6 +107,18 @@ impl Keys {
         format!("{}/alive/{}/{}", self.namespace, system, component.as_str())
     }
 
+    /// Every liveliness token of the namespace.
+    pub fn liveliness_all(&self) -> String {
+        format!("{}/alive/**", self.namespace)
+    }
+
+    /// Splits a liveliness key back into (system, component name); `None` for other keys.
+    pub fn parse_liveliness<'a>(&self, key: &'a str) -> Option<(u16, &'a str)> {
+        let rest = key.strip_prefix(&self.namespace)?.strip_prefix("/alive/")?;
+        let (system, component) = rest.split_once('/')?;
+        Some((system.parse().ok()?, component))
+    }
+
     /// Splits a robot key back into (id, stream); `None` for other keys.
     pub fn parse_robot(&self, key: &str) -> Option<(RobotId, Stream)> {
         let rest = key.strip_prefix(&self.namespace)?.strip_prefix("/robot/")?;

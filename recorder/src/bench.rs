@@ -54,7 +54,9 @@ pub fn workload(keys: &Keys, steps: u64) -> Result<Vec<(String, Vec<u8>, u64)>, 
                         round,
                         y_e: [x * 0.1, -x * 0.01, 0.3],
                         y_hat: [x * 0.11, -x * 0.012, 0.29],
-                        phi_hat: (0..11).map(|l| [0.1 / f64::from(l + 1), 0.02, -0.3]).collect(),
+                        phi_hat: (0..11)
+                            .map(|l| [0.1 / f64::from(l + 1), 0.02, -0.3])
+                            .collect(),
                         u_e: (0..10).map(|l| [0.01 * f64::from(l), -0.2]).collect(),
                     })?,
                     t,

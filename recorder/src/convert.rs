@@ -21,7 +21,8 @@ pub enum ConvertError {
 pub struct ConvertReport {
     /// Messages read from the recording (Foxglove twins excluded).
     pub messages: u64,
-    /// Messages on keys outside the namespace's robot streams (not shown in Rerun).
+    /// Messages on keys outside the namespace's robot streams and liveliness tokens (not shown
+    /// in Rerun).
     pub unmapped: u64,
     /// Entries logged to Rerun.
     pub entries: u64,
@@ -71,9 +72,15 @@ pub fn to_rrd(
             continue;
         }
         report.messages += 1;
-        match keys.parse_robot(&m.topic) {
-            Some((robot, stream)) => sink.ingest(robot, stream, &m.data)?,
-            None => report.unmapped += 1,
+        if let Some((robot, stream)) = keys.parse_robot(&m.topic) {
+            sink.ingest(robot, stream, &m.data)?;
+        } else if let Some((system, component)) = keys.parse_liveliness(&m.topic) {
+            if m.data == b"{\"alive\":false}" {
+                let who = format!("{component} of system {system}");
+                sink.peer_lost(interfaces::RobotId(system), &who, m.log_time)?;
+            }
+        } else {
+            report.unmapped += 1;
         }
     }
     report.entries = sink.finish()?;

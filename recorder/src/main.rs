@@ -148,7 +148,8 @@ fn parse_size(s: &str) -> Result<u64, String> {
 fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handlers")?;
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
     }
     Ok(stop)
 }
@@ -204,9 +205,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
             let scenario_file = scenario_path.as_ref().map(|p| p.display().to_string());
             let metadata = recorder::sink::metadata(
                 &namespace,
-                scenario_file
-                    .as_deref()
-                    .zip(scenario_text.as_deref()),
+                scenario_file.as_deref().zip(scenario_text.as_deref()),
                 design_text.as_deref(),
                 None,
             );
@@ -259,7 +258,8 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Info { file } => {
-            let bytes = std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
+            let bytes =
+                std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
             let info = recorder::info::read(&bytes);
             if let Ok(rec) = recorder::read::parse(&bytes) {
                 for (k, v) in &rec.metadata {

@@ -149,9 +149,9 @@ impl Rolling {
     /// Rolls over when the current file is past its size or age.
     fn maybe_roll(&mut self, dropped: u64) -> Result<(), SinkError> {
         let split = self.opts.split;
-        let big = split.size.is_some_and(|max| {
-            std::fs::metadata(&self.path).is_ok_and(|m| m.len() >= max)
-        });
+        let big = split
+            .size
+            .is_some_and(|max| std::fs::metadata(&self.path).is_ok_and(|m| m.len() >= max));
         let old = split.duration.is_some_and(|d| self.opened.elapsed() >= d);
         if !(big || old) {
             return Ok(());
@@ -172,6 +172,31 @@ impl Rolling {
         );
         Ok(())
     }
+}
+
+/// Shows one received message in Rerun: robot streams through the mapping, a liveliness token
+/// that went away as a lost peer.
+fn show(
+    rerun: Option<&mut RerunSink>,
+    keys: &Keys,
+    key: &str,
+    payload: &[u8],
+    t: u64,
+) -> Result<(), RerunError> {
+    let Some(r) = rerun else { return Ok(()) };
+    if let Some((robot, stream)) = keys.parse_robot(key) {
+        return r.ingest(robot, stream, payload);
+    }
+    if let Some((system, component)) = keys.parse_liveliness(key) {
+        if payload == b"{\"alive\":false}" {
+            return r.peer_lost(
+                interfaces::RobotId(system),
+                &format!("{component} of system {system}"),
+                t,
+            );
+        }
+    }
+    Ok(())
 }
 
 /// Records until `stop` is set, `opts.duration` has passed or free disk space runs low.
@@ -202,6 +227,7 @@ pub fn record(
     let (tx, rx) = sync_channel::<(String, Vec<u8>, u64)>(opts.queue.max(1));
     let dropped = Arc::new(AtomicU64::new(0));
     let d2 = Arc::clone(&dropped);
+    let tx2 = tx.clone();
     let sub = session
         .declare_subscriber(opts.keys.everything())
         .callback(move |sample| {
@@ -212,6 +238,25 @@ pub fn record(
             );
             if let Err(TrySendError::Full(_)) = tx.try_send(item) {
                 d2.fetch_add(1, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(z)?;
+    // Liveliness tokens (present ones first): recorded on their keys, lost peers shown in Rerun.
+    let d3 = Arc::clone(&dropped);
+    let alive = session
+        .liveliness()
+        .declare_subscriber(opts.keys.liveliness_all())
+        .history(true)
+        .callback(move |sample| {
+            let up = sample.kind() == zenoh::sample::SampleKind::Put;
+            let item = (
+                sample.key_expr().as_str().to_owned(),
+                format!("{{\"alive\":{up}}}").into_bytes(),
+                now_ns(),
+            );
+            if let Err(TrySendError::Full(_)) = tx2.try_send(item) {
+                d3.fetch_add(1, Ordering::Relaxed);
             }
         })
         .wait()
@@ -229,11 +274,7 @@ pub fn record(
                 // Take whatever else is already queued before checking the clock again.
                 for (key, payload, t) in std::iter::once(first).chain(rx.try_iter()) {
                     files.sink().record(&key, &payload, t)?;
-                    if let (Some(r), Some((robot, stream))) =
-                        (rerun.as_mut(), keys.parse_robot(&key))
-                    {
-                        r.ingest(robot, stream, &payload)?;
-                    }
+                    show(rerun.as_mut(), &keys, &key, &payload, t)?;
                 }
             }
             Err(RecvTimeoutError::Timeout) => {}
@@ -258,13 +299,12 @@ pub fn record(
         }
     }
     drop(sub);
+    drop(alive);
     let _ = session.close().wait();
     // What was queued before the subscriber went away is still recorded.
     for (key, payload, t) in rx.try_iter() {
         files.sink().record(&key, &payload, t)?;
-        if let (Some(r), Some((robot, stream))) = (rerun.as_mut(), keys.parse_robot(&key)) {
-            r.ingest(robot, stream, &payload)?;
-        }
+        show(rerun.as_mut(), &keys, &key, &payload, t)?;
     }
     files.close_current()?;
     let mut report = files.report;

@@ -23,12 +23,7 @@ pub fn schedule(rec: &Recording, speed: f64) -> Result<Vec<(Duration, usize)>, R
     if !(speed.is_finite() && speed > 0.0) {
         return Err(ReplayError::Speed(speed));
     }
-    let first = rec
-        .messages
-        .iter()
-        .map(|m| m.log_time)
-        .min()
-        .unwrap_or(0);
+    let first = rec.messages.iter().map(|m| m.log_time).min().unwrap_or(0);
     let mut out: Vec<(Duration, usize)> = rec
         .messages
         .iter()

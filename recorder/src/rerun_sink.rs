@@ -7,8 +7,8 @@ use interfaces::config::Scenario;
 use interfaces::keys::Stream;
 use interfaces::RobotId;
 use rerun::blueprint::{
-    Blueprint, BlueprintActivation, Horizontal, Spatial2DView, Tabs, TextLogView,
-    TimeSeriesView, Vertical,
+    Blueprint, BlueprintActivation, Horizontal, Spatial2DView, Tabs, TextLogView, TimeSeriesView,
+    Vertical,
 };
 use rerun::{RecordingStream, RecordingStreamBuilder};
 use std::path::Path;

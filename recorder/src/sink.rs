@@ -23,6 +23,10 @@ pub enum SinkError {
 /// The JSON Schema Foxglove recognises by name for planar poses.
 pub const POSE_IN_FRAME_SCHEMA: &str = r#"{"title":"foxglove.PoseInFrame","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#;
 
+/// Liveliness changes are recorded on their token's key as `{"alive": bool}`.
+pub const LIVELINESS_SCHEMA_NAME: &str = "adrfc.Liveliness";
+pub const LIVELINESS_SCHEMA: &str = r#"{"title":"adrfc.Liveliness","type":"object","properties":{"alive":{"type":"boolean"}},"required":["alive"]}"#;
+
 /// (schema name, JSON Schema text) of the message type a stream carries.
 pub fn schema_of(stream: Stream) -> Option<(String, String)> {
     fn s<T: schemars::JsonSchema>() -> Option<(String, String)> {
@@ -287,7 +291,11 @@ impl McapSink {
         })
     }
 
-    fn add_channel(&mut self, topic: &str, schema: Option<(String, String)>) -> Result<u16, SinkError> {
+    fn add_channel(
+        &mut self,
+        topic: &str,
+        schema: Option<(String, String)>,
+    ) -> Result<u16, SinkError> {
         let schema_id = match schema {
             Some((name, text)) => {
                 self.writer
@@ -306,7 +314,15 @@ impl McapSink {
     /// Creates the channel of `key` (and of its Foxglove twin for poses).
     fn new_channel(&mut self, key: &str) -> Result<(), SinkError> {
         let stream = self.keys.parse_robot(key).map(|(_, s)| s);
-        let id = self.add_channel(key, stream.and_then(schema_of))?;
+        let schema = match stream {
+            Some(s) => schema_of(s),
+            None if self.keys.parse_liveliness(key).is_some() => Some((
+                LIVELINESS_SCHEMA_NAME.to_owned(),
+                LIVELINESS_SCHEMA.to_owned(),
+            )),
+            None => None,
+        };
+        let id = self.add_channel(key, schema)?;
         let twin = if matches!(stream, Some(Stream::Pose | Stream::Truth)) {
             let topic = format!("{key}/foxglove");
             let schema = (
@@ -322,14 +338,8 @@ impl McapSink {
         } else {
             None
         };
-        self.channels.insert(
-            key.to_owned(),
-            Chan {
-                id,
-                seq: 0,
-                twin,
-            },
-        );
+        self.channels
+            .insert(key.to_owned(), Chan { id, seq: 0, twin });
         Ok(())
     }
 
@@ -403,7 +413,10 @@ mod tests {
 
     #[test]
     fn stamps_are_read_off_the_front_or_parsed() {
-        assert_eq!(stamp_of(br#"{"header":{"stamp":123,"seq":1},"x":1}"#), Some(123));
+        assert_eq!(
+            stamp_of(br#"{"header":{"stamp":123,"seq":1},"x":1}"#),
+            Some(123)
+        );
         // Another field order, whitespace: the slow path.
         assert_eq!(
             stamp_of(br#"{ "x": 1, "header": { "seq": 1, "stamp": 77 } }"#),
@@ -414,12 +427,21 @@ mod tests {
             stamp_of(br#"{"frame":3,"header":{"sender":{"component":"x","system":0},"seq":4,"stamp":55},"x":{"stamp":1}}"#),
             Some(55)
         );
-        assert_eq!(scan_stamp(br#"{"a":{"header":{"stamp":5}},"header":{"stamp":6}}"#), Some(6));
-        assert_eq!(scan_stamp(br#"{"d":"\"header\":{","header":{"stamp":7}}"#), Some(7));
+        assert_eq!(
+            scan_stamp(br#"{"a":{"header":{"stamp":5}},"header":{"stamp":6}}"#),
+            Some(6)
+        );
+        assert_eq!(
+            scan_stamp(br#"{"d":"\"header\":{","header":{"stamp":7}}"#),
+            Some(7)
+        );
         assert_eq!(stamp_of(br#"{"header":{"stamp":12a}}"#), None);
         assert_eq!(stamp_of(br#"{"x":1}"#), None);
         assert_eq!(stamp_of(b"not json"), None);
-        assert_eq!(stamp_of(br#"{"header":{"stamp":99999999999999999999999}}"#), None);
+        assert_eq!(
+            stamp_of(br#"{"header":{"stamp":99999999999999999999999}}"#),
+            None
+        );
     }
 
     #[test]

@@ -100,7 +100,12 @@ pub fn robot_color(id: RobotId) -> Rgba {
 /// Green at zero heading error, red from `full` radians on.
 pub fn error_color(err: f64, full: f64) -> Rgba {
     let t = (err.abs() / full).clamp(0.0, 1.0);
-    [(40.0 + 200.0 * t) as u8, (180.0 * (1.0 - t) + 30.0) as u8, 40, 255]
+    [
+        (40.0 + 200.0 * t) as u8,
+        (180.0 * (1.0 - t) + 30.0) as u8,
+        40,
+        255,
+    ]
 }
 
 const GREY: Rgba = [150, 150, 150, 255];
@@ -486,8 +491,11 @@ mod tests {
     use interfaces::{Component, Header, Sender, Stamp};
 
     fn scenario() -> Scenario {
-        Scenario::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper.toml"))
-            .unwrap()
+        Scenario::from_file(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../scenarios/paper.toml"
+        ))
+        .unwrap()
     }
 
     fn pose(id: u16, k: u64, theta: f64) -> Vec<u8> {
@@ -522,7 +530,11 @@ mod tests {
         let thetas = [3.0 * q, 2.0 * q, q, 0.1];
         for (i, th) in thetas.iter().enumerate() {
             let f = m
-                .ingest(RobotId(i as u16 + 1), Stream::Pose, &pose(i as u16 + 1, 7, *th))
+                .ingest(
+                    RobotId(i as u16 + 1),
+                    Stream::Pose,
+                    &pose(i as u16 + 1, 7, *th),
+                )
                 .unwrap();
             assert_eq!(f.step, Some(7));
             assert!(find(&f, &format!("world/robots/{}", i + 1)).is_some());
@@ -531,7 +543,9 @@ mod tests {
                 assert!(ef.is_none(), "E_f before robot 4's pose of step 7");
             } else {
                 // Robot 3 and robot 4 each see 0.1: sqrt(0.1^2 + 0.1^2).
-                let Some(Shape::Scalar(v)) = ef else { panic!("{ef:?}") };
+                let Some(Shape::Scalar(v)) = ef else {
+                    panic!("{ef:?}")
+                };
                 assert!((v - (0.02f64).sqrt()).abs() < 1e-12, "{v}");
                 let Some(Shape::Lines { strips, colors, .. }) = find(&f, "world/formation") else {
                     panic!()
@@ -542,7 +556,9 @@ mod tests {
             }
         }
         // Time runs from the first stamp.
-        let f = m.ingest(RobotId(1), Stream::Pose, &pose(1, 8, 0.0)).unwrap();
+        let f = m
+            .ingest(RobotId(1), Stream::Pose, &pose(1, 8, 0.0))
+            .unwrap();
         assert!((f.time - 0.05).abs() < 1e-12);
         let Some(Shape::Lines { strips, .. }) = find(&f, "world/robots/1/trail") else {
             panic!()
@@ -578,7 +594,10 @@ mod tests {
         let without = Mapper::new(None)
             .ingest(RobotId(1), Stream::Cmd, &cmd)
             .unwrap();
-        assert_eq!(find(&without, "plots/input/1/v_a"), Some(&Shape::Scalar(0.2)));
+        assert_eq!(
+            find(&without, "plots/input/1/v_a"),
+            Some(&Shape::Scalar(0.2))
+        );
         assert!(find(&without, "plots/input/1/v_max").is_none());
         let bad = Mapper::new(None)
             .ingest(RobotId(1), Stream::State, b"{\"not\": 1}")
@@ -587,6 +606,8 @@ mod tests {
             find(&bad, "events/1"),
             Some(Shape::Text { level: Level::Warn, text }) if text.contains("undecodable state")
         ));
-        assert!(Mapper::new(None).ingest(RobotId(1), Stream::Plan, b"{}").is_none());
+        assert!(Mapper::new(None)
+            .ingest(RobotId(1), Stream::Plan, b"{}")
+            .is_none());
     }
 }

@@ -65,7 +65,11 @@ fn start(name: &str, extra: &[&str]) -> (zenoh::Session, Keys, Reaped, PathBuf, 
             "--connect",
             &format!("tcp/127.0.0.1:{p_test}"),
         ])
-        .args(extra.iter().map(|a| a.replace("{dir}", dir.to_str().unwrap())))
+        .args(
+            extra
+                .iter()
+                .map(|a| a.replace("{dir}", dir.to_str().unwrap())),
+        )
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -135,7 +139,13 @@ fn read(path: &Path) -> recorder::info::Info {
 #[test]
 fn what_was_published_is_recorded() {
     let (session, keys, mut rec, out, _) = start("term", &[]);
+    let token = session
+        .liveliness()
+        .declare_token(keys.liveliness(5, Component::RobotBridge))
+        .wait()
+        .unwrap();
     publish(&session, &keys, 50, 30);
+    token.undeclare().wait().unwrap();
     std::thread::sleep(Duration::from_millis(500));
     signal(&rec.0, "-TERM");
     assert!(rec.0.wait().unwrap().success());
@@ -149,6 +159,17 @@ fn what_was_published_is_recorded() {
     assert_eq!(cmd.schema.as_deref(), Some("adrfc.Command"));
     assert_eq!(fox.schema.as_deref(), Some("foxglove.PoseInFrame"));
     assert!(pose.monotonic && cmd.monotonic && fox.monotonic);
+    // The token appeared and went away: both recorded on its key.
+    let alive = &info.channels[&keys.liveliness(5, Component::RobotBridge)];
+    assert_eq!(alive.messages, 2);
+    assert_eq!(alive.schema.as_deref(), Some("adrfc.Liveliness"));
+    let rec = recorder::read::load(&out).unwrap();
+    let alive_key = keys.liveliness(5, Component::RobotBridge);
+    let states: Vec<&[u8]> = rec.topic(&alive_key).map(|m| m.data.as_slice()).collect();
+    assert_eq!(
+        states,
+        [&b"{\"alive\":true}"[..], &b"{\"alive\":false}"[..]]
+    );
     let _ = session.close().wait();
 }
 
@@ -196,12 +217,7 @@ fn live_rerun_file_and_split_files_hold_everything() {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().path())
-        .filter(|p| {
-            p.file_name()
-                .unwrap()
-                .to_string_lossy()
-                .starts_with("run-")
-        })
+        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("run-"))
         .collect();
     files.sort();
     assert!(files.len() >= 2, "split into {files:?}");
@@ -263,7 +279,11 @@ fn replay_republishes_with_the_recorded_spacing() {
     while let Ok(Some(s)) = sub.try_recv() {
         *got.entry(s.key_expr().as_str().to_owned()).or_insert(0) += 1;
     }
-    assert_eq!(got.get(&keys.robot(RobotId(2), Stream::Pose)), Some(&30), "{got:?}");
+    assert_eq!(
+        got.get(&keys.robot(RobotId(2), Stream::Pose)),
+        Some(&30),
+        "{got:?}"
+    );
     assert_eq!(got.get(&keys.robot(RobotId(2), Stream::Cmd)), Some(&10));
     assert!(
         got.keys().all(|k| !k.ends_with("/foxglove")),

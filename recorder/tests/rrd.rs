@@ -69,8 +69,12 @@ fn converted_recording_decodes_with_rerun() {
                 quality: 1.0,
             };
             let t = k * 50_000_000;
-            sink.record(&keys.robot(id, Stream::Pose), &codec::encode(&pose).unwrap(), t)
-                .unwrap();
+            sink.record(
+                &keys.robot(id, Stream::Pose),
+                &codec::encode(&pose).unwrap(),
+                t,
+            )
+            .unwrap();
             let cmd = Command {
                 header: header(k, Component::Controller),
                 robot: id,
@@ -79,8 +83,12 @@ fn converted_recording_decodes_with_rerun() {
                 w: 0.0,
                 valid_until: Stamp(t + 50_000_000),
             };
-            sink.record(&keys.robot(id, Stream::Cmd), &codec::encode(&cmd).unwrap(), t)
-                .unwrap();
+            sink.record(
+                &keys.robot(id, Stream::Cmd),
+                &codec::encode(&cmd).unwrap(),
+                t,
+            )
+            .unwrap();
         }
     }
     let ev = BridgeEvent {
@@ -89,11 +97,19 @@ fn converted_recording_decodes_with_rerun() {
         kind: BridgeEventKind::WatchdogStop,
         detail: "no command for 0.5 s".into(),
     };
-    sink.record(&keys.robot(RobotId(2), Stream::Event), &codec::encode(&ev).unwrap(), 1)
-        .unwrap();
+    sink.record(
+        &keys.robot(RobotId(2), Stream::Event),
+        &codec::encode(&ev).unwrap(),
+        1,
+    )
+    .unwrap();
     // Not a pose: converted into a warning, not lost.
-    sink.record(&keys.robot(RobotId(3), Stream::Pose), b"{\"garbage\":true}", 2)
-        .unwrap();
+    sink.record(
+        &keys.robot(RobotId(3), Stream::Pose),
+        b"{\"garbage\":true}",
+        2,
+    )
+    .unwrap();
     sink.finish().unwrap();
 
     let rec = recorder::read::load(&mcap).unwrap();
@@ -105,12 +121,25 @@ fn converted_recording_decodes_with_rerun() {
     let (rows, blueprint) = decode(&rrd);
     assert!(blueprint > 0, "the blueprint is in the file");
     for r in 1..=4 {
-        assert_eq!(rows.get(&format!("/world/robots/{r}")), Some(&STEPS), "{rows:?}");
-        assert_eq!(rows.get(&format!("/world/robots/{r}/heading")), Some(&STEPS));
+        assert_eq!(
+            rows.get(&format!("/world/robots/{r}")),
+            Some(&STEPS),
+            "{rows:?}"
+        );
+        assert_eq!(
+            rows.get(&format!("/world/robots/{r}/heading")),
+            Some(&STEPS)
+        );
         // One value per step plus the static series style (name and colour, from the scenario).
-        assert_eq!(rows.get(&format!("/plots/input/{r}/v_a")), Some(&(STEPS + 1)));
+        assert_eq!(
+            rows.get(&format!("/plots/input/{r}/v_a")),
+            Some(&(STEPS + 1))
+        );
         // The limits come from the scenario in the metadata.
-        assert_eq!(rows.get(&format!("/plots/input/{r}/w_max")), Some(&(STEPS + 1)));
+        assert_eq!(
+            rows.get(&format!("/plots/input/{r}/w_max")),
+            Some(&(STEPS + 1))
+        );
     }
     // One E_f per step (robot 3's garbage pose does not complete a step), plus its style.
     assert_eq!(rows.get("/plots/formation/E_f"), Some(&(STEPS + 1)));

@@ -111,8 +111,9 @@ fn recorded_experiment_reads_back_complete_and_resimulates_exactly() {
     // The .rrd is a Rerun file with the recording's entities.
     let rrd = std::fs::read(out.join("ADRFC.rrd")).unwrap();
     let n = re_log_encoding::DecoderApp::decode_lazy(std::io::BufReader::new(&rrd[..]))
-        .map(|m| m.unwrap())
-        .count();
+        .collect::<Result<Vec<_>, _>>()
+        .unwrap()
+        .len();
     assert!(n > 10, "{n} Rerun messages");
 
     // Re-simulation with the recorded scenario: no difference.

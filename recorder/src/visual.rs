@@ -584,12 +584,14 @@ mod tests {
             valid_until: Stamp(1),
         })
         .unwrap();
-        let with = Mapper::new(Some(scenario()))
+        let s = scenario();
+        let w_max = s.limits.w_max.get();
+        let with = Mapper::new(Some(s))
             .ingest(RobotId(1), Stream::Cmd, &cmd)
             .unwrap();
         assert_eq!(
             find(&with, "plots/input/1/w_min"),
-            Some(&Shape::Scalar(-3.14))
+            Some(&Shape::Scalar(-w_max))
         );
         let without = Mapper::new(None)
             .ingest(RobotId(1), Stream::Cmd, &cmd)

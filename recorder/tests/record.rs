@@ -234,8 +234,9 @@ fn live_rerun_file_and_split_files_hold_everything() {
     // The live Rerun file sink decodes.
     let rrd = std::fs::File::open(dir.join("live.rrd")).unwrap();
     let n = re_log_encoding::DecoderApp::decode_lazy(BufReader::new(rrd))
-        .map(|m| m.unwrap())
-        .count();
+        .collect::<Result<Vec<_>, _>>()
+        .unwrap()
+        .len();
     assert!(n > 2, "{n} Rerun messages");
     let _ = session.close().wait();
 }

@@ -258,26 +258,32 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Info { file } => {
+            use std::fmt::Write as _;
             let bytes =
                 std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
             let info = recorder::info::read(&bytes);
+            // Built whole, then written once: a closed pipe (`| head`) ends the output quietly.
+            let mut o = String::new();
             if let Ok(rec) = recorder::read::parse(&bytes) {
                 for (k, v) in &rec.metadata {
                     let first = v.lines().next().unwrap_or("");
-                    let more = if v.lines().count() > 1 {
+                    let shown: String = first.chars().take(100).collect();
+                    let more = if shown.len() < v.len() {
                         format!(" ... ({} bytes)", v.len())
                     } else {
                         String::new()
                     };
-                    println!("metadata {k}: {first}{more}");
+                    let _ = writeln!(o, "metadata {k}: {shown}{more}");
                 }
             }
-            println!(
+            let _ = writeln!(
+                o,
                 "{:<48} {:<24} {:>9} {:>14} {:>10}",
                 "channel", "schema", "messages", "span (s)", "monotonic"
             );
             for (topic, c) in &info.channels {
-                println!(
+                let _ = writeln!(
+                    o,
                     "{topic:<48} {:<24} {:>9} {:>14.3} {:>10}",
                     c.schema.as_deref().unwrap_or("(none)"),
                     c.messages,
@@ -286,10 +292,18 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
                 );
             }
             if let Some(cut) = info.truncated {
-                println!(
+                let _ = writeln!(
+                    o,
                     "{}: incomplete after the last complete chunk ({cut})",
                     file.display()
                 );
+            }
+            use std::io::Write as _;
+            match std::io::stdout().lock().write_all(o.as_bytes()) {
+                Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+                    Err(e).context("writing to stdout")?
+                }
+                _ => {}
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -6,13 +6,13 @@ use std::path::Path;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReadError {
-    #[error("{path}: {source}")]
+    #[error("reading {path}")]
     Io {
         path: String,
         #[source]
         source: std::io::Error,
     },
-    #[error("{path}: not an MCAP file: {source}")]
+    #[error("{path} is not an MCAP file")]
     NotMcap {
         path: String,
         #[source]
@@ -49,6 +49,9 @@ impl Recording {
 
 /// Parses a recording held in memory.
 pub fn parse(bytes: &[u8]) -> Result<Recording, mcap::McapError> {
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(mcap::McapError::BadMagic);
+    }
     let mut rec = Recording::default();
     for r in mcap::read::LinearReader::new(bytes)? {
         match r {
@@ -88,4 +91,22 @@ pub fn load(path: &Path) -> Result<Recording, ReadError> {
         path: path.display().to_string(),
         source,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_file_that_is_not_mcap_is_refused_and_named() {
+        let dir = std::env::temp_dir().join(format!("read{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("junk.mcap");
+        std::fs::write(&f, b"junk\n").unwrap();
+        let e = load(&f).unwrap_err();
+        assert!(matches!(e, ReadError::NotMcap { .. }));
+        assert!(e.to_string().contains("junk.mcap"), "{e}");
+        let e = load(&dir.join("missing.mcap")).unwrap_err();
+        assert!(e.to_string().contains("missing.mcap"), "{e}");
+    }
 }

@@ -342,15 +342,8 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
             let rec = recorder::read::load(&file)?;
             let stop = stop_flag()?;
             let net = interfaces::net::NetSettings::with_endpoints(listen, connect);
-            let mut config = zenoh::Config::default();
-            for (k, v) in net.config_pairs() {
-                config
-                    .insert_json5(&k, &v)
-                    .map_err(|e| anyhow::anyhow!("Zenoh config {k}: {e}"))?;
-            }
-            let session = zenoh::open(config)
-                .wait()
-                .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
+            let session =
+                recorder::record::open_session(&net).context("opening the Zenoh session")?;
             let total = rec
                 .messages
                 .iter()

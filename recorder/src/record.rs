@@ -174,6 +174,16 @@ impl Rolling {
     }
 }
 
+/// Opens a Zenoh session with the given network settings (record and replay).
+pub fn open_session(net: &NetSettings) -> Result<zenoh::Session, RecordError> {
+    let z = |e: zenoh::Error| RecordError::Zenoh(e.to_string());
+    let mut config = zenoh::Config::default();
+    for (k, v) in net.config_pairs() {
+        config.insert_json5(&k, &v).map_err(z)?;
+    }
+    zenoh::open(config).wait().map_err(z)
+}
+
 /// Shows one received message in Rerun: robot streams through the mapping, a liveliness token
 /// that went away as a lost peer.
 fn show(
@@ -206,10 +216,6 @@ pub fn record(
     stop: Arc<AtomicBool>,
 ) -> Result<RecordReport, RecordError> {
     let z = |e: zenoh::Error| RecordError::Zenoh(e.to_string());
-    let mut config = zenoh::Config::default();
-    for (k, v) in net.config_pairs() {
-        config.insert_json5(&k, &v).map_err(z)?;
-    }
     let recording_name = opts
         .out
         .file_stem()
@@ -223,7 +229,7 @@ pub fn record(
             opts.scenario.clone(),
         )?)
     };
-    let session = zenoh::open(config).wait().map_err(z)?;
+    let session = open_session(net)?;
     let (tx, rx) = sync_channel::<(String, Vec<u8>, u64)>(opts.queue.max(1));
     let dropped = Arc::new(AtomicU64::new(0));
     let d2 = Arc::clone(&dropped);

@@ -72,14 +72,7 @@ pub fn to_rrd(
             continue;
         }
         report.messages += 1;
-        if let Some((robot, stream)) = keys.parse_robot(&m.topic) {
-            sink.ingest(robot, stream, &m.data)?;
-        } else if let Some((system, component)) = keys.parse_liveliness(&m.topic) {
-            if m.data == b"{\"alive\":false}" {
-                let who = format!("{component} of system {system}");
-                sink.peer_lost(interfaces::RobotId(system), &who, m.log_time)?;
-            }
-        } else {
+        if !sink.ingest_key(&keys, &m.topic, &m.data, m.log_time)? {
             report.unmapped += 1;
         }
     }

@@ -14,7 +14,7 @@ use interfaces::net::NetSettings;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, RecvTimeoutError, TrySendError};
+use std::sync::mpsc::{sync_channel, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use zenoh::Wait;
@@ -184,8 +184,7 @@ pub fn open_session(net: &NetSettings) -> Result<zenoh::Session, RecordError> {
     zenoh::open(config).wait().map_err(z)
 }
 
-/// Shows one received message in Rerun: robot streams through the mapping, a liveliness token
-/// that went away as a lost peer.
+/// Shows one received message in Rerun, when there is a Rerun sink.
 fn show(
     rerun: Option<&mut RerunSink>,
     keys: &Keys,
@@ -193,21 +192,21 @@ fn show(
     payload: &[u8],
     t: u64,
 ) -> Result<(), RerunError> {
-    let Some(r) = rerun else { return Ok(()) };
-    if let Some((robot, stream)) = keys.parse_robot(key) {
-        return r.ingest(robot, stream, payload);
+    match rerun {
+        Some(r) => r.ingest_key(keys, key, payload, t).map(|_| ()),
+        None => Ok(()),
     }
-    if let Some((system, component)) = keys.parse_liveliness(key) {
-        if payload == b"{\"alive\":false}" {
-            return r.peer_lost(
-                interfaces::RobotId(system),
-                &format!("{component} of system {system}"),
-                t,
-            );
-        }
-    }
-    Ok(())
 }
+
+/// Queues one received message for the writer; a full queue drops it and counts the drop.
+fn enqueue(tx: &SyncSender<Item>, dropped: &AtomicU64, key: &str, payload: Vec<u8>) {
+    if let Err(TrySendError::Full(_)) = tx.try_send((key.to_owned(), payload, now_ns())) {
+        dropped.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+/// (key, payload, receive time in ns).
+type Item = (String, Vec<u8>, u64);
 
 /// Records until `stop` is set, `opts.duration` has passed or free disk space runs low.
 pub fn record(
@@ -230,21 +229,15 @@ pub fn record(
         )?)
     };
     let session = open_session(net)?;
-    let (tx, rx) = sync_channel::<(String, Vec<u8>, u64)>(opts.queue.max(1));
+    let (tx, rx) = sync_channel::<Item>(opts.queue.max(1));
     let dropped = Arc::new(AtomicU64::new(0));
     let d2 = Arc::clone(&dropped);
     let tx2 = tx.clone();
     let sub = session
         .declare_subscriber(opts.keys.everything())
         .callback(move |sample| {
-            let item = (
-                sample.key_expr().as_str().to_owned(),
-                sample.payload().to_bytes().into_owned(),
-                now_ns(),
-            );
-            if let Err(TrySendError::Full(_)) = tx.try_send(item) {
-                d2.fetch_add(1, Ordering::Relaxed);
-            }
+            let payload = sample.payload().to_bytes().into_owned();
+            enqueue(&tx, &d2, sample.key_expr().as_str(), payload);
         })
         .wait()
         .map_err(z)?;
@@ -256,14 +249,8 @@ pub fn record(
         .history(true)
         .callback(move |sample| {
             let up = sample.kind() == zenoh::sample::SampleKind::Put;
-            let item = (
-                sample.key_expr().as_str().to_owned(),
-                format!("{{\"alive\":{up}}}").into_bytes(),
-                now_ns(),
-            );
-            if let Err(TrySendError::Full(_)) = tx2.try_send(item) {
-                d3.fetch_add(1, Ordering::Relaxed);
-            }
+            let payload = crate::sink::liveliness_payload(up).to_vec();
+            enqueue(&tx2, &d3, sample.key_expr().as_str(), payload);
         })
         .wait()
         .map_err(z)?;

@@ -2,9 +2,10 @@
 //! timelines, to a `.rrd` file, a running viewer (`--rerun-connect`) or a spawned one
 //! (`--rerun-spawn`), with a blueprint sent from code.
 
+use crate::sink::liveliness_payload;
 use crate::visual::{Entry, Frame, Level, Mapper, Shape};
 use interfaces::config::Scenario;
-use interfaces::keys::Stream;
+use interfaces::keys::{Keys, Stream};
 use interfaces::RobotId;
 use rerun::blueprint::{
     Blueprint, BlueprintActivation, Horizontal, Spatial2DView, Tabs, TextLogView, TimeSeriesView,
@@ -212,6 +213,29 @@ impl RerunSink {
             Some(f) => self.log_frame(&f),
             None => Ok(()),
         }
+    }
+
+    /// Maps and logs one message received on `key` at `t` (ns): robot streams through the
+    /// mapping, a liveliness token that went away as a lost peer. False for other keys.
+    pub fn ingest_key(
+        &mut self,
+        keys: &Keys,
+        key: &str,
+        payload: &[u8],
+        t: u64,
+    ) -> Result<bool, RerunError> {
+        if let Some((robot, stream)) = keys.parse_robot(key) {
+            self.ingest(robot, stream, payload)?;
+            return Ok(true);
+        }
+        let Some((system, component)) = keys.parse_liveliness(key) else {
+            return Ok(false);
+        };
+        if payload == liveliness_payload(false) {
+            let who = format!("{component} of system {system}");
+            self.peer_lost(RobotId(system), &who, t)?;
+        }
+        Ok(true)
     }
 
     /// A lost peer as a text event.

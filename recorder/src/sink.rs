@@ -27,6 +27,15 @@ pub const POSE_IN_FRAME_SCHEMA: &str = r#"{"title":"foxglove.PoseInFrame","type"
 pub const LIVELINESS_SCHEMA_NAME: &str = "adrfc.Liveliness";
 pub const LIVELINESS_SCHEMA: &str = r#"{"title":"adrfc.Liveliness","type":"object","properties":{"alive":{"type":"boolean"}},"required":["alive"]}"#;
 
+/// The payload recorded for a liveliness token appearing (`true`) or going away.
+pub fn liveliness_payload(alive: bool) -> &'static [u8] {
+    if alive {
+        b"{\"alive\":true}"
+    } else {
+        b"{\"alive\":false}"
+    }
+}
+
 /// (schema name, JSON Schema text) of the message type a stream carries.
 pub fn schema_of(stream: Stream) -> Option<(String, String)> {
     fn s<T: schemars::JsonSchema>() -> Option<(String, String)> {

@@ -112,6 +112,22 @@ pub fn sqrt_psd(a: &Mat<f64>) -> Mat<f64> {
     }
 }
 
+/// The positive semidefinite part of a symmetric matrix: its eigen-decomposition with the
+/// negative eigenvalues set to zero.
+pub fn psd_part(a: &Mat<f64>) -> Mat<f64> {
+    let n = a.nrows();
+    match sym(a).self_adjoint_eigen(Side::Lower) {
+        Ok(e) => {
+            let u = e.U();
+            let s = e.S().column_vector();
+            Mat::from_fn(n, n, |i, j| {
+                (0..n).map(|k| u[(i, k)] * s[k].max(0.0) * u[(j, k)]).sum()
+            })
+        }
+        Err(_) => Mat::from_fn(n, n, |_, _| f64::NAN),
+    }
+}
+
 /// Solves the discrete Lyapunov equation A' X A - X + Q = 0 exactly, through the Kronecker form
 /// (I - A' (x) A') vec(X) = vec(Q). Meant for the 3x3 systems of this crate.
 pub fn dlyap(a: &Mat<f64>, q: &Mat<f64>) -> Mat<f64> {

@@ -80,8 +80,9 @@ fn design(
     let json = serde_json::to_string_pretty(&d.to_json(&s.name, seconds))?;
     std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
     println!(
-        "design of scenario `{}` took {seconds:.2} s; wrote {}",
+        "design of scenario `{}` took {seconds:.2} s (OpenBLAS kernel {}); wrote {}",
         s.name,
+        d.blas_core,
         path.display()
     );
     if !d.all_certificates_pass() {

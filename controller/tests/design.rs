@@ -1,8 +1,9 @@
 //! The offline design on the paper's scenario: what the printed problems are, and that the
 //! corrected design is certified.
 
-use controller::design::{self, problems::Verdict};
-use controller::linalg::{dlyap, eye, inv, max_abs, scale, t};
+use controller::design::evidence::{RunCheck, Verdict, GAP_TOL};
+use controller::design::{self};
+use controller::linalg::{dlyap, eye, inv, max_abs, max_eig, scale, t};
 use interfaces::config::{DieNormalisation, EstimationLmi, Scenario};
 
 fn paper() -> Scenario {
@@ -16,25 +17,38 @@ fn paper() -> Scenario {
 #[test]
 fn printed_problems_are_detected_and_the_default_design_is_certified() {
     let d = design::run(&paper()).unwrap();
-    assert_eq!(
-        d.as_printed.die_13.verdict,
-        Verdict::Unbounded,
-        "{}",
-        d.as_printed.die_13.evidence
+    let ap = &d.as_printed;
+    for (name, b, expected) in [
+        ("(13)", &ap.die_13, Verdict::Bounded),
+        ("(16)", &ap.terminal_set_16, Verdict::Unbounded),
+        (
+            "(16) + input LMIs",
+            &ap.terminal_set_16_with_input_lmis,
+            Verdict::Infeasible,
+        ),
+        ("(18)", &ap.terminal_penalty_18, Verdict::Infeasible),
+    ] {
+        assert_eq!(b.verdict, expected, "{name}: {}", b.evidence);
+        // Each verdict rests on a closed-form argument that the runs do not contradict.
+        let arg = b
+            .argument
+            .as_ref()
+            .unwrap_or_else(|| panic!("{name}: no argument"));
+        assert_eq!(arg.claim, expected, "{name}");
+        assert!(!b.evidence.contains("conflicts"), "{name}: {}", b.evidence);
+    }
+    // (13) as printed is bounded but badly scaled: the plain solve stops short of the optimum
+    // and the re-balanced solve reaches it.
+    let plain = &ap.die_13.runs[0];
+    assert!(
+        matches!(plain.check, RunCheck::Feasible { .. }),
+        "{plain:?}"
     );
-    assert_eq!(
-        d.as_printed.terminal_set_16.verdict,
-        Verdict::Unbounded,
-        "{}",
-        d.as_printed.terminal_set_16.evidence
-    );
-    assert_eq!(
-        d.as_printed.terminal_set_16_with_input_lmis.verdict,
-        Verdict::Infeasible
-    );
-    assert_eq!(
-        d.as_printed.terminal_penalty_18.verdict,
-        Verdict::Infeasible
+    assert!(plain.log_det_by_round.len() >= 2, "{plain:?}");
+    assert!(
+        max_eig(&d.p1) > 1e7,
+        "largest eigenvalue of P1: {}",
+        max_eig(&d.p1)
     );
     for c in &d.certificates {
         assert!(c.passed, "{} = {} against {}", c.name, c.value, c.bound);
@@ -56,7 +70,8 @@ fn printed_problems_are_detected_and_the_default_design_is_certified() {
             .count(),
         4
     );
-    assert_eq!(d.corrections.len(), 4);
+    // (16): input LMIs, estimation LMI dropped; (18): estimation LMI dropped.
+    assert_eq!(d.corrections.len(), 3, "{:?}", d.corrections);
 }
 
 #[test]
@@ -124,24 +139,38 @@ fn certificates_refuse_a_terminal_set_that_is_too_large() {
     );
 }
 
+/// How far a log-det answer may be from the optimum in balanced coordinates (X = T X^ T' with
+/// X^ near I): log det is strongly concave there, f* - f(X^) >= |X^ - X^*|_F^2 / (2 (1 + d)^2)
+/// for |X^ - I| <= d, and Clarabel stops at a duality gap of GAP_TOL (1 + |f|) with f near 0.
+/// The factor 2 covers d and a basis that is balanced at the answer rather than the optimum.
+fn balanced_tolerance() -> f64 {
+    2.0 * (2.0 * GAP_TOL).sqrt()
+}
+
 #[test]
 fn corrected_18_reaches_its_closed_form() {
     // Without the estimation LMI, (18) is P4 >= X with X the Lyapunov solution of
-    // (A_K / h^(1/4), Upsilon^2); max log det W4 therefore gives P4 = X.
+    // (A_K / h^(1/4), Upsilon^2); max log det W4 therefore gives W4 = X^-1.
     let s = paper();
     let d = design::run(&s).unwrap();
     let h = s.design.h.get();
     let a_k = &d.model.a_e - &(&d.model.b_e * d.k());
     let x = dlyap(&scale(h.powf(-0.25), &a_k), &(&d.upsilon * &d.upsilon));
-    let rel = max_abs(&(&d.p4 - &x)) / max_abs(&x);
-    assert!(rel < 1e-5, "relative difference {rel}");
-    // W3 touches U: the input LMIs are active at the optimum.
+    // In the coordinates X = L L', the optimum L' W4 L is I.
+    let l = x.llt(faer::Side::Lower).unwrap().L().to_owned();
+    let w_hat = &(&t(&l) * &d.w4) * &l;
+    let dist = (&w_hat - &eye(3)).norm_l2();
+    assert!(dist < balanced_tolerance(), "|L' W4 L - I|_F = {dist:e}");
+    // W3 touches U: the input LMIs are active at the optimum, and hold exactly after the
+    // design scales W3 down by the solver's residual.
     for j in 0..2 {
         let kj = faer::Mat::from_fn(1, 3, |_, c| d.k()[(j, c)]);
-        let reach = (&(&kj * &d.w3) * &t(&kj))[(0, 0)].sqrt() + d.input_margins[j];
+        let reach = (&(&kj * &d.w3) * &t(&kj))[(0, 0)].sqrt();
+        let bound = d.half_widths[j] - d.input_margins[j];
+        assert!(reach <= bound, "u_e{}: {reach} > {bound}", j + 1);
         assert!(
-            (reach - d.half_widths[j]).abs() < 1e-6,
-            "u_e{}: {reach}",
+            reach >= bound * (1.0 - balanced_tolerance()),
+            "u_e{}: {reach} well inside {bound}",
             j + 1
         );
     }
@@ -150,30 +179,41 @@ fn corrected_18_reaches_its_closed_form() {
 }
 
 #[test]
-fn h_hardly_depends_on_the_normalisation_constant() {
+fn a_normalisation_above_the_printed_optimum_changes_nothing() {
     let mut s = paper();
-    let h1 = design::run(&s).unwrap().h;
-    for c in [0.1, 10.0, 100.0] {
-        s.design.corrections.die_normalisation = DieNormalisation::P1UpperBound { c: c.into() };
-        let hc = design::run(&s).unwrap().h;
-        let rel = max_abs(&(&h1 - &hc)) / max_abs(&h1);
-        eprintln!("c = {c}: max |H_c - H_1| / max |H_1| = {rel:.4}");
-        assert!(rel < 0.1, "H changes by {rel} between c = 1 and c = {c}");
-    }
+    let printed = design::run(&s).unwrap();
+    // The printed optimum has P1 <= 6.4e7 I, so P1 <= 1e9 I is inactive: the same optimum.
+    s.design.corrections.die_normalisation = DieNormalisation::P1UpperBound { c: 1e9.into() };
+    let loose = design::run(&s).unwrap();
+    let rel = |a: &faer::Mat<f64>, b: &faer::Mat<f64>| max_abs(&(a - b)) / max_abs(b);
+    let p1 = rel(&loose.p1, &printed.p1);
+    assert!(p1 < balanced_tolerance(), "P1 moves by {p1:e}");
+    let h = rel(&loose.h, &printed.h);
+    assert!(h < design::H_TOLERANCE, "H moves by {h:e}");
+    // P1 <= I is active: a different, certified gain.
+    s.design.corrections.die_normalisation = DieNormalisation::P1UpperBound { c: 1.0.into() };
+    let tight = design::run(&s).unwrap();
+    assert!(tight.all_certificates_pass());
+    assert!(max_eig(&tight.p1) <= 1.0 + balanced_tolerance());
+    assert!(rel(&tight.h, &printed.h) > 10.0 * design::H_TOLERANCE);
 }
 
 #[test]
 fn a_selection_that_leaves_a_problem_ill_posed_is_refused() {
+    // One robot: M has a single eigenvalue, and (13) as printed has a direction of recession.
     let mut s = paper();
-    s.design.corrections.die_normalisation = DieNormalisation::None;
+    s.robots.truncate(1);
+    s.fleet.edges.clear();
     let e = design::run(&s).unwrap_err().to_string();
     assert!(e.contains("(13)") && e.contains("Unbounded"), "{e}");
+    s.design.corrections.die_normalisation = DieNormalisation::P1UpperBound { c: 1.0.into() };
+    assert!(design::run(&s).unwrap().all_certificates_pass());
 
     let mut s = paper();
     s.design.corrections.terminal_set_input_lmis = false;
     s.design.corrections.terminal_set_estimation_lmi = EstimationLmi::Drop;
     let e = design::run(&s).unwrap_err().to_string();
-    assert!(e.contains("(16)"), "{e}");
+    assert!(e.contains("(16)") && e.contains("Unbounded"), "{e}");
 
     let mut s = paper();
     s.design.corrections.terminal_penalty_estimation_lmi = EstimationLmi::Keep;

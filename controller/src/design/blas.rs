@@ -9,6 +9,7 @@ use std::sync::Once;
 mod ffi {
     extern "C" {
         pub fn openblas_set_num_threads(n: std::ffi::c_int);
+        pub fn openblas_get_corename() -> *const std::ffi::c_char;
     }
 }
 
@@ -25,4 +26,19 @@ pub fn single_threaded_unless_configured() {
             };
         }
     });
+}
+
+/// The OpenBLAS kernel family in use ("Haswell", "SkylakeX", ...): picked from the CPU, or from
+/// OPENBLAS_CORETYPE. Recorded with every design because the solver's answers depend on it in
+/// their last digits.
+pub fn core_name() -> String {
+    // SAFETY: returns a pointer to a static NUL-terminated string inside libopenblas (or null).
+    #[allow(unsafe_code)]
+    unsafe {
+        let p = ffi::openblas_get_corename();
+        if p.is_null() {
+            return "unknown".into();
+        }
+        std::ffi::CStr::from_ptr(p).to_string_lossy().into_owned()
+    }
 }

@@ -122,6 +122,7 @@ pub fn certify(ctx: &Context, c: Candidate, prefix: &str) -> Vec<Certificate> {
     // Input admissibility: inside E_tcs, |K_j x| <= sqrt(K_j W3 K_j'); with the compensation
     // margin it must stay within the half-width of U.
     let w3 = inv(c.p3);
+    let cond = max_eig(c.p3) / crate::linalg::min_eig(c.p3);
     for j in 0..2 {
         let kj = Mat::from_fn(1, 3, |_, col| c.k[(j, col)]);
         let reach = (&(&kj * &w3) * &t(&kj))[(0, 0)].max(0.0).sqrt();
@@ -134,9 +135,9 @@ pub fn certify(ctx: &Context, c: Candidate, prefix: &str) -> Vec<Certificate> {
             ),
             reach + ctx.input_margins[j],
             ctx.half_widths[j],
-            // Sets built to touch the box (CM1's level set, the LMI optimum) meet it with
-            // equality; allow the solver's relative feasibility tolerance.
-            1e-7 * ctx.half_widths[j],
+            // Sets built to touch the box (CM1's level set, the LMI optimum scaled onto it)
+            // meet it with equality up to the rounding of W3 = P3^-1.
+            16.0 * f64::EPSILON * cond * ctx.half_widths[j],
         ));
     }
 

@@ -2,8 +2,10 @@
 //! (W3 = P3^-1) and terminal penalty P4, each printed problem solved as printed first, then the
 //! named corrections the scenario selects, and certificates that accept the result.
 
-mod blas;
+pub mod analytic;
+pub mod blas;
 pub mod certificates;
+pub mod evidence;
 pub mod problems;
 pub mod riccati;
 pub mod sdp;
@@ -12,10 +14,19 @@ use crate::graph::Topology;
 use crate::linalg::{diag, dlyap, from_rows, inv, max_abs, min_eig, sqrt_psd, sym, t};
 use crate::model::ErrorModel;
 use certificates::{certify, die_stability, Candidate, Certificate, Context};
+use evidence::{Boundedness, Problem, Verdict};
 use faer::Mat;
 use interfaces::config::{DieNormalisation, EstimationLmi, Scenario};
-use problems::{Boundedness, DieMatrices, Verdict};
+use problems::DieMatrices;
 use serde::Serialize;
+
+/// How much H may differ between two solves of (13) that should agree (other BLAS kernels, an
+/// inactive normalisation), relative to max |H|. Measured, not derived: W is not in the objective
+/// of (13), and its optimum leaves H31 (x error into the heading estimate) nearly free, so each
+/// solve stops at another point of that flat direction. Over the OpenBLAS kernels Prescott,
+/// Haswell, SkylakeX and Zen H31 moves by 1.1e-3 (2.9e-3 of max |H|), every other entry by at
+/// most 2e-5 of it, and the DIE's spectral radii by 4e-7 (see the README).
+pub const H_TOLERANCE: f64 = 1e-2;
 
 /// The gains printed in Section IV, for comparison.
 pub fn printed_k() -> Mat<f64> {
@@ -46,11 +57,12 @@ pub enum DesignError {
     Riccati(#[from] riccati::RiccatiError),
     #[error("M = L + G is not positive definite (smallest eigenvalue {0:e}); every connected component needs a pinned robot")]
     SingularM(f64),
-    #[error("problem ({problem}) with the selected corrections was not solved: Clarabel status {status:?} after {iterations} iterations")]
+    #[error("problem ({problem}) with the selected corrections was not solved: Clarabel status {status:?} after {iterations} iterations ({check})")]
     Unsolved {
         problem: &'static str,
         status: sdp::SdpStatus,
         iterations: u32,
+        check: String,
     },
     #[error("problem ({problem}) with the selected corrections is {verdict:?}: {evidence}. Select a correction in [design.corrections] (see the README)")]
     NotWellPosed {
@@ -139,6 +151,8 @@ pub struct Design {
     pub corrections: Vec<Correction>,
     pub certificates: Vec<Certificate>,
     pub paper: PaperChecks,
+    /// The OpenBLAS kernel the SDPs ran on.
+    pub blas_core: String,
 }
 
 impl Design {
@@ -164,15 +178,25 @@ fn require_bounded(problem: &'static str, b: &Boundedness) -> Result<(), DesignE
     }
 }
 
-fn solved(problem: &'static str, b: &problems::Built) -> Result<Vec<Mat<f64>>, DesignError> {
-    match problems::solve_handles(b) {
-        (_, _, Some(v)) => Ok(v),
-        (status, iterations, None) => Err(DesignError::Unsolved {
+/// The answer of a problem's plain run, which [`evidence::check`] returns only when it is
+/// verified feasible.
+fn answer(
+    problem: &'static str,
+    b: &Boundedness,
+    values: Option<Vec<Mat<f64>>>,
+) -> Result<Vec<Mat<f64>>, DesignError> {
+    values.ok_or_else(|| {
+        let run = &b.runs[0];
+        DesignError::Unsolved {
             problem,
-            status,
-            iterations,
-        }),
-    }
+            status: run.status,
+            iterations: run.iterations,
+            check: match &run.check {
+                evidence::RunCheck::Unverified { reason } => reason.clone(),
+                other => format!("{other:?}"),
+            },
+        }
+    })
 }
 
 /// Runs the offline section of Algorithm 1 for a scenario.
@@ -204,29 +228,42 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
     // H: Theorem 1, LMI (13).
     let die = problems::die_matrices(&model, d.varpi.get());
     let (eps, tau) = (d.epsilon.get(), d.lmi_margin.get());
-    let die_13_printed = problems::check_boundedness(&|tb| {
-        problems::lmi_13(&model, &die, &eigenvalues_m, eps, tau, None, tb)
-    });
-    let p1_bound = match c.die_normalisation {
-        DieNormalisation::None => None,
+    let start13 = vec![crate::linalg::eye(3), crate::linalg::eye(1)];
+    let (model_r, die_r, lambdas_r) = (&model, &die, &eigenvalues_m);
+    let build13 = |bound: Option<f64>| {
+        move |basis: &[Mat<f64>], tb: Option<f64>| {
+            problems::lmi_13(model_r, die_r, lambdas_r, eps, tau, bound, tb, basis)
+        }
+    };
+    let printed13 = build13(None);
+    let (die_13_printed, printed13_answer) = evidence::check(
+        &Problem {
+            build: &printed13,
+            basis: start13.clone(),
+        },
+        analytic::die_13(&model, &die, &eigenvalues_m, None),
+    );
+    let (die_13, answer13) = match c.die_normalisation {
+        DieNormalisation::None => (die_13_printed.clone(), printed13_answer),
         DieNormalisation::P1UpperBound { c } => {
             corrections.push(Correction {
                 problem: "13",
                 name: "die_normalisation",
                 setting: format!("p1_upper_bound, c = {}", c.get()),
-                why: "max log det P1 is unbounded as printed; P1 <= c I makes it well posed".into(),
+                why: "optional: P1 <= c I keeps P1 of order c (the printed optimum has P1 up to about 1e8)".into(),
             });
-            Some(c.get())
+            let normalised = build13(Some(c.get()));
+            evidence::check(
+                &Problem {
+                    build: &normalised,
+                    basis: start13.clone(),
+                },
+                analytic::die_13(&model, &die, &eigenvalues_m, Some(c.get())),
+            )
         }
     };
-    let die_13 = problems::check_boundedness(&|tb| {
-        problems::lmi_13(&model, &die, &eigenvalues_m, eps, tau, p1_bound, tb)
-    });
     require_bounded("13", &die_13)?;
-    let sol = solved(
-        "13",
-        &problems::lmi_13(&model, &die, &eigenvalues_m, eps, tau, p1_bound, None),
-    )?;
+    let sol = answer("13", &die_13, answer13)?;
     let (p1, p2, w) = (sym(&sol[0]), sym(&sol[1]), sol[2].clone());
     let h_gain = &inv(&p1) * &w;
 
@@ -245,16 +282,31 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         estimation: Some(est_c),
         input_bounds: None,
     };
-    let terminal_set_16 = problems::check_boundedness(&|tb| {
-        problems::problem_16(&model, &k, &h_gain, h, printed16, tb, 1.0)
-    });
+    let (k_r, h_r) = (&k, &h_gain);
+    let build16 = |opts: problems::Options16| {
+        move |basis: &[Mat<f64>], tb: Option<f64>| {
+            problems::problem_16(model_r, k_r, h_r, h, opts, tb, basis)
+        }
+    };
+    let unit = vec![crate::linalg::eye(3)];
+    let (terminal_set_16, _) = evidence::check(
+        &Problem {
+            build: &build16(printed16),
+            basis: unit.clone(),
+        },
+        analytic::terminal_set_16(&model, &k, &h_gain, h, printed16),
+    );
     let with_inputs = problems::Options16 {
         estimation: Some(est_c),
         input_bounds: Some(input_bounds),
     };
-    let terminal_set_16_with_input_lmis = problems::check_boundedness(&|tb| {
-        problems::problem_16(&model, &k, &h_gain, h, with_inputs, tb, 1.0)
-    });
+    let (terminal_set_16_with_input_lmis, _) = evidence::check(
+        &Problem {
+            build: &build16(with_inputs),
+            basis: unit.clone(),
+        },
+        analytic::terminal_set_16(&model, &k, &h_gain, h, with_inputs),
+    );
     let opts16 = problems::Options16 {
         estimation: match c.terminal_set_estimation_lmi {
             EstimationLmi::Keep => Some(est_c),
@@ -283,7 +335,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
             ),
         });
     }
-    // Variable scale: the input LMIs bound W3 by about u_j^2 / |K_j|^2.
+    // Starting coordinates: the input LMIs bound W3 by about u_j^2 / |K_j|^2.
     let s16 = if c.terminal_set_input_lmis {
         (0..2)
             .map(|j| input_bounds[j].powi(2) / (0..3).map(|c| k[(j, c)].powi(2)).sum::<f64>())
@@ -291,32 +343,41 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
     } else {
         1.0
     };
-    let ts16 = problems::check_boundedness(&|tb| {
-        problems::problem_16(&model, &k, &h_gain, h, opts16, tb, s16)
-    });
+    let (ts16, answer16) = evidence::check(
+        &Problem {
+            build: &build16(opts16),
+            basis: vec![crate::linalg::scale(s16.sqrt(), &crate::linalg::eye(3))],
+        },
+        analytic::terminal_set_16(&model, &k, &h_gain, h, opts16),
+    );
     require_bounded("16", &ts16)?;
-    let w3 = sym(&solved(
-        "16",
-        &problems::problem_16(&model, &k, &h_gain, h, opts16, None, s16),
-    )?[0]);
+    let mut w3 = sym(&answer("16", &ts16, answer16)?[0]);
+    if let Some(u) = opts16.input_bounds {
+        // The input LMIs are active at the optimum, and the solver meets them only to its
+        // tolerance; W3 is scaled down by that residual so that they hold exactly (invariance,
+        // the first LMI, is homogeneous in W3 and unaffected).
+        let shrink = (0..2)
+            .map(|j| {
+                let kj = Mat::from_fn(1, 3, |_, col| k[(j, col)]);
+                let reach2 = (&(&kj * &w3) * &t(&kj))[(0, 0)];
+                (u[j] * u[j] / reach2).min(1.0)
+            })
+            .fold(1.0, f64::min);
+        // 1e-12 more, so that rounding in K_j W3 K_j' cannot put it back above u_j^2.
+        w3 = crate::linalg::scale(shrink * (1.0 - 1e-12), &w3);
+    }
     let p3 = sym(&inv(&w3));
 
     // P4: Theorem 3, problem (18).
     let upsilon = sqrt_psd(&problems::upsilon_squared(
         &model, &k, &q, &r, &p3, h, mu, lambda_max,
     ));
-    let terminal_penalty_18 = problems::check_boundedness(&|tb| {
-        problems::problem_18(
-            &model,
-            &k,
-            &h_gain,
-            &upsilon,
-            h,
-            Some(est_c),
-            tb,
-            &crate::linalg::eye(3),
-        )
-    });
+    let upsilon_r = &upsilon;
+    let build18 = |est: Option<f64>| {
+        move |basis: &[Mat<f64>], tb: Option<f64>| {
+            problems::problem_18(model_r, k_r, h_r, upsilon_r, h, est, tb, basis)
+        }
+    };
     let est18 = match c.terminal_penalty_estimation_lmi {
         EstimationLmi::Keep => Some(est_c),
         EstimationLmi::Drop => {
@@ -329,14 +390,14 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
             None
         }
     };
-    // Variable scale: without the estimation LMI the optimum of (18) is the Lyapunov solution X
-    // of (A_K / h^(1/4))' X (A_K / h^(1/4)) - X + Upsilon^2 = 0, so W4 is about X^-1.
+    // Starting coordinates: without the estimation LMI the optimum of (18) is the Lyapunov
+    // solution X of (A_K / h^(1/4))' X (A_K / h^(1/4)) - X + Upsilon^2 = 0, so W4 is about
+    // X^-1; W4 = T W T' with T = L^-T, X = L L', puts the solver's W near I.
     let a_k = &model.a_e - &(&model.b_e * &k);
     let x_lyap = dlyap(
         &crate::linalg::scale(h.powf(-0.25), &a_k),
         &(&upsilon * &upsilon),
     );
-    // Balanced coordinates: W4 = T W T' with T = L^-T, X = L L', so the solver's W is near I.
     let basis18 = match x_lyap.llt(faer::Side::Lower) {
         Ok(llt) => t(&inv(&llt.L().to_owned())),
         Err(_) => crate::linalg::scale(
@@ -344,14 +405,22 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
             &crate::linalg::eye(3),
         ),
     };
-    let tp18 = problems::check_boundedness(&|tb| {
-        problems::problem_18(&model, &k, &h_gain, &upsilon, h, est18, tb, &basis18)
-    });
+    let (terminal_penalty_18, _) = evidence::check(
+        &Problem {
+            build: &build18(Some(est_c)),
+            basis: vec![basis18.clone()],
+        },
+        analytic::terminal_penalty_18(&model, &k, &h_gain, &upsilon, h, Some(est_c)),
+    );
+    let (tp18, answer18) = evidence::check(
+        &Problem {
+            build: &build18(est18),
+            basis: vec![basis18.clone()],
+        },
+        analytic::terminal_penalty_18(&model, &k, &h_gain, &upsilon, h, est18),
+    );
     require_bounded("18", &tp18)?;
-    let w4 = sym(&solved(
-        "18",
-        &problems::problem_18(&model, &k, &h_gain, &upsilon, h, est18, None, &basis18),
-    )?[0]);
+    let w4 = sym(&answer("18", &tp18, answer18)?[0]);
     let p4 = sym(&inv(&w4));
 
     // CM1: plain Lyapunov penalty and the largest input-admissible level set.
@@ -415,8 +484,8 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
     let ph = printed_h();
     let pw3 = printed_w3();
     let pa_k = &model.a_e - &(&model.b_e * &pk);
-    let lmi_a = Affine16::invariance(&pa_k, &pw3, h);
-    let lmi_b = Affine16::estimation(&(&ph * &model.c_e), &pw3, est_c);
+    let lmi_a = analytic::invariance_16(&pa_k, &pw3, h);
+    let lmi_b = analytic::estimation_lmi(&(&ph * &model.c_e), &pw3, est_c);
     let reach = [0, 1].map(|j| {
         let kj = Mat::from_fn(1, 3, |_, col| pk[(j, col)]);
         (&(&kj * &pw3) * &t(&kj))[(0, 0)].max(0.0).sqrt()
@@ -470,39 +539,8 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         corrections,
         certificates: certs,
         paper,
+        blas_core: blas::core_name(),
     })
 }
 
-/// The two LMIs of (16) evaluated at given matrices (for checking printed values).
-struct Affine16;
-
-impl Affine16 {
-    /// [h W3, W3 A_K'; A_K W3, W3]
-    fn invariance(a_k: &Mat<f64>, w3: &Mat<f64>, h: f64) -> Mat<f64> {
-        let tl = crate::linalg::scale(h, w3);
-        let bl = a_k * w3;
-        Mat::from_fn(6, 6, |i, j| match (i < 3, j < 3) {
-            (true, true) => tl[(i, j)],
-            (false, true) => bl[(i - 3, j)],
-            (true, false) => bl[(j - 3, i)],
-            (false, false) => w3[(i - 3, j - 3)],
-        })
-    }
-
-    /// [c I, (HC)'; HC, W3]
-    fn estimation(hc: &Mat<f64>, w3: &Mat<f64>, c: f64) -> Mat<f64> {
-        Mat::from_fn(6, 6, |i, j| match (i < 3, j < 3) {
-            (true, true) => {
-                if i == j {
-                    c
-                } else {
-                    0.0
-                }
-            }
-            (false, true) => hc[(i - 3, j)],
-            (true, false) => hc[(j - 3, i)],
-            (false, false) => w3[(i - 3, j - 3)],
-        })
-    }
-}
 pub mod report;

@@ -1,20 +1,22 @@
 //! The LMI problems (13), (16) and (18) of Theorems 1-3, written with the notation of the paper,
 //! and the check that tells whether a log-det problem is bounded, unbounded or infeasible.
 
-use super::sdp::{Affine, Sdp, SdpStatus};
-use crate::linalg::{eye, max_abs, scale, t};
+use super::sdp::{Affine, Sdp};
+use crate::linalg::{eye, scale, t};
 use crate::model::ErrorModel;
 use faer::Mat;
-use serde::Serialize;
 
-/// A built problem: the SDP, the matrix X whose log det it maximises, and the handles needed to
-/// read the answer.
+/// A built problem: the SDP, the matrix X whose log det it maximises (in the problem's own
+/// coordinates), and the handles needed to read the answer.
 #[derive(Debug)]
 pub struct Built {
     pub sdp: Sdp,
     pub x: Affine,
     pub log_det: Affine,
     pub handles: Vec<Affine>,
+    /// For each element of the basis the builder takes, the handle whose symmetric square root
+    /// is the balanced basis at a solution (see [`solve_balanced`]).
+    pub basis_from: Vec<usize>,
 }
 
 /// The matrices A1, A2, A3 of the estimation-error system (11)-(12).
@@ -48,10 +50,73 @@ pub fn die_error_matrix(m: &ErrorModel, d: &DieMatrices, h: &Mat<f64>, lambda: f
     })
 }
 
+/// The blocks of Theta^i of Theorem 1 (13) as affine expressions in P1, P2 and W, for one
+/// eigenvalue lambda_i; `eps` is the constant -epsilon I block.
+fn theta_13_blocks(
+    m: &ErrorModel,
+    d: &DieMatrices,
+    lambda: f64,
+    p1: &Affine,
+    p2: &Affine,
+    w: &Affine,
+    eps: Affine,
+) -> Affine {
+    let c = &m.c_e;
+    let bf = &m.b_f;
+    let th11 = Affine::sandwich(&t(&d.a2), p2, &d.a2).sub(p1);
+    let th12 = Affine::sandwich(&t(&d.a1), p1, bf)
+        .sub(&Affine::sandwich(&t(c), &w.t(), bf).scale(lambda))
+        .add(&Affine::sandwich(&t(&d.a2), p2, &d.a3));
+    let th13 = Affine::lmul(&t(&d.a1), p1).sub(&Affine::lmul(&t(c), &w.t()).scale(lambda));
+    let th14 = Affine::lmul(&t(&d.a2), p2);
+    let th22 = Affine::sandwich(&t(bf), p1, bf)
+        .add(&Affine::sandwich(&t(&d.a3), p2, &d.a3))
+        .sub(p2);
+    let th25 = Affine::lmul(&t(&d.a3), p2);
+    let th33 = p1.scale(-1.0);
+    Affine::sym_blocks(&[
+        vec![Some(th11), Some(th12), Some(th13), Some(th14), None],
+        vec![None, Some(th22), None, None, Some(th25)],
+        vec![None, None, Some(th33), None, None],
+        vec![None, None, None, Some(eps.clone()), None],
+        vec![None, None, None, None, Some(eps)],
+    ])
+}
+
+/// Theta^i of (13) evaluated at given P1, P2, W with plain matrix algebra (no solver): used to
+/// check answers and directions independently of the solver's assembly. `epsilon = 0` gives
+/// the homogeneous (linear) part.
+pub fn theta_13(
+    m: &ErrorModel,
+    d: &DieMatrices,
+    lambda: f64,
+    epsilon: f64,
+    p1: &Mat<f64>,
+    p2: &Mat<f64>,
+    w: &Mat<f64>,
+) -> Mat<f64> {
+    theta_13_blocks(
+        m,
+        d,
+        lambda,
+        &Affine::constant(p1.clone()),
+        &Affine::constant(p2.clone()),
+        &Affine::constant(w.clone()),
+        Affine::constant(scale(-epsilon, &eye(1))),
+    )
+    .value(&[])
+}
+
 /// Theorem 1, LMI (13): for every eigenvalue lambda_i of M,
 /// Theta^i = [Th11 Th12 Th13 Th14 0; * Th22 0 0 Th25; * * -P1 0 0; * * * -eps I 0; * * * * -eps I]
 /// <= -tau I, with the objective min -log det P1. `p1_bound` adds the normalisation P1 <= c I;
 /// `trace_bound` adds tr P1 <= T (used only by the boundedness check). Handles: P1, P2, W.
+///
+/// The solver works in the coordinates P1 = T P1^ T', W = T W^ T', P2 = s P2^ s given by
+/// `basis` = [T, s] ([I, 1]: as printed), each LMI transformed by the congruence
+/// diag(T^-T, 1/s, T^-T, 1, 1) that keeps it equivalent. The optimum of (13) has P1 with
+/// eigenvalues from about 10 to 10^8, which the solver does not reach in the printed coordinates.
+#[allow(clippy::too_many_arguments)]
 pub fn lmi_13(
     m: &ErrorModel,
     d: &DieMatrices,
@@ -60,52 +125,42 @@ pub fn lmi_13(
     tau: f64,
     p1_bound: Option<f64>,
     trace_bound: Option<f64>,
+    basis: &[Mat<f64>],
 ) -> Built {
+    let (tm, s2) = (&basis[0], &basis[1]);
     let mut sdp = Sdp::new();
-    let p1 = sdp.sym(3);
-    let p2 = sdp.sym(1);
-    let w = sdp.full(3, 3);
-    let c = &m.c_e;
-    let bf = &m.b_f;
+    let p1_hat = sdp.sym(3);
+    let p2_hat = sdp.sym(1);
+    let w_hat = sdp.full(3, 3);
+    let p1 = Affine::sandwich(tm, &p1_hat, &t(tm));
+    let p2 = Affine::sandwich(s2, &p2_hat, &t(s2));
+    let w = Affine::sandwich(tm, &w_hat, &t(tm));
+    let ti = t(&crate::linalg::inv(tm));
+    let si = crate::linalg::inv(s2);
+    let cc = block_diag(&[&ti, &si, &ti, &eye(1), &eye(1)]);
     for &lambda in lambdas {
-        let th11 = Affine::sandwich(&t(&d.a2), &p2, &d.a2).sub(&p1);
-        let th12 = Affine::sandwich(&t(&d.a1), &p1, bf)
-            .sub(&Affine::sandwich(&t(c), &w.t(), bf).scale(lambda))
-            .add(&Affine::sandwich(&t(&d.a2), &p2, &d.a3));
-        let th13 = Affine::lmul(&t(&d.a1), &p1).sub(&Affine::lmul(&t(c), &w.t()).scale(lambda));
-        let th14 = Affine::lmul(&t(&d.a2), &p2);
-        let th22 = Affine::sandwich(&t(bf), &p1, bf)
-            .add(&Affine::sandwich(&t(&d.a3), &p2, &d.a3))
-            .sub(&p2);
-        let th25 = Affine::lmul(&t(&d.a3), &p2);
-        let th33 = p1.scale(-1.0);
         let eps = Affine::constant(scale(-epsilon, &eye(1)));
-        let theta = Affine::sym_blocks(&[
-            vec![Some(th11), Some(th12), Some(th13), Some(th14), None],
-            vec![None, Some(th22), None, None, Some(th25)],
-            vec![None, None, Some(th33), None, None],
-            vec![None, None, None, Some(eps.clone()), None],
-            vec![None, None, None, None, Some(eps)],
-        ]);
+        let theta = theta_13_blocks(m, d, lambda, &p1, &p2, &w, eps);
         // -Theta - tau I >= 0
-        sdp.psd(
-            theta
-                .scale(-1.0)
-                .plus_const(&scale(-tau, &eye(theta.nrows()))),
-        );
+        let lmi = theta
+            .scale(-1.0)
+            .plus_const(&scale(-tau, &eye(theta.nrows())));
+        sdp.psd(Affine::sandwich(&t(&cc), &lmi, &cc));
     }
     if let Some(cb) = p1_bound {
-        sdp.psd(Affine::constant(scale(cb, &eye(3))).sub(&p1));
+        let lmi = Affine::constant(scale(cb, &eye(3))).sub(&p1);
+        sdp.psd(Affine::sandwich(&t(&ti), &lmi, &ti));
     }
     if let Some(tb) = trace_bound {
         sdp.nonneg(Affine::constant(scale(tb, &eye(1))).sub(&p1.trace()));
     }
-    let log_det = sdp.maximize_log_det(&p1);
+    let log_det = sdp.maximize_log_det(&p1_hat);
     Built {
         sdp,
         x: p1.clone(),
         log_det,
         handles: vec![p1, p2, w],
+        basis_from: vec![0, 1],
     }
 }
 
@@ -125,7 +180,11 @@ pub struct Options16 {
 
 /// Theorem 2, problem (16): min -log det W3 s.t. [h W3, *; (A_e - B_e K) W3, W3] >= 0 and
 /// [(1 - sqrt h)^2/(eta lambda^2) I, *; H C, W3] >= 0, plus the selected corrections.
-/// Handle: W3.
+///
+/// The solver works in the coordinates W3 = T W^ T' given by `basis` = [T], each LMI
+/// transformed by the congruence that keeps it equivalent: Clarabel's tolerances are absolute,
+/// so entries of 1e-5 would otherwise carry relative errors of 1e-3. Handle: W3.
+#[allow(clippy::too_many_arguments)]
 pub fn problem_16(
     m: &ErrorModel,
     k: &Mat<f64>,
@@ -133,38 +192,44 @@ pub fn problem_16(
     h: f64,
     opts: Options16,
     trace_bound: Option<f64>,
-    scale_w: f64,
+    basis: &[Mat<f64>],
 ) -> Built {
+    let tm = &basis[0];
+    let ti = t(&crate::linalg::inv(tm));
     let mut sdp = Sdp::new();
-    // W3 = scale_w * W with the solver's variable W of order one: Clarabel's tolerances are
-    // absolute, so entries of 1e-5 would otherwise carry relative errors of 1e-3.
     let w_hat = sdp.sym(3);
-    let w3 = w_hat.scale(scale_w);
+    let w3 = Affine::sandwich(tm, &w_hat, &t(tm));
     let a_k = &m.a_e - &(&m.b_e * k);
-    sdp.psd(Affine::sym_blocks(&[
+    let lmi = Affine::sym_blocks(&[
         vec![Some(w3.scale(h)), Some(w3.rmul(&t(&a_k)))],
         vec![None, Some(w3.clone())],
-    ]));
+    ]);
+    let cc = block_diag(&[&ti, &ti]);
+    sdp.psd(Affine::sandwich(&t(&cc), &lmi, &cc));
     if let Some(c) = opts.estimation {
         let hc = h_gain * &m.c_e;
-        sdp.psd(Affine::sym_blocks(&[
+        let lmi = Affine::sym_blocks(&[
             vec![
                 Some(Affine::constant(scale(c, &eye(3)))),
                 Some(Affine::constant(t(&hc))),
             ],
             vec![None, Some(w3.clone())],
-        ]));
+        ]);
+        let cc = block_diag(&[&eye(3), &ti]);
+        sdp.psd(Affine::sandwich(&t(&cc), &lmi, &cc));
     }
     if let Some(u) = opts.input_bounds {
         for (j, uj) in u.iter().enumerate() {
             let kj = Mat::from_fn(1, 3, |_, c| k[(j, c)]);
-            sdp.psd(Affine::sym_blocks(&[
+            let lmi = Affine::sym_blocks(&[
                 vec![
                     Some(Affine::constant(scale(uj * uj, &eye(1)))),
                     Some(Affine::lmul(&kj, &w3)),
                 ],
                 vec![None, Some(w3.clone())],
-            ]));
+            ]);
+            let cc = block_diag(&[&eye(1), &ti]);
+            sdp.psd(Affine::sandwich(&t(&cc), &lmi, &cc));
         }
     }
     if let Some(tb) = trace_bound {
@@ -176,6 +241,7 @@ pub fn problem_16(
         x: w3.clone(),
         log_det,
         handles: vec![w3],
+        basis_from: vec![0],
     }
 }
 
@@ -206,7 +272,7 @@ pub fn upsilon_squared(
 /// [sqrt(h) W4, *, *; (A_e - B_e K) W4, W4, *; Upsilon W4, 0, I/sqrt(h)] >= 0 and
 /// [(1 - sqrt h)^2/(eta lambda^2) I, *; H C, W4] >= 0 (kept when `estimation` is given).
 ///
-/// The solver works in the coordinates W4 = T W T' given by `basis` (T = I: as printed), with
+/// The solver works in the coordinates W4 = T W T' given by `basis` = [T] (T = I: as printed), with
 /// each LMI transformed by the congruence that keeps it equivalent; this balances a problem
 /// whose answer has entries of 1e-6 next to blocks of order one. Handle: W4.
 #[allow(clippy::too_many_arguments)]
@@ -218,8 +284,9 @@ pub fn problem_18(
     h: f64,
     estimation: Option<f64>,
     trace_bound: Option<f64>,
-    basis: &Mat<f64>,
+    basis: &[Mat<f64>],
 ) -> Built {
+    let basis = &basis[0];
     let mut sdp = Sdp::new();
     let w_hat = sdp.sym(3);
     let w4 = Affine::sandwich(basis, &w_hat, &t(basis));
@@ -259,6 +326,7 @@ pub fn problem_18(
         x: w4.clone(),
         log_det,
         handles: vec![w4],
+        basis_from: vec![0],
     }
 }
 
@@ -276,163 +344,4 @@ pub fn block_diag(blocks: &[&Mat<f64>]) -> Mat<f64> {
         o += b.nrows();
     }
     out
-}
-
-/// What a solve of a problem showed about it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Verdict {
-    Bounded,
-    Unbounded,
-    Infeasible,
-    Undetermined,
-}
-
-/// One solver run, summarised.
-#[derive(Debug, Clone, Serialize)]
-pub struct RunSummary {
-    /// The added bound tr X <= T (None: the problem itself).
-    pub trace_bound: Option<f64>,
-    pub status: SdpStatus,
-    pub iterations: u32,
-    /// log det X at the answer (NaN when not solved).
-    pub log_det: f64,
-    pub trace: f64,
-    pub max_entry: f64,
-}
-
-/// The evidence on one problem: the plain run and runs with growing trace bounds.
-#[derive(Debug, Clone, Serialize)]
-pub struct Boundedness {
-    pub verdict: Verdict,
-    pub evidence: String,
-    pub runs: Vec<RunSummary>,
-}
-
-const MAX_ITER: u32 = 500;
-
-fn summarise(b: &Built, trace_bound: Option<f64>) -> (RunSummary, Vec<f64>) {
-    let sol = b.sdp.solve(MAX_ITER);
-    let x = b.x.value(&sol.x);
-    let trace: f64 = (0..x.nrows()).map(|i| x[(i, i)]).sum();
-    let log_det = if sol.status.is_solved() {
-        crate::linalg::sym_eigvals(&x)
-            .iter()
-            .map(|l| l.max(f64::MIN_POSITIVE).ln())
-            .sum()
-    } else {
-        f64::NAN
-    };
-    (
-        RunSummary {
-            trace_bound,
-            status: sol.status,
-            iterations: sol.iterations,
-            log_det,
-            trace,
-            max_entry: max_abs(&x),
-        },
-        sol.x,
-    )
-}
-
-/// Solves a log-det problem as given and with the added bounds tr X <= 10^2, 10^4, 10^6, 10^8.
-/// Unbounded: the solver says so, or the bound is active at the two largest feasible levels and
-/// log det keeps growing with it (by at least half of log 100 per step). Bounded: the bound is
-/// inactive at some level. Infeasible: the solver proves it at every level.
-pub fn check_boundedness(build: &dyn Fn(Option<f64>) -> Built) -> Boundedness {
-    let (plain, _) = summarise(&build(None), None);
-    let mut runs = vec![plain.clone()];
-    for e in [2, 4, 6, 8] {
-        let tb = 10f64.powi(e);
-        runs.push(summarise(&build(Some(tb)), Some(tb)).0);
-    }
-    let active = |r: &RunSummary| r.trace_bound.is_some_and(|tb| r.trace >= 0.99 * tb);
-    if plain.status.is_unbounded() {
-        return Boundedness {
-            verdict: Verdict::Unbounded,
-            evidence: format!(
-                "Clarabel returns a certificate of unboundedness (dual infeasible) after {} iterations",
-                plain.iterations
-            ),
-            runs,
-        };
-    }
-    let any_solved = runs.iter().any(|r| r.status.is_solved());
-    if !any_solved && runs.iter().all(|r| r.status.is_infeasible()) {
-        return Boundedness {
-            verdict: Verdict::Infeasible,
-            evidence: format!(
-                "Clarabel returns a certificate of primal infeasibility after {} iterations, and \
-                 the problem stays infeasible under every added trace bound",
-                plain.iterations
-            ),
-            runs,
-        };
-    }
-    // Levels in increasing room: the bounded runs, then the plain run (no bound at all).
-    let mut levels: Vec<&RunSummary> = runs[1..].iter().collect();
-    levels.push(&runs[0]);
-    let pairs: Vec<(&RunSummary, &RunSummary)> = levels
-        .windows(2)
-        .filter(|w| w[0].status.is_solved() && w[1].status.is_solved())
-        .map(|w| (w[0], w[1]))
-        .collect();
-    // A finite optimum does not move once the added bound stops binding.
-    if let Some((a, b)) = pairs.iter().find(|(a, b)| {
-        !active(a) && (b.log_det - a.log_det).abs() <= 1e-4 * (1.0 + a.log_det.abs())
-    }) {
-        return Boundedness {
-            verdict: Verdict::Bounded,
-            evidence: format!(
-                "with tr X <= {:e} the optimum has tr X = {:.4e} (the bound is inactive) and more \
-                 room leaves log det X at {:.6} (then {:.6}): the optimum is finite",
-                a.trace_bound.unwrap_or(f64::INFINITY),
-                a.trace,
-                a.log_det,
-                b.log_det
-            ),
-            runs,
-        };
-    }
-    if let Some((a, b)) = pairs
-        .iter()
-        .rev()
-        .find(|(a, b)| active(a) && b.log_det - a.log_det >= 0.5 * 100f64.ln())
-    {
-        return Boundedness {
-            verdict: Verdict::Unbounded,
-            evidence: format!(
-                "the added bound tr X <= {:e} is active and 100 times more room raises log det X \
-                 from {:.3} to {:.3}; the answer follows the bound, not a finite optimum (the plain \
-                 solve stops with status {:?} at max |X| = {:.3e}, set by when the solver stops)",
-                a.trace_bound.unwrap_or(f64::NAN),
-                a.log_det,
-                b.log_det,
-                plain.status,
-                plain.max_entry
-            ),
-            runs,
-        };
-    }
-    Boundedness {
-        verdict: Verdict::Undetermined,
-        evidence: format!(
-            "no conclusive evidence: plain status {:?}, {} of 5 runs solved",
-            plain.status,
-            runs.iter().filter(|r| r.status.is_solved()).count()
-        ),
-        runs,
-    }
-}
-
-/// Solves a built problem once, returning the values of its handles when solved.
-pub fn solve_handles(b: &Built) -> (SdpStatus, u32, Option<Vec<Mat<f64>>>) {
-    let sol = b.sdp.solve(MAX_ITER);
-    if sol.status.is_solved() {
-        let vals = b.handles.iter().map(|h| h.value(&sol.x)).collect();
-        (sol.status, sol.iterations, Some(vals))
-    } else {
-        (sol.status, sol.iterations, None)
-    }
 }

@@ -42,6 +42,8 @@ struct Cm1Json {
 pub struct DesignJson<'a> {
     pub scenario: &'a str,
     pub software_version: &'a str,
+    /// The OpenBLAS kernel the SDPs ran on (the answers depend on it in their last digits).
+    pub openblas_core: &'a str,
     model: ModelJson,
     #[serde(rename = "eigenvalues_M")]
     eigenvalues_m: &'a [f64],
@@ -81,6 +83,7 @@ impl Design {
         DesignJson {
             scenario,
             software_version: env!("CARGO_PKG_VERSION"),
+            openblas_core: &self.blas_core,
             model: ModelJson {
                 a_e: to_rows(&self.model.a_e),
                 b_e: to_rows(&self.model.b_e),
@@ -162,6 +165,32 @@ impl Design {
             ("(18) min -log det W4", &self.as_printed.terminal_penalty_18),
         ] {
             let _ = writeln!(o, "  {name}: {:?}\n    {}", b.verdict, b.evidence);
+            for r in &b.runs {
+                let room = r
+                    .trace_bound
+                    .map_or("plain       ".to_string(), |tb| format!("tr X <= {tb:<4e}"));
+                let rounds: Vec<String> = r
+                    .log_det_by_round
+                    .iter()
+                    .map(|l| format!("{l:.6}"))
+                    .collect();
+                let check = match &r.check {
+                    super::evidence::RunCheck::Feasible { violation } => {
+                        format!("feasible (violation {violation:.1e})")
+                    }
+                    super::evidence::RunCheck::Infeasible { radius, .. } => {
+                        format!("certified infeasible (radius {radius:.1e})")
+                    }
+                    super::evidence::RunCheck::Unverified { .. } => "unverified".to_string(),
+                };
+                let _ = writeln!(
+                    o,
+                    "      {room} {:<22} {:>4} it  log det by round [{}]  {check}",
+                    format!("{:?}", r.status),
+                    r.iterations,
+                    rounds.join(", ")
+                );
+            }
         }
         let _ = writeln!(o, "\nCorrections applied:");
         if self.corrections.is_empty() {

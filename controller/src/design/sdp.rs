@@ -7,6 +7,7 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use faer::Mat;
 use serde::Serialize;
+use std::f64::consts::SQRT_2;
 
 /// An affine matrix expression C0 + sum_k x_k C_k.
 #[derive(Debug, Clone)]
@@ -213,6 +214,8 @@ impl SdpStatus {
 pub struct SdpSolution {
     pub status: SdpStatus,
     pub x: Vec<f64>,
+    /// The dual variables; for an infeasible problem, the certificate ray.
+    pub z: Vec<f64>,
     /// Objective of the minimisation as Clarabel reports it.
     pub objective: f64,
     pub iterations: u32,
@@ -359,14 +362,48 @@ impl Sdp {
         self.n
     }
 
-    /// Solves with Clarabel.
+    /// Solves with Clarabel at its default tolerances.
     pub fn solve(&self, max_iter: u32) -> SdpSolution {
+        let data = self.assemble();
+        let p = CscMatrix::zeros((self.n, self.n));
+        let settings = DefaultSettings {
+            verbose: false,
+            max_iter,
+            tol_gap_abs: super::evidence::GAP_TOL,
+            tol_gap_rel: super::evidence::GAP_TOL,
+            ..DefaultSettings::default()
+        };
+        match DefaultSolver::new(&p, &self.q, &data.a, &data.b, &data.cones, settings) {
+            Ok(mut solver) => {
+                solver.solve();
+                let sol = &solver.solution;
+                SdpSolution {
+                    status: SdpStatus::from_clarabel(sol.status),
+                    x: sol.x.clone(),
+                    z: sol.z.clone(),
+                    objective: sol.obj_val,
+                    iterations: sol.iterations,
+                }
+            }
+            Err(_) => SdpSolution {
+                status: SdpStatus::NumericalError,
+                x: vec![f64::NAN; self.n],
+                z: vec![f64::NAN; data.b.len()],
+                objective: f64::NAN,
+                iterations: 0,
+            },
+        }
+    }
+
+    /// The problem in Clarabel's form: minimise q'x subject to A x + s = b, s in the cones.
+    /// s = expr(x) = c0 + sum x_k C_k, so b = vec(c0) and A = -[vec(C_k)]; PSD cones are
+    /// vectorised as Clarabel's upper triangle, column by column, off-diagonals times sqrt 2.
+    fn assemble(&self) -> Assembled {
         let mut rows_i = Vec::new();
         let mut cols_j = Vec::new();
         let mut vals = Vec::new();
         let mut b = Vec::new();
         let mut cones = Vec::new();
-        // A x + s = b with s = expr(x) = c0 + sum x_k C_k, so b = vec(c0) and A = -[vec(C_k)].
         let mut push_rows = |entries: Vec<(f64, Vec<(usize, f64)>)>, b: &mut Vec<f64>| {
             for (c0, coefs) in entries {
                 let row = b.len();
@@ -380,16 +417,14 @@ impl Sdp {
                 }
             }
         };
-        let sqrt2 = std::f64::consts::SQRT_2;
         for cone in &self.cones {
             match cone {
                 Cone::Psd(e) => {
                     let n = e.nrows();
                     let mut entries = Vec::new();
-                    // Upper triangle, column by column, off-diagonals scaled by sqrt 2.
                     for j in 0..n {
                         for i in 0..=j {
-                            let w = if i == j { 1.0 } else { sqrt2 };
+                            let w = if i == j { 1.0 } else { SQRT_2 };
                             entries.push((
                                 w * e.c0[(i, j)],
                                 e.terms.iter().map(|(k, m)| (*k, w * m[(i, j)])).collect(),
@@ -426,33 +461,168 @@ impl Sdp {
                 }
             }
         }
-        let m = b.len();
-        let a = CscMatrix::new_from_triplets(m, self.n, rows_i, cols_j, vals);
-        let p = CscMatrix::zeros((self.n, self.n));
-        let settings = DefaultSettings {
-            verbose: false,
-            max_iter,
-            ..DefaultSettings::default()
-        };
-        match DefaultSolver::new(&p, &self.q, &a, &b, &cones, settings) {
-            Ok(mut solver) => {
-                solver.solve();
-                let sol = &solver.solution;
-                SdpSolution {
-                    status: SdpStatus::from_clarabel(sol.status),
-                    x: sol.x.clone(),
-                    objective: sol.obj_val,
-                    iterations: sol.iterations,
-                }
-            }
-            Err(_) => SdpSolution {
-                status: SdpStatus::NumericalError,
-                x: vec![f64::NAN; self.n],
-                objective: f64::NAN,
-                iterations: 0,
-            },
+        let a = CscMatrix::new_from_triplets(
+            b.len(),
+            self.n,
+            rows_i.clone(),
+            cols_j.clone(),
+            vals.clone(),
+        );
+        Assembled {
+            a,
+            triplets: rows_i
+                .into_iter()
+                .zip(cols_j)
+                .zip(vals)
+                .map(|((i, j), v)| (i, j, v))
+                .collect(),
+            b,
+            cones,
         }
     }
+
+    /// How far a point is from satisfying every constraint, computed from the constraint
+    /// expressions themselves (not from the solver's slacks): the largest violation, each
+    /// relative to the size of its expression, max(1, max |expr(x)|). PSD constraints are
+    /// measured by their smallest eigenvalue, exponential cones by exp(t) - Z, rows by their
+    /// value. Zero or less means feasible.
+    pub fn violation(&self, x: &[f64]) -> f64 {
+        let mut worst = f64::NEG_INFINITY;
+        for cone in &self.cones {
+            let v = match cone {
+                Cone::Psd(e) => {
+                    let m = e.value(x);
+                    -crate::linalg::min_eig(&m) / crate::linalg::max_abs(&m).max(1.0)
+                }
+                Cone::Exp([a, b, c]) => {
+                    let (t, y, z) = (a.value(x)[(0, 0)], b.value(x)[(0, 0)], c.value(x)[(0, 0)]);
+                    // y e^(t/y) <= z, y > 0 (y is the constant 1 here).
+                    if y <= 0.0 {
+                        f64::INFINITY
+                    } else {
+                        let lhs = y * (t / y).exp();
+                        (lhs - z) / z.abs().max(lhs).max(1.0)
+                    }
+                }
+                Cone::Nonneg(e) => {
+                    let m = e.value(x);
+                    (0..m.nrows())
+                        .map(|i| -m[(i, 0)] / m[(i, 0)].abs().max(1.0))
+                        .fold(f64::NEG_INFINITY, f64::max)
+                }
+            };
+            worst = worst.max(if v.is_nan() { f64::INFINITY } else { v });
+        }
+        worst
+    }
+
+    /// Checks a certificate of primal infeasibility (Farkas): y in the dual cone with A'y = 0 and
+    /// b'y < 0, for then every feasible x would give 0 <= y's = b'y - (A'y)'x < 0. The solver's
+    /// ray z is first moved into the dual cone (PSD blocks: negative eigenvalues set to zero;
+    /// exponential blocks: z3 raised to -z1 e^(z2/z1 - 1), or z1 < 0 violated: (0, z2+, z3+);
+    /// rows clipped at zero), so y is a dual-cone point by construction; what it does not meet
+    /// exactly is A'y = 0. The check returns the radius R = -b'y / ||A'y||_1: no point with
+    /// every variable below R in magnitude is feasible.
+    pub fn infeasibility_radius(&self, z: &[f64]) -> RayCheck {
+        let data = self.assemble();
+        if z.len() != data.b.len() || z.iter().any(|v| !v.is_finite()) {
+            return RayCheck {
+                b_dot_y: f64::NAN,
+                residual: f64::NAN,
+                radius: 0.0,
+            };
+        }
+        let mut y = z.to_vec();
+        let mut at = 0;
+        for cone in &data.cones {
+            match cone {
+                SupportedConeT::PSDTriangleConeT(n) => {
+                    let n = *n;
+                    let len = n * (n + 1) / 2;
+                    let block = &mut y[at..at + len];
+                    let mut m = Mat::<f64>::zeros(n, n);
+                    let mut k = 0;
+                    for j in 0..n {
+                        for i in 0..=j {
+                            let v = if i == j { block[k] } else { block[k] / SQRT_2 };
+                            m[(i, j)] = v;
+                            m[(j, i)] = v;
+                            k += 1;
+                        }
+                    }
+                    let m = crate::linalg::psd_part(&m);
+                    let mut k = 0;
+                    for j in 0..n {
+                        for i in 0..=j {
+                            block[k] = if i == j {
+                                m[(i, j)]
+                            } else {
+                                SQRT_2 * m[(i, j)]
+                            };
+                            k += 1;
+                        }
+                    }
+                    at += len;
+                }
+                SupportedConeT::ExponentialConeT() => {
+                    let b = &mut y[at..at + 3];
+                    if b[0] < 0.0 {
+                        b[2] = b[2].max(-b[0] * (b[1] / b[0] - 1.0).exp());
+                    } else {
+                        b[0] = 0.0;
+                        b[1] = b[1].max(0.0);
+                        b[2] = b[2].max(0.0);
+                    }
+                    at += 3;
+                }
+                SupportedConeT::NonnegativeConeT(n) => {
+                    for v in &mut y[at..at + n] {
+                        *v = v.max(0.0);
+                    }
+                    at += n;
+                }
+                _ => unreachable!("only PSD, exponential and nonnegative cones are built"),
+            }
+        }
+        let mut aty = vec![0.0; self.n];
+        for &(i, j, v) in &data.triplets {
+            aty[j] += v * y[i];
+        }
+        let b_dot_y: f64 = data.b.iter().zip(&y).map(|(b, y)| b * y).sum();
+        let residual: f64 = aty.iter().map(|v| v.abs()).sum();
+        let radius = if b_dot_y < 0.0 {
+            if residual > 0.0 {
+                -b_dot_y / residual
+            } else {
+                f64::INFINITY
+            }
+        } else {
+            0.0
+        };
+        RayCheck {
+            b_dot_y,
+            residual,
+            radius,
+        }
+    }
+}
+
+/// The result of [`Sdp::infeasibility_radius`].
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct RayCheck {
+    /// b'y of the ray moved into the dual cone (negative for a certificate).
+    pub b_dot_y: f64,
+    /// ||A'y||_1 (zero for an exact certificate).
+    pub residual: f64,
+    /// -b'y / ||A'y||_1: no point with all |x_k| below it is feasible (0 when b'y >= 0).
+    pub radius: f64,
+}
+
+struct Assembled {
+    a: CscMatrix<f64>,
+    triplets: Vec<(usize, usize, f64)>,
+    b: Vec<f64>,
+    cones: Vec<SupportedConeT<f64>>,
 }
 
 #[cfg(test)]

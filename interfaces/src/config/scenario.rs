@@ -366,7 +366,7 @@ fn default_lmi_margin() -> Num {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Corrections {
-    /// (13): normalisation that makes max log det P1 bounded.
+    /// (13): an optional normalisation of max log det P1 (the printed problem is bounded).
     #[serde(default)]
     pub die_normalisation: DieNormalisation,
     /// (16): add the input-admissibility LMIs [u_j^2, K_j W3; *, W3] >= 0, so that the terminal
@@ -408,19 +408,15 @@ impl Default for Corrections {
 }
 
 /// Normalisation of (13).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum DieNormalisation {
-    /// Solve (13) as printed (unbounded: the design then fails).
+    /// Solve (13) as printed (the default; bounded when M has two distinct eigenvalues, and
+    /// solved in balanced coordinates because its optimum is badly scaled).
+    #[default]
     None,
-    /// Add P1 <= c I.
+    /// Add P1 <= c I (the optimum then has P1 of order c, and H is a different gain).
     P1UpperBound { c: Num },
-}
-
-impl Default for DieNormalisation {
-    fn default() -> Self {
-        DieNormalisation::P1UpperBound { c: Num(1.0) }
-    }
 }
 
 /// Whether an estimation-error LMI of (16) or (18) is kept.

@@ -1,0 +1,454 @@
+//! What a log-det problem of the design is: bounded, unbounded or infeasible, decided from
+//! evidence that does not depend on the solver's path (the BLAS kernel, the iteration it stops
+//! at):
+//!
+//! - every solver answer is checked against the constraint expressions themselves
+//!   ([`Sdp::violation`]); every infeasibility status against the problem data, by moving the
+//!   solver's ray into the dual cone and measuring how far it is from a Farkas certificate
+//!   ([`Sdp::infeasibility_radius`]). Runs that pass neither check count for nothing;
+//! - a problem is solved in balanced coordinates, re-balanced at each answer until log det
+//!   stops moving ([`solve_balanced`]), so a badly scaled optimum is reached rather than
+//!   mistaken for a bound the solver hit;
+//! - where the problem has a closed-form argument ([`super::analytic`]), the argument is the
+//!   verdict and the runs must agree with it; a disagreement is reported as `undetermined`, with
+//!   the runs that disagree named.
+
+use super::problems::Built;
+use super::sdp::{Sdp, SdpStatus};
+use crate::linalg::{max_abs, min_eig, sqrt_psd, sym_eigvals};
+use faer::Mat;
+use serde::Serialize;
+
+/// What the evidence shows about a problem.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    Bounded,
+    Unbounded,
+    Infeasible,
+    Undetermined,
+}
+
+/// The independent check of one run's answer.
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum RunCheck {
+    /// The answer satisfies every constraint to `violation` (relative, see [`Sdp::violation`]).
+    Feasible { violation: f64 },
+    /// The solver's ray, moved into the dual cone, rules out every point with all variables
+    /// below `radius` in magnitude.
+    Infeasible {
+        radius: f64,
+        b_dot_y: f64,
+        residual: f64,
+    },
+    /// Nothing in the run could be checked.
+    Unverified { reason: String },
+}
+
+/// One solve of a problem (with its re-balancing rounds), summarised.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    /// The added bound tr X <= T (None: the problem itself).
+    pub trace_bound: Option<f64>,
+    /// Clarabel's status in the last round.
+    pub status: SdpStatus,
+    /// Interior-point iterations over all rounds.
+    pub iterations: u32,
+    /// log det X after each round (the first in the starting coordinates).
+    pub log_det_by_round: Vec<f64>,
+    /// log det X at the answer (NaN when not solved).
+    pub log_det: f64,
+    pub trace: f64,
+    pub max_entry: f64,
+    pub check: RunCheck,
+}
+
+impl RunSummary {
+    fn feasible(&self) -> bool {
+        matches!(self.check, RunCheck::Feasible { .. })
+    }
+
+    fn infeasible(&self) -> bool {
+        matches!(self.check, RunCheck::Infeasible { .. })
+    }
+
+    fn room(&self) -> f64 {
+        self.trace_bound.unwrap_or(f64::INFINITY)
+    }
+
+    fn label(&self) -> String {
+        match self.trace_bound {
+            Some(tb) => format!("the run with tr X <= {tb:e}"),
+            None => "the plain run".into(),
+        }
+    }
+}
+
+/// A closed-form argument about a problem, evaluated on its data.
+#[derive(Debug, Clone, Serialize)]
+pub struct Argument {
+    pub claim: Verdict,
+    /// The argument in words, with the numbers it rests on.
+    pub statement: String,
+}
+
+/// The evidence on one problem: the verdict, why, the closed-form argument (when there is one)
+/// and every solver run.
+#[derive(Debug, Clone, Serialize)]
+pub struct Boundedness {
+    pub verdict: Verdict,
+    pub evidence: String,
+    pub argument: Option<Argument>,
+    pub runs: Vec<RunSummary>,
+}
+
+/// Builds a problem in given coordinates (the basis), with an optional bound tr X <= T.
+pub type Builder<'a> = &'a dyn Fn(&[Mat<f64>], Option<f64>) -> Built;
+
+/// A log-det problem: how to build it in given coordinates, and the coordinates to start in.
+pub struct Problem<'a> {
+    pub build: Builder<'a>,
+    pub basis: Vec<Mat<f64>>,
+}
+
+impl std::fmt::Debug for Problem<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Problem")
+            .field("basis", &self.basis.len())
+            .finish()
+    }
+}
+
+const MAX_ITER: u32 = 500;
+/// The duality gap (absolute and relative) at which Clarabel stops with `Solved`; set
+/// explicitly in [`Sdp::solve`] so that tolerances derived from it stay true.
+pub const GAP_TOL: f64 = 1e-8;
+/// Starting coordinates plus up to three re-balancings.
+const MAX_ROUNDS: usize = 4;
+/// Re-balancing stops once log det moves by less than this, relative to 1 + |log det|.
+const ROUND_TOL: f64 = 1e-7;
+/// A solver answer counts as feasible when no constraint is violated by more than this, relative
+/// to the constraint's size. Clarabel stops at primal residuals of 1e-8 (solved) and 1e-4
+/// (almost solved) of its own equilibrated norms; in the balanced coordinates every constraint
+/// is of order one, so 1e-6 accepts what it calls solved and refuses what is far from it.
+pub const VIOLATION_TOL: f64 = 1e-6;
+/// A ray counts as a certificate of infeasibility when it rules out every point with all
+/// variables below this in magnitude. In balanced coordinates the variables of a solution are of
+/// order one (log-det auxiliaries of order log det), so 1e6 leaves no room for a solution.
+pub const RADIUS_MIN: f64 = 1e6;
+
+fn summarise_x(x: &Mat<f64>) -> (f64, f64, f64) {
+    let trace: f64 = (0..x.nrows()).map(|i| x[(i, i)]).sum();
+    let ev = sym_eigvals(x);
+    let log_det = if ev.iter().all(|l| *l > 0.0) {
+        ev.iter().map(|l| l.ln()).sum()
+    } else {
+        f64::NAN
+    };
+    (log_det, trace, max_abs(x))
+}
+
+/// Solves a problem, then re-solves it in the coordinates balanced at the answer (X = T X^ T'
+/// with T = X^1/2, so the solver's X^ is near I) until log det stops moving. Returns the run and,
+/// when its answer is verified feasible, the handles' values.
+pub fn solve_balanced(
+    p: &Problem,
+    start: &[Mat<f64>],
+    trace_bound: Option<f64>,
+) -> (RunSummary, Option<Answer>) {
+    let mut basis = start.to_vec();
+    let mut iterations = 0;
+    let mut by_round = Vec::new();
+    let mut best: Option<(RunSummary, Answer)> = None;
+    for round in 0..MAX_ROUNDS {
+        let built = (p.build)(&basis, trace_bound);
+        let sol = built.sdp.solve(MAX_ITER);
+        iterations += sol.iterations;
+        if !sol.status.is_solved() {
+            by_round.push(f64::NAN);
+            if round == 0 {
+                let check = unsolved_check(&built.sdp, sol.status, &sol.z);
+                let x = built.x.value(&sol.x);
+                return (
+                    RunSummary {
+                        trace_bound,
+                        status: sol.status,
+                        iterations,
+                        log_det_by_round: by_round,
+                        log_det: f64::NAN,
+                        trace: (0..x.nrows()).map(|i| x[(i, i)]).sum(),
+                        max_entry: max_abs(&x),
+                        check,
+                    },
+                    None,
+                );
+            }
+            // A re-balanced solve that fails leaves the last verified answer standing.
+            break;
+        }
+        let x = built.x.value(&sol.x);
+        let (log_det, trace, max_entry) = summarise_x(&x);
+        by_round.push(log_det);
+        let violation = built.sdp.violation(&sol.x);
+        let check = if violation <= VIOLATION_TOL {
+            RunCheck::Feasible { violation }
+        } else {
+            RunCheck::Unverified {
+                reason: format!(
+                    "status {:?}, but the answer violates a constraint by {violation:.1e} of its size (more than {VIOLATION_TOL:e})",
+                    sol.status
+                ),
+            }
+        };
+        let verified = matches!(check, RunCheck::Feasible { .. });
+        let values: Vec<Mat<f64>> = built.handles.iter().map(|h| h.value(&sol.x)).collect();
+        let next: Vec<Mat<f64>> = built
+            .basis_from
+            .iter()
+            .map(|&h| sqrt_psd(&values[h]))
+            .collect();
+        let previous = best.as_ref().map(|(r, _)| r.log_det);
+        // An unverified answer in a later round does not replace a verified one.
+        if verified || best.is_none() {
+            best = Some((
+                RunSummary {
+                    trace_bound,
+                    status: sol.status,
+                    iterations,
+                    log_det_by_round: Vec::new(),
+                    log_det,
+                    trace,
+                    max_entry,
+                    check,
+                },
+                Answer {
+                    values,
+                    basis: next.clone(),
+                },
+            ));
+        }
+        if !verified {
+            break;
+        }
+        if previous.is_some_and(|prev| (log_det - prev).abs() <= ROUND_TOL * (1.0 + log_det.abs()))
+        {
+            break;
+        }
+        if next
+            .iter()
+            .any(|b| min_eig(b).is_nan() || min_eig(b) <= 1e-12 * max_abs(b).max(f64::MIN_POSITIVE))
+        {
+            break;
+        }
+        basis = next;
+    }
+    let (mut run, answer) = best.expect("round 0 either returns or sets an answer");
+    run.iterations = iterations;
+    run.log_det_by_round = by_round;
+    let verified = run.feasible();
+    (run, verified.then_some(answer))
+}
+
+/// A verified answer: the handles' values, and the coordinates balanced at it.
+#[derive(Debug, Clone)]
+pub struct Answer {
+    pub values: Vec<Mat<f64>>,
+    pub basis: Vec<Mat<f64>>,
+}
+
+fn unsolved_check(sdp: &Sdp, status: SdpStatus, z: &[f64]) -> RunCheck {
+    if !status.is_infeasible() {
+        return RunCheck::Unverified {
+            reason: format!("status {status:?} gives neither a point nor a certificate"),
+        };
+    }
+    let ray = sdp.infeasibility_radius(z);
+    if ray.radius >= RADIUS_MIN {
+        RunCheck::Infeasible {
+            radius: ray.radius,
+            b_dot_y: ray.b_dot_y,
+            residual: ray.residual,
+        }
+    } else {
+        RunCheck::Unverified {
+            reason: format!(
+                "status {status:?}, but its ray only rules out points below {:.1e} (b'y = {:.2e}, ||A'y||_1 = {:.2e}; at least {RADIUS_MIN:e} needed)",
+                ray.radius, ray.b_dot_y, ray.residual
+            ),
+        }
+    }
+}
+
+/// What the runs alone say.
+enum Numeric {
+    Says(Verdict, String),
+    Conflict(String),
+    Inconclusive(String),
+}
+
+fn numeric(runs: &[RunSummary]) -> Numeric {
+    // A bound on tr X only removes points: a feasible point with less room is feasible with
+    // more, and a problem infeasible with more room is infeasible with less.
+    for f in runs.iter().filter(|r| r.feasible()) {
+        if let Some(i) = runs.iter().find(|r| r.infeasible() && r.room() >= f.room()) {
+            return Numeric::Conflict(format!(
+                "{} found a verified feasible point, but {} returned a verified certificate of infeasibility",
+                f.label(),
+                i.label()
+            ));
+        }
+    }
+    let feasible: Vec<&RunSummary> = runs.iter().filter(|r| r.feasible()).collect();
+    let infeasible: Vec<&RunSummary> = runs.iter().filter(|r| r.infeasible()).collect();
+    if feasible.is_empty() && !infeasible.is_empty() {
+        let radius = infeasible
+            .iter()
+            .filter_map(|r| match r.check {
+                RunCheck::Infeasible { radius, .. } => Some(radius),
+                _ => None,
+            })
+            .fold(f64::INFINITY, f64::min);
+        return Numeric::Says(
+            Verdict::Infeasible,
+            format!(
+                "{} of {} runs return a certificate of infeasibility that checks against the problem data (each rules out every point with all variables below {radius:.1e}); none finds a feasible point",
+                infeasible.len(),
+                runs.len()
+            ),
+        );
+    }
+    let active = |r: &RunSummary| r.trace_bound.is_some_and(|tb| r.trace >= 0.99 * tb);
+    // Levels in increasing room: the bounded runs, then the plain run.
+    let mut levels: Vec<&RunSummary> = runs[1..].iter().collect();
+    levels.push(&runs[0]);
+    let pairs: Vec<(&RunSummary, &RunSummary)> = levels
+        .windows(2)
+        .filter(|w| w[0].feasible() && w[1].feasible())
+        .map(|w| (w[0], w[1]))
+        .collect();
+    if let Some((a, b)) = pairs.iter().find(|(a, b)| {
+        !active(a) && (b.log_det - a.log_det).abs() <= 1e-4 * (1.0 + a.log_det.abs())
+    }) {
+        return Numeric::Says(
+            Verdict::Bounded,
+            format!(
+                "with tr X <= {:e} the optimum has tr X = {:.4e} (the bound is inactive) and more room leaves log det X at {:.6} (then {:.6})",
+                a.trace_bound.unwrap_or(f64::INFINITY),
+                a.trace,
+                a.log_det,
+                b.log_det
+            ),
+        );
+    }
+    // Unbounded: at the largest level (tr X <= 1e8) the bound is active, and it was active one
+    // level below with 100 times less room and a log det lower by at least half of log 100.
+    let top = runs.last().filter(|r| r.feasible());
+    if let Some((a, b)) = top.filter(|t| active(t)).and_then(|top| {
+        pairs
+            .iter()
+            .find(|(a, b)| std::ptr::eq(*b, top) && active(a))
+            .filter(|(a, b)| b.log_det - a.log_det >= 0.5 * 100f64.ln())
+    }) {
+        return Numeric::Says(
+            Verdict::Unbounded,
+            format!(
+                "the added bound tr X <= {:e} is active and 100 times more room raises log det X from {:.3} to {:.3}: the answer follows the bound",
+                a.trace_bound.unwrap_or(f64::NAN),
+                a.log_det,
+                b.log_det
+            ),
+        );
+    }
+    let described: Vec<String> = runs
+        .iter()
+        .map(|r| {
+            format!(
+                "{}: {}",
+                r.label(),
+                match &r.check {
+                    RunCheck::Feasible { .. } => format!("feasible, log det {:.4}", r.log_det),
+                    RunCheck::Infeasible { .. } => "certified infeasible".into(),
+                    RunCheck::Unverified { reason } => reason.clone(),
+                }
+            )
+        })
+        .collect();
+    Numeric::Inconclusive(described.join("; "))
+}
+
+/// Solves a log-det problem with the added bounds tr X <= 10^2, 10^4, 10^6, 10^8 and as given,
+/// each in balanced coordinates, and decides what it is. With a closed-form `argument`, the
+/// argument decides and the runs must not contradict it; without one, the verified runs decide.
+/// Returns the evidence and, when the plain run's answer is verified feasible, its handles.
+pub fn check(p: &Problem, argument: Option<Argument>) -> (Boundedness, Option<Vec<Mat<f64>>>) {
+    // A continuation: the levels in increasing room, then the plain problem, each started in
+    // the coordinates balanced at the last verified answer (the given ones until there is one).
+    // A start that gives no verified answer is retried from the problem's own coordinates.
+    let run_from = |start: &[Mat<f64>], tb: Option<f64>| {
+        let first = solve_balanced(p, start, tb);
+        if first.1.is_some() || start == p.basis.as_slice() {
+            return first;
+        }
+        let again = solve_balanced(p, &p.basis, tb);
+        if again.1.is_some() {
+            again
+        } else {
+            first
+        }
+    };
+    let mut start = p.basis.clone();
+    let mut bounded_runs = Vec::new();
+    for e in [2, 4, 6, 8] {
+        let (run, answer) = run_from(&start, Some(10f64.powi(e)));
+        if let Some(a) = answer {
+            start = a.basis;
+        }
+        bounded_runs.push(run);
+    }
+    let (plain, answer) = run_from(&start, None);
+    let values = answer.map(|a| a.values);
+    let mut runs = vec![plain];
+    runs.extend(bounded_runs);
+    let (verdict, evidence) = match (&argument, numeric(&runs)) {
+        (Some(a), Numeric::Says(v, why)) if v == a.claim => (
+            a.claim,
+            format!("{}; the solver agrees: {why}", a.statement),
+        ),
+        (Some(a), Numeric::Says(v, why)) => (
+            Verdict::Undetermined,
+            format!(
+                "the evidence conflicts: {} (so {:?}), but the runs say {v:?}: {why}",
+                a.statement, a.claim
+            ),
+        ),
+        (Some(a), Numeric::Conflict(why)) => (
+            Verdict::Undetermined,
+            format!(
+                "the evidence conflicts: {} (so {:?}), and the runs disagree: {why}",
+                a.statement, a.claim
+            ),
+        ),
+        (Some(a), Numeric::Inconclusive(why)) => (
+            a.claim,
+            format!("{}; the solver runs are inconclusive ({why})", a.statement),
+        ),
+        (None, Numeric::Says(v, why)) => (v, why),
+        (None, Numeric::Conflict(why)) => {
+            (Verdict::Undetermined, format!("the runs disagree: {why}"))
+        }
+        (None, Numeric::Inconclusive(why)) => (
+            Verdict::Undetermined,
+            format!("no conclusive evidence: {why}"),
+        ),
+    };
+    (
+        Boundedness {
+            verdict,
+            evidence,
+            argument,
+            runs,
+        },
+        values,
+    )
+}

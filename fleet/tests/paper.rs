@@ -152,7 +152,15 @@ fn socp_and_quadratic_forms_give_the_same_first_input() {
         st.form = form;
         Mpc::new(&d.model, st).unwrap()
     };
+    // The input curvature: the cost (14) is at least as convex in U as sum_l u_l'R u_l.
+    let r_min = s
+        .design
+        .r
+        .iter()
+        .map(|x| x.get())
+        .fold(f64::INFINITY, f64::min);
     let mut worst = 0.0f64;
+    let mut worst_ratio = 0.0f64;
     let (mut viol_socp, mut viol_quad) = (0.0f64, 0.0f64);
     for i in 0..s.n_robots() {
         let mut socp = setup(i, MpcForm::Socp);
@@ -162,32 +170,41 @@ fn socp_and_quadratic_forms_give_the_same_first_input() {
             let b = quad.solve(data, Variant::Full);
             assert_eq!(a.status, SolveStatus::Solved);
             assert_eq!(b.status, SolveStatus::Solved);
-            // The solver's own answers respect U (19c) to its feasibility tolerance (measured: up
-            // to 5.7e-7 in the SOCP form, none in the quadratic one).
-            assert!(
-                a.box_violation < 1e-6 && b.box_violation < 1e-6,
-                "{} {}",
-                a.box_violation,
-                b.box_violation
-            );
+            // The solver's own answers respect U (19c) to its feasibility tolerance, 1e-8 of
+            // the size of its vectors.
+            for x in [&a, &b] {
+                assert!(
+                    x.box_violation <= 1e-8 * x.residual_scale,
+                    "box violation {} against {}",
+                    x.box_violation,
+                    1e-8 * x.residual_scale
+                );
+            }
             viol_socp = viol_socp.max(a.box_violation);
             viol_quad = viol_quad.max(b.box_violation);
-            let du = (a.u[0][0] - b.u[0][0]).hypot(a.u[0][1] - b.u[0][1]);
-            worst = worst.max(du);
-            // Same cost to solver tolerance, relative to its size.
+            // Same cost to solver tolerance (and the clip into U), relative to its size.
             assert!(
                 (a.cost - b.cost).abs() <= 1e-5 * a.cost.abs().max(1.0),
                 "{} vs {}",
                 a.cost,
                 b.cost
             );
+            // Clarabel stops at a relative duality gap of 1e-8, so each answer's cost is within
+            // eps = 1e-8 (1 + cost) of the minimum; with curvature at least 2 r_min in U that
+            // puts each minimiser within sqrt(eps / r_min) of the true one.
+            let allowed = 2.0 * (1e-8 * (1.0 + a.cost.abs().max(b.cost.abs())) / r_min).sqrt();
+            let du = (a.u[0][0] - b.u[0][0]).hypot(a.u[0][1] - b.u[0][1]);
+            assert!(
+                du <= allowed,
+                "first inputs differ by {du} (allowed {allowed})"
+            );
+            worst = worst.max(du);
+            worst_ratio = worst_ratio.max(du / allowed);
         }
     }
-    // Clarabel stops at a relative duality gap of 1e-8; on costs of order 1e3 with input
-    // curvature 2R = 40 that leaves the minimiser determined to a few 1e-4.
     eprintln!(
-        "{} problems, first inputs differ by at most {worst:.2e}; box violations {viol_socp:.1e} (SOCP), {viol_quad:.1e} (quadratic)",
-        recorded.len()
+        "{} problems, first inputs differ by at most {worst:.2e} ({:.0} % of the allowed); box violations {viol_socp:.1e} (SOCP), {viol_quad:.1e} (quadratic)",
+        recorded.len(),
+        100.0 * worst_ratio
     );
-    assert!(worst < 1e-3, "first inputs differ by up to {worst}");
 }

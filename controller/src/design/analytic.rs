@@ -52,10 +52,12 @@ fn side_by_side(blocks: &[Mat<f64>]) -> Mat<f64> {
 /// Theta^i is affine in (P1, P2, W), so a direction d = (D, P2_d, W_d) along which the feasible
 /// set is unbounded has Theta^i_lin(d) <= 0 for every i. The -eps I blocks are constant, so
 /// their off-diagonal blocks A2'P2_d and A3'P2_d vanish: P2_d = 0 (A3 != 0). Th22 then reads
-/// B_f'D B_f <= 0 with D >= 0, so D B_f = 0; the Th12 block gives W_d C B_f... = 0, and the
-/// [Th11, Th13; *, -D] block, for two distinct eigenvalues, forces the null space of D to be
-/// A1-invariant. It contains B_f, so with (A1, B_f) controllable it is everything: D = 0, and
-/// then W_d = 0. The feasible set is compact and the optimum finite.
+/// B_f'D B_f <= 0 with D >= 0 (-Th33 = D), so D B_f = 0, and Th12 = 0 gives C'W_d'B_f = 0. The
+/// block [-D, A1'D - lambda_i C'W_d'; *, -D] <= 0 needs A1'D - lambda_i C'W_d' to vanish on the
+/// null space of D and map into the range of D; for two distinct eigenvalues this makes the
+/// range of D A1'-invariant, so the null space of D is A1-invariant. It contains B_f, so with
+/// (A1, B_f) controllable it is everything: D = 0, and then W_d = 0. The feasible set is
+/// compact and the optimum finite.
 ///
 /// With a single distinct eigenvalue lambda the same analysis leaves a direction:
 /// D = I - B_f B_f'/|B_f|^2, P2_d = 0, W_d = D A1 C^-1 / lambda has Theta_lin(d) <= 0, and

@@ -452,3 +452,146 @@ pub fn check(p: &Problem, argument: Option<Argument>) -> (Boundedness, Option<Ve
         values,
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::design::sdp::Affine;
+    use crate::linalg::{diag, eye, scale, t};
+
+    /// max log det X s.t. X >= I (and tr X <= T), X 2x2, in coordinates X = B X^ B'.
+    fn above_identity(basis: &[Mat<f64>], tb: Option<f64>) -> Built {
+        let b = &basis[0];
+        let mut sdp = Sdp::new();
+        let x_hat = sdp.sym(2);
+        let x = Affine::sandwich(b, &x_hat, &t(b));
+        sdp.psd(x.sub(&Affine::constant(eye(2))));
+        if let Some(tb) = tb {
+            sdp.nonneg(Affine::constant(scale(tb, &eye(1))).sub(&x.trace()));
+        }
+        let log_det = sdp.maximize_log_det(&x_hat);
+        Built {
+            sdp,
+            x: x.clone(),
+            log_det,
+            handles: vec![x],
+            basis_from: vec![0],
+        }
+    }
+
+    #[test]
+    fn an_unbounded_problem_follows_its_bound_exactly() {
+        let p = Problem {
+            build: &above_identity,
+            basis: vec![eye(2)],
+        };
+        let (b, _) = check(&p, None);
+        assert_eq!(b.verdict, Verdict::Unbounded, "{}", b.evidence);
+        // With tr X <= T the optimum is X = T/2 I: log det = 2 log(T/2).
+        for r in &b.runs[1..] {
+            let tb = r.trace_bound.unwrap();
+            let exact = 2.0 * (tb / 2.0).ln();
+            assert!(matches!(r.check, RunCheck::Feasible { .. }), "{r:?}");
+            assert!(
+                (r.log_det - exact).abs() < 1e-5,
+                "{tb}: {} against {exact}",
+                r.log_det
+            );
+        }
+    }
+
+    #[test]
+    fn a_bounded_problem_reaches_its_optimum() {
+        // max log det X s.t. X <= diag(2, 3): X = diag(2, 3).
+        let build = |basis: &[Mat<f64>], tb: Option<f64>| {
+            let b = &basis[0];
+            let mut sdp = Sdp::new();
+            let x_hat = sdp.sym(2);
+            let x = Affine::sandwich(b, &x_hat, &t(b));
+            sdp.psd(Affine::constant(diag(&[2.0, 3.0])).sub(&x));
+            if let Some(tb) = tb {
+                sdp.nonneg(Affine::constant(scale(tb, &eye(1))).sub(&x.trace()));
+            }
+            let log_det = sdp.maximize_log_det(&x_hat);
+            Built {
+                sdp,
+                x: x.clone(),
+                log_det,
+                handles: vec![x],
+                basis_from: vec![0],
+            }
+        };
+        let (b, values) = check(
+            &Problem {
+                build: &build,
+                basis: vec![eye(2)],
+            },
+            None,
+        );
+        assert_eq!(b.verdict, Verdict::Bounded, "{}", b.evidence);
+        let x = &values.unwrap()[0];
+        assert!(max_abs(&(x - &diag(&[2.0, 3.0]))) < 1e-6);
+    }
+
+    #[test]
+    fn infeasibility_is_certified_and_a_contradicting_argument_is_reported() {
+        // X >= 2 I and X <= I: infeasible.
+        let build = |basis: &[Mat<f64>], tb: Option<f64>| {
+            let b = &basis[0];
+            let mut sdp = Sdp::new();
+            let x_hat = sdp.sym(2);
+            let x = Affine::sandwich(b, &x_hat, &t(b));
+            sdp.psd(x.sub(&Affine::constant(scale(2.0, &eye(2)))));
+            sdp.psd(Affine::constant(eye(2)).sub(&x));
+            if let Some(tb) = tb {
+                sdp.nonneg(Affine::constant(scale(tb, &eye(1))).sub(&x.trace()));
+            }
+            let log_det = sdp.maximize_log_det(&x_hat);
+            Built {
+                sdp,
+                x: x.clone(),
+                log_det,
+                handles: vec![x],
+                basis_from: vec![0],
+            }
+        };
+        let p = Problem {
+            build: &build,
+            basis: vec![eye(2)],
+        };
+        let (b, values) = check(&p, None);
+        assert_eq!(b.verdict, Verdict::Infeasible, "{}", b.evidence);
+        assert!(values.is_none());
+        for r in &b.runs {
+            match r.check {
+                RunCheck::Infeasible { radius, .. } => assert!(radius >= RADIUS_MIN),
+                ref other => panic!("{other:?}"),
+            }
+        }
+        // A (wrong) argument that the problem is bounded is not taken on trust.
+        let wrong = Argument {
+            claim: Verdict::Bounded,
+            statement: "claimed".into(),
+        };
+        let (b, _) = check(&p, Some(wrong));
+        assert_eq!(b.verdict, Verdict::Undetermined);
+        assert!(b.evidence.contains("conflicts"), "{}", b.evidence);
+    }
+
+    #[test]
+    fn a_ray_that_is_not_a_certificate_is_refused() {
+        // X >= I alone is feasible (X = I): a ray can only rule out points smaller than that.
+        let mut sdp = Sdp::new();
+        let x = sdp.sym(2);
+        sdp.psd(x.sub(&Affine::constant(eye(2))));
+        let ray = sdp.infeasibility_radius(&[1.0, 0.0, 1.0]);
+        assert!(ray.radius <= 1.0, "{ray:?}");
+        let ray = sdp.infeasibility_radius(&[-1.0, 0.0, 1.0]);
+        assert!(ray.radius <= 1.0, "{ray:?}");
+        let ray = sdp.infeasibility_radius(&[-1.0, 0.0, -1.0]);
+        assert_eq!(ray.radius, 0.0, "{ray:?}");
+        // And the violation of a point is measured from the constraint itself.
+        assert!(sdp.violation(&[2.0, 0.0, 2.0]) <= 0.0);
+        assert!(sdp.violation(&[0.5, 0.0, 2.0]) > 0.0);
+    }
+}

@@ -25,7 +25,7 @@ use serde::Serialize;
 /// of (13), and its optimum leaves H31 (x error into the heading estimate) nearly free, so each
 /// solve stops at another point of that flat direction. Over the OpenBLAS kernels Prescott,
 /// Haswell, SkylakeX and Zen H31 moves by 1.1e-3 (2.9e-3 of max |H|), every other entry by at
-/// most 2e-5 of it, and the DIE's spectral radii by 4e-7 (see the README).
+/// most 5.1e-5 of it, and the DIE's spectral radii by 4e-7 (see the README).
 pub const H_TOLERANCE: f64 = 1e-2;
 
 /// The gains printed in Section IV, for comparison.

@@ -1,5 +1,5 @@
-//! The LMI problems (13), (16) and (18) of Theorems 1-3, written with the notation of the paper,
-//! and the check that tells whether a log-det problem is bounded, unbounded or infeasible.
+//! The LMI problems (13), (16) and (18) of Theorems 1-3, written with the notation of the paper;
+//! `evidence` decides what each is (bounded, unbounded or infeasible).
 
 use super::sdp::{Affine, Sdp};
 use crate::linalg::{eye, scale, t};

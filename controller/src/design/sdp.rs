@@ -662,24 +662,6 @@ mod tests {
     }
 
     #[test]
-    fn unbounded_log_det_is_reported() {
-        // max log det X with X >= I only: unbounded.
-        let mut p = Sdp::new();
-        let x = p.sym(2);
-        p.psd(x.sub(&Affine::constant(diag(&[1.0, 1.0]))));
-        p.maximize_log_det(&x);
-        let sol = p.solve(200);
-        // The log-det objective grows so slowly that the solver may stop and call it solved:
-        // the size of the answer, not the status, shows the problem is unbounded.
-        let size = max_abs(&x.value(&sol.x));
-        assert!(
-            sol.status.is_unbounded() || size > 1e4,
-            "{:?} {size}",
-            sol.status
-        );
-    }
-
-    #[test]
     fn block_assembly() {
         let a = Affine::constant(from_rows(&[&[1.0]]));
         let b = Affine::constant(from_rows(&[&[2.0, 3.0]]));

@@ -63,6 +63,10 @@ pub struct MpcSolution {
     pub cost: f64,
     /// Largest amount by which the solver's own answer left U (before the clip to U).
     pub box_violation: f64,
+    /// max(1, |b| + |x| + |s|) (infinity norms) of the solver's answer: Clarabel stops when its
+    /// primal residual, and so the box violation, is at most 1e-8 of this (in its equilibrated
+    /// coordinates).
+    pub residual_scale: f64,
 }
 
 fn status_of(s: SolverStatus) -> SolveStatus {
@@ -327,6 +331,8 @@ impl Mpc {
                 ]
             })
             .collect();
+        let inf = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let residual_scale = (inf(&b) + inf(&sol.x) + inf(&sol.s)).max(1.0);
         let phi = self.rollout(data, &u);
         let cost = self.cost(data, &u, &phi);
         MpcSolution {
@@ -336,6 +342,7 @@ impl Mpc {
             iterations,
             cost,
             box_violation,
+            residual_scale,
         }
     }
 
@@ -347,6 +354,7 @@ impl Mpc {
             iterations: 0,
             cost: f64::NAN,
             box_violation: 0.0,
+            residual_scale: f64::NAN,
         }
     }
 

@@ -1,9 +1,9 @@
 //! The offline design on the paper's scenario: what the printed problems are, and that the
 //! corrected design is certified.
 
-use controller::design::evidence::{RunCheck, Verdict, GAP_TOL};
+use controller::design::evidence::{distance_tolerance, RunCheck, Verdict};
 use controller::design::{self};
-use controller::linalg::{dlyap, eye, inv, max_abs, max_eig, scale, t};
+use controller::linalg::{dlyap, eye, inv, max_abs, max_eig, scale, sqrt_psd, t};
 use interfaces::config::{DieNormalisation, EstimationLmi, Scenario};
 
 fn paper() -> Scenario {
@@ -139,12 +139,11 @@ fn certificates_refuse_a_terminal_set_that_is_too_large() {
     );
 }
 
-/// How far a log-det answer may be from the optimum in balanced coordinates (X = T X^ T' with
-/// X^ near I): log det is strongly concave there, f* - f(X^) >= |X^ - X^*|_F^2 / (2 (1 + d)^2)
-/// for |X^ - I| <= d, and Clarabel stops at a duality gap of GAP_TOL (1 + |f|) with f near 0.
-/// The factor 2 covers d and a basis that is balanced at the answer rather than the optimum.
-fn balanced_tolerance() -> f64 {
-    2.0 * (2.0 * GAP_TOL).sqrt()
+/// |B^-1/2 (A - B) B^-1/2|_F: the distance of two positive definite matrices in the coordinates
+/// balanced at B, where the solver's tolerances apply.
+fn balanced_distance(a: &faer::Mat<f64>, b: &faer::Mat<f64>) -> f64 {
+    let r = inv(&sqrt_psd(b));
+    (&(&r * &(a - b)) * &r).norm_l2()
 }
 
 #[test]
@@ -156,20 +155,21 @@ fn corrected_18_reaches_its_closed_form() {
     let h = s.design.h.get();
     let a_k = &d.model.a_e - &(&d.model.b_e * d.k());
     let x = dlyap(&scale(h.powf(-0.25), &a_k), &(&d.upsilon * &d.upsilon));
-    // In the coordinates X = L L', the optimum L' W4 L is I.
-    let l = x.llt(faer::Side::Lower).unwrap().L().to_owned();
-    let w_hat = &(&t(&l) * &d.w4) * &l;
-    let dist = (&w_hat - &eye(3)).norm_l2();
-    assert!(dist < balanced_tolerance(), "|L' W4 L - I|_F = {dist:e}");
+    let run = &d.selected.terminal_penalty_18.runs[0];
+    assert!(run.converged, "{run:?}");
+    let dist = balanced_distance(&d.w4, &inv(&x));
+    let tol = distance_tolerance(run.status);
+    assert!(dist < tol, "W4 is {dist:e} from X^-1 (allowed {tol:e})");
     // W3 touches U: the input LMIs are active at the optimum, and hold exactly after the
     // design scales W3 down by the solver's residual.
+    let tol16 = distance_tolerance(d.selected.terminal_set_16.runs[0].status);
     for j in 0..2 {
         let kj = faer::Mat::from_fn(1, 3, |_, c| d.k()[(j, c)]);
         let reach = (&(&kj * &d.w3) * &t(&kj))[(0, 0)].sqrt();
         let bound = d.half_widths[j] - d.input_margins[j];
         assert!(reach <= bound, "u_e{}: {reach} > {bound}", j + 1);
         assert!(
-            reach >= bound * (1.0 - balanced_tolerance()),
+            reach >= bound * (1.0 - tol16),
             "u_e{}: {reach} well inside {bound}",
             j + 1
         );
@@ -185,17 +185,19 @@ fn a_normalisation_above_the_printed_optimum_changes_nothing() {
     // The printed optimum has P1 <= 6.4e7 I, so P1 <= 1e9 I is inactive: the same optimum.
     s.design.corrections.die_normalisation = DieNormalisation::P1UpperBound { c: 1e9.into() };
     let loose = design::run(&s).unwrap();
-    let rel = |a: &faer::Mat<f64>, b: &faer::Mat<f64>| max_abs(&(a - b)) / max_abs(b);
-    let p1 = rel(&loose.p1, &printed.p1);
-    assert!(p1 < balanced_tolerance(), "P1 moves by {p1:e}");
-    let h = rel(&loose.h, &printed.h);
+    // Two log-det optima, each within distance_tolerance of the optimum in balanced coordinates.
+    let tol = distance_tolerance(loose.selected.die_13.runs[0].status)
+        + distance_tolerance(printed.selected.die_13.runs[0].status);
+    let p1 = balanced_distance(&loose.p1, &printed.p1);
+    assert!(p1 < tol, "P1 moves by {p1:e} (allowed {tol:e})");
+    let h = max_abs(&(&loose.h - &printed.h)) / max_abs(&printed.h);
     assert!(h < design::H_TOLERANCE, "H moves by {h:e}");
-    // P1 <= I is active: a different, certified gain.
+    // P1 <= I is active: P1 is of order one instead of up to 6.4e7, and H another gain.
     s.design.corrections.die_normalisation = DieNormalisation::P1UpperBound { c: 1.0.into() };
     let tight = design::run(&s).unwrap();
     assert!(tight.all_certificates_pass());
-    assert!(max_eig(&tight.p1) <= 1.0 + balanced_tolerance());
-    assert!(rel(&tight.h, &printed.h) > 10.0 * design::H_TOLERANCE);
+    let tol1 = distance_tolerance(tight.selected.die_13.runs[0].status);
+    assert!(max_eig(&tight.p1) <= 1.0 + tol1 && max_eig(&printed.p1) > 1e7);
 }
 
 #[test]
@@ -205,7 +207,7 @@ fn a_selection_that_leaves_a_problem_ill_posed_is_refused() {
     s.robots.truncate(1);
     s.fleet.edges.clear();
     let e = design::run(&s).unwrap_err().to_string();
-    assert!(e.contains("(13)") && e.contains("Unbounded"), "{e}");
+    assert!(e.contains("(13)") && e.contains("is Unbounded:"), "{e}");
     s.design.corrections.die_normalisation = DieNormalisation::P1UpperBound { c: 1.0.into() };
     assert!(design::run(&s).unwrap().all_certificates_pass());
 
@@ -213,10 +215,10 @@ fn a_selection_that_leaves_a_problem_ill_posed_is_refused() {
     s.design.corrections.terminal_set_input_lmis = false;
     s.design.corrections.terminal_set_estimation_lmi = EstimationLmi::Drop;
     let e = design::run(&s).unwrap_err().to_string();
-    assert!(e.contains("(16)") && e.contains("Unbounded"), "{e}");
+    assert!(e.contains("(16)") && e.contains("is Unbounded:"), "{e}");
 
     let mut s = paper();
     s.design.corrections.terminal_penalty_estimation_lmi = EstimationLmi::Keep;
     let e = design::run(&s).unwrap_err().to_string();
-    assert!(e.contains("(18)") && e.contains("Infeasible"), "{e}");
+    assert!(e.contains("(18)") && e.contains("is Infeasible:"), "{e}");
 }

@@ -189,10 +189,13 @@ fn socp_and_quadratic_forms_give_the_same_first_input() {
                 a.cost,
                 b.cost
             );
-            // Clarabel stops at a relative duality gap of 1e-8, so each answer's cost is within
-            // eps = 1e-8 (1 + cost) of the minimum; with curvature at least 2 r_min in U that
-            // puts each minimiser within sqrt(eps / r_min) of the true one.
-            let allowed = 2.0 * (1e-8 * (1.0 + a.cost.abs().max(b.cost.abs())) / r_min).sqrt();
+            // Clarabel stops at a duality gap of 1e-8 (1 + |objective|) of the objective it
+            // sees, so each answer's cost is that close to the minimum; with curvature at least
+            // 2 r_min in U that puts each minimiser within sqrt(gap / r_min) of the true one.
+            let within = |x: &controller::online::mpc::MpcSolution| {
+                (1e-8 * (1.0 + x.objective.abs()) / r_min).sqrt()
+            };
+            let allowed = within(&a) + within(&b);
             let du = (a.u[0][0] - b.u[0][0]).hypot(a.u[0][1] - b.u[0][1]);
             assert!(
                 du <= allowed,

@@ -71,6 +71,7 @@ pub fn die_13(
     if let Some(c) = p1_bound {
         return Some(Argument {
             claim: Verdict::Bounded,
+            needs_feasible_point: true,
             statement: format!(
                 "P1 <= {c} I bounds log det P1 by 3 log {c} = {:.4}",
                 3.0 * c.ln()
@@ -96,6 +97,7 @@ pub fn die_13(
         }
         return Some(Argument {
             claim: Verdict::Bounded,
+            needs_feasible_point: true,
             statement: format!(
                 "the feasible set is compact: a direction of recession would need P2_d = 0 (A3 = {a3:.4} != 0), P1_d B_f = 0 and an A1-invariant null space of P1_d containing B_f (M has distinct eigenvalues {lo:.4} and {hi:.4}), impossible since (A1, B_f) is controllable (sigma_min / sigma_max of [B_f, A1 B_f, A1^2 B_f] = {ratio:.3e}); so the optimum is finite"
             ),
@@ -112,11 +114,12 @@ pub fn die_13(
     let lin = theta_13(m, d, lambda, 0.0, &dd, &Mat::zeros(1, 1), &w_d);
     let top = max_eig(&lin);
     let size = max_abs(&lin).max(1.0);
-    if top > 1e-12 * size {
+    if top.is_nan() || top > 1e-12 * size {
         return None;
     }
     Some(Argument {
         claim: Verdict::Unbounded,
+        needs_feasible_point: true,
         statement: format!(
             "M has the single eigenvalue {lambda:.4}, so d = (P1_d = I - B_f B_f'/|B_f|^2, P2_d = 0, W_d = P1_d A1 C^-1 / lambda) has Theta_lin(d) <= 0 (largest eigenvalue {top:.1e}): with any feasible point, every point along d is feasible and log det P1 grows without bound"
         ),
@@ -157,9 +160,10 @@ pub fn terminal_set_16(
                 .copied()
                 .enumerate()
                 .fold((0, f64::NEG_INFINITY), |a, b| if b.1 > a.1 { b } else { a });
-            if worst > 1.0 {
+            if worst > 1.0 + 1e-9 {
                 return Some(Argument {
                     claim: Verdict::Infeasible,
+                    needs_feasible_point: false,
                     statement: format!(
                         "the estimation LMI puts W3 >= HC (HC)'/c with c = {c:.3e}, so K_{j1} W3 K_{j1}' >= |(HC)' K_{j1}'|^2 / c = {:.3e}, while the input LMI allows at most u_{j1}^2 = {:.3e}: {worst:.3e} times too much",
                         worst * u[j] * u[j],
@@ -168,6 +172,10 @@ pub fn terminal_set_16(
                     ),
                 });
             }
+        }
+        // A_K E within sqrt(h) E makes E invariant only for h <= 1.
+        if !(h > 0.0 && h <= 1.0) {
+            return None;
         }
         let obs = stack(&[k.clone(), k * &a_k, &(k * &a_k) * &a_k]);
         let ratio = singular_ratio(&obs);
@@ -183,6 +191,7 @@ pub fn terminal_set_16(
         let radius = (3.0 * (u[0] * u[0] + u[1] * u[1])).sqrt() / smin;
         return Some(Argument {
             claim: Verdict::Bounded,
+            needs_feasible_point: true,
             statement: format!(
                 "the first LMI makes {{x'W3^-1 x <= 1}} A_K-invariant and the input LMIs keep it within |K_j x| <= u_j, so it lies in {{x : |K_j A_K^k x| <= u_j for all k}}, bounded because (A_K, K) is observable (sigma_min / sigma_max of [K; K A_K; K A_K^2] = {ratio:.3e}): lambda_max(W3) <= {:.3e}",
                 radius * radius
@@ -214,6 +223,7 @@ pub fn terminal_set_16(
     }
     Some(Argument {
         claim: Verdict::Unbounded,
+        needs_feasible_point: false,
         statement: format!(
             "W3 = {s:.3e} P^-1, P the Lyapunov solution of (A_K / sqrt h, I) (rho(A_K) = {rho:.4} < sqrt h), satisfies the LMIs (smallest eigenvalues {inv_min:.3e}{}), and so does t W3 for every t >= 1 (the first LMI is homogeneous in W3, the second grows with it): log det W3 is unbounded",
             est_min.map_or(String::new(), |e| format!(" and {e:.3e}"))
@@ -240,7 +250,7 @@ pub fn terminal_penalty_18(
     if rho.is_nan() || rho >= 1.0 {
         return None;
     }
-    let x = dlyap(&a_t, &(upsilon * upsilon));
+    let x = dlyap(&a_t, &(&t(upsilon) * upsilon));
     let ev = sym_eigvals(&x);
     if !ev.iter().all(|l| *l > 0.0) {
         return None;
@@ -249,9 +259,10 @@ pub fn terminal_penalty_18(
     let hc = h_gain * &m.c_e;
     if let Some(c) = estimation {
         let need = max_eig(&(&(&t(&hc) * &x) * &hc));
-        if need > c {
+        if need > c * (1.0 + 1e-9) {
             return Some(Argument {
                 claim: Verdict::Infeasible,
+                needs_feasible_point: false,
                 statement: format!(
                     "the first LMI forces P4 >= X, the Lyapunov solution of (A_K / h^(1/4), Upsilon^2) (rho = {rho:.4}), so W4 <= X^-1; the estimation LMI needs W4 >= HC (HC)'/c, possible only if lambda_max((HC)' X (HC)) = {need:.3e} <= c = {c:.3e}: {:.3e} times too much",
                     need / c
@@ -259,12 +270,14 @@ pub fn terminal_penalty_18(
             });
         }
     }
+    // W4 = X^-1 is feasible (with the estimation LMI too, since lambda_max((HC)'X(HC)) <= c).
     Some(Argument {
         claim: Verdict::Bounded,
+        needs_feasible_point: false,
         statement: format!(
             "the first LMI forces P4 >= X, the Lyapunov solution of (A_K / h^(1/4), Upsilon^2) (rho = {rho:.4}), so log det W4 <= -log det X = {:.6}{}",
             -log_det_x,
-            if estimation.is_none() { ", attained at W4 = X^-1" } else { "" }
+            ", attained at W4 = X^-1"
         ),
     })
 }

@@ -59,6 +59,8 @@ pub struct RunSummary {
     pub log_det_by_round: Vec<f64>,
     /// log det X at the answer (NaN when not solved).
     pub log_det: f64,
+    /// The last two rounds agree to the re-balancing tolerance (the answer is balanced).
+    pub converged: bool,
     pub trace: f64,
     pub max_entry: f64,
     pub check: RunCheck,
@@ -91,6 +93,9 @@ pub struct Argument {
     pub claim: Verdict,
     /// The argument in words, with the numbers it rests on.
     pub statement: String,
+    /// The claim holds only if the problem is feasible, which the argument does not show: a
+    /// verified feasible point from some run must back it.
+    pub needs_feasible_point: bool,
 }
 
 /// The evidence on one problem: the verdict, why, the closed-form argument (when there is one)
@@ -128,6 +133,23 @@ pub const GAP_TOL: f64 = 1e-8;
 const MAX_ROUNDS: usize = 4;
 /// Re-balancing stops once log det moves by less than this, relative to 1 + |log det|.
 const ROUND_TOL: f64 = 1e-7;
+/// Clarabel's reduced duality-gap tolerance, at which it stops with `AlmostSolved`.
+pub const REDUCED_GAP_TOL: f64 = 5e-5;
+
+/// How far a log-det answer may be from the optimum in coordinates balanced at it (X = T X^ T',
+/// X^ near I), in the Frobenius norm: log det is strongly concave there,
+/// f* - f(X^) >= |X^ - X^*|_F^2 / (2 (1 + d)^2) for |X^ - I| <= d, and Clarabel stops at a
+/// duality gap of GAP_TOL (solved) or REDUCED_GAP_TOL (almost solved) times 1 + |f|, f near 0.
+/// The factor 2 covers d and a basis balanced at the answer rather than the optimum.
+pub fn distance_tolerance(status: SdpStatus) -> f64 {
+    let gap = if status == SdpStatus::Solved {
+        GAP_TOL
+    } else {
+        REDUCED_GAP_TOL
+    };
+    2.0 * (2.0 * gap).sqrt()
+}
+
 /// A solver answer counts as feasible when no constraint is violated by more than this, relative
 /// to the constraint's size. Clarabel stops at primal residuals of 1e-8 (solved) and 1e-4
 /// (almost solved) of its own equilibrated norms; in the balanced coordinates every constraint
@@ -177,6 +199,7 @@ pub fn solve_balanced(
                         iterations,
                         log_det_by_round: by_round,
                         log_det: f64::NAN,
+                        converged: false,
                         trace: (0..x.nrows()).map(|i| x[(i, i)]).sum(),
                         max_entry: max_abs(&x),
                         check,
@@ -218,6 +241,7 @@ pub fn solve_balanced(
                     iterations,
                     log_det_by_round: Vec::new(),
                     log_det,
+                    converged: false,
                     trace,
                     max_entry,
                     check,
@@ -233,6 +257,9 @@ pub fn solve_balanced(
         }
         if previous.is_some_and(|prev| (log_det - prev).abs() <= ROUND_TOL * (1.0 + log_det.abs()))
         {
+            if let Some((r, _)) = best.as_mut() {
+                r.converged = true;
+            }
             break;
         }
         if next
@@ -248,6 +275,17 @@ pub fn solve_balanced(
     run.log_det_by_round = by_round;
     let verified = run.feasible();
     (run, verified.then_some(answer))
+}
+
+/// The answer [`check`] gives for a problem: the plain run's, or, when it failed, that of a run
+/// whose trace bound is inactive.
+#[derive(Debug, Clone)]
+pub struct Solution {
+    pub values: Vec<Mat<f64>>,
+    pub log_det: f64,
+    pub status: SdpStatus,
+    /// The trace bound of the run it comes from (None: the plain run).
+    pub from: Option<f64>,
 }
 
 /// A verified answer: the handles' values, and the coordinates balanced at it.
@@ -299,22 +337,15 @@ fn numeric(runs: &[RunSummary]) -> Numeric {
             ));
         }
     }
-    let feasible: Vec<&RunSummary> = runs.iter().filter(|r| r.feasible()).collect();
-    let infeasible: Vec<&RunSummary> = runs.iter().filter(|r| r.infeasible()).collect();
-    if feasible.is_empty() && !infeasible.is_empty() {
-        let radius = infeasible
-            .iter()
-            .filter_map(|r| match r.check {
-                RunCheck::Infeasible { radius, .. } => Some(radius),
-                _ => None,
-            })
-            .fold(f64::INFINITY, f64::min);
+    // Only the plain run speaks for the problem itself: a level with a trace bound can be
+    // infeasible while the problem is not.
+    if let RunCheck::Infeasible { radius, .. } = runs[0].check {
+        let levels = runs[1..].iter().filter(|r| r.infeasible()).count();
         return Numeric::Says(
             Verdict::Infeasible,
             format!(
-                "{} of {} runs return a certificate of infeasibility that checks against the problem data (each rules out every point with all variables below {radius:.1e}); none finds a feasible point",
-                infeasible.len(),
-                runs.len()
+                "the plain run returns a certificate of infeasibility that checks against the problem data (it rules out every point with all variables below {radius:.1e}), and so do {levels} of the {} runs with a trace bound",
+                runs.len() - 1
             ),
         );
     }
@@ -380,8 +411,8 @@ fn numeric(runs: &[RunSummary]) -> Numeric {
 /// Solves a log-det problem with the added bounds tr X <= 10^2, 10^4, 10^6, 10^8 and as given,
 /// each in balanced coordinates, and decides what it is. With a closed-form `argument`, the
 /// argument decides and the runs must not contradict it; without one, the verified runs decide.
-/// Returns the evidence and, when the plain run's answer is verified feasible, its handles.
-pub fn check(p: &Problem, argument: Option<Argument>) -> (Boundedness, Option<Vec<Mat<f64>>>) {
+/// Returns the evidence and the verified answer, if any (see [`Solution`]).
+pub fn check(p: &Problem, argument: Option<Argument>) -> (Boundedness, Option<Solution>) {
     // A continuation: the levels in increasing room, then the plain problem, each started in
     // the coordinates balanced at the last verified answer (the given ones until there is one).
     // A start that gives no verified answer is retried from the problem's own coordinates.
@@ -399,18 +430,45 @@ pub fn check(p: &Problem, argument: Option<Argument>) -> (Boundedness, Option<Ve
     };
     let mut start = p.basis.clone();
     let mut bounded_runs = Vec::new();
+    let mut inactive_answer = None;
     for e in [2, 4, 6, 8] {
-        let (run, answer) = run_from(&start, Some(10f64.powi(e)));
+        let tb = 10f64.powi(e);
+        let (run, answer) = run_from(&start, Some(tb));
         if let Some(a) = answer {
-            start = a.basis;
+            start = a.basis.clone();
+            // With the bound inactive this answer is the problem's own optimum (the objective
+            // is concave): it stands in when the plain run fails.
+            if run.converged && run.trace < 0.99 * tb {
+                inactive_answer = Some(Solution {
+                    values: a.values,
+                    log_det: run.log_det,
+                    status: run.status,
+                    from: run.trace_bound,
+                });
+            }
         }
         bounded_runs.push(run);
     }
     let (plain, answer) = run_from(&start, None);
-    let values = answer.map(|a| a.values);
+    let values = answer
+        .map(|a| Solution {
+            values: a.values,
+            log_det: plain.log_det,
+            status: plain.status,
+            from: None,
+        })
+        .or(inactive_answer);
     let mut runs = vec![plain];
     runs.extend(bounded_runs);
+    let any_feasible = runs.iter().any(|r| r.feasible());
     let (verdict, evidence) = match (&argument, numeric(&runs)) {
+        (Some(a), _) if a.needs_feasible_point && !any_feasible => (
+            Verdict::Undetermined,
+            format!(
+                "{} if the problem is feasible, but no run found a verified feasible point",
+                a.statement
+            ),
+        ),
         (Some(a), Numeric::Says(v, why)) if v == a.claim => (
             a.claim,
             format!("{}; the solver agrees: {why}", a.statement),
@@ -529,7 +587,7 @@ mod tests {
             None,
         );
         assert_eq!(b.verdict, Verdict::Bounded, "{}", b.evidence);
-        let x = &values.unwrap()[0];
+        let x = &values.unwrap().values[0];
         assert!(max_abs(&(x - &diag(&[2.0, 3.0]))) < 1e-6);
     }
 
@@ -572,6 +630,7 @@ mod tests {
         let wrong = Argument {
             claim: Verdict::Bounded,
             statement: "claimed".into(),
+            needs_feasible_point: false,
         };
         let (b, _) = check(&p, Some(wrong));
         assert_eq!(b.verdict, Verdict::Undetermined);

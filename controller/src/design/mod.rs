@@ -22,10 +22,10 @@ use serde::Serialize;
 
 /// How much H may differ between two solves of (13) that should agree (other BLAS kernels, an
 /// inactive normalisation), relative to max |H|. Measured, not derived: W is not in the objective
-/// of (13), and its optimum leaves H31 (x error into the heading estimate) nearly free, so each
-/// solve stops at another point of that flat direction. Over the OpenBLAS kernels Prescott,
-/// Haswell, SkylakeX and Zen H31 moves by 1.1e-3 (2.9e-3 of max |H|), every other entry by at
-/// most 5.1e-5 of it, and the DIE's spectral radii by 4e-7 (see the README).
+/// of (13), and its optimum determines H only in part (H31, x error into the heading estimate,
+/// is nearly free), so each solve stops at another point of the optimal set. Over the OpenBLAS
+/// kernels Prescott, Haswell, SkylakeX and Zen, H31 moves by 1.1e-3 (2.9e-3 of max |H|), every
+/// other entry by at most 5.1e-5 of it, and the DIE's spectral radii by 4e-7 (see the README).
 pub const H_TOLERANCE: f64 = 1e-2;
 
 /// The gains printed in Section IV, for comparison.
@@ -94,6 +94,15 @@ pub struct AsPrinted {
     pub terminal_penalty_18: Boundedness,
 }
 
+/// What the problems actually solved (with the selected corrections) showed; their plain runs
+/// are the design's answers.
+#[derive(Debug, Clone, Serialize)]
+pub struct Selected {
+    pub die_13: Boundedness,
+    pub terminal_set_16: Boundedness,
+    pub terminal_penalty_18: Boundedness,
+}
+
 /// CM1's ingredients: P4 from the plain Lyapunov equation of A_e - B_e K, E_tcs the largest
 /// input-admissible level set {x'P4x <= level}, so P3 = P4 / level.
 #[derive(Debug, Clone)]
@@ -148,6 +157,8 @@ pub struct Design {
     pub half_widths: [f64; 2],
     pub input_margins: [f64; 2],
     pub as_printed: AsPrinted,
+    /// The problems solved with the selected corrections.
+    pub selected: Selected,
     pub corrections: Vec<Correction>,
     pub certificates: Vec<Certificate>,
     pub paper: PaperChecks,
@@ -178,14 +189,13 @@ fn require_bounded(problem: &'static str, b: &Boundedness) -> Result<(), DesignE
     }
 }
 
-/// The answer of a problem's plain run, which [`evidence::check`] returns only when it is
-/// verified feasible.
+/// A problem's verified answer (see [`evidence::check`]), or why there is none.
 fn answer(
     problem: &'static str,
     b: &Boundedness,
-    values: Option<Vec<Mat<f64>>>,
-) -> Result<Vec<Mat<f64>>, DesignError> {
-    values.ok_or_else(|| {
+    solution: Option<evidence::Solution>,
+) -> Result<evidence::Solution, DesignError> {
+    solution.ok_or_else(|| {
         let run = &b.runs[0];
         DesignError::Unsolved {
             problem,
@@ -263,7 +273,8 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         }
     };
     require_bounded("13", &die_13)?;
-    let sol = answer("13", &die_13, answer13)?;
+    let optimum = answer("13", &die_13, answer13)?;
+    let sol = &optimum.values;
     let (p1, p2, w) = (sym(&sol[0]), sym(&sol[1]), sol[2].clone());
     let h_gain = &inv(&p1) * &w;
 
@@ -351,7 +362,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         analytic::terminal_set_16(&model, &k, &h_gain, h, opts16),
     );
     require_bounded("16", &ts16)?;
-    let mut w3 = sym(&answer("16", &ts16, answer16)?[0]);
+    let mut w3 = sym(&answer("16", &ts16, answer16)?.values[0]);
     if let Some(u) = opts16.input_bounds {
         // The input LMIs are active at the optimum, and the solver meets them only to its
         // tolerance; W3 is scaled down by that residual so that they hold exactly (invariance,
@@ -420,7 +431,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         analytic::terminal_penalty_18(&model, &k, &h_gain, &upsilon, h, est18),
     );
     require_bounded("18", &tp18)?;
-    let w4 = sym(&answer("18", &tp18, answer18)?[0]);
+    let w4 = sym(&answer("18", &tp18, answer18)?.values[0]);
     let p4 = sym(&inv(&w4));
 
     // CM1: plain Lyapunov penalty and the largest input-admissible level set.
@@ -535,6 +546,11 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
             terminal_set_16,
             terminal_set_16_with_input_lmis,
             terminal_penalty_18,
+        },
+        selected: Selected {
+            die_13,
+            terminal_set_16: ts16,
+            terminal_penalty_18: tp18,
         },
         corrections,
         certificates: certs,

@@ -127,40 +127,75 @@ pub fn lmi_13(
     trace_bound: Option<f64>,
     basis: &[Mat<f64>],
 ) -> Built {
-    let (tm, s2) = (&basis[0], &basis[1]);
-    let mut sdp = Sdp::new();
-    let p1_hat = sdp.sym(3);
-    let p2_hat = sdp.sym(1);
-    let w_hat = sdp.full(3, 3);
-    let p1 = Affine::sandwich(tm, &p1_hat, &t(tm));
-    let p2 = Affine::sandwich(s2, &p2_hat, &t(s2));
-    let w = Affine::sandwich(tm, &w_hat, &t(tm));
-    let ti = t(&crate::linalg::inv(tm));
-    let si = crate::linalg::inv(s2);
-    let cc = block_diag(&[&ti, &si, &ti, &eye(1), &eye(1)]);
-    for &lambda in lambdas {
-        let eps = Affine::constant(scale(-epsilon, &eye(1)));
-        let theta = theta_13_blocks(m, d, lambda, &p1, &p2, &w, eps);
-        // -Theta - tau I >= 0
-        let lmi = theta
-            .scale(-1.0)
-            .plus_const(&scale(-tau, &eye(theta.nrows())));
-        sdp.psd(Affine::sandwich(&t(&cc), &lmi, &cc));
-    }
-    if let Some(cb) = p1_bound {
-        let lmi = Affine::constant(scale(cb, &eye(3))).sub(&p1);
-        sdp.psd(Affine::sandwich(&t(&ti), &lmi, &ti));
-    }
+    let mut v = Vars13::new(m, d, lambdas, epsilon, tau, p1_bound, basis);
     if let Some(tb) = trace_bound {
-        sdp.nonneg(Affine::constant(scale(tb, &eye(1))).sub(&p1.trace()));
+        v.sdp
+            .nonneg(Affine::constant(scale(tb, &eye(1))).sub(&v.p1.trace()));
     }
-    let log_det = sdp.maximize_log_det(&p1_hat);
+    let log_det = v.sdp.maximize_log_det(&v.p1_hat);
     Built {
-        sdp,
-        x: p1.clone(),
+        sdp: v.sdp,
+        x: v.p1.clone(),
         log_det,
-        handles: vec![p1, p2, w],
+        handles: vec![v.p1, v.p2, v.w],
         basis_from: vec![0, 1],
+    }
+}
+
+/// The variables and LMIs of (13) in the coordinates `basis` = [T, s].
+struct Vars13 {
+    sdp: Sdp,
+    p1_hat: Affine,
+    p1: Affine,
+    p2: Affine,
+    w: Affine,
+}
+
+impl Vars13 {
+    fn new(
+        m: &ErrorModel,
+        d: &DieMatrices,
+        lambdas: &[f64],
+        epsilon: f64,
+        tau: f64,
+        p1_bound: Option<f64>,
+        basis: &[Mat<f64>],
+    ) -> Vars13 {
+        let (tm, s2) = (&basis[0], &basis[1]);
+        let mut sdp = Sdp::new();
+        let p1_hat = sdp.sym(3);
+        let p2_hat = sdp.sym(1);
+        let w_hat = sdp.full(3, 3);
+        let p1 = Affine::sandwich(tm, &p1_hat, &t(tm));
+        let p2 = Affine::sandwich(s2, &p2_hat, &t(s2));
+        let w = Affine::sandwich(tm, &w_hat, &t(tm));
+        let ti = t(&crate::linalg::inv(tm));
+        let si = crate::linalg::inv(s2);
+        let cc = block_diag(&[&ti, &si, &ti, &eye(1), &eye(1)]);
+        let mut lmis = Vec::new();
+        for &lambda in lambdas {
+            let eps = Affine::constant(scale(-epsilon, &eye(1)));
+            let theta = theta_13_blocks(m, d, lambda, &p1, &p2, &w, eps);
+            // -Theta - tau I >= 0
+            let lmi = theta
+                .scale(-1.0)
+                .plus_const(&scale(-tau, &eye(theta.nrows())));
+            lmis.push(Affine::sandwich(&t(&cc), &lmi, &cc));
+        }
+        if let Some(cb) = p1_bound {
+            let lmi = Affine::constant(scale(cb, &eye(3))).sub(&p1);
+            lmis.push(Affine::sandwich(&t(&ti), &lmi, &ti));
+        }
+        for l in &lmis {
+            sdp.psd(l.clone());
+        }
+        Vars13 {
+            sdp,
+            p1_hat,
+            p1,
+            p2,
+            w,
+        }
     }
 }
 

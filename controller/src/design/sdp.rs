@@ -163,7 +163,7 @@ enum Cone {
 }
 
 /// What Clarabel reported, in the crate's own terms.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SdpStatus {
     Solved,
@@ -302,6 +302,16 @@ impl Sdp {
     /// Adds `max log det X` to the objective (as `min -sum t_i`) and returns the expression
     /// sum t_i, which equals log det X at the optimum.
     pub fn maximize_log_det(&mut self, x: &Affine) -> Affine {
+        let (sum, t) = self.log_det_epigraph(x);
+        for i in t.start..t.start + t.len {
+            self.q[i] -= 1.0;
+        }
+        sum
+    }
+
+    /// Adds variables t_i with sum t_i <= log det X (X >= 0 included) and returns sum t_i and
+    /// the range of the t_i; a constraint on the sum bounds log det X from below.
+    pub fn log_det_epigraph(&mut self, x: &Affine) -> (Affine, VarRange) {
         let n = x.nrows();
         // Z lower triangular: variables for i >= j.
         let zvars = self.alloc(n * (n + 1) / 2);
@@ -352,10 +362,9 @@ impl Sdp {
             };
             // (t_i, 1, Z_ii) in K_exp:  exp(t_i) <= Z_ii.
             self.cones.push(Cone::Exp([ti.clone(), one.clone(), zii]));
-            self.q[t.start + i] -= 1.0;
             sum = sum.add(&ti);
         }
-        sum
+        (sum, t)
     }
 
     pub fn n_vars(&self) -> usize {

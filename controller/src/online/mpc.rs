@@ -63,6 +63,9 @@ pub struct MpcSolution {
     pub cost: f64,
     /// Largest amount by which the solver's own answer left U (before the clip to U).
     pub box_violation: f64,
+    /// The objective as the solver saw it (SOCP: the epigraph gamma of the whole cost;
+    /// quadratic form: the cost less its constant part), to which its duality gap applies.
+    pub objective: f64,
     /// max(1, |b| + |x| + |s|) (infinity norms) of the solver's answer: Clarabel stops when its
     /// primal residual, and so the box violation, is at most 1e-8 of this (in its equilibrated
     /// coordinates).
@@ -333,6 +336,7 @@ impl Mpc {
             .collect();
         let inf = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         let residual_scale = (inf(&b) + inf(&sol.x) + inf(&sol.s)).max(1.0);
+        let objective = sol.obj_val;
         let phi = self.rollout(data, &u);
         let cost = self.cost(data, &u, &phi);
         MpcSolution {
@@ -342,6 +346,7 @@ impl Mpc {
             iterations,
             cost,
             box_violation,
+            objective,
             residual_scale,
         }
     }
@@ -354,6 +359,7 @@ impl Mpc {
             iterations: 0,
             cost: f64::NAN,
             box_violation: 0.0,
+            objective: f64::NAN,
             residual_scale: f64::NAN,
         }
     }

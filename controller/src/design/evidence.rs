@@ -638,6 +638,27 @@ mod tests {
     }
 
     #[test]
+    fn an_off_diagonal_certificate_checks() {
+        // [x, 1; 1, -x] >= 0 has determinant -x^2 - 1 < 0: infeasible, and the certificate lives
+        // on the off-diagonal entry (stored times sqrt 2).
+        let mut sdp = Sdp::new();
+        let x = sdp.sym(1);
+        let m = Affine::sym_blocks(&[
+            vec![Some(x.clone()), Some(Affine::constant(eye(1)))],
+            vec![None, Some(x.scale(-1.0))],
+        ]);
+        sdp.psd(m);
+        let sol = sdp.solve(100);
+        assert!(sol.status.is_infeasible(), "{:?}", sol.status);
+        let ray = sdp.infeasibility_radius(&sol.z);
+        assert!(ray.radius >= RADIUS_MIN, "{ray:?}");
+        // The same ray without its off-diagonal part proves nothing.
+        let mut z = sol.z.clone();
+        z[1] = 0.0;
+        assert!(sdp.infeasibility_radius(&z).radius < 1.0);
+    }
+
+    #[test]
     fn a_ray_that_is_not_a_certificate_is_refused() {
         // X >= I alone is feasible (X = I): a ray can only rule out points smaller than that.
         let mut sdp = Sdp::new();

@@ -3,7 +3,7 @@
 
 use crate::experiment;
 use crate::world::{self, RunError};
-use controller::design::Design;
+use controller::certified::Certified;
 use controller::online::mpc::{Mpc, MpcData, MpcError, Variant};
 use controller::online::node::RobotController;
 use interfaces::config::{Method, MpcForm, Scenario};
@@ -69,7 +69,7 @@ pub enum BenchError {
 }
 
 /// Runs the benchmarks; `repeats` solves of every recorded problem per form.
-pub fn run(s: &Scenario, d: &Design, repeats: usize) -> Result<BenchReport, BenchError> {
+pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, BenchError> {
     let steps = u64::from(s.steps);
     // Record the problems ADRFC solves, and its per-robot step times.
     let mut recorded: Vec<(usize, MpcData)> = Vec::new();

@@ -4,7 +4,7 @@
 use crate::metrics::{self, Metrics};
 use crate::plot::{Figure, Line, Panel, PALETTE};
 use crate::world::{self, RunError, Series};
-use controller::design::Design;
+use controller::certified::Certified;
 use interfaces::config::{Method, Scenario};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -52,7 +52,7 @@ pub enum ExperimentError {
 /// Runs the methods in order; `progress(method, k)` after each step; recorded when `record`.
 pub fn run(
     s: &Scenario,
-    d: &Design,
+    d: &Certified,
     methods: &[Method],
     steps: u64,
     mut progress: impl FnMut(Method, u64),

@@ -196,7 +196,9 @@ fn resim(
             traces.push(t);
         }
     }
-    let d = controller::design::run(&s).with_context(|| format!("design of {origin}"))?;
+    let d = design::run(&s)
+        .with_context(|| format!("design of {origin}"))?
+        .certified(&s);
     eprintln!(
         "re-simulating {} step traces of {} with {} controllers from {origin}",
         traces.len(),
@@ -250,7 +252,9 @@ fn load(path: &Path) -> Result<Scenario, ExitCode> {
 }
 
 fn bench(s: &Scenario, file: &Path, repeats: usize, out: Option<&Path>) -> anyhow::Result<()> {
-    let d = controller::design::run(s).with_context(|| format!("design of {}", file.display()))?;
+    let d = design::run(s)
+        .with_context(|| format!("design of {}", file.display()))?
+        .certified(s);
     eprintln!("benchmarking (ADRFC run, {repeats} solves per recorded problem and form, then every method)...");
     let r = fleet::bench::run(s, &d, repeats)?;
     let row = |name: &str, st: &fleet::bench::Stats| {
@@ -303,13 +307,15 @@ fn run_experiment(
     record: Option<bool>,
 ) -> anyhow::Result<()> {
     let t0 = Instant::now();
-    let d = controller::design::run(s).with_context(|| format!("design of {}", file.display()))?;
-    if !d.all_certificates_pass() {
+    let full = design::run(s).with_context(|| format!("design of {}", file.display()))?;
+    if !full.all_certificates_pass() {
         anyhow::bail!(
-            "the design of {} fails its certificates; run `controller design` for the report",
+            "the design of {} fails its certificates; run `design {}` for the report",
+            file.display(),
             file.display()
         );
     }
+    let d = full.certified(s);
     let steps = steps.unwrap_or(u64::from(s.steps));
     let bar = ProgressBar::new(steps * methods.len() as u64);
     if quiet {
@@ -323,7 +329,7 @@ fn run_experiment(
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let scenario_text =
         std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
-    let design_json = serde_json::to_string(&d.to_json(&s.name, 0.0))?;
+    let design_json = serde_json::to_string(&full.to_json(s, 0.0))?;
     let file_name = file.display().to_string();
     let to = record.map(|rrd| experiment::RecordTo {
         dir: out,

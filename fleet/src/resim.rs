@@ -7,7 +7,7 @@
 //! parameters ("what if") it shows how this robot's controller would have answered the same
 //! situation, not how the whole formation would have moved.
 
-use controller::design::Design;
+use controller::certified::Certified;
 use controller::online::node::RobotController;
 use interfaces::config::{Method, Scenario};
 use interfaces::msg::{StepTrace, TraceRound};
@@ -155,7 +155,7 @@ pub fn first_difference(path: &str, a: &Value, b: &Value) -> Option<(String, Str
 /// robot's comparison and is reported.
 pub fn run(
     s: &Scenario,
-    d: &Design,
+    d: &Certified,
     method: Method,
     traces: &[StepTrace],
 ) -> Result<Report, ResimError> {

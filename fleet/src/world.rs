@@ -2,7 +2,7 @@
 //! real codec), the plant of (2) and the VMRs of (1). Bit-for-bit repeatable: nothing here reads
 //! a clock except the timing of each controller call, which is reported and never fed back.
 
-use controller::design::Design;
+use controller::certified::Certified;
 use controller::online::node::RobotController;
 use controller::online::transform::tracking_error;
 use interfaces::angle::wrap;
@@ -11,7 +11,7 @@ use interfaces::config::{Method, Scenario};
 use interfaces::keys::Stream;
 use interfaces::msg::{Command, ControlMode, Plan, Pose, SolveStatus, StepTrace, TraceRound};
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
-use robot_bridge::plant::{Pose2, Unicycle, VirtualRobot};
+use plant::{Pose2, Unicycle, VirtualRobot};
 use serde::{de::DeserializeOwned, Serialize};
 use std::time::Instant;
 
@@ -111,7 +111,7 @@ pub struct Series {
 }
 
 /// E_f of Section IV-B: sqrt(sum_i (sum_j a_ij |theta_i - theta_j - theta^r_ij|)^2), angles wrapped.
-pub fn formation_error(d: &Design, theta: &[f64]) -> f64 {
+pub fn formation_error(d: &Certified, theta: &[f64]) -> f64 {
     let n = theta.len();
     let mut total = 0.0;
     for i in 0..n {
@@ -131,7 +131,7 @@ pub fn formation_error(d: &Design, theta: &[f64]) -> f64 {
 /// step's Nash rounds, before the robots move (progress output, benchmarks).
 pub fn run_method(
     s: &Scenario,
-    d: &Design,
+    d: &Certified,
     method: Method,
     steps: u64,
     on_step: impl FnMut(u64, &[RobotController]),
@@ -142,7 +142,7 @@ pub fn run_method(
 /// [`run_method`] shown to any [`Watch`] (a recording sees every message).
 pub fn run_method_with(
     s: &Scenario,
-    d: &Design,
+    d: &Certified,
     method: Method,
     steps: u64,
     watch: &mut dyn Watch,

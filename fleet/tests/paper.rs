@@ -1,6 +1,6 @@
 //! The paper's experiment in lockstep simulation: what must hold for ADRFC and its comparison.
 
-use controller::design::{self, Design};
+use controller::certified::Certified;
 use controller::online::mpc::{Mpc, MpcData, Variant};
 use fleet::metrics;
 use fleet::world::{run_method, Series};
@@ -16,11 +16,11 @@ fn scenario() -> Scenario {
     .unwrap()
 }
 
-fn design() -> &'static (Scenario, Design) {
-    static D: OnceLock<(Scenario, Design)> = OnceLock::new();
+fn design() -> &'static (Scenario, Certified) {
+    static D: OnceLock<(Scenario, Certified)> = OnceLock::new();
     D.get_or_init(|| {
         let s = scenario();
-        let d = design::run(&s).unwrap();
+        let d = design::run(&s).unwrap().certified(&s);
         (s, d)
     })
 }

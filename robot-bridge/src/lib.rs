@@ -5,7 +5,6 @@ pub mod bridge;
 pub mod host;
 pub mod kobuki;
 pub mod pace;
-pub mod plant;
 pub mod pty;
 pub mod serial;
 pub mod service;

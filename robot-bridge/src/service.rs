@@ -4,7 +4,7 @@
 //! thread at 50 Hz.
 
 use crate::bridge::{BridgeConfig, BridgeCore, Report};
-use crate::plant::{Pose2, Unicycle};
+use plant::{Pose2, Unicycle};
 use crate::serial::{LinkEvent, SerialHost};
 use interfaces::codec;
 use interfaces::keys::{Keys, Stream};

@@ -10,7 +10,7 @@ use crate::kobuki::feedback::{encode_feedback, BasicSensorData, Feedback, Versio
 use crate::kobuki::frame::FrameDecoder;
 use crate::kobuki::mapping::{base_to_velocity, wheel_speeds};
 use crate::kobuki::odometry::{TICK_TO_RAD, WHEEL_RADIUS};
-use crate::plant::{Pose2, Unicycle};
+use plant::{Pose2, Unicycle};
 
 /// Parameters of the simulated base.
 #[derive(Debug, Clone)]

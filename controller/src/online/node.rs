@@ -11,7 +11,7 @@ use super::methods::{
 use super::mpc::{Mpc, MpcData, MpcError, MpcSetup, Variant};
 use super::transform::{inverse_map, realised_u_e, ActuatorLimits};
 use super::{add3, b_e_u, mat_vec3, scale3, V2, V3};
-use crate::design::Design;
+use crate::certified::Certified;
 use crate::model::ErrorModel;
 use faer::Mat;
 use interfaces::config::{Method, Scenario};
@@ -88,7 +88,7 @@ impl RobotController {
     /// Builds robot `index` (in scenario order) for a method, from the scenario and its design.
     pub fn new(
         s: &Scenario,
-        d: &Design,
+        d: &Certified,
         method: Method,
         index: usize,
     ) -> Result<RobotController, MpcError> {
@@ -108,7 +108,7 @@ impl RobotController {
         let m_ii = neighbours.iter().map(|n| n.a_ij).sum::<f64>() + g_i;
         let (p3, p4) = match cfg.terminal {
             TerminalIngredients::Designed => (d.p3.clone(), d.p4.clone()),
-            TerminalIngredients::Cm1 => (d.cm1.p3.clone(), d.cm1.p4.clone()),
+            TerminalIngredients::Cm1 => (d.cm1_p3.clone(), d.cm1_p4.clone()),
         };
         let u_min = s.limits.u_e_min.map(|x| x.get());
         let u_max = s.limits.u_e_max.map(|x| x.get());

@@ -95,6 +95,24 @@ impl Scenario {
             .collect()
     }
 
+    /// A digest of everything the scenario says (its canonical JSON, not its TOML text, so
+    /// comments and layout do not count): FNV-1a, 64 bits, as 16 hex digits. A design records
+    /// the digest of the scenario it was made from; controllers refuse a design of another.
+    pub fn digest(&self) -> String {
+        let bytes = serde_json::to_vec(self).unwrap_or_default();
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in bytes {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        format!("{h:016x}")
+    }
+
+    /// The scenario index of a robot id, or None.
+    pub fn index_of(&self, id: RobotId) -> Option<usize> {
+        self.robots.iter().position(|r| r.id == id)
+    }
+
     /// Number of robots N.
     pub fn n_robots(&self) -> usize {
         self.robots.len()

@@ -1,8 +1,11 @@
-//! The simulated base: the unicycle (2), x' = v cos(theta), y' = v sin(theta), theta' = w + f_d,
+//! The plant: the unicycle (2), x' = v cos(theta), y' = v sin(theta), theta' = w + f_d,
 //! integrated exactly over one sample with (v, w + f_d) held, and the virtual robot (1), the same
-//! model without disturbance.
+//! model without disturbance. The lockstep world and the simulated bases both step a
+//! [`SimRobot`], so a stepped run over real processes integrates exactly what lockstep does.
 
 use interfaces::angle::wrap;
+use interfaces::config::{Disturbance, Scenario};
+use interfaces::RobotId;
 
 /// A planar pose (x, y, theta), theta in (-pi, pi].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -63,6 +66,79 @@ impl VirtualRobot {
     /// Eq. (1) over one sample.
     pub fn step(&mut self, dt: f64) {
         self.pose = unicycle_step(self.pose, self.v, self.w, dt);
+    }
+}
+
+impl VirtualRobot {
+    /// Robot `index`'s VMR of a scenario at step 0: its `vmr_start`, moving with the reference
+    /// velocities (v_v, w_v).
+    pub fn of_scenario(s: &Scenario, index: usize) -> VirtualRobot {
+        let (v, w) = s.reference.velocities();
+        let [x, y, th] = s.robots[index].vmr_start.map(|x| x.get());
+        VirtualRobot {
+            pose: Pose2 {
+                x,
+                y,
+                theta: wrap(th),
+            },
+            v,
+            w,
+        }
+    }
+}
+
+/// Robot `index`'s start pose in a scenario: its VMR start plus its start offset.
+pub fn start_pose(s: &Scenario, index: usize) -> Pose2 {
+    let v = VirtualRobot::of_scenario(s, index).pose;
+    let [dx, dy, dth] = s.robots[index].start_offset.map(|x| x.get());
+    Pose2 {
+        x: v.x + dx,
+        y: v.y + dy,
+        theta: wrap(v.theta + dth),
+    }
+}
+
+/// A simulated robot of a scenario: the unicycle (2) from its start pose, stepped one sample at
+/// a time with the scenario's disturbance f_d(k) on the turn rate.
+#[derive(Debug, Clone)]
+pub struct SimRobot {
+    pub id: RobotId,
+    pub body: Unicycle,
+    disturbance: Disturbance,
+    ts: f64,
+}
+
+impl SimRobot {
+    pub fn of_scenario(s: &Scenario, index: usize) -> SimRobot {
+        SimRobot {
+            id: s.robots[index].id,
+            body: Unicycle::new(start_pose(s, index)),
+            disturbance: s.robots[index].disturbance.clone(),
+            ts: s.sampling_period.get(),
+        }
+    }
+
+    pub fn pose(&self) -> Pose2 {
+        self.body.pose
+    }
+
+    /// f_d(k) of the scenario.
+    pub fn f_d(&self, k: u64) -> f64 {
+        self.disturbance.at(k)
+    }
+
+    /// Sample k of (2): the command (v_a, w_a) held for Ts with the disturbance f_d(k).
+    pub fn step(&mut self, k: u64, v_a: f64, w_a: f64) {
+        let f_d = self.f_d(k);
+        self.body.step(v_a, w_a, f_d, self.ts);
+    }
+
+    /// Continuous time (real-time bases): (v_a, w_a) held for `dt` seconds from time `t`
+    /// (seconds from frame 0), with the disturbance of the step t falls in.
+    pub fn advance(&mut self, t: f64, dt: f64, v_a: f64, w_a: f64) {
+        let k = (t / self.ts).floor().max(0.0) as u64;
+        let f_d = self.f_d(k);
+        self.body.step(v_a, w_a, f_d, dt);
     }
 }
 

@@ -1,8 +1,7 @@
 //! The offline design on the paper's scenario: what the printed problems are, and that the
 //! corrected design is certified.
 
-use controller::design::evidence::{distance_tolerance, RunCheck, Verdict};
-use controller::design::{self};
+use design::evidence::{distance_tolerance, RunCheck, Verdict};
 use controller::linalg::{dlyap, eye, inv, max_abs, max_eig, scale, sqrt_psd, t};
 use interfaces::config::{DieNormalisation, EstimationLmi, Scenario};
 
@@ -91,7 +90,7 @@ fn the_printed_h_is_flagged_unstable() {
 
 #[test]
 fn certificates_refuse_a_terminal_set_that_is_too_large() {
-    use controller::design::certificates::{certify, Candidate, Context};
+    use design::certificates::{certify, Candidate, Context};
     let d = design::run(&paper()).unwrap();
     let ctx = Context {
         model: &d.model,

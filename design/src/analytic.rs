@@ -6,10 +6,10 @@
 
 use super::evidence::{Argument, Verdict};
 use super::problems::{theta_13, DieMatrices, Options16};
-use crate::linalg::{
+use controller::linalg::{
     dlyap, eye, inv, max_abs, max_eig, min_eig, scale, spectral_radius, sym_eigvals, t,
 };
-use crate::model::ErrorModel;
+use controller::model::ErrorModel;
 use faer::Mat;
 
 /// A matrix counts as of full column rank when its smallest singular value is at least this
@@ -207,7 +207,7 @@ pub fn terminal_set_16(
     let w0 = inv(&p);
     let s = match opts.estimation {
         Some(c) => {
-            let sp = crate::linalg::sqrt_psd(&p);
+            let sp = controller::linalg::sqrt_psd(&p);
             let need = max_eig(&(&(&(&sp * &hc) * &t(&hc)) * &sp)) / c;
             (1.01 * need).max(1.0)
         }

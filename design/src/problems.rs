@@ -2,8 +2,8 @@
 //! `evidence` decides what each is (bounded, unbounded or infeasible).
 
 use super::sdp::{Affine, Sdp};
-use crate::linalg::{eye, scale, t};
-use crate::model::ErrorModel;
+use controller::linalg::{eye, scale, t};
+use controller::model::ErrorModel;
 use faer::Mat;
 
 /// A built problem: the SDP, the matrix X whose log det it maximises (in the problem's own
@@ -169,8 +169,8 @@ impl Vars13 {
         let p1 = Affine::sandwich(tm, &p1_hat, &t(tm));
         let p2 = Affine::sandwich(s2, &p2_hat, &t(s2));
         let w = Affine::sandwich(tm, &w_hat, &t(tm));
-        let ti = t(&crate::linalg::inv(tm));
-        let si = crate::linalg::inv(s2);
+        let ti = t(&controller::linalg::inv(tm));
+        let si = controller::linalg::inv(s2);
         let cc = block_diag(&[&ti, &si, &ti, &eye(1), &eye(1)]);
         let mut lmis = Vec::new();
         for &lambda in lambdas {
@@ -230,7 +230,7 @@ pub fn problem_16(
     basis: &[Mat<f64>],
 ) -> Built {
     let tm = &basis[0];
-    let ti = t(&crate::linalg::inv(tm));
+    let ti = t(&controller::linalg::inv(tm));
     let mut sdp = Sdp::new();
     let w_hat = sdp.sym(3);
     let w3 = Affine::sandwich(tm, &w_hat, &t(tm));
@@ -294,7 +294,7 @@ pub fn upsilon_squared(
     mu: f64,
     lambda_max: f64,
 ) -> Mat<f64> {
-    let sigma = crate::linalg::max_eig(&(&(&t(&m.h1) * r) * &m.h1));
+    let sigma = controller::linalg::max_eig(&(&(&t(&m.h1) * r) * &m.h1));
     let h2h2 = &t(&m.h2) * &m.h2;
     let krk = &(&t(k) * r) * k;
     let mut u = scale(1.0 - h.sqrt() + 2.0 * mu * sigma, p3);
@@ -326,7 +326,7 @@ pub fn problem_18(
     let w_hat = sdp.sym(3);
     let w4 = Affine::sandwich(basis, &w_hat, &t(basis));
     // C = T^-T, so that T^-1 W4 T^-T = W.
-    let c = t(&crate::linalg::inv(basis));
+    let c = t(&controller::linalg::inv(basis));
     let a_k = &m.a_e - &(&m.b_e * k);
     let sh = h.sqrt();
     let lmi = Affine::sym_blocks(&[

@@ -1,7 +1,7 @@
 //! The design as `design.json` and as a readable text report.
 
 use super::{Design, PaperChecks};
-use crate::linalg::to_rows;
+use controller::linalg::to_rows;
 use serde::Serialize;
 use std::fmt::Write;
 
@@ -41,6 +41,9 @@ struct Cm1Json {
 #[derive(Debug, Serialize)]
 pub struct DesignJson<'a> {
     pub scenario: &'a str,
+    /// `Scenario::digest` of the scenario the design was made from: controllers refuse a
+    /// design.json of another scenario.
+    pub scenario_digest: String,
     pub software_version: &'a str,
     /// The OpenBLAS kernel the SDPs ran on (the answers depend on it in their last digits).
     pub openblas_core: &'a str,
@@ -80,9 +83,14 @@ pub struct DesignJson<'a> {
 }
 
 impl Design {
-    pub fn to_json<'a>(&'a self, scenario: &'a str, design_seconds: f64) -> DesignJson<'a> {
+    pub fn to_json<'a>(
+        &'a self,
+        scenario: &'a interfaces::config::Scenario,
+        design_seconds: f64,
+    ) -> DesignJson<'a> {
         DesignJson {
-            scenario,
+            scenario: &scenario.name,
+            scenario_digest: scenario.digest(),
             software_version: env!("CARGO_PKG_VERSION"),
             openblas_core: &self.blas_core,
             model: ModelJson {

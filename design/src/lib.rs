@@ -1,4 +1,4 @@
-//! The offline section of Algorithm 1 (step 2): terminal gain K, DIE gain H, terminal set E_tcs
+//! The offline design of the ADRFC stack: the offline section of Algorithm 1 (step 2): terminal gain K, DIE gain H, terminal set E_tcs
 //! (W3 = P3^-1) and terminal penalty P4, each printed problem solved as printed first, then the
 //! named corrections the scenario selects, and certificates that accept the result.
 
@@ -10,9 +10,9 @@ pub mod problems;
 pub mod riccati;
 pub mod sdp;
 
-use crate::graph::Topology;
-use crate::linalg::{diag, dlyap, from_rows, inv, max_abs, min_eig, sqrt_psd, sym, t};
-use crate::model::ErrorModel;
+use controller::graph::Topology;
+use controller::linalg::{diag, dlyap, from_rows, inv, max_abs, min_eig, sqrt_psd, sym, t};
+use controller::model::ErrorModel;
 use certificates::{certify, die_stability, Candidate, Certificate, Context};
 use evidence::{Boundedness, Problem, Verdict};
 use faer::Mat;
@@ -175,6 +175,19 @@ impl Design {
     pub fn all_certificates_pass(&self) -> bool {
         self.certificates.iter().all(|c| c.passed)
     }
+
+    /// What the online controllers take from this design (the same matrices design.json holds).
+    pub fn certified(&self, s: &Scenario) -> controller::certified::Certified {
+        controller::certified::Certified::new(
+            s,
+            self.lqr.k.clone(),
+            self.h.clone(),
+            self.p3.clone(),
+            self.p4.clone(),
+            self.cm1.p3.clone(),
+            self.cm1.p4.clone(),
+        )
+    }
 }
 
 fn require_bounded(problem: &'static str, b: &Boundedness) -> Result<(), DesignError> {
@@ -238,7 +251,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
     // H: Theorem 1, LMI (13).
     let die = problems::die_matrices(&model, d.varpi.get());
     let (eps, tau) = (d.epsilon.get(), d.lmi_margin.get());
-    let start13 = vec![crate::linalg::eye(3), crate::linalg::eye(1)];
+    let start13 = vec![controller::linalg::eye(3), controller::linalg::eye(1)];
     let (model_r, die_r, lambdas_r) = (&model, &die, &eigenvalues_m);
     let build13 = |bound: Option<f64>| {
         move |basis: &[Mat<f64>], tb: Option<f64>| {
@@ -299,7 +312,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
             problems::problem_16(model_r, k_r, h_r, h, opts, tb, basis)
         }
     };
-    let unit = vec![crate::linalg::eye(3)];
+    let unit = vec![controller::linalg::eye(3)];
     let (terminal_set_16, _) = evidence::check(
         &Problem {
             build: &build16(printed16),
@@ -357,7 +370,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
     let (ts16, answer16) = evidence::check(
         &Problem {
             build: &build16(opts16),
-            basis: vec![crate::linalg::scale(s16.sqrt(), &crate::linalg::eye(3))],
+            basis: vec![controller::linalg::scale(s16.sqrt(), &controller::linalg::eye(3))],
         },
         analytic::terminal_set_16(&model, &k, &h_gain, h, opts16),
     );
@@ -375,7 +388,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
             })
             .fold(1.0, f64::min);
         // 1e-12 more, so that rounding in K_j W3 K_j' cannot put it back above u_j^2.
-        w3 = crate::linalg::scale(shrink * (1.0 - 1e-12), &w3);
+        w3 = controller::linalg::scale(shrink * (1.0 - 1e-12), &w3);
     }
     let p3 = sym(&inv(&w3));
 
@@ -406,14 +419,14 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
     // X^-1; W4 = T W T' with T = L^-T, X = L L', puts the solver's W near I.
     let a_k = &model.a_e - &(&model.b_e * &k);
     let x_lyap = dlyap(
-        &crate::linalg::scale(h.powf(-0.25), &a_k),
+        &controller::linalg::scale(h.powf(-0.25), &a_k),
         &(&upsilon * &upsilon),
     );
     let basis18 = match x_lyap.llt(faer::Side::Lower) {
         Ok(llt) => t(&inv(&llt.L().to_owned())),
-        Err(_) => crate::linalg::scale(
-            1.0 / crate::linalg::max_eig(&x_lyap).sqrt(),
-            &crate::linalg::eye(3),
+        Err(_) => controller::linalg::scale(
+            1.0 / controller::linalg::max_eig(&x_lyap).sqrt(),
+            &controller::linalg::eye(3),
         ),
     };
     let (terminal_penalty_18, _) = evidence::check(
@@ -437,7 +450,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
     // CM1: plain Lyapunov penalty and the largest input-admissible level set.
     let h2h2 = &t(&model.h2) * &model.h2;
     let q_bar =
-        &(&q + &(&(&t(&k) * &r) * &k)) + &crate::linalg::scale(lambda_max * lambda_max, &h2h2);
+        &(&q + &(&(&t(&k) * &r) * &k)) + &controller::linalg::scale(lambda_max * lambda_max, &h2h2);
     let p4_cm1 = dlyap(&a_k, &q_bar);
     let w4_cm1 = inv(&p4_cm1);
     let level = (0..2)
@@ -447,7 +460,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         })
         .fold(f64::INFINITY, f64::min);
     let cm1 = Cm1 {
-        p3: crate::linalg::scale(1.0 / level, &p4_cm1),
+        p3: controller::linalg::scale(1.0 / level, &p4_cm1),
         p4: p4_cm1,
         level,
     };
@@ -502,11 +515,11 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         (&(&kj * &pw3) * &t(&kj))[(0, 0)].max(0.0).sqrt()
     });
     let paper = PaperChecks {
-        printed_k: crate::linalg::to_rows(&pk),
+        printed_k: controller::linalg::to_rows(&pk),
         k_max_abs_difference: max_abs(&(&k - &pk)),
-        printed_h: crate::linalg::to_rows(&ph),
+        printed_h: controller::linalg::to_rows(&ph),
         printed_h_certificates: die_stability(&ctx, &ph, "printed_h."),
-        printed_w3: crate::linalg::to_rows(&pw3),
+        printed_w3: controller::linalg::to_rows(&pw3),
         printed_w3_lmi16_invariance_min_eig: min_eig(&lmi_a),
         printed_w3_lmi16_estimation_min_eig: min_eig(&lmi_b),
         printed_w3_input_reach: reach,
@@ -518,7 +531,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         .find(|c| c.name == "terminal_set_invariance")
         .map_or(f64::NAN, |c| c.value);
     let shc = &sqrt_psd(&p3) * &(&h_gain * &model.c_e);
-    let shc_norm = crate::linalg::max_eig(&(&t(&shc) * &shc)).max(0.0).sqrt();
+    let shc_norm = controller::linalg::max_eig(&(&t(&shc) * &shc)).max(0.0).sqrt();
     let tolerated_estimation_error = (1.0 - rho.max(0.0).sqrt()) / (lambda_max * shc_norm);
 
     Ok(Design {

@@ -59,11 +59,11 @@ impl Affine {
     }
 
     pub fn scale(&self, s: f64) -> Affine {
-        self.map(|m| crate::linalg::scale(s, m))
+        self.map(|m| controller::linalg::scale(s, m))
     }
 
     pub fn t(&self) -> Affine {
-        self.map(crate::linalg::t)
+        self.map(controller::linalg::t)
     }
 
     pub fn add(&self, other: &Affine) -> Affine {
@@ -92,7 +92,7 @@ impl Affine {
     pub fn value(&self, x: &[f64]) -> Mat<f64> {
         let mut v = self.c0.clone();
         for (k, m) in &self.terms {
-            v = &v + &crate::linalg::scale(x[*k], m);
+            v = &v + &controller::linalg::scale(x[*k], m);
         }
         v
     }
@@ -501,7 +501,7 @@ impl Sdp {
             let v = match cone {
                 Cone::Psd(e) => {
                     let m = e.value(x);
-                    -crate::linalg::min_eig(&m) / crate::linalg::max_abs(&m).max(1.0)
+                    -controller::linalg::min_eig(&m) / controller::linalg::max_abs(&m).max(1.0)
                 }
                 Cone::Exp([a, b, c]) => {
                     let (t, y, z) = (a.value(x)[(0, 0)], b.value(x)[(0, 0)], c.value(x)[(0, 0)]);
@@ -559,7 +559,7 @@ impl Sdp {
                             k += 1;
                         }
                     }
-                    let m = crate::linalg::psd_part(&m);
+                    let m = controller::linalg::psd_part(&m);
                     let mut k = 0;
                     for j in 0..n {
                         for i in 0..=j {
@@ -637,7 +637,7 @@ struct Assembled {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::linalg::{diag, from_rows, max_abs};
+    use controller::linalg::{diag, from_rows, max_abs};
 
     #[test]
     fn log_det_under_a_bound_reaches_the_bound() {
@@ -659,7 +659,7 @@ mod tests {
             let mut p = Sdp::new();
             let x = p.sym(2);
             p.psd(x.sub(&Affine::constant(diag(&[1.0, 1.0]))));
-            let lyap = Affine::sandwich(&crate::linalg::t(&a), &x, &a).sub(&x);
+            let lyap = Affine::sandwich(&controller::linalg::t(&a), &x, &a).sub(&x);
             p.psd(lyap.scale(-1.0).plus_const(&diag(&[-1.0, -1.0])));
             p.psd(Affine::constant(diag(&[1e3, 1e3])).sub(&x));
             p.solve(200)

@@ -2,8 +2,8 @@
 //! and margin.
 
 use super::problems::{die_error_matrix, DieMatrices};
-use crate::linalg::{eye, inv, kron, max_abs, max_eig, spectral_radius, sqrt_psd, t};
-use crate::model::ErrorModel;
+use controller::linalg::{eye, inv, kron, max_abs, max_eig, spectral_radius, sqrt_psd, t};
+use controller::model::ErrorModel;
 use faer::Mat;
 use serde::Serialize;
 
@@ -122,7 +122,7 @@ pub fn certify(ctx: &Context, c: Candidate, prefix: &str) -> Vec<Certificate> {
     // Input admissibility: inside E_tcs, |K_j x| <= sqrt(K_j W3 K_j'); with the compensation
     // margin it must stay within the half-width of U.
     let w3 = inv(c.p3);
-    let cond = max_eig(c.p3) / crate::linalg::min_eig(c.p3);
+    let cond = max_eig(c.p3) / controller::linalg::min_eig(c.p3);
     for j in 0..2 {
         let kj = Mat::from_fn(1, 3, |_, col| c.k[(j, col)]);
         let reach = (&(&kj * &w3) * &t(&kj))[(0, 0)].max(0.0).sqrt();

@@ -15,7 +15,7 @@
 
 use super::problems::Built;
 use super::sdp::{Sdp, SdpStatus};
-use crate::linalg::{max_abs, min_eig, sqrt_psd, sym_eigvals};
+use controller::linalg::{max_abs, min_eig, sqrt_psd, sym_eigvals};
 use faer::Mat;
 use serde::Serialize;
 
@@ -514,8 +514,8 @@ pub fn check(p: &Problem, argument: Option<Argument>) -> (Boundedness, Option<So
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::design::sdp::Affine;
-    use crate::linalg::{diag, eye, scale, t};
+    use crate::sdp::Affine;
+    use controller::linalg::{diag, eye, scale, t};
 
     /// max log det X s.t. X >= I (and tr X <= T), X 2x2, in coordinates X = B X^ B'.
     fn above_identity(basis: &[Mat<f64>], tb: Option<f64>) -> Built {

@@ -1,6 +1,6 @@
 //! The terminal gain K of (15): discrete LQR of the error model (5) with weights Q and R.
 
-use crate::linalg::{inv, max_abs, t};
+use controller::linalg::{inv, max_abs, t};
 use faer::Mat;
 
 /// Solution of the discrete algebraic Riccati equation
@@ -66,7 +66,7 @@ pub fn dlqr(a: &Mat<f64>, b: &Mat<f64>, q: &Mat<f64>, r: &Mat<f64>) -> Result<Lq
             return Err(RiccatiError::NotFinite);
         }
         if change <= TOL {
-            let x = crate::linalg::sym(&hk);
+            let x = controller::linalg::sym(&hk);
             let s = r + &(&(&t(b) * &x) * b);
             let k = &inv(&s) * &(&(&t(b) * &x) * a);
             let relative_residual = max_abs(&dare_residual(a, b, q, r, &x)) / max_abs(&x);
@@ -87,8 +87,8 @@ pub fn dlqr(a: &Mat<f64>, b: &Mat<f64>, q: &Mat<f64>, r: &Mat<f64>) -> Result<Lq
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::linalg::{diag, from_rows, spectral_radius};
-    use crate::model::ErrorModel;
+    use controller::linalg::{diag, from_rows, spectral_radius};
+    use controller::model::ErrorModel;
     use std::f64::consts::PI;
 
     /// Plain value iteration of the Riccati recursion, run until it stops changing.
@@ -101,7 +101,7 @@ mod tests {
         let mut x = q.clone();
         for it in 0..100_000 {
             // Symmetrised each step: rounding otherwise feeds an unstable antisymmetric mode.
-            let next = crate::linalg::sym(&(&dare_residual(a, b, q, r, &x) + &x));
+            let next = controller::linalg::sym(&(&dare_residual(a, b, q, r, &x) + &x));
             let d = max_abs(&(&next - &x)) / max_abs(&next);
             x = next;
             if d < 1e-14 {

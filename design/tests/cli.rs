@@ -1,10 +1,10 @@
-//! The `controller design` command: exit codes, report and design.json.
+//! The `design` command: exit codes, report and design.json.
 
 use std::path::PathBuf;
 use std::process::Command;
 
 fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_controller"))
+    Command::new(env!("CARGO_BIN_EXE_design"))
 }
 
 fn scenario() -> PathBuf {
@@ -23,7 +23,6 @@ fn design_writes_the_documented_keys() {
     let out = tmp("ok");
     let o = bin()
         .args([
-            "design",
             scenario().to_str().unwrap(),
             "--out",
             out.to_str().unwrap(),
@@ -89,7 +88,6 @@ fn a_bad_scenario_exits_2_and_names_the_field() {
     std::fs::write(&bad, text).unwrap();
     let o = bin()
         .args([
-            "design",
             bad.to_str().unwrap(),
             "--out",
             dir.to_str().unwrap(),
@@ -105,7 +103,7 @@ fn a_bad_scenario_exits_2_and_names_the_field() {
     assert!(!dir.join("design.json").exists());
 
     let o = bin()
-        .args(["design", "/nonexistent.toml"])
+        .args(["/nonexistent.toml"])
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2));

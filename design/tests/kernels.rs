@@ -2,9 +2,9 @@
 //! design made on another machine runs through other code. Each kernel is forced with
 //! OPENBLAS_CORETYPE in a child process; verdicts, certificates and matrices must agree.
 
-use controller::design::evidence::distance_tolerance;
-use controller::design::sdp::SdpStatus;
-use controller::design::H_TOLERANCE;
+use design::evidence::distance_tolerance;
+use design::sdp::SdpStatus;
+use design::H_TOLERANCE;
 use controller::linalg::{inv, max_abs, sqrt_psd};
 use faer::Mat;
 use serde_json::Value;
@@ -34,8 +34,8 @@ fn design_with(kernel: &str) -> Value {
     let out = std::env::temp_dir().join(format!("adrfc-kernels-{}-{kernel}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let scenario = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper.toml");
-    let o = Command::new(env!("CARGO_BIN_EXE_controller"))
-        .args(["design", "--quiet", "--out"])
+    let o = Command::new(env!("CARGO_BIN_EXE_design"))
+        .args(["--quiet", "--out"])
         .arg(&out)
         .arg(&scenario)
         .env("OPENBLAS_CORETYPE", kernel)

@@ -50,7 +50,9 @@ pub enum CertifiedError {
         scenario_name: String,
         scenario_digest: String,
     },
-    #[error("{file}: the design is not certified (failing: {failing}); a controller does not run it")]
+    #[error(
+        "{file}: the design is not certified (failing: {failing}); a controller does not run it"
+    )]
     NotCertified { file: String, failing: String },
 }
 
@@ -91,7 +93,11 @@ impl Certified {
 
     /// Reads design.json (`text`, from `file`) for scenario `s`: refuses a design made from
     /// another scenario (by digest) and one whose certificates did not all pass.
-    pub fn from_design_json(s: &Scenario, text: &str, file: &str) -> Result<Certified, CertifiedError> {
+    pub fn from_design_json(
+        s: &Scenario,
+        text: &str,
+        file: &str,
+    ) -> Result<Certified, CertifiedError> {
         let v: Value = serde_json::from_str(text).map_err(|source| CertifiedError::Json {
             file: file.into(),
             source,
@@ -101,9 +107,12 @@ impl Certified {
             field: name.into(),
             why: why.into(),
         };
-        let design_digest = v["scenario_digest"]
-            .as_str()
-            .ok_or_else(|| field("scenario_digest", "missing (a design.json older than this version?)"))?;
+        let design_digest = v["scenario_digest"].as_str().ok_or_else(|| {
+            field(
+                "scenario_digest",
+                "missing (a design.json older than this version?)",
+            )
+        })?;
         if design_digest != s.digest() {
             return Err(CertifiedError::OtherScenario {
                 file: file.into(),
@@ -132,34 +141,34 @@ impl Certified {
                 },
             });
         }
-        let matrix = |path: &[&str], rows: usize, cols: usize| -> Result<Mat<f64>, CertifiedError> {
-            let name = path.join(".");
-            let mut node = &v;
-            for p in path {
-                node = &node[*p];
-            }
-            let bad = |why: String| field(&name, &why);
-            let r = node
-                .as_array()
-                .ok_or_else(|| bad("missing or not an array of rows".into()))?;
-            if r.len() != rows {
-                return Err(bad(format!("{} rows, expected {rows}", r.len())));
-            }
-            let mut m = Mat::zeros(rows, cols);
-            for (i, row) in r.iter().enumerate() {
-                let row = row
-                    .as_array()
-                    .filter(|row| row.len() == cols)
-                    .ok_or_else(|| bad(format!("row {i} is not {cols} numbers")))?;
-                for (j, x) in row.iter().enumerate() {
-                    m[(i, j)] = x
-                        .as_f64()
-                        .filter(|x| x.is_finite())
-                        .ok_or_else(|| bad(format!("entry ({i}, {j}) is not a finite number")))?;
+        let matrix =
+            |path: &[&str], rows: usize, cols: usize| -> Result<Mat<f64>, CertifiedError> {
+                let name = path.join(".");
+                let mut node = &v;
+                for p in path {
+                    node = &node[*p];
                 }
-            }
-            Ok(m)
-        };
+                let bad = |why: String| field(&name, &why);
+                let r = node
+                    .as_array()
+                    .ok_or_else(|| bad("missing or not an array of rows".into()))?;
+                if r.len() != rows {
+                    return Err(bad(format!("{} rows, expected {rows}", r.len())));
+                }
+                let mut m = Mat::zeros(rows, cols);
+                for (i, row) in r.iter().enumerate() {
+                    let row = row
+                        .as_array()
+                        .filter(|row| row.len() == cols)
+                        .ok_or_else(|| bad(format!("row {i} is not {cols} numbers")))?;
+                    for (j, x) in row.iter().enumerate() {
+                        m[(i, j)] = x.as_f64().filter(|x| x.is_finite()).ok_or_else(|| {
+                            bad(format!("entry ({i}, {j}) is not a finite number"))
+                        })?;
+                    }
+                }
+                Ok(m)
+            };
         Ok(Certified::new(
             s,
             matrix(&["K"], 2, 3)?,

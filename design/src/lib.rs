@@ -10,10 +10,10 @@ pub mod problems;
 pub mod riccati;
 pub mod sdp;
 
+use certificates::{certify, die_stability, Candidate, Certificate, Context};
 use controller::graph::Topology;
 use controller::linalg::{diag, dlyap, from_rows, inv, max_abs, min_eig, sqrt_psd, sym, t};
 use controller::model::ErrorModel;
-use certificates::{certify, die_stability, Candidate, Certificate, Context};
 use evidence::{Boundedness, Problem, Verdict};
 use faer::Mat;
 use interfaces::config::{DieNormalisation, EstimationLmi, Scenario};
@@ -370,7 +370,10 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
     let (ts16, answer16) = evidence::check(
         &Problem {
             build: &build16(opts16),
-            basis: vec![controller::linalg::scale(s16.sqrt(), &controller::linalg::eye(3))],
+            basis: vec![controller::linalg::scale(
+                s16.sqrt(),
+                &controller::linalg::eye(3),
+            )],
         },
         analytic::terminal_set_16(&model, &k, &h_gain, h, opts16),
     );
@@ -531,7 +534,9 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         .find(|c| c.name == "terminal_set_invariance")
         .map_or(f64::NAN, |c| c.value);
     let shc = &sqrt_psd(&p3) * &(&h_gain * &model.c_e);
-    let shc_norm = controller::linalg::max_eig(&(&t(&shc) * &shc)).max(0.0).sqrt();
+    let shc_norm = controller::linalg::max_eig(&(&t(&shc) * &shc))
+        .max(0.0)
+        .sqrt();
     let tolerated_estimation_error = (1.0 - rho.max(0.0).sqrt()) / (lambda_max * shc_norm);
 
     Ok(Design {

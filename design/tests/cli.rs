@@ -22,11 +22,7 @@ fn tmp(name: &str) -> PathBuf {
 fn design_writes_the_documented_keys() {
     let out = tmp("ok");
     let o = bin()
-        .args([
-            scenario().to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ])
+        .args([scenario().to_str().unwrap(), "--out", out.to_str().unwrap()])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
@@ -87,11 +83,7 @@ fn a_bad_scenario_exits_2_and_names_the_field() {
     let bad = dir.join("bad.toml");
     std::fs::write(&bad, text).unwrap();
     let o = bin()
-        .args([
-            bad.to_str().unwrap(),
-            "--out",
-            dir.to_str().unwrap(),
-        ])
+        .args([bad.to_str().unwrap(), "--out", dir.to_str().unwrap()])
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
@@ -102,9 +94,6 @@ fn a_bad_scenario_exits_2_and_names_the_field() {
     );
     assert!(!dir.join("design.json").exists());
 
-    let o = bin()
-        .args(["/nonexistent.toml"])
-        .output()
-        .unwrap();
+    let o = bin().args(["/nonexistent.toml"]).output().unwrap();
     assert_eq!(o.status.code(), Some(2));
 }

@@ -1,8 +1,8 @@
 //! The offline design on the paper's scenario: what the printed problems are, and that the
 //! corrected design is certified.
 
-use design::evidence::{distance_tolerance, RunCheck, Verdict};
 use controller::linalg::{dlyap, eye, inv, max_abs, max_eig, scale, sqrt_psd, t};
+use design::evidence::{distance_tolerance, RunCheck, Verdict};
 use interfaces::config::{DieNormalisation, EstimationLmi, Scenario};
 
 fn paper() -> Scenario {

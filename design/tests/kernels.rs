@@ -2,10 +2,10 @@
 //! design made on another machine runs through other code. Each kernel is forced with
 //! OPENBLAS_CORETYPE in a child process; verdicts, certificates and matrices must agree.
 
+use controller::linalg::{inv, max_abs, sqrt_psd};
 use design::evidence::distance_tolerance;
 use design::sdp::SdpStatus;
 use design::H_TOLERANCE;
-use controller::linalg::{inv, max_abs, sqrt_psd};
 use faer::Mat;
 use serde_json::Value;
 use std::path::PathBuf;

@@ -77,7 +77,7 @@ impl Report {
 /// Feeds one recorded step to `c` and returns the trace of what it answers (inputs copied from
 /// the recording, outputs from `c`).
 pub fn replay_step(c: &mut RobotController, t: &StepTrace) -> StepTrace {
-    let warm_start = c.begin_step(t.step, t.stamp, t.y_e);
+    let warm_start = c.begin_step_with_error(t.step, t.stamp, t.y_e);
     let rounds = t
         .rounds
         .iter()
@@ -91,6 +91,7 @@ pub fn replay_step(c: &mut RobotController, t: &StepTrace) -> StepTrace {
             }
         })
         .collect();
+    let done = c.final_plan();
     let out = c.finish_step();
     StepTrace {
         header: out.state.header,
@@ -102,6 +103,7 @@ pub fn replay_step(c: &mut RobotController, t: &StepTrace) -> StepTrace {
         reference: t.reference,
         warm_start,
         rounds,
+        done,
         v: out.v,
         w: out.w,
         u_e: out.u_e,

@@ -1,17 +1,17 @@
 //! The lockstep world: simulated clock, in-memory bus (every message still goes through the
-//! real codec), the plant of (2) and the VMRs of (1). Bit-for-bit repeatable: nothing here reads
+//! real codec) and the plant of (2); one more driver of the controllers that the live service
+//! runs (they own their virtual robots (1) and tracking errors (3)). Bit-for-bit repeatable: nothing here reads
 //! a clock except the timing of each controller call, which is reported and never fed back.
 
 use controller::certified::Certified;
 use controller::online::node::RobotController;
-use controller::online::transform::tracking_error;
 use interfaces::angle::wrap;
 use interfaces::codec::{self, CodecError};
-use interfaces::config::{Method, Scenario};
+use interfaces::config::{Method, NashStop, Scenario};
 use interfaces::keys::Stream;
 use interfaces::msg::{Command, ControlMode, Plan, Pose, SolveStatus, StepTrace, TraceRound};
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
-use plant::{Pose2, Unicycle, VirtualRobot};
+use plant::SimRobot;
 use serde::{de::DeserializeOwned, Serialize};
 use std::time::Instant;
 
@@ -149,7 +149,6 @@ pub fn run_method_with(
 ) -> Result<Series, RunError> {
     let tracing = watch.wants_messages();
     let ts = s.sampling_period.get();
-    let (v_v, w_v) = s.reference.velocities();
     let n = s.n_robots();
     let mut ctrls = Vec::with_capacity(n);
     for i in 0..n {
@@ -160,35 +159,7 @@ pub fn run_method_with(
             })?,
         );
     }
-    let mut vmrs: Vec<VirtualRobot> = s
-        .robots
-        .iter()
-        .map(|r| {
-            let [x, y, th] = r.vmr_start.map(|x| x.get());
-            VirtualRobot {
-                pose: Pose2 {
-                    x,
-                    y,
-                    theta: wrap(th),
-                },
-                v: v_v,
-                w: w_v,
-            }
-        })
-        .collect();
-    let mut robots: Vec<Unicycle> = s
-        .robots
-        .iter()
-        .zip(&vmrs)
-        .map(|(r, v)| {
-            let [dx, dy, dth] = r.start_offset.map(|x| x.get());
-            Unicycle::new(Pose2 {
-                x: v.pose.x + dx,
-                y: v.pose.y + dy,
-                theta: wrap(v.pose.theta + dth),
-            })
-        })
-        .collect();
+    let mut robots: Vec<SimRobot> = (0..n).map(|i| SimRobot::of_scenario(s, i)).collect();
     let mut series: Vec<RobotSeries> = s
         .robots
         .iter()
@@ -212,15 +183,17 @@ pub fn run_method_with(
     for k in 0..steps {
         let stamp = Stamp::of_step(k, ts);
         let mut ms = vec![0.0f64; n];
-        let thetas: Vec<f64> = robots.iter().map(|r| r.pose.theta).collect();
+        let thetas: Vec<f64> = robots.iter().map(|r| r.pose().theta).collect();
         e_f.push(formation_error(d, &thetas));
 
-        // Step 3: poses from the (simulated) camera, tracking errors, warm-start plans.
-        let mut plans = Vec::with_capacity(n);
+        // Step 3: poses from the (simulated) camera; each controller takes its tracking error
+        // against its virtual robot and publishes its warm-start plan.
+        let mut latest = Vec::with_capacity(n);
         // Per robot: (warm start, y_e, pose, reference, rounds) until the step's outputs exist.
         let mut traces: Vec<Option<Pending>> = vec![None; n];
         for i in 0..n {
             let id = s.robots[i].id;
+            let p = robots[i].pose();
             let true_pose = Pose {
                 header: Header {
                     stamp,
@@ -229,9 +202,9 @@ pub fn run_method_with(
                 },
                 robot: id,
                 frame: k,
-                x: robots[i].pose.x,
-                y: robots[i].pose.y,
-                theta: robots[i].pose.theta,
+                x: p.x,
+                y: p.y,
+                theta: p.theta,
                 quality: 1.0,
             };
             if tracing {
@@ -245,36 +218,38 @@ pub fn run_method_with(
                 publish(watch, id, Stream::Truth, stamp.0, &truth)?;
             }
             let pose = publish(watch, id, Stream::Pose, stamp.0, &true_pose)?;
-            let vmr = vmrs[i].pose;
-            let y_e = tracking_error([vmr.x, vmr.y, vmr.theta], [pose.x, pose.y, pose.theta]);
             let t0 = Instant::now();
-            let plan = ctrls[i].begin_step(k, stamp, y_e);
+            let (y_e, plan) = ctrls[i].begin_step(k, stamp, [pose.x, pose.y, pose.theta]);
             ms[i] += t0.elapsed().as_secs_f64() * 1e3;
             if tracing {
                 traces[i] = Some(Pending {
                     warm_start: plan.clone(),
                     y_e,
                     pose: [pose.x, pose.y, pose.theta],
-                    reference: [vmr.x, vmr.y, vmr.theta],
+                    reference: ctrls[i].reference_at(k),
                     rounds: Vec::new(),
                 });
             }
-            plans.push(publish(watch, id, Stream::Plan, stamp.0, &plan)?);
+            latest.push(publish(watch, id, Stream::Plan, stamp.0, &plan)?);
         }
-        // Steps 4-6: Nash rounds until every robot's first input moves by at most kappa.
+        // Steps 4-6: Nash rounds. Each robot iterates with its neighbours' newest plans of the
+        // step until it stops (the scenario's rule), then publishes its final plan, which its
+        // neighbours use for their further rounds.
+        let mut active = vec![true; n];
+        let mut finals: Vec<Option<Plan>> = vec![None; n];
         for q in 1..=q_max {
-            let mut next: Vec<Plan> = Vec::with_capacity(n);
-            let mut converged = true;
-            for i in 0..n {
+            let mut changes = vec![0.0f64; n];
+            let mut next = latest.clone();
+            for i in (0..n).filter(|&i| active[i]) {
                 let t0 = Instant::now();
-                let r = ctrls[i].nash_round(q, &plans);
+                let r = ctrls[i].nash_round(q, &latest);
                 ms[i] += t0.elapsed().as_secs_f64() * 1e3;
-                converged &= r.change <= kappa;
+                changes[i] = r.change;
                 if let Some(t) = traces[i].as_mut() {
                     let ids: Vec<RobotId> = ctrls[i].neighbours().iter().map(|nb| nb.id).collect();
                     t.rounds.push(TraceRound {
                         q,
-                        neighbours: plans
+                        neighbours: latest
                             .iter()
                             .filter(|p| ids.contains(&p.robot))
                             .cloned()
@@ -283,21 +258,32 @@ pub fn run_method_with(
                         change: r.change,
                     });
                 }
-                next.push(publish(
-                    watch,
-                    s.robots[i].id,
-                    Stream::Plan,
-                    stamp.0,
-                    &r.plan,
-                )?);
+                next[i] = publish(watch, s.robots[i].id, Stream::Plan, stamp.0, &r.plan)?;
             }
-            plans = next;
-            if converged {
+            latest = next;
+            let stop: Vec<bool> = match s.online.nash_stop {
+                NashStop::Neighbourhood => (0..n)
+                    .map(|i| active[i] && ctrls[i].stops_after(q, changes[i], &latest))
+                    .collect(),
+                NashStop::Fleet => {
+                    let all = q >= q_max || (0..n).all(|i| changes[i] <= kappa);
+                    vec![all; n]
+                }
+            };
+            let stopping: Vec<usize> = (0..n).filter(|&i| active[i] && stop[i]).collect();
+            for i in stopping {
+                let done = ctrls[i].final_plan();
+                let done = publish(watch, s.robots[i].id, Stream::Plan, stamp.0, &done)?;
+                latest[i] = done.clone();
+                finals[i] = Some(done);
+                active[i] = false;
+            }
+            if !active.iter().any(|a| *a) {
                 break;
             }
         }
         watch.step(k, &ctrls);
-        // Step 7: commands to the bases; the plant and the VMRs move one sample.
+        // Step 7: commands to the bases; the plant moves one sample.
         for i in 0..n {
             let id = s.robots[i].id;
             let t0 = Instant::now();
@@ -317,9 +303,10 @@ pub fn run_method_with(
                     valid_until: Stamp::of_step(k + 1, ts),
                 },
             )?;
+            let reference = ctrls[i].reference_at(k);
             if tracing {
                 publish(watch, id, Stream::State, stamp.0, &out.state)?;
-                if let Some(p) = traces[i].take() {
+                if let (Some(p), Some(done)) = (traces[i].take(), finals[i].take()) {
                     let t = StepTrace {
                         header: out.state.header,
                         robot: id,
@@ -330,6 +317,7 @@ pub fn run_method_with(
                         reference: p.reference,
                         warm_start: p.warm_start,
                         rounds: p.rounds,
+                        done,
                         v: out.v,
                         w: out.w,
                         u_e: out.u_e,
@@ -338,16 +326,16 @@ pub fn run_method_with(
                     publish(watch, id, Stream::Trace, stamp.0, &t)?;
                 }
             }
-            let f_d = s.robots[i].disturbance.at(k);
+            let f_d = robots[i].f_d(k);
             let st = &out.state;
             let rs = &mut series[i];
-            let vmr = vmrs[i].pose;
-            rs.x.push(robots[i].pose.x);
-            rs.y.push(robots[i].pose.y);
-            rs.theta.push(robots[i].pose.theta);
-            rs.x_ref.push(vmr.x);
-            rs.y_ref.push(vmr.y);
-            rs.theta_ref.push(vmr.theta);
+            let p = robots[i].pose();
+            rs.x.push(p.x);
+            rs.y.push(p.y);
+            rs.theta.push(p.theta);
+            rs.x_ref.push(reference[0]);
+            rs.y_ref.push(reference[1]);
+            rs.theta_ref.push(reference[2]);
             rs.v.push(cmd.v);
             rs.w.push(cmd.w);
             rs.u_e1.push(out.u_e[0]);
@@ -362,8 +350,7 @@ pub fn run_method_with(
             rs.solver_status.push(st.solver_status);
             rs.nash_rounds.push(st.nash_rounds);
             rs.step_ms.push(ms[i]);
-            robots[i].step(cmd.v, cmd.w, f_d, ts);
-            vmrs[i].step(ts);
+            robots[i].step(k, cmd.v, cmd.w);
         }
     }
     Ok(Series {

@@ -75,7 +75,8 @@ fn recorded_experiment_reads_back_complete_and_resimulates_exactly() {
         if m.channel.topic.ends_with("/trace") {
             traces += 1;
             let t: interfaces::msg::StepTrace = interfaces::codec::decode(&m.data).unwrap();
-            plans_expected += 1 + t.rounds.len() as u64;
+            // The warm start, every round, and the final plan.
+            plans_expected += 2 + t.rounds.len() as u64;
         }
     }
     let steps: u64 = STEPS.parse().unwrap();

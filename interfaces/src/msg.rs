@@ -49,6 +49,12 @@ pub struct Plan {
     pub phi_hat: Vec<[f64; 3]>,
     /// Planned inputs u_e(k+l|k), l = 0..P-1.
     pub u_e: Vec<[f64; 2]>,
+    /// The sender's ||u^q(k) - u^{q-1}(k)|| of Algorithm 1 step 6 for this round (0 in round 0
+    /// and in a final plan).
+    pub change: f64,
+    /// The sender has stopped iterating at this step: this is its final plan, the one its
+    /// neighbours use for every further round (see the README, "Nash iteration").
+    pub done: bool,
 }
 
 /// How a controller chose its input at a step.
@@ -102,6 +108,9 @@ pub struct ControllerState {
     pub nash_rounds: u32,
     /// Fallbacks since start.
     pub fallbacks: u64,
+    /// Neighbour plans replaced by an older one because they missed the step's deadline,
+    /// since start (always 0 in lockstep and with the stepped clock).
+    pub late_plans: u64,
 }
 
 /// Odometry and base sensors from a bridge.
@@ -183,6 +192,8 @@ pub struct StepTrace {
     pub warm_start: Plan,
     /// Inputs and outputs of each Nash round.
     pub rounds: Vec<TraceRound>,
+    /// Output: the final plan, published with `done` when the robot stopped iterating.
+    pub done: Plan,
     /// Outputs of the step.
     pub v: f64,
     pub w: f64,

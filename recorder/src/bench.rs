@@ -58,6 +58,8 @@ pub fn workload(keys: &Keys, steps: u64) -> Result<Vec<(String, Vec<u8>, u64)>, 
                             .map(|l| [0.1 / f64::from(l + 1), 0.02, -0.3])
                             .collect(),
                         u_e: (0..10).map(|l| [0.01 * f64::from(l), -0.2]).collect(),
+                        change: 0.004,
+                        done: round == 1,
                     })?,
                     t,
                 ));
@@ -79,6 +81,7 @@ pub fn workload(keys: &Keys, steps: u64) -> Result<Vec<(String, Vec<u8>, u64)>, 
                     solve_time: 0.0007,
                     nash_rounds: 2,
                     fallbacks: 0,
+                    late_plans: 0,
                 })?,
                 t,
             ));

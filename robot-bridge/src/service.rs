@@ -4,13 +4,13 @@
 //! thread at 50 Hz.
 
 use crate::bridge::{BridgeConfig, BridgeCore, Report};
-use plant::{Pose2, Unicycle};
 use crate::serial::{LinkEvent, SerialHost};
 use interfaces::codec;
 use interfaces::keys::{Keys, Stream};
 use interfaces::msg::{BridgeEvent, BridgeEventKind, Odom, Pose};
 use interfaces::net::NetSettings;
 use interfaces::{Component, Header, Sender, Stamp};
+use plant::{Pose2, Unicycle};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};

@@ -1,7 +1,10 @@
 //! One robot's controller as a sans-IO state machine for Algorithm 1's online section:
-//! `begin_step` (step 3: observer output, warm-start plan), `nash_round` (steps 4-6, called once
-//! per round with the neighbours' latest plans, whether they come from memory or a network), and
-//! `finish_step` (step 7: inverse map, actuator limits, observer update).
+//! `begin_step` (step 3: the pose of camera frame k arrives; the virtual robot (1) and the
+//! tracking error (3) give y_e, then the warm-start plan), `nash_round` (steps 4-6, called once
+//! per round with the neighbours' latest plans, whether they come from memory or a network),
+//! `stops_after` (step 6's stopping rule, decided from what the robot received), `final_plan`
+//! and `finish_step` (step 7: inverse map, actuator limits, observer update). The lockstep world
+//! and the live service drive the same machine.
 
 use super::die::{Die, NeighbourOutput};
 use super::eso::Eso;
@@ -9,7 +12,7 @@ use super::methods::{
     Compensation, ControllerKind, MethodConfig, ObserverKind, TerminalIngredients,
 };
 use super::mpc::{Mpc, MpcData, MpcError, MpcSetup, Variant};
-use super::transform::{inverse_map, realised_u_e, ActuatorLimits};
+use super::transform::{inverse_map, realised_u_e, tracking_error, ActuatorLimits};
 use super::{add3, b_e_u, mat_vec3, scale3, V2, V3};
 use crate::certified::Certified;
 use crate::model::ErrorModel;
@@ -17,6 +20,7 @@ use faer::Mat;
 use interfaces::config::{Method, Scenario};
 use interfaces::msg::{ControlMode, ControllerState, Plan, SolveStatus};
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
+use plant::VirtualRobot;
 
 /// A neighbour j of robot i with its weight a_ij.
 #[derive(Debug, Clone, Copy)]
@@ -67,6 +71,14 @@ pub struct RobotController {
     limits: ActuatorLimits,
     observer: Observer,
     mpc: Option<Mpc>,
+    kappa: f64,
+    q_max: u32,
+    /// The virtual robot (1) and the step its pose is for.
+    vmr_start: VirtualRobot,
+    vmr: VirtualRobot,
+    vmr_step: u64,
+    ts: f64,
+    late_plans: u64,
     // Per-step state.
     step: u64,
     stamp: Stamp,
@@ -157,6 +169,13 @@ impl RobotController {
             },
             observer,
             mpc,
+            kappa: s.design.kappa.get(),
+            q_max: s.design.q_max,
+            vmr_start: VirtualRobot::of_scenario(s, index),
+            vmr: VirtualRobot::of_scenario(s, index),
+            vmr_step: 0,
+            ts: s.sampling_period.get(),
+            late_plans: 0,
             step: 0,
             stamp: Stamp(0),
             seq: 0,
@@ -222,7 +241,7 @@ impl RobotController {
         }
     }
 
-    fn plan(&mut self, round: u32) -> Plan {
+    fn plan(&mut self, round: u32, change: f64, done: bool) -> Plan {
         Plan {
             header: self.header(),
             robot: self.id,
@@ -232,7 +251,30 @@ impl RobotController {
             y_hat: self.phi_hat(),
             phi_hat: self.phi_plan.clone(),
             u_e: self.u_plan.clone(),
+            change,
+            done,
         }
+    }
+
+    /// The virtual robot's pose (1) at step k (stepped forward from its start, one sample at a
+    /// time, so that every driver gets the same bits).
+    pub fn reference_at(&mut self, k: u64) -> [f64; 3] {
+        if k < self.vmr_step {
+            self.vmr = self.vmr_start.clone();
+            self.vmr_step = 0;
+        }
+        while self.vmr_step < k {
+            self.vmr.step(self.ts);
+            self.vmr_step += 1;
+        }
+        let p = self.vmr.pose;
+        [p.x, p.y, p.theta]
+    }
+
+    /// Counts neighbour plans a driver replaced because they missed a deadline (reported in the
+    /// controller state).
+    pub fn count_late_plans(&mut self, n: u64) {
+        self.late_plans += n;
     }
 
     /// The constant term of the prediction (19a) for this method: B_f f_hat + H Y (INT),
@@ -295,10 +337,19 @@ impl RobotController {
         v <= 1.0
     }
 
-    /// Step 3: the measured tracking error y_e(k) = phi_e(k) arrives. Returns the round-0 plan
-    /// (the previous plan shifted one step, re-rolled from phi_hat(k)), which carries y_e and
-    /// y_hat for the neighbours' DIE corrections.
-    pub fn begin_step(&mut self, k: u64, stamp: Stamp, y_e: V3) -> Plan {
+    /// Step 3: the robot's measured pose (x, y, theta) for camera frame k arrives. The tracking
+    /// error (3) is taken against the virtual robot (1) at step k. Returns the tracking error
+    /// and the round-0 plan (see [`Self::begin_step_with_error`]).
+    pub fn begin_step(&mut self, k: u64, stamp: Stamp, pose: [f64; 3]) -> (V3, Plan) {
+        let reference = self.reference_at(k);
+        let y_e = tracking_error(reference, pose);
+        (y_e, self.begin_step_with_error(k, stamp, y_e))
+    }
+
+    /// Step 3 from the tracking error y_e(k) = phi_e(k) itself (re-simulation feeds recorded
+    /// errors). Returns the round-0 plan (the previous plan shifted one step, re-rolled from
+    /// phi_hat(k)), which carries y_e and y_hat for the neighbours' DIE corrections.
+    pub fn begin_step_with_error(&mut self, k: u64, stamp: Stamp, y_e: V3) -> Plan {
         self.step = k;
         self.stamp = stamp;
         self.y = y_e;
@@ -320,7 +371,7 @@ impl RobotController {
         }
         self.u_plan = u;
         self.phi_plan = phi;
-        self.plan(0)
+        self.plan(0, 0.0, false)
     }
 
     /// Steps 4-6, one Nash round q >= 1 with the neighbours' latest plans for this step.
@@ -386,7 +437,7 @@ impl RobotController {
             };
             let Some(mpc) = self.mpc.as_mut() else {
                 return RoundResult {
-                    plan: self.plan(q),
+                    plan: self.plan(q, 0.0, false),
                     change: 0.0,
                 };
             };
@@ -420,9 +471,34 @@ impl RobotController {
         let now = self.u_plan.first().copied().unwrap_or([0.0; 2]);
         let change = (now[0] - previous[0]).hypot(now[1] - previous[1]);
         RoundResult {
-            plan: self.plan(q),
+            plan: self.plan(q, change, false),
             change,
         }
+    }
+
+    /// Step 6, decided from what this robot received: after round q (own change `change`), it
+    /// stops when q = q_max, or when its change and every neighbour's are at most kappa.
+    /// `latest` holds the neighbours' newest plans of this step: a round-q plan carries its
+    /// change, a plan marked `done` is settled, and a neighbour with no plan of this step
+    /// (dropped, or replaced after a deadline) counts as settled too.
+    pub fn stops_after(&self, q: u32, change: f64, latest: &[Plan]) -> bool {
+        if q >= self.q_max {
+            return true;
+        }
+        change <= self.kappa
+            && self.neighbours.iter().all(|n| {
+                latest
+                    .iter()
+                    .find(|p| p.robot == n.id && p.step == self.step)
+                    .is_none_or(|p| p.done || (p.round == q && p.change <= self.kappa))
+            })
+    }
+
+    /// The final plan of the step, marked `done`: published once the robot stops iterating, so
+    /// that neighbours still iterating use it for their further rounds.
+    pub fn final_plan(&mut self) -> Plan {
+        let round = self.rounds;
+        self.plan(round, 0.0, true)
     }
 
     /// Step 7: the first input of the final plan (plus the independent compensation, clipped to
@@ -469,6 +545,7 @@ impl RobotController {
             solve_time: 0.0,
             nash_rounds: self.rounds,
             fallbacks: self.fallbacks,
+            late_plans: self.late_plans,
         };
         StepOutput {
             u_e,

@@ -113,6 +113,23 @@ pub struct OnlineParams {
     /// Conic form of the IDMPC problem.
     #[serde(default = "default_mpc_form")]
     pub mpc_form: MpcForm,
+    /// Stopping rule of the Nash iteration (Algorithm 1 step 6).
+    #[serde(default)]
+    pub nash_stop: NashStop,
+}
+
+/// When a robot stops the Nash iteration of a step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum NashStop {
+    /// After round q, robot i stops when its own change and every neighbour's change of round q
+    /// are at most kappa (a neighbour that has stopped counts as settled), or at q_max. Each
+    /// robot decides from what it receives: the rule of the live stack.
+    #[default]
+    Neighbourhood,
+    /// Every robot stops when every robot's change is at most kappa, or at q_max: needs a
+    /// global view, so lockstep only.
+    Fleet,
 }
 
 fn default_eso_bandwidth() -> Num {
@@ -127,6 +144,7 @@ impl Default for OnlineParams {
         OnlineParams {
             eso_bandwidth: default_eso_bandwidth(),
             mpc_form: default_mpc_form(),
+            nash_stop: NashStop::default(),
         }
     }
 }

@@ -8,3 +8,4 @@ pub mod graph;
 pub mod linalg;
 pub mod model;
 pub mod online;
+pub mod service;

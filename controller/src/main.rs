@@ -1,6 +1,162 @@
-//! `controller`: the per-robot controller service.
+//! `controller`: the per-robot controller service (robot side; reads a certified design.json,
+//! needs no BLAS).
 
-fn main() {
-    eprintln!("controller: the service is being built");
-    std::process::exit(2);
+use anyhow::{bail, Context as _};
+use clap::{Parser, Subcommand};
+use controller::certified::Certified;
+use controller::service::{self, ServiceConfig};
+use interfaces::cli::NetArgs;
+use interfaces::clock::Clock;
+use interfaces::config::{Method, NashStop, Scenario};
+use interfaces::RobotId;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "controller",
+    version,
+    about = "ADRFC controller of one robot over Zenoh: DIE + IDMPC + Nash iteration with its neighbours"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run robot ID's controller: step k starts when its pose for camera frame k arrives on
+    /// `<ns>/robot/<id>/pose`; each Nash round's plan goes to `<ns>/robot/<id>/plan` and the
+    /// neighbours' come from theirs; the command goes to `cmd` (valid --validity samples), the
+    /// estimates to `state`, each step's inputs and outputs to `trace`, and lost neighbours and
+    /// late plans or steps to `controller/event`. Declares the liveliness token
+    /// `<ns>/alive/<id>/controller`. Stops on SIGINT / SIGTERM.
+    Run {
+        /// Robot id (as in the scenario's [[robots]]).
+        #[arg(long)]
+        robot: u16,
+        /// Scenario file (TOML).
+        #[arg(long)]
+        scenario: PathBuf,
+        /// The design.json that `design` wrote for this scenario.
+        #[arg(long)]
+        design: PathBuf,
+        /// Method of Table I (ADRFC, CM1..CM6).
+        #[arg(long, default_value = "ADRFC")]
+        method: String,
+        /// stepped (simulated time: waits for every neighbour, deterministic) or realtime.
+        #[arg(long, default_value = "realtime")]
+        clock: Clock,
+        /// Real time: each step's deadline, as a fraction of Ts after its frame's stamp.
+        #[arg(long, default_value_t = 0.8)]
+        deadline: f64,
+        /// A command is valid for this many samples after its frame's stamp.
+        #[arg(long, default_value_t = 2.0)]
+        validity: f64,
+        /// Stepped clock: seconds to wait for a neighbour's plan before treating it as late.
+        #[arg(long, default_value_t = 30.0)]
+        stepped_timeout: f64,
+        #[command(flatten)]
+        net: NetArgs,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Run {
+            robot,
+            scenario,
+            design,
+            method,
+            clock,
+            deadline,
+            validity,
+            stepped_timeout,
+            net,
+        } => {
+            let s = match Scenario::from_file(&scenario) {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            match run(
+                &s,
+                &design,
+                RobotId(robot),
+                &method,
+                clock,
+                deadline,
+                validity,
+                stepped_timeout,
+                net,
+            ) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run(
+    s: &Scenario,
+    design: &std::path::Path,
+    robot: RobotId,
+    method: &str,
+    clock: Clock,
+    deadline: f64,
+    validity: f64,
+    stepped_timeout: f64,
+    net: NetArgs,
+) -> anyhow::Result<()> {
+    if s.index_of(robot).is_none() {
+        let ids: Vec<String> = s.robots.iter().map(|r| r.id.to_string()).collect();
+        bail!(
+            "--robot {robot}: scenario `{}` has robots {}",
+            s.name,
+            ids.join(", ")
+        );
+    }
+    if s.online.nash_stop == NashStop::Fleet {
+        bail!("online.nash_stop = \"fleet\" needs every robot's change at once; the live stack stops by neighbourhood (set \"neighbourhood\")");
+    }
+    let method = Method::ALL
+        .into_iter()
+        .find(|m| m.name().eq_ignore_ascii_case(method))
+        .with_context(|| format!("--method: unknown method `{method}` (known: ADRFC, CM1..CM6)"))?;
+    if !(deadline > 0.0 && validity > 0.0 && stepped_timeout > 0.0) {
+        bail!("--deadline, --validity and --stepped-timeout must be positive");
+    }
+    let text = std::fs::read_to_string(design)
+        .with_context(|| format!("reading {}", design.display()))?;
+    let d = Certified::from_design_json(s, &text, &design.display().to_string())?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handlers")?;
+    }
+    let cfg = ServiceConfig {
+        robot,
+        method,
+        clock,
+        keys: net.keys(),
+        net: net.settings(),
+        deadline,
+        validity,
+        stepped_timeout: Duration::from_secs_f64(stepped_timeout),
+    };
+    let summary = service::run(&cfg, s, &d, stop)?;
+    eprintln!(
+        "controller[{robot}]: stopped after {} steps; {} late plans, {} late steps, {} skipped frames, {} undecodable messages",
+        summary.steps, summary.late_plans, summary.late_steps, summary.skipped_frames, summary.undecodable
+    );
+    Ok(())
 }

@@ -22,6 +22,8 @@ pub enum Stream {
     Truth,
     /// bridge events (refused or clamped commands, watchdog stops)
     Event,
+    /// controller events (lost neighbours, late plans and steps)
+    ControllerEvent,
     /// controller -> recorder: each step's inputs and outputs (re-simulation)
     Trace,
     /// 1 Hz heartbeat of every component
@@ -31,7 +33,7 @@ pub enum Stream {
 }
 
 impl Stream {
-    pub const ALL: [Stream; 10] = [
+    pub const ALL: [Stream; 11] = [
         Stream::Pose,
         Stream::Cmd,
         Stream::Odom,
@@ -39,6 +41,7 @@ impl Stream {
         Stream::State,
         Stream::Truth,
         Stream::Event,
+        Stream::ControllerEvent,
         Stream::Trace,
         Stream::Heartbeat,
         Stream::Status,
@@ -53,6 +56,7 @@ impl Stream {
             Stream::State => "state",
             Stream::Truth => "truth",
             Stream::Event => "event",
+            Stream::ControllerEvent => "controller/event",
             Stream::Trace => "trace",
             Stream::Heartbeat => "telemetry/heartbeat",
             Stream::Status => "telemetry/status",
@@ -95,6 +99,11 @@ impl Keys {
     /// `<ns>/robot/*/<stream>`: one stream of every robot.
     pub fn all_robots(&self, stream: Stream) -> String {
         format!("{}/robot/*/{}", self.namespace, stream.as_str())
+    }
+
+    /// `<ns>/fleet/<topic>`: fleet-level messages (the start signal of `fleet up`).
+    pub fn fleet(&self, topic: &str) -> String {
+        format!("{}/fleet/{}", self.namespace, topic)
     }
 
     /// `<ns>/**`: everything in the namespace.

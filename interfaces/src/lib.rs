@@ -2,6 +2,8 @@
 //! stamps. This crate does no I/O except reading a configuration file on request.
 
 pub mod angle;
+pub mod cli;
+pub mod clock;
 pub mod codec;
 pub mod config;
 pub mod expr;

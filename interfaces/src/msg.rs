@@ -200,3 +200,37 @@ pub struct StepTrace {
     pub u_e: [f64; 2],
     pub state: ControllerState,
 }
+
+/// Something a controller noticed about its own run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerEventKind {
+    /// The service is up and waiting for its first pose.
+    Started,
+    /// A neighbour's liveliness token went away: it is dropped from the iteration.
+    NeighbourLost,
+    /// A lost neighbour is back.
+    NeighbourBack,
+    /// A neighbour's plan missed the step's deadline and was replaced by its last one.
+    LatePlan,
+    /// The step's command went out after its deadline.
+    LateStep,
+    /// Frames that arrived while a step was running were skipped (real time: only the newest
+    /// pose is used).
+    SkippedFrames,
+    /// The service stopped (SIGINT / SIGTERM).
+    Stopped,
+}
+
+/// A controller event, with a human-readable detail.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ControllerEvent {
+    pub header: Header,
+    pub robot: RobotId,
+    pub kind: ControllerEventKind,
+    /// The step it happened at (the last step run, for `started`/`stopped`: 0 before any).
+    pub step: u64,
+    /// The neighbour concerned, if any.
+    pub neighbour: Option<RobotId>,
+    pub detail: String,
+}

@@ -2,7 +2,9 @@
 
 use interfaces::codec;
 use interfaces::keys::{Keys, Stream};
-use interfaces::msg::{BridgeEvent, Command, ControllerState, Odom, Plan, Pose, StepTrace};
+use interfaces::msg::{
+    BridgeEvent, Command, ControllerEvent, ControllerState, Odom, Plan, Pose, StepTrace,
+};
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
@@ -48,6 +50,7 @@ pub fn schema_of(stream: Stream) -> Option<(String, String)> {
         Stream::Plan => s::<Plan>(),
         Stream::State => s::<ControllerState>(),
         Stream::Event => s::<BridgeEvent>(),
+        Stream::ControllerEvent => s::<ControllerEvent>(),
         Stream::Trace => s::<StepTrace>(),
         Stream::Heartbeat | Stream::Status => None,
     }

@@ -17,8 +17,8 @@ use interfaces::codec;
 use interfaces::config::Scenario;
 use interfaces::keys::Stream;
 use interfaces::msg::{
-    BridgeEvent, BridgeEventKind, Command, ControlMode, ControllerState, Odom, Pose, SolveStatus,
-    StepTrace,
+    BridgeEvent, BridgeEventKind, Command, ControlMode, ControllerEvent, ControllerEventKind,
+    ControllerState, Odom, Pose, SolveStatus, StepTrace,
 };
 use interfaces::RobotId;
 use std::collections::BTreeMap;
@@ -228,6 +228,9 @@ impl Mapper {
             Stream::State => Some(self.state(decode!(ControllerState, "state"))),
             Stream::Trace => Some(self.trace(decode!(StepTrace, "trace"))),
             Stream::Event => Some(self.event(decode!(BridgeEvent, "event"))),
+            Stream::ControllerEvent => Some(
+                self.controller_event(decode!(ControllerEvent, "controller event")),
+            ),
             Stream::Odom => Some(self.odom(decode!(Odom, "odom"))),
             // Plans are exchanged between neighbours; their content is in the trace and the
             // state. Telemetry has no shapes yet.
@@ -465,6 +468,27 @@ impl Mapper {
             step: None,
             time: self.time(ev.header.stamp.0),
             entries: vec![text(ev.robot, level, format!("{kind}: {}", ev.detail))],
+        }
+    }
+
+    fn controller_event(&mut self, ev: ControllerEvent) -> Frame {
+        let level = match ev.kind {
+            ControllerEventKind::Started | ControllerEventKind::NeighbourBack => Level::Info,
+            ControllerEventKind::NeighbourLost => Level::Error,
+            _ => Level::Warn,
+        };
+        let kind = serde_json::to_value(ev.kind)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_default();
+        Frame {
+            step: Some(ev.step),
+            time: self.time(ev.header.stamp.0),
+            entries: vec![text(
+                ev.robot,
+                level,
+                format!("controller {kind}: {}", ev.detail),
+            )],
         }
     }
 

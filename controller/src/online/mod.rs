@@ -6,6 +6,7 @@ pub mod die;
 pub mod eso;
 pub mod methods;
 pub mod mpc;
+pub mod nash;
 pub mod node;
 pub mod transform;
 

@@ -519,10 +519,11 @@ fn build_solver(
         )
     };
     let b = vec![0.0; rows.len()];
+    // (Chordal decomposition, a field only with Clarabel's `sdp` feature, acts on PSD cones,
+    // which this problem has none of.)
     let settings = DefaultSettings {
         verbose: false,
         presolve_enable: false,
-        chordal_decomposition_enable: false,
         input_sparse_dropzeros: false,
         max_iter: 100,
         ..DefaultSettings::default()

@@ -1,0 +1,170 @@
+//! The Nash iteration of one step as a robot runs it when its neighbours' plans arrive over a
+//! network: which plan of each neighbour a round uses, which one the stopping decision after a
+//! round uses, and what replaces a plan that missed the step's deadline. Sans-IO: the driver
+//! files every plan it receives and asks. The rules give exactly what the lockstep world gives
+//! its controllers (see `fleet::world`): round q uses each neighbour's round q-1 plan, or its
+//! final plan once it has stopped; the decision after round q uses its round-q plan, or its
+//! final plan.
+
+use interfaces::msg::Plan;
+use interfaces::RobotId;
+use std::collections::BTreeMap;
+
+/// The plans received from the neighbours, by robot, for the current and the previous steps.
+#[derive(Debug, Default, Clone)]
+pub struct PlanBook {
+    plans: BTreeMap<RobotId, Vec<Plan>>,
+}
+
+impl PlanBook {
+    pub fn new() -> PlanBook {
+        PlanBook::default()
+    }
+
+    /// Files a received plan. A duplicate (same step, round and final mark) or a plan of a step
+    /// older than one already filed for that robot's final plan is ignored; returns whether it
+    /// was filed.
+    pub fn insert(&mut self, p: Plan) -> bool {
+        let list = self.plans.entry(p.robot).or_default();
+        if list
+            .iter()
+            .any(|q| q.step == p.step && q.round == p.round && q.done == p.done)
+        {
+            return false;
+        }
+        list.push(p);
+        true
+    }
+
+    fn of(&self, j: RobotId, k: u64) -> impl Iterator<Item = &Plan> {
+        self.plans
+            .get(&j)
+            .into_iter()
+            .flatten()
+            .filter(move |p| p.step == k)
+    }
+
+    /// The plan of neighbour `j` that round q >= 1 of step k uses: its final plan of the step
+    /// if it stopped before round q, else its round q-1 plan. None while it has not arrived.
+    pub fn input_for_round(&self, j: RobotId, k: u64, q: u32) -> Option<&Plan> {
+        let prev = q.saturating_sub(1);
+        self.of(j, k)
+            .find(|p| p.done && p.round <= prev)
+            .or_else(|| self.of(j, k).find(|p| !p.done && p.round == prev))
+    }
+
+    /// The plan of neighbour `j` that the decision after round q uses: its round-q plan, else
+    /// its final plan if it stopped before round q. None while neither has arrived.
+    pub fn for_decision(&self, j: RobotId, k: u64, q: u32) -> Option<&Plan> {
+        self.of(j, k)
+            .find(|p| !p.done && p.round == q)
+            .or_else(|| self.of(j, k).find(|p| p.done && p.round < q))
+    }
+
+    /// The newest plan of `j` of a step before k (the replacement for a late one).
+    pub fn newest_before(&self, j: RobotId, k: u64) -> Option<&Plan> {
+        self.plans
+            .get(&j)
+            .into_iter()
+            .flatten()
+            .filter(|p| p.step < k)
+            .max_by_key(|p| (p.step, p.done, p.round))
+    }
+
+    /// Forgets plans of steps before `k - 1`.
+    pub fn prune(&mut self, k: u64) {
+        for list in self.plans.values_mut() {
+            list.retain(|p| p.step + 1 >= k);
+        }
+    }
+}
+
+/// A neighbour's last plan moved to step k, for when its plan of step k missed the deadline:
+/// the predictions shifted by the steps between (the last entry repeated), marked final, so the
+/// iteration treats the neighbour as settled.
+pub fn shifted(p: &Plan, k: u64) -> Plan {
+    let d = k.saturating_sub(p.step) as usize;
+    let shift = |v: &[[f64; 3]]| -> Vec<[f64; 3]> {
+        let mut out: Vec<[f64; 3]> = v.iter().skip(d).copied().collect();
+        let last = v.last().copied().unwrap_or([0.0; 3]);
+        out.resize(v.len(), last);
+        out
+    };
+    let mut u: Vec<[f64; 2]> = p.u_e.iter().skip(d).copied().collect();
+    u.resize(p.u_e.len(), p.u_e.last().copied().unwrap_or([0.0; 2]));
+    Plan {
+        step: k,
+        phi_hat: shift(&p.phi_hat),
+        u_e: u,
+        change: 0.0,
+        done: true,
+        ..p.clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use interfaces::{Component, Header, Sender, Stamp};
+
+    fn plan(robot: u16, step: u64, round: u32, done: bool) -> Plan {
+        Plan {
+            header: Header {
+                stamp: Stamp(0),
+                seq: 0,
+                sender: Sender {
+                    system: robot,
+                    component: Component::Controller,
+                },
+            },
+            robot: RobotId(robot),
+            step,
+            round,
+            y_e: [0.0; 3],
+            y_hat: [0.0; 3],
+            phi_hat: vec![[1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [3.0, 0.0, 0.0]],
+            u_e: vec![[0.1, 0.0], [0.2, 0.0]],
+            change: f64::from(round),
+            done,
+        }
+    }
+
+    #[test]
+    fn rounds_and_decisions_pick_the_plans_lockstep_gives() {
+        let j = RobotId(2);
+        let mut b = PlanBook::new();
+        b.insert(plan(2, 5, 0, false));
+        assert_eq!(b.input_for_round(j, 5, 1).unwrap().round, 0);
+        assert!(b.for_decision(j, 5, 1).is_none());
+        // Round 1 arrives early, while this robot still computes its round 1: round 1 keeps
+        // using the round-0 plan.
+        b.insert(plan(2, 5, 1, false));
+        assert_eq!(b.input_for_round(j, 5, 1).unwrap().round, 0);
+        assert_eq!(b.for_decision(j, 5, 1).unwrap().round, 1);
+        // The neighbour stops after round 1: its final plan serves every later round and
+        // decision, but not the decision after round 1 (its round-1 plan does).
+        b.insert(plan(2, 5, 1, true));
+        assert!(!b.for_decision(j, 5, 1).unwrap().done);
+        assert!(b.input_for_round(j, 5, 2).unwrap().done);
+        assert!(b.for_decision(j, 5, 2).unwrap().done);
+        assert!(b.input_for_round(j, 5, 3).unwrap().done);
+        // Duplicates are not filed twice; other steps are not mixed in.
+        assert!(!b.insert(plan(2, 5, 1, true)));
+        assert!(b.input_for_round(j, 6, 1).is_none());
+        assert_eq!(b.newest_before(j, 6).unwrap().round, 1);
+        b.prune(7);
+        assert!(b.newest_before(j, 7).is_none());
+    }
+
+    #[test]
+    fn a_late_plan_is_shifted_to_the_step_and_settled() {
+        let p = plan(3, 4, 2, false);
+        let s = shifted(&p, 6);
+        assert_eq!(s.step, 6);
+        assert!(s.done);
+        assert_eq!(s.phi_hat, vec![[3.0, 0.0, 0.0]; 3]);
+        assert_eq!(s.u_e, vec![[0.2, 0.0]; 2]);
+        let same = shifted(&p, 4);
+        assert_eq!(same.phi_hat, p.phi_hat);
+    }
+}

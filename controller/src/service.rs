@@ -1,0 +1,504 @@
+//! The live controller of one robot over Zenoh: the driver around [`RobotController`]. It runs
+//! step k when its pose for camera frame k arrives, exchanges each Nash round's plan with its
+//! neighbours (`<ns>/robot/<id>/plan`), and publishes `cmd` (valid for a few samples), `state`,
+//! `trace` and `controller/event`. With the stepped clock it waits for every neighbour's plan;
+//! in real time a step has a deadline after its frame's stamp, a late plan is replaced by the
+//! neighbour's last one, and a neighbour whose liveliness token went away is dropped.
+
+use crate::certified::Certified;
+use crate::online::nash::{shifted, PlanBook};
+use crate::online::node::RobotController;
+use interfaces::clock::Clock;
+use interfaces::codec;
+use interfaces::config::{Method, Scenario};
+use interfaces::keys::{Keys, Stream};
+use interfaces::msg::{
+    Command, ControllerEvent, ControllerEventKind, Plan, Pose, StepTrace, TraceRound,
+};
+use interfaces::net::NetSettings;
+use interfaces::{Component, Header, RobotId, Sender, Stamp};
+use serde::Serialize;
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{channel, Receiver, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use zenoh::Wait;
+
+/// How the service runs.
+#[derive(Debug, Clone)]
+pub struct ServiceConfig {
+    pub robot: RobotId,
+    pub method: Method,
+    pub clock: Clock,
+    pub keys: Keys,
+    pub net: NetSettings,
+    /// Real time: a step's deadline, as a fraction of Ts after its frame's stamp.
+    pub deadline: f64,
+    /// A command stays valid for this many samples after its frame's stamp.
+    pub validity: f64,
+    /// Stepped clock: how long to wait for a neighbour before treating its plan as late and
+    /// saying so (a stepped run is only deterministic while nobody is late).
+    pub stepped_timeout: Duration,
+}
+
+/// Nanoseconds since the UNIX epoch: the real-time clock of the stack.
+pub fn system_stamp() -> Stamp {
+    Stamp(
+        SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64),
+    )
+}
+
+fn open_session(net: &NetSettings) -> anyhow::Result<zenoh::Session> {
+    let mut config = zenoh::Config::default();
+    for (k, v) in net.config_pairs() {
+        config
+            .insert_json5(&k, &v)
+            .map_err(|e| anyhow::anyhow!("Zenoh setting {k} = {v}: {e}"))?;
+    }
+    zenoh::open(config)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))
+}
+
+enum Input {
+    Pose(Vec<u8>),
+    Plan(Vec<u8>),
+    Alive(u16, bool),
+}
+
+/// What the service counted, printed when it stops.
+#[derive(Debug, Default, Clone, Serialize)]
+pub struct Summary {
+    pub steps: u64,
+    pub late_plans: u64,
+    pub late_steps: u64,
+    pub skipped_frames: u64,
+    pub undecodable: u64,
+}
+
+struct Live<'a> {
+    cfg: &'a ServiceConfig,
+    ts: f64,
+    rx: Receiver<Input>,
+    stop: Arc<AtomicBool>,
+    neighbours: Vec<RobotId>,
+    book: PlanBook,
+    /// Neighbour -> whether its liveliness token is present (absent until first seen).
+    alive: BTreeMap<RobotId, bool>,
+    poses: VecDeque<Pose>,
+    last_frame: Option<u64>,
+    session: &'a zenoh::Session,
+    seq: u64,
+    summary: Summary,
+    last_step: u64,
+}
+
+impl Live<'_> {
+    fn header(&mut self, stamp: Stamp) -> Header {
+        self.seq += 1;
+        Header {
+            stamp,
+            seq: self.seq,
+            sender: Sender {
+                system: self.cfg.robot.0,
+                component: Component::Controller,
+            },
+        }
+    }
+
+    fn put<T: Serialize>(&self, stream: Stream, msg: &T) {
+        match codec::encode(msg) {
+            Ok(bytes) => {
+                let _ = self
+                    .session
+                    .put(self.cfg.keys.robot(self.cfg.robot, stream), bytes)
+                    .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                    .wait();
+            }
+            Err(e) => eprintln!("controller[{}]: not sent on {}: {e}", self.cfg.robot, stream.as_str()),
+        }
+    }
+
+    fn now(&self) -> Stamp {
+        match self.cfg.clock {
+            Clock::Stepped => Stamp::of_step(self.last_step, self.ts),
+            Clock::Realtime => system_stamp(),
+        }
+    }
+
+    fn event(&mut self, kind: ControllerEventKind, neighbour: Option<RobotId>, detail: String) {
+        eprintln!("controller[{}]: {kind:?}: {detail}", self.cfg.robot);
+        let stamp = self.now();
+        let ev = ControllerEvent {
+            header: self.header(stamp),
+            robot: self.cfg.robot,
+            kind,
+            step: self.last_step,
+            neighbour,
+            detail,
+        };
+        self.put(Stream::ControllerEvent, &ev);
+    }
+
+    fn absorb(&mut self, input: Input) {
+        match input {
+            Input::Pose(bytes) => match codec::decode::<Pose>(&bytes) {
+                Ok(p) if p.robot == self.cfg.robot => {
+                    if self.last_frame.is_some_and(|f| p.frame <= f)
+                        || self.poses.back().is_some_and(|q| p.frame <= q.frame)
+                    {
+                        return;
+                    }
+                    self.poses.push_back(p);
+                }
+                Ok(_) => {}
+                Err(_) => self.summary.undecodable += 1,
+            },
+            Input::Plan(bytes) => match codec::decode::<Plan>(&bytes) {
+                Ok(p) if self.neighbours.contains(&p.robot) => {
+                    self.book.insert(p);
+                }
+                Ok(_) => {}
+                Err(_) => self.summary.undecodable += 1,
+            },
+            Input::Alive(system, up) => {
+                let id = RobotId(system);
+                if !self.neighbours.contains(&id) {
+                    return;
+                }
+                let before = self.alive.insert(id, up);
+                match (before, up) {
+                    (Some(true), false) => self.event(
+                        ControllerEventKind::NeighbourLost,
+                        Some(id),
+                        format!("robot {id}'s controller is gone: dropped from the iteration"),
+                    ),
+                    (Some(false), true) => self.event(
+                        ControllerEventKind::NeighbourBack,
+                        Some(id),
+                        format!("robot {id}'s controller is back"),
+                    ),
+                    _ => {}
+                }
+            }
+        }
+    }
+
+    /// Takes inputs until `done(self)` holds (true), the deadline passes or a stop is requested
+    /// (false).
+    fn wait_until(&mut self, deadline: Instant, done: impl Fn(&Self) -> bool) -> bool {
+        loop {
+            while let Ok(i) = self.rx.try_recv() {
+                self.absorb(i);
+            }
+            if done(self) {
+                return true;
+            }
+            if self.stop.load(Ordering::Relaxed) {
+                return false;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return false;
+            }
+            let slice = (deadline - now).min(Duration::from_millis(50));
+            match self.rx.recv_timeout(slice) {
+                Ok(i) => self.absorb(i),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => return false,
+            }
+        }
+    }
+
+    /// Neighbours whose plans a step waits for: all of them with the stepped clock; in real time
+    /// those whose liveliness token is present.
+    fn awaited(&self) -> Vec<RobotId> {
+        self.neighbours
+            .iter()
+            .copied()
+            .filter(|j| match self.cfg.clock {
+                Clock::Stepped => self.alive.get(j) != Some(&false),
+                Clock::Realtime => self.alive.get(j) == Some(&true),
+            })
+            .collect()
+    }
+
+    /// The next pose: the oldest waiting with the stepped clock, the newest in real time (the
+    /// ones it replaces are counted as skipped).
+    fn next_pose(&mut self) -> Option<Pose> {
+        let far = Instant::now() + Duration::from_secs(3600);
+        if !self.wait_until(far, |l| !l.poses.is_empty()) {
+            return None;
+        }
+        match self.cfg.clock {
+            Clock::Stepped => self.poses.pop_front(),
+            Clock::Realtime => {
+                let skipped = self.poses.len() as u64 - 1;
+                let p = self.poses.pop_back();
+                self.poses.clear();
+                if skipped > 0 {
+                    self.summary.skipped_frames += skipped;
+                    self.event(
+                        ControllerEventKind::SkippedFrames,
+                        None,
+                        format!("{skipped} frame(s) arrived during the last step; using the newest"),
+                    );
+                }
+                p
+            }
+        }
+    }
+
+    /// The step's deadline as an Instant: its frame's stamp plus the configured fraction of Ts
+    /// (real time), or the stepped timeout from now.
+    fn deadline_of(&self, stamp: Stamp) -> Instant {
+        match self.cfg.clock {
+            Clock::Stepped => Instant::now() + self.cfg.stepped_timeout,
+            Clock::Realtime => {
+                let due = stamp.0 as f64 * 1e-9 + self.cfg.deadline * self.ts;
+                let left = due - system_stamp().as_secs();
+                Instant::now() + Duration::from_secs_f64(left.max(0.0))
+            }
+        }
+    }
+}
+
+/// Runs robot `cfg.robot`'s controller until `stop` is set.
+pub fn run(
+    cfg: &ServiceConfig,
+    s: &Scenario,
+    d: &Certified,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<Summary> {
+    let index = s
+        .index_of(cfg.robot)
+        .ok_or_else(|| anyhow::anyhow!("robot {} is not in scenario `{}`", cfg.robot, s.name))?;
+    let mut core = RobotController::new(s, d, cfg.method, index)
+        .map_err(|e| anyhow::anyhow!("building robot {}'s controller: {e}", cfg.robot))?;
+    let neighbours: Vec<RobotId> = core.neighbours().iter().map(|n| n.id).collect();
+    let session = open_session(&cfg.net)?;
+    let (tx, rx) = channel::<Input>();
+    let z = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    let tx_pose = tx.clone();
+    let _pose_sub = session
+        .declare_subscriber(cfg.keys.robot(cfg.robot, Stream::Pose))
+        .callback(move |sample| {
+            let _ = tx_pose.send(Input::Pose(sample.payload().to_bytes().into_owned()));
+        })
+        .wait()
+        .map_err(z)?;
+    let mut plan_subs = Vec::new();
+    for &j in &neighbours {
+        let tx_plan = tx.clone();
+        plan_subs.push(
+            session
+                .declare_subscriber(cfg.keys.robot(j, Stream::Plan))
+                .callback(move |sample| {
+                    let _ = tx_plan.send(Input::Plan(sample.payload().to_bytes().into_owned()));
+                })
+                .wait()
+                .map_err(z)?,
+        );
+    }
+    let keys = cfg.keys.clone();
+    let tx_alive = tx;
+    let _alive_sub = session
+        .liveliness()
+        .declare_subscriber(cfg.keys.liveliness_all())
+        .history(true)
+        .callback(move |sample| {
+            if let Some((system, "controller")) = keys.parse_liveliness(sample.key_expr().as_str())
+            {
+                let up = sample.kind() == zenoh::sample::SampleKind::Put;
+                let _ = tx_alive.send(Input::Alive(system, up));
+            }
+        })
+        .wait()
+        .map_err(z)?;
+    let token = session
+        .liveliness()
+        .declare_token(cfg.keys.liveliness(cfg.robot.0, Component::Controller))
+        .wait()
+        .map_err(z)?;
+
+    let mut live = Live {
+        cfg,
+        ts: s.sampling_period.get(),
+        rx,
+        stop: Arc::clone(&stop),
+        neighbours: neighbours.clone(),
+        book: PlanBook::new(),
+        alive: BTreeMap::new(),
+        poses: VecDeque::new(),
+        last_frame: None,
+        session: &session,
+        seq: 0,
+        summary: Summary::default(),
+        last_step: 0,
+    };
+    live.event(
+        ControllerEventKind::Started,
+        None,
+        format!(
+            "{} for robot {} of `{}`, {} clock, neighbours {:?}",
+            cfg.method.name(),
+            cfg.robot,
+            s.name,
+            cfg.clock,
+            neighbours.iter().map(|n| n.0).collect::<Vec<_>>()
+        ),
+    );
+    let q_max = s.design.q_max;
+    let mut late_events: BTreeMap<RobotId, Instant> = BTreeMap::new();
+
+    while let Some(pose) = live.next_pose() {
+        let t0 = Instant::now();
+        let k = pose.frame;
+        live.last_frame = Some(k);
+        live.last_step = k;
+        live.book.prune(k);
+        let stamp = match cfg.clock {
+            Clock::Stepped => Stamp::of_step(k, live.ts),
+            Clock::Realtime => pose.header.stamp,
+        };
+        let deadline = live.deadline_of(stamp);
+        let measured = [pose.x, pose.y, pose.theta];
+        let (y_e, warm_start) = core.begin_step(k, stamp, measured);
+        let reference = core.reference_at(k);
+        live.put(Stream::Plan, &warm_start);
+        let mut rounds: Vec<TraceRound> = Vec::new();
+        let mut late: Vec<RobotId> = Vec::new();
+        // Replacements for plans that missed the deadline: the neighbour's last plan, shifted.
+        let replace = |live: &Live, j: RobotId| live.book.newest_before(j, k).map(|p| shifted(p, k));
+        'rounds: for q in 1..=q_max {
+            let awaited = live.awaited();
+            let ready = live.wait_until(deadline, |l| {
+                awaited.iter().all(|&j| l.book.input_for_round(j, k, q).is_some())
+            });
+            let mut inputs: Vec<Plan> = Vec::new();
+            for &j in &live.neighbours {
+                match live.book.input_for_round(j, k, q) {
+                    Some(p) => inputs.push(p.clone()),
+                    None if awaited.contains(&j) => {
+                        late.push(j);
+                        if let Some(p) = replace(&live, j) {
+                            inputs.push(p);
+                        }
+                    }
+                    None => {}
+                }
+            }
+            if !ready {
+                // The deadline (or a stop) came first: no further rounds.
+                break 'rounds;
+            }
+            let r = core.nash_round(q, &inputs);
+            live.put(Stream::Plan, &r.plan);
+            rounds.push(TraceRound {
+                q,
+                neighbours: inputs,
+                plan: r.plan.clone(),
+                change: r.change,
+            });
+            let awaited = live.awaited();
+            let ready = live.wait_until(deadline, |l| {
+                awaited.iter().all(|&j| l.book.for_decision(j, k, q).is_some())
+            });
+            let mut decision: Vec<Plan> = Vec::new();
+            for &j in &live.neighbours {
+                match live.book.for_decision(j, k, q) {
+                    Some(p) => decision.push(p.clone()),
+                    None if awaited.contains(&j) => late.push(j),
+                    None => {}
+                }
+            }
+            if !ready || core.stops_after(q, r.change, &decision) {
+                break 'rounds;
+            }
+        }
+        late.sort();
+        late.dedup();
+        if !late.is_empty() {
+            core.count_late_plans(late.len() as u64);
+            live.summary.late_plans += late.len() as u64;
+            for &j in &late {
+                // One event per neighbour and second at most; the state counts every one.
+                let quiet = late_events
+                    .get(&j)
+                    .is_some_and(|t| t.elapsed() < Duration::from_secs(1));
+                if !quiet {
+                    late_events.insert(j, Instant::now());
+                    live.event(
+                        ControllerEventKind::LatePlan,
+                        Some(j),
+                        format!("robot {j}'s plan of step {k} missed the deadline: its last plan is used"),
+                    );
+                }
+            }
+        }
+        let done = core.final_plan();
+        live.put(Stream::Plan, &done);
+        let mut out = core.finish_step();
+        out.state.solve_time = t0.elapsed().as_secs_f64();
+        let cmd_header = live.header(stamp);
+        let cmd = Command {
+            header: cmd_header,
+            robot: cfg.robot,
+            step: k,
+            v: out.v,
+            w: out.w,
+            valid_until: Stamp(stamp.0 + Stamp::from_secs(cfg.validity * live.ts).0),
+        };
+        live.put(Stream::Cmd, &cmd);
+        live.put(Stream::State, &out.state);
+        let trace = StepTrace {
+            header: out.state.header,
+            robot: cfg.robot,
+            step: k,
+            stamp,
+            y_e,
+            pose: measured,
+            reference,
+            warm_start,
+            rounds,
+            done,
+            v: out.v,
+            w: out.w,
+            u_e: out.u_e,
+            state: out.state.clone(),
+        };
+        live.put(Stream::Trace, &trace);
+        live.summary.steps += 1;
+        if cfg.clock == Clock::Realtime && Instant::now() > deadline {
+            live.summary.late_steps += 1;
+            live.event(
+                ControllerEventKind::LateStep,
+                None,
+                format!(
+                    "step {k}'s command went out {:.1} ms after its deadline",
+                    (Instant::now() - deadline).as_secs_f64() * 1e3
+                ),
+            );
+        }
+    }
+    live.event(
+        ControllerEventKind::Stopped,
+        None,
+        format!(
+            "after {} steps ({} late plans, {} late steps, {} skipped frames)",
+            live.summary.steps,
+            live.summary.late_plans,
+            live.summary.late_steps,
+            live.summary.skipped_frames
+        ),
+    );
+    let summary = live.summary.clone();
+    drop(live);
+    drop(plan_subs);
+    let _ = token.undeclare().wait();
+    let _ = session.close().wait();
+    Ok(summary)
+}

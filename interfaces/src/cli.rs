@@ -1,0 +1,72 @@
+//! Command-line options every service shares: how it joins the Zenoh network and which key
+//! namespace it uses.
+
+use crate::keys::{Keys, DEFAULT_NAMESPACE};
+use crate::net::NetSettings;
+
+/// Network options (`#[command(flatten)]` into a service's arguments). With none given a service
+/// works on one machine: it listens on and connects to tcp/127.0.0.1:7447.
+#[derive(Debug, Clone, clap::Args)]
+pub struct NetArgs {
+    /// Key namespace.
+    #[arg(long, default_value = DEFAULT_NAMESPACE)]
+    pub namespace: String,
+    /// Zenoh mode: peer or client.
+    #[arg(long, default_value = "peer")]
+    pub mode: String,
+    /// Zenoh endpoints to listen on (repeatable); default tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Zenoh endpoints to connect to (repeatable); default tcp/127.0.0.1:7447.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Enable multicast scouting.
+    #[arg(long)]
+    pub multicast: bool,
+}
+
+impl NetArgs {
+    pub fn settings(&self) -> NetSettings {
+        NetSettings {
+            mode: self.mode.clone(),
+            multicast: self.multicast,
+            ..NetSettings::with_endpoints(self.listen.clone(), self.connect.clone())
+        }
+    }
+
+    pub fn keys(&self) -> Keys {
+        Keys::new(self.namespace.clone())
+    }
+
+    /// The same options as command-line arguments, for a launcher passing them on.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut a = vec![
+            "--namespace".to_owned(),
+            self.namespace.clone(),
+            "--mode".to_owned(),
+            self.mode.clone(),
+        ];
+        for l in &self.listen {
+            a.extend(["--listen".to_owned(), l.clone()]);
+        }
+        for c in &self.connect {
+            a.extend(["--connect".to_owned(), c.clone()]);
+        }
+        if self.multicast {
+            a.push("--multicast".to_owned());
+        }
+        a
+    }
+}
+
+impl Default for NetArgs {
+    fn default() -> Self {
+        NetArgs {
+            namespace: DEFAULT_NAMESPACE.to_owned(),
+            mode: "peer".to_owned(),
+            listen: Vec::new(),
+            connect: Vec::new(),
+            multicast: false,
+        }
+    }
+}

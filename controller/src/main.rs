@@ -136,12 +136,13 @@ fn run(
     if !(deadline > 0.0 && validity > 0.0 && stepped_timeout > 0.0) {
         bail!("--deadline, --validity and --stepped-timeout must be positive");
     }
-    let text = std::fs::read_to_string(design)
-        .with_context(|| format!("reading {}", design.display()))?;
+    let text =
+        std::fs::read_to_string(design).with_context(|| format!("reading {}", design.display()))?;
     let d = Certified::from_design_json(s, &text, &design.display().to_string())?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handlers")?;
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
     }
     let cfg = ServiceConfig {
         robot,

@@ -118,7 +118,11 @@ impl Live<'_> {
                     .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
                     .wait();
             }
-            Err(e) => eprintln!("controller[{}]: not sent on {}: {e}", self.cfg.robot, stream.as_str()),
+            Err(e) => eprintln!(
+                "controller[{}]: not sent on {}: {e}",
+                self.cfg.robot,
+                stream.as_str()
+            ),
         }
     }
 
@@ -244,7 +248,9 @@ impl Live<'_> {
                     self.event(
                         ControllerEventKind::SkippedFrames,
                         None,
-                        format!("{skipped} frame(s) arrived during the last step; using the newest"),
+                        format!(
+                            "{skipped} frame(s) arrived during the last step; using the newest"
+                        ),
                     );
                 }
                 p
@@ -372,11 +378,14 @@ pub fn run(
         let mut rounds: Vec<TraceRound> = Vec::new();
         let mut late: Vec<RobotId> = Vec::new();
         // Replacements for plans that missed the deadline: the neighbour's last plan, shifted.
-        let replace = |live: &Live, j: RobotId| live.book.newest_before(j, k).map(|p| shifted(p, k));
+        let replace =
+            |live: &Live, j: RobotId| live.book.newest_before(j, k).map(|p| shifted(p, k));
         'rounds: for q in 1..=q_max {
             let awaited = live.awaited();
             let ready = live.wait_until(deadline, |l| {
-                awaited.iter().all(|&j| l.book.input_for_round(j, k, q).is_some())
+                awaited
+                    .iter()
+                    .all(|&j| l.book.input_for_round(j, k, q).is_some())
             });
             let mut inputs: Vec<Plan> = Vec::new();
             for &j in &live.neighbours {
@@ -405,7 +414,9 @@ pub fn run(
             });
             let awaited = live.awaited();
             let ready = live.wait_until(deadline, |l| {
-                awaited.iter().all(|&j| l.book.for_decision(j, k, q).is_some())
+                awaited
+                    .iter()
+                    .all(|&j| l.book.for_decision(j, k, q).is_some())
             });
             let mut decision: Vec<Plan> = Vec::new();
             for &j in &live.neighbours {

@@ -230,7 +230,8 @@ pub struct ControllerEvent {
     pub kind: ControllerEventKind,
     /// The step it happened at (the last step run, for `started`/`stopped`: 0 before any).
     pub step: u64,
-    /// The neighbour concerned, if any.
+    /// The neighbour concerned, if any (absent otherwise: the codec sends no nulls).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub neighbour: Option<RobotId>,
     pub detail: String,
 }

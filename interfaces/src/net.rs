@@ -16,14 +16,19 @@ pub struct NetSettings {
 
 /// The default rendezvous on one machine.
 pub const LOCAL_ENDPOINT: &str = "tcp/127.0.0.1:7447";
+/// A port of the service's own on the loopback interface.
+pub const OWN_ENDPOINT: &str = "tcp/127.0.0.1:0";
 
 impl Default for NetSettings {
     /// Works on one machine with no configuration: every service tries to listen on
     /// 127.0.0.1:7447 (the first one gets it; a taken port is not an error) and connects to it.
+    /// Each also listens on a port of its own (127.0.0.1:0), which Zenoh's gossip passes on
+    /// through the rendezvous, so that every pair of peers connects directly (peers do not
+    /// forward each other's messages).
     fn default() -> Self {
         NetSettings {
             mode: "peer".into(),
-            listen: vec![LOCAL_ENDPOINT.into()],
+            listen: vec![LOCAL_ENDPOINT.into(), OWN_ENDPOINT.into()],
             connect: vec![LOCAL_ENDPOINT.into()],
             multicast: false,
         }
@@ -77,7 +82,10 @@ mod tests {
     fn default_pairs() {
         let p = NetSettings::default().config_pairs();
         assert!(p.contains(&("mode".into(), "\"peer\"".into())));
-        assert!(p.contains(&("listen/endpoints".into(), "[\"tcp/127.0.0.1:7447\"]".into())));
+        assert!(p.contains(&(
+            "listen/endpoints".into(),
+            "[\"tcp/127.0.0.1:7447\",\"tcp/127.0.0.1:0\"]".into()
+        )));
         assert!(p.contains(&("scouting/multicast/enabled".into(), "false".into())));
     }
 }

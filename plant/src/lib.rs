@@ -109,17 +109,30 @@ pub struct SimRobot {
 }
 
 impl SimRobot {
-    pub fn of_scenario(s: &Scenario, index: usize) -> SimRobot {
+    pub fn new(id: RobotId, pose: Pose2, disturbance: Disturbance, ts: f64) -> SimRobot {
         SimRobot {
-            id: s.robots[index].id,
-            body: Unicycle::new(start_pose(s, index)),
-            disturbance: s.robots[index].disturbance.clone(),
-            ts: s.sampling_period.get(),
+            id,
+            body: Unicycle::new(pose),
+            disturbance,
+            ts,
         }
+    }
+
+    pub fn of_scenario(s: &Scenario, index: usize) -> SimRobot {
+        SimRobot::new(
+            s.robots[index].id,
+            start_pose(s, index),
+            s.robots[index].disturbance.clone(),
+            s.sampling_period.get(),
+        )
     }
 
     pub fn pose(&self) -> Pose2 {
         self.body.pose
+    }
+
+    pub fn ts(&self) -> f64 {
+        self.ts
     }
 
     /// f_d(k) of the scenario.
@@ -133,11 +146,8 @@ impl SimRobot {
         self.body.step(v_a, w_a, f_d, self.ts);
     }
 
-    /// Continuous time (real-time bases): (v_a, w_a) held for `dt` seconds from time `t`
-    /// (seconds from frame 0), with the disturbance of the step t falls in.
-    pub fn advance(&mut self, t: f64, dt: f64, v_a: f64, w_a: f64) {
-        let k = (t / self.ts).floor().max(0.0) as u64;
-        let f_d = self.f_d(k);
+    /// Continuous time (real-time bases): (v_a, w_a + f_d) held for `dt` seconds.
+    pub fn advance(&mut self, dt: f64, v_a: f64, w_a: f64, f_d: f64) {
         self.body.step(v_a, w_a, f_d, dt);
     }
 }

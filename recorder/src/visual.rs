@@ -228,9 +228,9 @@ impl Mapper {
             Stream::State => Some(self.state(decode!(ControllerState, "state"))),
             Stream::Trace => Some(self.trace(decode!(StepTrace, "trace"))),
             Stream::Event => Some(self.event(decode!(BridgeEvent, "event"))),
-            Stream::ControllerEvent => Some(
-                self.controller_event(decode!(ControllerEvent, "controller event")),
-            ),
+            Stream::ControllerEvent => {
+                Some(self.controller_event(decode!(ControllerEvent, "controller event")))
+            }
             Stream::Odom => Some(self.odom(decode!(Odom, "odom"))),
             // Plans are exchanged between neighbours; their content is in the trace and the
             // state. Telemetry has no shapes yet.

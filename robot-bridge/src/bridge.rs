@@ -19,6 +19,8 @@ pub struct BridgeConfig {
 pub struct BridgeCore {
     cfg: BridgeConfig,
     last_valid: Option<Stamp>,
+    /// The control step of the command being applied.
+    step: Option<u64>,
     current: (f64, f64),
     watchdog_stopped: bool,
 }
@@ -31,6 +33,7 @@ impl BridgeCore {
         BridgeCore {
             cfg,
             last_valid: None,
+            step: None,
             current: (0.0, 0.0),
             watchdog_stopped: false,
         }
@@ -96,9 +99,15 @@ impl BridgeCore {
             ));
         }
         self.current = (v, w);
+        self.step = Some(cmd.step);
         self.last_valid = Some(now);
         self.watchdog_stopped = false;
         out
+    }
+
+    /// The control step of the last valid command (None before the first).
+    pub fn step(&self) -> Option<u64> {
+        self.step
     }
 
     /// The velocity to apply at `now`, and a report when the watchdog has just stopped the base.

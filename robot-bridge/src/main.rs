@@ -2,6 +2,7 @@
 
 use anyhow::{bail, Context as _};
 use clap::{Parser, Subcommand};
+use interfaces::clock::Clock;
 use robot_bridge::host::HostEvent;
 use robot_bridge::kobuki::feedback::Version;
 use robot_bridge::serial::{LinkEvent, SerialHost};
@@ -63,30 +64,31 @@ enum Command {
         /// Drive the simulated plant directly instead of a serial base.
         #[arg(long)]
         sim: bool,
-        /// Angular-velocity disturbance of the simulated plant (rad/s).
-        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        /// With --sim: the scenario the robot is in. The plant starts at its start pose, turns
+        /// with its disturbance profile f_d(k) (k: the commanded step), and the limits come
+        /// from the scenario.
+        #[arg(long, requires = "sim")]
+        scenario: Option<PathBuf>,
+        /// With --sim: stepped (one sample of Ts per command, for `fleet up --clock stepped`)
+        /// or realtime.
+        #[arg(long, default_value = "realtime", requires = "sim")]
+        clock: Clock,
+        /// Angular-velocity disturbance of the simulated plant without a scenario (rad/s).
+        #[arg(
+            long,
+            default_value_t = 0.0,
+            allow_hyphen_values = true,
+            conflicts_with = "scenario"
+        )]
         disturbance: f64,
-        /// Key namespace.
-        #[arg(long, default_value = interfaces::keys::DEFAULT_NAMESPACE)]
-        namespace: String,
-        /// Zenoh mode: peer or client.
-        #[arg(long, default_value = "peer")]
-        mode: String,
-        /// Zenoh endpoints to listen on (repeatable); default tcp/127.0.0.1:7447.
+        #[command(flatten)]
+        net: interfaces::cli::NetArgs,
+        /// Linear velocity limit (m/s); default 0.7, or the scenario's.
         #[arg(long)]
-        listen: Vec<String>,
-        /// Zenoh endpoints to connect to (repeatable); default tcp/127.0.0.1:7447.
+        v_max: Option<f64>,
+        /// Angular velocity limit (rad/s); default pi, or the scenario's.
         #[arg(long)]
-        connect: Vec<String>,
-        /// Enable multicast scouting.
-        #[arg(long)]
-        multicast: bool,
-        /// Linear velocity limit (m/s).
-        #[arg(long, default_value_t = 0.7)]
-        v_max: f64,
-        /// Angular velocity limit (rad/s).
-        #[arg(long, default_value_t = W_MAX)]
-        w_max: f64,
+        w_max: Option<f64>,
         /// Stop the base when no valid command arrived for this long (s).
         #[arg(long, default_value_t = 0.2)]
         cmd_timeout: f64,
@@ -202,12 +204,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             robot,
             port,
             sim,
+            scenario,
+            clock,
             disturbance,
-            namespace,
-            mode,
-            listen,
-            connect,
-            multicast,
+            net,
             v_max,
             w_max,
             cmd_timeout,
@@ -217,42 +217,71 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             use robot_bridge::service;
             use std::sync::atomic::AtomicBool;
             use std::sync::Arc;
+            let id = interfaces::RobotId(robot);
+            let scenario = scenario
+                .map(|p| {
+                    interfaces::config::Scenario::from_file(&p).map_err(|e| anyhow::anyhow!("{e}"))
+                })
+                .transpose()?;
+            let (v_max, w_max) = match &scenario {
+                Some(s) => (
+                    v_max.unwrap_or(s.limits.v_max.get()),
+                    w_max.unwrap_or(s.limits.w_max.get()),
+                ),
+                None => (v_max.unwrap_or(0.7), w_max.unwrap_or(W_MAX)),
+            };
             if !(v_max > 0.0 && w_max > 0.0 && cmd_timeout > 0.0) {
                 bail!("--v-max, --w-max and --cmd-timeout must be positive");
             }
-            let net = interfaces::net::NetSettings {
-                mode,
-                multicast,
-                ..interfaces::net::NetSettings::with_endpoints(listen, connect)
-            };
             let stop = Arc::new(AtomicBool::new(false));
             for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
                 signal_hook::flag::register(sig, Arc::clone(&stop))
                     .context("installing signal handlers")?;
             }
-            let base = match (sim, port) {
-                (true, _) => service::sim_base(disturbance),
-                (false, Some(p)) => {
-                    service::Base::Serial(Box::new(SerialHost::new(&p, !wheel_heading)))
+            let plant = match &scenario {
+                Some(s) => {
+                    let i = s.index_of(id).with_context(|| {
+                        format!("--robot {robot}: not a robot of scenario `{}`", s.name)
+                    })?;
+                    Some(plant::SimRobot::of_scenario(s, i))
                 }
-                (false, None) => bail!("give --port <device> or --sim"),
+                None => None,
             };
             let cfg = service::ServiceConfig {
                 bridge: robot_bridge::bridge::BridgeConfig {
-                    robot: interfaces::RobotId(robot),
+                    robot: id,
                     v_max,
                     w_max,
                     command_timeout: cmd_timeout,
                 },
-                keys: interfaces::keys::Keys::new(namespace),
-                net,
+                keys: net.keys(),
+                net: net.settings(),
                 duration: (duration > 0.0).then(|| Duration::from_secs_f64(duration)),
             };
-            eprintln!(
-                "robot-bridge[{robot}]: running ({})",
-                if sim { "simulated base" } else { "serial base" }
-            );
-            let events = service::run(cfg, base, stop)?;
+            let events = match (sim, clock) {
+                (true, Clock::Stepped) => {
+                    let plant = plant.context("--clock stepped needs --scenario")?;
+                    eprintln!("robot-bridge[{robot}]: running (simulated base, stepped clock)");
+                    service::run_stepped(cfg, plant, stop)?
+                }
+                (true, Clock::Realtime) => {
+                    let base = match plant {
+                        Some(p) => service::Base::Sim(p),
+                        None => service::sim_base(id, disturbance),
+                    };
+                    eprintln!("robot-bridge[{robot}]: running (simulated base)");
+                    service::run(cfg, base, stop)?
+                }
+                (false, _) => {
+                    let p = port.context("give --port <device> or --sim")?;
+                    eprintln!("robot-bridge[{robot}]: running (serial base)");
+                    service::run(
+                        cfg,
+                        service::Base::Serial(Box::new(SerialHost::new(&p, !wheel_heading))),
+                        stop,
+                    )?
+                }
+            };
             eprintln!("robot-bridge[{robot}]: stopped after {events} events");
             Ok(())
         }

@@ -1,16 +1,17 @@
 //! The bridge service: subscribes its robot's `cmd`, drives the base (a serial Kobuki, or the
 //! plant directly with `--sim`), publishes `odom` (and `truth` in simulation) and reports every
 //! refused, clamped or watchdog event on `event`. Runs on Zenoh's synchronous API from a plain
-//! thread at 50 Hz.
+//! thread at 50 Hz, or, with the stepped clock ([`run_stepped`]), one sample per command.
 
 use crate::bridge::{BridgeConfig, BridgeCore, Report};
 use crate::serial::{LinkEvent, SerialHost};
 use interfaces::codec;
 use interfaces::keys::{Keys, Stream};
+use interfaces::msg::Command;
 use interfaces::msg::{BridgeEvent, BridgeEventKind, Odom, Pose};
 use interfaces::net::NetSettings;
 use interfaces::{Component, Header, Sender, Stamp};
-use plant::{Pose2, Unicycle};
+use plant::{Pose2, SimRobot};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -19,11 +20,9 @@ use zenoh::Wait;
 /// The base the bridge drives.
 #[derive(Debug)]
 pub enum Base {
-    /// The unicycle plant, with a constant angular-velocity disturbance (rad/s).
-    Sim {
-        plant: Unicycle,
-        disturbance: f64,
-    },
+    /// The plant of (2), with the disturbance f_d(k) of the step being commanded (while the
+    /// base moves: a stopped base does not turn).
+    Sim(SimRobot),
     Serial(Box<SerialHost>),
 }
 
@@ -119,14 +118,13 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> anyhow:
         let dt = last.elapsed().as_secs_f64();
         last = Instant::now();
         match &mut base {
-            Base::Sim { plant, disturbance } => {
-                let f_d = if v != 0.0 || w != 0.0 {
-                    *disturbance
-                } else {
-                    0.0
+            Base::Sim(plant) => {
+                let f_d = match core.step() {
+                    Some(k) if v != 0.0 || w != 0.0 => plant.f_d(k),
+                    _ => 0.0,
                 };
-                plant.step(v, w, f_d, dt);
-                let p = plant.pose;
+                plant.advance(dt, v, w, f_d);
+                let p = plant.pose();
                 let odom = Odom {
                     header: header(&mut seq),
                     robot,
@@ -213,14 +211,136 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> anyhow:
     Ok(events)
 }
 
-/// A simulated base at the origin.
-pub fn sim_base(disturbance: f64) -> Base {
-    Base::Sim {
-        plant: Unicycle::new(Pose2 {
+/// A simulated base at the origin with a constant angular-velocity disturbance (rad/s) and
+/// samples of 0.05 s.
+pub fn sim_base(robot: interfaces::RobotId, disturbance: f64) -> Base {
+    Base::Sim(SimRobot::new(
+        robot,
+        Pose2 {
             x: 0.0,
             y: 0.0,
             theta: 0.0,
-        }),
-        disturbance,
+        },
+        interfaces::config::Disturbance::Step {
+            amplitude: disturbance.into(),
+            after_step: -1,
+        },
+        0.05,
+    ))
+}
+
+/// The stepped clock: the simulated base integrates exactly one sample per command. It starts at
+/// step 0 and publishes its true pose for frame 0 (again every 0.1 s until the first command,
+/// for a camera that subscribes late); a command for the current step k is checked like any
+/// other (on the simulated clock, Stamp::of_step(k)), applied for one Ts with f_d(k), and the
+/// pose of frame k + 1 is published. Commands of other steps are counted and ignored. Returns
+/// the number of events.
+pub fn run_stepped(
+    cfg: ServiceConfig,
+    mut plant: SimRobot,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<u64> {
+    let robot = cfg.bridge.robot;
+    let session =
+        open_session(&cfg.net).map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
+    let sub = session
+        .declare_subscriber(cfg.keys.robot(robot, Stream::Cmd))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let token = session
+        .liveliness()
+        .declare_token(cfg.keys.liveliness(robot.0, Component::RobotBridge))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let sender = Sender {
+        system: robot.0,
+        component: Component::RobotBridge,
+    };
+    let ts = plant.ts();
+    let mut core = BridgeCore::new(cfg.bridge);
+    let (mut seq, mut events, mut k, mut ignored) = (0u64, 0u64, 0u64, 0u64);
+    let put = |stream: Stream, bytes: Vec<u8>| {
+        let _ = session
+            .put(cfg.keys.robot(robot, stream), bytes)
+            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+            .wait();
+    };
+    let truth = |k: u64, seq: &mut u64, plant: &SimRobot| {
+        *seq += 1;
+        let p = plant.pose();
+        codec::encode(&Pose {
+            header: Header {
+                stamp: Stamp::of_step(k, ts),
+                seq: *seq,
+                sender,
+            },
+            robot,
+            frame: k,
+            x: p.x,
+            y: p.y,
+            theta: p.theta,
+            quality: 1.0,
+        })
+    };
+    if let Ok(b) = truth(0, &mut seq, &plant) {
+        put(Stream::Truth, b);
     }
+    let mut last_truth = Instant::now();
+    let start = Instant::now();
+    while !stop.load(Ordering::Relaxed) && cfg.duration.is_none_or(|d| start.elapsed() < d) {
+        let sample = match sub.recv_timeout(Duration::from_millis(50)) {
+            Ok(Some(s)) => s,
+            Ok(None) => {
+                if k == 0 && last_truth.elapsed() >= Duration::from_millis(100) {
+                    if let Ok(b) = truth(0, &mut seq, &plant) {
+                        put(Stream::Truth, b);
+                    }
+                    last_truth = Instant::now();
+                }
+                continue;
+            }
+            Err(_) => break,
+        };
+        let payload = sample.payload().to_bytes();
+        let step = codec::decode::<Command>(&payload).map(|c| c.step);
+        if matches!(step, Ok(s) if s != k) {
+            ignored += 1;
+            continue;
+        }
+        let now = Stamp::of_step(k, ts);
+        let reports = core.on_command(now, &payload);
+        for r in &reports {
+            events += 1;
+            eprintln!("robot-bridge[{robot}]: {:?}: {}", r.0, r.1);
+            seq += 1;
+            let ev = BridgeEvent {
+                header: Header {
+                    stamp: now,
+                    seq,
+                    sender,
+                },
+                robot,
+                kind: r.0,
+                detail: r.1.clone(),
+            };
+            if let Ok(b) = codec::encode(&ev) {
+                put(Stream::Event, b);
+            }
+        }
+        if core.step() != Some(k) {
+            // Refused: the base waits for a valid command of this step.
+            continue;
+        }
+        let ((v, w), _) = core.tick(now);
+        plant.step(k, v, w);
+        k += 1;
+        if let Ok(b) = truth(k, &mut seq, &plant) {
+            put(Stream::Truth, b);
+        }
+    }
+    eprintln!("robot-bridge[{robot}]: stepped through {k} samples ({ignored} commands of other steps ignored)");
+    drop(sub);
+    let _ = token.undeclare().wait();
+    let _ = session.close().wait();
+    Ok(events)
 }

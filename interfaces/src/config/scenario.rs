@@ -38,6 +38,47 @@ pub struct Scenario {
     /// What the experiment runner runs and how it scores it.
     #[serde(default)]
     pub experiment: ExperimentParams,
+    /// The simulated camera of the live stack (`camera-localizer sim`).
+    #[serde(default)]
+    pub camera: CameraParams,
+}
+
+/// The simulated camera: what it adds to the true poses. Defaults: exact, no latency, no
+/// dropout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CameraParams {
+    /// Standard deviation of the Gaussian noise on x and y (m).
+    #[serde(default)]
+    pub noise_xy: Num,
+    /// Standard deviation of the Gaussian noise on theta (rad).
+    #[serde(default)]
+    pub noise_theta: Num,
+    /// Positions are rounded to multiples of this (m); 0: not rounded.
+    #[serde(default)]
+    pub quantum_xy: Num,
+    /// Headings are rounded to multiples of this (rad); 0: not rounded.
+    #[serde(default)]
+    pub quantum_theta: Num,
+    /// Real time: a pose is published this long after its frame's capture (s).
+    #[serde(default)]
+    pub latency: Num,
+    /// Probability that a robot's pose of a frame is lost.
+    #[serde(default)]
+    pub dropout: Num,
+}
+
+impl Default for CameraParams {
+    fn default() -> Self {
+        CameraParams {
+            noise_xy: Num(0.0),
+            noise_theta: Num(0.0),
+            quantum_xy: Num(0.0),
+            quantum_theta: Num(0.0),
+            latency: Num(0.0),
+            dropout: Num(0.0),
+        }
+    }
 }
 
 /// The methods of Table I.

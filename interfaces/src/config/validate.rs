@@ -299,6 +299,17 @@ impl Scenario {
             v.err("design.q_max", "must be at least 1");
         }
         v.positive("design.epsilon", d.epsilon);
+        let c = &self.camera;
+        for (f, x) in [
+            ("camera.noise_xy", c.noise_xy),
+            ("camera.noise_theta", c.noise_theta),
+            ("camera.quantum_xy", c.quantum_xy),
+            ("camera.quantum_theta", c.quantum_theta),
+            ("camera.latency", c.latency),
+        ] {
+            v.range(f, x, 0.0, f64::INFINITY, "[0, inf)");
+        }
+        v.range("camera.dropout", c.dropout, 0.0, 1.0, "[0, 1]");
         v.open_range(
             "design.lmi_margin",
             d.lmi_margin,

@@ -1,0 +1,266 @@
+//! `camera-localizer`: robot poses over Zenoh. `sim` is the simulated camera of the live stack.
+
+use anyhow::Context as _;
+use camera_localizer::sim::SimCamera;
+use clap::{Parser, Subcommand};
+use interfaces::cli::NetArgs;
+use interfaces::clock::Clock;
+use interfaces::codec;
+use interfaces::config::Scenario;
+use interfaces::keys::Stream;
+use interfaces::msg::Pose;
+use interfaces::{Component, RobotId, Stamp};
+use std::collections::{BTreeMap, VecDeque};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{channel, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use zenoh::Wait;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "camera-localizer",
+    version,
+    about = "Robot poses for the controllers: the simulated camera"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// The simulated camera: subscribes the simulated bases' `<ns>/robot/*/truth` and publishes
+    /// each robot's `<ns>/robot/<id>/pose` with the frame number k, one frame per Ts, with the
+    /// noise, quantisation, latency and dropout of the scenario's [camera] table. With the
+    /// stepped clock frame k is published when every robot's truth of frame k is in (latency
+    /// does not apply). Declares `<ns>/alive/0/camera-localizer`; stops on SIGINT / SIGTERM.
+    Sim {
+        /// Scenario file (TOML).
+        #[arg(long)]
+        scenario: PathBuf,
+        /// stepped or realtime.
+        #[arg(long, default_value = "realtime")]
+        clock: Clock,
+        /// Frames to publish (default: the scenario's steps); then the camera idles.
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Wait for the start signal on `<ns>/fleet/start` (what `fleet up` sends once every
+        /// component is up) before frame 0.
+        #[arg(long)]
+        wait_start: bool,
+        #[command(flatten)]
+        net: NetArgs,
+    },
+}
+
+fn main() -> ExitCode {
+    let Command::Sim {
+        scenario,
+        clock,
+        steps,
+        wait_start,
+        net,
+    } = Cli::parse().command;
+    let s = match Scenario::from_file(&scenario) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match sim(
+        &s,
+        clock,
+        steps.unwrap_or(u64::from(s.steps)),
+        wait_start,
+        &net,
+    ) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn system_stamp() -> Stamp {
+    Stamp(
+        SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64),
+    )
+}
+
+enum Input {
+    Truth(Vec<u8>),
+    Start,
+}
+
+fn sim(
+    s: &Scenario,
+    clock: Clock,
+    steps: u64,
+    wait_start: bool,
+    net: &NetArgs,
+) -> anyhow::Result<()> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    let keys = net.keys();
+    let mut config = zenoh::Config::default();
+    for (k, v) in net.settings().config_pairs() {
+        config
+            .insert_json5(&k, &v)
+            .map_err(|e| anyhow::anyhow!("Zenoh setting {k} = {v}: {e}"))?;
+    }
+    let session = zenoh::open(config)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
+    let z = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    let (tx, rx) = channel::<Input>();
+    let tx2 = tx.clone();
+    let _truths = session
+        .declare_subscriber(keys.all_robots(Stream::Truth))
+        .callback(move |sample| {
+            let _ = tx.send(Input::Truth(sample.payload().to_bytes().into_owned()));
+        })
+        .wait()
+        .map_err(z)?;
+    let _start = session
+        .declare_subscriber(keys.fleet("start"))
+        .callback(move |_| {
+            let _ = tx2.send(Input::Start);
+        })
+        .wait()
+        .map_err(z)?;
+    let token = session
+        .liveliness()
+        .declare_token(keys.liveliness(0, Component::CameraLocalizer))
+        .wait()
+        .map_err(z)?;
+    let ids: Vec<RobotId> = s.robots.iter().map(|r| r.id).collect();
+    let ts = s.sampling_period.get();
+    let mut camera = SimCamera::new(s);
+    // Truths by robot: with the stepped clock every frame waiting; in real time the newest.
+    let mut truths: BTreeMap<RobotId, BTreeMap<u64, [f64; 3]>> = BTreeMap::new();
+    let mut started = !wait_start;
+    let publish = |p: &Pose| {
+        if let Ok(b) = codec::encode(p) {
+            let _ = session
+                .put(keys.robot(p.robot, Stream::Pose), b)
+                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                .wait();
+        }
+    };
+    let absorb = |i: Input,
+                  truths: &mut BTreeMap<RobotId, BTreeMap<u64, [f64; 3]>>,
+                  started: &mut bool| match i {
+        Input::Start => *started = true,
+        Input::Truth(b) => {
+            if let Ok(t) = codec::decode::<Pose>(&b) {
+                let frames = truths.entry(t.robot).or_default();
+                if clock == Clock::Realtime {
+                    frames.clear();
+                }
+                frames.insert(t.frame, [t.x, t.y, t.theta]);
+            }
+        }
+    };
+    eprintln!(
+        "camera-localizer: simulated camera for {} robots, {clock} clock, {steps} frames{}",
+        ids.len(),
+        if wait_start {
+            ", waiting for the start signal"
+        } else {
+            ""
+        }
+    );
+    let mut k = 0u64;
+    let mut t0: Option<Instant> = None;
+    let mut delayed: VecDeque<(Instant, Pose)> = VecDeque::new();
+    let latency = Duration::from_secs_f64(camera.latency());
+    while !stop.load(Ordering::Relaxed) {
+        // What to wait for next: the start signal, the next frame's truths (stepped), or the
+        // next frame time or delayed pose (real time).
+        let wake = match (started, clock) {
+            (false, _) | (true, Clock::Stepped) => Instant::now() + Duration::from_millis(50),
+            (true, Clock::Realtime) => {
+                let next = t0.map_or(Instant::now(), |t| {
+                    t + Duration::from_secs_f64(k as f64 * ts)
+                });
+                let due = delayed.front().map(|(t, _)| *t);
+                due.map_or(next, |d| d.min(next))
+            }
+        };
+        let now = Instant::now();
+        if wake > now {
+            match rx.recv_timeout(wake - now) {
+                Ok(i) => absorb(i, &mut truths, &mut started),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        while let Ok(i) = rx.try_recv() {
+            absorb(i, &mut truths, &mut started);
+        }
+        while delayed.front().is_some_and(|(t, _)| *t <= Instant::now()) {
+            if let Some((_, p)) = delayed.pop_front() {
+                publish(&p);
+            }
+        }
+        if !started || k >= steps {
+            continue;
+        }
+        match clock {
+            Clock::Stepped => {
+                if !ids
+                    .iter()
+                    .all(|id| truths.get(id).is_some_and(|f| f.contains_key(&k)))
+                {
+                    continue;
+                }
+                let stamp = Stamp::of_step(k, ts);
+                for id in &ids {
+                    let truth = truths.get_mut(id).and_then(|f| f.remove(&k));
+                    if let Some(p) = truth.and_then(|t| camera.observe(*id, k, stamp, t)) {
+                        publish(&p);
+                    }
+                }
+                for f in truths.values_mut() {
+                    f.retain(|frame, _| *frame > k);
+                }
+                k += 1;
+            }
+            Clock::Realtime => {
+                let start = *t0.get_or_insert_with(Instant::now);
+                if Instant::now() < start + Duration::from_secs_f64(k as f64 * ts) {
+                    continue;
+                }
+                let stamp = system_stamp();
+                for id in &ids {
+                    let truth = truths.get(id).and_then(|f| f.values().next_back().copied());
+                    if let Some(p) = truth.and_then(|t| camera.observe(*id, k, stamp, t)) {
+                        if latency.is_zero() {
+                            publish(&p);
+                        } else {
+                            delayed.push_back((Instant::now() + latency, p));
+                        }
+                    }
+                }
+                k += 1;
+            }
+        }
+        if k == steps {
+            eprintln!("camera-localizer: published {steps} frames");
+        }
+    }
+    let _ = token.undeclare().wait();
+    let _ = session.close().wait();
+    eprintln!("camera-localizer: stopped after {k} frames");
+    Ok(())
+}

@@ -97,6 +97,7 @@ fn system_stamp() -> Stamp {
 enum Input {
     Truth(Vec<u8>),
     Start,
+    Alive(String, bool),
 }
 
 fn sim(
@@ -124,6 +125,7 @@ fn sim(
     let z = |e: zenoh::Error| anyhow::anyhow!("{e}");
     let (tx, rx) = channel::<Input>();
     let tx2 = tx.clone();
+    let tx3 = tx.clone();
     let _truths = session
         .declare_subscriber(keys.all_robots(Stream::Truth))
         .callback(move |sample| {
@@ -138,6 +140,18 @@ fn sim(
         })
         .wait()
         .map_err(z)?;
+    let _alive = session
+        .liveliness()
+        .declare_subscriber(keys.liveliness_all())
+        .history(true)
+        .callback(move |sample| {
+            let up = sample.kind() == zenoh::sample::SampleKind::Put;
+            let _ = tx3.send(Input::Alive(sample.key_expr().as_str().to_owned(), up));
+        })
+        .wait()
+        .map_err(z)?;
+    let wanted = net.wait_for_keys().map_err(anyhow::Error::msg)?;
+    let mut present: std::collections::BTreeSet<String> = Default::default();
     let token = session
         .liveliness()
         .declare_token(keys.liveliness(0, Component::CameraLocalizer))
@@ -159,8 +173,16 @@ fn sim(
     };
     let absorb = |i: Input,
                   truths: &mut BTreeMap<RobotId, BTreeMap<u64, [f64; 3]>>,
-                  started: &mut bool| match i {
+                  started: &mut bool,
+                  present: &mut std::collections::BTreeSet<String>| match i {
         Input::Start => *started = true,
+        Input::Alive(key, up) => {
+            if up {
+                present.insert(key);
+            } else {
+                present.remove(&key);
+            }
+        }
         Input::Truth(b) => {
             if let Ok(t) = codec::decode::<Pose>(&b) {
                 let frames = truths.entry(t.robot).or_default();
@@ -200,20 +222,21 @@ fn sim(
         let now = Instant::now();
         if wake > now {
             match rx.recv_timeout(wake - now) {
-                Ok(i) => absorb(i, &mut truths, &mut started),
+                Ok(i) => absorb(i, &mut truths, &mut started, &mut present),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => break,
             }
         }
         while let Ok(i) = rx.try_recv() {
-            absorb(i, &mut truths, &mut started);
+            absorb(i, &mut truths, &mut started, &mut present);
         }
         while delayed.front().is_some_and(|(t, _)| *t <= Instant::now()) {
             if let Some((_, p)) = delayed.pop_front() {
                 publish(&p);
             }
         }
-        if !started || k >= steps {
+        // Frame 0 waits for every component it publishes to (--wait-for).
+        if !started || k >= steps || (k == 0 && !wanted.iter().all(|w| present.contains(w))) {
             continue;
         }
         match clock {

@@ -144,7 +144,9 @@ fn run(
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("installing signal handlers")?;
     }
+    let wait_for = net.wait_for_keys().map_err(anyhow::Error::msg)?;
     let cfg = ServiceConfig {
+        wait_for,
         robot,
         method,
         clock,

@@ -18,7 +18,7 @@ use interfaces::msg::{
 use interfaces::net::NetSettings;
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
 use serde::Serialize;
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{channel, Receiver, RecvTimeoutError};
 use std::sync::Arc;
@@ -40,6 +40,8 @@ pub struct ServiceConfig {
     /// Stepped clock: how long to wait for a neighbour before treating its plan as late and
     /// saying so (a stepped run is only deterministic while nobody is late).
     pub stepped_timeout: Duration,
+    /// Liveliness keys that must be visible before the first step (`--wait-for`).
+    pub wait_for: Vec<String>,
 }
 
 /// Nanoseconds since the UNIX epoch: the real-time clock of the stack.
@@ -66,7 +68,7 @@ fn open_session(net: &NetSettings) -> anyhow::Result<zenoh::Session> {
 enum Input {
     Pose(Vec<u8>),
     Plan(Vec<u8>),
-    Alive(u16, bool),
+    Alive(String, bool),
 }
 
 /// What the service counted, printed when it stops.
@@ -88,6 +90,8 @@ struct Live<'a> {
     book: PlanBook,
     /// Neighbour -> whether its liveliness token is present (absent until first seen).
     alive: BTreeMap<RobotId, bool>,
+    /// Every liveliness token present.
+    present: BTreeSet<String>,
     poses: VecDeque<Pose>,
     last_frame: Option<u64>,
     session: &'a zenoh::Session,
@@ -168,7 +172,15 @@ impl Live<'_> {
                 Ok(_) => {}
                 Err(_) => self.summary.undecodable += 1,
             },
-            Input::Alive(system, up) => {
+            Input::Alive(key, up) => {
+                if up {
+                    self.present.insert(key.clone());
+                } else {
+                    self.present.remove(&key);
+                }
+                let Some((system, "controller")) = self.cfg.keys.parse_liveliness(&key) else {
+                    return;
+                };
                 let id = RobotId(system);
                 if !self.neighbours.contains(&id) {
                     return;
@@ -309,18 +321,14 @@ pub fn run(
                 .map_err(z)?,
         );
     }
-    let keys = cfg.keys.clone();
     let tx_alive = tx;
     let _alive_sub = session
         .liveliness()
         .declare_subscriber(cfg.keys.liveliness_all())
         .history(true)
         .callback(move |sample| {
-            if let Some((system, "controller")) = keys.parse_liveliness(sample.key_expr().as_str())
-            {
-                let up = sample.kind() == zenoh::sample::SampleKind::Put;
-                let _ = tx_alive.send(Input::Alive(system, up));
-            }
+            let up = sample.kind() == zenoh::sample::SampleKind::Put;
+            let _ = tx_alive.send(Input::Alive(sample.key_expr().as_str().to_owned(), up));
         })
         .wait()
         .map_err(z)?;
@@ -338,6 +346,7 @@ pub fn run(
         neighbours: neighbours.clone(),
         book: PlanBook::new(),
         alive: BTreeMap::new(),
+        present: BTreeSet::new(),
         poses: VecDeque::new(),
         last_frame: None,
         session: &session,
@@ -359,6 +368,20 @@ pub fn run(
     );
     let q_max = s.design.q_max;
     let mut late_events: BTreeMap<RobotId, Instant> = BTreeMap::new();
+    // The components this one publishes to must see its messages from the first step on; the
+    // readiness token says that they do.
+    if !cfg.wait_for.is_empty() {
+        let far = Instant::now() + Duration::from_secs(3600);
+        let wanted = cfg.wait_for.clone();
+        if !live.wait_until(far, |l| wanted.iter().all(|k| l.present.contains(k))) {
+            return Ok(live.summary.clone());
+        }
+    }
+    let ready = session
+        .liveliness()
+        .declare_token(cfg.keys.ready(cfg.robot.0, Component::Controller))
+        .wait()
+        .map_err(z)?;
 
     while let Some(pose) = live.next_pose() {
         let t0 = Instant::now();
@@ -509,6 +532,7 @@ pub fn run(
     let summary = live.summary.clone();
     drop(live);
     drop(plan_subs);
+    let _ = ready.undeclare().wait();
     let _ = token.undeclare().wait();
     let _ = session.close().wait();
     Ok(summary)

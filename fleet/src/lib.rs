@@ -7,5 +7,7 @@ pub mod experiment;
 pub mod metrics;
 pub mod plot;
 pub mod record;
+pub mod report;
 pub mod resim;
+pub mod up;
 pub mod world;

@@ -22,6 +22,62 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Run the live stack of a scenario on this machine, each component its own OS process on
+    /// the one-machine rendezvous: a simulated bridge and a controller per robot, the
+    /// simulated camera and the recorder (<OUT>/run.mcap, <OUT>/run.rrd). Designs the scenario
+    /// first (or takes --design), checks go/no-go (every component's liveliness token) before
+    /// the first frame, shows a live table, stops the bases first on completion or Ctrl-C, then
+    /// prints Table II of the run from the recording. Exit status 1 when a component died or the
+    /// run did not converge; 2 for bad input; 3 for no-go.
+    Up {
+        /// Scenario file (TOML), e.g. scenarios/paper.toml.
+        scenario: PathBuf,
+        /// stepped: simulated time over the network, the same series as `fleet experiment`
+        /// bit for bit; realtime: the system clock, 1/Ts frames, deadlines.
+        #[arg(long, default_value = "realtime")]
+        clock: interfaces::clock::Clock,
+        /// Method of Table I.
+        #[arg(long, default_value = "ADRFC")]
+        method: String,
+        /// Steps (camera frames); default: the scenario's.
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Output directory: design.json, run.mcap, run.rrd, logs/.
+        #[arg(long, default_value = "out/up")]
+        out: PathBuf,
+        /// A design.json made by `design` for this scenario, instead of designing here.
+        #[arg(long)]
+        design: Option<PathBuf>,
+        /// No .rrd recording.
+        #[arg(long)]
+        no_rrd: bool,
+        /// Also start a Rerun viewer (the `rerun` program on PATH) and stream to it.
+        #[arg(long)]
+        rerun_spawn: bool,
+        /// Seconds go/no-go waits for every component's liveliness token.
+        #[arg(long, default_value_t = 30.0)]
+        go_timeout: f64,
+        #[command(flatten)]
+        net: interfaces::cli::NetArgs,
+    },
+    /// Table II of a recording, live (`fleet up`) or lockstep (`fleet experiment --record`),
+    /// rebuilt from its step traces by the same code as `fleet experiment`.
+    Report {
+        /// The .mcap recording.
+        file: PathBuf,
+        /// Scenario (TOML) instead of the one in the recording's metadata.
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Write the metrics and series as JSON here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Write the JSON Schema of every message type (the ones the recorder puts in MCAP files)
+    /// to <OUT>/<type>.json.
+    Schema {
+        #[arg(long, default_value = "out/schema")]
+        out: PathBuf,
+    },
     /// Run the selected methods on a scenario (offline design first), print the Table II
     /// comparison, write <OUT>/results.json and the figures of Section IV as SVG files.
     Experiment {
@@ -82,6 +138,60 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Up {
+            scenario,
+            clock,
+            method,
+            steps,
+            out,
+            design,
+            no_rrd,
+            rerun_spawn,
+            go_timeout,
+            net,
+        } => {
+            let s = match load(&scenario) {
+                Ok(s) => s,
+                Err(code) => return code,
+            };
+            match up(
+                &s,
+                &scenario,
+                clock,
+                &method,
+                steps,
+                &out,
+                design.as_deref(),
+                !no_rrd,
+                rerun_spawn,
+                go_timeout,
+                net,
+            ) {
+                Ok(code) => code,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Command::Report {
+            file,
+            scenario,
+            out,
+        } => match report(&file, scenario.as_deref(), out.as_deref()) {
+            Ok(code) => code,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Schema { out } => match schema(&out) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(1)
+            }
+        },
         Command::Bench {
             scenario,
             repeats,
@@ -374,5 +484,223 @@ fn run_experiment(
             if rrd { " and .rrd" } else { "" }
         );
     }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn up(
+    s: &Scenario,
+    file: &Path,
+    clock: interfaces::clock::Clock,
+    method: &str,
+    steps: Option<u64>,
+    out: &Path,
+    design_file: Option<&Path>,
+    rrd: bool,
+    rerun_spawn: bool,
+    go_timeout: f64,
+    net: interfaces::cli::NetArgs,
+) -> anyhow::Result<ExitCode> {
+    use std::sync::atomic::AtomicBool;
+    use std::sync::Arc;
+    let method = Method::ALL
+        .into_iter()
+        .find(|m| m.name().eq_ignore_ascii_case(method))
+        .with_context(|| format!("--method: unknown method `{method}` (known: ADRFC, CM1..CM6)"))?;
+    if s.online.nash_stop == interfaces::config::NashStop::Fleet {
+        anyhow::bail!("{}: online.nash_stop = \"fleet\" is a lockstep option; the live stack stops by neighbourhood", file.display());
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    // The design: made here, or given and checked against the scenario like a controller would.
+    let design_path = match design_file {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            controller::certified::Certified::from_design_json(s, &text, &p.display().to_string())?;
+            p.to_path_buf()
+        }
+        None => {
+            let t0 = Instant::now();
+            let d = design::run(s).with_context(|| format!("design of {}", file.display()))?;
+            if !d.all_certificates_pass() {
+                anyhow::bail!(
+                    "the design of {} fails its certificates; run `design {}` for the report",
+                    file.display(),
+                    file.display()
+                );
+            }
+            let p = out.join("design.json");
+            std::fs::write(
+                &p,
+                serde_json::to_string_pretty(&d.to_json(s, t0.elapsed().as_secs_f64()))?,
+            )
+            .with_context(|| format!("writing {}", p.display()))?;
+            eprintln!(
+                "fleet up: designed {} in {:.2} s, every certificate passes: {}",
+                s.name,
+                t0.elapsed().as_secs_f64(),
+                p.display()
+            );
+            p
+        }
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    let cfg = fleet::up::UpConfig {
+        scenario_file: file.to_path_buf(),
+        design_file: design_path,
+        out: out.to_path_buf(),
+        clock,
+        method,
+        steps: steps.unwrap_or(u64::from(s.steps)),
+        rrd,
+        rerun_spawn,
+        net,
+        go_timeout: std::time::Duration::from_secs_f64(go_timeout),
+        bin_dir: fleet::up::bin_dir(),
+    };
+    let outcome = match fleet::up::run(&cfg, s, stop) {
+        Ok(o) => o,
+        Err(e @ fleet::up::UpError::NoGo { .. }) => {
+            eprintln!("fleet up: {e}");
+            return Ok(ExitCode::from(3));
+        }
+        Err(e) => return Err(e.into()),
+    };
+    eprintln!(
+        "fleet up: stopped after {} complete steps; recording {}",
+        outcome.completed_steps,
+        outcome.recording.display()
+    );
+    let mut failed = false;
+    for d in &outcome.dead {
+        eprintln!("fleet up: {d}");
+        failed = true;
+    }
+    let code = report(&outcome.recording, Some(file), None)?;
+    if code != ExitCode::SUCCESS {
+        failed = true;
+    }
+    Ok(if failed && !outcome.interrupted {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+fn report(file: &Path, scenario: Option<&Path>, out: Option<&Path>) -> anyhow::Result<ExitCode> {
+    let rec = recorder::read::load(file)?;
+    if let Some(cut) = &rec.truncated {
+        eprintln!(
+            "{} is incomplete ({cut}); reporting what it holds",
+            file.display()
+        );
+    }
+    let s = match scenario {
+        Some(p) => Scenario::from_file(p)?,
+        None => recorder::convert::scenario_of(&rec)?.with_context(|| {
+            format!(
+                "{} holds no scenario in its metadata; give one with --scenario",
+                file.display()
+            )
+        })?,
+    };
+    let keys = recorder::convert::keys_of(&rec);
+    let r = fleet::report::from_messages(
+        &s,
+        &keys,
+        rec.messages
+            .iter()
+            .map(|m| (m.topic.as_str(), m.data.as_slice())),
+    );
+    let method = rec
+        .metadata
+        .get(recorder::sink::meta::METHOD)
+        .cloned()
+        .unwrap_or_else(|| "run".to_owned());
+    let results = experiment::Results {
+        scenario: s.name.clone(),
+        steps: r.complete_steps,
+        convergence_threshold: s.experiment.convergence_threshold.get(),
+        methods: [(
+            method.clone(),
+            experiment::MethodResult {
+                metrics: r.metrics.clone(),
+                series: r.series.clone(),
+            },
+        )]
+        .into_iter()
+        .collect(),
+        order: vec![method],
+    };
+    print!("{}", experiment::table(&results));
+    let per: Vec<String> = r
+        .steps_per_robot
+        .iter()
+        .map(|(id, n)| format!("robot {id}: {n}"))
+        .collect();
+    let span = match (r.steps.first(), r.steps.last()) {
+        (Some(a), Some(b)) if r.steps.len() as u64 != b - a + 1 || *a != 0 => format!(
+            " between steps {a} and {b} (the convergence step counts from step {a}: step {})",
+            r.convergence_at.map_or("-".into(), |k| k.to_string())
+        ),
+        _ => String::new(),
+    };
+    println!(
+        "{}: {} complete steps{span} (step traces per robot: {}){}",
+        file.display(),
+        r.complete_steps,
+        per.join(", "),
+        if r.undecodable > 0 {
+            format!(", {} undecodable traces", r.undecodable)
+        } else {
+            String::new()
+        }
+    );
+    if let Some(p) = out {
+        std::fs::write(p, serde_json::to_vec(&r)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(match r.metrics.convergence_step {
+        Some(_) if r.complete_steps > 0 => ExitCode::SUCCESS,
+        _ => {
+            println!(
+                "the run did not converge: E_f does not stay below {} up to step {}",
+                s.experiment.convergence_threshold.get(),
+                r.complete_steps
+            );
+            ExitCode::from(1)
+        }
+    })
+}
+
+fn schema(out: &Path) -> anyhow::Result<()> {
+    use interfaces::codec::{schema_name, schema_text};
+    use interfaces::msg::*;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let all = [
+        (schema_name::<Pose>(), schema_text::<Pose>()),
+        (schema_name::<Command>(), schema_text::<Command>()),
+        (schema_name::<Plan>(), schema_text::<Plan>()),
+        (
+            schema_name::<ControllerState>(),
+            schema_text::<ControllerState>(),
+        ),
+        (schema_name::<Odom>(), schema_text::<Odom>()),
+        (schema_name::<BridgeEvent>(), schema_text::<BridgeEvent>()),
+        (
+            schema_name::<ControllerEvent>(),
+            schema_text::<ControllerEvent>(),
+        ),
+        (schema_name::<StepTrace>(), schema_text::<StepTrace>()),
+    ];
+    for (name, text) in &all {
+        let p = out.join(format!("{name}.json"));
+        std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
+    }
+    println!("wrote {} schemas to {}", all.len(), out.display());
     Ok(())
 }

@@ -4,6 +4,7 @@
 //! a clock except the timing of each controller call, which is reported and never fed back.
 
 use controller::certified::Certified;
+use controller::graph::Topology;
 use controller::online::node::RobotController;
 use interfaces::angle::wrap;
 use interfaces::codec::{self, CodecError};
@@ -111,15 +112,15 @@ pub struct Series {
 }
 
 /// E_f of Section IV-B: sqrt(sum_i (sum_j a_ij |theta_i - theta_j - theta^r_ij|)^2), angles wrapped.
-pub fn formation_error(d: &Certified, theta: &[f64]) -> f64 {
+pub fn formation_error(topology: &Topology, theta: &[f64]) -> f64 {
     let n = theta.len();
     let mut total = 0.0;
     for i in 0..n {
         let mut s = 0.0;
         for j in 0..n {
-            let a = d.topology.adjacency[(i, j)];
+            let a = topology.adjacency[(i, j)];
             if a != 0.0 {
-                s += a * wrap(theta[i] - theta[j] - d.topology.theta_r[(i, j)]).abs();
+                s += a * wrap(theta[i] - theta[j] - topology.theta_r[(i, j)]).abs();
             }
         }
         total += s * s;
@@ -184,7 +185,7 @@ pub fn run_method_with(
         let stamp = Stamp::of_step(k, ts);
         let mut ms = vec![0.0f64; n];
         let thetas: Vec<f64> = robots.iter().map(|r| r.pose().theta).collect();
-        e_f.push(formation_error(d, &thetas));
+        e_f.push(formation_error(&d.topology, &thetas));
 
         // Step 3: poses from the (simulated) camera; each controller takes its tracking error
         // against its virtual robot and publishes its warm-start plan.

@@ -23,6 +23,12 @@ pub struct NetArgs {
     /// Enable multicast scouting.
     #[arg(long)]
     pub multicast: bool,
+    /// SYSTEM/COMPONENT (e.g. 3/controller, 0/recorder), repeatable: before its first step
+    /// (controller) or frame (camera), the service waits until these components' liveliness
+    /// tokens are visible to it, which means they are connected to it and receive what it
+    /// publishes. `fleet up` passes each component the ones it publishes to.
+    #[arg(long = "wait-for")]
+    pub wait_for: Vec<String>,
 }
 
 impl NetArgs {
@@ -55,7 +61,31 @@ impl NetArgs {
         if self.multicast {
             a.push("--multicast".to_owned());
         }
+        for w in &self.wait_for {
+            a.extend(["--wait-for".to_owned(), w.clone()]);
+        }
         a
+    }
+
+    /// The liveliness keys of `--wait-for`, or the first entry that is not SYSTEM/COMPONENT.
+    pub fn wait_for_keys(&self) -> Result<Vec<String>, String> {
+        let keys = self.keys();
+        self.wait_for
+            .iter()
+            .map(|w| {
+                let (system, component) = w
+                    .split_once('/')
+                    .ok_or_else(|| format!("--wait-for `{w}`: expected SYSTEM/COMPONENT, e.g. 3/controller"))?;
+                let system: u16 = system
+                    .parse()
+                    .map_err(|_| format!("--wait-for `{w}`: `{system}` is not a system id"))?;
+                let c = crate::ids::Component::ALL
+                    .into_iter()
+                    .find(|c| c.as_str() == component)
+                    .ok_or_else(|| format!("--wait-for `{w}`: unknown component `{component}` (known: camera-localizer, controller, robot-bridge, recorder, fleet)"))?;
+                Ok(keys.liveliness(system, c))
+            })
+            .collect()
     }
 }
 
@@ -67,6 +97,7 @@ impl Default for NetArgs {
             listen: Vec::new(),
             connect: Vec::new(),
             multicast: false,
+            wait_for: Vec::new(),
         }
     }
 }

@@ -29,6 +29,14 @@ pub enum Component {
 }
 
 impl Component {
+    pub const ALL: [Component; 5] = [
+        Component::CameraLocalizer,
+        Component::Controller,
+        Component::RobotBridge,
+        Component::Recorder,
+        Component::Fleet,
+    ];
+
     pub fn as_str(self) -> &'static str {
         match self {
             Component::CameraLocalizer => "camera-localizer",

@@ -116,6 +116,17 @@ impl Keys {
         format!("{}/alive/{}/{}", self.namespace, system, component.as_str())
     }
 
+    /// Readiness token of a component that waited for the ones it publishes to (`--wait-for`):
+    /// `<ns>/ready/<system>/<component>`.
+    pub fn ready(&self, system: u16, component: Component) -> String {
+        format!("{}/ready/{}/{}", self.namespace, system, component.as_str())
+    }
+
+    /// Every readiness token of the namespace.
+    pub fn ready_all(&self) -> String {
+        format!("{}/ready/**", self.namespace)
+    }
+
     /// Every liveliness token of the namespace.
     pub fn liveliness_all(&self) -> String {
         format!("{}/alive/**", self.namespace)

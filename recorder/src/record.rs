@@ -257,6 +257,13 @@ pub fn record(
     let keys = opts.keys.clone();
     let (flush_every, duration, min_free) = (opts.flush_every, opts.duration, opts.min_free);
     let mut files = Rolling::open(opts)?;
+    // Announced once the file is open and every subscription is in place: a launcher waiting
+    // for it knows that from now on everything is recorded.
+    let token = session
+        .liveliness()
+        .declare_token(keys.liveliness(0, interfaces::Component::Recorder))
+        .wait()
+        .map_err(z)?;
     eprintln!("recorder: recording into {}", files.path.display());
     let start = Instant::now();
     let mut last_flush = Instant::now();
@@ -291,6 +298,7 @@ pub fn record(
             files.maybe_roll(dropped.load(Ordering::Relaxed))?;
         }
     }
+    let _ = token.undeclare().wait();
     drop(sub);
     drop(alive);
     let _ = session.close().wait();

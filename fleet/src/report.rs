@@ -1,0 +1,114 @@
+//! Table II of any recording, live or lockstep: the series are rebuilt from the step traces
+//! (each robot's measured pose, reference, command, inputs and estimates of every step) and the
+//! scenario, then scored by the same code as `fleet experiment`.
+
+use crate::metrics::{self, Metrics};
+use crate::world::{formation_error, RobotSeries, Series};
+use controller::graph::Topology;
+use interfaces::codec;
+use interfaces::config::Scenario;
+use interfaces::keys::{Keys, Stream};
+use interfaces::msg::StepTrace;
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// What a recording holds of a run.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunReport {
+    pub metrics: Metrics,
+    pub series: Series,
+    /// Steps at which every robot has a trace: the series cover these, in order. A live run
+    /// can miss a robot's first frames (or, in real time, frames it skipped).
+    pub complete_steps: u64,
+    /// The step of each entry of the series.
+    pub steps: Vec<u64>,
+    /// The convergence step as a step number (the metrics count entries of the series).
+    pub convergence_at: Option<u64>,
+    /// Per robot, the number of steps it has traces of.
+    pub steps_per_robot: BTreeMap<u16, u64>,
+    /// Traces that did not decode.
+    pub undecodable: u64,
+}
+
+/// Rebuilds the series of a run from its recorded messages `(topic, payload)` (any order).
+pub fn from_messages<'a>(
+    s: &Scenario,
+    keys: &Keys,
+    messages: impl IntoIterator<Item = (&'a str, &'a [u8])>,
+) -> RunReport {
+    let mut traces: BTreeMap<u16, BTreeMap<u64, StepTrace>> = BTreeMap::new();
+    let mut undecodable = 0;
+    for (topic, data) in messages {
+        if let Some((_, Stream::Trace)) = keys.parse_robot(topic) {
+            match codec::decode::<StepTrace>(data) {
+                Ok(t) => {
+                    traces.entry(t.robot.0).or_default().insert(t.step, t);
+                }
+                Err(_) => undecodable += 1,
+            }
+        }
+    }
+    let ids: Vec<u16> = s.robots.iter().map(|r| r.id.0).collect();
+    let steps: Vec<u64> = traces
+        .get(&ids[0])
+        .map(|t| {
+            t.keys()
+                .copied()
+                .filter(|k| {
+                    ids.iter()
+                        .all(|id| traces.get(id).is_some_and(|t| t.contains_key(k)))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    let topology = Topology::from_scenario(s);
+    let mut e_f = Vec::with_capacity(steps.len());
+    let mut robots: Vec<RobotSeries> = ids
+        .iter()
+        .map(|&id| RobotSeries {
+            id,
+            ..RobotSeries::default()
+        })
+        .collect();
+    for &k in &steps {
+        let mut thetas = Vec::with_capacity(ids.len());
+        for (n, id) in ids.iter().enumerate() {
+            let t = &traces[id][&k];
+            let st = &t.state;
+            let rs = &mut robots[n];
+            thetas.push(t.pose[2]);
+            rs.x.push(t.pose[0]);
+            rs.y.push(t.pose[1]);
+            rs.theta.push(t.pose[2]);
+            rs.x_ref.push(t.reference[0]);
+            rs.y_ref.push(t.reference[1]);
+            rs.theta_ref.push(t.reference[2]);
+            rs.v.push(t.v);
+            rs.w.push(t.w);
+            rs.u_e1.push(t.u_e[0]);
+            rs.u_e2.push(t.u_e[1]);
+            rs.f_d.push(s.robots[n].disturbance.at(k));
+            rs.f_hat.push(st.f_hat);
+            rs.x_e.push(st.phi_e[0]);
+            rs.y_e.push(st.phi_e[1]);
+            rs.theta_e.push(st.phi_e[2]);
+            rs.theta_e_hat.push(st.phi_hat[2]);
+            rs.mode.push(st.mode);
+            rs.solver_status.push(st.solver_status);
+            rs.nash_rounds.push(st.nash_rounds);
+            rs.step_ms.push(st.solve_time * 1e3);
+        }
+        e_f.push(formation_error(&topology, &thetas));
+    }
+    let series = Series { e_f, robots };
+    let metrics = metrics::compute(&series, s.experiment.convergence_threshold.get());
+    RunReport {
+        convergence_at: metrics.convergence_step.and_then(|i| steps.get(i).copied()),
+        metrics,
+        series,
+        complete_steps: steps.len() as u64,
+        steps,
+        steps_per_robot: traces.iter().map(|(id, t)| (*id, t.len() as u64)).collect(),
+        undecodable,
+    }
+}

@@ -1,0 +1,691 @@
+//! `fleet up`: the live stack of a scenario on one machine, as separate OS processes on the
+//! one-machine rendezvous: a simulated bridge and a controller per robot, the simulated camera
+//! and the recorder. Go/no-go before the first frame (every liveliness token present), a live
+//! table while it runs, and an orderly stop: the bases first, then the recorder, then the rest.
+
+use interfaces::cli::NetArgs;
+use interfaces::clock::Clock;
+use interfaces::codec;
+use interfaces::config::{Method, Scenario};
+use interfaces::keys::Stream;
+use interfaces::msg::{
+    BridgeEvent, BridgeEventKind, Command, ControlMode, ControllerEvent, ControllerEventKind,
+    ControllerState, Pose,
+};
+use interfaces::Component;
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write as _;
+use std::fs::File;
+use std::io::IsTerminal;
+use std::os::unix::process::CommandExt as _;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command as Process, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{channel, Receiver};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// What `fleet up` runs.
+#[derive(Debug, Clone)]
+pub struct UpConfig {
+    pub scenario_file: PathBuf,
+    pub design_file: PathBuf,
+    pub out: PathBuf,
+    pub clock: Clock,
+    pub method: Method,
+    pub steps: u64,
+    pub rrd: bool,
+    pub rerun_spawn: bool,
+    pub net: NetArgs,
+    /// How long go/no-go waits for every component.
+    pub go_timeout: Duration,
+    /// Where the component binaries are.
+    pub bin_dir: PathBuf,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Default)]
+pub struct UpOutcome {
+    /// Components that died or lost their token, with why.
+    pub dead: Vec<String>,
+    /// The last step every controller sent a command for.
+    pub completed_steps: u64,
+    pub interrupted: bool,
+    pub recording: PathBuf,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum UpError {
+    #[error("{0} not found next to fleet ({1}); build the workspace (cargo build --release) so that every binary is in the same folder")]
+    NoBinary(String, String),
+    #[error("starting {0}: {1}")]
+    Spawn(String, std::io::Error),
+    #[error("{0}")]
+    Io(String),
+    #[error("Zenoh: {0}")]
+    Zenoh(String),
+    #[error("no-go after {seconds:.0} s: {missing}")]
+    NoGo { seconds: f64, missing: String },
+}
+
+struct Component_ {
+    name: String,
+    /// The liveliness token it declares: (system, component).
+    token: (u16, Component),
+    child: Child,
+    log: PathBuf,
+    exited: Option<String>,
+}
+
+fn spawn(
+    cfg: &UpConfig,
+    name: &str,
+    bin: &str,
+    mut args: Vec<String>,
+    token: (u16, Component),
+    wait_for: Vec<String>,
+) -> Result<Component_, UpError> {
+    let net = NetArgs {
+        wait_for: cfg.net.wait_for.iter().cloned().chain(wait_for).collect(),
+        ..cfg.net.clone()
+    };
+    args.extend(net.to_args());
+    let mut c = spawn_raw(cfg, name, bin, args)?;
+    c.token = token;
+    Ok(c)
+}
+
+fn tail(path: &Path, lines: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let v: Vec<&str> = text.lines().collect();
+    v[v.len().saturating_sub(lines)..].join("\n    ")
+}
+
+enum Input {
+    Alive(String, bool),
+    Message(String, Vec<u8>),
+}
+
+#[derive(Debug, Default, Clone)]
+struct RobotView {
+    frame: Option<u64>,
+    mode: Option<ControlMode>,
+    rounds: u32,
+    solve_ms: f64,
+    late_plans: u64,
+    last_cmd: Option<Instant>,
+    last_cmd_step: Option<u64>,
+    watchdog_stops: u64,
+    lost_neighbours: BTreeSet<u16>,
+}
+
+/// Stops a component with SIGINT and waits for it (SIGKILL after `grace`).
+fn stop(c: &mut Component_, grace: Duration) {
+    if c.exited.is_some() {
+        return;
+    }
+    let _ = kill(Pid::from_raw(c.child.id() as i32), Signal::SIGINT);
+    let until = Instant::now() + grace;
+    loop {
+        match c.child.try_wait() {
+            Ok(Some(st)) => {
+                c.exited = Some(st.to_string());
+                return;
+            }
+            Ok(None) if Instant::now() < until => std::thread::sleep(Duration::from_millis(20)),
+            _ => {
+                let _ = c.child.kill();
+                let _ = c.child.wait();
+                c.exited = Some("killed after not stopping".into());
+                return;
+            }
+        }
+    }
+}
+
+/// Runs the stack until the run completes, a stop is requested, or go/no-go fails.
+pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<UpOutcome, UpError> {
+    let keys = cfg.net.keys();
+    let scenario = cfg.scenario_file.display().to_string();
+    let design = cfg.design_file.display().to_string();
+    let clock = cfg.clock.to_string();
+    let recording = cfg.out.join("run.mcap");
+    // Fleet's own session: it watches everything and sends the start signal.
+    let mut config = zenoh::Config::default();
+    for (k, v) in cfg.net.settings().config_pairs() {
+        config
+            .insert_json5(&k, &v)
+            .map_err(|e| UpError::Zenoh(format!("{k} = {v}: {e}")))?;
+    }
+    let session = zenoh::open(config)
+        .wait()
+        .map_err(|e| UpError::Zenoh(e.to_string()))?;
+    let (tx, rx) = channel::<Input>();
+    let tx2 = tx.clone();
+    let _alive = session
+        .liveliness()
+        .declare_subscriber(keys.liveliness_all())
+        .history(true)
+        .callback(move |sample| {
+            let up = sample.kind() == zenoh::sample::SampleKind::Put;
+            let _ = tx.send(Input::Alive(sample.key_expr().as_str().to_owned(), up));
+        })
+        .wait()
+        .map_err(|e| UpError::Zenoh(e.to_string()))?;
+    let tx3 = tx2.clone();
+    let _ready = session
+        .liveliness()
+        .declare_subscriber(keys.ready_all())
+        .history(true)
+        .callback(move |sample| {
+            let up = sample.kind() == zenoh::sample::SampleKind::Put;
+            let _ = tx3.send(Input::Alive(sample.key_expr().as_str().to_owned(), up));
+        })
+        .wait()
+        .map_err(|e| UpError::Zenoh(e.to_string()))?;
+    let _all = session
+        .declare_subscriber(format!("{}/robot/**", keys.namespace()))
+        .callback(move |sample| {
+            let _ = tx2.send(Input::Message(
+                sample.key_expr().as_str().to_owned(),
+                sample.payload().to_bytes().into_owned(),
+            ));
+        })
+        .wait()
+        .map_err(|e| UpError::Zenoh(e.to_string()))?;
+
+    let mut comps: Vec<Component_> = Vec::new();
+    let mut rec_args = vec![
+        "record".to_owned(),
+        "--out".to_owned(),
+        recording.display().to_string(),
+        "--scenario".to_owned(),
+        scenario.clone(),
+        "--design".to_owned(),
+        design.clone(),
+    ];
+    if cfg.rrd {
+        rec_args.extend([
+            "--rrd".to_owned(),
+            cfg.out.join("run.rrd").display().to_string(),
+        ]);
+    }
+    if cfg.rerun_spawn {
+        rec_args.push("--rerun-spawn".to_owned());
+    }
+    let started = (|| -> Result<(), UpError> {
+        comps.push(spawn_recorder(cfg, rec_args)?);
+        for r in &s.robots {
+            let id = r.id.0.to_string();
+            comps.push(spawn(
+                cfg,
+                &format!("robot-bridge-{id}"),
+                "robot-bridge",
+                vec![
+                    "run".into(),
+                    "--robot".into(),
+                    id.clone(),
+                    "--sim".into(),
+                    "--scenario".into(),
+                    scenario.clone(),
+                    "--clock".into(),
+                    clock.clone(),
+                ],
+                (r.id.0, Component::RobotBridge),
+                Vec::new(),
+            )?);
+            comps.push(spawn(
+                cfg,
+                &format!("controller-{id}"),
+                "controller",
+                vec![
+                    "run".into(),
+                    "--robot".into(),
+                    id.clone(),
+                    "--scenario".into(),
+                    scenario.clone(),
+                    "--design".into(),
+                    design.clone(),
+                    "--method".into(),
+                    cfg.method.name().into(),
+                    "--clock".into(),
+                    clock.clone(),
+                ],
+                (r.id.0, Component::Controller),
+                // What it publishes to: its base, its neighbours, the recorder.
+                std::iter::once(format!("{id}/robot-bridge"))
+                    .chain(
+                        neighbours(s, r.id.0)
+                            .into_iter()
+                            .map(|j| format!("{j}/controller")),
+                    )
+                    .chain(std::iter::once("0/recorder".to_owned()))
+                    .collect(),
+            )?);
+        }
+        comps.push(spawn(
+            cfg,
+            "camera-localizer",
+            "camera-localizer",
+            vec![
+                "sim".into(),
+                "--scenario".into(),
+                scenario.clone(),
+                "--clock".into(),
+                clock.clone(),
+                "--steps".into(),
+                cfg.steps.to_string(),
+                "--wait-start".into(),
+            ],
+            (0, Component::CameraLocalizer),
+            s.robots
+                .iter()
+                .map(|r| format!("{}/controller", r.id.0))
+                .chain(std::iter::once("0/recorder".to_owned()))
+                .collect(),
+        )?);
+        Ok(())
+    })();
+    if let Err(e) = started {
+        for c in comps.iter_mut().rev() {
+            stop(c, Duration::from_secs(2));
+        }
+        return Err(e);
+    }
+
+    // Go/no-go: every component's token present, none exited.
+    let mut alive: BTreeMap<String, bool> = BTreeMap::new();
+    let expected: Vec<String> = comps
+        .iter()
+        .map(|c| keys.liveliness(c.token.0, c.token.1))
+        .collect();
+    let go_start = Instant::now();
+    eprintln!(
+        "fleet up: {} components started (logs in {}); waiting for their liveliness tokens",
+        comps.len(),
+        cfg.out.join("logs").display()
+    );
+    let mut views: BTreeMap<u16, RobotView> = BTreeMap::new();
+    let mut poses: BTreeMap<u64, BTreeMap<u16, f64>> = BTreeMap::new();
+    let mut e_f: BTreeMap<u64, f64> = BTreeMap::new();
+    let topology = controller::graph::Topology::from_scenario(s);
+    let ids: Vec<u16> = s.robots.iter().map(|r| r.id.0).collect();
+    let mut dead: Vec<String> = Vec::new();
+    let absorb = |i: Input,
+                  alive: &mut BTreeMap<String, bool>,
+                  views: &mut BTreeMap<u16, RobotView>,
+                  poses: &mut BTreeMap<u64, BTreeMap<u16, f64>>,
+                  e_f: &mut BTreeMap<u64, f64>| match i {
+        Input::Alive(key, up) => {
+            alive.insert(key, up);
+        }
+        Input::Message(key, data) => {
+            let Some((id, stream)) = keys.parse_robot(&key) else {
+                return;
+            };
+            let v = views.entry(id.0).or_default();
+            match stream {
+                Stream::Pose => {
+                    if let Ok(p) = codec::decode::<Pose>(&data) {
+                        v.frame = Some(p.frame);
+                        let f = poses.entry(p.frame).or_default();
+                        f.insert(id.0, p.theta);
+                        if f.len() == ids.len() {
+                            let th: Vec<f64> = ids.iter().map(|i| f[i]).collect();
+                            e_f.insert(p.frame, crate::world::formation_error(&topology, &th));
+                            let keep = p.frame;
+                            poses.retain(|k, _| *k + 50 > keep);
+                        }
+                    }
+                }
+                Stream::State => {
+                    if let Ok(st) = codec::decode::<ControllerState>(&data) {
+                        v.mode = Some(st.mode);
+                        v.rounds = st.nash_rounds;
+                        v.solve_ms = st.solve_time * 1e3;
+                        v.late_plans = st.late_plans;
+                    }
+                }
+                Stream::Cmd => {
+                    if let Ok(c) = codec::decode::<Command>(&data) {
+                        v.last_cmd = Some(Instant::now());
+                        v.last_cmd_step = Some(c.step);
+                    }
+                }
+                Stream::Event => {
+                    if let Ok(e) = codec::decode::<BridgeEvent>(&data) {
+                        if e.kind == BridgeEventKind::WatchdogStop {
+                            v.watchdog_stops += 1;
+                        }
+                    }
+                }
+                Stream::ControllerEvent => {
+                    if let Ok(e) = codec::decode::<ControllerEvent>(&data) {
+                        match (e.kind, e.neighbour) {
+                            (ControllerEventKind::NeighbourLost, Some(n)) => {
+                                v.lost_neighbours.insert(n.0);
+                            }
+                            (ControllerEventKind::NeighbourBack, Some(n)) => {
+                                v.lost_neighbours.remove(&n.0);
+                            }
+                            _ => {}
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+    };
+    let check_exits = |comps: &mut Vec<Component_>, dead: &mut Vec<String>| {
+        for c in comps.iter_mut() {
+            if c.exited.is_none() {
+                if let Ok(Some(st)) = c.child.try_wait() {
+                    c.exited = Some(st.to_string());
+                    dead.push(format!(
+                        "{} exited ({st}); its log {} ends:\n    {}",
+                        c.name,
+                        c.log.display(),
+                        tail(&c.log, 5)
+                    ));
+                }
+            }
+        }
+    };
+    let drain = |rx: &Receiver<Input>,
+                 alive: &mut BTreeMap<String, bool>,
+                 views: &mut BTreeMap<u16, RobotView>,
+                 poses: &mut BTreeMap<u64, BTreeMap<u16, f64>>,
+                 e_f: &mut BTreeMap<u64, f64>| {
+        if let Ok(i) = rx.recv_timeout(Duration::from_millis(50)) {
+            absorb(i, alive, views, poses, e_f);
+        }
+        while let Ok(i) = rx.try_recv() {
+            absorb(i, alive, views, poses, e_f);
+        }
+    };
+    loop {
+        drain(&rx, &mut alive, &mut views, &mut poses, &mut e_f);
+        check_exits(&mut comps, &mut dead);
+        // Every component alive, and every controller ready (it sees the components it
+        // publishes to).
+        let missing: Vec<String> = comps
+            .iter()
+            .zip(&expected)
+            .filter_map(|(c, k)| {
+                if alive.get(k) != Some(&true) {
+                    Some(c.name.clone())
+                } else if c.token.1 == Component::Controller
+                    && alive.get(&keys.ready(c.token.0, c.token.1)) != Some(&true)
+                {
+                    Some(format!(
+                        "{} (not ready: it does not see its base, neighbours and recorder yet)",
+                        c.name
+                    ))
+                } else {
+                    None
+                }
+            })
+            .collect();
+        if !dead.is_empty() {
+            for c in comps.iter_mut().rev() {
+                stop(c, Duration::from_secs(2));
+            }
+            return Err(UpError::NoGo {
+                seconds: go_start.elapsed().as_secs_f64(),
+                missing: dead.join("\n"),
+            });
+        }
+        if missing.is_empty() {
+            break;
+        }
+        if stop_flag.load(Ordering::Relaxed) || go_start.elapsed() > cfg.go_timeout {
+            let why = format!(
+                "no liveliness token from {} (their logs are in {})",
+                missing.join(", "),
+                cfg.out.join("logs").display()
+            );
+            for c in comps.iter_mut().rev() {
+                stop(c, Duration::from_secs(2));
+            }
+            return Err(UpError::NoGo {
+                seconds: go_start.elapsed().as_secs_f64(),
+                missing: why,
+            });
+        }
+    }
+    eprintln!(
+        "fleet up: go after {:.1} s: {} robots, {} clock, {}, {} steps; recording {}",
+        go_start.elapsed().as_secs_f64(),
+        ids.len(),
+        cfg.clock,
+        cfg.method.name(),
+        cfg.steps,
+        recording.display()
+    );
+
+    // Start: repeated until the first pose shows the camera has it.
+    let start_key = keys.fleet("start");
+    let run_start = Instant::now();
+    let mut last_start: Option<Instant> = None;
+    let tty = std::io::stderr().is_terminal();
+    let mut last_table = Instant::now();
+    let mut table_lines = 0usize;
+    let mut reported_lost: BTreeSet<String> = BTreeSet::new();
+    let ts = s.sampling_period.get();
+    let wall_limit = Duration::from_secs_f64(cfg.steps as f64 * ts + 30.0);
+    let last_step = cfg.steps.saturating_sub(1);
+    let mut interrupted = false;
+    loop {
+        if views.values().all(|v| v.frame.is_none())
+            && last_start.is_none_or(|t| t.elapsed() > Duration::from_millis(500))
+        {
+            let _ = session.put(&start_key, "{}").wait();
+            last_start = Some(Instant::now());
+        }
+        drain(&rx, &mut alive, &mut views, &mut poses, &mut e_f);
+        check_exits(&mut comps, &mut dead);
+        for (c, k) in comps.iter().zip(&expected) {
+            if alive.get(k) == Some(&false) && reported_lost.insert(c.name.clone()) {
+                dead.push(format!(
+                    "{}'s liveliness token went away; its log {} ends:\n    {}",
+                    c.name,
+                    c.log.display(),
+                    tail(&c.log, 5)
+                ));
+            }
+        }
+        let live_controllers: Vec<u16> = comps
+            .iter()
+            .zip(&expected)
+            .filter(|(c, k)| c.token.1 == Component::Controller && alive.get(*k) == Some(&true))
+            .map(|(c, _)| c.token.0)
+            .collect();
+        let finished = !live_controllers.is_empty()
+            && live_controllers.iter().all(|id| {
+                views
+                    .get(id)
+                    .and_then(|v| v.last_cmd_step)
+                    .is_some_and(|k| k >= last_step)
+            });
+        if last_table.elapsed() > Duration::from_millis(if tty { 250 } else { 2000 }) || finished {
+            let table = live_table(&views, &e_f, &ids);
+            if tty && table_lines > 0 {
+                eprint!("\x1b[{table_lines}A");
+            }
+            eprint!("{table}");
+            table_lines = table.lines().count();
+            last_table = Instant::now();
+        }
+        if finished {
+            break;
+        }
+        if live_controllers.is_empty() && run_start.elapsed() > Duration::from_secs(2) {
+            dead.push("every controller is gone".into());
+            break;
+        }
+        if stop_flag.load(Ordering::Relaxed) {
+            interrupted = true;
+            eprintln!("fleet up: interrupted");
+            break;
+        }
+        if run_start.elapsed() > wall_limit {
+            dead.push(format!(
+                "the run did not reach step {last_step} within {:.0} s",
+                wall_limit.as_secs_f64()
+            ));
+            break;
+        }
+    }
+    let completed = ids
+        .iter()
+        .filter_map(|id| views.get(id).and_then(|v| v.last_cmd_step))
+        .min()
+        .map_or(0, |k| k + 1);
+    // Orderly stop: the bases first (they stop the robots), then the recorder (it closes the
+    // file with what it has), then the controllers and the camera.
+    let order = [
+        Component::RobotBridge,
+        Component::Recorder,
+        Component::Controller,
+        Component::CameraLocalizer,
+    ];
+    for kind in order {
+        for c in comps.iter_mut().filter(|c| c.token.1 == kind) {
+            stop(c, Duration::from_secs(10));
+        }
+    }
+    let _ = session.close().wait();
+    Ok(UpOutcome {
+        dead,
+        completed_steps: completed,
+        interrupted,
+        recording,
+    })
+}
+
+fn spawn_recorder(cfg: &UpConfig, mut args: Vec<String>) -> Result<Component_, UpError> {
+    // The recorder takes --namespace, --listen and --connect (not --mode or --multicast).
+    args.extend(["--namespace".to_owned(), cfg.net.namespace.clone()]);
+    for l in &cfg.net.listen {
+        args.extend(["--listen".to_owned(), l.clone()]);
+    }
+    for c in &cfg.net.connect {
+        args.extend(["--connect".to_owned(), c.clone()]);
+    }
+    spawn_raw(cfg, "recorder", "recorder", args)
+}
+
+fn spawn_raw(
+    cfg: &UpConfig,
+    name: &str,
+    bin: &str,
+    args: Vec<String>,
+) -> Result<Component_, UpError> {
+    let path = cfg.bin_dir.join(bin);
+    if !path.exists() {
+        return Err(UpError::NoBinary(
+            bin.into(),
+            cfg.bin_dir.display().to_string(),
+        ));
+    }
+    let logs = cfg.out.join("logs");
+    std::fs::create_dir_all(&logs).map_err(|e| UpError::Io(format!("{}: {e}", logs.display())))?;
+    let log = logs.join(format!("{name}.log"));
+    let file = File::create(&log).map_err(|e| UpError::Io(format!("{}: {e}", log.display())))?;
+    let err = file
+        .try_clone()
+        .map_err(|e| UpError::Io(format!("{}: {e}", log.display())))?;
+    let child = Process::new(&path)
+        .args(&args)
+        .stdin(Stdio::null())
+        .stdout(file)
+        .stderr(err)
+        .process_group(0)
+        .spawn()
+        .map_err(|e| UpError::Spawn(name.into(), e))?;
+    Ok(Component_ {
+        name: name.into(),
+        token: (0, Component::Recorder),
+        child,
+        log,
+        exited: None,
+    })
+}
+
+fn live_table(views: &BTreeMap<u16, RobotView>, e_f: &BTreeMap<u64, f64>, ids: &[u16]) -> String {
+    let mut o = String::new();
+    let latest = e_f.iter().next_back();
+    let _ = writeln!(
+        o,
+        "frame {:>5}  E_f {:>8}",
+        latest.map_or("-".into(), |(k, _)| k.to_string()),
+        latest.map_or("-".into(), |(_, e)| format!("{e:.4}"))
+    );
+    let _ = writeln!(
+        o,
+        "{:>5} {:>6} {:>9} {:>6} {:>9} {:>6} {:>10} {:>9} {:>5}",
+        "robot", "frame", "mode", "rounds", "solve ms", "late", "cmd age ms", "watchdog", "lost"
+    );
+    for id in ids {
+        let v = views.get(id).cloned().unwrap_or_default();
+        let mode = v.mode.map_or("-".into(), |m| {
+            serde_json::to_value(m)
+                .ok()
+                .and_then(|x| x.as_str().map(str::to_owned))
+                .unwrap_or_default()
+        });
+        let _ = writeln!(
+            o,
+            "{:>5} {:>6} {:>9} {:>6} {:>9.3} {:>6} {:>10} {:>9} {:>5}",
+            id,
+            v.frame.map_or("-".into(), |f| f.to_string()),
+            mode,
+            v.rounds,
+            v.solve_ms,
+            v.late_plans,
+            v.last_cmd.map_or("-".into(), |t| format!(
+                "{:.0}",
+                t.elapsed().as_secs_f64() * 1e3
+            )),
+            v.watchdog_stops,
+            if v.lost_neighbours.is_empty() {
+                "-".to_owned()
+            } else {
+                v.lost_neighbours
+                    .iter()
+                    .map(|n| n.to_string())
+                    .collect::<Vec<_>>()
+                    .join(",")
+            }
+        );
+    }
+    o
+}
+
+/// Robot `id`'s neighbours in the scenario's graph.
+fn neighbours(s: &Scenario, id: u16) -> Vec<u16> {
+    s.fleet
+        .edges
+        .iter()
+        .filter_map(|e| {
+            if e.i.0 == id {
+                Some(e.j.0)
+            } else if e.j.0 == id {
+                Some(e.i.0)
+            } else {
+                None
+            }
+        })
+        .collect()
+}
+
+/// Where the other binaries are: next to this one.
+pub fn bin_dir() -> PathBuf {
+    std::env::current_exe()
+        .ok()
+        .and_then(|p| p.parent().map(Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."))
+}

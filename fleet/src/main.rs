@@ -57,6 +57,10 @@ enum Command {
         /// Seconds go/no-go waits for every component's liveliness token.
         #[arg(long, default_value_t = 30.0)]
         go_timeout: f64,
+        /// The bridges' watchdog (s): a base stops when no valid command arrived for this long.
+        /// With the bridges' 50 Hz loop a dead controller's base stops within it plus 20 ms.
+        #[arg(long, default_value_t = 0.15)]
+        cmd_timeout: f64,
         #[command(flatten)]
         net: interfaces::cli::NetArgs,
     },
@@ -148,6 +152,7 @@ fn main() -> ExitCode {
             no_rrd,
             rerun_spawn,
             go_timeout,
+            cmd_timeout,
             net,
         } => {
             let s = match load(&scenario) {
@@ -165,6 +170,7 @@ fn main() -> ExitCode {
                 !no_rrd,
                 rerun_spawn,
                 go_timeout,
+                cmd_timeout,
                 net,
             ) {
                 Ok(code) => code,
@@ -499,6 +505,7 @@ fn up(
     rrd: bool,
     rerun_spawn: bool,
     go_timeout: f64,
+    cmd_timeout: f64,
     net: interfaces::cli::NetArgs,
 ) -> anyhow::Result<ExitCode> {
     use std::sync::atomic::AtomicBool;
@@ -560,6 +567,7 @@ fn up(
         rerun_spawn,
         net,
         go_timeout: std::time::Duration::from_secs_f64(go_timeout),
+        cmd_timeout,
         bin_dir: fleet::up::bin_dir(),
     };
     let outcome = match fleet::up::run(&cfg, s, stop) {

@@ -42,6 +42,8 @@ pub struct UpConfig {
     pub net: NetArgs,
     /// How long go/no-go waits for every component.
     pub go_timeout: Duration,
+    /// The bridges' watchdog: a base stops when no valid command arrived for this long (s).
+    pub cmd_timeout: f64,
     /// Where the component binaries are.
     pub bin_dir: PathBuf,
 }
@@ -233,6 +235,8 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
                     scenario.clone(),
                     "--clock".into(),
                     clock.clone(),
+                    "--cmd-timeout".into(),
+                    cfg.cmd_timeout.to_string(),
                 ],
                 (r.id.0, Component::RobotBridge),
                 Vec::new(),

@@ -1,1 +1,113 @@
-//! End-to-end tests across processes and Zenoh. None yet: see README.md.
+//! Helpers of the end-to-end tests: where the binaries are, a network of one's own on loopback
+//! (a rendezvous port and a namespace per test, so tests do not hear each other), and finding a
+//! component's process.
+
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+
+/// The folder of the workspace's binaries (the test runs from `<target>/<profile>/deps`).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test's own path");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("<target>/<profile>")
+        .to_path_buf()
+}
+
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.exists(),
+        "{} is not built: run the tests with `cargo test --workspace`",
+        p.display()
+    );
+    p
+}
+
+/// A rendezvous and namespace of a test's own.
+#[derive(Debug, Clone)]
+pub struct Net {
+    pub port: u16,
+    pub namespace: String,
+}
+
+impl Net {
+    pub fn new(name: &str) -> Net {
+        // A port the system just handed out and nobody holds now.
+        let port = TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map(|a| a.port())
+            .expect("a free port");
+        Net {
+            port,
+            namespace: format!("e2e-{}-{name}", std::process::id()),
+        }
+    }
+
+    /// The command-line options that put a service on this network.
+    pub fn args(&self) -> Vec<String> {
+        let rendezvous = format!("tcp/127.0.0.1:{}", self.port);
+        vec![
+            "--namespace".into(),
+            self.namespace.clone(),
+            "--listen".into(),
+            rendezvous.clone(),
+            "--listen".into(),
+            "tcp/127.0.0.1:0".into(),
+            "--connect".into(),
+            rendezvous,
+        ]
+    }
+
+    pub fn session(&self) -> zenoh::Session {
+        use zenoh::Wait;
+        let mut c = zenoh::Config::default();
+        let rendezvous = format!("tcp/127.0.0.1:{}", self.port);
+        c.insert_json5("mode", "\"peer\"").unwrap();
+        c.insert_json5("listen/endpoints", "[\"tcp/127.0.0.1:0\"]")
+            .unwrap();
+        c.insert_json5("connect/endpoints", &format!("[\"{rendezvous}\"]"))
+            .unwrap();
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .unwrap();
+        zenoh::open(c).wait().expect("a Zenoh session")
+    }
+}
+
+/// The pids of processes whose command line holds every one of `parts` as an argument.
+pub fn pids_with(parts: &[&str]) -> Vec<i32> {
+    let mut out = Vec::new();
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return out;
+    };
+    for e in dir.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(raw) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = raw
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        if parts
+            .iter()
+            .all(|p| args.iter().any(|a| a == p || a.ends_with(&format!("/{p}"))))
+        {
+            out.push(pid);
+        }
+    }
+    out
+}
+
+pub fn scenario_path() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenarios/paper.toml")
+}
+
+pub fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("adrfc-e2e-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}

@@ -1,0 +1,232 @@
+//! The live stack with the real binaries over Zenoh on loopback, started by `fleet up`: the
+//! stepped clock gives the lockstep run bit for bit, a real-time run converges, and a killed
+//! controller is noticed by its base and its neighbours. The tests run one at a time (each
+//! starts ten processes on a two-core machine, and the real-time ones have deadlines).
+
+use e2e_tests::{bin, pids_with, scenario_path, tmp, Net};
+use interfaces::config::{Method, Scenario};
+use interfaces::keys::{Keys, Stream};
+use interfaces::msg::{
+    BridgeEvent, BridgeEventKind, Command, ControllerEvent, ControllerEventKind,
+};
+use std::process::{Command as Process, Output};
+use std::sync::Mutex;
+use std::time::Duration;
+use zenoh::Wait;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn fleet_up(net: &Net, out: &std::path::Path, extra: &[&str]) -> Output {
+    Process::new(bin("fleet"))
+        .arg("up")
+        .arg(scenario_path())
+        .args(["--out", out.to_str().unwrap(), "--no-rrd"])
+        .args(extra)
+        .args(net.args())
+        .output()
+        .unwrap()
+}
+
+fn scenario() -> Scenario {
+    Scenario::from_file(scenario_path()).unwrap()
+}
+
+fn report(out: &std::path::Path) -> (fleet::report::RunReport, recorder::read::Recording) {
+    let rec = recorder::read::load(&out.join("run.mcap")).unwrap();
+    let keys = recorder::convert::keys_of(&rec);
+    let r = fleet::report::from_messages(
+        &scenario(),
+        &keys,
+        rec.messages
+            .iter()
+            .map(|m| (m.topic.as_str(), m.data.as_slice())),
+    );
+    (r, rec)
+}
+
+#[test]
+fn a_stepped_live_run_is_the_lockstep_run_bit_for_bit() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let steps = 150u64;
+    let net = Net::new("stepped");
+    let out = tmp("stepped");
+    let o = fleet_up(
+        &net,
+        &out,
+        &["--clock", "stepped", "--steps", &steps.to_string()],
+    );
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.success(),
+        "{stderr}\n{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let (live, _) = report(&out);
+    assert_eq!(live.complete_steps, steps, "{stderr}");
+    assert_eq!(live.steps, (0..steps).collect::<Vec<_>>());
+    // The same scenario in the lockstep world, with the design made here (same kernel).
+    let s = scenario();
+    let d = design::run(&s).unwrap().certified(&s);
+    let lockstep = fleet::world::run_method(&s, &d, Method::Adrfc, steps, |_, _| {}).unwrap();
+    for (a, b) in live.series.robots.iter().zip(&lockstep.robots) {
+        assert_eq!(a.id, b.id);
+        for (name, x, y) in [
+            ("x", &a.x, &b.x),
+            ("y", &a.y, &b.y),
+            ("theta", &a.theta, &b.theta),
+            ("v", &a.v, &b.v),
+            ("w", &a.w, &b.w),
+        ] {
+            assert_eq!(x.len(), y.len());
+            if let Some(k) = (0..x.len()).find(|&k| x[k].to_bits() != y[k].to_bits()) {
+                panic!(
+                    "robot {} {name} differs at step {k}: live {} lockstep {}",
+                    a.id, x[k], y[k]
+                );
+            }
+        }
+    }
+    assert_eq!(live.series.e_f, lockstep.e_f);
+}
+
+/// The step by which a real-time run of the paper scenario has converged (the README's figure;
+/// lockstep: 110).
+const REALTIME_CONVERGED_BY: u64 = 150;
+
+#[test]
+fn a_real_time_live_run_converges() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let net = Net::new("realtime");
+    let out = tmp("realtime");
+    let o = fleet_up(&net, &out, &["--clock", "realtime", "--steps", "300"]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}\n{stdout}");
+    let (r, _) = report(&out);
+    assert!(
+        r.complete_steps >= 290,
+        "{} complete steps\n{stderr}",
+        r.complete_steps
+    );
+    let at = r.convergence_at.expect("converged");
+    eprintln!(
+        "real time: converged at step {at}; {} complete steps",
+        r.complete_steps
+    );
+    assert!(
+        at <= REALTIME_CONVERGED_BY,
+        "converged only at step {at}\n{stdout}"
+    );
+    let threshold = scenario().experiment.convergence_threshold.get();
+    let from = r.steps.iter().position(|k| *k >= at).unwrap();
+    assert!(r.series.e_f[from..].iter().all(|e| *e < threshold));
+}
+
+#[test]
+fn a_killed_controller_stops_its_base_and_is_reported_by_its_neighbours() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let net = Net::new("kill");
+    let out = tmp("kill");
+    let child = Process::new(bin("fleet"))
+        .arg("up")
+        .arg(scenario_path())
+        .args([
+            "--out",
+            out.to_str().unwrap(),
+            "--no-rrd",
+            "--clock",
+            "realtime",
+            "--steps",
+            "300",
+        ])
+        .args(net.args())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait for robot 3's command of step 100, then kill its controller.
+    let session = net.session();
+    let keys = Keys::new(net.namespace.clone());
+    let sub = session
+        .declare_subscriber(keys.robot(interfaces::RobotId(3), Stream::Cmd))
+        .wait()
+        .unwrap();
+    let kill_step = 100;
+    loop {
+        let sample = sub
+            .recv_timeout(Duration::from_secs(60))
+            .unwrap()
+            .expect("robot 3 commands within a minute");
+        let cmd: Command = interfaces::codec::decode(&sample.payload().to_bytes()).unwrap();
+        if cmd.step >= kill_step {
+            break;
+        }
+    }
+    let pids = pids_with(&["controller", "run", "--robot", "3", &net.namespace]);
+    assert_eq!(pids.len(), 1, "robot 3's controller: {pids:?}");
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(pids[0]),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    drop(sub);
+    let _ = session.close().wait();
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "fleet up must fail:\n{stderr}");
+    assert!(
+        stderr.contains("controller-3"),
+        "the dead controller is named:\n{stderr}"
+    );
+
+    // From the recording (receive times, one clock): the base stopped within 0.2 s of the last
+    // command, the neighbours reported the loss within 1 s, and kept running.
+    let (r, rec) = report(&out);
+    let ns = &net.namespace;
+    let last_cmd = rec
+        .messages
+        .iter()
+        .filter(|m| m.topic == format!("{ns}/robot/3/cmd"))
+        .map(|m| m.log_time)
+        .max()
+        .unwrap();
+    let stop = rec
+        .messages
+        .iter()
+        .filter(|m| m.topic == format!("{ns}/robot/3/event") && m.log_time >= last_cmd)
+        .find(|m| {
+            interfaces::codec::decode::<BridgeEvent>(&m.data)
+                .is_ok_and(|e| e.kind == BridgeEventKind::WatchdogStop)
+        })
+        .expect("robot 3's watchdog stopped its base");
+    let dt = (stop.log_time - last_cmd) as f64 * 1e-9;
+    eprintln!("robot 3's base stopped {dt:.3} s after its last command");
+    assert!(
+        dt <= 0.2,
+        "robot 3's base stopped {dt:.3} s after its last command"
+    );
+    for n in [2u16, 4] {
+        let lost = rec
+            .messages
+            .iter()
+            .filter(|m| m.topic == format!("{ns}/robot/{n}/controller/event"))
+            .find(|m| {
+                interfaces::codec::decode::<ControllerEvent>(&m.data).is_ok_and(|e| {
+                    e.kind == ControllerEventKind::NeighbourLost
+                        && e.neighbour == Some(interfaces::RobotId(3))
+                })
+            })
+            .unwrap_or_else(|| panic!("robot {n} did not report robot 3 lost"));
+        let dt = (lost.log_time - last_cmd) as f64 * 1e-9;
+        eprintln!("robot {n} reported robot 3 lost {dt:.3} s after its last command");
+        assert!(
+            dt <= 1.0,
+            "robot {n} reported robot 3 lost {dt:.3} s after its last command"
+        );
+        let steps = r.steps_per_robot[&n];
+        assert!(
+            steps >= 290,
+            "robot {n} ran only {steps} steps after its neighbour died"
+        );
+    }
+}

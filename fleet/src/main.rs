@@ -58,8 +58,9 @@ enum Command {
         #[arg(long, default_value_t = 30.0)]
         go_timeout: f64,
         /// The bridges' watchdog (s): a base stops when no valid command arrived for this long.
-        /// With the bridges' 50 Hz loop a dead controller's base stops within it plus 20 ms.
-        #[arg(long, default_value_t = 0.15)]
+        /// With the bridges' 50 Hz loop a dead controller's base stops within it plus 20 ms;
+        /// commands come every Ts = 0.05 s, so 0.12 s is two missed in a row.
+        #[arg(long, default_value_t = 0.12)]
         cmd_timeout: f64,
         #[command(flatten)]
         net: interfaces::cli::NetArgs,
@@ -75,6 +76,24 @@ enum Command {
         /// Write the metrics and series as JSON here.
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// Benchmark the live stack: a real-time `fleet up` (4 controller processes at 1/Ts for the
+    /// scenario's steps) measured from its recording (pose-to-command and Nash-round latency,
+    /// rounds per step, late plans and steps), then a stepped `fleet up` timed against the
+    /// lockstep world. Prints a table; writes JSON to --json if given.
+    BenchLive {
+        scenario: PathBuf,
+        /// Steps of each run; default: the scenario's.
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Output directory of the two runs.
+        #[arg(long, default_value = "out/bench-live")]
+        out: PathBuf,
+        /// Write the report as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[command(flatten)]
+        net: interfaces::cli::NetArgs,
     },
     /// Write the JSON Schema of every message type (the ones the recorder puts in MCAP files)
     /// to <OUT>/<type>.json.
@@ -191,6 +210,25 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+        Command::BenchLive {
+            scenario,
+            steps,
+            out,
+            json,
+            net,
+        } => {
+            let s = match load(&scenario) {
+                Ok(s) => s,
+                Err(code) => return code,
+            };
+            match bench_live(&s, &scenario, steps, &out, json.as_deref(), net) {
+                Ok(code) => code,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(1)
+                }
+            }
+        }
         Command::Schema { out } => match schema(&out) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
@@ -711,4 +749,105 @@ fn schema(out: &Path) -> anyhow::Result<()> {
     }
     println!("wrote {} schemas to {}", all.len(), out.display());
     Ok(())
+}
+
+fn bench_live(
+    s: &Scenario,
+    file: &Path,
+    steps: Option<u64>,
+    out: &Path,
+    json: Option<&Path>,
+    net: interfaces::cli::NetArgs,
+) -> anyhow::Result<ExitCode> {
+    use interfaces::clock::Clock;
+    use std::sync::atomic::AtomicBool;
+    use std::sync::Arc;
+    let steps = steps.unwrap_or(u64::from(s.steps));
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let d = design::run(s).with_context(|| format!("design of {}", file.display()))?;
+    let design_file = out.join("design.json");
+    std::fs::write(&design_file, serde_json::to_string(&d.to_json(s, 0.0))?)
+        .with_context(|| format!("writing {}", design_file.display()))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    let cfg = |clock: Clock, dir: &str| fleet::up::UpConfig {
+        scenario_file: file.to_path_buf(),
+        design_file: design_file.clone(),
+        out: out.join(dir),
+        clock,
+        method: Method::Adrfc,
+        steps,
+        rrd: false,
+        rerun_spawn: false,
+        net: net.clone(),
+        go_timeout: std::time::Duration::from_secs(30),
+        cmd_timeout: 0.12,
+        bin_dir: fleet::up::bin_dir(),
+    };
+    let mut failed = false;
+    eprintln!("bench-live: real-time run, {steps} steps");
+    let rt = fleet::up::run(&cfg(Clock::Realtime, "realtime"), s, Arc::clone(&stop))?;
+    for dd in &rt.dead {
+        eprintln!("bench-live: {dd}");
+        failed = true;
+    }
+    let rec = recorder::read::load(&rt.recording)?;
+    let keys = recorder::convert::keys_of(&rec);
+    let live = fleet::bench_live::analyse(
+        s,
+        &keys,
+        rec.messages
+            .iter()
+            .map(|m| (m.topic.as_str(), m.log_time, m.data.as_slice())),
+    );
+    eprintln!("bench-live: stepped run, {steps} steps");
+    let st = fleet::up::run(&cfg(Clock::Stepped, "stepped"), s, Arc::clone(&stop))?;
+    for dd in &st.dead {
+        eprintln!("bench-live: {dd}");
+        failed = true;
+    }
+    let certified = d.certified(s);
+    let t0 = Instant::now();
+    fleet::world::run_method(s, &certified, Method::Adrfc, steps, |_, _| {})?;
+    let lockstep = t0.elapsed().as_secs_f64();
+    let q = |name: &str, x: &fleet::bench_live::Quantiles| {
+        println!(
+            "{name:<34} {:>7} {:>9.3} {:>9.3} {:>9.3}",
+            x.samples, x.p50_ms, x.p99_ms, x.max_ms
+        );
+    };
+    println!(
+        "{:<34} {:>7} {:>9} {:>9} {:>9}",
+        "ms", "n", "p50", "p99", "max"
+    );
+    q("pose to command (real time)", &live.pose_to_command);
+    q("Nash round (real time)", &live.nash_round);
+    println!(
+        "real time: {} commands, {:.2} rounds per step, {} late plans, {} late steps",
+        live.steps, live.mean_rounds_per_step, live.late_plans, live.late_steps
+    );
+    println!(
+        "stepped run {:.2} s, lockstep run {:.2} s: {:.1} times slower",
+        st.run_seconds,
+        lockstep,
+        st.run_seconds / lockstep
+    );
+    if let Some(p) = json {
+        let report = serde_json::json!({
+            "steps": steps,
+            "realtime": live,
+            "stepped_seconds": st.run_seconds,
+            "lockstep_seconds": lockstep,
+        });
+        std::fs::write(p, serde_json::to_vec_pretty(&report)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(if failed {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }

@@ -57,6 +57,8 @@ pub struct UpOutcome {
     pub completed_steps: u64,
     pub interrupted: bool,
     pub recording: PathBuf,
+    /// Seconds from the start signal to the last step's commands.
+    pub run_seconds: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -543,6 +545,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             break;
         }
     }
+    let run_seconds = run_start.elapsed().as_secs_f64();
     let completed = ids
         .iter()
         .filter_map(|id| views.get(id).and_then(|v| v.last_cmd_step))
@@ -567,6 +570,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         completed_steps: completed,
         interrupted,
         recording,
+        run_seconds,
     })
 }
 

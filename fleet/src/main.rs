@@ -617,8 +617,9 @@ fn up(
         Err(e) => return Err(e.into()),
     };
     eprintln!(
-        "fleet up: stopped after {} complete steps; recording {}",
+        "fleet up: stopped after {} complete steps ({:.2} s from the start signal); recording {}",
         outcome.completed_steps,
+        outcome.run_seconds,
         outcome.recording.display()
     );
     let mut failed = false;

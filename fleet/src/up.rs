@@ -190,17 +190,30 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         })
         .wait()
         .map_err(|e| UpError::Zenoh(e.to_string()))?;
-    let _all = session
-        .declare_subscriber(format!("{}/robot/**", keys.namespace()))
-        .callback(move |sample| {
-            let _ = tx2.send(Input::Message(
-                sample.key_expr().as_str().to_owned(),
-                sample.payload().to_bytes().into_owned(),
-            ));
-        })
-        .wait()
-        .map_err(|e| UpError::Zenoh(e.to_string()))?;
-
+    // Only what the live table shows (plans and traces, the bulk of the traffic, are the
+    // recorder's).
+    let mut watched = Vec::new();
+    for stream in [
+        Stream::Pose,
+        Stream::State,
+        Stream::Cmd,
+        Stream::Event,
+        Stream::ControllerEvent,
+    ] {
+        let tx = tx2.clone();
+        watched.push(
+            session
+                .declare_subscriber(keys.all_robots(stream))
+                .callback(move |sample| {
+                    let _ = tx.send(Input::Message(
+                        sample.key_expr().as_str().to_owned(),
+                        sample.payload().to_bytes().into_owned(),
+                    ));
+                })
+                .wait()
+                .map_err(|e| UpError::Zenoh(e.to_string()))?,
+        );
+    }
     let mut comps: Vec<Component_> = Vec::new();
     let mut rec_args = vec![
         "record".to_owned(),

@@ -46,7 +46,7 @@ enum Command {
         /// the input limits and f_d.
         #[arg(long)]
         scenario: Option<PathBuf>,
-        /// design.json of `controller design`, stored in the metadata.
+        /// design.json of `design`, stored in the metadata.
         #[arg(long)]
         design: Option<PathBuf>,
         /// Key namespace.

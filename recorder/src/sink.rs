@@ -124,7 +124,7 @@ pub mod meta {
     /// The scenario's TOML text, and the file it came from.
     pub const SCENARIO: &str = "scenario";
     pub const SCENARIO_FILE: &str = "scenario_file";
-    /// `design.json` of `controller design`.
+    /// `design.json` of `design`.
     pub const DESIGN: &str = "design";
     /// The method of Table I the controllers ran (lockstep recordings).
     pub const METHOD: &str = "method";

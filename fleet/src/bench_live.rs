@@ -4,7 +4,6 @@
 //! against the lockstep world's.
 
 use interfaces::codec;
-use interfaces::config::Scenario;
 use interfaces::keys::{Keys, Stream};
 use interfaces::msg::{Command, ControllerEvent, ControllerEventKind, ControllerState, Plan, Pose};
 use serde::Serialize;
@@ -54,7 +53,6 @@ pub struct LiveStats {
 
 /// Analyses a recording's messages `(topic, log_time, payload)`.
 pub fn analyse<'a>(
-    s: &Scenario,
     keys: &Keys,
     messages: impl IntoIterator<Item = (&'a str, u64, &'a [u8])>,
 ) -> LiveStats {
@@ -92,12 +90,11 @@ pub fn analyse<'a>(
                     rounds.push(st.nash_rounds);
                 }
             }
-            Stream::ControllerEvent => {
+            Stream::ControllerEvent
                 if codec::decode::<ControllerEvent>(data)
-                    .is_ok_and(|e| e.kind == ControllerEventKind::LateStep)
-                {
-                    late_steps += 1;
-                }
+                    .is_ok_and(|e| e.kind == ControllerEventKind::LateStep) =>
+            {
+                late_steps += 1;
             }
             _ => {}
         }
@@ -115,7 +112,6 @@ pub fn analyse<'a>(
             }
         }
     }
-    let _ = s;
     LiveStats {
         pose_to_command: quantiles(p2c),
         nash_round: quantiles(round_ms),

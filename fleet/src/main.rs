@@ -798,7 +798,6 @@ fn bench_live(
     let rec = recorder::read::load(&rt.recording)?;
     let keys = recorder::convert::keys_of(&rec);
     let live = fleet::bench_live::analyse(
-        s,
         &keys,
         rec.messages
             .iter()

@@ -205,6 +205,8 @@ fn sim(
     let mut k = 0u64;
     let mut t0: Option<Instant> = None;
     let mut delayed: VecDeque<(Instant, Pose)> = VecDeque::new();
+    let mut waiting_since: Option<Instant> = None;
+    let mut told = false;
     let latency = Duration::from_secs_f64(camera.latency());
     while !stop.load(Ordering::Relaxed) {
         // What to wait for next: the start signal, the next frame's truths (stepped), or the
@@ -241,12 +243,26 @@ fn sim(
         }
         match clock {
             Clock::Stepped => {
-                if !ids
+                let missing: Vec<String> = ids
                     .iter()
-                    .all(|id| truths.get(id).is_some_and(|f| f.contains_key(&k)))
-                {
+                    .filter(|id| !truths.get(id).is_some_and(|f| f.contains_key(&k)))
+                    .map(|id| id.to_string())
+                    .collect();
+                if !missing.is_empty() {
+                    // Frame k waits for every base; say who keeps it waiting.
+                    let since = *waiting_since.get_or_insert_with(Instant::now);
+                    if since.elapsed() > Duration::from_secs(10) && !told {
+                        told = true;
+                        eprintln!(
+                            "camera-localizer: frame {k} waits for the true pose of robot(s) {} (no command of step {} reached their base: its controller or base is late)",
+                            missing.join(", "),
+                            k.saturating_sub(1)
+                        );
+                    }
                     continue;
                 }
+                waiting_since = None;
+                told = false;
                 let stamp = Stamp::of_step(k, ts);
                 for id in &ids {
                     let truth = truths.get_mut(id).and_then(|f| f.remove(&k));

@@ -157,9 +157,19 @@ fn run(
         stepped_timeout: Duration::from_secs_f64(stepped_timeout),
     };
     let summary = service::run(&cfg, s, &d, stop)?;
+    let by: Vec<String> = summary
+        .late_by_neighbour
+        .iter()
+        .map(|(j, n)| format!("{n} from robot {j}"))
+        .collect();
     eprintln!(
-        "controller[{robot}]: stopped after {} steps; {} late plans, {} late steps, {} skipped frames, {} undecodable messages",
-        summary.steps, summary.late_plans, summary.late_steps, summary.skipped_frames, summary.undecodable
+        "controller[{robot}]: stopped after {} steps; {} late plans{}, {} late steps, {} skipped frames, {} undecodable messages",
+        summary.steps,
+        summary.late_plans,
+        if by.is_empty() { String::new() } else { format!(" ({})", by.join(", ")) },
+        summary.late_steps,
+        summary.skipped_frames,
+        summary.undecodable
     );
     Ok(())
 }

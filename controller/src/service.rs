@@ -76,6 +76,8 @@ enum Input {
 pub struct Summary {
     pub steps: u64,
     pub late_plans: u64,
+    /// Late plans by neighbour.
+    pub late_by_neighbour: BTreeMap<u16, u64>,
     pub late_steps: u64,
     pub skipped_frames: u64,
     pub undecodable: u64,
@@ -459,6 +461,7 @@ pub fn run(
             core.count_late_plans(late.len() as u64);
             live.summary.late_plans += late.len() as u64;
             for &j in &late {
+                *live.summary.late_by_neighbour.entry(j.0).or_default() += 1;
                 // One event per neighbour and second at most; the state counts every one.
                 let quiet = late_events
                     .get(&j)
@@ -499,6 +502,7 @@ pub fn run(
             warm_start,
             rounds,
             done,
+            late: late.clone(),
             v: out.v,
             w: out.w,
             u_e: out.u_e,

@@ -104,6 +104,7 @@ pub fn replay_step(c: &mut RobotController, t: &StepTrace) -> StepTrace {
         warm_start,
         rounds,
         done,
+        late: t.late.clone(),
         v: out.v,
         w: out.w,
         u_e: out.u_e,

@@ -319,6 +319,7 @@ pub fn run_method_with(
                         warm_start: p.warm_start,
                         rounds: p.rounds,
                         done,
+                        late: Vec::new(),
                         v: out.v,
                         w: out.w,
                         u_e: out.u_e,

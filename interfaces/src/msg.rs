@@ -194,6 +194,9 @@ pub struct StepTrace {
     pub rounds: Vec<TraceRound>,
     /// Output: the final plan, published with `done` when the robot stopped iterating.
     pub done: Plan,
+    /// Neighbours whose plan missed this step's deadline and was replaced (live, real time).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub late: Vec<RobotId>,
     /// Outputs of the step.
     pub v: f64,
     pub w: f64,

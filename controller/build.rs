@@ -9,6 +9,7 @@ fn main() {
         "/usr/lib/x86_64-linux-gnu",
         "/usr/lib/aarch64-linux-gnu",
         "/usr/lib",
+        "/usr/lib64",
         "/usr/local/lib",
     ];
     if dirs

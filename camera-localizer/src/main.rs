@@ -71,6 +71,10 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if let Some(why) = refuse(&s, clock) {
+        eprintln!("error: {}: {why}", scenario.display());
+        return ExitCode::from(2);
+    }
     match sim(
         &s,
         clock,
@@ -98,6 +102,13 @@ enum Input {
     Truth(Vec<u8>),
     Start,
     Alive(String, bool),
+}
+
+/// Why the simulated camera refuses to run.
+fn refuse(s: &Scenario, clock: Clock) -> Option<String> {
+    (clock == Clock::Stepped && s.camera.dropout.get() > 0.0).then(|| {
+        "camera.dropout must be 0 with the stepped clock: a lost pose means no command, and the next frame would wait for it forever".to_owned()
+    })
 }
 
 fn sim(

@@ -133,8 +133,14 @@ fn run(
         .into_iter()
         .find(|m| m.name().eq_ignore_ascii_case(method))
         .with_context(|| format!("--method: unknown method `{method}` (known: ADRFC, CM1..CM6)"))?;
-    if !(deadline > 0.0 && validity > 0.0 && stepped_timeout > 0.0) {
-        bail!("--deadline, --validity and --stepped-timeout must be positive");
+    for (flag, x) in [
+        ("--deadline", deadline),
+        ("--validity", validity),
+        ("--stepped-timeout", stepped_timeout),
+    ] {
+        if !(x.is_finite() && x > 0.0) {
+            bail!("{flag} must be a positive finite number, not {x}");
+        }
     }
     let text =
         std::fs::read_to_string(design).with_context(|| format!("reading {}", design.display()))?;

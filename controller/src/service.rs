@@ -53,23 +53,42 @@ pub fn system_stamp() -> Stamp {
     )
 }
 
-fn open_session(net: &NetSettings) -> anyhow::Result<zenoh::Session> {
+/// Why the service could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error("robot {robot} is not in scenario `{scenario}`")]
+    UnknownRobot { robot: RobotId, scenario: String },
+    #[error("building robot {robot}'s controller: {source}")]
+    Build {
+        robot: RobotId,
+        #[source]
+        source: crate::online::mpc::MpcError,
+    },
+    #[error("Zenoh: {0}")]
+    Zenoh(String),
+}
+
+fn open_session(net: &NetSettings) -> Result<zenoh::Session, ServiceError> {
     let mut config = zenoh::Config::default();
     for (k, v) in net.config_pairs() {
         config
             .insert_json5(&k, &v)
-            .map_err(|e| anyhow::anyhow!("Zenoh setting {k} = {v}: {e}"))?;
+            .map_err(|e| ServiceError::Zenoh(format!("setting {k} = {v}: {e}")))?;
     }
     zenoh::open(config)
         .wait()
-        .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))
+        .map_err(|e| ServiceError::Zenoh(format!("opening the session: {e}")))
 }
 
 enum Input {
     Pose(Vec<u8>),
-    Plan(Vec<u8>),
+    /// A plan, and the robot whose key it came on.
+    Plan(RobotId, Vec<u8>),
     Alive(String, bool),
 }
+
+/// The largest jump in frame number a pose may make (10^6 frames: 14 hours at 20 Hz).
+const MAX_FRAME_JUMP: u64 = 1_000_000;
 
 /// What the service counted, printed when it stops.
 #[derive(Debug, Default, Clone, Serialize)]
@@ -162,13 +181,21 @@ impl Live<'_> {
                     {
                         return;
                     }
+                    // A frame number far beyond the last one is not a camera's next frame (the
+                    // virtual robot would step there one sample at a time).
+                    let from = self.last_frame.unwrap_or(0);
+                    if p.frame.saturating_sub(from) > MAX_FRAME_JUMP {
+                        self.summary.undecodable += 1;
+                        return;
+                    }
                     self.poses.push_back(p);
                 }
                 Ok(_) => {}
                 Err(_) => self.summary.undecodable += 1,
             },
-            Input::Plan(bytes) => match codec::decode::<Plan>(&bytes) {
-                Ok(p) if self.neighbours.contains(&p.robot) => {
+            // A plan counts only on its sender's own key.
+            Input::Plan(from, bytes) => match codec::decode::<Plan>(&bytes) {
+                Ok(p) if p.robot == from && self.neighbours.contains(&p.robot) => {
                     self.book.insert(p);
                 }
                 Ok(_) => {}
@@ -292,16 +319,22 @@ pub fn run(
     s: &Scenario,
     d: &Certified,
     stop: Arc<AtomicBool>,
-) -> anyhow::Result<Summary> {
+) -> Result<Summary, ServiceError> {
     let index = s
         .index_of(cfg.robot)
-        .ok_or_else(|| anyhow::anyhow!("robot {} is not in scenario `{}`", cfg.robot, s.name))?;
-    let mut core = RobotController::new(s, d, cfg.method, index)
-        .map_err(|e| anyhow::anyhow!("building robot {}'s controller: {e}", cfg.robot))?;
+        .ok_or_else(|| ServiceError::UnknownRobot {
+            robot: cfg.robot,
+            scenario: s.name.clone(),
+        })?;
+    let mut core =
+        RobotController::new(s, d, cfg.method, index).map_err(|source| ServiceError::Build {
+            robot: cfg.robot,
+            source,
+        })?;
     let neighbours: Vec<RobotId> = core.neighbours().iter().map(|n| n.id).collect();
     let session = open_session(&cfg.net)?;
     let (tx, rx) = channel::<Input>();
-    let z = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    let z = |e: zenoh::Error| ServiceError::Zenoh(e.to_string());
     let tx_pose = tx.clone();
     let _pose_sub = session
         .declare_subscriber(cfg.keys.robot(cfg.robot, Stream::Pose))
@@ -317,7 +350,7 @@ pub fn run(
             session
                 .declare_subscriber(cfg.keys.robot(j, Stream::Plan))
                 .callback(move |sample| {
-                    let _ = tx_plan.send(Input::Plan(sample.payload().to_bytes().into_owned()));
+                    let _ = tx_plan.send(Input::Plan(j, sample.payload().to_bytes().into_owned()));
                 })
                 .wait()
                 .map_err(z)?,
@@ -402,33 +435,32 @@ pub fn run(
         live.put(Stream::Plan, &warm_start);
         let mut rounds: Vec<TraceRound> = Vec::new();
         let mut late: Vec<RobotId> = Vec::new();
-        // Replacements for plans that missed the deadline: the neighbour's last plan, shifted.
-        let replace =
-            |live: &Live, j: RobotId| live.book.newest_before(j, k).map(|p| shifted(p, k));
         'rounds: for q in 1..=q_max {
-            let awaited = live.awaited();
             let ready = live.wait_until(deadline, |l| {
-                awaited
+                l.awaited()
                     .iter()
                     .all(|&j| l.book.input_for_round(j, k, q).is_some())
             });
+            let awaited = live.awaited();
             let mut inputs: Vec<Plan> = Vec::new();
             for &j in &live.neighbours {
                 match live.book.input_for_round(j, k, q) {
                     Some(p) => inputs.push(p.clone()),
                     None if awaited.contains(&j) => {
+                        // Late: its newest plan of this step, else its last one shifted.
                         late.push(j);
-                        if let Some(p) = replace(&live, j) {
-                            inputs.push(p);
-                        }
+                        let replacement = live
+                            .book
+                            .newest_of(j, k)
+                            .cloned()
+                            .or_else(|| live.book.newest_before(j, k).map(|p| shifted(p, k)));
+                        inputs.extend(replacement);
                     }
                     None => {}
                 }
             }
-            if !ready {
-                // The deadline (or a stop) came first: no further rounds.
-                break 'rounds;
-            }
+            // The round runs even when the deadline came first (with the replacements), so the
+            // step always has its solve; the iteration ends after it.
             let r = core.nash_round(q, &inputs);
             live.put(Stream::Plan, &r.plan);
             rounds.push(TraceRound {
@@ -437,12 +469,15 @@ pub fn run(
                 plan: r.plan.clone(),
                 change: r.change,
             });
-            let awaited = live.awaited();
+            if !ready {
+                break 'rounds;
+            }
             let ready = live.wait_until(deadline, |l| {
-                awaited
+                l.awaited()
                     .iter()
                     .all(|&j| l.book.for_decision(j, k, q).is_some())
             });
+            let awaited = live.awaited();
             let mut decision: Vec<Plan> = Vec::new();
             for &j in &live.neighbours {
                 match live.book.for_decision(j, k, q) {
@@ -487,7 +522,11 @@ pub fn run(
             step: k,
             v: out.v,
             w: out.w,
-            valid_until: Stamp(stamp.0 + Stamp::from_secs(cfg.validity * live.ts).0),
+            valid_until: Stamp(
+                stamp
+                    .0
+                    .saturating_add(Stamp::from_secs(cfg.validity * live.ts).0),
+            ),
         };
         live.put(Stream::Cmd, &cmd);
         live.put(Stream::State, &out.state);

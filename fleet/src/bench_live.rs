@@ -107,7 +107,7 @@ pub fn analyse<'a>(
     for list in plans.values_mut() {
         list.sort();
         for w in list.windows(2) {
-            if w[1].0 == w[0].0 + 1 {
+            if w[1].0 == w[0].0.saturating_add(1) {
                 round_ms.push((w[1].1 as f64 - w[0].1 as f64) * 1e-6);
             }
         }

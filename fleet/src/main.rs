@@ -62,6 +62,9 @@ enum Command {
         /// commands come every Ts = 0.05 s, so 0.12 s is two missed in a row.
         #[arg(long, default_value_t = 0.12)]
         cmd_timeout: f64,
+        /// The controllers' step deadline in real time, as a fraction of Ts after the frame.
+        #[arg(long, default_value_t = 0.8)]
+        deadline: f64,
         #[command(flatten)]
         net: interfaces::cli::NetArgs,
     },
@@ -172,6 +175,7 @@ fn main() -> ExitCode {
             rerun_spawn,
             go_timeout,
             cmd_timeout,
+            deadline,
             net,
         } => {
             let s = match load(&scenario) {
@@ -190,6 +194,7 @@ fn main() -> ExitCode {
                 rerun_spawn,
                 go_timeout,
                 cmd_timeout,
+                deadline,
                 net,
             ) {
                 Ok(code) => code,
@@ -544,9 +549,24 @@ fn up(
     rerun_spawn: bool,
     go_timeout: f64,
     cmd_timeout: f64,
+    deadline: f64,
     net: interfaces::cli::NetArgs,
 ) -> anyhow::Result<ExitCode> {
     use std::sync::atomic::AtomicBool;
+    for (flag, x) in [
+        ("--go-timeout", go_timeout),
+        ("--cmd-timeout", cmd_timeout),
+        ("--deadline", deadline),
+    ] {
+        if !(x.is_finite() && x > 0.0) {
+            anyhow::bail!(
+                "{flag} must be a positive number of seconds (or fraction of Ts), not {x}"
+            );
+        }
+    }
+    if clock == interfaces::clock::Clock::Stepped && s.camera.dropout.get() > 0.0 {
+        anyhow::bail!("{}: camera.dropout must be 0 with the stepped clock (a lost pose means no command, and the next frame would wait for it forever)", file.display());
+    }
     use std::sync::Arc;
     let method = Method::ALL
         .into_iter()
@@ -606,6 +626,7 @@ fn up(
         net,
         go_timeout: std::time::Duration::from_secs_f64(go_timeout),
         cmd_timeout,
+        deadline,
         bin_dir: fleet::up::bin_dir(),
     };
     let outcome = match fleet::up::run(&cfg, s, stop) {
@@ -766,6 +787,13 @@ fn bench_live(
     let steps = steps.unwrap_or(u64::from(s.steps));
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let d = design::run(s).with_context(|| format!("design of {}", file.display()))?;
+    if !d.all_certificates_pass() {
+        anyhow::bail!(
+            "the design of {} fails its certificates; run `design {}` for the report",
+            file.display(),
+            file.display()
+        );
+    }
     let design_file = out.join("design.json");
     std::fs::write(&design_file, serde_json::to_string(&d.to_json(s, 0.0))?)
         .with_context(|| format!("writing {}", design_file.display()))?;
@@ -786,6 +814,7 @@ fn bench_live(
         net: net.clone(),
         go_timeout: std::time::Duration::from_secs(30),
         cmd_timeout: 0.12,
+        deadline: 0.8,
         bin_dir: fleet::up::bin_dir(),
     };
     let mut failed = false;

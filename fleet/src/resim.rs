@@ -196,7 +196,10 @@ pub fn run(
                 ));
                 break;
             }
-            let again = replay_step(&mut c, t);
+            let mut again = replay_step(&mut c, t);
+            // The live service measures its step's compute time into the state: a measurement,
+            // not an output of the controller.
+            again.state.solve_time = t.state.solve_time;
             rep.steps += 1;
             rep.max_abs_dv = rep.max_abs_dv.max((again.v - t.v).abs());
             rep.max_abs_dw = rep.max_abs_dw.max((again.w - t.w).abs());

@@ -44,6 +44,8 @@ pub struct UpConfig {
     pub go_timeout: Duration,
     /// The bridges' watchdog: a base stops when no valid command arrived for this long (s).
     pub cmd_timeout: f64,
+    /// The controllers' step deadline, as a fraction of Ts (real time).
+    pub deadline: f64,
     /// Where the component binaries are.
     pub bin_dir: PathBuf,
 }
@@ -122,6 +124,8 @@ struct RobotView {
     late_plans: u64,
     last_cmd: Option<Instant>,
     last_cmd_step: Option<u64>,
+    /// The last step whose trace (published after the command and the state) was seen.
+    last_trace_step: Option<u64>,
     watchdog_stops: u64,
     lost_neighbours: BTreeSet<u16>,
 }
@@ -197,6 +201,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         Stream::Pose,
         Stream::State,
         Stream::Cmd,
+        Stream::Trace,
         Stream::Event,
         Stream::ControllerEvent,
     ] {
@@ -223,6 +228,8 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         scenario.clone(),
         "--design".to_owned(),
         design.clone(),
+        "--method".to_owned(),
+        cfg.method.name().to_owned(),
     ];
     if cfg.rrd {
         rec_args.extend([
@@ -272,6 +279,8 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
                     cfg.method.name().into(),
                     "--clock".into(),
                     clock.clone(),
+                    "--deadline".into(),
+                    cfg.deadline.to_string(),
                 ],
                 (r.id.0, Component::Controller),
                 // What it publishes to: its base, its neighbours, the recorder.
@@ -349,14 +358,17 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             match stream {
                 Stream::Pose => {
                     if let Ok(p) = codec::decode::<Pose>(&data) {
+                        if p.robot != id || !ids.contains(&id.0) {
+                            return;
+                        }
                         v.frame = Some(p.frame);
                         let f = poses.entry(p.frame).or_default();
                         f.insert(id.0, p.theta);
-                        if f.len() == ids.len() {
-                            let th: Vec<f64> = ids.iter().map(|i| f[i]).collect();
+                        let th: Vec<f64> = ids.iter().filter_map(|i| f.get(i).copied()).collect();
+                        if th.len() == ids.len() {
                             e_f.insert(p.frame, crate::world::formation_error(&topology, &th));
                             let keep = p.frame;
-                            poses.retain(|k, _| *k + 50 > keep);
+                            poses.retain(|k, _| k.saturating_add(50) > keep);
                         }
                     }
                 }
@@ -372,6 +384,16 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
                     if let Ok(c) = codec::decode::<Command>(&data) {
                         v.last_cmd = Some(Instant::now());
                         v.last_cmd_step = Some(c.step);
+                    }
+                }
+                Stream::Trace => {
+                    // Only the step: the rest of the trace is the recorder's.
+                    #[derive(serde::Deserialize)]
+                    struct StepOf {
+                        step: u64,
+                    }
+                    if let Ok(t) = serde_json::from_slice::<StepOf>(&data) {
+                        v.last_trace_step = Some(t.step);
                     }
                 }
                 Stream::Event => {
@@ -461,10 +483,15 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             break;
         }
         if stop_flag.load(Ordering::Relaxed) || go_start.elapsed() > cfg.go_timeout {
+            let logs: Vec<String> = comps
+                .iter()
+                .filter(|c| missing.iter().any(|m| m.starts_with(&c.name)))
+                .map(|c| format!("{} ends:\n    {}", c.log.display(), tail(&c.log, 3)))
+                .collect();
             let why = format!(
-                "no liveliness token from {} (their logs are in {})",
+                "no liveliness token from {}; {}",
                 missing.join(", "),
-                cfg.out.join("logs").display()
+                logs.join("\n")
             );
             for c in comps.iter_mut().rev() {
                 stop(c, Duration::from_secs(2));
@@ -522,13 +549,17 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             .filter(|(c, k)| c.token.1 == Component::Controller && alive.get(*k) == Some(&true))
             .map(|(c, _)| c.token.0)
             .collect();
+        // Done when every live controller's last trace is out (it follows the command and the
+        // state, so the recorder has the whole step too); in real time also once the camera's
+        // last frame is a second old (a dropped pose means no command for that frame).
         let finished = !live_controllers.is_empty()
-            && live_controllers.iter().all(|id| {
+            && (live_controllers.iter().all(|id| {
                 views
                     .get(id)
-                    .and_then(|v| v.last_cmd_step)
+                    .and_then(|v| v.last_trace_step)
                     .is_some_and(|k| k >= last_step)
-            });
+            }) || (cfg.clock == Clock::Realtime
+                && run_start.elapsed().as_secs_f64() > cfg.steps as f64 * ts + 1.0));
         if last_table.elapsed() > Duration::from_millis(if tty { 250 } else { 2000 }) || finished {
             let table = live_table(&views, &e_f, &ids);
             if tty && table_lines > 0 {

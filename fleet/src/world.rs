@@ -5,6 +5,7 @@
 
 use controller::certified::Certified;
 use controller::graph::Topology;
+use controller::online::nash::PlanBook;
 use controller::online::node::RobotController;
 use interfaces::angle::wrap;
 use interfaces::codec::{self, CodecError};
@@ -189,7 +190,7 @@ pub fn run_method_with(
 
         // Step 3: poses from the (simulated) camera; each controller takes its tracking error
         // against its virtual robot and publishes its warm-start plan.
-        let mut latest = Vec::with_capacity(n);
+        let mut book = PlanBook::new();
         // Per robot: (warm start, y_e, pose, reference, rounds) until the step's outputs exist.
         let mut traces: Vec<Option<Pending>> = vec![None; n];
         for i in 0..n {
@@ -231,40 +232,55 @@ pub fn run_method_with(
                     rounds: Vec::new(),
                 });
             }
-            latest.push(publish(watch, id, Stream::Plan, stamp.0, &plan)?);
+            book.insert(publish(watch, id, Stream::Plan, stamp.0, &plan)?);
         }
-        // Steps 4-6: Nash rounds. Each robot iterates with its neighbours' newest plans of the
-        // step until it stops (the scenario's rule), then publishes its final plan, which its
-        // neighbours use for their further rounds.
+        // Steps 4-6: Nash rounds. Each robot iterates with its neighbours' plans as the live
+        // service gets them (the same plan book picks them: round q uses round q-1, or the
+        // final plan of a neighbour that stopped) until it stops (the scenario's rule), then
+        // publishes its final plan.
         let mut active = vec![true; n];
         let mut finals: Vec<Option<Plan>> = vec![None; n];
+        let neighbours: Vec<Vec<RobotId>> = ctrls
+            .iter()
+            .map(|c| c.neighbours().iter().map(|nb| nb.id).collect())
+            .collect();
         for q in 1..=q_max {
             let mut changes = vec![0.0f64; n];
-            let mut next = latest.clone();
             for i in (0..n).filter(|&i| active[i]) {
+                let inputs: Vec<Plan> = neighbours[i]
+                    .iter()
+                    .filter_map(|&j| book.input_for_round(j, k, q).cloned())
+                    .collect();
                 let t0 = Instant::now();
-                let r = ctrls[i].nash_round(q, &latest);
+                let r = ctrls[i].nash_round(q, &inputs);
                 ms[i] += t0.elapsed().as_secs_f64() * 1e3;
                 changes[i] = r.change;
                 if let Some(t) = traces[i].as_mut() {
-                    let ids: Vec<RobotId> = ctrls[i].neighbours().iter().map(|nb| nb.id).collect();
                     t.rounds.push(TraceRound {
                         q,
-                        neighbours: latest
-                            .iter()
-                            .filter(|p| ids.contains(&p.robot))
-                            .cloned()
-                            .collect(),
+                        neighbours: inputs,
                         plan: r.plan.clone(),
                         change: r.change,
                     });
                 }
-                next[i] = publish(watch, s.robots[i].id, Stream::Plan, stamp.0, &r.plan)?;
+                // Filed at once: the other robots' round q asks for round q - 1 plans.
+                book.insert(publish(
+                    watch,
+                    s.robots[i].id,
+                    Stream::Plan,
+                    stamp.0,
+                    &r.plan,
+                )?);
             }
-            latest = next;
             let stop: Vec<bool> = match s.online.nash_stop {
                 NashStop::Neighbourhood => (0..n)
-                    .map(|i| active[i] && ctrls[i].stops_after(q, changes[i], &latest))
+                    .map(|i| {
+                        let decision: Vec<Plan> = neighbours[i]
+                            .iter()
+                            .filter_map(|&j| book.for_decision(j, k, q).cloned())
+                            .collect();
+                        active[i] && ctrls[i].stops_after(q, changes[i], &decision)
+                    })
                     .collect(),
                 NashStop::Fleet => {
                     let all = q >= q_max || (0..n).all(|i| changes[i] <= kappa);
@@ -275,7 +291,7 @@ pub fn run_method_with(
             for i in stopping {
                 let done = ctrls[i].final_plan();
                 let done = publish(watch, s.robots[i].id, Stream::Plan, stamp.0, &done)?;
-                latest[i] = done.clone();
+                book.insert(done.clone());
                 finals[i] = Some(done);
                 active[i] = false;
             }

@@ -5,7 +5,8 @@ use crate::keys::{Keys, DEFAULT_NAMESPACE};
 use crate::net::NetSettings;
 
 /// Network options (`#[command(flatten)]` into a service's arguments). With none given a service
-/// works on one machine: it listens on and connects to tcp/127.0.0.1:7447.
+/// works on one machine: it listens on tcp/127.0.0.1:7447 (when free) and on a port of its own,
+/// and connects to tcp/127.0.0.1:7447.
 #[derive(Debug, Clone, clap::Args)]
 pub struct NetArgs {
     /// Key namespace.
@@ -14,7 +15,8 @@ pub struct NetArgs {
     /// Zenoh mode: peer or client.
     #[arg(long, default_value = "peer")]
     pub mode: String,
-    /// Zenoh endpoints to listen on (repeatable); default tcp/127.0.0.1:7447.
+    /// Zenoh endpoints to listen on (repeatable); default tcp/127.0.0.1:7447 and
+    /// tcp/127.0.0.1:0 (a port of its own, which gossip passes on).
     #[arg(long)]
     pub listen: Vec<String>,
     /// Zenoh endpoints to connect to (repeatable); default tcp/127.0.0.1:7447.

@@ -51,9 +51,11 @@ pub struct Plan {
     pub u_e: Vec<[f64; 2]>,
     /// The sender's ||u^q(k) - u^{q-1}(k)|| of Algorithm 1 step 6 for this round (0 in round 0
     /// and in a final plan).
+    #[serde(default)]
     pub change: f64,
     /// The sender has stopped iterating at this step: this is its final plan, the one its
     /// neighbours use for every further round (see the README, "Nash iteration").
+    #[serde(default)]
     pub done: bool,
 }
 

@@ -49,6 +49,10 @@ enum Command {
         /// design.json of `design`, stored in the metadata.
         #[arg(long)]
         design: Option<PathBuf>,
+        /// The method of Table I the controllers run, stored in the metadata (so that
+        /// `fleet resim` and `fleet report` need not be told).
+        #[arg(long)]
+        method: Option<String>,
         /// Key namespace.
         #[arg(long, default_value = interfaces::keys::DEFAULT_NAMESPACE)]
         namespace: String,
@@ -177,6 +181,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
             rerun_spawn,
             scenario,
             design,
+            method,
             namespace,
             listen,
             connect,
@@ -207,7 +212,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
                 &namespace,
                 scenario_file.as_deref().zip(scenario_text.as_deref()),
                 design_text.as_deref(),
-                None,
+                method.as_deref(),
             );
             let mut targets = Vec::new();
             if let Some(p) = rrd {

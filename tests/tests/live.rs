@@ -87,6 +87,18 @@ fn a_stepped_live_run_is_the_lockstep_run_bit_for_bit() {
         }
     }
     assert_eq!(live.series.e_f, lockstep.e_f);
+    // The live recording re-simulates exactly, like a lockstep one.
+    let o = Process::new(bin("fleet"))
+        .arg("resim")
+        .arg(out.join("run.mcap"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success() && stdout.contains("no differences"),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 /// The step by which a real-time run of the paper scenario has converged (the README's figure;

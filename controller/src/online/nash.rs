@@ -61,6 +61,11 @@ impl PlanBook {
             .or_else(|| self.of(j, k).find(|p| p.done && p.round < q))
     }
 
+    /// The newest plan of `j` of step k (the replacement for a late one of the same step).
+    pub fn newest_of(&self, j: RobotId, k: u64) -> Option<&Plan> {
+        self.of(j, k).max_by_key(|p| (p.done, p.round))
+    }
+
     /// The newest plan of `j` of a step before k (the replacement for a late one).
     pub fn newest_before(&self, j: RobotId, k: u64) -> Option<&Plan> {
         self.plans
@@ -74,7 +79,7 @@ impl PlanBook {
     /// Forgets plans of steps before `k - 1`.
     pub fn prune(&mut self, k: u64) {
         for list in self.plans.values_mut() {
-            list.retain(|p| p.step + 1 >= k);
+            list.retain(|p| p.step.saturating_add(1) >= k);
         }
     }
 }

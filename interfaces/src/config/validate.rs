@@ -95,11 +95,20 @@ impl Scenario {
             .collect()
     }
 
-    /// A digest of everything the scenario says (its canonical JSON, not its TOML text, so
-    /// comments and layout do not count): FNV-1a, 64 bits, as 16 hex digits. A design records
+    /// A digest of what the scenario says about the method (its canonical JSON, not its TOML
+    /// text, so comments and layout do not count; the run's length, seed and description, the
+    /// simulated camera and the experiment's methods are left out): FNV-1a, 64 bits, as 16 hex digits. A design records
     /// the digest of the scenario it was made from; controllers refuse a design of another.
     pub fn digest(&self) -> String {
-        let bytes = serde_json::to_vec(self).unwrap_or_default();
+        // What a design and its controllers depend on: not the run's length, seed, text or
+        // camera, nor which methods an experiment runs.
+        let mut core = self.clone();
+        core.description = String::new();
+        core.steps = 1;
+        core.seed = 0;
+        core.camera = Default::default();
+        core.experiment = Default::default();
+        let bytes = serde_json::to_vec(&core).unwrap_or_default();
         let mut h: u64 = 0xcbf2_9ce4_8422_2325;
         for b in bytes {
             h ^= u64::from(b);

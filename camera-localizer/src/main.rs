@@ -9,6 +9,7 @@ use interfaces::codec;
 use interfaces::config::Scenario;
 use interfaces::keys::Stream;
 use interfaces::msg::Pose;
+use interfaces::telemetry::{counters, ComponentState, Sequences, Telemetry};
 use interfaces::{Component, RobotId, Stamp};
 use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
@@ -174,12 +175,64 @@ fn sim(
     // Truths by robot: with the stepped clock every frame waiting; in real time the newest.
     let mut truths: BTreeMap<RobotId, BTreeMap<u64, [f64; 3]>> = BTreeMap::new();
     let mut started = !wait_start;
-    let publish = |p: &Pose| {
-        if let Ok(b) = codec::encode(p) {
-            let _ = session
-                .put(keys.robot(p.robot, Stream::Pose), b)
-                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                .wait();
+    // Each robot's pose key is its own stream: numbered apart, so that its controller counts
+    // lost and reordered poses.
+    let mut seqs: BTreeMap<RobotId, Sequences> = BTreeMap::new();
+    let send = |key: String, b: Vec<u8>| {
+        let _ = session
+            .put(key, b)
+            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+            .wait();
+    };
+    let mut publish = |p: &Pose| {
+        let mut p = p.clone();
+        p.header.seq = seqs.entry(p.robot).or_default().next(Stream::Pose);
+        if let Ok(b) = codec::encode(&p) {
+            send(keys.robot(p.robot, Stream::Pose), b);
+        }
+    };
+    let mut tel = Telemetry::new(
+        interfaces::Sender {
+            system: 0,
+            component: Component::CameraLocalizer,
+        },
+        0.0,
+    );
+    let up = Instant::now();
+    let (mut detections, mut dropouts) = (0u64, 0u64);
+    let mut recent: VecDeque<Instant> = VecDeque::new();
+    let telemetry = |tel: &mut Telemetry,
+                     state: (ComponentState, String),
+                     frames: u64,
+                     detections: u64,
+                     dropouts: u64,
+                     recent: &mut VecDeque<Instant>| {
+        let stamp = system_stamp();
+        let put = |stream: Stream, b: Result<Vec<u8>, _>| {
+            if let Ok(b) = b {
+                send(keys.robot(RobotId(0), stream), b);
+            }
+        };
+        if let Some(c) = tel.set(stamp, state.0, state.1, false) {
+            put(Stream::StateChange, codec::encode(&c));
+        }
+        while recent
+            .front()
+            .is_some_and(|t| t.elapsed() > Duration::from_secs(1))
+        {
+            recent.pop_front();
+        }
+        let rate = recent.len() as f64;
+        if let Some((hb, st)) = tel.beat(up.elapsed().as_secs_f64(), stamp, || {
+            counters([
+                ("frames", frames as f64),
+                ("frame_rate", rate),
+                ("detections", detections as f64),
+                ("dropouts", dropouts as f64),
+            ])
+        }) {
+            put(Stream::Heartbeat, codec::encode(&hb));
+            put(Stream::Status, codec::encode(&st));
         }
     };
     let absorb = |i: Input,
@@ -220,10 +273,29 @@ fn sim(
     let mut told = false;
     let latency = Duration::from_secs_f64(camera.latency());
     while !stop.load(Ordering::Relaxed) {
+        let state = if !started {
+            (
+                ComponentState::Standby,
+                "waiting for the start signal".to_owned(),
+            )
+        } else if k >= steps {
+            (
+                ComponentState::Standby,
+                format!("all {steps} frames published"),
+            )
+        } else {
+            (ComponentState::Active, "publishing frames".to_owned())
+        };
+        telemetry(&mut tel, state, k, detections, dropouts, &mut recent);
         // What to wait for next: the start signal, the next frame's truths (stepped), or the
         // next frame time or delayed pose (real time).
         let wake = match (started, clock) {
             (false, _) | (true, Clock::Stepped) => Instant::now() + Duration::from_millis(50),
+            // Every frame is out: only the delayed poses and the heartbeat are left.
+            (true, Clock::Realtime) if k >= steps => {
+                let beat = Instant::now() + Duration::from_millis(50);
+                delayed.front().map_or(beat, |(t, _)| (*t).min(beat))
+            }
             (true, Clock::Realtime) => {
                 let next = t0.map_or(Instant::now(), |t| {
                     t + Duration::from_secs_f64(k as f64 * ts)
@@ -277,10 +349,15 @@ fn sim(
                 let stamp = Stamp::of_step(k, ts);
                 for id in &ids {
                     let truth = truths.get_mut(id).and_then(|f| f.remove(&k));
-                    if let Some(p) = truth.and_then(|t| camera.observe(*id, k, stamp, t)) {
-                        publish(&p);
+                    match truth.and_then(|t| camera.observe(*id, k, stamp, t)) {
+                        Some(p) => {
+                            detections += 1;
+                            publish(&p);
+                        }
+                        None => dropouts += 1,
                     }
                 }
+                recent.push_back(Instant::now());
                 for f in truths.values_mut() {
                     f.retain(|frame, _| *frame > k);
                 }
@@ -294,14 +371,19 @@ fn sim(
                 let stamp = system_stamp();
                 for id in &ids {
                     let truth = truths.get(id).and_then(|f| f.values().next_back().copied());
-                    if let Some(p) = truth.and_then(|t| camera.observe(*id, k, stamp, t)) {
-                        if latency.is_zero() {
-                            publish(&p);
-                        } else {
-                            delayed.push_back((Instant::now() + latency, p));
+                    match truth.and_then(|t| camera.observe(*id, k, stamp, t)) {
+                        Some(p) => {
+                            detections += 1;
+                            if latency.is_zero() {
+                                publish(&p);
+                            } else {
+                                delayed.push_back((Instant::now() + latency, p));
+                            }
                         }
+                        None => dropouts += 1,
                     }
                 }
+                recent.push_back(Instant::now());
                 k += 1;
             }
         }
@@ -309,6 +391,14 @@ fn sim(
             eprintln!("camera-localizer: published {steps} frames");
         }
     }
+    telemetry(
+        &mut tel,
+        (ComponentState::Poweroff, "stopping".into()),
+        k,
+        detections,
+        dropouts,
+        &mut recent,
+    );
     let _ = token.undeclare().wait();
     let _ = session.close().wait();
     eprintln!("camera-localizer: stopped after {k} frames");

@@ -59,6 +59,10 @@ enum Command {
         /// Stepped clock: seconds to wait for a neighbour's plan before treating it as late.
         #[arg(long, default_value_t = 30.0)]
         stepped_timeout: f64,
+        /// Real time: after this many sampling periods without a pose the failsafe commands
+        /// zero and the controller goes critical, until poses come back.
+        #[arg(long, default_value_t = 4.0)]
+        pose_timeout: f64,
         #[command(flatten)]
         net: NetArgs,
     },
@@ -76,6 +80,7 @@ fn main() -> ExitCode {
             deadline,
             validity,
             stepped_timeout,
+            pose_timeout,
             net,
         } => {
             let s = match Scenario::from_file(&scenario) {
@@ -94,6 +99,7 @@ fn main() -> ExitCode {
                 deadline,
                 validity,
                 stepped_timeout,
+                pose_timeout,
                 net,
             ) {
                 Ok(()) => ExitCode::SUCCESS,
@@ -116,6 +122,7 @@ fn run(
     deadline: f64,
     validity: f64,
     stepped_timeout: f64,
+    pose_timeout: f64,
     net: NetArgs,
 ) -> anyhow::Result<()> {
     if s.index_of(robot).is_none() {
@@ -137,6 +144,7 @@ fn run(
         ("--deadline", deadline),
         ("--validity", validity),
         ("--stepped-timeout", stepped_timeout),
+        ("--pose-timeout", pose_timeout),
     ] {
         if !(x.is_finite() && x > 0.0) {
             bail!("{flag} must be a positive finite number, not {x}");
@@ -161,6 +169,7 @@ fn run(
         deadline,
         validity,
         stepped_timeout: Duration::from_secs_f64(stepped_timeout),
+        pose_timeout,
     };
     let summary = service::run(&cfg, s, &d, stop)?;
     let by: Vec<String> = summary
@@ -169,12 +178,13 @@ fn run(
         .map(|(j, n)| format!("{n} from robot {j}"))
         .collect();
     eprintln!(
-        "controller[{robot}]: stopped after {} steps; {} late plans{}, {} late steps, {} skipped frames, {} undecodable messages",
+        "controller[{robot}]: stopped after {} steps; {} late plans{}, {} late steps, {} skipped frames, {} pose timeouts, {} undecodable messages",
         summary.steps,
         summary.late_plans,
         if by.is_empty() { String::new() } else { format!(" ({})", by.join(", ")) },
         summary.late_steps,
         summary.skipped_frames,
+        summary.pose_timeouts,
         summary.undecodable
     );
     Ok(())

@@ -13,9 +13,10 @@ use interfaces::codec;
 use interfaces::config::{Method, Scenario};
 use interfaces::keys::{Keys, Stream};
 use interfaces::msg::{
-    Command, ControllerEvent, ControllerEventKind, Plan, Pose, StepTrace, TraceRound,
+    Command, ControllerEvent, ControllerEventKind, HasHeader, Plan, Pose, StepTrace, TraceRound,
 };
 use interfaces::net::NetSettings;
+use interfaces::telemetry::{counters, ComponentState, Telemetry};
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
@@ -42,6 +43,8 @@ pub struct ServiceConfig {
     pub stepped_timeout: Duration,
     /// Liveliness keys that must be visible before the first step (`--wait-for`).
     pub wait_for: Vec<String>,
+    /// Real time: the failsafe holds zero after this many sampling periods without a pose.
+    pub pose_timeout: f64,
 }
 
 /// Nanoseconds since the UNIX epoch: the real-time clock of the stack.
@@ -100,6 +103,11 @@ pub struct Summary {
     pub late_steps: u64,
     pub skipped_frames: u64,
     pub undecodable: u64,
+    /// Neighbour plans late with nothing to replace them (no earlier plan of that neighbour).
+    pub missing_plans: u64,
+    /// Pose timeouts (failsafe entries).
+    pub pose_timeouts: u64,
+    pub nash_rounds: u64,
 }
 
 struct Live<'a> {
@@ -116,25 +124,38 @@ struct Live<'a> {
     poses: VecDeque<Pose>,
     last_frame: Option<u64>,
     session: &'a zenoh::Session,
-    seq: u64,
     summary: Summary,
     last_step: u64,
+    tel: Telemetry,
+    started: Instant,
+    /// When the last pose of this robot arrived (None before the first).
+    last_pose_at: Option<Instant>,
+    /// The pose-timeout failsafe holds zero, and when it last sent it.
+    failsafe: Option<Option<Instant>>,
+    /// The last second's steps: (end, solve time s, Nash rounds).
+    recent: VecDeque<(Instant, f64, u32)>,
+    fallbacks: u64,
 }
 
 impl Live<'_> {
     fn header(&mut self, stamp: Stamp) -> Header {
-        self.seq += 1;
         Header {
             stamp,
-            seq: self.seq,
-            sender: Sender {
-                system: self.cfg.robot.0,
-                component: Component::Controller,
-            },
+            seq: 0,
+            sender: self.tel.sender(),
         }
     }
 
-    fn put<T: Serialize>(&self, stream: Stream, msg: &T) {
+    /// Publishes a copy of `msg`, numbered per stream (the core numbers its own messages; the
+    /// wire carries the service's per-stream sequence, for the receivers' link statistics).
+    fn put<T: Serialize + HasHeader + Clone>(&mut self, stream: Stream, msg: &T) {
+        let mut m = msg.clone();
+        self.tel.number(stream, &mut m);
+        self.send(stream, &m);
+    }
+
+    /// Publishes an already numbered message.
+    fn send<T: Serialize>(&self, stream: Stream, msg: &T) {
         match codec::encode(msg) {
             Ok(bytes) => {
                 let _ = self
@@ -172,10 +193,136 @@ impl Live<'_> {
         self.put(Stream::ControllerEvent, &ev);
     }
 
+    /// Moves the state machine; `announce` publishes a change of reason in the same state.
+    fn set_state(&mut self, state: ComponentState, reason: String, announce: bool) {
+        let stamp = self.now();
+        if let Some(c) = self.tel.set(stamp, state, reason, announce) {
+            self.send(Stream::StateChange, &c);
+        }
+    }
+
+    /// Why the controller is active: tracking, with the neighbours it iterates without.
+    fn active_reason(&self) -> String {
+        let lost: Vec<String> = self
+            .alive
+            .iter()
+            .filter(|(_, up)| !**up)
+            .map(|(j, _)| j.to_string())
+            .collect();
+        if lost.is_empty() {
+            "tracking".into()
+        } else {
+            format!("tracking without robot(s) {} (lost)", lost.join(", "))
+        }
+    }
+
+    /// Called from every wait of the loop (at least every 50 ms): the pose-timeout failsafe and
+    /// the heartbeat. A loop stuck in a solve does neither, and its heartbeat stops.
+    fn tick(&mut self) {
+        if self.cfg.clock == Clock::Realtime {
+            let limit = Duration::from_secs_f64(self.cfg.pose_timeout * self.ts);
+            if self.last_pose_at.is_some_and(|t| t.elapsed() > limit) {
+                if self.failsafe.is_none() {
+                    self.failsafe = Some(None);
+                    self.summary.pose_timeouts += 1;
+                    let camera = self.cfg.keys.liveliness(0, Component::CameraLocalizer);
+                    let why = if self.present.contains(&camera) {
+                        "the camera-localizer is up"
+                    } else {
+                        "the camera-localizer is gone"
+                    };
+                    let reason = format!(
+                        "no pose for {} frames ({why}): holding zero",
+                        self.cfg.pose_timeout
+                    );
+                    self.set_state(ComponentState::Critical, reason.clone(), false);
+                    self.event(ControllerEventKind::PoseTimeout, None, reason);
+                }
+                if self
+                    .failsafe
+                    .is_some_and(|z| z.is_none_or(|t| t.elapsed().as_secs_f64() >= self.ts))
+                {
+                    self.failsafe = Some(Some(Instant::now()));
+                    self.hold_zero();
+                }
+            }
+        }
+        self.beat();
+    }
+
+    /// The failsafe's command: zero, valid for the usual number of samples from now.
+    fn hold_zero(&mut self) {
+        let stamp = system_stamp();
+        let cmd = Command {
+            header: self.header(stamp),
+            robot: self.cfg.robot,
+            step: self.last_step,
+            v: 0.0,
+            w: 0.0,
+            valid_until: Stamp(
+                stamp
+                    .0
+                    .saturating_add(Stamp::from_secs(self.cfg.validity * self.ts).0),
+            ),
+        };
+        self.put(Stream::Cmd, &cmd);
+    }
+
+    /// Heartbeat and status when due. Solve times and Nash rounds are over the last second.
+    fn beat(&mut self) {
+        let now = Instant::now();
+        while self
+            .recent
+            .front()
+            .is_some_and(|(t, _, _)| now.duration_since(*t) > Duration::from_secs(1))
+        {
+            self.recent.pop_front();
+        }
+        let mut solve: Vec<f64> = self.recent.iter().map(|r| r.1).collect();
+        solve.sort_by(f64::total_cmp);
+        let p50 = solve.get(solve.len() / 2).copied().unwrap_or(0.0);
+        let max = solve.last().copied().unwrap_or(0.0);
+        let rounds = if self.recent.is_empty() {
+            0.0
+        } else {
+            self.recent.iter().map(|r| f64::from(r.2)).sum::<f64>() / self.recent.len() as f64
+        };
+        let lost = self.alive.values().filter(|up| !**up).count() as f64;
+        let s = self.summary.clone();
+        let fallbacks = self.fallbacks as f64;
+        let steps_last_second = self.recent.len() as f64;
+        let stamp = self.now();
+        let beat = self
+            .tel
+            .beat(self.started.elapsed().as_secs_f64(), stamp, || {
+                counters([
+                    ("steps", s.steps as f64),
+                    ("steps_last_second", steps_last_second),
+                    ("solve_ms_p50", p50 * 1e3),
+                    ("solve_ms_max", max * 1e3),
+                    ("nash_rounds_mean", rounds),
+                    ("nash_rounds", s.nash_rounds as f64),
+                    ("fallbacks", fallbacks),
+                    ("late_plans", s.late_plans as f64),
+                    ("missing_plans", s.missing_plans as f64),
+                    ("late_steps", s.late_steps as f64),
+                    ("lost_neighbours", lost),
+                    ("pose_timeouts", s.pose_timeouts as f64),
+                    ("skipped_frames", s.skipped_frames as f64),
+                    ("undecodable", s.undecodable as f64),
+                ])
+            });
+        if let Some((hb, st)) = beat {
+            self.send(Stream::Heartbeat, &hb);
+            self.send(Stream::Status, &st);
+        }
+    }
+
     fn absorb(&mut self, input: Input) {
         match input {
             Input::Pose(bytes) => match codec::decode::<Pose>(&bytes) {
                 Ok(p) if p.robot == self.cfg.robot => {
+                    self.tel.links.observe(&p.header, Stream::Pose);
                     if self.last_frame.is_some_and(|f| p.frame <= f)
                         || self.poses.back().is_some_and(|q| p.frame <= q.frame)
                     {
@@ -188,6 +335,7 @@ impl Live<'_> {
                         self.summary.undecodable += 1;
                         return;
                     }
+                    self.last_pose_at = Some(Instant::now());
                     self.poses.push_back(p);
                 }
                 Ok(_) => {}
@@ -196,6 +344,7 @@ impl Live<'_> {
             // A plan counts only on its sender's own key.
             Input::Plan(from, bytes) => match codec::decode::<Plan>(&bytes) {
                 Ok(p) if p.robot == from && self.neighbours.contains(&p.robot) => {
+                    self.tel.links.observe(&p.header, Stream::Plan);
                     self.book.insert(p);
                 }
                 Ok(_) => {}
@@ -226,7 +375,12 @@ impl Live<'_> {
                         Some(id),
                         format!("robot {id}'s controller is back"),
                     ),
-                    _ => {}
+                    _ => return,
+                }
+                // A named transition of the active state (the iteration goes on without it).
+                if self.tel.state().0 == ComponentState::Active {
+                    let reason = self.active_reason();
+                    self.set_state(ComponentState::Active, reason, true);
                 }
             }
         }
@@ -239,6 +393,7 @@ impl Live<'_> {
             while let Ok(i) = self.rx.try_recv() {
                 self.absorb(i);
             }
+            self.tick();
             if done(self) {
                 return true;
             }
@@ -385,10 +540,22 @@ pub fn run(
         poses: VecDeque::new(),
         last_frame: None,
         session: &session,
-        seq: 0,
         summary: Summary::default(),
         last_step: 0,
+        tel: Telemetry::new(
+            Sender {
+                system: cfg.robot.0,
+                component: Component::Controller,
+            },
+            0.0,
+        ),
+        started: Instant::now(),
+        last_pose_at: None,
+        failsafe: None,
+        recent: VecDeque::new(),
+        fallbacks: 0,
     };
+    live.beat();
     live.event(
         ControllerEventKind::Started,
         None,
@@ -417,10 +584,26 @@ pub fn run(
         .declare_token(cfg.keys.ready(cfg.robot.0, Component::Controller))
         .wait()
         .map_err(z)?;
+    live.set_state(
+        ComponentState::Standby,
+        "waiting for the first pose".into(),
+        false,
+    );
 
     while let Some(pose) = live.next_pose() {
         let t0 = Instant::now();
         let k = pose.frame;
+        if live.failsafe.take().is_some() {
+            live.event(
+                ControllerEventKind::PosesBack,
+                None,
+                format!("pose of frame {k} arrived: stepping again"),
+            );
+        }
+        if live.tel.state().0 != ComponentState::Active {
+            let reason = live.active_reason();
+            live.set_state(ComponentState::Active, reason, false);
+        }
         live.last_frame = Some(k);
         live.last_step = k;
         live.book.prune(k);
@@ -454,6 +637,9 @@ pub fn run(
                             .newest_of(j, k)
                             .cloned()
                             .or_else(|| live.book.newest_before(j, k).map(|p| shifted(p, k)));
+                        if replacement.is_none() {
+                            live.summary.missing_plans += 1;
+                        }
                         inputs.extend(replacement);
                     }
                     None => {}
@@ -549,6 +735,11 @@ pub fn run(
         };
         live.put(Stream::Trace, &trace);
         live.summary.steps += 1;
+        live.summary.nash_rounds += u64::from(out.state.nash_rounds);
+        live.fallbacks = out.state.fallbacks;
+        live.recent
+            .push_back((Instant::now(), out.state.solve_time, out.state.nash_rounds));
+        live.tick();
         if cfg.clock == Clock::Realtime && Instant::now() > deadline {
             live.summary.late_steps += 1;
             live.event(
@@ -572,6 +763,7 @@ pub fn run(
             live.summary.skipped_frames
         ),
     );
+    live.set_state(ComponentState::Poweroff, "stopping".into(), false);
     let summary = live.summary.clone();
     drop(live);
     drop(plan_subs);

@@ -5,10 +5,13 @@
 pub mod bench;
 pub mod bench_live;
 pub mod experiment;
+pub mod mavlink_gw;
 pub mod metrics;
+pub mod ops;
 pub mod plot;
 pub mod record;
 pub mod report;
 pub mod resim;
+pub mod status;
 pub mod up;
 pub mod world;

@@ -68,6 +68,84 @@ enum Command {
         #[command(flatten)]
         net: interfaces::cli::NetArgs,
     },
+    /// Arm the bases (every robot's, or --robot's): from now on they apply motion commands.
+    /// Bases start disarmed; `fleet up` arms them after go/no-go. Waits until each bridge's
+    /// heartbeat says armed; exit status 1 when one did not confirm within --timeout.
+    Arm {
+        /// Only this robot's base.
+        #[arg(long)]
+        robot: Option<u16>,
+        /// Seconds to wait for the bridges' confirmation.
+        #[arg(long, default_value_t = 5.0)]
+        timeout: f64,
+        #[command(flatten)]
+        net: interfaces::cli::NetArgs,
+    },
+    /// Disarm the bases (every robot's, or --robot's): they stop now and ignore motion
+    /// commands until armed again.
+    Disarm {
+        #[arg(long)]
+        robot: Option<u16>,
+        #[arg(long, default_value_t = 5.0)]
+        timeout: f64,
+        #[command(flatten)]
+        net: interfaces::cli::NetArgs,
+    },
+    /// E-stop: every bridge stops its base now and latches (arming is refused) until
+    /// `fleet estop --release`, which leaves the bases disarmed. Prints the time from the first
+    /// publication to the last bridge's confirming heartbeat.
+    Estop {
+        /// Release the latch instead.
+        #[arg(long)]
+        release: bool,
+        #[arg(long, default_value_t = 5.0)]
+        timeout: f64,
+        #[command(flatten)]
+        net: interfaces::cli::NetArgs,
+    },
+    /// The ground-station view: one row per component (system, component, state and reason,
+    /// heartbeat age, armed, key counters, link loss per stream), refreshed in place; rows
+    /// are red when their heartbeat is older than 3 s. A robot's controller and bridge go
+    /// together: when one is seen, a missing other is shown as `missing`.
+    Status {
+        /// Print one snapshot (after listening for --window seconds) and exit.
+        #[arg(long)]
+        once: bool,
+        /// The snapshot as JSON (with every counter and link), for scripts.
+        #[arg(long)]
+        json: bool,
+        /// Seconds a snapshot listens for heartbeats (they come at 1 Hz).
+        #[arg(long, default_value_t = 1.5)]
+        window: f64,
+        #[command(flatten)]
+        net: interfaces::cli::NetArgs,
+    },
+    /// MAVLink v2 gateway for QGroundControl, MAVProxy or pymavlink: each robot is a ground
+    /// rover (system id = robot id, component 1, its own UDP socket and sequence) with
+    /// HEARTBEAT, SYS_STATUS, BATTERY_STATUS, ATTITUDE, LOCAL_POSITION_NED and
+    /// GLOBAL_POSITION_INT (from --lat/--lon/--heading), STATUSTEXT for events.
+    /// COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM arms or disarms that robot's base;
+    /// MAV_CMD_DO_FLIGHTTERMINATION (185) with param1 = 1 is the fleet e-stop (param1 = 0
+    /// releases it). Every command gets a COMMAND_ACK (UNSUPPORTED for the others).
+    Mavlink {
+        /// Where the ground station listens (udpout:HOST:PORT; 14550 is QGroundControl's).
+        #[arg(long, default_value = "udpout:127.0.0.1:14550")]
+        url: String,
+        /// Latitude of the floor's origin (degrees).
+        #[arg(long, default_value_t = 47.397742, allow_hyphen_values = true)]
+        lat: f64,
+        /// Longitude of the floor's origin (degrees).
+        #[arg(long, default_value_t = 8.545594, allow_hyphen_values = true)]
+        lon: f64,
+        /// Altitude of the floor above mean sea level (m).
+        #[arg(long, default_value_t = 488.0, allow_hyphen_values = true)]
+        alt: f64,
+        /// Compass heading of the floor's x axis (degrees clockwise from north).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        heading: f64,
+        #[command(flatten)]
+        net: interfaces::cli::NetArgs,
+    },
     /// Table II of a recording, live (`fleet up`) or lockstep (`fleet experiment --record`),
     /// rebuilt from its step traces by the same code as `fleet experiment`.
     Report {
@@ -204,6 +282,63 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Command::Arm {
+            robot,
+            timeout,
+            net,
+        } => order(
+            fleet::ops::Order::Arm(robot.map(interfaces::RobotId)),
+            timeout,
+            &net,
+        ),
+        Command::Disarm {
+            robot,
+            timeout,
+            net,
+        } => order(
+            fleet::ops::Order::Disarm(robot.map(interfaces::RobotId)),
+            timeout,
+            &net,
+        ),
+        Command::Estop {
+            release,
+            timeout,
+            net,
+        } => order(
+            if release {
+                fleet::ops::Order::Release
+            } else {
+                fleet::ops::Order::Estop
+            },
+            timeout,
+            &net,
+        ),
+        Command::Status {
+            once,
+            json,
+            window,
+            net,
+        } => match status(once, json, window, &net) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
+        Command::Mavlink {
+            url,
+            lat,
+            lon,
+            alt,
+            heading,
+            net,
+        } => match mavlink(url, lat, lon, alt, heading, &net) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
         Command::Report {
             file,
             scenario,
@@ -879,4 +1014,150 @@ fn bench_live(
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// `fleet arm | disarm | estop`: exit 0 when every bridge confirmed, 1 otherwise, 2 for errors.
+fn order(o: fleet::ops::Order, timeout: f64, net: &interfaces::cli::NetArgs) -> ExitCode {
+    if !(timeout.is_finite() && timeout > 0.0) {
+        eprintln!("error: --timeout must be a positive number of seconds, not {timeout}");
+        return ExitCode::from(2);
+    }
+    let run = || -> anyhow::Result<fleet::ops::OrderOutcome> {
+        let session = fleet::ops::open(&net.settings())?;
+        let out = fleet::ops::send(
+            &session,
+            &net.keys(),
+            o,
+            &[],
+            std::time::Duration::from_secs_f64(timeout),
+        )?;
+        let _ = zenoh::Wait::wait(session.close());
+        Ok(out)
+    };
+    match run() {
+        Ok(out) if out.missing.is_empty() && !out.confirmed.is_empty() => {
+            println!(
+                "fleet: {}: confirmed by {} base(s) {:?} in {:.0} ms",
+                o.describe(),
+                out.confirmed.len(),
+                out.confirmed,
+                out.seconds * 1e3
+            );
+            ExitCode::SUCCESS
+        }
+        Ok(out) if out.confirmed.is_empty() && out.missing.is_empty() => {
+            eprintln!(
+                "fleet: {}: no bridge is up in namespace `{}` (none within {timeout} s)",
+                o.describe(),
+                net.namespace
+            );
+            ExitCode::from(1)
+        }
+        Ok(out) => {
+            eprintln!(
+                "fleet: {}: NOT confirmed by robot(s) {:?} within {timeout} s (confirmed: {:?})",
+                o.describe(),
+                out.missing,
+                out.confirmed
+            );
+            ExitCode::from(1)
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn status(
+    once: bool,
+    json: bool,
+    window: f64,
+    net: &interfaces::cli::NetArgs,
+) -> anyhow::Result<()> {
+    use std::io::IsTerminal as _;
+    use std::time::Duration;
+    if json && !once {
+        anyhow::bail!("--json prints one snapshot: use it with --once");
+    }
+    if !(window.is_finite() && window > 0.0) {
+        anyhow::bail!("--window must be a positive number of seconds, not {window}");
+    }
+    let session = fleet::ops::open(&net.settings())?;
+    let (rx, _subs) =
+        fleet::status::subscribe(&session, &net.keys()).map_err(anyhow::Error::msg)?;
+    let mut view = fleet::status::View::default();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))?;
+    }
+    let tty = std::io::stdout().is_terminal();
+    let start = Instant::now();
+    let mut last = None::<Instant>;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        if let Ok(i) = rx.recv_timeout(Duration::from_millis(50)) {
+            view.absorb(i, Instant::now());
+        }
+        while let Ok(i) = rx.try_recv() {
+            view.absorb(i, Instant::now());
+        }
+        if once {
+            if start.elapsed().as_secs_f64() >= window {
+                let rows = view.rows(Instant::now());
+                if json {
+                    println!(
+                        "{}",
+                        serde_json::to_string_pretty(&serde_json::json!({ "components": rows }))?
+                    );
+                } else {
+                    print!("{}", fleet::status::render(&rows, tty));
+                }
+                break;
+            }
+        } else if last.is_none_or(|t| t.elapsed() >= Duration::from_millis(500)) {
+            last = Some(Instant::now());
+            let table = fleet::status::render(&view.rows(Instant::now()), tty);
+            if tty {
+                // Home and clear: the table refreshes in place.
+                print!("\x1b[H\x1b[2J{table}");
+            } else {
+                println!("{table}");
+            }
+            use std::io::Write as _;
+            let _ = std::io::stdout().flush();
+        }
+    }
+    let _ = zenoh::Wait::wait(session.close());
+    Ok(())
+}
+
+fn mavlink(
+    url: String,
+    lat: f64,
+    lon: f64,
+    alt: f64,
+    heading: f64,
+    net: &interfaces::cli::NetArgs,
+) -> anyhow::Result<()> {
+    if !(lat.abs() < 89.0 && lon.abs() <= 180.0 && alt.is_finite() && heading.is_finite()) {
+        anyhow::bail!("--lat must be within (-89, 89) degrees and --lon within [-180, 180] (got {lat}, {lon}); --alt and --heading finite");
+    }
+    fleet::mavlink_gw::parse_url(&url)?;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))?;
+    }
+    let cfg = fleet::mavlink_gw::GatewayConfig {
+        url,
+        origin: fleet::mavlink_gw::Origin {
+            lat_deg: lat,
+            lon_deg: lon,
+            alt_m: alt,
+            heading_deg: heading,
+        },
+        keys: net.keys(),
+        net: net.settings(),
+    };
+    fleet::mavlink_gw::run(&cfg, stop)?;
+    Ok(())
 }

@@ -223,8 +223,15 @@ pub fn run(
     })
 }
 
+/// The trace as compared: its own header's sequence number is the wire's (numbered per stream
+/// by the service), not the controller's, so it is left out; everything the controller computed,
+/// headers included, is compared.
 fn to_value(t: &StepTrace) -> Value {
-    serde_json::to_value(t).unwrap_or(Value::Null)
+    let mut v = serde_json::to_value(t).unwrap_or(Value::Null);
+    if let Some(seq) = v.pointer_mut("/header/seq") {
+        *seq = Value::Null;
+    }
+    v
 }
 
 #[cfg(test)]

@@ -512,6 +512,33 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         recording.display()
     );
 
+    // Bases start disarmed: arm them now, and go only once every one says so.
+    let armed = crate::ops::send(
+        &session,
+        &keys,
+        crate::ops::Order::Arm(None),
+        &ids,
+        Duration::from_secs(5),
+    )
+    .map_err(|e| UpError::Zenoh(e.to_string()))?;
+    if !armed.missing.is_empty() {
+        for c in comps.iter_mut().rev() {
+            stop(c, Duration::from_secs(2));
+        }
+        return Err(UpError::NoGo {
+            seconds: go_start.elapsed().as_secs_f64(),
+            missing: format!(
+                "the bases of robot(s) {:?} did not confirm arming within 5 s",
+                armed.missing
+            ),
+        });
+    }
+    eprintln!(
+        "fleet up: {} bases armed in {:.0} ms",
+        armed.confirmed.len(),
+        armed.seconds * 1e3
+    );
+
     // Start: repeated until the first pose shows the camera has it.
     let start_key = keys.fleet("start");
     let run_start = Instant::now();
@@ -578,7 +605,25 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         }
         if stop_flag.load(Ordering::Relaxed) {
             interrupted = true;
-            eprintln!("fleet up: interrupted");
+            // Ctrl-C is an e-stop: latched at every base before anything is stopped.
+            match crate::ops::send(
+                &session,
+                &keys,
+                crate::ops::Order::Estop,
+                &ids,
+                Duration::from_secs(2),
+            ) {
+                Ok(o) if o.missing.is_empty() => eprintln!(
+                    "fleet up: interrupted: e-stop latched at {} bases in {:.0} ms",
+                    o.confirmed.len(),
+                    o.seconds * 1e3
+                ),
+                Ok(o) => eprintln!(
+                    "fleet up: interrupted: e-stop NOT confirmed by robot(s) {:?} (their bridges are stopped next)",
+                    o.missing
+                ),
+                Err(e) => eprintln!("fleet up: interrupted: e-stop not sent: {e}"),
+            }
             break;
         }
         if run_start.elapsed() > wall_limit {

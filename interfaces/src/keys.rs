@@ -30,10 +30,12 @@ pub enum Stream {
     Heartbeat,
     /// status of every component
     Status,
+    /// state changes of every component (failsafes, arming, e-stop)
+    StateChange,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 11] = [
+    pub const ALL: [Stream; 12] = [
         Stream::Pose,
         Stream::Cmd,
         Stream::Odom,
@@ -45,6 +47,7 @@ impl Stream {
         Stream::Trace,
         Stream::Heartbeat,
         Stream::Status,
+        Stream::StateChange,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -60,6 +63,7 @@ impl Stream {
             Stream::Trace => "trace",
             Stream::Heartbeat => "telemetry/heartbeat",
             Stream::Status => "telemetry/status",
+            Stream::StateChange => "telemetry/state",
         }
     }
 

@@ -11,5 +11,6 @@ pub mod ids;
 pub mod keys;
 pub mod msg;
 pub mod net;
+pub mod telemetry;
 
 pub use ids::{Component, Header, RobotId, Sender, Stamp};

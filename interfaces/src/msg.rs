@@ -154,6 +154,16 @@ pub enum BridgeEventKind {
     /// The base link came up or went down.
     LinkUp,
     LinkDown,
+    /// Armed: the base moves with valid commands.
+    Armed,
+    /// Disarmed: the base stopped and ignores commands.
+    Disarmed,
+    /// Arming refused (the e-stop is latched).
+    ArmRefused,
+    /// The e-stop was engaged: the base stopped and stays stopped.
+    EstopStop,
+    /// The e-stop was released (the base stays disarmed).
+    EstopReleased,
 }
 
 /// A bridge event, with a human-readable detail.
@@ -223,6 +233,11 @@ pub enum ControllerEventKind {
     /// Frames that arrived while a step was running were skipped (real time: only the newest
     /// pose is used).
     SkippedFrames,
+    /// Failsafe: no pose for more than the pose timeout (real time); the controller commands
+    /// zero and goes critical.
+    PoseTimeout,
+    /// Poses are back after a pose timeout: the controller steps again.
+    PosesBack,
     /// The service stopped (SIGINT / SIGTERM).
     Stopped,
 }
@@ -240,3 +255,39 @@ pub struct ControllerEvent {
     pub neighbour: Option<RobotId>,
     pub detail: String,
 }
+
+/// Every message carries a [`Header`]; senders number each stream on its own (per-stream
+/// sequence numbers, see `telemetry::LinkStats`).
+pub trait HasHeader {
+    fn header(&self) -> &Header;
+    fn header_mut(&mut self) -> &mut Header;
+}
+
+macro_rules! has_header {
+    ($($t:ty),*) => {
+        $(impl HasHeader for $t {
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+        })*
+    };
+}
+
+has_header!(
+    Pose,
+    Command,
+    Plan,
+    ControllerState,
+    Odom,
+    BridgeEvent,
+    StepTrace,
+    ControllerEvent,
+    crate::telemetry::Heartbeat,
+    crate::telemetry::Status,
+    crate::telemetry::StateChange,
+    crate::telemetry::ArmCommand,
+    crate::telemetry::Estop
+);

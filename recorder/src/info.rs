@@ -100,6 +100,7 @@ mod tests {
         }
         sink.record("t/robot/1/telemetry/heartbeat", b"{}", 5_000)
             .unwrap();
+        sink.record("t/robot/1/unknown", b"{}", 5_001).unwrap();
         let counts = sink.finish().unwrap();
         assert_eq!(counts.messages[&key], 100);
         let info = read(&std::fs::read(&path).unwrap());
@@ -114,7 +115,13 @@ mod tests {
             (f.messages, f.schema.as_deref()),
             (100, Some("foxglove.PoseInFrame"))
         );
-        assert_eq!(info.channels["t/robot/1/telemetry/heartbeat"].schema, None);
+        assert_eq!(
+            info.channels["t/robot/1/telemetry/heartbeat"]
+                .schema
+                .as_deref(),
+            Some("adrfc.Heartbeat")
+        );
+        assert_eq!(info.channels["t/robot/1/unknown"].schema, None);
     }
 
     #[test]

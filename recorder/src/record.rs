@@ -9,8 +9,10 @@
 use crate::rerun_sink::{RerunError, RerunSink, Target};
 use crate::sink::{Counts, McapSink, SinkError};
 use interfaces::config::Scenario;
-use interfaces::keys::Keys;
+use interfaces::keys::{Keys, Stream};
 use interfaces::net::NetSettings;
+use interfaces::telemetry::{counters, ComponentState, Telemetry};
+use interfaces::{Component, RobotId, Sender, Stamp};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -208,6 +210,40 @@ fn enqueue(tx: &SyncSender<Item>, dropped: &AtomicU64, key: &str, payload: Vec<u
 /// (key, payload, receive time in ns).
 type Item = (String, Vec<u8>, u64);
 
+/// The recorder's telemetry: published from the recording loop (system 0).
+struct Beat<'a> {
+    session: &'a zenoh::Session,
+    keys: &'a Keys,
+    tel: Telemetry,
+    up: Instant,
+}
+
+impl Beat<'_> {
+    fn send<T: serde::Serialize>(&self, stream: Stream, msg: &T) {
+        if let Ok(b) = interfaces::codec::encode(msg) {
+            let _ = self
+                .session
+                .put(self.keys.robot(RobotId(0), stream), b)
+                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                .wait();
+        }
+    }
+
+    fn tick(&mut self, state: ComponentState, reason: String, c: [(&str, f64); 4]) {
+        let stamp = Stamp(now_ns());
+        if let Some(ch) = self.tel.set(stamp, state, reason, false) {
+            self.send(Stream::StateChange, &ch);
+        }
+        if let Some((hb, st)) = self
+            .tel
+            .beat(self.up.elapsed().as_secs_f64(), stamp, || counters(c))
+        {
+            self.send(Stream::Heartbeat, &hb);
+            self.send(Stream::Status, &st);
+        }
+    }
+}
+
 /// Records until `stop` is set, `opts.duration` has passed or free disk space runs low.
 pub fn record(
     opts: RecordOptions,
@@ -268,11 +304,35 @@ pub fn record(
     let start = Instant::now();
     let mut last_flush = Instant::now();
     let mut stopped = None;
+    let mut beat = Beat {
+        session: &session,
+        keys: &keys,
+        tel: Telemetry::new(
+            Sender {
+                system: 0,
+                component: Component::Recorder,
+            },
+            0.0,
+        ),
+        up: Instant::now(),
+    };
+    let (mut messages, mut bytes) = (0u64, 0u64);
+    let mut free_mb = free_bytes(&files.path).map_or(-1.0, |b| (b >> 20) as f64);
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| start.elapsed() < d) {
+        let reason = format!("recording into {}", files.path.display());
+        let c = [
+            ("messages", messages as f64),
+            ("dropped", dropped.load(Ordering::Relaxed) as f64),
+            ("bytes", bytes as f64),
+            ("free_disk_mb", free_mb),
+        ];
+        beat.tick(ComponentState::Active, reason, c);
         match rx.recv_timeout(Duration::from_millis(20)) {
             Ok(first) => {
                 // Take whatever else is already queued before checking the clock again.
                 for (key, payload, t) in std::iter::once(first).chain(rx.try_iter()) {
+                    messages += 1;
+                    bytes += payload.len() as u64;
                     files.sink().record(&key, &payload, t)?;
                     show(rerun.as_mut(), &keys, &key, &payload, t)?;
                 }
@@ -284,6 +344,7 @@ pub fn record(
             files.sink().flush()?;
             last_flush = Instant::now();
             if let Some(free) = free_bytes(&files.path) {
+                free_mb = (free >> 20) as f64;
                 if free < min_free {
                     stopped = Some(format!(
                         "free disk space on the file system of {} fell to {} MiB, below the \
@@ -298,6 +359,15 @@ pub fn record(
             files.maybe_roll(dropped.load(Ordering::Relaxed))?;
         }
     }
+    let reason = stopped.clone().unwrap_or_else(|| "stopping".into());
+    let c = [
+        ("messages", messages as f64),
+        ("dropped", dropped.load(Ordering::Relaxed) as f64),
+        ("bytes", bytes as f64),
+        ("free_disk_mb", free_mb),
+    ];
+    beat.tick(ComponentState::Poweroff, reason, c);
+    drop(beat);
     let _ = token.undeclare().wait();
     drop(sub);
     drop(alive);

@@ -52,7 +52,9 @@ pub fn schema_of(stream: Stream) -> Option<(String, String)> {
         Stream::Event => s::<BridgeEvent>(),
         Stream::ControllerEvent => s::<ControllerEvent>(),
         Stream::Trace => s::<StepTrace>(),
-        Stream::Heartbeat | Stream::Status => None,
+        Stream::Heartbeat => s::<interfaces::telemetry::Heartbeat>(),
+        Stream::Status => s::<interfaces::telemetry::Status>(),
+        Stream::StateChange => s::<interfaces::telemetry::StateChange>(),
     }
 }
 

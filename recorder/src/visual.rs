@@ -20,6 +20,7 @@ use interfaces::msg::{
     BridgeEvent, BridgeEventKind, Command, ControlMode, ControllerEvent, ControllerEventKind,
     ControllerState, Odom, Pose, SolveStatus, StepTrace,
 };
+use interfaces::telemetry::{ComponentState, Heartbeat, StateChange};
 use interfaces::RobotId;
 use std::collections::BTreeMap;
 
@@ -234,7 +235,9 @@ impl Mapper {
             Stream::Odom => Some(self.odom(decode!(Odom, "odom"))),
             // Plans are exchanged between neighbours; their content is in the trace and the
             // state. Telemetry has no shapes yet.
-            Stream::Plan | Stream::Heartbeat | Stream::Status => None,
+            Stream::Heartbeat => Some(self.heartbeat(decode!(Heartbeat, "heartbeat"))),
+            Stream::StateChange => Some(self.state_change(decode!(StateChange, "state change"))),
+            Stream::Plan | Stream::Status => None,
         }
     }
 
@@ -468,6 +471,47 @@ impl Mapper {
             step: None,
             time: self.time(ev.header.stamp.0),
             entries: vec![text(ev.robot, level, format!("{kind}: {}", ev.detail))],
+        }
+    }
+
+    /// Component states over time: one series per component (MAV_STATE values: 1 boot,
+    /// 3 standby, 4 active, 5 critical, 6 emergency, 7 poweroff).
+    fn heartbeat(&mut self, hb: Heartbeat) -> Frame {
+        let who = format!(
+            "{}-{}",
+            hb.header.sender.component.as_str(),
+            hb.header.sender.system
+        );
+        Frame {
+            step: None,
+            time: self.time(hb.header.stamp.0),
+            entries: vec![e(
+                format!("plots/components/{who}"),
+                Shape::Scalar(f64::from(hb.state.mav_state())),
+            )],
+        }
+    }
+
+    /// A failsafe or a command moved a component to another state: marked on the timeline.
+    fn state_change(&mut self, c: StateChange) -> Frame {
+        let level = match c.to {
+            ComponentState::Critical | ComponentState::Emergency => Level::Error,
+            _ => Level::Info,
+        };
+        Frame {
+            step: None,
+            time: self.time(c.header.stamp.0),
+            entries: vec![text(
+                RobotId(c.header.sender.system),
+                level,
+                format!(
+                    "{} {:?} -> {:?}: {}",
+                    c.header.sender.component.as_str(),
+                    c.from,
+                    c.to,
+                    c.reason
+                ),
+            )],
         }
     }
 

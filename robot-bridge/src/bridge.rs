@@ -4,6 +4,7 @@
 
 use interfaces::codec;
 use interfaces::msg::{BridgeEventKind, Command};
+use interfaces::telemetry::ComponentState;
 use interfaces::{RobotId, Stamp};
 
 #[derive(Debug, Clone, Copy)]
@@ -13,11 +14,28 @@ pub struct BridgeConfig {
     pub w_max: f64,
     /// Stop the base when no valid command arrived for this long (s).
     pub command_timeout: f64,
+    /// Start armed (diagnostics; a fleet starts disarmed and is armed by `fleet arm`).
+    pub start_armed: bool,
+}
+
+/// What the bridge counted since it started (its status).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BridgeCounters {
+    pub applied: u64,
+    pub clamped: u64,
+    /// Refused: not decodable, for another robot, not finite, stale.
+    pub refused: u64,
+    /// Valid commands that arrived while the base was disarmed or e-stopped.
+    pub disarmed: u64,
+    pub watchdog_stops: u64,
 }
 
 #[derive(Debug)]
 pub struct BridgeCore {
     cfg: BridgeConfig,
+    armed: bool,
+    estop: bool,
+    counters: BridgeCounters,
     last_valid: Option<Stamp>,
     /// The control step of the command being applied.
     step: Option<u64>,
@@ -31,6 +49,9 @@ pub type Report = (BridgeEventKind, String);
 impl BridgeCore {
     pub fn new(cfg: BridgeConfig) -> BridgeCore {
         BridgeCore {
+            armed: cfg.start_armed,
+            estop: false,
+            counters: BridgeCounters::default(),
             cfg,
             last_valid: None,
             step: None,
@@ -51,6 +72,7 @@ impl BridgeCore {
                         BridgeEventKind::RejectedNotFinite,
                         format!("command field `{f}` is {} (not a finite number)", value[f]),
                     ));
+                    self.counters.refused += 1;
                     return out;
                 }
             }
@@ -59,6 +81,7 @@ impl BridgeCore {
             Ok(c) => c,
             Err(e) => {
                 out.push((BridgeEventKind::RejectedMalformed, e.to_string()));
+                self.counters.refused += 1;
                 return out;
             }
         };
@@ -70,6 +93,7 @@ impl BridgeCore {
                     cmd.robot, self.cfg.robot
                 ),
             ));
+            self.counters.refused += 1;
             return out;
         }
         if !(cmd.v.is_finite() && cmd.w.is_finite()) {
@@ -77,6 +101,7 @@ impl BridgeCore {
                 BridgeEventKind::RejectedNotFinite,
                 format!("v = {}, w = {}", cmd.v, cmd.w),
             ));
+            self.counters.refused += 1;
             return out;
         }
         if cmd.valid_until < now {
@@ -88,6 +113,7 @@ impl BridgeCore {
                     (now.0 - cmd.valid_until.0) as f64 * 1e-9
                 ),
             ));
+            self.counters.refused += 1;
             return out;
         }
         let v = cmd.v.clamp(-self.cfg.v_max, self.cfg.v_max);
@@ -98,11 +124,107 @@ impl BridgeCore {
                 format!("({}, {}) clamped to ({v}, {w})", cmd.v, cmd.w),
             ));
         }
+        if v != cmd.v || w != cmd.w {
+            self.counters.clamped += 1;
+        }
+        if !self.armed || self.estop {
+            // Valid, but the base may not move: counted, and nothing is applied.
+            self.counters.disarmed += 1;
+            return out;
+        }
+        self.counters.applied += 1;
         self.current = (v, w);
         self.step = Some(cmd.step);
         self.last_valid = Some(now);
         self.watchdog_stopped = false;
         out
+    }
+
+    /// Arms (the base may move with the next valid command) or disarms (it stops now). Arming is
+    /// refused while the e-stop is latched.
+    pub fn arm(&mut self, armed: bool) -> Option<Report> {
+        if armed && self.estop {
+            return Some((
+                BridgeEventKind::ArmRefused,
+                "arm refused: the e-stop is latched (release it first)".into(),
+            ));
+        }
+        if self.armed == armed {
+            return None;
+        }
+        self.armed = armed;
+        if !armed {
+            self.halt();
+        }
+        Some((
+            if armed {
+                BridgeEventKind::Armed
+            } else {
+                BridgeEventKind::Disarmed
+            },
+            if armed {
+                "armed"
+            } else {
+                "disarmed: base stopped"
+            }
+            .into(),
+        ))
+    }
+
+    /// Engages (the base stops now and stays stopped) or releases the e-stop. A release leaves
+    /// the base disarmed.
+    pub fn estop(&mut self, engaged: bool) -> Option<Report> {
+        if self.estop == engaged {
+            return None;
+        }
+        self.estop = engaged;
+        self.halt();
+        if !engaged {
+            self.armed = false;
+        }
+        Some(if engaged {
+            (
+                BridgeEventKind::EstopStop,
+                "e-stop: base stopped, latched".into(),
+            )
+        } else {
+            (
+                BridgeEventKind::EstopReleased,
+                "e-stop released: disarmed".into(),
+            )
+        })
+    }
+
+    fn halt(&mut self) {
+        self.current = (0.0, 0.0);
+        self.last_valid = None;
+    }
+
+    pub fn armed(&self) -> bool {
+        self.armed && !self.estop
+    }
+
+    pub fn counters(&self) -> BridgeCounters {
+        self.counters
+    }
+
+    /// The bridge's state and why, for its heartbeat.
+    pub fn state(&self) -> (ComponentState, String) {
+        if self.estop {
+            (ComponentState::Emergency, "e-stop latched".into())
+        } else if !self.armed {
+            (ComponentState::Standby, "disarmed".into())
+        } else if self.watchdog_stopped {
+            (
+                ComponentState::Critical,
+                format!(
+                    "no valid command for {} s: base stopped",
+                    self.cfg.command_timeout
+                ),
+            )
+        } else {
+            (ComponentState::Active, "armed".into())
+        }
     }
 
     /// The control step of the last valid command (None before the first).
@@ -112,6 +234,9 @@ impl BridgeCore {
 
     /// The velocity to apply at `now`, and a report when the watchdog has just stopped the base.
     pub fn tick(&mut self, now: Stamp) -> ((f64, f64), Option<Report>) {
+        if !self.armed || self.estop {
+            return ((0.0, 0.0), None);
+        }
         let fresh = self
             .last_valid
             .is_some_and(|t| now.0.saturating_sub(t.0) as f64 * 1e-9 <= self.cfg.command_timeout);
@@ -127,6 +252,9 @@ impl BridgeCore {
                 ),
             )
         });
+        if report.is_some() {
+            self.counters.watchdog_stops += 1;
+        }
         self.watchdog_stopped = true;
         self.current = (0.0, 0.0);
         ((0.0, 0.0), report)
@@ -172,6 +300,7 @@ mod tests {
             v_max: 0.7,
             w_max: 3.0,
             command_timeout: 0.2,
+            start_armed: true,
         })
     }
 

@@ -92,6 +92,9 @@ enum Command {
         /// Stop the base when no valid command arrived for this long (s).
         #[arg(long, default_value_t = 0.2)]
         cmd_timeout: f64,
+        /// Start armed. Without it the base moves only after `fleet arm` (or `fleet up`).
+        #[arg(long)]
+        armed: bool,
         /// Integrate the wheel heading instead of the gyro's (serial base).
         #[arg(long)]
         wheel_heading: bool,
@@ -211,6 +214,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             v_max,
             w_max,
             cmd_timeout,
+            armed,
             wheel_heading,
             duration,
         } => {
@@ -253,6 +257,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     v_max,
                     w_max,
                     command_timeout: cmd_timeout,
+                    start_armed: armed,
                 },
                 keys: net.keys(),
                 net: net.settings(),

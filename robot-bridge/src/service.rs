@@ -1,20 +1,27 @@
 //! The bridge service: subscribes its robot's `cmd`, drives the base (a serial Kobuki, or the
 //! plant directly with `--sim`), publishes `odom` (and `truth` in simulation) and reports every
-//! refused, clamped or watchdog event on `event`. Runs on Zenoh's synchronous API from a plain
-//! thread at 50 Hz, or, with the stepped clock ([`run_stepped`]), one sample per command.
+//! refused, clamped or watchdog event on `event`. Bases start disarmed: `<ns>/fleet/arm` arms
+//! them, `<ns>/fleet/estop` stops them and latches. A heartbeat and a status every second, and
+//! a state change whenever the state machine moves, all from the loop that drives the base. Runs
+//! on Zenoh's synchronous API from a plain thread at 50 Hz, or, with the stepped clock
+//! ([`run_stepped`]), one sample per command.
 
 use crate::bridge::{BridgeConfig, BridgeCore, Report};
 use crate::serial::{LinkEvent, SerialHost};
 use interfaces::codec;
 use interfaces::keys::{Keys, Stream};
-use interfaces::msg::Command;
-use interfaces::msg::{BridgeEvent, BridgeEventKind, Odom, Pose};
+use interfaces::msg::{BridgeEvent, BridgeEventKind, Command, HasHeader, Odom, Pose};
 use interfaces::net::NetSettings;
-use interfaces::{Component, Header, Sender, Stamp};
+use interfaces::telemetry::{counters, ArmCommand, ComponentState, Estop, Telemetry};
+use interfaces::{Component, Header, RobotId, Sender, Stamp};
 use plant::{Pose2, SimRobot};
+use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::Sample;
 use zenoh::Wait;
 
 /// The base the bridge drives.
@@ -35,6 +42,13 @@ pub struct ServiceConfig {
     pub duration: Option<Duration>,
 }
 
+/// Why the service could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error("Zenoh: {0}")]
+    Zenoh(String),
+}
+
 /// The bridge's clock: nanoseconds since the UNIX epoch (command validity is compared with it).
 pub fn now_stamp() -> Stamp {
     Stamp(
@@ -52,71 +66,199 @@ pub fn open_session(net: &NetSettings) -> zenoh::Result<zenoh::Session> {
     zenoh::open(config).wait()
 }
 
+type Sub = Subscriber<FifoChannelHandler<Sample>>;
+
+/// The service's side of Zenoh: subscriptions, events, telemetry.
+struct Io<'a> {
+    session: &'a zenoh::Session,
+    keys: &'a Keys,
+    robot: RobotId,
+    cmd: Sub,
+    arm: Sub,
+    estop: Sub,
+    tel: Telemetry,
+    started: Instant,
+    events: u64,
+}
+
+impl<'a> Io<'a> {
+    fn open(
+        session: &'a zenoh::Session,
+        keys: &'a Keys,
+        robot: RobotId,
+    ) -> Result<Io<'a>, ServiceError> {
+        let z = |e: zenoh::Error| ServiceError::Zenoh(e.to_string());
+        Ok(Io {
+            session,
+            keys,
+            robot,
+            cmd: session
+                .declare_subscriber(keys.robot(robot, Stream::Cmd))
+                .wait()
+                .map_err(z)?,
+            arm: session
+                .declare_subscriber(keys.fleet("arm"))
+                .wait()
+                .map_err(z)?,
+            estop: session
+                .declare_subscriber(keys.fleet("estop"))
+                .wait()
+                .map_err(z)?,
+            tel: Telemetry::new(
+                Sender {
+                    system: robot.0,
+                    component: Component::RobotBridge,
+                },
+                0.0,
+            ),
+            started: Instant::now(),
+            events: 0,
+        })
+    }
+
+    fn header(&self, stamp: Stamp) -> Header {
+        Header {
+            stamp,
+            seq: 0,
+            sender: self.tel.sender(),
+        }
+    }
+
+    /// Publishes `msg` on the robot's `stream`, numbered per stream.
+    fn put<T: Serialize + HasHeader>(&mut self, stream: Stream, mut msg: T) {
+        self.tel.number(stream, &mut msg);
+        self.send(stream, &msg);
+    }
+
+    /// Publishes an already numbered message.
+    fn send<T: Serialize>(&self, stream: Stream, msg: &T) {
+        if let Ok(b) = codec::encode(msg) {
+            let _ = self
+                .session
+                .put(self.keys.robot(self.robot, stream), b)
+                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                .wait();
+        }
+    }
+
+    fn report(&mut self, r: Report, stamp: Stamp) {
+        eprintln!("robot-bridge[{}]: {:?}: {}", self.robot, r.0, r.1);
+        self.events += 1;
+        let ev = BridgeEvent {
+            header: self.header(stamp),
+            robot: self.robot,
+            kind: r.0,
+            detail: r.1,
+        };
+        self.put(Stream::Event, ev);
+    }
+
+    /// Commands received, in order, with the link statistics counted.
+    fn commands(&mut self) -> Vec<Vec<u8>> {
+        let mut out = Vec::new();
+        while let Ok(Some(sample)) = self.cmd.try_recv() {
+            out.push(self.observe(&sample));
+        }
+        out
+    }
+
+    fn observe(&mut self, sample: &Sample) -> Vec<u8> {
+        let payload = sample.payload().to_bytes().into_owned();
+        if let Ok(c) = codec::decode::<Command>(&payload) {
+            self.tel.links.observe(c.header(), Stream::Cmd);
+        }
+        payload
+    }
+
+    /// Applies the fleet's arm and e-stop messages (e-stop first: it wins).
+    fn fleet(&mut self, core: &mut BridgeCore, stamp: Stamp) {
+        while let Ok(Some(sample)) = self.estop.try_recv() {
+            if let Ok(e) = codec::decode::<Estop>(&sample.payload().to_bytes()) {
+                if let Some(r) = core.estop(e.engaged) {
+                    self.report(r, stamp);
+                }
+            }
+        }
+        while let Ok(Some(sample)) = self.arm.try_recv() {
+            if let Ok(a) = codec::decode::<ArmCommand>(&sample.payload().to_bytes()) {
+                if a.robot.is_none_or(|r| r == self.robot) {
+                    if let Some(r) = core.arm(a.armed) {
+                        self.report(r, stamp);
+                    }
+                }
+            }
+        }
+    }
+
+    /// A state change is published at once (with a heartbeat); heartbeat and status every second.
+    fn telemetry(&mut self, core: &BridgeCore, stamp: Stamp, extra: &[(&str, f64)]) {
+        let (state, reason) = core.state();
+        self.tel.set_armed(core.armed());
+        if let Some(c) = self.tel.set(stamp, state, reason, false) {
+            self.send(Stream::StateChange, &c);
+        }
+        let c = core.counters();
+        let beat = self
+            .tel
+            .beat(self.started.elapsed().as_secs_f64(), stamp, || {
+                counters(
+                    [
+                        ("commands_applied", c.applied as f64),
+                        ("commands_clamped", c.clamped as f64),
+                        ("commands_refused", c.refused as f64),
+                        ("commands_disarmed", c.disarmed as f64),
+                        ("watchdog_stops", c.watchdog_stops as f64),
+                    ]
+                    .into_iter()
+                    .chain(extra.iter().copied()),
+                )
+            });
+        if let Some((hb, st)) = beat {
+            self.send(Stream::Heartbeat, &hb);
+            self.send(Stream::Status, &st);
+        }
+    }
+
+    fn poweroff(&mut self, stamp: Stamp) {
+        if let Some(c) = self
+            .tel
+            .set(stamp, ComponentState::Poweroff, "shutting down", false)
+        {
+            self.send(Stream::StateChange, &c);
+        }
+    }
+}
+
 /// Runs the service until `stop` is set (or the duration ends). Returns the number of events.
-pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> anyhow::Result<u64> {
+pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<u64, ServiceError> {
     let robot = cfg.bridge.robot;
-    let session =
-        open_session(&cfg.net).map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
-    let sub = session
-        .declare_subscriber(cfg.keys.robot(robot, Stream::Cmd))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let session = open_session(&cfg.net)
+        .map_err(|e| ServiceError::Zenoh(format!("opening the session: {e}")))?;
+    let mut io = Io::open(&session, &cfg.keys, robot)?;
     let token = session
         .liveliness()
         .declare_token(cfg.keys.liveliness(robot.0, Component::RobotBridge))
         .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let sender = Sender {
-        system: robot.0,
-        component: Component::RobotBridge,
-    };
+        .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
     let mut core = BridgeCore::new(cfg.bridge);
-    let mut seq = 0u64;
-    let mut events = 0u64;
-    let mut publish = |stream: Stream, bytes: Vec<u8>| {
-        let _ = session
-            .put(cfg.keys.robot(robot, stream), bytes)
-            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-            .wait();
-    };
-    let header = |seq: &mut u64| {
-        *seq += 1;
-        Header {
-            stamp: now_stamp(),
-            seq: *seq,
-            sender,
-        }
-    };
-    let report = |r: Report, seq: &mut u64, publish: &mut dyn FnMut(Stream, Vec<u8>)| {
-        eprintln!("robot-bridge[{robot}]: {:?}: {}", r.0, r.1);
-        let ev = BridgeEvent {
-            header: header(seq),
-            robot,
-            kind: r.0,
-            detail: r.1,
-        };
-        if let Ok(b) = codec::encode(&ev) {
-            publish(Stream::Event, b);
-        }
-    };
     let start = Instant::now();
     let mut pacer = crate::pace::Pacer::new(Duration::from_millis(20));
     let mut last = Instant::now();
+    let mut frame = 0u64;
     while !stop.load(Ordering::Relaxed) && cfg.duration.is_none_or(|d| start.elapsed() < d) {
-        while let Ok(Some(sample)) = sub.try_recv() {
-            let payload = sample.payload().to_bytes();
+        io.fleet(&mut core, now_stamp());
+        for payload in io.commands() {
             for r in core.on_command(now_stamp(), &payload) {
-                events += 1;
-                report(r, &mut seq, &mut publish);
+                io.report(r, now_stamp());
             }
         }
         let ((v, w), r) = core.tick(now_stamp());
         if let Some(r) = r {
-            events += 1;
-            report(r, &mut seq, &mut publish);
+            io.report(r, now_stamp());
         }
         let dt = last.elapsed().as_secs_f64();
         last = Instant::now();
+        let mut extra: Vec<(&str, f64)> = Vec::new();
         match &mut base {
             Base::Sim(plant) => {
                 let f_d = match core.step() {
@@ -126,7 +268,7 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> anyhow:
                 plant.advance(dt, v, w, f_d);
                 let p = plant.pose();
                 let odom = Odom {
-                    header: header(&mut seq),
+                    header: io.header(now_stamp()),
                     robot,
                     x: p.x,
                     y: p.y,
@@ -138,21 +280,19 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> anyhow:
                     wheel_drops: 0,
                     cliffs: 0,
                 };
-                if let Ok(b) = codec::encode(&odom) {
-                    publish(Stream::Odom, b);
-                }
+                io.put(Stream::Odom, odom);
+                frame += 1;
                 let truth = Pose {
-                    header: header(&mut seq),
+                    header: io.header(now_stamp()),
                     robot,
-                    frame: seq,
+                    frame,
                     x: p.x,
                     y: p.y,
                     theta: p.theta,
                     quality: 1.0,
                 };
-                if let Ok(b) = codec::encode(&truth) {
-                    publish(Stream::Truth, b);
-                }
+                io.put(Stream::Truth, truth);
+                extra.extend([("link_up", 1.0), ("battery", 16.7)]);
             }
             Base::Serial(host) => {
                 host.core.set_velocity(v, w);
@@ -171,14 +311,16 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> anyhow:
                             _ => None,
                         };
                         if let Some(r) = r {
-                            events += 1;
-                            report(r, &mut seq, &mut publish);
+                            io.report(r, now_stamp());
                         }
                     }
                 }
+                let alive = host.core.is_alive(host.now());
+                extra.push(("link_up", if alive { 1.0 } else { 0.0 }));
                 if let (Some(o), Some(s)) = (host.core.odometry(), host.core.sensors()) {
+                    extra.push(("battery", f64::from(s.battery) / 10.0));
                     let odom = Odom {
-                        header: header(&mut seq),
+                        header: io.header(now_stamp()),
                         robot,
                         x: o.x,
                         y: o.y,
@@ -190,22 +332,22 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> anyhow:
                         wheel_drops: s.wheel_drop,
                         cliffs: s.cliff,
                     };
-                    if let Ok(b) = codec::encode(&odom) {
-                        publish(Stream::Odom, b);
-                    }
+                    io.put(Stream::Odom, odom);
                 }
             }
         }
+        io.telemetry(&core, now_stamp(), &extra);
         pacer.wait();
     }
     // Shutdown: stop the base and say so.
     let r = core.shutdown();
-    events += 1;
-    report(r, &mut seq, &mut publish);
+    io.report(r, now_stamp());
+    io.poweroff(now_stamp());
     if let Base::Serial(host) = &mut base {
         host.stop_now();
     }
-    drop(sub);
+    let events = io.events;
+    drop(io);
     let _ = token.undeclare().wait();
     let _ = session.close().wait();
     Ok(events)
@@ -233,113 +375,85 @@ pub fn sim_base(robot: interfaces::RobotId, disturbance: f64) -> Base {
 /// step 0 and publishes its true pose for frame 0 (again every 0.1 s until the first command,
 /// for a camera that subscribes late); a command for the current step k is checked like any
 /// other (on the simulated clock, Stamp::of_step(k)), applied for one Ts with f_d(k), and the
-/// pose of frame k + 1 is published. Commands of other steps are counted and ignored. Returns
-/// the number of events.
+/// pose of frame k + 1 is published. Commands of other steps are counted and ignored; while the
+/// base is disarmed or e-stopped it does not step. Returns the number of events.
 pub fn run_stepped(
     cfg: ServiceConfig,
     mut plant: SimRobot,
     stop: Arc<AtomicBool>,
-) -> anyhow::Result<u64> {
+) -> Result<u64, ServiceError> {
     let robot = cfg.bridge.robot;
-    let session =
-        open_session(&cfg.net).map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
-    let sub = session
-        .declare_subscriber(cfg.keys.robot(robot, Stream::Cmd))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let session = open_session(&cfg.net)
+        .map_err(|e| ServiceError::Zenoh(format!("opening the session: {e}")))?;
+    let mut io = Io::open(&session, &cfg.keys, robot)?;
     let token = session
         .liveliness()
         .declare_token(cfg.keys.liveliness(robot.0, Component::RobotBridge))
         .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let sender = Sender {
-        system: robot.0,
-        component: Component::RobotBridge,
-    };
+        .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
     let ts = plant.ts();
     let mut core = BridgeCore::new(cfg.bridge);
-    let (mut seq, mut events, mut k, mut ignored) = (0u64, 0u64, 0u64, 0u64);
-    let put = |stream: Stream, bytes: Vec<u8>| {
-        let _ = session
-            .put(cfg.keys.robot(robot, stream), bytes)
-            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-            .wait();
-    };
-    let truth = |k: u64, seq: &mut u64, plant: &SimRobot| {
-        *seq += 1;
+    let (mut k, mut ignored) = (0u64, 0u64);
+    let truth = |k: u64, io: &mut Io, plant: &SimRobot| {
         let p = plant.pose();
-        codec::encode(&Pose {
-            header: Header {
-                stamp: Stamp::of_step(k, ts),
-                seq: *seq,
-                sender,
-            },
+        let msg = Pose {
+            header: io.header(Stamp::of_step(k, ts)),
             robot,
             frame: k,
             x: p.x,
             y: p.y,
             theta: p.theta,
             quality: 1.0,
-        })
+        };
+        io.put(Stream::Truth, msg);
     };
-    if let Ok(b) = truth(0, &mut seq, &plant) {
-        put(Stream::Truth, b);
-    }
+    truth(0, &mut io, &plant);
     let mut last_truth = Instant::now();
     let start = Instant::now();
+    let sim = [("link_up", 1.0), ("battery", 16.7)];
     while !stop.load(Ordering::Relaxed) && cfg.duration.is_none_or(|d| start.elapsed() < d) {
-        let sample = match sub.recv_timeout(Duration::from_millis(50)) {
-            Ok(Some(s)) => s,
+        let now = Stamp::of_step(k, ts);
+        io.fleet(&mut core, now);
+        io.telemetry(&core, now, &sim);
+        let payloads = match io.cmd.recv_timeout(Duration::from_millis(50)) {
+            Ok(Some(s)) => {
+                let mut all = vec![io.observe(&s)];
+                all.extend(io.commands());
+                all
+            }
             Ok(None) => {
                 if k == 0 && last_truth.elapsed() >= Duration::from_millis(100) {
-                    if let Ok(b) = truth(0, &mut seq, &plant) {
-                        put(Stream::Truth, b);
-                    }
+                    truth(0, &mut io, &plant);
                     last_truth = Instant::now();
                 }
                 continue;
             }
             Err(_) => break,
         };
-        let payload = sample.payload().to_bytes();
-        let step = codec::decode::<Command>(&payload).map(|c| c.step);
-        if matches!(step, Ok(s) if s != k) {
-            ignored += 1;
-            continue;
-        }
-        let now = Stamp::of_step(k, ts);
-        let reports = core.on_command(now, &payload);
-        for r in &reports {
-            events += 1;
-            eprintln!("robot-bridge[{robot}]: {:?}: {}", r.0, r.1);
-            seq += 1;
-            let ev = BridgeEvent {
-                header: Header {
-                    stamp: now,
-                    seq,
-                    sender,
-                },
-                robot,
-                kind: r.0,
-                detail: r.1.clone(),
-            };
-            if let Ok(b) = codec::encode(&ev) {
-                put(Stream::Event, b);
+        for payload in payloads {
+            let step = codec::decode::<Command>(&payload).map(|c| c.step);
+            if matches!(step, Ok(s) if s != k) {
+                ignored += 1;
+                continue;
             }
-        }
-        if core.step() != Some(k) {
-            // Refused: the base waits for a valid command of this step.
-            continue;
-        }
-        let ((v, w), _) = core.tick(now);
-        plant.step(k, v, w);
-        k += 1;
-        if let Ok(b) = truth(k, &mut seq, &plant) {
-            put(Stream::Truth, b);
+            let now = Stamp::of_step(k, ts);
+            for r in core.on_command(now, &payload) {
+                io.report(r, now);
+            }
+            if core.step() != Some(k) || !core.armed() {
+                // Refused, or not armed: the base waits for a valid command of this step.
+                continue;
+            }
+            let ((v, w), _) = core.tick(now);
+            plant.step(k, v, w);
+            k += 1;
+            truth(k, &mut io, &plant);
         }
     }
     eprintln!("robot-bridge[{robot}]: stepped through {k} samples ({ignored} commands of other steps ignored)");
-    drop(sub);
+    io.poweroff(Stamp::of_step(k, ts));
+    let events = io.events;
+    drop(io);
     let _ = token.undeclare().wait();
     let _ = session.close().wait();
     Ok(events)

@@ -65,7 +65,15 @@ fn the_bridge_obeys_refuses_clamps_and_stops() {
     let session = robot_bridge::service::open_session(&net).unwrap();
     let _bridge = Reaped(
         Process::new(env!("CARGO_BIN_EXE_robot-bridge"))
-            .args(["run", "--robot", "7", "--sim", "--namespace", &ns])
+            .args([
+                "run",
+                "--robot",
+                "7",
+                "--sim",
+                "--armed",
+                "--namespace",
+                &ns,
+            ])
             .args(["--listen", &format!("tcp/127.0.0.1:{p_bridge}")])
             .args(["--connect", &format!("tcp/127.0.0.1:{p_test}")])
             .args(["--cmd-timeout", "0.2", "--duration", "30"])

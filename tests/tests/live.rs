@@ -101,9 +101,11 @@ fn a_stepped_live_run_is_the_lockstep_run_bit_for_bit() {
     );
 }
 
-/// The step by which a real-time run of the paper scenario has converged (the README's figure;
-/// lockstep: 110).
-const REALTIME_CONVERGED_BY: u64 = 150;
+/// The step by which a real-time run of the paper scenario has converged (lockstep: 110). Real
+/// time is not deterministic: seven runs of this test on the 2-core development machine
+/// (2026-12-15) converged at steps 109, 109, 109, 119, 128, 158 and 167, so the bound leaves room
+/// above the spread and still fails a run that does not converge within its 300 steps.
+const REALTIME_CONVERGED_BY: u64 = 200;
 
 #[test]
 fn a_real_time_live_run_converges() {

@@ -1,0 +1,925 @@
+//! `fleet mavlink`: a MAVLink v2 gateway (common dialect) between Zenoh and UDP, so that
+//! QGroundControl, MAVProxy or pymavlink show the fleet and can disarm or stop it.
+//!
+//! Each robot is its own vehicle: system id = robot id, component 1 (MAV_COMP_ID_AUTOPILOT1,
+//! the only one QGroundControl makes a vehicle of), its own UDP socket and its own sequence
+//! numbers. Frames are written by the `mavlink` crate; the [`Gateway`] is sans-IO (time and
+//! inputs as values), [`run`] is the driver.
+//!
+//! Named choices where MAVLink leaves room:
+//! - position: the camera's pose (`pose`) in the floor frame, mapped to NED by the origin's
+//!   heading (the compass direction of the floor's x axis) and to latitude/longitude by a
+//!   local tangent plane at the origin (spherical earth, R = 6 378 137 m: errors of millimetres
+//!   over a lab floor);
+//! - e-stop: MAV_CMD_DO_FLIGHTTERMINATION (185), param1 = 1 engages the fleet's latched e-stop,
+//!   param1 = 0 releases it (bases stay disarmed); sent to any robot or to system 0;
+//! - COMMAND_ACK ACCEPTED means forwarded to the bridges (their heartbeats then show the
+//!   result); arming while the e-stop is latched is TEMPORARILY_REJECTED; every other command
+//!   (MAV_CMD_REQUEST_MESSAGE probes included) is UNSUPPORTED;
+//! - parameters: none. PARAM_REQUEST_LIST is answered with one PARAM_VALUE of param_count 0
+//!   (index 65535, empty id); missions: MISSION_COUNT 0;
+//! - battery: the bridge's voltage; percentage as the Kobuki driver computes it (95 (V - 13.2) /
+//!   (16.5 - 13.2) + 5, clamped);
+//! - system status: the worse of the robot's bridge and controller states.
+
+use interfaces::codec;
+use interfaces::keys::{Keys, Stream};
+use interfaces::msg::{BridgeEvent, ControllerEvent, Odom, Pose};
+use interfaces::telemetry::{ArmCommand, ComponentState, Estop, Heartbeat, StateChange, Status};
+use interfaces::{Component, Header, RobotId, Sender, Stamp};
+use mavlink::dialects::common::{
+    MavAutopilot, MavBatteryFunction, MavBatteryType, MavCmd, MavMessage, MavModeFlag,
+    MavParamType, MavResult, MavSeverity, MavState, MavSysStatusSensor, MavType, ATTITUDE_DATA,
+    BATTERY_STATUS_DATA, COMMAND_ACK_DATA, GLOBAL_POSITION_INT_DATA, HEARTBEAT_DATA,
+    LOCAL_POSITION_NED_DATA, MISSION_COUNT_DATA, PARAM_VALUE_DATA, STATUSTEXT_DATA,
+    SYS_STATUS_DATA,
+};
+use mavlink::MavHeader;
+use std::collections::BTreeMap;
+use std::f64::consts::PI;
+
+/// Where the floor is on the earth: its origin and the compass heading of its x axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Origin {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    /// Altitude of the floor above mean sea level (m).
+    pub alt_m: f64,
+    /// Heading of the floor's x axis, degrees clockwise from north.
+    pub heading_deg: f64,
+}
+
+const EARTH_RADIUS: f64 = 6_378_137.0;
+
+impl Origin {
+    /// (north, east) of a floor point (x, y) (y is 90 degrees counter-clockwise from x, seen
+    /// from above), and the NED yaw (clockwise from north) of a floor heading theta.
+    pub fn ned(&self, x: f64, y: f64, theta: f64) -> (f64, f64, f64) {
+        let psi = self.heading_deg.to_radians();
+        let n = x * psi.cos() + y * psi.sin();
+        let e = x * psi.sin() - y * psi.cos();
+        (n, e, wrap(psi - theta))
+    }
+
+    /// Latitude and longitude (degrees) of a point `north`, `east` metres from the origin.
+    pub fn global(&self, north: f64, east: f64) -> (f64, f64) {
+        let lat = self.lat_deg + (north / EARTH_RADIUS).to_degrees();
+        let lon =
+            self.lon_deg + (east / (EARTH_RADIUS * self.lat_deg.to_radians().cos())).to_degrees();
+        (lat, lon)
+    }
+}
+
+fn wrap(a: f64) -> f64 {
+    let mut a = a % (2.0 * PI);
+    if a > PI {
+        a -= 2.0 * PI;
+    } else if a <= -PI {
+        a += 2.0 * PI;
+    }
+    a
+}
+
+/// Kobuki battery percentage (KC src/driver/battery.cpp with its default capacity 16.5 V).
+pub fn battery_percent(volts: f64) -> i8 {
+    (95.0 * (volts - 13.2) / (16.5 - 13.2) + 5.0)
+        .clamp(0.0, 100.0)
+        .round() as i8
+}
+
+/// What the gateway asks of the fleet on Zenoh.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Order {
+    Arm { robot: RobotId, armed: bool },
+    Estop { engaged: bool },
+}
+
+#[derive(Debug, Default, Clone)]
+struct Vehicle {
+    seq: u8,
+    bridge: Option<Heartbeat>,
+    controller: Option<Heartbeat>,
+    battery: Option<f64>,
+    /// Camera pose (x, y, theta), else the odometry's.
+    pose: Option<[f64; 3]>,
+    odom: Option<Odom>,
+    /// (lost, received) poses at the controller.
+    pose_link: (u64, u64),
+}
+
+/// The gateway's state: what it knows of each robot, and each vehicle's sequence number.
+#[derive(Debug, Clone)]
+pub struct Gateway {
+    origin: Origin,
+    vehicles: BTreeMap<u16, Vehicle>,
+}
+
+/// MAVLink's component id of an autopilot: the one ground stations make a vehicle of.
+pub const COMPONENT: u8 = 1;
+
+fn severity(to: ComponentState) -> MavSeverity {
+    match to {
+        ComponentState::Emergency => MavSeverity::MAV_SEVERITY_EMERGENCY,
+        ComponentState::Critical => MavSeverity::MAV_SEVERITY_CRITICAL,
+        ComponentState::Poweroff => MavSeverity::MAV_SEVERITY_WARNING,
+        _ => MavSeverity::MAV_SEVERITY_INFO,
+    }
+}
+
+fn mav_state(s: ComponentState) -> MavState {
+    match s {
+        ComponentState::Boot => MavState::MAV_STATE_BOOT,
+        ComponentState::Standby => MavState::MAV_STATE_STANDBY,
+        ComponentState::Active => MavState::MAV_STATE_ACTIVE,
+        ComponentState::Critical => MavState::MAV_STATE_CRITICAL,
+        ComponentState::Emergency => MavState::MAV_STATE_EMERGENCY,
+        ComponentState::Poweroff => MavState::MAV_STATE_POWEROFF,
+    }
+}
+
+/// A STATUSTEXT (50 characters at most: longer texts are cut).
+pub fn statustext(sev: MavSeverity, text: &str) -> MavMessage {
+    let mut t: String = String::new();
+    for c in text.chars() {
+        if t.len() + c.len_utf8() > 50 {
+            break;
+        }
+        t.push(c);
+    }
+    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity: sev,
+        text: t.as_str().into(),
+    })
+}
+
+impl Gateway {
+    pub fn new(origin: Origin) -> Gateway {
+        Gateway {
+            origin,
+            vehicles: BTreeMap::new(),
+        }
+    }
+
+    /// The robots seen so far (from their bridge's or controller's heartbeat).
+    pub fn robots(&self) -> Vec<u16> {
+        self.vehicles.keys().copied().collect()
+    }
+
+    fn vehicle(&mut self, system: u16) -> Option<&mut Vehicle> {
+        (system > 0 && system <= 255).then(|| self.vehicles.entry(system).or_default())
+    }
+
+    /// A Zenoh message: `stream` of robot `robot`. Returns STATUSTEXTs to send now.
+    pub fn on_zenoh(
+        &mut self,
+        robot: RobotId,
+        stream: Stream,
+        payload: &[u8],
+    ) -> Vec<(u16, MavMessage)> {
+        let mut out = Vec::new();
+        match stream {
+            Stream::Heartbeat => {
+                if let Ok(h) = codec::decode::<Heartbeat>(payload) {
+                    let c = h.header.sender.component;
+                    if let Some(v) = self.vehicle(h.header.sender.system) {
+                        match c {
+                            Component::RobotBridge => v.bridge = Some(h),
+                            Component::Controller => v.controller = Some(h),
+                            _ => {}
+                        }
+                    }
+                }
+            }
+            Stream::Status => {
+                if let Ok(s) = codec::decode::<Status>(payload) {
+                    let c = s.header.sender.component;
+                    if let Some(v) = self.vehicle(s.header.sender.system) {
+                        if c == Component::RobotBridge {
+                            if let Some(b) = s.counters.get("battery") {
+                                v.battery = Some(*b);
+                            }
+                        }
+                        if c == Component::Controller {
+                            let pose = s.links.iter().filter(|l| l.stream == Stream::Pose.as_str());
+                            v.pose_link =
+                                pose.fold((0, 0), |a, l| (a.0 + l.lost, a.1 + l.received));
+                        }
+                    }
+                }
+            }
+            Stream::Pose => {
+                if let Ok(p) = codec::decode::<Pose>(payload) {
+                    if p.robot == robot {
+                        if let Some(v) = self.vehicle(robot.0) {
+                            v.pose = Some([p.x, p.y, p.theta]);
+                        }
+                    }
+                }
+            }
+            Stream::Odom => {
+                if let Ok(o) = codec::decode::<Odom>(payload) {
+                    if o.robot == robot {
+                        if let Some(v) = self.vehicle(robot.0) {
+                            v.battery = Some(o.battery);
+                            v.odom = Some(o);
+                        }
+                    }
+                }
+            }
+            Stream::StateChange => {
+                if let Ok(c) = codec::decode::<StateChange>(payload) {
+                    let who = c.header.sender;
+                    if who.system > 0 && self.vehicles.contains_key(&who.system) {
+                        let text = format!("{}: {}", who.component.as_str(), c.reason);
+                        out.push((who.system, statustext(severity(c.to), &text)));
+                    }
+                }
+            }
+            Stream::Event => {
+                if let Ok(e) = codec::decode::<BridgeEvent>(payload) {
+                    if self.vehicles.contains_key(&e.robot.0) {
+                        out.push((
+                            e.robot.0,
+                            statustext(
+                                MavSeverity::MAV_SEVERITY_NOTICE,
+                                &format!("bridge: {}", e.detail),
+                            ),
+                        ));
+                    }
+                }
+            }
+            Stream::ControllerEvent => {
+                if let Ok(e) = codec::decode::<ControllerEvent>(payload) {
+                    if self.vehicles.contains_key(&e.robot.0) {
+                        out.push((
+                            e.robot.0,
+                            statustext(
+                                MavSeverity::MAV_SEVERITY_NOTICE,
+                                &format!("controller: {}", e.detail),
+                            ),
+                        ));
+                    }
+                }
+            }
+            _ => {}
+        }
+        out
+    }
+
+    /// Every vehicle's 1 Hz messages: HEARTBEAT, SYS_STATUS, BATTERY_STATUS.
+    pub fn slow(&self) -> Vec<(u16, MavMessage)> {
+        let mut out = Vec::new();
+        for (&id, v) in &self.vehicles {
+            let armed = v.bridge.as_ref().is_some_and(|h| h.armed);
+            let worst = [&v.bridge, &v.controller]
+                .iter()
+                .filter_map(|h| h.as_ref().map(|h| h.state))
+                .max_by_key(|s| severity_rank(*s))
+                .unwrap_or(ComponentState::Boot);
+            let mut mode = MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED;
+            if armed {
+                mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+            }
+            out.push((
+                id,
+                MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                    custom_mode: 0,
+                    mavtype: MavType::MAV_TYPE_GROUND_ROVER,
+                    autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+                    base_mode: mode,
+                    system_status: mav_state(worst),
+                    mavlink_version: 3,
+                }),
+            ));
+            let volts = v.battery;
+            let (lost, received) = v.pose_link;
+            let drop = (lost * 10_000).checked_div(lost + received).unwrap_or(0) as u16;
+            out.push((
+                id,
+                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                    onboard_control_sensors_present: MavSysStatusSensor::empty(),
+                    onboard_control_sensors_enabled: MavSysStatusSensor::empty(),
+                    onboard_control_sensors_health: MavSysStatusSensor::empty(),
+                    load: 0,
+                    voltage_battery: volts.map_or(u16::MAX, |x| (x * 1000.0).round() as u16),
+                    current_battery: -1,
+                    battery_remaining: volts.map_or(-1, battery_percent),
+                    drop_rate_comm: drop,
+                    errors_comm: lost.min(u64::from(u16::MAX)) as u16,
+                    errors_count1: 0,
+                    errors_count2: 0,
+                    errors_count3: 0,
+                    errors_count4: 0,
+                }),
+            ));
+            if let Some(x) = volts {
+                let mut voltages = [u16::MAX; 10];
+                voltages[0] = (x * 1000.0).round() as u16;
+                out.push((
+                    id,
+                    MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+                        current_consumed: -1,
+                        energy_consumed: -1,
+                        temperature: i16::MAX,
+                        voltages,
+                        current_battery: -1,
+                        id: 0,
+                        battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
+                        mavtype: MavBatteryType::MAV_BATTERY_TYPE_LION,
+                        battery_remaining: battery_percent(x),
+                    }),
+                ));
+            }
+        }
+        out
+    }
+
+    /// Every vehicle's position messages (5 Hz): ATTITUDE, LOCAL_POSITION_NED,
+    /// GLOBAL_POSITION_INT.
+    pub fn fast(&self, time_boot_ms: u32) -> Vec<(u16, MavMessage)> {
+        let mut out = Vec::new();
+        for (&id, v) in &self.vehicles {
+            let Some([x, y, theta]) = v.pose.or(v.odom.as_ref().map(|o| [o.x, o.y, o.theta]))
+            else {
+                continue;
+            };
+            let (speed, rate) = v.odom.as_ref().map_or((0.0, 0.0), |o| (o.v, o.w));
+            let (n, e, yaw) = self.origin.ned(x, y, theta);
+            let (vn, ve, _) = self
+                .origin
+                .ned(speed * theta.cos(), speed * theta.sin(), 0.0);
+            out.push((
+                id,
+                MavMessage::ATTITUDE(ATTITUDE_DATA {
+                    time_boot_ms,
+                    roll: 0.0,
+                    pitch: 0.0,
+                    yaw: yaw as f32,
+                    rollspeed: 0.0,
+                    pitchspeed: 0.0,
+                    // Counter-clockwise on the floor is clockwise-negative in NED.
+                    yawspeed: -rate as f32,
+                }),
+            ));
+            out.push((
+                id,
+                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                    time_boot_ms,
+                    x: n as f32,
+                    y: e as f32,
+                    z: 0.0,
+                    vx: vn as f32,
+                    vy: ve as f32,
+                    vz: 0.0,
+                }),
+            ));
+            let (lat, lon) = self.origin.global(n, e);
+            let hdg = yaw.to_degrees().rem_euclid(360.0);
+            out.push((
+                id,
+                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                    time_boot_ms,
+                    lat: (lat * 1e7).round() as i32,
+                    lon: (lon * 1e7).round() as i32,
+                    alt: (self.origin.alt_m * 1e3).round() as i32,
+                    relative_alt: 0,
+                    vx: (vn * 100.0).round() as i16,
+                    vy: (ve * 100.0).round() as i16,
+                    vz: 0,
+                    hdg: ((hdg * 100.0).round() as u16) % 36_000,
+                }),
+            ));
+        }
+        out
+    }
+
+    /// A message from a ground station. Returns the replies (by vehicle) and the orders for
+    /// the fleet.
+    pub fn on_mavlink(&mut self, msg: &MavMessage) -> (Vec<(u16, MavMessage)>, Vec<Order>) {
+        let mut replies = Vec::new();
+        let mut orders = Vec::new();
+        match msg {
+            MavMessage::COMMAND_LONG(c) => {
+                let targets: Vec<u16> = if c.target_system == 0 {
+                    self.robots()
+                } else if self.vehicles.contains_key(&u16::from(c.target_system)) {
+                    vec![u16::from(c.target_system)]
+                } else {
+                    Vec::new()
+                };
+                let mut estop_sent = false;
+                for t in targets {
+                    let result = match c.command {
+                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                            let arm = c.param1 >= 0.5;
+                            let latched = self.vehicles[&t]
+                                .bridge
+                                .as_ref()
+                                .is_some_and(|h| h.state == ComponentState::Emergency);
+                            if arm && latched {
+                                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                            } else {
+                                orders.push(Order::Arm {
+                                    robot: RobotId(t),
+                                    armed: arm,
+                                });
+                                MavResult::MAV_RESULT_ACCEPTED
+                            }
+                        }
+                        MavCmd::MAV_CMD_DO_FLIGHTTERMINATION => {
+                            if !estop_sent {
+                                orders.push(Order::Estop {
+                                    engaged: c.param1 >= 0.5,
+                                });
+                                estop_sent = true;
+                            }
+                            MavResult::MAV_RESULT_ACCEPTED
+                        }
+                        _ => MavResult::MAV_RESULT_UNSUPPORTED,
+                    };
+                    replies.push((
+                        t,
+                        MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                            command: c.command,
+                            result,
+                        }),
+                    ));
+                }
+            }
+            MavMessage::PARAM_REQUEST_LIST(p) => {
+                for t in self.addressed(p.target_system) {
+                    replies.push((
+                        t,
+                        MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+                            param_value: 0.0,
+                            param_count: 0,
+                            param_index: u16::MAX,
+                            param_id: "".into(),
+                            param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+                        }),
+                    ));
+                }
+            }
+            MavMessage::MISSION_REQUEST_LIST(m) => {
+                for t in self.addressed(m.target_system) {
+                    replies.push((
+                        t,
+                        MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+                            count: 0,
+                            target_system: 255,
+                            target_component: 0,
+                        }),
+                    ));
+                }
+            }
+            _ => {}
+        }
+        (replies, orders)
+    }
+
+    fn addressed(&self, target: u8) -> Vec<u16> {
+        if target == 0 {
+            self.robots()
+        } else if self.vehicles.contains_key(&u16::from(target)) {
+            vec![u16::from(target)]
+        } else {
+            Vec::new()
+        }
+    }
+
+    /// The frame of `msg` from vehicle `robot`, numbered with that vehicle's own sequence.
+    pub fn frame(&mut self, robot: u16, msg: &MavMessage) -> Vec<u8> {
+        let v = self.vehicles.entry(robot).or_default();
+        let header = MavHeader {
+            system_id: u32::from(robot),
+            component_id: COMPONENT,
+            sequence: v.seq,
+        };
+        v.seq = v.seq.wrapping_add(1);
+        let mut buf = Vec::with_capacity(300);
+        // Writing into a Vec cannot fail.
+        let _ = mavlink::write_v2_msg(&mut buf, header, msg);
+        buf
+    }
+}
+
+/// Worse states rank higher (for a vehicle's system status).
+fn severity_rank(s: ComponentState) -> u8 {
+    match s {
+        ComponentState::Active => 0,
+        ComponentState::Standby => 1,
+        ComponentState::Boot => 2,
+        ComponentState::Poweroff => 3,
+        ComponentState::Critical => 4,
+        ComponentState::Emergency => 5,
+    }
+}
+
+/// The Zenoh message of an order.
+pub fn order_message(order: &Order, stamp: Stamp) -> (String, Result<Vec<u8>, codec::CodecError>) {
+    let header = Header {
+        stamp,
+        seq: 0,
+        sender: Sender {
+            system: 0,
+            component: Component::Fleet,
+        },
+    };
+    match order {
+        Order::Arm { robot, armed } => (
+            "arm".into(),
+            codec::encode(&ArmCommand {
+                header,
+                robot: Some(*robot),
+                armed: *armed,
+            }),
+        ),
+        Order::Estop { engaged } => (
+            "estop".into(),
+            codec::encode(&Estop {
+                header,
+                engaged: *engaged,
+            }),
+        ),
+    }
+}
+
+/// How the gateway runs.
+#[derive(Debug, Clone)]
+pub struct GatewayConfig {
+    /// `udpout:HOST:PORT`: where the ground station listens.
+    pub url: String,
+    pub origin: Origin,
+    pub keys: Keys,
+    pub net: interfaces::net::NetSettings,
+}
+
+/// Why the gateway could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum GatewayError {
+    #[error("--url `{0}`: expected udpout:HOST:PORT (the ground station's address; one socket per vehicle sends to it and reads its replies)")]
+    Url(String),
+    #[error("UDP: {0}")]
+    Udp(#[from] std::io::Error),
+    #[error("Zenoh: {0}")]
+    Zenoh(String),
+}
+
+/// Parses `udpout:HOST:PORT`.
+pub fn parse_url(url: &str) -> Result<std::net::SocketAddr, GatewayError> {
+    use std::net::ToSocketAddrs;
+    let rest = url
+        .strip_prefix("udpout:")
+        .ok_or_else(|| GatewayError::Url(url.into()))?;
+    rest.to_socket_addrs()
+        .ok()
+        .and_then(|mut a| a.next())
+        .ok_or_else(|| GatewayError::Url(url.into()))
+}
+
+/// Runs the gateway until `stop` is set. Prints one line per vehicle that appears and per
+/// command answered.
+pub fn run(
+    cfg: &GatewayConfig,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Result<(), GatewayError> {
+    use std::net::UdpSocket;
+    use std::sync::atomic::Ordering;
+    use std::time::{Duration, Instant};
+    use zenoh::Wait;
+    let target = parse_url(&cfg.url)?;
+    let session = crate::ops::open(&cfg.net).map_err(|e| GatewayError::Zenoh(e.to_string()))?;
+    let (tx, rx) = std::sync::mpsc::channel::<(RobotId, Stream, Vec<u8>)>();
+    let keys = cfg.keys.clone();
+    let mut subs = Vec::new();
+    for stream in [
+        Stream::Heartbeat,
+        Stream::Status,
+        Stream::Pose,
+        Stream::Odom,
+        Stream::StateChange,
+        Stream::Event,
+        Stream::ControllerEvent,
+    ] {
+        let tx = tx.clone();
+        let k = keys.clone();
+        subs.push(
+            session
+                .declare_subscriber(keys.all_robots(stream))
+                .callback(move |s| {
+                    if let Some((robot, st)) = k.parse_robot(s.key_expr().as_str()) {
+                        let _ = tx.send((robot, st, s.payload().to_bytes().into_owned()));
+                    }
+                })
+                .wait()
+                .map_err(|e| GatewayError::Zenoh(e.to_string()))?,
+        );
+    }
+    let mut gw = Gateway::new(cfg.origin);
+    let mut sockets: BTreeMap<u16, UdpSocket> = BTreeMap::new();
+    let bind = if target.is_ipv4() {
+        "0.0.0.0:0"
+    } else {
+        "[::]:0"
+    };
+    let started = Instant::now();
+    let (mut last_slow, mut last_fast) = (None::<Instant>, None::<Instant>);
+    eprintln!("fleet mavlink: sending to {target} (udpout); vehicles appear with their robots' heartbeats");
+    let mut buf = [0u8; 2048];
+    while !stop.load(Ordering::Relaxed) {
+        let mut send: Vec<(u16, MavMessage)> = Vec::new();
+        while let Ok((robot, stream, payload)) = rx.try_recv() {
+            send.extend(gw.on_zenoh(robot, stream, &payload));
+        }
+        for id in gw.robots() {
+            if let std::collections::btree_map::Entry::Vacant(e) = sockets.entry(id) {
+                let s = UdpSocket::bind(bind)?;
+                s.set_nonblocking(true)?;
+                eprintln!(
+                    "fleet mavlink: robot {id} is vehicle {id} (component 1) from {}",
+                    s.local_addr()?
+                );
+                e.insert(s);
+            }
+        }
+        if last_slow.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+            last_slow = Some(Instant::now());
+            send.extend(gw.slow());
+        }
+        if last_fast.is_none_or(|t| t.elapsed() >= Duration::from_millis(200)) {
+            last_fast = Some(Instant::now());
+            send.extend(gw.fast(started.elapsed().as_millis() as u32));
+        }
+        // Commands may come on any vehicle's socket (a ground station answers the last sender).
+        let mut incoming = Vec::new();
+        for s in sockets.values() {
+            while let Ok((n, _)) = s.recv_from(&mut buf) {
+                let mut r = mavlink::MavlinkReader::new(&buf[..n]);
+                while let Ok((_, m)) = r.read_any_message::<MavMessage>() {
+                    incoming.push(m);
+                }
+            }
+        }
+        for m in incoming {
+            let (replies, orders) = gw.on_mavlink(&m);
+            for (t, r) in &replies {
+                if let MavMessage::COMMAND_ACK(a) = r {
+                    eprintln!(
+                        "fleet mavlink: vehicle {t}: {:?} -> {:?}",
+                        a.command, a.result
+                    );
+                }
+            }
+            send.extend(replies);
+            for o in orders {
+                let (topic, payload) = order_message(&o, crate::ops::now());
+                if let Ok(p) = payload {
+                    let _ = session
+                        .put(keys.fleet(&topic), p)
+                        .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                        .wait();
+                }
+            }
+        }
+        for (id, m) in send {
+            if let Some(s) = sockets.get(&id) {
+                let frame = gw.frame(id, &m);
+                // A ground station that is not there yet refuses the datagram: not an error.
+                let _ = s.send_to(&frame, target);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(subs);
+    let _ = session.close().wait();
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// CRC-16/MCRF4XX (MAVLink's X.25 checksum), written from the MAVLink spec, not the crate.
+    fn x25(bytes: &[u8]) -> u16 {
+        let mut crc: u16 = 0xFFFF;
+        for &b in bytes {
+            let mut tmp = b ^ (crc & 0xFF) as u8;
+            tmp ^= tmp << 4;
+            crc =
+                (crc >> 8) ^ (u16::from(tmp) << 8) ^ (u16::from(tmp) << 3) ^ (u16::from(tmp) >> 4);
+        }
+        crc
+    }
+
+    /// A MAVLink v2 frame, laid out by hand: STX, len, incompat, compat, seq, sys, comp, msgid
+    /// (3 bytes LE), payload (trailing zeros truncated), CRC over everything after STX plus the
+    /// message's CRC_EXTRA.
+    fn frame_by_hand(
+        seq: u8,
+        sys: u8,
+        comp: u8,
+        msgid: u32,
+        payload: &[u8],
+        crc_extra: u8,
+    ) -> Vec<u8> {
+        let mut p = payload.to_vec();
+        while p.len() > 1 && p.last() == Some(&0) {
+            p.pop();
+        }
+        let mut f = vec![0xFD, p.len() as u8, 0, 0, seq, sys, comp];
+        f.extend_from_slice(&msgid.to_le_bytes()[..3]);
+        f.extend_from_slice(&p);
+        let mut c = f[1..].to_vec();
+        c.push(crc_extra);
+        f.extend_from_slice(&x25(&c).to_le_bytes());
+        f
+    }
+
+    fn origin() -> Origin {
+        Origin {
+            lat_deg: 47.3977,
+            lon_deg: 8.5456,
+            alt_m: 488.0,
+            heading_deg: 90.0,
+        }
+    }
+
+    #[test]
+    fn the_crc_is_mavlinks() {
+        // The check value of CRC-16/MCRF4XX.
+        assert_eq!(x25(b"123456789"), 0x6F91);
+    }
+
+    #[test]
+    fn heartbeat_frames_are_mavlink_v2_byte_for_byte() {
+        let mut gw = Gateway::new(origin());
+        let hb = HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_GROUND_ROVER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_GENERIC,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+                | MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED,
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        };
+        let m = MavMessage::HEARTBEAT(hb);
+        // HEARTBEAT (id 0, CRC_EXTRA 50): custom_mode u32, type, autopilot, base_mode,
+        // system_status, mavlink_version.
+        let payload = [0, 0, 0, 0, 10, 0, 128 | 4, 4, 3];
+        assert_eq!(gw.frame(3, &m), frame_by_hand(0, 3, 1, 0, &payload, 50));
+        // Each vehicle numbers its own frames.
+        assert_eq!(gw.frame(3, &m), frame_by_hand(1, 3, 1, 0, &payload, 50));
+        assert_eq!(gw.frame(4, &m), frame_by_hand(0, 4, 1, 0, &payload, 50));
+    }
+
+    #[test]
+    fn command_ack_and_global_position_frames_match_the_layout() {
+        let mut gw = Gateway::new(origin());
+        let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            result: MavResult::MAV_RESULT_UNSUPPORTED,
+        });
+        // COMMAND_ACK (id 77, CRC_EXTRA 143): command u16 = 512, result u8 = 3.
+        assert_eq!(
+            gw.frame(2, &ack),
+            frame_by_hand(0, 2, 1, 77, &[0x00, 0x02, 3], 143)
+        );
+        let g = GLOBAL_POSITION_INT_DATA {
+            time_boot_ms: 1000,
+            lat: 473_977_000,
+            lon: 85_456_000,
+            alt: 488_000,
+            relative_alt: 0,
+            vx: -5,
+            vy: 7,
+            vz: 0,
+            hdg: 9000,
+        };
+        // GLOBAL_POSITION_INT (id 33, CRC_EXTRA 104): u32, i32 x4, i16 x3, u16.
+        let mut p = Vec::new();
+        p.extend_from_slice(&1000u32.to_le_bytes());
+        for x in [473_977_000i32, 85_456_000, 488_000, 0] {
+            p.extend_from_slice(&x.to_le_bytes());
+        }
+        for x in [-5i16, 7, 0] {
+            p.extend_from_slice(&x.to_le_bytes());
+        }
+        p.extend_from_slice(&9000u16.to_le_bytes());
+        assert_eq!(
+            gw.frame(2, &MavMessage::GLOBAL_POSITION_INT(g)),
+            frame_by_hand(1, 2, 1, 33, &p, 104)
+        );
+    }
+
+    #[test]
+    fn floor_to_ned_and_the_map() {
+        // x points east (heading 90): floor x -> east, floor y -> north.
+        let o = origin();
+        let (n, e, yaw) = o.ned(2.0, 1.0, 0.0);
+        assert!((n - 1.0).abs() < 1e-12 && (e - 2.0).abs() < 1e-12);
+        assert!(
+            (yaw - PI / 2.0).abs() < 1e-12,
+            "facing floor x is facing east"
+        );
+        let (_, _, yaw) = o.ned(0.0, 0.0, PI / 2.0);
+        assert!(yaw.abs() < 1e-12, "facing floor y is facing north");
+        // 1 m north is 1/R rad of latitude; 1 m east 1/(R cos lat) of longitude.
+        let (lat, lon) = o.global(1.0, 1.0);
+        assert!(((lat - o.lat_deg).to_radians() * EARTH_RADIUS - 1.0).abs() < 1e-9);
+        let east = (lon - o.lon_deg).to_radians() * EARTH_RADIUS * o.lat_deg.to_radians().cos();
+        assert!((east - 1.0).abs() < 1e-9);
+        assert_eq!((battery_percent(16.0), battery_percent(14.0)), (86, 28));
+    }
+
+    fn bridge_beat(system: u16, state: ComponentState, armed: bool) -> Vec<u8> {
+        codec::encode(&Heartbeat {
+            header: Header {
+                stamp: Stamp(0),
+                seq: 1,
+                sender: Sender {
+                    system,
+                    component: Component::RobotBridge,
+                },
+            },
+            state,
+            reason: String::new(),
+            armed,
+            uptime: 0.0,
+            version: String::new(),
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn commands_are_answered_and_mapped() {
+        let mut gw = Gateway::new(origin());
+        for id in [1, 2] {
+            gw.on_zenoh(
+                RobotId(id),
+                Stream::Heartbeat,
+                &bridge_beat(id, ComponentState::Active, true),
+            );
+        }
+        let cmd = |target: u8, command: MavCmd, p1: f32| {
+            MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+                param1: p1,
+                param2: 0.0,
+                param3: 0.0,
+                param4: 0.0,
+                param5: 0.0,
+                param6: 0.0,
+                param7: 0.0,
+                command,
+                target_system: target,
+                target_component: 1,
+                confirmation: 0,
+            })
+        };
+        let (r, o) = gw.on_mavlink(&cmd(2, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0));
+        assert_eq!(
+            o,
+            [Order::Arm {
+                robot: RobotId(2),
+                armed: false
+            }]
+        );
+        assert!(
+            matches!(&r[..], [(2, MavMessage::COMMAND_ACK(a))] if a.result == MavResult::MAV_RESULT_ACCEPTED)
+        );
+        let (r, o) = gw.on_mavlink(&cmd(1, MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0));
+        assert!(o.is_empty());
+        assert!(
+            matches!(&r[..], [(1, MavMessage::COMMAND_ACK(a))] if a.result == MavResult::MAV_RESULT_UNSUPPORTED)
+        );
+        // The e-stop to everyone: one order, every vehicle answers.
+        let (r, o) = gw.on_mavlink(&cmd(0, MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, 1.0));
+        assert_eq!((o, r.len()), (vec![Order::Estop { engaged: true }], 2));
+        // Arming a latched base is refused here, before it reaches the bridge.
+        gw.on_zenoh(
+            RobotId(1),
+            Stream::Heartbeat,
+            &bridge_beat(1, ComponentState::Emergency, false),
+        );
+        let (r, o) = gw.on_mavlink(&cmd(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0));
+        assert!(o.is_empty());
+        assert!(
+            matches!(&r[..], [(1, MavMessage::COMMAND_ACK(a))] if a.result == MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
+        );
+        // Unknown vehicles get nothing.
+        assert!(gw
+            .on_mavlink(&cmd(9, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0))
+            .0
+            .is_empty());
+        // Heartbeats: armed flag and the worse state.
+        let hb = gw.slow();
+        let h1 = hb.iter().find_map(|(id, m)| match m {
+            MavMessage::HEARTBEAT(h) if *id == 1 => Some(h.clone()),
+            _ => None,
+        });
+        let h1 = h1.unwrap();
+        assert_eq!(h1.system_status, MavState::MAV_STATE_EMERGENCY);
+        assert!(!h1
+            .base_mode
+            .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+    }
+}

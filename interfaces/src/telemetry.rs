@@ -1,0 +1,422 @@
+//! Telemetry, MAVLink-style: every component's heartbeat and status, the sequence numbers that
+//! make link statistics possible (one counter per sender and stream), and the receiver's count
+//! of lost, reordered and duplicated messages. Sans-IO: time comes in as seconds.
+
+use crate::ids::{Component, Header, Sender};
+use crate::keys::Stream;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// A component's state, in MAVLink's terms (MAV_STATE).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum ComponentState {
+    /// Starting up: not yet connected to what it needs.
+    Boot,
+    /// Ready, not acting (a disarmed base; a controller waiting for its first pose).
+    Standby,
+    /// Doing its work.
+    Active,
+    /// A failsafe holds it (no poses, no commands): safe, not working.
+    Critical,
+    /// The e-stop is latched.
+    Emergency,
+    /// Shutting down.
+    Poweroff,
+}
+
+impl ComponentState {
+    /// MAVLink's MAV_STATE value.
+    pub fn mav_state(self) -> u8 {
+        match self {
+            ComponentState::Boot => 1,
+            ComponentState::Standby => 3,
+            ComponentState::Active => 4,
+            ComponentState::Critical => 5,
+            ComponentState::Emergency => 6,
+            ComponentState::Poweroff => 7,
+        }
+    }
+}
+
+/// 1 Hz from the loop that does the component's work: a stalled loop stops beating.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Heartbeat {
+    pub header: Header,
+    pub state: ComponentState,
+    /// Why it is in this state, in words.
+    pub reason: String,
+    /// Whether the component may move a robot (bases: armed; others: false).
+    pub armed: bool,
+    /// Seconds since the component started.
+    pub uptime: f64,
+    pub version: String,
+}
+
+/// Messages one receiver got from one sender on one stream.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LinkStat {
+    pub system: u16,
+    pub component: String,
+    pub stream: String,
+    pub received: u64,
+    /// Sequence numbers skipped (never seen since).
+    pub lost: u64,
+    /// Messages older than one already received.
+    pub reordered: u64,
+    pub duplicates: u64,
+}
+
+/// 1 Hz: a component's counters (named per component, see the README) and what it receives.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Status {
+    pub header: Header,
+    pub counters: BTreeMap<String, f64>,
+    pub links: Vec<LinkStat>,
+}
+
+/// An event of a component's state machine: a failsafe or a command (arm, e-stop).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct StateChange {
+    pub header: Header,
+    pub from: ComponentState,
+    pub to: ComponentState,
+    pub reason: String,
+}
+
+/// Arm or disarm bases (`<ns>/fleet/arm`): one robot, or all of them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ArmCommand {
+    pub header: Header,
+    /// The robot, or every robot when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<crate::ids::RobotId>,
+    pub armed: bool,
+}
+
+/// Engage (latched at every bridge) or release the fleet's e-stop (`<ns>/fleet/estop`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Estop {
+    pub header: Header,
+    pub engaged: bool,
+}
+
+/// Per-stream sequence numbers of one sender: each stream counts from 1.
+#[derive(Debug, Clone, Default)]
+pub struct Sequences {
+    next: BTreeMap<&'static str, u64>,
+}
+
+impl Sequences {
+    pub fn next(&mut self, stream: Stream) -> u64 {
+        let n = self.next.entry(stream.as_str()).or_insert(0);
+        *n += 1;
+        *n
+    }
+}
+
+#[derive(Debug, Clone, Default)]
+struct Counter {
+    stat: LinkStat,
+    /// Highest sequence number seen, and the ones below it still missing.
+    high: u64,
+    missing: std::collections::BTreeSet<u64>,
+    /// Gaps no longer tracked (before a restart, or beyond the reorder window).
+    lost_for_good: u64,
+}
+
+/// A receiver's link statistics, per (sender, stream), from the per-stream sequence numbers.
+#[derive(Debug, Clone, Default)]
+pub struct LinkStats {
+    links: BTreeMap<(u16, &'static str, &'static str), Counter>,
+}
+
+/// Gaps further back than this are counted lost for good (bounds the memory of a lossy link).
+const REORDER_WINDOW: u64 = 1024;
+
+impl LinkStats {
+    /// Counts one message of `stream` from the sender in `h`. A sender that restarts (its
+    /// sequence drops back to 1) starts a new count.
+    pub fn observe(&mut self, h: &Header, stream: Stream) {
+        let key = (
+            h.sender.system,
+            h.sender.component.as_str(),
+            stream.as_str(),
+        );
+        let c = self.links.entry(key).or_insert_with(|| Counter {
+            stat: LinkStat {
+                system: h.sender.system,
+                component: h.sender.component.as_str().to_owned(),
+                stream: stream.as_str().to_owned(),
+                ..LinkStat::default()
+            },
+            ..Counter::default()
+        });
+        let s = h.seq;
+        c.stat.received += 1;
+        if c.high == 0 || (s == 1 && c.high > 1) {
+            // First message, or the sender restarted: its earlier gaps stay lost.
+            c.lost_for_good += c.missing.len() as u64;
+            c.missing.clear();
+            c.high = s;
+            return;
+        }
+        if s > c.high {
+            for m in c.high + 1..s {
+                c.missing.insert(m);
+            }
+            c.high = s;
+            while c.missing.len() as u64 > REORDER_WINDOW {
+                c.missing.pop_first();
+                c.lost_for_good += 1;
+            }
+        } else if c.missing.remove(&s) {
+            c.stat.reordered += 1;
+        } else {
+            c.stat.duplicates += 1;
+        }
+    }
+
+    /// The statistics so far. A gap counts as lost once a later message arrived.
+    pub fn snapshot(&self) -> Vec<LinkStat> {
+        self.links
+            .values()
+            .map(|c| LinkStat {
+                lost: c.lost_for_good + c.missing.len() as u64,
+                ..c.stat.clone()
+            })
+            .collect()
+    }
+}
+
+/// When the next heartbeat is due (period 1 s), and whether a state change forces one now.
+#[derive(Debug, Clone)]
+pub struct BeatClock {
+    period: f64,
+    last: Option<f64>,
+}
+
+impl Default for BeatClock {
+    fn default() -> Self {
+        BeatClock {
+            period: 1.0,
+            last: None,
+        }
+    }
+}
+
+impl BeatClock {
+    /// True (and the clock restarts) when a beat is due at `now` seconds.
+    pub fn due(&mut self, now: f64) -> bool {
+        if self.last.is_none_or(|t| now - t >= self.period) {
+            self.last = Some(now);
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// A component's telemetry, sans-IO: its state machine, per-stream sequence numbers, the link
+/// statistics of what it receives, and when its heartbeat and status are due. The service calls
+/// [`Telemetry::beat`] from the loop that does its work, so a stalled loop stops beating.
+#[derive(Debug, Clone)]
+pub struct Telemetry {
+    sender: Sender,
+    started: f64,
+    clock: BeatClock,
+    state: ComponentState,
+    reason: String,
+    armed: bool,
+    seqs: Sequences,
+    pub links: LinkStats,
+}
+
+impl Telemetry {
+    /// Starts in `Boot` at `now` seconds (of any monotonic clock).
+    pub fn new(sender: Sender, now: f64) -> Telemetry {
+        Telemetry {
+            sender,
+            started: now,
+            clock: BeatClock::default(),
+            state: ComponentState::Boot,
+            reason: "starting".into(),
+            armed: false,
+            seqs: Sequences::default(),
+            links: LinkStats::default(),
+        }
+    }
+
+    pub fn sender(&self) -> Sender {
+        self.sender
+    }
+
+    pub fn state(&self) -> (ComponentState, &str) {
+        (self.state, &self.reason)
+    }
+
+    /// A header of this sender, numbered on `stream`.
+    pub fn header(&mut self, stream: Stream, stamp: crate::ids::Stamp) -> Header {
+        Header {
+            stamp,
+            seq: self.seqs.next(stream),
+            sender: self.sender,
+        }
+    }
+
+    /// Numbers a message for `stream` (its header's sequence and sender).
+    pub fn number<T: crate::msg::HasHeader>(&mut self, stream: Stream, msg: &mut T) {
+        let h = msg.header_mut();
+        h.seq = self.seqs.next(stream);
+        h.sender = self.sender;
+    }
+
+    pub fn set_armed(&mut self, armed: bool) {
+        self.armed = armed;
+    }
+
+    /// Moves the state machine. A new state (or, with `announce`, a new reason in the same state:
+    /// a named transition such as a lost neighbour) gives a [`StateChange`] to publish, and makes
+    /// the next heartbeat due at once.
+    pub fn set(
+        &mut self,
+        stamp: crate::ids::Stamp,
+        state: ComponentState,
+        reason: impl Into<String>,
+        announce: bool,
+    ) -> Option<StateChange> {
+        let reason = reason.into();
+        let moved = state != self.state || (announce && reason != self.reason);
+        let from = self.state;
+        self.state = state;
+        self.reason = reason;
+        if !moved {
+            return None;
+        }
+        self.clock.last = None;
+        Some(StateChange {
+            header: self.header(Stream::StateChange, stamp),
+            from,
+            to: state,
+            reason: self.reason.clone(),
+        })
+    }
+
+    /// The heartbeat and status when they are due at `now` (1 Hz, or at once after a state
+    /// change); `counters` is only asked for then.
+    pub fn beat(
+        &mut self,
+        now: f64,
+        stamp: crate::ids::Stamp,
+        counters: impl FnOnce() -> BTreeMap<String, f64>,
+    ) -> Option<(Heartbeat, Status)> {
+        if !self.clock.due(now) {
+            return None;
+        }
+        let hb = Heartbeat {
+            header: self.header(Stream::Heartbeat, stamp),
+            state: self.state,
+            reason: self.reason.clone(),
+            armed: self.armed,
+            uptime: (now - self.started).max(0.0),
+            version: env!("CARGO_PKG_VERSION").into(),
+        };
+        let st = Status {
+            header: self.header(Stream::Status, stamp),
+            counters: counters(),
+            links: self.links.snapshot(),
+        };
+        Some((hb, st))
+    }
+}
+
+/// Counters from (name, value) pairs.
+pub fn counters<'a>(pairs: impl IntoIterator<Item = (&'a str, f64)>) -> BTreeMap<String, f64> {
+    pairs.into_iter().map(|(k, v)| (k.to_owned(), v)).collect()
+}
+
+/// A sender of telemetry, for messages' headers.
+pub fn sender(system: u16, component: Component) -> Sender {
+    Sender { system, component }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ids::Stamp;
+
+    fn h(seq: u64) -> Header {
+        Header {
+            stamp: Stamp(0),
+            seq,
+            sender: sender(2, Component::Controller),
+        }
+    }
+
+    #[test]
+    fn gaps_reorders_and_duplicates_are_counted() {
+        let mut l = LinkStats::default();
+        for s in [1, 2, 3, 5, 6, 4, 4, 9] {
+            l.observe(&h(s), Stream::Plan);
+        }
+        let st = &l.snapshot()[0];
+        assert_eq!(st.received, 8);
+        // 4 came late (reordered), then again (duplicate); 7 and 8 are missing.
+        assert_eq!((st.reordered, st.duplicates, st.lost), (1, 1, 2));
+        // A restart of the sender starts over; its earlier gaps stay lost.
+        l.observe(&h(1), Stream::Plan);
+        l.observe(&h(3), Stream::Plan);
+        assert_eq!(l.snapshot()[0].lost, 3);
+        // Streams are counted apart.
+        l.observe(&h(7), Stream::State);
+        assert_eq!(l.snapshot().len(), 2);
+    }
+
+    #[test]
+    fn sequences_count_per_stream_and_beats_once_a_second() {
+        let mut s = Sequences::default();
+        assert_eq!(
+            (
+                s.next(Stream::Plan),
+                s.next(Stream::Plan),
+                s.next(Stream::Cmd)
+            ),
+            (1, 2, 1)
+        );
+        let mut b = BeatClock::default();
+        assert!(b.due(0.0));
+        assert!(!b.due(0.5));
+        assert!(b.due(1.0));
+    }
+
+    #[test]
+    fn a_state_change_is_announced_and_beats_at_once() {
+        let mut t = Telemetry::new(sender(3, Component::RobotBridge), 10.0);
+        let (hb, st) = t.beat(10.0, Stamp(1), || counters([("a", 1.0)])).unwrap();
+        assert_eq!(
+            (hb.state, hb.header.seq, st.header.seq),
+            (ComponentState::Boot, 1, 1)
+        );
+        assert!(t.beat(10.5, Stamp(2), BTreeMap::new).is_none());
+        let c = t
+            .set(Stamp(3), ComponentState::Critical, "no pose", false)
+            .unwrap();
+        assert_eq!(
+            (c.from, c.to, c.header.seq),
+            (ComponentState::Boot, ComponentState::Critical, 1)
+        );
+        // Same state, new reason: silent unless announced.
+        assert!(t
+            .set(Stamp(4), ComponentState::Critical, "still no pose", false)
+            .is_none());
+        assert!(t
+            .set(Stamp(4), ComponentState::Critical, "neighbour lost", true)
+            .is_some());
+        let (hb, _) = t.beat(10.6, Stamp(5), BTreeMap::new).unwrap();
+        assert_eq!((hb.header.seq, hb.reason.as_str()), (2, "neighbour lost"));
+        assert!((hb.uptime - 0.6).abs() < 1e-12);
+    }
+}

@@ -183,6 +183,35 @@ fn a_killed_controller_stops_its_base_and_is_reported_by_its_neighbours() {
         nix::sys::signal::Signal::SIGKILL,
     )
     .unwrap();
+    let killed = std::time::Instant::now();
+    // The ground-station view reflects it at once: a snapshot taken now shows robot 3's
+    // controller without its token and silent, next to its live bridge.
+    let o = Process::new(bin("fleet"))
+        .args(["status", "--once", "--json"])
+        .args(net.args())
+        .output()
+        .unwrap();
+    eprintln!(
+        "fleet status --once --json done {:.2} s after the kill",
+        killed.elapsed().as_secs_f64()
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| {
+        panic!("{e}: {}", String::from_utf8_lossy(&o.stderr));
+    });
+    let row = |comp: &str| {
+        v["components"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["system"] == 3 && r["component"] == comp)
+            .cloned()
+            .unwrap_or_else(|| panic!("no row for robot 3's {comp}: {v}"))
+    };
+    let c = row("controller");
+    assert_eq!((c["alive"].as_bool(), c["stale"].as_bool()), (Some(false), Some(true)), "{c}");
+    assert!(matches!(c["state"].as_str(), Some("missing" | "gone")), "{c}");
+    let b = row("robot-bridge");
+    assert_eq!((b["alive"].as_bool(), b["stale"].as_bool()), (Some(true), Some(false)), "{b}");
     drop(sub);
     let _ = session.close().wait();
     let o = child.wait_with_output().unwrap();

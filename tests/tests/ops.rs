@@ -1,0 +1,291 @@
+//! Operations with the real binaries over Zenoh on loopback: bases start disarmed, `fleet arm`,
+//! `fleet estop` (latched until `--release`), `fleet status --once --json`, and the MAVLink
+//! gateway seen by a ground station that is this test: it reads the frames with its own parser
+//! and CRC (written from the MAVLink v2 spec, not the crate the gateway uses) and disarms a
+//! robot with a COMMAND_LONG over UDP.
+
+use e2e_tests::{bin, Net};
+use interfaces::keys::{Keys, Stream};
+use interfaces::telemetry::Heartbeat;
+use interfaces::Component;
+use std::collections::BTreeMap;
+use std::net::{SocketAddr, UdpSocket};
+use std::process::{Child, Command as Process, Stdio};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+struct Kill(Vec<Child>);
+
+impl Drop for Kill {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn fleet(net: &Net, args: &[&str]) -> (bool, String) {
+    let o = Process::new(bin("fleet"))
+        .args(args)
+        .args(net.args())
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    (o.status.success(), text)
+}
+
+/// `fleet status --once --json`: (system, component) -> row.
+fn status(net: &Net) -> BTreeMap<(u64, String), serde_json::Value> {
+    let o = Process::new(bin("fleet"))
+        .args(["status", "--once", "--json"])
+        .args(net.args())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    v["components"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            (
+                (
+                    r["system"].as_u64().unwrap(),
+                    r["component"].as_str().unwrap().to_owned(),
+                ),
+                r.clone(),
+            )
+        })
+        .collect()
+}
+
+/// CRC-16/MCRF4XX, MAVLink's checksum.
+fn x25(bytes: &[u8]) -> u16 {
+    let mut crc: u16 = 0xFFFF;
+    for &b in bytes {
+        let mut t = b ^ (crc & 0xFF) as u8;
+        t ^= t << 4;
+        crc = (crc >> 8) ^ (u16::from(t) << 8) ^ (u16::from(t) << 3) ^ (u16::from(t) >> 4);
+    }
+    crc
+}
+
+/// CRC_EXTRA of the messages this test reads or writes (from the common dialect's XML).
+fn crc_extra(msgid: u32) -> Option<u8> {
+    Some(match msgid {
+        0 => 50,    // HEARTBEAT
+        1 => 124,   // SYS_STATUS
+        30 => 39,   // ATTITUDE
+        32 => 185,  // LOCAL_POSITION_NED
+        33 => 104,  // GLOBAL_POSITION_INT
+        76 => 152,  // COMMAND_LONG
+        77 => 143,  // COMMAND_ACK
+        147 => 154, // BATTERY_STATUS
+        253 => 83,  // STATUSTEXT
+        _ => return None,
+    })
+}
+
+#[derive(Debug, Clone)]
+struct Frame {
+    sys: u8,
+    comp: u8,
+    msgid: u32,
+    /// The payload with MAVLink v2's truncated trailing zeros put back (up to 64 bytes).
+    payload: Vec<u8>,
+}
+
+/// Parses one MAVLink v2 datagram, checking the CRC of the messages it knows.
+fn parse(d: &[u8]) -> Option<Frame> {
+    if d.len() < 12 || d[0] != 0xFD {
+        return None;
+    }
+    let len = usize::from(d[1]);
+    if d.len() < 12 + len {
+        return None;
+    }
+    let msgid = u32::from(d[7]) | u32::from(d[8]) << 8 | u32::from(d[9]) << 16;
+    let mut c = d[1..10 + len].to_vec();
+    c.push(crc_extra(msgid)?);
+    let crc = u16::from_le_bytes([d[10 + len], d[11 + len]]);
+    assert_eq!(crc, x25(&c), "bad CRC on message {msgid}");
+    let mut payload = d[10..10 + len].to_vec();
+    payload.resize(64, 0);
+    Some(Frame {
+        sys: d[5],
+        comp: d[6],
+        msgid,
+        payload,
+    })
+}
+
+fn command_long(seq: u8, target: u8, command: u16, param1: f32) -> Vec<u8> {
+    let mut p = Vec::new();
+    p.extend_from_slice(&param1.to_le_bytes());
+    for _ in 0..6 {
+        p.extend_from_slice(&0f32.to_le_bytes());
+    }
+    p.extend_from_slice(&command.to_le_bytes());
+    p.extend_from_slice(&[target, 1, 0]);
+    while p.last() == Some(&0) {
+        p.pop();
+    }
+    let mut f = vec![0xFD, p.len() as u8, 0, 0, seq, 255, 190, 76, 0, 0];
+    f.extend_from_slice(&p);
+    let mut c = f[1..].to_vec();
+    c.push(152);
+    f.extend_from_slice(&x25(&c).to_le_bytes());
+    f
+}
+
+/// Reads frames until `want` returns true for one (or panics after `secs`), remembering where
+/// each vehicle's frames come from.
+fn until(
+    gcs: &UdpSocket,
+    from: &mut BTreeMap<u8, SocketAddr>,
+    secs: u64,
+    what: &str,
+    mut want: impl FnMut(&Frame) -> bool,
+) -> Frame {
+    let end = Instant::now() + Duration::from_secs(secs);
+    let mut buf = [0u8; 512];
+    while Instant::now() < end {
+        if let Ok((n, addr)) = gcs.recv_from(&mut buf) {
+            if let Some(f) = parse(&buf[..n]) {
+                from.insert(f.sys, addr);
+                if want(&f) {
+                    return f;
+                }
+            }
+        }
+    }
+    panic!("no {what} within {secs} s");
+}
+
+#[test]
+fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
+    let net = Net::new("ops");
+    let mut procs = Kill(Vec::new());
+    for id in ["1", "2"] {
+        procs.0.push(
+            Process::new(bin("robot-bridge"))
+                .args(["run", "--sim", "--robot", id])
+                .args(net.args())
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        );
+    }
+    let gcs = UdpSocket::bind("127.0.0.1:0").unwrap();
+    gcs.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let url = format!("udpout:{}", gcs.local_addr().unwrap());
+    procs.0.push(
+        Process::new(bin("fleet"))
+            .args(["mavlink", "--url", &url, "--heading", "90"])
+            .args(net.args())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    // Zenoh's view: the bridges' heartbeats.
+    let session = net.session();
+    let keys = Keys::new(net.namespace.clone());
+    let beats = session
+        .declare_subscriber(keys.all_robots(Stream::Heartbeat))
+        .wait()
+        .unwrap();
+    let bridge_beat = |robot: u16, pred: &dyn Fn(&Heartbeat) -> bool| {
+        let end = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < end {
+            if let Ok(Some(s)) = beats.recv_timeout(Duration::from_millis(100)) {
+                if let Ok(h) = interfaces::codec::decode::<Heartbeat>(&s.payload().to_bytes()) {
+                    if h.header.sender
+                        == (interfaces::Sender {
+                            system: robot,
+                            component: Component::RobotBridge,
+                        })
+                        && pred(&h)
+                    {
+                        return h;
+                    }
+                }
+            }
+        }
+        panic!("robot {robot}'s bridge never beat as expected");
+    };
+    let h = bridge_beat(1, &|_| true);
+    assert!(!h.armed, "a base starts disarmed: {h:?}");
+
+    let (ok, text) = fleet(&net, &["arm", "--timeout", "10"]);
+    assert!(ok && text.contains("confirmed by 2 base(s)"), "{text}");
+
+    // The ground station sees two armed ground rovers (component 1), on the map near the origin,
+    // with a battery.
+    let mut from = BTreeMap::new();
+    for sys in [1u8, 2] {
+        let hb = until(&gcs, &mut from, 10, "armed heartbeat", |f| {
+            f.msgid == 0 && f.sys == sys && f.payload[6] & 128 != 0
+        });
+        assert_eq!((hb.comp, hb.payload[4], hb.payload[5]), (1, 10, 0), "rover, generic");
+        let g = until(&gcs, &mut from, 10, "GLOBAL_POSITION_INT", |f| {
+            f.msgid == 33 && f.sys == sys
+        });
+        let lat = i32::from_le_bytes(g.payload[4..8].try_into().unwrap()) as f64 * 1e-7;
+        let lon = i32::from_le_bytes(g.payload[8..12].try_into().unwrap()) as f64 * 1e-7;
+        // The simulated bases start at the floor's origin: the gateway's default origin.
+        assert!((lat - 47.397742).abs() < 1e-5 && (lon - 8.545594).abs() < 1e-5, "{lat} {lon}");
+        let b = until(&gcs, &mut from, 10, "BATTERY_STATUS", |f| {
+            f.msgid == 147 && f.sys == sys
+        });
+        // voltages[0] after current_consumed i32, energy_consumed i32, temperature i16.
+        let mv = u16::from_le_bytes(b.payload[10..12].try_into().unwrap());
+        assert_eq!(mv, 16_700, "the simulated base's 16.7 V");
+    }
+
+    // Disarm robot 2 from the ground station: acknowledged, and its bridge disarms.
+    let to = from[&2];
+    gcs.send_to(&command_long(0, 2, 400, 0.0), to).unwrap();
+    let ack = until(&gcs, &mut from, 10, "COMMAND_ACK", |f| f.msgid == 77 && f.sys == 2);
+    assert_eq!(
+        (u16::from_le_bytes([ack.payload[0], ack.payload[1]]), ack.payload[2]),
+        (400, 0),
+        "MAV_CMD_COMPONENT_ARM_DISARM accepted"
+    );
+    bridge_beat(2, &|h| !h.armed);
+    let h1 = bridge_beat(1, &|_| true);
+    assert!(h1.armed, "robot 1 stays armed");
+    // A ground station's probe is answered as unsupported.
+    gcs.send_to(&command_long(1, 1, 512, 148.0), from[&1]).unwrap();
+    let ack = until(&gcs, &mut from, 10, "COMMAND_ACK", |f| f.msgid == 77 && f.sys == 1);
+    assert_eq!(
+        (u16::from_le_bytes([ack.payload[0], ack.payload[1]]), ack.payload[2]),
+        (512, 3)
+    );
+
+    // The e-stop latches at every base; arming is refused until it is released.
+    let (ok, text) = fleet(&net, &["estop"]);
+    assert!(ok && text.contains("confirmed by 2 base(s)"), "{text}");
+    let rows = status(&net);
+    for id in [1u64, 2] {
+        let r = &rows[&(id, "robot-bridge".to_owned())];
+        assert_eq!(r["state"], "emergency", "{r}");
+        assert_eq!(r["armed"], false, "{r}");
+    }
+    let (ok, text) = fleet(&net, &["arm", "--timeout", "2"]);
+    assert!(!ok && text.contains("NOT confirmed"), "{text}");
+    let (ok, text) = fleet(&net, &["estop", "--release"]);
+    assert!(ok, "{text}");
+    let rows = status(&net);
+    assert_eq!(rows[&(1, "robot-bridge".to_owned())]["state"], "standby");
+
+    drop(beats);
+    let _ = session.close().wait();
+}

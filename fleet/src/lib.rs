@@ -3,6 +3,7 @@
 //! recordings of lockstep runs and re-simulation of recordings.
 
 pub mod bench;
+pub mod bench_estop;
 pub mod bench_live;
 pub mod experiment;
 pub mod mavlink_gw;

@@ -176,6 +176,25 @@ enum Command {
         #[command(flatten)]
         net: interfaces::cli::NetArgs,
     },
+    /// Benchmark the e-stop: simulated Kobuki firmwares on pseudo-terminals behind real
+    /// bridges, commands at 20 Hz; per repetition arm, wait until every base moves, `fleet
+    /// estop`, and time until every base's odometry shows zero speed. Prints each repetition and
+    /// p50/max; writes JSON to --json if given.
+    BenchEstop {
+        /// Bases.
+        #[arg(long, default_value_t = 4)]
+        robots: u16,
+        /// E-stops.
+        #[arg(long, default_value_t = 10)]
+        repetitions: usize,
+        /// Folder of the device links and logs.
+        #[arg(long, default_value = "out/bench-estop")]
+        out: PathBuf,
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[command(flatten)]
+        net: interfaces::cli::NetArgs,
+    },
     /// Write the JSON Schema of every message type (the ones the recorder puts in MCAP files)
     /// to <OUT>/<type>.json.
     Schema {
@@ -365,6 +384,42 @@ fn main() -> ExitCode {
                 Ok(code) => code,
                 Err(e) => {
                     eprintln!("error: {e:#}");
+                    ExitCode::from(1)
+                }
+            }
+        }
+        Command::BenchEstop {
+            robots,
+            repetitions,
+            out,
+            json,
+            net,
+        } => {
+            if robots == 0 || repetitions == 0 {
+                eprintln!("error: --robots and --repetitions must be at least 1");
+                return ExitCode::from(2);
+            }
+            match fleet::bench_estop::run(robots, repetitions, &out, &net) {
+                Ok(r) => {
+                    println!(
+                        "e-stop to every base at zero speed ({} bases, {} e-stops): p50 {:.1} ms, max {:.1} ms",
+                        r.robots,
+                        r.repetitions,
+                        r.p50 * 1e3,
+                        r.max * 1e3
+                    );
+                    if let Some(p) = json {
+                        if let Err(e) =
+                            std::fs::write(&p, serde_json::to_vec_pretty(&r).unwrap_or_default())
+                        {
+                            eprintln!("error: writing {}: {e}", p.display());
+                            return ExitCode::from(2);
+                        }
+                    }
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: {e}");
                     ExitCode::from(1)
                 }
             }

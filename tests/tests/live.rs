@@ -208,10 +208,21 @@ fn a_killed_controller_stops_its_base_and_is_reported_by_its_neighbours() {
             .unwrap_or_else(|| panic!("no row for robot 3's {comp}: {v}"))
     };
     let c = row("controller");
-    assert_eq!((c["alive"].as_bool(), c["stale"].as_bool()), (Some(false), Some(true)), "{c}");
-    assert!(matches!(c["state"].as_str(), Some("missing" | "gone")), "{c}");
+    assert_eq!(
+        (c["alive"].as_bool(), c["stale"].as_bool()),
+        (Some(false), Some(true)),
+        "{c}"
+    );
+    assert!(
+        matches!(c["state"].as_str(), Some("missing" | "gone")),
+        "{c}"
+    );
     let b = row("robot-bridge");
-    assert_eq!((b["alive"].as_bool(), b["stale"].as_bool()), (Some(true), Some(false)), "{b}");
+    assert_eq!(
+        (b["alive"].as_bool(), b["stale"].as_bool()),
+        (Some(true), Some(false)),
+        "{b}"
+    );
     drop(sub);
     let _ = session.close().wait();
     let o = child.wait_with_output().unwrap();

@@ -234,14 +234,21 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
         let hb = until(&gcs, &mut from, 10, "armed heartbeat", |f| {
             f.msgid == 0 && f.sys == sys && f.payload[6] & 128 != 0
         });
-        assert_eq!((hb.comp, hb.payload[4], hb.payload[5]), (1, 10, 0), "rover, generic");
+        assert_eq!(
+            (hb.comp, hb.payload[4], hb.payload[5]),
+            (1, 10, 0),
+            "rover, generic"
+        );
         let g = until(&gcs, &mut from, 10, "GLOBAL_POSITION_INT", |f| {
             f.msgid == 33 && f.sys == sys
         });
         let lat = i32::from_le_bytes(g.payload[4..8].try_into().unwrap()) as f64 * 1e-7;
         let lon = i32::from_le_bytes(g.payload[8..12].try_into().unwrap()) as f64 * 1e-7;
         // The simulated bases start at the floor's origin: the gateway's default origin.
-        assert!((lat - 47.397742).abs() < 1e-5 && (lon - 8.545594).abs() < 1e-5, "{lat} {lon}");
+        assert!(
+            (lat - 47.397742).abs() < 1e-5 && (lon - 8.545594).abs() < 1e-5,
+            "{lat} {lon}"
+        );
         let b = until(&gcs, &mut from, 10, "BATTERY_STATUS", |f| {
             f.msgid == 147 && f.sys == sys
         });
@@ -253,9 +260,14 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
     // Disarm robot 2 from the ground station: acknowledged, and its bridge disarms.
     let to = from[&2];
     gcs.send_to(&command_long(0, 2, 400, 0.0), to).unwrap();
-    let ack = until(&gcs, &mut from, 10, "COMMAND_ACK", |f| f.msgid == 77 && f.sys == 2);
+    let ack = until(&gcs, &mut from, 10, "COMMAND_ACK", |f| {
+        f.msgid == 77 && f.sys == 2
+    });
     assert_eq!(
-        (u16::from_le_bytes([ack.payload[0], ack.payload[1]]), ack.payload[2]),
+        (
+            u16::from_le_bytes([ack.payload[0], ack.payload[1]]),
+            ack.payload[2]
+        ),
         (400, 0),
         "MAV_CMD_COMPONENT_ARM_DISARM accepted"
     );
@@ -263,10 +275,16 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
     let h1 = bridge_beat(1, &|_| true);
     assert!(h1.armed, "robot 1 stays armed");
     // A ground station's probe is answered as unsupported.
-    gcs.send_to(&command_long(1, 1, 512, 148.0), from[&1]).unwrap();
-    let ack = until(&gcs, &mut from, 10, "COMMAND_ACK", |f| f.msgid == 77 && f.sys == 1);
+    gcs.send_to(&command_long(1, 1, 512, 148.0), from[&1])
+        .unwrap();
+    let ack = until(&gcs, &mut from, 10, "COMMAND_ACK", |f| {
+        f.msgid == 77 && f.sys == 1
+    });
     assert_eq!(
-        (u16::from_le_bytes([ack.payload[0], ack.payload[1]]), ack.payload[2]),
+        (
+            u16::from_le_bytes([ack.payload[0], ack.payload[1]]),
+            ack.payload[2]
+        ),
         (512, 3)
     );
 

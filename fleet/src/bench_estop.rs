@@ -1,0 +1,280 @@
+//! `fleet bench-estop`: the time from `fleet estop` to every base at zero speed, with simulated
+//! Kobuki firmwares on pseudo-terminals (`robot-bridge sim-kobuki`) behind real bridges
+//! (`robot-bridge run --port`). Commands keep coming at 20 Hz, as from live controllers; each
+//! repetition arms the bases, waits until every base moves, sends the e-stop and waits until every
+//! base's odometry (from the firmware's encoders, as the bridge publishes it) shows zero speed,
+//! then releases. The clock is this process's: from the first e-stop publication to the first
+//! zero-speed odometry of each base.
+
+use crate::ops::{self, Order};
+use interfaces::codec;
+use interfaces::keys::{Keys, Stream};
+use interfaces::msg::{Command, Odom};
+use interfaces::{Component, Header, RobotId, Sender};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command as Process, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::channel;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct EstopReport {
+    pub robots: u16,
+    pub repetitions: usize,
+    /// Per repetition: seconds from the e-stop to the last base at zero speed.
+    pub all_stopped: Vec<f64>,
+    /// Per repetition: seconds to the last bridge's confirming heartbeat.
+    pub confirmed: Vec<f64>,
+    pub p50: f64,
+    pub max: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error("{0}")]
+    Setup(String),
+    #[error("{0}")]
+    Ops(#[from] ops::OpsError),
+}
+
+struct Procs(Vec<Child>);
+
+impl Drop for Procs {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(c.id() as i32),
+                nix::sys::signal::Signal::SIGINT,
+            );
+        }
+        for c in &mut self.0 {
+            let end = Instant::now() + Duration::from_secs(3);
+            while Instant::now() < end {
+                if let Ok(Some(_)) = c.try_wait() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn spawn(bin: &Path, args: &[String], log: &Path) -> Result<Child, BenchError> {
+    let f = std::fs::File::create(log)
+        .map_err(|e| BenchError::Setup(format!("{}: {e}", log.display())))?;
+    Process::new(bin)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(f)
+        .spawn()
+        .map_err(|e| BenchError::Setup(format!("starting {}: {e}", bin.display())))
+}
+
+fn percentile(v: &[f64], q: f64) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s.get(((s.len() as f64 - 1.0) * q).round() as usize)
+        .copied()
+        .unwrap_or(f64::NAN)
+}
+
+/// Runs the benchmark: `robots` bases, `reps` e-stops. Progress on stderr.
+pub fn run(
+    robots: u16,
+    reps: usize,
+    dir: &Path,
+    net: &interfaces::cli::NetArgs,
+) -> Result<EstopReport, BenchError> {
+    let bridge = crate::up::bin_dir().join("robot-bridge");
+    if !bridge.exists() {
+        return Err(BenchError::Setup(format!(
+            "{} not found; build the workspace first",
+            bridge.display()
+        )));
+    }
+    std::fs::create_dir_all(dir)
+        .map_err(|e| BenchError::Setup(format!("{}: {e}", dir.display())))?;
+    let mut procs = Procs(Vec::new());
+    let ids: Vec<u16> = (1..=robots).collect();
+    for &id in &ids {
+        let link: PathBuf = dir.join(format!("kobuki-{id}"));
+        let _ = std::fs::remove_file(&link);
+        procs.0.push(spawn(
+            &bridge,
+            &[
+                "sim-kobuki".into(),
+                "--link".into(),
+                link.display().to_string(),
+            ],
+            &dir.join(format!("sim-kobuki-{id}.log")),
+        )?);
+        let end = Instant::now() + Duration::from_secs(10);
+        while !link.exists() {
+            if Instant::now() > end {
+                return Err(BenchError::Setup(format!(
+                    "sim-kobuki did not create {}",
+                    link.display()
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let mut args: Vec<String> = vec![
+            "run".into(),
+            "--port".into(),
+            link.display().to_string(),
+            "--robot".into(),
+            id.to_string(),
+            // The commands come from this process at 20 Hz; 0.5 s keeps a late one valid.
+            "--cmd-timeout".into(),
+            "0.5".into(),
+        ];
+        args.extend(net.to_args());
+        procs.0.push(spawn(
+            &bridge,
+            &args,
+            &dir.join(format!("robot-bridge-{id}.log")),
+        )?);
+    }
+    let session = ops::open(&net.settings())?;
+    let keys: Keys = net.keys();
+    let (tx, rx) = channel::<(Instant, Odom)>();
+    let odom = session
+        .declare_subscriber(keys.all_robots(Stream::Odom))
+        .callback(move |s| {
+            if let Ok(o) = codec::decode::<Odom>(&s.payload().to_bytes()) {
+                let _ = tx.send((Instant::now(), o));
+            }
+        })
+        .wait()
+        .map_err(|e| BenchError::Setup(e.to_string()))?;
+    // The controllers' stand-in: forward at 0.2 m/s, every 50 ms, each valid for 0.5 s.
+    let stop = Arc::new(AtomicBool::new(false));
+    let publisher = {
+        let (session, keys, ids, stop) = (
+            session.clone(),
+            keys.clone(),
+            ids.clone(),
+            Arc::clone(&stop),
+        );
+        std::thread::spawn(move || {
+            let mut step = 0u64;
+            while !stop.load(Ordering::Relaxed) {
+                for &id in &ids {
+                    let now = ops::now();
+                    let c = Command {
+                        header: Header {
+                            stamp: now,
+                            seq: step + 1,
+                            sender: Sender {
+                                system: id,
+                                component: Component::Controller,
+                            },
+                        },
+                        robot: RobotId(id),
+                        step,
+                        v: 0.2,
+                        w: 0.0,
+                        valid_until: interfaces::Stamp(now.0 + 500_000_000),
+                    };
+                    if let Ok(b) = codec::encode(&c) {
+                        let _ = session.put(keys.robot(RobotId(id), Stream::Cmd), b).wait();
+                    }
+                }
+                step += 1;
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        })
+    };
+    let moving = |o: &Odom| o.v.abs() > 0.05;
+    let still = |o: &Odom| o.v.abs() < 1e-3 && o.w.abs() < 1e-3;
+    let mut all_stopped = Vec::new();
+    let mut confirmed = Vec::new();
+    let result = (|| {
+        for rep in 0..reps {
+            let armed = ops::send(
+                &session,
+                &keys,
+                Order::Arm(None),
+                &ids,
+                Duration::from_secs(10),
+            )?;
+            if !armed.missing.is_empty() {
+                return Err(BenchError::Setup(format!(
+                    "bases {:?} did not arm",
+                    armed.missing
+                )));
+            }
+            // Every base moving.
+            let mut is_moving: BTreeMap<u16, bool> = BTreeMap::new();
+            let end = Instant::now() + Duration::from_secs(10);
+            while is_moving.values().filter(|m| **m).count() < ids.len() {
+                if Instant::now() > end {
+                    return Err(BenchError::Setup(format!(
+                        "bases not moving after arming: {is_moving:?}"
+                    )));
+                }
+                if let Ok((_, o)) = rx.recv_timeout(Duration::from_millis(100)) {
+                    is_moving.insert(o.robot.0, moving(&o));
+                }
+            }
+            while rx.try_recv().is_ok() {}
+            let t0 = Instant::now();
+            let out = ops::send(&session, &keys, Order::Estop, &ids, Duration::from_secs(5))?;
+            // Odometry that arrived while send() waited is in the channel, stamped on arrival.
+            let mut stopped_at: BTreeMap<u16, f64> = BTreeMap::new();
+            let end = Instant::now() + Duration::from_secs(5);
+            while stopped_at.len() < ids.len() && Instant::now() < end {
+                if let Ok((at, o)) = rx.recv_timeout(Duration::from_millis(100)) {
+                    if at >= t0 && still(&o) {
+                        stopped_at
+                            .entry(o.robot.0)
+                            .or_insert(at.duration_since(t0).as_secs_f64());
+                    }
+                }
+            }
+            if stopped_at.len() < ids.len() {
+                return Err(BenchError::Setup(format!(
+                    "only bases {:?} stopped",
+                    stopped_at.keys()
+                )));
+            }
+            let worst = stopped_at.values().copied().fold(0.0, f64::max);
+            eprintln!(
+                "e-stop {}/{reps}: every base at zero speed after {:.1} ms (bridges confirmed after {:.1} ms)",
+                rep + 1,
+                worst * 1e3,
+                out.seconds * 1e3
+            );
+            all_stopped.push(worst);
+            confirmed.push(out.seconds);
+            ops::send(
+                &session,
+                &keys,
+                Order::Release,
+                &ids,
+                Duration::from_secs(5),
+            )?;
+        }
+        Ok(())
+    })();
+    stop.store(true, Ordering::Relaxed);
+    let _ = publisher.join();
+    drop(odom);
+    let _ = session.close().wait();
+    drop(procs);
+    result?;
+    Ok(EstopReport {
+        robots,
+        repetitions: reps,
+        p50: percentile(&all_stopped, 0.5),
+        max: all_stopped.iter().copied().fold(0.0, f64::max),
+        all_stopped,
+        confirmed,
+    })
+}

@@ -34,7 +34,7 @@ use mavlink::dialects::common::{
     LOCAL_POSITION_NED_DATA, MISSION_COUNT_DATA, PARAM_VALUE_DATA, STATUSTEXT_DATA,
     SYS_STATUS_DATA,
 };
-use mavlink::MavHeader;
+use mavlink::{MavHeader, Message as _};
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
 
@@ -626,6 +626,7 @@ pub fn run(
     let (mut last_slow, mut last_fast) = (None::<Instant>, None::<Instant>);
     eprintln!("fleet mavlink: sending to {target} (udpout); vehicles appear with their robots' heartbeats");
     let mut buf = [0u8; 2048];
+    let mut seen: std::collections::VecDeque<(Instant, (u32, u8, u8, u32))> = Default::default();
     while !stop.load(Ordering::Relaxed) {
         let mut send: Vec<(u16, MavMessage)> = Vec::new();
         while let Ok((robot, stream, payload)) = rx.try_recv() {
@@ -650,13 +651,20 @@ pub fn run(
             last_fast = Some(Instant::now());
             send.extend(gw.fast(started.elapsed().as_millis() as u32));
         }
-        // Commands may come on any vehicle's socket (a ground station answers the last sender).
+        // Commands may come on any vehicle's socket (a ground station answers the last sender),
+        // or on all of them (pymavlink's udpin writes to every client it has heard): a frame seen
+        // again within a second (same sender, sequence and message) is the same frame.
         let mut incoming = Vec::new();
         for s in sockets.values() {
             while let Ok((n, _)) = s.recv_from(&mut buf) {
                 let mut r = mavlink::MavlinkReader::new(&buf[..n]);
-                while let Ok((_, m)) = r.read_any_message::<MavMessage>() {
-                    incoming.push(m);
+                while let Ok((h, m)) = r.read_any_message::<MavMessage>() {
+                    let id = (h.system_id, h.component_id, h.sequence, m.message_id());
+                    seen.retain(|(t, _)| t.elapsed() < Duration::from_secs(1));
+                    if !seen.iter().any(|(_, x)| *x == id) {
+                        seen.push_back((Instant::now(), id));
+                        incoming.push(m);
+                    }
                 }
             }
         }

@@ -1,7 +1,8 @@
 //! Operations on a running fleet from any machine: arm, disarm, e-stop. Each publishes its
-//! command on `<ns>/fleet/arm` or `<ns>/fleet/estop` and repeats it until every bridge whose
-//! liveliness token is visible confirms in its heartbeat (bridges send one at once when their
-//! state changes), or a timeout.
+//! command on `<ns>/fleet/arm` or `<ns>/fleet/estop` (once a bridge's liveliness token is seen,
+//! so that the routes exist) and repeats it every 100 ms until every bridge whose token is
+//! visible confirms in its heartbeat (bridges send one at once when their state changes), or a
+//! timeout.
 
 use interfaces::codec;
 use interfaces::keys::{Keys, Stream};
@@ -22,7 +23,8 @@ pub enum Order {
 }
 
 /// How an order ended: the bridges that confirmed and the ones that did not, with the time from
-/// the first publication to the last confirmation.
+/// the first publication to the last confirmation (a heartbeat the bridge sends from its loop as
+/// soon as its state changed).
 #[derive(Debug, Clone, Default)]
 pub struct OrderOutcome {
     pub confirmed: BTreeSet<u16>,
@@ -150,20 +152,29 @@ pub fn send(
     let mut bridges: BTreeSet<u16> = expect.iter().copied().collect();
     let mut state: BTreeMap<u16, bool> = BTreeMap::new();
     let start = Instant::now();
+    let mut first_put: Option<Instant> = None;
     let mut last_put: Option<Instant> = None;
     let mut last_confirm = 0.0;
+    let mut last_token: Option<Instant> = None;
     loop {
-        if last_put.is_none_or(|t| t.elapsed() > Duration::from_millis(200)) {
+        // A session that has just opened may not reach the bridges yet: the first publication
+        // waits (at most a second) until the bridges' tokens are in (they come in a burst, 20 ms
+        // of quiet ends it), i.e. until the routes are there.
+        let may_put = last_token.is_some_and(|t| t.elapsed() > Duration::from_millis(20))
+            || start.elapsed() > Duration::from_secs(1);
+        if may_put && last_put.is_none_or(|t| t.elapsed() > Duration::from_millis(100)) {
             session
                 .put(&key, payload.clone())
                 .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
                 .wait()
                 .map_err(|e| OpsError::Zenoh(e.to_string()))?;
             last_put = Some(Instant::now());
+            first_put.get_or_insert_with(Instant::now);
         }
         if let Ok(i) = rx.recv_timeout(Duration::from_millis(10)) {
             match i {
                 Input::Alive(s, true) => {
+                    last_token = Some(Instant::now());
                     bridges.insert(s);
                 }
                 Input::Alive(s, false) => {
@@ -173,7 +184,7 @@ pub fn send(
                     let ok = done(&h);
                     let s = h.header.sender.system;
                     if ok && state.get(&s) != Some(&true) {
-                        last_confirm = start.elapsed().as_secs_f64();
+                        last_confirm = first_put.map_or(0.0, |t| t.elapsed().as_secs_f64());
                     }
                     state.insert(s, ok);
                 }
@@ -190,7 +201,7 @@ pub fn send(
             .filter(|b| state.get(b) == Some(&true))
             .collect();
         // Give the tokens a moment to show up before concluding that there are no bridges.
-        let settled = start.elapsed() > Duration::from_millis(300) || !wanted.is_empty();
+        let settled = start.elapsed() > Duration::from_millis(1500) || !wanted.is_empty();
         if settled && confirmed == wanted || start.elapsed() > timeout {
             let missing = wanted.difference(&confirmed).copied().collect();
             return Ok(OrderOutcome {

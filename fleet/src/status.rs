@@ -196,6 +196,7 @@ fn key_counters(component: &str) -> &'static [(&'static str, &'static str)] {
             ("dropped", "dropped"),
             ("free_disk_mb", "free MiB"),
         ],
+        "fleet" => &[("frame", "frame"), ("dead_components", "dead")],
         _ => &[],
     }
 }

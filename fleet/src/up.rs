@@ -551,7 +551,49 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
     let wall_limit = Duration::from_secs_f64(cfg.steps as f64 * ts + 30.0);
     let last_step = cfg.steps.saturating_sub(1);
     let mut interrupted = false;
+    // The launcher's own telemetry (system 0, component fleet), from its loop.
+    let mut tel = interfaces::telemetry::Telemetry::new(
+        interfaces::Sender {
+            system: 0,
+            component: Component::Fleet,
+        },
+        0.0,
+    );
+    let beat = |tel: &mut interfaces::telemetry::Telemetry,
+                state: interfaces::telemetry::ComponentState,
+                reason: String,
+                c: [(&str, f64); 3]| {
+        let stamp = crate::ops::now();
+        let put = |stream: Stream, b: Result<Vec<u8>, interfaces::codec::CodecError>| {
+            if let Ok(b) = b {
+                let _ = session
+                    .put(keys.robot(interfaces::RobotId(0), stream), b)
+                    .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                    .wait();
+            }
+        };
+        if let Some(ch) = tel.set(stamp, state, reason, false) {
+            put(Stream::StateChange, interfaces::codec::encode(&ch));
+        }
+        if let Some((hb, st)) = tel.beat(run_start.elapsed().as_secs_f64(), stamp, || {
+            interfaces::telemetry::counters(c)
+        }) {
+            put(Stream::Heartbeat, interfaces::codec::encode(&hb));
+            put(Stream::Status, interfaces::codec::encode(&st));
+        }
+    };
     loop {
+        let frame = views.values().filter_map(|v| v.frame).min().unwrap_or(0);
+        beat(
+            &mut tel,
+            interfaces::telemetry::ComponentState::Active,
+            format!("running `{}` ({} clock)", s.name, cfg.clock),
+            [
+                ("robots", ids.len() as f64),
+                ("frame", frame as f64),
+                ("dead_components", dead.len() as f64),
+            ],
+        );
         if views.values().all(|v| v.frame.is_none())
             && last_start.is_none_or(|t| t.elapsed() > Duration::from_millis(500))
         {
@@ -634,6 +676,16 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             break;
         }
     }
+    beat(
+        &mut tel,
+        interfaces::telemetry::ComponentState::Poweroff,
+        "stopping the stack".into(),
+        [
+            ("robots", ids.len() as f64),
+            ("frame", 0.0),
+            ("dead_components", dead.len() as f64),
+        ],
+    );
     let run_seconds = run_start.elapsed().as_secs_f64();
     let completed = ids
         .iter()

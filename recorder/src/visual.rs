@@ -680,4 +680,44 @@ mod tests {
             .ingest(RobotId(1), Stream::Plan, b"{}")
             .is_none());
     }
+
+    #[test]
+    fn component_states_are_plotted_and_failsafes_marked() {
+        use interfaces::telemetry::{ComponentState, Heartbeat, StateChange};
+        let header = Header {
+            stamp: Stamp(7_000_000_000),
+            seq: 1,
+            sender: Sender {
+                system: 3,
+                component: Component::Controller,
+            },
+        };
+        let hb = codec::encode(&Heartbeat {
+            header,
+            state: ComponentState::Critical,
+            reason: "no pose".into(),
+            armed: false,
+            uptime: 1.0,
+            version: "0".into(),
+        })
+        .unwrap();
+        let mut m = Mapper::new(None);
+        let f = m.ingest(RobotId(3), Stream::Heartbeat, &hb).unwrap();
+        assert!(matches!(
+            find(&f, "plots/components/controller-3"),
+            Some(Shape::Scalar(v)) if *v == 5.0
+        ));
+        let c = codec::encode(&StateChange {
+            header,
+            from: ComponentState::Active,
+            to: ComponentState::Critical,
+            reason: "no pose for 4 frames".into(),
+        })
+        .unwrap();
+        let f = m.ingest(RobotId(3), Stream::StateChange, &c).unwrap();
+        assert!(matches!(
+            find(&f, "events/3"),
+            Some(Shape::Text { level: Level::Error, text }) if text.contains("Active -> Critical")
+        ));
+    }
 }

@@ -198,6 +198,7 @@ impl BridgeCore {
     fn halt(&mut self) {
         self.current = (0.0, 0.0);
         self.last_valid = None;
+        self.watchdog_stopped = false;
     }
 
     pub fn armed(&self) -> bool {
@@ -223,7 +224,15 @@ impl BridgeCore {
                 ),
             )
         } else {
-            (ComponentState::Active, "armed".into())
+            (
+                ComponentState::Active,
+                if self.last_valid.is_some() {
+                    "armed, applying commands"
+                } else {
+                    "armed, waiting for a command"
+                }
+                .into(),
+            )
         }
     }
 
@@ -255,7 +264,8 @@ impl BridgeCore {
         if report.is_some() {
             self.counters.watchdog_stops += 1;
         }
-        self.watchdog_stopped = true;
+        // A base armed a moment ago that has had no command yet is waiting, not failing.
+        self.watchdog_stopped |= self.last_valid.is_some();
         self.current = (0.0, 0.0);
         ((0.0, 0.0), report)
     }
@@ -344,5 +354,47 @@ mod tests {
     fn never_moves_before_a_command() {
         let mut b = core();
         assert_eq!(b.tick(Stamp(5)), ((0.0, 0.0), None));
+    }
+
+    #[test]
+    fn a_disarmed_or_estopped_base_never_moves_and_the_latch_holds() {
+        let mut b = BridgeCore::new(BridgeConfig {
+            start_armed: false,
+            ..core().cfg
+        });
+        let s = |ms: u64| Stamp(ms * 1_000_000);
+        let go = cmd(0.3, 0.1, 10_000_000_000, 1);
+        assert!(b.on_command(s(0), &go).is_empty());
+        assert_eq!(b.tick(s(10)).0, (0.0, 0.0), "disarmed");
+        assert_eq!(b.counters().disarmed, 1);
+        assert_eq!(b.state().0, ComponentState::Standby);
+        assert_eq!(b.arm(true).unwrap().0, BridgeEventKind::Armed);
+        assert!(b.arm(true).is_none(), "arming twice is no event");
+        // Armed but no command yet: waiting, not a watchdog stop.
+        assert!(b.tick(s(20)).1.is_none());
+        assert_eq!(b.state().0, ComponentState::Active);
+        b.on_command(s(30), &go);
+        assert_eq!(b.tick(s(40)).0, (0.3, 0.1));
+        // The e-stop: zero at once, latched; arming is refused until the release.
+        assert_eq!(b.estop(true).unwrap().0, BridgeEventKind::EstopStop);
+        assert_eq!(b.tick(s(41)).0, (0.0, 0.0));
+        b.on_command(s(42), &go);
+        assert_eq!(b.tick(s(43)).0, (0.0, 0.0));
+        assert_eq!(b.arm(true).unwrap().0, BridgeEventKind::ArmRefused);
+        assert_eq!((b.state().0, b.armed()), (ComponentState::Emergency, false));
+        assert_eq!(b.estop(false).unwrap().0, BridgeEventKind::EstopReleased);
+        assert_eq!((b.state().0, b.armed()), (ComponentState::Standby, false));
+        b.on_command(s(50), &go);
+        assert_eq!(b.tick(s(51)).0, (0.0, 0.0), "released, still disarmed");
+        // Re-armed, then commands stop: the watchdog makes the state critical.
+        b.arm(true);
+        b.on_command(s(60), &go);
+        assert_eq!(b.tick(s(61)).0, (0.3, 0.1));
+        assert_eq!(b.tick(s(400)).1.unwrap().0, BridgeEventKind::WatchdogStop);
+        assert_eq!(b.state().0, ComponentState::Critical);
+        // Disarming stops it too.
+        b.on_command(s(410), &go);
+        assert_eq!(b.arm(false).unwrap().0, BridgeEventKind::Disarmed);
+        assert_eq!(b.tick(s(411)).0, (0.0, 0.0));
     }
 }

@@ -284,3 +284,98 @@ fn a_killed_controller_stops_its_base_and_is_reported_by_its_neighbours() {
         );
     }
 }
+
+#[test]
+fn when_the_camera_stops_every_controller_goes_critical_and_holds_zero() {
+    use interfaces::telemetry::{ComponentState, StateChange};
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let net = Net::new("camera");
+    let out = tmp("camera");
+    let child = Process::new(bin("fleet"))
+        .arg("up")
+        .arg(scenario_path())
+        .args([
+            "--out",
+            out.to_str().unwrap(),
+            "--no-rrd",
+            "--clock",
+            "realtime",
+            "--steps",
+            "200",
+        ])
+        .args(net.args())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let session = net.session();
+    let keys = Keys::new(net.namespace.clone());
+    let cmds = session
+        .declare_subscriber(keys.all_robots(Stream::Cmd))
+        .wait()
+        .unwrap();
+    let changes = session
+        .declare_subscriber(keys.all_robots(Stream::StateChange))
+        .wait()
+        .unwrap();
+    loop {
+        let sample = cmds
+            .recv_timeout(Duration::from_secs(60))
+            .unwrap()
+            .expect("commands within a minute");
+        let cmd: Command = interfaces::codec::decode(&sample.payload().to_bytes()).unwrap();
+        if cmd.step >= 60 {
+            break;
+        }
+    }
+    let pids = pids_with(&["camera-localizer", "sim", &net.namespace]);
+    assert_eq!(pids.len(), 1, "the camera: {pids:?}");
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(pids[0]),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .unwrap();
+    // Every controller announces the failsafe, then commands zero (commands stamped after the
+    // announcement, on the controller's clock; earlier ones may still be queued here).
+    let mut critical = std::collections::BTreeMap::new();
+    let mut zero_after = std::collections::BTreeSet::new();
+    let end = std::time::Instant::now() + Duration::from_secs(10);
+    while (critical.len() < 4 || zero_after.len() < 4) && std::time::Instant::now() < end {
+        while let Ok(Some(s)) = changes.try_recv() {
+            let c: StateChange = interfaces::codec::decode(&s.payload().to_bytes()).unwrap();
+            if c.header.sender.component == interfaces::Component::Controller
+                && c.to == ComponentState::Critical
+            {
+                assert!(c.reason.contains("no pose"), "{c:?}");
+                critical.insert(c.header.sender.system, c.header.stamp);
+            }
+        }
+        if let Ok(Some(s)) = cmds.recv_timeout(Duration::from_millis(50)) {
+            let c: Command = interfaces::codec::decode(&s.payload().to_bytes()).unwrap();
+            if critical
+                .get(&c.robot.0)
+                .is_some_and(|t| c.header.stamp >= *t)
+            {
+                assert_eq!(
+                    (c.v, c.w),
+                    (0.0, 0.0),
+                    "robot {} after its failsafe",
+                    c.robot
+                );
+                zero_after.insert(c.robot.0);
+            }
+        }
+    }
+    assert_eq!(critical.len(), 4, "critical: {critical:?}");
+    assert_eq!(
+        zero_after.len(),
+        4,
+        "zero commands after the failsafe: {zero_after:?}"
+    );
+    drop((cmds, changes));
+    let _ = session.close().wait();
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "fleet up must fail:\n{stderr}");
+    assert!(stderr.contains("camera-localizer"), "{stderr}");
+}

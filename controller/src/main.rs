@@ -146,8 +146,9 @@ fn run(
         ("--stepped-timeout", stepped_timeout),
         ("--pose-timeout", pose_timeout),
     ] {
-        if !(x.is_finite() && x > 0.0) {
-            bail!("{flag} must be a positive finite number, not {x}");
+        // 1e6 (samples, or seconds) is far beyond any use and keeps durations representable.
+        if !(x.is_finite() && x > 0.0 && x <= 1e6) {
+            bail!("{flag} must be a positive number up to 1e6, not {x}");
         }
     }
     let text =

@@ -107,6 +107,8 @@ pub struct Summary {
     pub missing_plans: u64,
     /// Pose timeouts (failsafe entries).
     pub pose_timeouts: u64,
+    /// Poses of frames already stepped past (not used).
+    pub stale_poses: u64,
     pub nash_rounds: u64,
 }
 
@@ -308,6 +310,7 @@ impl Live<'_> {
                     ("late_steps", s.late_steps as f64),
                     ("lost_neighbours", lost),
                     ("pose_timeouts", s.pose_timeouts as f64),
+                    ("stale_poses", s.stale_poses as f64),
                     ("skipped_frames", s.skipped_frames as f64),
                     ("undecodable", s.undecodable as f64),
                 ])
@@ -326,6 +329,9 @@ impl Live<'_> {
                     if self.last_frame.is_some_and(|f| p.frame <= f)
                         || self.poses.back().is_some_and(|q| p.frame <= q.frame)
                     {
+                        // A frame already stepped past (late, repeated, or a restarted camera
+                        // counting from 0 again): not used, counted.
+                        self.summary.stale_poses += 1;
                         return;
                     }
                     // A frame number far beyond the last one is not a camera's next frame (the
@@ -764,6 +770,7 @@ pub fn run(
         ),
     );
     live.set_state(ComponentState::Poweroff, "stopping".into(), false);
+    live.beat();
     let summary = live.summary.clone();
     drop(live);
     drop(plan_subs);

@@ -3,8 +3,9 @@
 //! (`robot-bridge run --port`). Commands keep coming at 20 Hz, as from live controllers; each
 //! repetition arms the bases, waits until every base moves, sends the e-stop and waits until every
 //! base's odometry (from the firmware's encoders, as the bridge publishes it) shows zero speed,
-//! then releases. The clock is this process's: from the first e-stop publication to the first
-//! zero-speed odometry of each base.
+//! then releases. The clock is this process's, the odometry timed on arrival. Even repetitions
+//! send the e-stop from this process's open session (timed from its first publication), odd ones
+//! run `fleet estop` as an operator would (timed from the spawn of the process).
 
 use crate::ops::{self, Order};
 use interfaces::codec;
@@ -25,12 +26,16 @@ use zenoh::Wait;
 pub struct EstopReport {
     pub robots: u16,
     pub repetitions: usize,
-    /// Per repetition: seconds from the e-stop to the last base at zero speed.
+    /// Open session: seconds from the e-stop's first publication to the last base at zero speed.
     pub all_stopped: Vec<f64>,
-    /// Per repetition: seconds to the last bridge's confirming heartbeat.
+    /// Open session: seconds to the last bridge's confirming heartbeat.
     pub confirmed: Vec<f64>,
     pub p50: f64,
     pub max: f64,
+    /// `fleet estop` processes: seconds from the spawn to the last base at zero speed.
+    pub cli_stopped: Vec<f64>,
+    pub cli_p50: f64,
+    pub cli_max: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -195,6 +200,7 @@ pub fn run(
     let still = |o: &Odom| o.v.abs() < 1e-3 && o.w.abs() < 1e-3;
     let mut all_stopped = Vec::new();
     let mut confirmed = Vec::new();
+    let mut cli_stopped = Vec::new();
     let result = (|| {
         for rep in 0..reps {
             let armed = ops::send(
@@ -224,9 +230,33 @@ pub fn run(
                 }
             }
             while rx.try_recv().is_ok() {}
-            let t0 = Instant::now();
-            let out = ops::send(&session, &keys, Order::Estop, &ids, Duration::from_secs(5))?;
-            // Odometry that arrived while send() waited is in the channel, stamped on arrival.
+            // Odd repetitions: `fleet estop` as an operator runs it (timed from the spawn of the
+            // process, session set-up included); even ones: an open session (timed from the
+            // first publication).
+            let cli = rep % 2 == 1;
+            let (t0, confirm) = if cli {
+                let t0 = Instant::now();
+                let mut args = vec!["estop".to_owned()];
+                args.extend(net.to_args());
+                let o = Process::new(crate::up::bin_dir().join("fleet"))
+                    .args(&args)
+                    .output()
+                    .map_err(|e| BenchError::Setup(format!("fleet estop: {e}")))?;
+                if !o.status.success() {
+                    return Err(BenchError::Setup(format!(
+                        "fleet estop failed: {}",
+                        String::from_utf8_lossy(&o.stderr)
+                    )));
+                }
+                (t0, None)
+            } else {
+                let out = ops::send(&session, &keys, Order::Estop, &ids, Duration::from_secs(5))?;
+                let t0 = out
+                    .first_put
+                    .ok_or_else(|| BenchError::Setup("the e-stop was never published".into()))?;
+                (t0, Some(out.seconds))
+            };
+            // Odometry that arrived meanwhile is in the channel, stamped on arrival.
             let mut stopped_at: BTreeMap<u16, f64> = BTreeMap::new();
             let end = Instant::now() + Duration::from_secs(5);
             while stopped_at.len() < ids.len() && Instant::now() < end {
@@ -245,14 +275,25 @@ pub fn run(
                 )));
             }
             let worst = stopped_at.values().copied().fold(0.0, f64::max);
-            eprintln!(
-                "e-stop {}/{reps}: every base at zero speed after {:.1} ms (bridges confirmed after {:.1} ms)",
-                rep + 1,
-                worst * 1e3,
-                out.seconds * 1e3
-            );
-            all_stopped.push(worst);
-            confirmed.push(out.seconds);
+            match confirm {
+                Some(c) => eprintln!(
+                    "e-stop {}/{reps} (open session): every base at zero speed {:.1} ms after the first publication (bridges confirmed after {:.1} ms)",
+                    rep + 1,
+                    worst * 1e3,
+                    c * 1e3
+                ),
+                None => eprintln!(
+                    "e-stop {}/{reps} (`fleet estop`): every base at zero speed {:.1} ms after the process started",
+                    rep + 1,
+                    worst * 1e3
+                ),
+            }
+            if cli {
+                cli_stopped.push(worst);
+            } else {
+                confirmed.push(confirm.unwrap_or(f64::NAN));
+                all_stopped.push(worst);
+            }
             ops::send(
                 &session,
                 &keys,
@@ -276,5 +317,8 @@ pub fn run(
         max: all_stopped.iter().copied().fold(0.0, f64::max),
         all_stopped,
         confirmed,
+        cli_p50: percentile(&cli_stopped, 0.5),
+        cli_max: cli_stopped.iter().copied().fold(0.0, f64::max),
+        cli_stopped,
     })
 }

@@ -177,15 +177,16 @@ enum Command {
         net: interfaces::cli::NetArgs,
     },
     /// Benchmark the e-stop: simulated Kobuki firmwares on pseudo-terminals behind real
-    /// bridges, commands at 20 Hz; per repetition arm, wait until every base moves, `fleet
-    /// estop`, and time until every base's odometry shows zero speed. Prints each repetition and
-    /// p50/max; writes JSON to --json if given.
+    /// bridges, commands at 20 Hz; per repetition arm, wait until every base moves, e-stop, and
+    /// time until every base's odometry shows zero speed: half the repetitions from this
+    /// process's open session (from the first publication), half by running `fleet estop` (from
+    /// its start). Prints each repetition and p50/max; writes JSON to --json if given.
     BenchEstop {
         /// Bases.
         #[arg(long, default_value_t = 4)]
         robots: u16,
-        /// E-stops.
-        #[arg(long, default_value_t = 10)]
+        /// E-stops (half of them through `fleet estop` processes).
+        #[arg(long, default_value_t = 20)]
         repetitions: usize,
         /// Folder of the device links and logs.
         #[arg(long, default_value = "out/bench-estop")]
@@ -402,11 +403,14 @@ fn main() -> ExitCode {
             match fleet::bench_estop::run(robots, repetitions, &out, &net) {
                 Ok(r) => {
                     println!(
-                        "e-stop to every base at zero speed ({} bases, {} e-stops): p50 {:.1} ms, max {:.1} ms",
+                        "e-stop to every base at zero speed ({} bases): from an open session's first publication p50 {:.1} ms, max {:.1} ms ({} e-stops); from starting `fleet estop` p50 {:.1} ms, max {:.1} ms ({} e-stops)",
                         r.robots,
-                        r.repetitions,
                         r.p50 * 1e3,
-                        r.max * 1e3
+                        r.max * 1e3,
+                        r.all_stopped.len(),
+                        r.cli_p50 * 1e3,
+                        r.cli_max * 1e3,
+                        r.cli_stopped.len()
                     );
                     if let Some(p) = json {
                         if let Err(e) =
@@ -1073,8 +1077,10 @@ fn bench_live(
 
 /// `fleet arm | disarm | estop`: exit 0 when every bridge confirmed, 1 otherwise, 2 for errors.
 fn order(o: fleet::ops::Order, timeout: f64, net: &interfaces::cli::NetArgs) -> ExitCode {
-    if !(timeout.is_finite() && timeout > 0.0) {
-        eprintln!("error: --timeout must be a positive number of seconds, not {timeout}");
+    if !(timeout.is_finite() && timeout > 0.0 && timeout <= 3600.0) {
+        eprintln!(
+            "error: --timeout must be a positive number of seconds up to 3600, not {timeout}"
+        );
         return ExitCode::from(2);
     }
     let run = || -> anyhow::Result<fleet::ops::OrderOutcome> {
@@ -1135,8 +1141,8 @@ fn status(
     if json && !once {
         anyhow::bail!("--json prints one snapshot: use it with --once");
     }
-    if !(window.is_finite() && window > 0.0) {
-        anyhow::bail!("--window must be a positive number of seconds, not {window}");
+    if !(window.is_finite() && window > 0.0 && window <= 3600.0) {
+        anyhow::bail!("--window must be a positive number of seconds up to 3600, not {window}");
     }
     let session = fleet::ops::open(&net.settings())?;
     let (rx, _subs) =

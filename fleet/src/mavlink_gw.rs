@@ -87,18 +87,46 @@ pub fn battery_percent(volts: f64) -> i8 {
         .round() as i8
 }
 
-/// What the gateway asks of the fleet on Zenoh.
+/// What the gateway asks of the fleet on Zenoh. The stamp is the order's: repeats carry the
+/// same one, so that a bridge can tell a repeat of an older order from a newer order.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Order {
-    Arm { robot: RobotId, armed: bool },
-    Estop { engaged: bool },
+    Arm {
+        robot: RobotId,
+        armed: bool,
+        stamp: Stamp,
+    },
+    Estop {
+        engaged: bool,
+        stamp: Stamp,
+    },
 }
+
+/// A command waiting for the bridge's heartbeat to confirm it (then ACCEPTED), or its deadline
+/// (then FAILED); its order is repeated every [`REPEAT_MS`] meanwhile.
+#[derive(Debug, Clone)]
+struct Pending {
+    robot: u16,
+    command: MavCmd,
+    order: Order,
+    deadline_ms: u64,
+    sent_ms: u64,
+}
+
+/// A command's order is repeated this often until confirmed.
+pub const REPEAT_MS: u64 = 100;
+/// A command not confirmed within this long is answered FAILED (QGroundControl retries after 3 s).
+pub const CONFIRM_MS: u64 = 2500;
+/// A vehicle whose bridge and controller are silent this long gets no more HEARTBEATs (so that
+/// the ground station declares it lost).
+pub const SILENT_MS: u64 = 3000;
 
 #[derive(Debug, Default, Clone)]
 struct Vehicle {
     seq: u8,
-    bridge: Option<Heartbeat>,
-    controller: Option<Heartbeat>,
+    /// The last heartbeats, with when they came (gateway ms).
+    bridge: Option<(u64, Heartbeat)>,
+    controller: Option<(u64, Heartbeat)>,
     battery: Option<f64>,
     /// Camera pose (x, y, theta), else the odometry's.
     pose: Option<[f64; 3]>,
@@ -112,6 +140,7 @@ struct Vehicle {
 pub struct Gateway {
     origin: Origin,
     vehicles: BTreeMap<u16, Vehicle>,
+    pending: Vec<Pending>,
 }
 
 /// MAVLink's component id of an autopilot: the one ground stations make a vehicle of.
@@ -157,6 +186,7 @@ impl Gateway {
         Gateway {
             origin,
             vehicles: BTreeMap::new(),
+            pending: Vec::new(),
         }
     }
 
@@ -172,6 +202,7 @@ impl Gateway {
     /// A Zenoh message: `stream` of robot `robot`. Returns STATUSTEXTs to send now.
     pub fn on_zenoh(
         &mut self,
+        now_ms: u64,
         robot: RobotId,
         stream: Stream,
         payload: &[u8],
@@ -183,8 +214,8 @@ impl Gateway {
                     let c = h.header.sender.component;
                     if let Some(v) = self.vehicle(h.header.sender.system) {
                         match c {
-                            Component::RobotBridge => v.bridge = Some(h),
-                            Component::Controller => v.controller = Some(h),
+                            Component::RobotBridge => v.bridge = Some((now_ms, h)),
+                            Component::Controller => v.controller = Some((now_ms, h)),
                             _ => {}
                         }
                     }
@@ -266,12 +297,26 @@ impl Gateway {
         out
     }
 
-    /// Every vehicle's 1 Hz messages: HEARTBEAT, SYS_STATUS, BATTERY_STATUS.
-    pub fn slow(&self) -> Vec<(u16, MavMessage)> {
+    /// Every vehicle's 1 Hz messages: HEARTBEAT, SYS_STATUS, BATTERY_STATUS, for the vehicles
+    /// heard from within [`SILENT_MS`] (a silent or powered-off robot stops beating, and the
+    /// ground station declares it lost).
+    pub fn slow(&self, now_ms: u64) -> Vec<(u16, MavMessage)> {
         let mut out = Vec::new();
         for (&id, v) in &self.vehicles {
-            let armed = v.bridge.as_ref().is_some_and(|h| h.armed);
-            let worst = [&v.bridge, &v.controller]
+            let fresh = |h: &Option<(u64, Heartbeat)>| {
+                h.as_ref()
+                    .filter(|(t, h)| {
+                        now_ms.saturating_sub(*t) <= SILENT_MS
+                            && h.state != ComponentState::Poweroff
+                    })
+                    .map(|(_, h)| h.clone())
+            };
+            let (bridge, controller) = (fresh(&v.bridge), fresh(&v.controller));
+            if bridge.is_none() && controller.is_none() {
+                continue;
+            }
+            let armed = bridge.as_ref().is_some_and(|h| h.armed);
+            let worst = [&bridge, &controller]
                 .iter()
                 .filter_map(|h| h.as_ref().map(|h| h.state))
                 .max_by_key(|s| severity_rank(*s))
@@ -393,58 +438,76 @@ impl Gateway {
         out
     }
 
-    /// A message from a ground station. Returns the replies (by vehicle) and the orders for
-    /// the fleet.
-    pub fn on_mavlink(&mut self, msg: &MavMessage) -> (Vec<(u16, MavMessage)>, Vec<Order>) {
+    /// A message from a ground station (system `from`, component `from_comp`) at `now_ms`.
+    /// Returns the replies (by vehicle) and the orders to publish now; arming and the e-stop are
+    /// answered later, by [`Gateway::poll`], once the bridges confirm.
+    pub fn on_mavlink(
+        &mut self,
+        now_ms: u64,
+        stamp: Stamp,
+        (from, from_comp): (u8, u8),
+        msg: &MavMessage,
+    ) -> (Vec<(u16, MavMessage)>, Vec<Order>) {
         let mut replies = Vec::new();
         let mut orders = Vec::new();
+        let ack = |t: u16, command: MavCmd, result: MavResult| {
+            (
+                t,
+                MavMessage::COMMAND_ACK(COMMAND_ACK_DATA { command, result }),
+            )
+        };
         match msg {
             MavMessage::COMMAND_LONG(c) => {
-                let targets: Vec<u16> = if c.target_system == 0 {
-                    self.robots()
-                } else if self.vehicles.contains_key(&u16::from(c.target_system)) {
-                    vec![u16::from(c.target_system)]
-                } else {
-                    Vec::new()
-                };
-                let mut estop_sent = false;
-                for t in targets {
-                    let result = match c.command {
+                let mut estop: Option<Order> = None;
+                for t in self.addressed(c.target_system) {
+                    match c.command {
                         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
                             let arm = c.param1 >= 0.5;
                             let latched = self.vehicles[&t]
                                 .bridge
                                 .as_ref()
-                                .is_some_and(|h| h.state == ComponentState::Emergency);
+                                .is_some_and(|(_, h)| h.state == ComponentState::Emergency);
                             if arm && latched {
-                                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
-                            } else {
-                                orders.push(Order::Arm {
-                                    robot: RobotId(t),
-                                    armed: arm,
-                                });
-                                MavResult::MAV_RESULT_ACCEPTED
+                                replies.push(ack(
+                                    t,
+                                    c.command,
+                                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                                ));
+                                continue;
                             }
+                            let order = Order::Arm {
+                                robot: RobotId(t),
+                                armed: arm,
+                                stamp,
+                            };
+                            orders.push(order.clone());
+                            self.pending.push(Pending {
+                                robot: t,
+                                command: c.command,
+                                order,
+                                deadline_ms: now_ms + CONFIRM_MS,
+                                sent_ms: now_ms,
+                            });
                         }
                         MavCmd::MAV_CMD_DO_FLIGHTTERMINATION => {
-                            if !estop_sent {
-                                orders.push(Order::Estop {
+                            let order = estop
+                                .get_or_insert(Order::Estop {
                                     engaged: c.param1 >= 0.5,
-                                });
-                                estop_sent = true;
-                            }
-                            MavResult::MAV_RESULT_ACCEPTED
+                                    stamp,
+                                })
+                                .clone();
+                            self.pending.push(Pending {
+                                robot: t,
+                                command: c.command,
+                                order,
+                                deadline_ms: now_ms + CONFIRM_MS,
+                                sent_ms: now_ms,
+                            });
                         }
-                        _ => MavResult::MAV_RESULT_UNSUPPORTED,
-                    };
-                    replies.push((
-                        t,
-                        MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-                            command: c.command,
-                            result,
-                        }),
-                    ));
+                        _ => replies.push(ack(t, c.command, MavResult::MAV_RESULT_UNSUPPORTED)),
+                    }
                 }
+                orders.extend(estop);
             }
             MavMessage::PARAM_REQUEST_LIST(p) => {
                 for t in self.addressed(p.target_system) {
@@ -466,8 +529,8 @@ impl Gateway {
                         t,
                         MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
                             count: 0,
-                            target_system: 255,
-                            target_component: 0,
+                            target_system: from,
+                            target_component: from_comp,
                         }),
                     ));
                 }
@@ -475,6 +538,47 @@ impl Gateway {
             _ => {}
         }
         (replies, orders)
+    }
+
+    /// Pending commands at `now_ms`: ACCEPTED once the robot's bridge beats in the ordered
+    /// state, FAILED at the deadline; the orders still waiting are due again every
+    /// [`REPEAT_MS`] (an e-stop for several robots once).
+    pub fn poll(&mut self, now_ms: u64) -> (Vec<(u16, MavMessage)>, Vec<Order>) {
+        let mut acks = Vec::new();
+        let mut again: Vec<Order> = Vec::new();
+        let vehicles = &self.vehicles;
+        self.pending.retain_mut(|p| {
+            let beat = vehicles
+                .get(&p.robot)
+                .and_then(|v| v.bridge.as_ref())
+                .map(|(_, h)| h);
+            let done = beat.is_some_and(|h| match p.order {
+                Order::Arm { armed, .. } => h.armed == armed,
+                Order::Estop { engaged, .. } => (h.state == ComponentState::Emergency) == engaged,
+            });
+            let result = if done {
+                MavResult::MAV_RESULT_ACCEPTED
+            } else if now_ms >= p.deadline_ms {
+                MavResult::MAV_RESULT_FAILED
+            } else {
+                if now_ms.saturating_sub(p.sent_ms) >= REPEAT_MS {
+                    p.sent_ms = now_ms;
+                    if !again.contains(&p.order) {
+                        again.push(p.order.clone());
+                    }
+                }
+                return true;
+            };
+            acks.push((
+                p.robot,
+                MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                    command: p.command,
+                    result,
+                }),
+            ));
+            false
+        });
+        (acks, again)
     }
 
     fn addressed(&self, target: u8) -> Vec<u16> {
@@ -516,7 +620,10 @@ fn severity_rank(s: ComponentState) -> u8 {
 }
 
 /// The Zenoh message of an order.
-pub fn order_message(order: &Order, stamp: Stamp) -> (String, Result<Vec<u8>, codec::CodecError>) {
+pub fn order_message(keys: &Keys, order: &Order) -> (String, Result<Vec<u8>, codec::CodecError>) {
+    let stamp = match order {
+        Order::Arm { stamp, .. } | Order::Estop { stamp, .. } => *stamp,
+    };
     let header = Header {
         stamp,
         seq: 0,
@@ -526,16 +633,16 @@ pub fn order_message(order: &Order, stamp: Stamp) -> (String, Result<Vec<u8>, co
         },
     };
     match order {
-        Order::Arm { robot, armed } => (
-            "arm".into(),
+        Order::Arm { robot, armed, .. } => (
+            keys.arm(),
             codec::encode(&ArmCommand {
                 header,
                 robot: Some(*robot),
                 armed: *armed,
             }),
         ),
-        Order::Estop { engaged } => (
-            "estop".into(),
+        Order::Estop { engaged, .. } => (
+            keys.estop(),
             codec::encode(&Estop {
                 header,
                 engaged: *engaged,
@@ -628,9 +735,10 @@ pub fn run(
     let mut buf = [0u8; 2048];
     let mut seen: std::collections::VecDeque<(Instant, (u32, u8, u8, u32))> = Default::default();
     while !stop.load(Ordering::Relaxed) {
+        let now_ms = started.elapsed().as_millis() as u64;
         let mut send: Vec<(u16, MavMessage)> = Vec::new();
         while let Ok((robot, stream, payload)) = rx.try_recv() {
-            send.extend(gw.on_zenoh(robot, stream, &payload));
+            send.extend(gw.on_zenoh(now_ms, robot, stream, &payload));
         }
         for id in gw.robots() {
             if let std::collections::btree_map::Entry::Vacant(e) = sockets.entry(id) {
@@ -645,11 +753,11 @@ pub fn run(
         }
         if last_slow.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
             last_slow = Some(Instant::now());
-            send.extend(gw.slow());
+            send.extend(gw.slow(now_ms));
         }
         if last_fast.is_none_or(|t| t.elapsed() >= Duration::from_millis(200)) {
             last_fast = Some(Instant::now());
-            send.extend(gw.fast(started.elapsed().as_millis() as u32));
+            send.extend(gw.fast(now_ms as u32));
         }
         // Commands may come on any vehicle's socket (a ground station answers the last sender),
         // or on all of them (pymavlink's udpin writes to every client it has heard): a frame seen
@@ -663,30 +771,36 @@ pub fn run(
                     seen.retain(|(t, _)| t.elapsed() < Duration::from_secs(1));
                     if !seen.iter().any(|(_, x)| *x == id) {
                         seen.push_back((Instant::now(), id));
-                        incoming.push(m);
+                        let from = (u8::try_from(h.system_id).unwrap_or(255), h.component_id);
+                        incoming.push((from, m));
                     }
                 }
             }
         }
-        for m in incoming {
-            let (replies, orders) = gw.on_mavlink(&m);
-            for (t, r) in &replies {
-                if let MavMessage::COMMAND_ACK(a) = r {
-                    eprintln!(
-                        "fleet mavlink: vehicle {t}: {:?} -> {:?}",
-                        a.command, a.result
-                    );
-                }
-            }
+        let mut orders = Vec::new();
+        for (from, m) in incoming {
+            let (replies, o) = gw.on_mavlink(now_ms, crate::ops::now(), from, &m);
             send.extend(replies);
-            for o in orders {
-                let (topic, payload) = order_message(&o, crate::ops::now());
-                if let Ok(p) = payload {
-                    let _ = session
-                        .put(keys.fleet(&topic), p)
-                        .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                        .wait();
-                }
+            orders.extend(o);
+        }
+        let (acks, again) = gw.poll(now_ms);
+        send.extend(acks);
+        orders.extend(again);
+        for o in &orders {
+            let (key, payload) = order_message(&keys, o);
+            if let Ok(p) = payload {
+                let _ = session
+                    .put(key, p)
+                    .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                    .wait();
+            }
+        }
+        for (t, r) in &send {
+            if let MavMessage::COMMAND_ACK(a) = r {
+                eprintln!(
+                    "fleet mavlink: vehicle {t}: {:?} -> {:?}",
+                    a.command, a.result
+                );
             }
         }
         for (id, m) in send {
@@ -859,10 +973,11 @@ mod tests {
     }
 
     #[test]
-    fn commands_are_answered_and_mapped() {
+    fn commands_are_answered_once_the_bridges_confirm() {
         let mut gw = Gateway::new(origin());
         for id in [1, 2] {
             gw.on_zenoh(
+                0,
                 RobotId(id),
                 Stream::Heartbeat,
                 &bridge_beat(id, ComponentState::Active, true),
@@ -883,51 +998,128 @@ mod tests {
                 confirmation: 0,
             })
         };
-        let (r, o) = gw.on_mavlink(&cmd(2, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0));
+        let gcs = (255, 190);
+        let acks = |r: &[(u16, MavMessage)]| -> Vec<(u16, MavResult)> {
+            r.iter()
+                .filter_map(|(t, m)| match m {
+                    MavMessage::COMMAND_ACK(a) => Some((*t, a.result)),
+                    _ => None,
+                })
+                .collect()
+        };
+        // Disarm robot 2: the order now, the answer when its bridge says so.
+        let disarm = cmd(2, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0);
+        let (r, o) = gw.on_mavlink(10, Stamp(5), gcs, &disarm);
+        let order = Order::Arm {
+            robot: RobotId(2),
+            armed: false,
+            stamp: Stamp(5),
+        };
+        assert_eq!((r.len(), o), (0, vec![order.clone()]));
+        assert_eq!(gw.poll(50), (vec![], vec![]));
+        assert_eq!(gw.poll(120).1, vec![order], "repeated, same stamp");
+        gw.on_zenoh(
+            130,
+            RobotId(2),
+            Stream::Heartbeat,
+            &bridge_beat(2, ComponentState::Standby, false),
+        );
+        assert_eq!(acks(&gw.poll(140).0), [(2, MavResult::MAV_RESULT_ACCEPTED)]);
+        assert_eq!(gw.poll(300), (vec![], vec![]), "answered once");
+        // A ground station's probe: unsupported at once.
+        let (r, o) = gw.on_mavlink(
+            200,
+            Stamp(6),
+            gcs,
+            &cmd(1, MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0),
+        );
+        assert_eq!(
+            (acks(&r), o.len()),
+            (vec![(1, MavResult::MAV_RESULT_UNSUPPORTED)], 0)
+        );
+        // The e-stop to everyone: one order; robot 1 confirms, robot 2 does not (FAILED).
+        let (_, o) = gw.on_mavlink(
+            300,
+            Stamp(7),
+            gcs,
+            &cmd(0, MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, 1.0),
+        );
         assert_eq!(
             o,
-            [Order::Arm {
-                robot: RobotId(2),
-                armed: false
+            [Order::Estop {
+                engaged: true,
+                stamp: Stamp(7)
             }]
         );
-        assert!(
-            matches!(&r[..], [(2, MavMessage::COMMAND_ACK(a))] if a.result == MavResult::MAV_RESULT_ACCEPTED)
-        );
-        let (r, o) = gw.on_mavlink(&cmd(1, MavCmd::MAV_CMD_REQUEST_MESSAGE, 148.0));
-        assert!(o.is_empty());
-        assert!(
-            matches!(&r[..], [(1, MavMessage::COMMAND_ACK(a))] if a.result == MavResult::MAV_RESULT_UNSUPPORTED)
-        );
-        // The e-stop to everyone: one order, every vehicle answers.
-        let (r, o) = gw.on_mavlink(&cmd(0, MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, 1.0));
-        assert_eq!((o, r.len()), (vec![Order::Estop { engaged: true }], 2));
-        // Arming a latched base is refused here, before it reaches the bridge.
         gw.on_zenoh(
+            350,
             RobotId(1),
             Stream::Heartbeat,
             &bridge_beat(1, ComponentState::Emergency, false),
         );
-        let (r, o) = gw.on_mavlink(&cmd(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0));
-        assert!(o.is_empty());
-        assert!(
-            matches!(&r[..], [(1, MavMessage::COMMAND_ACK(a))] if a.result == MavResult::MAV_RESULT_TEMPORARILY_REJECTED)
+        assert_eq!(acks(&gw.poll(360).0), [(1, MavResult::MAV_RESULT_ACCEPTED)]);
+        assert_eq!(gw.poll(380).1.len(), 0);
+        assert_eq!(gw.poll(410).1.len(), 1, "repeated for robot 2");
+        assert_eq!(
+            acks(&gw.poll(300 + CONFIRM_MS).0),
+            [(2, MavResult::MAV_RESULT_FAILED)]
         );
-        // Unknown vehicles get nothing.
+        // Arming a latched base is refused before it reaches the bridge.
+        let (r, o) = gw.on_mavlink(
+            4000,
+            Stamp(8),
+            gcs,
+            &cmd(1, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0),
+        );
+        assert_eq!(
+            (acks(&r), o.len()),
+            (vec![(1, MavResult::MAV_RESULT_TEMPORARILY_REJECTED)], 0)
+        );
+        // Unknown vehicles get nothing: there is no vehicle to answer as.
         assert!(gw
-            .on_mavlink(&cmd(9, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0))
+            .on_mavlink(
+                4000,
+                Stamp(9),
+                gcs,
+                &cmd(9, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+            )
             .0
             .is_empty());
-        // Heartbeats: armed flag and the worse state.
-        let hb = gw.slow();
-        let h1 = hb.iter().find_map(|(id, m)| match m {
-            MavMessage::HEARTBEAT(h) if *id == 1 => Some(h.clone()),
-            _ => None,
-        });
-        let h1 = h1.unwrap();
-        assert_eq!(h1.system_status, MavState::MAV_STATE_EMERGENCY);
-        assert!(!h1
+        // Heartbeats: the armed flag and the worse state; a silent vehicle stops beating.
+        let beats = |gw: &Gateway, now: u64| -> BTreeMap<u16, HEARTBEAT_DATA> {
+            gw.slow(now)
+                .into_iter()
+                .filter_map(|(id, m)| match m {
+                    MavMessage::HEARTBEAT(h) => Some((id, h)),
+                    _ => None,
+                })
+                .collect()
+        };
+        let hb = beats(&gw, 400);
+        assert_eq!(hb[&1].system_status, MavState::MAV_STATE_EMERGENCY);
+        assert!(!hb[&1]
             .base_mode
             .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+        let hb = beats(&gw, 130 + SILENT_MS + 1);
+        assert_eq!(
+            hb.keys().copied().collect::<Vec<_>>(),
+            [1],
+            "robot 2 went silent"
+        );
+        // MISSION_COUNT goes back to whoever asked.
+        let (r, _) = gw.on_mavlink(
+            4000,
+            Stamp(10),
+            (42, 7),
+            &MavMessage::MISSION_REQUEST_LIST(
+                mavlink::dialects::common::MISSION_REQUEST_LIST_DATA {
+                    target_system: 1,
+                    target_component: 1,
+                },
+            ),
+        );
+        assert!(
+            matches!(&r[..], [(1, MavMessage::MISSION_COUNT(m))] if m.count == 0 && m.target_system == 42 && m.target_component == 7)
+        );
     }
 }

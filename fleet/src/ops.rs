@@ -30,6 +30,8 @@ pub struct OrderOutcome {
     pub confirmed: BTreeSet<u16>,
     pub missing: BTreeSet<u16>,
     pub seconds: f64,
+    /// When the order was first published (None: never, no bridge was seen in time).
+    pub first_put: Option<Instant>,
 }
 
 pub fn now() -> Stamp {
@@ -123,7 +125,7 @@ pub fn send(
     };
     let (key, payload) = match order {
         Order::Arm(r) | Order::Disarm(r) => (
-            keys.fleet("arm"),
+            keys.arm(),
             codec::encode(&ArmCommand {
                 header,
                 robot: r,
@@ -131,7 +133,7 @@ pub fn send(
             }),
         ),
         Order::Estop | Order::Release => (
-            keys.fleet("estop"),
+            keys.estop(),
             codec::encode(&Estop {
                 header,
                 engaged: order == Order::Estop,
@@ -181,7 +183,8 @@ pub fn send(
                     bridges.remove(&s);
                 }
                 Input::Beat(h) => {
-                    let ok = done(&h);
+                    // Only answers to this order: heartbeats sent after it went out.
+                    let ok = done(&h) && first_put.is_some();
                     let s = h.header.sender.system;
                     if ok && state.get(&s) != Some(&true) {
                         last_confirm = first_put.map_or(0.0, |t| t.elapsed().as_secs_f64());
@@ -202,12 +205,16 @@ pub fn send(
             .collect();
         // Give the tokens a moment to show up before concluding that there are no bridges.
         let settled = start.elapsed() > Duration::from_millis(1500) || !wanted.is_empty();
-        if settled && confirmed == wanted || start.elapsed() > timeout {
+        // Done once the order went out and every bridge seen confirmed it (a heartbeat from
+        // before the first publication does not count as an answer).
+        let sent = first_put.is_some();
+        if sent && settled && confirmed == wanted || start.elapsed() > timeout {
             let missing = wanted.difference(&confirmed).copied().collect();
             return Ok(OrderOutcome {
                 confirmed,
                 missing,
                 seconds: last_confirm,
+                first_put,
             });
         }
     }

@@ -105,8 +105,15 @@ impl View {
                     .beat
                     .as_ref()
                     .map(|(t, _)| now.duration_since(*t).as_secs_f64());
-                let stale = age.is_none_or(|a| a > STALE_SECONDS);
+                // A lost token is as bad as a silent heartbeat (and known at once).
+                let stale = age.is_none_or(|a| a > STALE_SECONDS) || !kn.alive;
                 let (state, reason, armed, uptime) = match &kn.beat {
+                    Some((_, h)) if h.state == ComponentState::Poweroff && !kn.alive => (
+                        "poweroff".to_owned(),
+                        h.reason.clone(),
+                        false,
+                        Some(h.uptime),
+                    ),
                     Some((_, h)) if !stale => (
                         state_name(h.state).to_owned(),
                         h.reason.clone(),
@@ -224,20 +231,30 @@ pub fn render(rows: &[Row], color: bool) -> String {
                     .map(|v| format!("{label} {}", number(*v)))
             })
             .collect();
-        let links: Vec<String> = r
+        // The links with a loss or a reorder (the recorder hears every stream of every sender).
+        let mut links: Vec<String> = r
             .links
             .iter()
+            .filter(|l| l.lost > 0 || l.reordered > 0)
             .map(|l| {
                 format!(
-                    "{}<-{}/{}: {}/{}",
+                    "{}<-{}/{}: {} lost of {}{}",
                     l.stream,
                     l.system,
                     l.component,
                     l.lost,
-                    l.received + l.lost
+                    l.received + l.lost,
+                    if l.reordered > 0 {
+                        format!(", {} reordered", l.reordered)
+                    } else {
+                        String::new()
+                    }
                 )
             })
             .collect();
+        if links.is_empty() && !r.links.is_empty() {
+            links.push(format!("none ({} links)", r.links.len()));
+        }
         let mut reason = r.reason.clone();
         if reason.chars().count() > 44 {
             reason = reason.chars().take(43).collect::<String>() + "~";
@@ -350,6 +367,7 @@ mod tests {
             Input::Beat(beat(0, Component::CameraLocalizer, ComponentState::Active)),
             t0,
         );
+        v.absorb(Input::Alive(0, "camera-localizer".into(), true), t0);
         let rows = v.rows(t0 + Duration::from_secs(1));
         let names: Vec<(u16, &str, &str)> = rows
             .iter()
@@ -364,12 +382,13 @@ mod tests {
             ]
         );
         assert!(rows[1].stale && !rows[2].stale);
-        // 3.5 s later the camera (no token) is gone, the bridge (token) silent; both red.
+        // The camera's token goes: gone and red at once, its fresh heartbeat notwithstanding.
+        v.absorb(Input::Alive(0, "camera-localizer".into(), false), t0);
+        let rows = v.rows(t0 + Duration::from_secs(1));
+        assert_eq!((rows[0].state.as_str(), rows[0].stale), ("gone", true));
+        // 3.5 s without a heartbeat: the bridge (token still there) is silent; all three red.
         let rows = v.rows(t0 + Duration::from_millis(3500));
-        assert_eq!(
-            (rows[0].state.as_str(), rows[2].state.as_str()),
-            ("gone", "silent")
-        );
+        assert_eq!(rows[2].state.as_str(), "silent");
         let table = render(&rows, true);
         assert_eq!(table.matches("\x1b[31m").count(), 3, "{table}");
     }

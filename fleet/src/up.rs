@@ -171,6 +171,13 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
     let session = zenoh::open(config)
         .wait()
         .map_err(|e| UpError::Zenoh(e.to_string()))?;
+    // Its own token, like every component's (`fleet status` shows a component without one as
+    // gone).
+    let _token = session
+        .liveliness()
+        .declare_token(keys.liveliness(0, Component::Fleet))
+        .wait()
+        .map_err(|e| UpError::Zenoh(e.to_string()))?;
     let (tx, rx) = channel::<Input>();
     let tx2 = tx.clone();
     let _alive = session

@@ -110,6 +110,16 @@ impl Keys {
         format!("{}/fleet/{}", self.namespace, topic)
     }
 
+    /// `<ns>/fleet/arm`: arm or disarm bases.
+    pub fn arm(&self) -> String {
+        self.fleet("arm")
+    }
+
+    /// `<ns>/fleet/estop`: engage or release the fleet's e-stop.
+    pub fn estop(&self) -> String {
+        self.fleet("estop")
+    }
+
     /// `<ns>/**`: everything in the namespace.
     pub fn everything(&self) -> String {
         format!("{}/**", self.namespace)

@@ -131,7 +131,7 @@ struct Counter {
 /// A receiver's link statistics, per (sender, stream), from the per-stream sequence numbers.
 #[derive(Debug, Clone, Default)]
 pub struct LinkStats {
-    links: BTreeMap<(u16, &'static str, &'static str), Counter>,
+    links: BTreeMap<(u16, &'static str, String), Counter>,
 }
 
 /// Gaps further back than this are counted lost for good (bounds the memory of a lossy link).
@@ -141,16 +141,22 @@ impl LinkStats {
     /// Counts one message of `stream` from the sender in `h`. A sender that restarts (its
     /// sequence drops back to 1) starts a new count.
     pub fn observe(&mut self, h: &Header, stream: Stream) {
+        self.observe_named(h, stream.as_str());
+    }
+
+    /// Counts one message of a named stream: a receiver of several robots' keys (the recorder)
+    /// names each key's stream apart (`2/pose`), since a sender numbers each key on its own.
+    pub fn observe_named(&mut self, h: &Header, stream: &str) {
         let key = (
             h.sender.system,
             h.sender.component.as_str(),
-            stream.as_str(),
+            stream.to_owned(),
         );
         let c = self.links.entry(key).or_insert_with(|| Counter {
             stat: LinkStat {
                 system: h.sender.system,
                 component: h.sender.component.as_str().to_owned(),
-                stream: stream.as_str().to_owned(),
+                stream: stream.to_owned(),
                 ..LinkStat::default()
             },
             ..Counter::default()
@@ -165,8 +171,16 @@ impl LinkStats {
             return;
         }
         if s > c.high {
-            for m in c.high + 1..s {
-                c.missing.insert(m);
+            // A gap wider than the window is lost at once (a wild sequence number must not
+            // cost a receiver its memory or its loop).
+            let gap = s - c.high - 1;
+            if gap > REORDER_WINDOW {
+                c.lost_for_good += gap + c.missing.len() as u64;
+                c.missing.clear();
+            } else {
+                for m in c.high + 1..s {
+                    c.missing.insert(m);
+                }
             }
             c.high = s;
             while c.missing.len() as u64 > REORDER_WINDOW {
@@ -370,6 +384,9 @@ mod tests {
         l.observe(&h(1), Stream::Plan);
         l.observe(&h(3), Stream::Plan);
         assert_eq!(l.snapshot()[0].lost, 3);
+        // A wild sequence number is a gap lost at once, not a loop over it.
+        l.observe(&h(u64::MAX), Stream::Plan);
+        assert_eq!(l.snapshot()[0].lost, u64::MAX - 3 - 1 + 3);
         // Streams are counted apart.
         l.observe(&h(7), Stream::State);
         assert_eq!(l.snapshot().len(), 2);

@@ -210,6 +210,12 @@ fn enqueue(tx: &SyncSender<Item>, dropped: &AtomicU64, key: &str, payload: Vec<u
 /// (key, payload, receive time in ns).
 type Item = (String, Vec<u8>, u64);
 
+/// Any message's header (every message has one).
+#[derive(serde::Deserialize)]
+struct HeaderOnly {
+    header: interfaces::Header,
+}
+
 /// The recorder's telemetry: published from the recording loop (system 0).
 struct Beat<'a> {
     session: &'a zenoh::Session,
@@ -333,6 +339,13 @@ pub fn record(
                 for (key, payload, t) in std::iter::once(first).chain(rx.try_iter()) {
                     messages += 1;
                     bytes += payload.len() as u64;
+                    // The recorder hears everything: it counts every sender's link per stream.
+                    if let Some((robot, stream)) = keys.parse_robot(&key) {
+                        if let Ok(h) = serde_json::from_slice::<HeaderOnly>(&payload) {
+                            let name = format!("{robot}/{}", stream.as_str());
+                            beat.tel.links.observe_named(&h.header, &name);
+                        }
+                    }
                     files.sink().record(&key, &payload, t)?;
                     show(rerun.as_mut(), &keys, &key, &payload, t)?;
                 }

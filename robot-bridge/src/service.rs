@@ -79,6 +79,8 @@ struct Io<'a> {
     tel: Telemetry,
     started: Instant,
     events: u64,
+    /// The stamp of the newest fleet order applied.
+    last_order: Stamp,
 }
 
 impl<'a> Io<'a> {
@@ -96,14 +98,8 @@ impl<'a> Io<'a> {
                 .declare_subscriber(keys.robot(robot, Stream::Cmd))
                 .wait()
                 .map_err(z)?,
-            arm: session
-                .declare_subscriber(keys.fleet("arm"))
-                .wait()
-                .map_err(z)?,
-            estop: session
-                .declare_subscriber(keys.fleet("estop"))
-                .wait()
-                .map_err(z)?,
+            arm: session.declare_subscriber(keys.arm()).wait().map_err(z)?,
+            estop: session.declare_subscriber(keys.estop()).wait().map_err(z)?,
             tel: Telemetry::new(
                 Sender {
                     system: robot.0,
@@ -113,6 +109,7 @@ impl<'a> Io<'a> {
             ),
             started: Instant::now(),
             events: 0,
+            last_order: Stamp(0),
         })
     }
 
@@ -170,22 +167,37 @@ impl<'a> Io<'a> {
         payload
     }
 
-    /// Applies the fleet's arm and e-stop messages (e-stop first: it wins).
+    /// Applies the fleet's arm and e-stop messages in the order they were issued (their
+    /// stamps): senders repeat an order until it is confirmed, and a repeat of an older order
+    /// must not undo a newer one (a release repeated after someone's e-stop). Of orders issued
+    /// at the same instant the e-stop is applied first.
     fn fleet(&mut self, core: &mut BridgeCore, stamp: Stamp) {
+        let mut orders: Vec<(Stamp, u8, Option<bool>, Option<bool>)> = Vec::new();
         while let Ok(Some(sample)) = self.estop.try_recv() {
             if let Ok(e) = codec::decode::<Estop>(&sample.payload().to_bytes()) {
-                if let Some(r) = core.estop(e.engaged) {
-                    self.report(r, stamp);
-                }
+                orders.push((e.header.stamp, 0, Some(e.engaged), None));
             }
         }
         while let Ok(Some(sample)) = self.arm.try_recv() {
             if let Ok(a) = codec::decode::<ArmCommand>(&sample.payload().to_bytes()) {
                 if a.robot.is_none_or(|r| r == self.robot) {
-                    if let Some(r) = core.arm(a.armed) {
-                        self.report(r, stamp);
-                    }
+                    orders.push((a.header.stamp, 1, None, Some(a.armed)));
                 }
+            }
+        }
+        orders.sort_by_key(|o| (o.0, o.1));
+        for (issued, _, estop, arm) in orders {
+            if issued < self.last_order {
+                continue;
+            }
+            self.last_order = issued;
+            let r = match (estop, arm) {
+                (Some(e), _) => core.estop(e),
+                (_, Some(a)) => core.arm(a),
+                _ => None,
+            };
+            if let Some(r) = r {
+                self.report(r, stamp);
             }
         }
     }
@@ -219,12 +231,18 @@ impl<'a> Io<'a> {
         }
     }
 
+    /// The last state change, with a heartbeat (so that every view sees the poweroff).
     fn poweroff(&mut self, stamp: Stamp) {
         if let Some(c) = self
             .tel
             .set(stamp, ComponentState::Poweroff, "shutting down", false)
         {
             self.send(Stream::StateChange, &c);
+        }
+        let now = self.started.elapsed().as_secs_f64();
+        if let Some((hb, st)) = self.tel.beat(now, stamp, Default::default) {
+            self.send(Stream::Heartbeat, &hb);
+            self.send(Stream::Status, &st);
         }
     }
 }

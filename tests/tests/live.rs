@@ -379,3 +379,73 @@ fn when_the_camera_stops_every_controller_goes_critical_and_holds_zero() {
     assert_eq!(o.status.code(), Some(1), "fleet up must fail:\n{stderr}");
     assert!(stderr.contains("camera-localizer"), "{stderr}");
 }
+
+#[test]
+fn ctrl_c_of_fleet_up_is_an_e_stop() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let net = Net::new("ctrlc");
+    let out = tmp("ctrlc");
+    let child = Process::new(bin("fleet"))
+        .arg("up")
+        .arg(scenario_path())
+        .args([
+            "--out",
+            out.to_str().unwrap(),
+            "--no-rrd",
+            "--clock",
+            "realtime",
+            "--steps",
+            "400",
+        ])
+        .args(net.args())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let session = net.session();
+    let keys = Keys::new(net.namespace.clone());
+    let cmds = session
+        .declare_subscriber(keys.all_robots(Stream::Cmd))
+        .wait()
+        .unwrap();
+    loop {
+        let sample = cmds
+            .recv_timeout(Duration::from_secs(60))
+            .unwrap()
+            .expect("commands within a minute");
+        let cmd: Command = interfaces::codec::decode(&sample.payload().to_bytes()).unwrap();
+        if cmd.step >= 40 {
+            break;
+        }
+    }
+    drop(cmds);
+    let _ = session.close().wait();
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("e-stop latched at 4 bases"), "{stderr}");
+    // Every base's e-stop comes before its shutdown stop (the recorder stops after the bases).
+    let (_, rec) = report(&out);
+    let ns = &net.namespace;
+    for id in 1..=4 {
+        let kinds: Vec<BridgeEventKind> = rec
+            .messages
+            .iter()
+            .filter(|m| m.topic == format!("{ns}/robot/{id}/event"))
+            .filter_map(|m| interfaces::codec::decode::<BridgeEvent>(&m.data).ok())
+            .map(|e| e.kind)
+            .collect();
+        let estop = kinds.iter().position(|k| *k == BridgeEventKind::EstopStop);
+        let shutdown = kinds
+            .iter()
+            .position(|k| *k == BridgeEventKind::ShutdownStop);
+        assert!(
+            estop.is_some() && (shutdown.is_none() || estop < shutdown),
+            "robot {id}: {kinds:?}"
+        );
+    }
+}

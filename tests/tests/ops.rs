@@ -167,6 +167,49 @@ fn until(
     panic!("no {what} within {secs} s");
 }
 
+/// The controllers' stand-in: forward at 0.2 m/s for robots 1 and 2, every 50 ms, each
+/// command valid for 0.5 s, until `stop`.
+fn commands(
+    net: &Net,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<()> {
+    let session = net.session();
+    let keys = Keys::new(net.namespace.clone());
+    std::thread::spawn(move || {
+        let mut step = 0u64;
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            for id in [1u16, 2] {
+                let now = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .unwrap()
+                    .as_nanos() as u64;
+                let c = interfaces::msg::Command {
+                    header: interfaces::Header {
+                        stamp: interfaces::Stamp(now),
+                        seq: step + 1,
+                        sender: interfaces::Sender {
+                            system: id,
+                            component: Component::Controller,
+                        },
+                    },
+                    robot: interfaces::RobotId(id),
+                    step,
+                    v: 0.2,
+                    w: 0.0,
+                    valid_until: interfaces::Stamp(now + 500_000_000),
+                };
+                let b = interfaces::codec::encode(&c).unwrap();
+                let _ = session
+                    .put(keys.robot(interfaces::RobotId(id), Stream::Cmd), b)
+                    .wait();
+            }
+            step += 1;
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = session.close().wait();
+    })
+}
+
 #[test]
 fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
     let net = Net::new("ops");
@@ -195,37 +238,74 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
             .spawn()
             .unwrap(),
     );
-    // Zenoh's view: the bridges' heartbeats.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let publisher = commands(&net, std::sync::Arc::clone(&stop));
+    // Zenoh's view: the bridges' heartbeats and odometry.
     let session = net.session();
     let keys = Keys::new(net.namespace.clone());
-    let beats = session
+    // Unbounded channels: a bounded subscriber queue that fills up would hold up the session.
+    let (beat_tx, beats) = std::sync::mpsc::channel::<Heartbeat>();
+    let (odom_tx, odom) = std::sync::mpsc::channel::<interfaces::msg::Odom>();
+    let _beats = session
         .declare_subscriber(keys.all_robots(Stream::Heartbeat))
+        .callback(move |s| {
+            if let Ok(h) = interfaces::codec::decode::<Heartbeat>(&s.payload().to_bytes()) {
+                let _ = beat_tx.send(h);
+            }
+        })
         .wait()
         .unwrap();
-    let bridge_beat = |robot: u16, pred: &dyn Fn(&Heartbeat) -> bool| {
+    let _odom = session
+        .declare_subscriber(keys.all_robots(Stream::Odom))
+        .callback(move |s| {
+            if let Ok(o) =
+                interfaces::codec::decode::<interfaces::msg::Odom>(&s.payload().to_bytes())
+            {
+                let _ = odom_tx.send(o);
+            }
+        })
+        .wait()
+        .unwrap();
+    // The next heartbeat of robot's bridge (older ones still queued are skipped).
+    let next_beat = |robot: u16| {
+        while beats.try_recv().is_ok() {}
         let end = Instant::now() + Duration::from_secs(10);
         while Instant::now() < end {
-            if let Ok(Some(s)) = beats.recv_timeout(Duration::from_millis(100)) {
-                if let Ok(h) = interfaces::codec::decode::<Heartbeat>(&s.payload().to_bytes()) {
-                    if h.header.sender
-                        == (interfaces::Sender {
-                            system: robot,
-                            component: Component::RobotBridge,
-                        })
-                        && pred(&h)
-                    {
-                        return h;
-                    }
+            if let Ok(h) = beats.recv_timeout(Duration::from_millis(100)) {
+                if h.header.sender.system == robot
+                    && h.header.sender.component == Component::RobotBridge
+                {
+                    return h;
                 }
             }
         }
-        panic!("robot {robot}'s bridge never beat as expected");
+        panic!("robot {robot}'s bridge does not beat");
     };
-    let h = bridge_beat(1, &|_| true);
+    // The speed of robot's base in its next odometry after `settle` (older ones skipped).
+    let speed = |robot: u16| {
+        std::thread::sleep(Duration::from_millis(100));
+        while odom.try_recv().is_ok() {}
+        let end = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < end {
+            if let Ok(o) = odom.recv_timeout(Duration::from_millis(100)) {
+                if o.robot.0 == robot {
+                    return o.v;
+                }
+            }
+        }
+        panic!("no odometry of robot {robot}");
+    };
+    let h = next_beat(1);
     assert!(!h.armed, "a base starts disarmed: {h:?}");
+    assert_eq!(
+        (speed(1), speed(2)),
+        (0.0, 0.0),
+        "commands come, disarmed bases stay"
+    );
 
     let (ok, text) = fleet(&net, &["arm", "--timeout", "10"]);
     assert!(ok && text.contains("confirmed by 2 base(s)"), "{text}");
+    assert_eq!((speed(1), speed(2)), (0.2, 0.2), "armed bases move");
 
     // The ground station sees two armed ground rovers (component 1), on the map near the origin,
     // with a battery.
@@ -244,9 +324,10 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
         });
         let lat = i32::from_le_bytes(g.payload[4..8].try_into().unwrap()) as f64 * 1e-7;
         let lon = i32::from_le_bytes(g.payload[8..12].try_into().unwrap()) as f64 * 1e-7;
-        // The simulated bases start at the floor's origin: the gateway's default origin.
+        // The simulated bases start at the floor's origin (and have moved a few centimetres
+        // east: heading 90 puts the floor's x axis east).
         assert!(
-            (lat - 47.397742).abs() < 1e-5 && (lon - 8.545594).abs() < 1e-5,
+            (lat - 47.397742).abs() < 1e-5 && (lon - 8.545594).abs() < 1e-4,
             "{lat} {lon}"
         );
         let b = until(&gcs, &mut from, 10, "BATTERY_STATUS", |f| {
@@ -256,54 +337,71 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
         let mv = u16::from_le_bytes(b.payload[10..12].try_into().unwrap());
         assert_eq!(mv, 16_700, "the simulated base's 16.7 V");
     }
+    let ack_of = |f: &Frame| {
+        (
+            u16::from_le_bytes([f.payload[0], f.payload[1]]),
+            f.payload[2],
+        )
+    };
 
-    // Disarm robot 2 from the ground station: acknowledged, and its bridge disarms.
-    let to = from[&2];
-    gcs.send_to(&command_long(0, 2, 400, 0.0), to).unwrap();
+    // Disarm robot 2 from the ground station: acknowledged once its bridge is disarmed; its
+    // base stops, robot 1's goes on.
+    gcs.send_to(&command_long(0, 2, 400, 0.0), from[&2])
+        .unwrap();
     let ack = until(&gcs, &mut from, 10, "COMMAND_ACK", |f| {
         f.msgid == 77 && f.sys == 2
     });
     assert_eq!(
-        (
-            u16::from_le_bytes([ack.payload[0], ack.payload[1]]),
-            ack.payload[2]
-        ),
+        ack_of(&ack),
         (400, 0),
         "MAV_CMD_COMPONENT_ARM_DISARM accepted"
     );
-    bridge_beat(2, &|h| !h.armed);
-    let h1 = bridge_beat(1, &|_| true);
-    assert!(h1.armed, "robot 1 stays armed");
+    assert!(!next_beat(2).armed);
+    assert!(next_beat(1).armed, "robot 1 stays armed");
+    assert_eq!((speed(1), speed(2)), (0.2, 0.0));
     // A ground station's probe is answered as unsupported.
     gcs.send_to(&command_long(1, 1, 512, 148.0), from[&1])
         .unwrap();
     let ack = until(&gcs, &mut from, 10, "COMMAND_ACK", |f| {
         f.msgid == 77 && f.sys == 1
     });
-    assert_eq!(
-        (
-            u16::from_le_bytes([ack.payload[0], ack.payload[1]]),
-            ack.payload[2]
-        ),
-        (512, 3)
-    );
+    assert_eq!(ack_of(&ack), (512, 3));
 
-    // The e-stop latches at every base; arming is refused until it is released.
-    let (ok, text) = fleet(&net, &["estop"]);
-    assert!(ok && text.contains("confirmed by 2 base(s)"), "{text}");
+    // The fleet e-stop from the ground station (flight termination, to every vehicle): both
+    // vehicles acknowledge, every base stops and latches.
+    gcs.send_to(&command_long(2, 0, 185, 1.0), from[&1])
+        .unwrap();
+    let mut acked = std::collections::BTreeSet::new();
+    while acked.len() < 2 {
+        let a = until(&gcs, &mut from, 10, "COMMAND_ACK", |f| f.msgid == 77);
+        assert_eq!(ack_of(&a), (185, 0));
+        acked.insert(a.sys);
+    }
+    assert_eq!((speed(1), speed(2)), (0.0, 0.0));
     let rows = status(&net);
     for id in [1u64, 2] {
         let r = &rows[&(id, "robot-bridge".to_owned())];
         assert_eq!(r["state"], "emergency", "{r}");
         assert_eq!(r["armed"], false, "{r}");
     }
+    // Latched: arming is refused until the release, which leaves the bases disarmed.
     let (ok, text) = fleet(&net, &["arm", "--timeout", "2"]);
     assert!(!ok && text.contains("NOT confirmed"), "{text}");
     let (ok, text) = fleet(&net, &["estop", "--release"]);
     assert!(ok, "{text}");
     let rows = status(&net);
     assert_eq!(rows[&(1, "robot-bridge".to_owned())]["state"], "standby");
+    assert_eq!(speed(1), 0.0, "released, still disarmed");
 
-    drop(beats);
+    // The command-line e-stop stops moving bases too.
+    let (ok, text) = fleet(&net, &["arm"]);
+    assert!(ok, "{text}");
+    assert_eq!(speed(1), 0.2);
+    let (ok, text) = fleet(&net, &["estop"]);
+    assert!(ok && text.contains("confirmed by 2 base(s)"), "{text}");
+    assert_eq!((speed(1), speed(2)), (0.0, 0.0));
+
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    publisher.join().unwrap();
     let _ = session.close().wait();
 }

@@ -4,8 +4,8 @@
 //! repetition arms the bases, waits until every base moves, sends the e-stop and waits until every
 //! base's odometry (from the firmware's encoders, as the bridge publishes it) shows zero speed,
 //! then releases. The clock is this process's, the odometry timed on arrival. Even repetitions
-//! send the e-stop from this process's open session (timed from its first publication), odd ones
-//! run `fleet estop` as an operator would (timed from the spawn of the process).
+//! send the e-stop from this process's open session (timed from the call, which publishes at
+//! once), odd ones run `fleet estop` as an operator would (timed from the spawn of the process).
 
 use crate::ops::{self, Order};
 use interfaces::codec;
@@ -26,7 +26,7 @@ use zenoh::Wait;
 pub struct EstopReport {
     pub robots: u16,
     pub repetitions: usize,
-    /// Open session: seconds from the e-stop's first publication to the last base at zero speed.
+    /// Open session: seconds from the e-stop order to the last base at zero speed.
     pub all_stopped: Vec<f64>,
     /// Open session: seconds to the last bridge's confirming heartbeat.
     pub confirmed: Vec<f64>,
@@ -250,10 +250,12 @@ pub fn run(
                 }
                 (t0, None)
             } else {
+                // From the call: `send` publishes at once (its repeats follow).
+                let t0 = Instant::now();
                 let out = ops::send(&session, &keys, Order::Estop, &ids, Duration::from_secs(5))?;
-                let t0 = out
-                    .first_put
-                    .ok_or_else(|| BenchError::Setup("the e-stop was never published".into()))?;
+                if out.first_put.is_none() {
+                    return Err(BenchError::Setup("the e-stop was never published".into()));
+                }
                 (t0, Some(out.seconds))
             };
             // Odometry that arrived meanwhile is in the channel, stamped on arrival.
@@ -277,7 +279,7 @@ pub fn run(
             let worst = stopped_at.values().copied().fold(0.0, f64::max);
             match confirm {
                 Some(c) => eprintln!(
-                    "e-stop {}/{reps} (open session): every base at zero speed {:.1} ms after the first publication (bridges confirmed after {:.1} ms)",
+                    "e-stop {}/{reps} (open session): every base at zero speed {:.1} ms after the order (bridges confirmed {:.1} ms after its first publication)",
                     rep + 1,
                     worst * 1e3,
                     c * 1e3

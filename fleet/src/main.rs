@@ -179,8 +179,7 @@ enum Command {
     /// Benchmark the e-stop: simulated Kobuki firmwares on pseudo-terminals behind real
     /// bridges, commands at 20 Hz; per repetition arm, wait until every base moves, e-stop, and
     /// time until every base's odometry shows zero speed: half the repetitions from this
-    /// process's open session (from the first publication), half by running `fleet estop` (from
-    /// its start). Prints each repetition and p50/max; writes JSON to --json if given.
+    /// process's open session (from the order), half by running `fleet estop` (from its start). Prints each repetition and p50/max; writes JSON to --json if given.
     BenchEstop {
         /// Bases.
         #[arg(long, default_value_t = 4)]
@@ -403,7 +402,7 @@ fn main() -> ExitCode {
             match fleet::bench_estop::run(robots, repetitions, &out, &net) {
                 Ok(r) => {
                     println!(
-                        "e-stop to every base at zero speed ({} bases): from an open session's first publication p50 {:.1} ms, max {:.1} ms ({} e-stops); from starting `fleet estop` p50 {:.1} ms, max {:.1} ms ({} e-stops)",
+                        "e-stop to every base at zero speed ({} bases): from an open session's order p50 {:.1} ms, max {:.1} ms ({} e-stops); from starting `fleet estop` p50 {:.1} ms, max {:.1} ms ({} e-stops)",
                         r.robots,
                         r.p50 * 1e3,
                         r.max * 1e3,
@@ -1107,8 +1106,14 @@ fn order(o: fleet::ops::Order, timeout: f64, net: &interfaces::cli::NetArgs) -> 
             ExitCode::SUCCESS
         }
         Ok(out) if out.confirmed.is_empty() && out.missing.is_empty() => {
+            let which = match o {
+                fleet::ops::Order::Arm(Some(r)) | fleet::ops::Order::Disarm(Some(r)) => {
+                    format!("robot {r}'s bridge is not")
+                }
+                _ => "no bridge is".to_owned(),
+            };
             eprintln!(
-                "fleet: {}: no bridge is up in namespace `{}` (none within {timeout} s)",
+                "fleet: {}: {which} up in namespace `{}` (no liveliness token seen)",
                 o.describe(),
                 net.namespace
             );

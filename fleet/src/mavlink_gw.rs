@@ -13,9 +13,15 @@
 //!   over a lab floor);
 //! - e-stop: MAV_CMD_DO_FLIGHTTERMINATION (185), param1 = 1 engages the fleet's latched e-stop,
 //!   param1 = 0 releases it (bases stay disarmed); sent to any robot or to system 0;
-//! - COMMAND_ACK ACCEPTED means forwarded to the bridges (their heartbeats then show the
-//!   result); arming while the e-stop is latched is TEMPORARILY_REJECTED; every other command
-//!   (MAV_CMD_REQUEST_MESSAGE probes included) is UNSUPPORTED;
+//! - arming and the e-stop are answered when the robot's bridge confirms: ACCEPTED once a
+//!   heartbeat received after the command shows the ordered state, FAILED after 2.5 s (the
+//!   order is repeated every 100 ms meanwhile); arming while the e-stop is latched is
+//!   TEMPORARILY_REJECTED; every other COMMAND_LONG or COMMAND_INT (MAV_CMD_REQUEST_MESSAGE
+//!   probes included) is UNSUPPORTED; a command to an unknown system gets no answer (there is
+//!   no vehicle to answer as), but an e-stop to system 0 is published even before any vehicle
+//!   is known;
+//! - a vehicle silent for 3 s (bridge and controller) gets no more messages at all; one whose
+//!   bridge is silent while its controller beats is shown CRITICAL;
 //! - parameters: none. PARAM_REQUEST_LIST is answered with one PARAM_VALUE of param_count 0
 //!   (index 65535, empty id); missions: MISSION_COUNT 0;
 //! - battery: the bridge's voltage; percentage as the Kobuki driver computes it (95 (V - 13.2) /
@@ -109,6 +115,7 @@ struct Pending {
     robot: u16,
     command: MavCmd,
     order: Order,
+    created_ms: u64,
     deadline_ms: u64,
     sent_ms: u64,
 }
@@ -120,6 +127,17 @@ pub const CONFIRM_MS: u64 = 2500;
 /// A vehicle whose bridge and controller are silent this long gets no more HEARTBEATs (so that
 /// the ground station declares it lost).
 pub const SILENT_MS: u64 = 3000;
+
+impl Vehicle {
+    /// A heartbeat of its bridge or controller (not powered off) within `ms`.
+    fn heard_within(&self, now_ms: u64, ms: u64) -> bool {
+        [&self.bridge, &self.controller].iter().any(|h| {
+            h.as_ref().is_some_and(|(t, h)| {
+                now_ms.saturating_sub(*t) <= ms && h.state != ComponentState::Poweroff
+            })
+        })
+    }
+}
 
 #[derive(Debug, Default, Clone)]
 struct Vehicle {
@@ -232,8 +250,9 @@ impl Gateway {
                         }
                         if c == Component::Controller {
                             let pose = s.links.iter().filter(|l| l.stream == Stream::Pose.as_str());
-                            v.pose_link =
-                                pose.fold((0, 0), |a, l| (a.0 + l.lost, a.1 + l.received));
+                            v.pose_link = pose.fold((0u64, 0u64), |a, l| {
+                                (a.0.saturating_add(l.lost), a.1.saturating_add(l.received))
+                            });
                         }
                     }
                 }
@@ -316,11 +335,16 @@ impl Gateway {
                 continue;
             }
             let armed = bridge.as_ref().is_some_and(|h| h.armed);
-            let worst = [&bridge, &controller]
-                .iter()
-                .filter_map(|h| h.as_ref().map(|h| h.state))
-                .max_by_key(|s| severity_rank(*s))
-                .unwrap_or(ComponentState::Boot);
+            // A base nobody hears from is a critical vehicle, whatever its controller says.
+            let worst = if bridge.is_none() {
+                ComponentState::Critical
+            } else {
+                [&bridge, &controller]
+                    .iter()
+                    .filter_map(|h| h.as_ref().map(|h| h.state))
+                    .max_by_key(|s| severity_rank(*s))
+                    .unwrap_or(ComponentState::Boot)
+            };
             let mut mode = MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED;
             if armed {
                 mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
@@ -338,7 +362,9 @@ impl Gateway {
             ));
             let volts = v.battery;
             let (lost, received) = v.pose_link;
-            let drop = (lost * 10_000).checked_div(lost + received).unwrap_or(0) as u16;
+            let drop = (u128::from(lost) * 10_000)
+                .checked_div(u128::from(lost) + u128::from(received))
+                .unwrap_or(0) as u16;
             out.push((
                 id,
                 MavMessage::SYS_STATUS(SYS_STATUS_DATA {
@@ -381,9 +407,13 @@ impl Gateway {
 
     /// Every vehicle's position messages (5 Hz): ATTITUDE, LOCAL_POSITION_NED,
     /// GLOBAL_POSITION_INT.
-    pub fn fast(&self, time_boot_ms: u32) -> Vec<(u16, MavMessage)> {
+    pub fn fast(&self, now_ms: u64) -> Vec<(u16, MavMessage)> {
+        let time_boot_ms = now_ms as u32;
         let mut out = Vec::new();
         for (&id, v) in &self.vehicles {
+            if !v.heard_within(now_ms, SILENT_MS) {
+                continue;
+            }
             let Some([x, y, theta]) = v.pose.or(v.odom.as_ref().map(|o| [o.x, o.y, o.theta]))
             else {
                 continue;
@@ -485,6 +515,7 @@ impl Gateway {
                                 robot: t,
                                 command: c.command,
                                 order,
+                                created_ms: now_ms,
                                 deadline_ms: now_ms + CONFIRM_MS,
                                 sent_ms: now_ms,
                             });
@@ -500,6 +531,7 @@ impl Gateway {
                                 robot: t,
                                 command: c.command,
                                 order,
+                                created_ms: now_ms,
                                 deadline_ms: now_ms + CONFIRM_MS,
                                 sent_ms: now_ms,
                             });
@@ -507,7 +539,22 @@ impl Gateway {
                         _ => replies.push(ack(t, c.command, MavResult::MAV_RESULT_UNSUPPORTED)),
                     }
                 }
+                // An e-stop for everyone goes out even before any vehicle is known.
+                if estop.is_none()
+                    && c.command == MavCmd::MAV_CMD_DO_FLIGHTTERMINATION
+                    && c.target_system == 0
+                {
+                    estop = Some(Order::Estop {
+                        engaged: c.param1 >= 0.5,
+                        stamp,
+                    });
+                }
                 orders.extend(estop);
+            }
+            MavMessage::COMMAND_INT(c) => {
+                for t in self.addressed(c.target_system) {
+                    replies.push(ack(t, c.command, MavResult::MAV_RESULT_UNSUPPORTED));
+                }
             }
             MavMessage::PARAM_REQUEST_LIST(p) => {
                 for t in self.addressed(p.target_system) {
@@ -548,9 +595,11 @@ impl Gateway {
         let mut again: Vec<Order> = Vec::new();
         let vehicles = &self.vehicles;
         self.pending.retain_mut(|p| {
+            // Only a heartbeat received since the command counts as its answer.
             let beat = vehicles
                 .get(&p.robot)
                 .and_then(|v| v.bridge.as_ref())
+                .filter(|(t, _)| *t >= p.created_ms)
                 .map(|(_, h)| h);
             let done = beat.is_some_and(|h| match p.order {
                 Order::Arm { armed, .. } => h.armed == armed,
@@ -626,7 +675,7 @@ pub fn order_message(keys: &Keys, order: &Order) -> (String, Result<Vec<u8>, cod
     };
     let header = Header {
         stamp,
-        seq: 0,
+        seq: 1,
         sender: Sender {
             system: 0,
             component: Component::Fleet,
@@ -757,7 +806,7 @@ pub fn run(
         }
         if last_fast.is_none_or(|t| t.elapsed() >= Duration::from_millis(200)) {
             last_fast = Some(Instant::now());
-            send.extend(gw.fast(now_ms as u32));
+            send.extend(gw.fast(now_ms));
         }
         // Commands may come on any vehicle's socket (a ground station answers the last sender),
         // or on all of them (pymavlink's udpin writes to every client it has heard): a frame seen

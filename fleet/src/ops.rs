@@ -115,32 +115,35 @@ pub fn send(
         })
         .wait()
         .map_err(|e| OpsError::Zenoh(e.to_string()))?;
-    let header = Header {
-        stamp: now(),
-        seq: 0,
-        sender: Sender {
-            system: 0,
-            component: Component::Fleet,
-        },
-    };
-    let (key, payload) = match order {
-        Order::Arm(r) | Order::Disarm(r) => (
-            keys.arm(),
-            codec::encode(&ArmCommand {
+    // The order's stamp is taken at its first publication; repeats carry the same bytes, so a
+    // bridge tells a repeat from a newer order (see `robot_bridge::bridge::OrderGate`).
+    let encode = |stamp: Stamp| {
+        let header = Header {
+            stamp,
+            seq: 1,
+            sender: Sender {
+                system: 0,
+                component: Component::Fleet,
+            },
+        };
+        match order {
+            Order::Arm(r) | Order::Disarm(r) => codec::encode(&ArmCommand {
                 header,
                 robot: r,
                 armed: matches!(order, Order::Arm(_)),
             }),
-        ),
-        Order::Estop | Order::Release => (
-            keys.estop(),
-            codec::encode(&Estop {
+            Order::Estop | Order::Release => codec::encode(&Estop {
                 header,
                 engaged: order == Order::Estop,
             }),
-        ),
+        }
+        .map_err(|e| OpsError::Zenoh(e.to_string()))
     };
-    let payload = payload.map_err(|e| OpsError::Zenoh(e.to_string()))?;
+    let key = match order {
+        Order::Arm(_) | Order::Disarm(_) => keys.arm(),
+        Order::Estop | Order::Release => keys.estop(),
+    };
+    let mut payload: Option<Vec<u8>> = None;
     let target = match order {
         Order::Arm(r) | Order::Disarm(r) => r.map(|r| r.0),
         _ => None,
@@ -158,20 +161,30 @@ pub fn send(
     let mut last_put: Option<Instant> = None;
     let mut last_confirm = 0.0;
     let mut last_token: Option<Instant> = None;
+    let mut put_after_burst = false;
     loop {
-        // A session that has just opened may not reach the bridges yet: the first publication
-        // waits (at most a second) until the bridges' tokens are in (they come in a burst, 20 ms
-        // of quiet ends it), i.e. until the routes are there.
-        let may_put = last_token.is_some_and(|t| t.elapsed() > Duration::from_millis(20))
-            || start.elapsed() > Duration::from_secs(1);
-        if may_put && last_put.is_none_or(|t| t.elapsed() > Duration::from_millis(100)) {
+        // Published at once (a session that has just opened may not reach every bridge yet),
+        // again as soon as the bridges' tokens are in (they come in a burst: 20 ms of quiet ends
+        // it, and then the routes are there), and every 100 ms until confirmed.
+        let burst_over = last_token.is_some_and(|t| t.elapsed() > Duration::from_millis(20));
+        let after_burst = burst_over && !put_after_burst;
+        if after_burst || last_put.is_none_or(|t| t.elapsed() > Duration::from_millis(100)) {
+            put_after_burst |= burst_over;
+            let bytes = match &payload {
+                Some(b) => b.clone(),
+                None => {
+                    let b = encode(now())?;
+                    payload = Some(b.clone());
+                    first_put = Some(Instant::now());
+                    b
+                }
+            };
             session
-                .put(&key, payload.clone())
+                .put(&key, bytes)
                 .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
                 .wait()
                 .map_err(|e| OpsError::Zenoh(e.to_string()))?;
             last_put = Some(Instant::now());
-            first_put.get_or_insert_with(Instant::now);
         }
         if let Ok(i) = rx.recv_timeout(Duration::from_millis(10)) {
             match i {
@@ -183,7 +196,8 @@ pub fn send(
                     bridges.remove(&s);
                 }
                 Input::Beat(h) => {
-                    // Only answers to this order: heartbeats sent after it went out.
+                    // Heartbeats received after the first publication (one already in flight
+                    // then counts: it shows the state asked for all the same).
                     let ok = done(&h) && first_put.is_some();
                     let s = h.header.sender.system;
                     if ok && state.get(&s) != Some(&true) {
@@ -203,12 +217,11 @@ pub fn send(
             .copied()
             .filter(|b| state.get(b) == Some(&true))
             .collect();
-        // Give the tokens a moment to show up before concluding that there are no bridges.
-        let settled = start.elapsed() > Duration::from_millis(1500) || !wanted.is_empty();
-        // Done once the order went out and every bridge seen confirmed it (a heartbeat from
-        // before the first publication does not count as an answer).
-        let sent = first_put.is_some();
-        if sent && settled && confirmed == wanted || start.elapsed() > timeout {
+        // The set of bridges is known once their tokens stopped coming for 200 ms (or after
+        // 1.5 s without any): a bridge whose token comes later is still waited for until then.
+        let settled = last_token.is_some_and(|t| t.elapsed() > Duration::from_millis(200))
+            || start.elapsed() > Duration::from_millis(1500);
+        if settled && confirmed == wanted || start.elapsed() > timeout {
             let missing = wanted.difference(&confirmed).copied().collect();
             return Ok(OrderOutcome {
                 confirmed,

@@ -21,8 +21,10 @@ pub const STALE_SECONDS: f64 = 3.0;
 pub struct Row {
     pub system: u16,
     pub component: String,
-    /// The last heartbeat's state, or `missing` (expected, never heard) / `gone` (token lost
-    /// and heartbeat stale).
+    /// The last heartbeat's state while it is fresh and the token is there; otherwise
+    /// `missing` (expected, never heard), `no heartbeat` (token, no heartbeat yet), `silent`
+    /// (token, heartbeat older than [`STALE_SECONDS`]), `gone` (token lost), or `poweroff` (token
+    /// lost after a poweroff heartbeat).
     pub state: String,
     pub reason: String,
     pub armed: bool,
@@ -30,7 +32,7 @@ pub struct Row {
     pub heartbeat_age: Option<f64>,
     /// Its liveliness token is present.
     pub alive: bool,
-    /// Red: no heartbeat for more than [`STALE_SECONDS`].
+    /// Red: no heartbeat for more than [`STALE_SECONDS`], or no token.
     pub stale: bool,
     pub uptime: Option<f64>,
     pub counters: BTreeMap<String, f64>,
@@ -243,7 +245,7 @@ pub fn render(rows: &[Row], color: bool) -> String {
                     l.system,
                     l.component,
                     l.lost,
-                    l.received + l.lost,
+                    l.received.saturating_add(l.lost),
                     if l.reordered > 0 {
                         format!(", {} reordered", l.reordered)
                     } else {

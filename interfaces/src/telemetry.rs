@@ -68,6 +68,9 @@ pub struct LinkStat {
     /// Messages older than one already received.
     pub reordered: u64,
     pub duplicates: u64,
+    /// Jumps beyond the reorder window (a restarted sender, a wild number): counted afresh.
+    #[serde(default)]
+    pub resyncs: u64,
 }
 
 /// 1 Hz: a component's counters (named per component, see the README) and what it receives.
@@ -163,29 +166,30 @@ impl LinkStats {
         });
         let s = h.seq;
         c.stat.received += 1;
-        if c.high == 0 || (s == 1 && c.high > 1) {
-            // First message, or the sender restarted: its earlier gaps stay lost.
-            c.lost_for_good += c.missing.len() as u64;
+        // A jump beyond the reorder window, either way, is not loss but a new count: the sender
+        // restarted (its first messages may have gone before the routes were up), or a wild
+        // number came in. Its open gaps stay lost.
+        let resync = c.high == 0
+            || (s == 1 && c.high > 1)
+            || s > c.high.saturating_add(REORDER_WINDOW)
+            || s.saturating_add(REORDER_WINDOW) < c.high;
+        if resync {
+            c.lost_for_good = c.lost_for_good.saturating_add(c.missing.len() as u64);
             c.missing.clear();
             c.high = s;
+            if c.stat.received > 1 {
+                c.stat.resyncs += 1;
+            }
             return;
         }
         if s > c.high {
-            // A gap wider than the window is lost at once (a wild sequence number must not
-            // cost a receiver its memory or its loop).
-            let gap = s - c.high - 1;
-            if gap > REORDER_WINDOW {
-                c.lost_for_good += gap + c.missing.len() as u64;
-                c.missing.clear();
-            } else {
-                for m in c.high + 1..s {
-                    c.missing.insert(m);
-                }
+            for m in c.high + 1..s {
+                c.missing.insert(m);
             }
             c.high = s;
             while c.missing.len() as u64 > REORDER_WINDOW {
                 c.missing.pop_first();
-                c.lost_for_good += 1;
+                c.lost_for_good = c.lost_for_good.saturating_add(1);
             }
         } else if c.missing.remove(&s) {
             c.stat.reordered += 1;
@@ -199,7 +203,7 @@ impl LinkStats {
         self.links
             .values()
             .map(|c| LinkStat {
-                lost: c.lost_for_good + c.missing.len() as u64,
+                lost: c.lost_for_good.saturating_add(c.missing.len() as u64),
                 ..c.stat.clone()
             })
             .collect()
@@ -384,9 +388,13 @@ mod tests {
         l.observe(&h(1), Stream::Plan);
         l.observe(&h(3), Stream::Plan);
         assert_eq!(l.snapshot()[0].lost, 3);
-        // A wild sequence number is a gap lost at once, not a loop over it.
+        // A wild sequence number is a new count, not a gap (nor a loop over one); the normal
+        // numbers after it are one again.
         l.observe(&h(u64::MAX), Stream::Plan);
-        assert_eq!(l.snapshot()[0].lost, u64::MAX - 3 - 1 + 3);
+        l.observe(&h(4), Stream::Plan);
+        l.observe(&h(5), Stream::Plan);
+        let st = &l.snapshot()[0];
+        assert_eq!((st.lost, st.resyncs, st.duplicates), (3, 3, 1));
         // Streams are counted apart.
         l.observe(&h(7), Stream::State);
         assert_eq!(l.snapshot().len(), 2);

@@ -280,6 +280,38 @@ impl BridgeCore {
     }
 }
 
+/// A fleet order as the bridge sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FleetOrder {
+    Estop(bool),
+    Arm(bool),
+}
+
+/// Which fleet orders to apply. Senders repeat an order (with its first stamp) until it is
+/// confirmed, so a repeat can arrive after a newer order. Stopping orders (e-stop engage,
+/// disarm) are always applied; a release or an arm only when it was issued no earlier than the
+/// last stopping order, so that a repeated release cannot undo a later e-stop. Named choice:
+/// "issued" compares the senders' clocks; a release from a machine whose clock is behind the
+/// one that stopped the base is refused (and said so), never an e-stop.
+#[derive(Debug, Clone, Default)]
+pub struct OrderGate {
+    last_stop: Option<Stamp>,
+}
+
+impl OrderGate {
+    pub fn admit(&mut self, stamp: Stamp, order: FleetOrder) -> bool {
+        match order {
+            FleetOrder::Estop(true) | FleetOrder::Arm(false) => {
+                self.last_stop = Some(self.last_stop.map_or(stamp, |t| t.max(stamp)));
+                true
+            }
+            FleetOrder::Estop(false) | FleetOrder::Arm(true) => {
+                self.last_stop.is_none_or(|t| stamp >= t)
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -396,5 +428,21 @@ mod tests {
         b.on_command(s(410), &go);
         assert_eq!(b.arm(false).unwrap().0, BridgeEventKind::Disarmed);
         assert_eq!(b.tick(s(411)).0, (0.0, 0.0));
+    }
+
+    #[test]
+    fn stopping_orders_always_pass_and_older_releases_do_not() {
+        let mut g = OrderGate::default();
+        assert!(g.admit(Stamp(10), FleetOrder::Arm(true)));
+        assert!(g.admit(Stamp(20), FleetOrder::Estop(true)));
+        // A release issued before the e-stop (a repeat still in flight) is refused...
+        assert!(!g.admit(Stamp(15), FleetOrder::Estop(false)));
+        assert!(!g.admit(Stamp(10), FleetOrder::Arm(true)));
+        // ...an e-stop or a disarm is never refused, however old its stamp...
+        assert!(g.admit(Stamp(5), FleetOrder::Estop(true)));
+        assert!(g.admit(Stamp(1), FleetOrder::Arm(false)));
+        // ...and a later release passes.
+        assert!(g.admit(Stamp(30), FleetOrder::Estop(false)));
+        assert!(g.admit(Stamp(31), FleetOrder::Arm(true)));
     }
 }

@@ -6,7 +6,7 @@
 //! on Zenoh's synchronous API from a plain thread at 50 Hz, or, with the stepped clock
 //! ([`run_stepped`]), one sample per command.
 
-use crate::bridge::{BridgeConfig, BridgeCore, Report};
+use crate::bridge::{BridgeConfig, BridgeCore, FleetOrder, OrderGate, Report};
 use crate::serial::{LinkEvent, SerialHost};
 use interfaces::codec;
 use interfaces::keys::{Keys, Stream};
@@ -79,8 +79,9 @@ struct Io<'a> {
     tel: Telemetry,
     started: Instant,
     events: u64,
-    /// The stamp of the newest fleet order applied.
-    last_order: Stamp,
+    gate: OrderGate,
+    /// The stamp of the last refused order (reported once).
+    last_refused: Option<Stamp>,
 }
 
 impl<'a> Io<'a> {
@@ -109,7 +110,8 @@ impl<'a> Io<'a> {
             ),
             started: Instant::now(),
             events: 0,
-            last_order: Stamp(0),
+            gate: OrderGate::default(),
+            last_refused: None,
         })
     }
 
@@ -167,35 +169,44 @@ impl<'a> Io<'a> {
         payload
     }
 
-    /// Applies the fleet's arm and e-stop messages in the order they were issued (their
-    /// stamps): senders repeat an order until it is confirmed, and a repeat of an older order
-    /// must not undo a newer one (a release repeated after someone's e-stop). Of orders issued
-    /// at the same instant the e-stop is applied first.
+    /// Applies the fleet's arm and e-stop messages through the [`OrderGate`] (stopping orders
+    /// always; a release or an arm only if issued after the last stopping order), e-stops first.
+    /// A refusal is reported once per order (senders repeat orders until confirmed).
     fn fleet(&mut self, core: &mut BridgeCore, stamp: Stamp) {
-        let mut orders: Vec<(Stamp, u8, Option<bool>, Option<bool>)> = Vec::new();
+        let mut orders: Vec<(Stamp, FleetOrder)> = Vec::new();
         while let Ok(Some(sample)) = self.estop.try_recv() {
             if let Ok(e) = codec::decode::<Estop>(&sample.payload().to_bytes()) {
-                orders.push((e.header.stamp, 0, Some(e.engaged), None));
+                orders.push((e.header.stamp, FleetOrder::Estop(e.engaged)));
             }
         }
         while let Ok(Some(sample)) = self.arm.try_recv() {
             if let Ok(a) = codec::decode::<ArmCommand>(&sample.payload().to_bytes()) {
                 if a.robot.is_none_or(|r| r == self.robot) {
-                    orders.push((a.header.stamp, 1, None, Some(a.armed)));
+                    orders.push((a.header.stamp, FleetOrder::Arm(a.armed)));
                 }
             }
         }
-        orders.sort_by_key(|o| (o.0, o.1));
-        for (issued, _, estop, arm) in orders {
-            if issued < self.last_order {
+        for (issued, order) in orders {
+            let r = if self.gate.admit(issued, order) {
+                match order {
+                    FleetOrder::Estop(e) => core.estop(e),
+                    FleetOrder::Arm(a) => core.arm(a),
+                }
+            } else {
+                Some((
+                    BridgeEventKind::ArmRefused,
+                    "arm or release issued before the last e-stop or disarm: ignored".into(),
+                ))
+            };
+            let refused = r
+                .as_ref()
+                .is_some_and(|r| r.0 == BridgeEventKind::ArmRefused);
+            if refused && self.last_refused == Some(issued) {
                 continue;
             }
-            self.last_order = issued;
-            let r = match (estop, arm) {
-                (Some(e), _) => core.estop(e),
-                (_, Some(a)) => core.arm(a),
-                _ => None,
-            };
+            if refused {
+                self.last_refused = Some(issued);
+            }
             if let Some(r) = r {
                 self.report(r, stamp);
             }
@@ -209,6 +220,10 @@ impl<'a> Io<'a> {
         if let Some(c) = self.tel.set(stamp, state, reason, false) {
             self.send(Stream::StateChange, &c);
         }
+        self.beat(core, stamp, extra);
+    }
+
+    fn beat(&mut self, core: &BridgeCore, stamp: Stamp, extra: &[(&str, f64)]) {
         let c = core.counters();
         let beat = self
             .tel
@@ -231,19 +246,17 @@ impl<'a> Io<'a> {
         }
     }
 
-    /// The last state change, with a heartbeat (so that every view sees the poweroff).
-    fn poweroff(&mut self, stamp: Stamp) {
+    /// The last state change, with a heartbeat and the final counters (so that every view and
+    /// the recording see the poweroff).
+    fn poweroff(&mut self, core: &BridgeCore, stamp: Stamp) {
         if let Some(c) = self
             .tel
             .set(stamp, ComponentState::Poweroff, "shutting down", false)
         {
             self.send(Stream::StateChange, &c);
         }
-        let now = self.started.elapsed().as_secs_f64();
-        if let Some((hb, st)) = self.tel.beat(now, stamp, Default::default) {
-            self.send(Stream::Heartbeat, &hb);
-            self.send(Stream::Status, &st);
-        }
+        self.tel.set_armed(false);
+        self.beat(core, stamp, &[]);
     }
 }
 
@@ -360,7 +373,7 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
     // Shutdown: stop the base and say so.
     let r = core.shutdown();
     io.report(r, now_stamp());
-    io.poweroff(now_stamp());
+    io.poweroff(&core, now_stamp());
     if let Base::Serial(host) = &mut base {
         host.stop_now();
     }
@@ -469,7 +482,7 @@ pub fn run_stepped(
         }
     }
     eprintln!("robot-bridge[{robot}]: stepped through {k} samples ({ignored} commands of other steps ignored)");
-    io.poweroff(Stamp::of_step(k, ts));
+    io.poweroff(&core, Stamp::of_step(k, ts));
     let events = io.events;
     drop(io);
     let _ = token.undeclare().wait();

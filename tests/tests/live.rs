@@ -328,6 +328,12 @@ fn when_the_camera_stops_every_controller_goes_critical_and_holds_zero() {
             break;
         }
     }
+    let killed_at = interfaces::Stamp(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64,
+    );
     let pids = pids_with(&["camera-localizer", "sim", &net.namespace]);
     assert_eq!(pids.len(), 1, "the camera: {pids:?}");
     nix::sys::signal::kill(
@@ -343,8 +349,10 @@ fn when_the_camera_stops_every_controller_goes_critical_and_holds_zero() {
     while (critical.len() < 4 || zero_after.len() < 4) && std::time::Instant::now() < end {
         while let Ok(Some(s)) = changes.try_recv() {
             let c: StateChange = interfaces::codec::decode(&s.payload().to_bytes()).unwrap();
+            // Only the failsafes after the kill (a loaded machine may have had one before).
             if c.header.sender.component == interfaces::Component::Controller
                 && c.to == ComponentState::Critical
+                && c.header.stamp >= killed_at
             {
                 assert!(c.reason.contains("no pose"), "{c:?}");
                 critical.insert(c.header.sender.system, c.header.stamp);
@@ -444,7 +452,7 @@ fn ctrl_c_of_fleet_up_is_an_e_stop() {
             .iter()
             .position(|k| *k == BridgeEventKind::ShutdownStop);
         assert!(
-            estop.is_some() && (shutdown.is_none() || estop < shutdown),
+            estop.is_some() && shutdown.is_some() && estop < shutdown,
             "robot {id}: {kinds:?}"
         );
     }

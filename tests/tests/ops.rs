@@ -297,11 +297,16 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
     };
     let h = next_beat(1);
     assert!(!h.armed, "a base starts disarmed: {h:?}");
-    assert_eq!(
-        (speed(1), speed(2)),
-        (0.0, 0.0),
-        "commands come, disarmed bases stay"
-    );
+    assert_eq!((speed(1), speed(2)), (0.0, 0.0), "disarmed bases stay");
+    // ...although the commands reached them (counted as arriving while disarmed).
+    let rows = status(&net);
+    for id in [1u64, 2] {
+        let r = &rows[&(id, "robot-bridge".to_owned())];
+        assert!(
+            r["counters"]["commands_disarmed"].as_f64().unwrap() > 0.0,
+            "{r}"
+        );
+    }
 
     let (ok, text) = fleet(&net, &["arm", "--timeout", "10"]);
     assert!(ok && text.contains("confirmed by 2 base(s)"), "{text}");
@@ -324,12 +329,11 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
         });
         let lat = i32::from_le_bytes(g.payload[4..8].try_into().unwrap()) as f64 * 1e-7;
         let lon = i32::from_le_bytes(g.payload[8..12].try_into().unwrap()) as f64 * 1e-7;
-        // The simulated bases start at the floor's origin (and have moved a few centimetres
-        // east: heading 90 puts the floor's x axis east).
-        assert!(
-            (lat - 47.397742).abs() < 1e-5 && (lon - 8.545594).abs() < 1e-4,
-            "{lat} {lon}"
-        );
+        // The simulated bases start at the floor's origin facing x, and x points east (heading
+        // 90): they are on the origin's latitude, east of it by the few seconds they moved at
+        // 0.2 m/s (under 3 m: 4e-5 degrees of longitude there).
+        assert!((lat - 47.397742).abs() < 1e-6, "{lat}");
+        assert!(lon >= 8.545594 - 1e-7 && lon - 8.545594 < 4e-5, "{lon}");
         let b = until(&gcs, &mut from, 10, "BATTERY_STATUS", |f| {
             f.msgid == 147 && f.sys == sys
         });

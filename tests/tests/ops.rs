@@ -282,18 +282,33 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
         panic!("robot {robot}'s bridge does not beat");
     };
     // The speed of robot's base in its next odometry after `settle` (older ones skipped).
+    // The speed of robot's base in an odometry it stamped after this call. Every order is
+    // confirmed before this is asked (the bridge applies an order, then publishes odometry and
+    // its confirming heartbeat in the same loop), so that odometry shows the order's effect.
     let speed = |robot: u16| {
-        std::thread::sleep(Duration::from_millis(100));
-        while odom.try_recv().is_ok() {}
+        let since = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64;
         let end = Instant::now() + Duration::from_secs(10);
         while Instant::now() < end {
             if let Ok(o) = odom.recv_timeout(Duration::from_millis(100)) {
-                if o.robot.0 == robot {
+                if o.robot.0 == robot && o.header.stamp.0 >= since {
                     return o.v;
                 }
             }
         }
         panic!("no odometry of robot {robot}");
+    };
+    // An armed base moves with the next command (they come every 50 ms): wait for it.
+    let moves = |robot: u16| {
+        let end = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < end {
+            if speed(robot) == 0.2 {
+                return true;
+            }
+        }
+        false
     };
     let h = next_beat(1);
     assert!(!h.armed, "a base starts disarmed: {h:?}");
@@ -310,7 +325,7 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
 
     let (ok, text) = fleet(&net, &["arm", "--timeout", "10"]);
     assert!(ok && text.contains("confirmed by 2 base(s)"), "{text}");
-    assert_eq!((speed(1), speed(2)), (0.2, 0.2), "armed bases move");
+    assert!(moves(1) && moves(2), "armed bases move");
 
     // The ground station sees two armed ground rovers (component 1), on the map near the origin,
     // with a battery.
@@ -362,7 +377,8 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
     );
     assert!(!next_beat(2).armed);
     assert!(next_beat(1).armed, "robot 1 stays armed");
-    assert_eq!((speed(1), speed(2)), (0.2, 0.0));
+    assert_eq!(speed(2), 0.0);
+    assert!(moves(1), "robot 1 goes on");
     // A ground station's probe is answered as unsupported.
     gcs.send_to(&command_long(1, 1, 512, 148.0), from[&1])
         .unwrap();
@@ -400,7 +416,7 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
     // The command-line e-stop stops moving bases too.
     let (ok, text) = fleet(&net, &["arm"]);
     assert!(ok, "{text}");
-    assert_eq!(speed(1), 0.2);
+    assert!(moves(1));
     let (ok, text) = fleet(&net, &["estop"]);
     assert!(ok && text.contains("confirmed by 2 base(s)"), "{text}");
     assert_eq!((speed(1), speed(2)), (0.0, 0.0));

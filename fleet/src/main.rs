@@ -20,6 +20,19 @@ struct Cli {
     command: Command,
 }
 
+/// Which bases `fleet arm` / `fleet disarm` address.
+#[derive(clap::Args, Debug)]
+struct ArmArgs {
+    /// Only this robot's base.
+    #[arg(long)]
+    robot: Option<u16>,
+    /// Seconds to wait for the bridges' confirmation.
+    #[arg(long, default_value_t = 5.0)]
+    timeout: f64,
+    #[command(flatten)]
+    net: interfaces::cli::NetArgs,
+}
+
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Run the live stack of a scenario on this machine, each component its own OS process on
@@ -71,26 +84,10 @@ enum Command {
     /// Arm the bases (every robot's, or --robot's): from now on they apply motion commands.
     /// Bases start disarmed; `fleet up` arms them after go/no-go. Waits until each bridge's
     /// heartbeat says armed; exit status 1 when one did not confirm within --timeout.
-    Arm {
-        /// Only this robot's base.
-        #[arg(long)]
-        robot: Option<u16>,
-        /// Seconds to wait for the bridges' confirmation.
-        #[arg(long, default_value_t = 5.0)]
-        timeout: f64,
-        #[command(flatten)]
-        net: interfaces::cli::NetArgs,
-    },
+    Arm(ArmArgs),
     /// Disarm the bases (every robot's, or --robot's): they stop now and ignore motion
     /// commands until armed again.
-    Disarm {
-        #[arg(long)]
-        robot: Option<u16>,
-        #[arg(long, default_value_t = 5.0)]
-        timeout: f64,
-        #[command(flatten)]
-        net: interfaces::cli::NetArgs,
-    },
+    Disarm(ArmArgs),
     /// E-stop: every bridge stops its base now and latches (arming is refused) until
     /// `fleet estop --release`, which leaves the bases disarmed. Prints the time from the first
     /// publication to the last bridge's confirming heartbeat.
@@ -301,23 +298,15 @@ fn main() -> ExitCode {
                 }
             }
         }
-        Command::Arm {
-            robot,
-            timeout,
-            net,
-        } => order(
-            fleet::ops::Order::Arm(robot.map(interfaces::RobotId)),
-            timeout,
-            &net,
+        Command::Arm(a) => order(
+            fleet::ops::Order::Arm(a.robot.map(interfaces::RobotId)),
+            a.timeout,
+            &a.net,
         ),
-        Command::Disarm {
-            robot,
-            timeout,
-            net,
-        } => order(
-            fleet::ops::Order::Disarm(robot.map(interfaces::RobotId)),
-            timeout,
-            &net,
+        Command::Disarm(a) => order(
+            fleet::ops::Order::Disarm(a.robot.map(interfaces::RobotId)),
+            a.timeout,
+            &a.net,
         ),
         Command::Estop {
             release,

@@ -32,7 +32,7 @@ use interfaces::codec;
 use interfaces::keys::{Keys, Stream};
 use interfaces::msg::{BridgeEvent, ControllerEvent, Odom, Pose};
 use interfaces::telemetry::{ArmCommand, ComponentState, Estop, Heartbeat, StateChange, Status};
-use interfaces::{Component, Header, RobotId, Sender, Stamp};
+use interfaces::{Component, RobotId, Stamp};
 use mavlink::dialects::common::{
     MavAutopilot, MavBatteryFunction, MavBatteryType, MavCmd, MavMessage, MavModeFlag,
     MavParamType, MavResult, MavSeverity, MavState, MavSysStatusSensor, MavType, ATTITUDE_DATA,
@@ -673,14 +673,7 @@ pub fn order_message(keys: &Keys, order: &Order) -> (String, Result<Vec<u8>, cod
     let stamp = match order {
         Order::Arm { stamp, .. } | Order::Estop { stamp, .. } => *stamp,
     };
-    let header = Header {
-        stamp,
-        seq: 1,
-        sender: Sender {
-            system: 0,
-            component: Component::Fleet,
-        },
-    };
+    let header = interfaces::telemetry::order_header(stamp);
     match order {
         Order::Arm { robot, armed, .. } => (
             keys.arm(),
@@ -869,6 +862,7 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use interfaces::{Header, Sender};
 
     /// CRC-16/MCRF4XX (MAVLink's X.25 checksum), written from the MAVLink spec, not the crate.
     fn x25(bytes: &[u8]) -> u16 {

@@ -7,7 +7,7 @@
 use interfaces::codec;
 use interfaces::keys::{Keys, Stream};
 use interfaces::telemetry::{ArmCommand, ComponentState, Estop, Heartbeat};
-use interfaces::{Component, Header, RobotId, Sender, Stamp};
+use interfaces::{Component, RobotId, Stamp};
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::mpsc::channel;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -118,14 +118,7 @@ pub fn send(
     // The order's stamp is taken at its first publication; repeats carry the same bytes, so a
     // bridge tells a repeat from a newer order (see `robot_bridge::bridge::OrderGate`).
     let encode = |stamp: Stamp| {
-        let header = Header {
-            stamp,
-            seq: 1,
-            sender: Sender {
-                system: 0,
-                component: Component::Fleet,
-            },
-        };
+        let header = interfaces::telemetry::order_header(stamp);
         match order {
             Order::Arm(r) | Order::Disarm(r) => codec::encode(&ArmCommand {
                 header,

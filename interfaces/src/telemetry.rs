@@ -356,6 +356,16 @@ pub fn counters<'a>(pairs: impl IntoIterator<Item = (&'a str, f64)>) -> BTreeMap
     pairs.into_iter().map(|(k, v)| (k.to_owned(), v)).collect()
 }
 
+/// The header of a fleet order (`ArmCommand`, `Estop`) issued at `stamp`: sender (0, fleet),
+/// sequence 1 (an order is one message, repeated until confirmed).
+pub fn order_header(stamp: crate::ids::Stamp) -> Header {
+    Header {
+        stamp,
+        seq: 1,
+        sender: sender(0, Component::Fleet),
+    }
+}
+
 /// A sender of telemetry, for messages' headers.
 pub fn sender(system: u16, component: Component) -> Sender {
     Sender { system, component }

@@ -210,6 +210,21 @@ fn enqueue(tx: &SyncSender<Item>, dropped: &AtomicU64, key: &str, payload: Vec<u
 /// (key, payload, receive time in ns).
 type Item = (String, Vec<u8>, u64);
 
+/// The recorder's status counters.
+fn status_counters(
+    messages: u64,
+    dropped: u64,
+    bytes: u64,
+    free_mb: f64,
+) -> [(&'static str, f64); 4] {
+    [
+        ("messages", messages as f64),
+        ("dropped", dropped as f64),
+        ("bytes", bytes as f64),
+        ("free_disk_mb", free_mb),
+    ]
+}
+
 /// Any message's header (every message has one).
 #[derive(serde::Deserialize)]
 struct HeaderOnly {
@@ -326,12 +341,7 @@ pub fn record(
     let mut free_mb = free_bytes(&files.path).map_or(-1.0, |b| (b >> 20) as f64);
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| start.elapsed() < d) {
         let reason = format!("recording into {}", files.path.display());
-        let c = [
-            ("messages", messages as f64),
-            ("dropped", dropped.load(Ordering::Relaxed) as f64),
-            ("bytes", bytes as f64),
-            ("free_disk_mb", free_mb),
-        ];
+        let c = status_counters(messages, dropped.load(Ordering::Relaxed), bytes, free_mb);
         beat.tick(ComponentState::Active, reason, c);
         match rx.recv_timeout(Duration::from_millis(20)) {
             Ok(first) => {
@@ -373,12 +383,7 @@ pub fn record(
         }
     }
     let reason = stopped.clone().unwrap_or_else(|| "stopping".into());
-    let c = [
-        ("messages", messages as f64),
-        ("dropped", dropped.load(Ordering::Relaxed) as f64),
-        ("bytes", bytes as f64),
-        ("free_disk_mb", free_mb),
-    ];
+    let c = status_counters(messages, dropped.load(Ordering::Relaxed), bytes, free_mb);
     beat.tick(ComponentState::Poweroff, reason, c);
     drop(beat);
     let _ = token.undeclare().wait();

@@ -27,6 +27,43 @@ fn fleet_up(net: &Net, out: &std::path::Path, extra: &[&str]) -> Output {
         .unwrap()
 }
 
+/// A real-time `fleet up` of `steps` frames in the background.
+fn spawn_up(net: &Net, out: &std::path::Path, steps: u64) -> std::process::Child {
+    Process::new(bin("fleet"))
+        .arg("up")
+        .arg(scenario_path())
+        .args([
+            "--out",
+            out.to_str().unwrap(),
+            "--no-rrd",
+            "--clock",
+            "realtime",
+        ])
+        .args(["--steps", &steps.to_string()])
+        .args(net.args())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits (a minute at most) for a command of step `k` or later on `sub`.
+fn wait_for_step(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    k: u64,
+) {
+    loop {
+        let sample = sub
+            .recv_timeout(Duration::from_secs(60))
+            .unwrap()
+            .expect("commands within a minute");
+        let cmd: Command = interfaces::codec::decode(&sample.payload().to_bytes()).unwrap();
+        if cmd.step >= k {
+            return;
+        }
+    }
+}
+
 fn scenario() -> Scenario {
     Scenario::from_file(scenario_path()).unwrap()
 }
@@ -141,23 +178,7 @@ fn a_killed_controller_stops_its_base_and_is_reported_by_its_neighbours() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let net = Net::new("kill");
     let out = tmp("kill");
-    let child = Process::new(bin("fleet"))
-        .arg("up")
-        .arg(scenario_path())
-        .args([
-            "--out",
-            out.to_str().unwrap(),
-            "--no-rrd",
-            "--clock",
-            "realtime",
-            "--steps",
-            "300",
-        ])
-        .args(net.args())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = spawn_up(&net, &out, 300);
     // Wait for robot 3's command of step 100, then kill its controller.
     let session = net.session();
     let keys = Keys::new(net.namespace.clone());
@@ -166,16 +187,7 @@ fn a_killed_controller_stops_its_base_and_is_reported_by_its_neighbours() {
         .wait()
         .unwrap();
     let kill_step = 100;
-    loop {
-        let sample = sub
-            .recv_timeout(Duration::from_secs(60))
-            .unwrap()
-            .expect("robot 3 commands within a minute");
-        let cmd: Command = interfaces::codec::decode(&sample.payload().to_bytes()).unwrap();
-        if cmd.step >= kill_step {
-            break;
-        }
-    }
+    wait_for_step(&sub, kill_step);
     let pids = pids_with(&["controller", "run", "--robot", "3", &net.namespace]);
     assert_eq!(pids.len(), 1, "robot 3's controller: {pids:?}");
     nix::sys::signal::kill(
@@ -291,23 +303,7 @@ fn when_the_camera_stops_every_controller_goes_critical_and_holds_zero() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let net = Net::new("camera");
     let out = tmp("camera");
-    let child = Process::new(bin("fleet"))
-        .arg("up")
-        .arg(scenario_path())
-        .args([
-            "--out",
-            out.to_str().unwrap(),
-            "--no-rrd",
-            "--clock",
-            "realtime",
-            "--steps",
-            "200",
-        ])
-        .args(net.args())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = spawn_up(&net, &out, 200);
     let session = net.session();
     let keys = Keys::new(net.namespace.clone());
     let cmds = session
@@ -318,16 +314,7 @@ fn when_the_camera_stops_every_controller_goes_critical_and_holds_zero() {
         .declare_subscriber(keys.all_robots(Stream::StateChange))
         .wait()
         .unwrap();
-    loop {
-        let sample = cmds
-            .recv_timeout(Duration::from_secs(60))
-            .unwrap()
-            .expect("commands within a minute");
-        let cmd: Command = interfaces::codec::decode(&sample.payload().to_bytes()).unwrap();
-        if cmd.step >= 60 {
-            break;
-        }
-    }
+    wait_for_step(&cmds, 60);
     let killed_at = interfaces::Stamp(
         std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -393,39 +380,14 @@ fn ctrl_c_of_fleet_up_is_an_e_stop() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let net = Net::new("ctrlc");
     let out = tmp("ctrlc");
-    let child = Process::new(bin("fleet"))
-        .arg("up")
-        .arg(scenario_path())
-        .args([
-            "--out",
-            out.to_str().unwrap(),
-            "--no-rrd",
-            "--clock",
-            "realtime",
-            "--steps",
-            "400",
-        ])
-        .args(net.args())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = spawn_up(&net, &out, 400);
     let session = net.session();
     let keys = Keys::new(net.namespace.clone());
     let cmds = session
         .declare_subscriber(keys.all_robots(Stream::Cmd))
         .wait()
         .unwrap();
-    loop {
-        let sample = cmds
-            .recv_timeout(Duration::from_secs(60))
-            .unwrap()
-            .expect("commands within a minute");
-        let cmd: Command = interfaces::codec::decode(&sample.payload().to_bytes()).unwrap();
-        if cmd.step >= 40 {
-            break;
-        }
-    }
+    wait_for_step(&cmds, 40);
     drop(cmds);
     let _ = session.close().wait();
     nix::sys::signal::kill(

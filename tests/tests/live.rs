@@ -139,23 +139,28 @@ fn a_stepped_live_run_is_the_lockstep_run_bit_for_bit() {
 }
 
 /// The step by which a real-time run of the paper scenario has converged (lockstep: 110). Real
-/// time is not deterministic: seven runs of this test on the 2-core development machine
-/// (2026-12-15) converged at steps 109, 109, 109, 119, 128, 158 and 167, so the bound leaves room
-/// above the spread and still fails a run that does not converge within its 300 steps.
-const REALTIME_CONVERGED_BY: u64 = 200;
+/// time is not deterministic: nine runs of this test on the 2-core development machine
+/// (2026-12-15) converged at steps 109, 109, 109, 109, 119, 128, 158, 167 and 210; the slow ones
+/// followed a stall of the whole machine (every process silent for 0.1 to 0.25 s) in the first
+/// 30 steps, after which the formation took a longer way. The run has 400 steps and the bound
+/// leaves room above the spread; a run that does not converge still fails.
+const REALTIME_CONVERGED_BY: u64 = 300;
+/// Steps of the real-time run.
+const REALTIME_STEPS: u64 = 400;
 
 #[test]
 fn a_real_time_live_run_converges() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let net = Net::new("realtime");
     let out = tmp("realtime");
-    let o = fleet_up(&net, &out, &["--clock", "realtime", "--steps", "300"]);
+    let steps = REALTIME_STEPS.to_string();
+    let o = fleet_up(&net, &out, &["--clock", "realtime", "--steps", &steps]);
     let stdout = String::from_utf8_lossy(&o.stdout);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}\n{stdout}");
     let (r, _) = report(&out);
     assert!(
-        r.complete_steps >= 290,
+        r.complete_steps >= REALTIME_STEPS - 10,
         "{} complete steps\n{stderr}",
         r.complete_steps
     );

@@ -1165,4 +1165,95 @@ mod tests {
             matches!(&r[..], [(1, MavMessage::MISSION_COUNT(m))] if m.count == 0 && m.target_system == 42 && m.target_component == 7)
         );
     }
+
+    /// Wire input never panics the gateway: random datagrams, and valid frames with bytes
+    /// flipped, cut or appended, through the crate's reader and the gateway; random and mutated
+    /// JSON through its Zenoh side. Seeded, so a failure is reproducible.
+    #[test]
+    fn random_and_mutated_input_never_panics() {
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut rnd = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        let mut gw = Gateway::new(origin());
+        gw.on_zenoh(
+            0,
+            RobotId(1),
+            Stream::Heartbeat,
+            &bridge_beat(1, ComponentState::Active, true),
+        );
+        let long = MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+            param1: 1.0,
+            param2: 0.0,
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            target_system: 1,
+            target_component: 1,
+            confirmation: 0,
+        });
+        let valid = gw.frame(1, &long);
+        let mut parsed = 0;
+        for n in 0..100_000u64 {
+            let mut d = if n % 2 == 0 {
+                (0..(rnd() % 300)).map(|_| rnd() as u8).collect::<Vec<u8>>()
+            } else {
+                valid.clone()
+            };
+            if n % 2 == 1 {
+                for _ in 0..(1 + rnd() % 4) {
+                    let at = (rnd() as usize) % d.len();
+                    d[at] = rnd() as u8;
+                }
+                match rnd() % 3 {
+                    0 => d.truncate((rnd() as usize) % d.len()),
+                    1 => d.extend((0..(rnd() % 40)).map(|_| rnd() as u8)),
+                    _ => {}
+                }
+            }
+            if n % 5 == 0 {
+                // Random bytes after a valid start of frame.
+                d.insert(0, 0xFD);
+            }
+            let mut r = mavlink::MavlinkReader::new(&d[..]);
+            while let Ok((h, m)) = r.read_any_message::<MavMessage>() {
+                parsed += 1;
+                let _ = gw.on_mavlink(n, Stamp(n), (h.system_id as u8, h.component_id), &m);
+            }
+            let _ = gw.poll(n);
+        }
+        assert!(
+            parsed > 0,
+            "some mutated frames still parse (the CRC does not catch them all)"
+        );
+        let hb = bridge_beat(1, ComponentState::Active, true);
+        for n in 0..20_000u64 {
+            let mut d = hb.clone();
+            for _ in 0..(1 + rnd() % 3) {
+                let at = (rnd() as usize) % d.len();
+                d[at] = rnd() as u8;
+            }
+            if n % 3 == 0 {
+                d.truncate((rnd() as usize) % d.len());
+            }
+            for st in [
+                Stream::Heartbeat,
+                Stream::Status,
+                Stream::Pose,
+                Stream::Odom,
+                Stream::StateChange,
+                Stream::Event,
+                Stream::ControllerEvent,
+            ] {
+                let _ = gw.on_zenoh(n, RobotId((rnd() % 300) as u16), st, &d);
+            }
+        }
+        let _ = (gw.slow(1_000_000), gw.fast(1_000_000));
+    }
 }

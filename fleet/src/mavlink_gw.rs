@@ -1171,13 +1171,8 @@ mod tests {
     /// JSON through its Zenoh side. Seeded, so a failure is reproducible.
     #[test]
     fn random_and_mutated_input_never_panics() {
-        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
-        let mut rnd = move || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
+        let mut rng = interfaces::fuzz::Rng::new(14);
+        let mut rnd = move || rng.next_u64();
         let mut gw = Gateway::new(origin());
         gw.on_zenoh(
             0,

@@ -23,39 +23,29 @@ pub struct Info {
 /// Reads every message of an MCAP file held in memory.
 pub fn read(bytes: &[u8]) -> Info {
     let mut info = Info::default();
-    let stream = match mcap::MessageStream::new(bytes) {
-        Ok(s) => s,
-        Err(e) => {
-            info.truncated = Some(e.to_string());
-            return info;
-        }
-    };
     let mut last_publish: BTreeMap<String, u64> = BTreeMap::new();
-    for m in stream {
-        let m = match m {
-            Ok(m) => m,
-            Err(e) => {
-                info.truncated = Some(e.to_string());
-                break;
+    let channels = &mut info.channels;
+    info.truncated = crate::read::scan(
+        bytes,
+        |_| {},
+        |m| {
+            let c = channels
+                .entry(m.topic.clone())
+                .or_insert_with(|| ChannelInfo {
+                    schema: m.schema.clone(),
+                    first_log_time: m.log_time,
+                    monotonic: true,
+                    ..ChannelInfo::default()
+                });
+            c.messages += 1;
+            c.last_log_time = m.log_time;
+            let last = last_publish.entry(m.topic).or_insert(0);
+            if m.publish_time < *last {
+                c.monotonic = false;
             }
-        };
-        let c = info
-            .channels
-            .entry(m.channel.topic.clone())
-            .or_insert_with(|| ChannelInfo {
-                schema: m.channel.schema.as_ref().map(|s| s.name.clone()),
-                first_log_time: m.log_time,
-                monotonic: true,
-                ..ChannelInfo::default()
-            });
-        c.messages += 1;
-        c.last_log_time = m.log_time;
-        let last = last_publish.entry(m.channel.topic.clone()).or_insert(0);
-        if m.publish_time < *last {
-            c.monotonic = false;
-        }
-        *last = m.publish_time;
-    }
+            *last = m.publish_time;
+        },
+    );
     info
 }
 
@@ -150,5 +140,38 @@ mod tests {
         assert_eq!(info.channels[&key].messages, 60);
         assert!(info.truncated.is_some());
         drop(sink);
+    }
+
+    /// A damaged file (bytes flipped, cut, repeated) never panics or aborts the readers: they
+    /// return what they can and say where they stopped.
+    #[test]
+    fn mutated_recordings_never_panic_the_readers() {
+        use interfaces::fuzz::{mutate, Rng};
+        let dir = std::env::temp_dir().join(format!("adrfc-rec-fuzz-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("f.mcap");
+        let keys = Keys::new("t");
+        let key = keys.robot(RobotId(1), Stream::Pose);
+        let mut sink = McapSink::create(&path, keys.clone(), Default::default()).unwrap();
+        for k in 0..20 {
+            sink.record(&key, &pose(k), 1_000 + k).unwrap();
+        }
+        sink.finish().unwrap();
+        let valid = std::fs::read(&path).unwrap();
+        assert!(crate::read::parse(&valid).unwrap().truncated.is_none());
+        let mut rng = Rng::new(13);
+        let (mut whole, mut cut) = (0, 0);
+        for _ in 0..3_000 {
+            let m = mutate(&mut rng, &valid);
+            let _ = read(&m);
+            match crate::read::parse(&m) {
+                Ok(r) if r.truncated.is_none() => whole += 1,
+                Ok(_) => cut += 1,
+                Err(_) => {}
+            }
+        }
+        // Mutations of padding or the summary leave the file whole; most cut it.
+        assert!(whole > 0 && cut > 0, "{whole} whole, {cut} cut");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -207,15 +207,6 @@ fn sim(
                      detections: u64,
                      dropouts: u64,
                      recent: &mut VecDeque<Instant>| {
-        let stamp = system_stamp();
-        let put = |stream: Stream, b: Result<Vec<u8>, _>| {
-            if let Ok(b) = b {
-                send(keys.robot(RobotId(0), stream), b);
-            }
-        };
-        if let Some(c) = tel.set(stamp, state.0, state.1, false) {
-            put(Stream::StateChange, codec::encode(&c));
-        }
         while recent
             .front()
             .is_some_and(|t| t.elapsed() > Duration::from_secs(1))
@@ -223,16 +214,22 @@ fn sim(
             recent.pop_front();
         }
         let rate = recent.len() as f64;
-        if let Some((hb, st)) = tel.beat(up.elapsed().as_secs_f64(), stamp, || {
-            counters([
-                ("frames", frames as f64),
-                ("frame_rate", rate),
-                ("detections", detections as f64),
-                ("dropouts", dropouts as f64),
-            ])
-        }) {
-            put(Stream::Heartbeat, codec::encode(&hb));
-            put(Stream::Status, codec::encode(&st));
+        let out = tel.update(
+            up.elapsed().as_secs_f64(),
+            system_stamp(),
+            state.0,
+            state.1,
+            || {
+                counters([
+                    ("frames", frames as f64),
+                    ("frame_rate", rate),
+                    ("detections", detections as f64),
+                    ("dropouts", dropouts as f64),
+                ])
+            },
+        );
+        for (stream, b) in out {
+            send(keys.robot(RobotId(0), stream), b);
         }
     };
     let absorb = |i: Input,

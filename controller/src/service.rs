@@ -272,6 +272,10 @@ impl Live<'_> {
 
     /// Heartbeat and status when due. Solve times and Nash rounds are over the last second.
     fn beat(&mut self) {
+        // Called from every wait: the counters are gathered only when a beat is due.
+        if !self.tel.is_due(self.started.elapsed().as_secs_f64()) {
+            return;
+        }
         let now = Instant::now();
         while self
             .recent

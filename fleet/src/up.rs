@@ -570,23 +570,15 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
                 state: interfaces::telemetry::ComponentState,
                 reason: String,
                 c: [(&str, f64); 3]| {
-        let stamp = crate::ops::now();
-        let put = |stream: Stream, b: Result<Vec<u8>, interfaces::codec::CodecError>| {
-            if let Ok(b) = b {
-                let _ = session
-                    .put(keys.robot(interfaces::RobotId(0), stream), b)
-                    .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                    .wait();
-            }
-        };
-        if let Some(ch) = tel.set(stamp, state, reason, false) {
-            put(Stream::StateChange, interfaces::codec::encode(&ch));
-        }
-        if let Some((hb, st)) = tel.beat(run_start.elapsed().as_secs_f64(), stamp, || {
+        let now = run_start.elapsed().as_secs_f64();
+        let out = tel.update(now, crate::ops::now(), state, reason, || {
             interfaces::telemetry::counters(c)
-        }) {
-            put(Stream::Heartbeat, interfaces::codec::encode(&hb));
-            put(Stream::Status, interfaces::codec::encode(&st));
+        });
+        for (stream, b) in out {
+            let _ = session
+                .put(keys.robot(interfaces::RobotId(0), stream), b)
+                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                .wait();
         }
     };
     loop {

@@ -227,9 +227,14 @@ impl Default for BeatClock {
 }
 
 impl BeatClock {
+    /// Whether a beat is due at `now` seconds (without restarting the clock).
+    pub fn is_due(&self, now: f64) -> bool {
+        self.last.is_none_or(|t| now - t >= self.period)
+    }
+
     /// True (and the clock restarts) when a beat is due at `now` seconds.
     pub fn due(&mut self, now: f64) -> bool {
-        if self.last.is_none_or(|t| now - t >= self.period) {
+        if self.is_due(now) {
             self.last = Some(now);
             true
         } else {
@@ -348,6 +353,44 @@ impl Telemetry {
             links: self.links.snapshot(),
         };
         Some((hb, st))
+    }
+}
+
+impl Telemetry {
+    /// Whether the next heartbeat is due at `now` (so that a caller can skip gathering its
+    /// counters otherwise).
+    pub fn is_due(&self, now: f64) -> bool {
+        self.clock.is_due(now)
+    }
+
+    /// One pass of a component's loop: moves the state machine to `state` and returns what to
+    /// publish, encoded, by stream: the state change if the state moved, then the heartbeat and
+    /// status if due (`counters` is only asked for then).
+    pub fn update(
+        &mut self,
+        now: f64,
+        stamp: crate::ids::Stamp,
+        state: ComponentState,
+        reason: impl Into<String>,
+        counters: impl FnOnce() -> BTreeMap<String, f64>,
+    ) -> Vec<(Stream, Vec<u8>)> {
+        let mut out = Vec::new();
+        if let Some(c) = self.set(stamp, state, reason, false) {
+            out.extend(
+                crate::codec::encode(&c)
+                    .ok()
+                    .map(|b| (Stream::StateChange, b)),
+            );
+        }
+        if let Some((hb, st)) = self.beat(now, stamp, counters) {
+            out.extend(
+                crate::codec::encode(&hb)
+                    .ok()
+                    .map(|b| (Stream::Heartbeat, b)),
+            );
+            out.extend(crate::codec::encode(&st).ok().map(|b| (Stream::Status, b)));
+        }
+        out
     }
 }
 

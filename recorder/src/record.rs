@@ -9,7 +9,7 @@
 use crate::rerun_sink::{RerunError, RerunSink, Target};
 use crate::sink::{Counts, McapSink, SinkError};
 use interfaces::config::Scenario;
-use interfaces::keys::{Keys, Stream};
+use interfaces::keys::Keys;
 use interfaces::net::NetSettings;
 use interfaces::telemetry::{counters, ComponentState, Telemetry};
 use interfaces::{Component, RobotId, Sender, Stamp};
@@ -240,27 +240,17 @@ struct Beat<'a> {
 }
 
 impl Beat<'_> {
-    fn send<T: serde::Serialize>(&self, stream: Stream, msg: &T) {
-        if let Ok(b) = interfaces::codec::encode(msg) {
+    fn tick(&mut self, state: ComponentState, reason: String, c: [(&str, f64); 4]) {
+        let now = self.up.elapsed().as_secs_f64();
+        for (stream, b) in self
+            .tel
+            .update(now, Stamp(now_ns()), state, reason, || counters(c))
+        {
             let _ = self
                 .session
                 .put(self.keys.robot(RobotId(0), stream), b)
                 .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
                 .wait();
-        }
-    }
-
-    fn tick(&mut self, state: ComponentState, reason: String, c: [(&str, f64); 4]) {
-        let stamp = Stamp(now_ns());
-        if let Some(ch) = self.tel.set(stamp, state, reason, false) {
-            self.send(Stream::StateChange, &ch);
-        }
-        if let Some((hb, st)) = self
-            .tel
-            .beat(self.up.elapsed().as_secs_f64(), stamp, || counters(c))
-        {
-            self.send(Stream::Heartbeat, &hb);
-            self.send(Stream::Status, &st);
         }
     }
 }

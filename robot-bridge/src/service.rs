@@ -217,46 +217,53 @@ impl<'a> Io<'a> {
     fn telemetry(&mut self, core: &BridgeCore, stamp: Stamp, extra: &[(&str, f64)]) {
         let (state, reason) = core.state();
         self.tel.set_armed(core.armed());
-        if let Some(c) = self.tel.set(stamp, state, reason, false) {
-            self.send(Stream::StateChange, &c);
-        }
-        self.beat(core, stamp, extra);
+        self.publish(core, stamp, state, reason, extra);
     }
 
-    fn beat(&mut self, core: &BridgeCore, stamp: Stamp, extra: &[(&str, f64)]) {
+    /// The state machine moved to `state`; its change, heartbeat and status as they are due.
+    fn publish(
+        &mut self,
+        core: &BridgeCore,
+        stamp: Stamp,
+        state: ComponentState,
+        reason: String,
+        extra: &[(&str, f64)],
+    ) {
         let c = core.counters();
-        let beat = self
-            .tel
-            .beat(self.started.elapsed().as_secs_f64(), stamp, || {
-                counters(
-                    [
-                        ("commands_applied", c.applied as f64),
-                        ("commands_clamped", c.clamped as f64),
-                        ("commands_refused", c.refused as f64),
-                        ("commands_disarmed", c.disarmed as f64),
-                        ("watchdog_stops", c.watchdog_stops as f64),
-                    ]
-                    .into_iter()
-                    .chain(extra.iter().copied()),
-                )
-            });
-        if let Some((hb, st)) = beat {
-            self.send(Stream::Heartbeat, &hb);
-            self.send(Stream::Status, &st);
+        let now = self.started.elapsed().as_secs_f64();
+        let out = self.tel.update(now, stamp, state, reason, || {
+            counters(
+                [
+                    ("commands_applied", c.applied as f64),
+                    ("commands_clamped", c.clamped as f64),
+                    ("commands_refused", c.refused as f64),
+                    ("commands_disarmed", c.disarmed as f64),
+                    ("watchdog_stops", c.watchdog_stops as f64),
+                ]
+                .into_iter()
+                .chain(extra.iter().copied()),
+            )
+        });
+        for (stream, b) in out {
+            let _ = self
+                .session
+                .put(self.keys.robot(self.robot, stream), b)
+                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                .wait();
         }
     }
 
     /// The last state change, with a heartbeat and the final counters (so that every view and
     /// the recording see the poweroff).
     fn poweroff(&mut self, core: &BridgeCore, stamp: Stamp) {
-        if let Some(c) = self
-            .tel
-            .set(stamp, ComponentState::Poweroff, "shutting down", false)
-        {
-            self.send(Stream::StateChange, &c);
-        }
         self.tel.set_armed(false);
-        self.beat(core, stamp, &[]);
+        self.publish(
+            core,
+            stamp,
+            ComponentState::Poweroff,
+            "shutting down".into(),
+            &[],
+        );
     }
 }
 

@@ -17,7 +17,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{channel, RecvTimeoutError};
 use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 use zenoh::Wait;
 
 #[derive(Parser, Debug)]
@@ -91,13 +91,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn system_stamp() -> Stamp {
-    Stamp(
-        SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64),
-    )
-}
+use interfaces::clock::system_stamp;
 
 enum Input {
     Truth(Vec<u8>),

@@ -23,7 +23,7 @@ use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{channel, Receiver, RecvTimeoutError};
 use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 use zenoh::Wait;
 
 /// How the service runs.
@@ -48,13 +48,7 @@ pub struct ServiceConfig {
 }
 
 /// Nanoseconds since the UNIX epoch: the real-time clock of the stack.
-pub fn system_stamp() -> Stamp {
-    Stamp(
-        SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64),
-    )
-}
+pub use interfaces::clock::system_stamp;
 
 /// Why the service could not run.
 #[derive(Debug, thiserror::Error)]

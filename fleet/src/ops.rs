@@ -10,7 +10,7 @@ use interfaces::telemetry::{ArmCommand, ComponentState, Estop, Heartbeat};
 use interfaces::{Component, RobotId, Stamp};
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::mpsc::channel;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 use zenoh::Wait;
 
 /// What is asked of the bridges.
@@ -34,13 +34,8 @@ pub struct OrderOutcome {
     pub first_put: Option<Instant>,
 }
 
-pub fn now() -> Stamp {
-    Stamp(
-        SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64),
-    )
-}
+/// The stack's real-time clock (see `interfaces::clock::system_stamp`).
+pub use interfaces::clock::system_stamp as now;
 
 enum Input {
     Alive(u16, bool),

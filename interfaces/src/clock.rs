@@ -3,6 +3,16 @@
 use std::fmt;
 use std::str::FromStr;
 
+/// The real-time clock of the stack: nanoseconds since the UNIX epoch. For drivers only (cores
+/// take time as a value).
+pub fn system_stamp() -> crate::ids::Stamp {
+    crate::ids::Stamp(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64),
+    )
+}
+
 /// How time advances in a live run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Clock {

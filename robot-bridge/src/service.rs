@@ -18,7 +18,7 @@ use plant::{Pose2, SimRobot};
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
@@ -50,13 +50,7 @@ pub enum ServiceError {
 }
 
 /// The bridge's clock: nanoseconds since the UNIX epoch (command validity is compared with it).
-pub fn now_stamp() -> Stamp {
-    Stamp(
-        SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64),
-    )
-}
+pub use interfaces::clock::system_stamp as now_stamp;
 
 pub fn open_session(net: &NetSettings) -> zenoh::Result<zenoh::Session> {
     let mut config = zenoh::Config::default();

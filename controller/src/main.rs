@@ -102,7 +102,11 @@ fn main() -> ExitCode {
                 pose_timeout,
                 net,
             ) {
-                Ok(()) => ExitCode::SUCCESS,
+                Ok(None) => ExitCode::SUCCESS,
+                Ok(Some(k)) => {
+                    eprintln!("controller[{robot}]: crashed at step {k} (injected by [faults])");
+                    ExitCode::from(service::CRASH_EXIT)
+                }
                 Err(e) => {
                     eprintln!("error: {e:#}");
                     ExitCode::from(2)
@@ -124,7 +128,7 @@ fn run(
     stepped_timeout: f64,
     pose_timeout: f64,
     net: NetArgs,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<Option<u64>> {
     if s.index_of(robot).is_none() {
         let ids: Vec<String> = s.robots.iter().map(|r| r.id.to_string()).collect();
         bail!(
@@ -188,5 +192,5 @@ fn run(
         summary.pose_timeouts,
         summary.undecodable
     );
-    Ok(())
+    Ok(summary.crashed)
 }

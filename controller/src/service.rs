@@ -10,10 +10,12 @@ use crate::online::nash::{shifted, PlanBook};
 use crate::online::node::RobotController;
 use interfaces::clock::Clock;
 use interfaces::codec;
-use interfaces::config::{Method, Scenario};
+use interfaces::config::{FaultStream, Method, Scenario};
+use interfaces::faults::{Delivery, Injector, MessageId};
 use interfaces::keys::{Keys, Stream};
 use interfaces::msg::{
-    Command, ControllerEvent, ControllerEventKind, HasHeader, Plan, Pose, StepTrace, TraceRound,
+    Command, ControllerEvent, ControllerEventKind, FaultEvent, FaultKind, HasHeader, Plan, Pose,
+    StepTrace, TraceRound,
 };
 use interfaces::net::NetSettings;
 use interfaces::telemetry::{counters, ComponentState, Telemetry};
@@ -104,7 +106,14 @@ pub struct Summary {
     /// Poses of frames already stepped past (not used).
     pub stale_poses: u64,
     pub nash_rounds: u64,
+    /// The step of an injected crash (`[faults] crashes`): the service stopped there as if
+    /// killed, without a goodbye.
+    pub crashed: Option<u64>,
 }
+
+/// The exit status of a controller stopped by an injected crash (EX_TEMPFAIL): `fleet up`
+/// restarts it when the crash has a `restart_after`.
+pub const CRASH_EXIT: u8 = 75;
 
 struct Live<'a> {
     cfg: &'a ServiceConfig,
@@ -131,6 +140,19 @@ struct Live<'a> {
     /// The last second's steps: (end, solve time s, Nash rounds).
     recent: VecDeque<(Instant, f64, u32)>,
     fallbacks: u64,
+    /// The scenario's `[faults]`, applied to what arrives (the injection layer of the live
+    /// stack: real processes see the faults a lockstep run would).
+    inj: Injector,
+    /// Delayed messages and when they arrive.
+    held: Vec<(Instant, Held)>,
+    /// Message faults since the last step's events: (stream, sender, kind) -> count.
+    injected: BTreeMap<(FaultStream, Option<RobotId>, FaultKind), u32>,
+}
+
+/// A delayed message.
+enum Held {
+    Pose(Pose),
+    Plan(Plan),
 }
 
 impl Live<'_> {
@@ -319,28 +341,137 @@ impl Live<'_> {
         }
     }
 
+    /// A pose of this robot, after the injection layer: a frame already stepped past is not
+    /// used (late, repeated, or a restarted camera counting from 0 again).
+    fn take_pose(&mut self, p: Pose) {
+        if self.last_frame.is_some_and(|f| p.frame <= f)
+            || self.poses.back().is_some_and(|q| p.frame <= q.frame)
+        {
+            self.summary.stale_poses += 1;
+            return;
+        }
+        // A frame number far beyond the last one is not a camera's next frame (the virtual
+        // robot would step there one sample at a time).
+        let from = self.last_frame.unwrap_or(0);
+        if p.frame.saturating_sub(from) > MAX_FRAME_JUMP {
+            self.summary.undecodable += 1;
+            return;
+        }
+        self.last_pose_at = Some(Instant::now());
+        self.poses.push_back(p);
+    }
+
+    /// What the `[faults]` table does to message `m` (None: nothing, take it as it is).
+    fn inject(&mut self, m: MessageId, from: Option<RobotId>) -> Option<Delivery> {
+        if self.inj.is_empty() {
+            return None;
+        }
+        let d = self.inj.deliver(&m);
+        if !d.faulted() {
+            return None;
+        }
+        for kind in d.kinds() {
+            *self.injected.entry((m.stream, from, kind)).or_default() += 1;
+        }
+        Some(d)
+    }
+
+    /// A message through the injection layer arrives after `delay` seconds (at once for 0).
+    fn arrive(&mut self, delay: f64, h: Held) {
+        if delay <= 0.0 {
+            self.release(h);
+        } else {
+            self.held
+                .push((Instant::now() + Duration::from_secs_f64(delay), h));
+        }
+    }
+
+    fn release(&mut self, h: Held) {
+        match h {
+            Held::Pose(p) => self.take_pose(p),
+            Held::Plan(p) => {
+                self.book.insert(p);
+            }
+        }
+    }
+
+    /// Delayed messages whose time has come.
+    fn release_due(&mut self) {
+        if self.held.is_empty() {
+            return;
+        }
+        let now = Instant::now();
+        let (due, later): (Vec<_>, Vec<_>) = std::mem::take(&mut self.held)
+            .into_iter()
+            .partition(|(t, _)| *t <= now);
+        self.held = later;
+        for (_, h) in due {
+            self.release(h);
+        }
+    }
+
+    /// The step's injected faults as events on this robot's `fault/event`: the scheduled ones
+    /// that concern the controller (partitions, crash, restart) between the last step and k,
+    /// and the message faults counted since the last step.
+    fn fault_events(&mut self, after: Option<u64>, k: u64) {
+        if self.inj.is_empty() {
+            return;
+        }
+        let stamp = self.now();
+        let lo = after.map_or(0, |a| a.saturating_add(1));
+        let mut events: Vec<FaultEvent> = self
+            .inj
+            .scheduled_in(lo, k)
+            .into_iter()
+            .filter(|f| {
+                f.robot == self.cfg.robot
+                    && matches!(f.kind, FaultKind::PartitionStart | FaultKind::PartitionEnd)
+            })
+            .map(|f| FaultEvent {
+                header: self.header(stamp),
+                robot: self.cfg.robot,
+                kind: f.kind,
+                step: f.step,
+                stream: None,
+                from: None,
+                count: 1,
+                detail: f.detail,
+            })
+            .collect();
+        for ((stream, from, kind), count) in std::mem::take(&mut self.injected) {
+            let src = from.map_or(String::new(), |f| format!(" from robot {f}"));
+            events.push(FaultEvent {
+                header: self.header(stamp),
+                robot: self.cfg.robot,
+                kind,
+                step: k,
+                stream: Some(stream.as_str().to_owned()),
+                from,
+                count,
+                detail: format!(
+                    "{count} {} message(s){src} {kind:?} before step {k}",
+                    stream.as_str()
+                ),
+            });
+        }
+        for ev in events {
+            self.put(Stream::Fault, &ev);
+        }
+    }
+
     fn absorb(&mut self, input: Input) {
         match input {
             Input::Pose(bytes) => match codec::decode::<Pose>(&bytes) {
                 Ok(p) if p.robot == self.cfg.robot => {
                     self.tel.links.observe(&p.header, Stream::Pose);
-                    if self.last_frame.is_some_and(|f| p.frame <= f)
-                        || self.poses.back().is_some_and(|q| p.frame <= q.frame)
-                    {
-                        // A frame already stepped past (late, repeated, or a restarted camera
-                        // counting from 0 again): not used, counted.
-                        self.summary.stale_poses += 1;
-                        return;
+                    let m = MessageId::pose(self.cfg.robot, p.frame);
+                    if let Some(d) = self.inject(m, None) {
+                        for delay in d.copies {
+                            self.arrive(delay, Held::Pose(p.clone()));
+                        }
+                    } else {
+                        self.take_pose(p);
                     }
-                    // A frame number far beyond the last one is not a camera's next frame (the
-                    // virtual robot would step there one sample at a time).
-                    let from = self.last_frame.unwrap_or(0);
-                    if p.frame.saturating_sub(from) > MAX_FRAME_JUMP {
-                        self.summary.undecodable += 1;
-                        return;
-                    }
-                    self.last_pose_at = Some(Instant::now());
-                    self.poses.push_back(p);
                 }
                 Ok(_) => {}
                 Err(_) => self.summary.undecodable += 1,
@@ -349,7 +480,15 @@ impl Live<'_> {
             Input::Plan(from, bytes) => match codec::decode::<Plan>(&bytes) {
                 Ok(p) if p.robot == from && self.neighbours.contains(&p.robot) => {
                     self.tel.links.observe(&p.header, Stream::Plan);
-                    self.book.insert(p);
+                    let m = MessageId::plan(p.robot, self.cfg.robot, p.step, p.round, p.done);
+                    if let Some(d) = self.inject(m, Some(p.robot)) {
+                        for delay in d.copies {
+                            self.arrive(delay, Held::Plan(p.clone()));
+                        }
+                    } else {
+                        // Filed once: a duplicate (step, round, final mark) is refused.
+                        self.book.insert(p);
+                    }
                 }
                 Ok(_) => {}
                 Err(_) => self.summary.undecodable += 1,
@@ -397,6 +536,7 @@ impl Live<'_> {
             while let Ok(i) = self.rx.try_recv() {
                 self.absorb(i);
             }
+            self.release_due();
             self.tick();
             if done(self) {
                 return true;
@@ -408,7 +548,10 @@ impl Live<'_> {
             if now >= deadline {
                 return false;
             }
-            let slice = (deadline - now).min(Duration::from_millis(50));
+            let mut slice = (deadline - now).min(Duration::from_millis(50));
+            if let Some(t) = self.held.iter().map(|(t, _)| *t).min() {
+                slice = slice.min(t.saturating_duration_since(now));
+            }
             match self.rx.recv_timeout(slice) {
                 Ok(i) => self.absorb(i),
                 Err(RecvTimeoutError::Timeout) => {}
@@ -558,6 +701,9 @@ pub fn run(
         failsafe: None,
         recent: VecDeque::new(),
         fallbacks: 0,
+        inj: Injector::of(s),
+        held: Vec::new(),
+        injected: BTreeMap::new(),
     };
     live.beat();
     live.event(
@@ -594,9 +740,68 @@ pub fn run(
         false,
     );
 
+    let mut first_frame: Option<u64> = None;
     while let Some(pose) = live.next_pose() {
         let t0 = Instant::now();
         let k = pose.frame;
+        let first = *first_frame.get_or_insert(k);
+        // An injected crash of a controller that was running before its step: gone at once,
+        // as if killed (no goodbye; the token goes with the session).
+        if let Some(c) = s
+            .faults
+            .crashes
+            .iter()
+            .find(|c| c.robot == cfg.robot && first < c.at_step && k >= c.at_step)
+        {
+            let stamp = live.now();
+            let ev = FaultEvent {
+                header: live.header(stamp),
+                robot: cfg.robot,
+                kind: FaultKind::Crash,
+                step: k,
+                stream: None,
+                from: None,
+                count: 1,
+                detail: format!(
+                    "robot {}'s controller crashes at step {} (injected){}",
+                    cfg.robot,
+                    c.at_step,
+                    c.restart_after
+                        .map_or(String::new(), |r| format!(": restart after {r} steps"))
+                ),
+            };
+            live.put(Stream::Fault, &ev);
+            eprintln!("controller[{}]: {}", cfg.robot, ev.detail);
+            live.summary.crashed = Some(k);
+            return Ok(live.summary.clone());
+        }
+        if live.summary.steps == 0 && k > 0 {
+            // Started into a running fleet (a restart): nothing of the old process is kept.
+            let restart = s
+                .faults
+                .crashes
+                .iter()
+                .any(|c| c.robot == cfg.robot && c.restart_step().is_some_and(|r| r <= k));
+            let detail = format!(
+                "joined at step {k}: estimator from the scenario's estimator_start, neighbours' current plans"
+            );
+            if restart {
+                let stamp = live.now();
+                let ev = FaultEvent {
+                    header: live.header(stamp),
+                    robot: cfg.robot,
+                    kind: FaultKind::Restart,
+                    step: k,
+                    stream: None,
+                    from: None,
+                    count: 1,
+                    detail: detail.clone(),
+                };
+                live.put(Stream::Fault, &ev);
+            }
+            live.event(ControllerEventKind::Rejoined, None, detail);
+        }
+        live.fault_events(live.last_frame, k);
         if live.failsafe.take().is_some() {
             live.event(
                 ControllerEventKind::PosesBack,

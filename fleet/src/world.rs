@@ -5,16 +5,21 @@
 
 use controller::certified::Certified;
 use controller::graph::Topology;
-use controller::online::nash::PlanBook;
+use controller::online::nash::{shifted, PlanBook};
 use controller::online::node::RobotController;
 use interfaces::angle::wrap;
 use interfaces::codec::{self, CodecError};
+use interfaces::config::FaultStream;
 use interfaces::config::{Method, NashStop, Scenario};
+use interfaces::faults::{Delivery, Injector, MessageId};
 use interfaces::keys::Stream;
-use interfaces::msg::{Command, ControlMode, Plan, Pose, SolveStatus, StepTrace, TraceRound};
+use interfaces::msg::{
+    Command, ControlMode, FaultEvent, FaultKind, Plan, Pose, SolveStatus, StepTrace, TraceRound,
+};
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
 use plant::SimRobot;
 use serde::{de::DeserializeOwned, Serialize};
+use std::collections::BTreeMap;
 use std::time::Instant;
 
 #[derive(Debug, thiserror::Error)]
@@ -102,6 +107,10 @@ pub struct RobotSeries {
     pub solver_status: Vec<SolveStatus>,
     pub nash_rounds: Vec<u32>,
     pub step_ms: Vec<f64>,
+    /// Neighbours whose plan was late (lost, delayed) in the step.
+    pub late_plans: Vec<u32>,
+    /// Whether the robot's controller ran the step (not when its pose was lost or it was down).
+    pub stepped: Vec<bool>,
 }
 
 /// A method's run.
@@ -152,14 +161,15 @@ pub fn run_method_with(
     let tracing = watch.wants_messages();
     let ts = s.sampling_period.get();
     let n = s.n_robots();
+    let build = |i: usize| {
+        RobotController::new(s, d, method, i).map_err(|source| RunError::Build {
+            robot: s.robots[i].id.0,
+            source,
+        })
+    };
     let mut ctrls = Vec::with_capacity(n);
     for i in 0..n {
-        ctrls.push(
-            RobotController::new(s, d, method, i).map_err(|source| RunError::Build {
-                robot: s.robots[i].id.0,
-                source,
-            })?,
-        );
+        ctrls.push(build(i)?);
     }
     let mut robots: Vec<SimRobot> = (0..n).map(|i| SimRobot::of_scenario(s, i)).collect();
     let mut series: Vec<RobotSeries> = s
@@ -181,6 +191,15 @@ pub fn run_method_with(
         system: 0,
         component: Component::RobotBridge,
     };
+    let ids: Vec<RobotId> = s.robots.iter().map(|r| r.id).collect();
+    let neighbours: Vec<Vec<RobotId>> = ctrls
+        .iter()
+        .map(|c| c.neighbours().iter().map(|nb| nb.id).collect())
+        .collect();
+    let index: BTreeMap<RobotId, usize> = s.robot_index();
+    let mut net = Net::new(Injector::of(s), n);
+    // Each base's bridge: the newest command it has, and what its wheels do.
+    let mut bases: Vec<Base> = vec![Base::default(); n];
 
     for k in 0..steps {
         let stamp = Stamp::of_step(k, ts);
@@ -188,13 +207,35 @@ pub fn run_method_with(
         let thetas: Vec<f64> = robots.iter().map(|r| r.pose().theta).collect();
         e_f.push(formation_error(&d.topology, &thetas));
 
+        // Scheduled faults of the step: crashes and restarts act now.
+        for f in net.inj.scheduled_at(k) {
+            let Some(&i) = index.get(&f.robot) else {
+                continue;
+            };
+            if f.kind == FaultKind::Restart {
+                // A fresh process: the estimator from the scenario, no plans yet.
+                ctrls[i] = build(i)?;
+                net.books[i] = PlanBook::new();
+            }
+            if tracing {
+                let ev = fault_event(f.robot, k, stamp, f.kind, f.detail);
+                publish(watch, f.robot, Stream::Fault, stamp.0, &ev)?;
+            }
+        }
+        net.arrive(k);
+        let down: Vec<bool> = ids
+            .iter()
+            .map(|&id| net.inj.controller_down(id, k))
+            .collect();
+
         // Step 3: poses from the (simulated) camera; each controller takes its tracking error
-        // against its virtual robot and publishes its warm-start plan.
-        let mut book = PlanBook::new();
+        // against its virtual robot and publishes its warm-start plan. A robot whose pose is
+        // lost (or whose controller is down) does not step.
+        let mut stepping = vec![false; n];
         // Per robot: (warm start, y_e, pose, reference, rounds) until the step's outputs exist.
         let mut traces: Vec<Option<Pending>> = vec![None; n];
         for i in 0..n {
-            let id = s.robots[i].id;
+            let id = ids[i];
             let p = robots[i].pose();
             let true_pose = Pose {
                 header: Header {
@@ -219,7 +260,19 @@ pub fn run_method_with(
                 };
                 publish(watch, id, Stream::Truth, stamp.0, &truth)?;
             }
+            if net.inj.camera_dropout(id, k) {
+                continue;
+            }
+            // CHOICE: a pose that is late at all misses its step (a newer frame is there when
+            // it arrives, and a controller never steps back).
+            if !net.pose_arrives(id, k) {
+                continue;
+            }
             let pose = publish(watch, id, Stream::Pose, stamp.0, &true_pose)?;
+            if down[i] {
+                continue;
+            }
+            stepping[i] = true;
             let t0 = Instant::now();
             let (y_e, plan) = ctrls[i].begin_step(k, stamp, [pose.x, pose.y, pose.theta]);
             ms[i] += t0.elapsed().as_secs_f64() * 1e3;
@@ -232,25 +285,44 @@ pub fn run_method_with(
                     rounds: Vec::new(),
                 });
             }
-            book.insert(publish(watch, id, Stream::Plan, stamp.0, &plan)?);
+            let plan = publish(watch, id, Stream::Plan, stamp.0, &plan)?;
+            net.send_plan(&neighbours[i], &index, &down, &plan);
         }
+        // The neighbours each robot waits for: those whose controller runs (a crashed one's
+        // liveliness token is gone, as in the live stack).
+        let awaited: Vec<Vec<RobotId>> = neighbours
+            .iter()
+            .map(|nb| nb.iter().copied().filter(|j| !down[index[j]]).collect())
+            .collect();
         // Steps 4-6: Nash rounds. Each robot iterates with its neighbours' plans as the live
         // service gets them (the same plan book picks them: round q uses round q-1, or the
         // final plan of a neighbour that stopped) until it stops (the scenario's rule), then
-        // publishes its final plan.
-        let mut active = vec![true; n];
+        // publishes its final plan. A plan that is not there (lost, delayed) is late, as at the
+        // live service's deadline: the round runs with the neighbour's newest plan of the step,
+        // else its last one shifted, and the robot stops iterating after it.
+        let mut active = stepping.clone();
         let mut finals: Vec<Option<Plan>> = vec![None; n];
-        let neighbours: Vec<Vec<RobotId>> = ctrls
-            .iter()
-            .map(|c| c.neighbours().iter().map(|nb| nb.id).collect())
-            .collect();
+        let mut late: Vec<Vec<RobotId>> = vec![Vec::new(); n];
         for q in 1..=q_max {
             let mut changes = vec![0.0f64; n];
+            let mut cut = vec![false; n];
             for i in (0..n).filter(|&i| active[i]) {
-                let inputs: Vec<Plan> = neighbours[i]
-                    .iter()
-                    .filter_map(|&j| book.input_for_round(j, k, q).cloned())
-                    .collect();
+                let book = &net.books[i];
+                let mut inputs: Vec<Plan> = Vec::new();
+                for &j in &awaited[i] {
+                    match book.input_for_round(j, k, q) {
+                        Some(p) => inputs.push(p.clone()),
+                        None => {
+                            late[i].push(j);
+                            cut[i] = true;
+                            inputs.extend(
+                                book.newest_of(j, k)
+                                    .cloned()
+                                    .or_else(|| book.newest_before(j, k).map(|p| shifted(p, k))),
+                            );
+                        }
+                    }
+                }
                 let t0 = Instant::now();
                 let r = ctrls[i].nash_round(q, &inputs);
                 ms[i] += t0.elapsed().as_secs_f64() * 1e3;
@@ -264,34 +336,39 @@ pub fn run_method_with(
                     });
                 }
                 // Filed at once: the other robots' round q asks for round q - 1 plans.
-                book.insert(publish(
-                    watch,
-                    s.robots[i].id,
-                    Stream::Plan,
-                    stamp.0,
-                    &r.plan,
-                )?);
+                let plan = publish(watch, ids[i], Stream::Plan, stamp.0, &r.plan)?;
+                net.send_plan(&neighbours[i], &index, &down, &plan);
             }
             let stop: Vec<bool> = match s.online.nash_stop {
                 NashStop::Neighbourhood => (0..n)
                     .map(|i| {
-                        let decision: Vec<Plan> = neighbours[i]
-                            .iter()
-                            .filter_map(|&j| book.for_decision(j, k, q).cloned())
-                            .collect();
-                        active[i] && ctrls[i].stops_after(q, changes[i], &decision)
+                        if !active[i] || cut[i] {
+                            return active[i];
+                        }
+                        let mut decision: Vec<Plan> = Vec::new();
+                        let mut missing = false;
+                        for &j in &awaited[i] {
+                            match net.books[i].for_decision(j, k, q) {
+                                Some(p) => decision.push(p.clone()),
+                                None => {
+                                    late[i].push(j);
+                                    missing = true;
+                                }
+                            }
+                        }
+                        missing || ctrls[i].stops_after(q, changes[i], &decision)
                     })
                     .collect(),
                 NashStop::Fleet => {
-                    let all = q >= q_max || (0..n).all(|i| changes[i] <= kappa);
-                    vec![all; n]
+                    let all = q >= q_max || (0..n).all(|i| !active[i] || changes[i] <= kappa);
+                    (0..n).map(|i| active[i] && (all || cut[i])).collect()
                 }
             };
             let stopping: Vec<usize> = (0..n).filter(|&i| active[i] && stop[i]).collect();
             for i in stopping {
                 let done = ctrls[i].final_plan();
-                let done = publish(watch, s.robots[i].id, Stream::Plan, stamp.0, &done)?;
-                book.insert(done.clone());
+                let done = publish(watch, ids[i], Stream::Plan, stamp.0, &done)?;
+                net.send_plan(&neighbours[i], &index, &down, &done);
                 finals[i] = Some(done);
                 active[i] = false;
             }
@@ -299,53 +376,74 @@ pub fn run_method_with(
                 break;
             }
         }
+        for l in &mut late {
+            l.sort();
+            l.dedup();
+        }
         watch.step(k, &ctrls);
         // Step 7: commands to the bases; the plant moves one sample.
         for i in 0..n {
-            let id = s.robots[i].id;
-            let t0 = Instant::now();
-            let out = ctrls[i].finish_step();
-            ms[i] += t0.elapsed().as_secs_f64() * 1e3;
-            let cmd = publish(
-                watch,
-                id,
-                Stream::Cmd,
-                stamp.0,
-                &Command {
-                    header: out.state.header,
-                    robot: id,
-                    step: k,
-                    v: out.v,
-                    w: out.w,
-                    valid_until: Stamp::of_step(k + 1, ts),
-                },
-            )?;
+            let id = ids[i];
             let reference = ctrls[i].reference_at(k);
-            if tracing {
-                publish(watch, id, Stream::State, stamp.0, &out.state)?;
-                if let (Some(p), Some(done)) = (traces[i].take(), finals[i].take()) {
-                    let t = StepTrace {
+            let mut row = None;
+            if stepping[i] {
+                let t0 = Instant::now();
+                ctrls[i].count_late_plans(late[i].len() as u64);
+                let out = ctrls[i].finish_step();
+                ms[i] += t0.elapsed().as_secs_f64() * 1e3;
+                let cmd = publish(
+                    watch,
+                    id,
+                    Stream::Cmd,
+                    stamp.0,
+                    &Command {
                         header: out.state.header,
                         robot: id,
                         step: k,
-                        stamp,
-                        y_e: p.y_e,
-                        pose: p.pose,
-                        reference: p.reference,
-                        warm_start: p.warm_start,
-                        rounds: p.rounds,
-                        done,
-                        late: Vec::new(),
                         v: out.v,
                         w: out.w,
-                        u_e: out.u_e,
-                        state: out.state.clone(),
-                    };
-                    publish(watch, id, Stream::Trace, stamp.0, &t)?;
+                        valid_until: Stamp::of_step(k + LOCKSTEP_VALIDITY, ts),
+                    },
+                )?;
+                net.send_cmd(i, id, cmd);
+                if tracing {
+                    publish(watch, id, Stream::State, stamp.0, &out.state)?;
+                    if let (Some(p), Some(done)) = (traces[i].take(), finals[i].take()) {
+                        let t = StepTrace {
+                            header: out.state.header,
+                            robot: id,
+                            step: k,
+                            stamp,
+                            y_e: p.y_e,
+                            pose: p.pose,
+                            reference: p.reference,
+                            warm_start: p.warm_start,
+                            rounds: p.rounds,
+                            done,
+                            late: late[i].clone(),
+                            v: out.v,
+                            w: out.w,
+                            u_e: out.u_e,
+                            state: out.state.clone(),
+                        };
+                        publish(watch, id, Stream::Trace, stamp.0, &t)?;
+                    }
                 }
+                row = Some(out);
             }
+            // The bridge: its newest command while valid, else zero; without its base link
+            // the base keeps its last wheel command until the firmware's timeout.
+            let newest = net.cmds[i]
+                .iter()
+                .filter(|(at, _)| *at <= k)
+                .map(|(_, c)| c)
+                .max_by_key(|c| c.step)
+                .cloned();
+            let link = !net.inj.base_link_down(id, k);
+            let (v, w) = bases[i].wheels(k, stamp, newest.as_ref(), link);
+            net.cmds[i]
+                .retain(|(at, c)| *at > k || newest.as_ref().is_some_and(|n| c.step >= n.step));
             let f_d = robots[i].f_d(k);
-            let st = &out.state;
             let rs = &mut series[i];
             let p = robots[i].pose();
             rs.x.push(p.x);
@@ -354,25 +452,244 @@ pub fn run_method_with(
             rs.x_ref.push(reference[0]);
             rs.y_ref.push(reference[1]);
             rs.theta_ref.push(reference[2]);
-            rs.v.push(cmd.v);
-            rs.w.push(cmd.w);
-            rs.u_e1.push(out.u_e[0]);
-            rs.u_e2.push(out.u_e[1]);
+            rs.v.push(v);
+            rs.w.push(w);
             rs.f_d.push(f_d);
-            rs.f_hat.push(st.f_hat);
-            rs.x_e.push(st.phi_e[0]);
-            rs.y_e.push(st.phi_e[1]);
-            rs.theta_e.push(st.phi_e[2]);
-            rs.theta_e_hat.push(st.phi_hat[2]);
-            rs.mode.push(st.mode);
-            rs.solver_status.push(st.solver_status);
-            rs.nash_rounds.push(st.nash_rounds);
             rs.step_ms.push(ms[i]);
-            robots[i].step(k, cmd.v, cmd.w);
+            rs.late_plans.push(late[i].len() as u32);
+            rs.stepped.push(stepping[i]);
+            match row {
+                Some(out) => {
+                    let st = &out.state;
+                    rs.u_e1.push(out.u_e[0]);
+                    rs.u_e2.push(out.u_e[1]);
+                    rs.f_hat.push(st.f_hat);
+                    rs.x_e.push(st.phi_e[0]);
+                    rs.y_e.push(st.phi_e[1]);
+                    rs.theta_e.push(st.phi_e[2]);
+                    rs.theta_e_hat.push(st.phi_hat[2]);
+                    rs.mode.push(st.mode);
+                    rs.solver_status.push(st.solver_status);
+                    rs.nash_rounds.push(st.nash_rounds);
+                }
+                None => {
+                    // No step: the error against the virtual robot as it is, the estimate as
+                    // the (possibly stale) controller holds it.
+                    let y = controller::online::transform::tracking_error(
+                        reference,
+                        [p.x, p.y, p.theta],
+                    );
+                    rs.u_e1.push(0.0);
+                    rs.u_e2.push(0.0);
+                    rs.f_hat.push(ctrls[i].f_hat());
+                    rs.x_e.push(y[0]);
+                    rs.y_e.push(y[1]);
+                    rs.theta_e.push(y[2]);
+                    rs.theta_e_hat.push(ctrls[i].phi_hat()[2]);
+                    rs.mode.push(ctrls[i].mode());
+                    rs.solver_status.push(SolveStatus::NotRun);
+                    rs.nash_rounds.push(0);
+                }
+            }
+            robots[i].step(k, v, w);
+        }
+        if tracing {
+            for ev in net.flush(k, stamp) {
+                publish(watch, ev.robot, Stream::Fault, stamp.0, &ev)?;
+            }
+        } else {
+            net.counts.clear();
         }
     }
     Ok(Series {
         e_f,
         robots: series,
     })
+}
+
+/// A fault event of the lockstep world (sent as the fleet).
+fn fault_event(
+    robot: RobotId,
+    k: u64,
+    stamp: Stamp,
+    kind: FaultKind,
+    detail: String,
+) -> FaultEvent {
+    FaultEvent {
+        header: Header {
+            stamp,
+            seq: k,
+            sender: Sender {
+                system: 0,
+                component: Component::Fleet,
+            },
+        },
+        robot,
+        kind,
+        step: k,
+        stream: None,
+        from: None,
+        count: 1,
+        detail,
+    }
+}
+
+/// Lockstep commands stay valid for this many samples (the live controller's default
+/// `--validity`).
+const LOCKSTEP_VALIDITY: u64 = 2;
+
+/// The Kobuki firmware's command timeout (about 5 s), in samples of the paper's 0.05 s.
+const FIRMWARE_TIMEOUT_STEPS: u64 = 100;
+
+/// One base and its bridge.
+#[derive(Debug, Clone, Default)]
+struct Base {
+    /// The wheel command the base runs, and the step it got it.
+    wheels: (f64, f64),
+    since: u64,
+}
+
+impl Base {
+    /// The (v, w) the base runs at step k.
+    fn wheels(&mut self, k: u64, now: Stamp, newest: Option<&Command>, link: bool) -> (f64, f64) {
+        if link {
+            self.wheels = match newest {
+                Some(c) if now < c.valid_until => (c.v, c.w),
+                _ => (0.0, 0.0),
+            };
+            self.since = k;
+        } else if k.saturating_sub(self.since) >= FIRMWARE_TIMEOUT_STEPS {
+            self.wheels = (0.0, 0.0);
+        }
+        self.wheels
+    }
+}
+
+/// The lockstep network: each controller's plan book, the messages on their way, and what the
+/// injector did this step (for events).
+struct Net {
+    inj: Injector,
+    books: Vec<PlanBook>,
+    /// (arrival step, receiver index, plan).
+    held: Vec<(u64, usize, Plan)>,
+    /// Per bridge: (arrival step, command).
+    cmds: Vec<Vec<(u64, Command)>>,
+    counts: BTreeMap<(RobotId, FaultStream, Option<RobotId>, FaultKind), u32>,
+}
+
+impl Net {
+    fn new(inj: Injector, n: usize) -> Net {
+        Net {
+            inj,
+            books: vec![PlanBook::new(); n],
+            held: Vec::new(),
+            cmds: vec![Vec::new(); n],
+            counts: BTreeMap::new(),
+        }
+    }
+
+    fn count(&mut self, to: RobotId, stream: FaultStream, from: Option<RobotId>, d: &Delivery) {
+        for kind in d.kinds() {
+            *self.counts.entry((to, stream, from, kind)).or_default() += 1;
+        }
+    }
+
+    /// Step k begins: the books forget old steps, delayed plans arrive.
+    fn arrive(&mut self, k: u64) {
+        for b in &mut self.books {
+            b.prune(k);
+        }
+        let (now, later): (Vec<_>, Vec<_>) = std::mem::take(&mut self.held)
+            .into_iter()
+            .partition(|(at, _, _)| *at <= k);
+        self.held = later;
+        for (_, i, p) in now {
+            self.books[i].insert(p);
+        }
+    }
+
+    /// Whether the pose of robot `id` of frame k arrives in its step.
+    fn pose_arrives(&mut self, id: RobotId, k: u64) -> bool {
+        if self.inj.is_empty() {
+            return true;
+        }
+        let d = self.inj.deliver(&MessageId::pose(id, k));
+        self.count(id, FaultStream::Pose, None, &d);
+        d.copies.iter().any(|&c| self.inj.delay_steps(c) == 0)
+    }
+
+    /// A plan of robot `i` to each neighbour that runs.
+    fn send_plan(
+        &mut self,
+        to: &[RobotId],
+        index: &BTreeMap<RobotId, usize>,
+        down: &[bool],
+        p: &Plan,
+    ) {
+        for &j in to {
+            let r = index[&j];
+            if down[r] {
+                continue;
+            }
+            if self.inj.is_empty() {
+                self.books[r].insert(p.clone());
+                continue;
+            }
+            let d = self
+                .inj
+                .deliver(&MessageId::plan(p.robot, j, p.step, p.round, p.done));
+            self.count(j, FaultStream::Plan, Some(p.robot), &d);
+            for &c in &d.copies {
+                match self.inj.delay_steps(c) {
+                    // Filed twice, used once: the book refuses a second (step, round, done).
+                    0 => {
+                        self.books[r].insert(p.clone());
+                    }
+                    late => self.held.push((p.step + late, r, p.clone())),
+                }
+            }
+        }
+    }
+
+    /// Robot `i`'s command to its bridge.
+    fn send_cmd(&mut self, i: usize, id: RobotId, c: Command) {
+        let d = self.inj.deliver(&MessageId::cmd(id, c.step));
+        if !self.inj.is_empty() {
+            self.count(id, FaultStream::Cmd, None, &d);
+        }
+        for &delay in &d.copies {
+            let at = c.step + self.inj.delay_steps(delay);
+            self.cmds[i].push((at, c.clone()));
+        }
+    }
+
+    /// The step's message faults, one event per receiver, stream, sender and kind.
+    fn flush(&mut self, k: u64, stamp: Stamp) -> Vec<FaultEvent> {
+        let counts = std::mem::take(&mut self.counts);
+        counts
+            .into_iter()
+            .map(|((to, stream, from, kind), count)| {
+                let what = match kind {
+                    FaultKind::Lost => "lost",
+                    FaultKind::Partitioned => "lost to a partition",
+                    FaultKind::Delayed => "delayed",
+                    FaultKind::Duplicated => "duplicated",
+                    _ => "reordered",
+                };
+                let src = from.map_or(String::new(), |f| format!(" from robot {f}"));
+                FaultEvent {
+                    stream: Some(stream.as_str().to_owned()),
+                    from,
+                    count,
+                    ..fault_event(
+                        to,
+                        k,
+                        stamp,
+                        kind,
+                        format!("{count} {} message(s){src} {what}", stream.as_str()),
+                    )
+                }
+            })
+            .collect()
+    }
 }

@@ -32,10 +32,12 @@ pub enum Stream {
     Status,
     /// state changes of every component (failsafes, arming, e-stop)
     StateChange,
+    /// faults injected on purpose (`[faults]` of the scenario), at the robot they act on
+    Fault,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 12] = [
+    pub const ALL: [Stream; 13] = [
         Stream::Pose,
         Stream::Cmd,
         Stream::Odom,
@@ -48,6 +50,7 @@ impl Stream {
         Stream::Heartbeat,
         Stream::Status,
         Stream::StateChange,
+        Stream::Fault,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -64,6 +67,7 @@ impl Stream {
             Stream::Heartbeat => "telemetry/heartbeat",
             Stream::Status => "telemetry/status",
             Stream::StateChange => "telemetry/state",
+            Stream::Fault => "fault/event",
         }
     }
 

@@ -7,6 +7,7 @@ pub mod clock;
 pub mod codec;
 pub mod config;
 pub mod expr;
+pub mod faults;
 pub mod fuzz;
 pub mod ids;
 pub mod keys;

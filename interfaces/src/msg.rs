@@ -240,6 +240,9 @@ pub enum ControllerEventKind {
     PosesBack,
     /// The service stopped (SIGINT / SIGTERM).
     Stopped,
+    /// The first step of a controller started into a running fleet (after a crash): its
+    /// estimator starts from the scenario, its neighbours' plans are the current ones.
+    Rejoined,
 }
 
 /// A controller event, with a human-readable detail.
@@ -253,6 +256,50 @@ pub struct ControllerEvent {
     /// The neighbour concerned, if any (absent otherwise: the codec sends no nulls).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub neighbour: Option<RobotId>,
+    pub detail: String,
+}
+
+/// What a fault injector did (see `interfaces::faults`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultKind {
+    /// A message lost by a link rule.
+    Lost,
+    /// A message lost to a partition.
+    Partitioned,
+    Delayed,
+    Duplicated,
+    Reordered,
+    PartitionStart,
+    PartitionEnd,
+    CameraDropoutStart,
+    CameraDropoutEnd,
+    /// A controller stops (killed) at the step.
+    Crash,
+    /// A crashed controller starts again.
+    Restart,
+    BaseLinkDown,
+    BaseLinkUp,
+}
+
+/// A fault injected on purpose, at the robot it acts on: scheduled faults when they start and
+/// end, message faults counted per step, stream, sending robot and kind.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct FaultEvent {
+    pub header: Header,
+    pub robot: RobotId,
+    pub kind: FaultKind,
+    pub step: u64,
+    /// The stream of a message fault (`plan`, `pose`, `cmd`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stream: Option<String>,
+    /// The sending robot of a message fault.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub from: Option<RobotId>,
+    /// How many messages it concerns (1 for a scheduled fault).
+    pub count: u32,
     pub detail: String,
 }
 
@@ -285,6 +332,7 @@ has_header!(
     BridgeEvent,
     StepTrace,
     ControllerEvent,
+    FaultEvent,
     crate::telemetry::Heartbeat,
     crate::telemetry::Status,
     crate::telemetry::StateChange,

@@ -3,7 +3,7 @@
 use interfaces::codec;
 use interfaces::keys::{Keys, Stream};
 use interfaces::msg::{
-    BridgeEvent, Command, ControllerEvent, ControllerState, Odom, Plan, Pose, StepTrace,
+    BridgeEvent, Command, ControllerEvent, ControllerState, FaultEvent, Odom, Plan, Pose, StepTrace,
 };
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -55,6 +55,7 @@ pub fn schema_of(stream: Stream) -> Option<(String, String)> {
         Stream::Heartbeat => s::<interfaces::telemetry::Heartbeat>(),
         Stream::Status => s::<interfaces::telemetry::Status>(),
         Stream::StateChange => s::<interfaces::telemetry::StateChange>(),
+        Stream::Fault => s::<FaultEvent>(),
     }
 }
 

@@ -18,7 +18,7 @@ use interfaces::config::Scenario;
 use interfaces::keys::Stream;
 use interfaces::msg::{
     BridgeEvent, BridgeEventKind, Command, ControlMode, ControllerEvent, ControllerEventKind,
-    ControllerState, Odom, Pose, SolveStatus, StepTrace,
+    ControllerState, FaultEvent, Odom, Pose, SolveStatus, StepTrace,
 };
 use interfaces::telemetry::{ComponentState, Heartbeat, StateChange};
 use interfaces::RobotId;
@@ -233,6 +233,7 @@ impl Mapper {
                 Some(self.controller_event(decode!(ControllerEvent, "controller event")))
             }
             Stream::Odom => Some(self.odom(decode!(Odom, "odom"))),
+            Stream::Fault => Some(self.fault(decode!(FaultEvent, "fault event"))),
             // Plans are exchanged between neighbours; their content is in the trace and the
             // state. Telemetry has no shapes yet.
             Stream::Heartbeat => Some(self.heartbeat(decode!(Heartbeat, "heartbeat"))),
@@ -532,6 +533,23 @@ impl Mapper {
                 ev.robot,
                 level,
                 format!("controller {kind}: {}", ev.detail),
+            )],
+        }
+    }
+
+    /// An injected fault: a warning in the robot's log, at the step it acts on.
+    fn fault(&mut self, ev: FaultEvent) -> Frame {
+        let kind = serde_json::to_value(ev.kind)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_default();
+        Frame {
+            step: Some(ev.step),
+            time: self.time(ev.header.stamp.0),
+            entries: vec![text(
+                ev.robot,
+                Level::Warn,
+                format!("fault {kind}: {}", ev.detail),
             )],
         }
     }

@@ -172,4 +172,47 @@ mod tests {
         let same = shifted(&p, 4);
         assert_eq!(same.phi_hat, p.phi_hat);
     }
+
+    /// Duplicated and reordered arrivals: every order of a step's plans, each sent twice, gives
+    /// the book the same answers as the plans in order once (a plan is recognised by step, round
+    /// and final mark, and never used twice or out of order).
+    #[test]
+    fn any_arrival_order_with_duplicates_gives_the_same_answers() {
+        let j = RobotId(2);
+        let plans = vec![
+            plan(2, 4, 2, true),
+            plan(2, 5, 0, false),
+            plan(2, 5, 1, false),
+            plan(2, 5, 2, false),
+            plan(2, 5, 2, true),
+        ];
+        let answers = |b: &PlanBook| -> Vec<Option<(u64, u32, bool)>> {
+            let key = |p: Option<&Plan>| p.map(|p| (p.step, p.round, p.done));
+            let mut v = Vec::new();
+            for q in 1..5 {
+                v.push(key(b.input_for_round(j, 5, q)));
+                v.push(key(b.for_decision(j, 5, q)));
+            }
+            v.push(key(b.newest_of(j, 5)));
+            v.push(key(b.newest_before(j, 5)));
+            v.push(key(b.newest_before(j, 6)));
+            v
+        };
+        let mut in_order = PlanBook::new();
+        for p in &plans {
+            assert!(in_order.insert(p.clone()));
+        }
+        let want = answers(&in_order);
+        let mut g = interfaces::fuzz::Rng::new(7);
+        for _ in 0..200 {
+            let mut order: Vec<Plan> = plans.iter().chain(&plans).cloned().collect();
+            for i in (1..order.len()).rev() {
+                order.swap(i, g.below(i + 1));
+            }
+            let mut b = PlanBook::new();
+            let filed = order.into_iter().filter(|p| b.insert(p.clone())).count();
+            assert_eq!(filed, plans.len());
+            assert_eq!(answers(&b), want);
+        }
+    }
 }

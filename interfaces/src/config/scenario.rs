@@ -1,6 +1,7 @@
 //! The scenario file: fleet, topology, formation, reference path, initial conditions,
 //! disturbances, limits and every parameter of Algorithm 1 (offline and online).
 
+pub use super::faults::*;
 use crate::expr::Num;
 use crate::ids::RobotId;
 use schemars::JsonSchema;
@@ -41,6 +42,13 @@ pub struct Scenario {
     /// The simulated camera of the live stack (`camera-localizer sim`).
     #[serde(default)]
     pub camera: CameraParams,
+    /// Faults injected on purpose (none by default).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub faults: Faults,
+}
+
+fn is_default<T: Default + PartialEq>(x: &T) -> bool {
+    *x == T::default()
 }
 
 /// The simulated camera: what it adds to the true poses. Defaults: exact, no latency, no

@@ -108,6 +108,7 @@ impl Scenario {
         core.seed = 0;
         core.camera = Default::default();
         core.experiment = Default::default();
+        core.faults = Default::default();
         let bytes = serde_json::to_vec(&core).unwrap_or_default();
         let mut h: u64 = 0xcbf2_9ce4_8422_2325;
         for b in bytes {
@@ -354,7 +355,109 @@ impl Scenario {
             "experiment.convergence_threshold",
             self.experiment.convergence_threshold,
         );
+        self.validate_faults(&mut v);
         v.errors
+    }
+
+    /// The `[faults]` table: probabilities in [0, 1], delays finite and at least 0, robots of
+    /// the scenario, windows of at least one step.
+    fn validate_faults(&self, v: &mut Checker) {
+        let f = &self.faults;
+        let known = |id: RobotId| self.robots.iter().any(|r| r.id == id);
+        let robot = |v: &mut Checker, field: String, id: RobotId| {
+            if !known(id) {
+                v.err(field, format!("robot {id} is not in the scenario"));
+            }
+        };
+        for (n, l) in f.links.iter().enumerate() {
+            let at = format!("faults.links[{n}]");
+            for (name, x) in [
+                ("loss", l.loss),
+                ("duplicate", l.duplicate),
+                ("reorder", l.reorder),
+            ] {
+                v.range(&format!("{at}.{name}"), x, 0.0, 1.0, "[0, 1]");
+            }
+            for (name, x) in [("delay", l.delay), ("jitter", l.jitter)] {
+                v.range(&format!("{at}.{name}"), x, 0.0, 3600.0, "[0, 3600] s");
+            }
+            if let Some(id) = l.from {
+                if l.stream != FaultStream::Plan {
+                    v.err(
+                        format!("{at}.from"),
+                        format!(
+                            "only plan links have a sending robot (a {} comes from the {})",
+                            l.stream.as_str(),
+                            if l.stream == FaultStream::Pose {
+                                "camera"
+                            } else {
+                                "robot's own controller"
+                            }
+                        ),
+                    );
+                } else {
+                    robot(v, format!("{at}.from"), id);
+                }
+            }
+            if let Some(id) = l.to {
+                robot(v, format!("{at}.to"), id);
+            }
+            if l.steps == Some(0) {
+                v.err(
+                    format!("{at}.steps"),
+                    "must be at least 1 (absent: to the end)",
+                );
+            }
+        }
+        for (n, p) in f.partitions.iter().enumerate() {
+            let at = format!("faults.partitions[{n}]");
+            if p.robots.is_empty() || p.robots.len() >= self.robots.len() {
+                v.err(
+                    format!("{at}.robots"),
+                    format!(
+                        "must name between 1 and {} robots (the others form the other side)",
+                        self.robots.len().saturating_sub(1)
+                    ),
+                );
+            }
+            for (m, &id) in p.robots.iter().enumerate() {
+                robot(v, format!("{at}.robots[{m}]"), id);
+            }
+            if p.steps == 0 {
+                v.err(format!("{at}.steps"), "must be at least 1");
+            }
+        }
+        for (table, list) in [
+            ("camera_dropouts", &f.camera_dropouts),
+            ("base_links", &f.base_links),
+        ] {
+            for (n, w) in list.iter().enumerate() {
+                let at = format!("faults.{table}[{n}]");
+                robot(v, format!("{at}.robot"), w.robot);
+                if w.steps == 0 {
+                    v.err(format!("{at}.steps"), "must be at least 1");
+                }
+            }
+        }
+        for (n, c) in f.crashes.iter().enumerate() {
+            let at = format!("faults.crashes[{n}]");
+            robot(v, format!("{at}.robot"), c.robot);
+            if c.restart_after == Some(0) {
+                v.err(
+                    format!("{at}.restart_after"),
+                    "must be at least 1 step (absent: the controller stays down)",
+                );
+            }
+            // Two crashes of one robot must not overlap: a restart would be ambiguous.
+            for (m, d) in f.crashes.iter().enumerate().take(n) {
+                if d.robot == c.robot && (d.down_at(c.at_step) || c.down_at(d.at_step)) {
+                    v.err(
+                        format!("{at}.at_step"),
+                        format!("overlaps faults.crashes[{m}] of the same robot"),
+                    );
+                }
+            }
+        }
     }
 
     /// Connected components of the topology, as sets of robot ids.

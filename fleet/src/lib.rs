@@ -14,5 +14,6 @@ pub mod record;
 pub mod report;
 pub mod resim;
 pub mod status;
+pub mod sweep;
 pub mod up;
 pub mod world;

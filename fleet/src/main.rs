@@ -223,6 +223,26 @@ enum Command {
         #[arg(long, requires = "record")]
         no_rrd: bool,
     },
+    /// The robustness table: the scenario's lockstep run with plan loss 0/10/20/40 % crossed
+    /// with plan delay 0/1/2 Ts, and with pose loss (camera dropout) 0/10/20/40 %, for ADRFC and
+    /// CM4 (each case adds one link rule to the scenario's own [faults], seeded by it). Prints
+    /// the tables as Markdown and writes <OUT>/table.md, <OUT>/results.json and
+    /// <OUT>/sweep.svg.
+    SweepFaults {
+        /// Scenario file (TOML), e.g. scenarios/paper.toml.
+        scenario: PathBuf,
+        #[arg(long, default_value = "out/sweep-faults")]
+        out: PathBuf,
+        /// Comma-separated methods (default: ADRFC,CM4).
+        #[arg(long, value_delimiter = ',')]
+        methods: Option<Vec<String>>,
+        /// Number of steps; default: the scenario's `steps`.
+        #[arg(long)]
+        steps: Option<u64>,
+        /// No progress lines.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Re-simulate a recording: feed each controller step's recorded inputs to fresh controllers
     /// and report the first step and field where the outputs differ (none for a lockstep
     /// recording made by this version). With --scenario, "what if": the controllers are built
@@ -469,6 +489,35 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Command::SweepFaults {
+            scenario,
+            out,
+            methods,
+            steps,
+            quiet,
+        } => {
+            let s = match load(&scenario) {
+                Ok(s) => s,
+                Err(code) => return code,
+            };
+            let methods = match methods {
+                None => vec![Method::Adrfc, Method::Cm4],
+                Some(m) => match parse_methods(Some(m), &s) {
+                    Ok(m) => m,
+                    Err(e) => {
+                        eprintln!("error: {e}");
+                        return ExitCode::from(2);
+                    }
+                },
+            };
+            match run_sweep(&s, &scenario, &out, methods, steps, quiet) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(1)
+                }
+            }
+        }
         Command::Resim {
             file,
             scenario,
@@ -636,6 +685,60 @@ fn parse_methods(arg: Option<Vec<String>>, s: &Scenario) -> Result<Vec<Method>, 
             })
             .collect(),
     }
+}
+
+fn run_sweep(
+    s: &Scenario,
+    file: &Path,
+    out: &Path,
+    methods: Vec<Method>,
+    steps: Option<u64>,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let full = design::run(s).with_context(|| format!("design of {}", file.display()))?;
+    if !full.all_certificates_pass() {
+        anyhow::bail!(
+            "the design of {} fails its certificates; run `design {}` for the report",
+            file.display(),
+            file.display()
+        );
+    }
+    let d = full.certified(s);
+    let plan = fleet::sweep::SweepPlan {
+        methods,
+        ..fleet::sweep::SweepPlan::standard(steps.unwrap_or(u64::from(s.steps)))
+    };
+    let results = fleet::sweep::run(s, &d, &plan, |i, n, r| {
+        if !quiet {
+            eprintln!(
+                "[{i:>2}/{n}] {:<5} {:<28} {}",
+                r.method,
+                r.case.label(),
+                r.metrics
+                    .convergence_step
+                    .map_or("not converged".into(), |k| format!("converged at step {k}"))
+            );
+        }
+    })?;
+    let table = fleet::sweep::table(&results);
+    print!("{table}");
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    for (name, bytes) in [
+        ("table.md", table.into_bytes()),
+        ("results.json", serde_json::to_vec(&results)?),
+        ("sweep.svg", fleet::sweep::figure(&results).into_bytes()),
+    ] {
+        let p = out.join(name);
+        std::fs::write(&p, bytes).with_context(|| format!("writing {}", p.display()))?;
+    }
+    eprintln!(
+        "{} cases in {:.1} s; wrote {}/table.md, results.json, sweep.svg",
+        plan.cases().len(),
+        t0.elapsed().as_secs_f64(),
+        out.display()
+    );
+    Ok(())
 }
 
 fn run_experiment(

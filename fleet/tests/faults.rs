@@ -254,3 +254,48 @@ fn every_injected_fault_is_an_event_at_its_step() {
     // Without its base link, robot 1's base keeps the wheel command it had.
     assert_eq!(r.robots[0].v[40..43], [r.robots[0].v[39]; 3]);
 }
+
+#[test]
+fn the_sweep_covers_its_cases_and_says_when_a_run_does_not_converge() {
+    use fleet::sweep::{self, Case, SweepPlan};
+    let (s, d) = design();
+    let plan = SweepPlan {
+        methods: vec![Method::Adrfc],
+        plan_loss: vec![0.0, 0.2],
+        plan_delay: vec![0, 1],
+        pose_loss: vec![0.5],
+        steps: 150,
+    };
+    let r = sweep::run(s, d, &plan, |_, _, _| {}).unwrap();
+    assert_eq!(r.cases.len(), 5);
+    let of = |c: Case| r.cases.iter().find(|x| x.case == c).unwrap();
+    assert_eq!(
+        of(Case::Plan {
+            loss: 0.0,
+            delay_ts: 0
+        })
+        .late_plans,
+        0
+    );
+    // One Ts of delay: every plan of every round is late (3 edges, both ways, 150 steps).
+    assert_eq!(
+        of(Case::Plan {
+            loss: 0.0,
+            delay_ts: 1
+        })
+        .late_plans,
+        6 * 150
+    );
+    let pose = of(Case::Pose { loss: 0.5 });
+    assert!(pose.missed_steps > 200, "{}", pose.missed_steps);
+    let table = sweep::table(&r);
+    let json = serde_json::to_string(&r).unwrap();
+    for c in &r.cases {
+        assert_eq!(c.converged, c.metrics.convergence_step.is_some());
+    }
+    assert!(r.cases.iter().any(|c| !c.converged));
+    assert!(table.contains("not converged"), "{table}");
+    assert!(!table.contains("NaN"), "{table}");
+    assert!(sweep::figure(&r).starts_with("<svg"));
+    assert!(!json.is_empty());
+}

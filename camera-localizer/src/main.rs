@@ -8,7 +8,7 @@ use interfaces::clock::Clock;
 use interfaces::codec;
 use interfaces::config::Scenario;
 use interfaces::keys::Stream;
-use interfaces::msg::Pose;
+use interfaces::msg::{FaultEvent, Pose};
 use interfaces::telemetry::{counters, ComponentState, Sequences, Telemetry};
 use interfaces::{Component, RobotId, Stamp};
 use std::collections::{BTreeMap, VecDeque};
@@ -101,9 +101,13 @@ enum Input {
 
 /// Why the simulated camera refuses to run.
 fn refuse(s: &Scenario, clock: Clock) -> Option<String> {
-    (clock == Clock::Stepped && s.camera.dropout.get() > 0.0).then(|| {
-        "camera.dropout must be 0 with the stepped clock: a lost pose means no command, and the next frame would wait for it forever".to_owned()
-    })
+    if clock != Clock::Stepped {
+        return None;
+    }
+    if s.camera.dropout.get() > 0.0 {
+        return Some("camera.dropout must be 0 with the stepped clock: a lost pose means no command, and the next frame would wait for it forever".to_owned());
+    }
+    (!s.faults.is_empty()).then(|| interfaces::faults::STEPPED_REFUSAL.to_owned())
 }
 
 fn sim(
@@ -183,6 +187,32 @@ fn sim(
         p.header.seq = seqs.entry(p.robot).or_default().next(Stream::Pose);
         if let Ok(b) = codec::encode(&p) {
             send(keys.robot(p.robot, Stream::Pose), b);
+        }
+    };
+    // The dropout bursts of [faults], announced where they act.
+    let fault_events = |camera: &SimCamera, k: u64, stamp: Stamp| {
+        for f in camera.fault_events(k) {
+            let ev = FaultEvent {
+                header: interfaces::Header {
+                    stamp,
+                    seq: k,
+                    sender: interfaces::Sender {
+                        system: 0,
+                        component: Component::CameraLocalizer,
+                    },
+                },
+                robot: f.robot,
+                kind: f.kind,
+                step: f.step,
+                stream: None,
+                from: None,
+                count: 1,
+                detail: f.detail,
+            };
+            eprintln!("camera-localizer: fault: {}", ev.detail);
+            if let Ok(b) = codec::encode(&ev) {
+                send(keys.robot(f.robot, Stream::Fault), b);
+            }
         }
     };
     let mut tel = Telemetry::new(
@@ -338,6 +368,7 @@ fn sim(
                 waiting_since = None;
                 told = false;
                 let stamp = Stamp::of_step(k, ts);
+                fault_events(&camera, k, stamp);
                 for id in &ids {
                     let truth = truths.get_mut(id).and_then(|f| f.remove(&k));
                     match truth.and_then(|t| camera.observe(*id, k, stamp, t)) {
@@ -360,6 +391,7 @@ fn sim(
                     continue;
                 }
                 let stamp = system_stamp();
+                fault_events(&camera, k, stamp);
                 for id in &ids {
                     let truth = truths.get(id).and_then(|f| f.values().next_back().copied());
                     match truth.and_then(|t| camera.observe(*id, k, stamp, t)) {

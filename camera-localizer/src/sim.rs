@@ -4,7 +4,8 @@
 
 use interfaces::angle::wrap;
 use interfaces::config::{CameraParams, Scenario};
-use interfaces::msg::Pose;
+use interfaces::faults::{Injector, Scheduled};
+use interfaces::msg::{FaultKind, Pose};
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
 
 /// SplitMix64: small, fast, and good enough for measurement noise.
@@ -51,6 +52,8 @@ pub struct SimCamera {
     params: CameraParams,
     seed: u64,
     seq: u64,
+    /// The scenario's `[faults]`: its camera dropout bursts.
+    faults: Injector,
 }
 
 impl SimCamera {
@@ -59,7 +62,22 @@ impl SimCamera {
             params: s.camera.clone(),
             seed: s.seed,
             seq: 0,
+            faults: Injector::of(s),
         }
+    }
+
+    /// The camera dropout bursts of `[faults]` that start or end at frame k, as events.
+    pub fn fault_events(&self, k: u64) -> Vec<Scheduled> {
+        self.faults
+            .scheduled_at(k)
+            .into_iter()
+            .filter(|f| {
+                matches!(
+                    f.kind,
+                    FaultKind::CameraDropoutStart | FaultKind::CameraDropoutEnd
+                )
+            })
+            .collect()
     }
 
     /// Seconds between a frame's capture and its poses' publication (real time).
@@ -68,7 +86,7 @@ impl SimCamera {
     }
 
     /// What frame k, captured at `stamp`, shows of `robot` at its true pose (x, y, theta):
-    /// None when the pose is lost (dropout).
+    /// None when the pose is lost (dropout, or a dropout burst of `[faults]`).
     pub fn observe(
         &mut self,
         robot: RobotId,
@@ -82,7 +100,7 @@ impl SimCamera {
         );
         let lost = g.uniform() < p.dropout.get();
         let (nx, ny, nt) = (g.normal(), g.normal(), g.normal());
-        if lost {
+        if lost || self.faults.camera_dropout(robot, frame) {
             return None;
         }
         self.seq += 1;

@@ -140,6 +140,9 @@ fn run(
     if s.online.nash_stop == NashStop::Fleet {
         bail!("online.nash_stop = \"fleet\" needs every robot's change at once; the live stack stops by neighbourhood (set \"neighbourhood\")");
     }
+    if clock == Clock::Stepped && !s.faults.is_empty() {
+        bail!("{}", interfaces::faults::STEPPED_REFUSAL);
+    }
     let method = Method::ALL
         .into_iter()
         .find(|m| m.name().eq_ignore_ascii_case(method))

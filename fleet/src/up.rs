@@ -75,6 +75,8 @@ pub enum UpError {
     Zenoh(String),
     #[error("no-go after {seconds:.0} s: {missing}")]
     NoGo { seconds: f64, missing: String },
+    #[error("{0}")]
+    Refused(String),
 }
 
 struct Component_ {
@@ -84,6 +86,10 @@ struct Component_ {
     child: Child,
     log: PathBuf,
     exited: Option<String>,
+    /// How it was started (for the restart after an injected crash).
+    bin: String,
+    args: Vec<String>,
+    restarts: u32,
 }
 
 fn spawn(
@@ -156,6 +162,13 @@ fn stop(c: &mut Component_, grace: Duration) {
 
 /// Runs the stack until the run completes, a stop is requested, or go/no-go fails.
 pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<UpOutcome, UpError> {
+    if cfg.clock == Clock::Stepped && !s.faults.is_empty() {
+        return Err(UpError::Refused(format!(
+            "{}: {}",
+            cfg.scenario_file.display(),
+            interfaces::faults::STEPPED_REFUSAL
+        )));
+    }
     let keys = cfg.net.keys();
     let scenario = cfg.scenario_file.display().to_string();
     let design = cfg.design_file.display().to_string();
@@ -427,11 +440,46 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             }
         }
     };
-    let check_exits = |comps: &mut Vec<Component_>, dead: &mut Vec<String>| {
-        for c in comps.iter_mut() {
+    // A controller that exits with the crash status of `[faults]` is not a failure: it is
+    // started again after its `restart_after`, or stays down.
+    let crash_of = |c: &Component_| {
+        s.faults
+            .crashes
+            .iter()
+            .filter(|x| x.robot.0 == c.token.0)
+            .map(|x| x.restart_after)
+            .next()
+    };
+    let check_exits = |comps: &mut Vec<Component_>,
+                       dead: &mut Vec<String>,
+                       restarts: &mut Vec<(Instant, usize)>,
+                       crashed: &mut BTreeSet<String>| {
+        for (i, c) in comps.iter_mut().enumerate() {
             if c.exited.is_none() {
                 if let Ok(Some(st)) = c.child.try_wait() {
                     c.exited = Some(st.to_string());
+                    let injected = c.token.1 == Component::Controller
+                        && st.code() == Some(i32::from(controller::service::CRASH_EXIT));
+                    if let (true, Some(after)) = (injected, crash_of(c)) {
+                        crashed.insert(c.name.clone());
+                        match after {
+                            Some(r) => {
+                                let wait =
+                                    Duration::from_secs_f64(r as f64 * s.sampling_period.get());
+                                eprintln!(
+                                    "fleet up: {} crashed (injected by [faults]); restarting it in {:.2} s",
+                                    c.name,
+                                    wait.as_secs_f64()
+                                );
+                                restarts.push((Instant::now() + wait, i));
+                            }
+                            None => eprintln!(
+                                "fleet up: {} crashed (injected by [faults]); it stays down",
+                                c.name
+                            ),
+                        }
+                        continue;
+                    }
                     dead.push(format!(
                         "{} exited ({st}); its log {} ends:\n    {}",
                         c.name,
@@ -454,9 +502,11 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             absorb(i, alive, views, poses, e_f);
         }
     };
+    let mut restarts: Vec<(Instant, usize)> = Vec::new();
+    let mut crashed: BTreeSet<String> = BTreeSet::new();
     loop {
         drain(&rx, &mut alive, &mut views, &mut poses, &mut e_f);
-        check_exits(&mut comps, &mut dead);
+        check_exits(&mut comps, &mut dead, &mut restarts, &mut crashed);
         // Every component alive, and every controller ready (it sees the components it
         // publishes to).
         let missing: Vec<String> = comps
@@ -600,8 +650,28 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             last_start = Some(Instant::now());
         }
         drain(&rx, &mut alive, &mut views, &mut poses, &mut e_f);
-        check_exits(&mut comps, &mut dead);
+        check_exits(&mut comps, &mut dead, &mut restarts, &mut crashed);
+        let due: Vec<usize> = restarts
+            .iter()
+            .filter(|(t, _)| *t <= Instant::now())
+            .map(|(_, i)| *i)
+            .collect();
+        restarts.retain(|(t, _)| *t > Instant::now());
+        for i in due {
+            let c = &mut comps[i];
+            match respawn(cfg, c) {
+                Ok(()) => eprintln!(
+                    "fleet up: {} started again (log {})",
+                    c.name,
+                    c.log.display()
+                ),
+                Err(e) => dead.push(format!("restarting {}: {e}", c.name)),
+            }
+        }
         for (c, k) in comps.iter().zip(&expected) {
+            if crashed.contains(&c.name) {
+                continue;
+            }
             if alive.get(k) == Some(&false) && reported_lost.insert(c.name.clone()) {
                 dead.push(format!(
                     "{}'s liveliness token went away; its log {} ends:\n    {}",
@@ -760,7 +830,22 @@ fn spawn_raw(
         child,
         log,
         exited: None,
+        bin: bin.into(),
+        args,
+        restarts: 0,
     })
+}
+
+/// Starts a controller again after an injected crash, with the same options; its log goes to
+/// `<name>.restart-<n>.log`.
+fn respawn(cfg: &UpConfig, c: &mut Component_) -> Result<(), UpError> {
+    c.restarts += 1;
+    let name = format!("{}.restart-{}", c.name, c.restarts);
+    let fresh = spawn_raw(cfg, &name, &c.bin, c.args.clone())?;
+    c.child = fresh.child;
+    c.log = fresh.log;
+    c.exited = None;
+    Ok(())
 }
 
 fn live_table(views: &BTreeMap<u16, RobotView>, e_f: &BTreeMap<u64, f64>, ids: &[u16]) -> String {

@@ -7,6 +7,9 @@ use crate::config::{FaultStream, Faults, Scenario};
 use crate::ids::RobotId;
 use crate::msg::FaultKind;
 
+/// Why the live stack refuses a `[faults]` table with the stepped clock.
+pub const STEPPED_REFUSAL: &str = "a [faults] table needs the real-time clock in the live stack: with the stepped clock every step waits for every message, so a lost one would stall the fleet; the lockstep world (`fleet experiment`, `fleet sweep-faults`) runs the same table, deterministically";
+
 /// Who a message goes from and to, and which message of the step it is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct MessageId {

@@ -262,7 +262,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 keys: net.keys(),
                 net: net.settings(),
                 duration: (duration > 0.0).then(|| Duration::from_secs_f64(duration)),
+                faults: scenario.as_ref().map(interfaces::faults::Injector::of),
             };
+            if clock == Clock::Stepped && scenario.as_ref().is_some_and(|s| !s.faults.is_empty()) {
+                anyhow::bail!("{}", interfaces::faults::STEPPED_REFUSAL);
+            }
             let events = match (sim, clock) {
                 (true, Clock::Stepped) => {
                     let plant = plant.context("--clock stepped needs --scenario")?;

@@ -9,8 +9,11 @@
 use crate::bridge::{BridgeConfig, BridgeCore, FleetOrder, OrderGate, Report};
 use crate::serial::{LinkEvent, SerialHost};
 use interfaces::codec;
+use interfaces::faults::{Injector, MessageId};
 use interfaces::keys::{Keys, Stream};
-use interfaces::msg::{BridgeEvent, BridgeEventKind, Command, HasHeader, Odom, Pose};
+use interfaces::msg::{
+    BridgeEvent, BridgeEventKind, Command, FaultEvent, FaultKind, HasHeader, Odom, Pose,
+};
 use interfaces::net::NetSettings;
 use interfaces::telemetry::{counters, ArmCommand, ComponentState, Estop, Telemetry};
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
@@ -40,6 +43,9 @@ pub struct ServiceConfig {
     pub net: NetSettings,
     /// Stop after this long (None: until SIGINT / SIGTERM).
     pub duration: Option<Duration>,
+    /// The scenario's `[faults]` (with `--scenario`): faults of the `cmd` link and of the base
+    /// link, applied here (real time, simulated base).
+    pub faults: Option<Injector>,
 }
 
 /// Why the service could not run.
@@ -76,6 +82,11 @@ struct Io<'a> {
     gate: OrderGate,
     /// The stamp of the last refused order (reported once).
     last_refused: Option<Stamp>,
+    faults: Option<Injector>,
+    /// Commands the injection layer delays, and when they arrive.
+    held: Vec<(Instant, Vec<u8>)>,
+    /// Why the base link is down (an injected outage), if it is.
+    link_down: Option<String>,
 }
 
 impl<'a> Io<'a> {
@@ -106,6 +117,9 @@ impl<'a> Io<'a> {
             events: 0,
             gate: OrderGate::default(),
             last_refused: None,
+            faults: None,
+            held: Vec::new(),
+            link_down: None,
         })
     }
 
@@ -146,13 +160,85 @@ impl<'a> Io<'a> {
         self.put(Stream::Event, ev);
     }
 
-    /// Commands received, in order, with the link statistics counted.
+    /// Commands received, in order, with the link statistics counted, through the injection
+    /// layer of `[faults]` (lost, delayed or duplicated commands of the `cmd` link).
     fn commands(&mut self) -> Vec<Vec<u8>> {
         let mut out = Vec::new();
+        let now = Instant::now();
+        let (due, later): (Vec<_>, Vec<_>) = std::mem::take(&mut self.held)
+            .into_iter()
+            .partition(|(t, _)| *t <= now);
+        self.held = later;
+        out.extend(due.into_iter().map(|(_, b)| b));
         while let Ok(Some(sample)) = self.cmd.try_recv() {
-            out.push(self.observe(&sample));
+            let payload = self.observe(&sample);
+            let step = codec::decode::<Command>(&payload).ok().map(|c| c.step);
+            match (&self.faults, step) {
+                (Some(f), Some(k)) if !f.is_empty() => {
+                    let d = f.deliver(&MessageId::cmd(self.robot, k));
+                    if d.faulted() {
+                        let kinds: Vec<String> =
+                            d.kinds().iter().map(|k| format!("{k:?}")).collect();
+                        let ev = FaultEvent {
+                            header: self.header(now_stamp()),
+                            robot: self.robot,
+                            kind: d.kinds()[0],
+                            step: k,
+                            stream: Some("cmd".into()),
+                            from: None,
+                            count: 1,
+                            detail: format!("command of step {k}: {}", kinds.join(", ")),
+                        };
+                        self.put(Stream::Fault, ev);
+                    }
+                    for delay in d.copies {
+                        if delay <= 0.0 {
+                            out.push(payload.clone());
+                        } else {
+                            self.held
+                                .push((now + Duration::from_secs_f64(delay), payload.clone()));
+                        }
+                    }
+                }
+                _ => out.push(payload),
+            }
         }
         out
+    }
+
+    /// An injected base-link outage starts or ends (`[faults] base_links`), at step k.
+    fn base_link(&mut self, down: bool, k: u64) {
+        if down == self.link_down.is_some() {
+            return;
+        }
+        let (kind, fault, detail) = if down {
+            (
+                BridgeEventKind::LinkDown,
+                FaultKind::BaseLinkDown,
+                format!("base link lost at step {k} (injected by [faults]): the base keeps its last wheel command"),
+            )
+        } else {
+            (
+                BridgeEventKind::LinkUp,
+                FaultKind::BaseLinkUp,
+                format!("base link back at step {k}"),
+            )
+        };
+        self.link_down =
+            down.then(|| "base link lost (injected): commands do not reach the base".into());
+        let stamp = now_stamp();
+        let ev = FaultEvent {
+            header: self.header(stamp),
+            robot: self.robot,
+            kind: fault,
+            step: k,
+            stream: None,
+            from: None,
+            count: 1,
+            detail: detail.clone(),
+        };
+        self.put(Stream::Fault, ev);
+        self.report((kind, detail), stamp);
     }
 
     fn observe(&mut self, sample: &Sample) -> Vec<u8> {
@@ -209,7 +295,10 @@ impl<'a> Io<'a> {
 
     /// A state change is published at once (with a heartbeat); heartbeat and status every second.
     fn telemetry(&mut self, core: &BridgeCore, stamp: Stamp, extra: &[(&str, f64)]) {
-        let (state, reason) = core.state();
+        let (mut state, mut reason) = core.state();
+        if let (ComponentState::Active, Some(why)) = (state, &self.link_down) {
+            (state, reason) = (ComponentState::Critical, why.clone());
+        }
         self.tel.set_armed(core.armed());
         self.publish(core, stamp, state, reason, extra);
     }
@@ -267,6 +356,11 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
     let session = open_session(&cfg.net)
         .map_err(|e| ServiceError::Zenoh(format!("opening the session: {e}")))?;
     let mut io = Io::open(&session, &cfg.keys, robot)?;
+    io.faults = cfg.faults.clone();
+    // What the base runs while its link is down (the firmware keeps the last wheel command
+    // until its own timeout), and since when.
+    let mut wheels = (0.0, 0.0);
+    let mut outage: Option<Instant> = None;
     let token = session
         .liveliness()
         .declare_token(cfg.keys.liveliness(robot.0, Component::RobotBridge))
@@ -288,6 +382,24 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
         if let Some(r) = r {
             io.report(r, now_stamp());
         }
+        let down = match (&cfg.faults, core.step(), &base) {
+            (Some(f), Some(k), Base::Sim(_)) => f.base_link_down(robot, k),
+            _ => false,
+        };
+        if let Some(k) = core.step() {
+            io.base_link(down, k);
+        }
+        let (v, w) = if down {
+            let since = *outage.get_or_insert_with(Instant::now);
+            if since.elapsed() > Duration::from_secs_f64(FIRMWARE_TIMEOUT) {
+                wheels = (0.0, 0.0);
+            }
+            wheels
+        } else {
+            outage = None;
+            wheels = (v, w);
+            (v, w)
+        };
         let dt = last.elapsed().as_secs_f64();
         last = Instant::now();
         let mut extra: Vec<(&str, f64)> = Vec::new();
@@ -299,7 +411,7 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
                 };
                 plant.advance(dt, v, w, f_d);
                 let p = plant.pose();
-                let odom = Odom {
+                let odom = (!down).then(|| Odom {
                     header: io.header(now_stamp()),
                     robot,
                     x: p.x,
@@ -311,8 +423,11 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
                     bumpers: 0,
                     wheel_drops: 0,
                     cliffs: 0,
-                };
-                io.put(Stream::Odom, odom);
+                });
+                // No odometry without the link; the camera still sees where the robot is.
+                if let Some(odom) = odom {
+                    io.put(Stream::Odom, odom);
+                }
                 frame += 1;
                 let truth = Pose {
                     header: io.header(now_stamp()),
@@ -324,7 +439,7 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
                     quality: 1.0,
                 };
                 io.put(Stream::Truth, truth);
-                extra.extend([("link_up", 1.0), ("battery", 16.7)]);
+                extra.extend([("link_up", if down { 0.0 } else { 1.0 }), ("battery", 16.7)]);
             }
             Base::Serial(host) => {
                 host.core.set_velocity(v, w);
@@ -384,6 +499,9 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
     let _ = session.close().wait();
     Ok(events)
 }
+
+/// The Kobuki firmware stops the wheels this long after the last Base Control (s).
+const FIRMWARE_TIMEOUT: f64 = 5.0;
 
 /// A simulated base at the origin with a constant angular-velocity disturbance (rad/s) and
 /// samples of 0.05 s.

@@ -1,0 +1,183 @@
+//! Faults on purpose with the real binaries (real time, `fleet up`): the injection layers of
+//! the controllers and the bridges act on what real processes receive, the formation still
+//! converges with plan loss and delay, and a bridge whose base link drops for a second recovers
+//! without a restart. Every injected fault is in the recording as an event at its step. The
+//! tests run one at a time (each starts ten processes on a two-core machine).
+
+use e2e_tests::{bin, tmp, Net};
+use interfaces::codec;
+use interfaces::config::Scenario;
+use interfaces::keys::Stream;
+use interfaces::msg::{BridgeEvent, BridgeEventKind, FaultEvent, FaultKind};
+use interfaces::telemetry::{ComponentState, Heartbeat, StateChange};
+use interfaces::{Component, RobotId};
+use std::path::{Path, PathBuf};
+use std::process::Command as Process;
+use std::sync::Mutex;
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+/// The paper scenario with a `[faults]` table appended, written to `dir`.
+fn faulted(dir: &Path, faults: &str) -> PathBuf {
+    let text = std::fs::read_to_string(e2e_tests::scenario_path()).unwrap();
+    let path = dir.join("faulted.toml");
+    std::fs::write(&path, format!("{text}\n{faults}")).unwrap();
+    // It must be valid, or the test would test the refusal.
+    Scenario::from_file(&path).unwrap();
+    path
+}
+
+/// A real-time `fleet up` of `steps` frames; panics with its output when it fails.
+fn fleet_up(net: &Net, scenario: &Path, out: &Path, steps: u64, extra: &[&str]) -> String {
+    let o = Process::new(bin("fleet"))
+        .arg("up")
+        .arg(scenario)
+        .args(["--out", out.to_str().unwrap(), "--no-rrd"])
+        .args(["--clock", "realtime", "--steps", &steps.to_string()])
+        .args(extra)
+        .args(net.args())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(
+        o.status.success(),
+        "{stderr}\n{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    stderr
+}
+
+/// The recording, and its report against the (faulted) scenario.
+fn load(scenario: &Path, out: &Path) -> (fleet::report::RunReport, recorder::read::Recording) {
+    let rec = recorder::read::load(&out.join("run.mcap")).unwrap();
+    let keys = recorder::convert::keys_of(&rec);
+    let r = fleet::report::from_messages(
+        &Scenario::from_file(scenario).unwrap(),
+        &keys,
+        rec.messages
+            .iter()
+            .map(|m| (m.topic.as_str(), m.data.as_slice())),
+    );
+    (r, rec)
+}
+
+/// The recorded payloads of one robot's stream.
+fn payloads(rec: &recorder::read::Recording, robot: u16, stream: Stream) -> Vec<&[u8]> {
+    let keys = recorder::convert::keys_of(rec);
+    rec.messages
+        .iter()
+        .filter(|m| keys.parse_robot(&m.topic) == Some((RobotId(robot), stream)))
+        .map(|m| m.data.as_slice())
+        .collect()
+}
+
+macro_rules! messages {
+    ($t:ty, $rec:expr, $robot:expr, $stream:expr) => {
+        payloads($rec, $robot, $stream)
+            .into_iter()
+            .filter_map(|d| codec::decode::<$t>(d).ok())
+            .collect::<Vec<$t>>()
+    };
+}
+
+#[test]
+fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_converges() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let net = Net::new("faults-loss");
+    let out = tmp("faults-loss");
+    let scenario = faulted(
+        &out,
+        "[faults]\nseed = 11\n[[faults.links]]\nstream = \"plan\"\nloss = 0.1\ndelay = 0.02\n",
+    );
+    // A round trip of plans takes 40 ms, most of a 50 ms step: waiting for them (the default
+    // deadline, 0.8 Ts) puts every command 40 ms after its frame, and the formation does not
+    // settle (see the README). With a deadline of 0.1 Ts each robot runs one Nash round with its
+    // neighbours' plans of the step before (the lockstep world's rule for a delay of one Ts) and
+    // its command goes out in time.
+    let steps = 400;
+    let stderr = fleet_up(&net, &scenario, &out, steps, &["--deadline", "0.1"]);
+    let (r, rec) = load(&scenario, &out);
+    assert!(
+        r.complete_steps >= steps - 10,
+        "{} complete steps\n{stderr}",
+        r.complete_steps
+    );
+    let at = r.convergence_at.expect("converged");
+    eprintln!("10 % plan loss, 20 ms delay: converged at step {at}");
+    assert!(at <= 300, "converged only at step {at}");
+    // The injection acted where the plans arrive: each controller reports what it did to the
+    // plans of its neighbours, by step.
+    let ev = messages!(FaultEvent, &rec, 2, Stream::Fault);
+    let count =
+        |kind: FaultKind| -> u32 { ev.iter().filter(|e| e.kind == kind).map(|e| e.count).sum() };
+    let (lost, delayed) = (count(FaultKind::Lost), count(FaultKind::Delayed));
+    assert!(
+        lost > 0 && delayed > 5 * lost,
+        "lost {lost}, delayed {delayed}"
+    );
+    assert!(ev
+        .iter()
+        .all(|e| e.robot == RobotId(2) && matches!(e.from, Some(RobotId(1) | RobotId(3)))));
+    // About a tenth of what was received was lost (lost / (lost + delayed)).
+    let share = f64::from(lost) / f64::from(lost + delayed);
+    assert!((0.05..0.16).contains(&share), "lost share {share}");
+}
+
+#[test]
+fn a_bridge_whose_base_link_drops_for_a_second_recovers_without_a_restart() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let net = Net::new("faults-link");
+    let out = tmp("faults-link");
+    let (from, len) = (100u64, 20u64);
+    let scenario = faulted(
+        &out,
+        &format!("[faults]\n[[faults.base_links]]\nrobot = 1\nfrom_step = {from}\nsteps = {len}\n"),
+    );
+    let steps = 250;
+    let stderr = fleet_up(&net, &scenario, &out, steps, &[]);
+    let (r, rec) = load(&scenario, &out);
+    assert!(
+        r.complete_steps >= steps - 10,
+        "{} complete steps\n{stderr}",
+        r.complete_steps
+    );
+    // The bridge said when the link went and came back, at the steps of the table.
+    let ev = messages!(FaultEvent, &rec, 1, Stream::Fault);
+    let step_of = |kind: FaultKind| ev.iter().find(|e| e.kind == kind).map(|e| e.step);
+    assert_eq!(step_of(FaultKind::BaseLinkDown), Some(from), "{ev:?}");
+    assert_eq!(step_of(FaultKind::BaseLinkUp), Some(from + len), "{ev:?}");
+    let bridge = messages!(BridgeEvent, &rec, 1, Stream::Event);
+    let kinds: Vec<BridgeEventKind> = bridge.iter().map(|e| e.kind).collect();
+    let down = kinds
+        .iter()
+        .position(|k| *k == BridgeEventKind::LinkDown)
+        .expect("link down");
+    assert!(
+        kinds[down..].contains(&BridgeEventKind::LinkUp),
+        "{kinds:?}"
+    );
+    // Its state went critical and back to active, within one process: the heartbeat's uptime
+    // never starts again.
+    let changes: Vec<StateChange> = messages!(StateChange, &rec, 1, Stream::StateChange)
+        .into_iter()
+        .filter(|c| c.header.sender.component == Component::RobotBridge)
+        .collect();
+    let critical = changes
+        .iter()
+        .position(|c| c.to == ComponentState::Critical && c.reason.contains("base link"))
+        .unwrap_or_else(|| panic!("{changes:?}"));
+    assert!(changes[critical..]
+        .iter()
+        .any(|c| c.to == ComponentState::Active));
+    let beats: Vec<Heartbeat> = messages!(Heartbeat, &rec, 1, Stream::Heartbeat)
+        .into_iter()
+        .filter(|h| h.header.sender.component == Component::RobotBridge)
+        .collect();
+    assert!(beats.len() > 5);
+    assert!(
+        beats.windows(2).all(|w| w[1].uptime >= w[0].uptime),
+        "a restart"
+    );
+    // The base drives again afterwards: the formation converges.
+    assert!(r.convergence_at.is_some(), "{:?}", r.metrics);
+}

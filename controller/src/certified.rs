@@ -185,3 +185,23 @@ impl Certified {
         &self.k
     }
 }
+
+/// The design reader as a fuzz target (`interfaces::fuzz`): mutations of a valid `design.json`
+/// of `s`. Invariant: an accepted design is finite and of the scenario's size.
+pub fn design_target(s: Scenario, design_json: String) -> interfaces::fuzz::Target {
+    interfaces::fuzz::Target::new("design JSON", vec![design_json.into_bytes()], move |b| {
+        let text = String::from_utf8_lossy(b);
+        match Certified::from_design_json(&s, &text, "fuzz.json") {
+            Ok(d) => {
+                let finite =
+                    (0..d.p3.nrows()).all(|i| (0..d.p3.ncols()).all(|j| d.p3[(i, j)].is_finite()));
+                if !finite {
+                    return Err("accepted a design with a non-finite P3".into());
+                }
+                Ok(true)
+            }
+            Err(e) if e.to_string().contains("fuzz.json") => Ok(false),
+            Err(e) => Err(format!("a refusal that does not name the file: {e}")),
+        }
+    })
+}

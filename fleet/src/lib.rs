@@ -6,6 +6,7 @@ pub mod bench;
 pub mod bench_estop;
 pub mod bench_live;
 pub mod experiment;
+pub mod fuzz_bench;
 pub mod mavlink_gw;
 pub mod metrics;
 pub mod ops;

@@ -243,6 +243,30 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Push random and mutated inputs through every decoder of outside input (the JSON codec of
+    /// each message type, the scenario and design readers, MCAP reading, the Kobuki stream and
+    /// sub-payloads, the bridge's command checks, the MAVLink gateway) and report throughput,
+    /// and panics and broken invariants (exit status 1 if there is any). Runs the decoders on
+    /// two threads.
+    FuzzBench {
+        /// Inputs per decoder.
+        #[arg(long, default_value_t = 10_000_000)]
+        inputs: u64,
+        /// Only decoders whose name contains this.
+        #[arg(long)]
+        only: Option<String>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// The scenario whose design the design reader gets.
+        #[arg(long, default_value = "scenarios/paper.toml")]
+        scenario: PathBuf,
+        /// Threads (decoders are shared out between them).
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Write the rows as JSON here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Re-simulate a recording: feed each controller step's recorded inputs to fresh controllers
     /// and report the first step and field where the outputs differ (none for a lockstep
     /// recording made by this version). With --scenario, "what if": the controllers are built
@@ -518,6 +542,27 @@ fn main() -> ExitCode {
                 }
             }
         }
+        Command::FuzzBench {
+            inputs,
+            only,
+            seed,
+            scenario,
+            threads,
+            out,
+        } => {
+            let s = match load(&scenario) {
+                Ok(s) => s,
+                Err(code) => return code,
+            };
+            match fuzz_bench(&s, inputs, only.as_deref(), seed, threads, out.as_deref()) {
+                Ok(true) => ExitCode::SUCCESS,
+                Ok(false) => ExitCode::from(1),
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(1)
+                }
+            }
+        }
         Command::Resim {
             file,
             scenario,
@@ -685,6 +730,108 @@ fn parse_methods(arg: Option<Vec<String>>, s: &Scenario) -> Result<Vec<Method>, 
             })
             .collect(),
     }
+}
+
+fn fuzz_bench(
+    s: &Scenario,
+    inputs: u64,
+    only: Option<&str>,
+    seed: u64,
+    threads: usize,
+    out: Option<&Path>,
+) -> anyhow::Result<bool> {
+    use fleet::fuzz_bench::{run_target, targets, Row};
+    let scratch = std::env::temp_dir().join(format!("adrfc-fuzz-{}", std::process::id()));
+    let names: Vec<String> = targets(s, &scratch)?
+        .into_iter()
+        .map(|t| t.name)
+        .filter(|n| only.is_none_or(|o| n.contains(o)))
+        .collect();
+    if names.is_empty() {
+        anyhow::bail!("--only {}: no decoder of that name", only.unwrap_or(""));
+    }
+    eprintln!(
+        "fuzz-bench: {} decoders x {inputs} inputs on {threads} thread(s), seed {seed}",
+        names.len()
+    );
+    // A caught panic is counted, not printed.
+    std::panic::set_hook(Box::new(|_| {}));
+    let t0 = Instant::now();
+    let threads = threads.clamp(1, names.len());
+    let mut rows: Vec<Row> = std::thread::scope(|scope| -> anyhow::Result<Vec<Row>> {
+        let handles: Vec<_> = (0..threads)
+            .map(|w| {
+                let names = &names;
+                let scratch = scratch.join(w.to_string());
+                scope.spawn(move || -> anyhow::Result<Vec<Row>> {
+                    // Each thread builds its own decoders (they hold state and are not Send).
+                    let mut mine = Vec::new();
+                    for (i, mut t) in targets(s, &scratch)?
+                        .into_iter()
+                        .filter(|t| names.contains(&t.name))
+                        .enumerate()
+                    {
+                        if i % threads != w {
+                            continue;
+                        }
+                        let started = Instant::now();
+                        let name = t.name.clone();
+                        let row = run_target(&mut t, inputs, seed, |done| {
+                            if done % 5_000_000 == 0 && done < inputs {
+                                eprintln!(
+                                    "  {name:<22} {done}/{inputs} ({:.0} s)",
+                                    started.elapsed().as_secs_f64()
+                                );
+                            }
+                        });
+                        eprintln!(
+                            "  {:<22} {} inputs, {} panics, {} broken, {:.0} inputs/s",
+                            row.name, row.inputs, row.panics, row.violations, row.inputs_per_second
+                        );
+                        mine.push(row);
+                    }
+                    Ok(mine)
+                })
+            })
+            .collect();
+        let mut all = Vec::new();
+        for h in handles {
+            all.extend(
+                h.join()
+                    .map_err(|_| anyhow::anyhow!("a bench thread died"))??,
+            );
+        }
+        Ok(all)
+    })?;
+    let _ = std::panic::take_hook();
+    rows.sort_by_key(|r| names.iter().position(|n| *n == r.name));
+    let _ = std::fs::remove_dir_all(&scratch);
+    print!("{}", fleet::fuzz_bench::table(&rows));
+    let bad: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.panics + r.violations > 0)
+        .collect();
+    for r in &bad {
+        println!(
+            "{}: {} panics, {} broken invariants; first: {}",
+            r.name,
+            r.panics,
+            r.violations,
+            r.first_failure.as_deref().unwrap_or("?")
+        );
+    }
+    println!(
+        "{} inputs in {:.0} s (wall), peak memory {} MB",
+        rows.iter().map(|r| r.inputs).sum::<u64>(),
+        t0.elapsed().as_secs_f64(),
+        fleet::fuzz_bench::peak_rss_kb()
+            .map_or("?".into(), |k| format!("{:.0}", k as f64 / 1024.0))
+    );
+    if let Some(p) = out {
+        std::fs::write(p, serde_json::to_vec_pretty(&rows)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(bad.is_empty())
 }
 
 fn run_sweep(

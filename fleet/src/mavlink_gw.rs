@@ -859,6 +859,78 @@ pub fn run(
     Ok(())
 }
 
+/// The gateway's MAVLink side as a fuzz target (`interfaces::fuzz`): datagrams through the
+/// crate's v2 reader and every parsed message into one long-lived gateway (with one vehicle
+/// known), as a ground station's packets would arrive.
+pub fn fuzz_target() -> interfaces::fuzz::Target {
+    let mut gw = Gateway::new(Origin {
+        lat_deg: 47.3977,
+        lon_deg: 8.5456,
+        alt_m: 488.0,
+        heading_deg: 90.0,
+    });
+    let beat = interfaces::telemetry::Heartbeat {
+        header: interfaces::Header {
+            stamp: Stamp(1),
+            seq: 1,
+            sender: interfaces::Sender {
+                system: 1,
+                component: interfaces::Component::RobotBridge,
+            },
+        },
+        state: ComponentState::Active,
+        reason: "armed".into(),
+        armed: true,
+        uptime: 1.0,
+        version: "0".into(),
+    };
+    let _ = gw.on_zenoh(
+        0,
+        RobotId(1),
+        Stream::Heartbeat,
+        &interfaces::codec::encode(&beat).unwrap_or_default(),
+    );
+    let seeds: Vec<Vec<u8>> = [
+        MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+            param1: 1.0,
+            param2: 0.0,
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            target_system: 1,
+            target_component: 1,
+            confirmation: 0,
+        }),
+        MavMessage::PARAM_REQUEST_LIST(mavlink::dialects::common::PARAM_REQUEST_LIST_DATA {
+            target_system: 1,
+            target_component: 1,
+        }),
+    ]
+    .iter()
+    .map(|m| gw.frame(1, m))
+    .collect();
+    let mut now = 0u64;
+    interfaces::fuzz::Target::new("MAVLink", seeds, move |b| {
+        now += 1;
+        let mut r = mavlink::MavlinkReader::new(b);
+        let mut parsed = false;
+        while let Ok((h, m)) = r.read_any_message::<MavMessage>() {
+            parsed = true;
+            let _ = gw.on_mavlink(
+                now,
+                Stamp(now),
+                (u8::try_from(h.system_id).unwrap_or(255), h.component_id),
+                &m,
+            );
+        }
+        let _ = gw.poll(now);
+        Ok(parsed)
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -182,3 +182,26 @@ fn mutated_scenario_files_never_panic_the_parser() {
     }
     assert!(ok > 0 && refused > 0, "{ok} accepted, {refused} refused");
 }
+
+/// Every message type's decoder and the scenario parser as fuzz targets: no panic, no broken
+/// invariant (a decoded command or pose with a non-finite number, a refusal that does not name
+/// the file), and both accepting and refusing paths reached.
+#[test]
+fn every_contract_target_survives_random_and_mutated_input() {
+    for (i, mut t) in interfaces::fuzz::contract_targets().into_iter().enumerate() {
+        let n = if t.name.starts_with("scenario") {
+            2_000
+        } else {
+            20_000
+        };
+        let d = interfaces::fuzz::drive(&mut t, n, 100 + i as u64);
+        assert_eq!(
+            (d.panics, d.violations),
+            (0, 0),
+            "{}: {:?}",
+            t.name,
+            d.first_failure
+        );
+        assert!(d.accepted > 0 && d.refused > 0, "{}: {d:?}", t.name);
+    }
+}

@@ -60,6 +60,11 @@ fn record_limit(file_len: usize) -> usize {
 pub struct Records<'a> {
     buf: &'a [u8],
     reader: mcap::sans_io::LinearReader,
+    /// The end of the bytes was signalled (a zero-length read).
+    eof: bool,
+    /// The records of the chunk being read: its decompressed bytes and the read position.
+    chunk: Option<(Vec<u8>, usize)>,
+    limit: usize,
 }
 
 impl std::fmt::Debug for Records<'_> {
@@ -71,27 +76,112 @@ impl std::fmt::Debug for Records<'_> {
 }
 
 pub fn records(bytes: &[u8]) -> Records<'_> {
+    // Chunks come out whole and are decompressed here: mcap's own decompression loop can spin
+    // forever on a damaged zstd stream whose chunk has no CRC (a fuzzed file hung it).
     let options = mcap::sans_io::LinearReaderOptions::default()
         .with_record_length_limit(record_limit(bytes.len()))
-        .with_validate_chunk_crcs(true)
-        .with_prevalidate_chunk_crcs(true);
+        .with_emit_chunks(true);
     Records {
         buf: bytes,
         reader: mcap::sans_io::LinearReader::new_with_options(options),
+        eof: false,
+        chunk: None,
+        limit: record_limit(bytes.len()),
     }
+}
+
+/// Why a chunk could not be read.
+fn chunk_error(why: String) -> mcap::McapError {
+    mcap::McapError::Io(std::io::Error::new(std::io::ErrorKind::InvalidData, why))
+}
+
+/// A chunk's records, decompressed (at most `limit` bytes) and checked against its CRC.
+fn unchunk(
+    header: &mcap::records::ChunkHeader,
+    data: &[u8],
+    limit: usize,
+) -> Result<Vec<u8>, mcap::McapError> {
+    let size = usize::try_from(header.uncompressed_size)
+        .ok()
+        .filter(|n| *n <= limit)
+        .ok_or_else(|| chunk_error(format!("a chunk of {} bytes", header.uncompressed_size)))?;
+    let out = match header.compression.as_str() {
+        "" => data.to_vec(),
+        "zstd" => zstd::bulk::decompress(data, size)
+            .map_err(|e| chunk_error(format!("a damaged zstd chunk: {e}")))?,
+        other => {
+            return Err(chunk_error(format!(
+                "chunk compression `{other}` is not supported"
+            )))
+        }
+    };
+    if out.len() != size {
+        return Err(chunk_error(format!(
+            "a chunk of {} bytes that says {size}",
+            out.len()
+        )));
+    }
+    if header.uncompressed_crc != 0 && crc32fast::hash(&out) != header.uncompressed_crc {
+        return Err(chunk_error("a chunk whose CRC does not match".into()));
+    }
+    Ok(out)
 }
 
 impl Iterator for Records<'_> {
     type Item = Result<mcap::records::Record<'static>, mcap::McapError>;
 
     fn next(&mut self) -> Option<Self::Item> {
+        // The records of a chunk: opcode (1 byte), length (8, little-endian), body.
+        if let Some((bytes, at)) = &mut self.chunk {
+            if *at < bytes.len() {
+                let rest = &bytes[*at..];
+                let Some(len) = rest
+                    .get(1..9)
+                    .and_then(|b| <[u8; 8]>::try_from(b).ok())
+                    .map(u64::from_le_bytes)
+                    .and_then(|n| usize::try_from(n).ok())
+                    .filter(|n| *n <= rest.len() - 9)
+                else {
+                    self.chunk = None;
+                    return Some(Err(chunk_error("a record cut short in a chunk".into())));
+                };
+                let (opcode, body) = (rest[0], &rest[9..9 + len]);
+                *at += 9 + len;
+                return Some(mcap::parse_record(opcode, body).map(|r| r.into_owned()));
+            }
+            self.chunk = None;
+        }
         while let Some(event) = self.reader.next_event() {
             match event {
                 Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
+                    // More wanted after the end was signalled: some damaged files make the
+                    // reader ask forever (a fuzzed input hung it), so the end is an error.
+                    if self.buf.is_empty() && self.eof {
+                        return Some(Err(mcap::McapError::UnexpectedEof));
+                    }
+                    self.eof |= self.buf.is_empty();
                     let len = need.min(self.buf.len());
                     self.reader.insert(len).copy_from_slice(&self.buf[..len]);
                     self.reader.notify_read(len);
                     self.buf = &self.buf[len..];
+                }
+                Ok(mcap::sans_io::LinearReadEvent::Record { data, opcode })
+                    if opcode == mcap::records::op::CHUNK =>
+                {
+                    let chunk = match mcap::parse_record(opcode, data) {
+                        Ok(mcap::records::Record::Chunk { header, data }) => {
+                            unchunk(&header, &data, self.limit)
+                        }
+                        Ok(_) => Err(chunk_error("a chunk that is not one".into())),
+                        Err(e) => Err(e),
+                    };
+                    match chunk {
+                        Ok(bytes) => {
+                            self.chunk = Some((bytes, 0));
+                            return self.next();
+                        }
+                        Err(e) => return Some(Err(e)),
+                    }
                 }
                 Ok(mcap::sans_io::LinearReadEvent::Record { data, opcode }) => {
                     return Some(mcap::parse_record(opcode, data).map(|r| r.into_owned()));
@@ -178,6 +268,60 @@ pub fn load(path: &Path) -> Result<Recording, ReadError> {
         path: path.display().to_string(),
         source,
     })
+}
+
+/// The recording readers as a fuzz target (`interfaces::fuzz`) on mutations of `valid` (a
+/// small MCAP file): [`parse`] and the summary of `recorder info`. Invariant: no reader
+/// returns more messages than the file has bytes.
+pub fn fuzz_target(valid: Vec<u8>) -> interfaces::fuzz::Target {
+    interfaces::fuzz::Target::new("MCAP recording", vec![valid], |b| {
+        let info = crate::info::read(b);
+        let n: u64 = info.channels.values().map(|c| c.messages).sum();
+        if n as usize > b.len() {
+            return Err(format!("{n} messages in {} bytes", b.len()));
+        }
+        match parse(b) {
+            Ok(r) if r.messages.len() > b.len() => Err(format!(
+                "{} messages in {} bytes",
+                r.messages.len(),
+                b.len()
+            )),
+            Ok(r) => Ok(r.truncated.is_none()),
+            Err(_) => Ok(false),
+        }
+    })
+}
+
+/// A small valid recording (20 poses of robot 1 under namespace `t`), written to `path`.
+pub fn sample_recording(path: &Path) -> Result<Vec<u8>, crate::sink::SinkError> {
+    use interfaces::keys::{Keys, Stream};
+    use interfaces::msg::Pose;
+    use interfaces::{Component, Header, RobotId, Sender, Stamp};
+    let keys = Keys::new("t");
+    let key = keys.robot(RobotId(1), Stream::Pose);
+    let mut sink = crate::sink::McapSink::create(path, keys, Default::default())?;
+    for k in 0..20u64 {
+        let p = Pose {
+            header: Header {
+                stamp: Stamp(k * 50_000_000),
+                seq: k,
+                sender: Sender {
+                    system: 0,
+                    component: Component::CameraLocalizer,
+                },
+            },
+            robot: RobotId(1),
+            frame: k,
+            x: k as f64,
+            y: 0.0,
+            theta: 0.1,
+            quality: 1.0,
+        };
+        let bytes = interfaces::codec::encode(&p).unwrap_or_default();
+        sink.record(&key, &bytes, 1_000 + k)?;
+    }
+    sink.finish()?;
+    Ok(std::fs::read(path).unwrap_or_default())
 }
 
 #[cfg(test)]

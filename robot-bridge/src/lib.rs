@@ -2,6 +2,7 @@
 //! simulated Kobuki firmware, and the host side over a serial port.
 
 pub mod bridge;
+pub mod fuzz;
 pub mod host;
 pub mod kobuki;
 pub mod pace;

@@ -50,6 +50,11 @@ impl FrameDecoder {
         self.stats
     }
 
+    /// Bytes held for a frame not complete yet.
+    pub fn buffered(&self) -> usize {
+        self.buf.len()
+    }
+
     /// Feeds bytes; calls `on_payload` for every complete frame with a valid checksum.
     pub fn push(&mut self, bytes: &[u8], mut on_payload: impl FnMut(&[u8])) {
         self.buf.extend_from_slice(bytes);

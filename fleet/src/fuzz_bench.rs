@@ -1,0 +1,110 @@
+//! `fleet fuzz-bench`: millions of random and mutated inputs through every decoder of outside
+//! input (the JSON codec of each message type, the scenario and design readers, MCAP reading,
+//! the Kobuki stream and sub-payloads, the bridge's command checks, the MAVLink gateway), with
+//! throughput, and panics and broken invariants counted (there must be none).
+
+use interfaces::config::Scenario;
+use interfaces::fuzz::{drive, Drive, Target};
+use serde::Serialize;
+use std::fmt::Write;
+
+/// Every target, built from the scenario (its design for the design reader) and a scratch
+/// folder (for the sample recording).
+pub fn targets(s: &Scenario, scratch: &std::path::Path) -> anyhow::Result<Vec<Target>> {
+    let mut v = interfaces::fuzz::contract_targets();
+    let full = design::run(s)?;
+    let json = serde_json::to_string(&full.to_json(s, 0.0))?;
+    v.push(controller::certified::design_target(s.clone(), json));
+    std::fs::create_dir_all(scratch)?;
+    let rec = recorder::read::sample_recording(&scratch.join("sample.mcap"))?;
+    v.push(recorder::read::fuzz_target(rec));
+    v.extend(robot_bridge::fuzz::targets());
+    v.push(crate::mavlink_gw::fuzz_target());
+    Ok(v)
+}
+
+/// One target's totals.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    pub name: String,
+    pub inputs: u64,
+    pub accepted: u64,
+    pub refused: u64,
+    pub panics: u64,
+    pub violations: u64,
+    pub first_failure: Option<String>,
+    pub seconds: f64,
+    pub inputs_per_second: f64,
+}
+
+/// Runs `inputs` through target `t` in chunks of a million (each chunk seeded by `seed` and its
+/// index, so a failure names the chunk and iteration that reproduce it); `progress` after each.
+pub fn run_target(t: &mut Target, inputs: u64, seed: u64, mut progress: impl FnMut(u64)) -> Row {
+    const CHUNK: u64 = 1_000_000;
+    let mut total = Drive::default();
+    let mut first = None;
+    let mut done = 0;
+    let mut chunk = 0u64;
+    while done < inputs {
+        let n = CHUNK.min(inputs - done);
+        let d = drive(t, n, seed ^ (chunk << 32));
+        if first.is_none() {
+            first = d
+                .first_failure
+                .map(|(i, why)| format!("seed {seed}, chunk {chunk}, input {i}: {why}"));
+        }
+        total.inputs += d.inputs;
+        total.accepted += d.accepted;
+        total.refused += d.refused;
+        total.panics += d.panics;
+        total.violations += d.violations;
+        total.seconds += d.seconds;
+        done += n;
+        chunk += 1;
+        progress(done);
+    }
+    Row {
+        name: t.name.clone(),
+        inputs: total.inputs,
+        accepted: total.accepted,
+        refused: total.refused,
+        panics: total.panics,
+        violations: total.violations,
+        first_failure: first,
+        seconds: total.seconds,
+        inputs_per_second: total.inputs as f64 / total.seconds.max(1e-9),
+    }
+}
+
+/// The table of rows.
+pub fn table(rows: &[Row]) -> String {
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "| decoder | inputs | accepted | refused | panics | invariants broken | inputs/s | s |"
+    );
+    let _ = writeln!(o, "|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        let _ = writeln!(
+            o,
+            "| {} | {} | {} | {} | {} | {} | {:.0} | {:.1} |",
+            r.name,
+            r.inputs,
+            r.accepted,
+            r.refused,
+            r.panics,
+            r.violations,
+            r.inputs_per_second,
+            r.seconds
+        );
+    }
+    o
+}
+
+/// Peak resident memory of this process (kB), from /proc (None elsewhere).
+pub fn peak_rss_kb() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}

@@ -1160,6 +1160,12 @@ fn report(file: &Path, scenario: Option<&Path>, out: Option<&Path>) -> anyhow::R
             String::new()
         }
     );
+    if !r.faults.is_empty() {
+        println!(
+            "injected faults ([faults] of the scenario):\n{}",
+            r.faults_text().trim_end()
+        );
+    }
     if let Some(p) = out {
         std::fs::write(p, serde_json::to_vec(&r)?)
             .with_context(|| format!("writing {}", p.display()))?;

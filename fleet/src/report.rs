@@ -8,7 +8,7 @@ use controller::graph::Topology;
 use interfaces::codec;
 use interfaces::config::Scenario;
 use interfaces::keys::{Keys, Stream};
-use interfaces::msg::StepTrace;
+use interfaces::msg::{FaultEvent, StepTrace};
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -28,6 +28,51 @@ pub struct RunReport {
     pub steps_per_robot: BTreeMap<u16, u64>,
     /// Traces that did not decode.
     pub undecodable: u64,
+    /// Every injected fault recorded (`[faults]`), in recording order.
+    pub faults: Vec<FaultEvent>,
+}
+
+impl RunReport {
+    /// The faults as text: each scheduled fault at its step, and the message faults summed per
+    /// robot, stream, sender and kind with the steps they span.
+    pub fn faults_text(&self) -> String {
+        use std::fmt::Write;
+        let mut o = String::new();
+        // (robot, stream, sender, kind) -> (count, first step, last step)
+        type Key = (u16, String, Option<u16>, String);
+        let mut sums: BTreeMap<Key, (u64, u64, u64)> = BTreeMap::new();
+        for f in &self.faults {
+            let kind = serde_json::to_value(f.kind)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_owned))
+                .unwrap_or_default();
+            match &f.stream {
+                None => {
+                    let _ = writeln!(
+                        o,
+                        "  step {:>5}  robot {}  {kind}: {}",
+                        f.step, f.robot, f.detail
+                    );
+                }
+                Some(stream) => {
+                    let e = sums
+                        .entry((f.robot.0, stream.clone(), f.from.map(|r| r.0), kind))
+                        .or_insert((0, f.step, f.step));
+                    e.0 += u64::from(f.count);
+                    e.1 = e.1.min(f.step);
+                    e.2 = e.2.max(f.step);
+                }
+            }
+        }
+        for ((robot, stream, from, kind), (n, a, b)) in sums {
+            let src = from.map_or(String::new(), |f| format!(" from robot {f}"));
+            let _ = writeln!(
+                o,
+                "  steps {a}-{b}  robot {robot}  {n} {stream} message(s){src} {kind}"
+            );
+        }
+        o
+    }
 }
 
 /// Rebuilds the series of a run from its recorded messages `(topic, payload)` (any order).
@@ -38,7 +83,13 @@ pub fn from_messages<'a>(
 ) -> RunReport {
     let mut traces: BTreeMap<u16, BTreeMap<u64, StepTrace>> = BTreeMap::new();
     let mut undecodable = 0;
+    let mut faults = Vec::new();
     for (topic, data) in messages {
+        if let Some((_, Stream::Fault)) = keys.parse_robot(topic) {
+            if let Ok(f) = codec::decode::<FaultEvent>(data) {
+                faults.push(f);
+            }
+        }
         if let Some((_, Stream::Trace)) = keys.parse_robot(topic) {
             match codec::decode::<StepTrace>(data) {
                 Ok(t) => {
@@ -97,6 +148,8 @@ pub fn from_messages<'a>(
             rs.solver_status.push(st.solver_status);
             rs.nash_rounds.push(st.nash_rounds);
             rs.step_ms.push(st.solve_time * 1e3);
+            rs.late_plans.push(t.late.len() as u32);
+            rs.stepped.push(true);
         }
         e_f.push(formation_error(&topology, &thetas));
     }
@@ -110,5 +163,6 @@ pub fn from_messages<'a>(
         steps,
         steps_per_robot: traces.iter().map(|(id, t)| (*id, t.len() as u64)).collect(),
         undecodable,
+        faults,
     }
 }

@@ -669,7 +669,11 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             }
         }
         for (c, k) in comps.iter().zip(&expected) {
-            if crashed.contains(&c.name) {
+            // A controller with an injected crash: its exit status says whether it is one
+            // (the token can go before the exit is seen).
+            if crashed.contains(&c.name)
+                || (c.token.1 == Component::Controller && crash_of(c).is_some())
+            {
                 continue;
             }
             if alive.get(k) == Some(&false) && reported_lost.insert(c.name.clone()) {

@@ -178,6 +178,71 @@ fn a_bridge_whose_base_link_drops_for_a_second_recovers_without_a_restart() {
         beats.windows(2).all(|w| w[1].uptime >= w[0].uptime),
         "a restart"
     );
+    assert!(r.faults.iter().any(|f| f.kind == FaultKind::BaseLinkDown));
     // The base drives again afterwards: the formation converges.
     assert!(r.convergence_at.is_some(), "{:?}", r.metrics);
+}
+
+#[test]
+fn a_crashed_controller_is_restarted_by_fleet_up_and_rejoins_without_the_others_restarting() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let net = Net::new("faults-crash");
+    let out = tmp("faults-crash");
+    let (at, after) = (100u64, 20u64);
+    let scenario = faulted(
+        &out,
+        &format!(
+            "[faults]\n[[faults.crashes]]\nrobot = 3\nat_step = {at}\nrestart_after = {after}\n"
+        ),
+    );
+    // Robot 3's base stops while its controller is down and the formation has to gather again
+    // after it: a longer run than the scenario's transient needs.
+    let steps = 500;
+    let stderr = fleet_up(&net, &scenario, &out, steps, &[]);
+    assert!(stderr.contains("controller-3 started again"), "{stderr}");
+    let (r, rec) = load(&scenario, &out);
+    // The crash and the restart, as the controller said them, and in the report.
+    let ev = messages!(FaultEvent, &rec, 3, Stream::Fault);
+    let crash = ev
+        .iter()
+        .find(|e| e.kind == FaultKind::Crash)
+        .expect("a crash event");
+    assert_eq!(crash.step, at);
+    let back = ev
+        .iter()
+        .find(|e| e.kind == FaultKind::Restart)
+        .expect("a restart event");
+    assert!(
+        back.step >= at + after && back.step < at + after + 40,
+        "{back:?}"
+    );
+    assert!(r.faults.iter().any(|f| f.kind == FaultKind::Restart));
+    let rejoined = messages!(
+        interfaces::msg::ControllerEvent,
+        &rec,
+        3,
+        Stream::ControllerEvent
+    )
+    .into_iter()
+    .find(|e| e.kind == interfaces::msg::ControllerEventKind::Rejoined)
+    .expect("a rejoined event");
+    assert!(rejoined.detail.contains("estimator_start"), "{rejoined:?}");
+    // Robot 3 steps again after its restart, to the end of the run.
+    assert!(
+        r.steps_per_robot[&3] >= steps - (back.step - at) - 20,
+        "{:?}",
+        r.steps_per_robot
+    );
+    // Its neighbours never restarted: each controller process of theirs beat with one clock.
+    for id in [2u16, 4] {
+        let beats: Vec<Heartbeat> = messages!(Heartbeat, &rec, id, Stream::Heartbeat)
+            .into_iter()
+            .filter(|h| h.header.sender.component == Component::Controller)
+            .collect();
+        assert!(beats.len() > 5);
+        assert!(
+            beats.windows(2).all(|w| w[1].uptime >= w[0].uptime),
+            "robot {id} restarted"
+        );
+    }
 }

@@ -418,7 +418,9 @@ impl Live<'_> {
             return;
         }
         let stamp = self.now();
-        let lo = after.map_or(0, |a| a.saturating_add(1));
+        // A controller started into a running fleet announces only what happens from its first
+        // step on.
+        let lo = after.map_or(k, |a| a.saturating_add(1));
         let mut events: Vec<FaultEvent> = self
             .inj
             .scheduled_in(lo, k)

@@ -20,6 +20,7 @@ pub fn targets(s: &Scenario, scratch: &std::path::Path) -> anyhow::Result<Vec<Ta
     v.push(recorder::read::fuzz_target(rec));
     v.extend(robot_bridge::fuzz::targets());
     v.push(crate::mavlink_gw::fuzz_target());
+    v.push(crate::mavlink_gw::command_target());
     Ok(v)
 }
 

@@ -159,6 +159,8 @@ pub struct Gateway {
     origin: Origin,
     vehicles: BTreeMap<u16, Vehicle>,
     pending: Vec<Pending>,
+    /// Commands refused for a parameter that is not a finite number.
+    pub refused: u64,
 }
 
 /// MAVLink's component id of an autopilot: the one ground stations make a vehicle of.
@@ -205,6 +207,7 @@ impl Gateway {
             origin,
             vehicles: BTreeMap::new(),
             pending: Vec::new(),
+            refused: 0,
         }
     }
 
@@ -487,6 +490,19 @@ impl Gateway {
             )
         };
         match msg {
+            MavMessage::COMMAND_LONG(c)
+                if matches!(
+                    c.command,
+                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM | MavCmd::MAV_CMD_DO_FLIGHTTERMINATION
+                ) && !c.param1.is_finite() =>
+            {
+                // A NaN or an infinity says nothing: refused, never read as 0 (a NaN would
+                // compare false, disarm the base or release the e-stop).
+                self.refused += 1;
+                for t in self.addressed(c.target_system) {
+                    replies.push(ack(t, c.command, MavResult::MAV_RESULT_DENIED));
+                }
+            }
             MavMessage::COMMAND_LONG(c) => {
                 let mut estop: Option<Order> = None;
                 for t in self.addressed(c.target_system) {
@@ -857,6 +873,62 @@ pub fn run(
     drop(subs);
     let _ = session.close().wait();
     Ok(())
+}
+
+/// Typed ground-station commands with extreme parameters (NaN, infinities, huge, negative),
+/// drawn from the input bytes, straight into a gateway: a command whose parameter is not a
+/// finite number is refused and never becomes an order.
+pub fn command_target() -> interfaces::fuzz::Target {
+    let mut gw = Gateway::new(Origin {
+        lat_deg: 47.3977,
+        lon_deg: 8.5456,
+        alt_m: 488.0,
+        heading_deg: 90.0,
+    });
+    const PARAMS: [f32; 9] = [
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        0.0,
+        0.5,
+        1.0,
+        -1.0,
+        1e30,
+        f32::MIN_POSITIVE,
+    ];
+    let mut now = 0u64;
+    interfaces::fuzz::Target::new("MAVLink commands", vec![vec![0, 4, 1, 1]], move |b| {
+        now += 1;
+        let at = |i: usize| b.get(i).copied().unwrap_or(0);
+        let param1 = PARAMS[usize::from(at(0)) % PARAMS.len()];
+        let command = match at(1) % 4 {
+            0 => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            1 => MavCmd::MAV_CMD_DO_FLIGHTTERMINATION,
+            2 => MavCmd::MAV_CMD_NAV_LAND,
+            _ => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        };
+        let m = MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+            param1,
+            param2: PARAMS[usize::from(at(2)) % PARAMS.len()],
+            param3: 0.0,
+            param4: 0.0,
+            param5: 0.0,
+            param6: 0.0,
+            param7: 0.0,
+            command,
+            target_system: at(3) % 3,
+            target_component: 1,
+            confirmation: 0,
+        });
+        let before = gw.refused;
+        let (_, orders) = gw.on_mavlink(now, Stamp(now), (255, 190), &m);
+        if !param1.is_finite() && !orders.is_empty() {
+            return Err(format!(
+                "{command:?} with param1 {param1} became {orders:?}"
+            ));
+        }
+        Ok(gw.refused == before)
+    })
 }
 
 /// The gateway's MAVLink side as a fuzz target (`interfaces::fuzz`): datagrams through the

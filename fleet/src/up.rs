@@ -442,13 +442,16 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
     };
     // A controller that exits with the crash status of `[faults]` is not a failure: it is
     // started again after its `restart_after`, or stays down.
+    // The n-th crash of a robot (in step order) is its n-th exit with the crash status.
     let crash_of = |c: &Component_| {
-        s.faults
+        let mut mine: Vec<&interfaces::config::Crash> = s
+            .faults
             .crashes
             .iter()
             .filter(|x| x.robot.0 == c.token.0)
-            .map(|x| x.restart_after)
-            .next()
+            .collect();
+        mine.sort_by_key(|x| x.at_step);
+        mine.get(c.restarts as usize).map(|x| x.restart_after)
     };
     let check_exits = |comps: &mut Vec<Component_>,
                        dead: &mut Vec<String>,
@@ -604,6 +607,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
     let mut last_table = Instant::now();
     let mut table_lines = 0usize;
     let mut reported_lost: BTreeSet<String> = BTreeSet::new();
+    let mut gone_since: BTreeMap<String, Instant> = BTreeMap::new();
     let ts = s.sampling_period.get();
     let wall_limit = Duration::from_secs_f64(cfg.steps as f64 * ts + 30.0);
     let last_step = cfg.steps.saturating_sub(1);
@@ -651,12 +655,13 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         }
         drain(&rx, &mut alive, &mut views, &mut poses, &mut e_f);
         check_exits(&mut comps, &mut dead, &mut restarts, &mut crashed);
+        let now = Instant::now();
         let due: Vec<usize> = restarts
             .iter()
-            .filter(|(t, _)| *t <= Instant::now())
+            .filter(|(t, _)| *t <= now)
             .map(|(_, i)| *i)
             .collect();
-        restarts.retain(|(t, _)| *t > Instant::now());
+        restarts.retain(|(t, _)| *t > now);
         for i in due {
             let c = &mut comps[i];
             match respawn(cfg, c) {
@@ -669,14 +674,22 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             }
         }
         for (c, k) in comps.iter().zip(&expected) {
-            // A controller with an injected crash: its exit status says whether it is one
-            // (the token can go before the exit is seen).
-            if crashed.contains(&c.name)
-                || (c.token.1 == Component::Controller && crash_of(c).is_some())
-            {
+            if crashed.contains(&c.name) {
                 continue;
             }
-            if alive.get(k) == Some(&false) && reported_lost.insert(c.name.clone()) {
+            if alive.get(k) != Some(&false) {
+                gone_since.remove(&c.name);
+                continue;
+            }
+            // A controller's token can go a moment before its exit is seen, and its exit status
+            // says whether it was an injected crash: it is lost after a second without either.
+            let since = *gone_since
+                .entry(c.name.clone())
+                .or_insert_with(Instant::now);
+            if c.token.1 == Component::Controller && since.elapsed() < Duration::from_secs(1) {
+                continue;
+            }
+            if reported_lost.insert(c.name.clone()) {
                 dead.push(format!(
                     "{}'s liveliness token went away; its log {} ends:\n    {}",
                     c.name,

@@ -199,7 +199,13 @@ pub fn run_method_with(
     let index: BTreeMap<RobotId, usize> = s.robot_index();
     let mut net = Net::new(Injector::of(s), n);
     // Each base's bridge: the newest command it has, and what its wheels do.
-    let mut bases: Vec<Base> = vec![Base::default(); n];
+    let mut bases: Vec<Base> = vec![
+        Base {
+            ts,
+            ..Base::default()
+        };
+        n
+    ];
 
     for k in 0..steps {
         let stamp = Stamp::of_step(k, ts);
@@ -538,8 +544,8 @@ fn fault_event(
 /// `--validity`).
 const LOCKSTEP_VALIDITY: u64 = 2;
 
-/// The Kobuki firmware's command timeout (about 5 s), in samples of the paper's 0.05 s.
-const FIRMWARE_TIMEOUT_STEPS: u64 = 100;
+/// The Kobuki firmware's command timeout (about 5 s).
+const FIRMWARE_TIMEOUT: f64 = 5.0;
 
 /// One base and its bridge.
 #[derive(Debug, Clone, Default)]
@@ -547,6 +553,7 @@ struct Base {
     /// The wheel command the base runs, and the step it got it.
     wheels: (f64, f64),
     since: u64,
+    ts: f64,
 }
 
 impl Base {
@@ -558,7 +565,7 @@ impl Base {
                 _ => (0.0, 0.0),
             };
             self.since = k;
-        } else if k.saturating_sub(self.since) >= FIRMWARE_TIMEOUT_STEPS {
+        } else if (k.saturating_sub(self.since) as f64) * self.ts >= FIRMWARE_TIMEOUT {
             self.wheels = (0.0, 0.0);
         }
         self.wheels

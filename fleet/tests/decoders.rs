@@ -23,6 +23,7 @@ fn every_decoder_survives_random_and_mutated_input() {
         "kobuki sub-payloads",
         "bridge cmd",
         "MAVLink",
+        "MAVLink commands",
         "msg Command",
         "scenario TOML",
     ] {

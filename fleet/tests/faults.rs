@@ -167,11 +167,19 @@ fn a_crashed_controller_restarts_fresh_and_rejoins_without_the_others_restarting
         (again - clean_then).abs() < 0.03,
         "it learns it again: {again} against {clean_then}"
     );
-    // The others never restarted: identical to the clean run before the crash.
+    // The others never restarted: identical to the clean run before the crash, and they step
+    // at every step, crash or not.
     assert_eq!(
         r.robots[0].x[..at as usize],
         clean.robots[0].x[..at as usize]
     );
+    for id in [0, 1, 3] {
+        assert!(
+            r.robots[id].stepped.iter().all(|s| *s),
+            "robot {} missed a step",
+            id + 1
+        );
+    }
     let m = metrics::compute(&r, s.experiment.convergence_threshold.get());
     assert!(m.convergence_step.is_some(), "{m:?}");
 }

@@ -1,14 +1,16 @@
 //! The fault injector of a scenario's `[faults]` table, sans-IO. Every decision is a pure
 //! function of the seed and of the message's identity (stream, link, step, round), not of the
 //! order in which messages are seen: the lockstep world and the live drivers that apply it make
-//! the same decision for the same message, and a run repeats exactly.
+//! the same decision for the same message (lost, duplicated, its delay), and a run repeats
+//! exactly. What follows differs by clock: lockstep counts a delay in whole steps (rounded up,
+//! [`Injector::delay_steps`]), real time waits it out.
 
 use crate::config::{FaultStream, Faults, Scenario};
 use crate::ids::RobotId;
 use crate::msg::FaultKind;
 
 /// Why the live stack refuses a `[faults]` table with the stepped clock.
-pub const STEPPED_REFUSAL: &str = "a [faults] table needs the real-time clock in the live stack: with the stepped clock every step waits for every message, so a lost one would stall the fleet; the lockstep world (`fleet experiment`, `fleet sweep-faults`) runs the same table, deterministically";
+pub const STEPPED_REFUSAL: &str = "a [faults] table needs the real-time clock in the live stack: with the stepped clock every step waits for every message, so each lost one would hold the fleet for the stepped timeout (30 s by default) and the run would depend on it; the lockstep world (`fleet experiment`, `fleet sweep-faults`) runs the same table, deterministically";
 
 /// Who a message goes from and to, and which message of the step it is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -62,8 +64,8 @@ impl MessageId {
 /// What happens to one message.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Delivery {
-    /// The delay (s) of each copy that arrives: empty when the message is lost, two entries
-    /// when it is duplicated.
+    /// The delay (s) of each copy that arrives: empty when the message is lost, one more entry
+    /// for each rule that duplicates it.
     pub copies: Vec<f64>,
     /// Why it was lost: by a link rule or by a partition.
     pub lost: Option<FaultKind>,

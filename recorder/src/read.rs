@@ -131,6 +131,19 @@ impl Iterator for Records<'_> {
     type Item = Result<mcap::records::Record<'static>, mcap::McapError>;
 
     fn next(&mut self) -> Option<Self::Item> {
+        // A loop, not recursion: a file of many empty chunks must not grow the stack.
+        loop {
+            if let Some(r) = self.step() {
+                return r;
+            }
+        }
+    }
+}
+
+impl Records<'_> {
+    /// One step: Some(the next item, or None at the end), or None to go on (a chunk was
+    /// unpacked).
+    fn step(&mut self) -> Option<Option<<Self as Iterator>::Item>> {
         // The records of a chunk: opcode (1 byte), length (8, little-endian), body.
         if let Some((bytes, at)) = &mut self.chunk {
             if *at < bytes.len() {
@@ -143,11 +156,15 @@ impl Iterator for Records<'_> {
                     .filter(|n| *n <= rest.len() - 9)
                 else {
                     self.chunk = None;
-                    return Some(Err(chunk_error("a record cut short in a chunk".into())));
+                    return Some(Some(Err(chunk_error(
+                        "a record cut short in a chunk".into(),
+                    ))));
                 };
                 let (opcode, body) = (rest[0], &rest[9..9 + len]);
                 *at += 9 + len;
-                return Some(mcap::parse_record(opcode, body).map(|r| r.into_owned()));
+                return Some(Some(
+                    mcap::parse_record(opcode, body).map(|r| r.into_owned()),
+                ));
             }
             self.chunk = None;
         }
@@ -157,7 +174,7 @@ impl Iterator for Records<'_> {
                     // More wanted after the end was signalled: some damaged files make the
                     // reader ask forever (a fuzzed input hung it), so the end is an error.
                     if self.buf.is_empty() && self.eof {
-                        return Some(Err(mcap::McapError::UnexpectedEof));
+                        return Some(Some(Err(mcap::McapError::UnexpectedEof)));
                     }
                     self.eof |= self.buf.is_empty();
                     let len = need.min(self.buf.len());
@@ -178,18 +195,20 @@ impl Iterator for Records<'_> {
                     match chunk {
                         Ok(bytes) => {
                             self.chunk = Some((bytes, 0));
-                            return self.next();
+                            return None;
                         }
-                        Err(e) => return Some(Err(e)),
+                        Err(e) => return Some(Some(Err(e))),
                     }
                 }
                 Ok(mcap::sans_io::LinearReadEvent::Record { data, opcode }) => {
-                    return Some(mcap::parse_record(opcode, data).map(|r| r.into_owned()));
+                    return Some(Some(
+                        mcap::parse_record(opcode, data).map(|r| r.into_owned()),
+                    ));
                 }
-                Err(e) => return Some(Err(e)),
+                Err(e) => return Some(Some(Err(e))),
             }
         }
-        None
+        Some(None)
     }
 }
 

@@ -144,8 +144,12 @@ fn a_bridge_whose_base_link_drops_for_a_second_recovers_without_a_restart() {
     // The bridge said when the link went and came back, at the steps of the table.
     let ev = messages!(FaultEvent, &rec, 1, Stream::Fault);
     let step_of = |kind: FaultKind| ev.iter().find(|e| e.kind == kind).map(|e| e.step);
-    assert_eq!(step_of(FaultKind::BaseLinkDown), Some(from), "{ev:?}");
-    assert_eq!(step_of(FaultKind::BaseLinkUp), Some(from + len), "{ev:?}");
+    // The bridge counts steps by the commands it receives: the step it notices a window at is
+    // the window's first, or a few later if commands were skipped.
+    let down = step_of(FaultKind::BaseLinkDown).expect("a base-link-down event");
+    let up = step_of(FaultKind::BaseLinkUp).expect("a base-link-up event");
+    assert!((from..from + 5).contains(&down), "{ev:?}");
+    assert!((from + len..from + len + 5).contains(&up), "{ev:?}");
     let bridge = messages!(BridgeEvent, &rec, 1, Stream::Event);
     let kinds: Vec<BridgeEventKind> = bridge.iter().map(|e| e.kind).collect();
     let down = kinds
@@ -207,7 +211,7 @@ fn a_crashed_controller_is_restarted_by_fleet_up_and_rejoins_without_the_others_
         .iter()
         .find(|e| e.kind == FaultKind::Crash)
         .expect("a crash event");
-    assert_eq!(crash.step, at);
+    assert!((at..at + 5).contains(&crash.step), "{crash:?}");
     let back = ev
         .iter()
         .find(|e| e.kind == FaultKind::Restart)

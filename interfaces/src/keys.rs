@@ -20,7 +20,7 @@ pub enum Stream {
     State,
     /// simulated base only: the true pose
     Truth,
-    /// bridge events (refused or clamped commands, watchdog stops)
+    /// bridge events (refused commands, watchdog stops, base link)
     Event,
     /// controller events (lost neighbours, late plans and steps)
     ControllerEvent,

@@ -139,8 +139,11 @@ pub struct Odom {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum BridgeEventKind {
-    /// A command beyond the limits was clamped.
+    /// A command beyond the limits was clamped (earlier bridges; kept so that their recordings
+    /// decode).
     Clamped,
+    /// A command beyond the robot's limits was refused.
+    RejectedOutOfRange,
     /// A command with a non-finite field was refused.
     RejectedNotFinite,
     /// A command past its validity was refused.

@@ -1,5 +1,5 @@
 //! The bridge's command handling, sans-IO: every command is checked (decodable, for this robot,
-//! finite, still valid), clamped to the limits, and the base is stopped when no valid command
+//! finite, still valid, within the limits), and the base is stopped when no valid command
 //! arrived within the timeout. Time comes in as nanoseconds on the bridge's clock.
 
 use interfaces::codec;
@@ -22,7 +22,8 @@ pub struct BridgeConfig {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct BridgeCounters {
     pub applied: u64,
-    pub clamped: u64,
+    /// Of the refused: beyond the limits.
+    pub out_of_range: u64,
     /// Refused: not decodable, for another robot, not finite, stale.
     pub refused: u64,
     /// Valid commands that arrived while the base was disarmed or e-stopped.
@@ -116,17 +117,21 @@ impl BridgeCore {
             self.counters.refused += 1;
             return out;
         }
-        let v = cmd.v.clamp(-self.cfg.v_max, self.cfg.v_max);
-        let w = cmd.w.clamp(-self.cfg.w_max, self.cfg.w_max);
-        if v != cmd.v || w != cmd.w {
+        // Beyond the limits: refused, not clamped. The controllers never send such a command
+        // (their inverse map applies the same limits), so one means a wrong sender.
+        if cmd.v.abs() > self.cfg.v_max || cmd.w.abs() > self.cfg.w_max {
             out.push((
-                BridgeEventKind::Clamped,
-                format!("({}, {}) clamped to ({v}, {w})", cmd.v, cmd.w),
+                BridgeEventKind::RejectedOutOfRange,
+                format!(
+                    "v = {}, w = {} beyond the limits |v| <= {}, |w| <= {}",
+                    cmd.v, cmd.w, self.cfg.v_max, self.cfg.w_max
+                ),
             ));
+            self.counters.refused += 1;
+            self.counters.out_of_range += 1;
+            return out;
         }
-        if v != cmd.v || w != cmd.w {
-            self.counters.clamped += 1;
-        }
+        let (v, w) = (cmd.v, cmd.w);
         if !self.armed || self.estop {
             // Valid, but the base may not move: counted, and nothing is applied.
             self.counters.disarmed += 1;
@@ -355,8 +360,12 @@ mod tests {
             .is_empty());
         assert_eq!(b.tick(s(100)).0, (0.3, 0.1));
         let r = b.on_command(s(100), &cmd(2.0, -9.0, 1_000_000_000, 1));
-        assert_eq!(r[0].0, BridgeEventKind::Clamped);
+        assert_eq!(r[0].0, BridgeEventKind::RejectedOutOfRange);
+        assert_eq!(b.tick(s(150)).0, (0.3, 0.1));
+        let r = b.on_command(s(100), &cmd(0.7, -3.0, 1_000_000_000, 1));
+        assert!(r.is_empty(), "at the limits exactly: applied");
         assert_eq!(b.tick(s(150)).0, (0.7, -3.0));
+        assert_eq!((b.counters().refused, b.counters().out_of_range), (1, 1));
         assert_eq!(
             b.on_command(s(150), &cmd(0.1, 0.0, 10, 1))[0].0,
             BridgeEventKind::RejectedStale
@@ -374,7 +383,7 @@ mod tests {
             b.on_command(s(150), b"\xff\x00garbage")[0].0,
             BridgeEventKind::RejectedMalformed
         );
-        // Still the clamped command until the timeout; then a single watchdog report.
+        // Still the last valid command until the timeout; then a single watchdog report.
         assert_eq!(b.tick(s(290)).0, (0.7, -3.0));
         let (vw, r) = b.tick(s(400));
         assert_eq!(vw, (0.0, 0.0));

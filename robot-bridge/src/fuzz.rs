@@ -52,7 +52,7 @@ pub fn feedback_target() -> Target {
 
 /// `cmd` payloads through the bridge's checks, armed: whatever arrives, the velocity it then
 /// applies is finite and within the limits (a NaN, an infinity or a number beyond them is
-/// refused or clamped, and counted).
+/// refused, and counted).
 pub fn command_target() -> Target {
     let cfg = BridgeConfig {
         robot: RobotId(1),
@@ -87,8 +87,7 @@ pub fn command_target() -> Target {
         if !(v.is_finite() && w.is_finite() && v.abs() <= cfg.v_max && w.abs() <= cfg.w_max) {
             return Err(format!("applies v = {v}, w = {w}"));
         }
-        let counted = after.applied + after.refused + after.clamped
-            > before.applied + before.refused + before.clamped;
+        let counted = after.applied + after.refused > before.applied + before.refused;
         if !counted {
             return Err("a command neither applied nor refused".into());
         }

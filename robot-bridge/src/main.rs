@@ -51,7 +51,7 @@ enum Command {
         duration: f64,
     },
     /// The bridge service over Zenoh: subscribes `<ns>/robot/<id>/cmd`, drives the base, publishes
-    /// `odom` (and `truth` with --sim) and reports refused, clamped and watchdog events on
+    /// `odom` (and `truth` with --sim) and reports refused and watchdog events on
     /// `event`. Stops the base when no valid command arrived within --cmd-timeout, and on
     /// SIGINT / SIGTERM. With no network flags it works on one machine.
     Run {

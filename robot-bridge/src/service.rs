@@ -1,6 +1,6 @@
 //! The bridge service: subscribes its robot's `cmd`, drives the base (a serial Kobuki, or the
 //! plant directly with `--sim`), publishes `odom` (and `truth` in simulation) and reports every
-//! refused, clamped or watchdog event on `event`. Bases start disarmed: `<ns>/fleet/arm` arms
+//! refused or watchdog event on `event`. Bases start disarmed: `<ns>/fleet/arm` arms
 //! them, `<ns>/fleet/estop` stops them and latches. A heartbeat and a status every second, and
 //! a state change whenever the state machine moves, all from the loop that drives the base. Runs
 //! on Zenoh's synchronous API from a plain thread at 50 Hz, or, with the stepped clock
@@ -318,7 +318,7 @@ impl<'a> Io<'a> {
             counters(
                 [
                     ("commands_applied", c.applied as f64),
-                    ("commands_clamped", c.clamped as f64),
+                    ("commands_out_of_range", c.out_of_range as f64),
                     ("commands_refused", c.refused as f64),
                     ("commands_disarmed", c.disarmed as f64),
                     ("watchdog_stops", c.watchdog_stops as f64),

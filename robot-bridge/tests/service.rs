@@ -1,5 +1,5 @@
 //! The bridge service over Zenoh on loopback: commands move the simulated base, silence stops
-//! it within the timeout, and bad commands are refused or clamped and reported.
+//! it within the timeout, and bad commands (NaN, beyond the limits) are refused and reported.
 
 use interfaces::codec;
 use interfaces::keys::{Keys, Stream};
@@ -139,7 +139,7 @@ fn the_bridge_obeys_refuses_clamps_and_stops() {
         .iter()
         .any(|e| e.kind == BridgeEventKind::WatchdogStop);
     assert!(stopped, "no watchdog event within {:?}", silent.elapsed());
-    // A NaN (null on the wire) is refused; an over-limit command is clamped.
+    // A NaN (null on the wire) is refused; so is an over-limit command.
     let mut nan = serde_json::to_value(command(0.3, 0.0, 100)).unwrap();
     nan["v"] = serde_json::Value::Null;
     put(serde_json::to_vec(&nan).unwrap());
@@ -159,8 +159,11 @@ fn the_bridge_obeys_refuses_clamps_and_stops() {
         kinds.contains(&BridgeEventKind::RejectedNotFinite),
         "{kinds:?}"
     );
-    assert!(kinds.contains(&BridgeEventKind::Clamped), "{kinds:?}");
-    // 0.5 s of commands at the 0.7 m/s limit, not at 5 m/s.
+    assert!(
+        kinds.contains(&BridgeEventKind::RejectedOutOfRange),
+        "{kinds:?}"
+    );
+    // 0.5 s of commands at 5 m/s move the base no further than the limit would.
     assert!(x3 - x2 < 0.7 * 0.5 + 0.1, "moved {} m", x3 - x2);
     let _ = session.close().wait();
 }

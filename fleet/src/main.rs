@@ -834,15 +834,11 @@ fn fuzz_bench(
     Ok(bad.is_empty())
 }
 
-fn run_sweep(
+/// The scenario's offline design, refused unless every certificate passes.
+fn certified_design(
     s: &Scenario,
     file: &Path,
-    out: &Path,
-    methods: Vec<Method>,
-    steps: Option<u64>,
-    quiet: bool,
-) -> anyhow::Result<()> {
-    let t0 = Instant::now();
+) -> anyhow::Result<(design::Design, controller::certified::Certified)> {
     let full = design::run(s).with_context(|| format!("design of {}", file.display()))?;
     if !full.all_certificates_pass() {
         anyhow::bail!(
@@ -852,6 +848,19 @@ fn run_sweep(
         );
     }
     let d = full.certified(s);
+    Ok((full, d))
+}
+
+fn run_sweep(
+    s: &Scenario,
+    file: &Path,
+    out: &Path,
+    methods: Vec<Method>,
+    steps: Option<u64>,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let (_, d) = certified_design(s, file)?;
     let plan = fleet::sweep::SweepPlan {
         methods,
         ..fleet::sweep::SweepPlan::standard(steps.unwrap_or(u64::from(s.steps)))
@@ -898,15 +907,7 @@ fn run_experiment(
     record: Option<bool>,
 ) -> anyhow::Result<()> {
     let t0 = Instant::now();
-    let full = design::run(s).with_context(|| format!("design of {}", file.display()))?;
-    if !full.all_certificates_pass() {
-        anyhow::bail!(
-            "the design of {} fails its certificates; run `design {}` for the report",
-            file.display(),
-            file.display()
-        );
-    }
-    let d = full.certified(s);
+    let (full, d) = certified_design(s, file)?;
     let steps = steps.unwrap_or(u64::from(s.steps));
     let bar = ProgressBar::new(steps * methods.len() as u64);
     if quiet {

@@ -192,23 +192,15 @@ fn sim(
     // The dropout bursts of [faults], announced where they act.
     let fault_events = |camera: &SimCamera, k: u64, stamp: Stamp| {
         for f in camera.fault_events(k) {
-            let ev = FaultEvent {
-                header: interfaces::Header {
-                    stamp,
-                    seq: k,
-                    sender: interfaces::Sender {
-                        system: 0,
-                        component: Component::CameraLocalizer,
-                    },
+            let header = interfaces::Header {
+                stamp,
+                seq: k,
+                sender: interfaces::Sender {
+                    system: 0,
+                    component: Component::CameraLocalizer,
                 },
-                robot: f.robot,
-                kind: f.kind,
-                step: f.step,
-                stream: None,
-                from: None,
-                count: 1,
-                detail: f.detail,
             };
+            let ev = FaultEvent::new(header, f.robot, f.kind, f.step, f.detail);
             eprintln!("camera-localizer: fault: {}", ev.detail);
             if let Ok(b) = codec::encode(&ev) {
                 send(keys.robot(f.robot, Stream::Fault), b);

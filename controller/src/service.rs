@@ -363,9 +363,6 @@ impl Live<'_> {
 
     /// What the `[faults]` table does to message `m` (None: nothing, take it as it is).
     fn inject(&mut self, m: MessageId, from: Option<RobotId>) -> Option<Delivery> {
-        if self.inj.is_empty() {
-            return None;
-        }
         let d = self.inj.deliver(&m);
         if !d.faulted() {
             return None;
@@ -410,8 +407,16 @@ impl Live<'_> {
         }
     }
 
+    /// A scheduled fault of this robot at step k, on its `fault/event`.
+    fn fault(&mut self, kind: FaultKind, k: u64, detail: String) {
+        let stamp = self.now();
+        let ev = FaultEvent::new(self.header(stamp), self.cfg.robot, kind, k, detail);
+        self.put(Stream::Fault, &ev);
+    }
+
     /// The step's injected faults as events on this robot's `fault/event`: the scheduled ones
-    /// that concern the controller (partitions, crash, restart) between the last step and k,
+    /// that concern the controller here (its partitions; crash and restart are said where they
+    /// happen) between the last step and k,
     /// and the message faults counted since the last step.
     fn fault_events(&mut self, after: Option<u64>, k: u64) {
         if self.inj.is_empty() {
@@ -421,7 +426,7 @@ impl Live<'_> {
         // A controller started into a running fleet announces only what happens from its first
         // step on.
         let lo = after.map_or(k, |a| a.saturating_add(1));
-        let mut events: Vec<FaultEvent> = self
+        let mine: Vec<_> = self
             .inj
             .scheduled_in(lo, k)
             .into_iter()
@@ -429,34 +434,18 @@ impl Live<'_> {
                 f.robot == self.cfg.robot
                     && matches!(f.kind, FaultKind::PartitionStart | FaultKind::PartitionEnd)
             })
-            .map(|f| FaultEvent {
-                header: self.header(stamp),
-                robot: self.cfg.robot,
-                kind: f.kind,
-                step: f.step,
-                stream: None,
-                from: None,
-                count: 1,
-                detail: f.detail,
-            })
             .collect();
+        for f in mine {
+            self.fault(f.kind, f.step, f.detail);
+        }
         for ((stream, from, kind), count) in std::mem::take(&mut self.injected) {
             let src = from.map_or(String::new(), |f| format!(" from robot {f}"));
-            events.push(FaultEvent {
-                header: self.header(stamp),
-                robot: self.cfg.robot,
-                kind,
-                step: k,
-                stream: Some(stream.as_str().to_owned()),
-                from,
-                count,
-                detail: format!(
-                    "{count} {} message(s){src} {kind:?} before step {k}",
-                    stream.as_str()
-                ),
-            });
-        }
-        for ev in events {
+            let detail = format!(
+                "{count} {} message(s){src} {kind:?} before step {k}",
+                stream.as_str()
+            );
+            let ev = FaultEvent::new(self.header(stamp), self.cfg.robot, kind, k, detail)
+                .of_messages(stream.as_str(), from, count);
             self.put(Stream::Fault, &ev);
         }
     }
@@ -755,25 +744,15 @@ pub fn run(
             .iter()
             .find(|c| c.robot == cfg.robot && first < c.at_step && k >= c.at_step)
         {
-            let stamp = live.now();
-            let ev = FaultEvent {
-                header: live.header(stamp),
-                robot: cfg.robot,
-                kind: FaultKind::Crash,
-                step: k,
-                stream: None,
-                from: None,
-                count: 1,
-                detail: format!(
-                    "robot {}'s controller crashes at step {} (injected){}",
-                    cfg.robot,
-                    c.at_step,
-                    c.restart_after
-                        .map_or(String::new(), |r| format!(": restart after {r} steps"))
-                ),
-            };
-            live.put(Stream::Fault, &ev);
-            eprintln!("controller[{}]: {}", cfg.robot, ev.detail);
+            let detail = format!(
+                "robot {}'s controller crashes at step {} (injected){}",
+                cfg.robot,
+                c.at_step,
+                c.restart_after
+                    .map_or(String::new(), |r| format!(": restart after {r} steps"))
+            );
+            eprintln!("controller[{}]: {detail}", cfg.robot);
+            live.fault(FaultKind::Crash, k, detail);
             live.summary.crashed = Some(k);
             return Ok(live.summary.clone());
         }
@@ -788,18 +767,7 @@ pub fn run(
                 "joined at step {k}: estimator from the scenario's estimator_start, neighbours' current plans"
             );
             if restart {
-                let stamp = live.now();
-                let ev = FaultEvent {
-                    header: live.header(stamp),
-                    robot: cfg.robot,
-                    kind: FaultKind::Restart,
-                    step: k,
-                    stream: None,
-                    from: None,
-                    count: 1,
-                    detail: detail.clone(),
-                };
-                live.put(Stream::Fault, &ev);
+                live.fault(FaultKind::Restart, k, detail.clone());
             }
             live.event(ControllerEventKind::Rejoined, None, detail);
         }

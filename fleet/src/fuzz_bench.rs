@@ -4,7 +4,7 @@
 //! throughput, and panics and broken invariants counted (there must be none).
 
 use interfaces::config::Scenario;
-use interfaces::fuzz::{drive, Drive, Target};
+use interfaces::fuzz::{drive, Target};
 use serde::Serialize;
 use std::fmt::Write;
 
@@ -42,39 +42,38 @@ pub struct Row {
 /// index, so a failure names the chunk and iteration that reproduce it); `progress` after each.
 pub fn run_target(t: &mut Target, inputs: u64, seed: u64, mut progress: impl FnMut(u64)) -> Row {
     const CHUNK: u64 = 1_000_000;
-    let mut total = Drive::default();
-    let mut first = None;
-    let mut done = 0;
+    let mut row = Row {
+        name: t.name.clone(),
+        inputs: 0,
+        accepted: 0,
+        refused: 0,
+        panics: 0,
+        violations: 0,
+        first_failure: None,
+        seconds: 0.0,
+        inputs_per_second: 0.0,
+    };
     let mut chunk = 0u64;
-    while done < inputs {
-        let n = CHUNK.min(inputs - done);
+    while row.inputs < inputs {
+        let n = CHUNK.min(inputs - row.inputs);
+        let t0 = std::time::Instant::now();
         let d = drive(t, n, seed ^ (chunk << 32));
-        if first.is_none() {
-            first = d
+        row.seconds += t0.elapsed().as_secs_f64();
+        if row.first_failure.is_none() {
+            row.first_failure = d
                 .first_failure
                 .map(|(i, why)| format!("seed {seed}, chunk {chunk}, input {i}: {why}"));
         }
-        total.inputs += d.inputs;
-        total.accepted += d.accepted;
-        total.refused += d.refused;
-        total.panics += d.panics;
-        total.violations += d.violations;
-        total.seconds += d.seconds;
-        done += n;
+        row.inputs += d.inputs;
+        row.accepted += d.accepted;
+        row.refused += d.refused;
+        row.panics += d.panics;
+        row.violations += d.violations;
         chunk += 1;
-        progress(done);
+        progress(row.inputs);
     }
-    Row {
-        name: t.name.clone(),
-        inputs: total.inputs,
-        accepted: total.accepted,
-        refused: total.refused,
-        panics: total.panics,
-        violations: total.violations,
-        first_failure: first,
-        seconds: total.seconds,
-        inputs_per_second: total.inputs as f64 / total.seconds.max(1e-9),
-    }
+    row.inputs_per_second = row.inputs as f64 / row.seconds.max(1e-9);
+    row
 }
 
 /// The table of rows.

@@ -875,66 +875,25 @@ pub fn run(
     Ok(())
 }
 
-/// Typed ground-station commands with extreme parameters (NaN, infinities, huge, negative),
-/// drawn from the input bytes, straight into a gateway: a command whose parameter is not a
-/// finite number is refused and never becomes an order.
-pub fn command_target() -> interfaces::fuzz::Target {
-    let mut gw = Gateway::new(Origin {
-        lat_deg: 47.3977,
-        lon_deg: 8.5456,
-        alt_m: 488.0,
-        heading_deg: 90.0,
-    });
-    const PARAMS: [f32; 9] = [
-        f32::NAN,
-        f32::INFINITY,
-        f32::NEG_INFINITY,
-        0.0,
-        0.5,
-        1.0,
-        -1.0,
-        1e30,
-        f32::MIN_POSITIVE,
-    ];
-    let mut now = 0u64;
-    interfaces::fuzz::Target::new("MAVLink commands", vec![vec![0, 4, 1, 1]], move |b| {
-        now += 1;
-        let at = |i: usize| b.get(i).copied().unwrap_or(0);
-        let param1 = PARAMS[usize::from(at(0)) % PARAMS.len()];
-        let command = match at(1) % 4 {
-            0 => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            1 => MavCmd::MAV_CMD_DO_FLIGHTTERMINATION,
-            2 => MavCmd::MAV_CMD_NAV_LAND,
-            _ => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-        };
-        let m = MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
-            param1,
-            param2: PARAMS[usize::from(at(2)) % PARAMS.len()],
-            param3: 0.0,
-            param4: 0.0,
-            param5: 0.0,
-            param6: 0.0,
-            param7: 0.0,
-            command,
-            target_system: at(3) % 3,
-            target_component: 1,
-            confirmation: 0,
-        });
-        let before = gw.refused;
-        let (_, orders) = gw.on_mavlink(now, Stamp(now), (255, 190), &m);
-        if !param1.is_finite() && !orders.is_empty() {
-            return Err(format!(
-                "{command:?} with param1 {param1} became {orders:?}"
-            ));
-        }
-        Ok(gw.refused == before)
+/// A COMMAND_LONG to `target` with the first two parameters given, the others 0.
+fn command_long(command: MavCmd, param1: f32, param2: f32, target: u8) -> MavMessage {
+    MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
+        param1,
+        param2,
+        param3: 0.0,
+        param4: 0.0,
+        param5: 0.0,
+        param6: 0.0,
+        param7: 0.0,
+        command,
+        target_system: target,
+        target_component: 1,
+        confirmation: 0,
     })
 }
 
-/// The gateway's MAVLink side as a fuzz target (`interfaces::fuzz`): datagrams through the
-/// crate's v2 reader and every parsed message into one long-lived gateway (with one vehicle
-/// known), as a ground station's packets would arrive.
-pub fn fuzz_target() -> interfaces::fuzz::Target {
+/// The gateway the fuzz targets drive: robot 1's bridge known, active and armed.
+fn fuzz_gateway() -> Gateway {
     let mut gw = Gateway::new(Origin {
         lat_deg: 47.3977,
         lon_deg: 8.5456,
@@ -962,20 +921,56 @@ pub fn fuzz_target() -> interfaces::fuzz::Target {
         Stream::Heartbeat,
         &interfaces::codec::encode(&beat).unwrap_or_default(),
     );
+    gw
+}
+
+/// Typed ground-station commands with extreme parameters (NaN, infinities, huge, negative),
+/// drawn from the input bytes, straight into a gateway: a command whose parameter is not a
+/// finite number is refused and never becomes an order.
+pub fn command_target() -> interfaces::fuzz::Target {
+    let mut gw = fuzz_gateway();
+    const PARAMS: [f32; 9] = [
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        0.0,
+        0.5,
+        1.0,
+        -1.0,
+        1e30,
+        f32::MIN_POSITIVE,
+    ];
+    let mut now = 0u64;
+    interfaces::fuzz::Target::new("MAVLink commands", vec![vec![0, 4, 1, 1]], move |b| {
+        now += 1;
+        let at = |i: usize| b.get(i).copied().unwrap_or(0);
+        let param1 = PARAMS[usize::from(at(0)) % PARAMS.len()];
+        let command = match at(1) % 4 {
+            0 => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            1 => MavCmd::MAV_CMD_DO_FLIGHTTERMINATION,
+            2 => MavCmd::MAV_CMD_NAV_LAND,
+            _ => MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        };
+        let param2 = PARAMS[usize::from(at(2)) % PARAMS.len()];
+        let m = command_long(command, param1, param2, at(3) % 3);
+        let before = gw.refused;
+        let (_, orders) = gw.on_mavlink(now, Stamp(now), (255, 190), &m);
+        if !param1.is_finite() && !orders.is_empty() {
+            return Err(format!(
+                "{command:?} with param1 {param1} became {orders:?}"
+            ));
+        }
+        Ok(gw.refused == before)
+    })
+}
+
+/// The gateway's MAVLink side as a fuzz target (`interfaces::fuzz`): datagrams through the
+/// crate's v2 reader and every parsed message into one long-lived gateway (with one vehicle
+/// known), as a ground station's packets would arrive.
+pub fn fuzz_target() -> interfaces::fuzz::Target {
+    let mut gw = fuzz_gateway();
     let seeds: Vec<Vec<u8>> = [
-        MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
-            param1: 1.0,
-            param2: 0.0,
-            param3: 0.0,
-            param4: 0.0,
-            param5: 0.0,
-            param6: 0.0,
-            param7: 0.0,
-            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            target_system: 1,
-            target_component: 1,
-            confirmation: 0,
-        }),
+        command_long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0, 1),
         MavMessage::PARAM_REQUEST_LIST(mavlink::dialects::common::PARAM_REQUEST_LIST_DATA {
             target_system: 1,
             target_component: 1,

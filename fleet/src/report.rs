@@ -42,10 +42,7 @@ impl RunReport {
         type Key = (u16, String, Option<u16>, String);
         let mut sums: BTreeMap<Key, (u64, u64, u64)> = BTreeMap::new();
         for f in &self.faults {
-            let kind = serde_json::to_value(f.kind)
-                .ok()
-                .and_then(|v| v.as_str().map(str::to_owned))
-                .unwrap_or_default();
+            let kind = codec::variant_name(&f.kind);
             match &f.stream {
                 None => {
                     let _ = writeln!(

@@ -77,16 +77,9 @@ impl Case {
             Case::Pose { loss } => (FaultStream::Pose, loss, 0.0),
         };
         LinkFault {
-            stream,
-            from: None,
-            to: None,
             loss: Num(loss),
             delay: Num(delay),
-            jitter: Num(0.0),
-            duplicate: Num(0.0),
-            reorder: Num(0.0),
-            from_step: 0,
-            steps: None,
+            ..LinkFault::new(stream)
         }
     }
 

@@ -881,12 +881,9 @@ fn live_table(views: &BTreeMap<u16, RobotView>, e_f: &BTreeMap<u64, f64>, ids: &
     );
     for id in ids {
         let v = views.get(id).cloned().unwrap_or_default();
-        let mode = v.mode.map_or("-".into(), |m| {
-            serde_json::to_value(m)
-                .ok()
-                .and_then(|x| x.as_str().map(str::to_owned))
-                .unwrap_or_default()
-        });
+        let mode = v
+            .mode
+            .map_or("-".into(), |m| interfaces::codec::variant_name(&m));
         let _ = writeln!(
             o,
             "{:>5} {:>6} {:>9} {:>6} {:>9.3} {:>6} {:>10} {:>9} {:>5}",

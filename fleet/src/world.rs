@@ -521,23 +521,15 @@ fn fault_event(
     kind: FaultKind,
     detail: String,
 ) -> FaultEvent {
-    FaultEvent {
-        header: Header {
-            stamp,
-            seq: k,
-            sender: Sender {
-                system: 0,
-                component: Component::Fleet,
-            },
+    let header = Header {
+        stamp,
+        seq: k,
+        sender: Sender {
+            system: 0,
+            component: Component::Fleet,
         },
-        robot,
-        kind,
-        step: k,
-        stream: None,
-        from: None,
-        count: 1,
-        detail,
-    }
+    };
+    FaultEvent::new(header, robot, kind, k, detail)
 }
 
 /// Lockstep commands stay valid for this many samples (the live controller's default
@@ -617,9 +609,6 @@ impl Net {
 
     /// Whether the pose of robot `id` of frame k arrives in its step.
     fn pose_arrives(&mut self, id: RobotId, k: u64) -> bool {
-        if self.inj.is_empty() {
-            return true;
-        }
         let d = self.inj.deliver(&MessageId::pose(id, k));
         self.count(id, FaultStream::Pose, None, &d);
         d.copies.iter().any(|&c| self.inj.delay_steps(c) == 0)
@@ -636,10 +625,6 @@ impl Net {
         for &j in to {
             let r = index[&j];
             if down[r] {
-                continue;
-            }
-            if self.inj.is_empty() {
-                self.books[r].insert(p.clone());
                 continue;
             }
             let d = self
@@ -661,9 +646,7 @@ impl Net {
     /// Robot `i`'s command to its bridge.
     fn send_cmd(&mut self, i: usize, id: RobotId, c: Command) {
         let d = self.inj.deliver(&MessageId::cmd(id, c.step));
-        if !self.inj.is_empty() {
-            self.count(id, FaultStream::Cmd, None, &d);
-        }
+        self.count(id, FaultStream::Cmd, None, &d);
         for &delay in &d.copies {
             let at = c.step + self.inj.delay_steps(delay);
             self.cmds[i].push((at, c.clone()));
@@ -684,18 +667,8 @@ impl Net {
                     _ => "reordered",
                 };
                 let src = from.map_or(String::new(), |f| format!(" from robot {f}"));
-                FaultEvent {
-                    stream: Some(stream.as_str().to_owned()),
-                    from,
-                    count,
-                    ..fault_event(
-                        to,
-                        k,
-                        stamp,
-                        kind,
-                        format!("{count} {} message(s){src} {what}", stream.as_str()),
-                    )
-                }
+                let detail = format!("{count} {} message(s){src} {what}", stream.as_str());
+                fault_event(to, k, stamp, kind, detail).of_messages(stream.as_str(), from, count)
             })
             .collect()
     }

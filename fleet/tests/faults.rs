@@ -37,16 +37,9 @@ fn with(faults: Faults) -> Scenario {
 
 fn plan_rule(loss: f64, delay: f64) -> LinkFault {
     LinkFault {
-        stream: FaultStream::Plan,
-        from: None,
-        to: None,
         loss: Num(loss),
         delay: Num(delay),
-        jitter: Num(0.0),
-        duplicate: Num(0.0),
-        reorder: Num(0.0),
-        from_step: 0,
-        steps: None,
+        ..LinkFault::new(FaultStream::Plan)
     }
 }
 

@@ -69,6 +69,14 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
 }
 
 /// The JSON Schema of a message type, as text for an MCAP schema record.
+/// The wire name of a unit enum variant (`"late_plan"` for `LatePlan`); empty for anything else.
+pub fn variant_name<T: Serialize>(x: &T) -> String {
+    serde_json::to_value(x)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .unwrap_or_default()
+}
+
 pub fn schema_text<T: JsonSchema>() -> String {
     let schema = schemars::schema_for!(T);
     serde_json::to_string(&schema).unwrap_or_else(|_| "{}".to_owned())

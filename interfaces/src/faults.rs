@@ -273,97 +273,76 @@ impl Injector {
     /// (a live driver that skipped frames still announces what happened between).
     pub fn scheduled_in(&self, lo: u64, hi: u64) -> Vec<Scheduled> {
         let f = &self.faults;
-        let at = |s: u64| (lo..=hi).contains(&s);
         let mut v = Vec::new();
+        // Files a fault of `robot` at `step` if the step is in the range.
+        let mut mark = |step: u64, robot: RobotId, kind: FaultKind, detail: &dyn Fn() -> String| {
+            if (lo..=hi).contains(&step) {
+                v.push(Scheduled {
+                    step,
+                    robot,
+                    kind,
+                    detail: detail(),
+                });
+            }
+        };
         for p in &f.partitions {
             let ids: Vec<String> = p.robots.iter().map(|r| r.to_string()).collect();
             let who = ids.join(", ");
+            let end = p.from_step.saturating_add(p.steps);
             for &r in &p.robots {
-                if at(p.from_step) {
-                    v.push(Scheduled {
-                        step: p.from_step,
-                        robot: r,
-                        kind: FaultKind::PartitionStart,
-                        detail: format!(
-                            "robot(s) {who} cut off from the others for {} steps",
-                            p.steps
-                        ),
-                    });
-                }
-                if at(p.from_step.saturating_add(p.steps)) {
-                    v.push(Scheduled {
-                        step: p.from_step.saturating_add(p.steps),
-                        robot: r,
-                        kind: FaultKind::PartitionEnd,
-                        detail: format!("partition of robot(s) {who} healed"),
-                    });
-                }
+                mark(p.from_step, r, FaultKind::PartitionStart, &|| {
+                    format!(
+                        "robot(s) {who} cut off from the others for {} steps",
+                        p.steps
+                    )
+                });
+                mark(end, r, FaultKind::PartitionEnd, &|| {
+                    format!("partition of robot(s) {who} healed")
+                });
             }
         }
         for w in &f.camera_dropouts {
-            if at(w.from_step) {
-                v.push(Scheduled {
-                    step: w.from_step,
-                    robot: w.robot,
-                    kind: FaultKind::CameraDropoutStart,
-                    detail: format!("camera misses robot {} for {} frames", w.robot, w.steps),
-                });
-            }
-            if at(w.from_step.saturating_add(w.steps)) {
-                v.push(Scheduled {
-                    step: w.from_step.saturating_add(w.steps),
-                    robot: w.robot,
-                    kind: FaultKind::CameraDropoutEnd,
-                    detail: format!("camera sees robot {} again", w.robot),
-                });
-            }
+            mark(w.from_step, w.robot, FaultKind::CameraDropoutStart, &|| {
+                format!("camera misses robot {} for {} frames", w.robot, w.steps)
+            });
+            mark(
+                w.from_step.saturating_add(w.steps),
+                w.robot,
+                FaultKind::CameraDropoutEnd,
+                &|| format!("camera sees robot {} again", w.robot),
+            );
         }
         for c in &f.crashes {
-            if at(c.at_step) {
+            mark(c.at_step, c.robot, FaultKind::Crash, &|| {
                 let then = match c.restart_after {
                     Some(r) => format!("restarts after {r} steps"),
                     None => "stays down".into(),
                 };
-                v.push(Scheduled {
-                    step: c.at_step,
-                    robot: c.robot,
-                    kind: FaultKind::Crash,
-                    detail: format!("robot {}'s controller crashes ({then})", c.robot),
-                });
-            }
-            if let Some(r) = c.restart_step().filter(|&r| at(r)) {
-                v.push(Scheduled {
-                    step: r,
-                    robot: c.robot,
-                    kind: FaultKind::Restart,
-                    detail: format!(
+                format!("robot {}'s controller crashes ({then})", c.robot)
+            });
+            if let Some(r) = c.restart_step() {
+                mark(r, c.robot, FaultKind::Restart, &|| {
+                    format!(
                         "robot {}'s controller restarts: estimator from the scenario, \
                          neighbours' current plans",
                         c.robot
-                    ),
+                    )
                 });
             }
         }
         for w in &f.base_links {
-            if at(w.from_step) {
-                v.push(Scheduled {
-                    step: w.from_step,
-                    robot: w.robot,
-                    kind: FaultKind::BaseLinkDown,
-                    detail: format!(
-                        "robot {}'s bridge loses its base link for {} steps",
-                        w.robot, w.steps
-                    ),
-                });
-            }
-            if at(w.from_step.saturating_add(w.steps)) {
-                v.push(Scheduled {
-                    step: w.from_step.saturating_add(w.steps),
-                    robot: w.robot,
-                    kind: FaultKind::BaseLinkUp,
-                    detail: format!("robot {}'s base link is back", w.robot),
-                });
-            }
+            mark(w.from_step, w.robot, FaultKind::BaseLinkDown, &|| {
+                format!(
+                    "robot {}'s bridge loses its base link for {} steps",
+                    w.robot, w.steps
+                )
+            });
+            mark(
+                w.from_step.saturating_add(w.steps),
+                w.robot,
+                FaultKind::BaseLinkUp,
+                &|| format!("robot {}'s base link is back", w.robot),
+            );
         }
         v
     }
@@ -386,24 +365,9 @@ mod tests {
         s
     }
 
-    fn rule(stream: FaultStream) -> LinkFault {
-        LinkFault {
-            stream,
-            from: None,
-            to: None,
-            loss: Num(0.0),
-            delay: Num(0.0),
-            jitter: Num(0.0),
-            duplicate: Num(0.0),
-            reorder: Num(0.0),
-            from_step: 0,
-            steps: None,
-        }
-    }
-
     #[test]
     fn loss_rate_matches_and_decisions_do_not_depend_on_order() {
-        let mut l = rule(FaultStream::Plan);
+        let mut l = LinkFault::new(FaultStream::Plan);
         l.loss = Num(0.2);
         let inj = Injector::of(&scenario(Faults {
             links: vec![l],
@@ -437,7 +401,7 @@ mod tests {
 
     #[test]
     fn rules_match_their_link_stream_and_window() {
-        let mut l = rule(FaultStream::Plan);
+        let mut l = LinkFault::new(FaultStream::Plan);
         l.from = Some(RobotId(2));
         l.to = Some(RobotId(3));
         l.delay = Num(0.05);
@@ -463,7 +427,7 @@ mod tests {
 
     #[test]
     fn duplicates_reorders_and_jitter() {
-        let mut l = rule(FaultStream::Cmd);
+        let mut l = LinkFault::new(FaultStream::Cmd);
         l.duplicate = Num(1.0);
         l.reorder = Num(1.0);
         l.jitter = Num(0.01);

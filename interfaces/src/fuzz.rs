@@ -145,17 +145,16 @@ pub struct Drive {
     pub violations: u64,
     /// The first panic or violation: iteration and message (rebuild the input from the seed).
     pub first_failure: Option<(u64, String)>,
-    pub seconds: f64,
 }
 
 /// Pushes `n` inputs through `t`: every eighth random bytes (up to twice the longest seed), the
 /// others one to four mutations of a seed. A panic is caught and counted (and must never
-/// happen); the iteration of the first failure reproduces it with the same `seed`.
+/// happen); the iteration of the first failure reproduces it with the same `seed`. The caller
+/// times it, if it wants to.
 pub fn drive(t: &mut Target, n: u64, seed: u64) -> Drive {
     let mut rng = Rng::new(seed);
     let longest = t.seeds.iter().map(Vec::len).max().unwrap_or(64).max(16);
     let mut d = Drive::default();
-    let t0 = std::time::Instant::now();
     for i in 0..n {
         let input = if i % 8 == 0 || t.seeds.is_empty() {
             rng.bytes(2 * longest)
@@ -184,7 +183,6 @@ pub fn drive(t: &mut Target, n: u64, seed: u64) -> Drive {
             }
         }
     }
-    d.seconds = t0.elapsed().as_secs_f64();
     d
 }
 

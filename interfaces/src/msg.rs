@@ -306,6 +306,32 @@ pub struct FaultEvent {
     pub detail: String,
 }
 
+impl FaultEvent {
+    /// A scheduled fault (no stream, no sender, one occurrence).
+    pub fn new(header: Header, robot: RobotId, kind: FaultKind, step: u64, detail: String) -> Self {
+        FaultEvent {
+            header,
+            robot,
+            kind,
+            step,
+            stream: None,
+            from: None,
+            count: 1,
+            detail,
+        }
+    }
+
+    /// The same as a message fault: `count` messages of `stream` (from robot `from`).
+    pub fn of_messages(self, stream: &str, from: Option<RobotId>, count: u32) -> Self {
+        FaultEvent {
+            stream: Some(stream.to_owned()),
+            from,
+            count,
+            ..self
+        }
+    }
+}
+
 /// Every message carries a [`Header`]; senders number each stream on its own (per-stream
 /// sequence numbers, see `telemetry::LinkStats`).
 pub trait HasHeader {

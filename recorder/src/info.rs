@@ -149,15 +149,7 @@ mod tests {
         use interfaces::fuzz::{mutate, Rng};
         let dir = std::env::temp_dir().join(format!("adrfc-rec-fuzz-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("f.mcap");
-        let keys = Keys::new("t");
-        let key = keys.robot(RobotId(1), Stream::Pose);
-        let mut sink = McapSink::create(&path, keys.clone(), Default::default()).unwrap();
-        for k in 0..20 {
-            sink.record(&key, &pose(k), 1_000 + k).unwrap();
-        }
-        sink.finish().unwrap();
-        let valid = std::fs::read(&path).unwrap();
+        let valid = crate::read::sample_recording(&dir.join("f.mcap")).unwrap();
         assert!(crate::read::parse(&valid).unwrap().truncated.is_none());
         let mut rng = Rng::new(13);
         let (mut whole, mut cut) = (0, 0);

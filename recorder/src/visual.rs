@@ -464,10 +464,7 @@ impl Mapper {
             BridgeEventKind::LinkDown => Level::Error,
             _ => Level::Warn,
         };
-        let kind = serde_json::to_value(ev.kind)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_owned))
-            .unwrap_or_default();
+        let kind = codec::variant_name(&ev.kind);
         Frame {
             step: None,
             time: self.time(ev.header.stamp.0),
@@ -522,10 +519,7 @@ impl Mapper {
             ControllerEventKind::NeighbourLost => Level::Error,
             _ => Level::Warn,
         };
-        let kind = serde_json::to_value(ev.kind)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_owned))
-            .unwrap_or_default();
+        let kind = codec::variant_name(&ev.kind);
         Frame {
             step: Some(ev.step),
             time: self.time(ev.header.stamp.0),
@@ -539,10 +533,7 @@ impl Mapper {
 
     /// An injected fault: a warning in the robot's log, at the step it acts on.
     fn fault(&mut self, ev: FaultEvent) -> Frame {
-        let kind = serde_json::to_value(ev.kind)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_owned))
-            .unwrap_or_default();
+        let kind = codec::variant_name(&ev.kind);
         Frame {
             step: Some(ev.step),
             time: self.time(ev.header.stamp.0),

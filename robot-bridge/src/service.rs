@@ -174,21 +174,15 @@ impl<'a> Io<'a> {
             let payload = self.observe(&sample);
             let step = codec::decode::<Command>(&payload).ok().map(|c| c.step);
             match (&self.faults, step) {
-                (Some(f), Some(k)) if !f.is_empty() => {
+                (Some(f), Some(k)) => {
                     let d = f.deliver(&MessageId::cmd(self.robot, k));
                     if d.faulted() {
                         let kinds: Vec<String> =
                             d.kinds().iter().map(|k| format!("{k:?}")).collect();
-                        let ev = FaultEvent {
-                            header: self.header(now_stamp()),
-                            robot: self.robot,
-                            kind: d.kinds()[0],
-                            step: k,
-                            stream: Some("cmd".into()),
-                            from: None,
-                            count: 1,
-                            detail: format!("command of step {k}: {}", kinds.join(", ")),
-                        };
+                        let detail = format!("command of step {k}: {}", kinds.join(", "));
+                        let header = self.header(now_stamp());
+                        let ev = FaultEvent::new(header, self.robot, d.kinds()[0], k, detail)
+                            .of_messages("cmd", None, 1);
                         self.put(Stream::Fault, ev);
                     }
                     for delay in d.copies {
@@ -227,16 +221,7 @@ impl<'a> Io<'a> {
         self.link_down =
             down.then(|| "base link lost (injected): commands do not reach the base".into());
         let stamp = now_stamp();
-        let ev = FaultEvent {
-            header: self.header(stamp),
-            robot: self.robot,
-            kind: fault,
-            step: k,
-            stream: None,
-            from: None,
-            count: 1,
-            detail: detail.clone(),
-        };
+        let ev = FaultEvent::new(self.header(stamp), self.robot, fault, k, detail.clone());
         self.put(Stream::Fault, ev);
         self.report((kind, detail), stamp);
     }

@@ -111,3 +111,21 @@ pub fn tmp(name: &str) -> PathBuf {
     std::fs::create_dir_all(&d).unwrap();
     d
 }
+
+/// A run's recording `<out>/run.mcap`, and its report against `scenario`.
+pub fn load_run(
+    scenario: &Path,
+    out: &Path,
+) -> (fleet::report::RunReport, recorder::read::Recording) {
+    let rec = recorder::read::load(&out.join("run.mcap")).unwrap();
+    let keys = recorder::convert::keys_of(&rec);
+    let s = interfaces::config::Scenario::from_file(scenario).unwrap();
+    let r = fleet::report::from_messages(
+        &s,
+        &keys,
+        rec.messages
+            .iter()
+            .map(|m| (m.topic.as_str(), m.data.as_slice())),
+    );
+    (r, rec)
+}

@@ -59,20 +59,6 @@ fn fleet_up_status(
     (o.status.success(), text)
 }
 
-/// The recording, and its report against the (faulted) scenario.
-fn load(scenario: &Path, out: &Path) -> (fleet::report::RunReport, recorder::read::Recording) {
-    let rec = recorder::read::load(&out.join("run.mcap")).unwrap();
-    let keys = recorder::convert::keys_of(&rec);
-    let r = fleet::report::from_messages(
-        &Scenario::from_file(scenario).unwrap(),
-        &keys,
-        rec.messages
-            .iter()
-            .map(|m| (m.topic.as_str(), m.data.as_slice())),
-    );
-    (r, rec)
-}
-
 /// The recorded payloads of one robot's stream.
 fn payloads(rec: &recorder::read::Recording, robot: u16, stream: Stream) -> Vec<&[u8]> {
     let keys = recorder::convert::keys_of(rec);
@@ -108,7 +94,7 @@ fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_converges() {
     // its command goes out in time.
     let steps = 400;
     let stderr = fleet_up(&net, &scenario, &out, steps, &["--deadline", "0.1"]);
-    let (r, rec) = load(&scenario, &out);
+    let (r, rec) = e2e_tests::load_run(&scenario, &out);
     assert!(
         r.complete_steps >= steps - 10,
         "{} complete steps\n{stderr}",
@@ -147,7 +133,7 @@ fn a_bridge_whose_base_link_drops_for_a_second_recovers_without_a_restart() {
     );
     let steps = 250;
     let stderr = fleet_up(&net, &scenario, &out, steps, &[]);
-    let (r, rec) = load(&scenario, &out);
+    let (r, rec) = e2e_tests::load_run(&scenario, &out);
     assert!(
         r.complete_steps >= steps - 10,
         "{} complete steps\n{stderr}",
@@ -223,7 +209,7 @@ fn a_crashed_controller_is_restarted_by_fleet_up_and_rejoins_without_the_others_
     assert!(ok || only_unconverged, "{stderr}");
     eprintln!("after the crash the formation converged: {ok}");
     assert!(stderr.contains("controller-3 started again"), "{stderr}");
-    let (r, rec) = load(&scenario, &out);
+    let (r, rec) = e2e_tests::load_run(&scenario, &out);
     // The crash and the restart, as the controller said them, and in the report.
     let ev = messages!(FaultEvent, &rec, 3, Stream::Fault);
     let crash = ev

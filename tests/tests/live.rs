@@ -69,16 +69,7 @@ fn scenario() -> Scenario {
 }
 
 fn report(out: &std::path::Path) -> (fleet::report::RunReport, recorder::read::Recording) {
-    let rec = recorder::read::load(&out.join("run.mcap")).unwrap();
-    let keys = recorder::convert::keys_of(&rec);
-    let r = fleet::report::from_messages(
-        &scenario(),
-        &keys,
-        rec.messages
-            .iter()
-            .map(|m| (m.topic.as_str(), m.data.as_slice())),
-    );
-    (r, rec)
+    e2e_tests::load_run(&scenario_path(), out)
 }
 
 #[test]

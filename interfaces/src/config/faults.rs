@@ -104,6 +104,22 @@ pub struct LinkFault {
 }
 
 impl LinkFault {
+    /// A rule of `stream` on every link and step that does nothing yet.
+    pub fn new(stream: FaultStream) -> LinkFault {
+        LinkFault {
+            stream,
+            from: None,
+            to: None,
+            loss: Num(0.0),
+            delay: Num(0.0),
+            jitter: Num(0.0),
+            duplicate: Num(0.0),
+            reorder: Num(0.0),
+            from_step: 0,
+            steps: None,
+        }
+    }
+
     /// Whether the rule acts at step k.
     pub fn active_at(&self, k: u64) -> bool {
         k >= self.from_step && self.steps.is_none_or(|n| k - self.from_step < n)

@@ -733,8 +733,9 @@ pub fn run(
 
     let mut first_frame: Option<u64> = None;
     while let Some(pose) = live.next_pose() {
-        let t0 = Instant::now();
         let k = pose.frame;
+        // Time in the core's Nash rounds (the solves), waits for neighbours excluded.
+        let mut solve_time = 0.0;
         let first = *first_frame.get_or_insert(k);
         // An injected crash of a controller that was running before its step: gone at once,
         // as if killed (no goodbye; the token goes with the session).
@@ -826,7 +827,9 @@ pub fn run(
             }
             // The round runs even when the deadline came first (with the replacements), so the
             // step always has its solve; the iteration ends after it.
+            let t0 = Instant::now();
             let r = core.nash_round(q, &inputs);
+            solve_time += t0.elapsed().as_secs_f64();
             live.put(Stream::Plan, &r.plan);
             rounds.push(TraceRound {
                 q,
@@ -878,8 +881,7 @@ pub fn run(
         }
         let done = core.final_plan();
         live.put(Stream::Plan, &done);
-        let mut out = core.finish_step();
-        out.state.solve_time = t0.elapsed().as_secs_f64();
+        let out = core.finish_step(solve_time);
         let cmd_header = live.header(stamp);
         let cmd = Command {
             header: cmd_header,

@@ -92,7 +92,8 @@ pub fn replay_step(c: &mut RobotController, t: &StepTrace) -> StepTrace {
         })
         .collect();
     let done = c.final_plan();
-    let out = c.finish_step();
+    // The solve time is a measurement of the recording run, not an output of the controller.
+    let out = c.finish_step(t.state.solve_time);
     StepTrace {
         header: out.state.header,
         robot: t.robot,
@@ -196,10 +197,7 @@ pub fn run(
                 ));
                 break;
             }
-            let mut again = replay_step(&mut c, t);
-            // The live service measures its step's compute time into the state: a measurement,
-            // not an output of the controller.
-            again.state.solve_time = t.state.solve_time;
+            let again = replay_step(&mut c, t);
             rep.steps += 1;
             rep.max_abs_dv = rep.max_abs_dv.max((again.v - t.v).abs());
             rep.max_abs_dw = rep.max_abs_dw.max((again.w - t.w).abs());

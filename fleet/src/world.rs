@@ -210,6 +210,8 @@ pub fn run_method_with(
     for k in 0..steps {
         let stamp = Stamp::of_step(k, ts);
         let mut ms = vec![0.0f64; n];
+        // Time in each robot's Nash rounds (its solves), reported in its state.
+        let mut solve_s = vec![0.0f64; n];
         let thetas: Vec<f64> = robots.iter().map(|r| r.pose().theta).collect();
         e_f.push(formation_error(&d.topology, &thetas));
 
@@ -331,7 +333,9 @@ pub fn run_method_with(
                 }
                 let t0 = Instant::now();
                 let r = ctrls[i].nash_round(q, &inputs);
-                ms[i] += t0.elapsed().as_secs_f64() * 1e3;
+                let dt = t0.elapsed().as_secs_f64();
+                ms[i] += dt * 1e3;
+                solve_s[i] += dt;
                 changes[i] = r.change;
                 if let Some(t) = traces[i].as_mut() {
                     t.rounds.push(TraceRound {
@@ -395,7 +399,7 @@ pub fn run_method_with(
             if stepping[i] {
                 let t0 = Instant::now();
                 ctrls[i].count_late_plans(late[i].len() as u64);
-                let out = ctrls[i].finish_step();
+                let out = ctrls[i].finish_step(solve_s[i]);
                 ms[i] += t0.elapsed().as_secs_f64() * 1e3;
                 let cmd = publish(
                     watch,

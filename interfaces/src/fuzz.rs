@@ -246,6 +246,7 @@ pub fn contract_targets() -> Vec<Target> {
         mode: ControlMode::Mpc,
         solver_status: SolveStatus::Solved,
         solve_time: 0.003,
+        saturated: false,
         nash_rounds: 2,
         fallbacks: 1,
         late_plans: 0,

@@ -105,8 +105,13 @@ pub struct ControllerState {
     pub w: f64,
     pub mode: ControlMode,
     pub solver_status: SolveStatus,
-    /// Time spent in the step's solves (seconds).
+    /// Time spent in the step's Nash rounds, the solves with their DIE corrections (seconds;
+    /// measured by the driver, waits for neighbours excluded).
     pub solve_time: f64,
+    /// The actuator limits |v_a| <= v_max, |w_a| <= w_max cut the command of step 7 (absent in
+    /// older recordings: false).
+    #[serde(default)]
+    pub saturated: bool,
     pub nash_rounds: u32,
     /// Fallbacks since start.
     pub fallbacks: u64,

@@ -9,7 +9,7 @@
 //!   simulated base's true pose; `world/formation` the edges coloured by their heading error;
 //! - `plots/formation/E_f`; `plots/error/<id>/{x_e,y_e,theta_e,theta_e_hat}`;
 //!   `plots/disturbance/<id>/{f_d,f_hat}`; `plots/input/<id>/{v_a,v_max,v_min,w_a,w_max,w_min}`;
-//!   `plots/solver/<id>/{solve_time_ms,nash_rounds,fallbacks}`;
+//!   `plots/solver/<id>/{solve_time_ms,nash_rounds,fallbacks,saturated}`;
 //! - `events/<id>` text: bridge events, infeasible solves, fallbacks, lost peers.
 
 use interfaces::angle::wrap;
@@ -191,7 +191,7 @@ impl Mapper {
             for q in ["v_max", "v_min", "w_max", "w_min"] {
                 style(format!("plots/input/{id}/{q}"), q, GREY);
             }
-            for q in ["solve_time_ms", "nash_rounds", "fallbacks"] {
+            for q in ["solve_time_ms", "nash_rounds", "fallbacks", "saturated"] {
                 style(format!("plots/solver/{id}/{q}"), q, c);
             }
         }
@@ -389,6 +389,11 @@ impl Mapper {
                 f64::from(st.nash_rounds),
             ),
             scalar(format!("plots/solver/{n}/fallbacks"), st.fallbacks as f64),
+            // 1 where the actuator limits cut the command of step 7.
+            scalar(
+                format!("plots/solver/{n}/saturated"),
+                f64::from(u8::from(st.saturated)),
+            ),
         ];
         if let Some(s) = &self.scenario {
             if let Some(r) = s.robots.iter().find(|r| r.id == id) {

@@ -8,6 +8,8 @@ pub mod methods;
 pub mod mpc;
 pub mod nash;
 pub mod node;
+#[cfg(test)]
+pub(crate) mod oracle;
 pub mod transform;
 
 /// 3-vector helpers for the per-step maths.

@@ -36,7 +36,15 @@ pub struct MpcSetup {
     /// m_ii = sum_j a_ij + g_i, the weight of the robot's own heading in psi of (14).
     pub m_ii: f64,
     pub form: MpcForm,
+    /// Try the exact fast path ([`Mpc::solve`]) before the conic solver.
+    pub fast_path: bool,
+    /// Clarabel's iteration limit.
+    pub max_iter: u32,
 }
+
+/// The iteration limit the controller gives Clarabel (its own default is 200; the IDMPC
+/// problems take 8 to 20).
+pub const MAX_ITER: u32 = 100;
 
 /// The data that changes from solve to solve.
 #[derive(Debug, Clone)]
@@ -70,6 +78,8 @@ pub struct MpcSolution {
     /// primal residual, and so the box violation, is at most 1e-8 of this (in its equilibrated
     /// coordinates).
     pub residual_scale: f64,
+    /// The answer is the unconstrained minimiser, which met U and (19d): no conic solve ran.
+    pub fast: bool,
 }
 
 fn status_of(s: SolverStatus) -> SolveStatus {
@@ -118,6 +128,9 @@ pub struct Mpc {
     s_psi: Mat<f64>,
     /// Q_tilde (3P x 3P) and B_bar' Q_tilde, B_bar' S' for the quadratic form.
     q_tilde: Mat<f64>,
+    /// H^-1 B_bar', H = B_bar' Q_tilde B_bar + R_tilde + (S B_bar)' S B_bar: the unconstrained
+    /// minimiser is -H^-1 B_bar' w for the linear term B_bar' w of the cost.
+    h_inv_bt: Mat<f64>,
     main: DefaultSolver<f64>,
     relaxed: DefaultSolver<f64>,
 }
@@ -198,9 +211,11 @@ impl Mpc {
         }
         let p3_half = sqrt_psd(&setup.p3);
         let r_half = sqrt_psd(&setup.r);
+        let hess = hessian(&setup, &b_bar, &q_tilde, &s_psi);
+        let h_inv_bt = crate::linalg::inv(&hess) * t(&b_bar);
         let build = |terminal: bool| {
             build_solver(
-                &setup, &b_bar, &q_tilde, &q_half, &r_half, &s_psi, &p3_half, terminal,
+                &setup, &b_bar, &hess, &q_half, &r_half, &s_psi, &p3_half, terminal,
             )
         };
         let main = build(true)?;
@@ -215,6 +230,7 @@ impl Mpc {
             p3_half,
             s_psi,
             q_tilde,
+            h_inv_bt,
             main,
             relaxed,
         })
@@ -240,16 +256,81 @@ impl Mpc {
             .collect()
     }
 
+    /// w = Q_tilde F - S' (s - S F): the cost (14) in U is U'HU + 2 (B_bar' w)'U + const.
+    fn linear_term(&self, f: &[f64], resid: &[f64]) -> Vec<f64> {
+        let p = self.setup.horizon;
+        let qtf = Self::mat_vec(&self.q_tilde, f);
+        (0..3 * p)
+            .map(|i| {
+                qtf[i]
+                    - (0..resid.len())
+                        .map(|l| self.s_psi[(l, i)] * resid[l])
+                        .sum::<f64>()
+            })
+            .collect()
+    }
+
+    /// s - S F: the psi residual of (14) at U = 0.
+    fn psi_residual(&self, data: &MpcData, f: &[f64]) -> Vec<f64> {
+        let p = self.setup.horizon;
+        let sf = Self::mat_vec(&self.s_psi, f);
+        (0..p.saturating_sub(1))
+            .map(|l| data.neighbour_heading.get(l).copied().unwrap_or(0.0) - sf[l])
+            .collect()
+    }
+
+    /// The exact fast path: the unconstrained minimiser U* = -H^-1 B_bar' w of the strictly
+    /// convex cost (14). If it lies in U (19c) and, for the full problem, meets (19d), it is
+    /// the optimum of the constrained problem too (a feasible global minimiser of the
+    /// objective), in either conic form; otherwise None and the conic solver runs.
+    pub fn unconstrained(&self, data: &MpcData, terminal: bool) -> Option<MpcSolution> {
+        let f = self.free_response(data);
+        let resid = self.psi_residual(data, &f);
+        let w = self.linear_term(&f, &resid);
+        let x: Vec<f64> = Self::mat_vec(&self.h_inv_bt, &w)
+            .into_iter()
+            .map(|v| -v)
+            .collect();
+        let inside = x.iter().enumerate().all(|(j, &v)| {
+            v.is_finite() && self.setup.u_min[j % 2] <= v && v <= self.setup.u_max[j % 2]
+        });
+        if !inside {
+            return None;
+        }
+        let u: Vec<V2> = x.chunks(2).map(|c| [c[0], c[1]]).collect();
+        let phi = self.rollout(data, &u);
+        if terminal {
+            let end = phi[self.setup.horizon];
+            let v: f64 = (0..3)
+                .map(|i| {
+                    (0..3)
+                        .map(|j| end[i] * self.setup.p3[(i, j)] * end[j])
+                        .sum::<f64>()
+                })
+                .sum();
+            if v.is_nan() || v > 1.0 {
+                return None;
+            }
+        }
+        let cost = self.cost(data, &u, &phi);
+        Some(MpcSolution {
+            status: SolveStatus::Solved,
+            u,
+            phi,
+            iterations: 0,
+            cost,
+            box_violation: 0.0,
+            objective: cost,
+            residual_scale: 1.0,
+            fast: true,
+        })
+    }
+
     /// The b vector (and, in the quadratic form, q) for the current data.
     fn vectors(&self, data: &MpcData, terminal: bool) -> (Vec<f64>, Option<Vec<f64>>) {
         let p = self.setup.horizon;
         let f = self.free_response(data);
-        let s: Vec<f64> = (0..p.saturating_sub(1))
-            .map(|l| data.neighbour_heading.get(l).copied().unwrap_or(0.0))
-            .collect();
-        let sf = Self::mat_vec(&self.s_psi, &f);
-        // psi residual at U = 0: s - S F.
-        let resid: Vec<f64> = s.iter().zip(&sf).map(|(a, b)| a - b).collect();
+        let resid = self.psi_residual(data, &f);
         let mut b = Vec::new();
         let mut q = None;
         match self.setup.form {
@@ -262,16 +343,8 @@ impl Mpc {
                 b.push(1.0);
             }
             MpcForm::Quadratic => {
-                // q = 2 (B_bar' Q_tilde F - B_bar' S' (s - S F))
-                let qtf = Self::mat_vec(&self.q_tilde, &f);
-                let st_r: Vec<f64> = (0..3 * p)
-                    .map(|i| {
-                        (0..resid.len())
-                            .map(|l| self.s_psi[(l, i)] * resid[l])
-                            .sum()
-                    })
-                    .collect();
-                let w: Vec<f64> = qtf.iter().zip(&st_r).map(|(a, b)| a - b).collect();
+                // q = 2 B_bar' w
+                let w = self.linear_term(&f, &resid);
                 q = Some(
                     (0..self.n_u)
                         .map(|j| 2.0 * (0..3 * p).map(|i| self.b_bar[(i, j)] * w[i]).sum::<f64>())
@@ -295,9 +368,15 @@ impl Mpc {
         (b, q)
     }
 
-    /// Solves the problem for the given data.
+    /// Solves the problem for the given data: the exact fast path first (when enabled), then
+    /// Clarabel.
     pub fn solve(&mut self, data: &MpcData, variant: Variant) -> MpcSolution {
         let terminal = variant == Variant::Full;
+        if self.setup.fast_path {
+            if let Some(sol) = self.unconstrained(data, terminal) {
+                return sol;
+            }
+        }
         let (b, q) = self.vectors(data, terminal);
         let solver = if terminal {
             &mut self.main
@@ -348,6 +427,7 @@ impl Mpc {
             box_violation,
             objective,
             residual_scale,
+            fast: false,
         }
     }
 
@@ -361,6 +441,7 @@ impl Mpc {
             box_violation: 0.0,
             objective: f64::NAN,
             residual_scale: f64::NAN,
+            fast: false,
         }
     }
 
@@ -413,12 +494,30 @@ impl Mpc {
     }
 }
 
+/// H = B_bar' Q_tilde B_bar + R_tilde + (S B_bar)' S B_bar (symmetrised): the cost (14) is
+/// U'HU + 2 (B_bar' w)'U + const.
+fn hessian(setup: &MpcSetup, b_bar: &Mat<f64>, q_tilde: &Mat<f64>, s_psi: &Mat<f64>) -> Mat<f64> {
+    let p = setup.horizon;
+    let n_u = 2 * p;
+    let sb = s_psi * b_bar;
+    let mut r_tilde = Mat::zeros(n_u, n_u);
+    for l in 0..p {
+        for r in 0..2 {
+            for c in 0..2 {
+                r_tilde[(2 * l + r, 2 * l + c)] = setup.r[(r, c)];
+            }
+        }
+    }
+    let h = &(&(&t(b_bar) * q_tilde) * b_bar) + &(&r_tilde + &(&t(&sb) * &sb));
+    crate::linalg::sym(&h)
+}
+
 /// Builds one Clarabel solver (A, P, cones fixed; b and q set at each solve).
 #[allow(clippy::too_many_arguments)]
 fn build_solver(
     setup: &MpcSetup,
     b_bar: &Mat<f64>,
-    q_tilde: &Mat<f64>,
+    hess: &Mat<f64>,
     q_half: &Mat<f64>,
     r_half: &Mat<f64>,
     s_psi: &Mat<f64>,
@@ -502,21 +601,8 @@ fn build_solver(
         q[n_u] = 1.0;
         (Mat::zeros(n, n), q)
     } else {
-        // P = 2 (B' Q_tilde B + R_tilde + B' S' S B)
-        let sb = s_psi * b_bar;
-        let mut r_tilde = Mat::zeros(n_u, n_u);
-        for l in 0..p {
-            for r in 0..2 {
-                for c in 0..2 {
-                    r_tilde[(2 * l + r, 2 * l + c)] = setup.r[(r, c)];
-                }
-            }
-        }
-        let h = &(&(&t(b_bar) * q_tilde) * b_bar) + &(&r_tilde + &(&t(&sb) * &sb));
-        (
-            crate::linalg::scale(2.0, &crate::linalg::sym(&h)),
-            vec![0.0; n],
-        )
+        // P = 2 H
+        (crate::linalg::scale(2.0, hess), vec![0.0; n])
     };
     let b = vec![0.0; rows.len()];
     // (Chordal decomposition, a field only with Clarabel's `sdp` feature, acts on PSD cones,
@@ -525,7 +611,7 @@ fn build_solver(
         verbose: false,
         presolve_enable: false,
         input_sparse_dropzeros: false,
-        max_iter: 100,
+        max_iter: setup.max_iter,
         ..DefaultSettings::default()
     };
     let pcsc = if socp {
@@ -535,4 +621,257 @@ fn build_solver(
     };
     DefaultSolver::new(&pcsc, &q, &csc(&a, false), &b, &cones, settings)
         .map_err(|e| MpcError::Rejected(format!("{e:?}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::linalg::diag;
+    use crate::online::oracle::{self, M3};
+    use std::f64::consts::PI;
+
+    const TS: f64 = 0.05;
+    const VV: f64 = 4.0 * PI / 25.0;
+    const WV: f64 = 2.0 * PI / 25.0;
+    const Q: [f64; 3] = [5000.0, 5000.0, 100.0];
+    const R: [f64; 2] = [20.0, 20.0];
+    const M_II: f64 = 2.0;
+
+    fn qm() -> M3 {
+        [[Q[0], 0.0, 0.0], [0.0, Q[1], 0.0], [0.0, 0.0, Q[2]]]
+    }
+
+    /// An MPC of the paper's model with P = 8, the given P4, P3 = p3 I and box [lo, hi].
+    fn mpc(p4: &M3, p3: f64, lo: V2, hi: V2, form: MpcForm, fast_path: bool) -> Mpc {
+        Mpc::new(
+            &ErrorModel::eq5(TS, VV, WV),
+            MpcSetup {
+                horizon: 8,
+                q: diag(&Q),
+                r: diag(&R),
+                p4: oracle::to_mat(p4),
+                p3: diag(&[p3; 3]),
+                u_min: lo,
+                u_max: hi,
+                m_ii: M_II,
+                form,
+                fast_path,
+                max_iter: MAX_ITER,
+            },
+        )
+        .unwrap()
+    }
+
+    fn data(phi_hat: V3, drift: V3, s: Vec<f64>) -> MpcData {
+        MpcData {
+            phi_hat,
+            drift,
+            neighbour_heading: s,
+        }
+    }
+
+    fn oracle_cost(m: &Mpc, d: &MpcData, u: &[V2]) -> f64 {
+        let (a, b) = oracle::model(TS, VV, WV);
+        let p4 = m.setup.p4.clone();
+        let p4 = std::array::from_fn(|i| std::array::from_fn(|j| p4[(i, j)]));
+        oracle::cost(
+            &a,
+            &b,
+            &qm(),
+            R,
+            &p4,
+            M_II,
+            d.phi_hat,
+            d.drift,
+            &d.neighbour_heading,
+            u,
+        )
+    }
+
+    fn solved(s: SolveStatus) -> bool {
+        matches!(s, SolveStatus::Solved | SolveStatus::AlmostSolved)
+    }
+
+    fn wide() -> (V2, V2) {
+        ([-20.0, -20.0], [20.0, 20.0])
+    }
+
+    fn some_u() -> Vec<V2> {
+        (0..8)
+            .map(|l| {
+                let x = l as f64;
+                [0.3 * (0.7 * x).sin() - 0.1, 0.2 * (1.3 * x).cos()]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_condensed_prediction_is_the_model_stepped_sample_by_sample() {
+        let (lo, hi) = wide();
+        let m = mpc(&qm(), 1.0, lo, hi, MpcForm::Quadratic, true);
+        let (a, b) = oracle::model(TS, VV, WV);
+        let d = data([0.4, -0.2, 0.3], [0.001, -0.002, -0.01], vec![0.1; 7]);
+        let u = some_u();
+        let phi = m.rollout(&d, &u);
+        let mut x = d.phi_hat;
+        assert_eq!(phi[0], x);
+        for l in 0..8 {
+            x = oracle::step(&a, &b, x, u[l], d.drift);
+            for i in 0..3 {
+                assert!((phi[l + 1][i] - x[i]).abs() < 1e-12, "l = {l}: {phi:?}");
+            }
+        }
+        // The cost (14) of the core is the cost summed along the simulation.
+        let c = m.cost(&d, &u, &phi);
+        assert!((c - oracle_cost(&m, &d, &u)).abs() < 1e-9 * c.abs());
+    }
+
+    /// With U and (19d) inactive, no neighbour term and P4 the Riccati solution of the stage
+    /// weight, the finite-horizon optimum is the LQR law at every step: u(k) = -K phi(k).
+    #[test]
+    fn unconstrained_with_the_riccati_penalty_the_first_input_is_minus_k_phi() {
+        let (a, b) = oracle::model(TS, VV, WV);
+        // The formation term (s - m_ii theta)^2 with s = 0 weighs theta by m_ii^2 more.
+        let mut q_eff = qm();
+        q_eff[2][2] += M_II * M_II;
+        let (p, k) = oracle::dare(&a, &b, &q_eff, R);
+        let (lo, hi) = wide();
+        let phi = [0.3, -0.2, 0.25];
+        let d = data(phi, [0.0; 3], vec![0.0; 7]);
+        let want = [
+            -(0..3).map(|j| k[0][j] * phi[j]).sum::<f64>(),
+            -(0..3).map(|j| k[1][j] * phi[j]).sum::<f64>(),
+        ];
+        for form in [MpcForm::Quadratic, MpcForm::Socp] {
+            for fast in [true, false] {
+                let mut m = mpc(&p, 1e-3, lo, hi, form, fast);
+                let sol = m.solve(&d, Variant::Full);
+                assert!(solved(sol.status), "{form:?} fast {fast}: {:?}", sol.status);
+                assert_eq!(sol.fast, fast);
+                let tol = if fast { 1e-9 } else { 1e-5 };
+                for i in 0..2 {
+                    assert!(
+                        (sol.u[0][i] - want[i]).abs() < tol * (1.0 + want[i].abs()),
+                        "{form:?} fast {fast}: u0 = {:?}, -K phi = {want:?}",
+                        sol.u[0]
+                    );
+                }
+            }
+        }
+    }
+
+    /// d J / d u_j by central differences of the oracle cost (exact for a quadratic, up to
+    /// rounding).
+    fn gradient(m: &Mpc, d: &MpcData, u: &[V2]) -> Vec<f64> {
+        let h = 1e-4;
+        (0..2 * u.len())
+            .map(|j| {
+                let mut up = u.to_vec();
+                let mut dn = u.to_vec();
+                up[j / 2][j % 2] += h;
+                dn[j / 2][j % 2] -= h;
+                (oracle_cost(m, d, &up) - oracle_cost(m, d, &dn)) / (2.0 * h)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn with_active_box_constraints_the_kkt_conditions_hold() {
+        let (lo, hi) = ([-0.5487, -0.4743], [0.6513, 0.6257]);
+        let d = data([1.2, -0.8, 0.9], [0.0, 0.0, -0.01], vec![0.3; 7]);
+        for form in [MpcForm::Quadratic, MpcForm::Socp] {
+            let mut m = mpc(&qm(), 1e-3, lo, hi, form, true);
+            let sol = m.solve(&d, Variant::Relaxed);
+            assert!(solved(sol.status), "{form:?}: {:?}", sol.status);
+            assert!(!sol.fast, "the box must bind");
+            let g = gradient(&m, &d, &sol.u);
+            let scale = g.iter().fold(1.0f64, |a, x| a.max(x.abs()));
+            // The SOCP form stops on the epigraph gamma of the whole cost, and its inputs are
+            // only as exact as the square root of its gap (see the forms' agreement test).
+            let tol = scale
+                * match form {
+                    MpcForm::Quadratic => 1e-6,
+                    MpcForm::Socp => 1e-4,
+                };
+            let mut active = 0;
+            for (j, gj) in g.iter().enumerate() {
+                let (u, l, h) = (sol.u[j / 2][j % 2], lo[j % 2], hi[j % 2]);
+                // Stationarity with the multipliers' signs: at the upper bound the cost may only
+                // fall going up (g <= 0), at the lower bound only going down (g >= 0).
+                // (The SOCP form's interior point stops about 1e-6 inside a bound.)
+                if (u - h).abs() < 1e-5 {
+                    active += 1;
+                    assert!(
+                        *gj <= tol,
+                        "{form:?} u_{j} at its upper bound, gradient {gj}"
+                    );
+                } else if (u - l).abs() < 1e-5 {
+                    active += 1;
+                    assert!(
+                        *gj >= -tol,
+                        "{form:?} u_{j} at its lower bound, gradient {gj}"
+                    );
+                } else {
+                    assert!(
+                        gj.abs() <= tol,
+                        "{form:?} u_{j} = {u} inside, gradient {gj}"
+                    );
+                }
+            }
+            assert!(active >= 2, "{form:?}: only {active} bounds active");
+        }
+    }
+
+    #[test]
+    fn the_terminal_constraint_binds_exactly_when_the_free_optimum_leaves_the_set() {
+        let (lo, hi) = wide();
+        let d = data([0.4, -0.3, 0.2], [0.0; 3], vec![0.0; 7]);
+        // The free optimum's terminal state, and P3 = p3 I scaled so that its level is 4
+        // (outside E_tcs) or 1/4 (inside).
+        let free = mpc(&qm(), 1e-3, lo, hi, MpcForm::Quadratic, true).solve(&d, Variant::Relaxed);
+        assert!(free.fast);
+        let end = free.phi[8];
+        let n2 = end.iter().map(|x| x * x).sum::<f64>();
+        for form in [MpcForm::Quadratic, MpcForm::Socp] {
+            let mut out = mpc(&qm(), 4.0 / n2, lo, hi, form, true);
+            let sol = out.solve(&d, Variant::Full);
+            assert!(solved(sol.status), "{form:?}: {:?}", sol.status);
+            let level = 4.0 / n2 * sol.phi[8].iter().map(|x| x * x).sum::<f64>();
+            assert!(
+                (level - 1.0).abs() < 1e-5,
+                "{form:?}: active, level {level}"
+            );
+            assert!(sol.cost > free.cost * (1.0 + 1e-6));
+            let mut inside = mpc(&qm(), 0.25 / n2, lo, hi, form, false);
+            let sol = inside.solve(&d, Variant::Full);
+            let level = 0.25 / n2 * sol.phi[8].iter().map(|x| x * x).sum::<f64>();
+            assert!(level < 0.99, "{form:?}: inactive, level {level}");
+            for l in 0..8 {
+                for i in 0..2 {
+                    assert!((sol.u[l][i] - free.u[l][i]).abs() < 1e-5, "{form:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_fast_path_is_taken_only_when_exact() {
+        let (lo, hi) = ([-0.5487, -0.4743], [0.6513, 0.6257]);
+        let small = data([0.02, -0.01, 0.03], [0.0, 0.0, -0.005], vec![0.01; 7]);
+        let large = data([1.2, -0.8, 0.9], [0.0; 3], vec![0.0; 7]);
+        for form in [MpcForm::Quadratic, MpcForm::Socp] {
+            let mut fast = mpc(&qm(), 1.0, lo, hi, form, true);
+            let mut slow = mpc(&qm(), 1.0, lo, hi, form, false);
+            let a = fast.solve(&small, Variant::Full);
+            let b = slow.solve(&small, Variant::Full);
+            assert!(a.fast && !b.fast && b.iterations > 0);
+            for l in 0..8 {
+                for i in 0..2 {
+                    assert!((a.u[l][i] - b.u[l][i]).abs() < 1e-6, "{form:?} {a:?} {b:?}");
+                }
+            }
+            assert!(fast.unconstrained(&large, false).is_none());
+            assert!(!fast.solve(&large, Variant::Relaxed).fast);
+        }
+    }
 }

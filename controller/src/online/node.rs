@@ -92,6 +92,12 @@ pub struct RobotController {
     rounds: u32,
     solver_iterations: u32,
     fallbacks: u64,
+    /// Solves of the step and of the run that took the exact fast path, and all solves.
+    fast_solves: u64,
+    solves: u64,
+    /// The neighbours' DIE residuals (y_j, y_hat_j) of the last round run, for the round-0
+    /// correction of the next step.
+    neighbour_outputs: Vec<NeighbourOutput>,
     /// The data of the last IDMPC solve (for recording and re-solving).
     last_mpc: Option<MpcData>,
 }
@@ -146,6 +152,8 @@ impl RobotController {
                     u_max,
                     m_ii,
                     form: s.online.mpc_form,
+                    fast_path: true,
+                    max_iter: super::mpc::MAX_ITER,
                 },
             )?),
             ControllerKind::Feedback => None,
@@ -188,6 +196,9 @@ impl RobotController {
             rounds: 0,
             solver_iterations: 0,
             fallbacks: 0,
+            fast_solves: 0,
+            solves: 0,
+            neighbour_outputs: Vec::new(),
             last_mpc: None,
         })
     }
@@ -212,6 +223,11 @@ impl RobotController {
 
     pub fn fallbacks(&self) -> u64 {
         self.fallbacks
+    }
+
+    /// IDMPC solves since start, and how many of them the exact fast path answered.
+    pub fn solve_counts(&self) -> (u64, u64) {
+        (self.solves, self.fast_solves)
     }
 
     /// The IDMPC problem's fixed data (None for the feedback methods).
@@ -295,11 +311,22 @@ impl RobotController {
         }
     }
 
-    /// Compensation -H1 f_hat = [0, f_hat] used by the terminal controller (15).
+    /// The compensation -H1 f_hat = [0, f_hat] of (15) (zero for CM6, which does not use
+    /// f_hat).
     fn compensation(&self) -> V2 {
         match self.cfg.compensation {
             Compensation::None => [0.0, 0.0],
             _ => [0.0, self.f_hat()],
+        }
+    }
+
+    /// The part of the compensation that plans leave out and step 7 adds: all of it for
+    /// independent compensation (IND plans are nominal: the MPC plans on the model without
+    /// the disturbance, and its terminal-controller and fallback plans do too), none otherwise.
+    fn applied_offset(&self) -> V2 {
+        match self.cfg.compensation {
+            Compensation::Independent => self.compensation(),
+            _ => [0.0, 0.0],
         }
     }
 
@@ -310,21 +337,43 @@ impl RobotController {
         ]
     }
 
-    /// Eq. (15): u = -K phi_hat - H1 f_hat (clipped to U), and the plan it implies.
+    /// Eq. (19a) with the method's constant term, one step: A_e phi + B_e u + drift.
+    fn predict(&self, phi: V3, u: V2, drift: V3) -> V3 {
+        add3(
+            add3(mat_vec3(&self.model.a_e, &phi), b_e_u(&self.model, u)),
+            drift,
+        )
+    }
+
+    /// The plan of the inputs `u` from phi_hat(k) on this method's prediction model.
+    fn roll_out(&self, u: &[V2]) -> Vec<V3> {
+        let drift = self.drift();
+        let mut phi = Vec::with_capacity(u.len() + 1);
+        phi.push(self.phi_hat());
+        for ul in u {
+            let last = phi[phi.len() - 1];
+            phi.push(self.predict(last, *ul, drift));
+        }
+        phi
+    }
+
+    /// Eq. (15): the applied input sat_U(-K phi - H1 f_hat) along the plan. The plan holds it
+    /// less the part step 7 adds ([`Self::applied_offset`]), so that for IND methods it is the
+    /// nominal input whose roll-out on the nominal model (no B_f f_hat) is what the observer
+    /// predicts once the compensation cancels B_f f_hat (B_e (-H1 f_hat) = -B_f f_hat); for
+    /// INT methods the compensation stays in the plan and the roll-out carries B_f f_hat.
     fn terminal_plan(&self) -> (Vec<V2>, Vec<V3>) {
         let drift = self.drift();
         let comp = self.compensation();
+        let off = self.applied_offset();
         let mut phi = vec![self.phi_hat()];
         let mut u = Vec::with_capacity(self.horizon);
         for l in 0..self.horizon {
             let kx = mat_vec2(&self.k_gain, &phi[l]);
-            let ul = self.clip([-kx[0] + comp[0], -kx[1] + comp[1]]);
+            let applied = self.clip([-kx[0] + comp[0], -kx[1] + comp[1]]);
+            let ul = [applied[0] - off[0], applied[1] - off[1]];
             u.push(ul);
-            let next = add3(
-                add3(mat_vec3(&self.model.a_e, &phi[l]), b_e_u(&self.model, ul)),
-                drift,
-            );
-            phi.push(next);
+            phi.push(self.predict(phi[l], ul, drift));
         }
         (u, phi)
     }
@@ -358,17 +407,18 @@ impl RobotController {
         self.solver_iterations = 0;
         self.status = SolveStatus::NotRun;
         self.last_mpc = None;
+        // CHOICE (round 0 and HY(k)): the prediction (19a) carries H Y(k), whose neighbour
+        // terms need y_j(k) - y_hat_j(k), known only once the round-0 plans arrive. The
+        // warm-start roll-out takes the own term from y(k) and the neighbours' terms from their
+        // residuals of the last round run (the previous step); a neighbour not heard from then
+        // is left out, as in a round with its plan missing.
+        if let Observer::Die(_) = self.observer {
+            self.y_corr = Die::correction(y_e, self.phi_hat(), self.g_i, &self.neighbour_outputs);
+        }
         let mut u: Vec<V2> = self.u_plan.iter().skip(1).copied().collect();
         let last = u.last().copied().unwrap_or([0.0; 2]);
         u.resize(self.horizon, last);
-        let drift = self.drift();
-        let mut phi = vec![self.phi_hat()];
-        for l in 0..self.horizon {
-            phi.push(add3(
-                add3(mat_vec3(&self.model.a_e, &phi[l]), b_e_u(&self.model, u[l])),
-                drift,
-            ));
-        }
+        let phi = self.roll_out(&u);
         self.u_plan = u;
         self.phi_plan = phi;
         self.plan(0, 0.0, false)
@@ -403,6 +453,7 @@ impl RobotController {
                 })
                 .collect();
             self.y_corr = Die::correction(self.y, self.phi_hat(), self.g_i, &outs);
+            self.neighbour_outputs = outs;
         }
         let previous = self.u_plan.first().copied().unwrap_or([0.0; 2]);
         let use_terminal =
@@ -444,6 +495,8 @@ impl RobotController {
             let full = mpc.solve(&data, Variant::Full);
             self.last_mpc = Some(data.clone());
             self.solver_iterations += full.iterations;
+            self.solves += 1;
+            self.fast_solves += u64::from(full.fast);
             let solved =
                 |s: SolveStatus| matches!(s, SolveStatus::Solved | SolveStatus::AlmostSolved);
             if solved(full.status) {
@@ -455,6 +508,8 @@ impl RobotController {
                 // Fallback 1: the same problem without the terminal constraint (19d).
                 let relaxed = mpc.solve(&data, Variant::Relaxed);
                 self.solver_iterations += relaxed.iterations;
+                self.solves += 1;
+                self.fast_solves += u64::from(relaxed.fast);
                 self.status = full.status;
                 self.mode = ControlMode::Fallback;
                 if solved(relaxed.status) {
@@ -501,26 +556,17 @@ impl RobotController {
         self.plan(round, 0.0, true)
     }
 
-    /// Step 7: the first input of the final plan (plus the independent compensation, clipped to
-    /// U) through the inverse map and the actuator limits; then the observer steps with the u_e
-    /// the limited command realises.
-    pub fn finish_step(&mut self) -> StepOutput {
+    /// Step 7: the first input of the final plan (plus the independent compensation, in every
+    /// mode, once) clipped to U, through the inverse map and the actuator limits; then the
+    /// observer steps with the u_e the limited command realises. `solve_time` is the time the
+    /// driver measured in this step's Nash rounds (the core reads no clock); it is reported.
+    pub fn finish_step(&mut self, solve_time: f64) -> StepOutput {
         if self.mode == ControlMode::Fallback {
             self.fallbacks += 1;
         }
         let first = self.u_plan.first().copied().unwrap_or([0.0; 2]);
-        let u_e = match (self.cfg.controller, self.cfg.compensation, self.mode) {
-            // IND MPC: compensation added to the MPC's first input.
-            (
-                ControllerKind::Mpc,
-                Compensation::Independent,
-                ControlMode::Mpc | ControlMode::Fallback,
-            ) => {
-                let c = self.compensation();
-                self.clip([first[0] + c[0], first[1] + c[1]])
-            }
-            _ => self.clip(first),
-        };
+        let off = self.applied_offset();
+        let u_e = self.clip([first[0] + off[0], first[1] + off[1]]);
         let (v_v, w_v) = (self.model.v_v, self.model.w_v);
         let phi_hat = self.phi_hat();
         let f_hat = self.f_hat();
@@ -542,7 +588,8 @@ impl RobotController {
             w: act.w,
             mode: self.mode,
             solver_status: self.status,
-            solve_time: 0.0,
+            solve_time,
+            saturated: act.saturated,
             nash_rounds: self.rounds,
             fallbacks: self.fallbacks,
             late_plans: self.late_plans,
@@ -561,4 +608,222 @@ fn mat_vec2(k: &Mat<f64>, x: &V3) -> V2 {
         (0..3).map(|j| k[(0, j)] * x[j]).sum(),
         (0..3).map(|j| k[(1, j)] * x[j]).sum(),
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::online::oracle;
+    use crate::online::sub3;
+    use interfaces::expr::Num;
+
+    /// Robot 1 of the paper scenario (neighbour robot 2, g = 1) on a hand-made design whose
+    /// terminal set is {x'x <= 1/p3}.
+    fn robot(method: Method, p3: f64, phi0: V3, f0: f64) -> (RobotController, [[f64; 3]; 2]) {
+        let mut s = oracle::paper();
+        s.robots[0].estimator_start.phi_hat = phi0.map(Num);
+        s.robots[0].estimator_start.f_hat = Num(f0);
+        let (d, k, _) = oracle::certified(&s, p3);
+        (RobotController::new(&s, &d, method, 0).unwrap(), k)
+    }
+
+    /// One robot alone (its neighbour's plans never arrive) on the linear model (5) with a
+    /// constant f_d: the largest first-round change over the last 100 of 400 steps.
+    fn settled_change(method: Method, p3: f64) -> f64 {
+        let (mut c, _) = robot(method, p3, [0.0; 3], 0.0);
+        let (a, b) = oracle::model(c.ts, c.model.v_v, c.model.w_v);
+        let f_d = 0.2;
+        let mut phi = [0.05, -0.03, 0.1];
+        let mut worst = 0.0f64;
+        for k in 0..400u64 {
+            c.begin_step_with_error(k, Stamp(0), phi);
+            let r = c.nash_round(1, &[]);
+            if k >= 300 {
+                worst = worst.max(r.change);
+            }
+            let out = c.finish_step(0.0);
+            assert!(
+                k < 100 || !out.state.saturated,
+                "{method:?} p3 {p3} step {k}"
+            );
+            // What the limited command realises; B_f f_d = [0, 0, -Ts f_d].
+            let (v_v, w_v) = (c.model.v_v, c.model.w_v);
+            let u = realised_u_e(out.v, out.w, v_v, w_v, out.state.phi_hat[2]);
+            phi = oracle::step(&a, &b, phi, u, [0.0, 0.0, -c.ts * f_d]);
+        }
+        assert!(
+            (c.f_hat() - f_d).abs() < 1e-6,
+            "{method:?}: f_hat {}",
+            c.f_hat()
+        );
+        worst
+    }
+
+    /// IND methods plan on the nominal model: once the estimate has settled, the plan's second
+    /// input is what the next step computes, so the first round changes nothing (it was about
+    /// 0.22 f_hat, above kappa, while the terminal plan rolled B_e f_hat without B_f f_hat).
+    #[test]
+    fn with_a_settled_estimate_the_first_round_changes_below_kappa() {
+        let kappa = oracle::paper().design.kappa.get();
+        for method in [Method::Cm4, Method::Cm2, Method::Adrfc, Method::Cm5] {
+            // Inside a large terminal set (the terminal controller (15)) and outside a small one
+            // (the IDMPC).
+            for p3 in [1e-3, 1e6] {
+                let ch = settled_change(method, p3);
+                assert!(ch < 1e-3 * kappa, "{method:?} p3 = {p3}: change {ch}");
+            }
+        }
+    }
+
+    fn clip(u: V2) -> V2 {
+        let s = oracle::paper();
+        let (lo, hi) = (s.limits.u_e_min, s.limits.u_e_max);
+        [
+            u[0].clamp(lo[0].get(), hi[0].get()),
+            u[1].clamp(lo[1].get(), hi[1].get()),
+        ]
+    }
+
+    fn minus_k(k: &[[f64; 3]; 2], x: V3) -> V2 {
+        [
+            -(0..3).map(|j| k[0][j] * x[j]).sum::<f64>(),
+            -(0..3).map(|j| k[1][j] * x[j]).sum::<f64>(),
+        ]
+    }
+
+    /// Both solves fail (Clarabel gets one iteration, no fast path): the terminal controller
+    /// (15) is applied, with the compensation -H1 f_hat once (it was added twice for CM4).
+    #[test]
+    fn the_last_fallback_applies_the_compensation_once() {
+        let phi0 = [0.3, 0.05, -0.1];
+        for method in [Method::Cm4, Method::Adrfc] {
+            let (mut c, k) = robot(method, 1e6, phi0, 0.2);
+            let setup = MpcSetup {
+                fast_path: false,
+                max_iter: 1,
+                ..c.mpc_setup().unwrap().clone()
+            };
+            c.mpc = Some(Mpc::new(&c.model, setup).unwrap());
+            c.begin_step_with_error(0, Stamp(0), phi0);
+            c.nash_round(1, &[]);
+            assert_eq!(c.mode(), ControlMode::Fallback);
+            assert_eq!(c.solve_counts(), (2, 0));
+            let want = {
+                let u = minus_k(&k, phi0);
+                clip([u[0], u[1] + 0.2])
+            };
+            let out = c.finish_step(0.0);
+            assert_eq!(out.state.fallbacks, 1);
+            assert_eq!(out.state.solver_status, SolveStatus::MaxIterations);
+            for i in 0..2 {
+                assert!(
+                    (out.u_e[i] - want[i]).abs() < 1e-12,
+                    "{method:?}: u_e {:?}, (15) {want:?}",
+                    out.u_e
+                );
+            }
+        }
+    }
+
+    /// (19d) cannot be met from far out with a tiny terminal set: the relaxed problem's answer
+    /// is used, marked and counted; the fallback chain stops there.
+    #[test]
+    fn an_infeasible_terminal_constraint_falls_back_to_the_relaxed_problem() {
+        let phi0 = [1.5, -1.0, 1.2];
+        let (mut c, _) = robot(Method::Adrfc, 1e8, phi0, 0.0);
+        c.begin_step_with_error(0, Stamp(0), phi0);
+        c.nash_round(1, &[]);
+        assert_eq!(c.mode(), ControlMode::Fallback);
+        let data = c.last_mpc_data().unwrap().clone();
+        let mut m = Mpc::new(&c.model, c.mpc_setup().unwrap().clone()).unwrap();
+        let full = m.solve(&data, Variant::Full);
+        assert!(!matches!(
+            full.status,
+            SolveStatus::Solved | SolveStatus::AlmostSolved
+        ));
+        let relaxed = m.solve(&data, Variant::Relaxed);
+        assert_eq!(c.u_plan, relaxed.u);
+        let out = c.finish_step(0.0);
+        assert_eq!((out.state.fallbacks, c.fallbacks()), (1, 1));
+        assert_eq!(out.state.solver_status, full.status);
+    }
+
+    /// Round 0's roll-out carries H Y(k) as the solve's prediction does: alone, Y = g (y -
+    /// y_hat), so phi(k+1|k) = A phi_hat + B u + B_f f_hat + H g (y - phi_hat).
+    #[test]
+    fn the_round_zero_plan_carries_the_output_correction() {
+        let (mut c, _) = robot(Method::Adrfc, 1e-3, [0.0; 3], 0.0);
+        let y = [0.1, 0.05, 0.2];
+        let p = c.begin_step_with_error(0, Stamp(0), y);
+        // phi_hat = 0, f_hat = 0, u = 0 (no plan yet), g = 1, H = diag(0.32, 0.32, 0.34).
+        let want = [0.32 * y[0], 0.32 * y[1], 0.34 * y[2]];
+        for i in 0..3 {
+            assert!(
+                (p.phi_hat[1][i] - want[i]).abs() < 1e-15,
+                "{:?}",
+                p.phi_hat[1]
+            );
+        }
+    }
+
+    fn plan_of(robot: u16, step: u64, y_e: V3, y_hat: V3, heading: f64) -> Plan {
+        Plan {
+            header: Header {
+                stamp: Stamp(0),
+                seq: 1,
+                sender: Sender {
+                    system: robot,
+                    component: Component::Controller,
+                },
+            },
+            robot: RobotId(robot),
+            step,
+            round: 0,
+            y_e,
+            y_hat,
+            phi_hat: vec![[0.0, 0.0, heading]; 9],
+            u_e: vec![[0.0; 2]; 8],
+            change: 0.0,
+            done: false,
+        }
+    }
+
+    /// Robot 2 (neighbours 1 and 3, a = 1, g = 1) hears only from robot 1: robot 3 adds nothing
+    /// to the formation term (its heading prediction counts as zero) nor to Y; at the next
+    /// step's round 0 the neighbour residuals of this round are used.
+    #[test]
+    fn a_missing_neighbour_plan_is_left_out() {
+        let mut s = oracle::paper();
+        s.robots[1].estimator_start.phi_hat = [Num(0.8), Num(-0.5), Num(0.6)];
+        let (d, _, _) = oracle::certified(&s, 1e6);
+        let mut c = RobotController::new(&s, &d, Method::Adrfc, 1).unwrap();
+        let y = [0.9, -0.4, 0.5];
+        c.begin_step_with_error(0, Stamp(0), y);
+        let r1 = [0.02, -0.01, 0.03];
+        c.nash_round(1, &[plan_of(1, 0, r1, [0.0; 3], 0.25)]);
+        let data = c.last_mpc_data().unwrap();
+        assert_eq!(data.neighbour_heading, vec![0.25; 7]);
+        // H Y with Y = g e + a_12 (e - e_1), e = y - phi_hat.
+        let e = sub3(y, [0.8, -0.5, 0.6]);
+        let yc: V3 = std::array::from_fn(|i| 2.0 * e[i] - r1[i]);
+        let h = [0.32, 0.32, 0.34];
+        let f = c.f_hat();
+        let want: V3 = std::array::from_fn(|i| h[i] * yc[i] + if i == 2 { -c.ts * f } else { 0.0 });
+        for i in 0..3 {
+            assert!(
+                (data.drift[i] - want[i]).abs() < 1e-15,
+                "{:?} {want:?}",
+                data.drift
+            );
+        }
+        c.final_plan();
+        c.finish_step(0.0);
+        let y1 = [0.85, -0.35, 0.45];
+        c.begin_step_with_error(1, Stamp(0), y1);
+        let e = sub3(y1, c.phi_hat());
+        let want: V3 = std::array::from_fn(|i| 2.0 * e[i] - r1[i]);
+        for i in 0..3 {
+            assert!((c.y_corr[i] - want[i]).abs() < 1e-15);
+        }
+    }
 }

@@ -20,7 +20,7 @@ pub struct MethodResult {
 pub struct Results {
     pub scenario: String,
     pub steps: u64,
-    pub convergence_threshold: f64,
+    pub rule: metrics::Rule,
     pub methods: BTreeMap<String, MethodResult>,
     /// Method names in the order they ran.
     pub order: Vec<String>,
@@ -58,7 +58,7 @@ pub fn run(
     mut progress: impl FnMut(Method, u64),
     record: Option<&RecordTo<'_>>,
 ) -> Result<Results, ExperimentError> {
-    let threshold = s.experiment.convergence_threshold.get();
+    let rule = metrics::Rule::of(s);
     let mut out = BTreeMap::new();
     let mut order = Vec::new();
     for &m in methods {
@@ -85,21 +85,27 @@ pub fn run(
                 series
             }
         };
-        let metrics = metrics::compute(&series, threshold);
+        let metrics = metrics::compute(&series, rule);
         out.insert(m.name().to_owned(), MethodResult { metrics, series });
         order.push(m.name().to_owned());
     }
     Ok(Results {
         scenario: s.name.clone(),
         steps,
-        convergence_threshold: threshold,
+        rule,
         methods: out,
         order,
     })
 }
 
-fn opt(v: Option<usize>) -> String {
-    v.map_or("never".into(), |x| x.to_string())
+/// A convergence step, or `not conv.`.
+pub fn conv_text(v: Option<usize>) -> String {
+    v.map_or("not conv.".into(), |x| x.to_string())
+}
+
+/// A value that exists only for a converged run (the steady peak), or `-`.
+pub fn opt_text(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".into(), |x| format!("{x:.digits$}"))
 }
 
 /// The Table II comparison as text.
@@ -107,7 +113,7 @@ pub fn table(r: &Results) -> String {
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "{:<6} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>6} {:>6}",
+        "{:<6} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>6} {:>6}",
         "method",
         "conv.",
         "trans.",
@@ -125,11 +131,11 @@ pub fn table(r: &Results) -> String {
         let m = &r.methods[name].metrics;
         let _ = writeln!(
             o,
-            "{:<6} {:>8} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>8.3} {:>8.3} {:>6.2} {:>6}",
+            "{:<6} {:>9} {:>9.4} {:>9} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>8.3} {:>8.3} {:>6.2} {:>6}",
             name,
-            opt(m.convergence_step),
+            conv_text(m.convergence_step),
             m.transient_peak,
-            m.steady_state_peak,
+            opt_text(m.steady_state_peak, 4),
             m.rms_position_error,
             m.rms_heading_error,
             m.max_disturbance_error,
@@ -142,9 +148,10 @@ pub fn table(r: &Results) -> String {
     }
     let _ = writeln!(
         o,
-        "conv.: first step after which E_f stays below {}; trans./steady: max E_f before/after it;\n\
-         max e_f: max |f_d - f_hat|, late e_f: the same over the last quarter; ms: per robot and step.",
-        r.convergence_threshold
+        "conv.: the step from which E_f stays below {} to the end, with at least {} steps left (else\n\
+         not conv.); trans./steady: max E_f before/after it; max e_f: max |f_d - f_hat|, late e_f:\n\
+         the same over the last quarter; ms: per robot and step.",
+        r.rule.threshold, r.rule.hold
     );
     o
 }

@@ -1125,7 +1125,7 @@ fn report(file: &Path, scenario: Option<&Path>, out: Option<&Path>) -> anyhow::R
     let results = experiment::Results {
         scenario: s.name.clone(),
         steps: r.complete_steps,
-        convergence_threshold: s.experiment.convergence_threshold.get(),
+        rule: fleet::metrics::Rule::of(&s),
         methods: [(
             method.clone(),
             experiment::MethodResult {
@@ -1171,13 +1171,28 @@ fn report(file: &Path, scenario: Option<&Path>, out: Option<&Path>) -> anyhow::R
         std::fs::write(p, serde_json::to_vec(&r)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
-    Ok(match r.metrics.convergence_step {
-        Some(_) if r.complete_steps > 0 => ExitCode::SUCCESS,
+    let rule = r.metrics.rule;
+    Ok(match (r.metrics.convergence_step, r.metrics.below_from) {
+        (Some(_), _) if r.complete_steps > 0 => ExitCode::SUCCESS,
+        // Shorter than the hold: the rule cannot decide either way; said, and not a failure.
+        (None, below) if r.complete_steps < u64::from(rule.hold) => {
+            println!(
+                "convergence not judged: the run has {} complete steps, fewer than the {} that \
+                 the rule needs below {} (experiment.convergence_hold){}",
+                r.complete_steps,
+                rule.hold,
+                rule.threshold,
+                below.map_or(String::new(), |k| format!(
+                    "; E_f stays below from step {k}"
+                ))
+            );
+            ExitCode::SUCCESS
+        }
         _ => {
             println!(
-                "the run did not converge: E_f does not stay below {} up to step {}",
-                s.experiment.convergence_threshold.get(),
-                r.complete_steps
+                "the run did not converge: E_f does not stay below {} for the last {} of its {} \
+                 complete steps",
+                rule.threshold, rule.hold, r.complete_steps
             );
             ExitCode::from(1)
         }

@@ -1,17 +1,47 @@
 //! The Table II comparison metrics, computed from a run's series.
+//!
+//! The convergence rule: a run converges at step c when E_f is below the threshold at every
+//! step from c to the end and at least `hold` steps remain from c (`experiment.
+//! convergence_hold`, validated to be no shorter than the slowest disturbance period: 600 for
+//! the paper scenario, the joint period of its two sinusoids). Otherwise it has not converged,
+//! even if its last steps happen to be small: a lull between disturbance peaks is not
+//! convergence.
 
 use crate::world::Series;
+use interfaces::config::Scenario;
 use interfaces::msg::ControlMode;
 use serde::Serialize;
 
+/// The convergence rule's parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Rule {
+    /// E_f threshold (rad).
+    pub threshold: f64,
+    /// Steps that must remain below it after the convergence step.
+    pub hold: u32,
+}
+
+impl Rule {
+    pub fn of(s: &Scenario) -> Rule {
+        Rule {
+            threshold: s.experiment.convergence_threshold.get(),
+            hold: s.experiment.convergence_hold,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Metrics {
-    /// First step after which E_f stays below the threshold (None if never).
+    /// The rule's convergence step (None: not converged).
     pub convergence_step: Option<usize>,
-    /// max E_f before the convergence step (over the whole run if it never converges).
+    /// The first step from which E_f stays below the threshold to the end of the run, whether
+    /// or not enough steps remain for the rule (None if the last step is above it).
+    pub below_from: Option<usize>,
+    pub rule: Rule,
+    /// max E_f before the convergence step (over the whole run if it does not converge).
     pub transient_peak: f64,
-    /// max E_f from the convergence step on (NaN if it never converges).
-    pub steady_state_peak: f64,
+    /// max E_f from the convergence step on (None if it does not converge).
+    pub steady_state_peak: Option<f64>,
     /// sqrt(mean over robots and steps of x_e^2 + y_e^2).
     pub rms_position_error: f64,
     /// sqrt(mean over robots and steps of theta_e^2).
@@ -30,19 +60,27 @@ pub struct Metrics {
     pub terminal_steps: u64,
 }
 
-/// Computes the metrics; `threshold` is the convergence threshold on E_f.
-pub fn compute(series: &Series, threshold: f64) -> Metrics {
+/// Computes the metrics under the convergence rule.
+pub fn compute(series: &Series, rule: Rule) -> Metrics {
     let e = &series.e_f;
-    // Last step at or above the threshold; convergence is the step after it.
-    let convergence_step = match e.iter().rposition(|&x| x.is_nan() || x >= threshold) {
-        None => Some(0),
+    // Last step at or above the threshold (a NaN counts as above); E_f is below from the step
+    // after it.
+    let below_from = match e.iter().rposition(|&x| x.is_nan() || x >= rule.threshold) {
+        None if !e.is_empty() => Some(0),
+        None => None,
         Some(last) if last + 1 < e.len() => Some(last + 1),
         Some(_) => None,
     };
-    let max = |s: &[f64]| s.iter().copied().fold(f64::NAN, f64::max);
+    let convergence_step = below_from.filter(|&c| e.len() - c >= rule.hold as usize);
+    let max = |s: &[f64]| {
+        s.iter()
+            .copied()
+            .filter(|x| !x.is_nan())
+            .fold(0.0, f64::max)
+    };
     let (transient_peak, steady_state_peak) = match convergence_step {
-        Some(c) => (if c == 0 { 0.0 } else { max(&e[..c]) }, max(&e[c..])),
-        None => (max(e), f64::NAN),
+        Some(c) => (max(&e[..c]), Some(max(&e[c..]))),
+        None => (max(e), None),
     };
     let mut pos = 0.0;
     let mut head = 0.0;
@@ -75,6 +113,8 @@ pub fn compute(series: &Series, threshold: f64) -> Metrics {
     let c = count.max(1) as f64;
     Metrics {
         convergence_step,
+        below_from,
+        rule,
         transient_peak,
         steady_state_peak,
         rms_position_error: (pos / c).sqrt(),
@@ -100,20 +140,52 @@ mod tests {
         }
     }
 
+    fn rule(hold: u32) -> Rule {
+        Rule {
+            threshold: 0.05,
+            hold,
+        }
+    }
+
     #[test]
     fn convergence_step_and_peaks() {
-        let m = compute(
-            &series(vec![1.0, 1.4, 0.2, 0.04, 0.06, 0.03, 0.02, 0.01]),
-            0.05,
-        );
-        assert_eq!(m.convergence_step, Some(5));
+        let e = vec![1.0, 1.4, 0.2, 0.04, 0.06, 0.03, 0.02, 0.01];
+        let m = compute(&series(e.clone()), rule(3));
+        assert_eq!((m.convergence_step, m.below_from), (Some(5), Some(5)));
         assert_eq!(m.transient_peak, 1.4);
-        assert_eq!(m.steady_state_peak, 0.03);
-        let m = compute(&series(vec![1.0, 0.5, 0.2]), 0.05);
-        assert_eq!(m.convergence_step, None);
+        assert_eq!(m.steady_state_peak, Some(0.03));
+        // Three steps below the threshold at the end are not enough for a hold of four.
+        let m = compute(&series(e), rule(4));
+        assert_eq!((m.convergence_step, m.below_from), (None, Some(5)));
+        assert_eq!((m.transient_peak, m.steady_state_peak), (1.4, None));
+        let m = compute(&series(vec![1.0, 0.5, 0.2]), rule(1));
+        assert_eq!((m.convergence_step, m.below_from), (None, None));
         assert_eq!(m.transient_peak, 1.0);
-        assert!(m.steady_state_peak.is_nan());
-        let m = compute(&series(vec![0.01, 0.02]), 0.05);
+        assert!(m.steady_state_peak.is_none());
+        let m = compute(&series(vec![0.01, 0.02]), rule(2));
         assert_eq!(m.convergence_step, Some(0));
+        assert_eq!(m.transient_peak, 0.0);
+        // A NaN is never below the threshold and never a peak.
+        let m = compute(&series(vec![f64::NAN, 0.3, 0.01, 0.01]), rule(2));
+        assert_eq!(m.convergence_step, Some(2));
+        assert_eq!(m.transient_peak, 0.3);
+        assert_eq!(compute(&series(Vec::new()), rule(1)).convergence_step, None);
+    }
+
+    /// The artefact the rule removes: E_f that dips below the threshold only for the last
+    /// steps of a run that is still oscillating.
+    #[test]
+    fn a_late_lull_is_not_convergence() {
+        let e: Vec<f64> = (0..600)
+            .map(|k| {
+                if k < 570 {
+                    0.06 + 0.01 * (k as f64 * 0.1).sin()
+                } else {
+                    0.04
+                }
+            })
+            .collect();
+        let m = compute(&series(e), rule(600));
+        assert_eq!((m.convergence_step, m.below_from), (None, Some(570)));
     }
 }

@@ -24,6 +24,9 @@ pub struct RunReport {
     pub steps: Vec<u64>,
     /// The convergence step as a step number (the metrics count entries of the series).
     pub convergence_at: Option<u64>,
+    /// The step from which E_f stays below the threshold to the end, as a step number, whether
+    /// or not the run is long enough for the convergence rule.
+    pub below_from_at: Option<u64>,
     /// Per robot, the number of steps it has traces of.
     pub steps_per_robot: BTreeMap<u16, u64>,
     /// Traces that did not decode.
@@ -151,9 +154,10 @@ pub fn from_messages<'a>(
         e_f.push(formation_error(&topology, &thetas));
     }
     let series = Series { e_f, robots };
-    let metrics = metrics::compute(&series, s.experiment.convergence_threshold.get());
+    let metrics = metrics::compute(&series, metrics::Rule::of(s));
     RunReport {
         convergence_at: metrics.convergence_step.and_then(|i| steps.get(i).copied()),
+        below_from_at: metrics.below_from.and_then(|i| steps.get(i).copied()),
         metrics,
         series,
         complete_steps: steps.len() as u64,

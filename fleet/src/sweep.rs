@@ -120,7 +120,7 @@ pub struct SweepResults {
     pub scenario: String,
     pub seed: u64,
     pub steps: u64,
-    pub convergence_threshold: f64,
+    pub rule: metrics::Rule,
     pub cases: Vec<CaseResult>,
 }
 
@@ -131,13 +131,13 @@ pub fn run(
     plan: &SweepPlan,
     mut progress: impl FnMut(usize, usize, &CaseResult),
 ) -> Result<SweepResults, RunError> {
-    let threshold = s.experiment.convergence_threshold.get();
+    let rule = metrics::Rule::of(s);
     let cases = plan.cases();
     let mut out = Vec::with_capacity(cases.len());
     for (i, &(m, case)) in cases.iter().enumerate() {
         let faulted = case.apply(s);
         let series = world::run_method(&faulted, d, m, plan.steps, |_, _| {})?;
-        let metrics = metrics::compute(&series, threshold);
+        let metrics = metrics::compute(&series, rule);
         let late_plans = series
             .robots
             .iter()
@@ -166,7 +166,7 @@ pub fn run(
         scenario: s.name.clone(),
         seed: s.faults.seed.unwrap_or(s.seed),
         steps: plan.steps,
-        convergence_threshold: threshold,
+        rule,
         cases: out,
     })
 }
@@ -178,8 +178,8 @@ fn conv(r: &CaseResult) -> String {
 }
 
 fn steady(r: &CaseResult) -> String {
-    if r.converged {
-        format!("{:.4}", r.metrics.steady_state_peak)
+    if let Some(p) = r.metrics.steady_state_peak {
+        format!("{p:.4}")
     } else {
         // No steady state to speak of: the largest E_f of the last quarter instead, marked.
         let n = r.e_f.len();
@@ -200,9 +200,10 @@ pub fn table(r: &SweepResults) -> String {
     let _ = writeln!(
         o,
         "Scenario `{}`, {} steps, fault seed {}. Each cell: convergence step / steady peak of E_f / \
-         fallbacks / late plans. Converged: E_f stays below {} from that step to the end; a run \
-         that does not shows `not converged` and, in brackets, the largest E_f of its last quarter.\n",
-        r.scenario, r.steps, r.seed, r.convergence_threshold
+         fallbacks / late plans. Converged: E_f stays below {} from that step to the end, and at \
+         least {} steps remain; a run that does not shows `not converged` and, in brackets, the \
+         largest E_f of its last quarter.\n",
+        r.scenario, r.steps, r.seed, r.rule.threshold, r.rule.hold
     );
     for m in &methods {
         let plan: Vec<&CaseResult> = r

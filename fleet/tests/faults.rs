@@ -90,7 +90,7 @@ fn twenty_percent_plan_loss_still_converges() {
     let r = run(&s, u64::from(s.steps));
     let late: u32 = r.robots.iter().flat_map(|r| r.late_plans.iter()).sum();
     assert!(late > 200, "{late} late plans");
-    let m = metrics::compute(&r, s.experiment.convergence_threshold.get());
+    let m = metrics::compute(&r, metrics::Rule::of(&s));
     let c = m.convergence_step.expect("converges");
     assert!(c < 400, "{m:?}");
 }
@@ -119,7 +119,7 @@ fn a_partition_of_robot_4_cuts_its_plans_and_the_iteration_resumes_after_it() {
     // The iteration resumes: more than one round again on some step after the heal.
     let rounds = &r.robots[3].nash_rounds[(from + len) as usize..];
     assert!(rounds.iter().any(|&q| q > 1));
-    let m = metrics::compute(&r, s.experiment.convergence_threshold.get());
+    let m = metrics::compute(&r, metrics::Rule::of(&s));
     assert!(m.convergence_step.is_some(), "{m:?}");
 }
 
@@ -173,7 +173,7 @@ fn a_crashed_controller_restarts_fresh_and_rejoins_without_the_others_restarting
             id + 1
         );
     }
-    let m = metrics::compute(&r, s.experiment.convergence_threshold.get());
+    let m = metrics::compute(&r, metrics::Rule::of(&s));
     assert!(m.convergence_step.is_some(), "{m:?}");
 }
 

@@ -39,7 +39,7 @@ fn adrfc_reaches_and_keeps_the_formation() {
     let below = r.e_f.iter().rposition(|&e| e >= 0.1).map_or(0, |k| k + 1);
     assert!(below < 200, "E_f stays below 0.1 only from step {below}");
     assert!(r.e_f[below..].iter().all(|&e| e < 0.1));
-    let m = metrics::compute(r, 0.05);
+    let m = metrics::compute(r, metrics::Rule::of(&design().0));
     assert!(m.convergence_step.is_some(), "{m:?}");
 }
 

@@ -17,7 +17,8 @@ fn paper_text() -> String {
 fn paper_scenario_matches_section_iv() {
     let s = Scenario::from_file(scenario_path("paper.toml")).unwrap();
     assert_eq!(s.n_robots(), 4);
-    assert_eq!(s.steps, 600);
+    // Twice the paper's 30 s, for the convergence rule's hold of 600 steps.
+    assert_eq!((s.steps, s.experiment.convergence_hold), (1200, 600));
     assert_eq!(s.sampling_period.get(), 0.05);
     let (v, w) = s.reference.velocities();
     assert!((v - 4.0 * std::f64::consts::PI / 25.0).abs() < 1e-15);
@@ -115,11 +116,29 @@ fn unknown_or_mistyped_fields_are_named() {
     assert!(msg.contains("pie") && msg.contains("w"), "{msg}");
 
     let e = Scenario::from_toml_str(
-        &paper_text().replace("steps = 600", "steps = \"many\""),
+        &paper_text().replace("steps = 1200", "steps = \"many\""),
         "bad.toml",
     )
     .unwrap_err();
     assert!(e.to_string().contains("steps"), "{e}");
+
+    // A convergence hold shorter than a disturbance's period (robot 4's cosine: 200 steps).
+    let e = Scenario::from_toml_str(
+        &paper_text().replace("convergence_hold = 600", "convergence_hold = 150"),
+        "bad.toml",
+    )
+    .unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        msg.contains("experiment.convergence_hold")
+            && msg.contains("robot 4")
+            && msg.contains("200"),
+        "{msg}"
+    );
+    assert!(
+        !msg.contains("robot 3"),
+        "robot 3's period is 150 steps: {msg}"
+    );
 }
 
 #[test]

@@ -100,9 +100,11 @@ fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_converges() {
         "{} complete steps\n{stderr}",
         r.complete_steps
     );
-    let at = r.convergence_at.expect("converged");
-    eprintln!("10 % plan loss, 20 ms delay: converged at step {at}");
-    assert!(at <= 300, "converged only at step {at}");
+    // 400 steps are shorter than the convergence rule's hold (600): the claim checked is that
+    // E_f is below the threshold from step 300 at the latest to the end.
+    let at = r.below_from_at.expect("E_f below the threshold at the end");
+    eprintln!("10 % plan loss, 20 ms delay: E_f below the threshold from step {at}");
+    assert!(at <= 300, "E_f below the threshold only from step {at}");
     // The injection acted where the plans arrive: each controller reports what it did to the
     // plans of its neighbours, by step.
     let ev = messages!(FaultEvent, &rec, 2, Stream::Fault);
@@ -181,8 +183,14 @@ fn a_bridge_whose_base_link_drops_for_a_second_recovers_without_a_restart() {
         "a restart"
     );
     assert!(r.faults.iter().any(|f| f.kind == FaultKind::BaseLinkDown));
-    // The base drives again afterwards: the formation converges.
-    assert!(r.convergence_at.is_some(), "{:?}", r.metrics);
+    // The base drives again afterwards: the formation gathers again (E_f below the threshold
+    // over the last 50 steps at least; the run is shorter than the convergence rule's hold).
+    let at = r.below_from_at.expect("E_f below the threshold at the end");
+    assert!(
+        at + 50 <= r.steps.last().copied().unwrap_or(0),
+        "{:?}",
+        r.metrics
+    );
 }
 
 #[test]
@@ -207,9 +215,12 @@ fn a_crashed_controller_is_restarted_by_fleet_up_and_rejoins_without_the_others_
         && !stderr.contains(" exited (")
         && !stderr.contains("went away");
     assert!(ok || only_unconverged, "{stderr}");
-    eprintln!("after the crash the formation converged: {ok}");
     assert!(stderr.contains("controller-3 started again"), "{stderr}");
     let (r, rec) = e2e_tests::load_run(&scenario, &out);
+    eprintln!(
+        "after the crash E_f is below the threshold from step {:?}",
+        r.below_from_at
+    );
     // The crash and the restart, as the controller said them, and in the report.
     let ev = messages!(FaultEvent, &rec, 3, Stream::Fault);
     let crash = ev

@@ -134,7 +134,9 @@ fn a_stepped_live_run_is_the_lockstep_run_bit_for_bit() {
 /// (2026-12-15) converged at steps 109, 109, 109, 109, 119, 128, 158, 167 and 210; the slow ones
 /// followed a stall of the whole machine (every process silent for 0.1 to 0.25 s) in the first
 /// 30 steps, after which the formation took a longer way. The run has 400 steps and the bound
-/// leaves room above the spread; a run that does not converge still fails.
+/// leaves room above the spread; a run that does not converge still fails. (400 steps are
+/// shorter than the convergence rule's hold of 600: the test checks that E_f is below the
+/// threshold from that step to the end.)
 const REALTIME_CONVERGED_BY: u64 = 300;
 /// Steps of the real-time run.
 const REALTIME_STEPS: u64 = 400;
@@ -155,14 +157,14 @@ fn a_real_time_live_run_converges() {
         "{} complete steps\n{stderr}",
         r.complete_steps
     );
-    let at = r.convergence_at.expect("converged");
+    let at = r.below_from_at.expect("E_f below the threshold at the end");
     eprintln!(
-        "real time: converged at step {at}; {} complete steps",
+        "real time: E_f below the threshold from step {at}; {} complete steps",
         r.complete_steps
     );
     assert!(
         at <= REALTIME_CONVERGED_BY,
-        "converged only at step {at}\n{stdout}"
+        "E_f below the threshold only from step {at}\n{stdout}"
     );
     let threshold = scenario().experiment.convergence_threshold.get();
     let from = r.steps.iter().position(|k| *k >= at).unwrap();

@@ -208,7 +208,19 @@ pub struct ExperimentParams {
     /// E_f threshold of the convergence step.
     #[serde(default = "default_threshold")]
     pub convergence_threshold: Num,
+    /// Steps that must remain after the convergence step, all with E_f below the threshold,
+    /// for a run to count as converged (at least the slowest disturbance's period; the
+    /// README's "convergence rule").
+    #[serde(default = "default_hold")]
+    pub convergence_hold: u32,
 }
+
+fn default_hold() -> u32 {
+    DEFAULT_CONVERGENCE_HOLD
+}
+
+/// The default hold: the joint period of the paper's two sinusoids (150 and 200 steps).
+pub const DEFAULT_CONVERGENCE_HOLD: u32 = 600;
 
 fn all_methods() -> Vec<Method> {
     Method::ALL.to_vec()
@@ -222,6 +234,7 @@ impl Default for ExperimentParams {
         ExperimentParams {
             methods: all_methods(),
             convergence_threshold: default_threshold(),
+            convergence_hold: default_hold(),
         }
     }
 }
@@ -378,6 +391,18 @@ impl Disturbance {
                     0.0
                 }
             }
+        }
+    }
+
+    /// The period in steps of a sine or cosine profile (None for the others).
+    pub fn period_steps(&self) -> Option<f64> {
+        match *self {
+            Disturbance::Sine { rad_per_step, .. } | Disturbance::Cosine { rad_per_step, .. }
+                if rad_per_step.get() != 0.0 =>
+            {
+                Some(2.0 * std::f64::consts::PI / rad_per_step.get().abs())
+            }
+            _ => None,
         }
     }
 

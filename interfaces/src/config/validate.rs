@@ -355,6 +355,28 @@ impl Scenario {
             "experiment.convergence_threshold",
             self.experiment.convergence_threshold,
         );
+        // A hold shorter than a disturbance's period could call a lull between its peaks
+        // convergence.
+        let hold = f64::from(self.experiment.convergence_hold);
+        if hold < 1.0 {
+            v.err("experiment.convergence_hold", "must be at least 1 step");
+        }
+        for r in &self.robots {
+            if let Some(period) = r.disturbance.period_steps() {
+                if hold < period.ceil() {
+                    v.err(
+                        "experiment.convergence_hold",
+                        format!(
+                            "{hold} steps is shorter than the period of robot {}'s disturbance \
+                             ({} steps); a run counts as converged only after E_f has stayed \
+                             below the threshold for at least the slowest period",
+                            r.id,
+                            period.ceil()
+                        ),
+                    );
+                }
+            }
+        }
         self.validate_faults(&mut v);
         v.errors
     }

@@ -15,6 +15,7 @@ pub mod record;
 pub mod report;
 pub mod resim;
 pub mod status;
+pub mod study;
 pub mod sweep;
 pub mod up;
 pub mod world;

@@ -243,6 +243,60 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Studies over many lockstep runs, on a pool of threads. With `--set PATH=V1,V2,...`
+    /// (repeatable): a sensitivity grid, every combination of the values, each design made
+    /// once; writes <OUT>/sensitivity.md, <OUT>/results.json and one
+    /// <OUT>/sensitivity_<metric>.svg per metric. With `--monte-carlo N`: N seeded draws of
+    /// the robots' start offsets (and, with --vary-disturbances, of the disturbances'
+    /// amplitudes and phases); writes <OUT>/monte_carlo.md (per method the share of draws that
+    /// converge and the median and quartiles of each metric, and paired differences of
+    /// --pair), <OUT>/results.json and <OUT>/monte_carlo.svg. Every method of the scenario's
+    /// [experiment] unless --methods.
+    Sweep {
+        /// Scenario file (TOML), e.g. scenarios/paper.toml.
+        scenario: PathBuf,
+        /// A grid axis: a dotted scenario field and its values, e.g.
+        /// design.corrections.terminal_set_f_hat_margin=0,0.1,0.2,0.3 or
+        /// online.eso_bandwidth=2,5,10.
+        #[arg(long = "set", value_name = "PATH=V1,V2,...")]
+        set: Vec<String>,
+        /// Monte Carlo draws instead of a grid.
+        #[arg(long, value_name = "N")]
+        monte_carlo: Option<u64>,
+        /// Also draw disturbance amplitudes (scaled by 1 +- --amplitude-range) and sinusoid
+        /// phases (uniform in [0, 2 pi)).
+        #[arg(long)]
+        vary_disturbances: bool,
+        /// Start offsets dx, dy uniform in +-this (m).
+        #[arg(long, default_value_t = 0.4)]
+        position_range: f64,
+        /// Start heading offsets uniform in +-this (rad).
+        #[arg(long, default_value_t = 0.4)]
+        heading_range: f64,
+        /// Relative amplitude range for --vary-disturbances.
+        #[arg(long, default_value_t = 0.25)]
+        amplitude_range: f64,
+        /// Seed of the draws (default: the scenario's seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// The two methods whose paired differences (first minus second) are reported.
+        #[arg(long, value_delimiter = ',', default_value = "ADRFC,CM4")]
+        pair: Vec<String>,
+        /// Comma-separated methods (default: the scenario's [experiment] methods).
+        #[arg(long, value_delimiter = ',')]
+        methods: Option<Vec<String>>,
+        /// Number of steps; default: the scenario's `steps`.
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Threads for the runs (default: every core).
+        #[arg(long)]
+        threads: Option<usize>,
+        #[arg(long, default_value = "out/sweep")]
+        out: PathBuf,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Push random and mutated inputs through every decoder of outside input (the JSON codec of
     /// each message type, the scenario and design readers, MCAP reading, the Kobuki stream and
     /// sub-payloads, the bridge's command checks, the MAVLink gateway) and report throughput,
@@ -510,6 +564,99 @@ fn main() -> ExitCode {
                 Err(e) => {
                     eprintln!("error: {e:#}");
                     ExitCode::from(1)
+                }
+            }
+        }
+        Command::Sweep {
+            scenario,
+            set,
+            monte_carlo,
+            vary_disturbances,
+            position_range,
+            heading_range,
+            amplitude_range,
+            seed,
+            pair,
+            methods,
+            steps,
+            threads,
+            out,
+            quiet,
+        } => {
+            let s = match load(&scenario) {
+                Ok(s) => s,
+                Err(code) => return code,
+            };
+            let bad = |e: String| {
+                eprintln!("error: {e}");
+                ExitCode::from(2)
+            };
+            let methods = match parse_methods(methods, &s) {
+                Ok(m) => m,
+                Err(e) => return bad(e),
+            };
+            let pair = match parse_methods(Some(pair), &s) {
+                Ok(p) if p.len() == 2 => (p[0], p[1]),
+                Ok(_) => return bad("--pair takes two methods, e.g. ADRFC,CM4".into()),
+                Err(e) => return bad(e.replace("--methods", "--pair")),
+            };
+            let ranges = fleet::study::Ranges {
+                position: position_range,
+                heading: heading_range,
+                amplitude: amplitude_range,
+                vary_disturbances,
+            };
+            if !(ranges.position >= 0.0
+                && ranges.heading >= 0.0
+                && (0.0..1.0).contains(&ranges.amplitude))
+            {
+                return bad("--position-range and --heading-range must be at least 0, --amplitude-range in [0, 1)".into());
+            }
+            let threads = threads
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+                .max(1);
+            let steps = steps.unwrap_or(u64::from(s.steps));
+            let study = match (set.is_empty(), monte_carlo) {
+                (false, None) => {
+                    let mut axes = Vec::new();
+                    for a in &set {
+                        match fleet::study::Axis::parse(a) {
+                            Ok(a) => axes.push(a),
+                            Err(e) => return bad(format!("--set {e}")),
+                        }
+                    }
+                    Study::Grid(axes)
+                }
+                (true, Some(n)) if n >= 2 => Study::MonteCarlo(n),
+                (true, Some(_)) => return bad("--monte-carlo needs at least 2 draws".into()),
+                (true, None) => {
+                    return bad(
+                        "give --set PATH=V1,V2,... (a sensitivity grid) or --monte-carlo N".into(),
+                    )
+                }
+                (false, Some(_)) => return bad("--set and --monte-carlo do not go together".into()),
+            };
+            let opts = SweepOpts {
+                methods,
+                steps,
+                threads,
+                out,
+                quiet,
+                seed: seed.unwrap_or(s.seed),
+                ranges,
+                pair,
+            };
+            match run_study(&s, &scenario, &study, &opts) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    if e.downcast_ref::<fleet::study::StudyError>()
+                        .is_some_and(|e| matches!(e, fleet::study::StudyError::Setting(_)))
+                    {
+                        ExitCode::from(2)
+                    } else {
+                        ExitCode::from(1)
+                    }
                 }
             }
         }
@@ -849,6 +996,102 @@ fn certified_design(
     }
     let d = full.certified(s);
     Ok((full, d))
+}
+
+enum Study {
+    Grid(Vec<fleet::study::Axis>),
+    MonteCarlo(u64),
+}
+
+struct SweepOpts {
+    methods: Vec<Method>,
+    steps: u64,
+    threads: usize,
+    out: PathBuf,
+    quiet: bool,
+    seed: u64,
+    ranges: fleet::study::Ranges,
+    pair: (Method, Method),
+}
+
+fn study_bar(quiet: bool) -> ProgressBar {
+    let bar = ProgressBar::new(0);
+    if quiet {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>8} [{bar:40}] {pos}/{len} {elapsed}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar
+}
+
+fn run_study(s: &Scenario, file: &Path, study: &Study, o: &SweepOpts) -> anyhow::Result<()> {
+    use fleet::study;
+    let t0 = Instant::now();
+    std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
+    let bar = study_bar(o.quiet);
+    let mut files: Vec<(String, Vec<u8>)> = Vec::new();
+    let (table, runs) = match study {
+        Study::Grid(axes) => {
+            let r = study::sensitivity(s, axes, &o.methods, o.steps, o.threads, |what, i, n| {
+                bar.set_prefix(what.to_owned());
+                bar.set_length(n as u64);
+                bar.set_position(i as u64);
+            })?;
+            bar.finish_and_clear();
+            let table = study::sensitivity_table(&r);
+            files.push(("sensitivity.md".into(), table.clone().into_bytes()));
+            files.push(("results.json".into(), serde_json::to_vec(&r)?));
+            for (name, svg) in study::sensitivity_figures(&r) {
+                files.push((name, svg.into_bytes()));
+            }
+            let runs: usize = r.cases.iter().map(|c| c.runs.len()).sum();
+            (table, runs)
+        }
+        Study::MonteCarlo(n) => {
+            let (_, d) = certified_design(s, file)?;
+            bar.set_prefix("runs");
+            let r = study::monte_carlo(
+                s,
+                &d,
+                &o.methods,
+                *n,
+                o.seed,
+                &o.ranges,
+                o.steps,
+                o.threads,
+                o.pair,
+                |i, total, _| {
+                    bar.set_length(total as u64);
+                    bar.set_position(i as u64);
+                },
+            )?;
+            bar.finish_and_clear();
+            let table = study::monte_carlo_table(&r);
+            files.push(("monte_carlo.md".into(), table.clone().into_bytes()));
+            files.push(("results.json".into(), serde_json::to_vec(&r)?));
+            files.push((
+                "monte_carlo.svg".into(),
+                study::monte_carlo_figure(&r).into_bytes(),
+            ));
+            (table, r.draws.len() * o.methods.len())
+        }
+    };
+    print!("{table}");
+    for (name, bytes) in files {
+        let p = o.out.join(&name);
+        std::fs::write(&p, bytes).with_context(|| format!("writing {}", p.display()))?;
+    }
+    eprintln!(
+        "{runs} runs of {} steps on {} thread(s) in {:.1} s; wrote {}",
+        o.steps,
+        o.threads,
+        t0.elapsed().as_secs_f64(),
+        o.out.display()
+    );
+    Ok(())
 }
 
 fn run_sweep(

@@ -146,3 +146,40 @@ fn a_missing_file_is_named() {
     let e = Scenario::from_file("/nonexistent/scenario.toml").unwrap_err();
     assert!(e.to_string().contains("/nonexistent/scenario.toml"), "{e}");
 }
+
+#[test]
+fn a_setting_changes_one_field_and_is_validated() {
+    let s = Scenario::from_file(scenario_path("paper.toml")).unwrap();
+    let t = s
+        .with_setting("online.eso_bandwidth", "10", "--set")
+        .unwrap();
+    assert_eq!(t.online.eso_bandwidth.get(), 10.0);
+    let t = s
+        .with_setting(
+            "design.corrections.terminal_set_f_hat_margin",
+            "0.1",
+            "--set",
+        )
+        .unwrap();
+    assert_eq!(t.design.corrections.terminal_set_f_hat_margin.get(), 0.1);
+    let t = s
+        .with_setting("robots.2.start_offset.0", "pi/10", "--set")
+        .unwrap();
+    assert!((t.robots[2].start_offset[0].get() - std::f64::consts::PI / 10.0).abs() < 1e-15);
+    assert_eq!(s.with_setting("steps", "300", "--set").unwrap().steps, 300);
+    // Unknown fields, indices and out-of-range values are named.
+    let e = s
+        .with_setting("online.eso_bandwith", "10", "--set")
+        .unwrap_err();
+    assert!(e.to_string().contains("online.eso_bandwith"), "{e}");
+    let e = s
+        .with_setting("robots.9.pinning", "1", "--set")
+        .unwrap_err();
+    assert!(e.to_string().contains("robots.9"), "{e}");
+    let e = s
+        .with_setting("online.eso_bandwidth", "1000", "--set")
+        .unwrap_err();
+    assert!(e.fields().contains(&"online.eso_bandwidth"), "{e}");
+    let e = s.with_setting("online", "1", "--set").unwrap_err();
+    assert!(e.to_string().contains("table"), "{e}");
+}

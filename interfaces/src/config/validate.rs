@@ -86,6 +86,66 @@ impl Scenario {
         }
     }
 
+    /// The scenario with one field set, as `fleet sweep --set` gives it: `path` is dotted
+    /// (`online.eso_bandwidth`, `design.corrections.terminal_set_f_hat_margin`, `robots.2.
+    /// pinning`), `value` a number or an expression ("pi/4"). The result is validated; `origin`
+    /// names where the setting came from in messages.
+    pub fn with_setting(
+        &self,
+        path: &str,
+        value: &str,
+        origin: &str,
+    ) -> Result<Scenario, ConfigError> {
+        let bad = |field: &str, message: String| ConfigError::Invalid {
+            file: PathBuf::from(origin),
+            errors: vec![FieldError {
+                field: field.to_owned(),
+                message,
+            }],
+        };
+        let mut root = serde_json::to_value(self)
+            .map_err(|e| bad(path, format!("the scenario does not serialise: {e}")))?;
+        let mut at = &mut root;
+        for (n, key) in path.split('.').enumerate() {
+            let so_far = path.split('.').take(n + 1).collect::<Vec<_>>().join(".");
+            at = match at {
+                serde_json::Value::Object(m) => m
+                    .get_mut(key)
+                    .ok_or_else(|| bad(&so_far, "no such field in the scenario".into()))?,
+                serde_json::Value::Array(a) => {
+                    let len = a.len();
+                    key.parse::<usize>()
+                        .ok()
+                        .and_then(|i| a.get_mut(i))
+                        .ok_or_else(|| bad(&so_far, format!("not an index below {len}")))?
+                }
+                _ => return Err(bad(&so_far, "is a value, not a table".into())),
+            };
+        }
+        if at.is_object() || at.is_array() {
+            return Err(bad(path, "is a table or a list, not a value".into()));
+        }
+        let v = value.trim();
+        *at = if let Ok(i) = v.parse::<i64>() {
+            serde_json::json!(i)
+        } else if let Ok(x) = v.parse::<f64>() {
+            serde_json::json!(x)
+        } else {
+            serde_json::Value::String(v.to_owned())
+        };
+        let scenario: Scenario = serde_json::from_value(root)
+            .map_err(|e| bad(path, format!("`{value}` is not valid here: {e}")))?;
+        let errors = scenario.validate();
+        if errors.is_empty() {
+            Ok(scenario)
+        } else {
+            Err(ConfigError::Invalid {
+                file: PathBuf::from(origin),
+                errors,
+            })
+        }
+    }
+
     /// Index of each robot id in `robots` order (the row of M = L + G).
     pub fn robot_index(&self) -> BTreeMap<RobotId, usize> {
         self.robots

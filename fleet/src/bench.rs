@@ -47,8 +47,18 @@ pub fn stats(mut v: Vec<f64>) -> Stats {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchReport {
+    /// One IDMPC solve (the full problem, as the controller runs it: the exact fast path, then
+    /// Clarabel when it does not apply), per form.
     pub solve_socp: Stats,
     pub solve_quadratic: Stats,
+    /// The same problems with the fast path off (Clarabel every time).
+    pub solve_socp_clarabel: Stats,
+    pub solve_quadratic_clarabel: Stats,
+    /// The recorded problems the fast path answered, of all recorded.
+    pub fast_path_problems: (usize, usize),
+    /// Over the whole ADRFC run, every robot: solves the fast path answered, and all solves
+    /// (full and relaxed).
+    pub fast_path_solves: (u64, u64),
     /// One robot's step (DIE, every Nash round's solve, inverse map), ADRFC, over all steps.
     pub control_step: Stats,
     /// The same, only over the steps where the robot solved the SOCP.
@@ -74,6 +84,7 @@ pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, B
     // Record the problems ADRFC solves, and its per-robot step times.
     let mut recorded: Vec<(usize, MpcData)> = Vec::new();
     let mut mpc_steps: Vec<(usize, usize)> = Vec::new();
+    let mut fast_path_solves = (0, 0);
     let series = world::run_method(s, d, Method::Adrfc, steps, |k, ctrls| {
         for (i, c) in ctrls.iter().enumerate() {
             if let (ControlMode::Mpc, Some(data)) = (c.mode(), c.last_mpc_data()) {
@@ -81,8 +92,13 @@ pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, B
                 mpc_steps.push((i, k as usize));
             }
         }
+        fast_path_solves = ctrls.iter().fold((0, 0), |(f, n), c| {
+            let (all, fast) = c.solve_counts();
+            (f + fast, n + all)
+        });
     })?;
-    let solve = |form: MpcForm| -> Result<Stats, BenchError> {
+    let mut fast_problems = 0;
+    let mut solve = |form: MpcForm, fast_path: bool| -> Result<Stats, BenchError> {
         let mut times = Vec::new();
         for i in 0..s.n_robots() {
             let c =
@@ -93,20 +109,26 @@ pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, B
             let Some(setup) = c.mpc_setup() else { continue };
             let mut st = setup.clone();
             st.form = form;
+            st.fast_path = fast_path;
             let mut mpc = Mpc::new(&d.model, st)?;
             for (_, data) in recorded.iter().filter(|(j, _)| *j == i) {
-                for _ in 0..repeats {
+                for r in 0..repeats {
                     let t0 = Instant::now();
                     let sol = mpc.solve(data, Variant::Full);
                     times.push(t0.elapsed().as_secs_f64() * 1e6);
+                    if r == 0 && fast_path && form == MpcForm::Quadratic {
+                        fast_problems += usize::from(sol.fast);
+                    }
                     std::hint::black_box(sol);
                 }
             }
         }
         Ok(stats(times))
     };
-    let solve_socp = solve(MpcForm::Socp)?;
-    let solve_quadratic = solve(MpcForm::Quadratic)?;
+    let solve_socp = solve(MpcForm::Socp, true)?;
+    let solve_quadratic = solve(MpcForm::Quadratic, true)?;
+    let solve_socp_clarabel = solve(MpcForm::Socp, false)?;
+    let solve_quadratic_clarabel = solve(MpcForm::Quadratic, false)?;
     let control_step = stats(
         series
             .robots
@@ -127,6 +149,10 @@ pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, B
     Ok(BenchReport {
         solve_socp,
         solve_quadratic,
+        solve_socp_clarabel,
+        solve_quadratic_clarabel,
+        fast_path_problems: (fast_problems, recorded.len()),
+        fast_path_solves,
         control_step,
         control_step_mpc,
         experiment_seconds,

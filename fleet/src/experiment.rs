@@ -156,6 +156,16 @@ pub fn table(r: &Results) -> String {
     o
 }
 
+/// The steps at which Fig. 4 shows the formation: the start, two during the approach, the end.
+fn snapshot_steps(n: usize) -> Vec<usize> {
+    if n == 0 {
+        return Vec::new();
+    }
+    let mut k: Vec<usize> = [0, 60, 150, n - 1].into_iter().filter(|&k| k < n).collect();
+    k.dedup();
+    k
+}
+
 /// The figures of Section IV, as (file name, SVG text).
 pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
     let mut figs = Vec::new();
@@ -171,9 +181,11 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
         ylabel: ylabel.into(),
         lines,
         equal_aspect: false,
+        log_y: false,
     };
 
-    // Fig. 4: trajectories.
+    // Fig. 4: trajectories, where each robot started, and the formation (robots joined along
+    // the topology's edges) at a few steps.
     let mut lines = Vec::new();
     for (i, rb) in robots.iter().enumerate() {
         let c = PALETTE[i % PALETTE.len()];
@@ -195,17 +207,38 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
             .dashed(),
         );
     }
+    for (i, rb) in robots.iter().enumerate() {
+        if let (Some(&x), Some(&y)) = (rb.x.first(), rb.y.first()) {
+            let label = if i == 0 { "starts" } else { "" };
+            lines.push(Line::new(label, vec![(x, y)], PALETTE[i % PALETTE.len()]).markers());
+        }
+    }
+    let n_steps = robots.first().map_or(0, |rb| rb.x.len());
+    let index: BTreeMap<_, usize> = robots.iter().enumerate().map(|(i, r)| (r.id, i)).collect();
+    for (n, k) in snapshot_steps(n_steps).into_iter().enumerate() {
+        let mut pts = Vec::new();
+        for e in &s.fleet.edges {
+            if let (Some(&a), Some(&b)) = (index.get(&e.i.0), index.get(&e.j.0)) {
+                pts.push((robots[a].x[k], robots[a].y[k]));
+                pts.push((robots[b].x[k], robots[b].y[k]));
+                pts.push((f64::NAN, f64::NAN));
+            }
+        }
+        let grey = ["#000000", "#444444", "#777777", "#aaaaaa"][n % 4];
+        lines.push(Line::new(format!("formation, k = {k}"), pts, grey).faint());
+    }
     figs.push((
         "fig4_trajectories.svg".into(),
         Figure {
             title: format!("Fig. 4: trajectories ({main})"),
             columns: 1,
             panels: vec![Panel {
-                title: "robots (solid) and virtual robots (dashed)".into(),
+                title: "robots (solid), virtual robots (dashed), starts (circles)".into(),
                 xlabel: "x (m)".into(),
                 ylabel: "y (m)".into(),
                 lines,
                 equal_aspect: true,
+                log_y: false,
             }],
         }
         .to_svg(),
@@ -264,16 +297,42 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
             .map(|(i, n)| Line::steps(n.clone(), f(&r.methods[n]), PALETTE[i % PALETTE.len()]))
             .collect()
     };
+    let threshold = |lines: &mut Vec<Line>| {
+        let n = r
+            .methods
+            .values()
+            .map(|m| m.series.e_f.len())
+            .max()
+            .unwrap_or(0);
+        lines.push(
+            Line::new(
+                format!("threshold {}", r.rule.threshold),
+                vec![(0.0, r.rule.threshold), (n as f64, r.rule.threshold)],
+                "#000000",
+            )
+            .dashed(),
+        );
+    };
+    let mut linear = all(&|m| &m.series.e_f);
+    threshold(&mut linear);
+    let mut log = all(&|m| &m.series.e_f);
+    threshold(&mut log);
     figs.push((
         "fig8_formation_error.svg".into(),
         Figure {
             title: "Fig. 8: formation error E_f".into(),
             columns: 1,
-            panels: vec![panel(
-                "all methods".into(),
-                "E_f (rad)",
-                all(&|m| &m.series.e_f),
-            )],
+            panels: vec![
+                panel("all methods".into(), "E_f (rad)", linear),
+                Panel {
+                    log_y: true,
+                    ..panel(
+                        "all methods, logarithmic: the settled error".into(),
+                        "E_f (rad)",
+                        log,
+                    )
+                },
+            ],
         }
         .to_svg(),
     ));

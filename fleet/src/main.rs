@@ -851,8 +851,17 @@ fn bench(s: &Scenario, file: &Path, repeats: usize, out: Option<&Path>) -> anyho
     );
     row("IDMPC solve, SOCP (24)", &r.solve_socp);
     row("IDMPC solve, quadratic objective", &r.solve_quadratic);
+    row("  the same, Clarabel only: SOCP", &r.solve_socp_clarabel);
+    row(
+        "  the same, Clarabel only: quadratic",
+        &r.solve_quadratic_clarabel,
+    );
     row("control step, one robot (all)", &r.control_step);
     row("control step, one robot (SOCP)", &r.control_step_mpc);
+    println!(
+        "fast path: {} of the {} recorded problems; {} of all {} solves of the ADRFC run",
+        r.fast_path_problems.0, r.fast_path_problems.1, r.fast_path_solves.0, r.fast_path_solves.1
+    );
     println!(
         "experiment: {} methods x {} steps in {:.2} s",
         r.experiment_methods, r.experiment_steps, r.experiment_seconds

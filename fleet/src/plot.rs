@@ -1,5 +1,6 @@
 //! Minimal SVG line plots for the experiment's figures: a figure is a grid of panels, each with
-//! axes, ticks, labelled lines and a legend.
+//! axes (linear, or logarithmic in y), ticks, labelled lines or point markers, and a legend
+//! beside the plot area, never on the data.
 
 use std::fmt::Write;
 
@@ -13,6 +14,10 @@ pub struct Line {
     pub points: Vec<(f64, f64)>,
     pub color: String,
     pub dashed: bool,
+    /// Draw a marker at each point instead of a line through them.
+    pub markers: bool,
+    /// Thin and faint (context such as formation snapshots).
+    pub faint: bool,
 }
 
 impl Line {
@@ -22,7 +27,19 @@ impl Line {
             points,
             color: color.to_owned(),
             dashed: false,
+            markers: false,
+            faint: false,
         }
+    }
+
+    pub fn markers(mut self) -> Line {
+        self.markers = true;
+        self
+    }
+
+    pub fn faint(mut self) -> Line {
+        self.faint = true;
+        self
     }
 
     pub fn dashed(mut self) -> Line {
@@ -48,6 +65,8 @@ pub struct Panel {
     pub lines: Vec<Line>,
     /// Same scale on both axes (trajectories).
     pub equal_aspect: bool,
+    /// Logarithmic y axis (points at or below zero are left out).
+    pub log_y: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -79,8 +98,18 @@ fn fmt_tick(v: f64, step: f64) -> String {
     } else {
         (-step.log10().floor()) as usize
     };
-    format!("{v:.decimals$}")
+    // A tick that rounds to zero is 0, not -0.0.
+    let v = if v.abs() < 1e-9 * step { 0.0 } else { v };
+    let t = format!("{v:.decimals$}");
+    if t.starts_with('-') && t[1..].chars().all(|c| c == '0' || c == '.') {
+        t[1..].to_owned()
+    } else {
+        t
+    }
 }
+
+/// The legend column beside each panel's plot area.
+const LEGEND_W: f64 = 120.0;
 
 fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
@@ -92,7 +121,7 @@ impl Figure {
     pub fn to_svg(&self) -> String {
         let cols = self.columns.max(1);
         let rows = self.panels.len().div_ceil(cols).max(1);
-        let (pw, ph) = (520.0, 340.0);
+        let (pw, ph) = (520.0 + LEGEND_W, 340.0);
         let (w, h) = (pw * cols as f64, ph * rows as f64 + 40.0);
         let mut o = String::new();
         let _ = writeln!(
@@ -117,7 +146,17 @@ impl Figure {
 }
 
 fn panel_svg(o: &mut String, p: &Panel, ox: f64, oy: f64, pw: f64, ph: f64) {
-    let (l, r, t, b) = (70.0, 20.0, 30.0, 50.0);
+    let (l, r, t, b) = (70.0, 20.0 + LEGEND_W, 30.0, 50.0);
+    // In a log panel the y values are drawn as log10(y).
+    let ty = |y: f64| {
+        if !p.log_y {
+            y
+        } else if y > 0.0 {
+            y.log10()
+        } else {
+            f64::NAN
+        }
+    };
     let (mut x0, mut x1, mut y0, mut y1) = (
         f64::INFINITY,
         f64::NEG_INFINITY,
@@ -126,6 +165,7 @@ fn panel_svg(o: &mut String, p: &Panel, ox: f64, oy: f64, pw: f64, ph: f64) {
     );
     for line in &p.lines {
         for &(x, y) in &line.points {
+            let y = ty(y);
             if x.is_finite() && y.is_finite() {
                 x0 = x0.min(x);
                 x1 = x1.max(x);
@@ -144,7 +184,12 @@ fn panel_svg(o: &mut String, p: &Panel, ox: f64, oy: f64, pw: f64, ph: f64) {
         y0 -= 0.5;
         y1 += 0.5;
     }
-    let pad = 0.05 * (y1 - y0);
+    if p.log_y {
+        // Whole decades.
+        y0 = y0.floor();
+        y1 = y1.ceil().max(y0 + 1.0);
+    }
+    let pad = if p.log_y { 0.0 } else { 0.05 * (y1 - y0) };
     y0 -= pad;
     y1 += pad;
     let (iw, ih) = (pw - l - r, ph - t - b);
@@ -191,9 +236,14 @@ fn panel_svg(o: &mut String, p: &Panel, ox: f64, oy: f64, pw: f64, ph: f64) {
         );
         v += xs;
     }
-    let ys = nice_step(y1 - y0, 5);
+    let ys = if p.log_y { 1.0 } else { nice_step(y1 - y0, 5) };
     let mut v = (y0 / ys).ceil() * ys;
     while v <= y1 + 1e-9 * ys {
+        let label = if p.log_y {
+            format!("1e{}", v.round() as i64)
+        } else {
+            fmt_tick(v, ys)
+        };
         let _ = writeln!(
             o,
             r##"<line x1="{1}" y1="{0}" x2="{2}" y2="{0}" stroke="#ddd"/><text x="{3}" y="{4}" font-size="11" text-anchor="end">{5}</text>"##,
@@ -202,7 +252,7 @@ fn panel_svg(o: &mut String, p: &Panel, ox: f64, oy: f64, pw: f64, ph: f64) {
             ox + l + iw,
             ox + l - 5.0,
             py(v) + 4.0,
-            fmt_tick(v, ys)
+            label
         );
         v += ys;
     }
@@ -220,43 +270,77 @@ fn panel_svg(o: &mut String, p: &Panel, ox: f64, oy: f64, pw: f64, ph: f64) {
         oy + t + ih / 2.0,
         esc(&p.ylabel)
     );
-    for (n, line) in p.lines.iter().enumerate() {
-        let mut d = String::new();
-        let mut pen_up = true;
-        for &(x, y) in &line.points {
-            if !(x.is_finite() && y.is_finite()) {
-                pen_up = true;
-                continue;
-            }
-            let _ = write!(
-                d,
-                "{}{:.1},{:.1} ",
-                if pen_up { "M" } else { "L" },
-                px(x),
-                py(y)
-            );
-            pen_up = false;
-        }
+    let mut legend_row = 0usize;
+    for line in &p.lines {
         let dash = if line.dashed {
             r#" stroke-dasharray="6,4""#
         } else {
             ""
         };
+        let (width, opacity) = if line.faint { (0.9, 0.5) } else { (1.4, 1.0) };
+        if line.markers {
+            for &(x, y) in &line.points {
+                let y = ty(y);
+                if x.is_finite() && y.is_finite() {
+                    let _ = writeln!(
+                        o,
+                        r#"<circle cx="{:.1}" cy="{:.1}" r="4" fill="white" stroke="{}" stroke-width="2"/>"#,
+                        px(x),
+                        py(y),
+                        line.color
+                    );
+                }
+            }
+        } else {
+            let mut d = String::new();
+            let mut pen_up = true;
+            for &(x, y) in &line.points {
+                let y = ty(y);
+                if !(x.is_finite() && y.is_finite()) {
+                    pen_up = true;
+                    continue;
+                }
+                let _ = write!(
+                    d,
+                    "{}{:.1},{:.1} ",
+                    if pen_up { "M" } else { "L" },
+                    px(x),
+                    py(y)
+                );
+                pen_up = false;
+            }
+            let _ = writeln!(
+                o,
+                r#"<path d="{d}" fill="none" stroke="{}" stroke-width="{width}" stroke-opacity="{opacity}"{dash}/>"#,
+                line.color
+            );
+        }
+        if line.label.is_empty() {
+            continue;
+        }
+        // The legend sits in its own column right of the plot area.
+        let ly = oy + t + 10.0 + 15.0 * legend_row as f64;
+        let lx = ox + l + iw + 10.0;
+        legend_row += 1;
+        let mark = if line.markers {
+            format!(
+                r#"<circle cx="{}" cy="{}" r="4" fill="white" stroke="{}" stroke-width="2"/>"#,
+                lx + 9.0,
+                ly - 4.0,
+                line.color
+            )
+        } else {
+            format!(
+                r#"<line x1="{lx}" y1="{0}" x2="{1}" y2="{0}" stroke="{2}" stroke-width="2"{dash}/>"#,
+                ly - 4.0,
+                lx + 18.0,
+                line.color
+            )
+        };
         let _ = writeln!(
             o,
-            r#"<path d="{d}" fill="none" stroke="{}" stroke-width="1.4"{dash}/>"#,
-            line.color
-        );
-        let ly = oy + t + 14.0 + 14.0 * n as f64;
-        let lx = ox + l + iw - 130.0;
-        let _ = writeln!(
-            o,
-            r#"<line x1="{lx}" y1="{0}" x2="{1}" y2="{0}" stroke="{2}" stroke-width="2"{dash}/><text x="{3}" y="{4}" font-size="11">{5}</text>"#,
-            ly - 4.0,
-            lx + 18.0,
-            line.color,
+            r#"{mark}<text x="{}" y="{ly}" font-size="11">{}</text>"#,
             lx + 22.0,
-            ly,
             esc(&line.label)
         );
     }
@@ -285,5 +369,40 @@ mod tests {
         let d = &svg[start..start + svg[start..].find('"').unwrap()];
         assert_eq!(d.matches('M').count(), 2, "{d}");
         assert_eq!(d.matches('L').count(), 1, "{d}");
+    }
+
+    #[test]
+    fn ticks_never_read_minus_zero() {
+        assert_eq!(fmt_tick(-0.0, 0.1), "0.0");
+        assert_eq!(fmt_tick(-1e-17, 0.1), "0.0");
+        assert_eq!(fmt_tick(-0.04, 0.1), "0.0");
+        assert_eq!(fmt_tick(-0.2, 0.1), "-0.2");
+        assert_eq!(fmt_tick(3.0, 1.0), "3");
+    }
+
+    #[test]
+    fn a_log_panel_has_decade_ticks_and_leaves_out_non_positive_points() {
+        let f = Figure {
+            title: "log".into(),
+            columns: 1,
+            panels: vec![Panel {
+                lines: vec![
+                    Line::new(
+                        "e",
+                        vec![(0.0, 1.0), (1.0, 0.01), (2.0, 0.0), (3.0, 0.001)],
+                        PALETTE[0],
+                    ),
+                    Line::new("start", vec![(0.0, 1.0)], PALETTE[1]).markers(),
+                ],
+                log_y: true,
+                ..Panel::default()
+            }],
+        };
+        let svg = f.to_svg();
+        assert!(svg.contains(">1e-3<") && svg.contains(">1e0<"), "{svg}");
+        assert!(svg.contains("<circle"));
+        let start = svg.find("<path d=\"").unwrap() + 9;
+        let d = &svg[start..start + svg[start..].find('"').unwrap()];
+        assert_eq!(d.matches('M').count(), 2, "{d}");
     }
 }

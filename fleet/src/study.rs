@@ -386,6 +386,7 @@ pub fn sensitivity_figures(r: &SensitivityResults) -> Vec<(String, String)> {
                         ylabel: format!("{} ({})", m.name, m.unit),
                         lines,
                         equal_aspect: false,
+                        log_y: false,
                     }
                 })
                 .collect();
@@ -800,6 +801,7 @@ pub fn monte_carlo_figure(r: &MonteCarloResults) -> String {
             .map(|(k, m)| Line::new(m.clone(), cdf(m, f), PALETTE[k % PALETTE.len()]))
             .collect(),
         equal_aspect: false,
+        log_y: false,
     };
     Figure {
         title: format!(

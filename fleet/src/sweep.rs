@@ -338,6 +338,7 @@ pub fn figure(r: &SweepResults) -> String {
             ylabel: "E_f (rad)".into(),
             lines,
             equal_aspect: false,
+            log_y: false,
         });
     }
     Figure {

@@ -7,9 +7,10 @@ use crate::visual::{Entry, Frame, Level, Mapper, Shape};
 use interfaces::config::Scenario;
 use interfaces::keys::{Keys, Stream};
 use interfaces::RobotId;
+use rerun::blueprint::components::{PanelState, PlayState};
 use rerun::blueprint::{
-    Blueprint, BlueprintActivation, Horizontal, Spatial2DView, Tabs, TextLogView, TimeSeriesView,
-    Vertical,
+    Blueprint, BlueprintActivation, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView,
+    Tabs, TextLogView, TimePanel, TimeSeriesView, Vertical,
 };
 use rerun::{RecordingStream, RecordingStreamBuilder};
 use std::path::Path;
@@ -41,12 +42,17 @@ pub enum Target {
     Spawn,
 }
 
-/// The viewer layout: the world on the left; E_f, the per-quantity plots and the events on the
-/// right.
+/// The viewer layout: the floor on the left; E_f, the per-quantity plots and the events on the
+/// right. The floor view's origin is the root, so that the mirror logged at `world` (the
+/// floor's y axis is up, a 2D view's is down) applies; the blueprint and selection panels start
+/// collapsed, and the time cursor follows the data to its end.
 pub fn blueprint() -> Blueprint {
     let plots = |name: &str, origin: &str| TimeSeriesView::new(name).with_origin(origin).into();
     Blueprint::new(Horizontal::new([
-        Spatial2DView::new("world").with_origin("/world").into(),
+        Spatial2DView::new("floor (x right, y up)")
+            .with_origin("/")
+            .with_contents(["+ /world/**"])
+            .into(),
         Vertical::new([
             plots("formation error E_f", "/plots/formation"),
             Tabs::new([
@@ -60,6 +66,28 @@ pub fn blueprint() -> Blueprint {
         ])
         .into(),
     ]))
+    .with_blueprint_panel(BlueprintPanel::new().with_state(PanelState::Collapsed))
+    .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed))
+    .with_time_panel(
+        TimePanel::new()
+            .with_timeline("step")
+            .with_play_state(PlayState::Following),
+    )
+}
+
+/// Logs the floor's static frame: y mirrored once at the root of the world (a 2D view draws y
+/// down), and the arena outline that the view frames.
+fn log_floor(rec: &RecordingStream, mapper: &Mapper) -> rerun::RecordingStreamResult<()> {
+    rec.log_static("world", &rerun::Transform3D::from_scale([1.0, -1.0, 1.0]))?;
+    if let Some(strips) = mapper.arena() {
+        rec.log_static(
+            "world/arena",
+            &rerun::LineStrips2D::new(strips)
+                .with_colors([rerun::Color::from_unmultiplied_rgba(160, 160, 160, 255)])
+                .with_radii([0.01]),
+        )?;
+    }
+    Ok(())
 }
 
 fn color(c: [u8; 4]) -> rerun::Color {
@@ -170,6 +198,7 @@ impl RerunSink {
         };
         let statics = sink.mapper.statics();
         for rec in &sink.streams {
+            log_floor(rec, &sink.mapper)?;
             for en in &statics {
                 log_entry(rec, en)?;
             }

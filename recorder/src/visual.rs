@@ -156,13 +156,38 @@ impl Mapper {
         }
     }
 
+    /// The floor's frame for the world view: the reference circle, and a box around it with a
+    /// margin of 0.8 m (robots start within 0.4 m of their VMRs), so that the view opens on the
+    /// whole arena. None without a scenario.
+    pub fn arena(&self) -> Option<Vec<Vec<[f32; 2]>>> {
+        let s = self.scenario.as_ref()?;
+        let interfaces::config::Reference::Circle { centre, radius, .. } = &s.reference;
+        let (cx, cy, r) = (centre[0].get(), centre[1].get(), radius.get());
+        let circle: Vec<[f32; 2]> = (0..=180)
+            .map(|k| {
+                let a = std::f64::consts::TAU * f64::from(k) / 180.0;
+                p2(cx + r * a.cos(), cy + r * a.sin())
+            })
+            .collect();
+        let m = r + 0.8;
+        let frame = vec![
+            p2(cx - m, cy - m),
+            p2(cx + m, cy - m),
+            p2(cx + m, cy + m),
+            p2(cx - m, cy + m),
+            p2(cx - m, cy - m),
+        ];
+        Some(vec![circle, frame])
+    }
+
     /// Static entries: names and colours of the time series. Logged once, before anything else.
     pub fn statics(&self) -> Vec<Entry> {
         let mut out = vec![e(
             "plots/formation/E_f".into(),
             Shape::SeriesStyle {
                 name: "E_f".into(),
-                color: [0, 0, 0, 255],
+                // Light: the viewer's background is dark.
+                color: [235, 235, 235, 255],
             },
         )];
         let Some(s) = &self.scenario else {

@@ -607,6 +607,13 @@ fn build_solver(
     let b = vec![0.0; rows.len()];
     // (Chordal decomposition, a field only with Clarabel's `sdp` feature, acts on PSD cones,
     // which this problem has none of.)
+    // Clarabel's defaults otherwise. Measured on the recorded problems of the paper run (`fleet
+    // bench`, development machine): iterative refinement off cuts the median solve from 134
+    // to 92 us (quadratic form) and 421 to 268 us (SOCP), but some solves then end
+    // AlmostSolved or NumericalError (other BLAS kernels' designs, or the SOCP form), and the
+    // forms no longer agree to their duality gap; smaller static regularisation, looser
+    // tolerances, equilibration off and objective scaling gain nothing worth their loss. The
+    // exact fast path is the speed-up kept (README, "Speed").
     let settings = DefaultSettings {
         verbose: false,
         presolve_enable: false,

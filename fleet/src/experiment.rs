@@ -156,12 +156,19 @@ pub fn table(r: &Results) -> String {
     o
 }
 
-/// The steps at which Fig. 4 shows the formation: the start, two during the approach, the end.
+/// Steps of the approach that Fig. 4 draws.
+const APPROACH: usize = 250;
+
+/// The steps at which Fig. 4 shows the formation: the start, two during the approach, the end
+/// of the approach (or of a shorter run).
 fn snapshot_steps(n: usize) -> Vec<usize> {
     if n == 0 {
         return Vec::new();
     }
-    let mut k: Vec<usize> = [0, 60, 150, n - 1].into_iter().filter(|&k| k < n).collect();
+    let mut k: Vec<usize> = [0, 60, 150, APPROACH.min(n - 1)]
+        .into_iter()
+        .filter(|&k| k < n)
+        .collect();
     k.dedup();
     k
 }
@@ -184,25 +191,30 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
         log_y: false,
     };
 
-    // Fig. 4: trajectories, where each robot started, and the formation (robots joined along
+    // Fig. 4: the approach (every robot goes round the same circle afterwards, so the whole
+    // run would draw four paths on one circle): paths over the first APPROACH steps, the
+    // reference circle once, where each robot started, and the formation (robots joined along
     // the topology's edges) at a few steps.
+    let window = |v: &[f64]| v.iter().take(APPROACH + 1).copied().collect::<Vec<f64>>();
     let mut lines = Vec::new();
     for (i, rb) in robots.iter().enumerate() {
         let c = PALETTE[i % PALETTE.len()];
         lines.push(Line::new(
             format!("MR{}", rb.id),
-            rb.x.iter().copied().zip(rb.y.iter().copied()).collect(),
+            window(&rb.x).into_iter().zip(window(&rb.y)).collect(),
             c,
         ));
+    }
+    if let Some(rb) = robots.first() {
         lines.push(
             Line::new(
-                format!("VMR{}", rb.id),
+                "reference circle",
                 rb.x_ref
                     .iter()
                     .copied()
                     .zip(rb.y_ref.iter().copied())
                     .collect(),
-                c,
+                "#999999",
             )
             .dashed(),
         );
@@ -233,7 +245,7 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
             title: format!("Fig. 4: trajectories ({main})"),
             columns: 1,
             panels: vec![Panel {
-                title: "robots (solid), virtual robots (dashed), starts (circles)".into(),
+                title: format!("the first {APPROACH} steps: robots, starts (circles), formations"),
                 xlabel: "x (m)".into(),
                 ylabel: "y (m)".into(),
                 lines,

@@ -109,7 +109,7 @@ fn fmt_tick(v: f64, step: f64) -> String {
 }
 
 /// The legend column beside each panel's plot area.
-const LEGEND_W: f64 = 120.0;
+const LEGEND_W: f64 = 160.0;
 
 fn esc(s: &str) -> String {
     s.replace('&', "&amp;")

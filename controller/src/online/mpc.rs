@@ -131,6 +131,15 @@ pub struct Mpc {
     /// H^-1 B_bar', H = B_bar' Q_tilde B_bar + R_tilde + (S B_bar)' S B_bar: the unconstrained
     /// minimiser is -H^-1 B_bar' w for the linear term B_bar' w of the cost.
     h_inv_bt: Mat<f64>,
+    /// H itself, for the box-constrained fast path.
+    hess: Mat<f64>,
+    /// The terminal constraint in U: |M U + c| <= 1 with M = P3^1/2 B_P (B_P: the rows of
+    /// phi(k+P) in B_bar) and c = P3^1/2 F_P. Kept: M, H^-1 M', and the eigen-decomposition
+    /// V diag(s) V' of S = M H^-1 M' (3 x 3).
+    m_term: Mat<f64>,
+    h_inv_mt: Mat<f64>,
+    s_vecs: Mat<f64>,
+    s_vals: [f64; 3],
     main: DefaultSolver<f64>,
     relaxed: DefaultSolver<f64>,
 }
@@ -212,7 +221,19 @@ impl Mpc {
         let p3_half = sqrt_psd(&setup.p3);
         let r_half = sqrt_psd(&setup.r);
         let hess = hessian(&setup, &b_bar, &q_tilde, &s_psi);
-        let h_inv_bt = crate::linalg::inv(&hess) * t(&b_bar);
+        let h_inv = crate::linalg::inv(&hess);
+        let h_inv_bt = &h_inv * t(&b_bar);
+        let b_p = Mat::from_fn(3, n_u, |r, c| b_bar[(3 * (p - 1) + r, c)]);
+        let m_term = &p3_half * &b_p;
+        let h_inv_mt = &h_inv * t(&m_term);
+        let s_mat = crate::linalg::sym(&(&m_term * &h_inv_mt));
+        let (s_vecs, s_vals) = match s_mat.self_adjoint_eigen(faer::Side::Lower) {
+            Ok(e) => {
+                let d = e.S().column_vector();
+                (e.U().to_owned(), [d[0], d[1], d[2]])
+            }
+            Err(_) => (Mat::zeros(3, 3), [f64::NAN; 3]),
+        };
         let build = |terminal: bool| {
             build_solver(
                 &setup, &b_bar, &hess, &q_half, &r_half, &s_psi, &p3_half, terminal,
@@ -231,6 +252,11 @@ impl Mpc {
             s_psi,
             q_tilde,
             h_inv_bt,
+            hess: hess.clone(),
+            m_term,
+            h_inv_mt,
+            s_vecs,
+            s_vals,
             main,
             relaxed,
         })
@@ -282,8 +308,12 @@ impl Mpc {
     /// The exact fast path: the unconstrained minimiser U* = -H^-1 B_bar' w of the strictly
     /// convex cost (14). If it lies in U (19c) and, for the full problem, meets (19d), it is
     /// the optimum of the constrained problem too (a feasible global minimiser of the
-    /// objective), in either conic form; otherwise None and the conic solver runs.
-    pub fn unconstrained(&self, data: &MpcData, terminal: bool) -> Option<MpcSolution> {
+    /// objective), in either conic form. If U binds, the box-constrained minimiser (an
+    /// active-set method that stops only where the KKT conditions hold) is the optimum when it
+    /// meets (19d). If only (19d) binds, the minimiser on the terminal ellipsoid (a scalar root
+    /// of the KKT conditions) is the optimum when it lies in U. Otherwise (both bind, or the
+    /// active-set method does not settle) None, and the conic solver runs.
+    pub fn exact_fast_path(&self, data: &MpcData, terminal: bool) -> Option<MpcSolution> {
         let f = self.free_response(data);
         let resid = self.psi_residual(data, &f);
         let w = self.linear_term(&f, &resid);
@@ -291,39 +321,118 @@ impl Mpc {
             .into_iter()
             .map(|v| -v)
             .collect();
-        let inside = x.iter().enumerate().all(|(j, &v)| {
-            v.is_finite() && self.setup.u_min[j % 2] <= v && v <= self.setup.u_max[j % 2]
-        });
-        if !inside {
-            return None;
-        }
-        let u: Vec<V2> = x.chunks(2).map(|c| [c[0], c[1]]).collect();
-        let phi = self.rollout(data, &u);
-        if terminal {
+        let in_box = |x: &[f64]| {
+            x.iter().enumerate().all(|(j, &v)| {
+                v.is_finite() && self.setup.u_min[j % 2] <= v && v <= self.setup.u_max[j % 2]
+            })
+        };
+        let level = |phi: &[V3]| -> f64 {
             let end = phi[self.setup.horizon];
-            let v: f64 = (0..3)
+            (0..3)
                 .map(|i| {
                     (0..3)
                         .map(|j| end[i] * self.setup.p3[(i, j)] * end[j])
                         .sum::<f64>()
                 })
-                .sum();
-            if v.is_nan() || v > 1.0 {
+                .sum()
+        };
+        let done = |u: Vec<V2>, phi: Vec<V3>| {
+            let cost = self.cost(data, &u, &phi);
+            Some(MpcSolution {
+                status: SolveStatus::Solved,
+                u,
+                phi,
+                iterations: 0,
+                cost,
+                box_violation: 0.0,
+                objective: cost,
+                residual_scale: 1.0,
+                fast: true,
+            })
+        };
+        let chunks = |x: &[f64]| -> Vec<V2> { x.chunks(2).map(|c| [c[0], c[1]]).collect() };
+        let u = chunks(&x);
+        let phi = self.rollout(data, &u);
+        let free_level = if terminal { level(&phi) } else { 0.0 };
+        if in_box(&x) && free_level <= 1.0 {
+            return done(u, phi);
+        }
+        if !in_box(&x) {
+            // U binds: the box-constrained minimiser, then (19d) checked at it.
+            let g: Vec<f64> = (0..self.n_u)
+                .map(|j| (0..w.len()).map(|i| self.b_bar[(i, j)] * w[i]).sum())
+                .collect();
+            let xb = box_qp(&self.hess, &g, &x, self.setup.u_min, self.setup.u_max)?;
+            let u = chunks(&xb);
+            let phi = self.rollout(data, &u);
+            if terminal && !level(&phi).le(&1.0) {
                 return None;
             }
+            return done(u, phi);
         }
-        let cost = self.cost(data, &u, &phi);
-        Some(MpcSolution {
-            status: SolveStatus::Solved,
-            u,
-            phi,
-            iterations: 0,
-            cost,
-            box_violation: 0.0,
-            objective: cost,
-            residual_scale: 1.0,
-            fast: true,
-        })
+        if !terminal || free_level.is_nan() || free_level <= 1.0 {
+            return None;
+        }
+        // (19d) binds: the minimiser on the ellipsoid |M U + c| = 1 from the KKT conditions
+        // (H + lambda M'M) U = -(g + lambda M'c), lambda > 0. With z = M U + c it is
+        // z = (I + lambda S)^-1 z0, z0 = M U* + c, U = U* - lambda H^-1 M' z; |z(lambda)| falls
+        // monotonically, and Newton's method from lambda = 0 finds |z| = 1 from below in
+        // lambda. If that U is in U (19c), the box's multipliers are zero and the KKT
+        // conditions of the whole convex problem hold: it is the optimum.
+        if !self.s_vals.iter().all(|v| *v > 0.0) {
+            return None;
+        }
+        let fp = self.free_response(data);
+        let fp = &fp[3 * (self.setup.horizon - 1)..];
+        let z0: Vec<f64> = (0..3)
+            .map(|r| {
+                (0..3).map(|c| self.p3_half[(r, c)] * fp[c]).sum::<f64>()
+                    + (0..self.n_u)
+                        .map(|j| self.m_term[(r, j)] * x[j])
+                        .sum::<f64>()
+            })
+            .collect();
+        let w: Vec<f64> = (0..3)
+            .map(|i| (0..3).map(|r| self.s_vecs[(r, i)] * z0[r]).sum())
+            .collect();
+        // phi(lambda) = sum_i w_i^2 / (1 + lambda s_i)^2 - 1, convex and decreasing.
+        let mut lambda = 0.0f64;
+        for _ in 0..100 {
+            let (mut g, mut dg) = (-1.0, 0.0);
+            for i in 0..3 {
+                let d = 1.0 + lambda * self.s_vals[i];
+                g += w[i] * w[i] / (d * d);
+                dg -= 2.0 * w[i] * w[i] * self.s_vals[i] / (d * d * d);
+            }
+            if !(g.is_finite() && dg < 0.0) {
+                return None;
+            }
+            let step = g / dg;
+            lambda -= step;
+            if step.abs() <= 1e-14 * lambda.max(1e-300) {
+                break;
+            }
+        }
+        let zl: Vec<f64> = (0..3)
+            .map(|r| {
+                (0..3)
+                    .map(|i| self.s_vecs[(r, i)] * w[i] / (1.0 + lambda * self.s_vals[i]))
+                    .sum()
+            })
+            .collect();
+        let xl: Vec<f64> = (0..self.n_u)
+            .map(|j| x[j] - lambda * (0..3).map(|r| self.h_inv_mt[(j, r)] * zl[r]).sum::<f64>())
+            .collect();
+        if !(lambda > 0.0 && in_box(&xl)) {
+            return None;
+        }
+        let u = chunks(&xl);
+        let phi = self.rollout(data, &u);
+        // On the boundary to rounding; Clarabel's answers are held to 1e-8 of it too.
+        if !level(&phi).le(&(1.0 + 1e-9)) {
+            return None;
+        }
+        done(u, phi)
     }
 
     /// The b vector (and, in the quadratic form, q) for the current data.
@@ -373,7 +482,7 @@ impl Mpc {
     pub fn solve(&mut self, data: &MpcData, variant: Variant) -> MpcSolution {
         let terminal = variant == Variant::Full;
         if self.setup.fast_path {
-            if let Some(sol) = self.unconstrained(data, terminal) {
+            if let Some(sol) = self.exact_fast_path(data, terminal) {
                 return sol;
             }
         }
@@ -492,6 +601,114 @@ impl Mpc {
         }
         j
     }
+}
+
+/// min U'HU + 2 g'U over the box lo <= U <= hi (lo, hi per input, repeated along the horizon)
+/// by a primal-dual active-set method, started from the unconstrained minimiser `x0`. It
+/// returns only a point that meets the problem's KKT conditions (in the box, zero gradient on
+/// the free inputs, and on the bound ones a gradient pointing out of the box), which for a
+/// strictly convex H is the minimiser; None if the active set does not settle.
+fn box_qp(h: &Mat<f64>, g: &[f64], x0: &[f64], lo: V2, hi: V2) -> Option<Vec<f64>> {
+    #[derive(Clone, Copy, PartialEq)]
+    enum At {
+        Free,
+        Lo,
+        Hi,
+    }
+    let n = g.len();
+    let (l, u) = (|j: usize| lo[j % 2], |j: usize| hi[j % 2]);
+    let mut at: Vec<At> = (0..n)
+        .map(|j| {
+            if x0[j] < l(j) {
+                At::Lo
+            } else if x0[j] > u(j) {
+                At::Hi
+            } else {
+                At::Free
+            }
+        })
+        .collect();
+    let scale = 1.0 + g.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    for _ in 0..4 * n {
+        let mut x: Vec<f64> = (0..n)
+            .map(|j| match at[j] {
+                At::Lo => l(j),
+                At::Hi => u(j),
+                At::Free => 0.0,
+            })
+            .collect();
+        let free: Vec<usize> = (0..n).filter(|&j| at[j] == At::Free).collect();
+        // H_FF x_F = -(g_F + H_FA x_A)
+        let rhs: Vec<f64> = free
+            .iter()
+            .map(|&i| {
+                -(g[i]
+                    + (0..n)
+                        .filter(|&j| at[j] != At::Free)
+                        .map(|j| h[(i, j)] * x[j])
+                        .sum::<f64>())
+            })
+            .collect();
+        let sub: Vec<f64> = free
+            .iter()
+            .flat_map(|&i| free.iter().map(move |&j| h[(i, j)]))
+            .collect();
+        let xf = chol_solve(&sub, &rhs)?;
+        for (k, &j) in free.iter().enumerate() {
+            x[j] = xf[k];
+        }
+        // Half the gradient, Hx + g; the bound inputs' multipliers follow from it.
+        let grad: Vec<f64> = (0..n)
+            .map(|i| g[i] + (0..n).map(|j| h[(i, j)] * x[j]).sum::<f64>())
+            .collect();
+        let tol = 1e-12 * scale;
+        let mut next = at.clone();
+        for j in 0..n {
+            next[j] = match at[j] {
+                At::Free if x[j] > u(j) => At::Hi,
+                At::Free if x[j] < l(j) => At::Lo,
+                // At the upper bound the cost must fall going up (gradient <= 0), at the
+                // lower bound going down.
+                At::Hi if grad[j] > tol => At::Free,
+                At::Lo if grad[j] < -tol => At::Free,
+                s => s,
+            };
+        }
+        if next == at {
+            return x.iter().all(|v| v.is_finite()).then_some(x);
+        }
+        at = next;
+    }
+    None
+}
+
+/// Solves A x = b for a symmetric positive definite A (row-major, n x n) by Cholesky; None if
+/// A is not positive definite to rounding.
+fn chol_solve(a: &[f64], b: &[f64]) -> Option<Vec<f64>> {
+    let n = b.len();
+    let mut lf = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let s = a[i * n + j] - (0..j).map(|k| lf[i * n + k] * lf[j * n + k]).sum::<f64>();
+            if i == j {
+                if !s.gt(&0.0) {
+                    return None;
+                }
+                lf[i * n + i] = s.sqrt();
+            } else {
+                lf[i * n + j] = s / lf[j * n + j];
+            }
+        }
+    }
+    let mut y = vec![0.0; n];
+    for i in 0..n {
+        y[i] = (b[i] - (0..i).map(|k| lf[i * n + k] * y[k]).sum::<f64>()) / lf[i * n + i];
+    }
+    let mut x = vec![0.0; n];
+    for i in (0..n).rev() {
+        x[i] = (y[i] - (i + 1..n).map(|k| lf[k * n + i] * x[k]).sum::<f64>()) / lf[i * n + i];
+    }
+    Some(x)
 }
 
 /// H = B_bar' Q_tilde B_bar + R_tilde + (S B_bar)' S B_bar (symmetrised): the cost (14) is
@@ -787,45 +1004,48 @@ mod tests {
         let (lo, hi) = ([-0.5487, -0.4743], [0.6513, 0.6257]);
         let d = data([1.2, -0.8, 0.9], [0.0, 0.0, -0.01], vec![0.3; 7]);
         for form in [MpcForm::Quadratic, MpcForm::Socp] {
-            let mut m = mpc(&qm(), 1e-3, lo, hi, form, true);
-            let sol = m.solve(&d, Variant::Relaxed);
-            assert!(solved(sol.status), "{form:?}: {:?}", sol.status);
-            assert!(!sol.fast, "the box must bind");
-            let g = gradient(&m, &d, &sol.u);
-            let scale = g.iter().fold(1.0f64, |a, x| a.max(x.abs()));
-            // The SOCP form stops on the epigraph gamma of the whole cost, and its inputs are
-            // only as exact as the square root of its gap (see the forms' agreement test).
-            let tol = scale
-                * match form {
-                    MpcForm::Quadratic => 1e-6,
-                    MpcForm::Socp => 1e-4,
-                };
-            let mut active = 0;
-            for (j, gj) in g.iter().enumerate() {
-                let (u, l, h) = (sol.u[j / 2][j % 2], lo[j % 2], hi[j % 2]);
-                // Stationarity with the multipliers' signs: at the upper bound the cost may only
-                // fall going up (g <= 0), at the lower bound only going down (g >= 0).
-                // (The SOCP form's interior point stops about 1e-6 inside a bound.)
-                if (u - h).abs() < 1e-5 {
-                    active += 1;
-                    assert!(
-                        *gj <= tol,
-                        "{form:?} u_{j} at its upper bound, gradient {gj}"
-                    );
-                } else if (u - l).abs() < 1e-5 {
-                    active += 1;
-                    assert!(
-                        *gj >= -tol,
-                        "{form:?} u_{j} at its lower bound, gradient {gj}"
-                    );
-                } else {
-                    assert!(
-                        gj.abs() <= tol,
-                        "{form:?} u_{j} = {u} inside, gradient {gj}"
-                    );
+            for fast in [false, true] {
+                let mut m = mpc(&qm(), 1e-3, lo, hi, form, fast);
+                let sol = m.solve(&d, Variant::Relaxed);
+                assert!(solved(sol.status), "{form:?}: {:?}", sol.status);
+                // With the fast path, the active-set method answers (the box binds).
+                assert_eq!(sol.fast, fast);
+                let g = gradient(&m, &d, &sol.u);
+                let scale = g.iter().fold(1.0f64, |a, x| a.max(x.abs()));
+                // The SOCP form stops on the epigraph gamma of the whole cost, and its inputs are
+                // only as exact as the square root of its gap (see the forms' agreement test).
+                let tol = scale
+                    * match form {
+                        MpcForm::Quadratic => 1e-6,
+                        MpcForm::Socp => 1e-4,
+                    };
+                let mut active = 0;
+                for (j, gj) in g.iter().enumerate() {
+                    let (u, l, h) = (sol.u[j / 2][j % 2], lo[j % 2], hi[j % 2]);
+                    // Stationarity with the multipliers' signs: at the upper bound the cost may only
+                    // fall going up (g <= 0), at the lower bound only going down (g >= 0).
+                    // (The SOCP form's interior point stops about 1e-6 inside a bound.)
+                    if (u - h).abs() < 1e-5 {
+                        active += 1;
+                        assert!(
+                            *gj <= tol,
+                            "{form:?} u_{j} at its upper bound, gradient {gj}"
+                        );
+                    } else if (u - l).abs() < 1e-5 {
+                        active += 1;
+                        assert!(
+                            *gj >= -tol,
+                            "{form:?} u_{j} at its lower bound, gradient {gj}"
+                        );
+                    } else {
+                        assert!(
+                            gj.abs() <= tol,
+                            "{form:?} u_{j} = {u} inside, gradient {gj}"
+                        );
+                    }
                 }
+                assert!(active >= 2, "{form:?}: only {active} bounds active");
             }
-            assert!(active >= 2, "{form:?}: only {active} bounds active");
         }
     }
 
@@ -849,6 +1069,25 @@ mod tests {
                 "{form:?}: active, level {level}"
             );
             assert!(sol.cost > free.cost * (1.0 + 1e-6));
+            // The fast path's minimiser on the ellipsoid is Clarabel's.
+            assert!(
+                sol.fast,
+                "{form:?}: the box is wide, the ellipsoid path applies"
+            );
+            let mut conic = mpc(&qm(), 4.0 / n2, lo, hi, form, false);
+            let c = conic.solve(&d, Variant::Full);
+            assert!(solved(c.status) && !c.fast);
+            for l in 0..8 {
+                for i in 0..2 {
+                    assert!(
+                        (sol.u[l][i] - c.u[l][i]).abs() < 1e-5 * (1.0 + c.u[l][i].abs()),
+                        "{form:?} l = {l}: fast {:?} conic {:?}",
+                        sol.u[l],
+                        c.u[l]
+                    );
+                }
+            }
+            assert!((sol.cost - c.cost).abs() <= 1e-7 * c.cost);
             let mut inside = mpc(&qm(), 0.25 / n2, lo, hi, form, false);
             let sol = inside.solve(&d, Variant::Full);
             let level = 0.25 / n2 * sol.phi[8].iter().map(|x| x * x).sum::<f64>();
@@ -877,8 +1116,35 @@ mod tests {
                     assert!((a.u[l][i] - b.u[l][i]).abs() < 1e-6, "{form:?} {a:?} {b:?}");
                 }
             }
-            assert!(fast.unconstrained(&large, false).is_none());
-            assert!(!fast.solve(&large, Variant::Relaxed).fast);
+            // Far out, U binds: the active-set answer is the conic one (the quadratic form's
+            // Clarabel answer; the SOCP form's stops at AlmostSolved here), and never costs
+            // more than either.
+            let a = fast.solve(&large, Variant::Relaxed);
+            let b = slow.solve(&large, Variant::Relaxed);
+            let q =
+                mpc(&qm(), 1.0, lo, hi, MpcForm::Quadratic, false).solve(&large, Variant::Relaxed);
+            assert!(a.fast && !b.fast && solved(b.status) && q.status == SolveStatus::Solved);
+            assert!(
+                a.cost <= b.cost.min(q.cost) * (1.0 + 1e-12),
+                "{} {} {}",
+                a.cost,
+                b.cost,
+                q.cost
+            );
+            assert!(
+                (a.cost - q.cost).abs() <= 1e-8 * q.cost,
+                "{} {}",
+                a.cost,
+                q.cost
+            );
+            for l in 0..8 {
+                for i in 0..2 {
+                    assert!((a.u[l][i] - q.u[l][i]).abs() < 1e-5, "{form:?} {a:?} {q:?}");
+                }
+            }
+            let mut tiny = mpc(&qm(), 1e4, lo, hi, form, true);
+            assert!(tiny.exact_fast_path(&large, true).is_none());
+            assert!(!tiny.solve(&large, Variant::Full).fast);
         }
     }
 }

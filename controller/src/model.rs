@@ -19,6 +19,12 @@ pub struct ErrorModel {
 }
 
 impl ErrorModel {
+    /// B_f = B_e H1 as a 3-vector ([0, 0, -Ts] for (5)): the one place the online code takes it
+    /// from.
+    pub fn b_f_vec(&self) -> [f64; 3] {
+        [self.b_f[(0, 0)], self.b_f[(1, 0)], self.b_f[(2, 0)]]
+    }
+
     /// Eq. (5): A_e = [1, Ts w_v, 0; -Ts w_v, 1, Ts v_v; 0, 0, 1], B_e = [Ts, 0; 0, 0; 0, Ts],
     /// H1 = [0; -1], B_f = B_e H1, C_e = I.
     pub fn eq5(ts: f64, v_v: f64, w_v: f64) -> ErrorModel {

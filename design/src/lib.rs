@@ -222,14 +222,22 @@ fn answer(
     })
 }
 
-/// Runs the offline section of Algorithm 1 for a scenario.
-pub fn run(s: &Scenario) -> Result<Design, DesignError> {
-    blas::single_threaded_unless_configured();
+/// What the scenario fixes before any problem is solved: the model (5), the weights, the
+/// topology and the spectrum of M = L + G.
+struct Setting {
+    model: ErrorModel,
+    q: Mat<f64>,
+    r: Mat<f64>,
+    topology: Topology,
+    m: Mat<f64>,
+    eigenvalues_m: Vec<f64>,
+    lambda_max: f64,
+}
+
+fn setting(s: &Scenario) -> Result<Setting, DesignError> {
     let d = &s.design;
     let (v_v, w_v) = s.reference.velocities();
     let model = ErrorModel::eq5(s.sampling_period.get(), v_v, w_v);
-    let q = diag(&d.q.map(|x| x.get()));
-    let r = diag(&d.r.map(|x| x.get()));
     let topology = Topology::from_scenario(s);
     let m = topology.m();
     let eigenvalues_m = topology.eigenvalues_m();
@@ -238,24 +246,43 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         return Err(DesignError::SingularM(lambda_min));
     }
     let lambda_max = eigenvalues_m.last().copied().unwrap_or(f64::NAN);
-    let h = d.h.get();
-    let eta = d.eta.get();
-    let mu = d.mu.get();
+    Ok(Setting {
+        model,
+        q: diag(&d.q.map(|x| x.get())),
+        r: diag(&d.r.map(|x| x.get())),
+        topology,
+        m,
+        eigenvalues_m,
+        lambda_max,
+    })
+}
+
+/// Theorem 1: the DIE gain H = P1^-1 W from LMI (13), as printed and with the selected
+/// normalisation.
+struct Theorem1 {
+    die: DieMatrices,
+    printed: Boundedness,
+    selected: Boundedness,
+    p1: Mat<f64>,
+    p2: Mat<f64>,
+    h: Mat<f64>,
+}
+
+fn theorem1(
+    s: &Scenario,
+    st: &Setting,
+    corrections: &mut Vec<Correction>,
+) -> Result<Theorem1, DesignError> {
+    let d = &s.design;
     let c = &d.corrections;
-    let mut corrections = Vec::new();
-
-    // K: discrete LQR of (5).
-    let lqr = riccati::dlqr(&model.a_e, &model.b_e, &q, &r)?;
-    let k = lqr.k.clone();
-
-    // H: Theorem 1, LMI (13).
-    let die = problems::die_matrices(&model, d.varpi.get());
+    let (model, eigenvalues_m) = (&st.model, &st.eigenvalues_m);
+    let die = problems::die_matrices(model, d.varpi.get());
     let (eps, tau) = (d.epsilon.get(), d.lmi_margin.get());
     let start13 = vec![controller::linalg::eye(3), controller::linalg::eye(1)];
-    let (model_r, die_r, lambdas_r) = (&model, &die, &eigenvalues_m);
+    let die_r = &die;
     let build13 = |bound: Option<f64>| {
         move |basis: &[Mat<f64>], tb: Option<f64>| {
-            problems::lmi_13(model_r, die_r, lambdas_r, eps, tau, bound, tb, basis)
+            problems::lmi_13(model, die_r, eigenvalues_m, eps, tau, bound, tb, basis)
         }
     };
     let printed13 = build13(None);
@@ -264,7 +291,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
             build: &printed13,
             basis: start13.clone(),
         },
-        analytic::die_13(&model, &die, &eigenvalues_m, None),
+        analytic::die_13(model, &die, eigenvalues_m, None),
     );
     let (die_13, answer13) = match c.die_normalisation {
         DieNormalisation::None => (die_13_printed.clone(), printed13_answer),
@@ -281,7 +308,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
                     build: &normalised,
                     basis: start13.clone(),
                 },
-                analytic::die_13(&model, &die, &eigenvalues_m, Some(c.get())),
+                analytic::die_13(model, &die, eigenvalues_m, Some(c.get())),
             )
         }
     };
@@ -289,10 +316,44 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
     let optimum = answer("13", &die_13, answer13)?;
     let sol = &optimum.values;
     let (p1, p2, w) = (sym(&sol[0]), sym(&sol[1]), sol[2].clone());
-    let h_gain = &inv(&p1) * &w;
+    let h = &inv(&p1) * &w;
+    Ok(Theorem1 {
+        die,
+        printed: die_13_printed,
+        selected: die_13,
+        p1,
+        p2,
+        h,
+    })
+}
 
-    // E_tcs: Theorem 2, problem (16).
-    let est_c = problems::estimation_constant(h, eta, lambda_max);
+/// Theorem 2: the terminal set E_tcs = {x'P3x <= 1}, W3 = P3^-1, from problem (16): as printed,
+/// with the input-admissibility LMIs added, and with the selected corrections.
+struct Theorem2 {
+    /// The estimation-error constant (1 - sqrt h)^2 / (eta lambda_max^2) of (16) and (18).
+    est_c: f64,
+    half_widths: [f64; 2],
+    input_margins: [f64; 2],
+    input_bounds: [f64; 2],
+    printed: Boundedness,
+    printed_with_input_lmis: Boundedness,
+    selected: Boundedness,
+    w3: Mat<f64>,
+    p3: Mat<f64>,
+}
+
+fn theorem2(
+    s: &Scenario,
+    st: &Setting,
+    k: &Mat<f64>,
+    h_gain: &Mat<f64>,
+    corrections: &mut Vec<Correction>,
+) -> Result<Theorem2, DesignError> {
+    let d = &s.design;
+    let c = &d.corrections;
+    let model = &st.model;
+    let (h, eta) = (d.h.get(), d.eta.get());
+    let est_c = problems::estimation_constant(h, eta, st.lambda_max);
     let u_min = s.limits.u_e_min.map(|x| x.get());
     let u_max = s.limits.u_e_max.map(|x| x.get());
     let half_widths = [u_max[0].min(-u_min[0]), u_max[1].min(-u_min[1])];
@@ -306,10 +367,9 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         estimation: Some(est_c),
         input_bounds: None,
     };
-    let (k_r, h_r) = (&k, &h_gain);
     let build16 = |opts: problems::Options16| {
         move |basis: &[Mat<f64>], tb: Option<f64>| {
-            problems::problem_16(model_r, k_r, h_r, h, opts, tb, basis)
+            problems::problem_16(model, k, h_gain, h, opts, tb, basis)
         }
     };
     let unit = vec![controller::linalg::eye(3)];
@@ -318,7 +378,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
             build: &build16(printed16),
             basis: unit.clone(),
         },
-        analytic::terminal_set_16(&model, &k, &h_gain, h, printed16),
+        analytic::terminal_set_16(model, k, h_gain, h, printed16),
     );
     let with_inputs = problems::Options16 {
         estimation: Some(est_c),
@@ -329,7 +389,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
             build: &build16(with_inputs),
             basis: unit.clone(),
         },
-        analytic::terminal_set_16(&model, &k, &h_gain, h, with_inputs),
+        analytic::terminal_set_16(model, k, h_gain, h, with_inputs),
     );
     let opts16 = problems::Options16 {
         estimation: match c.terminal_set_estimation_lmi {
@@ -375,7 +435,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
                 &controller::linalg::eye(3),
             )],
         },
-        analytic::terminal_set_16(&model, &k, &h_gain, h, opts16),
+        analytic::terminal_set_16(model, k, h_gain, h, opts16),
     );
     require_bounded("16", &ts16)?;
     let mut w3 = sym(&answer("16", &ts16, answer16)?.values[0]);
@@ -394,15 +454,57 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         w3 = controller::linalg::scale(shrink * (1.0 - 1e-12), &w3);
     }
     let p3 = sym(&inv(&w3));
+    Ok(Theorem2 {
+        est_c,
+        half_widths,
+        input_margins,
+        input_bounds,
+        printed: terminal_set_16,
+        printed_with_input_lmis: terminal_set_16_with_input_lmis,
+        selected: ts16,
+        w3,
+        p3,
+    })
+}
 
-    // P4: Theorem 3, problem (18).
+/// Theorem 3: the terminal penalty P4 = W4^-1 from problem (18), as printed and with the
+/// selected corrections.
+struct Theorem3 {
+    upsilon: Mat<f64>,
+    printed: Boundedness,
+    selected: Boundedness,
+    w4: Mat<f64>,
+    p4: Mat<f64>,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn theorem3(
+    s: &Scenario,
+    st: &Setting,
+    k: &Mat<f64>,
+    h_gain: &Mat<f64>,
+    p3: &Mat<f64>,
+    est_c: f64,
+    corrections: &mut Vec<Correction>,
+) -> Result<Theorem3, DesignError> {
+    let d = &s.design;
+    let c = &d.corrections;
+    let model = &st.model;
+    let (h, mu) = (d.h.get(), d.mu.get());
     let upsilon = sqrt_psd(&problems::upsilon_squared(
-        &model, &k, &q, &r, &p3, h, mu, lambda_max,
+        model,
+        k,
+        &st.q,
+        &st.r,
+        p3,
+        h,
+        mu,
+        st.lambda_max,
     ));
     let upsilon_r = &upsilon;
     let build18 = |est: Option<f64>| {
         move |basis: &[Mat<f64>], tb: Option<f64>| {
-            problems::problem_18(model_r, k_r, h_r, upsilon_r, h, est, tb, basis)
+            problems::problem_18(model, k, h_gain, upsilon_r, h, est, tb, basis)
         }
     };
     let est18 = match c.terminal_penalty_estimation_lmi {
@@ -420,7 +522,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
     // Starting coordinates: without the estimation LMI the optimum of (18) is the Lyapunov
     // solution X of (A_K / h^(1/4))' X (A_K / h^(1/4)) - X + Upsilon^2 = 0, so W4 is about
     // X^-1; W4 = T W T' with T = L^-T, X = L L', puts the solver's W near I.
-    let a_k = &model.a_e - &(&model.b_e * &k);
+    let a_k = &model.a_e - &(&model.b_e * k);
     let x_lyap = dlyap(
         &controller::linalg::scale(h.powf(-0.25), &a_k),
         &(&upsilon * &upsilon),
@@ -437,23 +539,35 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
             build: &build18(Some(est_c)),
             basis: vec![basis18.clone()],
         },
-        analytic::terminal_penalty_18(&model, &k, &h_gain, &upsilon, h, Some(est_c)),
+        analytic::terminal_penalty_18(model, k, h_gain, &upsilon, h, Some(est_c)),
     );
     let (tp18, answer18) = evidence::check(
         &Problem {
             build: &build18(est18),
             basis: vec![basis18.clone()],
         },
-        analytic::terminal_penalty_18(&model, &k, &h_gain, &upsilon, h, est18),
+        analytic::terminal_penalty_18(model, k, h_gain, &upsilon, h, est18),
     );
     require_bounded("18", &tp18)?;
     let w4 = sym(&answer("18", &tp18, answer18)?.values[0]);
     let p4 = sym(&inv(&w4));
+    Ok(Theorem3 {
+        upsilon,
+        printed: terminal_penalty_18,
+        selected: tp18,
+        w4,
+        p4,
+    })
+}
 
-    // CM1: plain Lyapunov penalty and the largest input-admissible level set.
+/// CM1's ingredients: the plain Lyapunov penalty of A_e - B_e K and its largest input-admissible
+/// level set.
+fn cm1_ingredients(st: &Setting, k: &Mat<f64>, input_bounds: [f64; 2]) -> Cm1 {
+    let model = &st.model;
+    let a_k = &model.a_e - &(&model.b_e * k);
     let h2h2 = &t(&model.h2) * &model.h2;
-    let q_bar =
-        &(&q + &(&(&t(&k) * &r) * &k)) + &controller::linalg::scale(lambda_max * lambda_max, &h2h2);
+    let q_bar = &(&st.q + &(&(&t(k) * &st.r) * k))
+        + &controller::linalg::scale(st.lambda_max * st.lambda_max, &h2h2);
     let p4_cm1 = dlyap(&a_k, &q_bar);
     let w4_cm1 = inv(&p4_cm1);
     let level = (0..2)
@@ -462,30 +576,71 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
             input_bounds[j].powi(2) / (&(&kj * &w4_cm1) * &t(&kj))[(0, 0)]
         })
         .fold(f64::INFINITY, f64::min);
-    let cm1 = Cm1 {
+    Cm1 {
         p3: controller::linalg::scale(1.0 / level, &p4_cm1),
         p4: p4_cm1,
         level,
-    };
+    }
+}
+
+/// The printed K, H and W3 checked against the problems they should solve.
+fn paper_checks(ctx: &Context, k: &Mat<f64>, h: f64, est_c: f64) -> PaperChecks {
+    let model = ctx.model;
+    let pk = printed_k();
+    let ph = printed_h();
+    let pw3 = printed_w3();
+    let pa_k = &model.a_e - &(&model.b_e * &pk);
+    let lmi_a = analytic::invariance_16(&pa_k, &pw3, h);
+    let lmi_b = analytic::estimation_lmi(&(&ph * &model.c_e), &pw3, est_c);
+    let reach = [0, 1].map(|j| {
+        let kj = Mat::from_fn(1, 3, |_, col| pk[(j, col)]);
+        (&(&kj * &pw3) * &t(&kj))[(0, 0)].max(0.0).sqrt()
+    });
+    PaperChecks {
+        printed_k: controller::linalg::to_rows(&pk),
+        k_max_abs_difference: max_abs(&(k - &pk)),
+        printed_h: controller::linalg::to_rows(&ph),
+        printed_h_certificates: die_stability(ctx, &ph, "printed_h."),
+        printed_w3: controller::linalg::to_rows(&pw3),
+        printed_w3_lmi16_invariance_min_eig: min_eig(&lmi_a),
+        printed_w3_lmi16_estimation_min_eig: min_eig(&lmi_b),
+        printed_w3_input_reach: reach,
+        input_half_widths: ctx.half_widths,
+    }
+}
+
+/// Runs the offline section of Algorithm 1 for a scenario: K (the LQR of (5)), then Theorems 1
+/// to 3 in order, CM1's ingredients, the certificates and the checks of the printed values.
+pub fn run(s: &Scenario) -> Result<Design, DesignError> {
+    blas::single_threaded_unless_configured();
+    let st = setting(s)?;
+    let mut corrections = Vec::new();
+    // K: discrete LQR of (5).
+    let lqr = riccati::dlqr(&st.model.a_e, &st.model.b_e, &st.q, &st.r)?;
+    let k = lqr.k.clone();
+    let t1 = theorem1(s, &st, &mut corrections)?;
+    let t2 = theorem2(s, &st, &k, &t1.h, &mut corrections)?;
+    let t3 = theorem3(s, &st, &k, &t1.h, &t2.p3, t2.est_c, &mut corrections)?;
+    let cm1 = cm1_ingredients(&st, &k, t2.input_bounds);
 
     // Certificates.
     let ctx = Context {
-        model: &model,
-        die: &die,
-        m: &m,
-        lambdas: &eigenvalues_m,
-        q: &q,
-        r: &r,
-        half_widths,
-        input_margins,
+        model: &st.model,
+        die: &t1.die,
+        m: &st.m,
+        lambdas: &st.eigenvalues_m,
+        q: &st.q,
+        r: &st.r,
+        half_widths: t2.half_widths,
+        input_margins: t2.input_margins,
     };
     let mut certs = certify(
         &ctx,
         Candidate {
             k: &k,
-            h: &h_gain,
-            p3: &p3,
-            p4: &p4,
+            h: &t1.h,
+            p3: &t2.p3,
+            p4: &t3.p4,
         },
         "",
     );
@@ -493,7 +648,7 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
         &ctx,
         Candidate {
             k: &k,
-            h: &h_gain,
+            h: &t1.h,
             p3: &cm1.p3,
             p4: &cm1.p4,
         },
@@ -505,70 +660,48 @@ pub fn run(s: &Scenario) -> Result<Design, DesignError> {
             .into_iter()
             .filter(|c| !c.name.starts_with("cm1.die_")),
     );
-
-    // The printed values.
-    let pk = printed_k();
-    let ph = printed_h();
-    let pw3 = printed_w3();
-    let pa_k = &model.a_e - &(&model.b_e * &pk);
-    let lmi_a = analytic::invariance_16(&pa_k, &pw3, h);
-    let lmi_b = analytic::estimation_lmi(&(&ph * &model.c_e), &pw3, est_c);
-    let reach = [0, 1].map(|j| {
-        let kj = Mat::from_fn(1, 3, |_, col| pk[(j, col)]);
-        (&(&kj * &pw3) * &t(&kj))[(0, 0)].max(0.0).sqrt()
-    });
-    let paper = PaperChecks {
-        printed_k: controller::linalg::to_rows(&pk),
-        k_max_abs_difference: max_abs(&(&k - &pk)),
-        printed_h: controller::linalg::to_rows(&ph),
-        printed_h_certificates: die_stability(&ctx, &ph, "printed_h."),
-        printed_w3: controller::linalg::to_rows(&pw3),
-        printed_w3_lmi16_invariance_min_eig: min_eig(&lmi_a),
-        printed_w3_lmi16_estimation_min_eig: min_eig(&lmi_b),
-        printed_w3_input_reach: reach,
-        input_half_widths: half_widths,
-    };
+    let paper = paper_checks(&ctx, &k, s.design.h.get(), t2.est_c);
 
     let rho = certs
         .iter()
         .find(|c| c.name == "terminal_set_invariance")
         .map_or(f64::NAN, |c| c.value);
-    let shc = &sqrt_psd(&p3) * &(&h_gain * &model.c_e);
+    let shc = &sqrt_psd(&t2.p3) * &(&t1.h * &st.model.c_e);
     let shc_norm = controller::linalg::max_eig(&(&t(&shc) * &shc))
         .max(0.0)
         .sqrt();
-    let tolerated_estimation_error = (1.0 - rho.max(0.0).sqrt()) / (lambda_max * shc_norm);
+    let tolerated_estimation_error = (1.0 - rho.max(0.0).sqrt()) / (st.lambda_max * shc_norm);
 
     Ok(Design {
-        model,
-        q,
-        r,
-        topology,
-        eigenvalues_m,
+        model: st.model,
+        q: st.q,
+        r: st.r,
+        topology: st.topology,
+        eigenvalues_m: st.eigenvalues_m,
         lqr,
-        die,
-        p1,
-        p2,
-        h: h_gain,
-        w3,
-        p3,
-        w4,
-        p4,
-        upsilon,
+        die: t1.die,
+        p1: t1.p1,
+        p2: t1.p2,
+        h: t1.h,
+        w3: t2.w3,
+        p3: t2.p3,
+        w4: t3.w4,
+        p4: t3.p4,
+        upsilon: t3.upsilon,
         cm1,
         tolerated_estimation_error,
-        half_widths,
-        input_margins,
+        half_widths: t2.half_widths,
+        input_margins: t2.input_margins,
         as_printed: AsPrinted {
-            die_13: die_13_printed,
-            terminal_set_16,
-            terminal_set_16_with_input_lmis,
-            terminal_penalty_18,
+            die_13: t1.printed,
+            terminal_set_16: t2.printed,
+            terminal_set_16_with_input_lmis: t2.printed_with_input_lmis,
+            terminal_penalty_18: t3.printed,
         },
         selected: Selected {
-            die_13,
-            terminal_set_16: ts16,
-            terminal_penalty_18: tp18,
+            die_13: t1.selected,
+            terminal_set_16: t2.selected,
+            terminal_penalty_18: t3.selected,
         },
         corrections,
         certificates: certs,

@@ -29,7 +29,7 @@ fn dot3(a: V3, b: V3) -> f64 {
 impl Die {
     /// Starts from phi_hat(0) and f_hat(0): delta_hat(0) = f_hat(0) - varpi B_f' phi_hat(0) by (9).
     pub fn new(m: &ErrorModel, varpi: f64, phi_hat0: V3, f_hat0: f64) -> Die {
-        let b_f = [m.b_f[(0, 0)], m.b_f[(1, 0)], m.b_f[(2, 0)]];
+        let b_f = m.b_f_vec();
         Die {
             phi_hat: phi_hat0,
             delta_hat: f_hat0 - varpi * dot3(b_f, phi_hat0),

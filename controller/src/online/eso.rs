@@ -28,7 +28,7 @@ impl Eso {
     /// One step with the measured y_e(k) and the applied u_e(k).
     pub fn update(&mut self, m: &ErrorModel, y: V3, u_e: V2) {
         let innov = sub3(y, self.phi_hat);
-        let b_f = [m.b_f[(0, 0)], m.b_f[(1, 0)], m.b_f[(2, 0)]];
+        let b_f = m.b_f_vec();
         let pred = add3(
             add3(mat_vec3(&m.a_e, &self.phi_hat), b_e_u(m, u_e)),
             scale3(self.f_hat, b_f),

@@ -300,12 +300,7 @@ impl RobotController {
         match (self.cfg.observer, self.cfg.compensation) {
             (ObserverKind::Eso, _) => [0.0; 3],
             (ObserverKind::Die, Compensation::Integrated) => {
-                let bf = [
-                    self.model.b_f[(0, 0)],
-                    self.model.b_f[(1, 0)],
-                    self.model.b_f[(2, 0)],
-                ];
-                add3(scale3(self.f_hat(), bf), hy)
+                add3(scale3(self.f_hat(), self.model.b_f_vec()), hy)
             }
             (ObserverKind::Die, _) => hy,
         }

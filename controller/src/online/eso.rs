@@ -2,12 +2,12 @@
 //! error states and an extended state for f_d on the heading channel, with both poles of the
 //! heading channel at 1 - omega_o T_s (a documented scenario parameter, `online.eso_bandwidth`).
 
-use super::{add3, b_e_u, mat_vec3, scale3, sub3, V2, V3};
-use crate::model::ErrorModel;
+use super::{Model5, V2, V3};
+use nalgebra::Vector3;
 
 #[derive(Debug, Clone)]
 pub struct Eso {
-    pub phi_hat: V3,
+    pub phi_hat: Vector3<f64>,
     pub f_hat: f64,
     beta1: f64,
     beta2: f64,
@@ -16,24 +16,20 @@ pub struct Eso {
 impl Eso {
     /// Gains beta1 = 2 omega_o T_s and beta2 = omega_o^2 T_s place the heading channel's poles
     /// (theta_e(k+1) = theta_e + T_s u_e2 - T_s f_d) at the double root 1 - omega_o T_s.
-    pub fn new(m: &ErrorModel, bandwidth: f64, phi_hat0: V3, f_hat0: f64) -> Eso {
+    pub fn new(ts: f64, bandwidth: f64, phi_hat0: V3, f_hat0: f64) -> Eso {
         Eso {
-            phi_hat: phi_hat0,
+            phi_hat: Vector3::from(phi_hat0),
             f_hat: f_hat0,
-            beta1: 2.0 * bandwidth * m.ts,
-            beta2: bandwidth * bandwidth * m.ts,
+            beta1: 2.0 * bandwidth * ts,
+            beta2: bandwidth * bandwidth * ts,
         }
     }
 
     /// One step with the measured y_e(k) and the applied u_e(k).
-    pub fn update(&mut self, m: &ErrorModel, y: V3, u_e: V2) {
-        let innov = sub3(y, self.phi_hat);
-        let b_f = m.b_f_vec();
-        let pred = add3(
-            add3(mat_vec3(&m.a_e, &self.phi_hat), b_e_u(m, u_e)),
-            scale3(self.f_hat, b_f),
-        );
-        self.phi_hat = add3(pred, scale3(self.beta1, innov));
+    pub fn update(&mut self, m: &Model5, y: V3, u_e: V2) {
+        let innov = Vector3::from(y) - self.phi_hat;
+        let pred = m.step(&self.phi_hat, u_e, &(self.f_hat * m.b_f));
+        self.phi_hat = pred + self.beta1 * innov;
         self.f_hat -= self.beta2 * innov[2];
     }
 }
@@ -41,20 +37,18 @@ impl Eso {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::ErrorModel;
     use std::f64::consts::PI;
 
     #[test]
     fn estimates_a_constant_disturbance() {
-        let m = ErrorModel::eq5(0.05, 4.0 * PI / 25.0, 2.0 * PI / 25.0);
-        let mut eso = Eso::new(&m, 5.0, [0.0; 3], 0.0);
-        let mut phi = [0.05, 0.0, 0.1];
+        let m = Model5::of(&ErrorModel::eq5(0.05, 4.0 * PI / 25.0, 2.0 * PI / 25.0));
+        let mut eso = Eso::new(0.05, 5.0, [0.0; 3], 0.0);
+        let mut phi = Vector3::new(0.05, 0.0, 0.1);
         for _ in 0..400 {
             let u = [-2.0 * phi[0], -2.0 * phi[2]];
-            eso.update(&m, phi, u);
-            phi = add3(
-                add3(mat_vec3(&m.a_e, &phi), b_e_u(&m, u)),
-                [0.0, 0.0, -0.05 * 0.3],
-            );
+            eso.update(&m, phi.into(), u);
+            phi = m.step(&phi, u, &Vector3::new(0.0, 0.0, -0.05 * 0.3));
         }
         assert!((eso.f_hat - 0.3).abs() < 1e-6, "f_hat = {}", eso.f_hat);
     }

@@ -13,13 +13,13 @@ use super::methods::{
 };
 use super::mpc::{Mpc, MpcData, MpcError, MpcSetup, Variant};
 use super::transform::{inverse_map, realised_u_e, tracking_error, ActuatorLimits};
-use super::{add3, b_e_u, mat_vec3, scale3, V2, V3};
+use super::{fixed23, fixed3, Model5, V2, V3};
 use crate::certified::Certified;
 use crate::model::ErrorModel;
-use faer::Mat;
 use interfaces::config::{Method, Scenario};
 use interfaces::msg::{ControlMode, ControllerState, Plan, SolveStatus};
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
+use nalgebra::{Matrix2x3, Matrix3, Vector3};
 use plant::VirtualRobot;
 
 /// A neighbour j of robot i with its weight a_ij.
@@ -60,9 +60,11 @@ pub struct RobotController {
     pub method: Method,
     cfg: MethodConfig,
     model: ErrorModel,
-    k_gain: Mat<f64>,
-    h_gain: Mat<f64>,
-    p3: Mat<f64>,
+    /// (5) and the gains K, H and P3 of E_tcs on fixed-size types.
+    m5: Model5,
+    k_gain: Matrix2x3<f64>,
+    h_gain: Matrix3<f64>,
+    p3: Matrix3<f64>,
     neighbours: Vec<Neighbour>,
     g_i: f64,
     horizon: usize,
@@ -133,10 +135,11 @@ impl RobotController {
         let horizon = s.design.horizon as usize;
         let phi0 = spec.estimator_start.phi_hat.map(|x| x.get());
         let f0 = spec.estimator_start.f_hat.get();
+        let m5 = Model5::of(&d.model);
         let observer = match cfg.observer {
-            ObserverKind::Die => Observer::Die(Die::new(&d.model, s.design.varpi.get(), phi0, f0)),
+            ObserverKind::Die => Observer::Die(Die::new(&m5, s.design.varpi.get(), phi0, f0)),
             ObserverKind::Eso => {
-                Observer::Eso(Eso::new(&d.model, s.online.eso_bandwidth.get(), phi0, f0))
+                Observer::Eso(Eso::new(d.model.ts, s.online.eso_bandwidth.get(), phi0, f0))
             }
         };
         let mpc = match cfg.controller {
@@ -163,9 +166,10 @@ impl RobotController {
             method,
             cfg,
             model: d.model.clone(),
-            k_gain: d.k().clone(),
-            h_gain: d.h.clone(),
-            p3,
+            m5,
+            k_gain: fixed23(d.k()),
+            h_gain: fixed3(&d.h),
+            p3: fixed3(&p3),
             neighbours,
             g_i,
             horizon,
@@ -209,8 +213,8 @@ impl RobotController {
 
     pub fn phi_hat(&self) -> V3 {
         match &self.observer {
-            Observer::Die(d) => d.phi_hat,
-            Observer::Eso(e) => e.phi_hat,
+            Observer::Die(d) => d.phi_hat.into(),
+            Observer::Eso(e) => e.phi_hat.into(),
         }
     }
 
@@ -296,13 +300,13 @@ impl RobotController {
     /// The constant term of the prediction (19a) for this method: B_f f_hat + H Y (INT),
     /// H Y (DIE without integrated compensation), nothing (ESO).
     fn drift(&self) -> V3 {
-        let hy = mat_vec3(&self.h_gain, &self.y_corr);
+        let hy = self.h_gain * Vector3::from(self.y_corr);
         match (self.cfg.observer, self.cfg.compensation) {
             (ObserverKind::Eso, _) => [0.0; 3],
             (ObserverKind::Die, Compensation::Integrated) => {
-                add3(scale3(self.f_hat(), self.model.b_f_vec()), hy)
+                (self.f_hat() * self.m5.b_f + hy).into()
             }
-            (ObserverKind::Die, _) => hy,
+            (ObserverKind::Die, _) => hy.into(),
         }
     }
 
@@ -334,10 +338,9 @@ impl RobotController {
 
     /// Eq. (19a) with the method's constant term, one step: A_e phi + B_e u + drift.
     fn predict(&self, phi: V3, u: V2, drift: V3) -> V3 {
-        add3(
-            add3(mat_vec3(&self.model.a_e, &phi), b_e_u(&self.model, u)),
-            drift,
-        )
+        self.m5
+            .step(&Vector3::from(phi), u, &Vector3::from(drift))
+            .into()
     }
 
     /// The plan of the inputs `u` from phi_hat(k) on this method's prediction model.
@@ -364,7 +367,7 @@ impl RobotController {
         let mut phi = vec![self.phi_hat()];
         let mut u = Vec::with_capacity(self.horizon);
         for l in 0..self.horizon {
-            let kx = mat_vec2(&self.k_gain, &phi[l]);
+            let kx = self.k_gain * Vector3::from(phi[l]);
             let applied = self.clip([-kx[0] + comp[0], -kx[1] + comp[1]]);
             let ul = [applied[0] - off[0], applied[1] - off[1]];
             u.push(ul);
@@ -568,8 +571,8 @@ impl RobotController {
         let act = inverse_map(u_e, v_v, w_v, phi_hat[2], self.limits);
         let realised = realised_u_e(act.v, act.w, v_v, w_v, phi_hat[2]);
         match &mut self.observer {
-            Observer::Die(d) => d.update(&self.model, &self.h_gain, realised, self.y_corr),
-            Observer::Eso(e) => e.update(&self.model, self.y, realised),
+            Observer::Die(d) => d.update(&self.m5, &self.h_gain, realised, self.y_corr),
+            Observer::Eso(e) => e.update(&self.m5, self.y, realised),
         }
         let state = ControllerState {
             header: self.header(),
@@ -598,18 +601,14 @@ impl RobotController {
     }
 }
 
-fn mat_vec2(k: &Mat<f64>, x: &V3) -> V2 {
-    [
-        (0..3).map(|j| k[(0, j)] * x[j]).sum(),
-        (0..3).map(|j| k[(1, j)] * x[j]).sum(),
-    ]
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::online::oracle;
-    use crate::online::sub3;
+
+    fn sub3(a: V3, b: V3) -> V3 {
+        [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+    }
     use interfaces::expr::Num;
 
     /// Robot 1 of the paper scenario (neighbour robot 2, g = 1) on a hand-made design whose

@@ -4,10 +4,10 @@
 use crate::experiment;
 use crate::world::{self, RunError};
 use controller::certified::Certified;
-use controller::online::mpc::{Mpc, MpcData, MpcError, Variant};
+use controller::online::mpc::{Mpc, MpcData, MpcError, SolvePath, Variant};
 use controller::online::node::RobotController;
 use interfaces::config::{Method, MpcForm, Scenario};
-use interfaces::msg::ControlMode;
+use interfaces::msg::{ControlMode, SolveStatus};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -45,24 +45,69 @@ pub fn stats(mut v: Vec<f64>) -> Stats {
     }
 }
 
+/// How many of a set of solves each way answered.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Paths {
+    pub unconstrained: usize,
+    pub box_constrained: usize,
+    pub ellipsoid: usize,
+    /// (19d) proved unreachable without a conic solve.
+    pub certificate: usize,
+    pub conic: usize,
+}
+
+impl Paths {
+    fn count(&mut self, p: SolvePath) {
+        match p {
+            SolvePath::Unconstrained => self.unconstrained += 1,
+            SolvePath::Box => self.box_constrained += 1,
+            SolvePath::Ellipsoid => self.ellipsoid += 1,
+            SolvePath::Certificate => self.certificate += 1,
+            SolvePath::Conic => self.conic += 1,
+        }
+    }
+
+    pub fn fast(&self) -> usize {
+        self.unconstrained + self.box_constrained + self.ellipsoid + self.certificate
+    }
+
+    pub fn total(&self) -> usize {
+        self.fast() + self.conic
+    }
+}
+
+/// One form's solve times over a set of recorded problems, as the controller runs them (fast
+/// path, then Clarabel) and with Clarabel only.
+#[derive(Debug, Clone, Serialize)]
+pub struct SolveBench {
+    pub as_run: Stats,
+    pub clarabel_only: Stats,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchReport {
-    /// One IDMPC solve (the full problem, as the controller runs it: the exact fast path, then
-    /// Clarabel when it does not apply), per form.
-    pub solve_socp: Stats,
-    pub solve_quadratic: Stats,
-    /// The same problems with the fast path off (Clarabel every time).
-    pub solve_socp_clarabel: Stats,
-    pub solve_quadratic_clarabel: Stats,
-    /// The recorded problems the fast path answered, of all recorded.
-    pub fast_path_problems: (usize, usize),
+    /// The problems of the steps in MPC mode: one solve of the full problem, per form.
+    pub mpc_socp: SolveBench,
+    pub mpc_quadratic: SolveBench,
+    /// Every step that solved (MPC mode and the fallbacks, mostly while (19d) is infeasible):
+    /// the full problem, and the relaxed one when the full one fails, as the node does.
+    pub all_socp: SolveBench,
+    pub all_quadratic: SolveBench,
+    /// How the full problems were answered (quadratic form, fast path on): MPC-mode problems,
+    /// and every recorded one.
+    pub paths_mpc: Paths,
+    pub paths_all: Paths,
     /// Over the whole ADRFC run, every robot: solves the fast path answered, and all solves
     /// (full and relaxed).
     pub fast_path_solves: (u64, u64),
     /// One robot's step (DIE, every Nash round's solve, inverse map), ADRFC, over all steps.
     pub control_step: Stats,
-    /// The same, only over the steps where the robot solved the SOCP.
+    /// The same over the steps in MPC mode, and over every step that solved (MPC mode and
+    /// fallbacks).
     pub control_step_mpc: Stats,
+    pub control_step_solving: Stats,
+    /// The problems recorded: in MPC mode, and all.
+    pub problems: (usize, usize),
     pub experiment_seconds: f64,
     pub experiment_methods: usize,
     pub experiment_steps: u64,
@@ -81,15 +126,20 @@ pub enum BenchError {
 /// Runs the benchmarks; `repeats` solves of every recorded problem per form.
 pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, BenchError> {
     let steps = u64::from(s.steps);
-    // Record the problems ADRFC solves, and its per-robot step times.
-    let mut recorded: Vec<(usize, MpcData)> = Vec::new();
-    let mut mpc_steps: Vec<(usize, usize)> = Vec::new();
+    // Record the problems ADRFC solves (robot, data, whether the step was in MPC mode), and
+    // its per-robot step times.
+    let mut recorded: Vec<(usize, MpcData, bool)> = Vec::new();
+    let mut solving_steps: Vec<(usize, usize, bool)> = Vec::new();
     let mut fast_path_solves = (0, 0);
     let series = world::run_method(s, d, Method::Adrfc, steps, |k, ctrls| {
         for (i, c) in ctrls.iter().enumerate() {
-            if let (ControlMode::Mpc, Some(data)) = (c.mode(), c.last_mpc_data()) {
-                recorded.push((i, data.clone()));
-                mpc_steps.push((i, k as usize));
+            let mode = c.mode();
+            if let (ControlMode::Mpc | ControlMode::Fallback, Some(data)) =
+                (mode, c.last_mpc_data())
+            {
+                let mpc = mode == ControlMode::Mpc;
+                recorded.push((i, data.clone(), mpc));
+                solving_steps.push((i, k as usize, mpc));
             }
         }
         fast_path_solves = ctrls.iter().fold((0, 0), |(f, n), c| {
@@ -97,8 +147,11 @@ pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, B
             (f + fast, n + all)
         });
     })?;
-    let mut fast_problems = 0;
-    let mut solve = |form: MpcForm, fast_path: bool| -> Result<Stats, BenchError> {
+    let solved = |st: SolveStatus| matches!(st, SolveStatus::Solved | SolveStatus::AlmostSolved);
+    let mut paths = (Paths::default(), Paths::default());
+    // Times of the full solve (and the relaxed one after a failed full solve) per recorded
+    // problem in `which`.
+    let mut solve = |form: MpcForm, fast_path: bool, mpc_only: bool| -> Result<Stats, BenchError> {
         let mut times = Vec::new();
         for i in 0..s.n_robots() {
             let c =
@@ -111,24 +164,39 @@ pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, B
             st.form = form;
             st.fast_path = fast_path;
             let mut mpc = Mpc::new(&d.model, st)?;
-            for (_, data) in recorded.iter().filter(|(j, _)| *j == i) {
+            for (_, data, mpc_mode) in recorded
+                .iter()
+                .filter(|(j, _, m)| *j == i && (*m || !mpc_only))
+            {
                 for r in 0..repeats {
                     let t0 = Instant::now();
                     let sol = mpc.solve(data, Variant::Full);
+                    let relaxed = (!solved(sol.status)).then(|| mpc.solve(data, Variant::Relaxed));
                     times.push(t0.elapsed().as_secs_f64() * 1e6);
                     if r == 0 && fast_path && form == MpcForm::Quadratic {
-                        fast_problems += usize::from(sol.fast);
+                        if *mpc_mode && mpc_only {
+                            paths.0.count(sol.path);
+                        }
+                        if !mpc_only {
+                            paths.1.count(sol.path);
+                        }
                     }
-                    std::hint::black_box(sol);
+                    std::hint::black_box((sol, relaxed));
                 }
             }
         }
         Ok(stats(times))
     };
-    let solve_socp = solve(MpcForm::Socp, true)?;
-    let solve_quadratic = solve(MpcForm::Quadratic, true)?;
-    let solve_socp_clarabel = solve(MpcForm::Socp, false)?;
-    let solve_quadratic_clarabel = solve(MpcForm::Quadratic, false)?;
+    let mut bench = |form, mpc_only| -> Result<SolveBench, BenchError> {
+        Ok(SolveBench {
+            as_run: solve(form, true, mpc_only)?,
+            clarabel_only: solve(form, false, mpc_only)?,
+        })
+    };
+    let mpc_socp = bench(MpcForm::Socp, true)?;
+    let mpc_quadratic = bench(MpcForm::Quadratic, true)?;
+    let all_socp = bench(MpcForm::Socp, false)?;
+    let all_quadratic = bench(MpcForm::Quadratic, false)?;
     let control_step = stats(
         series
             .robots
@@ -136,25 +204,36 @@ pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, B
             .flat_map(|r| r.step_ms.iter().map(|ms| ms * 1e3))
             .collect(),
     );
-    let control_step_mpc = stats(
-        mpc_steps
-            .iter()
-            .map(|&(i, k)| series.robots[i].step_ms[k] * 1e3)
-            .collect(),
-    );
+    let step_times = |mpc_only: bool| {
+        stats(
+            solving_steps
+                .iter()
+                .filter(|(_, _, m)| *m || !mpc_only)
+                .map(|&(i, k, _)| series.robots[i].step_ms[k] * 1e3)
+                .collect(),
+        )
+    };
+    let control_step_mpc = step_times(true);
+    let control_step_solving = step_times(false);
     let t0 = Instant::now();
     let all = experiment::run(s, d, &Method::ALL, steps, |_, _| {}, None)?;
     let experiment_seconds = t0.elapsed().as_secs_f64();
     std::hint::black_box(all);
     Ok(BenchReport {
-        solve_socp,
-        solve_quadratic,
-        solve_socp_clarabel,
-        solve_quadratic_clarabel,
-        fast_path_problems: (fast_problems, recorded.len()),
+        mpc_socp,
+        mpc_quadratic,
+        all_socp,
+        all_quadratic,
+        paths_mpc: paths.0,
+        paths_all: paths.1,
         fast_path_solves,
         control_step,
         control_step_mpc,
+        control_step_solving,
+        problems: (
+            recorded.iter().filter(|(_, _, m)| *m).count(),
+            recorded.len(),
+        ),
         experiment_seconds,
         experiment_methods: Method::ALL.len(),
         experiment_steps: steps,

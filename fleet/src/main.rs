@@ -849,18 +849,48 @@ fn bench(s: &Scenario, file: &Path, repeats: usize, out: Option<&Path>) -> anyho
         "{:<34} {:>7} {:>10} {:>10} {:>10} {:>10}",
         "us", "n", "median", "p90", "mean", "max"
     );
-    row("IDMPC solve, SOCP (24)", &r.solve_socp);
-    row("IDMPC solve, quadratic objective", &r.solve_quadratic);
-    row("  the same, Clarabel only: SOCP", &r.solve_socp_clarabel);
+    let (n_mpc, n_all) = r.problems;
     row(
-        "  the same, Clarabel only: quadratic",
-        &r.solve_quadratic_clarabel,
+        &format!("MPC-mode solve, SOCP ({n_mpc})"),
+        &r.mpc_socp.as_run,
     );
+    row("  Clarabel only", &r.mpc_socp.clarabel_only);
+    row(
+        &format!("MPC-mode solve, quadratic ({n_mpc})"),
+        &r.mpc_quadratic.as_run,
+    );
+    row("  Clarabel only", &r.mpc_quadratic.clarabel_only);
+    row(
+        &format!("every solving step, SOCP ({n_all})"),
+        &r.all_socp.as_run,
+    );
+    row("  Clarabel only", &r.all_socp.clarabel_only);
+    row(
+        &format!("every solving step, quad. ({n_all})"),
+        &r.all_quadratic.as_run,
+    );
+    row("  Clarabel only", &r.all_quadratic.clarabel_only);
     row("control step, one robot (all)", &r.control_step);
-    row("control step, one robot (SOCP)", &r.control_step_mpc);
+    row("control step, one robot (MPC mode)", &r.control_step_mpc);
+    row("control step, one robot (solving)", &r.control_step_solving);
+    let paths = |name: &str, p: &fleet::bench::Paths| {
+        println!(
+            "{name}: {} of {} without Clarabel (unconstrained {}, box {}, ellipsoid {}, \
+             proved infeasible {}), {} by Clarabel",
+            p.fast(),
+            p.total(),
+            p.unconstrained,
+            p.box_constrained,
+            p.ellipsoid,
+            p.certificate,
+            p.conic
+        );
+    };
+    paths("MPC-mode problems", &r.paths_mpc);
+    paths("every solving step's full problem", &r.paths_all);
     println!(
-        "fast path: {} of the {} recorded problems; {} of all {} solves of the ADRFC run",
-        r.fast_path_problems.0, r.fast_path_problems.1, r.fast_path_solves.0, r.fast_path_solves.1
+        "the ADRFC run: {} of all {} solves (full and relaxed) by the fast path",
+        r.fast_path_solves.0, r.fast_path_solves.1
     );
     println!(
         "experiment: {} methods x {} steps in {:.2} s",
@@ -1426,17 +1456,18 @@ fn report(file: &Path, scenario: Option<&Path>, out: Option<&Path>) -> anyhow::R
     let rule = r.metrics.rule;
     Ok(match (r.metrics.convergence_step, r.metrics.below_from) {
         (Some(_), _) if r.complete_steps > 0 => ExitCode::SUCCESS,
-        // Shorter than the hold: the rule cannot decide either way; said, and not a failure.
-        (None, below) if r.complete_steps < u64::from(rule.hold) => {
+        // E_f below the threshold at the end of a run shorter than the paper scenarios' length
+        // (twice the hold): the rule cannot decide yet; said, and not a failure.
+        (None, Some(_)) if r.complete_steps < 2 * u64::from(rule.hold) => {
             println!(
-                "convergence not judged: the run has {} complete steps, fewer than the {} that \
-                 the rule needs below {} (experiment.convergence_hold){}",
+                "convergence not judged: E_f stays below {} from step {} to the end of {} complete \
+                 steps, fewer than the {} the rule needs below it (experiment.convergence_hold); \
+                 run at least {} steps to judge",
+                rule.threshold,
+                r.below_from_at.unwrap_or(0),
                 r.complete_steps,
                 rule.hold,
-                rule.threshold,
-                below.map_or(String::new(), |k| format!(
-                    "; E_f stays below from step {k}"
-                ))
+                2 * u64::from(rule.hold)
             );
             ExitCode::SUCCESS
         }

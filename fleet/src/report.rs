@@ -147,6 +147,8 @@ pub fn from_messages<'a>(
             rs.mode.push(st.mode);
             rs.solver_status.push(st.solver_status);
             rs.nash_rounds.push(st.nash_rounds);
+            // The time in the step's Nash rounds, as the controller measured it (recordings made
+            // before `solve_time` meant that hold the whole step's compute time here).
             rs.step_ms.push(st.solve_time * 1e3);
             rs.late_plans.push(t.late.len() as u32);
             rs.stepped.push(true);

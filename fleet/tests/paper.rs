@@ -150,6 +150,9 @@ fn socp_and_quadratic_forms_give_the_same_first_input() {
         let c = controller::online::node::RobotController::new(s, d, Method::Adrfc, i).unwrap();
         let mut st = c.mpc_setup().unwrap().clone();
         st.form = form;
+        // Clarabel in both forms: the fast path would answer most problems the same way in
+        // both, and compare itself with itself.
+        st.fast_path = false;
         Mpc::new(&d.model, st).unwrap()
     };
     // The input curvature: the cost (14) is at least as convex in U as sum_l u_l'R u_l.

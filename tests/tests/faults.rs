@@ -79,7 +79,7 @@ macro_rules! messages {
 }
 
 #[test]
-fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_converges() {
+fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_gathers() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let net = Net::new("faults-loss");
     let out = tmp("faults-loss");

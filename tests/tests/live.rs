@@ -142,7 +142,7 @@ const REALTIME_CONVERGED_BY: u64 = 300;
 const REALTIME_STEPS: u64 = 400;
 
 #[test]
-fn a_real_time_live_run_converges() {
+fn a_real_time_live_run_gathers_and_stays_below_the_threshold() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let net = Net::new("realtime");
     let out = tmp("realtime");

@@ -72,14 +72,34 @@ pub struct MpcSolution {
     /// Largest amount by which the solver's own answer left U (before the clip to U).
     pub box_violation: f64,
     /// The objective as the solver saw it (SOCP: the epigraph gamma of the whole cost;
-    /// quadratic form: the cost less its constant part), to which its duality gap applies.
+    /// quadratic form: the cost less its constant part), to which its duality gap applies; on
+    /// the exact fast path, the cost itself (no gap).
     pub objective: f64,
     /// max(1, |b| + |x| + |s|) (infinity norms) of the solver's answer: Clarabel stops when its
     /// primal residual, and so the box violation, is at most 1e-8 of this (in its equilibrated
-    /// coordinates).
+    /// coordinates). 1 on the exact fast path, whose answer is in U exactly.
     pub residual_scale: f64,
-    /// The answer is the unconstrained minimiser, which met U and (19d): no conic solve ran.
+    /// The answer came from the exact fast path (or its infeasibility certificate): no conic
+    /// solve ran.
     pub fast: bool,
+    /// Which way the answer was found.
+    pub path: SolvePath,
+}
+
+/// How a solve was answered.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SolvePath {
+    /// The unconstrained minimiser (in U, meeting (19d)).
+    Unconstrained,
+    /// The box-constrained minimiser (U binds; meeting (19d)).
+    Box,
+    /// The minimiser on the terminal ellipsoid ((19d) binds; in U).
+    Ellipsoid,
+    /// Clarabel.
+    #[default]
+    Conic,
+    /// (19d) proved unreachable under U by a lower bound (no conic solve).
+    Certificate,
 }
 
 fn status_of(s: SolverStatus) -> SolveStatus {
@@ -336,7 +356,7 @@ impl Mpc {
                 })
                 .sum()
         };
-        let done = |u: Vec<V2>, phi: Vec<V3>| {
+        let done = |u: Vec<V2>, phi: Vec<V3>, path: SolvePath| {
             let cost = self.cost(data, &u, &phi);
             Some(MpcSolution {
                 status: SolveStatus::Solved,
@@ -348,6 +368,7 @@ impl Mpc {
                 objective: cost,
                 residual_scale: 1.0,
                 fast: true,
+                path,
             })
         };
         let chunks = |x: &[f64]| -> Vec<V2> { x.chunks(2).map(|c| [c[0], c[1]]).collect() };
@@ -355,7 +376,7 @@ impl Mpc {
         let phi = self.rollout(data, &u);
         let free_level = if terminal { level(&phi) } else { 0.0 };
         if in_box(&x) && free_level <= 1.0 {
-            return done(u, phi);
+            return done(u, phi, SolvePath::Unconstrained);
         }
         if !in_box(&x) {
             // U binds: the box-constrained minimiser, then (19d) checked at it.
@@ -368,7 +389,7 @@ impl Mpc {
             if terminal && !level(&phi).le(&1.0) {
                 return None;
             }
-            return done(u, phi);
+            return done(u, phi, SolvePath::Box);
         }
         if !terminal || free_level.is_nan() || free_level <= 1.0 {
             return None;
@@ -432,7 +453,64 @@ impl Mpc {
         if !level(&phi).le(&(1.0 + 1e-9)) {
             return None;
         }
-        done(u, phi)
+        done(u, phi, SolvePath::Ellipsoid)
+    }
+
+    /// An exact certificate that (19d) cannot be met by any U in the box: for every y,
+    /// |M U + c|^2 >= 2 y'(M U + c) - |y|^2, and the right side's minimum over the box is
+    /// 2 y'c - |y|^2 + 2 sum_j min(l_j (M'y)_j, u_j (M'y)_j). If that exceeds 1 for some y, the
+    /// full problem is infeasible. y is the residual M U + c after a few projected-gradient
+    /// steps on |M U + c|^2 over the box (any y gives a valid bound; a good one a tight bound).
+    /// False means only "not proved": Clarabel decides.
+    pub fn terminal_unreachable(&self, data: &MpcData) -> bool {
+        let p = self.setup.horizon;
+        let f = self.free_response(data);
+        let fp = &f[3 * (p - 1)..];
+        let c: Vec<f64> = (0..3)
+            .map(|r| (0..3).map(|k| self.p3_half[(r, k)] * fp[k]).sum())
+            .collect();
+        let (lo, hi) = (
+            |j: usize| self.setup.u_min[j % 2],
+            |j: usize| self.setup.u_max[j % 2],
+        );
+        let resid = |u: &[f64]| -> Vec<f64> {
+            (0..3)
+                .map(|r| {
+                    c[r] + (0..self.n_u)
+                        .map(|j| self.m_term[(r, j)] * u[j])
+                        .sum::<f64>()
+                })
+                .collect()
+        };
+        // Step 1 / |M|_F^2 keeps the projected gradient steps stable (|M|_2 <= |M|_F).
+        let norm2: f64 = (0..3)
+            .flat_map(|r| (0..self.n_u).map(move |j| (r, j)))
+            .map(|(r, j)| self.m_term[(r, j)].powi(2))
+            .sum();
+        if !(norm2.is_finite() && norm2 > 0.0) {
+            return false;
+        }
+        let mut u: Vec<f64> = (0..self.n_u).map(|j| 0.0f64.clamp(lo(j), hi(j))).collect();
+        for _ in 0..30 {
+            let z = resid(&u);
+            for (j, uj) in u.iter_mut().enumerate() {
+                let g: f64 = (0..3).map(|r| self.m_term[(r, j)] * z[r]).sum();
+                *uj = (*uj - g / norm2).clamp(lo(j), hi(j));
+            }
+        }
+        let y = resid(&u);
+        let bound = 2.0 * (0..3).map(|r| y[r] * c[r]).sum::<f64>()
+            - (0..3).map(|r| y[r] * y[r]).sum::<f64>()
+            + 2.0
+                * (0..self.n_u)
+                    .map(|j| {
+                        let mty: f64 = (0..3).map(|r| self.m_term[(r, j)] * y[r]).sum();
+                        (lo(j) * mty).min(hi(j) * mty)
+                    })
+                    .sum::<f64>();
+        // A margin against rounding in the bound, and above the 1e-8 to which Clarabel meets
+        // (19d) when it solves a problem at the edge.
+        bound.is_finite() && bound > 1.0 + 1e-6
     }
 
     /// The b vector (and, in the quadratic form, q) for the current data.
@@ -484,6 +562,14 @@ impl Mpc {
         if self.setup.fast_path {
             if let Some(sol) = self.exact_fast_path(data, terminal) {
                 return sol;
+            }
+            if terminal && self.terminal_unreachable(data) {
+                return MpcSolution {
+                    status: SolveStatus::Infeasible,
+                    path: SolvePath::Certificate,
+                    fast: true,
+                    ..self.failed(data)
+                };
             }
         }
         let (b, q) = self.vectors(data, terminal);
@@ -537,6 +623,7 @@ impl Mpc {
             objective,
             residual_scale,
             fast: false,
+            path: SolvePath::Conic,
         }
     }
 
@@ -551,6 +638,7 @@ impl Mpc {
             objective: f64::NAN,
             residual_scale: f64::NAN,
             fast: false,
+            path: SolvePath::Conic,
         }
     }
 
@@ -1123,7 +1211,8 @@ mod tests {
             let b = slow.solve(&large, Variant::Relaxed);
             let q =
                 mpc(&qm(), 1.0, lo, hi, MpcForm::Quadratic, false).solve(&large, Variant::Relaxed);
-            assert!(a.fast && !b.fast && solved(b.status) && q.status == SolveStatus::Solved);
+            assert!(a.path == SolvePath::Box && !b.fast && solved(b.status));
+            assert_eq!(q.status, SolveStatus::Solved);
             assert!(
                 a.cost <= b.cost.min(q.cost) * (1.0 + 1e-12),
                 "{} {} {}",
@@ -1142,9 +1231,51 @@ mod tests {
                     assert!((a.u[l][i] - q.u[l][i]).abs() < 1e-5, "{form:?} {a:?} {q:?}");
                 }
             }
+            // A tiny terminal set far out: no fast answer; the certificate proves (19d)
+            // unreachable, and Clarabel, asked itself, agrees.
             let mut tiny = mpc(&qm(), 1e4, lo, hi, form, true);
             assert!(tiny.exact_fast_path(&large, true).is_none());
-            assert!(!tiny.solve(&large, Variant::Full).fast);
+            let cert = tiny.solve(&large, Variant::Full);
+            assert_eq!(
+                (cert.status, cert.path),
+                (SolveStatus::Infeasible, SolvePath::Certificate)
+            );
+            let mut conic = mpc(&qm(), 1e4, lo, hi, form, false);
+            assert_eq!(
+                conic.solve(&large, Variant::Full).status,
+                SolveStatus::Infeasible
+            );
+            // Sound everywhere: wherever it claims (19d) unreachable, Clarabel finds the full
+            // problem infeasible; and where Clarabel solves it, nothing is claimed.
+            let (mut claims, mut solvable) = (0, 0);
+            for scale in [0.05, 0.2, 0.5, 1.0, 1.5] {
+                for p3 in [1.0, 1e2, 1e4] {
+                    let d = data(
+                        [1.2 * scale, -0.8 * scale, 0.9 * scale],
+                        [0.0; 3],
+                        vec![0.0; 7],
+                    );
+                    let cert = mpc(&qm(), p3, lo, hi, form, true).terminal_unreachable(&d);
+                    let st = mpc(&qm(), p3, lo, hi, form, false)
+                        .solve(&d, Variant::Full)
+                        .status;
+                    if cert {
+                        claims += 1;
+                        assert_eq!(st, SolveStatus::Infeasible, "{form:?} {scale} {p3}");
+                    }
+                    if solved(st) {
+                        solvable += 1;
+                        assert!(!cert);
+                    }
+                }
+            }
+            assert!(
+                claims >= 3 && solvable >= 3,
+                "{claims} claims, {solvable} solvable"
+            );
+            let near = data([0.01, 0.0, 0.0], [0.0; 3], vec![0.0; 7]);
+            assert!(!tiny.terminal_unreachable(&near));
+            assert!(solved(conic.solve(&near, Variant::Full).status));
         }
     }
 }

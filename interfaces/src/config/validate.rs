@@ -423,6 +423,8 @@ impl Scenario {
         }
         for r in &self.robots {
             if let Some(period) = r.disturbance.period_steps() {
+                // (2 pi / (pi / 100) is 199.99999999999997 in floating point: rounded first.)
+                let period = (period * 1e9).round() / 1e9;
                 if hold < period.ceil() {
                     v.err(
                         "experiment.convergence_hold",

@@ -431,28 +431,26 @@ impl Default for Ranges {
     }
 }
 
-/// SplitMix64: a small, seedable, portable generator (the same draws on every machine).
+/// The study's generator: the stack's SplitMix64, seeded per draw by (seed, draw index).
 #[derive(Debug, Clone)]
-pub struct Rng(u64);
+pub struct Rng(interfaces::rng::SplitMix64);
 
 impl Rng {
     pub fn new(seed: u64, stream: u64) -> Rng {
-        let mut r = Rng(seed ^ stream.wrapping_mul(0xd1b5_4a32_d192_ed03));
+        let mut r = Rng(interfaces::rng::SplitMix64::new(
+            seed ^ stream.wrapping_mul(0xd1b5_4a32_d192_ed03),
+        ));
         r.next_u64();
         r
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in [0, 1).
     pub fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.uniform()
     }
 
     /// Uniform in [-r, r).

@@ -13,6 +13,7 @@ pub mod ids;
 pub mod keys;
 pub mod msg;
 pub mod net;
+pub mod rng;
 pub mod telemetry;
 
 pub use ids::{Component, Header, RobotId, Sender, Stamp};

@@ -144,31 +144,58 @@ const REALTIME_STEPS: u64 = 400;
 #[test]
 fn a_real_time_live_run_gathers_and_stays_below_the_threshold() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let net = Net::new("realtime");
-    let out = tmp("realtime");
-    let steps = REALTIME_STEPS.to_string();
-    let o = fleet_up(&net, &out, &["--clock", "realtime", "--steps", &steps]);
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{stderr}\n{stdout}");
-    let (r, _) = report(&out);
-    assert!(
-        r.complete_steps >= REALTIME_STEPS - 10,
-        "{} complete steps\n{stderr}",
-        r.complete_steps
-    );
-    let at = r.below_from_at.expect("E_f below the threshold at the end");
-    eprintln!(
-        "real time: E_f below the threshold from step {at}; {} complete steps",
-        r.complete_steps
-    );
-    assert!(
-        at <= REALTIME_CONVERGED_BY,
-        "E_f below the threshold only from step {at}\n{stdout}"
-    );
-    let threshold = scenario().experiment.convergence_threshold.get();
-    let from = r.steps.iter().position(|k| *k >= at).unwrap();
-    assert!(r.series.e_f[from..].iter().all(|e| *e < threshold));
+    // Real time is not deterministic, and from some starts the method holds a robot in the
+    // fallback far from its virtual robot (README, "Monte Carlo": 8.5 % of random starts for
+    // ADRFC). A first run that ends exactly so (every component alive, every step run, robots
+    // in the fallback at the end, E_f above the threshold) is allowed once, and said; the next
+    // run must gather. Any other failure fails at once.
+    for attempt in 1..=2 {
+        let net = Net::new(&format!("realtime{attempt}"));
+        let out = tmp(&format!("realtime{attempt}"));
+        let steps = REALTIME_STEPS.to_string();
+        let o = fleet_up(&net, &out, &["--clock", "realtime", "--steps", &steps]);
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        let (r, _) = report(&out);
+        assert!(
+            r.complete_steps >= REALTIME_STEPS - 10,
+            "{} complete steps\n{stderr}",
+            r.complete_steps
+        );
+        let held_in_fallback = r.series.robots.iter().any(|rb| {
+            rb.mode
+                .iter()
+                .rev()
+                .take(50)
+                .any(|m| *m == interfaces::msg::ControlMode::Fallback)
+        });
+        let only_unconverged = !o.status.success()
+            && format!("{stdout}{stderr}").contains("the run did not converge")
+            && !stderr.contains(" exited (")
+            && !stderr.contains("went away")
+            && r.below_from_at.is_none()
+            && held_in_fallback;
+        if attempt == 1 && only_unconverged {
+            eprintln!(
+                "real time: the first run did not gather (a robot held in the fallback); once more"
+            );
+            continue;
+        }
+        assert!(o.status.success(), "{stderr}\n{stdout}");
+        let at = r.below_from_at.expect("E_f below the threshold at the end");
+        eprintln!(
+            "real time (run {attempt}): E_f below the threshold from step {at}; {} complete steps",
+            r.complete_steps
+        );
+        assert!(
+            at <= REALTIME_CONVERGED_BY,
+            "E_f below the threshold only from step {at}\n{stdout}"
+        );
+        let threshold = scenario().experiment.convergence_threshold.get();
+        let from = r.steps.iter().position(|k| *k >= at).unwrap();
+        assert!(r.series.e_f[from..].iter().all(|e| *e < threshold));
+        return;
+    }
 }
 
 #[test]

@@ -1391,14 +1391,7 @@ fn report(file: &Path, scenario: Option<&Path>, out: Option<&Path>) -> anyhow::R
             )
         })?,
     };
-    let keys = recorder::convert::keys_of(&rec);
-    let r = fleet::report::from_messages(
-        &s,
-        &keys,
-        rec.messages
-            .iter()
-            .map(|m| (m.topic.as_str(), m.data.as_slice())),
-    );
+    let r = fleet::report::of_recording(&s, &rec);
     let method = rec
         .metadata
         .get(recorder::sink::meta::METHOD)

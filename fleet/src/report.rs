@@ -76,6 +76,18 @@ impl RunReport {
 }
 
 /// Rebuilds the series of a run from its recorded messages `(topic, payload)` (any order).
+/// The report of a recording read whole (its channels' keys taken from the recording).
+pub fn of_recording(s: &Scenario, rec: &recorder::read::Recording) -> RunReport {
+    let keys = recorder::convert::keys_of(rec);
+    from_messages(
+        s,
+        &keys,
+        rec.messages
+            .iter()
+            .map(|m| (m.topic.as_str(), m.data.as_slice())),
+    )
+}
+
 pub fn from_messages<'a>(
     s: &Scenario,
     keys: &Keys,

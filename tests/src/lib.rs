@@ -118,14 +118,25 @@ pub fn load_run(
     out: &Path,
 ) -> (fleet::report::RunReport, recorder::read::Recording) {
     let rec = recorder::read::load(&out.join("run.mcap")).unwrap();
-    let keys = recorder::convert::keys_of(&rec);
     let s = interfaces::config::Scenario::from_file(scenario).unwrap();
-    let r = fleet::report::from_messages(
-        &s,
-        &keys,
-        rec.messages
+    (fleet::report::of_recording(&s, &rec), rec)
+}
+
+/// Whether a real-time `fleet up` failed only the way the method can from some starts (README,
+/// "Monte Carlo"): it said the run did not converge, no component exited or went away, E_f is
+/// above the threshold at the end, and a robot was in the fallback in the last 50 steps.
+/// `ok` is its exit status, `output` its stdout and stderr.
+pub fn held_in_the_fallback(ok: bool, output: &str, r: &fleet::report::RunReport) -> bool {
+    let in_fallback = r.series.robots.iter().any(|rb| {
+        rb.mode
             .iter()
-            .map(|m| (m.topic.as_str(), m.data.as_slice())),
-    );
-    (r, rec)
+            .rev()
+            .take(50)
+            .any(|m| *m == interfaces::msg::ControlMode::Fallback)
+    });
+    !ok && output.contains("the run did not converge")
+        && !output.contains(" exited (")
+        && !output.contains("went away")
+        && r.below_from_at.is_none()
+        && in_fallback
 }

@@ -105,19 +105,7 @@ fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_gathers() {
         let (ok, stderr) =
             fleet_up_status(&net, &scenario, &run_out, steps, &["--deadline", "0.1"]);
         let (r, rec) = e2e_tests::load_run(&scenario, &run_out);
-        let held_in_fallback = r.series.robots.iter().any(|rb| {
-            rb.mode
-                .iter()
-                .rev()
-                .take(50)
-                .any(|m| *m == interfaces::msg::ControlMode::Fallback)
-        });
-        let only_unconverged = !ok
-            && stderr.contains("the run did not converge")
-            && !stderr.contains(" exited (")
-            && !stderr.contains("went away")
-            && r.below_from_at.is_none()
-            && held_in_fallback;
+        let only_unconverged = e2e_tests::held_in_the_fallback(ok, &stderr, &r);
         if attempt == 1 && only_unconverged {
             eprintln!("the first run did not gather (a robot held in the fallback); once more");
             attempt += 1;

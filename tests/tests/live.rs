@@ -162,19 +162,8 @@ fn a_real_time_live_run_gathers_and_stays_below_the_threshold() {
             "{} complete steps\n{stderr}",
             r.complete_steps
         );
-        let held_in_fallback = r.series.robots.iter().any(|rb| {
-            rb.mode
-                .iter()
-                .rev()
-                .take(50)
-                .any(|m| *m == interfaces::msg::ControlMode::Fallback)
-        });
-        let only_unconverged = !o.status.success()
-            && format!("{stdout}{stderr}").contains("the run did not converge")
-            && !stderr.contains(" exited (")
-            && !stderr.contains("went away")
-            && r.below_from_at.is_none()
-            && held_in_fallback;
+        let only_unconverged =
+            e2e_tests::held_in_the_fallback(o.status.success(), &format!("{stdout}{stderr}"), &r);
         if attempt == 1 && only_unconverged {
             eprintln!(
                 "real time: the first run did not gather (a robot held in the fallback); once more"

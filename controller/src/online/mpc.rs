@@ -403,8 +403,7 @@ impl Mpc {
         if !self.s_vals.iter().all(|v| *v > 0.0) {
             return None;
         }
-        let fp = self.free_response(data);
-        let fp = &fp[3 * (self.setup.horizon - 1)..];
+        let fp = &f[3 * (self.setup.horizon - 1)..];
         let z0: Vec<f64> = (0..3)
             .map(|r| {
                 (0..3).map(|c| self.p3_half[(r, c)] * fp[c]).sum::<f64>()

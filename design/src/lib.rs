@@ -231,6 +231,9 @@ struct Setting {
     topology: Topology,
     m: Mat<f64>,
     eigenvalues_m: Vec<f64>,
+    /// The eigenvalues at which (13) is imposed: the smallest and the largest (see
+    /// [`problems::extreme_eigenvalues`]).
+    lmi_lambdas: Vec<f64>,
     lambda_max: f64,
 }
 
@@ -246,6 +249,7 @@ fn setting(s: &Scenario) -> Result<Setting, DesignError> {
         return Err(DesignError::SingularM(lambda_min));
     }
     let lambda_max = eigenvalues_m.last().copied().unwrap_or(f64::NAN);
+    let lmi_lambdas = problems::extreme_eigenvalues(&eigenvalues_m);
     Ok(Setting {
         model,
         q: diag(&d.q.map(|x| x.get())),
@@ -253,6 +257,7 @@ fn setting(s: &Scenario) -> Result<Setting, DesignError> {
         topology,
         m,
         eigenvalues_m,
+        lmi_lambdas,
         lambda_max,
     })
 }
@@ -275,7 +280,7 @@ fn theorem1(
 ) -> Result<Theorem1, DesignError> {
     let d = &s.design;
     let c = &d.corrections;
-    let (model, eigenvalues_m) = (&st.model, &st.eigenvalues_m);
+    let (model, eigenvalues_m) = (&st.model, &st.lmi_lambdas);
     let die = problems::die_matrices(model, d.varpi.get());
     let (eps, tau) = (d.epsilon.get(), d.lmi_margin.get());
     let start13 = vec![controller::linalg::eye(3), controller::linalg::eye(1)];

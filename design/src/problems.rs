@@ -50,6 +50,21 @@ pub fn die_error_matrix(m: &ErrorModel, d: &DieMatrices, h: &Mat<f64>, lambda: f
     })
 }
 
+/// The eigenvalues of M at which (13) is imposed: the smallest and the largest (one when they
+/// are equal). CHOICE (the paper imposes (13) for every lambda_i): Theta^i is affine in lambda_i
+/// (lambda_i enters Th12 and Th13 only, multiplying W). For fixed P1, P2, W and any
+/// lambda = s lambda_min + (1 - s) lambda_max with s in [0, 1], Theta(lambda) equals
+/// s Theta(lambda_min) + (1 - s) Theta(lambda_max), which is <= -tau I whenever both ends are.
+/// The two LMIs therefore have exactly the feasible set of all N, and the problem's size no
+/// longer grows with N. `certificates::die_stability` still checks every eigenvalue.
+pub fn extreme_eigenvalues(sorted: &[f64]) -> Vec<f64> {
+    match (sorted.first(), sorted.last()) {
+        (Some(&lo), Some(&hi)) if hi != lo => vec![lo, hi],
+        (Some(&lo), _) => vec![lo],
+        _ => Vec::new(),
+    }
+}
+
 /// The blocks of Theta^i of Theorem 1 (13) as affine expressions in P1, P2 and W, for one
 /// eigenvalue lambda_i; `eps` is the constant -epsilon I block.
 fn theta_13_blocks(

@@ -7,6 +7,7 @@ pub mod bench_estop;
 pub mod bench_live;
 pub mod experiment;
 pub mod fuzz_bench;
+pub mod generate;
 pub mod mavlink_gw;
 pub mod metrics;
 pub mod ops;

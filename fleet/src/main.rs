@@ -33,6 +33,28 @@ struct ArmArgs {
     net: interfaces::cli::NetArgs,
 }
 
+/// The scenario generators of `fleet scenario`.
+#[derive(Subcommand, Debug)]
+enum ScenarioKind {
+    /// N robots with VMRs evenly spaced on the paper's reference circle, the paper's limits,
+    /// design and disturbance profiles (cycled), seeded start offsets within +-0.3 m and
+    /// +-0.3 rad. The output validates and runs as it is.
+    Circle {
+        /// Number of robots (2 to 250).
+        #[arg(long)]
+        robots: usize,
+        /// Communication graph.
+        #[arg(long, value_enum, default_value = "line")]
+        topology: fleet::generate::Topology,
+        /// Which robots hear the virtual leader: first (g_1 = 1 only) or all (G = I).
+        #[arg(long, value_enum, default_value = "all")]
+        pinning: fleet::generate::Pinning,
+        /// Seed of the start offsets (and the scenario's `seed`).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Run the live stack of a scenario on this machine, each component its own OS process on
@@ -339,6 +361,9 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Generate a scenario and print it as TOML (`fleet scenario circle --robots 16 > c16.toml`).
+    #[command(subcommand)]
+    Scenario(ScenarioKind),
     /// Benchmark the online controller on a scenario: one IDMPC solve in each conic form on the
     /// problems ADRFC solves, one robot's control step, and the whole experiment of every method.
     /// Prints a table and writes the numbers as JSON to <OUT> if given.
@@ -519,6 +544,26 @@ fn main() -> ExitCode {
             Err(e) => {
                 eprintln!("error: {e:#}");
                 ExitCode::from(1)
+            }
+        },
+        Command::Scenario(ScenarioKind::Circle {
+            robots,
+            topology,
+            pinning,
+            seed,
+        }) => match fleet::generate::circle(fleet::generate::Circle {
+            robots,
+            topology,
+            pinning,
+            seed,
+        }) {
+            Ok(text) => {
+                print!("{text}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(2)
             }
         },
         Command::Bench {

@@ -99,8 +99,9 @@ pub fn design_of(s: &Scenario) -> Result<Certified, String> {
     Ok(full.certified(s))
 }
 
+/// One case of a study, on one thread (the study runs its cases in parallel).
 fn run_one(s: &Scenario, d: &Certified, m: Method, steps: u64) -> Result<RunSummary, RunError> {
-    let series = world::run_method(s, d, m, steps, |_, _| {})?;
+    let series = world::run_method_on(s, d, m, steps, &mut world::NoWatch, 1)?;
     Ok(RunSummary::of(m, &metrics::compute(&series, Rule::of(s))))
 }
 

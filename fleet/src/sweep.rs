@@ -124,7 +124,8 @@ pub struct SweepResults {
     pub cases: Vec<CaseResult>,
 }
 
-/// Runs every case; `progress(i, n, result)` after each.
+/// Runs every case, on every core (each case's run on one thread; the results are in case
+/// order and do not depend on the threads); `progress(done, n, result)` as cases finish.
 pub fn run(
     s: &Scenario,
     d: &Certified,
@@ -133,10 +134,10 @@ pub fn run(
 ) -> Result<SweepResults, RunError> {
     let rule = metrics::Rule::of(s);
     let cases = plan.cases();
-    let mut out = Vec::with_capacity(cases.len());
-    for (i, &(m, case)) in cases.iter().enumerate() {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let one = |&(m, case): &(Method, Case)| -> Result<CaseResult, RunError> {
         let faulted = case.apply(s);
-        let series = world::run_method(&faulted, d, m, plan.steps, |_, _| {})?;
+        let series = world::run_method_on(&faulted, d, m, plan.steps, &mut world::NoWatch, 1)?;
         let metrics = metrics::compute(&series, rule);
         let late_plans = series
             .robots
@@ -150,7 +151,7 @@ pub fn run(
             .flat_map(|r| r.stepped.iter())
             .filter(|x| !**x)
             .count() as u64;
-        let r = CaseResult {
+        Ok(CaseResult {
             method: m.name().to_owned(),
             case,
             converged: metrics.convergence_step.is_some(),
@@ -158,10 +159,14 @@ pub fn run(
             late_plans,
             missed_steps,
             e_f: series.e_f,
-        };
-        progress(i + 1, cases.len(), &r);
-        out.push(r);
-    }
+        })
+    };
+    let results = crate::study::parallel(&cases, threads, one, |done, n, r| {
+        if let Ok(r) = r {
+            progress(done, n, r);
+        }
+    });
+    let out = results.into_iter().collect::<Result<Vec<_>, _>>()?;
     Ok(SweepResults {
         scenario: s.name.clone(),
         seed: s.faults.seed.unwrap_or(s.seed),

@@ -49,6 +49,11 @@ pub trait Watch {
     fn message(&mut self, _robot: RobotId, _stream: Stream, _payload: &[u8], _time_ns: u64) {}
 }
 
+/// A watch that sees nothing.
+#[derive(Debug)]
+pub struct NoWatch;
+impl Watch for NoWatch {}
+
 /// A closure called after every step's Nash rounds.
 struct OnStep<F>(F);
 
@@ -150,7 +155,8 @@ pub fn run_method(
     run_method_with(s, d, method, steps, &mut OnStep(on_step))
 }
 
-/// [`run_method`] shown to any [`Watch`] (a recording sees every message).
+/// [`run_method`] shown to any [`Watch`] (a recording sees every message), on
+/// [`default_threads`] threads.
 pub fn run_method_with(
     s: &Scenario,
     d: &Certified,
@@ -158,6 +164,76 @@ pub fn run_method_with(
     steps: u64,
     watch: &mut dyn Watch,
 ) -> Result<Series, RunError> {
+    let threads = default_threads(s.n_robots());
+    run_method_on(s, d, method, steps, watch, threads)
+}
+
+/// Below this many robots a Nash round takes less time than handing it to other threads.
+pub const PARALLEL_FROM_ROBOTS: usize = 8;
+
+/// The threads a lockstep run uses by default: every core from [`PARALLEL_FROM_ROBOTS`] robots
+/// on, else one.
+pub fn default_threads(n_robots: usize) -> usize {
+    if n_robots >= PARALLEL_FROM_ROBOTS {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        1
+    }
+}
+
+/// Where a Nash round's solves run: on the calling thread, or on a pool of threads. Either way
+/// each robot's solve sees the same inputs, so the run is bit for bit the same.
+#[derive(Debug)]
+enum Pool {
+    Sequential,
+    Threads(rayon::ThreadPool),
+}
+
+impl Pool {
+    fn new(threads: usize) -> Pool {
+        if threads <= 1 {
+            return Pool::Sequential;
+        }
+        match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+            Ok(p) => Pool::Threads(p),
+            // No threads to be had: the same run on this one.
+            Err(_) => Pool::Sequential,
+        }
+    }
+
+    /// `f(i, &mut items[i])` for every i, results in index order.
+    fn map<T: Send, R: Send>(
+        &self,
+        items: &mut [T],
+        f: impl Fn(usize, &mut T) -> R + Sync,
+    ) -> Vec<R> {
+        match self {
+            Pool::Sequential => items.iter_mut().enumerate().map(|(i, t)| f(i, t)).collect(),
+            Pool::Threads(p) => {
+                use rayon::prelude::*;
+                p.install(|| {
+                    items
+                        .par_iter_mut()
+                        .enumerate()
+                        .map(|(i, t)| f(i, t))
+                        .collect()
+                })
+            }
+        }
+    }
+}
+
+/// [`run_method_with`] on `threads` threads (1: sequential). The Nash rounds' solves run in
+/// parallel; the series is the same for every `threads` (test `parallel_runs_equal_sequential`).
+pub fn run_method_on(
+    s: &Scenario,
+    d: &Certified,
+    method: Method,
+    steps: u64,
+    watch: &mut dyn Watch,
+    threads: usize,
+) -> Result<Series, RunError> {
+    let pool = Pool::new(threads);
     let tracing = watch.wants_messages();
     let ts = s.sampling_period.get();
     let n = s.n_robots();
@@ -314,16 +390,20 @@ pub fn run_method_with(
         for q in 1..=q_max {
             let mut changes = vec![0.0f64; n];
             let mut cut = vec![false; n];
+            // CHOICE: every robot's inputs of round q are taken from the plan books as they
+            // stand when the round starts, so the robots of a round are independent and run
+            // in parallel; a late plan's replacement is the neighbour's newest plan filed
+            // before the round (never one of the same round, whatever the robots' order).
+            let mut inputs: Vec<Vec<Plan>> = vec![Vec::new(); n];
             for i in (0..n).filter(|&i| active[i]) {
                 let book = &net.books[i];
-                let mut inputs: Vec<Plan> = Vec::new();
                 for &j in &awaited[i] {
                     match book.input_for_round(j, k, q) {
-                        Some(p) => inputs.push(p.clone()),
+                        Some(p) => inputs[i].push(p.clone()),
                         None => {
                             late[i].push(j);
                             cut[i] = true;
-                            inputs.extend(
+                            inputs[i].extend(
                                 book.newest_of(j, k)
                                     .cloned()
                                     .or_else(|| book.newest_before(j, k).map(|p| shifted(p, k))),
@@ -331,9 +411,18 @@ pub fn run_method_with(
                         }
                     }
                 }
-                let t0 = Instant::now();
-                let r = ctrls[i].nash_round(q, &inputs);
-                let dt = t0.elapsed().as_secs_f64();
+            }
+            let results = pool.map(&mut ctrls, |i, c| {
+                active[i].then(|| {
+                    let t0 = Instant::now();
+                    let r = c.nash_round(q, &inputs[i]);
+                    (r, t0.elapsed().as_secs_f64())
+                })
+            });
+            for (i, (result, inputs)) in results.into_iter().zip(inputs).enumerate() {
+                let Some((r, dt)) = result else {
+                    continue;
+                };
                 ms[i] += dt * 1e3;
                 solve_s[i] += dt;
                 changes[i] = r.change;
@@ -345,7 +434,7 @@ pub fn run_method_with(
                         change: r.change,
                     });
                 }
-                // Filed at once: the other robots' round q asks for round q - 1 plans.
+                // Filed after the round: the other robots' round q + 1 asks for these.
                 let plan = publish(watch, ids[i], Stream::Plan, stamp.0, &r.plan)?;
                 net.send_plan(&neighbours[i], &index, &down, &plan);
             }

@@ -1,0 +1,390 @@
+//! `fleet scenario circle`: paper-like scenarios of N robots, written as commented TOML.
+//!
+//! The VMRs sit evenly on the paper's reference circle (radius 2 m around (1, 1)), robot 1 at
+//! the angle 3 pi/4 of the paper's robot 1 and the others following clockwise, each with the
+//! counter-clockwise tangent heading; theta^r_ij is the angle difference of the two VMRs, so
+//! the formation is the VMRs' own. Everything else (limits, design, online and experiment
+//! parameters) is the paper scenario's.
+
+use interfaces::angle::wrap;
+use interfaces::rng::SplitMix64;
+use std::f64::consts::PI;
+use std::fmt::Write as _;
+
+/// The communication graph of a generated scenario.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Topology {
+    /// 1-2-...-N (the paper's).
+    Line,
+    /// The line closed by N-1.
+    Ring,
+    /// Robot 1 joined to every other robot.
+    Star,
+    /// Every pair joined.
+    Complete,
+}
+
+/// Which robots hear the virtual leader (g_i = 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Pinning {
+    /// Robot 1 only.
+    First,
+    /// Every robot (G = I, the paper's).
+    All,
+}
+
+/// The options of `fleet scenario circle`.
+#[derive(Debug, Clone, Copy)]
+pub struct Circle {
+    pub robots: usize,
+    pub topology: Topology,
+    pub pinning: Pinning,
+    pub seed: u64,
+}
+
+/// Bounds of the seeded start offsets: the paper's offsets are 0.25 to 0.30 m and rad.
+pub const MAX_OFFSET_M: f64 = 0.3;
+pub const MAX_OFFSET_RAD: f64 = 0.3;
+/// The most robots a scenario can have: robot ids are 1..=N and the live stack's MAVLink
+/// system ids are one byte.
+pub const MAX_ROBOTS: usize = 250;
+
+/// The eigenvalue spread lambda_max / lambda_min of M = L + G that the generator keeps with
+/// uniform pinning. Theorem 1's LMI (13) with the paper's model and design parameters is
+/// feasible up to a spread of about 10 and infeasible from 11 on (measured, README "Scale"): one
+/// gain H cannot serve modes whose innovation gains differ more.
+pub const MAX_SPREAD: f64 = 8.0;
+
+/// The uniform pinning gain g (G = g I) that keeps the spread (g + lambda_max(L)) / g at most
+/// [`MAX_SPREAD`]: 1 (the paper's G = I) where that suffices, larger for star and complete graphs
+/// of more than 7 robots.
+pub fn uniform_pinning_gain(topology: Topology, n: usize) -> f64 {
+    (topology.laplacian_max_eigenvalue(n) / (MAX_SPREAD - 1.0)).max(1.0)
+}
+
+const CENTRE: [f64; 2] = [1.0, 1.0];
+const RADIUS: f64 = 2.0;
+
+/// Why a scenario cannot be generated.
+#[derive(Debug, thiserror::Error)]
+pub enum GenerateError {
+    #[error("--robots {0}: a formation needs between 2 and {MAX_ROBOTS} robots")]
+    Robots(usize),
+}
+
+impl Topology {
+    /// The edges (i, j), i < j, 1-based.
+    pub fn edges(self, n: usize) -> Vec<(usize, usize)> {
+        match self {
+            Topology::Line => (1..n).map(|i| (i, i + 1)).collect(),
+            Topology::Ring => {
+                let mut e: Vec<(usize, usize)> = (1..n).map(|i| (i, i + 1)).collect();
+                if n > 2 {
+                    e.push((1, n));
+                }
+                e
+            }
+            Topology::Star => (2..=n).map(|j| (1, j)).collect(),
+            Topology::Complete => (1..=n)
+                .flat_map(|i| (i + 1..=n).map(move |j| (i, j)))
+                .collect(),
+        }
+    }
+
+    /// The largest eigenvalue of the graph's Laplacian L (closed forms; the smallest is 0).
+    pub fn laplacian_max_eigenvalue(self, n: usize) -> f64 {
+        let nf = n as f64;
+        match self {
+            Topology::Line => 2.0 - 2.0 * ((nf - 1.0) * PI / nf).cos(),
+            Topology::Ring if n > 2 => (0..n)
+                .map(|k| 2.0 - 2.0 * (2.0 * PI * k as f64 / nf).cos())
+                .fold(0.0, f64::max),
+            Topology::Ring => 2.0,
+            Topology::Star | Topology::Complete => nf,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Topology::Line => "line",
+            Topology::Ring => "ring",
+            Topology::Star => "star",
+            Topology::Complete => "complete",
+        }
+    }
+}
+
+/// The angle of robot i's VMR on the circle (1-based).
+fn angle(i: usize, n: usize) -> f64 {
+    3.0 * PI / 4.0 - (i - 1) as f64 * 2.0 * PI / n as f64
+}
+
+/// The scenario text: valid TOML that `Scenario::from_toml_str` accepts.
+pub fn circle(c: Circle) -> Result<String, GenerateError> {
+    let n = c.robots;
+    if !(2..=MAX_ROBOTS).contains(&n) {
+        return Err(GenerateError::Robots(n));
+    }
+    let (topology, pinning) = (c.topology.name(), c.pinning);
+    let gain = match pinning {
+        Pinning::First => 1.0,
+        Pinning::All => uniform_pinning_gain(c.topology, n),
+    };
+    let pin = match pinning {
+        Pinning::First => "robot 1 pinned".to_owned(),
+        Pinning::All if gain == 1.0 => "G = I".to_owned(),
+        Pinning::All => format!("G = {gain:.4} I"),
+    };
+    let mut t = String::new();
+    let w = &mut t;
+    // Writing to a String cannot fail.
+    let _ = writeln!(
+        w,
+        "# Generated by `fleet scenario circle --robots {n} --topology {topology} --pinning {} --seed {}`.\n\
+         # {n} robots with VMRs evenly spaced on the paper's reference circle (radius 2 m around\n\
+         # (1, 1)), robot 1 at the angle 3*pi/4 of the paper's robot 1, the others clockwise every\n\
+         # 2*pi/{n}; each VMR heads along the counter-clockwise tangent. Start offsets are seeded\n\
+         # draws within +-{MAX_OFFSET_M} m and +-{MAX_OFFSET_RAD} rad; disturbances cycle through the paper's four\n\
+         # profiles (robot i has robot ((i-1) mod 4)+1's). Everything else is scenarios/paper.toml's.",
+        match pinning {
+            Pinning::First => "first",
+            Pinning::All => "all",
+        },
+        c.seed
+    );
+    match pinning {
+        Pinning::All if gain > 1.0 => {
+            let _ = writeln!(
+                w,
+                "# Pinning: g = {gain:.6} for every robot, not 1: with G = I the spread lambda_max/lambda_min\n\
+                 # of M = L + G would be {:.1}, beyond the {MAX_SPREAD} at which Theorem 1's LMI (13) still has a\n\
+                 # solution (see the README, \"Scale\").",
+                c.topology.laplacian_max_eigenvalue(n) + 1.0
+            );
+        }
+        Pinning::First => {
+            let _ = writeln!(
+                w,
+                "# Pinning: robot 1 alone hears the virtual leader; M = L + G then has a small smallest\n\
+                 # eigenvalue, and Theorem 1's LMI (13) has no solution once lambda_max/lambda_min exceeds\n\
+                 # about 10 (the design says so; see the README, \"Scale\")."
+            );
+        }
+        Pinning::All => {}
+    }
+    let _ = writeln!(w);
+    let _ = writeln!(w, "name = \"circle-{n}-{topology}\"");
+    let _ = writeln!(
+        w,
+        "description = \"{n} robots evenly spaced on the circle of radius 2 m around (1, 1), Ts = 0.05 s, {topology} topology, {pin}\""
+    );
+    let _ = writeln!(
+        w,
+        "sampling_period = 0.05\n\
+         # 60 s: the convergence rule needs 600 steps below the threshold after the convergence step.\n\
+         steps = 1200\n\
+         seed = {}\n",
+        c.seed
+    );
+    let _ = writeln!(
+        w,
+        "# theta_r = theta_i - theta_j of the two VMRs (wrapped to (-pi, pi]).\n[fleet]\nedges = ["
+    );
+    for (i, j) in c.topology.edges(n) {
+        let theta_r = wrap(angle(i, n) - angle(j, n));
+        let _ = writeln!(w, "    {{ i = {i}, j = {j}, theta_r = {theta_r:?} }},");
+    }
+    let _ = writeln!(
+        w,
+        "]\n\n\
+         [reference]\n\
+         kind = \"circle\"\n\
+         centre = [{:?}, {:?}]\n\
+         radius = {RADIUS:?}\n\
+         v = \"4*pi/25\"\n\
+         w = \"2*pi/25\"\n\n\
+         [limits]\n\
+         v_max = 0.7\n\
+         w_max = 3.14\n\
+         u_e_min = [-0.5487, -0.4743]\n\
+         u_e_max = [0.6513, 0.6257]\n",
+        CENTRE[0], CENTRE[1]
+    );
+    let profiles = [
+        "{ kind = \"step\", amplitude = 0.2, after_step = 50 }",
+        "{ kind = \"step\", amplitude = -0.3, after_step = 100 }",
+        "{ kind = \"sine\", amplitude = 0.25, rad_per_step = \"pi/75\", after_step = 75 }",
+        "{ kind = \"cosine\", amplitude = 0.3, rad_per_step = \"pi/100\", after_step = 150 }",
+    ];
+    let mut rng = SplitMix64::new(c.seed);
+    let mut draw = |bound: f64| {
+        // Rounded to the millimetre / milliradian so the file reads easily.
+        ((2.0 * rng.uniform() - 1.0) * bound * 1000.0).round() / 1000.0
+    };
+    for i in 1..=n {
+        let a = angle(i, n);
+        let (x, y) = (CENTRE[0] + RADIUS * a.cos(), CENTRE[1] + RADIUS * a.sin());
+        let theta = wrap(a + PI / 2.0);
+        let g = match pinning {
+            Pinning::All => gain,
+            Pinning::First if i == 1 => 1.0,
+            Pinning::First => 0.0,
+        };
+        let off = [draw(MAX_OFFSET_M), draw(MAX_OFFSET_M), draw(MAX_OFFSET_RAD)];
+        let _ = writeln!(
+            w,
+            "[[robots]]\n\
+             id = {i}\n\
+             pinning = {g:?}\n\
+             vmr_start = [{x:?}, {y:?}, {theta:?}]\n\
+             start_offset = [{:?}, {:?}, {:?}]\n\
+             disturbance = {}\n\
+             estimator_start = {{ phi_hat = [0.0, 0.0, 0.0], f_hat = 0.0 }}\n",
+            off[0],
+            off[1],
+            off[2],
+            profiles[(i - 1) % 4]
+        );
+    }
+    let _ = write!(
+        w,
+        "# The paper's design parameters and corrections (see scenarios/paper.toml and the README).\n\
+         [design]\n\
+         varpi = 70.0\n\
+         horizon = 8\n\
+         q = [5000.0, 5000.0, 100.0]\n\
+         r = [20.0, 20.0]\n\
+         h = 0.99\n\
+         kappa = 0.01\n\
+         eta = 1.0\n\
+         mu = 0.5\n\
+         q_max = 20\n\
+         epsilon = 1.0\n\
+         lmi_margin = 1e-6\n\n\
+         [design.corrections]\n\
+         # P1 <= 1e8 I: inactive at the paper's spread (its optimum has P1 up to 6.4e7), and it keeps\n\
+         # (13) solvable where the spread of M is small (2 and 3 robots), whose optimum is out of reach.\n\
+         die_normalisation = {{ kind = \"p1_upper_bound\", c = 1e8 }}\n\
+         terminal_set_input_lmis = true\n\
+         terminal_set_f_hat_margin = 0.3\n\
+         terminal_set_estimation_lmi = \"drop\"\n\
+         terminal_penalty_estimation_lmi = \"drop\"\n\n\
+         [online]\n\
+         eso_bandwidth = 5.0\n\
+         mpc_form = \"quadratic\"\n\n\
+         [experiment]\n\
+         methods = [\"ADRFC\", \"CM1\", \"CM2\", \"CM3\", \"CM4\", \"CM5\", \"CM6\"]\n\
+         convergence_threshold = 0.05\n\
+         convergence_hold = 600\n"
+    );
+    Ok(t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use interfaces::config::Scenario;
+
+    fn parse(c: Circle) -> Scenario {
+        let text = circle(c).unwrap();
+        Scenario::from_toml_str(&text, "generated.toml").unwrap_or_else(|e| panic!("{e}\n{text}"))
+    }
+
+    #[test]
+    fn every_generated_scenario_validates_with_its_topology() {
+        for topology in [
+            Topology::Line,
+            Topology::Ring,
+            Topology::Star,
+            Topology::Complete,
+        ] {
+            for n in [2, 3, 4, 7, 16, 64] {
+                for pinning in [Pinning::First, Pinning::All] {
+                    let s = parse(Circle {
+                        robots: n,
+                        topology,
+                        pinning,
+                        seed: 3,
+                    });
+                    assert_eq!(s.n_robots(), n);
+                    let expected = match topology {
+                        Topology::Line => n - 1,
+                        Topology::Ring if n > 2 => n,
+                        Topology::Ring => 1,
+                        Topology::Star => n - 1,
+                        Topology::Complete => n * (n - 1) / 2,
+                    };
+                    assert_eq!(s.fleet.edges.len(), expected, "{topology:?} {n}");
+                    let pinned = s.robots.iter().filter(|r| r.pinning.get() > 0.0).count();
+                    assert_eq!(pinned, if pinning == Pinning::All { n } else { 1 });
+                    // The closed-form spectrum against the numerical one.
+                    let t = controller::graph::Topology::from_scenario(&s);
+                    let l_max = *controller::linalg::sym_eigvals(&t.laplacian())
+                        .last()
+                        .unwrap();
+                    let closed = topology.laplacian_max_eigenvalue(n);
+                    assert!(
+                        (l_max - closed).abs() < 1e-9,
+                        "{topology:?} {n}: {l_max} vs {closed}"
+                    );
+                    if pinning == Pinning::All {
+                        let m = t.eigenvalues_m();
+                        let spread = m.last().unwrap() / m.first().unwrap();
+                        assert!(spread <= MAX_SPREAD + 1e-9, "{topology:?} {n}: {spread}");
+                        let gain = s.robots[0].pinning.get();
+                        assert_eq!(gain == 1.0, (closed + 1.0) <= MAX_SPREAD);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_formation_is_the_vmrs_own_and_the_offsets_are_bounded() {
+        let s = parse(Circle {
+            robots: 12,
+            topology: Topology::Complete,
+            pinning: Pinning::All,
+            seed: 9,
+        });
+        let theta: Vec<f64> = s.robots.iter().map(|r| r.vmr_start[2].get()).collect();
+        for e in &s.fleet.edges {
+            let (i, j) = (e.i.0 as usize - 1, e.j.0 as usize - 1);
+            assert!(wrap(theta[i] - theta[j] - e.theta_r.get()).abs() < 1e-12);
+        }
+        // Evenly spaced: neighbouring VMRs 30 degrees apart on the circle.
+        let p = |r: &interfaces::config::RobotSpec| [r.vmr_start[0].get(), r.vmr_start[1].get()];
+        for w in s.robots.windows(2) {
+            let (a, b) = (p(&w[0]), p(&w[1]));
+            let chord = (a[0] - b[0]).hypot(a[1] - b[1]);
+            assert!((chord - 2.0 * RADIUS * (PI / 12.0).sin()).abs() < 1e-12);
+        }
+        for r in &s.robots {
+            let o = r.start_offset.map(|x| x.get());
+            assert!(o[0].abs() <= MAX_OFFSET_M && o[1].abs() <= MAX_OFFSET_M);
+            assert!(o[2].abs() <= MAX_OFFSET_RAD);
+        }
+        // Seeded: the same seed gives the same file, another seed other offsets.
+        let c = Circle {
+            robots: 5,
+            topology: Topology::Line,
+            pinning: Pinning::All,
+            seed: 1,
+        };
+        assert_eq!(circle(c).unwrap(), circle(c).unwrap());
+        assert_ne!(circle(c).unwrap(), circle(Circle { seed: 2, ..c }).unwrap());
+    }
+
+    #[test]
+    fn too_few_or_too_many_robots_are_refused() {
+        for n in [0, 1, MAX_ROBOTS + 1] {
+            let c = Circle {
+                robots: n,
+                topology: Topology::Line,
+                pinning: Pinning::All,
+                seed: 1,
+            };
+            assert!(circle(c).unwrap_err().to_string().contains("--robots"));
+        }
+    }
+}

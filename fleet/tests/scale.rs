@@ -1,0 +1,102 @@
+//! Generated formations: the design holds for large N and every topology, and the parallel
+//! lockstep run is the sequential one bit for bit.
+
+use controller::certified::Certified;
+use fleet::generate::{circle, Circle, Pinning, Topology};
+use fleet::world::{run_method_on, NoWatch, Series};
+use interfaces::config::{FaultStream, Faults, LinkFault, Method, Scenario};
+use interfaces::expr::Num;
+
+fn generated(robots: usize, topology: Topology) -> Scenario {
+    let text = circle(Circle {
+        robots,
+        topology,
+        pinning: Pinning::All,
+        seed: 4,
+    })
+    .unwrap();
+    Scenario::from_toml_str(&text, format!("circle-{robots}.toml")).unwrap()
+}
+
+fn certified(s: &Scenario) -> Certified {
+    let d = design::run(s).unwrap_or_else(|e| panic!("{}: {e}", s.name));
+    let failing: Vec<&str> = d
+        .certificates
+        .iter()
+        .filter(|c| !c.passed)
+        .map(|c| c.name.as_str())
+        .collect();
+    assert!(failing.is_empty(), "{}: {failing:?}", s.name);
+    d.certified(s)
+}
+
+#[test]
+fn sixteen_and_sixty_four_robots_design_and_certify_with_every_topology() {
+    for n in [16, 64] {
+        for topology in [
+            Topology::Line,
+            Topology::Ring,
+            Topology::Star,
+            Topology::Complete,
+        ] {
+            let s = generated(n, topology);
+            let d = design::run(&s).unwrap_or_else(|e| panic!("{}: {e}", s.name));
+            assert!(d.all_certificates_pass(), "{}", s.name);
+            // The DIE is certified at every eigenvalue of M, not only at the two (13) is
+            // imposed at: the reduction of (13) is checked, not assumed.
+            let die = d
+                .certificates
+                .iter()
+                .filter(|c| c.name.starts_with("die_spectral_radius"))
+                .count();
+            assert_eq!(die, n, "{}", s.name);
+        }
+    }
+}
+
+fn bits(r: &Series) -> Vec<u64> {
+    let mut v: Vec<u64> = r.e_f.iter().map(|x| x.to_bits()).collect();
+    for rb in &r.robots {
+        v.extend(
+            rb.x.iter()
+                .chain(&rb.y)
+                .chain(&rb.theta)
+                .chain(&rb.u_e1)
+                .chain(&rb.u_e2)
+                .chain(&rb.f_hat)
+                .map(|x| x.to_bits()),
+        );
+        v.extend(rb.nash_rounds.iter().map(|&x| u64::from(x)));
+        v.extend(rb.late_plans.iter().map(|&x| u64::from(x)));
+    }
+    v
+}
+
+#[test]
+fn parallel_runs_equal_sequential() {
+    let mut s = generated(16, Topology::Ring);
+    let d = certified(&s);
+    let run = |s: &Scenario, threads| {
+        run_method_on(s, &d, Method::Adrfc, 150, &mut NoWatch, threads).unwrap()
+    };
+    let one = run(&s, 1);
+    assert_eq!(bits(&one), bits(&run(&s, 2)));
+    assert_eq!(bits(&one), bits(&run(&s, 3)));
+    let rounds: u32 = one.robots.iter().flat_map(|r| &r.nash_rounds).sum();
+    assert!(rounds > 16 * 150, "the runs iterate: {rounds} rounds");
+    // With plans lost and delayed, the late plans' replacements too.
+    s.faults = Faults {
+        seed: Some(3),
+        links: vec![LinkFault {
+            loss: Num(0.2),
+            delay: Num(0.02),
+            ..LinkFault::new(FaultStream::Plan)
+        }],
+        ..Faults::default()
+    };
+    assert!(s.validate().is_empty(), "{:?}", s.validate());
+    let one = run(&s, 1);
+    let late: u32 = one.robots.iter().flat_map(|r| &r.late_plans).sum();
+    assert!(late > 100, "the faults did something: {late} late plans");
+    assert_eq!(bits(&one), bits(&run(&s, 2)));
+}

@@ -325,9 +325,25 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
             .dashed(),
         );
     };
-    let mut linear = all(&|m| &m.series.e_f);
+    // The legend says whether each run converged, so a figure never shows a run that did not
+    // as if it had.
+    let e_f_lines = || -> Vec<Line> {
+        r.order
+            .iter()
+            .enumerate()
+            .map(|(i, n)| {
+                let m = &r.methods[n];
+                let label = match m.metrics.convergence_step {
+                    Some(c) => format!("{n} (conv. {c})"),
+                    None => format!("{n} (not converged)"),
+                };
+                Line::steps(label, &m.series.e_f, PALETTE[i % PALETTE.len()])
+            })
+            .collect()
+    };
+    let mut linear = e_f_lines();
     threshold(&mut linear);
-    let mut log = all(&|m| &m.series.e_f);
+    let mut log = e_f_lines();
     threshold(&mut log);
     figs.push((
         "fig8_formation_error.svg".into(),

@@ -55,6 +55,17 @@ pub const MAX_ROBOTS: usize = 250;
 /// gain H cannot serve modes whose innovation gains differ more.
 pub const MAX_SPREAD: f64 = 8.0;
 
+/// The paper's convergence threshold on E_f (4 robots on a line, sum_i d_i^2 = 10).
+pub const PAPER_THRESHOLD: f64 = 0.05;
+
+/// The convergence threshold of a generated scenario: CHOICE: the paper's 0.05 scaled by
+/// sqrt(sum_i d_i^2 / 10), so that it means the same error on every edge as the paper's does
+/// for its four robots (E_f sums |theta_i - theta_j - theta^r_ij| over each robot's edges,
+/// then takes the root of the sum of squares over robots).
+pub fn convergence_threshold(topology: Topology, n: usize) -> f64 {
+    PAPER_THRESHOLD * (topology.sum_of_squared_degrees(n) / 10.0).sqrt()
+}
+
 /// The uniform pinning gain g (G = g I) that keeps the spread (g + lambda_max(L)) / g at most
 /// [`MAX_SPREAD`]: 1 (the paper's G = I) where that suffices, larger for star and complete graphs
 /// of more than 7 robots.
@@ -102,6 +113,17 @@ impl Topology {
             Topology::Ring => 2.0,
             Topology::Star | Topology::Complete => nf,
         }
+    }
+
+    /// sum_i d_i^2, d_i robot i's number of neighbours: E_f of Section IV-B grows with its
+    /// square root when every edge has the same error.
+    pub fn sum_of_squared_degrees(self, n: usize) -> f64 {
+        let mut d = vec![0.0f64; n + 1];
+        for (i, j) in self.edges(n) {
+            d[i] += 1.0;
+            d[j] += 1.0;
+        }
+        d.iter().map(|x| x * x).sum()
     }
 
     fn name(self) -> &'static str {
@@ -216,6 +238,7 @@ pub fn circle(c: Circle) -> Result<String, GenerateError> {
         "{ kind = \"sine\", amplitude = 0.25, rad_per_step = \"pi/75\", after_step = 75 }",
         "{ kind = \"cosine\", amplitude = 0.3, rad_per_step = \"pi/100\", after_step = 150 }",
     ];
+    let threshold = convergence_threshold(c.topology, n);
     let mut rng = SplitMix64::new(c.seed);
     let mut draw = |bound: f64| {
         // Rounded to the millimetre / milliradian so the file reads easily.
@@ -274,8 +297,11 @@ pub fn circle(c: Circle) -> Result<String, GenerateError> {
          mpc_form = \"quadratic\"\n\n\
          [experiment]\n\
          methods = [\"ADRFC\", \"CM1\", \"CM2\", \"CM3\", \"CM4\", \"CM5\", \"CM6\"]\n\
-         convergence_threshold = 0.05\n\
-         convergence_hold = 600\n"
+         # CHOICE: the paper's 0.05 scaled by sqrt(sum_i d_i^2 / 10) = {:.4}: the same error per edge\n\
+         # as the paper's threshold for its four robots on a line.\n\
+         convergence_threshold = {threshold:?}\n\
+         convergence_hold = 600\n",
+        threshold / PAPER_THRESHOLD
     );
     Ok(t)
 }
@@ -373,6 +399,22 @@ mod tests {
         };
         assert_eq!(circle(c).unwrap(), circle(c).unwrap());
         assert_ne!(circle(c).unwrap(), circle(Circle { seed: 2, ..c }).unwrap());
+    }
+
+    #[test]
+    fn the_threshold_is_the_papers_for_its_four_robots_on_a_line() {
+        let s = parse(Circle {
+            robots: 4,
+            topology: Topology::Line,
+            pinning: Pinning::All,
+            seed: 1,
+        });
+        assert_eq!(s.experiment.convergence_threshold.get(), PAPER_THRESHOLD);
+        // A ring of 16: every robot has two neighbours, sum d_i^2 = 64.
+        let t = convergence_threshold(Topology::Ring, 16);
+        assert!((t - 0.05 * 6.4f64.sqrt()).abs() < 1e-15);
+        // Complete graph of 5: d_i = 4, sum 80.
+        assert!((convergence_threshold(Topology::Complete, 5) - 0.05 * 8f64.sqrt()).abs() < 1e-15);
     }
 
     #[test]

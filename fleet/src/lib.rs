@@ -5,6 +5,7 @@
 pub mod bench;
 pub mod bench_estop;
 pub mod bench_live;
+pub mod bench_scale;
 pub mod experiment;
 pub mod fuzz_bench;
 pub mod generate;

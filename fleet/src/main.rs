@@ -361,6 +361,31 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// The cost against the formation's size: generated circle scenarios (`fleet scenario
+    /// circle`) of each size and topology are designed and run (one method, one thread and
+    /// then --threads threads); prints the table (design time, per-robot step mean and p99,
+    /// Nash rounds, wall times, whether the runs are identical and converged) and the fitted
+    /// growth exponents, and writes <OUT>/scale.md and <OUT>/results.json.
+    BenchScale {
+        /// Formation sizes.
+        #[arg(long, value_delimiter = ',', default_value = "4,8,16,32,64,128")]
+        robots: Vec<usize>,
+        /// Topologies.
+        #[arg(long, value_enum, value_delimiter = ',', default_value = "line,ring")]
+        topologies: Vec<fleet::generate::Topology>,
+        /// Steps per run (the wall times are those of the first 600; convergence needs 1200:
+        /// 600 steps below the threshold after the convergence step).
+        #[arg(long, default_value_t = 1200)]
+        steps: u64,
+        /// Method of Table I.
+        #[arg(long, default_value = "ADRFC")]
+        method: String,
+        /// Threads of the parallel run; default: every core.
+        #[arg(long)]
+        threads: Option<usize>,
+        #[arg(long, default_value = "out/bench-scale")]
+        out: PathBuf,
+    },
     /// Generate a scenario and print it as TOML (`fleet scenario circle --robots 16 > c16.toml`).
     #[command(subcommand)]
     Scenario(ScenarioKind),
@@ -540,6 +565,20 @@ fn main() -> ExitCode {
             }
         }
         Command::Schema { out } => match schema(&out) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(1)
+            }
+        },
+        Command::BenchScale {
+            robots,
+            topologies,
+            steps,
+            method,
+            threads,
+            out,
+        } => match bench_scale(&robots, &topologies, steps, &method, threads, &out) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("error: {e:#}");
@@ -945,6 +984,59 @@ fn bench(s: &Scenario, file: &Path, repeats: usize, out: Option<&Path>) -> anyho
         std::fs::write(p, serde_json::to_vec_pretty(&r)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
+    Ok(())
+}
+
+fn bench_scale(
+    robots: &[usize],
+    topologies: &[fleet::generate::Topology],
+    steps: u64,
+    method: &str,
+    threads: Option<usize>,
+    out: &Path,
+) -> anyhow::Result<()> {
+    let method = Method::ALL
+        .into_iter()
+        .find(|m| m.name().eq_ignore_ascii_case(method.trim()))
+        .ok_or_else(|| {
+            anyhow::anyhow!(
+                "--method: unknown method `{method}` (known: ADRFC, CM1, CM2, CM3, CM4, CM5, CM6)"
+            )
+        })?;
+    let threads =
+        threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    anyhow::ensure!(threads >= 1, "--threads must be at least 1");
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    eprintln!(
+        "bench-scale: {} cases of {steps} steps of {}, each on 1 and {threads} threads",
+        robots.len() * topologies.len(),
+        method.name()
+    );
+    let r = fleet::bench_scale::run(topologies, robots, steps, method, threads, |c| {
+        eprintln!(
+            "  {} {:>3} robots: design {:.2} s, {} steps in {:.2} s on 1 thread, {:.2} s on {threads}; {}",
+            c.topology,
+            c.robots,
+            c.design_s,
+            c.steps.min(fleet::bench_scale::TIMED_STEPS),
+            c.wall_1_s,
+            c.wall_n_s,
+            c.convergence_step
+                .map_or("not converged".to_owned(), |s| format!("converged at {s}"))
+        )
+    })?;
+    let md = fleet::bench_scale::markdown(&r);
+    print!("{md}");
+    let p = out.join("scale.md");
+    std::fs::write(&p, &md).with_context(|| format!("writing {}", p.display()))?;
+    let p = out.join("results.json");
+    std::fs::write(&p, serde_json::to_vec_pretty(&r)?)
+        .with_context(|| format!("writing {}", p.display()))?;
+    eprintln!(
+        "wrote {} and {}",
+        out.join("scale.md").display(),
+        p.display()
+    );
     Ok(())
 }
 

@@ -32,6 +32,9 @@ impl Rule {
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Metrics {
+    /// Whether the run converged under the rule (the same as `convergence_step.is_some()`,
+    /// spelled out for readers of the JSON).
+    pub converged: bool,
     /// The rule's convergence step (None: not converged).
     pub convergence_step: Option<usize>,
     /// The first step from which E_f stays below the threshold to the end of the run, whether
@@ -112,6 +115,7 @@ pub fn compute(series: &Series, rule: Rule) -> Metrics {
     }
     let c = count.max(1) as f64;
     Metrics {
+        converged: convergence_step.is_some(),
         convergence_step,
         below_from,
         rule,

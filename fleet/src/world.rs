@@ -71,11 +71,24 @@ fn publish<T: Serialize + DeserializeOwned>(
     time_ns: u64,
     msg: &T,
 ) -> Result<T, CodecError> {
+    let (bytes, msg) = wire(msg)?;
+    show(watch, robot, stream, time_ns, &bytes);
+    Ok(msg)
+}
+
+/// A message through the codec: its bytes and what a receiver decodes from them (the part of
+/// [`publish`] that runs on the thread pool).
+fn wire<T: Serialize + DeserializeOwned>(msg: &T) -> Result<(Vec<u8>, T), CodecError> {
     let bytes = codec::encode(msg)?;
+    let decoded = codec::decode(&bytes)?;
+    Ok((bytes, decoded))
+}
+
+/// The watcher's view of a message that went through [`wire`].
+fn show(watch: &mut dyn Watch, robot: RobotId, stream: Stream, time_ns: u64, bytes: &[u8]) {
     if watch.wants_messages() {
-        watch.message(robot, stream, &bytes, time_ns);
+        watch.message(robot, stream, bytes, time_ns);
     }
-    codec::decode(&bytes)
 }
 
 /// A step trace being filled in.
@@ -318,6 +331,8 @@ pub fn run_method_on(
         let mut stepping = vec![false; n];
         // Per robot: (warm start, y_e, pose, reference, rounds) until the step's outputs exist.
         let mut traces: Vec<Option<Pending>> = vec![None; n];
+        // The poses the camera gets through (their controller may still be down).
+        let mut posted: Vec<Option<Pose>> = vec![None; n];
         for i in 0..n {
             let id = ids[i];
             let p = robots[i].pose();
@@ -352,25 +367,49 @@ pub fn run_method_on(
             if !net.pose_arrives(id, k) {
                 continue;
             }
-            let pose = publish(watch, id, Stream::Pose, stamp.0, &true_pose)?;
-            if down[i] {
+            posted[i] = Some(true_pose);
+        }
+        // The poses through the codec and the controllers' step 3, on the pool.
+        let begun = pool.map(&mut ctrls, |i, c| {
+            posted[i].as_ref().map(|true_pose| {
+                let (pose_bytes, pose) = wire(true_pose)?;
+                if down[i] {
+                    return Ok((pose_bytes, None));
+                }
+                let t0 = Instant::now();
+                let (y_e, plan) = c.begin_step(k, stamp, [pose.x, pose.y, pose.theta]);
+                let dt = t0.elapsed().as_secs_f64();
+                let reference = c.reference_at(k);
+                let (plan_bytes, sent) = wire(&plan)?;
+                Ok::<_, CodecError>((
+                    pose_bytes,
+                    Some((pose, y_e, plan, dt, reference, plan_bytes, sent)),
+                ))
+            })
+        });
+        for (i, begun) in begun.into_iter().enumerate() {
+            let Some(begun) = begun else {
                 continue;
-            }
+            };
+            let id = ids[i];
+            let (pose_bytes, started) = begun?;
+            show(watch, id, Stream::Pose, stamp.0, &pose_bytes);
+            let Some((pose, y_e, plan, dt, reference, plan_bytes, sent)) = started else {
+                continue;
+            };
             stepping[i] = true;
-            let t0 = Instant::now();
-            let (y_e, plan) = ctrls[i].begin_step(k, stamp, [pose.x, pose.y, pose.theta]);
-            ms[i] += t0.elapsed().as_secs_f64() * 1e3;
+            ms[i] += dt * 1e3;
             if tracing {
                 traces[i] = Some(Pending {
-                    warm_start: plan.clone(),
+                    warm_start: plan,
                     y_e,
                     pose: [pose.x, pose.y, pose.theta],
-                    reference: ctrls[i].reference_at(k),
+                    reference,
                     rounds: Vec::new(),
                 });
             }
-            let plan = publish(watch, id, Stream::Plan, stamp.0, &plan)?;
-            net.send_plan(&neighbours[i], &index, &down, &plan);
+            show(watch, id, Stream::Plan, stamp.0, &plan_bytes);
+            net.send_plan(&neighbours[i], &index, &down, &sent);
         }
         // The neighbours each robot waits for: those whose controller runs (a crashed one's
         // liveliness token is gone, as in the live stack).
@@ -416,13 +455,15 @@ pub fn run_method_on(
                 active[i].then(|| {
                     let t0 = Instant::now();
                     let r = c.nash_round(q, &inputs[i]);
-                    (r, t0.elapsed().as_secs_f64())
+                    let dt = t0.elapsed().as_secs_f64();
+                    wire(&r.plan).map(|w| (r, dt, w))
                 })
             });
             for (i, (result, inputs)) in results.into_iter().zip(inputs).enumerate() {
-                let Some((r, dt)) = result else {
+                let Some(result) = result else {
                     continue;
                 };
+                let (r, dt, (bytes, plan)) = result?;
                 ms[i] += dt * 1e3;
                 solve_s[i] += dt;
                 changes[i] = r.change;
@@ -435,7 +476,7 @@ pub fn run_method_on(
                     });
                 }
                 // Filed after the round: the other robots' round q + 1 asks for these.
-                let plan = publish(watch, ids[i], Stream::Plan, stamp.0, &r.plan)?;
+                show(watch, ids[i], Stream::Plan, stamp.0, &bytes);
                 net.send_plan(&neighbours[i], &index, &down, &plan);
             }
             let stop: Vec<bool> = match s.online.nash_stop {
@@ -463,10 +504,16 @@ pub fn run_method_on(
                     (0..n).map(|i| active[i] && (all || cut[i])).collect()
                 }
             };
-            let stopping: Vec<usize> = (0..n).filter(|&i| active[i] && stop[i]).collect();
-            for i in stopping {
-                let done = ctrls[i].final_plan();
-                let done = publish(watch, ids[i], Stream::Plan, stamp.0, &done)?;
+            let stopping: Vec<bool> = (0..n).map(|i| active[i] && stop[i]).collect();
+            let done = pool.map(&mut ctrls, |i, c| {
+                stopping[i].then(|| wire(&c.final_plan()))
+            });
+            for (i, done) in done.into_iter().enumerate() {
+                let Some(done) = done else {
+                    continue;
+                };
+                let (bytes, done) = done?;
+                show(watch, ids[i], Stream::Plan, stamp.0, &bytes);
                 net.send_plan(&neighbours[i], &index, &down, &done);
                 finals[i] = Some(done);
                 active[i] = false;
@@ -480,30 +527,33 @@ pub fn run_method_on(
             l.dedup();
         }
         watch.step(k, &ctrls);
-        // Step 7: commands to the bases; the plant moves one sample.
-        for i in 0..n {
+        // Step 7: commands to the bases (the controllers' part on the pool); the plant moves
+        // one sample.
+        let finished = pool.map(&mut ctrls, |i, c| {
+            stepping[i].then(|| {
+                let t0 = Instant::now();
+                c.count_late_plans(late[i].len() as u64);
+                let out = c.finish_step(solve_s[i]);
+                let dt = t0.elapsed().as_secs_f64();
+                let cmd = Command {
+                    header: out.state.header,
+                    robot: ids[i],
+                    step: k,
+                    v: out.v,
+                    w: out.w,
+                    valid_until: Stamp::of_step(k + LOCKSTEP_VALIDITY, ts),
+                };
+                wire(&cmd).map(|w| (out, dt, w))
+            })
+        });
+        for (i, finished) in finished.into_iter().enumerate() {
             let id = ids[i];
             let reference = ctrls[i].reference_at(k);
             let mut row = None;
-            if stepping[i] {
-                let t0 = Instant::now();
-                ctrls[i].count_late_plans(late[i].len() as u64);
-                let out = ctrls[i].finish_step(solve_s[i]);
-                ms[i] += t0.elapsed().as_secs_f64() * 1e3;
-                let cmd = publish(
-                    watch,
-                    id,
-                    Stream::Cmd,
-                    stamp.0,
-                    &Command {
-                        header: out.state.header,
-                        robot: id,
-                        step: k,
-                        v: out.v,
-                        w: out.w,
-                        valid_until: Stamp::of_step(k + LOCKSTEP_VALIDITY, ts),
-                    },
-                )?;
+            if let Some(finished) = finished {
+                let (out, dt, (bytes, cmd)) = finished?;
+                ms[i] += dt * 1e3;
+                show(watch, id, Stream::Cmd, stamp.0, &bytes);
                 net.send_cmd(i, id, cmd);
                 if tracing {
                     publish(watch, id, Stream::State, stamp.0, &out.state)?;

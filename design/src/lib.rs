@@ -262,6 +262,21 @@ fn setting(s: &Scenario) -> Result<Setting, DesignError> {
     })
 }
 
+/// The largest spread lambda_max / lambda_min of M at which (13) was found solvable with the
+/// paper's model and parameters (README, "Scale"; 10 solvable, 11 certified infeasible).
+pub const MEASURED_MAX_SPREAD_13: f64 = 10.0;
+
+fn spread_hint(lambdas: &[f64]) -> String {
+    let (lo, hi) = (
+        lambdas.first().copied().unwrap_or(f64::NAN),
+        lambdas.last().copied().unwrap_or(f64::NAN),
+    );
+    format!(
+        "M = L + G has eigenvalues from {lo:.4} to {hi:.4}, a spread of {:.1}; (13) asks one gain H for all of them, and with the paper's model it has no solution beyond a spread of about {MEASURED_MAX_SPREAD_13} (raise the pinning gains g_i, or pin more robots; see the README, \"Scale\")",
+        hi / lo
+    )
+}
+
 /// Theorem 1: the DIE gain H = P1^-1 W from LMI (13), as printed and with the selected
 /// normalisation.
 struct Theorem1 {
@@ -317,8 +332,33 @@ fn theorem1(
             )
         }
     };
-    require_bounded("13", &die_13)?;
-    let optimum = answer("13", &die_13, answer13)?;
+    // (13) asks one H for every eigenvalue of M: name the spread when it fails, the usual cause
+    // in large or dense formations.
+    let spread = |e: DesignError| match e {
+        DesignError::NotWellPosed {
+            problem,
+            verdict,
+            evidence,
+        } => DesignError::NotWellPosed {
+            problem,
+            verdict,
+            evidence: format!("{evidence}; {}", spread_hint(eigenvalues_m)),
+        },
+        DesignError::Unsolved {
+            problem,
+            status,
+            iterations,
+            check,
+        } => DesignError::Unsolved {
+            problem,
+            status,
+            iterations,
+            check: format!("{check}; {}", spread_hint(eigenvalues_m)),
+        },
+        other => other,
+    };
+    require_bounded("13", &die_13).map_err(spread)?;
+    let optimum = answer("13", &die_13, answer13).map_err(spread)?;
     let sol = &optimum.values;
     let (p1, p2, w) = (sym(&sol[0]), sym(&sol[1]), sol[2].clone());
     let h = &inv(&p1) * &w;

@@ -221,3 +221,27 @@ fn a_selection_that_leaves_a_problem_ill_posed_is_refused() {
     let e = design::run(&s).unwrap_err().to_string();
     assert!(e.contains("(18)") && e.contains("is Infeasible:"), "{e}");
 }
+
+/// The paper scenario with every pinning gain g: M = L + g I on the line 1-2-3-4 has the spread
+/// (3.414 + g) / g.
+fn pinned(g: f64) -> Scenario {
+    let mut s = paper();
+    for r in &mut s.robots {
+        r.pinning = interfaces::expr::Num(g);
+    }
+    s
+}
+
+#[test]
+fn thirteen_holds_up_to_the_measured_spread_and_says_why_beyond() {
+    let lmax_l = 2.0 + 2f64.sqrt();
+    // Spread 8: designs and certifies (the generator keeps every formation at most there).
+    let d = design::run(&pinned(lmax_l / 7.0)).unwrap();
+    assert!(d.all_certificates_pass());
+    let e = d.eigenvalues_m.last().unwrap() / d.eigenvalues_m.first().unwrap();
+    assert!((e - 8.0).abs() < 1e-9, "spread {e}");
+    // Spread 14: no gain H, and the error names the spread.
+    let err = design::run(&pinned(lmax_l / 13.0)).unwrap_err().to_string();
+    assert!(err.contains("problem (13)"), "{err}");
+    assert!(err.contains("a spread of 14.0"), "{err}");
+}

@@ -246,13 +246,13 @@ pub fn markdown(r: &ScaleResults) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
-        "| topology | N | design (s) | step per robot, mean / p99 (ms) | Nash rounds | per robot and round (ms) | {timed} steps, 1 thread (s) | {threads} threads (s) | same bits | converged ({steps} steps) | fallbacks |"
+        "| topology | N | design (s) | step per robot, mean / p99 (ms) | Nash rounds | per robot and round (ms) | {timed} steps, 1 thread (s) | {threads} threads (s) | same bits | converged ({steps} steps) | robot-steps in fallback |"
     );
     let _ = writeln!(t, "|---|---|---|---|---|---|---|---|---|---|---|");
     for c in &r.cases {
         let _ = writeln!(
             t,
-            "| {} | {} | {:.2} | {:.3} / {:.3} | {:.2} | {:.3} | {:.2} | {:.2} | {} | {} | {} |",
+            "| {} | {} | {:.2} | {:.3} / {:.3} | {:.2} | {:.3} | {:.2} | {:.2} | {} | {} | {:.1} % |",
             c.topology,
             c.robots,
             c.design_s,
@@ -265,7 +265,7 @@ pub fn markdown(r: &ScaleResults) -> String {
             if c.identical { "yes" } else { "NO" },
             c.convergence_step
                 .map_or("not converged".to_owned(), |s| format!("at {s}")),
-            c.fallbacks
+            100.0 * c.fallbacks as f64 / (c.robots as f64 * c.steps as f64).max(1.0)
         );
     }
     let _ = writeln!(

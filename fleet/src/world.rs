@@ -181,8 +181,9 @@ pub fn run_method_with(
     run_method_on(s, d, method, steps, watch, threads)
 }
 
-/// Below this many robots a Nash round takes less time than handing it to other threads.
-pub const PARALLEL_FROM_ROBOTS: usize = 8;
+/// Below this many robots a step takes less time than handing its phases to other threads
+/// (measured with `fleet bench-scale`: two threads lose at 8 robots and gain from 16).
+pub const PARALLEL_FROM_ROBOTS: usize = 16;
 
 /// The threads a lockstep run uses by default: every core from [`PARALLEL_FROM_ROBOTS`] robots
 /// on, else one.

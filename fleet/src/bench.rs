@@ -11,38 +11,36 @@ use interfaces::msg::{ControlMode, SolveStatus};
 use serde::Serialize;
 use std::time::Instant;
 
-/// Order statistics of a sample, in microseconds.
+/// Order statistics of a sample, in microseconds (None for an empty sample, never NaN).
 #[derive(Debug, Clone, Serialize)]
 pub struct Stats {
     pub samples: usize,
-    pub median_us: f64,
-    pub p90_us: f64,
-    pub mean_us: f64,
-    pub max_us: f64,
+    pub median_us: Option<f64>,
+    pub p90_us: Option<f64>,
+    pub mean_us: Option<f64>,
+    pub max_us: Option<f64>,
 }
 
 pub fn stats(mut v: Vec<f64>) -> Stats {
     v.retain(|x| x.is_finite());
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    let at = |q: f64| {
-        if n == 0 {
-            f64::NAN
-        } else {
-            v[((n - 1) as f64 * q).round() as usize]
-        }
-    };
+    let at = |q: f64| v.get(((n.max(1) - 1) as f64 * q).round() as usize).copied();
     Stats {
         samples: n,
         median_us: at(0.5),
         p90_us: at(0.9),
-        mean_us: if n == 0 {
-            f64::NAN
-        } else {
-            v.iter().sum::<f64>() / n as f64
-        },
-        max_us: v.last().copied().unwrap_or(f64::NAN),
+        mean_us: (n > 0).then(|| v.iter().sum::<f64>() / n as f64),
+        max_us: v.last().copied(),
     }
+}
+
+/// A statistic for a table: `-` where the sample was empty.
+pub fn cell(x: Option<f64>, width: usize, precision: usize) -> String {
+    x.map_or_else(
+        || format!("{:>width$}", "-"),
+        |x| format!("{x:>width$.precision$}"),
+    )
 }
 
 /// How many of a set of solves each way answered.

@@ -28,14 +28,15 @@ pub struct EstopReport {
     pub repetitions: usize,
     /// Open session: seconds from the e-stop order to the last base at zero speed.
     pub all_stopped: Vec<f64>,
-    /// Open session: seconds to the last bridge's confirming heartbeat.
-    pub confirmed: Vec<f64>,
-    pub p50: f64,
-    pub max: f64,
+    /// Open session: seconds to the last bridge's confirming heartbeat (None: not confirmed).
+    pub confirmed: Vec<Option<f64>>,
+    /// None where there was no e-stop of the kind (never NaN).
+    pub p50: Option<f64>,
+    pub max: Option<f64>,
     /// `fleet estop` processes: seconds from the spawn to the last base at zero speed.
     pub cli_stopped: Vec<f64>,
-    pub cli_p50: f64,
-    pub cli_max: f64,
+    pub cli_p50: Option<f64>,
+    pub cli_max: Option<f64>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -81,12 +82,15 @@ fn spawn(bin: &Path, args: &[String], log: &Path) -> Result<Child, BenchError> {
         .map_err(|e| BenchError::Setup(format!("starting {}: {e}", bin.display())))
 }
 
-fn percentile(v: &[f64], q: f64) -> f64 {
+fn percentile(v: &[f64], q: f64) -> Option<f64> {
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);
-    s.get(((s.len() as f64 - 1.0) * q).round() as usize)
+    s.get(((s.len().max(1) - 1) as f64 * q).round() as usize)
         .copied()
-        .unwrap_or(f64::NAN)
+}
+
+fn largest(v: &[f64]) -> Option<f64> {
+    v.iter().copied().reduce(f64::max)
 }
 
 /// Runs the benchmark: `robots` bases, `reps` e-stops. Progress on stderr.
@@ -293,7 +297,7 @@ pub fn run(
             if cli {
                 cli_stopped.push(worst);
             } else {
-                confirmed.push(confirm.unwrap_or(f64::NAN));
+                confirmed.push(confirm);
                 all_stopped.push(worst);
             }
             ops::send(
@@ -316,11 +320,11 @@ pub fn run(
         robots,
         repetitions: reps,
         p50: percentile(&all_stopped, 0.5),
-        max: all_stopped.iter().copied().fold(0.0, f64::max),
+        max: largest(&all_stopped),
         all_stopped,
         confirmed,
         cli_p50: percentile(&cli_stopped, 0.5),
-        cli_max: cli_stopped.iter().copied().fold(0.0, f64::max),
+        cli_max: largest(&cli_stopped),
         cli_stopped,
     })
 }

@@ -13,26 +13,21 @@ use std::collections::BTreeMap;
 #[derive(Debug, Clone, Serialize)]
 pub struct Quantiles {
     pub samples: usize,
-    pub p50_ms: f64,
-    pub p99_ms: f64,
-    pub max_ms: f64,
+    /// None for an empty sample (never NaN).
+    pub p50_ms: Option<f64>,
+    pub p99_ms: Option<f64>,
+    pub max_ms: Option<f64>,
 }
 
 fn quantiles(mut v: Vec<f64>) -> Quantiles {
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    let at = |q: f64| {
-        if n == 0 {
-            f64::NAN
-        } else {
-            v[((n - 1) as f64 * q).round() as usize]
-        }
-    };
+    let at = |q: f64| v.get(((n.max(1) - 1) as f64 * q).round() as usize).copied();
     Quantiles {
         samples: n,
         p50_ms: at(0.5),
         p99_ms: at(0.99),
-        max_ms: v.last().copied().unwrap_or(f64::NAN),
+        max_ms: v.last().copied(),
     }
 }
 
@@ -43,7 +38,8 @@ pub struct LiveStats {
     pub pose_to_command: Quantiles,
     /// Between a robot's consecutive Nash-round plans of a step (round q - 1 to round q).
     pub nash_round: Quantiles,
-    pub mean_rounds_per_step: f64,
+    /// None when no step was seen.
+    pub mean_rounds_per_step: Option<f64>,
     /// Neighbour plans replaced after the deadline, summed over robots.
     pub late_plans: u64,
     /// Steps whose command went out after the deadline, summed over robots.
@@ -115,11 +111,8 @@ pub fn analyse<'a>(
     LiveStats {
         pose_to_command: quantiles(p2c),
         nash_round: quantiles(round_ms),
-        mean_rounds_per_step: if rounds.is_empty() {
-            f64::NAN
-        } else {
-            rounds.iter().map(|r| f64::from(*r)).sum::<f64>() / rounds.len() as f64
-        },
+        mean_rounds_per_step: (!rounds.is_empty())
+            .then(|| rounds.iter().map(|r| f64::from(*r)).sum::<f64>() / rounds.len() as f64),
         late_plans: late_plans.values().sum(),
         late_steps,
         steps: cmds.len() as u64,

@@ -119,7 +119,16 @@ fn p99(mut v: Vec<f64>) -> f64 {
 fn bits(s: &world::Series) -> Vec<u64> {
     let mut v: Vec<u64> = s.e_f.iter().map(|x| x.to_bits()).collect();
     for r in &s.robots {
-        v.extend(r.x.iter().chain(&r.y).chain(&r.theta).map(|x| x.to_bits()));
+        v.extend(
+            r.x.iter()
+                .chain(&r.y)
+                .chain(&r.theta)
+                .chain(&r.u_e1)
+                .chain(&r.u_e2)
+                .chain(&r.f_hat)
+                .map(|x| x.to_bits()),
+        );
+        v.extend(r.nash_rounds.iter().map(|&x| u64::from(x)));
     }
     v
 }

@@ -3,8 +3,10 @@
 //! The VMRs sit evenly on the paper's reference circle (radius 2 m around (1, 1)), robot 1 at
 //! the angle 3 pi/4 of the paper's robot 1 and the others following clockwise, each with the
 //! counter-clockwise tangent heading; theta^r_ij is the angle difference of the two VMRs, so
-//! the formation is the VMRs' own. Everything else (limits, design, online and experiment
-//! parameters) is the paper scenario's.
+//! the formation is the VMRs' own. The limits, the design and online parameters and the
+//! disturbance profiles are the paper scenario's; three choices differ, each commented in the
+//! file: the pinning gain (for dense graphs), the convergence threshold (scaled with the
+//! degrees) and the normalisation of (13).
 
 use interfaces::angle::wrap;
 use interfaces::rng::SplitMix64;
@@ -27,9 +29,12 @@ pub enum Topology {
 /// Which robots hear the virtual leader (g_i = 1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Pinning {
-    /// Robot 1 only.
+    /// Robot 1 only. M's smallest eigenvalue is then small: with the paper's model only 2 robots
+    /// design (every larger formation has a spread above what (13) admits, and the design says
+    /// so).
     First,
-    /// Every robot (G = I, the paper's).
+    /// Every robot: G = I (the paper's), or G = g I with g > 1 where the graph's spread needs it
+    /// (stars and complete graphs of more than 7 robots, see [`uniform_pinning_gain`]).
     All,
 }
 
@@ -167,7 +172,8 @@ pub fn circle(c: Circle) -> Result<String, GenerateError> {
          # (1, 1)), robot 1 at the angle 3*pi/4 of the paper's robot 1, the others clockwise every\n\
          # 2*pi/{n}; each VMR heads along the counter-clockwise tangent. Start offsets are seeded\n\
          # draws within +-{MAX_OFFSET_M} m and +-{MAX_OFFSET_RAD} rad; disturbances cycle through the paper's four\n\
-         # profiles (robot i has robot ((i-1) mod 4)+1's). Everything else is scenarios/paper.toml's.",
+         # profiles (robot i has robot ((i-1) mod 4)+1's). The rest is scenarios/paper.toml's, except\n\
+         # three choices commented where they are made (pinning, threshold, normalisation of (13)).",
         match pinning {
             Pinning::First => "first",
             Pinning::All => "all",
@@ -189,7 +195,8 @@ pub fn circle(c: Circle) -> Result<String, GenerateError> {
                 w,
                 "# Pinning: robot 1 alone hears the virtual leader; M = L + G then has a small smallest\n\
                  # eigenvalue, and Theorem 1's LMI (13) has no solution once lambda_max/lambda_min exceeds\n\
-                 # about 10 (the design says so; see the README, \"Scale\")."
+                 # about 10: with the paper's model only 2 robots design (the design refuses more and\n\
+                 # names the spread; see the README, \"Scale\")."
             );
         }
         Pinning::All => {}

@@ -2,6 +2,7 @@
 
 use anyhow::Context as _;
 use clap::{Parser, Subcommand};
+use fleet::bench::cell;
 use fleet::experiment;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use interfaces::config::{Method, Scenario};
@@ -46,7 +47,9 @@ enum ScenarioKind {
         /// Communication graph.
         #[arg(long, value_enum, default_value = "line")]
         topology: fleet::generate::Topology,
-        /// Which robots hear the virtual leader: first (g_1 = 1 only) or all (G = I).
+        /// Which robots hear the virtual leader: all (G = I, or G = g I with g = N/7 for stars and
+        /// complete graphs of more than 7 robots, which (13) needs), or first (g_1 = 1 only:
+        /// with the paper's model only 2 robots then design).
         #[arg(long, value_enum, default_value = "all")]
         pinning: fleet::generate::Pinning,
         /// Seed of the start offsets (and the scenario's `seed`).
@@ -539,13 +542,13 @@ fn main() -> ExitCode {
             match fleet::bench_estop::run(robots, repetitions, &out, &net) {
                 Ok(r) => {
                     println!(
-                        "e-stop to every base at zero speed ({} bases): from an open session's order p50 {:.1} ms, max {:.1} ms ({} e-stops); from starting `fleet estop` p50 {:.1} ms, max {:.1} ms ({} e-stops)",
+                        "e-stop to every base at zero speed ({} bases): from an open session's order p50 {} ms, max {} ms ({} e-stops); from starting `fleet estop` p50 {} ms, max {} ms ({} e-stops)",
                         r.robots,
-                        r.p50 * 1e3,
-                        r.max * 1e3,
+                        ms(r.p50),
+                        ms(r.max),
                         r.all_stopped.len(),
-                        r.cli_p50 * 1e3,
-                        r.cli_max * 1e3,
+                        ms(r.cli_p50),
+                        ms(r.cli_max),
                         r.cli_stopped.len()
                     );
                     if let Some(p) = json {
@@ -925,8 +928,12 @@ fn bench(s: &Scenario, file: &Path, repeats: usize, out: Option<&Path>) -> anyho
     let r = fleet::bench::run(s, &d, repeats)?;
     let row = |name: &str, st: &fleet::bench::Stats| {
         println!(
-            "{name:<34} {:>7} {:>10.1} {:>10.1} {:>10.1} {:>10.1}",
-            st.samples, st.median_us, st.p90_us, st.mean_us, st.max_us
+            "{name:<34} {:>7} {} {} {} {}",
+            st.samples,
+            cell(st.median_us, 10, 1),
+            cell(st.p90_us, 10, 1),
+            cell(st.mean_us, 10, 1),
+            cell(st.max_us, 10, 1)
         );
     };
     println!(
@@ -1038,6 +1045,11 @@ fn bench_scale(
         p.display()
     );
     Ok(())
+}
+
+/// Milliseconds of an optional number of seconds, `-` when there is none.
+fn ms(s: Option<f64>) -> String {
+    cell(s.map(|s| s * 1e3), 0, 1)
 }
 
 fn parse_methods(arg: Option<Vec<String>>, s: &Scenario) -> Result<Vec<Method>, String> {
@@ -1711,8 +1723,11 @@ fn bench_live(
     let lockstep = t0.elapsed().as_secs_f64();
     let q = |name: &str, x: &fleet::bench_live::Quantiles| {
         println!(
-            "{name:<34} {:>7} {:>9.3} {:>9.3} {:>9.3}",
-            x.samples, x.p50_ms, x.p99_ms, x.max_ms
+            "{name:<34} {:>7} {} {} {}",
+            x.samples,
+            cell(x.p50_ms, 9, 3),
+            cell(x.p99_ms, 9, 3),
+            cell(x.max_ms, 9, 3)
         );
     };
     println!(
@@ -1722,8 +1737,11 @@ fn bench_live(
     q("pose to command (real time)", &live.pose_to_command);
     q("Nash round (real time)", &live.nash_round);
     println!(
-        "real time: {} commands, {:.2} rounds per step, {} late plans, {} late steps",
-        live.steps, live.mean_rounds_per_step, live.late_plans, live.late_steps
+        "real time: {} commands, {} rounds per step, {} late plans, {} late steps",
+        live.steps,
+        cell(live.mean_rounds_per_step, 0, 2),
+        live.late_plans,
+        live.late_steps
     );
     println!(
         "stepped run {:.2} s, lockstep run {:.2} s: {:.1} times slower",

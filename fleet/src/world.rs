@@ -182,7 +182,8 @@ pub fn run_method_with(
 }
 
 /// Below this many robots a step takes less time than handing its phases to other threads
-/// (measured with `fleet bench-scale`: two threads lose at 8 robots and gain from 16).
+/// (measured with `fleet bench-scale`: two threads lose at 4 and 8 robots, gain up to 13 % at
+/// 16 and 32 and 20 to 50 % from 64).
 pub const PARALLEL_FROM_ROBOTS: usize = 16;
 
 /// The threads a lockstep run uses by default: every core from [`PARALLEL_FROM_ROBOTS`] robots

@@ -33,8 +33,8 @@ pub enum Pinning {
     /// design (every larger formation has a spread above what (13) admits, and the design says
     /// so).
     First,
-    /// Every robot: G = I (the paper's), or G = g I with g > 1 where the graph's spread needs it
-    /// (stars and complete graphs of more than 7 robots, see [`uniform_pinning_gain`]).
+    /// Every robot: G = I (the paper's), or G = g I with g = N/7 where the graph's spread needs
+    /// it (stars and complete graphs of more than 7 robots).
     All,
 }
 

@@ -235,7 +235,12 @@ pub fn circle(c: Circle) -> Result<String, GenerateError> {
          [limits]\n\
          v_max = 0.7\n\
          w_max = 3.14\n\
-         u_e_min = [-0.5487, -0.4743]\n\
+         # CHOICE: u_e1 >= v_v - v_max = 4*pi/25 - 0.7, not the paper's -0.5487: u_e1 = v_v cos(theta_e) - v_a,\n\
+         # so the paper's bound lets the MPC plan with v_a up to 1.05 m/s, which the base cannot give\n\
+         # (the actuator limit clips it to 0.7). Planning with that speed holds robots in the fallback,\n\
+         # circling with both inputs at their bounds, more often the larger the formation (README,\n\
+         # \"Scale\"). With this bound every u_e in U is a speed the base has.\n\
+         u_e_min = [\"4*pi/25 - 0.7\", -0.4743]\n\
          u_e_max = [0.6513, 0.6257]\n",
         CENTRE[0], CENTRE[1]
     );

@@ -4,9 +4,9 @@
 //! the angle 3 pi/4 of the paper's robot 1 and the others following clockwise, each with the
 //! counter-clockwise tangent heading; theta^r_ij is the angle difference of the two VMRs, so
 //! the formation is the VMRs' own. The limits, the design and online parameters and the
-//! disturbance profiles are the paper scenario's; three choices differ, each commented in the
+//! disturbance profiles are the paper scenario's; four choices differ, each commented in the
 //! file: the pinning gain (for dense graphs), the convergence threshold (scaled with the
-//! degrees) and the normalisation of (13).
+//! degrees), the lower bound on u_e1 (a speed the base has) and the normalisation of (13).
 
 use interfaces::angle::wrap;
 use interfaces::rng::SplitMix64;
@@ -173,7 +173,8 @@ pub fn circle(c: Circle) -> Result<String, GenerateError> {
          # 2*pi/{n}; each VMR heads along the counter-clockwise tangent. Start offsets are seeded\n\
          # draws within +-{MAX_OFFSET_M} m and +-{MAX_OFFSET_RAD} rad; disturbances cycle through the paper's four\n\
          # profiles (robot i has robot ((i-1) mod 4)+1's). The rest is scenarios/paper.toml's, except\n\
-         # three choices commented where they are made (pinning, threshold, normalisation of (13)).",
+         # four choices commented where they are made (pinning, threshold, u_e1 bound, normalisation\n\
+         # of (13)).",
         match pinning {
             Pinning::First => "first",
             Pinning::All => "all",
@@ -422,6 +423,13 @@ mod tests {
             seed: 1,
         });
         assert_eq!(s.experiment.convergence_threshold.get(), PAPER_THRESHOLD);
+        // Every u_e1 in U is a speed the base has: v_a = v_v cos(theta_e) - u_e1 <= v_max.
+        let (v_v, _) = s.reference.velocities();
+        let lowest = s.limits.u_e_min[0].get();
+        assert!(
+            (v_v - lowest - s.limits.v_max.get()).abs() < 1e-12,
+            "{lowest}"
+        );
         // A ring of 16: every robot has two neighbours, sum d_i^2 = 64.
         let t = convergence_threshold(Topology::Ring, 16);
         assert!((t - 0.05 * 6.4f64.sqrt()).abs() < 1e-15);

@@ -37,9 +37,10 @@ struct ArmArgs {
 /// The scenario generators of `fleet scenario`.
 #[derive(Subcommand, Debug)]
 enum ScenarioKind {
-    /// N robots with VMRs evenly spaced on the paper's reference circle, the paper's limits,
-    /// design and disturbance profiles (cycled), seeded start offsets within +-0.3 m and
-    /// +-0.3 rad. The output validates and runs as it is.
+    /// N robots with VMRs evenly spaced on the paper's reference circle, the paper's design
+    /// and disturbance profiles (cycled), seeded start offsets within +-0.3 m and +-0.3 rad;
+    /// u_e1 bounded by v_v - v_max (a speed the base has), the pinning gain and threshold
+    /// scaled with the graph (see the file's comments). The output validates and runs as it is.
     Circle {
         /// Number of robots (2 to 250).
         #[arg(long)]

@@ -25,7 +25,7 @@ pub fn stats(mut v: Vec<f64>) -> Stats {
     v.retain(|x| x.is_finite());
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    let at = |q: f64| v.get(((n.max(1) - 1) as f64 * q).round() as usize).copied();
+    let at = |q: f64| quantile(&v, q);
     Stats {
         samples: n,
         median_us: at(0.5),
@@ -33,6 +33,13 @@ pub fn stats(mut v: Vec<f64>) -> Stats {
         mean_us: (n > 0).then(|| v.iter().sum::<f64>() / n as f64),
         max_us: v.last().copied(),
     }
+}
+
+/// The q-quantile of a sorted sample (the nearest rank), None when it is empty.
+pub fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
+    sorted
+        .get(((sorted.len().max(1) - 1) as f64 * q).round() as usize)
+        .copied()
 }
 
 /// A statistic for a table: `-` where the sample was empty.

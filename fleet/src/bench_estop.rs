@@ -85,8 +85,7 @@ fn spawn(bin: &Path, args: &[String], log: &Path) -> Result<Child, BenchError> {
 fn percentile(v: &[f64], q: f64) -> Option<f64> {
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);
-    s.get(((s.len().max(1) - 1) as f64 * q).round() as usize)
-        .copied()
+    crate::bench::quantile(&s, q)
 }
 
 fn largest(v: &[f64]) -> Option<f64> {

@@ -22,7 +22,7 @@ pub struct Quantiles {
 fn quantiles(mut v: Vec<f64>) -> Quantiles {
     v.sort_by(f64::total_cmp);
     let n = v.len();
-    let at = |q: f64| v.get(((n.max(1) - 1) as f64 * q).round() as usize).copied();
+    let at = |q: f64| crate::bench::quantile(&v, q);
     Quantiles {
         samples: n,
         p50_ms: at(0.5),

@@ -111,26 +111,7 @@ fn timed(
 
 fn p99(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
-    v.get(((v.len().max(1) - 1) as f64 * 0.99).round() as usize)
-        .copied()
-        .unwrap_or(0.0)
-}
-
-fn bits(s: &world::Series) -> Vec<u64> {
-    let mut v: Vec<u64> = s.e_f.iter().map(|x| x.to_bits()).collect();
-    for r in &s.robots {
-        v.extend(
-            r.x.iter()
-                .chain(&r.y)
-                .chain(&r.theta)
-                .chain(&r.u_e1)
-                .chain(&r.u_e2)
-                .chain(&r.f_hat)
-                .map(|x| x.to_bits()),
-        );
-        v.extend(r.nash_rounds.iter().map(|&x| u64::from(x)));
-    }
-    v
+    crate::bench::quantile(&v, 0.99).unwrap_or(0.0)
 }
 
 /// Least-squares slope of log y against log x.
@@ -216,7 +197,7 @@ pub fn run(
                 wall_1_s,
                 wall_n_s,
                 threads,
-                identical: bits(&one) == bits(&many),
+                identical: one.bits() == many.bits(),
                 converged: m.converged,
                 convergence_step: m.convergence_step,
                 fallbacks: m.fallbacks,

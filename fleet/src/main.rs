@@ -700,9 +700,7 @@ fn main() -> ExitCode {
             {
                 return bad("--position-range and --heading-range must be at least 0, --amplitude-range in [0, 1)".into());
             }
-            let threads = threads
-                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-                .max(1);
+            let threads = threads.unwrap_or_else(fleet::world::cores).max(1);
             let steps = steps.unwrap_or(u64::from(s.steps));
             let study = match (set.is_empty(), monte_carlo) {
                 (false, None) => {
@@ -1011,8 +1009,7 @@ fn bench_scale(
                 "--method: unknown method `{method}` (known: ADRFC, CM1, CM2, CM3, CM4, CM5, CM6)"
             )
         })?;
-    let threads =
-        threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let threads = threads.unwrap_or_else(fleet::world::cores);
     anyhow::ensure!(threads >= 1, "--threads must be at least 1");
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     eprintln!(

@@ -134,7 +134,7 @@ pub fn run(
 ) -> Result<SweepResults, RunError> {
     let rule = metrics::Rule::of(s);
     let cases = plan.cases();
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = world::cores();
     let one = |&(m, case): &(Method, Case)| -> Result<CaseResult, RunError> {
         let faulted = case.apply(s);
         let series = world::run_method_on(&faulted, d, m, plan.steps, &mut world::NoWatch, 1)?;

@@ -139,6 +139,33 @@ pub struct Series {
     pub robots: Vec<RobotSeries>,
 }
 
+impl Series {
+    /// The run as bits: E_f, every robot's pose, inputs, f_hat, Nash rounds and late plans (the
+    /// step times aside), for comparing runs exactly.
+    pub fn bits(&self) -> Vec<u64> {
+        let mut v: Vec<u64> = self.e_f.iter().map(|x| x.to_bits()).collect();
+        for r in &self.robots {
+            v.extend(
+                r.x.iter()
+                    .chain(&r.y)
+                    .chain(&r.theta)
+                    .chain(&r.u_e1)
+                    .chain(&r.u_e2)
+                    .chain(&r.f_hat)
+                    .map(|x| x.to_bits()),
+            );
+            v.extend(r.nash_rounds.iter().map(|&x| u64::from(x)));
+            v.extend(r.late_plans.iter().map(|&x| u64::from(x)));
+        }
+        v
+    }
+}
+
+/// The cores this process may use (1 if unknown).
+pub fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 /// E_f of Section IV-B: sqrt(sum_i (sum_j a_ij |theta_i - theta_j - theta^r_ij|)^2), angles wrapped.
 pub fn formation_error(topology: &Topology, theta: &[f64]) -> f64 {
     let n = theta.len();
@@ -190,7 +217,7 @@ pub const PARALLEL_FROM_ROBOTS: usize = 16;
 /// on, else one.
 pub fn default_threads(n_robots: usize) -> usize {
     if n_robots >= PARALLEL_FROM_ROBOTS {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
+        cores()
     } else {
         1
     }

@@ -3,7 +3,7 @@
 
 use controller::certified::Certified;
 use fleet::generate::{circle, Circle, Pinning, Topology};
-use fleet::world::{run_method_on, NoWatch, Series, Watch};
+use fleet::world::{run_method_on, NoWatch, Watch};
 use interfaces::config::{Crash, FaultStream, Faults, LinkFault, Method, Scenario, Window};
 use interfaces::expr::Num;
 use interfaces::keys::Stream;
@@ -56,24 +56,6 @@ fn sixteen_and_sixty_four_robots_design_and_certify_with_every_topology() {
     }
 }
 
-fn bits(r: &Series) -> Vec<u64> {
-    let mut v: Vec<u64> = r.e_f.iter().map(|x| x.to_bits()).collect();
-    for rb in &r.robots {
-        v.extend(
-            rb.x.iter()
-                .chain(&rb.y)
-                .chain(&rb.theta)
-                .chain(&rb.u_e1)
-                .chain(&rb.u_e2)
-                .chain(&rb.f_hat)
-                .map(|x| x.to_bits()),
-        );
-        v.extend(rb.nash_rounds.iter().map(|&x| u64::from(x)));
-        v.extend(rb.late_plans.iter().map(|&x| u64::from(x)));
-    }
-    v
-}
-
 /// Every message the world shows, in order, as a recording would get them.
 #[derive(Default)]
 struct Messages(Vec<(RobotId, Stream, Vec<u8>, u64)>);
@@ -99,8 +81,8 @@ fn parallel_runs_equal_sequential() {
         run_method_on(s, &d, Method::Adrfc, 150, &mut NoWatch, threads).unwrap()
     };
     let one = run(&s, 1);
-    assert_eq!(bits(&one), bits(&run(&s, 2)));
-    assert_eq!(bits(&one), bits(&run(&s, 3)));
+    assert_eq!(one.bits(), run(&s, 2).bits());
+    assert_eq!(one.bits(), run(&s, 3).bits());
     let rounds: u32 = one.robots.iter().flat_map(|r| &r.nash_rounds).sum();
     assert!(rounds > 16 * 150, "the runs iterate: {rounds} rounds");
     // With plans lost and delayed (the late plans' replacements), a camera dropout and a
@@ -135,12 +117,12 @@ fn parallel_runs_equal_sequential() {
         .filter(|x| !**x)
         .count();
     assert!(missed >= 30, "robots 5 and 9 missed steps: {missed}");
-    assert_eq!(bits(&one), bits(&run(&s, 2)));
+    assert_eq!(one.bits(), run(&s, 2).bits());
     let mut a = Messages::default();
     let mut b = Messages::default();
     let ra = run_method_on(&s, &d, Method::Adrfc, 100, &mut a, 1).unwrap();
     let rb = run_method_on(&s, &d, Method::Adrfc, 100, &mut b, 2).unwrap();
-    assert_eq!(bits(&ra), bits(&rb));
+    assert_eq!(ra.bits(), rb.bits());
     assert!(a.0.len() > 16 * 100 * 3, "{} messages", a.0.len());
     assert!(a.0 == b.0, "the messages differ");
 }

@@ -1,6 +1,15 @@
 //! Camera localiser: robot poses for the controllers, one message per robot and camera frame k.
-//! So far the simulated camera (`sim`): true poses of the simulated bases with the seeded noise,
-//! quantisation, latency and dropout of the scenario's `[camera]` table. The tag detector
-//! publishes the same messages (a later issue).
+//! The simulated camera (`sim`) and the AprilTag pipeline (`frame` sources, `detect`, `model`,
+//! `calibrate`, `locate`) publish the same messages; `render` draws synthetic frames through the
+//! same camera model.
 
+pub mod calibrate;
+pub mod config;
+pub mod detect;
+pub mod frame;
+pub mod locate;
+pub mod model;
+pub mod render;
 pub mod sim;
+pub mod tag;
+pub mod tag36h11;

@@ -68,7 +68,7 @@ pub fn calibrate(
     let (e, tags, all) = fit(k, &pts, &seen)?;
     if let Some(worst) = tags
         .iter()
-        .filter(|t| !(t.rms_px <= limit_px))
+        .filter(|t| t.rms_px.is_nan() || t.rms_px > limit_px)
         .max_by(|a, b| a.rms_px.total_cmp(&b.rms_px))
     {
         // A least-squares fit spreads one bad tag's error over all of them: name the tag
@@ -213,7 +213,7 @@ fn initial_pose(k: &Intrinsics, pts: &Points) -> Result<Extrinsics, CalibrationE
     let hm = ti_inv * hn * tw;
     let (h1, h2, h3) = (hm.column(0), hm.column(1), hm.column(2));
     let norm = (h1.norm() + h2.norm()) / 2.0;
-    if !(norm > 1e-12) {
+    if norm.is_nan() || norm <= 1e-12 {
         return Err(deg("a zero homography"));
     }
     // The sign that puts the points in front of the camera.

@@ -279,7 +279,10 @@ impl Floor {
                     format!("tag[{i}]: id {} is out of tag36h11 or repeated", t.id),
                 ));
             }
-            if !(t.size > 0.0) || ![t.x, t.y, t.yaw, t.height].iter().all(|v| v.is_finite()) {
+            if t.size.is_nan()
+                || t.size <= 0.0
+                || ![t.x, t.y, t.yaw, t.height].iter().all(|v| v.is_finite())
+            {
                 return Err(err(
                     file,
                     format!(

@@ -67,7 +67,7 @@ impl AprilTag {
                 settings.max_hamming
             ));
         }
-        if !(settings.decimation >= 1.0) {
+        if settings.decimation.is_nan() || settings.decimation < 1.0 {
             return Err(format!(
                 "detector.decimation = {}: must be at least 1",
                 settings.decimation
@@ -116,4 +116,16 @@ impl TagDetector for AprilTag {
             })
             .collect()
     }
+}
+
+/// The stack's detector for a camera: AprilTag with the corners refined on the image
+/// (`refine`).
+pub fn for_camera(
+    settings: &DetectorSettings,
+    k: &crate::model::Intrinsics,
+) -> Result<crate::refine::Refined<AprilTag>, String> {
+    Ok(crate::refine::Refined {
+        inner: AprilTag::new(settings)?,
+        intrinsics: k.clone(),
+    })
 }

@@ -153,7 +153,7 @@ pub fn locate(
             continue;
         };
         let deviation = square_deviation(&q, r.size);
-        if !(deviation <= square_tolerance) {
+        if deviation.is_nan() || deviation > square_tolerance {
             out.findings.push(Finding::NotSquare {
                 robot: r.id,
                 tag: r.tag,

@@ -1,6 +1,10 @@
 //! `camera-localizer`: robot poses over Zenoh. `sim` is the simulated camera of the live stack.
 
 use anyhow::Context as _;
+use camera_localizer::config::CameraConfig;
+use camera_localizer::frame::{expand, Files, FrameSource, Raw};
+use camera_localizer::pipeline::ImageClock;
+use camera_localizer::rendered::RenderedCamera;
 use camera_localizer::sim::SimCamera;
 use clap::{Parser, Subcommand};
 use interfaces::cli::NetArgs;
@@ -8,7 +12,7 @@ use interfaces::clock::Clock;
 use interfaces::codec;
 use interfaces::config::Scenario;
 use interfaces::keys::Stream;
-use interfaces::msg::{FaultEvent, Pose};
+use interfaces::msg::{CameraEvent, CameraImage, FaultEvent, Pose};
 use interfaces::telemetry::{counters, ComponentState, Sequences, Telemetry};
 use interfaces::{Component, RobotId, Stamp};
 use std::collections::{BTreeMap, VecDeque};
@@ -20,11 +24,14 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
+mod tools;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "camera-localizer",
     version,
-    about = "Robot poses for the controllers: the simulated camera"
+    about = "Robot poses for the controllers: AprilTags seen by an overhead camera calibrated to the floor, or the simulated camera",
+    long_about = "Robot poses for the controllers, one `pose` per robot and frame on <ns>/robot/<id>/pose.\n\nA real camera: write camera.toml (intrinsics YAML, floor.toml with the reference tags, the robots' tags), run `calibrate` on frames of the floor, then `run`. `locate` runs the same pipeline offline and prints JSON lines; `render` draws synthetic frames through the same camera model; `bench` times the pipeline. `sim` is the simulated camera of the live stack (with --rendered, through rendered frames and the real detector)."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -52,19 +59,154 @@ enum Command {
         /// component is up) before frame 0.
         #[arg(long)]
         wait_start: bool,
+        /// Render each frame of the true poses through this camera config ([mount], [look],
+        /// the robots' tags) and localise it with the AprilTag pipeline instead of adding the
+        /// scenario's [camera] noise. The camera is calibrated from a rendered frame of the
+        /// bare floor first. Robot ids of the config must be the scenario's.
+        #[arg(long, value_name = "CAMERA_TOML")]
+        rendered: Option<PathBuf>,
         #[command(flatten)]
         net: NetArgs,
     },
+    /// The camera localiser: frames from files, raw grey frames on stdin, or a V4L2 camera
+    /// through detection, the floor calibration and the height correction to one `pose` per
+    /// robot and frame; events for a robot not seen, a duplicate tag or a jump
+    /// (`<ns>/robot/<id>/camera/event`); a downscaled image with the detections on
+    /// `<ns>/camera/<id>/image` every [publish] image_period; heartbeat and status.
+    /// Declares `<ns>/alive/0/camera-localizer`; stops on SIGINT / SIGTERM or at the end of
+    /// the frames.
+    Run {
+        /// Camera config (TOML).
+        #[arg(long)]
+        config: PathBuf,
+        #[command(flatten)]
+        source: SourceArgs,
+        /// Frames per second to pace file and stdin frames at (default: as fast as they are
+        /// processed; a camera runs at its own rate).
+        #[arg(long)]
+        rate: Option<f64>,
+        #[command(flatten)]
+        net: NetArgs,
+    },
+    /// The same pipeline offline: one JSON line per frame on stdout ({"frame", "file",
+    /// "robots": [{"id", "x", "y", "theta", "quality"}], "findings", "tags"}). No Zenoh.
+    Locate {
+        /// Camera config (TOML).
+        #[arg(long)]
+        config: PathBuf,
+        #[command(flatten)]
+        source: SourceArgs,
+    },
+    /// The camera's pose over the floor from frames that show the floor's reference tags
+    /// (at least 4): writes the config's `extrinsics` file (or --out) and prints each tag's
+    /// reprojection error; refuses (exit 1) when a tag's RMS error is above
+    /// max_reprojection_px, naming the tag.
+    Calibrate {
+        /// Camera config (TOML).
+        #[arg(long)]
+        config: PathBuf,
+        /// Image files or folders of them.
+        #[arg(long, num_args = 1.., required = true)]
+        frames: Vec<PathBuf>,
+        /// Where to write the camera pose (default: the config's `extrinsics`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Synthetic frames through the config's camera ([mount] pose, intrinsics, distortion,
+    /// [look] blur, noise and exposure): the floor tags and the robots at the given poses.
+    Render {
+        /// Camera config (TOML).
+        #[arg(long)]
+        config: PathBuf,
+        /// A robot's true pose, ID:X,Y,THETA (m, m, rad); repeat for more robots.
+        #[arg(long, value_name = "ID:X,Y,THETA")]
+        pose: Vec<String>,
+        /// Output PNG (or .pgm).
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of the noise.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Milliseconds per frame of detection and localisation on rendered frames (4 robots and
+    /// the config's floor tags), clean and noisy, on one thread.
+    Bench {
+        /// Camera config (TOML); its robots are placed on a circle in view.
+        #[arg(long)]
+        config: PathBuf,
+        /// Frames per case.
+        #[arg(long, default_value_t = 200)]
+        frames: u32,
+    },
+}
+
+#[derive(clap::Args, Debug)]
+struct SourceArgs {
+    /// Image files (PNG, PGM) or folders of them, in name order.
+    #[arg(long, num_args = 1.., conflicts_with_all = ["raw", "device"])]
+    frames: Vec<PathBuf>,
+    /// Raw 8-bit grey frames of WIDTHxHEIGHT on stdin (`ffmpeg -i in.mp4 -f rawvideo -pix_fmt
+    /// gray -`).
+    #[arg(long, value_name = "WIDTHxHEIGHT", conflicts_with = "device")]
+    raw: Option<String>,
+    /// A V4L2 camera, e.g. /dev/video0 (built with `--features v4l2`).
+    #[arg(long)]
+    device: Option<PathBuf>,
+}
+
+impl SourceArgs {
+    fn open(&self) -> anyhow::Result<Box<dyn FrameSource>> {
+        if let Some(r) = &self.raw {
+            let (w, h) = r
+                .split_once(['x', 'X'])
+                .and_then(|(w, h)| Some((w.parse::<u32>().ok()?, h.parse::<u32>().ok()?)))
+                .filter(|(w, h)| *w > 0 && *h > 0)
+                .ok_or_else(|| anyhow::anyhow!("--raw {r}: expected WIDTHxHEIGHT, e.g. 640x480"))?;
+            return Ok(Box::new(Raw::new(std::io::stdin().lock(), w, h)));
+        }
+        if let Some(d) = &self.device {
+            return open_device(d);
+        }
+        if self.frames.is_empty() {
+            anyhow::bail!("no frames: give --frames FILES..., --raw WxH (stdin) or --device");
+        }
+        Ok(Box::new(Files::new(expand(&self.frames)?)))
+    }
+}
+
+#[cfg(feature = "v4l2")]
+fn open_device(d: &std::path::Path) -> anyhow::Result<Box<dyn FrameSource>> {
+    Ok(Box::new(camera_localizer::v4l2::Camera::open(d)?))
+}
+
+#[cfg(not(feature = "v4l2"))]
+fn open_device(d: &std::path::Path) -> anyhow::Result<Box<dyn FrameSource>> {
+    anyhow::bail!(
+        "--device {}: this build has no V4L2 support; rebuild with `cargo build --release -p camera-localizer --features v4l2`",
+        d.display()
+    )
 }
 
 fn main() -> ExitCode {
-    let Command::Sim {
-        scenario,
-        clock,
-        steps,
-        wait_start,
-        net,
-    } = Cli::parse().command;
+    let (scenario, clock, steps, wait_start, rendered, net) = match Cli::parse().command {
+        Command::Sim {
+            scenario,
+            clock,
+            steps,
+            wait_start,
+            rendered,
+            net,
+        } => (scenario, clock, steps, wait_start, rendered, net),
+        other => {
+            return match tools::run(other) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(1)
+                }
+            }
+        }
+    };
     let s = match Scenario::from_file(&scenario) {
         Ok(s) => s,
         Err(e) => {
@@ -76,12 +218,23 @@ fn main() -> ExitCode {
         eprintln!("error: {}: {why}", scenario.display());
         return ExitCode::from(2);
     }
+    let eye = match rendered {
+        None => Eye::Sim(Box::new(SimCamera::new(&s))),
+        Some(c) => match rendered_camera(&c, &s) {
+            Ok(r) => Eye::Rendered(Box::new(r)),
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                return ExitCode::from(2);
+            }
+        },
+    };
     match sim(
         &s,
         clock,
         steps.unwrap_or(u64::from(s.steps)),
         wait_start,
         &net,
+        eye,
     ) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -110,12 +263,103 @@ fn refuse(s: &Scenario, clock: Clock) -> Option<String> {
     (!s.faults.is_empty()).then(|| interfaces::faults::STEPPED_REFUSAL.to_owned())
 }
 
+/// Where the simulated camera's poses come from.
+enum Eye {
+    /// True poses with the scenario's [camera] noise.
+    Sim(Box<SimCamera>),
+    /// Rendered frames through the AprilTag pipeline.
+    Rendered(Box<RenderedCamera>),
+}
+
+/// What a frame of the simulated camera gave.
+#[derive(Default)]
+struct Seen {
+    poses: Vec<Pose>,
+    lost: u64,
+    events: Vec<CameraEvent>,
+    image: Option<CameraImage>,
+}
+
+impl Eye {
+    fn latency(&self) -> f64 {
+        match self {
+            Eye::Sim(c) => c.latency(),
+            Eye::Rendered(_) => 0.0,
+        }
+    }
+
+    /// Frame `k` of the robots' truths (None: no truth yet).
+    fn frame(
+        &mut self,
+        k: u64,
+        stamp: Stamp,
+        truths: &[(RobotId, Option<[f64; 3]>)],
+        images: &mut ImageClock,
+    ) -> anyhow::Result<Seen> {
+        let mut seen = Seen::default();
+        match self {
+            Eye::Sim(camera) => {
+                for (id, t) in truths {
+                    match t.and_then(|t| camera.observe(*id, k, stamp, t)) {
+                        Some(p) => seen.poses.push(p),
+                        None => seen.lost += 1,
+                    }
+                }
+            }
+            Eye::Rendered(r) => {
+                let poses: Vec<(u16, [f64; 3])> = truths
+                    .iter()
+                    .filter_map(|(id, t)| Some((id.0, (*t)?)))
+                    .collect();
+                let (g, out) = r
+                    .frame(k, stamp.as_secs(), &poses)
+                    .map_err(anyhow::Error::msg)?;
+                seen.poses = out.pose_messages(k, stamp);
+                seen.lost = (truths.len() - seen.poses.len()) as u64;
+                seen.events = out.event_messages(k, stamp);
+                let p = &r.config().config.publish;
+                if images.due(stamp.as_secs()) {
+                    seen.image = Some(
+                        r.pipeline
+                            .image_message(&g, &out, k, stamp, p.camera, p.image_downscale)
+                            .map_err(anyhow::Error::msg)?,
+                    );
+                }
+            }
+        }
+        Ok(seen)
+    }
+}
+
+/// The rendered camera of `--rendered`, checked against the scenario's robots.
+fn rendered_camera(file: &std::path::Path, s: &Scenario) -> anyhow::Result<RenderedCamera> {
+    let loaded = CameraConfig::load(file)?;
+    for r in &s.robots {
+        if !loaded.config.robots.iter().any(|c| c.id == r.id.0) {
+            anyhow::bail!(
+                "{}: no [[robot]] with id {} (the scenario's robot): every simulated robot needs a tag",
+                file.display(),
+                r.id
+            );
+        }
+    }
+    let cam = RenderedCamera::new(loaded, s.seed)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+    eprintln!(
+        "camera-localizer: rendered camera {} calibrated from the bare floor, {:.3} px RMS",
+        file.display(),
+        cam.calibration_rms_px
+    );
+    Ok(cam)
+}
+
 fn sim(
     s: &Scenario,
     clock: Clock,
     steps: u64,
     wait_start: bool,
     net: &NetArgs,
+    mut eye: Eye,
 ) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -169,7 +413,15 @@ fn sim(
         .map_err(z)?;
     let ids: Vec<RobotId> = s.robots.iter().map(|r| r.id).collect();
     let ts = s.sampling_period.get();
-    let mut camera = SimCamera::new(s);
+    let faults = SimCamera::new(s);
+    let mut images = ImageClock::new(match &eye {
+        Eye::Sim(_) => 0.0,
+        Eye::Rendered(r) => r.config().config.publish.image_period,
+    });
+    let image_key = match &eye {
+        Eye::Sim(_) => String::new(),
+        Eye::Rendered(r) => keys.camera_image(r.config().config.publish.camera),
+    };
     // Truths by robot: with the stepped clock every frame waiting; in real time the newest.
     let mut truths: BTreeMap<RobotId, BTreeMap<u64, [f64; 3]>> = BTreeMap::new();
     let mut started = !wait_start;
@@ -190,8 +442,8 @@ fn sim(
         }
     };
     // The dropout bursts of [faults], announced where they act.
-    let fault_events = |camera: &SimCamera, k: u64, stamp: Stamp| {
-        for f in camera.fault_events(k) {
+    let fault_events = |k: u64, stamp: Stamp| {
+        for f in faults.fault_events(k) {
             let header = interfaces::Header {
                 stamp,
                 seq: k,
@@ -284,7 +536,18 @@ fn sim(
     let mut delayed: VecDeque<(Instant, Pose)> = VecDeque::new();
     let mut waiting_since: Option<Instant> = None;
     let mut told = false;
-    let latency = Duration::from_secs_f64(camera.latency());
+    let latency = Duration::from_secs_f64(eye.latency());
+    let publish_extras = |seen: &Seen| {
+        for ev in &seen.events {
+            eprintln!("camera-localizer: frame {}: {}", ev.frame, ev.detail);
+            if let Ok(b) = codec::encode(ev) {
+                send(keys.robot(ev.robot, Stream::CameraEvent), b);
+            }
+        }
+        if let Some(b) = seen.image.as_ref().and_then(|i| codec::encode(i).ok()) {
+            send(image_key.clone(), b);
+        }
+    };
     while !stop.load(Ordering::Relaxed) {
         let state = if !started {
             (
@@ -360,17 +623,18 @@ fn sim(
                 waiting_since = None;
                 told = false;
                 let stamp = Stamp::of_step(k, ts);
-                fault_events(&camera, k, stamp);
-                for id in &ids {
-                    let truth = truths.get_mut(id).and_then(|f| f.remove(&k));
-                    match truth.and_then(|t| camera.observe(*id, k, stamp, t)) {
-                        Some(p) => {
-                            detections += 1;
-                            publish(&p);
-                        }
-                        None => dropouts += 1,
-                    }
+                fault_events(k, stamp);
+                let frame: Vec<(RobotId, Option<[f64; 3]>)> = ids
+                    .iter()
+                    .map(|id| (*id, truths.get_mut(id).and_then(|f| f.remove(&k))))
+                    .collect();
+                let seen = eye.frame(k, stamp, &frame, &mut images)?;
+                for p in &seen.poses {
+                    detections += 1;
+                    publish(p);
                 }
+                dropouts += seen.lost;
+                publish_extras(&seen);
                 recent.push_back(Instant::now());
                 for f in truths.values_mut() {
                     f.retain(|frame, _| *frame > k);
@@ -383,21 +647,27 @@ fn sim(
                     continue;
                 }
                 let stamp = system_stamp();
-                fault_events(&camera, k, stamp);
-                for id in &ids {
-                    let truth = truths.get(id).and_then(|f| f.values().next_back().copied());
-                    match truth.and_then(|t| camera.observe(*id, k, stamp, t)) {
-                        Some(p) => {
-                            detections += 1;
-                            if latency.is_zero() {
-                                publish(&p);
-                            } else {
-                                delayed.push_back((Instant::now() + latency, p));
-                            }
-                        }
-                        None => dropouts += 1,
+                fault_events(k, stamp);
+                let frame: Vec<(RobotId, Option<[f64; 3]>)> = ids
+                    .iter()
+                    .map(|id| {
+                        (
+                            *id,
+                            truths.get(id).and_then(|f| f.values().next_back().copied()),
+                        )
+                    })
+                    .collect();
+                let seen = eye.frame(k, stamp, &frame, &mut images)?;
+                for p in &seen.poses {
+                    detections += 1;
+                    if latency.is_zero() {
+                        publish(p);
+                    } else {
+                        delayed.push_back((Instant::now() + latency, p.clone()));
                     }
                 }
+                dropouts += seen.lost;
+                publish_extras(&seen);
                 recent.push_back(Instant::now());
                 k += 1;
             }

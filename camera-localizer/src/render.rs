@@ -173,9 +173,15 @@ pub fn render(
             for u in u0..u1 {
                 for b in 0..s {
                     for a in 0..s {
+                        // n-rooks sampling: the s² samples of a pixel have s² distinct
+                        // x and y offsets, so an edge along the pixel grid is covered in
+                        // steps of 1/s² of a pixel, not 1/s (which would move it by up to
+                        // 1/(2s) px on every row alike).
+                        let j = b * s + a;
+                        let n = (s * s) as f64;
                         let px = [
-                            u as f64 - 0.5 + (a as f64 + 0.5) / s as f64,
-                            v as f64 - 0.5 + (b as f64 + 0.5) / s as f64,
+                            u as f64 - 0.5 + (j as f64 + 0.5) / n,
+                            v as f64 - 0.5 + (((j * (s + 1)) % (s * s)) as f64 + 0.5) / n,
                         ];
                         let Some([x, y]) = e.on_plane(k, px, z) else {
                             continue;

@@ -3,7 +3,7 @@
 
 use camera_localizer::calibrate::{calibrate, CalibrationError};
 use camera_localizer::config::{Floor, FloorTag, RobotTag};
-use camera_localizer::detect::{AprilTag, DetectorSettings, TagDetector};
+use camera_localizer::detect::{DetectorSettings, TagDetector};
 use camera_localizer::frame::{Frame, FrameError, FrameSource, Gray, Raw};
 use camera_localizer::locate::{locate, Finding};
 use camera_localizer::model::{Extrinsics, Intrinsics};
@@ -72,8 +72,8 @@ fn floor_scene(f: &Floor) -> Scene {
     }
 }
 
-fn detector() -> AprilTag {
-    AprilTag::new(&DetectorSettings::default()).unwrap()
+fn detector() -> impl TagDetector {
+    camera_localizer::detect::for_camera(&DetectorSettings::default(), &lens()).unwrap()
 }
 
 fn calibrated() -> Extrinsics {

@@ -104,6 +104,14 @@ enum Command {
         /// The controllers' step deadline in real time, as a fraction of Ts after the frame.
         #[arg(long, default_value_t = 0.8)]
         deadline: f64,
+        /// sim: the simulated camera adds the scenario's [camera] noise to the true poses;
+        /// rendered: the true poses are rendered through --camera-config's camera and
+        /// localised by the AprilTag detector (the real localiser's pipeline).
+        #[arg(long, default_value = "sim", value_parser = ["sim", "rendered"])]
+        camera: String,
+        /// The camera config of --camera rendered.
+        #[arg(long, default_value = "scenarios/camera/paper.toml")]
+        camera_config: PathBuf,
         #[command(flatten)]
         net: interfaces::cli::NetArgs,
     },
@@ -422,12 +430,15 @@ fn main() -> ExitCode {
             go_timeout,
             cmd_timeout,
             deadline,
+            camera,
+            camera_config,
             net,
         } => {
             let s = match load(&scenario) {
                 Ok(s) => s,
                 Err(code) => return code,
             };
+            let rendered = (camera == "rendered").then_some(camera_config);
             match up(
                 &s,
                 &scenario,
@@ -441,6 +452,7 @@ fn main() -> ExitCode {
                 go_timeout,
                 cmd_timeout,
                 deadline,
+                rendered,
                 net,
             ) {
                 Ok(code) => code,
@@ -1412,6 +1424,7 @@ fn up(
     go_timeout: f64,
     cmd_timeout: f64,
     deadline: f64,
+    rendered: Option<PathBuf>,
     net: interfaces::cli::NetArgs,
 ) -> anyhow::Result<ExitCode> {
     use std::sync::atomic::AtomicBool;
@@ -1490,6 +1503,7 @@ fn up(
         cmd_timeout,
         deadline,
         bin_dir: fleet::up::bin_dir(),
+        rendered_camera: rendered,
     };
     let outcome = match fleet::up::run(&cfg, s, stop) {
         Ok(o) => o,
@@ -1693,6 +1707,7 @@ fn bench_live(
         cmd_timeout: 0.12,
         deadline: 0.8,
         bin_dir: fleet::up::bin_dir(),
+        rendered_camera: None,
     };
     let mut failed = false;
     eprintln!("bench-live: real-time run, {steps} steps");

@@ -48,6 +48,9 @@ pub struct UpConfig {
     pub deadline: f64,
     /// Where the component binaries are.
     pub bin_dir: PathBuf,
+    /// A camera config: the camera renders the true poses through it and localises them with
+    /// the AprilTag pipeline (`camera-localizer sim --rendered`).
+    pub rendered_camera: Option<PathBuf>,
 }
 
 /// How a run ended.
@@ -327,7 +330,14 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
                 "--steps".into(),
                 cfg.steps.to_string(),
                 "--wait-start".into(),
-            ],
+            ]
+            .into_iter()
+            .chain(
+                cfg.rendered_camera
+                    .iter()
+                    .flat_map(|c| ["--rendered".to_owned(), c.display().to_string()]),
+            )
+            .collect(),
             (0, Component::CameraLocalizer),
             s.robots
                 .iter()

@@ -34,10 +34,12 @@ pub enum Stream {
     StateChange,
     /// faults injected on purpose (`[faults]` of the scenario), at the robot they act on
     Fault,
+    /// camera localiser events about a robot (not seen, duplicate, jump)
+    CameraEvent,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 13] = [
+    pub const ALL: [Stream; 14] = [
         Stream::Pose,
         Stream::Cmd,
         Stream::Odom,
@@ -51,6 +53,7 @@ impl Stream {
         Stream::Status,
         Stream::StateChange,
         Stream::Fault,
+        Stream::CameraEvent,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -68,6 +71,7 @@ impl Stream {
             Stream::Status => "telemetry/status",
             Stream::StateChange => "telemetry/state",
             Stream::Fault => "fault/event",
+            Stream::CameraEvent => "camera/event",
         }
     }
 
@@ -107,6 +111,19 @@ impl Keys {
     /// `<ns>/robot/*/<stream>`: one stream of every robot.
     pub fn all_robots(&self, stream: Stream) -> String {
         format!("{}/robot/*/{}", self.namespace, stream.as_str())
+    }
+
+    /// `<ns>/camera/<id>/image`: a camera's downscaled frames with their detections.
+    pub fn camera_image(&self, camera: u16) -> String {
+        format!("{}/camera/{}/image", self.namespace, camera)
+    }
+
+    /// The camera id of an image key; `None` for other keys.
+    pub fn parse_camera_image(&self, key: &str) -> Option<u16> {
+        let rest = key
+            .strip_prefix(&self.namespace)?
+            .strip_prefix("/camera/")?;
+        rest.strip_suffix("/image")?.parse().ok()
     }
 
     /// `<ns>/fleet/<topic>`: fleet-level messages (the start signal of `fleet up`).
@@ -187,6 +204,9 @@ mod tests {
         assert_eq!(k.parse_robot("lab/robot/x/pose"), None);
         assert_eq!(k.parse_robot("other/robot/1/pose"), None);
         assert_eq!(k.parse_robot("lab/robot/1/nothing"), None);
+        assert_eq!(k.camera_image(2), "lab/camera/2/image");
+        assert_eq!(k.parse_camera_image("lab/camera/2/image"), Some(2));
+        assert_eq!(k.parse_camera_image("lab/camera/x/image"), None);
         assert_eq!(
             k.liveliness(2, Component::RobotBridge),
             "lab/alive/2/robot-bridge"

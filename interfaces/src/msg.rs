@@ -373,3 +373,92 @@ has_header!(
     crate::telemetry::ArmCommand,
     crate::telemetry::Estop
 );
+
+/// What the camera localiser noticed about a robot in a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraEventKind {
+    /// The robot's tag is not in the frame (sent when it goes missing, not every frame).
+    NotSeen,
+    /// The robot's tag is back in the frame.
+    Seen,
+    /// The robot's tag is in the frame more than once: no pose.
+    Duplicate,
+    /// The tag maps to a quad that is not a square of its size: no pose.
+    NotSquare,
+    /// The pose jumped further than the robot can move: held back until it repeats.
+    Jump,
+}
+
+/// A camera localiser event about one robot, on `<ns>/robot/<id>/camera/event`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CameraEvent {
+    pub header: Header,
+    pub robot: RobotId,
+    pub kind: CameraEventKind,
+    pub frame: u64,
+    pub detail: String,
+}
+
+/// `foxglove.Time`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct FoxgloveTime {
+    pub sec: u64,
+    pub nsec: u32,
+}
+
+impl From<Stamp> for FoxgloveTime {
+    fn from(s: Stamp) -> Self {
+        FoxgloveTime {
+            sec: s.0 / 1_000_000_000,
+            nsec: (s.0 % 1_000_000_000) as u32,
+        }
+    }
+}
+
+/// A detected tag drawn over a camera image: corners in the image's own pixels (after its
+/// downscale), in the detector's order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct TagOutline {
+    pub id: u32,
+    /// The robot it belongs to (absent for floor tags and unknown ids).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot: Option<RobotId>,
+    pub corners: [[f64; 2]; 4],
+}
+
+/// A downscaled camera frame with its detections, on `<ns>/camera/<id>/image`. Its
+/// `timestamp`, `frame_id`, `format` and `data` (base64) are those of `foxglove.CompressedImage`,
+/// the schema name the recorder gives it, so Foxglove shows it as it is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CameraImage {
+    pub header: Header,
+    pub timestamp: FoxgloveTime,
+    pub frame_id: String,
+    /// "png".
+    pub format: String,
+    /// The encoded image, base64.
+    pub data: String,
+    pub frame: u64,
+    pub width: u32,
+    pub height: u32,
+    /// The camera frame's pixels per image pixel.
+    pub downscale: u32,
+    pub tags: Vec<TagOutline>,
+}
+
+impl CameraImage {
+    /// `data` of encoded image bytes.
+    pub fn encode_data(bytes: &[u8]) -> String {
+        use base64::Engine as _;
+        base64::engine::general_purpose::STANDARD.encode(bytes)
+    }
+
+    /// The encoded image bytes of `data`.
+    pub fn image_bytes(&self) -> Result<Vec<u8>, String> {
+        use base64::Engine as _;
+        base64::engine::general_purpose::STANDARD
+            .decode(&self.data)
+            .map_err(|e| format!("camera image data is not base64: {e}"))
+    }
+}

@@ -141,6 +141,10 @@ fn log_entry(rec: &RecordingStream, en: &Entry) -> rerun::RecordingStreamResult<
             };
             rec.log(path, &rerun::TextLog::new(text.as_str()).with_level(l))
         }
+        Shape::Image { bytes, media_type } => rec.log(
+            path,
+            &rerun::EncodedImage::from_file_contents(bytes.clone()).with_media_type(*media_type),
+        ),
         Shape::SeriesStyle { name, color: c } => rec.log_static(
             path,
             &rerun::SeriesLines::new()
@@ -255,6 +259,11 @@ impl RerunSink {
     ) -> Result<bool, RerunError> {
         if let Some((robot, stream)) = keys.parse_robot(key) {
             self.ingest(robot, stream, payload)?;
+            return Ok(true);
+        }
+        if let Some(camera) = keys.parse_camera_image(key) {
+            let f = self.mapper.camera_image(camera, payload);
+            self.log_frame(&f)?;
             return Ok(true);
         }
         let Some((system, component)) = keys.parse_liveliness(key) else {

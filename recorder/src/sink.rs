@@ -56,6 +56,7 @@ pub fn schema_of(stream: Stream) -> Option<(String, String)> {
         Stream::Status => s::<interfaces::telemetry::Status>(),
         Stream::StateChange => s::<interfaces::telemetry::StateChange>(),
         Stream::Fault => s::<FaultEvent>(),
+        Stream::CameraEvent => s::<interfaces::msg::CameraEvent>(),
     }
 }
 
@@ -334,6 +335,12 @@ impl McapSink {
             None if self.keys.parse_liveliness(key).is_some() => Some((
                 LIVELINESS_SCHEMA_NAME.to_owned(),
                 LIVELINESS_SCHEMA.to_owned(),
+            )),
+            // Camera images carry foxglove.CompressedImage's fields: Foxglove shows them by
+            // this name.
+            None if self.keys.parse_camera_image(key).is_some() => Some((
+                "foxglove.CompressedImage".to_owned(),
+                codec::schema_text::<interfaces::msg::CameraImage>(),
             )),
             None => None,
         };

@@ -17,8 +17,9 @@ use interfaces::codec;
 use interfaces::config::Scenario;
 use interfaces::keys::Stream;
 use interfaces::msg::{
-    BridgeEvent, BridgeEventKind, Command, ControlMode, ControllerEvent, ControllerEventKind,
-    ControllerState, FaultEvent, Odom, Pose, SolveStatus, StepTrace,
+    BridgeEvent, BridgeEventKind, CameraEvent, CameraEventKind, CameraImage, Command, ControlMode,
+    ControllerEvent, ControllerEventKind, ControllerState, FaultEvent, Odom, Pose, SolveStatus,
+    StepTrace, TagOutline,
 };
 use interfaces::telemetry::{ComponentState, Heartbeat, StateChange};
 use interfaces::RobotId;
@@ -61,6 +62,11 @@ pub enum Shape {
     Text {
         level: Level,
         text: String,
+    },
+    /// An encoded image (PNG), shown as it is.
+    Image {
+        bytes: Vec<u8>,
+        media_type: &'static str,
     },
     /// Static styling of a time series: its name and colour.
     SeriesStyle {
@@ -259,6 +265,7 @@ impl Mapper {
             }
             Stream::Odom => Some(self.odom(decode!(Odom, "odom"))),
             Stream::Fault => Some(self.fault(decode!(FaultEvent, "fault event"))),
+            Stream::CameraEvent => Some(self.camera_event(decode!(CameraEvent, "camera event"))),
             // Plans are exchanged between neighbours; their content is in the trace and the
             // state. Telemetry has no shapes yet.
             Stream::Heartbeat => Some(self.heartbeat(decode!(Heartbeat, "heartbeat"))),
@@ -558,6 +565,98 @@ impl Mapper {
                 level,
                 format!("controller {kind}: {}", ev.detail),
             )],
+        }
+    }
+
+    fn camera_event(&mut self, ev: CameraEvent) -> Frame {
+        let level = match ev.kind {
+            CameraEventKind::Seen => Level::Info,
+            _ => Level::Warn,
+        };
+        let kind = codec::variant_name(&ev.kind);
+        Frame {
+            step: Some(ev.frame),
+            time: self.time(ev.header.stamp.0),
+            entries: vec![text(
+                ev.robot,
+                level,
+                format!("camera {kind}: {}", ev.detail),
+            )],
+        }
+    }
+
+    /// A camera's image (`<ns>/camera/<id>/image`) with the outlines and ids of its tags drawn
+    /// over it in the image's pixels.
+    pub fn camera_image(&mut self, camera: u16, payload: &[u8]) -> Frame {
+        let bad = |err: String| Frame {
+            entries: vec![e(
+                format!("camera/{camera}/log"),
+                Shape::Text {
+                    level: Level::Warn,
+                    text: format!("undecodable camera image: {err}"),
+                },
+            )],
+            ..Frame::default()
+        };
+        let img = match codec::decode::<CameraImage>(payload) {
+            Ok(m) => m,
+            Err(err) => return bad(err.to_string()),
+        };
+        let bytes = match img.image_bytes() {
+            Ok(b) => b,
+            Err(err) => return bad(err),
+        };
+        let base = format!("camera/{camera}/image");
+        let mut entries = vec![e(
+            base.clone(),
+            Shape::Image {
+                bytes,
+                media_type: "image/png",
+            },
+        )];
+        let grey = [200, 200, 200, 255];
+        let color = |t: &TagOutline| t.robot.map_or(grey, robot_color);
+        entries.push(e(
+            format!("{base}/outlines"),
+            Shape::Lines {
+                strips: img
+                    .tags
+                    .iter()
+                    .map(|t| {
+                        let mut s: Vec<[f32; 2]> = t
+                            .corners
+                            .iter()
+                            .map(|c| [c[0] as f32, c[1] as f32])
+                            .collect();
+                        s.push(s[0]);
+                        s
+                    })
+                    .collect(),
+                colors: img.tags.iter().map(color).collect(),
+                radius: 1.0,
+            },
+        ));
+        for t in &img.tags {
+            let n = t.corners.len() as f64;
+            let cx = t.corners.iter().map(|c| c[0]).sum::<f64>() / n;
+            let cy = t.corners.iter().map(|c| c[1]).sum::<f64>() / n;
+            entries.push(e(
+                format!("{base}/tags/{}", t.id),
+                Shape::Points {
+                    positions: vec![[cx as f32, cy as f32]],
+                    radius: 1.5,
+                    color: color(t),
+                    label: Some(match t.robot {
+                        Some(r) => format!("tag {} (robot {})", t.id, r.0),
+                        None => format!("tag {}", t.id),
+                    }),
+                },
+            ));
+        }
+        Frame {
+            step: Some(img.frame),
+            time: self.time(img.header.stamp.0),
+            entries,
         }
     }
 

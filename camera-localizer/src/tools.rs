@@ -1,0 +1,456 @@
+//! The AprilTag commands: `run` (publishes over Zenoh), `locate`, `calibrate`, `render`, `bench`.
+
+use super::{Command, SourceArgs};
+use anyhow::Context as _;
+use camera_localizer::calibrate::calibrate;
+use camera_localizer::config::{CameraConfig, Loaded};
+use camera_localizer::detect::TagDetector;
+use camera_localizer::frame::{Frame, FrameError, Gray};
+use camera_localizer::pipeline::{ImageClock, Pipeline};
+use camera_localizer::render::{render, Look};
+use camera_localizer::rendered::scene;
+use interfaces::cli::NetArgs;
+use interfaces::codec;
+use interfaces::keys::Stream;
+use interfaces::telemetry::{counters, ComponentState, Sequences, Telemetry};
+use interfaces::RobotId;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+pub fn run(c: Command) -> anyhow::Result<()> {
+    match c {
+        Command::Run {
+            config,
+            source,
+            rate,
+            net,
+        } => serve(&config, &source, rate, &net),
+        Command::Locate { config, source } => locate(&config, &source),
+        Command::Calibrate {
+            config,
+            frames,
+            out,
+        } => calibrate_cmd(&config, &frames, out),
+        Command::Render {
+            config,
+            pose,
+            out,
+            seed,
+        } => render_cmd(&config, &pose, &out, seed),
+        Command::Bench { config, frames } => bench(&config, frames),
+        Command::Sim { .. } => unreachable!("sim is handled by main"),
+    }
+}
+
+fn pipeline(config: &Path) -> anyhow::Result<(Loaded, Pipeline)> {
+    let loaded = CameraConfig::load(config)?;
+    let e = loaded.extrinsics()?;
+    let det = camera_localizer::detect::for_camera(&loaded.config.detector, &loaded.intrinsics)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", config.display()))?;
+    let p = Pipeline::new(&loaded, e, Box::new(det));
+    Ok((loaded, p))
+}
+
+fn frame_name(f: &Frame) -> String {
+    f.file.as_ref().map_or_else(
+        || format!("frame {}", f.number),
+        |p| p.display().to_string(),
+    )
+}
+
+/// `locate`: one JSON line per frame.
+fn locate(config: &Path, source: &SourceArgs) -> anyhow::Result<()> {
+    let (_, mut pipe) = pipeline(config)?;
+    let mut src = source.open()?;
+    let mut failed = 0;
+    let mut out = std::io::stdout().lock();
+    while let Some(f) = src.next_frame() {
+        let f = match f {
+            Ok(f) => f,
+            Err(e) => {
+                eprintln!("camera-localizer: {e}");
+                failed += 1;
+                continue;
+            }
+        };
+        let o = pipe.process(f.stamp.as_secs(), &f.image);
+        let line = serde_json::json!({
+            "frame": f.number,
+            "file": f.file.as_ref().map(|p| p.display().to_string()),
+            "robots": o.poses.iter().map(|p| serde_json::json!({
+                "id": p.robot, "x": p.x, "y": p.y, "theta": p.theta, "quality": p.quality,
+            })).collect::<Vec<_>>(),
+            "findings": o.findings,
+            "tags": o.detections.iter().map(|d| serde_json::json!({
+                "id": d.id, "hamming": d.hamming, "margin": d.margin,
+                "floor": pipe.is_floor_tag(d.id),
+            })).collect::<Vec<_>>(),
+        });
+        use std::io::Write as _;
+        if writeln!(out, "{line}").is_err() {
+            // stdout closed (a pipe into `head`): nothing more to say.
+            return Ok(());
+        }
+    }
+    if failed > 0 {
+        anyhow::bail!("{failed} frame(s) could not be read (see above)");
+    }
+    Ok(())
+}
+
+fn calibrate_cmd(config: &Path, frames: &[PathBuf], out: Option<PathBuf>) -> anyhow::Result<()> {
+    let loaded = CameraConfig::load(config)?;
+    let mut det = camera_localizer::detect::for_camera(&loaded.config.detector, &loaded.intrinsics)
+        .map_err(anyhow::Error::msg)?;
+    let files = camera_localizer::frame::expand(frames)?;
+    let mut dets = Vec::new();
+    for f in &files {
+        let g = camera_localizer::frame::read_image(f)?;
+        let k = &loaded.intrinsics;
+        if (g.width, g.height) != (k.width, k.height) {
+            anyhow::bail!(
+                "{}: {} x {} pixels, but the intrinsics are for {} x {}",
+                f.display(),
+                g.width,
+                g.height,
+                k.width,
+                k.height
+            );
+        }
+        let d = det.detect(&g);
+        let floor: Vec<u32> = d
+            .iter()
+            .filter(|x| loaded.floor.tags.iter().any(|t| t.id == x.id))
+            .map(|x| x.id)
+            .collect();
+        eprintln!("{}: floor tags {floor:?}", f.display());
+        dets.push(d);
+    }
+    let cal = calibrate(
+        &loaded.intrinsics,
+        &loaded.floor,
+        &dets,
+        loaded.config.max_reprojection_px,
+    )
+    .with_context(|| format!("calibrating {}", config.display()))?;
+    println!("tag   seen   rms (px)   max (px)");
+    for t in &cal.tags {
+        println!(
+            "{:>3}  {:>5}  {:>9.3}  {:>9.3}",
+            t.id, t.seen, t.rms_px, t.max_px
+        );
+    }
+    let p = cal.camera_position;
+    println!(
+        "camera at ({:.3}, {:.3}, {:.3}) m; RMS over every corner {:.3} px",
+        p[0], p[1], p[2], cal.rms_px
+    );
+    let path = out.unwrap_or_else(|| loaded.extrinsics_path());
+    let text = format!(
+        "# The camera's pose over the floor, written by `camera-localizer calibrate` from {} frame(s).\n# X_camera = rotation * X_world + translation (metres; world z up, camera x right, y down).\n{}",
+        files.len(),
+        toml::to_string(&cal)?
+    );
+    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+/// `ID:X,Y,THETA`
+fn parse_pose(s: &str) -> anyhow::Result<(u16, [f64; 3])> {
+    let bad = || anyhow::anyhow!("--pose {s}: expected ID:X,Y,THETA, e.g. 1:0.5,-0.2,1.57");
+    let (id, rest) = s.split_once(':').ok_or_else(bad)?;
+    let v: Vec<f64> = rest
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| bad())?;
+    match (id.trim().parse::<u16>(), v.as_slice()) {
+        (Ok(id), [x, y, t]) if v.iter().all(|x| x.is_finite()) => Ok((id, [*x, *y, *t])),
+        _ => Err(bad()),
+    }
+}
+
+fn write_image(g: &Gray, out: &Path) -> anyhow::Result<()> {
+    let bytes = if out.extension().is_some_and(|e| e == "pgm") {
+        let mut b = format!("P5\n{} {}\n255\n", g.width, g.height).into_bytes();
+        b.extend(&g.data);
+        b
+    } else {
+        g.to_png().map_err(anyhow::Error::msg)?
+    };
+    std::fs::write(out, bytes).with_context(|| format!("writing {}", out.display()))
+}
+
+fn render_cmd(config: &Path, poses: &[String], out: &Path, seed: u64) -> anyhow::Result<()> {
+    let loaded = CameraConfig::load(config)?;
+    let mount = loaded.mount()?;
+    let poses: Vec<(u16, [f64; 3])> = poses
+        .iter()
+        .map(|p| parse_pose(p))
+        .collect::<Result<_, _>>()?;
+    for (id, _) in &poses {
+        if !loaded.config.robots.iter().any(|r| r.id == *id) {
+            anyhow::bail!(
+                "--pose {id}:...: {} has no [[robot]] with id {id}",
+                config.display()
+            );
+        }
+    }
+    let s = scene(&loaded.floor, &loaded.config.robots, &poses);
+    let g = render(&loaded.intrinsics, &mount, &s, &loaded.config.look, seed)
+        .map_err(anyhow::Error::msg)?;
+    write_image(&g, out)
+}
+
+/// Robots placed where the image shows them: under the points at 30 % and 70 % of the image.
+fn bench_poses(loaded: &Loaded, frame: u32) -> anyhow::Result<Vec<(u16, [f64; 3])>> {
+    let k = &loaded.intrinsics;
+    let mount = loaded.mount()?;
+    let spots = [(0.3, 0.3), (0.7, 0.3), (0.7, 0.7), (0.3, 0.7)];
+    if loaded.config.robots.len() < 4 {
+        anyhow::bail!("bench needs 4 [[robot]] tags in the config");
+    }
+    loaded.config.robots[..4]
+        .iter()
+        .zip(spots)
+        .enumerate()
+        .map(|(i, (r, (fx, fy)))| {
+            let px = [fx * f64::from(k.width), fy * f64::from(k.height)];
+            let [x, y] = mount
+                .on_plane(k, px, r.height)
+                .ok_or_else(|| anyhow::anyhow!("the mount does not see the floor"))?;
+            let theta = interfaces::angle::wrap(0.37 * f64::from(frame) + 1.6 * i as f64);
+            Ok((r.id, [x, y, theta]))
+        })
+        .collect()
+}
+
+fn bench(config: &Path, frames: u32) -> anyhow::Result<()> {
+    let loaded = CameraConfig::load(config)?;
+    let mount = loaded.mount()?;
+    let k = loaded.intrinsics.clone();
+    let cases = [
+        (
+            "clean",
+            Look {
+                noise: 0.0,
+                blur_px: 0.5,
+                ..loaded.config.look.clone()
+            },
+        ),
+        (
+            "noisy",
+            Look {
+                noise: 6.0,
+                blur_px: 1.0,
+                ..loaded.config.look.clone()
+            },
+        ),
+    ];
+    println!(
+        "{} x {}, {} floor tags, 4 robots, detector decimation {} on {} thread(s), {frames} frames per case",
+        k.width,
+        k.height,
+        loaded.floor.tags.len(),
+        loaded.config.detector.decimation,
+        loaded.config.detector.threads
+    );
+    println!("| case | ms/frame mean | p50 | p99 | robots found | worst position (mm) | worst heading (deg) |");
+    println!("|---|---|---|---|---|---|---|");
+    for (name, look) in cases {
+        let det = camera_localizer::detect::for_camera(&loaded.config.detector, &k)
+            .map_err(anyhow::Error::msg)?;
+        // The mount itself: the bench times the pipeline, not the calibration.
+        let mut pipe = Pipeline::new(&loaded, mount.clone(), Box::new(det));
+        let (mut times, mut found, mut worst_p, mut worst_a) = (Vec::new(), 0usize, 0.0f64, 0.0f64);
+        for f in 0..frames {
+            let poses = bench_poses(&loaded, f)?;
+            let s = scene(&loaded.floor, &loaded.config.robots, &poses);
+            let g = render(&k, &mount, &s, &look, u64::from(f)).map_err(anyhow::Error::msg)?;
+            // Far apart in time, so the jump gate never holds a pose back.
+            let t0 = Instant::now();
+            let o = pipe.process(f64::from(f) * 100.0, &g);
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+            for p in &o.poses {
+                found += 1;
+                if let Some((_, [x, y, t])) = poses.iter().find(|q| q.0 == p.robot) {
+                    worst_p = worst_p.max(((p.x - x).powi(2) + (p.y - y).powi(2)).sqrt());
+                    worst_a = worst_a.max(interfaces::angle::wrap(p.theta - t).abs());
+                }
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        let q =
+            |p: f64| times[((p * times.len() as f64).ceil() as usize).clamp(1, times.len()) - 1];
+        let mean = times.iter().sum::<f64>() / times.len().max(1) as f64;
+        println!(
+            "| {name} | {mean:.2} | {:.2} | {:.2} | {found} of {} | {:.2} | {:.3} |",
+            q(0.5),
+            q(0.99),
+            4 * frames,
+            worst_p * 1e3,
+            worst_a.to_degrees()
+        );
+    }
+    Ok(())
+}
+
+/// `run`: the localiser over Zenoh.
+fn serve(
+    config: &Path,
+    source: &SourceArgs,
+    rate: Option<f64>,
+    net: &NetArgs,
+) -> anyhow::Result<()> {
+    let (loaded, mut pipe) = pipeline(config)?;
+    let mut src = source.open()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    let keys = net.keys();
+    let mut zc = zenoh::Config::default();
+    for (k, v) in net.settings().config_pairs() {
+        zc.insert_json5(&k, &v)
+            .map_err(|e| anyhow::anyhow!("Zenoh setting {k} = {v}: {e}"))?;
+    }
+    let session = zenoh::open(zc)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
+    let token = session
+        .liveliness()
+        .declare_token(keys.liveliness(0, interfaces::Component::CameraLocalizer))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let send = |key: String, b: Vec<u8>| {
+        let _ = session
+            .put(key, b)
+            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+            .wait();
+    };
+    let publish = &loaded.config.publish;
+    let image_key = keys.camera_image(publish.camera);
+    let mut images = ImageClock::new(publish.image_period);
+    let mut seqs: BTreeMap<RobotId, Sequences> = BTreeMap::new();
+    let mut tel = Telemetry::new(camera_localizer::pipeline::SENDER, 0.0);
+    let up = Instant::now();
+    let mut c: BTreeMap<&str, f64> = BTreeMap::new();
+    let mut last_ms = 0.0;
+    eprintln!(
+        "camera-localizer: {} robots from {}",
+        loaded.config.robots.len(),
+        config.display()
+    );
+    let mut next_due = Instant::now();
+    let mut reason = "publishing poses".to_owned();
+    while !stop.load(Ordering::Relaxed) {
+        let beat = |tel: &mut Telemetry, c: &BTreeMap<&str, f64>, state, reason: &str, ms: f64| {
+            let out = tel.update(
+                up.elapsed().as_secs_f64(),
+                interfaces::clock::system_stamp(),
+                state,
+                reason,
+                || {
+                    counters(
+                        c.iter()
+                            .map(|(k, v)| (*k, *v))
+                            .chain([("ms_per_frame", ms)]),
+                    )
+                },
+            );
+            for (stream, b) in out {
+                send(keys.robot(RobotId(0), stream), b);
+            }
+        };
+        beat(&mut tel, &c, ComponentState::Active, &reason, last_ms);
+        if let Some(r) = rate.filter(|r| *r > 0.0) {
+            let now = Instant::now();
+            if next_due > now {
+                std::thread::sleep(next_due - now);
+            }
+            next_due = next_due.max(now) + Duration::from_secs_f64(1.0 / r);
+        }
+        let f = match src.next_frame() {
+            None => {
+                reason = "end of the frames".into();
+                break;
+            }
+            Some(Ok(f)) => f,
+            Some(Err(e)) => {
+                eprintln!("camera-localizer: {e}");
+                *c.entry("frame_errors").or_default() += 1.0;
+                if matches!(e, FrameError::Truncated { .. } | FrameError::Read { .. }) {
+                    reason = e.to_string();
+                    break;
+                }
+                continue;
+            }
+        };
+        let t0 = Instant::now();
+        let o = pipe.process(f.stamp.as_secs(), &f.image);
+        last_ms = t0.elapsed().as_secs_f64() * 1e3;
+        *c.entry("frames").or_default() += 1.0;
+        *c.entry("detections").or_default() += o.poses.len() as f64;
+        for finding in &o.findings {
+            let name = match finding {
+                camera_localizer::locate::Finding::NotSeen { .. } => "not_seen",
+                camera_localizer::locate::Finding::Duplicate { .. } => "duplicates",
+                camera_localizer::locate::Finding::NotSquare { .. } => "not_square",
+                camera_localizer::locate::Finding::Jump { .. } => "jumps",
+            };
+            *c.entry(name).or_default() += 1.0;
+        }
+        for mut p in o.pose_messages(f.number, f.stamp) {
+            p.header.seq = seqs.entry(p.robot).or_default().next(Stream::Pose);
+            if let Ok(b) = codec::encode(&p) {
+                send(keys.robot(p.robot, Stream::Pose), b);
+            }
+        }
+        for ev in o.event_messages(f.number, f.stamp) {
+            eprintln!("camera-localizer: {}: {}", frame_name(&f), ev.detail);
+            if let Ok(b) = codec::encode(&ev) {
+                send(keys.robot(ev.robot, Stream::CameraEvent), b);
+            }
+        }
+        if images.due(f.stamp.as_secs()) {
+            match pipe.image_message(
+                &f.image,
+                &o,
+                f.number,
+                f.stamp,
+                publish.camera,
+                publish.image_downscale,
+            ) {
+                Ok(img) => {
+                    if let Ok(b) = codec::encode(&img) {
+                        send(image_key.clone(), b);
+                    }
+                }
+                Err(e) => eprintln!("camera-localizer: image of {}: {e}", frame_name(&f)),
+            }
+        }
+    }
+    let out = tel.update(
+        up.elapsed().as_secs_f64(),
+        interfaces::clock::system_stamp(),
+        ComponentState::Poweroff,
+        reason.clone(),
+        || counters(c.iter().map(|(k, v)| (*k, *v))),
+    );
+    for (stream, b) in out {
+        send(keys.robot(RobotId(0), stream), b);
+    }
+    let _ = token.undeclare().wait();
+    let _ = session.close().wait();
+    eprintln!(
+        "camera-localizer: stopped after {} frames ({reason})",
+        c.get("frames").copied().unwrap_or(0.0)
+    );
+    Ok(())
+}

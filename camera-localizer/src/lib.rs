@@ -16,3 +16,5 @@ pub mod rendered;
 pub mod sim;
 pub mod tag;
 pub mod tag36h11;
+#[cfg(feature = "v4l2")]
+pub mod v4l2;

@@ -234,23 +234,17 @@ fn bench(config: &Path, frames: u32) -> anyhow::Result<()> {
     let loaded = CameraConfig::load(config)?;
     let mount = loaded.mount()?;
     let k = loaded.intrinsics.clone();
+    // Noise in grey levels of 255 (standard deviation): 3 is a sensor at a normal exposure,
+    // 6 a dim scene at high gain.
+    let look = |noise: f64, blur_px: f64| Look {
+        noise,
+        blur_px,
+        ..loaded.config.look.clone()
+    };
     let cases = [
-        (
-            "clean",
-            Look {
-                noise: 0.0,
-                blur_px: 0.5,
-                ..loaded.config.look.clone()
-            },
-        ),
-        (
-            "noisy",
-            Look {
-                noise: 6.0,
-                blur_px: 1.0,
-                ..loaded.config.look.clone()
-            },
-        ),
+        ("clean", look(0.0, 0.5)),
+        ("noisy (sd 3)", look(3.0, 0.8)),
+        ("very noisy (sd 6)", look(6.0, 1.0)),
     ];
     println!(
         "{} x {}, {} floor tags, 4 robots, detector decimation {} on {} thread(s), {frames} frames per case",

@@ -42,17 +42,22 @@ pub enum Target {
     Spawn,
 }
 
-/// The viewer layout: the floor on the left; E_f, the per-quantity plots and the events on the
+/// The viewer layout: the floor on the left (the camera's images in a second tab); E_f, the per-quantity plots and the events on the
 /// right. The floor view's origin is the root, so that the mirror logged at `world` (the
 /// floor's y axis is up, a 2D view's is down) applies; the blueprint and selection panels start
 /// collapsed, and the time cursor follows the data to its end.
 pub fn blueprint() -> Blueprint {
     let plots = |name: &str, origin: &str| TimeSeriesView::new(name).with_origin(origin).into();
     Blueprint::new(Horizontal::new([
-        Spatial2DView::new("floor (x right, y up)")
-            .with_origin("/")
-            .with_contents(["+ /world/**"])
-            .into(),
+        // The camera's images (pixels, y down) with the detected tags, in a tab of their own.
+        Tabs::new([
+            Spatial2DView::new("floor (x right, y up)")
+                .with_origin("/")
+                .with_contents(["+ /world/**"])
+                .into(),
+            Spatial2DView::new("camera").with_origin("/camera").into(),
+        ])
+        .into(),
         Vertical::new([
             plots("formation error E_f", "/plots/formation"),
             Tabs::new([

@@ -696,6 +696,90 @@ mod tests {
     use super::*;
     use interfaces::{Component, Header, Sender, Stamp};
 
+    #[test]
+    fn a_camera_image_maps_to_an_image_with_tag_outlines_and_ids() {
+        let png = b"\x89PNG\r\n\x1a\nnot really".to_vec();
+        let img = CameraImage {
+            header: Header {
+                stamp: Stamp(2_000_000_000),
+                seq: 1,
+                sender: Sender {
+                    system: 0,
+                    component: Component::CameraLocalizer,
+                },
+            },
+            timestamp: Stamp(2_000_000_000).into(),
+            frame_id: "camera/0".into(),
+            format: "png".into(),
+            data: CameraImage::encode_data(&png),
+            frame: 40,
+            width: 320,
+            height: 240,
+            downscale: 4,
+            tags: vec![
+                TagOutline {
+                    id: 1,
+                    robot: Some(RobotId(1)),
+                    corners: [[10.0, 20.0], [30.0, 20.0], [30.0, 0.0], [10.0, 0.0]],
+                },
+                TagOutline {
+                    id: 100,
+                    robot: None,
+                    corners: [[100.0, 100.0], [110.0, 100.0], [110.0, 90.0], [100.0, 90.0]],
+                },
+            ],
+        };
+        let mut m = Mapper::new(None);
+        let f = m.camera_image(0, &codec::encode(&img).unwrap());
+        assert_eq!(f.step, Some(40));
+        assert_eq!(f.entries[0].path, "camera/0/image");
+        assert!(
+            matches!(&f.entries[0].shape, Shape::Image { bytes, media_type: "image/png" } if *bytes == png)
+        );
+        let Shape::Lines { strips, colors, .. } = &f.entries[1].shape else {
+            panic!("{:?}", f.entries[1]);
+        };
+        assert_eq!(strips.len(), 2);
+        assert_eq!(
+            (strips[0].len(), strips[0][0], strips[0][4]),
+            (5, [10.0, 20.0], [10.0, 20.0])
+        );
+        assert_eq!(colors[0], robot_color(RobotId(1)));
+        let labels: Vec<(String, Option<String>, [f32; 2])> = f.entries[2..]
+            .iter()
+            .map(|e| match &e.shape {
+                Shape::Points {
+                    positions, label, ..
+                } => (e.path.clone(), label.clone(), positions[0]),
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        assert_eq!(
+            labels,
+            vec![
+                (
+                    "camera/0/image/tags/1".into(),
+                    Some("tag 1 (robot 1)".into()),
+                    [20.0, 10.0]
+                ),
+                (
+                    "camera/0/image/tags/100".into(),
+                    Some("tag 100".into()),
+                    [105.0, 95.0]
+                ),
+            ]
+        );
+        // A broken payload is one warning, not a panic.
+        let f = m.camera_image(0, b"{not json");
+        assert!(matches!(
+            &f.entries[0].shape,
+            Shape::Text {
+                level: Level::Warn,
+                ..
+            }
+        ));
+    }
+
     fn scenario() -> Scenario {
         Scenario::from_file(concat!(
             env!("CARGO_MANIFEST_DIR"),

@@ -225,6 +225,17 @@ impl CameraConfig {
             if !(r.height >= 0.0 && r.height.is_finite()) {
                 return Err(f(format!("height = {}: must be at least 0", r.height)));
             }
+            let finite = [r.offset[0], r.offset[1], r.yaw, r.plate_radius]
+                .iter()
+                .all(|v| v.is_finite());
+            if !finite || r.plate_radius <= 0.0 {
+                return Err(f(
+                    "offset, yaw must be finite and plate_radius positive".into()
+                ));
+            }
+            if config.robots[..i].iter().any(|o| o.id == r.id) {
+                return Err(f("id: two [[robot]] entries with the same robot id".into()));
+            }
             if !seen.insert(r.tag) || floor.tags.iter().any(|t| t.id == r.tag) {
                 return Err(f(format!(
                     "tag = {}: used twice (robot and floor tags need distinct ids)",
@@ -232,8 +243,19 @@ impl CameraConfig {
                 )));
             }
         }
-        if config.publish.image_downscale == 0 {
-            return Err(err(file, "publish.image_downscale: must be at least 1"));
+        let pb = &config.publish;
+        let checks: [(bool, &str); 8] = [
+            (pb.image_downscale >= 1, "publish.image_downscale: must be at least 1"),
+            (pb.image_period.is_finite() && pb.image_period >= 0.0, "publish.image_period: must be 0 (no images) or more seconds"),
+            (pb.max_speed.is_finite() && pb.max_speed > 0.0, "publish.max_speed: must be a positive speed (m/s)"),
+            (pb.jump_confirm >= 2, "publish.jump_confirm: must be at least 2 (with 1 a jump would be believed at once)"),
+            (config.square_tolerance > 0.0 && config.square_tolerance < 1.0, "square_tolerance: must be in (0, 1)"),
+            (config.max_reprojection_px.is_finite() && config.max_reprojection_px > 0.0, "max_reprojection_px: must be positive"),
+            (config.detector.min_margin.is_finite(), "detector.min_margin: must be finite"),
+            (config.detector.sigma.is_finite() && config.detector.sigma >= 0.0, "detector.sigma: must be 0 or more"),
+        ];
+        if let Some((_, why)) = checks.iter().find(|(ok, _)| !ok) {
+            return Err(err(file, *why));
         }
         Ok(Loaded {
             file: file.to_owned(),
@@ -325,7 +347,16 @@ impl Calibration {
     pub fn from_file(file: &Path) -> Result<Calibration, ConfigError> {
         let c: Calibration = toml::from_str(&read(file)?).map_err(|e| err(file, e.to_string()))?;
         let r = Matrix3::from_fn(|i, j| c.rotation[i][j]);
-        if ((r * r.transpose()) - Matrix3::identity()).norm() > 1e-6 || r.determinant() < 0.0 {
+        let finite = c
+            .rotation
+            .iter()
+            .flatten()
+            .chain(&c.translation)
+            .all(|v| v.is_finite());
+        if !finite
+            || ((r * r.transpose()) - Matrix3::identity()).norm() > 1e-6
+            || r.determinant() < 0.0
+        {
             return Err(err(file, "rotation: not a rotation matrix"));
         }
         Ok(c)
@@ -417,6 +448,11 @@ pub fn parse_intrinsics(text: &str) -> Result<Intrinsics, String> {
         for (i, c) in d.iter().take(5).enumerate() {
             dist[i] = *c;
         }
+    }
+    if !k.iter().chain(&dist).all(|x| x.is_finite()) {
+        return Err(format!(
+            "`{kn}` or the distortion coefficients: every entry must be finite"
+        ));
     }
     let ok = |x: f64| x.is_finite() && x > 0.0;
     if !(ok(width) && ok(height) && width.fract() == 0.0 && height.fract() == 0.0) {

@@ -188,8 +188,8 @@ pub struct JumpGate {
     confirm: u32,
     /// robot -> (time, x, y) of the last believed pose
     last: BTreeMap<u16, (f64, f64, f64)>,
-    /// robot -> (x, y, count) of a jumped-to position
-    pending: BTreeMap<u16, (f64, f64, u32)>,
+    /// robot -> (time, x, y, count) of a jumped-to track
+    pending: BTreeMap<u16, (f64, f64, f64, u32)>,
 }
 
 impl JumpGate {
@@ -206,32 +206,31 @@ impl JumpGate {
     pub fn admit(&mut self, t: f64, p: &RobotPose) -> Result<(), Finding> {
         // Slack for the localiser's own noise and for stamps that jitter.
         const SLACK_M: f64 = 0.05;
+        let dist = |x0: f64, y0: f64| ((p.x - x0).powi(2) + (p.y - y0).powi(2)).sqrt();
+        let reach = |t0: f64| self.max_speed * (t - t0).max(0.0) + SLACK_M;
         let Some(&(t0, x0, y0)) = self.last.get(&p.robot) else {
             self.last.insert(p.robot, (t, p.x, p.y));
             return Ok(());
         };
-        let distance = ((p.x - x0).powi(2) + (p.y - y0).powi(2)).sqrt();
-        let allowed = self.max_speed * (t - t0).max(0.0) + SLACK_M;
+        let distance = dist(x0, y0);
+        let allowed = reach(t0);
         if distance <= allowed {
             self.pending.remove(&p.robot);
             self.last.insert(p.robot, (t, p.x, p.y));
             return Ok(());
         }
-        let near =
-            |a: f64, b: f64, c: f64, d: f64| ((a - c).powi(2) + (b - d).powi(2)).sqrt() <= SLACK_M;
-        let entry = self.pending.entry(p.robot).or_insert((p.x, p.y, 0));
-        if near(entry.0, entry.1, p.x, p.y) {
-            entry.2 += 1;
-        } else {
-            *entry = (p.x, p.y, 1);
-        }
-        entry.0 = p.x;
-        entry.1 = p.y;
-        if entry.2 >= self.confirm {
+        // A jumped-to track that goes on consistently (as fast as a robot can) is believed
+        // after `confirm` frames; one that does not starts again.
+        let count = match self.pending.get(&p.robot) {
+            Some(&(tp, xp, yp, n)) if dist(xp, yp) <= reach(tp) => n + 1,
+            _ => 1,
+        };
+        if count >= self.confirm {
             self.pending.remove(&p.robot);
             self.last.insert(p.robot, (t, p.x, p.y));
             return Ok(());
         }
+        self.pending.insert(p.robot, (t, p.x, p.y, count));
         Err(Finding::Jump {
             robot: p.robot,
             distance,
@@ -270,5 +269,13 @@ mod tests {
         }
         assert!(g.admit(0.6, &pose(3.0)).is_ok());
         assert!(g.admit(0.7, &pose(3.05)).is_ok());
+        // A robot carried away and moving on is believed after three frames too.
+        for (i, x) in [6.0, 6.1, 6.2].iter().enumerate() {
+            assert_eq!(
+                g.admit(0.8 + 0.1 * i as f64, &pose(*x)).is_ok(),
+                i == 2,
+                "frame {i}"
+            );
+        }
     }
 }

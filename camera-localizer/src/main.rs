@@ -81,8 +81,10 @@ enum Command {
         config: PathBuf,
         #[command(flatten)]
         source: SourceArgs,
-        /// Frames per second to pace file and stdin frames at (default: as fast as they are
-        /// processed; a camera runs at its own rate).
+        /// Frames per second to pace file and stdin frames at, and their capture rate (frame n
+        /// taken at n / RATE s, for the jump check). Default: as fast as they are processed,
+        /// with no jump check (their capture times are unknown); a camera runs at its own rate
+        /// and its frames' stamps are used.
         #[arg(long)]
         rate: Option<f64>,
         #[command(flatten)]
@@ -96,6 +98,11 @@ enum Command {
         config: PathBuf,
         #[command(flatten)]
         source: SourceArgs,
+        /// The frames' capture rate: frame n was taken at n / FPS s, and poses that jump
+        /// further than a robot can move in that time are held back. Without it the capture
+        /// times are unknown and no pose is held back.
+        #[arg(long)]
+        fps: Option<f64>,
     },
     /// The camera's pose over the floor from frames that show the floor's reference tags
     /// (at least 4): writes the config's `extrinsics` file (or --out) and prints each tag's
@@ -111,6 +118,9 @@ enum Command {
         /// Where to write the camera pose (default: the config's `extrinsics`).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// The floor's reference tags (default: the config's `floor`).
+        #[arg(long)]
+        floor: Option<PathBuf>,
     },
     /// Synthetic frames through the config's camera ([mount] pose, intrinsics, distortion,
     /// [look] blur, noise and exposure): the floor tags and the robots at the given poses.
@@ -129,18 +139,19 @@ enum Command {
         seed: u64,
     },
     /// Milliseconds per frame of detection and localisation on rendered frames (4 robots and
-    /// the config's floor tags), clean and noisy, on one thread.
+    /// the config's floor tags), clean and at two noise levels, with the config's [detector]
+    /// settings (threads included).
     Bench {
         /// Camera config (TOML); its robots are placed on a circle in view.
         #[arg(long)]
         config: PathBuf,
         /// Frames per case.
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u32).range(1..))]
         frames: u32,
     },
 }
 
-#[derive(clap::Args, Debug)]
+#[derive(clap::Args, Debug, Clone)]
 struct SourceArgs {
     /// Image files (PNG, PGM) or folders of them, in name order.
     #[arg(long, num_args = 1.., conflicts_with_all = ["raw", "device"])]
@@ -155,14 +166,14 @@ struct SourceArgs {
 }
 
 impl SourceArgs {
-    fn open(&self) -> anyhow::Result<Box<dyn FrameSource>> {
+    fn open(&self) -> anyhow::Result<Box<dyn FrameSource + Send>> {
         if let Some(r) = &self.raw {
             let (w, h) = r
                 .split_once(['x', 'X'])
                 .and_then(|(w, h)| Some((w.parse::<u32>().ok()?, h.parse::<u32>().ok()?)))
                 .filter(|(w, h)| *w > 0 && *h > 0)
                 .ok_or_else(|| anyhow::anyhow!("--raw {r}: expected WIDTHxHEIGHT, e.g. 640x480"))?;
-            return Ok(Box::new(Raw::new(std::io::stdin().lock(), w, h)));
+            return Ok(Box::new(Raw::new(std::io::stdin(), w, h)));
         }
         if let Some(d) = &self.device {
             return open_device(d);
@@ -175,12 +186,12 @@ impl SourceArgs {
 }
 
 #[cfg(feature = "v4l2")]
-fn open_device(d: &std::path::Path) -> anyhow::Result<Box<dyn FrameSource>> {
+fn open_device(d: &std::path::Path) -> anyhow::Result<Box<dyn FrameSource + Send>> {
     Ok(Box::new(camera_localizer::v4l2::Camera::open(d)?))
 }
 
 #[cfg(not(feature = "v4l2"))]
-fn open_device(d: &std::path::Path) -> anyhow::Result<Box<dyn FrameSource>> {
+fn open_device(d: &std::path::Path) -> anyhow::Result<Box<dyn FrameSource + Send>> {
     anyhow::bail!(
         "--device {}: this build has no V4L2 support; rebuild with `cargo build --release -p camera-localizer --features v4l2`",
         d.display()
@@ -275,6 +286,8 @@ enum Eye {
 #[derive(Default)]
 struct Seen {
     poses: Vec<Pose>,
+    /// Why robots had no pose (rendered camera).
+    findings: Vec<String>,
     lost: u64,
     events: Vec<CameraEvent>,
     image: Option<CameraImage>,
@@ -319,12 +332,16 @@ impl Eye {
                 seen.events = out.event_messages(k, stamp);
                 let p = &r.config().config.publish;
                 if images.due(stamp.as_secs()) {
-                    seen.image = Some(
-                        r.pipeline
-                            .image_message(&g, &out, k, stamp, p.camera, p.image_downscale)
-                            .map_err(anyhow::Error::msg)?,
-                    );
+                    // A frame without its image is still a frame: say why and go on.
+                    match r
+                        .pipeline
+                        .image_message(&g, &out, k, stamp, p.camera, p.image_downscale)
+                    {
+                        Ok(i) => seen.image = Some(i),
+                        Err(e) => eprintln!("camera-localizer: image of frame {k}: {e}"),
+                    }
                 }
+                seen.findings = out.findings.iter().map(|f| f.describe()).collect();
             }
         }
         Ok(seen)
@@ -635,6 +652,17 @@ fn sim(
                 }
                 dropouts += seen.lost;
                 publish_extras(&seen);
+                if seen.lost > 0 {
+                    // With the stepped clock a missing pose stops the fleet (its controller
+                    // waits for it, and frame k + 1 for its base): end with the reason rather
+                    // than hang.
+                    anyhow::bail!(
+                        "frame {k}: the rendered camera localised {} of {} robots ({}); the stepped clock needs every robot in every frame",
+                        seen.poses.len(),
+                        ids.len(),
+                        seen.findings.join("; ")
+                    );
+                }
                 recent.push_back(Instant::now());
                 for f in truths.values_mut() {
                     f.retain(|frame, _| *frame > k);

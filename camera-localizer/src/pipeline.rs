@@ -68,8 +68,9 @@ impl Pipeline {
         self.detector.detect(image)
     }
 
-    /// Localises the robots in the frame captured at `t` seconds.
-    pub fn process(&mut self, t: f64, image: &Gray) -> Output {
+    /// Localises the robots in the frame captured at `t` seconds; with `t` None (frames whose
+    /// capture times are unknown) no pose is held back as a jump.
+    pub fn process(&mut self, t: Option<f64>, image: &Gray) -> Output {
         let detections = self.detector.detect(image);
         let mut located = locate(
             &self.intrinsics,
@@ -80,7 +81,7 @@ impl Pipeline {
         );
         let mut poses = Vec::new();
         for p in located.poses.drain(..) {
-            match self.gate.admit(t, &p) {
+            match t.map_or(Ok(()), |t| self.gate.admit(t, &p)) {
                 Ok(()) => poses.push(p),
                 Err(f) => located.findings.push(f),
             }

@@ -89,13 +89,13 @@ impl RenderedCamera {
         })
     }
 
-    /// Frame `k` at `t` seconds of the robots at `poses`: the image and what the localiser
-    /// made of it.
     /// The config it renders with.
     pub fn config(&self) -> &Loaded {
         &self.loaded
     }
 
+    /// Frame `k` at `t` seconds of the robots at `poses`: the image and what the localiser
+    /// made of it.
     pub fn frame(
         &mut self,
         k: u64,
@@ -105,7 +105,7 @@ impl RenderedCamera {
         let s = scene(&self.loaded.floor, &self.loaded.config.robots, poses);
         let seed = self.seed ^ k.wrapping_mul(0x9e37_79b9_7f4a_7c15);
         let g = render(&self.loaded.intrinsics, &self.mount, &s, &self.look, seed)?;
-        let out = self.pipeline.process(t, &g);
+        let out = self.pipeline.process(Some(t), &g);
         Ok((g, out))
     }
 }

@@ -29,12 +29,17 @@ pub fn run(c: Command) -> anyhow::Result<()> {
             rate,
             net,
         } => serve(&config, &source, rate, &net),
-        Command::Locate { config, source } => locate(&config, &source),
+        Command::Locate {
+            config,
+            source,
+            fps,
+        } => locate(&config, &source, fps),
         Command::Calibrate {
             config,
             frames,
             out,
-        } => calibrate_cmd(&config, &frames, out),
+            floor,
+        } => calibrate_cmd(&config, &frames, out, floor),
         Command::Render {
             config,
             pose,
@@ -42,7 +47,7 @@ pub fn run(c: Command) -> anyhow::Result<()> {
             seed,
         } => render_cmd(&config, &pose, &out, seed),
         Command::Bench { config, frames } => bench(&config, frames),
-        Command::Sim { .. } => unreachable!("sim is handled by main"),
+        Command::Sim { .. } => anyhow::bail!("sim is run by main"),
     }
 }
 
@@ -62,9 +67,31 @@ fn frame_name(f: &Frame) -> String {
     )
 }
 
+/// Why a frame cannot go through the pipeline: its size is not the intrinsics'.
+fn wrong_size(f: &Frame, k: &camera_localizer::model::Intrinsics) -> Option<String> {
+    let (w, h) = (f.image.width, f.image.height);
+    ((w, h) != (k.width, k.height)).then(|| {
+        format!(
+            "{}: {w} x {h} pixels, but the intrinsics are for {} x {}",
+            frame_name(f),
+            k.width,
+            k.height
+        )
+    })
+}
+
+/// The capture time of frame `number` for the jump check: `number / rate`, else the stamp of a
+/// live source, else unknown.
+fn frame_time(f: &Frame, rate: Option<f64>, live: bool) -> Option<f64> {
+    match rate.filter(|r| r.is_finite() && *r > 0.0) {
+        Some(r) => Some(f.number as f64 / r),
+        None => live.then(|| f.stamp.as_secs()),
+    }
+}
+
 /// `locate`: one JSON line per frame.
-fn locate(config: &Path, source: &SourceArgs) -> anyhow::Result<()> {
-    let (_, mut pipe) = pipeline(config)?;
+fn locate(config: &Path, source: &SourceArgs, fps: Option<f64>) -> anyhow::Result<()> {
+    let (loaded, mut pipe) = pipeline(config)?;
     let mut src = source.open()?;
     let mut failed = 0;
     let mut out = std::io::stdout().lock();
@@ -77,7 +104,12 @@ fn locate(config: &Path, source: &SourceArgs) -> anyhow::Result<()> {
                 continue;
             }
         };
-        let o = pipe.process(f.stamp.as_secs(), &f.image);
+        if let Some(why) = wrong_size(&f, &loaded.intrinsics) {
+            eprintln!("camera-localizer: {why}");
+            failed += 1;
+            continue;
+        }
+        let o = pipe.process(frame_time(&f, fps, source.device.is_some()), &f.image);
         let line = serde_json::json!({
             "frame": f.number,
             "file": f.file.as_ref().map(|p| p.display().to_string()),
@@ -97,13 +129,21 @@ fn locate(config: &Path, source: &SourceArgs) -> anyhow::Result<()> {
         }
     }
     if failed > 0 {
-        anyhow::bail!("{failed} frame(s) could not be read (see above)");
+        anyhow::bail!("{failed} frame(s) could not be read or had the wrong size (see above)");
     }
     Ok(())
 }
 
-fn calibrate_cmd(config: &Path, frames: &[PathBuf], out: Option<PathBuf>) -> anyhow::Result<()> {
-    let loaded = CameraConfig::load(config)?;
+fn calibrate_cmd(
+    config: &Path,
+    frames: &[PathBuf],
+    out: Option<PathBuf>,
+    floor: Option<PathBuf>,
+) -> anyhow::Result<()> {
+    let mut loaded = CameraConfig::load(config)?;
+    if let Some(f) = floor {
+        loaded.floor = camera_localizer::config::Floor::from_file(&f)?;
+    }
     let mut det = camera_localizer::detect::for_camera(&loaded.config.detector, &loaded.intrinsics)
         .map_err(anyhow::Error::msg)?;
     let files = camera_localizer::frame::expand(frames)?;
@@ -266,9 +306,9 @@ fn bench(config: &Path, frames: u32) -> anyhow::Result<()> {
             let poses = bench_poses(&loaded, f)?;
             let s = scene(&loaded.floor, &loaded.config.robots, &poses);
             let g = render(&k, &mount, &s, &look, u64::from(f)).map_err(anyhow::Error::msg)?;
-            // Far apart in time, so the jump gate never holds a pose back.
+            // The robots are placed anew each frame: no jump check.
             let t0 = Instant::now();
-            let o = pipe.process(f64::from(f) * 100.0, &g);
+            let o = pipe.process(None, &g);
             times.push(t0.elapsed().as_secs_f64() * 1e3);
             for p in &o.poses {
                 found += 1;
@@ -302,7 +342,36 @@ fn serve(
     net: &NetArgs,
 ) -> anyhow::Result<()> {
     let (loaded, mut pipe) = pipeline(config)?;
-    let mut src = source.open()?;
+    // Frames are read on a thread of their own, so that a stalled source does not stop the
+    // heartbeat or the reaction to SIGINT / SIGTERM.
+    let (frames_tx, frames_rx) =
+        std::sync::mpsc::sync_channel::<Option<Result<Frame, FrameError>>>(2);
+    let (opened_tx, opened_rx) = std::sync::mpsc::channel::<Result<(), String>>();
+    let src_args = source.clone();
+    std::thread::spawn(move || {
+        let mut src = match src_args.open() {
+            Ok(s) => {
+                let _ = opened_tx.send(Ok(()));
+                s
+            }
+            Err(e) => {
+                let _ = opened_tx.send(Err(format!("{e:#}")));
+                return;
+            }
+        };
+        loop {
+            let f = src.next_frame();
+            let end = f.is_none();
+            if frames_tx.send(f).is_err() || end {
+                return;
+            }
+        }
+    });
+    opened_rx
+        .recv()
+        .map_err(|_| anyhow::anyhow!("the frame reader stopped"))?
+        .map_err(anyhow::Error::msg)?;
+    let live = source.device.is_some();
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))
@@ -370,7 +439,16 @@ fn serve(
             }
             next_due = next_due.max(now) + Duration::from_secs_f64(1.0 / r);
         }
-        let f = match src.next_frame() {
+        let next = match frames_rx.recv_timeout(Duration::from_millis(200)) {
+            Ok(f) => f,
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                reason = "waiting for frames".into();
+                continue;
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => None,
+        };
+        reason = "publishing poses".into();
+        let f = match next {
             None => {
                 reason = "end of the frames".into();
                 break;
@@ -386,8 +464,13 @@ fn serve(
                 continue;
             }
         };
+        if let Some(why) = wrong_size(&f, &loaded.intrinsics) {
+            eprintln!("camera-localizer: {why}");
+            *c.entry("frame_errors").or_default() += 1.0;
+            continue;
+        }
         let t0 = Instant::now();
-        let o = pipe.process(f.stamp.as_secs(), &f.image);
+        let o = pipe.process(frame_time(&f, rate, live), &f.image);
         last_ms = t0.elapsed().as_secs_f64() * 1e3;
         *c.entry("frames").or_default() += 1.0;
         *c.entry("detections").or_default() += o.poses.len() as f64;

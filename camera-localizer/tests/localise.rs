@@ -260,6 +260,27 @@ fn a_counter_clockwise_turn_on_the_floor_increases_theta() {
 }
 
 #[test]
+fn a_tag_mounted_turned_by_half_a_turn_is_corrected_by_its_yaw() {
+    // A tag from a generator whose layout is turned by 180 degrees from AprilRobotics', fixed
+    // with that generator's "right" edge forward: the detector sees the tag turned by π.
+    let k = lens();
+    let e = calibrated();
+    let turned = RobotTag {
+        yaw: std::f64::consts::PI,
+        ..robot(8, 0.25)
+    };
+    let g = frame_with(&turned, 0.2, -0.3, 0.7, 4);
+    let dets = detector().detect(&g);
+    let as_is = locate(&k, &e, std::slice::from_ref(&robot(8, 0.25)), &dets, 0.05);
+    assert!((wrap(as_is.poses[0].theta - 0.7).abs() - std::f64::consts::PI).abs() < 0.01);
+    let fixed = locate(&k, &e, std::slice::from_ref(&turned), &dets, 0.05);
+    assert!(
+        wrap(fixed.poses[0].theta - 0.7).abs() < 0.5f64.to_radians(),
+        "{fixed:?}"
+    );
+}
+
+#[test]
 fn a_tag_seen_twice_is_refused_and_reported() {
     let k = lens();
     let e = calibrated();

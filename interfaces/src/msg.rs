@@ -437,7 +437,8 @@ pub struct CameraImage {
     pub frame_id: String,
     /// "png".
     pub format: String,
-    /// The encoded image, base64.
+    /// The encoded image, base64 (the schema says so, as Foxglove needs for binary fields).
+    #[schemars(extend("contentEncoding" = "base64"))]
     pub data: String,
     pub frame: u64,
     pub width: u32,

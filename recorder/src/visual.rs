@@ -616,6 +616,9 @@ impl Mapper {
         )];
         let grey = [200, 200, 200, 255];
         let color = |t: &TagOutline| t.robot.map_or(grey, robot_color);
+        // The outlines' pixel centres are at integers (OpenCV's convention); Rerun's first
+        // pixel spans 0..1, its centre at 0.5.
+        let px = |x: f64, y: f64| [(x + 0.5) as f32, (y + 0.5) as f32];
         entries.push(e(
             format!("{base}/outlines"),
             Shape::Lines {
@@ -623,11 +626,8 @@ impl Mapper {
                     .tags
                     .iter()
                     .map(|t| {
-                        let mut s: Vec<[f32; 2]> = t
-                            .corners
-                            .iter()
-                            .map(|c| [c[0] as f32, c[1] as f32])
-                            .collect();
+                        let mut s: Vec<[f32; 2]> =
+                            t.corners.iter().map(|c| px(c[0], c[1])).collect();
                         s.push(s[0]);
                         s
                     })
@@ -643,7 +643,7 @@ impl Mapper {
             entries.push(e(
                 format!("{base}/tags/{}", t.id),
                 Shape::Points {
-                    positions: vec![[cx as f32, cy as f32]],
+                    positions: vec![px(cx, cy)],
                     radius: 1.5,
                     color: color(t),
                     label: Some(match t.robot {
@@ -742,7 +742,7 @@ mod tests {
         assert_eq!(strips.len(), 2);
         assert_eq!(
             (strips[0].len(), strips[0][0], strips[0][4]),
-            (5, [10.0, 20.0], [10.0, 20.0])
+            (5, [10.5, 20.5], [10.5, 20.5])
         );
         assert_eq!(colors[0], robot_color(RobotId(1)));
         let labels: Vec<(String, Option<String>, [f32; 2])> = f.entries[2..]
@@ -760,15 +760,18 @@ mod tests {
                 (
                     "camera/0/image/tags/1".into(),
                     Some("tag 1 (robot 1)".into()),
-                    [20.0, 10.0]
+                    [20.5, 10.5]
                 ),
                 (
                     "camera/0/image/tags/100".into(),
                     Some("tag 100".into()),
-                    [105.0, 95.0]
+                    [105.5, 95.5]
                 ),
             ]
         );
+        // Foxglove reads `data` as binary only when the schema says base64.
+        let schema = codec::schema_text::<CameraImage>();
+        assert!(schema.contains(r#""contentEncoding":"base64""#), "{schema}");
         // A broken payload is one warning, not a panic.
         let f = m.camera_image(0, b"{not json");
         assert!(matches!(

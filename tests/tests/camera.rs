@@ -68,7 +68,7 @@ fn a_stepped_run_through_the_rendered_camera_localises_every_robot_within_a_cent
         // Detected, not passed through: the quality is the detection's.
         assert!(p.quality > 0.0 && p.quality < 1.0, "{p:?}");
     }
-    // Measured 2026-12-15: 0.9 mm and 0.74 degree (robot 3 near the image's edge, where the
+    // Measured 2026-12-15: 0.61 mm and 0.735 degree (robot 3 near the image's edge, where the
     // wide lens squeezes its 0.24 m tag to about 35 px). The 640 x 480 accuracy goal (1 cm,
     // 0.5 degree) is checked in camera-localizer's tests; here the bound is 1 degree.
     eprintln!(

@@ -55,21 +55,7 @@ fn floor() -> Floor {
 }
 
 fn floor_scene(f: &Floor) -> Scene {
-    Scene {
-        plates: vec![],
-        tags: f
-            .tags
-            .iter()
-            .map(|t| TagObject {
-                id: t.id,
-                x: t.x,
-                y: t.y,
-                yaw: t.yaw,
-                size: t.size,
-                height: t.height,
-            })
-            .collect(),
-    }
+    camera_localizer::rendered::scene(f, &[], &[])
 }
 
 fn detector() -> impl TagDetector {

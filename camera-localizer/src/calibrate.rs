@@ -23,12 +23,37 @@ pub enum CalibrationError {
     TooFewTags { seen: usize, ids: String },
     #[error("floor tag {id} reprojects with {rms_px:.2} px RMS (limit {limit_px} px): its surveyed position, size or yaw is wrong, or it moved")]
     Reprojection { id: u32, rms_px: f64, limit_px: f64 },
+    #[error("the floor tags fit only when each is turned by 180 degrees ({rms_px:.3} px RMS then): they were printed by a generator whose layout is turned from AprilRobotics' (OpenCV's aruco DICT_APRILTAG_36h11 is). Add pi to every floor tag's yaw in the floor file, and give robot tags from the same generator yaw = 3.14159")]
+    TurnedLayout { rms_px: f64 },
     #[error("the floor tags give no camera pose ({0}): are they all on one line?")]
     Degenerate(String),
 }
 
-/// Calibrates from the detections of one or more frames.
+/// Calibrates from the detections of one or more frames. When the tags do not fit as surveyed
+/// but fit with every one turned by 180 degrees, the error says so (tags printed by a
+/// generator with a turned layout), rather than naming one tag.
 pub fn calibrate(
+    k: &Intrinsics,
+    floor: &Floor,
+    frames: &[Vec<TagDetection>],
+    limit_px: f64,
+) -> Result<Calibration, CalibrationError> {
+    match calibrate_as_surveyed(k, floor, frames, limit_px) {
+        Err(e @ CalibrationError::Reprojection { .. }) => {
+            let mut turned = floor.clone();
+            for t in &mut turned.tags {
+                t.yaw += std::f64::consts::PI;
+            }
+            match calibrate_as_surveyed(k, &turned, frames, limit_px) {
+                Ok(c) => Err(CalibrationError::TurnedLayout { rms_px: c.rms_px }),
+                Err(_) => Err(e),
+            }
+        }
+        other => other,
+    }
+}
+
+fn calibrate_as_surveyed(
     k: &Intrinsics,
     floor: &Floor,
     frames: &[Vec<TagDetection>],

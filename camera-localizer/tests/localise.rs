@@ -362,6 +362,24 @@ fn a_calibration_from_three_or_fewer_floor_tags_is_refused() {
 }
 
 #[test]
+fn floor_tags_of_a_turned_layout_are_recognised_as_such() {
+    // Prints whose layout is turned by 180 degrees (as OpenCV's DICT_APRILTAG_36h11 markers
+    // are, checked with independently rendered frames): the detector sees each tag turned.
+    let k = lens();
+    let mut printed = floor();
+    for t in &mut printed.tags {
+        t.yaw += std::f64::consts::PI;
+    }
+    let g = render(&k, &mount(), &floor_scene(&printed), &Look::default(), 1).unwrap();
+    match calibrate(&k, &floor(), &[detector().detect(&g)], 1.0) {
+        Err(e @ CalibrationError::TurnedLayout { .. }) => {
+            assert!(e.to_string().contains("180 degrees"))
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
 fn a_mis_surveyed_floor_tag_is_named() {
     let k = lens();
     let g = render(&k, &mount(), &floor_scene(&floor()), &Look::default(), 1).unwrap();

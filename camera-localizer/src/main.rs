@@ -274,6 +274,25 @@ fn refuse(s: &Scenario, clock: Clock) -> Option<String> {
     (!s.faults.is_empty()).then(|| interfaces::faults::STEPPED_REFUSAL.to_owned())
 }
 
+/// The stop flag that SIGINT / SIGTERM set, and the Zenoh session of `net` (`sim` and `run`).
+fn open_session(net: &NetArgs) -> anyhow::Result<(Arc<AtomicBool>, zenoh::Session)> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    let mut config = zenoh::Config::default();
+    for (k, v) in net.settings().config_pairs() {
+        config
+            .insert_json5(&k, &v)
+            .map_err(|e| anyhow::anyhow!("Zenoh setting {k} = {v}: {e}"))?;
+    }
+    let session = zenoh::open(config)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
+    Ok((stop, session))
+}
+
 /// Where the simulated camera's poses come from.
 enum Eye {
     /// True poses with the scenario's [camera] noise.
@@ -378,21 +397,8 @@ fn sim(
     net: &NetArgs,
     mut eye: Eye,
 ) -> anyhow::Result<()> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing signal handlers")?;
-    }
+    let (stop, session) = open_session(net)?;
     let keys = net.keys();
-    let mut config = zenoh::Config::default();
-    for (k, v) in net.settings().config_pairs() {
-        config
-            .insert_json5(&k, &v)
-            .map_err(|e| anyhow::anyhow!("Zenoh setting {k} = {v}: {e}"))?;
-    }
-    let session = zenoh::open(config)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
     let z = |e: zenoh::Error| anyhow::anyhow!("{e}");
     let (tx, rx) = channel::<Input>();
     let tx2 = tx.clone();

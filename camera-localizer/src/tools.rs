@@ -16,8 +16,7 @@ use interfaces::telemetry::{counters, ComponentState, Sequences, Telemetry};
 use interfaces::RobotId;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -372,20 +371,8 @@ fn serve(
         .map_err(|_| anyhow::anyhow!("the frame reader stopped"))?
         .map_err(anyhow::Error::msg)?;
     let live = source.device.is_some();
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing signal handlers")?;
-    }
+    let (stop, session) = super::open_session(net)?;
     let keys = net.keys();
-    let mut zc = zenoh::Config::default();
-    for (k, v) in net.settings().config_pairs() {
-        zc.insert_json5(&k, &v)
-            .map_err(|e| anyhow::anyhow!("Zenoh setting {k} = {v}: {e}"))?;
-    }
-    let session = zenoh::open(zc)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
     let token = session
         .liveliness()
         .declare_token(keys.liveliness(0, interfaces::Component::CameraLocalizer))

@@ -199,6 +199,8 @@ fn open_device(d: &std::path::Path) -> anyhow::Result<Box<dyn FrameSource + Send
 }
 
 fn main() -> ExitCode {
+    // Zenoh's own log, when RUST_LOG asks for it (e.g. RUST_LOG=zenoh=debug).
+    zenoh::try_init_log_from_env();
     let (scenario, clock, steps, wait_start, rendered, net) = match Cli::parse().command {
         Command::Sim {
             scenario,
@@ -282,7 +284,10 @@ fn open_session(net: &NetArgs) -> anyhow::Result<(Arc<AtomicBool>, zenoh::Sessio
             .context("installing signal handlers")?;
     }
     let mut config = zenoh::Config::default();
-    for (k, v) in net.settings().config_pairs() {
+    let settings = net
+        .settings_as(Component::CameraLocalizer, 0)
+        .map_err(anyhow::Error::msg)?;
+    for (k, v) in settings.config_pairs() {
         config
             .insert_json5(&k, &v)
             .map_err(|e| anyhow::anyhow!("Zenoh setting {k} = {v}: {e}"))?;

@@ -69,6 +69,8 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // Zenoh's own log, when RUST_LOG asks for it (e.g. RUST_LOG=zenoh=debug).
+    zenoh::try_init_log_from_env();
     let cli = Cli::parse();
     match cli.command {
         Command::Run {
@@ -173,7 +175,9 @@ fn run(
         method,
         clock,
         keys: net.keys(),
-        net: net.settings(),
+        net: net
+            .settings_as(interfaces::Component::Controller, robot.0)
+            .map_err(anyhow::Error::msg)?,
         deadline,
         validity,
         stepped_timeout: Duration::from_secs_f64(stepped_timeout),

@@ -314,6 +314,7 @@ impl Live<'_> {
         let fallbacks = self.fallbacks as f64;
         let steps_last_second = self.recent.len() as f64;
         let stamp = self.now();
+        self.tel.note_wall_clock(system_stamp());
         let beat = self
             .tel
             .beat(self.started.elapsed().as_secs_f64(), stamp, || {

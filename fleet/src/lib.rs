@@ -6,6 +6,8 @@ pub mod bench;
 pub mod bench_estop;
 pub mod bench_live;
 pub mod bench_scale;
+pub mod certs;
+pub mod doctor;
 pub mod experiment;
 pub mod fuzz_bench;
 pub mod generate;

@@ -69,21 +69,25 @@ enum Command {
     /// prints Table II of the run from the recording. Exit status 1 when a component died or the
     /// run did not converge; 2 for bad input; 3 for no-go.
     Up {
-        /// Scenario file (TOML), e.g. scenarios/paper.toml.
-        scenario: PathBuf,
+        /// Scenario file (TOML), e.g. scenarios/paper.toml (not with --manifest: the manifest
+        /// names it).
+        #[arg(required_unless_present = "manifest", conflicts_with = "manifest")]
+        scenario: Option<PathBuf>,
         /// stepped: simulated time over the network, the same series as `fleet experiment`
-        /// bit for bit; realtime: the system clock, 1/Ts frames, deadlines.
-        #[arg(long, default_value = "realtime")]
-        clock: interfaces::clock::Clock,
-        /// Method of Table I.
-        #[arg(long, default_value = "ADRFC")]
-        method: String,
-        /// Steps (camera frames); default: the scenario's.
+        /// bit for bit; realtime: the system clock, 1/Ts frames, deadlines. Default realtime,
+        /// or the manifest's.
+        #[arg(long)]
+        clock: Option<interfaces::clock::Clock>,
+        /// Method of Table I. Default ADRFC, or the manifest's.
+        #[arg(long)]
+        method: Option<String>,
+        /// Steps (camera frames); default: the manifest's, or the scenario's.
         #[arg(long)]
         steps: Option<u64>,
-        /// Output directory: design.json, run.mcap, run.rrd, logs/.
-        #[arg(long, default_value = "out/up")]
-        out: PathBuf,
+        /// Output directory: design.json, run.mcap, run.rrd, logs/. Default out/up, or the
+        /// manifest's `out`.
+        #[arg(long)]
+        out: Option<PathBuf>,
         /// A design.json made by `design` for this scenario, instead of designing here.
         #[arg(long)]
         design: Option<PathBuf>,
@@ -138,6 +142,35 @@ enum Command {
     /// heartbeat age, armed, key counters, link loss per stream), refreshed in place; rows
     /// are red when their heartbeat is older than 3 s. A robot's controller and bridge go
     /// together: when one is seen, a missing other is shown as `missing`.
+    /// A lab CA and one certificate per component of a manifest, for its TLS with mutual
+    /// authentication: ca.pem / ca.key, and <component>-<system>.pem / .key (controller-3,
+    /// robot-bridge-3, camera-localizer-0, recorder-0, fleet-<host>), each naming its host's
+    /// address. Keep ca.key off the robots: only the CA signs.
+    Certs {
+        /// The fleet manifest.
+        #[arg(long)]
+        manifest: PathBuf,
+        /// Where to write them; default the manifest's security.certs folder.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Days the certificates are valid.
+        #[arg(long, default_value_t = 365)]
+        days: u32,
+        /// Replace certificates already there.
+        #[arg(long)]
+        force: bool,
+    },
+    /// From any host of a manifest: which endpoints answer, which components' liveliness
+    /// tokens are visible, the clock offsets between hosts (from heartbeat stamps), whether the
+    /// certificates here are valid and made for their component, and the first reason for a
+    /// failure in words. Exit status 1 when something failed.
+    Doctor {
+        /// How long to listen for liveliness tokens and heartbeats (s).
+        #[arg(long, default_value_t = 3.0)]
+        window: f64,
+        #[command(flatten)]
+        net: interfaces::cli::NetArgs,
+    },
     Status {
         /// Print one snapshot (after listening for --window seconds) and exit.
         #[arg(long)]
@@ -416,6 +449,8 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // Zenoh's own log, when RUST_LOG asks for it (e.g. RUST_LOG=zenoh=debug).
+    zenoh::try_init_log_from_env();
     let cli = Cli::parse();
     match cli.command {
         Command::Up {
@@ -432,12 +467,52 @@ fn main() -> ExitCode {
             deadline,
             camera,
             camera_config,
-            net,
+            mut net,
         } => {
-            let s = match load(&scenario) {
-                Ok(s) => s,
-                Err(code) => return code,
+            let manifest = match net.manifest() {
+                Ok(m) => m,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
             };
+            let (s, scenario) = match (&manifest, scenario) {
+                (Some(m), _) => (m.scenario.clone(), m.scenario_file.clone()),
+                (None, Some(p)) => match load(&p) {
+                    Ok(s) => (s, p),
+                    Err(code) => return code,
+                },
+                (None, None) => unreachable!("clap requires a scenario or --manifest"),
+            };
+            if let Some(m) = &manifest {
+                match &net.host {
+                    None => net.on_one_machine = true,
+                    Some(h) if m.host(h).is_none() => {
+                        eprintln!(
+                            "error: --host {h}: {} has no such host (hosts: {})",
+                            m.file.display(),
+                            m.host_names()
+                        );
+                        return ExitCode::from(2);
+                    }
+                    Some(_) => {}
+                }
+                if camera != "sim" {
+                    eprintln!("error: --camera: with --manifest the camera is the manifest's (its camera-localizer entry's `source`)");
+                    return ExitCode::from(2);
+                }
+            }
+            let clock = clock
+                .or(manifest.as_ref().map(|m| m.clock))
+                .unwrap_or(interfaces::clock::Clock::Realtime);
+            let method = method
+                .or(manifest.as_ref().map(|m| m.method.name().to_owned()))
+                .unwrap_or_else(|| "ADRFC".to_owned());
+            let out = out
+                .or(manifest.as_ref().map(|m| m.out.clone()))
+                .unwrap_or_else(|| PathBuf::from("out/up"));
+            let design = design.or(manifest.as_ref().and_then(|m| m.design.clone()));
+            let steps = steps.or(manifest.as_ref().and_then(|m| m.steps));
             let rendered = (camera == "rendered").then_some(camera_config);
             match up(
                 &s,
@@ -454,6 +529,7 @@ fn main() -> ExitCode {
                 deadline,
                 rendered,
                 net,
+                manifest,
             ) {
                 Ok(code) => code,
                 Err(e) => {
@@ -485,6 +561,72 @@ fn main() -> ExitCode {
             timeout,
             &net,
         ),
+        Command::Certs {
+            manifest,
+            out,
+            days,
+            force,
+        } => {
+            let run = || -> anyhow::Result<()> {
+                let m = interfaces::manifest::Manifest::from_file(&manifest)?;
+                let out = out.unwrap_or_else(|| m.security.certs.clone());
+                if days == 0 {
+                    anyhow::bail!("--days must be at least 1");
+                }
+                let files = fleet::certs::write_all(
+                    &m,
+                    &out,
+                    interfaces::manifest::unix_now(),
+                    days,
+                    force,
+                )?;
+                eprintln!(
+                    "fleet certs: {} files in {} (a CA and {} certificates, valid {days} days); copy ca.pem and each host's own .pem/.key to it, and keep ca.key safe",
+                    files.len(),
+                    out.display(),
+                    files.len() / 2 - 1
+                );
+                Ok(())
+            };
+            match run() {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
+        Command::Doctor { window, net } => {
+            let run = || -> anyhow::Result<bool> {
+                if !(window.is_finite() && window > 0.0 && window <= 600.0) {
+                    anyhow::bail!(
+                        "--window must be a positive number of seconds up to 600, not {window}"
+                    );
+                }
+                let m = net
+                    .manifest()
+                    .map_err(anyhow::Error::msg)?
+                    .context("fleet doctor needs --manifest")?;
+                let o = fleet::doctor::DoctorOptions {
+                    host: net.host.clone().unwrap_or_else(|| m.ground.clone()),
+                    one_machine: net.on_one_machine,
+                    listen: std::time::Duration::from_secs_f64(window),
+                    connect_timeout: std::time::Duration::from_secs(2),
+                    now: interfaces::manifest::unix_now(),
+                };
+                let f = fleet::doctor::run(&m, &o);
+                print!("{}", fleet::doctor::render(&f));
+                Ok(f.iter().all(|x| x.level != fleet::doctor::Level::Fail))
+            };
+            match run() {
+                Ok(true) => ExitCode::SUCCESS,
+                Ok(false) => ExitCode::FAILURE,
+                Err(e) => {
+                    eprintln!("error: {e:#}");
+                    ExitCode::from(2)
+                }
+            }
+        }
         Command::Status {
             once,
             json,
@@ -1426,6 +1568,7 @@ fn up(
     deadline: f64,
     rendered: Option<PathBuf>,
     net: interfaces::cli::NetArgs,
+    manifest: Option<interfaces::manifest::Manifest>,
 ) -> anyhow::Result<ExitCode> {
     use std::sync::atomic::AtomicBool;
     for (flag, x) in [
@@ -1489,6 +1632,12 @@ fn up(
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("installing signal handlers")?;
     }
+    let net_host = net.host.clone();
+    if manifest.as_ref().is_some_and(|m| m.security.enabled) {
+        // The TLS handshakes the router (or a client) refuses, with the reason, in this log
+        // (RUST_LOG, when set, was applied at the start and wins).
+        zenoh::init_log_from_env_or("zenoh_link_tls=warn");
+    }
     let cfg = fleet::up::UpConfig {
         scenario_file: file.to_path_buf(),
         design_file: design_path,
@@ -1504,7 +1653,22 @@ fn up(
         deadline,
         bin_dir: fleet::up::bin_dir(),
         rendered_camera: rendered,
+        host: net_host.clone(),
+        manifest,
     };
+    if let (Some(m), Some(h)) = (&cfg.manifest, &net_host) {
+        if *h != m.ground {
+            let dead = fleet::up::host_agent(&cfg, s, stop)?;
+            for d in &dead {
+                eprintln!("fleet up: {d}");
+            }
+            return Ok(if dead.is_empty() {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            });
+        }
+    }
     let outcome = match fleet::up::run(&cfg, s, stop) {
         Ok(o) => o,
         Err(e @ fleet::up::UpError::NoGo { .. }) => {
@@ -1708,6 +1872,8 @@ fn bench_live(
         deadline: 0.8,
         bin_dir: fleet::up::bin_dir(),
         rendered_camera: None,
+        manifest: None,
+        host: None,
     };
     let mut failed = false;
     eprintln!("bench-live: real-time run, {steps} steps");
@@ -1788,7 +1954,7 @@ fn order(o: fleet::ops::Order, timeout: f64, net: &interfaces::cli::NetArgs) -> 
         return ExitCode::from(2);
     }
     let run = || -> anyhow::Result<fleet::ops::OrderOutcome> {
-        let session = fleet::ops::open(&net.settings())?;
+        let session = fleet::ops::open(&net.fleet_settings().map_err(anyhow::Error::msg)?)?;
         let out = fleet::ops::send(
             &session,
             &net.keys(),
@@ -1854,7 +2020,7 @@ fn status(
     if !(window.is_finite() && window > 0.0 && window <= 3600.0) {
         anyhow::bail!("--window must be a positive number of seconds up to 3600, not {window}");
     }
-    let session = fleet::ops::open(&net.settings())?;
+    let session = fleet::ops::open(&net.fleet_settings().map_err(anyhow::Error::msg)?)?;
     let (rx, _subs) =
         fleet::status::subscribe(&session, &net.keys()).map_err(anyhow::Error::msg)?;
     let mut view = fleet::status::View::default();
@@ -1927,7 +2093,7 @@ fn mavlink(
             heading_deg: heading,
         },
         keys: net.keys(),
-        net: net.settings(),
+        net: net.fleet_settings().map_err(anyhow::Error::msg)?,
     };
     fleet::mavlink_gw::run(&cfg, stop)?;
     Ok(())

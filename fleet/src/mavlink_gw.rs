@@ -914,6 +914,7 @@ fn fuzz_gateway() -> Gateway {
         armed: true,
         uptime: 1.0,
         version: "0".into(),
+        sent: None,
     };
     let _ = gw.on_zenoh(
         0,
@@ -1150,6 +1151,7 @@ mod tests {
             armed,
             uptime: 0.0,
             version: String::new(),
+            sent: None,
         })
         .unwrap()
     }

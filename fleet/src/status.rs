@@ -353,6 +353,7 @@ mod tests {
             armed: false,
             uptime: 1.0,
             version: "0".into(),
+            sent: None,
         }
     }
 

@@ -8,6 +8,7 @@ use interfaces::clock::Clock;
 use interfaces::codec;
 use interfaces::config::{Method, Scenario};
 use interfaces::keys::Stream;
+use interfaces::manifest::{CameraSource, ComponentSpec, Manifest};
 use interfaces::msg::{
     BridgeEvent, BridgeEventKind, Command, ControlMode, ControllerEvent, ControllerEventKind,
     ControllerState, Pose,
@@ -51,6 +52,13 @@ pub struct UpConfig {
     /// A camera config: the camera renders the true poses through it and localises them with
     /// the AprilTag pipeline (`camera-localizer sim --rendered`).
     pub rendered_camera: Option<PathBuf>,
+    /// A fleet manifest: the components, their hosts and options, and the network come from
+    /// it (`net.manifest` names its file, `net.on_one_machine` says whether every host is this
+    /// machine).
+    pub manifest: Option<Manifest>,
+    /// With a manifest: start only this host's components (the ground host's launcher also
+    /// holds the router and waits for every component, wherever it runs); None: all of them.
+    pub host: Option<String>,
 }
 
 /// How a run ended.
@@ -86,7 +94,10 @@ struct Component_ {
     name: String,
     /// The liveliness token it declares: (system, component).
     token: (u16, Component),
-    child: Child,
+    /// None for a component another host runs.
+    child: Option<Child>,
+    /// The host that runs it, when it is not this one.
+    remote: Option<String>,
     log: PathBuf,
     exited: Option<String>,
     /// How it was started (for the restart after an injected crash).
@@ -95,21 +106,263 @@ struct Component_ {
     restarts: u32,
 }
 
-fn spawn(
-    cfg: &UpConfig,
-    name: &str,
-    bin: &str,
-    mut args: Vec<String>,
+/// A component to start: on this machine, or (`host`) on the host the manifest puts it on.
+struct Planned {
+    name: String,
+    bin: &'static str,
+    args: Vec<String>,
+    /// The liveliness token it declares: (system, component).
     token: (u16, Component),
+    /// What it waits for before its first step or frame (SYSTEM/COMPONENT).
     wait_for: Vec<String>,
-) -> Result<Component_, UpError> {
-    let net = NetArgs {
-        wait_for: cfg.net.wait_for.iter().cloned().chain(wait_for).collect(),
-        ..cfg.net.clone()
+    /// The manifest's host of it (None: no manifest).
+    host: Option<String>,
+}
+
+/// Every component of the run, in start order: the recorder first, then per robot its bridge
+/// and controller, then the camera (it starts the run once every controller is ready).
+fn plan(cfg: &UpConfig, s: &Scenario) -> Vec<Planned> {
+    let scenario = cfg.scenario_file.display().to_string();
+    let design = cfg.design_file.display().to_string();
+    let clock = cfg.clock.to_string();
+    let recording = cfg.out.join("run.mcap");
+    let recorder = |rrd: bool| {
+        let mut a = vec![
+            "record".to_owned(),
+            "--out".to_owned(),
+            recording.display().to_string(),
+            "--scenario".to_owned(),
+            scenario.clone(),
+            "--design".to_owned(),
+            design.clone(),
+            "--method".to_owned(),
+            cfg.method.name().to_owned(),
+        ];
+        if rrd {
+            a.extend([
+                "--rrd".to_owned(),
+                cfg.out.join("run.rrd").display().to_string(),
+            ]);
+        }
+        if cfg.rerun_spawn {
+            a.push("--rerun-spawn".to_owned());
+        }
+        a
     };
-    args.extend(net.to_args());
-    let mut c = spawn_raw(cfg, name, bin, args)?;
-    c.token = token;
+    let bridge = |id: u16, port: Option<&str>, cmd_timeout: f64| {
+        let mut a = vec!["run".to_owned(), "--robot".into(), id.to_string()];
+        match port {
+            Some(p) => a.extend(["--port".to_owned(), p.to_owned()]),
+            None => a.extend([
+                "--sim".to_owned(),
+                "--scenario".into(),
+                scenario.clone(),
+                "--clock".into(),
+                clock.clone(),
+            ]),
+        }
+        a.extend(["--cmd-timeout".to_owned(), cmd_timeout.to_string()]);
+        a
+    };
+    let controller = |id: u16, deadline: f64| {
+        vec![
+            "run".to_owned(),
+            "--robot".into(),
+            id.to_string(),
+            "--scenario".into(),
+            scenario.clone(),
+            "--design".into(),
+            design.clone(),
+            "--method".into(),
+            cfg.method.name().into(),
+            "--clock".into(),
+            clock.clone(),
+            "--deadline".into(),
+            deadline.to_string(),
+        ]
+    };
+    // What a controller publishes to: its base, its neighbours, the recorder.
+    let controller_waits = |id: u16| -> Vec<String> {
+        std::iter::once(format!("{id}/robot-bridge"))
+            .chain(
+                neighbours(s, id)
+                    .into_iter()
+                    .map(|j| format!("{j}/controller")),
+            )
+            .chain(std::iter::once("0/recorder".to_owned()))
+            .collect()
+    };
+    let camera_waits: Vec<String> = s
+        .robots
+        .iter()
+        .map(|r| format!("{}/controller", r.id.0))
+        .chain(std::iter::once("0/recorder".to_owned()))
+        .collect();
+    let sim_camera = |rendered: Option<&Path>| -> Vec<String> {
+        vec![
+            "sim".to_owned(),
+            "--scenario".into(),
+            scenario.clone(),
+            "--clock".into(),
+            clock.clone(),
+            "--steps".into(),
+            cfg.steps.to_string(),
+            "--wait-start".into(),
+        ]
+        .into_iter()
+        .chain(
+            rendered
+                .iter()
+                .flat_map(|c| ["--rendered".to_owned(), c.display().to_string()]),
+        )
+        .collect()
+    };
+    let mut out = Vec::new();
+    let Some(m) = &cfg.manifest else {
+        out.push(Planned {
+            name: "recorder".into(),
+            bin: "recorder",
+            args: recorder(cfg.rrd),
+            token: (0, Component::Recorder),
+            wait_for: Vec::new(),
+            host: None,
+        });
+        for r in &s.robots {
+            let id = r.id.0;
+            out.push(Planned {
+                name: format!("robot-bridge-{id}"),
+                bin: "robot-bridge",
+                args: bridge(id, None, cfg.cmd_timeout),
+                token: (id, Component::RobotBridge),
+                wait_for: Vec::new(),
+                host: None,
+            });
+            out.push(Planned {
+                name: format!("controller-{id}"),
+                bin: "controller",
+                args: controller(id, cfg.deadline),
+                token: (id, Component::Controller),
+                wait_for: controller_waits(id),
+                host: None,
+            });
+        }
+        out.push(Planned {
+            name: "camera-localizer".into(),
+            bin: "camera-localizer",
+            args: sim_camera(cfg.rendered_camera.as_deref()),
+            token: (0, Component::CameraLocalizer),
+            wait_for: camera_waits,
+            host: None,
+        });
+        return out;
+    };
+    let rank = |c: &ComponentSpec| match c {
+        ComponentSpec::Recorder { .. } => 0,
+        ComponentSpec::RobotBridge { .. } => 1,
+        ComponentSpec::Controller { .. } => 2,
+        ComponentSpec::CameraLocalizer { .. } => 3,
+    };
+    let mut specs = m.components();
+    specs.sort_by_key(|(_, c)| (rank(c), c.system()));
+    for (h, c) in specs {
+        let host = Some(h.name.clone());
+        let id = c.system();
+        out.push(match c {
+            ComponentSpec::Recorder { rrd } => Planned {
+                name: "recorder".into(),
+                bin: "recorder",
+                args: recorder(*rrd && cfg.rrd),
+                token: (0, Component::Recorder),
+                wait_for: Vec::new(),
+                host,
+            },
+            ComponentSpec::RobotBridge {
+                serial,
+                cmd_timeout,
+                ..
+            } => Planned {
+                name: format!("robot-bridge-{id}"),
+                bin: "robot-bridge",
+                args: bridge(
+                    id,
+                    serial.as_deref(),
+                    cmd_timeout.unwrap_or(cfg.cmd_timeout),
+                ),
+                token: (id, Component::RobotBridge),
+                wait_for: Vec::new(),
+                host,
+            },
+            ComponentSpec::Controller { deadline, .. } => Planned {
+                name: format!("controller-{id}"),
+                bin: "controller",
+                args: controller(id, deadline.unwrap_or(cfg.deadline)),
+                token: (id, Component::Controller),
+                wait_for: controller_waits(id),
+                host,
+            },
+            ComponentSpec::CameraLocalizer {
+                source,
+                config,
+                device,
+            } => Planned {
+                name: "camera-localizer".into(),
+                bin: "camera-localizer",
+                args: match source {
+                    CameraSource::Sim => sim_camera(None),
+                    CameraSource::Rendered => sim_camera(config.as_deref()),
+                    CameraSource::Device => vec![
+                        "run".to_owned(),
+                        "--config".into(),
+                        config
+                            .as_deref()
+                            .map(|p| p.display().to_string())
+                            .unwrap_or_default(),
+                        "--device".into(),
+                        device.clone().unwrap_or_default(),
+                    ],
+                },
+                token: (0, Component::CameraLocalizer),
+                wait_for: camera_waits.clone(),
+                host,
+            },
+        });
+    }
+    out
+}
+
+fn spawn(cfg: &UpConfig, p: Planned) -> Result<Component_, UpError> {
+    let mut args = p.args;
+    if p.bin == "recorder" {
+        // The recorder takes --namespace, --listen and --connect (not --mode or --multicast),
+        // or --manifest.
+        match &cfg.net.manifest {
+            Some(m) => {
+                args.extend(["--manifest".to_owned(), m.display().to_string()]);
+                if cfg.net.on_one_machine {
+                    args.push("--on-one-machine".to_owned());
+                }
+            }
+            None => {
+                args.extend(["--namespace".to_owned(), cfg.net.namespace.clone()]);
+                for l in &cfg.net.listen {
+                    args.extend(["--listen".to_owned(), l.clone()]);
+                }
+                for c in &cfg.net.connect {
+                    args.extend(["--connect".to_owned(), c.clone()]);
+                }
+            }
+        }
+    } else {
+        let net = NetArgs {
+            wait_for: cfg.net.wait_for.iter().cloned().chain(p.wait_for).collect(),
+            // Components know their host from their entry.
+            host: None,
+            ..cfg.net.clone()
+        };
+        args.extend(net.to_args());
+    }
+    let mut c = spawn_raw(cfg, &p.name, p.bin, args)?;
+    c.token = p.token;
     Ok(c)
 }
 
@@ -144,18 +397,21 @@ fn stop(c: &mut Component_, grace: Duration) {
     if c.exited.is_some() {
         return;
     }
-    let _ = kill(Pid::from_raw(c.child.id() as i32), Signal::SIGINT);
+    let Some(child) = c.child.as_mut() else {
+        return;
+    };
+    let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGINT);
     let until = Instant::now() + grace;
     loop {
-        match c.child.try_wait() {
+        match child.try_wait() {
             Ok(Some(st)) => {
                 c.exited = Some(st.to_string());
                 return;
             }
             Ok(None) if Instant::now() < until => std::thread::sleep(Duration::from_millis(20)),
             _ => {
-                let _ = c.child.kill();
-                let _ = c.child.wait();
+                let _ = child.kill();
+                let _ = child.wait();
                 c.exited = Some("killed after not stopping".into());
                 return;
             }
@@ -173,13 +429,17 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         )));
     }
     let keys = cfg.net.keys();
-    let scenario = cfg.scenario_file.display().to_string();
-    let design = cfg.design_file.display().to_string();
-    let clock = cfg.clock.to_string();
     let recording = cfg.out.join("run.mcap");
-    // Fleet's own session: it watches everything and sends the start signal.
+    // Fleet's own session: it watches everything and sends the start signal; with a manifest's
+    // router topology it is the router, holding the access-control policy.
+    let settings = match &cfg.manifest {
+        Some(m) => m
+            .launcher_settings(cfg.net.on_one_machine, interfaces::manifest::unix_now())
+            .map_err(UpError::Refused)?,
+        None => cfg.net.settings(),
+    };
     let mut config = zenoh::Config::default();
-    for (k, v) in cfg.net.settings().config_pairs() {
+    for (k, v) in settings.config_pairs() {
         config
             .insert_json5(&k, &v)
             .map_err(|e| UpError::Zenoh(format!("{k} = {v}: {e}")))?;
@@ -243,108 +503,28 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         );
     }
     let mut comps: Vec<Component_> = Vec::new();
-    let mut rec_args = vec![
-        "record".to_owned(),
-        "--out".to_owned(),
-        recording.display().to_string(),
-        "--scenario".to_owned(),
-        scenario.clone(),
-        "--design".to_owned(),
-        design.clone(),
-        "--method".to_owned(),
-        cfg.method.name().to_owned(),
-    ];
-    if cfg.rrd {
-        rec_args.extend([
-            "--rrd".to_owned(),
-            cfg.out.join("run.rrd").display().to_string(),
-        ]);
-    }
-    if cfg.rerun_spawn {
-        rec_args.push("--rerun-spawn".to_owned());
-    }
     let started = (|| -> Result<(), UpError> {
-        comps.push(spawn_recorder(cfg, rec_args)?);
-        for r in &s.robots {
-            let id = r.id.0.to_string();
-            comps.push(spawn(
-                cfg,
-                &format!("robot-bridge-{id}"),
-                "robot-bridge",
-                vec![
-                    "run".into(),
-                    "--robot".into(),
-                    id.clone(),
-                    "--sim".into(),
-                    "--scenario".into(),
-                    scenario.clone(),
-                    "--clock".into(),
-                    clock.clone(),
-                    "--cmd-timeout".into(),
-                    cfg.cmd_timeout.to_string(),
-                ],
-                (r.id.0, Component::RobotBridge),
-                Vec::new(),
-            )?);
-            comps.push(spawn(
-                cfg,
-                &format!("controller-{id}"),
-                "controller",
-                vec![
-                    "run".into(),
-                    "--robot".into(),
-                    id.clone(),
-                    "--scenario".into(),
-                    scenario.clone(),
-                    "--design".into(),
-                    design.clone(),
-                    "--method".into(),
-                    cfg.method.name().into(),
-                    "--clock".into(),
-                    clock.clone(),
-                    "--deadline".into(),
-                    cfg.deadline.to_string(),
-                ],
-                (r.id.0, Component::Controller),
-                // What it publishes to: its base, its neighbours, the recorder.
-                std::iter::once(format!("{id}/robot-bridge"))
-                    .chain(
-                        neighbours(s, r.id.0)
-                            .into_iter()
-                            .map(|j| format!("{j}/controller")),
-                    )
-                    .chain(std::iter::once("0/recorder".to_owned()))
-                    .collect(),
-            )?);
+        for p in plan(cfg, s) {
+            let here = match (&cfg.host, &p.host) {
+                (Some(mine), Some(theirs)) => mine == theirs,
+                _ => true,
+            };
+            if here {
+                comps.push(spawn(cfg, p)?);
+            } else {
+                comps.push(Component_ {
+                    name: p.name,
+                    token: p.token,
+                    child: None,
+                    remote: p.host,
+                    log: PathBuf::new(),
+                    exited: None,
+                    bin: p.bin.into(),
+                    args: p.args,
+                    restarts: 0,
+                });
+            }
         }
-        comps.push(spawn(
-            cfg,
-            "camera-localizer",
-            "camera-localizer",
-            vec![
-                "sim".into(),
-                "--scenario".into(),
-                scenario.clone(),
-                "--clock".into(),
-                clock.clone(),
-                "--steps".into(),
-                cfg.steps.to_string(),
-                "--wait-start".into(),
-            ]
-            .into_iter()
-            .chain(
-                cfg.rendered_camera
-                    .iter()
-                    .flat_map(|c| ["--rendered".to_owned(), c.display().to_string()]),
-            )
-            .collect(),
-            (0, Component::CameraLocalizer),
-            s.robots
-                .iter()
-                .map(|r| format!("{}/controller", r.id.0))
-                .chain(std::iter::once("0/recorder".to_owned()))
-                .collect(),
-        )?);
         Ok(())
     })();
     if let Err(e) = started {
@@ -469,7 +649,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
                        crashed: &mut BTreeSet<String>| {
         for (i, c) in comps.iter_mut().enumerate() {
             if c.exited.is_none() {
-                if let Ok(Some(st)) = c.child.try_wait() {
+                if let Some(Ok(Some(st))) = c.child.as_mut().map(Child::try_wait) {
                     c.exited = Some(st.to_string());
                     let injected = c.token.1 == Component::Controller
                         && st.code() == Some(i32::from(controller::service::CRASH_EXIT));
@@ -556,7 +736,15 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             let logs: Vec<String> = comps
                 .iter()
                 .filter(|c| missing.iter().any(|m| m.starts_with(&c.name)))
-                .map(|c| format!("{} ends:\n    {}", c.log.display(), tail(&c.log, 3)))
+                .map(|c| match &c.remote {
+                    Some(h) => format!(
+                        "{} runs on host {h}: is `fleet up --manifest {} --host {h}` running there? Its log is there; `fleet doctor --manifest {}` explains what it sees",
+                        c.name,
+                        cfg.net.manifest.as_deref().unwrap_or(Path::new("?")).display(),
+                        cfg.net.manifest.as_deref().unwrap_or(Path::new("?")).display(),
+                    ),
+                    None => format!("{} ends:\n    {}", c.log.display(), tail(&c.log, 3)),
+                })
                 .collect();
             let why = format!(
                 "no liveliness token from {}; {}",
@@ -788,6 +976,29 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         .filter_map(|id| views.get(id).and_then(|v| v.last_cmd_step))
         .min()
         .map_or(0, |k| k + 1);
+    // Bases on other hosts are disarmed first (their host agents stop them once this session
+    // is gone).
+    let remote_bases: Vec<u16> = comps
+        .iter()
+        .filter(|c| c.remote.is_some() && c.token.1 == Component::RobotBridge)
+        .map(|c| c.token.0)
+        .collect();
+    if !remote_bases.is_empty() {
+        match crate::ops::send(
+            &session,
+            &keys,
+            crate::ops::Order::Disarm(None),
+            &remote_bases,
+            Duration::from_secs(2),
+        ) {
+            Ok(o) if o.missing.is_empty() => {}
+            Ok(o) => eprintln!(
+                "fleet up: the bases of robot(s) {:?} did not confirm disarming",
+                o.missing
+            ),
+            Err(e) => eprintln!("fleet up: disarming the other hosts' bases: {e}"),
+        }
+    }
     // Orderly stop: the bases first (they stop the robots), then the recorder (it closes the
     // file with what it has), then the controllers and the camera.
     let order = [
@@ -809,18 +1020,6 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         recording,
         run_seconds,
     })
-}
-
-fn spawn_recorder(cfg: &UpConfig, mut args: Vec<String>) -> Result<Component_, UpError> {
-    // The recorder takes --namespace, --listen and --connect (not --mode or --multicast).
-    args.extend(["--namespace".to_owned(), cfg.net.namespace.clone()]);
-    for l in &cfg.net.listen {
-        args.extend(["--listen".to_owned(), l.clone()]);
-    }
-    for c in &cfg.net.connect {
-        args.extend(["--connect".to_owned(), c.clone()]);
-    }
-    spawn_raw(cfg, "recorder", "recorder", args)
 }
 
 fn spawn_raw(
@@ -854,7 +1053,8 @@ fn spawn_raw(
     Ok(Component_ {
         name: name.into(),
         token: (0, Component::Recorder),
-        child,
+        child: Some(child),
+        remote: None,
         log,
         exited: None,
         bin: bin.into(),
@@ -945,4 +1145,125 @@ pub fn bin_dir() -> PathBuf {
         .ok()
         .and_then(|p| p.parent().map(Path::to_path_buf))
         .unwrap_or_else(|| PathBuf::from("."))
+}
+
+/// `fleet up --manifest M --host H` on a host other than the ground host: starts H's
+/// components and keeps them running until the launcher (`fleet up --host <ground>`) has been
+/// seen and is gone, one of them exits, or SIGINT / SIGTERM; then stops them, the bases first.
+/// Returns what went wrong (empty: a clean end).
+pub fn host_agent(
+    cfg: &UpConfig,
+    s: &Scenario,
+    stop_flag: Arc<AtomicBool>,
+) -> Result<Vec<String>, UpError> {
+    let (Some(m), Some(host)) = (&cfg.manifest, &cfg.host) else {
+        return Err(UpError::Refused(
+            "a host agent needs a manifest and --host".into(),
+        ));
+    };
+    let mut comps = Vec::new();
+    for p in plan(cfg, s) {
+        if p.host.as_ref() == Some(host) {
+            match spawn(cfg, p) {
+                Ok(c) => comps.push(c),
+                Err(e) => {
+                    for c in comps.iter_mut().rev() {
+                        stop(c, Duration::from_secs(2));
+                    }
+                    return Err(e);
+                }
+            }
+        }
+    }
+    let names: Vec<&str> = comps.iter().map(|c| c.name.as_str()).collect();
+    eprintln!(
+        "fleet up: host {host}: started {} (logs in {}); waiting for the launcher on host {}",
+        if names.is_empty() {
+            "nothing".to_owned()
+        } else {
+            names.join(", ")
+        },
+        cfg.out.join("logs").display(),
+        m.ground
+    );
+    let settings = cfg.net.fleet_settings().map_err(UpError::Refused)?;
+    let mut config = zenoh::Config::default();
+    for (k, v) in settings.config_pairs() {
+        config
+            .insert_json5(&k, &v)
+            .map_err(|e| UpError::Zenoh(format!("{k} = {v}: {e}")))?;
+    }
+    let (tx, rx) = channel::<bool>();
+    let opened = zenoh::open(config).wait();
+    let mut dead = Vec::new();
+    let session = match opened {
+        Ok(session) => Some(session),
+        Err(e) => {
+            dead.push(format!(
+                "host {host} cannot reach the launcher's network: {e}"
+            ));
+            None
+        }
+    };
+    let keys = cfg.net.keys();
+    let launcher = keys.liveliness(0, Component::Fleet);
+    let _sub = match &session {
+        Some(session) => Some(
+            session
+                .liveliness()
+                .declare_subscriber(&launcher)
+                .history(true)
+                .callback(move |sample| {
+                    let _ = tx.send(sample.kind() == zenoh::sample::SampleKind::Put);
+                })
+                .wait()
+                .map_err(|e| UpError::Zenoh(e.to_string()))?,
+        ),
+        None => None,
+    };
+    let mut seen = false;
+    while dead.is_empty() {
+        match rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(true) if !seen => {
+                seen = true;
+                eprintln!("fleet up: host {host}: the launcher is up");
+            }
+            Ok(false) if seen => {
+                eprintln!("fleet up: host {host}: the launcher is gone: stopping");
+                break;
+            }
+            _ => {}
+        }
+        for c in comps.iter_mut() {
+            if c.exited.is_none() {
+                if let Some(Ok(Some(st))) = c.child.as_mut().map(Child::try_wait) {
+                    c.exited = Some(st.to_string());
+                    dead.push(format!(
+                        "{} exited ({st}); its log {} ends:\n    {}",
+                        c.name,
+                        c.log.display(),
+                        tail(&c.log, 5)
+                    ));
+                }
+            }
+        }
+        if stop_flag.load(Ordering::Relaxed) {
+            eprintln!("fleet up: host {host}: interrupted: stopping");
+            break;
+        }
+    }
+    for kind in [
+        Component::RobotBridge,
+        Component::Recorder,
+        Component::Controller,
+        Component::CameraLocalizer,
+    ] {
+        for c in comps.iter_mut().filter(|c| c.token.1 == kind) {
+            stop(c, Duration::from_secs(10));
+        }
+    }
+    if let Some(s) = session {
+        let _ = s.close().wait();
+    }
+    Ok(dead)
 }

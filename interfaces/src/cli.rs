@@ -1,8 +1,11 @@
 //! Command-line options every service shares: how it joins the Zenoh network and which key
 //! namespace it uses.
 
+use crate::ids::Component;
 use crate::keys::{Keys, DEFAULT_NAMESPACE};
+use crate::manifest::{Identity, Manifest};
 use crate::net::NetSettings;
+use std::path::PathBuf;
 
 /// Network options (`#[command(flatten)]` into a service's arguments). With none given a service
 /// works on one machine: it listens on tcp/127.0.0.1:7447 (when free) and on a port of its own,
@@ -31,9 +34,65 @@ pub struct NetArgs {
     /// publishes. `fleet up` passes each component the ones it publishes to.
     #[arg(long = "wait-for")]
     pub wait_for: Vec<String>,
+    /// A fleet manifest (e.g. scenarios/lab.toml): the namespace, endpoints, TLS files and mode
+    /// come from it, for the component's entry (--namespace, --mode, --listen, --connect and
+    /// --multicast are then ignored).
+    #[arg(long)]
+    pub manifest: Option<PathBuf>,
+    /// With --manifest: the whole fleet runs on this machine, every host's address is
+    /// replaced by 127.0.0.1.
+    #[arg(long, requires = "manifest")]
+    pub on_one_machine: bool,
+    /// With --manifest: the host this runs on, for fleet's own sessions (their certificate is
+    /// `fleet-<host>`); default the manifest's ground host. Components know theirs from their
+    /// entry.
+    #[arg(long, requires = "manifest")]
+    pub host: Option<String>,
 }
 
 impl NetArgs {
+    /// The manifest of --manifest, read and validated.
+    pub fn manifest(&self) -> Result<Option<Manifest>, String> {
+        self.manifest
+            .as_ref()
+            .map(|p| Manifest::from_file(p).map_err(|e| e.to_string()))
+            .transpose()
+    }
+
+    /// The settings of the session of `component` of `system` (robot id, or 0): from the
+    /// manifest when one is given (its certificate checked first), else from the flags.
+    pub fn settings_as(&self, component: Component, system: u16) -> Result<NetSettings, String> {
+        self.settings_for(&Identity {
+            component,
+            system: system.to_string(),
+        })
+    }
+
+    /// As [`NetArgs::settings_as`], for any identity (`fleet-<host>`).
+    pub fn settings_for(&self, id: &Identity) -> Result<NetSettings, String> {
+        match self.manifest()? {
+            Some(m) => m.net_settings(id, self.on_one_machine, crate::manifest::unix_now()),
+            None => Ok(self.settings()),
+        }
+    }
+
+    /// The settings of a `fleet` session (operator commands, host agents, the doctor): with a
+    /// manifest, `fleet-<--host>` (default the ground host).
+    pub fn fleet_settings(&self) -> Result<NetSettings, String> {
+        match self.manifest()? {
+            Some(m) => {
+                let host = self.host.clone().unwrap_or_else(|| m.ground.clone());
+                m.net_settings(
+                    &Identity::fleet(&host),
+                    self.on_one_machine,
+                    crate::manifest::unix_now(),
+                )
+            }
+            None => Ok(self.settings()),
+        }
+    }
+
+    /// The settings of the flags alone (no manifest).
     pub fn settings(&self) -> NetSettings {
         NetSettings {
             mode: self.mode.clone(),
@@ -42,8 +101,12 @@ impl NetArgs {
         }
     }
 
+    /// The key namespace: the manifest's when one is given (and readable), else --namespace.
     pub fn keys(&self) -> Keys {
-        Keys::new(self.namespace.clone())
+        match self.manifest() {
+            Ok(Some(m)) => m.keys(),
+            _ => Keys::new(self.namespace.clone()),
+        }
     }
 
     /// The same options as command-line arguments, for a launcher passing them on.
@@ -65,6 +128,15 @@ impl NetArgs {
         }
         for w in &self.wait_for {
             a.extend(["--wait-for".to_owned(), w.clone()]);
+        }
+        if let Some(m) = &self.manifest {
+            a.extend(["--manifest".to_owned(), m.display().to_string()]);
+        }
+        if self.on_one_machine {
+            a.push("--on-one-machine".to_owned());
+        }
+        if let Some(h) = &self.host {
+            a.extend(["--host".to_owned(), h.clone()]);
         }
         a
     }
@@ -100,6 +172,9 @@ impl Default for NetArgs {
             connect: Vec::new(),
             multicast: false,
             wait_for: Vec::new(),
+            manifest: None,
+            on_one_machine: false,
+            host: None,
         }
     }
 }

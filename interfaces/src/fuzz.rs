@@ -375,6 +375,7 @@ pub fn contract_targets() -> Vec<Target> {
                 armed: true,
                 uptime: 12.5,
                 version: "0.1.0".into(),
+                sent: None,
             }],
             no_check,
         ),

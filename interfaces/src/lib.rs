@@ -1,5 +1,5 @@
 //! The contract of the stack: messages, key expressions, codec, scenario configuration, ids and
-//! stamps. This crate does no I/O except reading a configuration file on request.
+//! stamps. This crate does no I/O except reading a configuration file (or a certificate) on request.
 
 pub mod angle;
 pub mod cli;
@@ -11,6 +11,7 @@ pub mod faults;
 pub mod fuzz;
 pub mod ids;
 pub mod keys;
+pub mod manifest;
 pub mod msg;
 pub mod net;
 pub mod rng;

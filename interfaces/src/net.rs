@@ -12,6 +12,9 @@ pub struct NetSettings {
     pub connect: Vec<String>,
     /// Multicast scouting (off by default: unreliable in containers and across some LANs).
     pub multicast: bool,
+    /// Further (key, JSON5 value) pairs: TLS files, the router's access control, timeouts
+    /// (from a fleet manifest).
+    pub extra: Vec<(String, String)>,
 }
 
 /// The default rendezvous on one machine.
@@ -31,6 +34,7 @@ impl Default for NetSettings {
             listen: vec![LOCAL_ENDPOINT.into(), OWN_ENDPOINT.into()],
             connect: vec![LOCAL_ENDPOINT.into()],
             multicast: false,
+            extra: Vec::new(),
         }
     }
 }
@@ -61,7 +65,7 @@ impl NetSettings {
 
     /// (key, JSON5 value) pairs for `zenoh::Config::insert_json5`.
     pub fn config_pairs(&self) -> Vec<(String, String)> {
-        vec![
+        let mut v = vec![
             ("mode".into(), format!("\"{}\"", self.mode.replace('"', ""))),
             ("listen/endpoints".into(), json_list(&self.listen)),
             ("listen/exit_on_failure".into(), "false".into()),
@@ -70,7 +74,9 @@ impl NetSettings {
                 "scouting/multicast/enabled".into(),
                 self.multicast.to_string(),
             ),
-        ]
+        ];
+        v.extend(self.extra.iter().cloned());
+        v
     }
 }
 

@@ -54,6 +54,10 @@ pub struct Heartbeat {
     /// Seconds since the component started.
     pub uptime: f64,
     pub version: String,
+    /// The sender's system clock when it sent this heartbeat, where its stamps are simulated
+    /// time (the stepped clock): `fleet doctor` reads the clock offsets between hosts from it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sent: Option<crate::ids::Stamp>,
 }
 
 /// Messages one receiver got from one sender on one stream.
@@ -256,6 +260,8 @@ pub struct Telemetry {
     armed: bool,
     seqs: Sequences,
     pub links: LinkStats,
+    /// The system clock read by the driver for the next heartbeat (`Heartbeat::sent`).
+    wall: Option<crate::ids::Stamp>,
 }
 
 impl Telemetry {
@@ -270,7 +276,14 @@ impl Telemetry {
             armed: false,
             seqs: Sequences::default(),
             links: LinkStats::default(),
+            wall: None,
         }
+    }
+
+    /// The system clock now, for the next heartbeat's `sent` (drivers whose stamps are
+    /// simulated time call it before each update).
+    pub fn note_wall_clock(&mut self, wall: crate::ids::Stamp) {
+        self.wall = Some(wall);
     }
 
     pub fn sender(&self) -> Sender {
@@ -346,6 +359,7 @@ impl Telemetry {
             armed: self.armed,
             uptime: (now - self.started).max(0.0),
             version: env!("CARGO_PKG_VERSION").into(),
+            sent: self.wall.take(),
         };
         let st = Status {
             header: self.header(Stream::Status, stamp),

@@ -22,6 +22,8 @@ struct Cli {
     command: Command,
 }
 
+// Parsed once at start: the size of the largest variant does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Record everything under the namespace on Zenoh into an MCAP file: one channel per key,
@@ -62,6 +64,13 @@ enum Command {
         /// Zenoh endpoints to connect to (repeatable); default tcp/127.0.0.1:7447.
         #[arg(long)]
         connect: Vec<String>,
+        /// A fleet manifest (e.g. scenarios/lab.toml): the namespace, endpoints and TLS files
+        /// come from it, for its recorder (--namespace, --listen and --connect are ignored).
+        #[arg(long)]
+        manifest: Option<PathBuf>,
+        /// With --manifest: the whole fleet runs on this machine (every host is 127.0.0.1).
+        #[arg(long, requires = "manifest")]
+        on_one_machine: bool,
         /// Close the current chunk this often (s): at most this much is lost if killed.
         #[arg(long, default_value_t = 0.5)]
         flush_every: f64,
@@ -163,6 +172,8 @@ fn read_text(path: &Path, what: &str) -> anyhow::Result<String> {
 }
 
 fn main() -> ExitCode {
+    // Zenoh's own log, when RUST_LOG asks for it (e.g. RUST_LOG=zenoh=debug).
+    zenoh::try_init_log_from_env();
     match run(Cli::parse().command) {
         Ok(code) => code,
         Err(e) => {
@@ -185,6 +196,8 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
             namespace,
             listen,
             connect,
+            manifest,
+            on_one_machine,
             flush_every,
             duration,
             split_size,
@@ -192,7 +205,23 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
             min_free_mb,
             queue,
         } => {
-            let net = interfaces::net::NetSettings::with_endpoints(listen, connect);
+            let (net, namespace) = match manifest {
+                Some(m) => {
+                    let m = interfaces::manifest::Manifest::from_file(&m)?;
+                    let id = interfaces::manifest::Identity {
+                        component: interfaces::Component::Recorder,
+                        system: "0".into(),
+                    };
+                    let net = m
+                        .net_settings(&id, on_one_machine, interfaces::manifest::unix_now())
+                        .map_err(anyhow::Error::msg)?;
+                    (net, m.namespace)
+                }
+                None => (
+                    interfaces::net::NetSettings::with_endpoints(listen, connect),
+                    namespace,
+                ),
+            };
             let stop = stop_flag()?;
             let scenario_path = scenario;
             let (scenario_text, scenario) = match &scenario_path {

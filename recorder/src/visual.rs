@@ -924,6 +924,7 @@ mod tests {
             armed: false,
             uptime: 1.0,
             version: "0".into(),
+            sent: None,
         })
         .unwrap();
         let mut m = Mapper::new(None);

@@ -25,6 +25,8 @@ struct Cli {
     command: Command,
 }
 
+// Parsed once at start: the size of the largest variant does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Run a simulated Kobuki firmware on a pseudo-terminal whose device end is linked at
@@ -150,6 +152,8 @@ fn parse_version(s: &str) -> anyhow::Result<Version> {
 }
 
 fn main() -> std::process::ExitCode {
+    // Zenoh's own log, when RUST_LOG asks for it (e.g. RUST_LOG=zenoh=debug).
+    zenoh::try_init_log_from_env();
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
@@ -260,7 +264,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     start_armed: armed,
                 },
                 keys: net.keys(),
-                net: net.settings(),
+                net: net
+                    .settings_as(interfaces::Component::RobotBridge, robot)
+                    .map_err(anyhow::Error::msg)?,
                 duration: (duration > 0.0).then(|| Duration::from_secs_f64(duration)),
                 faults: scenario.as_ref().map(interfaces::faults::Injector::of),
             };

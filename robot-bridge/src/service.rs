@@ -299,6 +299,7 @@ impl<'a> Io<'a> {
     ) {
         let c = core.counters();
         let now = self.started.elapsed().as_secs_f64();
+        self.tel.note_wall_clock(interfaces::clock::system_stamp());
         let out = self.tel.update(now, stamp, state, reason, || {
             counters(
                 [

@@ -140,3 +140,83 @@ pub fn held_in_the_fallback(ok: bool, output: &str, r: &fleet::report::RunReport
         && r.below_from_at.is_none()
         && in_fallback
 }
+
+/// Hosts of a test LAN: one Linux network namespace per host, each joined by a veth pair to a
+/// bridge that lives in a namespace of its own (nothing is added to the machine's own network).
+/// Made as root with iproute2; removed on drop.
+#[derive(Debug)]
+pub struct Lan {
+    prefix: String,
+    hosts: Vec<(String, String)>,
+}
+
+fn ip(args: &[&str]) -> Result<(), String> {
+    let o = std::process::Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
+    if o.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "ip {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&o.stderr).trim()
+        ))
+    }
+}
+
+impl Lan {
+    /// Namespaces `<prefix>-<host>` with the given addresses on one /24, or why they cannot be
+    /// made here (not root, no iproute2, no namespaces in this container).
+    pub fn new(hosts: &[(&str, &str)]) -> Result<Lan, String> {
+        let prefix = format!("adrfc{}", std::process::id());
+        let mut lan = Lan {
+            prefix: prefix.clone(),
+            hosts: Vec::new(),
+        };
+        let br = format!("{prefix}-br");
+        ip(&["netns", "add", &br])?;
+        lan.hosts.push(("br".into(), String::new()));
+        ip(&["-n", &br, "link", "add", "br0", "type", "bridge"])?;
+        ip(&["-n", &br, "link", "set", "br0", "up"])?;
+        for (i, (name, addr)) in hosts.iter().enumerate() {
+            let ns = lan.ns(name);
+            ip(&["netns", "add", &ns])?;
+            lan.hosts.push(((*name).into(), (*addr).into()));
+            let (v, b) = (
+                format!("v{}x{i}", std::process::id()),
+                format!("b{}x{i}", std::process::id()),
+            );
+            ip(&["link", "add", &v, "type", "veth", "peer", "name", &b])?;
+            ip(&["link", "set", &v, "netns", &ns])?;
+            ip(&["link", "set", &b, "netns", &br])?;
+            ip(&["-n", &br, "link", "set", &b, "master", "br0"])?;
+            ip(&["-n", &br, "link", "set", &b, "up"])?;
+            ip(&["-n", &ns, "addr", "add", &format!("{addr}/24"), "dev", &v])?;
+            ip(&["-n", &ns, "link", "set", &v, "up"])?;
+            ip(&["-n", &ns, "link", "set", "lo", "up"])?;
+        }
+        Ok(lan)
+    }
+
+    /// The namespace of `host`.
+    pub fn ns(&self, host: &str) -> String {
+        format!("{}-{host}", self.prefix)
+    }
+
+    /// A command that runs `program` in `host`'s namespace.
+    pub fn command(&self, host: &str, program: &Path) -> std::process::Command {
+        let mut c = std::process::Command::new("ip");
+        c.args(["netns", "exec", &self.ns(host)]).arg(program);
+        c
+    }
+}
+
+impl Drop for Lan {
+    fn drop(&mut self) {
+        for (h, _) in &self.hosts {
+            let _ = ip(&["netns", "del", &self.ns(h)]);
+        }
+    }
+}

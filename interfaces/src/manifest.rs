@@ -1,0 +1,1007 @@
+//! The fleet manifest (`scenarios/lab.toml`): which hosts run which components, how they reach
+//! each other over Zenoh, and how the links are secured. From it every component derives its
+//! own Zenoh settings (endpoints, TLS files, and for the router the access-control policy), so a
+//! deployment is one file copied to every machine.
+//!
+//! Reading the file (and the scenario it names, and certificates on request) is the only I/O.
+
+use crate::clock::Clock;
+use crate::config::{ConfigError, FieldError, Method, Scenario};
+use crate::ids::Component;
+use crate::keys::Keys;
+use crate::net::NetSettings;
+use serde::Deserialize;
+use std::collections::BTreeSet;
+use std::net::IpAddr;
+use std::path::{Path, PathBuf};
+
+/// How the components reach each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Topology {
+    /// One Zenoh router on the ground host (held by its `fleet up`); every component is a
+    /// client of it. Every link ends at the router, so its access-control policy sees all
+    /// traffic: the topology security needs.
+    Router,
+    /// Every component is a peer listening on an endpoint of its own and connecting to all the
+    /// others (no router; unsecured only).
+    Peers,
+}
+
+/// `[zenoh]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohSection {
+    pub topology: Topology,
+    /// The router's port (router topology), or the first of the consecutive ports the peers
+    /// listen on (peers topology: the launcher on `port`, the n-th component on `port + n`).
+    #[serde(default = "default_port")]
+    pub port: u16,
+    /// Multicast scouting. Off by default: with explicit endpoints nothing needs it, it does not
+    /// cross routed networks, and peers that find each other by scouting bypass an
+    /// access-control policy held elsewhere.
+    #[serde(default)]
+    pub scouting: bool,
+    /// Seconds a client keeps trying to reach the router when it starts.
+    #[serde(default = "default_connect_timeout")]
+    pub connect_timeout: f64,
+}
+
+fn default_port() -> u16 {
+    7447
+}
+
+fn default_connect_timeout() -> f64 {
+    60.0
+}
+
+/// `[security]`.
+#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct Security {
+    /// TLS with mutual authentication on every link, and the router's access-control policy.
+    #[serde(default)]
+    pub enabled: bool,
+    /// The folder of `ca.pem` and `<common name>.pem` / `.key` (`fleet certs` makes them),
+    /// relative to the manifest's folder.
+    #[serde(default = "default_certs")]
+    pub certs: PathBuf,
+}
+
+fn default_certs() -> PathBuf {
+    PathBuf::from("certs")
+}
+
+/// Where the camera localiser's frames come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraSource {
+    /// The scenario's simulated camera (true poses plus `[camera]` noise).
+    #[default]
+    Sim,
+    /// The true poses rendered through `config` and localised by the AprilTag pipeline.
+    Rendered,
+    /// A V4L2 camera (`device`) through `config`.
+    Device,
+}
+
+/// One component on a host, with its options.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ComponentSpec {
+    RobotBridge {
+        robot: u16,
+        /// The Kobuki's serial port; none: a simulated base.
+        #[serde(default)]
+        serial: Option<String>,
+        /// The watchdog (s): the base stops when no valid command came for this long.
+        #[serde(default)]
+        cmd_timeout: Option<f64>,
+    },
+    Controller {
+        robot: u16,
+        /// The step deadline as a fraction of Ts (real time).
+        #[serde(default)]
+        deadline: Option<f64>,
+    },
+    CameraLocalizer {
+        #[serde(default)]
+        source: CameraSource,
+        /// The camera config (rendered, device), relative to the manifest's folder.
+        #[serde(default)]
+        config: Option<PathBuf>,
+        /// The V4L2 device (device source).
+        #[serde(default)]
+        device: Option<String>,
+    },
+    Recorder {
+        /// Also write a Rerun `.rrd` next to the MCAP file.
+        #[serde(default = "yes")]
+        rrd: bool,
+    },
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl ComponentSpec {
+    pub fn component(&self) -> Component {
+        match self {
+            ComponentSpec::RobotBridge { .. } => Component::RobotBridge,
+            ComponentSpec::Controller { .. } => Component::Controller,
+            ComponentSpec::CameraLocalizer { .. } => Component::CameraLocalizer,
+            ComponentSpec::Recorder { .. } => Component::Recorder,
+        }
+    }
+
+    /// The system id of its liveliness token and telemetry: the robot, or 0.
+    pub fn system(&self) -> u16 {
+        match self {
+            ComponentSpec::RobotBridge { robot, .. } | ComponentSpec::Controller { robot, .. } => {
+                *robot
+            }
+            _ => 0,
+        }
+    }
+
+    /// Its name in `fleet up`'s messages and log files: `controller-3`, `robot-bridge-3`,
+    /// `camera-localizer`, `recorder`.
+    pub fn process_name(&self) -> String {
+        match self {
+            ComponentSpec::RobotBridge { robot, .. } => format!("robot-bridge-{robot}"),
+            ComponentSpec::Controller { robot, .. } => format!("controller-{robot}"),
+            ComponentSpec::CameraLocalizer { .. } => "camera-localizer".into(),
+            ComponentSpec::Recorder { .. } => "recorder".into(),
+        }
+    }
+
+    pub fn identity(&self) -> Identity {
+        Identity {
+            component: self.component(),
+            system: self.system().to_string(),
+        }
+    }
+}
+
+/// `[[hosts]]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Host {
+    pub name: String,
+    /// The address the others reach it at.
+    pub address: IpAddr,
+    #[serde(default)]
+    pub components: Vec<ComponentSpec>,
+}
+
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ManifestFile {
+    name: String,
+    scenario: PathBuf,
+    #[serde(default)]
+    design: Option<PathBuf>,
+    #[serde(default = "default_method")]
+    method: String,
+    #[serde(default = "default_clock")]
+    clock: String,
+    #[serde(default)]
+    steps: Option<u64>,
+    #[serde(default = "default_namespace")]
+    namespace: String,
+    ground: String,
+    #[serde(default = "default_out")]
+    out: PathBuf,
+    zenoh: ZenohSection,
+    #[serde(default)]
+    security: Security,
+    hosts: Vec<Host>,
+}
+
+fn default_method() -> String {
+    "ADRFC".into()
+}
+fn default_clock() -> String {
+    "realtime".into()
+}
+fn default_namespace() -> String {
+    crate::keys::DEFAULT_NAMESPACE.into()
+}
+fn default_out() -> PathBuf {
+    PathBuf::from("out/lab")
+}
+
+/// Who holds a session, and the common name of its certificate: `<component>-<system>`, where
+/// the system is the robot id for controllers and bridges, 0 for the camera and the recorder,
+/// and the host's name for `fleet` (the launcher, host agents, doctor and operator commands).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Identity {
+    pub component: Component,
+    pub system: String,
+}
+
+impl Identity {
+    pub fn fleet(host: &str) -> Identity {
+        Identity {
+            component: Component::Fleet,
+            system: host.to_owned(),
+        }
+    }
+
+    pub fn common_name(&self) -> String {
+        format!("{}-{}", self.component.as_str(), self.system)
+    }
+
+    /// In words, for messages: "robot 3's controller", "the recorder", "fleet on host ground".
+    pub fn describe(&self) -> String {
+        match self.component {
+            Component::Controller => format!("robot {}'s controller", self.system),
+            Component::RobotBridge => format!("robot {}'s bridge", self.system),
+            Component::CameraLocalizer => "the camera localiser".into(),
+            Component::Recorder => "the recorder".into(),
+            Component::Fleet => format!("fleet on host {}", self.system),
+        }
+    }
+}
+
+/// A validated manifest, with the scenario it names.
+#[derive(Debug, Clone)]
+pub struct Manifest {
+    pub file: PathBuf,
+    pub name: String,
+    pub scenario_file: PathBuf,
+    pub scenario: Scenario,
+    pub design: Option<PathBuf>,
+    pub method: Method,
+    pub clock: Clock,
+    pub steps: Option<u64>,
+    pub namespace: String,
+    /// The host that runs the launcher (`fleet up --host <ground>`) and, with the router
+    /// topology, the router.
+    pub ground: String,
+    pub out: PathBuf,
+    pub zenoh: ZenohSection,
+    pub security: Security,
+    pub hosts: Vec<Host>,
+}
+
+/// The files of a TLS identity.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TlsFiles {
+    pub ca: PathBuf,
+    pub cert: PathBuf,
+    pub key: PathBuf,
+}
+
+/// What a certificate check found wrong.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CertProblem {
+    #[error("{0}: cannot read: {1}")]
+    Unreadable(PathBuf, String),
+    #[error("{0}: not a PEM certificate: {1}")]
+    NotPem(PathBuf, String),
+    #[error("{file}: its common name is `{found}`, but {who} needs `{expected}` (a certificate made for another component)")]
+    WrongName {
+        file: PathBuf,
+        found: String,
+        expected: String,
+        who: String,
+    },
+    #[error("{file}: not signed by the lab's CA {ca} (issuer `{issuer}`)")]
+    NotSigned {
+        file: PathBuf,
+        ca: PathBuf,
+        issuer: String,
+    },
+    #[error("{file}: not valid now: valid from {from} to {to} (UNIX seconds; now {now})")]
+    Expired {
+        file: PathBuf,
+        from: i64,
+        to: i64,
+        now: i64,
+    },
+}
+
+/// A certificate that passed: its common name and when it expires (UNIX seconds).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CertInfo {
+    pub common_name: String,
+    pub not_after: i64,
+}
+
+fn field(field: impl Into<String>, message: impl Into<String>) -> FieldError {
+    FieldError {
+        field: field.into(),
+        message: message.into(),
+    }
+}
+
+impl Manifest {
+    /// Reads and validates a manifest and the scenario it names.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<Manifest, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            file: path.to_owned(),
+            source,
+        })?;
+        let raw: ManifestFile = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            file: path.to_owned(),
+            message: e.to_string().trim_end().to_owned(),
+        })?;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let scenario_file = dir.join(&raw.scenario);
+        let scenario = Scenario::from_file(&scenario_file)?;
+        Manifest::from_parts(path, dir, raw, scenario_file, scenario)
+    }
+
+    fn from_parts(
+        file: &Path,
+        dir: &Path,
+        raw: ManifestFile,
+        scenario_file: PathBuf,
+        scenario: Scenario,
+    ) -> Result<Manifest, ConfigError> {
+        let mut errors = Vec::new();
+        let method = Method::ALL
+            .into_iter()
+            .find(|m| m.name().eq_ignore_ascii_case(&raw.method));
+        if method.is_none() {
+            errors.push(field(
+                "method",
+                format!("unknown method `{}` (known: ADRFC, CM1..CM6)", raw.method),
+            ));
+        }
+        let clock = raw.clock.parse::<Clock>();
+        if let Err(e) = &clock {
+            errors.push(field("clock", e.clone()));
+        }
+        if raw.namespace.trim_matches('/').is_empty()
+            || raw.namespace.contains(['*', '$', '?', '#'])
+        {
+            errors.push(field(
+                "namespace",
+                "must be a plain key prefix (no wildcards), e.g. \"adrfc\"",
+            ));
+        }
+        if raw.steps == Some(0) {
+            errors.push(field("steps", "must be at least 1"));
+        }
+        if !(raw.zenoh.connect_timeout.is_finite() && raw.zenoh.connect_timeout > 0.0) {
+            errors.push(field(
+                "zenoh.connect_timeout",
+                "must be a positive number of seconds",
+            ));
+        }
+        if raw.zenoh.port == 0 {
+            errors.push(field("zenoh.port", "must be a port number, not 0"));
+        }
+        if raw.security.enabled && raw.zenoh.topology != Topology::Router {
+            errors.push(field("security.enabled", "needs zenoh.topology = \"router\": the access-control policy is held by the router, which every link then ends at (with peers each would have to hold it, and a peer found by scouting bypasses it)"));
+        }
+        let mut names = BTreeSet::new();
+        let mut seen: Vec<(Identity, String)> = Vec::new();
+        let robots: BTreeSet<u16> = scenario.robots.iter().map(|r| r.id.0).collect();
+        let robot_list = robots
+            .iter()
+            .map(|r| r.to_string())
+            .collect::<Vec<_>>()
+            .join(", ");
+        for (h, host) in raw.hosts.iter().enumerate() {
+            let at = format!("hosts[{h}]");
+            if host.name.is_empty()
+                || !host
+                    .name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+            {
+                errors.push(field(
+                    format!("{at}.name"),
+                    format!(
+                        "`{}`: letters, digits, - and _ only (it names certificates and logs)",
+                        host.name
+                    ),
+                ));
+            }
+            if !names.insert(host.name.clone()) {
+                errors.push(field(
+                    format!("{at}.name"),
+                    format!("host `{}` is listed twice", host.name),
+                ));
+            }
+            for (c, spec) in host.components.iter().enumerate() {
+                let at = format!("{at}.components[{c}]");
+                if let ComponentSpec::RobotBridge { robot, .. }
+                | ComponentSpec::Controller { robot, .. } = spec
+                {
+                    if !robots.contains(robot) {
+                        errors.push(field(
+                            format!("{at}.robot"),
+                            format!(
+                                "robot {robot} is not in the scenario {} (robots {robot_list})",
+                                scenario_file.display()
+                            ),
+                        ));
+                    }
+                }
+                match spec {
+                    ComponentSpec::RobotBridge {
+                        cmd_timeout: Some(t),
+                        ..
+                    } if !(t.is_finite() && *t > 0.0) => errors.push(field(
+                        format!("{at}.cmd_timeout"),
+                        "must be a positive number of seconds",
+                    )),
+                    ComponentSpec::Controller {
+                        deadline: Some(d), ..
+                    } if !(d.is_finite() && *d > 0.0) => errors.push(field(
+                        format!("{at}.deadline"),
+                        "must be a positive fraction of Ts",
+                    )),
+                    ComponentSpec::CameraLocalizer {
+                        source,
+                        config,
+                        device,
+                    } => {
+                        if *source != CameraSource::Sim && config.is_none() {
+                            errors.push(field(
+                                format!("{at}.config"),
+                                "a rendered or device camera needs its camera config (camera.toml)",
+                            ));
+                        }
+                        if (*source == CameraSource::Device) != device.is_some() {
+                            errors.push(field(
+                                format!("{at}.device"),
+                                "is given exactly when source = \"device\"",
+                            ));
+                        }
+                    }
+                    _ => {}
+                }
+                let id = spec.identity();
+                if let Some((_, other)) = seen.iter().find(|(i, _)| *i == id) {
+                    errors.push(field(
+                        at.clone(),
+                        format!("{} is already on host `{other}`", id.describe()),
+                    ));
+                }
+                seen.push((id, host.name.clone()));
+            }
+        }
+        if !names.contains(&raw.ground) {
+            errors.push(field(
+                "ground",
+                format!("host `{}` is not among the hosts", raw.ground),
+            ));
+        }
+        for r in &robots {
+            for c in [Component::RobotBridge, Component::Controller] {
+                let id = Identity {
+                    component: c,
+                    system: r.to_string(),
+                };
+                if !seen.iter().any(|(i, _)| *i == id) {
+                    errors.push(field("hosts", format!("no host runs {}", id.describe())));
+                }
+            }
+        }
+        for c in [Component::CameraLocalizer, Component::Recorder] {
+            let id = Identity {
+                component: c,
+                system: "0".into(),
+            };
+            if !seen.iter().any(|(i, _)| *i == id) {
+                errors.push(field("hosts", format!("no host runs {}", id.describe())));
+            }
+        }
+        if !errors.is_empty() {
+            return Err(ConfigError::Invalid {
+                file: file.to_owned(),
+                errors,
+            });
+        }
+        Ok(Manifest {
+            file: file.to_owned(),
+            name: raw.name,
+            scenario_file,
+            scenario,
+            design: raw.design.map(|d| dir.join(d)),
+            method: method.expect("checked above"),
+            clock: clock.expect("checked above"),
+            steps: raw.steps,
+            namespace: raw.namespace,
+            ground: raw.ground,
+            out: raw.out,
+            zenoh: raw.zenoh,
+            security: Security {
+                enabled: raw.security.enabled,
+                certs: dir.join(raw.security.certs),
+            },
+            hosts: raw.hosts,
+        })
+    }
+
+    pub fn keys(&self) -> Keys {
+        Keys::new(self.namespace.clone())
+    }
+
+    pub fn host(&self, name: &str) -> Option<&Host> {
+        self.hosts.iter().find(|h| h.name == name)
+    }
+
+    pub fn host_names(&self) -> String {
+        self.hosts
+            .iter()
+            .map(|h| h.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
+    /// Every component with the host it runs on, in manifest order.
+    pub fn components(&self) -> Vec<(&Host, &ComponentSpec)> {
+        self.hosts
+            .iter()
+            .flat_map(|h| h.components.iter().map(move |c| (h, c)))
+            .collect()
+    }
+
+    /// The component of `identity` and its host.
+    pub fn find(&self, id: &Identity) -> Option<(&Host, &ComponentSpec)> {
+        self.components()
+            .into_iter()
+            .find(|(_, c)| c.identity() == *id)
+    }
+
+    /// Every identity that needs a certificate: the components, and `fleet-<host>` per host.
+    pub fn identities(&self) -> Vec<(Identity, &Host)> {
+        let mut v: Vec<(Identity, &Host)> = self
+            .hosts
+            .iter()
+            .map(|h| (Identity::fleet(&h.name), h))
+            .collect();
+        v.extend(
+            self.components()
+                .into_iter()
+                .map(|(h, c)| (c.identity(), h)),
+        );
+        v
+    }
+
+    /// The address of `host`, or the loopback address when the whole fleet runs on one
+    /// machine.
+    fn address(&self, host: &Host, one_machine: bool) -> String {
+        if one_machine {
+            "127.0.0.1".into()
+        } else {
+            match host.address {
+                IpAddr::V4(a) => a.to_string(),
+                IpAddr::V6(a) => format!("[{a}]"),
+            }
+        }
+    }
+
+    fn proto(&self) -> &'static str {
+        if self.security.enabled {
+            "tls"
+        } else {
+            "tcp"
+        }
+    }
+
+    fn ground_host(&self) -> &Host {
+        self.host(&self.ground).expect("validated")
+    }
+
+    /// The router's endpoint (router topology), e.g. `tls/10.42.0.1:7447`.
+    pub fn router_endpoint(&self, one_machine: bool) -> String {
+        format!(
+            "{}/{}:{}",
+            self.proto(),
+            self.address(self.ground_host(), one_machine),
+            self.zenoh.port
+        )
+    }
+
+    /// Where each listening session is reached, with who listens there: the router, or (peers
+    /// topology) the launcher and every component.
+    pub fn endpoints(&self, one_machine: bool) -> Vec<(Identity, String)> {
+        match self.zenoh.topology {
+            Topology::Router => vec![(
+                Identity::fleet(&self.ground),
+                self.router_endpoint(one_machine),
+            )],
+            Topology::Peers => {
+                let mut v = vec![(
+                    Identity::fleet(&self.ground),
+                    format!(
+                        "tcp/{}:{}",
+                        self.address(self.ground_host(), one_machine),
+                        self.zenoh.port
+                    ),
+                )];
+                for (n, (h, c)) in self.components().into_iter().enumerate() {
+                    let port = u32::from(self.zenoh.port) + 1 + n as u32;
+                    v.push((
+                        c.identity(),
+                        format!("tcp/{}:{port}", self.address(h, one_machine)),
+                    ));
+                }
+                v
+            }
+        }
+    }
+
+    /// The certificate files of `id`.
+    pub fn tls_files(&self, id: &Identity) -> TlsFiles {
+        let cn = id.common_name();
+        TlsFiles {
+            ca: self.security.certs.join("ca.pem"),
+            cert: self.security.certs.join(format!("{cn}.pem")),
+            key: self.security.certs.join(format!("{cn}.key")),
+        }
+    }
+
+    /// Checks `id`'s certificate file: PEM, signed by the lab's CA, valid at `now` (UNIX
+    /// seconds), and made for `id` (its common name).
+    pub fn check_certificate(&self, id: &Identity, now: i64) -> Result<CertInfo, CertProblem> {
+        let f = self.tls_files(id);
+        let read = |p: &Path| {
+            std::fs::read(p).map_err(|e| CertProblem::Unreadable(p.to_owned(), e.to_string()))
+        };
+        let ca = read(&f.ca)?;
+        let cert = read(&f.cert)?;
+        check_certificate(&f.ca, &ca, &f.cert, &cert, id, now)
+    }
+
+    /// The Zenoh settings of the session `id` opens: its mode and endpoints, with security its
+    /// TLS files (checked first: a certificate that is not `id`'s own is refused here), and for
+    /// the launcher with the router topology the router's listener and access-control policy.
+    /// `one_machine`: every host's address is replaced by 127.0.0.1.
+    pub fn net_settings(
+        &self,
+        id: &Identity,
+        one_machine: bool,
+        now: i64,
+    ) -> Result<NetSettings, String> {
+        self.settings(id, false, one_machine, now)
+    }
+
+    /// The settings of the launcher (`fleet up` on the ground host): with the router topology
+    /// its session is the router, with the access-control policy.
+    pub fn launcher_settings(&self, one_machine: bool, now: i64) -> Result<NetSettings, String> {
+        self.settings(&Identity::fleet(&self.ground), true, one_machine, now)
+    }
+
+    fn settings(
+        &self,
+        id: &Identity,
+        launcher: bool,
+        one_machine: bool,
+        now: i64,
+    ) -> Result<NetSettings, String> {
+        if id.component == Component::Fleet {
+            if self.host(&id.system).is_none() {
+                return Err(format!(
+                    "{}: no host `{}` (hosts: {})",
+                    self.file.display(),
+                    id.system,
+                    self.host_names()
+                ));
+            }
+        } else if self.find(id).is_none() {
+            return Err(format!(
+                "{}: no host runs {} ({})",
+                self.file.display(),
+                id.describe(),
+                id.common_name()
+            ));
+        }
+        let endpoints = self.endpoints(one_machine);
+        let mut s = NetSettings {
+            multicast: self.zenoh.scouting,
+            ..NetSettings::default()
+        };
+        match self.zenoh.topology {
+            Topology::Router if launcher => {
+                s.mode = "router".into();
+                s.listen = vec![self.router_endpoint(one_machine)];
+                s.connect = Vec::new();
+            }
+            Topology::Router => {
+                s.mode = "client".into();
+                s.listen = Vec::new();
+                s.connect = vec![self.router_endpoint(one_machine)];
+                s.extra.push((
+                    "connect/timeout_ms".into(),
+                    format!("{}", (self.zenoh.connect_timeout * 1e3).round() as i64),
+                ));
+            }
+            Topology::Peers => {
+                s.mode = "peer".into();
+                // Fleet sessions other than the launcher (operator commands, host agents, the
+                // doctor) only connect.
+                s.listen = endpoints
+                    .iter()
+                    .filter(|(who, _)| who == id && (launcher || id.component != Component::Fleet))
+                    .map(|(_, e)| e.clone())
+                    .collect();
+                s.connect = endpoints
+                    .iter()
+                    .filter(|(who, _)| {
+                        !(who == id && (launcher || id.component != Component::Fleet))
+                    })
+                    .map(|(_, e)| e.clone())
+                    .collect();
+            }
+        }
+        if self.security.enabled {
+            self.check_certificate(id, now)
+                .map_err(|e| format!("refusing to start {}: {e}", id.describe()))?;
+            let f = self.tls_files(id);
+            let p = |k: &str, v: &Path| {
+                (
+                    format!("transport/link/tls/{k}"),
+                    serde_json::Value::String(v.display().to_string()).to_string(),
+                )
+            };
+            s.extra.push(p("root_ca_certificate", &f.ca));
+            s.extra
+                .push(("transport/link/tls/enable_mtls".into(), "true".into()));
+            if launcher {
+                s.extra.push(p("listen_certificate", &f.cert));
+                s.extra.push(p("listen_private_key", &f.key));
+                s.extra
+                    .push(("access_control".into(), self.access_control().to_string()));
+            } else {
+                s.extra.push(p("connect_certificate", &f.cert));
+                s.extra.push(p("connect_private_key", &f.key));
+            }
+            // A link whose certificate expires is closed, not kept.
+            s.extra.push((
+                "transport/link/tls/close_link_on_expiration".into(),
+                "true".into(),
+            ));
+        }
+        Ok(s)
+    }
+
+    /// Robot `id`'s neighbours in the scenario's graph.
+    pub fn neighbours(&self, id: u16) -> Vec<u16> {
+        self.scenario
+            .fleet
+            .edges
+            .iter()
+            .filter_map(|e| {
+                if e.i.0 == id {
+                    Some(e.j.0)
+                } else if e.j.0 == id {
+                    Some(e.i.0)
+                } else {
+                    None
+                }
+            })
+            .collect()
+    }
+
+    /// The router's access-control policy (Zenoh's `access_control` section): everything is
+    /// denied but what each certificate's role needs.
+    ///
+    /// - robot i's controller publishes robot i's `cmd`, `plan`, `state`, `trace`, its events
+    ///   and telemetry, and reads robot i's `pose` and its neighbours' `plan`;
+    /// - robot i's bridge publishes robot i's `odom`, `truth`, events and telemetry, and reads
+    ///   robot i's `cmd` and the fleet's arm and e-stop orders;
+    /// - the camera alone publishes `pose` (and its events and images); the simulated camera
+    ///   reads `truth` and the start signal;
+    /// - the recorder reads everything and publishes its telemetry;
+    /// - `fleet-<host>` (operator commands, host agents, the doctor) publishes the fleet's
+    ///   orders and reads telemetry.
+    ///
+    /// Every identity may declare its own liveliness tokens and watch everyone's: declarations
+    /// carry key names only, and the launcher's go/no-go and the controllers' `--wait-for` need
+    /// them.
+    pub fn access_control(&self) -> serde_json::Value {
+        use serde_json::json;
+        let k = self.keys();
+        let ns = k.namespace().to_owned();
+        let r = |id: &str, s: &str| format!("{ns}/robot/{id}/{s}");
+        let mut rules = Vec::new();
+        let mut policies = Vec::new();
+        let mut subjects = Vec::new();
+        let mut add = |cn: String, publish: Vec<String>, read: Vec<String>, tokens: Vec<String>| {
+            let n = subjects.len();
+            subjects.push(json!({"id": format!("s{n}"), "cert_common_names": [cn]}));
+            let mut ids = Vec::new();
+            let mut rule = |messages: serde_json::Value,
+                            flows: serde_json::Value,
+                            keys: &[String],
+                            tag: &str| {
+                if keys.is_empty() {
+                    return;
+                }
+                let id = format!("r{n}{tag}");
+                rules.push(json!({"id": id, "permission": "allow", "flows": flows, "messages": messages, "key_exprs": keys}));
+                ids.push(id);
+            };
+            rule(json!(["put", "delete"]), json!(["ingress"]), &publish, "p");
+            rule(
+                json!(["declare_subscriber"]),
+                json!(["ingress"]),
+                &read,
+                "s",
+            );
+            rule(json!(["put", "delete"]), json!(["egress"]), &read, "r");
+            rule(
+                json!(["liveliness_token"]),
+                json!(["ingress"]),
+                &tokens,
+                "t",
+            );
+            rule(
+                json!(["declare_liveliness_subscriber", "liveliness_query"]),
+                json!(["ingress"]),
+                &[format!("{ns}/alive/**"), format!("{ns}/ready/**")],
+                "l",
+            );
+            rule(
+                json!([
+                    "liveliness_token",
+                    "declare_subscriber",
+                    "declare_queryable",
+                    "reply"
+                ]),
+                json!(["egress"]),
+                &[format!("{ns}/**")],
+                "d",
+            );
+            policies.push(json!({"rules": ids, "subjects": [format!("s{n}")]}));
+        };
+        for (id, _) in self.identities() {
+            let cn = id.common_name();
+            let sys = id.system.clone();
+            match id.component {
+                Component::Controller => {
+                    let robot: u16 = sys.parse().unwrap_or(0);
+                    let mut publish: Vec<String> = [
+                        "cmd",
+                        "plan",
+                        "state",
+                        "trace",
+                        "controller/event",
+                        "fault/event",
+                        "telemetry/**",
+                    ]
+                    .iter()
+                    .map(|s| r(&sys, s))
+                    .collect();
+                    publish.sort();
+                    let read = std::iter::once(r(&sys, "pose"))
+                        .chain(
+                            self.neighbours(robot)
+                                .into_iter()
+                                .map(|j| r(&j.to_string(), "plan")),
+                        )
+                        .collect();
+                    add(
+                        cn,
+                        publish,
+                        read,
+                        vec![
+                            format!("{ns}/alive/{sys}/controller"),
+                            format!("{ns}/ready/{sys}/controller"),
+                        ],
+                    );
+                }
+                Component::RobotBridge => add(
+                    cn,
+                    ["odom", "truth", "event", "fault/event", "telemetry/**"]
+                        .iter()
+                        .map(|s| r(&sys, s))
+                        .collect(),
+                    vec![r(&sys, "cmd"), k.arm(), k.estop()],
+                    vec![format!("{ns}/alive/{sys}/robot-bridge")],
+                ),
+                Component::CameraLocalizer => add(
+                    cn,
+                    vec![
+                        r("*", "pose"),
+                        r("*", "camera/event"),
+                        r("*", "fault/event"),
+                        format!("{ns}/camera/*/image"),
+                        r("0", "telemetry/**"),
+                    ],
+                    vec![r("*", "truth"), k.fleet("start")],
+                    vec![format!("{ns}/alive/0/camera-localizer")],
+                ),
+                Component::Recorder => add(
+                    cn,
+                    vec![r("0", "telemetry/**")],
+                    vec![k.everything()],
+                    vec![format!("{ns}/alive/0/recorder")],
+                ),
+                Component::Fleet => add(
+                    cn,
+                    vec![format!("{ns}/fleet/**"), r("0", "telemetry/**")],
+                    vec![r("*", "telemetry/**")],
+                    Vec::new(),
+                ),
+            }
+        }
+        json!({
+            "enabled": true,
+            "default_permission": "deny",
+            "rules": rules,
+            "subjects": subjects,
+            "policies": policies,
+        })
+    }
+}
+
+/// Checks a certificate (PEM) against the CA certificate (PEM): signed by it, valid at `now`
+/// (UNIX seconds), with `id`'s common name. The file names are only used in messages.
+pub fn check_certificate(
+    ca_file: &Path,
+    ca_pem: &[u8],
+    file: &Path,
+    pem: &[u8],
+    id: &Identity,
+    now: i64,
+) -> Result<CertInfo, CertProblem> {
+    use x509_parser::prelude::*;
+    let parse_pem = |f: &Path, b: &[u8]| -> Result<Vec<u8>, CertProblem> {
+        let (_, p) =
+            parse_x509_pem(b).map_err(|e| CertProblem::NotPem(f.to_owned(), e.to_string()))?;
+        Ok(p.contents)
+    };
+    let ca_der = parse_pem(ca_file, ca_pem)?;
+    let der = parse_pem(file, pem)?;
+    let (_, ca) = parse_x509_certificate(&ca_der)
+        .map_err(|e| CertProblem::NotPem(ca_file.to_owned(), e.to_string()))?;
+    let (_, cert) = parse_x509_certificate(&der)
+        .map_err(|e| CertProblem::NotPem(file.to_owned(), e.to_string()))?;
+    let cn = cert
+        .subject()
+        .iter_common_name()
+        .next()
+        .and_then(|c| c.as_str().ok())
+        .unwrap_or("")
+        .to_owned();
+    let signed =
+        cert.issuer() == ca.subject() && cert.verify_signature(Some(ca.public_key())).is_ok();
+    if !signed {
+        return Err(CertProblem::NotSigned {
+            file: file.to_owned(),
+            ca: ca_file.to_owned(),
+            issuer: cert.issuer().to_string(),
+        });
+    }
+    let from = cert.validity().not_before.timestamp();
+    let to = cert.validity().not_after.timestamp();
+    if now < from || now > to {
+        return Err(CertProblem::Expired {
+            file: file.to_owned(),
+            from,
+            to,
+            now,
+        });
+    }
+    let expected = id.common_name();
+    if cn != expected {
+        return Err(CertProblem::WrongName {
+            file: file.to_owned(),
+            found: cn,
+            expected,
+            who: id.describe(),
+        });
+    }
+    Ok(CertInfo {
+        common_name: cn,
+        not_after: to,
+    })
+}
+
+/// The system clock in UNIX seconds (for drivers: certificate checks take `now` as a value).
+pub fn unix_now() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs() as i64)
+}

@@ -1,0 +1,295 @@
+//! The fleet manifest: the example validates, bad fields are named, and the settings and the
+//! access-control policy derived from it are what the README says.
+
+use interfaces::config::ConfigError;
+use interfaces::manifest::{Identity, Manifest, Topology};
+use interfaces::Component;
+use std::path::{Path, PathBuf};
+
+fn scenarios() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenarios")
+}
+
+/// The example manifest with `edit` applied, written next to it (so that its relative paths
+/// hold), read back.
+fn with(name: &str, edit: impl Fn(String) -> String) -> Result<Manifest, ConfigError> {
+    let text = std::fs::read_to_string(scenarios().join("lab.toml")).unwrap();
+    let p = scenarios().join(format!(".test-{}-{name}.toml", std::process::id()));
+    std::fs::write(&p, edit(text)).unwrap();
+    let m = Manifest::from_file(&p);
+    let _ = std::fs::remove_file(&p);
+    m
+}
+
+fn fields(e: &ConfigError) -> Vec<String> {
+    e.fields().into_iter().map(str::to_owned).collect()
+}
+
+#[test]
+fn the_example_manifest_validates() {
+    let m = Manifest::from_file(scenarios().join("lab.toml")).unwrap();
+    assert_eq!(m.hosts.len(), 5);
+    assert_eq!(m.components().len(), 10);
+    assert_eq!(m.zenoh.topology, Topology::Router);
+    assert!(m.security.enabled);
+    assert_eq!(m.router_endpoint(false), "tls/192.168.50.1:7447");
+    assert_eq!(m.router_endpoint(true), "tls/127.0.0.1:7447");
+    // A CN per component and per host.
+    let cns: Vec<String> = m
+        .identities()
+        .iter()
+        .map(|(i, _)| i.common_name())
+        .collect();
+    for cn in [
+        "fleet-ground",
+        "fleet-robot3",
+        "controller-3",
+        "robot-bridge-3",
+        "camera-localizer-0",
+        "recorder-0",
+    ] {
+        assert!(cns.contains(&cn.to_owned()), "{cn} in {cns:?}");
+    }
+}
+
+#[test]
+fn bad_fields_are_named() {
+    let e = with("robot", |t| t.replace("robot = 3 }", "robot = 7 }")).unwrap_err();
+    let f = fields(&e);
+    assert!(
+        f.contains(&"hosts[3].components[1].robot".to_owned()),
+        "{e}"
+    );
+    // Robot 3's controller is then missing.
+    assert!(
+        e.to_string().contains("no host runs robot 3's controller"),
+        "{e}"
+    );
+    let e = with("ground", |t| {
+        t.replace("ground = \"ground\"", "ground = \"tower\"")
+    })
+    .unwrap_err();
+    assert_eq!(fields(&e), vec!["ground"], "{e}");
+    let e = with("peers", |t| {
+        t.replace("topology = \"router\"", "topology = \"peers\"")
+    })
+    .unwrap_err();
+    assert_eq!(fields(&e), vec!["security.enabled"], "{e}");
+    let e = with("dup", |t| {
+        t.replace("name = \"robot4\"", "name = \"robot3\"")
+    })
+    .unwrap_err();
+    assert!(fields(&e).contains(&"hosts[4].name".to_owned()), "{e}");
+    let e = with("addr", |t| t.replace("192.168.50.12\"", "192.168.50.300\"")).unwrap_err();
+    assert!(e.to_string().contains("address"), "{e}");
+    let e = with("unknown", |t| t.replace("rrd = true", "rdd = true")).unwrap_err();
+    assert!(e.to_string().contains("rdd"), "{e}");
+    let e = with("kind", |t| {
+        t.replace("kind = \"recorder\"", "kind = \"logger\"")
+    })
+    .unwrap_err();
+    assert!(e.to_string().contains("logger"), "{e}");
+    let e = with("camera", |t| {
+        t.replace("source = \"sim\"", "source = \"device\"")
+    })
+    .unwrap_err();
+    let f = fields(&e);
+    assert!(
+        f.contains(&"hosts[0].components[0].config".to_owned())
+            && f.contains(&"hosts[0].components[0].device".to_owned()),
+        "{e}"
+    );
+}
+
+#[test]
+fn clients_connect_to_the_router_and_the_launcher_is_it() {
+    let m = with("plain", |t| t.replace("enabled = true", "enabled = false")).unwrap();
+    let c3 = Identity {
+        component: Component::Controller,
+        system: "3".into(),
+    };
+    let s = m.net_settings(&c3, false, 0).unwrap();
+    assert_eq!(s.mode, "client");
+    assert_eq!(s.connect, vec!["tcp/192.168.50.1:7447".to_owned()]);
+    assert!(s.listen.is_empty());
+    let r = m.launcher_settings(false, 0).unwrap();
+    assert_eq!(r.mode, "router");
+    assert_eq!(r.listen, vec!["tcp/192.168.50.1:7447".to_owned()]);
+    // Without security there is no policy.
+    assert!(!r.config_pairs().iter().any(|(k, _)| k == "access_control"));
+    // An identity the manifest does not have is refused by name.
+    let c9 = Identity {
+        component: Component::Controller,
+        system: "9".into(),
+    };
+    assert!(m
+        .net_settings(&c9, false, 0)
+        .unwrap_err()
+        .contains("robot 9's controller"));
+}
+
+#[test]
+fn peers_listen_on_ports_of_their_own_and_connect_to_all_others() {
+    let m = with("peers-plain", |t| {
+        t.replace("topology = \"router\"", "topology = \"peers\"")
+            .replace("enabled = true", "enabled = false")
+    })
+    .unwrap();
+    let eps = m.endpoints(true);
+    assert_eq!(eps.len(), 11);
+    let mut ports: Vec<&str> = eps.iter().map(|(_, e)| e.as_str()).collect();
+    ports.sort();
+    ports.dedup();
+    assert_eq!(
+        ports.len(),
+        11,
+        "every listener has its own port on one machine"
+    );
+    let b2 = Identity {
+        component: Component::RobotBridge,
+        system: "2".into(),
+    };
+    let s = m.net_settings(&b2, false, 0).unwrap();
+    assert_eq!(s.mode, "peer");
+    assert_eq!(s.listen.len(), 1);
+    assert!(s.listen[0].starts_with("tcp/192.168.50.12:"));
+    assert_eq!(s.connect.len(), 10);
+    assert!(!s.connect.contains(&s.listen[0]));
+}
+
+/// Whether the policy lets `cn` do `message` on `key` in `flow` (allow rules only, as the
+/// generated policy has; key expressions matched with Zenoh's `*` and `**`).
+fn allowed(acl: &serde_json::Value, cn: &str, flow: &str, message: &str, key: &str) -> bool {
+    let subject = acl["subjects"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["cert_common_names"][0] == cn)
+        .map(|s| s["id"].as_str().unwrap().to_owned());
+    let Some(subject) = subject else {
+        return false;
+    };
+    let rules: Vec<&str> = acl["policies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| {
+            p["subjects"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|s| s == &subject)
+        })
+        .flat_map(|p| {
+            p["rules"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|r| r.as_str().unwrap())
+        })
+        .collect();
+    acl["rules"].as_array().unwrap().iter().any(|r| {
+        rules.contains(&r["id"].as_str().unwrap())
+            && r["permission"] == "allow"
+            && r["flows"].as_array().unwrap().iter().any(|f| f == flow)
+            && r["messages"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|m| m == message)
+            && r["key_exprs"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|k| includes(k.as_str().unwrap(), key))
+    })
+}
+
+/// Whether key expression `pattern` includes the concrete key `key` (`*` one chunk, `**` any).
+fn includes(pattern: &str, key: &str) -> bool {
+    fn go(p: &[&str], k: &[&str]) -> bool {
+        match (p.first(), k.first()) {
+            (None, None) => true,
+            (Some(&"**"), _) => go(&p[1..], k) || (!k.is_empty() && go(p, &k[1..])),
+            (Some(a), Some(b)) => (*a == "*" || a == b) && go(&p[1..], &k[1..]),
+            _ => false,
+        }
+    }
+    let p: Vec<&str> = pattern.split('/').collect();
+    let k: Vec<&str> = key.split('/').collect();
+    go(&p, &k)
+}
+
+#[test]
+fn the_policy_gives_each_role_only_its_own_keys() {
+    let m = Manifest::from_file(scenarios().join("lab.toml")).unwrap();
+    let acl = m.access_control();
+    assert_eq!(acl["default_permission"], "deny");
+    let put = |cn: &str, key: &str| allowed(&acl, cn, "ingress", "put", key);
+    let sub = |cn: &str, key: &str| allowed(&acl, cn, "ingress", "declare_subscriber", key);
+    // Robot 2's controller: its own cmd, plan, state, trace and telemetry, nothing else.
+    for s in [
+        "cmd",
+        "plan",
+        "state",
+        "trace",
+        "telemetry/heartbeat",
+        "telemetry/status",
+    ] {
+        assert!(put("controller-2", &format!("adrfc/robot/2/{s}")), "{s}");
+        assert!(!put("controller-2", &format!("adrfc/robot/1/{s}")), "{s}");
+    }
+    assert!(!put("controller-2", "adrfc/robot/2/pose"));
+    assert!(!put("controller-2", "adrfc/fleet/arm"));
+    // It reads its pose and its neighbours' plans (1 and 3 in the line 1-2-3-4), not 4's.
+    assert!(sub("controller-2", "adrfc/robot/2/pose"));
+    assert!(sub("controller-2", "adrfc/robot/1/plan") && sub("controller-2", "adrfc/robot/3/plan"));
+    assert!(!sub("controller-2", "adrfc/robot/4/plan"));
+    assert!(!sub("controller-2", "adrfc/robot/*/plan"));
+    // Robot 2's bridge reads only robot 2's cmd (and the fleet's orders).
+    assert!(sub("robot-bridge-2", "adrfc/robot/2/cmd"));
+    assert!(!sub("robot-bridge-2", "adrfc/robot/1/cmd"));
+    assert!(!sub("robot-bridge-2", "adrfc/robot/2/plan"));
+    assert!(!put("robot-bridge-2", "adrfc/robot/2/cmd"));
+    assert!(sub("robot-bridge-2", "adrfc/fleet/estop"));
+    // The camera alone publishes poses.
+    assert!(put("camera-localizer-0", "adrfc/robot/3/pose"));
+    for cn in [
+        "controller-3",
+        "robot-bridge-3",
+        "recorder-0",
+        "fleet-ground",
+        "fleet-robot3",
+    ] {
+        assert!(!put(cn, "adrfc/robot/3/pose"), "{cn}");
+    }
+    // The recorder reads everything; the operators publish orders and read telemetry only.
+    assert!(sub("recorder-0", "adrfc/**"));
+    assert!(put("fleet-robot1", "adrfc/fleet/estop"));
+    assert!(!sub("fleet-robot1", "adrfc/robot/1/plan"));
+    // A common name the manifest does not know gets nothing.
+    assert!(!put("intruder-0", "adrfc/robot/1/cmd"));
+    assert!(!sub("intruder-0", "adrfc/robot/1/plan"));
+}
+
+#[test]
+fn security_checks_the_certificate_before_any_settings() {
+    let m = Manifest::from_file(scenarios().join("lab.toml")).unwrap();
+    // The example's certs folder is not made in the repository: the refusal names the file.
+    let m = Manifest {
+        security: interfaces::manifest::Security {
+            enabled: true,
+            certs: Path::new("/nonexistent-certs").to_path_buf(),
+        },
+        ..m
+    };
+    let b1 = Identity {
+        component: Component::RobotBridge,
+        system: "1".into(),
+    };
+    let e = m.net_settings(&b1, false, 0).unwrap_err();
+    assert!(
+        e.contains("refusing to start robot 1's bridge") && e.contains("/nonexistent-certs/ca.pem"),
+        "{e}"
+    );
+}

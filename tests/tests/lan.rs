@@ -1,0 +1,404 @@
+//! The stack across machines, as the README's "Deploying on a LAN" describes it: Linux network
+//! namespaces stand in for the hosts (a ground host, one per robot, and an intruder), joined by
+//! veth pairs on a private bridge. Certificates come from `fleet certs`, each host runs
+//! `fleet up --manifest lab.toml --host NAME`, security is on (TLS with mutual authentication
+//! and the router's access-control policy). The stepped run equals the lockstep run bit for
+//! bit; an intruder with a self-signed certificate cannot join; one with another component's
+//! certificate joins but neither moves a base nor reads a plan; a component given another
+//! role's certificate refuses to start, and `fleet doctor` says why.
+//!
+//! Needs root and iproute2 (`ip netns`): where namespaces cannot be made the test says so and
+//! passes without running.
+
+use e2e_tests::{bin, scenario_path, tmp, Lan};
+use interfaces::config::{Method, Scenario};
+use interfaces::telemetry::Status;
+use std::io::Read as _;
+use std::path::Path;
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+const STEPS: u64 = 300;
+const ROBOTS: [(&str, &str); 4] = [
+    ("robot1", "10.77.0.11"),
+    ("robot2", "10.77.0.12"),
+    ("robot3", "10.77.0.13"),
+    ("robot4", "10.77.0.14"),
+];
+const GROUND: &str = "10.77.0.1";
+const INTRUDER: &str = "10.77.0.66";
+
+fn manifest_text(scenario: &Path, namespace: &str, certs: &str) -> String {
+    let mut t = format!(
+        r#"name = "lan-test"
+scenario = "{}"
+design = "design.json"
+method = "ADRFC"
+clock = "stepped"
+steps = {STEPS}
+namespace = "{namespace}"
+ground = "ground"
+
+[zenoh]
+topology = "router"
+port = 7447
+connect_timeout = 30
+
+[security]
+enabled = true
+certs = "{certs}"
+
+[[hosts]]
+name = "ground"
+address = "{GROUND}"
+components = [
+    {{ kind = "camera-localizer", source = "sim" }},
+    {{ kind = "recorder", rrd = false }},
+]
+"#,
+        scenario.display()
+    );
+    for (i, (h, a)) in ROBOTS.iter().enumerate() {
+        let r = i + 1;
+        t.push_str(&format!(
+            r#"
+[[hosts]]
+name = "{h}"
+address = "{a}"
+components = [
+    {{ kind = "robot-bridge", robot = {r} }},
+    {{ kind = "controller", robot = {r} }},
+]
+"#
+        ));
+    }
+    t
+}
+
+fn wait_exit(c: &mut Child, within: Duration) -> Option<std::process::ExitStatus> {
+    let until = Instant::now() + within;
+    while Instant::now() < until {
+        if let Ok(Some(st)) = c.try_wait() {
+            return Some(st);
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    None
+}
+
+fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_default()
+}
+
+#[test]
+fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_nothing() {
+    let mut hosts = vec![("ground", GROUND)];
+    hosts.extend(ROBOTS);
+    hosts.push(("intruder", INTRUDER));
+    let lan = match Lan::new(&hosts) {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("SKIPPED: network namespaces cannot be made here (the test needs root and iproute2): {e}");
+            return;
+        }
+    };
+    let dir = tmp("lan");
+    let s = Scenario::from_file(scenario_path()).unwrap();
+    let scenario = std::fs::canonicalize(scenario_path()).unwrap();
+    let d = design::run(&s).unwrap();
+    std::fs::write(
+        dir.join("design.json"),
+        serde_json::to_string_pretty(&d.to_json(&s, 0.0)).unwrap(),
+    )
+    .unwrap();
+    let ns = format!("lan{}", std::process::id());
+    let manifest = dir.join("lab.toml");
+    std::fs::write(&manifest, manifest_text(&scenario, &ns, "certs")).unwrap();
+    let m = manifest.to_str().unwrap();
+
+    // Certificates, as the README says.
+    let o = std::process::Command::new(bin("fleet"))
+        .args(["certs", "--manifest", m])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let certs = dir.join("certs");
+    for f in [
+        "ca.pem",
+        "ca.key",
+        "controller-3.pem",
+        "robot-bridge-3.key",
+        "fleet-ground.pem",
+    ] {
+        assert!(certs.join(f).exists(), "{f}");
+    }
+
+    // A component given another role's certificate refuses to start, and the doctor says why.
+    let swapped = dir.join("certs-swapped");
+    std::fs::create_dir_all(&swapped).unwrap();
+    for e in std::fs::read_dir(&certs).unwrap().flatten() {
+        std::fs::copy(e.path(), swapped.join(e.file_name())).unwrap();
+    }
+    for ext in ["pem", "key"] {
+        std::fs::copy(
+            certs.join(format!("controller-2.{ext}")),
+            swapped.join(format!("robot-bridge-2.{ext}")),
+        )
+        .unwrap();
+    }
+    let manifest2 = dir.join("lab-swapped.toml");
+    std::fs::write(&manifest2, manifest_text(&scenario, &ns, "certs-swapped")).unwrap();
+    let o = lan
+        .command("robot2", &bin("robot-bridge"))
+        .args([
+            "run",
+            "--robot",
+            "2",
+            "--sim",
+            "--clock",
+            "stepped",
+            "--scenario",
+        ])
+        .arg(&scenario)
+        .args(["--manifest", manifest2.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("refusing to start robot 2's bridge") && err.contains("`controller-2`"),
+        "{err}"
+    );
+    let o = lan
+        .command("robot2", &bin("fleet"))
+        .args([
+            "doctor",
+            "--manifest",
+            manifest2.to_str().unwrap(),
+            "--host",
+            "robot2",
+            "--window",
+            "0.5",
+        ])
+        .output()
+        .unwrap();
+    let doc = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(1), "{doc}");
+    assert!(
+        doc.contains("robot 2's bridge cannot join") && doc.contains("`controller-2`"),
+        "{doc}"
+    );
+    // Nothing runs yet: the doctor names the router as unreachable first.
+    let first = doc
+        .lines()
+        .find(|l| l.starts_with("first failure"))
+        .unwrap_or("");
+    assert!(first.contains("robot 2's bridge cannot join"), "{doc}");
+    assert!(
+        doc.contains(&format!("the router (`fleet up` on host ground) is not reachable at tls/{GROUND}:7447: connection refused")),
+        "{doc}"
+    );
+
+    // One `fleet up` per host: robots 1 to 3 first (they wait for the router), then the
+    // ground; robot 4 only after the doctor has looked.
+    let agent = |h: &str| {
+        let log = std::fs::File::create(dir.join(format!("{h}.log"))).unwrap();
+        let c = lan
+            .command(h, &bin("fleet"))
+            .args(["up", "--manifest", m, "--host", h, "--out"])
+            .arg(dir.join(h))
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().unwrap())
+            .stderr(log)
+            .spawn()
+            .unwrap();
+        (h.to_owned(), c)
+    };
+    let mut agents: Vec<(String, Child)> = ROBOTS[..3].iter().map(|(h, _)| agent(h)).collect();
+    let ground_log = dir.join("ground.log");
+    let log = std::fs::File::create(&ground_log).unwrap();
+    let mut ground = lan
+        .command("ground", &bin("fleet"))
+        .args([
+            "up",
+            "--manifest",
+            m,
+            "--host",
+            "ground",
+            "--no-rrd",
+            "--go-timeout",
+            "300",
+            "--out",
+        ])
+        .arg(dir.join("ground"))
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+
+    // An intruder with a self-signed certificate (and a controller's name) cannot join.
+    let now = interfaces::manifest::unix_now();
+    let own = fleet::certs::make_leaf("controller-1", &[INTRUDER.into()], None, now, 30).unwrap();
+    std::fs::write(dir.join("intruder.pem"), &own.cert).unwrap();
+    std::fs::write(dir.join("intruder.key"), &own.key).unwrap();
+    let router = format!("tls/{GROUND}:7447");
+    let ca = certs.join("ca.pem");
+    let o = lan
+        .command("intruder", &bin("intruder"))
+        .args([router.as_str(), ca.to_str().unwrap()])
+        .arg(dir.join("intruder.pem"))
+        .arg(dir.join("intruder.key"))
+        .args([ns.as_str(), "1"])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(3), "{said}");
+    assert!(said.starts_with("refused:"), "{said}");
+
+    // Another with robot 2's bridge certificate (signed by the CA, stolen from robot2) joins,
+    // and tries to drive robot 1 and to read every plan while the run goes on.
+    let mut thief = lan
+        .command("intruder", &bin("intruder"))
+        .args([router.as_str(), ca.to_str().unwrap()])
+        .arg(certs.join("robot-bridge-2.pem"))
+        .arg(certs.join("robot-bridge-2.key"))
+        .args([ns.as_str(), "1"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+
+    // The doctor, from robot 1's host, while the launcher waits for robot 4's host: robot 4's
+    // components are named as missing, everything else is up.
+    let until = Instant::now() + Duration::from_secs(120);
+    let doc = loop {
+        assert!(
+            Instant::now() < until && ground.try_wait().unwrap().is_none(),
+            "the doctor never saw robots 1 to 3 up: {}",
+            read(&ground_log)
+        );
+        let o = lan
+            .command("robot1", &bin("fleet"))
+            .args([
+                "doctor",
+                "--manifest",
+                m,
+                "--host",
+                "robot1",
+                "--window",
+                "2",
+            ])
+            .output()
+            .unwrap();
+        let doc = String::from_utf8_lossy(&o.stdout).into_owned();
+        let up = doc
+            .lines()
+            .filter(|l| {
+                l.starts_with("  ok  token") && (l.ends_with(" is up") || l.contains(" is up: "))
+            })
+            .count();
+        // The launcher and the 8 components of the ground host and robots 1 to 3.
+        if up == 9 {
+            assert_eq!(o.status.code(), Some(1), "{doc}");
+            break doc;
+        }
+    };
+    eprintln!("{doc}");
+    assert!(
+        doc.contains(&format!(
+            "ok  endpoint    the router (`fleet up` on host ground) answers at tls/{GROUND}:7447"
+        )),
+        "{doc}"
+    );
+    let first = doc
+        .lines()
+        .find(|l| l.starts_with("first failure"))
+        .unwrap_or("");
+    assert!(
+        first.contains(&format!("robot 4's bridge on host robot4 has no liveliness token: it is not running, or it cannot reach the router at tls/{GROUND}:7447")),
+        "{doc}"
+    );
+    assert!(
+        doc.contains(
+            "FAIL  token       robot 4's controller on host robot4 has no liveliness token"
+        ),
+        "{doc}"
+    );
+    for h in ["ground", "robot2", "robot3"] {
+        assert!(doc.contains(&format!("host {h}'s clock is")), "{h}: {doc}");
+    }
+    assert!(doc.contains("host robot4: no heartbeat"), "{doc}");
+    agents.push(agent("robot4"));
+
+    let st = wait_exit(&mut ground, Duration::from_secs(600));
+    let glog = read(&ground_log);
+    assert!(st.is_some_and(|s| s.success()), "{glog}");
+    for (h, c) in agents.iter_mut() {
+        let st = wait_exit(c, Duration::from_secs(60));
+        assert!(
+            st.is_some_and(|s| s.success()),
+            "{h}: {}",
+            read(&dir.join(format!("{h}.log")))
+        );
+    }
+    let _ = thief.kill();
+    let _ = thief.wait();
+    let mut said = String::new();
+    thief
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut said)
+        .unwrap();
+    assert!(said.starts_with("opened"), "{said}");
+    assert!(said.contains("sent 20"), "the thief kept sending: {said}");
+    assert!(!said.contains("plan "), "the thief read plans: {said}");
+
+    // The run equals the lockstep run bit for bit.
+    let (live, rec) = e2e_tests::load_run(&scenario_path(), &dir.join("ground"));
+    assert_eq!(live.complete_steps, STEPS, "{glog}");
+    let lockstep =
+        fleet::world::run_method(&s, &d.certified(&s), Method::Adrfc, STEPS, |_, _| {}).unwrap();
+    for (a, b) in live.series.robots.iter().zip(&lockstep.robots) {
+        assert_eq!(a.id, b.id);
+        for (name, x, y) in [
+            ("x", &a.x, &b.x),
+            ("y", &a.y, &b.y),
+            ("theta", &a.theta, &b.theta),
+            ("v", &a.v, &b.v),
+            ("w", &a.w, &b.w),
+        ] {
+            assert_eq!(x.len(), y.len());
+            if let Some(k) = (0..x.len()).find(|&k| x[k].to_bits() != y[k].to_bits()) {
+                panic!(
+                    "robot {} {name} differs at step {k}: live {} lockstep {}",
+                    a.id, x[k], y[k]
+                );
+            }
+        }
+    }
+    assert_eq!(live.series.e_f, lockstep.e_f);
+    // Robot 1's bridge never saw a command it did not apply (the thief's never arrived).
+    let mut statuses = 0;
+    for r in rec.topic(&format!("{ns}/robot/1/telemetry/status")) {
+        let st: Status = interfaces::codec::decode(&r.data).unwrap();
+        if st.header.sender.component != interfaces::Component::RobotBridge {
+            continue;
+        }
+        statuses += 1;
+        for c in [
+            "commands_refused",
+            "commands_out_of_range",
+            "commands_disarmed",
+        ] {
+            assert_eq!(
+                st.counters.get(c).copied(),
+                Some(0.0),
+                "{c}: {:?}",
+                st.counters
+            );
+        }
+    }
+    assert!(statuses > 0, "robot 1's bridge status was recorded");
+}

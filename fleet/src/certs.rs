@@ -116,6 +116,12 @@ fn write(path: &Path, text: &str, private: bool) -> Result<(), CertsError> {
     let mut f = o
         .open(path)
         .map_err(|e| CertsError::Io(path.to_owned(), e))?;
+    if private {
+        // `mode` applies only to a new file: a replaced key is made private too.
+        use std::os::unix::fs::PermissionsExt as _;
+        f.set_permissions(std::fs::Permissions::from_mode(0o600))
+            .map_err(|e| CertsError::Io(path.to_owned(), e))?;
+    }
     f.write_all(text.as_bytes())
         .map_err(|e| CertsError::Io(path.to_owned(), e))
 }

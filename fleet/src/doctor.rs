@@ -178,6 +178,7 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
         }
     }
     // Endpoints.
+    let mut router_down = false;
     for (id, e) in m.endpoints(o.one_machine) {
         let host = m
             .find(&id)
@@ -189,16 +190,36 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
                 "endpoint",
                 format!("{} answers at {e}", who_listens(m, &id)),
             ),
-            Some(why) => add(
-                Level::Fail,
-                "endpoint",
-                format!(
-                    "{} is not reachable at {e}: {why}; is `fleet up --manifest {} --host {host}` running there?",
-                    who_listens(m, &id),
-                    m.file.display()
-                ),
-            ),
+            Some(why) => {
+                router_down |= m.zenoh.topology == Topology::Router;
+                add(
+                    Level::Fail,
+                    "endpoint",
+                    if o.one_machine {
+                        format!(
+                            "{} is not reachable at {e}: {why}; is `fleet up --manifest {}` running?",
+                            who_listens(m, &id),
+                            m.file.display()
+                        )
+                    } else {
+                        format!(
+                            "{} is not reachable at {e}: {why}; is `fleet up --manifest {} --host {host}` running there?",
+                            who_listens(m, &id),
+                            m.file.display()
+                        )
+                    },
+                )
+            }
         }
+    }
+    if router_down {
+        add(
+            Level::Warn,
+            "session",
+            "not tried: without the router nothing can be joined, and no token or heartbeat seen"
+                .into(),
+        );
+        return f;
     }
     // The session, as this host's fleet identity.
     let settings = match m.net_settings(&Identity::fleet(&me.name), o.one_machine, o.now) {

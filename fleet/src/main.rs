@@ -74,22 +74,24 @@ enum Command {
         #[arg(required_unless_present = "manifest", conflicts_with = "manifest")]
         scenario: Option<PathBuf>,
         /// stepped: simulated time over the network, the same series as `fleet experiment`
-        /// bit for bit; realtime: the system clock, 1/Ts frames, deadlines. Default realtime,
-        /// or the manifest's.
-        #[arg(long)]
+        /// bit for bit; realtime: the system clock, 1/Ts frames, deadlines. Default realtime
+        /// (with --manifest: the manifest's, so that every host runs the same).
+        #[arg(long, conflicts_with = "manifest")]
         clock: Option<interfaces::clock::Clock>,
-        /// Method of Table I. Default ADRFC, or the manifest's.
-        #[arg(long)]
+        /// Method of Table I. Default ADRFC (with --manifest: the manifest's).
+        #[arg(long, conflicts_with = "manifest")]
         method: Option<String>,
-        /// Steps (camera frames); default: the manifest's, or the scenario's.
-        #[arg(long)]
+        /// Steps (camera frames); default: the scenario's (with --manifest: the manifest's,
+        /// or its scenario's).
+        #[arg(long, conflicts_with = "manifest")]
         steps: Option<u64>,
         /// Output directory: design.json, run.mcap, run.rrd, logs/. Default out/up, or the
         /// manifest's `out`.
         #[arg(long)]
         out: Option<PathBuf>,
-        /// A design.json made by `design` for this scenario, instead of designing here.
-        #[arg(long)]
+        /// A design.json made by `design` for this scenario, instead of designing here (with
+        /// --manifest: the manifest's `design`).
+        #[arg(long, conflicts_with = "manifest")]
         design: Option<PathBuf>,
         /// No .rrd recording.
         #[arg(long)]
@@ -138,10 +140,6 @@ enum Command {
         #[command(flatten)]
         net: interfaces::cli::NetArgs,
     },
-    /// The ground-station view: one row per component (system, component, state and reason,
-    /// heartbeat age, armed, key counters, link loss per stream), refreshed in place; rows
-    /// are red when their heartbeat is older than 3 s. A robot's controller and bridge go
-    /// together: when one is seen, a missing other is shown as `missing`.
     /// A lab CA and one certificate per component of a manifest, for its TLS with mutual
     /// authentication: ca.pem / ca.key, and <component>-<system>.pem / .key (controller-3,
     /// robot-bridge-3, camera-localizer-0, recorder-0, fleet-<host>), each naming its host's
@@ -171,6 +169,10 @@ enum Command {
         #[command(flatten)]
         net: interfaces::cli::NetArgs,
     },
+    /// The ground-station view: one row per component (system, component, state and reason,
+    /// heartbeat age, armed, key counters, link loss per stream), refreshed in place; rows
+    /// are red when their heartbeat is older than 3 s. A robot's controller and bridge go
+    /// together: when one is seen, a missing other is shown as `missing`.
     Status {
         /// Print one snapshot (after listening for --window seconds) and exit.
         #[arg(long)]

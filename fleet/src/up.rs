@@ -888,12 +888,18 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
                 continue;
             }
             if reported_lost.insert(c.name.clone()) {
-                dead.push(format!(
-                    "{}'s liveliness token went away; its log {} ends:\n    {}",
-                    c.name,
-                    c.log.display(),
-                    tail(&c.log, 5)
-                ));
+                dead.push(match &c.remote {
+                    Some(h) => format!(
+                        "{}'s liveliness token went away; it runs on host {h}, its log is there",
+                        c.name
+                    ),
+                    None => format!(
+                        "{}'s liveliness token went away; its log {} ends:\n    {}",
+                        c.name,
+                        c.log.display(),
+                        tail(&c.log, 5)
+                    ),
+                });
             }
         }
         let live_controllers: Vec<u16> = comps
@@ -1161,6 +1167,14 @@ pub fn host_agent(
             "a host agent needs a manifest and --host".into(),
         ));
     };
+    // The session's settings first: nothing is started when they are wrong.
+    let settings = cfg.net.fleet_settings().map_err(UpError::Refused)?;
+    let mut config = zenoh::Config::default();
+    for (k, v) in settings.config_pairs() {
+        config
+            .insert_json5(&k, &v)
+            .map_err(|e| UpError::Zenoh(format!("{k} = {v}: {e}")))?;
+    }
     let mut comps = Vec::new();
     for p in plan(cfg, s) {
         if p.host.as_ref() == Some(host) {
@@ -1186,13 +1200,6 @@ pub fn host_agent(
         cfg.out.join("logs").display(),
         m.ground
     );
-    let settings = cfg.net.fleet_settings().map_err(UpError::Refused)?;
-    let mut config = zenoh::Config::default();
-    for (k, v) in settings.config_pairs() {
-        config
-            .insert_json5(&k, &v)
-            .map_err(|e| UpError::Zenoh(format!("{k} = {v}: {e}")))?;
-    }
     let (tx, rx) = channel::<bool>();
     let opened = zenoh::open(config).wait();
     let mut dead = Vec::new();
@@ -1208,17 +1215,21 @@ pub fn host_agent(
     let keys = cfg.net.keys();
     let launcher = keys.liveliness(0, Component::Fleet);
     let _sub = match &session {
-        Some(session) => Some(
-            session
-                .liveliness()
-                .declare_subscriber(&launcher)
-                .history(true)
-                .callback(move |sample| {
-                    let _ = tx.send(sample.kind() == zenoh::sample::SampleKind::Put);
-                })
-                .wait()
-                .map_err(|e| UpError::Zenoh(e.to_string()))?,
-        ),
+        Some(session) => match session
+            .liveliness()
+            .declare_subscriber(&launcher)
+            .history(true)
+            .callback(move |sample| {
+                let _ = tx.send(sample.kind() == zenoh::sample::SampleKind::Put);
+            })
+            .wait()
+        {
+            Ok(sub) => Some(sub),
+            Err(e) => {
+                dead.push(format!("watching the launcher's token: {e}"));
+                None
+            }
+        },
         None => None,
     };
     let mut seen = false;

@@ -373,9 +373,18 @@ impl Manifest {
                 "must be a positive number of seconds",
             ));
         }
+        let listeners = raw.hosts.iter().map(|h| h.components.len()).sum::<usize>();
         if raw.zenoh.port == 0 {
             errors.push(field("zenoh.port", "must be a port number, not 0"));
+        } else if raw.zenoh.topology == Topology::Peers
+            && usize::from(raw.zenoh.port) + listeners > usize::from(u16::MAX)
+        {
+            errors.push(field(
+                "zenoh.port",
+                format!("the peers listen on port to port + {listeners}, beyond 65535"),
+            ));
         }
+        let stepped = raw.clock == "stepped";
         if raw.security.enabled && raw.zenoh.topology != Topology::Router {
             errors.push(field("security.enabled", "needs zenoh.topology = \"router\": the access-control policy is held by the router, which every link then ends at (with peers each would have to hold it, and a peer found by scouting bypasses it)"));
         }
@@ -426,12 +435,23 @@ impl Manifest {
                 }
                 match spec {
                     ComponentSpec::RobotBridge {
-                        cmd_timeout: Some(t),
+                        serial,
+                        cmd_timeout,
                         ..
-                    } if !(t.is_finite() && *t > 0.0) => errors.push(field(
-                        format!("{at}.cmd_timeout"),
-                        "must be a positive number of seconds",
-                    )),
+                    } => {
+                        if cmd_timeout.is_some_and(|t| !(t.is_finite() && t > 0.0)) {
+                            errors.push(field(
+                                format!("{at}.cmd_timeout"),
+                                "must be a positive number of seconds",
+                            ));
+                        }
+                        if serial.is_some() && stepped {
+                            errors.push(field(
+                                format!("{at}.serial"),
+                                "a real base cannot run the stepped clock (it does not wait for the next command): use clock = \"realtime\", or a simulated base",
+                            ));
+                        }
+                    }
                     ComponentSpec::Controller {
                         deadline: Some(d), ..
                     } if !(d.is_finite() && *d > 0.0) => errors.push(field(
@@ -455,6 +475,24 @@ impl Manifest {
                                 "is given exactly when source = \"device\"",
                             ));
                         }
+                        if *source == CameraSource::Device && stepped {
+                            errors.push(field(
+                                format!("{at}.source"),
+                                "a real camera cannot run the stepped clock: use clock = \"realtime\", or source = \"sim\" or \"rendered\"",
+                            ));
+                        }
+                    }
+                    // (An unknown ground host is reported once, as `ground`.)
+                    ComponentSpec::Recorder { .. }
+                        if host.name != raw.ground && raw.hosts.iter().any(|h| h.name == raw.ground) =>
+                    {
+                        errors.push(field(
+                            at.clone(),
+                            format!(
+                                "the recorder runs on the ground host `{}`: the launcher there reads its recording for the run's report",
+                                raw.ground
+                            ),
+                        ))
                     }
                     _ => {}
                 }
@@ -517,7 +555,21 @@ impl Manifest {
                 enabled: raw.security.enabled,
                 certs: dir.join(raw.security.certs),
             },
-            hosts: raw.hosts,
+            hosts: raw
+                .hosts
+                .into_iter()
+                .map(|mut h| {
+                    for c in &mut h.components {
+                        if let ComponentSpec::CameraLocalizer {
+                            config: Some(p), ..
+                        } = c
+                        {
+                            *p = dir.join(&*p);
+                        }
+                    }
+                    h
+                })
+                .collect(),
         })
     }
 
@@ -793,8 +845,8 @@ impl Manifest {
     /// - the camera alone publishes `pose` (and its events and images); the simulated camera
     ///   reads `truth` and the start signal;
     /// - the recorder reads everything and publishes its telemetry;
-    /// - `fleet-<host>` (operator commands, host agents, the doctor) publishes the fleet's
-    ///   orders and reads telemetry.
+    /// - `fleet-<host>` (operator commands, host agents, the doctor, the MAVLink gateway)
+    ///   publishes the fleet's orders and reads telemetry, poses, odometry and events.
     ///
     /// Every identity may declare its own liveliness tokens and watch everyone's: declarations
     /// carry key names only, and the launcher's go/no-go and the controllers' `--wait-for` need
@@ -918,10 +970,17 @@ impl Manifest {
                     vec![k.everything()],
                     vec![format!("{ns}/alive/0/recorder")],
                 ),
+                // The MAVLink gateway shows positions and events besides telemetry.
                 Component::Fleet => add(
                     cn,
                     vec![format!("{ns}/fleet/**"), r("0", "telemetry/**")],
-                    vec![r("*", "telemetry/**")],
+                    vec![
+                        r("*", "telemetry/**"),
+                        r("*", "pose"),
+                        r("*", "odom"),
+                        r("*", "event"),
+                        r("*", "controller/event"),
+                    ],
                     Vec::new(),
                 ),
             }

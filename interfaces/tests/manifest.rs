@@ -293,3 +293,42 @@ fn security_checks_the_certificate_before_any_settings() {
         "{e}"
     );
 }
+
+#[test]
+fn real_hardware_needs_real_time_and_the_recorder_stays_on_the_ground() {
+    let e = with("serial", |t| {
+        t.replace("clock = \"realtime\"", "clock = \"stepped\"")
+            .replace(
+                "{ kind = \"robot-bridge\", robot = 2 }",
+                "{ kind = \"robot-bridge\", robot = 2, serial = \"/dev/kobuki\" }",
+            )
+    })
+    .unwrap_err();
+    assert_eq!(fields(&e), vec!["hosts[2].components[0].serial"], "{e}");
+    let e = with("recorder", |t| {
+        t.replace("    { kind = \"recorder\", rrd = true },\n", "")
+            .replace(
+                "{ kind = \"controller\", robot = 1 },",
+                "{ kind = \"controller\", robot = 1 },\n    { kind = \"recorder\" },",
+            )
+    })
+    .unwrap_err();
+    assert_eq!(fields(&e), vec!["hosts[1].components[2]"], "{e}");
+    // A camera config is read from the manifest's folder, like every file it names.
+    let m = with("camera-path", |t| {
+        t.replace(
+            "{ kind = \"camera-localizer\", source = \"sim\" }",
+            "{ kind = \"camera-localizer\", source = \"rendered\", config = \"camera/paper.toml\" }",
+        )
+    })
+    .unwrap();
+    let (_, c) = m.components()[0];
+    match c {
+        interfaces::manifest::ComponentSpec::CameraLocalizer {
+            config: Some(p), ..
+        } => {
+            assert!(p.exists(), "{}", p.display())
+        }
+        other => panic!("{other:?}"),
+    }
+}

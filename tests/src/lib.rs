@@ -150,6 +150,15 @@ pub struct Lan {
     hosts: Vec<(String, String)>,
 }
 
+/// Why a test LAN was not made.
+#[derive(Debug)]
+pub enum LanError {
+    /// Namespaces cannot be made here at all: the test is skipped.
+    Unavailable(String),
+    /// They can, but a step failed: the test fails.
+    Failed(String),
+}
+
 fn ip(args: &[&str]) -> Result<(), String> {
     let o = std::process::Command::new("ip")
         .args(args)
@@ -167,35 +176,38 @@ fn ip(args: &[&str]) -> Result<(), String> {
 }
 
 impl Lan {
-    /// Namespaces `<prefix>-<host>` with the given addresses on one /24, or why they cannot be
-    /// made here (not root, no iproute2, no namespaces in this container).
-    pub fn new(hosts: &[(&str, &str)]) -> Result<Lan, String> {
+    /// Namespaces `<prefix>-<host>` with the given addresses on one /24. `Unavailable` when the
+    /// first namespace cannot be made (not root, no iproute2, no namespaces in this container);
+    /// `Failed` when a later step fails (the namespaces made so far are removed).
+    pub fn new(hosts: &[(&str, &str)]) -> Result<Lan, LanError> {
         let prefix = format!("adrfc{}", std::process::id());
         let mut lan = Lan {
             prefix: prefix.clone(),
             hosts: Vec::new(),
         };
         let br = format!("{prefix}-br");
-        ip(&["netns", "add", &br])?;
+        ip(&["netns", "add", &br]).map_err(LanError::Unavailable)?;
         lan.hosts.push(("br".into(), String::new()));
-        ip(&["-n", &br, "link", "add", "br0", "type", "bridge"])?;
-        ip(&["-n", &br, "link", "set", "br0", "up"])?;
+        ip(&["-n", &br, "link", "add", "br0", "type", "bridge"]).map_err(LanError::Failed)?;
+        ip(&["-n", &br, "link", "set", "br0", "up"]).map_err(LanError::Failed)?;
         for (i, (name, addr)) in hosts.iter().enumerate() {
             let ns = lan.ns(name);
-            ip(&["netns", "add", &ns])?;
+            ip(&["netns", "add", &ns]).map_err(LanError::Failed)?;
             lan.hosts.push(((*name).into(), (*addr).into()));
             let (v, b) = (
                 format!("v{}x{i}", std::process::id()),
                 format!("b{}x{i}", std::process::id()),
             );
-            ip(&["link", "add", &v, "type", "veth", "peer", "name", &b])?;
-            ip(&["link", "set", &v, "netns", &ns])?;
-            ip(&["link", "set", &b, "netns", &br])?;
-            ip(&["-n", &br, "link", "set", &b, "master", "br0"])?;
-            ip(&["-n", &br, "link", "set", &b, "up"])?;
-            ip(&["-n", &ns, "addr", "add", &format!("{addr}/24"), "dev", &v])?;
-            ip(&["-n", &ns, "link", "set", &v, "up"])?;
-            ip(&["-n", &ns, "link", "set", "lo", "up"])?;
+            ip(&["link", "add", &v, "type", "veth", "peer", "name", &b])
+                .map_err(LanError::Failed)?;
+            ip(&["link", "set", &v, "netns", &ns]).map_err(LanError::Failed)?;
+            ip(&["link", "set", &b, "netns", &br]).map_err(LanError::Failed)?;
+            ip(&["-n", &br, "link", "set", &b, "master", "br0"]).map_err(LanError::Failed)?;
+            ip(&["-n", &br, "link", "set", &b, "up"]).map_err(LanError::Failed)?;
+            ip(&["-n", &ns, "addr", "add", &format!("{addr}/24"), "dev", &v])
+                .map_err(LanError::Failed)?;
+            ip(&["-n", &ns, "link", "set", &v, "up"]).map_err(LanError::Failed)?;
+            ip(&["-n", &ns, "link", "set", "lo", "up"]).map_err(LanError::Failed)?;
         }
         Ok(lan)
     }

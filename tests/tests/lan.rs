@@ -97,10 +97,11 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
     hosts.push(("intruder", INTRUDER));
     let lan = match Lan::new(&hosts) {
         Ok(l) => l,
-        Err(e) => {
+        Err(e2e_tests::LanError::Unavailable(e)) => {
             eprintln!("SKIPPED: network namespaces cannot be made here (the test needs root and iproute2): {e}");
             return;
         }
+        Err(e2e_tests::LanError::Failed(e)) => panic!("making the test LAN: {e}"),
     };
     let dir = tmp("lan");
     let s = Scenario::from_file(scenario_path()).unwrap();
@@ -188,7 +189,7 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
         doc.contains("robot 2's bridge cannot join") && doc.contains("`controller-2`"),
         "{doc}"
     );
-    // Nothing runs yet: the doctor names the router as unreachable first.
+    // Nothing runs yet: after the certificate, the doctor names the router as unreachable.
     let first = doc
         .lines()
         .find(|l| l.starts_with("first failure"))

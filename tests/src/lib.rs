@@ -179,8 +179,9 @@ impl Lan {
     /// Namespaces `<prefix>-<host>` with the given addresses on one /24. `Unavailable` when the
     /// first namespace cannot be made (not root, no iproute2, no namespaces in this container);
     /// `Failed` when a later step fails (the namespaces made so far are removed).
-    pub fn new(hosts: &[(&str, &str)]) -> Result<Lan, LanError> {
-        let prefix = format!("adrfc{}", std::process::id());
+    /// `tag` (a letter) tells apart the LANs of one test process.
+    pub fn new(tag: &str, hosts: &[(&str, &str)]) -> Result<Lan, LanError> {
+        let prefix = format!("adrfc{}{tag}", std::process::id());
         let mut lan = Lan {
             prefix: prefix.clone(),
             hosts: Vec::new(),
@@ -195,8 +196,8 @@ impl Lan {
             ip(&["netns", "add", &ns]).map_err(LanError::Failed)?;
             lan.hosts.push(((*name).into(), (*addr).into()));
             let (v, b) = (
-                format!("v{}x{i}", std::process::id()),
-                format!("b{}x{i}", std::process::id()),
+                format!("v{}{tag}{i}", std::process::id()),
+                format!("b{}{tag}{i}", std::process::id()),
             );
             ip(&["link", "add", &v, "type", "veth", "peer", "name", &b])
                 .map_err(LanError::Failed)?;

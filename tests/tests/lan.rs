@@ -5,7 +5,8 @@
 //! and the router's access-control policy). The stepped run equals the lockstep run bit for
 //! bit; an intruder with a self-signed certificate cannot join; one with another component's
 //! certificate joins but neither moves a base nor reads a plan; a component given another
-//! role's certificate refuses to start, and `fleet doctor` says why.
+//! role's certificate refuses to start, and `fleet doctor` says why. The same hosts with the
+//! peers topology, unsecured, also give the lockstep run bit for bit.
 //!
 //! Needs root and iproute2 (`ip netns`): where namespaces cannot be made the test says so and
 //! passes without running.
@@ -29,6 +30,16 @@ const GROUND: &str = "10.77.0.1";
 const INTRUDER: &str = "10.77.0.66";
 
 fn manifest_text(scenario: &Path, namespace: &str, certs: &str) -> String {
+    secured_or_not(scenario, namespace, Some(certs))
+}
+
+/// The test manifest: with `certs`, the router topology and security on; without, the peers
+/// topology, unsecured.
+fn secured_or_not(scenario: &Path, namespace: &str, certs: Option<&str>) -> String {
+    let (topology, security) = match certs {
+        Some(c) => ("router", format!("enabled = true\ncerts = \"{c}\"")),
+        None => ("peers", "enabled = false".to_owned()),
+    };
     let mut t = format!(
         r#"name = "lan-test"
 scenario = "{}"
@@ -40,13 +51,12 @@ namespace = "{namespace}"
 ground = "ground"
 
 [zenoh]
-topology = "router"
+topology = "{topology}"
 port = 7447
 connect_timeout = 30
 
 [security]
-enabled = true
-certs = "{certs}"
+{security}
 
 [[hosts]]
 name = "ground"
@@ -90,12 +100,16 @@ fn read(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_default()
 }
 
+/// Each test starts a fleet of processes: one at a time on a small machine.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_nothing() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut hosts = vec![("ground", GROUND)];
     hosts.extend(ROBOTS);
     hosts.push(("intruder", INTRUDER));
-    let lan = match Lan::new(&hosts) {
+    let lan = match Lan::new("s", &hosts) {
         Ok(l) => l,
         Err(e2e_tests::LanError::Unavailable(e)) => {
             eprintln!("SKIPPED: network namespaces cannot be made here (the test needs root and iproute2): {e}");
@@ -357,29 +371,7 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
     assert!(!said.contains("plan "), "the thief read plans: {said}");
 
     // The run equals the lockstep run bit for bit.
-    let (live, rec) = e2e_tests::load_run(&scenario_path(), &dir.join("ground"));
-    assert_eq!(live.complete_steps, STEPS, "{glog}");
-    let lockstep =
-        fleet::world::run_method(&s, &d.certified(&s), Method::Adrfc, STEPS, |_, _| {}).unwrap();
-    for (a, b) in live.series.robots.iter().zip(&lockstep.robots) {
-        assert_eq!(a.id, b.id);
-        for (name, x, y) in [
-            ("x", &a.x, &b.x),
-            ("y", &a.y, &b.y),
-            ("theta", &a.theta, &b.theta),
-            ("v", &a.v, &b.v),
-            ("w", &a.w, &b.w),
-        ] {
-            assert_eq!(x.len(), y.len());
-            if let Some(k) = (0..x.len()).find(|&k| x[k].to_bits() != y[k].to_bits()) {
-                panic!(
-                    "robot {} {name} differs at step {k}: live {} lockstep {}",
-                    a.id, x[k], y[k]
-                );
-            }
-        }
-    }
-    assert_eq!(live.series.e_f, lockstep.e_f);
+    let rec = equals_lockstep(&s, &d, &dir.join("ground"), &glog);
     // Robot 1's bridge never saw a command it did not apply (the thief's never arrived).
     let mut statuses = 0;
     for r in rec.topic(&format!("{ns}/robot/1/telemetry/status")) {
@@ -402,4 +394,113 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
         }
     }
     assert!(statuses > 0, "robot 1's bridge status was recorded");
+}
+
+/// The recording in `out` has every step of the lockstep run of `s`, bit for bit (x, y, theta,
+/// v, w of every robot at every step, and E_f); returns it.
+fn equals_lockstep(
+    s: &Scenario,
+    d: &design::Design,
+    out: &Path,
+    log: &str,
+) -> recorder::read::Recording {
+    let (live, rec) = e2e_tests::load_run(&scenario_path(), out);
+    assert_eq!(live.complete_steps, STEPS, "{log}");
+    let lockstep =
+        fleet::world::run_method(s, &d.certified(s), Method::Adrfc, STEPS, |_, _| {}).unwrap();
+    for (a, b) in live.series.robots.iter().zip(&lockstep.robots) {
+        assert_eq!(a.id, b.id);
+        for (name, x, y) in [
+            ("x", &a.x, &b.x),
+            ("y", &a.y, &b.y),
+            ("theta", &a.theta, &b.theta),
+            ("v", &a.v, &b.v),
+            ("w", &a.w, &b.w),
+        ] {
+            assert_eq!(x.len(), y.len());
+            if let Some(k) = (0..x.len()).find(|&k| x[k].to_bits() != y[k].to_bits()) {
+                panic!(
+                    "robot {} {name} differs at step {k}: live {} lockstep {}",
+                    a.id, x[k], y[k]
+                );
+            }
+        }
+    }
+    assert_eq!(live.series.e_f, lockstep.e_f);
+    rec
+}
+
+#[test]
+fn an_unsecured_stepped_run_of_peers_across_hosts_is_the_lockstep_run() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut hosts = vec![("ground", GROUND)];
+    hosts.extend(ROBOTS);
+    let lan = match Lan::new("p", &hosts) {
+        Ok(l) => l,
+        Err(e2e_tests::LanError::Unavailable(e)) => {
+            eprintln!("SKIPPED: network namespaces cannot be made here (the test needs root and iproute2): {e}");
+            return;
+        }
+        Err(e2e_tests::LanError::Failed(e)) => panic!("making the test LAN: {e}"),
+    };
+    let dir = tmp("lan-peers");
+    let s = Scenario::from_file(scenario_path()).unwrap();
+    let scenario = std::fs::canonicalize(scenario_path()).unwrap();
+    let d = design::run(&s).unwrap();
+    std::fs::write(
+        dir.join("design.json"),
+        serde_json::to_string_pretty(&d.to_json(&s, 0.0)).unwrap(),
+    )
+    .unwrap();
+    let ns = format!("peers{}", std::process::id());
+    let manifest = dir.join("lab.toml");
+    std::fs::write(&manifest, secured_or_not(&scenario, &ns, None)).unwrap();
+    let m = manifest.to_str().unwrap();
+    let mut agents: Vec<(String, Child)> = ROBOTS
+        .iter()
+        .map(|(h, _)| {
+            let log = std::fs::File::create(dir.join(format!("{h}.log"))).unwrap();
+            let c = lan
+                .command(h, &bin("fleet"))
+                .args(["up", "--manifest", m, "--host", h, "--out"])
+                .arg(dir.join(h))
+                .stdin(Stdio::null())
+                .stdout(log.try_clone().unwrap())
+                .stderr(log)
+                .spawn()
+                .unwrap();
+            ((*h).to_owned(), c)
+        })
+        .collect();
+    let ground_log = dir.join("ground.log");
+    let log = std::fs::File::create(&ground_log).unwrap();
+    let mut ground = lan
+        .command("ground", &bin("fleet"))
+        .args([
+            "up",
+            "--manifest",
+            m,
+            "--host",
+            "ground",
+            "--no-rrd",
+            "--out",
+        ])
+        .arg(dir.join("ground"))
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    let st = wait_exit(&mut ground, Duration::from_secs(600));
+    let glog = read(&ground_log);
+    assert!(st.is_some_and(|s| s.success()), "{glog}");
+    for (h, c) in agents.iter_mut() {
+        let st = wait_exit(c, Duration::from_secs(60));
+        assert!(
+            st.is_some_and(|s| s.success()),
+            "{h}: {}",
+            read(&dir.join(format!("{h}.log")))
+        );
+    }
+    equals_lockstep(&s, &d, &dir.join("ground"), &glog);
 }

@@ -185,7 +185,7 @@ fn plan(cfg: &UpConfig, s: &Scenario) -> Vec<Planned> {
     let controller_waits = |id: u16| -> Vec<String> {
         std::iter::once(format!("{id}/robot-bridge"))
             .chain(
-                neighbours(s, id)
+                s.neighbours(id)
                     .into_iter()
                     .map(|j| format!("{j}/controller")),
             )
@@ -1126,23 +1126,6 @@ fn live_table(views: &BTreeMap<u16, RobotView>, e_f: &BTreeMap<u64, f64>, ids: &
         );
     }
     o
-}
-
-/// Robot `id`'s neighbours in the scenario's graph.
-fn neighbours(s: &Scenario, id: u16) -> Vec<u16> {
-    s.fleet
-        .edges
-        .iter()
-        .filter_map(|e| {
-            if e.i.0 == id {
-                Some(e.j.0)
-            } else if e.j.0 == id {
-                Some(e.i.0)
-            } else {
-                None
-            }
-        })
-        .collect()
 }
 
 /// Where the other binaries are: next to this one.

@@ -817,24 +817,6 @@ impl Manifest {
         Ok(s)
     }
 
-    /// Robot `id`'s neighbours in the scenario's graph.
-    pub fn neighbours(&self, id: u16) -> Vec<u16> {
-        self.scenario
-            .fleet
-            .edges
-            .iter()
-            .filter_map(|e| {
-                if e.i.0 == id {
-                    Some(e.j.0)
-                } else if e.j.0 == id {
-                    Some(e.i.0)
-                } else {
-                    None
-                }
-            })
-            .collect()
-    }
-
     /// The router's access-control policy (Zenoh's `access_control` section): everything is
     /// denied but what each certificate's role needs.
     ///
@@ -928,7 +910,8 @@ impl Manifest {
                     publish.sort();
                     let read = std::iter::once(r(&sys, "pose"))
                         .chain(
-                            self.neighbours(robot)
+                            self.scenario
+                                .neighbours(robot)
                                 .into_iter()
                                 .map(|j| r(&j.to_string(), "plan")),
                         )

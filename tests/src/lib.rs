@@ -233,3 +233,28 @@ impl Drop for Lan {
         }
     }
 }
+
+/// Asserts that a live run's series is the lockstep run's bit for bit: x, y, theta, v and w of
+/// every robot at every step, and E_f.
+pub fn assert_bit_for_bit(live: &fleet::world::Series, lockstep: &fleet::world::Series) {
+    assert_eq!(live.robots.len(), lockstep.robots.len());
+    for (a, b) in live.robots.iter().zip(&lockstep.robots) {
+        assert_eq!(a.id, b.id);
+        for (name, x, y) in [
+            ("x", &a.x, &b.x),
+            ("y", &a.y, &b.y),
+            ("theta", &a.theta, &b.theta),
+            ("v", &a.v, &b.v),
+            ("w", &a.w, &b.w),
+        ] {
+            assert_eq!(x.len(), y.len());
+            if let Some(k) = (0..x.len()).find(|&k| x[k].to_bits() != y[k].to_bits()) {
+                panic!(
+                    "robot {} {name} differs at step {k}: live {} lockstep {}",
+                    a.id, x[k], y[k]
+                );
+            }
+        }
+    }
+    assert_eq!(live.e_f, lockstep.e_f);
+}

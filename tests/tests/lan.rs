@@ -85,6 +85,22 @@ components = [
     t
 }
 
+/// `fleet up --manifest M --host H` in host H's namespace, its output in `<dir>/<H>.log` and its
+/// own in `<dir>/<H>/`.
+fn fleet_up_on(lan: &Lan, dir: &Path, manifest: &str, host: &str, extra: &[&str]) -> Child {
+    let log = std::fs::File::create(dir.join(format!("{host}.log"))).unwrap();
+    lan.command(host, &bin("fleet"))
+        .args(["up", "--manifest", manifest, "--host", host])
+        .args(extra)
+        .arg("--out")
+        .arg(dir.join(host))
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .unwrap()
+}
+
 fn wait_exit(c: &mut Child, within: Duration) -> Option<std::process::ExitStatus> {
     let until = Instant::now() + within;
     while Instant::now() < until {
@@ -216,41 +232,16 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
 
     // One `fleet up` per host: robots 1 to 3 first (they wait for the router), then the
     // ground; robot 4 only after the doctor has looked.
-    let agent = |h: &str| {
-        let log = std::fs::File::create(dir.join(format!("{h}.log"))).unwrap();
-        let c = lan
-            .command(h, &bin("fleet"))
-            .args(["up", "--manifest", m, "--host", h, "--out"])
-            .arg(dir.join(h))
-            .stdin(Stdio::null())
-            .stdout(log.try_clone().unwrap())
-            .stderr(log)
-            .spawn()
-            .unwrap();
-        (h.to_owned(), c)
-    };
+    let agent = |h: &str| (h.to_owned(), fleet_up_on(&lan, &dir, m, h, &[]));
     let mut agents: Vec<(String, Child)> = ROBOTS[..3].iter().map(|(h, _)| agent(h)).collect();
     let ground_log = dir.join("ground.log");
-    let log = std::fs::File::create(&ground_log).unwrap();
-    let mut ground = lan
-        .command("ground", &bin("fleet"))
-        .args([
-            "up",
-            "--manifest",
-            m,
-            "--host",
-            "ground",
-            "--no-rrd",
-            "--go-timeout",
-            "300",
-            "--out",
-        ])
-        .arg(dir.join("ground"))
-        .stdin(Stdio::null())
-        .stdout(log.try_clone().unwrap())
-        .stderr(log)
-        .spawn()
-        .unwrap();
+    let mut ground = fleet_up_on(
+        &lan,
+        &dir,
+        m,
+        "ground",
+        &["--no-rrd", "--go-timeout", "300"],
+    );
 
     // An intruder with a self-signed certificate (and a controller's name) cannot join.
     let now = interfaces::manifest::unix_now();
@@ -408,25 +399,7 @@ fn equals_lockstep(
     assert_eq!(live.complete_steps, STEPS, "{log}");
     let lockstep =
         fleet::world::run_method(s, &d.certified(s), Method::Adrfc, STEPS, |_, _| {}).unwrap();
-    for (a, b) in live.series.robots.iter().zip(&lockstep.robots) {
-        assert_eq!(a.id, b.id);
-        for (name, x, y) in [
-            ("x", &a.x, &b.x),
-            ("y", &a.y, &b.y),
-            ("theta", &a.theta, &b.theta),
-            ("v", &a.v, &b.v),
-            ("w", &a.w, &b.w),
-        ] {
-            assert_eq!(x.len(), y.len());
-            if let Some(k) = (0..x.len()).find(|&k| x[k].to_bits() != y[k].to_bits()) {
-                panic!(
-                    "robot {} {name} differs at step {k}: live {} lockstep {}",
-                    a.id, x[k], y[k]
-                );
-            }
-        }
-    }
-    assert_eq!(live.series.e_f, lockstep.e_f);
+    e2e_tests::assert_bit_for_bit(&live.series, &lockstep);
     rec
 }
 
@@ -458,39 +431,10 @@ fn an_unsecured_stepped_run_of_peers_across_hosts_is_the_lockstep_run() {
     let m = manifest.to_str().unwrap();
     let mut agents: Vec<(String, Child)> = ROBOTS
         .iter()
-        .map(|(h, _)| {
-            let log = std::fs::File::create(dir.join(format!("{h}.log"))).unwrap();
-            let c = lan
-                .command(h, &bin("fleet"))
-                .args(["up", "--manifest", m, "--host", h, "--out"])
-                .arg(dir.join(h))
-                .stdin(Stdio::null())
-                .stdout(log.try_clone().unwrap())
-                .stderr(log)
-                .spawn()
-                .unwrap();
-            ((*h).to_owned(), c)
-        })
+        .map(|(h, _)| ((*h).to_owned(), fleet_up_on(&lan, &dir, m, h, &[])))
         .collect();
     let ground_log = dir.join("ground.log");
-    let log = std::fs::File::create(&ground_log).unwrap();
-    let mut ground = lan
-        .command("ground", &bin("fleet"))
-        .args([
-            "up",
-            "--manifest",
-            m,
-            "--host",
-            "ground",
-            "--no-rrd",
-            "--out",
-        ])
-        .arg(dir.join("ground"))
-        .stdin(Stdio::null())
-        .stdout(log.try_clone().unwrap())
-        .stderr(log)
-        .spawn()
-        .unwrap();
+    let mut ground = fleet_up_on(&lan, &dir, m, "ground", &["--no-rrd"]);
     let st = wait_exit(&mut ground, Duration::from_secs(600));
     let glog = read(&ground_log);
     assert!(st.is_some_and(|s| s.success()), "{glog}");

@@ -96,25 +96,7 @@ fn a_stepped_live_run_is_the_lockstep_run_bit_for_bit() {
     let s = scenario();
     let d = design::run(&s).unwrap().certified(&s);
     let lockstep = fleet::world::run_method(&s, &d, Method::Adrfc, steps, |_, _| {}).unwrap();
-    for (a, b) in live.series.robots.iter().zip(&lockstep.robots) {
-        assert_eq!(a.id, b.id);
-        for (name, x, y) in [
-            ("x", &a.x, &b.x),
-            ("y", &a.y, &b.y),
-            ("theta", &a.theta, &b.theta),
-            ("v", &a.v, &b.v),
-            ("w", &a.w, &b.w),
-        ] {
-            assert_eq!(x.len(), y.len());
-            if let Some(k) = (0..x.len()).find(|&k| x[k].to_bits() != y[k].to_bits()) {
-                panic!(
-                    "robot {} {name} differs at step {k}: live {} lockstep {}",
-                    a.id, x[k], y[k]
-                );
-            }
-        }
-    }
-    assert_eq!(live.series.e_f, lockstep.e_f);
+    e2e_tests::assert_bit_for_bit(&live.series, &lockstep);
     // The live recording re-simulates exactly, like a lockstep one.
     let o = Process::new(bin("fleet"))
         .arg("resim")

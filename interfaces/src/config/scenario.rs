@@ -47,6 +47,25 @@ pub struct Scenario {
     pub faults: Faults,
 }
 
+impl Scenario {
+    /// Robot `id`'s neighbours in the communication graph (`fleet.edges`), in edge order.
+    pub fn neighbours(&self, id: u16) -> Vec<u16> {
+        self.fleet
+            .edges
+            .iter()
+            .filter_map(|e| {
+                if e.i.0 == id {
+                    Some(e.j.0)
+                } else if e.j.0 == id {
+                    Some(e.i.0)
+                } else {
+                    None
+                }
+            })
+            .collect()
+    }
+}
+
 fn is_default<T: Default + PartialEq>(x: &T) -> bool {
     *x == T::default()
 }

@@ -38,21 +38,23 @@ enum Command {
         /// Robot id (as in the scenario's [[robots]]).
         #[arg(long)]
         robot: u16,
-        /// Scenario file (TOML).
+        /// Scenario file (TOML); default: the manifest's.
+        #[arg(long, required_unless_present = "manifest")]
+        scenario: Option<PathBuf>,
+        /// The design.json that `design` wrote for this scenario; default: the manifest's.
+        #[arg(long, required_unless_present = "manifest")]
+        design: Option<PathBuf>,
+        /// Method of Table I (ADRFC, CM1..CM6); default ADRFC, or the manifest's.
         #[arg(long)]
-        scenario: PathBuf,
-        /// The design.json that `design` wrote for this scenario.
+        method: Option<String>,
+        /// stepped (simulated time: waits for every neighbour, deterministic) or realtime;
+        /// default realtime, or the manifest's.
         #[arg(long)]
-        design: PathBuf,
-        /// Method of Table I (ADRFC, CM1..CM6).
-        #[arg(long, default_value = "ADRFC")]
-        method: String,
-        /// stepped (simulated time: waits for every neighbour, deterministic) or realtime.
-        #[arg(long, default_value = "realtime")]
-        clock: Clock,
-        /// Real time: each step's deadline, as a fraction of Ts after its frame's stamp.
-        #[arg(long, default_value_t = 0.8)]
-        deadline: f64,
+        clock: Option<Clock>,
+        /// Real time: each step's deadline, as a fraction of Ts after its frame's stamp;
+        /// default 0.8, or the manifest entry's `deadline`.
+        #[arg(long)]
+        deadline: Option<f64>,
         /// A command is valid for this many samples after its frame's stamp.
         #[arg(long, default_value_t = 2.0)]
         validity: f64,
@@ -85,6 +87,46 @@ fn main() -> ExitCode {
             pose_timeout,
             net,
         } => {
+            // What the command line does not give comes from the manifest (if any).
+            let manifest = match net.manifest() {
+                Ok(m) => m,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let entry = manifest.as_ref().and_then(|m| {
+                m.find(&interfaces::manifest::Identity {
+                    component: interfaces::Component::Controller,
+                    system: robot.to_string(),
+                })
+                .map(|(_, c)| c.clone())
+            });
+            let (scenario, design) = match (scenario, design, &manifest) {
+                (Some(s), Some(d), _) => (s, d),
+                (s, d, Some(m)) => match d.or(m.design.clone()) {
+                    Some(d) => (s.unwrap_or(m.scenario_file.clone()), d),
+                    None => {
+                        eprintln!("error: {}: no `design`: give --design", m.file.display());
+                        return ExitCode::from(2);
+                    }
+                },
+                _ => unreachable!("clap requires --scenario and --design without --manifest"),
+            };
+            let method = method
+                .or(manifest.as_ref().map(|m| m.method.name().to_owned()))
+                .unwrap_or_else(|| "ADRFC".to_owned());
+            let clock = clock
+                .or(manifest.as_ref().map(|m| m.clock))
+                .unwrap_or(Clock::Realtime);
+            let deadline = deadline
+                .or(match entry {
+                    Some(interfaces::manifest::ComponentSpec::Controller { deadline, .. }) => {
+                        deadline
+                    }
+                    _ => None,
+                })
+                .unwrap_or(0.8);
             let s = match Scenario::from_file(&scenario) {
                 Ok(s) => s,
                 Err(e) => {

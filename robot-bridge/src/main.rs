@@ -60,8 +60,10 @@ enum Command {
         /// Robot id.
         #[arg(long)]
         robot: u16,
-        /// Serial device of the Kobuki (e.g. /dev/kobuki, or a sim-kobuki link).
-        #[arg(long, conflicts_with = "sim", required_unless_present = "sim")]
+        /// Serial device of the Kobuki (e.g. /dev/kobuki, or a sim-kobuki link). With
+        /// --manifest and neither --port nor --sim: the entry's `serial`, or a simulated base
+        /// in the manifest's scenario and clock.
+        #[arg(long, conflicts_with = "sim", required_unless_present_any = ["sim", "manifest"])]
         port: Option<String>,
         /// Drive the simulated plant directly instead of a serial base.
         #[arg(long)]
@@ -72,9 +74,9 @@ enum Command {
         #[arg(long, requires = "sim")]
         scenario: Option<PathBuf>,
         /// With --sim: stepped (one sample of Ts per command, for `fleet up --clock stepped`)
-        /// or realtime.
-        #[arg(long, default_value = "realtime", requires = "sim")]
-        clock: Clock,
+        /// or realtime (the default).
+        #[arg(long, requires = "sim")]
+        clock: Option<Clock>,
         /// Angular-velocity disturbance of the simulated plant without a scenario (rad/s).
         #[arg(
             long,
@@ -91,9 +93,10 @@ enum Command {
         /// Angular velocity limit (rad/s); default pi, or the scenario's.
         #[arg(long)]
         w_max: Option<f64>,
-        /// Stop the base when no valid command arrived for this long (s).
-        #[arg(long, default_value_t = 0.2)]
-        cmd_timeout: f64,
+        /// Stop the base when no valid command arrived for this long (s); default 0.2, or the
+        /// manifest entry's `cmd_timeout`.
+        #[arg(long)]
+        cmd_timeout: Option<f64>,
         /// Start armed. Without it the base moves only after `fleet arm` (or `fleet up`).
         #[arg(long)]
         armed: bool,
@@ -226,6 +229,36 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             use std::sync::atomic::AtomicBool;
             use std::sync::Arc;
             let id = interfaces::RobotId(robot);
+            // What the command line does not give comes from the manifest (if any).
+            let manifest = net.manifest().map_err(anyhow::Error::msg)?;
+            let (serial, entry_timeout) = match manifest.as_ref().and_then(|m| {
+                m.find(&interfaces::manifest::Identity {
+                    component: interfaces::Component::RobotBridge,
+                    system: robot.to_string(),
+                })
+            }) {
+                Some((
+                    _,
+                    interfaces::manifest::ComponentSpec::RobotBridge {
+                        serial,
+                        cmd_timeout,
+                        ..
+                    },
+                )) => (serial.clone(), *cmd_timeout),
+                _ => (None, None),
+            };
+            let (port, sim, scenario, clock) = match (&manifest, port.is_none() && !sim) {
+                (Some(_), true) if serial.is_some() => (serial, false, None, None),
+                (Some(m), true) => (
+                    None,
+                    true,
+                    scenario.or(Some(m.scenario_file.clone())),
+                    clock.or(Some(m.clock)),
+                ),
+                _ => (port, sim, scenario, clock),
+            };
+            let clock = clock.unwrap_or(Clock::Realtime);
+            let cmd_timeout = cmd_timeout.or(entry_timeout).unwrap_or(0.2);
             let scenario = scenario
                 .map(|p| {
                     interfaces::config::Scenario::from_file(&p).map_err(|e| anyhow::anyhow!("{e}"))

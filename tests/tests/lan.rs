@@ -3,7 +3,8 @@
 //! veth pairs on a private bridge. Certificates come from `fleet certs`, each host runs
 //! `fleet up --manifest lab.toml --host NAME`, security is on (TLS with mutual authentication
 //! and the router's access-control policy). The stepped run equals the lockstep run bit for
-//! bit; an intruder with a self-signed certificate cannot join; one with another component's
+//! bit (robot 4's bridge and controller started by hand with only `--manifest`); an intruder
+//! with a self-signed certificate cannot join; one with another component's
 //! certificate joins but neither moves a base nor reads a plan; a component given another
 //! role's certificate refuses to start, and `fleet doctor` says why. The same hosts with the
 //! peers topology, unsecured, also give the lockstep run bit for bit.
@@ -335,7 +336,23 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
         assert!(doc.contains(&format!("host {h}'s clock is")), "{h}: {doc}");
     }
     assert!(doc.contains("host robot4: no heartbeat"), "{doc}");
-    agents.push(agent("robot4"));
+    // Robot 4's components are started by hand, with nothing but the manifest (README: "A
+    // component started by hand takes its settings from the manifest").
+    let by_hand: Vec<(String, Child)> = ["controller", "robot-bridge"]
+        .iter()
+        .map(|b| {
+            let log = std::fs::File::create(dir.join(format!("robot4-{b}.log"))).unwrap();
+            let c = lan
+                .command("robot4", &bin(b))
+                .args(["run", "--robot", "4", "--manifest", m])
+                .stdin(Stdio::null())
+                .stdout(log.try_clone().unwrap())
+                .stderr(log)
+                .spawn()
+                .unwrap();
+            ((*b).to_owned(), c)
+        })
+        .collect();
 
     let st = wait_exit(&mut ground, Duration::from_secs(600));
     let glog = read(&ground_log);
@@ -346,6 +363,18 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
             st.is_some_and(|s| s.success()),
             "{h}: {}",
             read(&dir.join(format!("{h}.log")))
+        );
+    }
+    for (b, mut c) in by_hand {
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(c.id() as i32),
+            nix::sys::signal::Signal::SIGINT,
+        );
+        let st = wait_exit(&mut c, Duration::from_secs(30));
+        assert!(
+            st.is_some(),
+            "robot 4's {b} did not stop: {}",
+            read(&dir.join(format!("robot4-{b}.log")))
         );
     }
     let _ = thief.kill();

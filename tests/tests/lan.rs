@@ -86,9 +86,41 @@ components = [
     t
 }
 
+/// A process of the test, stopped when the test ends early (an assertion failed): SIGINT
+/// first, so that a `fleet up` stops what it started, then SIGKILL after 10 s.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(self.0.id() as i32),
+                nix::sys::signal::Signal::SIGINT,
+            );
+            if wait_exit(&mut self.0, Duration::from_secs(10)).is_none() {
+                let _ = self.0.kill();
+            }
+        }
+        let _ = self.0.wait();
+    }
+}
+
+impl std::ops::Deref for Proc {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Proc {
+    fn deref_mut(&mut self) -> &mut Child {
+        &mut self.0
+    }
+}
+
 /// `fleet up --manifest M --host H` in host H's namespace, its output in `<dir>/<H>.log` and its
 /// own in `<dir>/<H>/`.
-fn fleet_up_on(lan: &Lan, dir: &Path, manifest: &str, host: &str, extra: &[&str]) -> Child {
+fn fleet_up_on(lan: &Lan, dir: &Path, manifest: &str, host: &str, extra: &[&str]) -> Proc {
     let log = std::fs::File::create(dir.join(format!("{host}.log"))).unwrap();
     lan.command(host, &bin("fleet"))
         .args(["up", "--manifest", manifest, "--host", host])
@@ -99,6 +131,7 @@ fn fleet_up_on(lan: &Lan, dir: &Path, manifest: &str, host: &str, extra: &[&str]
         .stdout(log.try_clone().unwrap())
         .stderr(log)
         .spawn()
+        .map(Proc)
         .unwrap()
 }
 
@@ -234,7 +267,7 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
     // One `fleet up` per host: robots 1 to 3 first (they wait for the router), then the
     // ground; robot 4 only after the doctor has looked.
     let agent = |h: &str| (h.to_owned(), fleet_up_on(&lan, &dir, m, h, &[]));
-    let mut agents: Vec<(String, Child)> = ROBOTS[..3].iter().map(|(h, _)| agent(h)).collect();
+    let mut agents: Vec<(String, Proc)> = ROBOTS[..3].iter().map(|(h, _)| agent(h)).collect();
     let ground_log = dir.join("ground.log");
     let mut ground = fleet_up_on(
         &lan,
@@ -274,6 +307,7 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
+        .map(Proc)
         .unwrap();
 
     // The doctor, from robot 1's host, while the launcher waits for robot 4's host: robot 4's
@@ -338,7 +372,7 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
     assert!(doc.contains("host robot4: no heartbeat"), "{doc}");
     // Robot 4's components are started by hand, with nothing but the manifest (README: "A
     // component started by hand takes its settings from the manifest").
-    let by_hand: Vec<(String, Child)> = ["controller", "robot-bridge"]
+    let by_hand: Vec<(String, Proc)> = ["controller", "robot-bridge"]
         .iter()
         .map(|b| {
             let log = std::fs::File::create(dir.join(format!("robot4-{b}.log"))).unwrap();
@@ -349,6 +383,7 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
                 .stdout(log.try_clone().unwrap())
                 .stderr(log)
                 .spawn()
+                .map(Proc)
                 .unwrap();
             ((*b).to_owned(), c)
         })
@@ -458,7 +493,7 @@ fn an_unsecured_stepped_run_of_peers_across_hosts_is_the_lockstep_run() {
     let manifest = dir.join("lab.toml");
     std::fs::write(&manifest, secured_or_not(&scenario, &ns, None)).unwrap();
     let m = manifest.to_str().unwrap();
-    let mut agents: Vec<(String, Child)> = ROBOTS
+    let mut agents: Vec<(String, Proc)> = ROBOTS
         .iter()
         .map(|(h, _)| ((*h).to_owned(), fleet_up_on(&lan, &dir, m, h, &[])))
         .collect();
@@ -476,4 +511,41 @@ fn an_unsecured_stepped_run_of_peers_across_hosts_is_the_lockstep_run() {
         );
     }
     equals_lockstep(&s, &d, &dir.join("ground"), &glog);
+}
+
+#[test]
+fn the_secured_manifest_runs_on_one_machine_without_a_host() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tmp("lan-one");
+    let s = Scenario::from_file(scenario_path()).unwrap();
+    let scenario = std::fs::canonicalize(scenario_path()).unwrap();
+    let d = design::run(&s).unwrap();
+    std::fs::write(
+        dir.join("design.json"),
+        serde_json::to_string_pretty(&d.to_json(&s, 0.0)).unwrap(),
+    )
+    .unwrap();
+    // The test LAN's manifest, on a port of this test's own on loopback.
+    let port = e2e_tests::Net::new("lan-one").port;
+    let ns = format!("one{}", std::process::id());
+    let manifest = dir.join("lab.toml");
+    std::fs::write(
+        &manifest,
+        manifest_text(&scenario, &ns, "certs").replace("port = 7447", &format!("port = {port}")),
+    )
+    .unwrap();
+    let m = manifest.to_str().unwrap();
+    let o = std::process::Command::new(bin("fleet"))
+        .args(["certs", "--manifest", m])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = std::process::Command::new(bin("fleet"))
+        .args(["up", "--manifest", m, "--no-rrd", "--out"])
+        .arg(dir.join("out"))
+        .output()
+        .unwrap();
+    let log = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{log}");
+    equals_lockstep(&s, &d, &dir.join("out"), &log);
 }

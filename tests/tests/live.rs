@@ -129,8 +129,11 @@ fn a_real_time_live_run_gathers_and_stays_below_the_threshold() {
     // Real time is not deterministic, and from some starts the method holds a robot in the
     // fallback far from its virtual robot (README, "Monte Carlo": 8.5 % of random starts for
     // ADRFC). A first run that ends exactly so (every component alive, every step run, robots
-    // in the fallback at the end, E_f above the threshold) is allowed once, and said; the next
-    // run must gather. Any other failure fails at once.
+    // in the fallback at the end, E_f above the threshold) is allowed once, and said; so is a
+    // first run that gathers only after REALTIME_CONVERGED_BY (seen in CI on 2026-12-21 at step
+    // 397, on a machine building twice as slowly as the day before: stalls of the whole
+    // machine send the formation a longer way, README "The live stack"). The next run must
+    // gather by then. Any other failure fails at once.
     for attempt in 1..=2 {
         let net = Net::new(&format!("realtime{attempt}"));
         let out = tmp(&format!("realtime{attempt}"));
@@ -149,6 +152,14 @@ fn a_real_time_live_run_gathers_and_stays_below_the_threshold() {
         if attempt == 1 && only_unconverged {
             eprintln!(
                 "real time: the first run did not gather (a robot held in the fallback); once more"
+            );
+            continue;
+        }
+        let late = r.below_from_at.is_some_and(|at| at > REALTIME_CONVERGED_BY);
+        if attempt == 1 && o.status.success() && late {
+            eprintln!(
+                "real time: the first run gathered only from step {:?}; once more",
+                r.below_from_at
             );
             continue;
         }

@@ -135,6 +135,54 @@ fn fleet_up_on(lan: &Lan, dir: &Path, manifest: &str, host: &str, extra: &[&str]
         .unwrap()
 }
 
+/// The test LAN, or None (said) where namespaces cannot be made.
+fn lan_or_skip(tag: &str, hosts: &[(&str, &str)]) -> Option<Lan> {
+    match Lan::new(tag, hosts) {
+        Ok(l) => Some(l),
+        Err(e2e_tests::LanError::Unavailable(e)) => {
+            eprintln!("SKIPPED: network namespaces cannot be made here (the test needs root and iproute2): {e}");
+            None
+        }
+        Err(e2e_tests::LanError::Failed(e)) => panic!("making the test LAN: {e}"),
+    }
+}
+
+/// The paper scenario, its path, and its design, written to `<dir>/design.json` (the test
+/// manifests' `design`).
+fn design_into(dir: &Path) -> (Scenario, std::path::PathBuf, design::Design) {
+    let s = Scenario::from_file(scenario_path()).unwrap();
+    let scenario = std::fs::canonicalize(scenario_path()).unwrap();
+    let d = design::run(&s).unwrap();
+    std::fs::write(
+        dir.join("design.json"),
+        serde_json::to_string_pretty(&d.to_json(&s, 0.0)).unwrap(),
+    )
+    .unwrap();
+    (s, scenario, d)
+}
+
+/// Waits for the launcher, then for every host agent, and asserts that each exited 0; returns
+/// the launcher's log.
+fn all_hosts_end_well(
+    dir: &Path,
+    ground: &mut Proc,
+    ground_log: &Path,
+    agents: &mut [(String, Proc)],
+) -> String {
+    let st = wait_exit(ground, Duration::from_secs(600));
+    let glog = read(ground_log);
+    assert!(st.is_some_and(|s| s.success()), "{glog}");
+    for (h, c) in agents.iter_mut() {
+        let st = wait_exit(c, Duration::from_secs(60));
+        assert!(
+            st.is_some_and(|s| s.success()),
+            "{h}: {}",
+            read(&dir.join(format!("{h}.log")))
+        );
+    }
+    glog
+}
+
 fn wait_exit(c: &mut Child, within: Duration) -> Option<std::process::ExitStatus> {
     let until = Instant::now() + within;
     while Instant::now() < until {
@@ -159,23 +207,11 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
     let mut hosts = vec![("ground", GROUND)];
     hosts.extend(ROBOTS);
     hosts.push(("intruder", INTRUDER));
-    let lan = match Lan::new("s", &hosts) {
-        Ok(l) => l,
-        Err(e2e_tests::LanError::Unavailable(e)) => {
-            eprintln!("SKIPPED: network namespaces cannot be made here (the test needs root and iproute2): {e}");
-            return;
-        }
-        Err(e2e_tests::LanError::Failed(e)) => panic!("making the test LAN: {e}"),
+    let Some(lan) = lan_or_skip("s", &hosts) else {
+        return;
     };
     let dir = tmp("lan");
-    let s = Scenario::from_file(scenario_path()).unwrap();
-    let scenario = std::fs::canonicalize(scenario_path()).unwrap();
-    let d = design::run(&s).unwrap();
-    std::fs::write(
-        dir.join("design.json"),
-        serde_json::to_string_pretty(&d.to_json(&s, 0.0)).unwrap(),
-    )
-    .unwrap();
+    let (s, scenario, d) = design_into(&dir);
     let ns = format!("lan{}", std::process::id());
     let manifest = dir.join("lab.toml");
     std::fs::write(&manifest, manifest_text(&scenario, &ns, "certs")).unwrap();
@@ -389,17 +425,7 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
         })
         .collect();
 
-    let st = wait_exit(&mut ground, Duration::from_secs(600));
-    let glog = read(&ground_log);
-    assert!(st.is_some_and(|s| s.success()), "{glog}");
-    for (h, c) in agents.iter_mut() {
-        let st = wait_exit(c, Duration::from_secs(60));
-        assert!(
-            st.is_some_and(|s| s.success()),
-            "{h}: {}",
-            read(&dir.join(format!("{h}.log")))
-        );
-    }
+    let glog = all_hosts_end_well(&dir, &mut ground, &ground_log, &mut agents);
     for (b, mut c) in by_hand {
         let _ = nix::sys::signal::kill(
             nix::unistd::Pid::from_raw(c.id() as i32),
@@ -472,23 +498,11 @@ fn an_unsecured_stepped_run_of_peers_across_hosts_is_the_lockstep_run() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut hosts = vec![("ground", GROUND)];
     hosts.extend(ROBOTS);
-    let lan = match Lan::new("p", &hosts) {
-        Ok(l) => l,
-        Err(e2e_tests::LanError::Unavailable(e)) => {
-            eprintln!("SKIPPED: network namespaces cannot be made here (the test needs root and iproute2): {e}");
-            return;
-        }
-        Err(e2e_tests::LanError::Failed(e)) => panic!("making the test LAN: {e}"),
+    let Some(lan) = lan_or_skip("p", &hosts) else {
+        return;
     };
     let dir = tmp("lan-peers");
-    let s = Scenario::from_file(scenario_path()).unwrap();
-    let scenario = std::fs::canonicalize(scenario_path()).unwrap();
-    let d = design::run(&s).unwrap();
-    std::fs::write(
-        dir.join("design.json"),
-        serde_json::to_string_pretty(&d.to_json(&s, 0.0)).unwrap(),
-    )
-    .unwrap();
+    let (s, scenario, d) = design_into(&dir);
     let ns = format!("peers{}", std::process::id());
     let manifest = dir.join("lab.toml");
     std::fs::write(&manifest, secured_or_not(&scenario, &ns, None)).unwrap();
@@ -499,17 +513,7 @@ fn an_unsecured_stepped_run_of_peers_across_hosts_is_the_lockstep_run() {
         .collect();
     let ground_log = dir.join("ground.log");
     let mut ground = fleet_up_on(&lan, &dir, m, "ground", &["--no-rrd"]);
-    let st = wait_exit(&mut ground, Duration::from_secs(600));
-    let glog = read(&ground_log);
-    assert!(st.is_some_and(|s| s.success()), "{glog}");
-    for (h, c) in agents.iter_mut() {
-        let st = wait_exit(c, Duration::from_secs(60));
-        assert!(
-            st.is_some_and(|s| s.success()),
-            "{h}: {}",
-            read(&dir.join(format!("{h}.log")))
-        );
-    }
+    let glog = all_hosts_end_well(&dir, &mut ground, &ground_log, &mut agents);
     equals_lockstep(&s, &d, &dir.join("ground"), &glog);
 }
 
@@ -517,14 +521,7 @@ fn an_unsecured_stepped_run_of_peers_across_hosts_is_the_lockstep_run() {
 fn the_secured_manifest_runs_on_one_machine_without_a_host() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tmp("lan-one");
-    let s = Scenario::from_file(scenario_path()).unwrap();
-    let scenario = std::fs::canonicalize(scenario_path()).unwrap();
-    let d = design::run(&s).unwrap();
-    std::fs::write(
-        dir.join("design.json"),
-        serde_json::to_string_pretty(&d.to_json(&s, 0.0)).unwrap(),
-    )
-    .unwrap();
+    let (s, scenario, d) = design_into(&dir);
     // The test LAN's manifest, on a port of this test's own on loopback.
     let port = e2e_tests::Net::new("lan-one").port;
     let ns = format!("one{}", std::process::id());

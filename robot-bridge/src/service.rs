@@ -3,8 +3,9 @@
 //! refused or watchdog event on `event`. Bases start disarmed: `<ns>/fleet/arm` arms
 //! them, `<ns>/fleet/estop` stops them and latches. A heartbeat and a status every second, and
 //! a state change whenever the state machine moves, all from the loop that drives the base. Runs
-//! on Zenoh's synchronous API from a plain thread at 50 Hz, or, with the stepped clock
-//! ([`run_stepped`]), one sample per command.
+//! on Zenoh's synchronous API from a plain thread at 50 Hz (a simulated base: a whole number of
+//! ticks per sample, [`sim_tick`]), or, with the stepped clock ([`run_stepped`]), one sample per
+//! command.
 
 use crate::bridge::{BridgeConfig, BridgeCore, FleetOrder, OrderGate, Report};
 use crate::serial::{LinkEvent, SerialHost};
@@ -354,7 +355,10 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
         .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
     let mut core = BridgeCore::new(cfg.bridge);
     let start = Instant::now();
-    let mut pacer = crate::pace::Pacer::new(Duration::from_millis(20));
+    let mut pacer = crate::pace::Pacer::new(match &base {
+        Base::Sim(plant) => sim_tick(plant.ts()),
+        Base::Serial(_) => SERIAL_TICK,
+    });
     let mut last = Instant::now();
     let mut frame = 0u64;
     while !stop.load(Ordering::Relaxed) && cfg.duration.is_none_or(|d| start.elapsed() < d) {
@@ -395,6 +399,10 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
                     Some(k) if v != 0.0 || w != 0.0 => plant.f_d(k),
                     _ => 0.0,
                 };
+                // Named choice: the command read at a tick drives the plant over the tick just
+                // ended, so a command acts up to a tick before it arrived. A hold from each
+                // command's arrival (tried 2026-12-22) adds that latency, and real-time runs
+                // chattered more often with it (README, "The live stack").
                 plant.advance(dt, v, w, f_d);
                 let p = plant.pose();
                 let odom = (!down).then(|| Odom {
@@ -488,6 +496,22 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
 
 /// The Kobuki firmware stops the wheels this long after the last Base Control (s).
 const FIRMWARE_TIMEOUT: f64 = 5.0;
+
+/// The serial loop's period: the Kobuki's 50 Hz feedback.
+const SERIAL_TICK: Duration = Duration::from_millis(20);
+
+/// The simulated base's loop period in real time: the whole fraction of Ts nearest to the
+/// Kobuki's 20 ms from below (Ts / 3 = 16.7 ms for Ts = 0.05 s). A named choice: at 20 ms
+/// against 20 frames a second (2.5 ticks a frame) a command was held alternately for two and
+/// three ticks (40 and 60 ms) and the camera's truth alternated between two ages, a
+/// period-2 excitation that locked neighbouring robots into a chattering cycle (speed at
+/// v_max every other step) in some real-time runs (README, "The live stack"). With whole
+/// ticks per sample, commands that arrive at the same point of their samples are each held for
+/// Ts, and every truth has the same age.
+pub fn sim_tick(ts: f64) -> Duration {
+    let ticks = (ts / SERIAL_TICK.as_secs_f64()).ceil().max(1.0);
+    Duration::from_secs_f64(ts / ticks)
+}
 
 /// A simulated base at the origin with a constant angular-velocity disturbance (rad/s) and
 /// samples of 0.05 s.
@@ -593,4 +617,21 @@ pub fn run_stepped(
     let _ = token.undeclare().wait();
     let _ = session.close().wait();
     Ok(events)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_simulated_tick_is_the_largest_whole_fraction_of_ts_within_the_kobukis_20_ms() {
+        for ts in [0.01, 0.02, 0.025, 0.04, 0.05, 0.06, 0.1, 0.333] {
+            // Brute force: the fewest ticks per sample that are no longer than 20 ms.
+            let n = (1..1000).find(|n| ts / *n as f64 <= 0.02 + 1e-12).unwrap();
+            let tick = sim_tick(ts).as_secs_f64();
+            assert!((tick - ts / n as f64).abs() < 1e-9, "Ts {ts}: {tick} s");
+            assert!(((ts / tick) - (ts / tick).round()).abs() < 1e-6, "Ts {ts}");
+        }
+        assert_eq!(sim_tick(0.05).as_micros(), 16_666);
+    }
 }

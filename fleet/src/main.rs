@@ -103,7 +103,8 @@ enum Command {
         #[arg(long, default_value_t = 30.0)]
         go_timeout: f64,
         /// The bridges' watchdog (s): a base stops when no valid command arrived for this long.
-        /// With the bridges' 50 Hz loop a dead controller's base stops within it plus 20 ms;
+        /// With the bridges' loop (50 Hz, a simulated base three ticks per Ts) a dead
+        /// controller's base stops within it plus 20 ms;
         /// commands come every Ts = 0.05 s, so 0.12 s is two missed in a row.
         #[arg(long, default_value_t = 0.12)]
         cmd_timeout: f64,

@@ -807,11 +807,11 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
     let mut reported_lost: BTreeSet<String> = BTreeSet::new();
     let mut gone_since: BTreeMap<String, Instant> = BTreeMap::new();
     let ts = s.sampling_period.get();
-    // Real time ends by the clock, 30 s late at most. A stepped run has no pace of its own (a
+    // Real time ends by the clock (`finished`). A stepped run has no pace of its own (a
     // rendered camera in a debug build takes 0.4 s a step): it fails only when no step is made
-    // for 30 s.
-    let wall_limit = Duration::from_secs_f64(cfg.steps as f64 * ts + 30.0);
-    let stall_limit = Duration::from_secs(30);
+    // for longer than the controllers' default --stepped-timeout (30 s), so that a silent
+    // neighbour is first reported by them.
+    let stall_limit = Duration::from_secs(45);
     let mut progress = (0u64, Instant::now());
     let last_step = cfg.steps.saturating_sub(1);
     let mut interrupted = false;
@@ -971,13 +971,6 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
                 "the run made no step for {:.0} s (stalled at step {frame} of {})",
                 stall_limit.as_secs_f64(),
                 cfg.steps
-            ));
-            break;
-        }
-        if cfg.clock == Clock::Realtime && run_start.elapsed() > wall_limit {
-            dead.push(format!(
-                "the run did not reach step {last_step} within {:.0} s",
-                wall_limit.as_secs_f64()
             ));
             break;
         }

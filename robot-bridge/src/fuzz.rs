@@ -13,7 +13,7 @@ use interfaces::{Component, Header, RobotId, Sender, Stamp};
 /// Bytes of a frame: header (2), length (1), payload, checksum (1).
 const MAX_FRAME: usize = 2 + 1 + 255 + 1;
 
-/// Two cycles of the simulated base's 50 Hz stream (with its version replies): real frames.
+/// Two cycles of the simulated firmware's 50 Hz stream (with its version replies): real frames.
 fn stream_seed() -> Vec<u8> {
     let mut k = SimKobuki::new(SimConfig::default());
     let mut bytes = k.tick(0.0);

@@ -509,7 +509,8 @@ const SERIAL_TICK: Duration = Duration::from_millis(20);
 /// ticks per sample, commands that arrive at the same point of their samples are each held for
 /// Ts, and every truth has the same age.
 pub fn sim_tick(ts: f64) -> Duration {
-    let ticks = (ts / SERIAL_TICK.as_secs_f64()).ceil().max(1.0);
+    // The tolerance keeps whole multiples of 20 ms whole (0.14 / 0.02 = 7.000000000000001).
+    let ticks = (ts / SERIAL_TICK.as_secs_f64() - 1e-9).ceil().max(1.0);
     Duration::from_secs_f64(ts / ticks)
 }
 
@@ -625,7 +626,7 @@ mod tests {
 
     #[test]
     fn the_simulated_tick_is_the_largest_whole_fraction_of_ts_within_the_kobukis_20_ms() {
-        for ts in [0.01, 0.02, 0.025, 0.04, 0.05, 0.06, 0.1, 0.333] {
+        for ts in [0.01, 0.02, 0.025, 0.04, 0.05, 0.06, 0.1, 0.14, 0.28, 0.333] {
             // Brute force: the fewest ticks per sample that are no longer than 20 ms.
             let n = (1..1000).find(|n| ts / *n as f64 <= 0.02 + 1e-12).unwrap();
             let tick = sim_tick(ts).as_secs_f64();

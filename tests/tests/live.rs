@@ -131,9 +131,9 @@ fn a_real_time_live_run_gathers_and_stays_below_the_threshold() {
     // ADRFC). A first run that ends exactly so (every component alive, every step run, robots
     // in the fallback at the end, E_f above the threshold) is allowed once, and said; so is a
     // first run that gathers only after REALTIME_CONVERGED_BY (seen in CI on 2026-12-21 at step
-    // 397, on a machine building twice as slowly as the day before: stalls of the whole
-    // machine send the formation a longer way, README "The live stack"). The next run must
-    // gather by then. Any other failure fails at once.
+    // 397, on a machine with several times the usual latency: neighbours held in a period-2
+    // cycle at the speed limit, README "Real time and latency"). The next run must gather by
+    // then. Any other failure fails at once.
     for attempt in 1..=2 {
         let net = Net::new(&format!("realtime{attempt}"));
         let out = tmp(&format!("realtime{attempt}"));

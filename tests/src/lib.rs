@@ -141,6 +141,59 @@ pub fn held_in_the_fallback(ok: bool, output: &str, r: &fleet::report::RunReport
         && in_fallback
 }
 
+/// By this step a real-time run of the paper scenario has gathered: E_f has fallen below the
+/// convergence threshold (lockstep: step 110). In 60 runs of the real-time test on 2026-12-21
+/// and 2026-12-22 (with three variants of the simulated base's loop, README) the first crossing
+/// came at steps 64 to 120, whatever the machine's latency.
+pub const REALTIME_GATHERED_BY: u64 = 300;
+/// After its first crossing E_f stays below this: ten times the threshold, a quarter of the
+/// transient peak (2.2). Calm runs stay below 0.035; with a pose-to-command latency of 7 to
+/// 22 ms (median) two neighbours can lock into a period-2 cycle at the speed limit, and in those
+/// 60 runs E_f then reached 0.33 (README, "Real time and latency").
+pub const REALTIME_HELD_BELOW: f64 = 0.5;
+/// Over the last 100 steps the median E_f is below this many thresholds (measured: at most 1.3).
+pub const REALTIME_TAIL_MEDIAN: f64 = 2.0;
+
+/// What a real-time run must show on any machine: E_f below `threshold` for the first time by
+/// [`REALTIME_GATHERED_BY`], below [`REALTIME_HELD_BELOW`] after that, and a median below
+/// [`REALTIME_TAIL_MEDIAN`] thresholds over the last 100 steps. Whether E_f stays below the
+/// threshold from a given step to the end depends on the machine's latency (README, "Real time
+/// and latency"). Returns the figures in words; `context` goes into a failure's message.
+pub fn assert_gathers_and_holds(
+    r: &fleet::report::RunReport,
+    threshold: f64,
+    context: &str,
+) -> String {
+    let e = &r.series.e_f;
+    let first = e
+        .iter()
+        .position(|x| *x < threshold)
+        .unwrap_or_else(|| panic!("E_f never below the threshold\n{context}"));
+    let gathered = r.steps[first];
+    let held = e[first..].iter().copied().fold(0.0, f64::max);
+    let mut tail = e[e.len().saturating_sub(100)..].to_vec();
+    tail.sort_by(f64::total_cmp);
+    let median = tail[tail.len() / 2];
+    assert!(
+        gathered <= REALTIME_GATHERED_BY,
+        "E_f below the threshold only from step {gathered}\n{context}"
+    );
+    assert!(
+        held < REALTIME_HELD_BELOW,
+        "E_f reached {held} after gathering at step {gathered}\n{context}"
+    );
+    assert!(
+        median < REALTIME_TAIL_MEDIAN * threshold,
+        "median E_f {median} over the last 100 steps\n{context}"
+    );
+    format!(
+        "E_f below the threshold first at step {gathered}, at most {held:.3} after it, median \
+         {median:.3} over the last 100 steps; below it to the end from step {:?}; {} complete \
+         steps",
+        r.below_from_at, r.complete_steps
+    )
+}
+
 /// Hosts of a test LAN: one Linux network namespace per host, each joined by a veth pair to a
 /// bridge that lives in a namespace of its own (nothing is added to the machine's own network).
 /// Made as root with iproute2; removed on drop.

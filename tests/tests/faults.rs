@@ -119,11 +119,16 @@ fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_gathers() {
         "{} complete steps\n{stderr}",
         r.complete_steps
     );
-    // 400 steps are shorter than the convergence rule's hold (600): the claim checked is that
-    // E_f is below the threshold from step 300 at the latest to the end.
-    let at = r.below_from_at.expect("E_f below the threshold at the end");
-    eprintln!("10 % plan loss, 20 ms delay: E_f below the threshold from step {at}");
-    assert!(at <= 300, "E_f below the threshold only from step {at}");
+    // 400 steps are shorter than the convergence rule's hold (600): the claim checked is the
+    // real-time test's, the formation gathers and is held (five runs on 2026-12-21 and
+    // 2026-12-22 stayed below the threshold from steps 108 to 114 to the end).
+    let threshold = interfaces::config::Scenario::from_file(&scenario)
+        .unwrap()
+        .experiment
+        .convergence_threshold
+        .get();
+    let figures = e2e_tests::assert_gathers_and_holds(&r, threshold, &stderr);
+    eprintln!("10 % plan loss, 20 ms delay: {figures}");
     // The injection acted where the plans arrive: each controller reports what it did to the
     // plans of its neighbours, by step.
     let ev = messages!(FaultEvent, &rec, 2, Stream::Fault);

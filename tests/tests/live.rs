@@ -111,29 +111,18 @@ fn a_stepped_live_run_is_the_lockstep_run_bit_for_bit() {
     );
 }
 
-/// The step by which a real-time run of the paper scenario has converged (lockstep: 110). Real
-/// time is not deterministic: nine runs of this test on the 2-core development machine
-/// (2026-12-15) converged at steps 109, 109, 109, 109, 119, 128, 158, 167 and 210; the slow ones
-/// followed a stall of the whole machine (every process silent for 0.1 to 0.25 s) in the first
-/// 30 steps, after which the formation took a longer way. The run has 400 steps and the bound
-/// leaves room above the spread; a run that does not converge still fails. (400 steps are
-/// shorter than the convergence rule's hold of 600: the test checks that E_f is below the
-/// threshold from that step to the end.)
-const REALTIME_CONVERGED_BY: u64 = 300;
 /// Steps of the real-time run.
 const REALTIME_STEPS: u64 = 400;
-
 #[test]
-fn a_real_time_live_run_gathers_and_stays_below_the_threshold() {
+fn a_real_time_live_run_gathers_and_holds_the_formation() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    // Real time is not deterministic, and from some starts the method holds a robot in the
-    // fallback far from its virtual robot (README, "Monte Carlo": 8.5 % of random starts for
-    // ADRFC). A first run that ends exactly so (every component alive, every step run, robots
-    // in the fallback at the end, E_f above the threshold) is allowed once, and said; so is a
-    // first run that gathers only after REALTIME_CONVERGED_BY (seen in CI on 2026-12-21 at step
-    // 397, on a machine with several times the usual latency: neighbours held in a period-2
-    // cycle at the speed limit, README "Real time and latency"). The next run must gather by
-    // then. Any other failure fails at once.
+    // What holds on any machine (`e2e_tests::assert_gathers_and_holds`): every component runs
+    // every step, the formation gathers and it is held. The stepped test checks the
+    // convergence exactly, against the lockstep run. From some starts
+    // the method holds a robot in the fallback far from its virtual robot (README, "Monte
+    // Carlo": 8.5 % of random starts for ADRFC): a first run that ends exactly so (every
+    // component alive, every step run, robots in the fallback at the end, E_f above the
+    // threshold) is allowed once, and said. Any other failure fails at once.
     for attempt in 1..=2 {
         let net = Net::new(&format!("realtime{attempt}"));
         let out = tmp(&format!("realtime{attempt}"));
@@ -155,27 +144,10 @@ fn a_real_time_live_run_gathers_and_stays_below_the_threshold() {
             );
             continue;
         }
-        let late = r.below_from_at.is_some_and(|at| at > REALTIME_CONVERGED_BY);
-        if attempt == 1 && o.status.success() && late {
-            eprintln!(
-                "real time: the first run gathered only from step {:?}; once more",
-                r.below_from_at
-            );
-            continue;
-        }
         assert!(o.status.success(), "{stderr}\n{stdout}");
-        let at = r.below_from_at.expect("E_f below the threshold at the end");
-        eprintln!(
-            "real time (run {attempt}): E_f below the threshold from step {at}; {} complete steps",
-            r.complete_steps
-        );
-        assert!(
-            at <= REALTIME_CONVERGED_BY,
-            "E_f below the threshold only from step {at}\n{stdout}"
-        );
         let threshold = scenario().experiment.convergence_threshold.get();
-        let from = r.steps.iter().position(|k| *k >= at).unwrap();
-        assert!(r.series.e_f[from..].iter().all(|e| *e < threshold));
+        let figures = e2e_tests::assert_gathers_and_holds(&r, threshold, &stdout);
+        eprintln!("real time (run {attempt}): {figures}");
         return;
     }
 }

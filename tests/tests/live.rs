@@ -111,18 +111,20 @@ fn a_stepped_live_run_is_the_lockstep_run_bit_for_bit() {
     );
 }
 
-/// Steps of the real-time run.
+/// Steps of the real-time run (nine runs on 2026-12-15 stayed below the threshold from steps 109
+/// to 210 to the end; the late runs since are in README, "Real time and latency").
 const REALTIME_STEPS: u64 = 400;
+
 #[test]
 fn a_real_time_live_run_gathers_and_holds_the_formation() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     // What holds on any machine (`e2e_tests::assert_gathers_and_holds`): every component runs
-    // every step, the formation gathers and it is held. The stepped test checks the
-    // convergence exactly, against the lockstep run. From some starts
-    // the method holds a robot in the fallback far from its virtual robot (README, "Monte
-    // Carlo": 8.5 % of random starts for ADRFC): a first run that ends exactly so (every
-    // component alive, every step run, robots in the fallback at the end, E_f above the
-    // threshold) is allowed once, and said. Any other failure fails at once.
+    // every step, the formation gathers and it is held. The stepped test checks the convergence
+    // exactly, against the lockstep run. From some starts the method holds a robot in the
+    // fallback far from its virtual robot (README, "Monte Carlo": 8.5 % of random starts for
+    // ADRFC): a first run that ends exactly so (every component alive, every step run, robots in
+    // the fallback at the end, E_f above the threshold) is allowed once, and said. Any other
+    // failure fails at once.
     for attempt in 1..=2 {
         let net = Net::new(&format!("realtime{attempt}"));
         let out = tmp(&format!("realtime{attempt}"));

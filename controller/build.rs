@@ -12,11 +12,22 @@ fn main() {
         "/usr/lib64",
         "/usr/local/lib",
     ];
-    if dirs
+    let candidates: Vec<_> = dirs
         .iter()
-        .any(|d| std::path::Path::new(d).join("libopenblas.so").exists())
-    {
-        println!("cargo:rustc-link-lib=dylib=openblas");
+        .map(|d| std::path::Path::new(d).join("libopenblas.so"))
+        .collect();
+    match candidates.iter().find(|p| p.exists()) {
+        Some(found) => {
+            println!("cargo:rustc-link-lib=dylib=openblas");
+            println!("cargo:rerun-if-changed={}", found.display());
+        }
+        // A path that does not exist makes Cargo run this again on every build: a build made
+        // before `scripts/setup.sh` installed the library links it once it is there.
+        None => {
+            for p in &candidates {
+                println!("cargo:rerun-if-changed={}", p.display());
+            }
+        }
     }
     println!("cargo:rerun-if-changed=build.rs");
 }

@@ -134,11 +134,19 @@ pub fn held_in_the_fallback(ok: bool, output: &str, r: &fleet::report::RunReport
             .take(50)
             .any(|m| *m == interfaces::msg::ControlMode::Fallback)
     });
-    !ok && output.contains("the run did not converge")
+    !ok && ran_to_the_end(ok, output) && r.below_from_at.is_none() && in_fallback
+}
+
+/// Whether a real-time `fleet up` ran to its end: it succeeded, or it failed only because the
+/// run did not converge by the rule (no component exited or went away). A real-time run shorter
+/// than the rule's hold succeeds only when E_f is below the threshold at its last step, which
+/// depends on the machine's latency (README, "Real time and latency"); what the run must show
+/// instead is [`assert_gathers_and_holds`]. `ok` is its exit status, `output` its stdout and
+/// stderr.
+pub fn ran_to_the_end(ok: bool, output: &str) -> bool {
+    ok || (output.contains("the run did not converge")
         && !output.contains(" exited (")
-        && !output.contains("went away")
-        && r.below_from_at.is_none()
-        && in_fallback
+        && !output.contains("went away"))
 }
 
 /// By this step a real-time run of the paper scenario has gathered: E_f has fallen below the

@@ -27,10 +27,12 @@ fn faulted(dir: &Path, faults: &str) -> PathBuf {
     path
 }
 
-/// A real-time `fleet up` of `steps` frames; panics with its output when it fails.
+/// A real-time `fleet up` of `steps` frames; panics with its output unless it ran to its end
+/// (`e2e_tests::ran_to_the_end`: whether E_f is below the threshold at the last step is not
+/// asked of a real-time run).
 fn fleet_up(net: &Net, scenario: &Path, out: &Path, steps: u64, extra: &[&str]) -> String {
     let (ok, stderr) = fleet_up_status(net, scenario, out, steps, extra);
-    assert!(ok, "{stderr}");
+    assert!(e2e_tests::ran_to_the_end(ok, &stderr), "{stderr}");
     stderr
 }
 
@@ -111,7 +113,7 @@ fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_gathers() {
             attempt += 1;
             continue;
         }
-        assert!(ok, "{stderr}");
+        assert!(e2e_tests::ran_to_the_end(ok, &stderr), "{stderr}");
         break (r, rec, stderr);
     };
     assert!(
@@ -207,14 +209,27 @@ fn a_bridge_whose_base_link_drops_for_a_second_recovers_without_a_restart() {
         "a restart"
     );
     assert!(r.faults.iter().any(|f| f.kind == FaultKind::BaseLinkDown));
-    // The base drives again afterwards: the formation gathers again (E_f below the threshold
-    // over the last 50 steps at least; the run is shorter than the convergence rule's hold).
-    let at = r.below_from_at.expect("E_f below the threshold at the end");
+    // The base drives again afterwards: the formation is held through the second without its
+    // base and gathers again after it, as a real-time run must on any machine (a robot whose
+    // base kept its last command would leave it). The last 100 steps are all after the window.
+    assert!(steps - 100 > from + len);
+    let threshold = Scenario::from_file(&scenario)
+        .unwrap()
+        .experiment
+        .convergence_threshold
+        .get();
+    let figures = e2e_tests::assert_gathers_and_holds(&r, threshold, &stderr);
+    let again = r
+        .steps
+        .iter()
+        .zip(&r.series.e_f)
+        .find(|(s, e)| **s >= from + len && **e < threshold)
+        .map(|(s, _)| *s);
     assert!(
-        at + 50 <= r.steps.last().copied().unwrap_or(0),
-        "{:?}",
-        r.metrics
+        again.is_some(),
+        "E_f never below the threshold after the window\n{figures}"
     );
+    eprintln!("base link down for {len} steps from step {from}: {figures}; below the threshold again at step {again:?}");
 }
 
 #[test]

@@ -146,7 +146,10 @@ fn a_real_time_live_run_gathers_and_holds_the_formation() {
             );
             continue;
         }
-        assert!(o.status.success(), "{stderr}\n{stdout}");
+        assert!(
+            e2e_tests::ran_to_the_end(o.status.success(), &format!("{stdout}{stderr}")),
+            "{stderr}\n{stdout}"
+        );
         let threshold = scenario().experiment.convergence_threshold.get();
         let figures = e2e_tests::assert_gathers_and_holds(&r, threshold, &stdout);
         eprintln!("real time (run {attempt}): {figures}");

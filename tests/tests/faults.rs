@@ -250,10 +250,7 @@ fn a_crashed_controller_is_restarted_by_fleet_up_and_rejoins_without_the_others_
     // failure fails the test.
     let steps = 500;
     let (ok, stderr) = fleet_up_status(&net, &scenario, &out, steps, &[]);
-    let only_unconverged = stderr.contains("the run did not converge")
-        && !stderr.contains(" exited (")
-        && !stderr.contains("went away");
-    assert!(ok || only_unconverged, "{stderr}");
+    assert!(e2e_tests::ran_to_the_end(ok, &stderr), "{stderr}");
     assert!(stderr.contains("controller-3 started again"), "{stderr}");
     let (r, rec) = e2e_tests::load_run(&scenario, &out);
     eprintln!(

@@ -16,18 +16,12 @@ fn main() {
         .iter()
         .map(|d| std::path::Path::new(d).join("libopenblas.so"))
         .collect();
-    match candidates.iter().find(|p| p.exists()) {
-        Some(found) => {
-            println!("cargo:rustc-link-lib=dylib=openblas");
-            println!("cargo:rerun-if-changed={}", found.display());
-        }
-        // A path that does not exist makes Cargo run this again on every build: a build made
-        // before `scripts/setup.sh` installed the library links it once it is there.
-        None => {
-            for p in &candidates {
-                println!("cargo:rerun-if-changed={}", p.display());
-            }
-        }
+    // Found, the library's file is watched. Not found, nothing is: a path that does not exist
+    // would run this again, and rebuild the crate, on every build of a robot computer without
+    // it; `scripts/setup.sh` touches this file when it installs the library.
+    if let Some(found) = candidates.iter().find(|p| p.exists()) {
+        println!("cargo:rustc-link-lib=dylib=openblas");
+        println!("cargo:rerun-if-changed={}", found.display());
     }
     println!("cargo:rerun-if-changed=build.rs");
 }

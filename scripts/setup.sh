@@ -27,6 +27,9 @@ if [ ${#missing[@]} -gt 0 ]; then
     echo "  sudo sh -c '$cmd'" >&2
     exit 1
   fi
+  # A build made before the library was there has run controller/build.rs without it: this
+  # makes Cargo run it again, so that the library is linked.
+  touch "$(dirname "$0")/../controller/build.rs"
 fi
 
 if ! command -v cargo >/dev/null 2>&1; then

@@ -123,8 +123,8 @@ pub fn load_run(
 }
 
 /// Whether a real-time `fleet up` failed only the way the method can from some starts (README,
-/// "Monte Carlo"): it said the run did not converge, no component exited or went away, E_f is
-/// above the threshold at the end, and a robot was in the fallback in the last 50 steps.
+/// "Monte Carlo"): it ran to its end ([`ran_to_the_end`]) and said the run did not converge, E_f
+/// is above the threshold at the end, and a robot was in the fallback in the last 50 steps.
 /// `ok` is its exit status, `output` its stdout and stderr.
 pub fn held_in_the_fallback(ok: bool, output: &str, r: &fleet::report::RunReport) -> bool {
     let in_fallback = r.series.robots.iter().any(|rb| {
@@ -138,15 +138,23 @@ pub fn held_in_the_fallback(ok: bool, output: &str, r: &fleet::report::RunReport
 }
 
 /// Whether a real-time `fleet up` ran to its end: it succeeded, or it failed only because the
-/// run did not converge by the rule (no component exited or went away). A real-time run shorter
-/// than the rule's hold succeeds only when E_f is below the threshold at its last step, which
-/// depends on the machine's latency (README, "Real time and latency"); what the run must show
-/// instead is [`assert_gathers_and_holds`]. `ok` is its exit status, `output` its stdout and
-/// stderr.
+/// run did not converge by the rule. It stopped after its steps, and after that line it named
+/// no failure (each is a `fleet up: ` line: a component that exited, went away or could not be
+/// restarted, every controller gone). A real-time run shorter than the rule's hold succeeds
+/// only when E_f is below the threshold at its last step, which depends on the machine's
+/// latency (README, "Real time and latency"); what the run must show instead is
+/// [`assert_gathers_and_holds`]. `ok` is its exit status, `output` its stdout and stderr.
 pub fn ran_to_the_end(ok: bool, output: &str) -> bool {
-    ok || (output.contains("the run did not converge")
-        && !output.contains(" exited (")
-        && !output.contains("went away"))
+    if ok {
+        return true;
+    }
+    let mut after = output
+        .lines()
+        .skip_while(|l| !l.starts_with("fleet up: stopped after "));
+    let stopped = after.next().is_some();
+    stopped
+        && output.contains("the run did not converge")
+        && !after.any(|l| l.starts_with("fleet up: "))
 }
 
 /// By this step a real-time run of the paper scenario has gathered: E_f has fallen below the
@@ -318,4 +326,41 @@ pub fn assert_bit_for_bit(live: &fleet::world::Series, lockstep: &fleet::world::
         }
     }
     assert_eq!(live.e_f, lockstep.e_f);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ran_to_the_end;
+
+    const STOPPED: &str = "fleet up: go after 0.7 s: 4 robots\n\
+        fleet up: stopped after 250 complete steps (12.51 s from the start signal)\n";
+    const UNCONVERGED: &str = "the run did not converge: E_f does not stay below 0.05\n";
+
+    #[test]
+    fn a_run_that_only_did_not_converge_ran_to_its_end() {
+        assert!(ran_to_the_end(true, ""));
+        assert!(ran_to_the_end(
+            false,
+            &format!("{STOPPED}table\n{UNCONVERGED}")
+        ));
+        // stdout before stderr, as the live test joins them.
+        assert!(ran_to_the_end(
+            false,
+            &format!("table\n{UNCONVERGED}{STOPPED}")
+        ));
+    }
+
+    #[test]
+    fn a_named_failure_or_a_run_that_did_not_stop_did_not() {
+        for failure in [
+            "fleet up: controller-3 exited (exit status: 101); log x",
+            "fleet up: every controller is gone",
+            "fleet up: restarting controller-3: no such file",
+        ] {
+            let output = format!("{STOPPED}{failure}\n{UNCONVERGED}");
+            assert!(!ran_to_the_end(false, &output), "{output}");
+        }
+        assert!(!ran_to_the_end(false, UNCONVERGED));
+        assert!(!ran_to_the_end(false, STOPPED));
+    }
 }

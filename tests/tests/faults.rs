@@ -1,6 +1,6 @@
 //! Faults on purpose with the real binaries (real time, `fleet up`): the injection layers of
 //! the controllers and the bridges act on what real processes receive, the formation still
-//! converges with plan loss and delay, and a bridge whose base link drops for a second recovers
+//! gathers with plan loss and delay, and a bridge whose base link drops for a second recovers
 //! without a restart. Every injected fault is in the recording as an event at its step. The
 //! tests run one at a time (each starts ten processes on a two-core machine).
 
@@ -8,7 +8,7 @@ use e2e_tests::{bin, tmp, Net};
 use interfaces::codec;
 use interfaces::config::Scenario;
 use interfaces::keys::Stream;
-use interfaces::msg::{BridgeEvent, BridgeEventKind, FaultEvent, FaultKind};
+use interfaces::msg::{BridgeEvent, BridgeEventKind, Command, FaultEvent, FaultKind, Odom};
 use interfaces::telemetry::{ComponentState, Heartbeat, StateChange};
 use interfaces::{Component, RobotId};
 use std::path::{Path, PathBuf};
@@ -209,9 +209,52 @@ fn a_bridge_whose_base_link_drops_for_a_second_recovers_without_a_restart() {
         "a restart"
     );
     assert!(r.faults.iter().any(|f| f.kind == FaultKind::BaseLinkDown));
-    // The base drives again afterwards: the formation is held through the second without its
-    // base and gathers again after it, as a real-time run must on any machine (a robot whose
-    // base kept its last command would leave it). The last 100 steps are all after the window.
+    // Odometry stops while the link is down and comes back after it, and the base drives on
+    // the commands it receives again: after the window each speed in its odometry is one of
+    // robot 1's commands from the window's end on (or zero, stopped by its watchdog), and it
+    // changes with them. A base that kept the command of the window's start would show that
+    // one speed.
+    let (down_at, up_at) = (
+        bridge[down].header.stamp,
+        bridge[down..]
+            .iter()
+            .find(|e| e.kind == BridgeEventKind::LinkUp)
+            .map(|e| e.header.stamp)
+            .expect("link up"),
+    );
+    let odom = messages!(Odom, &rec, 1, Stream::Odom);
+    assert!(
+        !odom
+            .iter()
+            .any(|o| o.header.stamp > down_at && o.header.stamp < up_at),
+        "odometry while the link was down"
+    );
+    let after: Vec<f64> = odom
+        .iter()
+        .filter(|o| o.header.stamp >= up_at)
+        .map(|o| o.v)
+        .collect();
+    let commanded: Vec<f64> = messages!(Command, &rec, 1, Stream::Cmd)
+        .iter()
+        .filter(|c| c.step + 1 >= up)
+        .map(|c| c.v)
+        .collect();
+    let strange: Vec<f64> = after
+        .iter()
+        .copied()
+        .filter(|v| *v != 0.0 && !commanded.contains(v))
+        .collect();
+    let changes = after.windows(2).filter(|w| w[0] != w[1]).count();
+    assert!(
+        strange.is_empty() && changes >= 50,
+        "after the window: {} odometry messages, {changes} changes of speed, {} speeds not \
+         commanded, the first {:?}",
+        after.len(),
+        strange.len(),
+        strange.first()
+    );
+    // The formation is held through the second without the base and after it, as a real-time
+    // run must on any machine. The last 100 steps are all after the window.
     assert!(steps - 100 > from + len);
     let threshold = Scenario::from_file(&scenario)
         .unwrap()
@@ -219,17 +262,11 @@ fn a_bridge_whose_base_link_drops_for_a_second_recovers_without_a_restart() {
         .convergence_threshold
         .get();
     let figures = e2e_tests::assert_gathers_and_holds(&r, threshold, &stderr);
-    let again = r
-        .steps
-        .iter()
-        .zip(&r.series.e_f)
-        .find(|(s, e)| **s >= from + len && **e < threshold)
-        .map(|(s, _)| *s);
-    assert!(
-        again.is_some(),
-        "E_f never below the threshold after the window\n{figures}"
+    eprintln!(
+        "base link down for {len} steps from step {from}: {figures}; after it {} odometry \
+         messages, {changes} changes of speed, each to a command's",
+        after.len()
     );
-    eprintln!("base link down for {len} steps from step {from}: {figures}; below the threshold again at step {again:?}");
 }
 
 #[test]

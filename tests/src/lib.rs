@@ -170,16 +170,14 @@ pub const REALTIME_HELD_BELOW: f64 = 0.5;
 /// Over the last 100 steps the median E_f is below this many thresholds (measured: at most 1.3).
 pub const REALTIME_TAIL_MEDIAN: f64 = 2.0;
 
-/// What a real-time run must show on any machine: E_f below `threshold` for the first time by
-/// [`REALTIME_GATHERED_BY`], below [`REALTIME_HELD_BELOW`] after that, and a median below
-/// [`REALTIME_TAIL_MEDIAN`] thresholds over the last 100 steps. Whether E_f stays below the
+/// What a real-time run must show on any machine: E_f below the convergence threshold (the
+/// report's rule, the scenario's) for the first time by [`REALTIME_GATHERED_BY`], below
+/// [`REALTIME_HELD_BELOW`] after that, and a median below [`REALTIME_TAIL_MEDIAN`] thresholds
+/// over the last 100 steps. Whether E_f stays below the
 /// threshold from a given step to the end depends on the machine's latency (README, "Real time
 /// and latency"). Returns the figures in words; `context` goes into a failure's message.
-pub fn assert_gathers_and_holds(
-    r: &fleet::report::RunReport,
-    threshold: f64,
-    context: &str,
-) -> String {
+pub fn assert_gathers_and_holds(r: &fleet::report::RunReport, context: &str) -> String {
+    let threshold = r.metrics.rule.threshold;
     let e = &r.series.e_f;
     let first = e
         .iter()

@@ -124,12 +124,7 @@ fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_gathers() {
     // 400 steps are shorter than the convergence rule's hold (600): the claim checked is the
     // real-time test's, the formation gathers and is held (five runs on 2026-12-21 and
     // 2026-12-22 stayed below the threshold from steps 108 to 114 to the end).
-    let threshold = interfaces::config::Scenario::from_file(&scenario)
-        .unwrap()
-        .experiment
-        .convergence_threshold
-        .get();
-    let figures = e2e_tests::assert_gathers_and_holds(&r, threshold, &stderr);
+    let figures = e2e_tests::assert_gathers_and_holds(&r, &stderr);
     eprintln!("10 % plan loss, 20 ms delay: {figures}");
     // The injection acted where the plans arrive: each controller reports what it did to the
     // plans of its neighbours, by step.
@@ -256,12 +251,7 @@ fn a_bridge_whose_base_link_drops_for_a_second_recovers_without_a_restart() {
     // The formation is held through the second without the base and after it, as a real-time
     // run must on any machine. The last 100 steps are all after the window.
     assert!(steps - 100 > from + len);
-    let threshold = Scenario::from_file(&scenario)
-        .unwrap()
-        .experiment
-        .convergence_threshold
-        .get();
-    let figures = e2e_tests::assert_gathers_and_holds(&r, threshold, &stderr);
+    let figures = e2e_tests::assert_gathers_and_holds(&r, &stderr);
     eprintln!(
         "base link down for {len} steps from step {from}: {figures}; after it {} odometry \
          messages, {changes} changes of speed, each to a command's",

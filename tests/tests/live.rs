@@ -138,8 +138,8 @@ fn a_real_time_live_run_gathers_and_holds_the_formation() {
             "{} complete steps\n{stderr}",
             r.complete_steps
         );
-        let only_unconverged =
-            e2e_tests::held_in_the_fallback(o.status.success(), &format!("{stdout}{stderr}"), &r);
+        let output = format!("{stdout}{stderr}");
+        let only_unconverged = e2e_tests::held_in_the_fallback(o.status.success(), &output, &r);
         if attempt == 1 && only_unconverged {
             eprintln!(
                 "real time: the first run did not gather (a robot held in the fallback); once more"
@@ -147,11 +147,10 @@ fn a_real_time_live_run_gathers_and_holds_the_formation() {
             continue;
         }
         assert!(
-            e2e_tests::ran_to_the_end(o.status.success(), &format!("{stdout}{stderr}")),
+            e2e_tests::ran_to_the_end(o.status.success(), &output),
             "{stderr}\n{stdout}"
         );
-        let threshold = scenario().experiment.convergence_threshold.get();
-        let figures = e2e_tests::assert_gathers_and_holds(&r, threshold, &stdout);
+        let figures = e2e_tests::assert_gathers_and_holds(&r, &stdout);
         eprintln!("real time (run {attempt}): {figures}");
         return;
     }

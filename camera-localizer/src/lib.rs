@@ -7,6 +7,7 @@ pub mod calibrate;
 pub mod config;
 pub mod detect;
 pub mod frame;
+pub mod guard;
 pub mod locate;
 pub mod model;
 pub mod pipeline;

@@ -260,8 +260,9 @@ fn main() -> ExitCode {
 use interfaces::clock::system_stamp;
 
 enum Input {
-    Truth(Vec<u8>),
-    Start,
+    /// A message on (key, payload).
+    Truth(String, Vec<u8>),
+    Start(String, Vec<u8>),
     Alive(String, bool),
 }
 
@@ -411,14 +412,20 @@ fn sim(
     let _truths = session
         .declare_subscriber(keys.all_robots(Stream::Truth))
         .callback(move |sample| {
-            let _ = tx.send(Input::Truth(sample.payload().to_bytes().into_owned()));
+            let _ = tx.send(Input::Truth(
+                sample.key_expr().as_str().to_owned(),
+                sample.payload().to_bytes().into_owned(),
+            ));
         })
         .wait()
         .map_err(z)?;
     let _start = session
-        .declare_subscriber(keys.fleet("start"))
-        .callback(move |_| {
-            let _ = tx2.send(Input::Start);
+        .declare_subscriber(keys.orders_of(interfaces::orders::OrderKind::Start))
+        .callback(move |sample| {
+            let _ = tx2.send(Input::Start(
+                sample.key_expr().as_str().to_owned(),
+                sample.payload().to_bytes().into_owned(),
+            ));
         })
         .wait()
         .map_err(z)?;
@@ -453,6 +460,10 @@ fn sim(
     // Truths by robot: with the stepped clock every frame waiting; in real time the newest.
     let mut truths: BTreeMap<RobotId, BTreeMap<u64, [f64; 3]>> = BTreeMap::new();
     let mut started = !wait_start;
+    let mut guard = camera_localizer::guard::Guard::new(
+        keys.clone(),
+        net.authority().map_err(anyhow::Error::msg)?,
+    );
     // Each robot's pose key is its own stream: numbered apart, so that its controller counts
     // lost and reordered poses.
     let mut seqs: BTreeMap<RobotId, Sequences> = BTreeMap::new();
@@ -502,7 +513,8 @@ fn sim(
                      frames: u64,
                      detections: u64,
                      dropouts: u64,
-                     recent: &mut VecDeque<Instant>| {
+                     recent: &mut VecDeque<Instant>,
+                     guard: &camera_localizer::guard::Guard| {
         while recent
             .front()
             .is_some_and(|t| t.elapsed() > Duration::from_secs(1))
@@ -521,18 +533,27 @@ fn sim(
                     ("frame_rate", rate),
                     ("detections", detections as f64),
                     ("dropouts", dropouts as f64),
+                    ("mismatched", guard.mismatched as f64),
+                    ("orders_refused", guard.refused() as f64),
                 ])
             },
         );
         for (stream, b) in out {
-            send(keys.robot(RobotId(0), stream), b);
+            send(keys.sent_by(tel.sender(), stream), b);
         }
     };
     let absorb = |i: Input,
                   truths: &mut BTreeMap<RobotId, BTreeMap<u64, [f64; 3]>>,
                   started: &mut bool,
-                  present: &mut std::collections::BTreeSet<String>| match i {
-        Input::Start => *started = true,
+                  present: &mut std::collections::BTreeSet<String>,
+                  guard: &mut camera_localizer::guard::Guard| match i {
+        Input::Start(key, b) => match guard.start(&key, &b) {
+            camera_localizer::guard::StartVerdict::Start => *started = true,
+            camera_localizer::guard::StartVerdict::Repeat => {}
+            camera_localizer::guard::StartVerdict::Refused(why) => {
+                eprintln!("camera-localizer: {why}")
+            }
+        },
         Input::Alive(key, up) => {
             if up {
                 present.insert(key);
@@ -540,8 +561,9 @@ fn sim(
                 present.remove(&key);
             }
         }
-        Input::Truth(b) => {
-            if let Ok(t) = codec::decode::<Pose>(&b) {
+        Input::Truth(key, b) => {
+            // Filed under the robot its key names, and only if the body agrees.
+            if let Some(t) = guard.truth(&key, &b) {
                 let frames = truths.entry(t.robot).or_default();
                 if clock == Clock::Realtime {
                     frames.clear();
@@ -590,7 +612,15 @@ fn sim(
         } else {
             (ComponentState::Active, "publishing frames".to_owned())
         };
-        telemetry(&mut tel, state, k, detections, dropouts, &mut recent);
+        telemetry(
+            &mut tel,
+            state,
+            k,
+            detections,
+            dropouts,
+            &mut recent,
+            &guard,
+        );
         // What to wait for next: the start signal, the next frame's truths (stepped), or the
         // next frame time or delayed pose (real time).
         let wake = match (started, clock) {
@@ -611,13 +641,13 @@ fn sim(
         let now = Instant::now();
         if wake > now {
             match rx.recv_timeout(wake - now) {
-                Ok(i) => absorb(i, &mut truths, &mut started, &mut present),
+                Ok(i) => absorb(i, &mut truths, &mut started, &mut present, &mut guard),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => break,
             }
         }
         while let Ok(i) = rx.try_recv() {
-            absorb(i, &mut truths, &mut started, &mut present);
+            absorb(i, &mut truths, &mut started, &mut present, &mut guard);
         }
         while delayed.front().is_some_and(|(t, _)| *t <= Instant::now()) {
             if let Some((_, p)) = delayed.pop_front() {
@@ -722,6 +752,7 @@ fn sim(
         detections,
         dropouts,
         &mut recent,
+        &guard,
     );
     let _ = token.undeclare().wait();
     let _ = session.close().wait();

@@ -415,7 +415,7 @@ fn serve(
                 },
             );
             for (stream, b) in out {
-                send(keys.robot(RobotId(0), stream), b);
+                send(keys.sent_by(tel.sender(), stream), b);
             }
         };
         beat(&mut tel, &c, ComponentState::Active, &reason, last_ms);
@@ -508,7 +508,7 @@ fn serve(
         || counters(c.iter().map(|(k, v)| (*k, *v))),
     );
     for (stream, b) in out {
-        send(keys.robot(RobotId(0), stream), b);
+        send(keys.sent_by(tel.sender(), stream), b);
     }
     let _ = token.undeclare().wait();
     let _ = session.close().wait();

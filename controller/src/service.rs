@@ -99,6 +99,8 @@ pub struct Summary {
     pub late_steps: u64,
     pub skipped_frames: u64,
     pub undecodable: u64,
+    /// Poses and plans whose body disagrees with their key (another robot, another sender).
+    pub mismatched: u64,
     /// Neighbour plans late with nothing to replace them (no earlier plan of that neighbour).
     pub missing_plans: u64,
     /// Pose timeouts (failsafe entries).
@@ -133,6 +135,9 @@ struct Live<'a> {
     last_step: u64,
     tel: Telemetry,
     started: Instant,
+    /// The commands' session (`Command::session`): the system clock at start, so that a
+    /// restarted controller's numbering is newer than the one before it.
+    cmd_session: u64,
     /// When the last pose of this robot arrived (None before the first).
     last_pose_at: Option<Instant>,
     /// The pose-timeout failsafe holds zero, and when it last sent it.
@@ -178,7 +183,7 @@ impl Live<'_> {
             Ok(bytes) => {
                 let _ = self
                     .session
-                    .put(self.cfg.keys.robot(self.cfg.robot, stream), bytes)
+                    .put(self.cfg.keys.sent_by(self.tel.sender(), stream), bytes)
                     .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
                     .wait();
             }
@@ -282,6 +287,7 @@ impl Live<'_> {
                     .0
                     .saturating_add(Stamp::from_secs(self.cfg.validity * self.ts).0),
             ),
+            session: self.cmd_session,
         };
         self.put(Stream::Cmd, &cmd);
     }
@@ -334,6 +340,7 @@ impl Live<'_> {
                     ("stale_poses", s.stale_poses as f64),
                     ("skipped_frames", s.skipped_frames as f64),
                     ("undecodable", s.undecodable as f64),
+                    ("mismatched", s.mismatched as f64),
                 ])
             });
         if let Some((hb, st)) = beat {
@@ -453,8 +460,13 @@ impl Live<'_> {
 
     fn absorb(&mut self, input: Input) {
         match input {
+            // A pose counts only from the camera, for this robot (its key says so, and only
+            // the camera may publish it): a body that disagrees is counted as mismatched.
             Input::Pose(bytes) => match codec::decode::<Pose>(&bytes) {
-                Ok(p) if p.robot == self.cfg.robot => {
+                Ok(p)
+                    if p.robot == self.cfg.robot
+                        && Some(p.header.sender) == Stream::Pose.sender_of(self.cfg.robot) =>
+                {
                     self.tel.links.observe(&p.header, Stream::Pose);
                     let m = MessageId::pose(self.cfg.robot, p.frame);
                     if let Some(d) = self.inject(m, None) {
@@ -465,12 +477,16 @@ impl Live<'_> {
                         self.take_pose(p);
                     }
                 }
-                Ok(_) => {}
+                Ok(_) => self.summary.mismatched += 1,
                 Err(_) => self.summary.undecodable += 1,
             },
             // A plan counts only on its sender's own key.
             Input::Plan(from, bytes) => match codec::decode::<Plan>(&bytes) {
-                Ok(p) if p.robot == from && self.neighbours.contains(&p.robot) => {
+                Ok(p)
+                    if p.robot == from
+                        && self.neighbours.contains(&p.robot)
+                        && Some(p.header.sender) == Stream::Plan.sender_of(from) =>
+                {
                     self.tel.links.observe(&p.header, Stream::Plan);
                     let m = MessageId::plan(p.robot, self.cfg.robot, p.step, p.round, p.done);
                     if let Some(d) = self.inject(m, Some(p.robot)) {
@@ -482,7 +498,7 @@ impl Live<'_> {
                         self.book.insert(p);
                     }
                 }
-                Ok(_) => {}
+                Ok(_) => self.summary.mismatched += 1,
                 Err(_) => self.summary.undecodable += 1,
             },
             Input::Alive(key, up) => {
@@ -689,6 +705,7 @@ pub fn run(
             0.0,
         ),
         started: Instant::now(),
+        cmd_session: system_stamp().0,
         last_pose_at: None,
         failsafe: None,
         recent: VecDeque::new(),
@@ -895,6 +912,7 @@ pub fn run(
                     .0
                     .saturating_add(Stamp::from_secs(cfg.validity * live.ts).0),
             ),
+            session: live.cmd_session,
         };
         live.put(Stream::Cmd, &cmd);
         live.put(Stream::State, &out.state);

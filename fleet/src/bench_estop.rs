@@ -22,6 +22,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
+/// The benchmark runs on one machine without a manifest: its orders are the ground's.
+const LOCAL: &str = "fleet-local";
+
 #[derive(Debug, Clone, Serialize)]
 pub struct EstopReport {
     pub robots: u16,
@@ -108,6 +111,7 @@ pub fn run(
     }
     std::fs::create_dir_all(dir)
         .map_err(|e| BenchError::Setup(format!("{}: {e}", dir.display())))?;
+    let _ = std::fs::remove_dir_all(dir.join("state"));
     let mut procs = Procs(Vec::new());
     let ids: Vec<u16> = (1..=robots).collect();
     for &id in &ids {
@@ -141,6 +145,9 @@ pub fn run(
             // The commands come from this process at 20 Hz; 0.5 s keeps a late one valid.
             "--cmd-timeout".into(),
             "0.5".into(),
+            // Each benchmark's simulated firmwares are new bases: no latch of an earlier run.
+            "--state-dir".into(),
+            dir.join("state").display().to_string(),
         ];
         args.extend(net.to_args());
         procs.0.push(spawn(
@@ -189,6 +196,7 @@ pub fn run(
                         v: 0.2,
                         w: 0.0,
                         valid_until: interfaces::Stamp(now.0 + 500_000_000),
+                        session: 1,
                     };
                     if let Ok(b) = codec::encode(&c) {
                         let _ = session.put(keys.robot(RobotId(id), Stream::Cmd), b).wait();
@@ -209,6 +217,7 @@ pub fn run(
             let armed = ops::send(
                 &session,
                 &keys,
+                LOCAL,
                 Order::Arm(None),
                 &ids,
                 Duration::from_secs(10),
@@ -255,7 +264,14 @@ pub fn run(
             } else {
                 // From the call: `send` publishes at once (its repeats follow).
                 let t0 = Instant::now();
-                let out = ops::send(&session, &keys, Order::Estop, &ids, Duration::from_secs(5))?;
+                let out = ops::send(
+                    &session,
+                    &keys,
+                    LOCAL,
+                    Order::Estop,
+                    &ids,
+                    Duration::from_secs(5),
+                )?;
                 if out.first_put.is_none() {
                     return Err(BenchError::Setup("the e-stop was never published".into()));
                 }
@@ -302,6 +318,7 @@ pub fn run(
             ops::send(
                 &session,
                 &keys,
+                LOCAL,
                 Order::Release,
                 &ids,
                 Duration::from_secs(5),

@@ -98,6 +98,54 @@ pub fn probe(endpoint: &str, timeout: Duration) -> Option<String> {
     }
 }
 
+/// Files under the manifest's certificate folder that this host must not hold: the CA's key
+/// anywhere, and (unless the whole fleet runs on this one machine) another host's private keys.
+pub fn custody(m: &Manifest, host: &str, one_machine: bool) -> Vec<(std::path::PathBuf, String)> {
+    let mine: Vec<String> = m
+        .identities()
+        .into_iter()
+        .filter(|(_, h)| h.name == host)
+        .map(|(i, _)| i.common_name())
+        .chain(
+            m.security
+                .operators
+                .iter()
+                .map(|o| format!("{}{o}", interfaces::orders::OPERATOR_PREFIX)),
+        )
+        .collect();
+    let mut out = Vec::new();
+    let mut stack = vec![m.security.certs.clone()];
+    while let Some(dir) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+                continue;
+            }
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name == "ca.key" {
+                out.push((
+                    p,
+                    "the CA's private key: whoever holds it can make any certificate; keep it in the CA folder (`fleet certs --ca-dir`), off the hosts".into(),
+                ));
+            } else if let Some(cn) = name.strip_suffix(".key") {
+                let ground_key = name == interfaces::manifest::MAVLINK_KEY_FILE && host == m.ground;
+                if !one_machine && !ground_key && !mine.iter().any(|c| c == cn) {
+                    out.push((
+                        p,
+                        format!("another identity's private key ({cn}), not one of host {host}'s: copy each host only its own bundle (<certs>/<host>/)"),
+                    ));
+                }
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
 /// Runs every check and returns the findings in order. The first `FAIL` is the first reason.
 pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
     let mut f = Vec::new();
@@ -132,6 +180,49 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
             me.address
         ),
     );
+    // What this host holds: never the CA's key, and (on a LAN) no other host's keys.
+    if m.security.enabled {
+        for (file, problem) in custody(m, &me.name, o.one_machine) {
+            add(
+                Level::Fail,
+                "keys",
+                format!("{}: {problem}", file.display()),
+            );
+        }
+        let files = Manifest::files_in(&m.bundle_dir(&me.name), "");
+        match (
+            std::fs::read(&files.crl),
+            std::fs::read(&files.ca),
+        ) {
+            (Ok(crl), Ok(ca)) => {
+                match interfaces::manifest::revoked_serials(&files.crl, &crl, &ca) {
+                    Ok(v) => add(
+                        Level::Ok,
+                        "revocation",
+                        format!(
+                            "deny list {}: {} certificate(s) revoked{}",
+                            files.crl.display(),
+                            v.len(),
+                            if v.is_empty() {
+                                String::new()
+                            } else {
+                                format!(" (serials {})", v.join(", "))
+                            }
+                        ),
+                    ),
+                    Err(e) => add(Level::Fail, "revocation", e.to_string()),
+                }
+            }
+            _ => add(
+                Level::Warn,
+                "revocation",
+                format!(
+                    "no deny list at {}: the router refuses no revoked certificate (`fleet certs` writes one)",
+                    files.crl.display()
+                ),
+            ),
+        }
+    }
     // Certificates: every one found here is checked; this host's own must be here. The good
     // ones are summed up in one line.
     if m.security.enabled {
@@ -306,6 +397,7 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
     // (system, component) -> (offset samples in ms, the last heartbeat)
     let mut offsets: BTreeMap<(u16, String), Vec<f64>> = BTreeMap::new();
     let mut reasons: BTreeMap<(u16, String), String> = BTreeMap::new();
+    let mut mismatched = 0u64;
     while let Some(left) = until.checked_duration_since(Instant::now()) {
         let Ok((key, data, at)) = rx.recv_timeout(left) else {
             break;
@@ -315,9 +407,15 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
                 alive.insert(key);
             }
             Some(b) => {
+                // A heartbeat counts only on its sender's own key.
+                let origin = keys.parse_origin(&key);
                 let Ok(hb) = codec::decode::<Heartbeat>(&b) else {
                     continue;
                 };
+                if !origin.is_some_and(|o| o.agrees(hb.header.sender, None)) {
+                    mismatched += 1;
+                    continue;
+                }
                 let who = (
                     hb.header.sender.system,
                     hb.header.sender.component.as_str().to_owned(),
@@ -396,6 +494,14 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
     // Clock offsets, per host: the median over its components' heartbeats of (their clock at
     // sending - ours at receiving), which includes the one-way latency.
     let mut per_host: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    let limit_ms = m.security.max_clock_offset * 1e3;
+    if mismatched > 0 {
+        add(
+            Level::Warn,
+            "identity",
+            format!("{mismatched} heartbeat(s) not believed: their body names another sender than their key (a forged or misconfigured component)"),
+        );
+    }
     for ((system, comp), v) in &offsets {
         let host = m
             .components()
@@ -411,13 +517,13 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
                 v.sort_by(f64::total_cmp);
                 let med = v[v.len() / 2];
                 add(
-                    if med.abs() > 100.0 { Level::Warn } else { Level::Ok },
+                    if med.abs() > limit_ms { Level::Warn } else { Level::Ok },
                     "clock",
                     format!(
                         "host {}'s clock is {med:+.1} ms from this host's (median of {} heartbeats, latency included){}",
                         h.name,
                         v.len(),
-                        if med.abs() > 100.0 {
+                        if med.abs() > limit_ms {
                             "; synchronise the hosts' clocks (chrony or systemd-timesyncd against one server): stamps compared across hosts are off by this much"
                         } else {
                             ""

@@ -12,6 +12,7 @@ pub mod experiment;
 pub mod fuzz_bench;
 pub mod generate;
 pub mod mavlink_gw;
+pub mod mavlink_sign;
 pub mod metrics;
 pub mod ops;
 pub mod plot;

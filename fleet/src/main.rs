@@ -149,15 +149,29 @@ enum Command {
         /// The fleet manifest.
         #[arg(long)]
         manifest: PathBuf,
-        /// Where to write them; default the manifest's security.certs folder.
+        /// Where to write the bundles (<out>/<host>/ and <out>/operator-<name>/); default the
+        /// manifest's security.certs folder.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// The CA's folder (ca.pem, ca.key, revoked.toml): never among the bundles, never on
+        /// a robot. Default `<certs>-ca/` beside the manifest's certificate folder.
+        #[arg(long)]
+        ca_dir: Option<PathBuf>,
         /// Days the certificates are valid.
-        #[arg(long, default_value_t = 365)]
+        #[arg(long, default_value_t = 30)]
         days: u32,
-        /// Replace certificates already there.
+        /// Replace a CA already there (every host then needs its new bundle).
         #[arg(long)]
         force: bool,
+        /// New certificates for every identity, signed by the existing CA (the deny list and
+        /// the MAVLink passphrase kept).
+        #[arg(long, conflicts_with_all = ["force", "revoke"])]
+        renew: bool,
+        /// Revoke the certificate of this common name (e.g. robot-bridge-2, operator-alice):
+        /// its serial goes to the deny list every bundle gets, which the router refuses at the
+        /// handshake once restarted with it.
+        #[arg(long, value_name = "NAME")]
+        revoke: Option<String>,
     },
     /// From any host of a manifest: which endpoints answer, which components' liveliness
     /// tokens are visible, the clock offsets between hosts (from heartbeat stamps), whether the
@@ -191,13 +205,48 @@ enum Command {
     /// rover (system id = robot id, component 1, its own UDP socket and sequence) with
     /// HEARTBEAT, SYS_STATUS, BATTERY_STATUS, ATTITUDE, LOCAL_POSITION_NED and
     /// GLOBAL_POSITION_INT (from --lat/--lon/--heading), STATUSTEXT for events.
-    /// COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM arms or disarms that robot's base;
-    /// MAV_CMD_DO_FLIGHTTERMINATION (185) with param1 = 1 is the fleet e-stop (param1 = 0
-    /// releases it). Every command gets a COMMAND_ACK (UNSUPPORTED for the others).
+    /// COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM param1 = 0 disarms that robot's base;
+    /// MAV_CMD_DO_FLIGHTTERMINATION (185) with param1 = 1 is the fleet e-stop. Arming and the
+    /// release (param1 = 0) are DENIED unless the manifest's [mavlink] allow_release_and_arm
+    /// (or --allow-release-and-arm) says otherwise. Every command gets a COMMAND_ACK
+    /// (UNSUPPORTED for the others). Every frame in must be MAVLink 2 signed with the lab's key
+    /// (--key; the ground station takes the passphrase in the key file: QGroundControl and
+    /// MAVProxy as it is, pymavlink its SHA-256) from the ground station's address; frames out
+    /// are signed. --insecure runs unsigned, on loopback only.
     Mavlink {
         /// Where the ground station listens (udpout:HOST:PORT; 14550 is QGroundControl's).
         #[arg(long, default_value = "udpout:127.0.0.1:14550")]
         url: String,
+        /// The address the vehicle sockets bind; default this machine's address towards the
+        /// ground station (127.0.0.1 for the default URL).
+        #[arg(long)]
+        bind: Option<std::net::IpAddr>,
+        /// Ground-station address(es) frames are taken from (ADDR:PORT, repeatable); default
+        /// the --url's.
+        #[arg(long)]
+        gcs: Vec<std::net::SocketAddr>,
+        /// The signing passphrase file; default the manifest's [mavlink] key (the ground
+        /// host's bundle's mavlink.key, made by `fleet certs`).
+        #[arg(long)]
+        key: Option<PathBuf>,
+        /// Write a new random passphrase to this file (readable by its owner only), say how
+        /// to give it to the ground stations, and exit.
+        #[arg(long, value_name = "FILE")]
+        keygen: Option<PathBuf>,
+        /// With --keygen: replace an existing key file.
+        #[arg(long, requires = "keygen")]
+        force: bool,
+        /// Run without signing: frames in need no signature and frames out carry none. Only on
+        /// loopback (--bind 127.0.0.1).
+        #[arg(long, conflicts_with = "key")]
+        insecure: bool,
+        /// Let the ground station release the e-stop and arm bases (without a manifest; with
+        /// one, its [mavlink] allow_release_and_arm).
+        #[arg(long)]
+        allow_release_and_arm: bool,
+        /// The link id of the gateway's signatures.
+        #[arg(long, default_value_t = 0)]
+        link_id: u8,
         /// Latitude of the floor's origin (degrees).
         #[arg(long, default_value_t = 47.397742, allow_hyphen_values = true)]
         lat: f64,
@@ -567,27 +616,42 @@ fn main() -> ExitCode {
         Command::Certs {
             manifest,
             out,
+            ca_dir,
             days,
             force,
+            renew,
+            revoke,
         } => {
             let run = || -> anyhow::Result<()> {
                 let m = interfaces::manifest::Manifest::from_file(&manifest)?;
                 let out = out.unwrap_or_else(|| m.security.certs.clone());
+                let ca =
+                    fleet::certs::CaDir(ca_dir.unwrap_or_else(|| fleet::certs::default_ca_dir(&m)));
+                let now = interfaces::manifest::unix_now();
                 if days == 0 {
                     anyhow::bail!("--days must be at least 1");
                 }
-                let files = fleet::certs::write_all(
-                    &m,
-                    &out,
-                    interfaces::manifest::unix_now(),
-                    days,
-                    force,
-                )?;
+                if let Some(name) = revoke {
+                    let serial = fleet::certs::revoke(&m, &out, &ca, &name, now)?;
+                    eprintln!(
+                        "fleet certs: {name} (serial {serial}) revoked: the deny list in every bundle under {} names it; copy each host its bundle's revoked.pem and restart the router (`fleet up` on {}), which then refuses it at the handshake",
+                        out.display(),
+                        m.ground
+                    );
+                    return Ok(());
+                }
+                let action = if renew {
+                    fleet::certs::Action::Renew
+                } else {
+                    fleet::certs::Action::Create { force }
+                };
+                let files = fleet::certs::write_all(&m, &out, &ca, now, days, action)?;
                 eprintln!(
-                    "fleet certs: {} files in {} (a CA and {} certificates, valid {days} days); copy ca.pem and each host's own .pem/.key to it, and keep ca.key safe",
+                    "fleet certs: {} files: a bundle per host in {}/<host>/ (valid {days} days){}; copy each host only its own bundle; the CA's key stays in {}",
                     files.len(),
                     out.display(),
-                    files.len() / 2 - 1
+                    if renew { ", signed by the existing CA" } else { "" },
+                    ca.0.display()
                 );
                 Ok(())
             };
@@ -644,12 +708,37 @@ fn main() -> ExitCode {
         },
         Command::Mavlink {
             url,
+            bind,
+            gcs,
+            key,
+            keygen,
+            force,
+            insecure,
+            allow_release_and_arm,
+            link_id,
             lat,
             lon,
             alt,
             heading,
             net,
-        } => match mavlink(url, lat, lon, alt, heading, &net) {
+        } => match mavlink(
+            MavlinkArgs {
+                url,
+                bind,
+                gcs,
+                key,
+                keygen,
+                force,
+                insecure,
+                allow_release_and_arm,
+                link_id,
+                lat,
+                lon,
+                alt,
+                heading,
+            },
+            &net,
+        ) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("error: {e:#}");
@@ -1958,9 +2047,11 @@ fn order(o: fleet::ops::Order, timeout: f64, net: &interfaces::cli::NetArgs) -> 
     }
     let run = || -> anyhow::Result<fleet::ops::OrderOutcome> {
         let session = fleet::ops::open(&net.fleet_settings().map_err(anyhow::Error::msg)?)?;
+        let issuer = net.issuer().map_err(anyhow::Error::msg)?;
         let out = fleet::ops::send(
             &session,
             &net.keys(),
+            &issuer,
             o,
             &[],
             std::time::Duration::from_secs_f64(timeout),
@@ -1994,8 +2085,20 @@ fn order(o: fleet::ops::Order, timeout: f64, net: &interfaces::cli::NetArgs) -> 
             ExitCode::from(1)
         }
         Ok(out) => {
+            let still = if out.still_latched.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    "; still latched by {} (engages this release had not seen: release again to undo them)",
+                    out.still_latched
+                        .iter()
+                        .map(|r| r.to_string())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            };
             eprintln!(
-                "fleet: {}: NOT confirmed by robot(s) {:?} within {timeout} s (confirmed: {:?})",
+                "fleet: {}: NOT confirmed by robot(s) {:?} within {timeout} s (confirmed: {:?}){still}; refused orders are named in the bridges' events (`fleet status`)",
                 o.describe(),
                 out.missing,
                 out.confirmed
@@ -2047,10 +2150,18 @@ fn status(
                 if json {
                     println!(
                         "{}",
-                        serde_json::to_string_pretty(&serde_json::json!({ "components": rows }))?
+                        serde_json::to_string_pretty(
+                            &serde_json::json!({ "components": rows, "mismatched": view.mismatched })
+                        )?
                     );
                 } else {
                     print!("{}", fleet::status::render(&rows, tty));
+                    if view.mismatched > 0 {
+                        println!(
+                            "{} heartbeat(s) or status(es) not believed: their body disagrees with their key",
+                            view.mismatched
+                        );
+                    }
                 }
                 break;
             }
@@ -2071,33 +2182,89 @@ fn status(
     Ok(())
 }
 
-fn mavlink(
+/// The options of `fleet mavlink`.
+struct MavlinkArgs {
     url: String,
+    bind: Option<std::net::IpAddr>,
+    gcs: Vec<std::net::SocketAddr>,
+    key: Option<PathBuf>,
+    keygen: Option<PathBuf>,
+    force: bool,
+    insecure: bool,
+    allow_release_and_arm: bool,
+    link_id: u8,
     lat: f64,
     lon: f64,
     alt: f64,
     heading: f64,
-    net: &interfaces::cli::NetArgs,
-) -> anyhow::Result<()> {
+}
+
+fn mavlink(a: MavlinkArgs, net: &interfaces::cli::NetArgs) -> anyhow::Result<()> {
+    if let Some(file) = &a.keygen {
+        let pass = fleet::mavlink_sign::write_new_key(file, a.force)?;
+        println!(
+            "fleet mavlink: wrote a new signing passphrase to {} (mode 600).\n  QGroundControl: Application Settings > MAVLink > signing key: {pass}\n  MAVProxy: signing setup {pass}\n  pymavlink: mav.setup_signing(hashlib.sha256(b\"{pass}\").digest(), sign_outgoing=True)\n  the gateway: fleet mavlink --key {}",
+            file.display(),
+            file.display()
+        );
+        return Ok(());
+    }
+    let (lat, lon, alt, heading) = (a.lat, a.lon, a.alt, a.heading);
     if !(lat.abs() < 89.0 && lon.abs() <= 180.0 && alt.is_finite() && heading.is_finite()) {
         anyhow::bail!("--lat must be within (-89, 89) degrees and --lon within [-180, 180] (got {lat}, {lon}); --alt and --heading finite");
     }
-    fleet::mavlink_gw::parse_url(&url)?;
+    let target = fleet::mavlink_gw::parse_url(&a.url)?;
+    let manifest = net.manifest().map_err(anyhow::Error::msg)?;
+    let key = if a.insecure {
+        None
+    } else {
+        let file = a
+            .key
+            .clone()
+            .or_else(|| manifest.as_ref().map(|m| m.mavlink_key()))
+            .context("a signing key is needed: --key FILE (make one with `fleet mavlink --keygen FILE`, or `fleet certs` with a manifest), or --insecure to run unsigned on loopback")?;
+        Some(
+            fleet::mavlink_sign::read_key(&file)
+                .with_context(|| format!("reading the signing key {}", file.display()))?,
+        )
+    };
+    let bind = match a.bind {
+        Some(b) => b,
+        None => fleet::mavlink_gw::local_address_towards(target)?,
+    };
+    let gcs = if a.gcs.is_empty() {
+        vec![target]
+    } else {
+        a.gcs.clone()
+    };
+    let policy = fleet::mavlink_gw::Policy {
+        allow_release_and_arm: a.allow_release_and_arm
+            || manifest
+                .as_ref()
+                .is_some_and(|m| m.mavlink.allow_release_and_arm),
+    };
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))?;
     }
     let cfg = fleet::mavlink_gw::GatewayConfig {
-        url,
-        origin: fleet::mavlink_gw::Origin {
+        url: a.url,
+        bind,
+        gcs,
+        key,
+        link_id: a.link_id,
+        policy,
+        origin: fleet::mavlink_gw::GeoOrigin {
             lat_deg: lat,
             lon_deg: lon,
             alt_m: alt,
             heading_deg: heading,
         },
         keys: net.keys(),
+        issuer: net.issuer().map_err(anyhow::Error::msg)?,
         net: net.fleet_settings().map_err(anyhow::Error::msg)?,
     };
+    fleet::mavlink_gw::check_config(&cfg)?;
     fleet::mavlink_gw::run(&cfg, stop)?;
     Ok(())
 }

@@ -13,6 +13,16 @@
 //!   over a lab floor);
 //! - e-stop: MAV_CMD_DO_FLIGHTTERMINATION (185), param1 = 1 engages the fleet's latched e-stop,
 //!   param1 = 0 releases it (bases stay disarmed); sent to any robot or to system 0;
+//! - the perimeter: the gateway binds the ground-station link's address only and takes frames
+//!   only from the configured ground station's address; every frame in must be MAVLink 2,
+//!   signed with the lab's key ([`crate::mavlink_sign`]), with a timestamp after its stream's
+//!   last (replays refused); frames out are signed. A ground station may engage the e-stop and
+//!   disarm; releasing the e-stop and arming are DENIED unless the policy allows them
+//!   (`[mavlink] allow_release_and_arm`). A release names the engages the bridges' heartbeats
+//!   show (it undoes those only). Orders go out under the gateway session's identity
+//!   (`fleet-<host>`), numbered ([`interfaces::orders::next_seq`]);
+//! - the duplicate filter (a ground station that writes a frame to every vehicle socket) keeps
+//!   the bytes of frames that passed, so a frame from anyone else cannot hide a real one;
 //! - arming and the e-stop are answered when the robot's bridge confirms: ACCEPTED once a
 //!   heartbeat received after the command shows the ordered state, FAILED after 2.5 s (the
 //!   order is repeated every 100 ms meanwhile); arming while the e-stop is latched is
@@ -28,9 +38,11 @@
 //!   (16.5 - 13.2) + 5, clamped);
 //! - system status: the worse of the robot's bridge and controller states.
 
+use crate::mavlink_sign::{Refusal, Signer};
 use interfaces::codec;
-use interfaces::keys::{Keys, Stream};
+use interfaces::keys::{Keys, Origin, Stream};
 use interfaces::msg::{BridgeEvent, ControllerEvent, Odom, Pose};
+use interfaces::orders::{LatchRef, OrderKind};
 use interfaces::telemetry::{ArmCommand, ComponentState, Estop, Heartbeat, StateChange, Status};
 use interfaces::{Component, RobotId, Stamp};
 use mavlink::dialects::common::{
@@ -46,7 +58,7 @@ use std::f64::consts::PI;
 
 /// Where the floor is on the earth: its origin and the compass heading of its x axis.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Origin {
+pub struct GeoOrigin {
     pub lat_deg: f64,
     pub lon_deg: f64,
     /// Altitude of the floor above mean sea level (m).
@@ -57,7 +69,7 @@ pub struct Origin {
 
 const EARTH_RADIUS: f64 = 6_378_137.0;
 
-impl Origin {
+impl GeoOrigin {
     /// (north, east) of a floor point (x, y) (y is 90 degrees counter-clockwise from x, seen
     /// from above), and the NED yaw (clockwise from north) of a floor heading theta.
     pub fn ned(&self, x: f64, y: f64, theta: f64) -> (f64, f64, f64) {
@@ -93,19 +105,30 @@ pub fn battery_percent(volts: f64) -> i8 {
         .round() as i8
 }
 
-/// What the gateway asks of the fleet on Zenoh. The stamp is the order's: repeats carry the
-/// same one, so that a bridge can tell a repeat of an older order from a newer order.
+/// What the gateway asks of the fleet on Zenoh. The stamp and the number are the order's:
+/// repeats carry the same ones, so that a bridge can tell a repeat from a newer order.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Order {
     Arm {
         robot: RobotId,
         armed: bool,
         stamp: Stamp,
+        seq: u64,
     },
     Estop {
         engaged: bool,
         stamp: Stamp,
+        seq: u64,
+        /// A release: the engages it undoes.
+        releases: Vec<LatchRef>,
     },
+}
+
+/// What a ground station may ask over MAVLink.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Policy {
+    /// Release the e-stop and arm bases (off by default: engage and disarm only).
+    pub allow_release_and_arm: bool,
 }
 
 /// A command waiting for the bridge's heartbeat to confirm it (then ACCEPTED), or its deadline
@@ -156,11 +179,20 @@ struct Vehicle {
 /// The gateway's state: what it knows of each robot, and each vehicle's sequence number.
 #[derive(Debug, Clone)]
 pub struct Gateway {
-    origin: Origin,
+    origin: GeoOrigin,
     vehicles: BTreeMap<u16, Vehicle>,
     pending: Vec<Pending>,
     /// Commands refused for a parameter that is not a finite number.
     pub refused: u64,
+    /// Frames and messages refused, by reason.
+    pub refusals: BTreeMap<Refusal, u64>,
+    policy: Policy,
+    /// None: unsigned (`--insecure`, loopback only).
+    signer: Option<Signer>,
+    /// Frames that passed within the last second (their bytes), to drop copies of them.
+    seen: std::collections::VecDeque<(u64, Vec<u8>)>,
+    /// The number of the gateway's last order.
+    last_seq: Option<u64>,
 }
 
 /// MAVLink's component id of an autopilot: the one ground stations make a vehicle of.
@@ -202,13 +234,119 @@ pub fn statustext(sev: MavSeverity, text: &str) -> MavMessage {
 }
 
 impl Gateway {
-    pub fn new(origin: Origin) -> Gateway {
+    /// A gateway for the floor at `origin`, with the ground station's `policy`; `signer`: the
+    /// lab's key (None: unsigned frames in and out).
+    pub fn new(origin: GeoOrigin, policy: Policy, signer: Option<Signer>) -> Gateway {
         Gateway {
             origin,
             vehicles: BTreeMap::new(),
             pending: Vec::new(),
             refused: 0,
+            refusals: BTreeMap::new(),
+            policy,
+            signer,
+            seen: Default::default(),
+            last_seq: None,
         }
+    }
+
+    /// Counts a refusal.
+    pub fn refuse(&mut self, why: Refusal) {
+        *self.refusals.entry(why).or_default() += 1;
+    }
+
+    /// The refusals so far, in words (`unsigned 2, replay 1`), empty when none.
+    pub fn refusals_text(&self) -> String {
+        self.refusals
+            .iter()
+            .map(|(r, n)| format!("{} {n}", r.as_str()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
+    /// A datagram from the ground station at `now_ms` (`stamp`: the order clock; `sign_now`:
+    /// the signing clock, [`crate::mavlink_sign::timestamp`]): each frame in it checked
+    /// (MAVLink 2, signed, fresh; a copy of a frame that passed within a second is dropped),
+    /// then answered as [`Gateway::on_mavlink`] does.
+    pub fn on_datagram(
+        &mut self,
+        now_ms: u64,
+        stamp: Stamp,
+        sign_now: u64,
+        datagram: &[u8],
+    ) -> (Vec<(u16, MavMessage)>, Vec<Order>) {
+        use mavlink::MAVLinkMessageRaw;
+        let mut replies = Vec::new();
+        let mut orders = Vec::new();
+        self.seen.retain(|(t, _)| now_ms.saturating_sub(*t) < 1000);
+        let mut r = mavlink::MavlinkReader::new(datagram);
+        while let Ok(raw) = r.read_any_raw_message::<MavMessage>() {
+            let (from, msg) = match &raw {
+                MAVLinkMessageRaw::V1(m) => {
+                    if self.signer.is_some() {
+                        self.refuse(Refusal::V1);
+                        continue;
+                    }
+                    let Ok(msg) = MavMessage::parse(
+                        mavlink::MavlinkVersion::V1,
+                        u32::from(m.message_id()),
+                        m.payload(),
+                    ) else {
+                        continue;
+                    };
+                    ((m.system_id(), m.component_id()), msg)
+                }
+                MAVLinkMessageRaw::V2(m) => {
+                    let bytes = m.raw_bytes().to_vec();
+                    if self.seen.iter().any(|(_, b)| *b == bytes) {
+                        continue;
+                    }
+                    if let Some(s) = &mut self.signer {
+                        if let Err(why) = s.verify(m, sign_now) {
+                            self.refuse(why);
+                            continue;
+                        }
+                    }
+                    self.seen.push_back((now_ms, bytes));
+                    let Ok(msg) =
+                        MavMessage::parse(mavlink::MavlinkVersion::V2, m.message_id(), m.payload())
+                    else {
+                        continue;
+                    };
+                    (
+                        (
+                            u8::try_from(m.system_id()).unwrap_or(u8::MAX),
+                            m.component_id(),
+                        ),
+                        msg,
+                    )
+                }
+            };
+            let (rp, o) = self.on_mavlink(now_ms, stamp, from, &msg);
+            replies.extend(rp);
+            orders.extend(o);
+        }
+        (replies, orders)
+    }
+
+    /// The next order's number at `stamp`.
+    fn next_seq(&mut self, stamp: Stamp) -> u64 {
+        let seq = interfaces::orders::next_seq(stamp.0, self.last_seq);
+        self.last_seq = Some(seq);
+        seq
+    }
+
+    /// The engages that latch the known bridges (a release names them).
+    fn latches(&self) -> Vec<LatchRef> {
+        let mut v: Vec<LatchRef> = self
+            .vehicles
+            .values()
+            .filter_map(|v| v.bridge.as_ref())
+            .flat_map(|(_, h)| h.latched_by.iter().cloned())
+            .collect();
+        v.sort();
+        v.dedup();
+        v
     }
 
     /// The robots seen so far (from their bridge's or controller's heartbeat).
@@ -220,14 +358,46 @@ impl Gateway {
         (system > 0 && system <= 255).then(|| self.vehicles.entry(system).or_default())
     }
 
-    /// A Zenoh message: `stream` of robot `robot`. Returns STATUSTEXTs to send now.
+    /// A Zenoh message on a key that says where it comes from (`origin`: robot, stream, and
+    /// for telemetry the component). A body that disagrees with its key is dropped and
+    /// counted (identity comes from the key). Returns STATUSTEXTs to send now.
     pub fn on_zenoh(
         &mut self,
         now_ms: u64,
-        robot: RobotId,
-        stream: Stream,
+        origin: Origin,
         payload: &[u8],
     ) -> Vec<(u16, MavMessage)> {
+        let robot = origin.robot;
+        let agrees = |s: interfaces::Sender, r: Option<RobotId>| origin.agrees(s, r);
+        let body = match origin.stream {
+            Stream::Heartbeat => codec::decode::<Heartbeat>(payload)
+                .map(|h| agrees(h.header.sender, None))
+                .ok(),
+            Stream::Status => codec::decode::<Status>(payload)
+                .map(|h| agrees(h.header.sender, None))
+                .ok(),
+            Stream::StateChange => codec::decode::<StateChange>(payload)
+                .map(|h| agrees(h.header.sender, None))
+                .ok(),
+            Stream::Pose => codec::decode::<Pose>(payload)
+                .map(|p| agrees(p.header.sender, Some(p.robot)))
+                .ok(),
+            Stream::Odom => codec::decode::<Odom>(payload)
+                .map(|p| agrees(p.header.sender, Some(p.robot)))
+                .ok(),
+            Stream::Event => codec::decode::<BridgeEvent>(payload)
+                .map(|p| agrees(p.header.sender, Some(p.robot)))
+                .ok(),
+            Stream::ControllerEvent => codec::decode::<ControllerEvent>(payload)
+                .map(|p| agrees(p.header.sender, Some(p.robot)))
+                .ok(),
+            _ => None,
+        };
+        if body == Some(false) {
+            self.refuse(Refusal::Mismatched);
+            return Vec::new();
+        }
+        let stream = origin.stream;
         let mut out = Vec::new();
         match stream {
             Stream::Heartbeat => {
@@ -503,8 +673,37 @@ impl Gateway {
                     replies.push(ack(t, c.command, MavResult::MAV_RESULT_DENIED));
                 }
             }
+            MavMessage::COMMAND_LONG(c)
+                if !self.policy.allow_release_and_arm
+                    && matches!(
+                        c.command,
+                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM | MavCmd::MAV_CMD_DO_FLIGHTTERMINATION
+                    )
+                    && (c.param1 >= 0.5) == (c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM) =>
+            {
+                // Arming, or releasing the e-stop: not over MAVLink unless the manifest says so.
+                self.refuse(Refusal::Denied);
+                for t in self.addressed(c.target_system) {
+                    replies.push(ack(t, c.command, MavResult::MAV_RESULT_DENIED));
+                }
+            }
             MavMessage::COMMAND_LONG(c) => {
                 let mut estop: Option<Order> = None;
+                let orders_something = matches!(
+                    c.command,
+                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM | MavCmd::MAV_CMD_DO_FLIGHTTERMINATION
+                );
+                let seq = if orders_something {
+                    self.next_seq(stamp)
+                } else {
+                    0
+                };
+                let releases =
+                    if c.command == MavCmd::MAV_CMD_DO_FLIGHTTERMINATION && c.param1 < 0.5 {
+                        self.latches()
+                    } else {
+                        Vec::new()
+                    };
                 for t in self.addressed(c.target_system) {
                     match c.command {
                         MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
@@ -525,6 +724,7 @@ impl Gateway {
                                 robot: RobotId(t),
                                 armed: arm,
                                 stamp,
+                                seq,
                             };
                             orders.push(order.clone());
                             self.pending.push(Pending {
@@ -541,6 +741,8 @@ impl Gateway {
                                 .get_or_insert(Order::Estop {
                                     engaged: c.param1 >= 0.5,
                                     stamp,
+                                    seq,
+                                    releases: releases.clone(),
                                 })
                                 .clone();
                             self.pending.push(Pending {
@@ -563,6 +765,8 @@ impl Gateway {
                     estop = Some(Order::Estop {
                         engaged: c.param1 >= 0.5,
                         stamp,
+                        seq,
+                        releases,
                     });
                 }
                 orders.extend(estop);
@@ -656,8 +860,9 @@ impl Gateway {
         }
     }
 
-    /// The frame of `msg` from vehicle `robot`, numbered with that vehicle's own sequence.
-    pub fn frame(&mut self, robot: u16, msg: &MavMessage) -> Vec<u8> {
+    /// The frame of `msg` from vehicle `robot`, numbered with that vehicle's own sequence,
+    /// signed at signing time `sign_now` when the gateway has the key.
+    pub fn frame_at(&mut self, robot: u16, msg: &MavMessage, sign_now: u64) -> Vec<u8> {
         let v = self.vehicles.entry(robot).or_default();
         let header = MavHeader {
             system_id: u32::from(robot),
@@ -665,10 +870,18 @@ impl Gateway {
             sequence: v.seq,
         };
         v.seq = v.seq.wrapping_add(1);
+        if let Some(s) = &mut self.signer {
+            return s.sign(header, msg, sign_now);
+        }
         let mut buf = Vec::with_capacity(300);
         // Writing into a Vec cannot fail.
         let _ = mavlink::write_v2_msg(&mut buf, header, msg);
         buf
+    }
+
+    /// [`Gateway::frame_at`] at signing time 0 (unsigned gateways, tests).
+    pub fn frame(&mut self, robot: u16, msg: &MavMessage) -> Vec<u8> {
+        self.frame_at(robot, msg, 0)
     }
 }
 
@@ -684,26 +897,47 @@ fn severity_rank(s: ComponentState) -> u8 {
     }
 }
 
-/// The Zenoh message of an order.
-pub fn order_message(keys: &Keys, order: &Order) -> (String, Result<Vec<u8>, codec::CodecError>) {
-    let stamp = match order {
-        Order::Arm { stamp, .. } | Order::Estop { stamp, .. } => *stamp,
+/// The Zenoh message of an order issued by `issuer` (the gateway session's identity).
+pub fn order_message(
+    keys: &Keys,
+    issuer: &str,
+    order: &Order,
+) -> (String, Result<Vec<u8>, codec::CodecError>) {
+    let (stamp, seq) = match order {
+        Order::Arm { stamp, seq, .. } | Order::Estop { stamp, seq, .. } => (*stamp, *seq),
     };
-    let header = interfaces::telemetry::order_header(stamp);
+    let header = interfaces::telemetry::order_header(stamp, seq);
     match order {
         Order::Arm { robot, armed, .. } => (
-            keys.arm(),
+            keys.order(
+                issuer,
+                if *armed {
+                    OrderKind::Arm
+                } else {
+                    OrderKind::Disarm
+                },
+            ),
             codec::encode(&ArmCommand {
                 header,
                 robot: Some(*robot),
                 armed: *armed,
             }),
         ),
-        Order::Estop { engaged, .. } => (
-            keys.estop(),
+        Order::Estop {
+            engaged, releases, ..
+        } => (
+            keys.order(
+                issuer,
+                if *engaged {
+                    OrderKind::Engage
+                } else {
+                    OrderKind::Release
+                },
+            ),
             codec::encode(&Estop {
                 header,
                 engaged: *engaged,
+                releases: releases.clone(),
             }),
         ),
     }
@@ -714,8 +948,19 @@ pub fn order_message(keys: &Keys, order: &Order) -> (String, Result<Vec<u8>, cod
 pub struct GatewayConfig {
     /// `udpout:HOST:PORT`: where the ground station listens.
     pub url: String,
-    pub origin: Origin,
+    /// The address the vehicle sockets bind (the ground-station link's own).
+    pub bind: std::net::IpAddr,
+    /// The only addresses frames are taken from (the ground station's).
+    pub gcs: Vec<std::net::SocketAddr>,
+    /// The signing key (None: unsigned, loopback only).
+    pub key: Option<[u8; 32]>,
+    /// The gateway's link id in the signatures it writes.
+    pub link_id: u8,
+    pub policy: Policy,
+    pub origin: GeoOrigin,
     pub keys: Keys,
+    /// The identity its orders are issued under (its session's).
+    pub issuer: String,
     pub net: interfaces::net::NetSettings,
 }
 
@@ -728,6 +973,8 @@ pub enum GatewayError {
     Udp(#[from] std::io::Error),
     #[error("Zenoh: {0}")]
     Zenoh(String),
+    #[error("{0}")]
+    Refused(String),
 }
 
 /// Parses `udpout:HOST:PORT`.
@@ -742,8 +989,48 @@ pub fn parse_url(url: &str) -> Result<std::net::SocketAddr, GatewayError> {
         .ok_or_else(|| GatewayError::Url(url.into()))
 }
 
-/// Runs the gateway until `stop` is set. Prints one line per vehicle that appears and per
-/// command answered.
+/// The address of this machine's interface towards `target` (the route's source; no packet
+/// is sent): what the vehicle sockets bind by default.
+pub fn local_address_towards(
+    target: std::net::SocketAddr,
+) -> Result<std::net::IpAddr, GatewayError> {
+    if target.ip().is_loopback() {
+        return Ok(target.ip());
+    }
+    let any = if target.is_ipv4() {
+        "0.0.0.0:0"
+    } else {
+        "[::]:0"
+    };
+    let s = std::net::UdpSocket::bind(any)?;
+    s.connect(target)?;
+    Ok(s.local_addr()?.ip())
+}
+
+/// The refusals of an unsigned gateway on another address than loopback, and of a signed one
+/// without its key: the settings `run` accepts.
+pub fn check_config(cfg: &GatewayConfig) -> Result<(), GatewayError> {
+    if cfg.key.is_none() && !cfg.bind.is_loopback() {
+        return Err(GatewayError::Refused(format!(
+            "an unsigned gateway (--insecure) binds loopback only, not {}: anyone on that network could stop or arm the fleet; give it the signing key (--key, or the manifest's [mavlink] key)",
+            cfg.bind
+        )));
+    }
+    if cfg.gcs.is_empty() {
+        return Err(GatewayError::Refused(
+            "no ground-station address to take commands from (--gcs)".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// The signing clock now (10 us since 2015).
+fn sign_now() -> u64 {
+    crate::mavlink_sign::timestamp(crate::ops::now().0)
+}
+
+/// Runs the gateway until `stop` is set. Prints one line per vehicle that appears, per command
+/// answered, and the refusals when they change (at most once a second).
 pub fn run(
     cfg: &GatewayConfig,
     stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
@@ -753,8 +1040,9 @@ pub fn run(
     use std::time::{Duration, Instant};
     use zenoh::Wait;
     let target = parse_url(&cfg.url)?;
+    check_config(cfg)?;
     let session = crate::ops::open(&cfg.net).map_err(|e| GatewayError::Zenoh(e.to_string()))?;
-    let (tx, rx) = std::sync::mpsc::channel::<(RobotId, Stream, Vec<u8>)>();
+    let (tx, rx) = std::sync::mpsc::channel::<(Origin, Vec<u8>)>();
     let keys = cfg.keys.clone();
     let mut subs = Vec::new();
     for stream in [
@@ -772,31 +1060,50 @@ pub fn run(
             session
                 .declare_subscriber(keys.all_robots(stream))
                 .callback(move |s| {
-                    if let Some((robot, st)) = k.parse_robot(s.key_expr().as_str()) {
-                        let _ = tx.send((robot, st, s.payload().to_bytes().into_owned()));
+                    if let Some(o) = k.parse_origin(s.key_expr().as_str()) {
+                        let _ = tx.send((o, s.payload().to_bytes().into_owned()));
                     }
                 })
                 .wait()
                 .map_err(|e| GatewayError::Zenoh(e.to_string()))?,
         );
     }
-    let mut gw = Gateway::new(cfg.origin);
+    let mut gw = Gateway::new(
+        cfg.origin,
+        cfg.policy,
+        cfg.key.map(|k| Signer::new(k, cfg.link_id)),
+    );
     let mut sockets: BTreeMap<u16, UdpSocket> = BTreeMap::new();
-    let bind = if target.is_ipv4() {
-        "0.0.0.0:0"
-    } else {
-        "[::]:0"
-    };
+    let bind = std::net::SocketAddr::new(cfg.bind, 0);
     let started = Instant::now();
     let (mut last_slow, mut last_fast) = (None::<Instant>, None::<Instant>);
-    eprintln!("fleet mavlink: sending to {target} (udpout); vehicles appear with their robots' heartbeats");
+    eprintln!(
+        "fleet mavlink: sending to {target} (udpout) from {}, {}; taking commands from {} only; a ground station may {}; vehicles appear with their robots' heartbeats",
+        cfg.bind,
+        if cfg.key.is_some() {
+            "signed (MAVLink 2 signing)"
+        } else {
+            "UNSIGNED (--insecure)"
+        },
+        cfg.gcs
+            .iter()
+            .map(|a| a.to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+        if cfg.policy.allow_release_and_arm {
+            "engage and release the e-stop, arm and disarm"
+        } else {
+            "engage the e-stop and disarm (releasing and arming: DENIED)"
+        }
+    );
     let mut buf = [0u8; 2048];
-    let mut seen: std::collections::VecDeque<(Instant, (u32, u8, u8, u32))> = Default::default();
+    let mut told = String::new();
+    let mut last_told: Option<Instant> = None;
     while !stop.load(Ordering::Relaxed) {
         let now_ms = started.elapsed().as_millis() as u64;
         let mut send: Vec<(u16, MavMessage)> = Vec::new();
-        while let Ok((robot, stream, payload)) = rx.try_recv() {
-            send.extend(gw.on_zenoh(now_ms, robot, stream, &payload));
+        while let Ok((origin, payload)) = rx.try_recv() {
+            send.extend(gw.on_zenoh(now_ms, origin, &payload));
         }
         for id in gw.robots() {
             if let std::collections::btree_map::Entry::Vacant(e) = sockets.entry(id) {
@@ -818,34 +1125,26 @@ pub fn run(
             send.extend(gw.fast(now_ms));
         }
         // Commands may come on any vehicle's socket (a ground station answers the last sender),
-        // or on all of them (pymavlink's udpin writes to every client it has heard): a frame seen
-        // again within a second (same sender, sequence and message) is the same frame.
-        let mut incoming = Vec::new();
-        for s in sockets.values() {
-            while let Ok((n, _)) = s.recv_from(&mut buf) {
-                let mut r = mavlink::MavlinkReader::new(&buf[..n]);
-                while let Ok((h, m)) = r.read_any_message::<MavMessage>() {
-                    let id = (h.system_id, h.component_id, h.sequence, m.message_id());
-                    seen.retain(|(t, _)| t.elapsed() < Duration::from_secs(1));
-                    if !seen.iter().any(|(_, x)| *x == id) {
-                        seen.push_back((Instant::now(), id));
-                        let from = (u8::try_from(h.system_id).unwrap_or(255), h.component_id);
-                        incoming.push((from, m));
-                    }
-                }
-            }
-        }
+        // or on all of them (pymavlink's udpin writes to every client it has heard): the core
+        // drops copies of a frame that passed. Datagrams from anyone but the ground station
+        // are not read.
         let mut orders = Vec::new();
-        for (from, m) in incoming {
-            let (replies, o) = gw.on_mavlink(now_ms, crate::ops::now(), from, &m);
-            send.extend(replies);
-            orders.extend(o);
+        for s in sockets.values() {
+            while let Ok((n, from)) = s.recv_from(&mut buf) {
+                if !cfg.gcs.contains(&from) {
+                    gw.refuse(Refusal::Sender);
+                    continue;
+                }
+                let (replies, o) = gw.on_datagram(now_ms, crate::ops::now(), sign_now(), &buf[..n]);
+                send.extend(replies);
+                orders.extend(o);
+            }
         }
         let (acks, again) = gw.poll(now_ms);
         send.extend(acks);
         orders.extend(again);
         for o in &orders {
-            let (key, payload) = order_message(&keys, o);
+            let (key, payload) = order_message(&keys, &cfg.issuer, o);
             if let Ok(p) = payload {
                 let _ = session
                     .put(key, p)
@@ -861,15 +1160,26 @@ pub fn run(
                 );
             }
         }
+        let refused = gw.refusals_text();
+        if refused != told && last_told.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+            eprintln!("fleet mavlink: refused: {refused}");
+            told = refused;
+            last_told = Some(Instant::now());
+        }
         for (id, m) in send {
             if let Some(s) = sockets.get(&id) {
-                let frame = gw.frame(id, &m);
+                let frame = gw.frame_at(id, &m, sign_now());
                 // A ground station that is not there yet refuses the datagram: not an error.
                 let _ = s.send_to(&frame, target);
             }
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+    let refused = gw.refusals_text();
+    eprintln!(
+        "fleet mavlink: stopped; refused: {}",
+        if refused.is_empty() { "none" } else { &refused }
+    );
     drop(subs);
     let _ = session.close().wait();
     Ok(())
@@ -894,12 +1204,18 @@ fn command_long(command: MavCmd, param1: f32, param2: f32, target: u8) -> MavMes
 
 /// The gateway the fuzz targets drive: robot 1's bridge known, active and armed.
 fn fuzz_gateway() -> Gateway {
-    let mut gw = Gateway::new(Origin {
-        lat_deg: 47.3977,
-        lon_deg: 8.5456,
-        alt_m: 488.0,
-        heading_deg: 90.0,
-    });
+    let mut gw = Gateway::new(
+        GeoOrigin {
+            lat_deg: 47.3977,
+            lon_deg: 8.5456,
+            alt_m: 488.0,
+            heading_deg: 90.0,
+        },
+        Policy {
+            allow_release_and_arm: true,
+        },
+        None,
+    );
     let beat = interfaces::telemetry::Heartbeat {
         header: interfaces::Header {
             stamp: Stamp(1),
@@ -915,11 +1231,15 @@ fn fuzz_gateway() -> Gateway {
         uptime: 1.0,
         version: "0".into(),
         sent: None,
+        latched_by: Vec::new(),
     };
     let _ = gw.on_zenoh(
         0,
-        RobotId(1),
-        Stream::Heartbeat,
+        Origin {
+            robot: RobotId(1),
+            stream: Stream::Heartbeat,
+            component: Some(Component::RobotBridge),
+        },
         &interfaces::codec::encode(&beat).unwrap_or_default(),
     );
     gw
@@ -983,17 +1303,10 @@ pub fn fuzz_target() -> interfaces::fuzz::Target {
     let mut now = 0u64;
     interfaces::fuzz::Target::new("MAVLink", seeds, move |b| {
         now += 1;
-        let mut r = mavlink::MavlinkReader::new(b);
-        let mut parsed = false;
-        while let Ok((h, m)) = r.read_any_message::<MavMessage>() {
-            parsed = true;
-            let _ = gw.on_mavlink(
-                now,
-                Stamp(now),
-                (u8::try_from(h.system_id).unwrap_or(255), h.component_id),
-                &m,
-            );
-        }
+        let parsed = mavlink::MavlinkReader::new(b)
+            .read_any_message::<MavMessage>()
+            .is_ok();
+        let _ = gw.on_datagram(now, Stamp(now), now, b);
         let _ = gw.poll(now);
         Ok(parsed)
     })
@@ -1040,8 +1353,21 @@ mod tests {
         f
     }
 
-    fn origin() -> Origin {
+    const ALLOW_ALL: Policy = Policy {
+        allow_release_and_arm: true,
+    };
+
+    /// Robot `robot`'s bridge's heartbeat key, parsed.
+    fn bridge_key(robot: u16) -> Origin {
         Origin {
+            robot: RobotId(robot),
+            stream: Stream::Heartbeat,
+            component: Some(Component::RobotBridge),
+        }
+    }
+
+    fn origin() -> GeoOrigin {
+        GeoOrigin {
             lat_deg: 47.3977,
             lon_deg: 8.5456,
             alt_m: 488.0,
@@ -1057,7 +1383,7 @@ mod tests {
 
     #[test]
     fn heartbeat_frames_are_mavlink_v2_byte_for_byte() {
-        let mut gw = Gateway::new(origin());
+        let mut gw = Gateway::new(origin(), ALLOW_ALL, None);
         let hb = HEARTBEAT_DATA {
             custom_mode: 0,
             mavtype: MavType::MAV_TYPE_GROUND_ROVER,
@@ -1079,7 +1405,7 @@ mod tests {
 
     #[test]
     fn command_ack_and_global_position_frames_match_the_layout() {
-        let mut gw = Gateway::new(origin());
+        let mut gw = Gateway::new(origin(), ALLOW_ALL, None);
         let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
             command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
             result: MavResult::MAV_RESULT_UNSUPPORTED,
@@ -1152,18 +1478,18 @@ mod tests {
             uptime: 0.0,
             version: String::new(),
             sent: None,
+            latched_by: Vec::new(),
         })
         .unwrap()
     }
 
     #[test]
     fn commands_are_answered_once_the_bridges_confirm() {
-        let mut gw = Gateway::new(origin());
+        let mut gw = Gateway::new(origin(), ALLOW_ALL, None);
         for id in [1, 2] {
             gw.on_zenoh(
                 0,
-                RobotId(id),
-                Stream::Heartbeat,
+                bridge_key(id),
                 &bridge_beat(id, ComponentState::Active, true),
             );
         }
@@ -1198,14 +1524,14 @@ mod tests {
             robot: RobotId(2),
             armed: false,
             stamp: Stamp(5),
+            seq: 0,
         };
         assert_eq!((r.len(), o), (0, vec![order.clone()]));
         assert_eq!(gw.poll(50), (vec![], vec![]));
         assert_eq!(gw.poll(120).1, vec![order], "repeated, same stamp");
         gw.on_zenoh(
             130,
-            RobotId(2),
-            Stream::Heartbeat,
+            bridge_key(2),
             &bridge_beat(2, ComponentState::Standby, false),
         );
         assert_eq!(acks(&gw.poll(140).0), [(2, MavResult::MAV_RESULT_ACCEPTED)]);
@@ -1232,13 +1558,14 @@ mod tests {
             o,
             [Order::Estop {
                 engaged: true,
-                stamp: Stamp(7)
+                stamp: Stamp(7),
+                seq: 1,
+                releases: Vec::new(),
             }]
         );
         gw.on_zenoh(
             350,
-            RobotId(1),
-            Stream::Heartbeat,
+            bridge_key(1),
             &bridge_beat(1, ComponentState::Emergency, false),
         );
         assert_eq!(acks(&gw.poll(360).0), [(1, MavResult::MAV_RESULT_ACCEPTED)]);
@@ -1314,11 +1641,10 @@ mod tests {
     fn random_and_mutated_input_never_panics() {
         let mut rng = interfaces::fuzz::Rng::new(14);
         let mut rnd = move || rng.next_u64();
-        let mut gw = Gateway::new(origin());
+        let mut gw = Gateway::new(origin(), ALLOW_ALL, None);
         gw.on_zenoh(
             0,
-            RobotId(1),
-            Stream::Heartbeat,
+            bridge_key(1),
             &bridge_beat(1, ComponentState::Active, true),
         );
         let long = MavMessage::COMMAND_LONG(mavlink::dialects::common::COMMAND_LONG_DATA {
@@ -1387,7 +1713,12 @@ mod tests {
                 Stream::Event,
                 Stream::ControllerEvent,
             ] {
-                let _ = gw.on_zenoh(n, RobotId((rnd() % 300) as u16), st, &d);
+                let origin = Origin {
+                    robot: RobotId((rnd() % 300) as u16),
+                    stream: st,
+                    component: st.is_telemetry().then_some(Component::RobotBridge),
+                };
+                let _ = gw.on_zenoh(n, origin, &d);
             }
         }
         let _ = (gw.slow(1_000_000), gw.fast(1_000_000));

@@ -1,11 +1,14 @@
 //! Operations on a running fleet from any machine: arm, disarm, e-stop. Each publishes its
-//! command on `<ns>/fleet/arm` or `<ns>/fleet/estop` (once a bridge's liveliness token is seen,
-//! so that the routes exist) and repeats it every 100 ms until every bridge whose token is
-//! visible confirms in its heartbeat (bridges send one at once when their state changes), or a
-//! timeout.
+//! order on `<ns>/fleet/order/<issuer>/<kind>` (the issuer is this session's identity, see
+//! `interfaces::orders`; once a bridge's liveliness token is seen, so that the routes exist)
+//! and repeats it every 100 ms until every bridge whose token is visible confirms in its
+//! heartbeat (bridges send one at once when their state changes), or a timeout. A heartbeat
+//! counts only on its bridge's own key, with a body that agrees with it. A release names the
+//! engages it undoes: those the bridges' heartbeats show, read before it is published.
 
 use interfaces::codec;
 use interfaces::keys::{Keys, Stream};
+use interfaces::orders::{LatchRef, OrderKind};
 use interfaces::telemetry::{ArmCommand, ComponentState, Estop, Heartbeat};
 use interfaces::{Component, RobotId, Stamp};
 use std::collections::{BTreeMap, BTreeSet};
@@ -32,6 +35,12 @@ pub struct OrderOutcome {
     pub seconds: f64,
     /// When the order was first published (None: never, no bridge was seen in time).
     pub first_put: Option<Instant>,
+    /// Heartbeats whose body disagreed with their key (not believed).
+    pub mismatched: u64,
+    /// A release: the engages it named, and those that still hold a bridge latched after it
+    /// (engages it had not seen).
+    pub released: Vec<LatchRef>,
+    pub still_latched: Vec<LatchRef>,
 }
 
 /// The stack's real-time clock (see `interfaces::clock::system_stamp`).
@@ -40,6 +49,7 @@ pub use interfaces::clock::system_stamp as now;
 enum Input {
     Alive(u16, bool),
     Beat(Heartbeat),
+    Mismatched,
 }
 
 /// Why an order could not be sent.
@@ -50,6 +60,16 @@ pub enum OpsError {
 }
 
 impl Order {
+    /// The order's kind (its key).
+    pub fn kind(self) -> OrderKind {
+        match self {
+            Order::Arm(_) => OrderKind::Arm,
+            Order::Disarm(_) => OrderKind::Disarm,
+            Order::Estop => OrderKind::Engage,
+            Order::Release => OrderKind::Release,
+        }
+    }
+
     pub fn describe(self) -> String {
         let who =
             |r: Option<RobotId>| r.map_or("every base".to_owned(), |r| format!("robot {r}'s base"));
@@ -75,11 +95,12 @@ pub fn open(net: &interfaces::net::NetSettings) -> Result<zenoh::Session, OpsErr
         .map_err(|e| OpsError::Zenoh(format!("opening the session: {e}")))
 }
 
-/// Sends `order` on an open session and waits for the bridges' confirmation (at most `timeout`;
-/// `expect` names bridges to wait for even before their tokens are seen).
+/// Sends `order` as `issuer` on an open session and waits for the bridges' confirmation (at
+/// most `timeout`; `expect` names bridges to wait for even before their tokens are seen).
 pub fn send(
     session: &zenoh::Session,
     keys: &Keys,
+    issuer: &str,
     order: Order,
     expect: &[u16],
     timeout: Duration,
@@ -99,21 +120,32 @@ pub fn send(
         })
         .wait()
         .map_err(|e| OpsError::Zenoh(e.to_string()))?;
+    let k3 = keys.clone();
     let _beats = session
         .declare_subscriber(keys.all_robots(Stream::Heartbeat))
         .callback(move |s| {
-            if let Ok(h) = codec::decode::<Heartbeat>(&s.payload().to_bytes()) {
-                if h.header.sender.component == Component::RobotBridge {
+            let Some(o) = k3.parse_origin(s.key_expr().as_str()) else {
+                return;
+            };
+            if o.component != Some(Component::RobotBridge) {
+                return;
+            }
+            match codec::decode::<Heartbeat>(&s.payload().to_bytes()) {
+                Ok(h) if o.agrees(h.header.sender, None) => {
                     let _ = tx2.send(Input::Beat(h));
+                }
+                _ => {
+                    let _ = tx2.send(Input::Mismatched);
                 }
             }
         })
         .wait()
         .map_err(|e| OpsError::Zenoh(e.to_string()))?;
-    // The order's stamp is taken at its first publication; repeats carry the same bytes, so a
-    // bridge tells a repeat from a newer order (see `robot_bridge::bridge::OrderGate`).
-    let encode = |stamp: Stamp| {
-        let header = interfaces::telemetry::order_header(stamp);
+    // The order's stamp and number are taken at its first publication; repeats carry the
+    // same bytes, so a bridge tells a repeat from a newer order (`interfaces::orders`).
+    let encode = |stamp: Stamp, releases: Vec<LatchRef>| {
+        let header =
+            interfaces::telemetry::order_header(stamp, interfaces::orders::next_seq(stamp.0, None));
         match order {
             Order::Arm(r) | Order::Disarm(r) => codec::encode(&ArmCommand {
                 header,
@@ -123,14 +155,12 @@ pub fn send(
             Order::Estop | Order::Release => codec::encode(&Estop {
                 header,
                 engaged: order == Order::Estop,
+                releases,
             }),
         }
         .map_err(|e| OpsError::Zenoh(e.to_string()))
     };
-    let key = match order {
-        Order::Arm(_) | Order::Disarm(_) => keys.arm(),
-        Order::Estop | Order::Release => keys.estop(),
-    };
+    let key = keys.order(issuer, order.kind());
     let mut payload: Option<Vec<u8>> = None;
     let target = match order {
         Order::Arm(r) | Order::Disarm(r) => r.map(|r| r.0),
@@ -150,18 +180,34 @@ pub fn send(
     let mut last_confirm = 0.0;
     let mut last_token: Option<Instant> = None;
     let mut put_after_burst = false;
+    let mut mismatched = 0u64;
+    // A release first reads what latches each bridge (their heartbeats, 1 Hz).
+    let mut latches: BTreeMap<u16, Vec<LatchRef>> = BTreeMap::new();
+    let mut still: BTreeMap<u16, Vec<LatchRef>> = BTreeMap::new();
+    let mut released: Vec<LatchRef> = Vec::new();
     loop {
+        let learnt = order != Order::Release
+            || payload.is_some()
+            || (last_token.is_some_and(|t| t.elapsed() > Duration::from_millis(200))
+                && bridges.iter().all(|b| latches.contains_key(b)))
+            || start.elapsed() > Duration::from_millis(2500);
         // Published at once (a session that has just opened may not reach every bridge yet),
         // again as soon as the bridges' tokens are in (they come in a burst: 20 ms of quiet ends
         // it, and then the routes are there), and every 100 ms until confirmed.
         let burst_over = last_token.is_some_and(|t| t.elapsed() > Duration::from_millis(20));
         let after_burst = burst_over && !put_after_burst;
-        if after_burst || last_put.is_none_or(|t| t.elapsed() > Duration::from_millis(100)) {
+        if learnt
+            && (after_burst || last_put.is_none_or(|t| t.elapsed() > Duration::from_millis(100)))
+        {
             put_after_burst |= burst_over;
             let bytes = match &payload {
                 Some(b) => b.clone(),
                 None => {
-                    let b = encode(now())?;
+                    let mut all: Vec<LatchRef> = latches.values().flatten().cloned().collect();
+                    all.sort();
+                    all.dedup();
+                    released = all.clone();
+                    let b = encode(now(), all)?;
                     payload = Some(b.clone());
                     first_put = Some(Instant::now());
                     b
@@ -183,11 +229,19 @@ pub fn send(
                 Input::Alive(s, false) => {
                     bridges.remove(&s);
                 }
+                Input::Mismatched => mismatched += 1,
                 Input::Beat(h) => {
                     // Heartbeats received after the first publication (one already in flight
                     // then counts: it shows the state asked for all the same).
                     let ok = done(&h) && first_put.is_some();
                     let s = h.header.sender.system;
+                    if first_put.is_none() {
+                        latches.insert(s, h.latched_by.clone());
+                    } else if h.state == ComponentState::Emergency {
+                        still.insert(s, h.latched_by.clone());
+                    } else {
+                        still.remove(&s);
+                    }
                     if ok && state.get(&s) != Some(&true) {
                         last_confirm = first_put.map_or(0.0, |t| t.elapsed().as_secs_f64());
                     }
@@ -211,11 +265,21 @@ pub fn send(
             || start.elapsed() > Duration::from_millis(1500);
         if settled && confirmed == wanted || start.elapsed() > timeout {
             let missing = wanted.difference(&confirmed).copied().collect();
+            let mut still_latched: Vec<LatchRef> = still
+                .iter()
+                .filter(|(b, _)| wanted.contains(b) && order == Order::Release)
+                .flat_map(|(_, l)| l.iter().cloned())
+                .collect();
+            still_latched.sort();
+            still_latched.dedup();
             return Ok(OrderOutcome {
                 confirmed,
                 missing,
                 seconds: last_confirm,
                 first_put,
+                mismatched,
+                released,
+                still_latched,
             });
         }
     }

@@ -52,12 +52,16 @@ pub enum Input {
     Beat(Heartbeat),
     Status(Status),
     Alive(u16, String, bool),
+    /// A heartbeat or status whose body disagrees with its key, or that does not decode.
+    Mismatched,
 }
 
 /// The view's state: fed with inputs, rendered as rows.
 #[derive(Debug, Default)]
 pub struct View {
     known: BTreeMap<(u16, String), Known>,
+    /// Heartbeats and statuses not believed (their body disagrees with their key).
+    pub mismatched: u64,
 }
 
 impl View {
@@ -80,6 +84,7 @@ impl View {
             Input::Alive(system, comp, up) => {
                 self.known.entry((system, comp)).or_default().alive = up;
             }
+            Input::Mismatched => self.mismatched += 1,
         }
     }
 
@@ -292,21 +297,29 @@ pub fn subscribe(
 ) -> Result<(Receiver<Input>, Handles), String> {
     let (tx, rx) = std::sync::mpsc::channel();
     let (t1, t2) = (tx.clone(), tx.clone());
+    // A heartbeat or status counts only on its sender's own key (identity from the key).
+    let (k1, k2) = (keys.clone(), keys.clone());
     let beats = session
         .declare_subscriber(keys.all_robots(Stream::Heartbeat))
         .callback(move |s| {
-            if let Ok(h) = codec::decode::<Heartbeat>(&s.payload().to_bytes()) {
-                let _ = t1.send(Input::Beat(h));
-            }
+            let origin = k1.parse_origin(s.key_expr().as_str());
+            let _ = t1.send(match codec::decode::<Heartbeat>(&s.payload().to_bytes()) {
+                Ok(h) if origin.is_some_and(|o| o.agrees(h.header.sender, None)) => Input::Beat(h),
+                _ => Input::Mismatched,
+            });
         })
         .wait()
         .map_err(|e| e.to_string())?;
     let statuses = session
         .declare_subscriber(keys.all_robots(Stream::Status))
         .callback(move |s| {
-            if let Ok(st) = codec::decode::<Status>(&s.payload().to_bytes()) {
-                let _ = t2.send(Input::Status(st));
-            }
+            let origin = k2.parse_origin(s.key_expr().as_str());
+            let _ = t2.send(match codec::decode::<Status>(&s.payload().to_bytes()) {
+                Ok(st) if origin.is_some_and(|o| o.agrees(st.header.sender, None)) => {
+                    Input::Status(st)
+                }
+                _ => Input::Mismatched,
+            });
         })
         .wait()
         .map_err(|e| e.to_string())?;
@@ -353,6 +366,7 @@ mod tests {
             armed: false,
             uptime: 1.0,
             version: "0".into(),
+            latched_by: Vec::new(),
             sent: None,
         }
     }

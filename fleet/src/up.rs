@@ -119,6 +119,9 @@ struct Planned {
     host: Option<String>,
 }
 
+/// The folder of the run (`--out`) where simulated bases keep their e-stop latch.
+pub const SIM_STATE_DIR: &str = "state";
+
 /// Every component of the run, in start order: the recorder first, then per robot its bridge
 /// and controller, then the camera (it starts the run once every controller is ready).
 fn plan(cfg: &UpConfig, s: &Scenario) -> Vec<Planned> {
@@ -162,6 +165,15 @@ fn plan(cfg: &UpConfig, s: &Scenario) -> Vec<Planned> {
             ]),
         }
         a.extend(["--cmd-timeout".to_owned(), cmd_timeout.to_string()]);
+        if port.is_none() {
+            // Named choice: a simulated base is a new base each run, so its e-stop latch
+            // lives in the run's folder (cleared when the run starts); a real base keeps its
+            // latch in its host's state directory across runs.
+            a.extend([
+                "--state-dir".to_owned(),
+                cfg.out.join(SIM_STATE_DIR).display().to_string(),
+            ]);
+        }
         a
     };
     let controller = |id: u16, deadline: f64| {
@@ -357,6 +369,7 @@ fn spawn(cfg: &UpConfig, p: Planned) -> Result<Component_, UpError> {
             wait_for: cfg.net.wait_for.iter().cloned().chain(p.wait_for).collect(),
             // Components know their host from their entry.
             host: None,
+            operator: None,
             ..cfg.net.clone()
         };
         args.extend(net.to_args());
@@ -429,6 +442,14 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         )));
     }
     let keys = cfg.net.keys();
+    // The launcher's orders are the ground's (`fleet-<ground>`, or `fleet-local` without a
+    // manifest): they arm, start and stop the run.
+    let issuer = match &cfg.manifest {
+        Some(m) => interfaces::manifest::Identity::fleet(&m.ground).common_name(),
+        None => {
+            interfaces::manifest::Identity::fleet(interfaces::orders::LOCAL_GROUND).common_name()
+        }
+    };
     let recording = cfg.out.join("run.mcap");
     // Fleet's own session: it watches everything and sends the start signal; with a manifest's
     // router topology it is the router, holding the access-control policy.
@@ -503,6 +524,8 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         );
     }
     let mut comps: Vec<Component_> = Vec::new();
+    // The simulated bases of this run are new bases: no latch of an earlier run in this folder.
+    let _ = std::fs::remove_dir_all(cfg.out.join(SIM_STATE_DIR));
     let started = (|| -> Result<(), UpError> {
         for p in plan(cfg, s) {
             let here = match (&cfg.host, &p.host) {
@@ -774,6 +797,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
     let armed = crate::ops::send(
         &session,
         &keys,
+        &issuer,
         crate::ops::Order::Arm(None),
         &ids,
         Duration::from_secs(5),
@@ -797,8 +821,15 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         armed.seconds * 1e3
     );
 
-    // Start: repeated until the first pose shows the camera has it.
-    let start_key = keys.fleet("start");
+    // Start: repeated (the same order, one number) until the first pose shows the camera has it.
+    let start_key = keys.order(&issuer, interfaces::orders::OrderKind::Start);
+    let start_order = interfaces::codec::encode(&interfaces::telemetry::Start {
+        header: interfaces::telemetry::order_header(
+            crate::ops::now(),
+            interfaces::orders::next_seq(crate::ops::now().0, None),
+        ),
+    })
+    .map_err(|e| UpError::Zenoh(e.to_string()))?;
     let run_start = Instant::now();
     let mut last_start: Option<Instant> = None;
     let tty = std::io::stderr().is_terminal();
@@ -833,7 +864,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         });
         for (stream, b) in out {
             let _ = session
-                .put(keys.robot(interfaces::RobotId(0), stream), b)
+                .put(keys.sent_by(tel.sender(), stream), b)
                 .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
                 .wait();
         }
@@ -853,7 +884,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         if views.values().all(|v| v.frame.is_none())
             && last_start.is_none_or(|t| t.elapsed() > Duration::from_millis(500))
         {
-            let _ = session.put(&start_key, "{}").wait();
+            let _ = session.put(&start_key, start_order.clone()).wait();
             last_start = Some(Instant::now());
         }
         drain(&rx, &mut alive, &mut views, &mut poses, &mut e_f);
@@ -946,6 +977,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             match crate::ops::send(
                 &session,
                 &keys,
+                &issuer,
                 crate::ops::Order::Estop,
                 &ids,
                 Duration::from_secs(2),
@@ -1002,6 +1034,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         match crate::ops::send(
             &session,
             &keys,
+            &issuer,
             crate::ops::Order::Disarm(None),
             &remote_bases,
             Duration::from_secs(2),
@@ -1168,6 +1201,7 @@ pub fn host_agent(
             .map_err(|e| UpError::Zenoh(format!("{k} = {v}: {e}")))?;
     }
     let mut comps = Vec::new();
+    let _ = std::fs::remove_dir_all(cfg.out.join(SIM_STATE_DIR));
     for p in plan(cfg, s) {
         if p.host.as_ref() == Some(host) {
             match spawn(cfg, p) {

@@ -571,6 +571,7 @@ pub fn run_method_on(
                     v: out.v,
                     w: out.w,
                     valid_until: Stamp::of_step(k + LOCKSTEP_VALIDITY, ts),
+                    session: 0,
                 };
                 wire(&cmd).map(|w| (out, dt, w))
             })

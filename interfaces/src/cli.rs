@@ -48,6 +48,11 @@ pub struct NetArgs {
     /// entry.
     #[arg(long, requires = "manifest")]
     pub host: Option<String>,
+    /// With --manifest: open fleet's session as operator NAME (its `operator-NAME`
+    /// certificate, listed in the manifest's [security] operators) instead of `fleet-<host>`.
+    /// Operators may give every order from any host.
+    #[arg(long, requires = "manifest", conflicts_with = "host")]
+    pub operator: Option<String>,
 }
 
 impl NetArgs {
@@ -80,6 +85,11 @@ impl NetArgs {
     /// manifest, `fleet-<--host>` (default the ground host).
     pub fn fleet_settings(&self) -> Result<NetSettings, String> {
         match self.manifest()? {
+            Some(m) if self.operator.is_some() => m.operator_settings(
+                self.operator.as_deref().unwrap_or_default(),
+                self.on_one_machine,
+                crate::manifest::unix_now(),
+            ),
             Some(m) => {
                 let host = self.host.clone().unwrap_or_else(|| m.ground.clone());
                 m.net_settings(
@@ -90,6 +100,27 @@ impl NetArgs {
             }
             None => Ok(self.settings()),
         }
+    }
+
+    /// The name fleet's orders are issued under (their key, see `orders`): `operator-<name>`
+    /// with --operator, `fleet-<host>` with a manifest (default its ground host), else
+    /// `fleet-local` (one machine, no manifest).
+    pub fn issuer(&self) -> Result<String, String> {
+        if let Some(o) = &self.operator {
+            return Ok(format!("{}{o}", crate::orders::OPERATOR_PREFIX));
+        }
+        Ok(match self.manifest()? {
+            Some(m) => Identity::fleet(self.host.as_deref().unwrap_or(&m.ground)).common_name(),
+            None => Identity::fleet(crate::orders::LOCAL_GROUND).common_name(),
+        })
+    }
+
+    /// Who may give which order: the manifest's roles, or those of one machine.
+    pub fn authority(&self) -> Result<crate::orders::Authority, String> {
+        Ok(match self.manifest()? {
+            Some(m) => m.authority(),
+            None => crate::orders::Authority::local(),
+        })
     }
 
     /// The settings of the flags alone (no manifest).
@@ -138,6 +169,9 @@ impl NetArgs {
         if let Some(h) = &self.host {
             a.extend(["--host".to_owned(), h.clone()]);
         }
+        if let Some(o) = &self.operator {
+            a.extend(["--operator".to_owned(), o.clone()]);
+        }
         a
     }
 
@@ -175,6 +209,7 @@ impl Default for NetArgs {
             manifest: None,
             on_one_machine: false,
             host: None,
+            operator: None,
         }
     }
 }

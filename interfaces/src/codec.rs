@@ -132,6 +132,7 @@ mod tests {
             v: f64::NAN,
             w: 0.0,
             valid_until: Stamp(0),
+            session: 0,
         };
         assert!(encode(&c).is_err());
     }

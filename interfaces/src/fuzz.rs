@@ -273,6 +273,7 @@ pub fn contract_targets() -> Vec<Target> {
                 v: 0.5,
                 w: -0.25,
                 valid_until: Stamp(1_797_331_029_024_773_737),
+                session: 1_797_331_000_000_000_000,
             }],
             |c: &Command| check_finite(&[c.v, c.w]),
         ),
@@ -376,6 +377,10 @@ pub fn contract_targets() -> Vec<Target> {
                 uptime: 12.5,
                 version: "0.1.0".into(),
                 sent: None,
+                latched_by: vec![crate::orders::LatchRef {
+                    issuer: "fleet-robot1".into(),
+                    seq: 1_797_331_029_024_773,
+                }],
             }],
             no_check,
         ),
@@ -420,7 +425,11 @@ pub fn contract_targets() -> Vec<Target> {
             "msg Estop",
             vec![Estop {
                 header: h,
-                engaged: true,
+                engaged: false,
+                releases: vec![crate::orders::LatchRef {
+                    issuer: "fleet-ground".into(),
+                    seq: 7,
+                }],
             }],
             no_check,
         ),

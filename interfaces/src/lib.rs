@@ -14,6 +14,7 @@ pub mod keys;
 pub mod manifest;
 pub mod msg;
 pub mod net;
+pub mod orders;
 pub mod rng;
 pub mod telemetry;
 

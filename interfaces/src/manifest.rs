@@ -10,6 +10,7 @@ use crate::config::{ConfigError, FieldError, Method, Scenario};
 use crate::ids::Component;
 use crate::keys::Keys;
 use crate::net::NetSettings;
+use crate::orders::OrderKind;
 use serde::Deserialize;
 use std::collections::BTreeSet;
 use std::net::IpAddr;
@@ -56,20 +57,74 @@ fn default_connect_timeout() -> f64 {
 }
 
 /// `[security]`.
-#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Security {
     /// TLS with mutual authentication on every link, and the router's access-control policy.
     #[serde(default)]
     pub enabled: bool,
-    /// The folder of `ca.pem` and `<common name>.pem` / `.key` (`fleet certs` makes them),
-    /// relative to the manifest's folder.
+    /// The folder of the hosts' bundles (`fleet certs` makes them), relative to the manifest's
+    /// folder: `<certs>/<host>/` holds `ca.pem`, the deny list `revoked.pem` and the
+    /// certificates and keys of that host's identities only, so each host gets its own folder.
     #[serde(default = "default_certs")]
     pub certs: PathBuf,
+    /// Operators: `operator-<name>` certificates (`fleet certs --operator NAME`), which may give
+    /// every order (release, arm, start) from any host, as the ground host's identity may.
+    #[serde(default)]
+    pub operators: Vec<String>,
+    /// The largest clock offset between hosts the fleet allows (s): `fleet doctor` warns
+    /// above it, and bridges take commands valid up to `command_horizon` plus this ahead.
+    #[serde(default = "default_clock_offset")]
+    pub max_clock_offset: f64,
+    /// How far ahead of a bridge's clock a command may be valid (s), before the clock
+    /// offset: a command valid further ahead is refused (a replayed or forged one).
+    #[serde(default = "default_command_horizon")]
+    pub command_horizon: f64,
+}
+
+impl Default for Security {
+    fn default() -> Self {
+        Security {
+            enabled: false,
+            certs: default_certs(),
+            operators: Vec::new(),
+            max_clock_offset: default_clock_offset(),
+            command_horizon: default_command_horizon(),
+        }
+    }
+}
+
+impl Security {
+    /// The bound on a command's validity ahead of a bridge's clock (s).
+    pub fn max_command_ahead(&self) -> f64 {
+        self.command_horizon + self.max_clock_offset
+    }
 }
 
 fn default_certs() -> PathBuf {
     PathBuf::from("certs")
+}
+
+fn default_clock_offset() -> f64 {
+    0.1
+}
+
+fn default_command_horizon() -> f64 {
+    1.0
+}
+
+/// `[mavlink]`: what `fleet mavlink --manifest` lets a ground station do.
+#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct MavlinkSection {
+    /// Whether a ground station may release the e-stop and arm bases. Off by default: over
+    /// MAVLink it may engage the e-stop and disarm only.
+    #[serde(default)]
+    pub allow_release_and_arm: bool,
+    /// The signing key's passphrase file (`fleet certs` makes it), relative to the manifest's
+    /// folder; default `<certs>/<ground>/mavlink.key`.
+    #[serde(default)]
+    pub key: Option<PathBuf>,
 }
 
 /// Where the camera localiser's frames come from.
@@ -196,6 +251,8 @@ struct ManifestFile {
     zenoh: ZenohSection,
     #[serde(default)]
     security: Security,
+    #[serde(default)]
+    mavlink: MavlinkSection,
     hosts: Vec<Host>,
 }
 
@@ -263,16 +320,32 @@ pub struct Manifest {
     pub out: PathBuf,
     pub zenoh: ZenohSection,
     pub security: Security,
+    pub mavlink: MavlinkSection,
     pub hosts: Vec<Host>,
 }
 
-/// The files of a TLS identity.
+/// The files of a TLS identity, in its host's bundle.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct TlsFiles {
     pub ca: PathBuf,
     pub cert: PathBuf,
     pub key: PathBuf,
+    /// The deny list (a CRL signed by the CA) of revoked certificates.
+    pub crl: PathBuf,
 }
+
+/// The endpoint setting (of the patched zenoh-link-tls, vendor/zenoh-link-tls) with which a
+/// TLS listener refuses, at the handshake, client certificates revoked by a CRL file.
+pub const TLS_REVOCATION_LIST: &str = "revocation_list_file";
+/// The endpoint setting with which a TLS client refuses a server whose certificate's common
+/// name is not this one (and trusts the given CA only).
+pub const TLS_SERVER_COMMON_NAME: &str = "server_common_name";
+
+/// The file name of the MAVLink signing key's passphrase in the ground host's bundle.
+pub const MAVLINK_KEY_FILE: &str = "mavlink.key";
+
+/// The file name of the deny list in a bundle.
+pub const CRL_FILE: &str = "revoked.pem";
 
 /// What a certificate check found wrong.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -301,13 +374,23 @@ pub enum CertProblem {
         to: i64,
         now: i64,
     },
+    #[error("{file}: revoked (serial {serial} is in the deny list {crl}): make a new one with `fleet certs --renew`")]
+    Revoked {
+        file: PathBuf,
+        serial: String,
+        crl: PathBuf,
+    },
+    #[error("{crl}: not a deny list signed by the lab's CA: {why}")]
+    BadCrl { crl: PathBuf, why: String },
 }
 
-/// A certificate that passed: its common name and when it expires (UNIX seconds).
+/// A certificate that passed: its common name, when it expires (UNIX seconds) and its serial
+/// (`aa:bb:...`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct CertInfo {
     pub common_name: String,
     pub not_after: i64,
+    pub serial: String,
 }
 
 fn field(field: impl Into<String>, message: impl Into<String>) -> FieldError {
@@ -385,6 +468,29 @@ impl Manifest {
             ));
         }
         let stepped = raw.clock == "stepped";
+        if raw.security.enabled && raw.zenoh.scouting {
+            errors.push(field("zenoh.scouting", "must be false with security on: a peer found by multicast scouting links to others directly, past the router's access-control policy (eclipse-zenoh/zenoh#2137), and scouting announces the fleet to the whole LAN"));
+        }
+        for (i, o) in raw.security.operators.iter().enumerate() {
+            if !crate::orders::valid_issuer(&format!("operator-{o}")) {
+                errors.push(field(
+                    format!("security.operators[{i}]"),
+                    format!("`{o}`: letters, digits, - and _ only (it names a certificate)"),
+                ));
+            }
+        }
+        if !(raw.security.max_clock_offset.is_finite() && raw.security.max_clock_offset >= 0.0) {
+            errors.push(field(
+                "security.max_clock_offset",
+                "must be a number of seconds, 0 or more",
+            ));
+        }
+        if !(raw.security.command_horizon.is_finite() && raw.security.command_horizon > 0.0) {
+            errors.push(field(
+                "security.command_horizon",
+                "must be a positive number of seconds",
+            ));
+        }
         if raw.security.enabled && raw.zenoh.topology != Topology::Router {
             errors.push(field("security.enabled", "needs zenoh.topology = \"router\": the access-control policy is held by the router, which every link then ends at (with peers each would have to hold it, and a peer found by scouting bypasses it)"));
         }
@@ -552,8 +658,12 @@ impl Manifest {
             out: raw.out,
             zenoh: raw.zenoh,
             security: Security {
-                enabled: raw.security.enabled,
-                certs: dir.join(raw.security.certs),
+                certs: dir.join(&raw.security.certs),
+                ..raw.security
+            },
+            mavlink: MavlinkSection {
+                key: raw.mavlink.key.map(|k| dir.join(k)),
+                ..raw.mavlink
             },
             hosts: raw
                 .hosts
@@ -575,6 +685,21 @@ impl Manifest {
 
     pub fn keys(&self) -> Keys {
         Keys::new(self.namespace.clone())
+    }
+
+    /// Who may give which order: the ground host's identity and operators every order, robot
+    /// hosts engage and disarm only (see `orders`).
+    pub fn authority(&self) -> crate::orders::Authority {
+        crate::orders::Authority::new(&self.ground)
+    }
+
+    /// The MAVLink signing key's passphrase file: `[mavlink] key`, or the ground host's bundle's
+    /// `mavlink.key`.
+    pub fn mavlink_key(&self) -> PathBuf {
+        self.mavlink
+            .key
+            .clone()
+            .unwrap_or_else(|| self.bundle_dir(&self.ground).join(MAVLINK_KEY_FILE))
     }
 
     pub fn host(&self, name: &str) -> Option<&Host> {
@@ -683,26 +808,57 @@ impl Manifest {
         }
     }
 
-    /// The certificate files of `id`.
-    pub fn tls_files(&self, id: &Identity) -> TlsFiles {
-        let cn = id.common_name();
-        TlsFiles {
-            ca: self.security.certs.join("ca.pem"),
-            cert: self.security.certs.join(format!("{cn}.pem")),
-            key: self.security.certs.join(format!("{cn}.key")),
+    /// The host `id` runs on (the ground host for an identity no host runs).
+    pub fn host_of(&self, id: &Identity) -> &str {
+        match id.component {
+            Component::Fleet => self
+                .host(&id.system)
+                .map_or(self.ground.as_str(), |h| h.name.as_str()),
+            _ => self
+                .find(id)
+                .map_or(self.ground.as_str(), |(h, _)| h.name.as_str()),
         }
     }
 
+    /// The bundle folder of a host: `<certs>/<host>/`.
+    pub fn bundle_dir(&self, host: &str) -> PathBuf {
+        self.security.certs.join(host)
+    }
+
+    /// The bundle folder of an operator: `<certs>/operator-<name>/`.
+    pub fn operator_dir(&self, name: &str) -> PathBuf {
+        self.security
+            .certs
+            .join(format!("{}{name}", crate::orders::OPERATOR_PREFIX))
+    }
+
+    /// The files of common name `cn` in bundle `dir`.
+    pub fn files_in(dir: &Path, cn: &str) -> TlsFiles {
+        TlsFiles {
+            ca: dir.join("ca.pem"),
+            cert: dir.join(format!("{cn}.pem")),
+            key: dir.join(format!("{cn}.key")),
+            crl: dir.join(CRL_FILE),
+        }
+    }
+
+    /// The certificate files of `id`, in its host's bundle.
+    pub fn tls_files(&self, id: &Identity) -> TlsFiles {
+        Manifest::files_in(&self.bundle_dir(self.host_of(id)), &id.common_name())
+    }
+
+    /// The certificate files of operator `name`.
+    pub fn operator_files(&self, name: &str) -> TlsFiles {
+        Manifest::files_in(
+            &self.operator_dir(name),
+            &format!("{}{name}", crate::orders::OPERATOR_PREFIX),
+        )
+    }
+
     /// Checks `id`'s certificate file: PEM, signed by the lab's CA, valid at `now` (UNIX
-    /// seconds), and made for `id` (its common name).
+    /// seconds), made for `id` (its common name), and not in the bundle's deny list.
     pub fn check_certificate(&self, id: &Identity, now: i64) -> Result<CertInfo, CertProblem> {
-        let f = self.tls_files(id);
-        let read = |p: &Path| {
-            std::fs::read(p).map_err(|e| CertProblem::Unreadable(p.to_owned(), e.to_string()))
-        };
-        let ca = read(&f.ca)?;
-        let cert = read(&f.cert)?;
-        check_certificate(&f.ca, &ca, &f.cert, &cert, id, now)
+        check_files(&self.tls_files(id), &id.common_name(), &id.describe(), now)
     }
 
     /// The Zenoh settings of the session `id` opens: its mode and endpoints, with security its
@@ -722,6 +878,61 @@ impl Manifest {
     /// its session is the router, with the access-control policy.
     pub fn launcher_settings(&self, one_machine: bool, now: i64) -> Result<NetSettings, String> {
         self.settings(&Identity::fleet(&self.ground), true, one_machine, now)
+    }
+
+    /// The settings of an operator's session (`fleet estop --operator NAME`): a client of the
+    /// router with the `operator-<name>` certificate.
+    pub fn operator_settings(
+        &self,
+        name: &str,
+        one_machine: bool,
+        now: i64,
+    ) -> Result<NetSettings, String> {
+        if !self.security.operators.iter().any(|o| o == name) {
+            return Err(format!(
+                "{}: no operator `{name}` in [security] operators ({})",
+                self.file.display(),
+                self.security.operators.join(", ")
+            ));
+        }
+        let cn = format!("{}{name}", crate::orders::OPERATOR_PREFIX);
+        let mut s = self.client_settings(one_machine);
+        if self.security.enabled {
+            let f = self.operator_files(name);
+            check_files(&f, &cn, &format!("operator {name}"), now)
+                .map_err(|e| format!("refusing to start operator {name}'s session: {e}"))?;
+            self.tls(&mut s, &f, false, one_machine);
+        }
+        Ok(s)
+    }
+
+    /// A client of the router (router topology), or a peer connecting to every listener.
+    fn client_settings(&self, one_machine: bool) -> NetSettings {
+        let mut s = NetSettings {
+            multicast: self.zenoh.scouting,
+            ..NetSettings::default()
+        };
+        match self.zenoh.topology {
+            Topology::Router => {
+                s.mode = "client".into();
+                s.listen = Vec::new();
+                s.connect = vec![self.router_endpoint(one_machine)];
+                s.extra.push((
+                    "connect/timeout_ms".into(),
+                    format!("{}", (self.zenoh.connect_timeout * 1e3).round() as i64),
+                ));
+            }
+            Topology::Peers => {
+                s.mode = "peer".into();
+                s.listen = Vec::new();
+                s.connect = self
+                    .endpoints(one_machine)
+                    .into_iter()
+                    .map(|(_, e)| e)
+                    .collect();
+            }
+        }
+        s
     }
 
     fn settings(
@@ -749,27 +960,16 @@ impl Manifest {
             ));
         }
         let endpoints = self.endpoints(one_machine);
-        let mut s = NetSettings {
-            multicast: self.zenoh.scouting,
-            ..NetSettings::default()
-        };
+        let mut s = self.client_settings(one_machine);
         match self.zenoh.topology {
             Topology::Router if launcher => {
                 s.mode = "router".into();
                 s.listen = vec![self.router_endpoint(one_machine)];
                 s.connect = Vec::new();
+                s.extra.clear();
             }
-            Topology::Router => {
-                s.mode = "client".into();
-                s.listen = Vec::new();
-                s.connect = vec![self.router_endpoint(one_machine)];
-                s.extra.push((
-                    "connect/timeout_ms".into(),
-                    format!("{}", (self.zenoh.connect_timeout * 1e3).round() as i64),
-                ));
-            }
+            Topology::Router => {}
             Topology::Peers => {
-                s.mode = "peer".into();
                 // Fleet sessions other than the launcher (operator commands, host agents, the
                 // doctor) only connect.
                 s.listen = endpoints
@@ -790,45 +990,70 @@ impl Manifest {
             self.check_certificate(id, now)
                 .map_err(|e| format!("refusing to start {}: {e}", id.describe()))?;
             let f = self.tls_files(id);
-            let p = |k: &str, v: &Path| {
-                (
-                    format!("transport/link/tls/{k}"),
-                    serde_json::Value::String(v.display().to_string()).to_string(),
-                )
-            };
-            s.extra.push(p("root_ca_certificate", &f.ca));
-            s.extra
-                .push(("transport/link/tls/enable_mtls".into(), "true".into()));
+            self.tls(&mut s, &f, launcher, one_machine);
             if launcher {
-                s.extra.push(p("listen_certificate", &f.cert));
-                s.extra.push(p("listen_private_key", &f.key));
                 s.extra
                     .push(("access_control".into(), self.access_control().to_string()));
-            } else {
-                s.extra.push(p("connect_certificate", &f.cert));
-                s.extra.push(p("connect_private_key", &f.key));
             }
-            // A link whose certificate expires is closed, not kept.
-            s.extra.push((
-                "transport/link/tls/close_link_on_expiration".into(),
-                "true".into(),
-            ));
         }
         Ok(s)
+    }
+
+    /// The TLS settings of a session with the files `f`: mutual TLS; the router lists its
+    /// certificate and refuses the deny list's at the handshake; a client pins the router's
+    /// common name (`fleet-<ground>`) besides its address, and trusts the lab's CA only.
+    fn tls(&self, s: &mut NetSettings, f: &TlsFiles, launcher: bool, one_machine: bool) {
+        let p = |k: &str, v: &Path| {
+            (
+                format!("transport/link/tls/{k}"),
+                serde_json::Value::String(v.display().to_string()).to_string(),
+            )
+        };
+        s.extra.push(p("root_ca_certificate", &f.ca));
+        s.extra
+            .push(("transport/link/tls/enable_mtls".into(), "true".into()));
+        if launcher {
+            s.extra.push(p("listen_certificate", &f.cert));
+            s.extra.push(p("listen_private_key", &f.key));
+            if f.crl.exists() {
+                let ep = self.router_endpoint(one_machine);
+                s.listen = vec![format!("{ep}#{}={}", TLS_REVOCATION_LIST, f.crl.display())];
+            }
+        } else {
+            s.extra.push(p("connect_certificate", &f.cert));
+            s.extra.push(p("connect_private_key", &f.key));
+            if self.zenoh.topology == Topology::Router {
+                s.connect = vec![format!(
+                    "{}#{}={}",
+                    self.router_endpoint(one_machine),
+                    TLS_SERVER_COMMON_NAME,
+                    Identity::fleet(&self.ground).common_name()
+                )];
+            }
+        }
+        // A link whose certificate expires is closed, not kept.
+        s.extra.push((
+            "transport/link/tls/close_link_on_expiration".into(),
+            "true".into(),
+        ));
     }
 
     /// The router's access-control policy (Zenoh's `access_control` section): everything is
     /// denied but what each certificate's role needs.
     ///
     /// - robot i's controller publishes robot i's `cmd`, `plan`, `state`, `trace`, its events
-    ///   and telemetry, and reads robot i's `pose` and its neighbours' `plan`;
-    /// - robot i's bridge publishes robot i's `odom`, `truth`, events and telemetry, and reads
-    ///   robot i's `cmd` and the fleet's arm and e-stop orders;
+    ///   and its own telemetry (`.../telemetry/*/controller`), and reads robot i's `pose` and
+    ///   its neighbours' `plan`;
+    /// - robot i's bridge publishes robot i's `odom`, `truth`, events and its own telemetry,
+    ///   and reads robot i's `cmd` and the fleet's orders;
     /// - the camera alone publishes `pose` (and its events and images); the simulated camera
     ///   reads `truth` and the start signal;
-    /// - the recorder reads everything and publishes its telemetry;
-    /// - `fleet-<host>` (operator commands, host agents, the doctor, the MAVLink gateway)
-    ///   publishes the fleet's orders and reads telemetry, poses, odometry and events.
+    /// - the recorder reads everything and publishes its own telemetry;
+    /// - `fleet-<ground>` (the launcher, operator commands, the MAVLink gateway on the ground
+    ///   host) and `operator-<name>` publish every order under their own name
+    ///   (`fleet/order/<cn>/*`), the launcher its telemetry; every other `fleet-<host>` (host
+    ///   agents, the doctor, operator commands on a robot computer) may publish its own
+    ///   `engage` and `disarm` only. All of them read telemetry, poses, odometry and events.
     ///
     /// Every identity may declare its own liveliness tokens and watch everyone's: declarations
     /// carry key names only, and the launcher's go/no-go and the controllers' `--wait-for` need
@@ -838,6 +1063,15 @@ impl Manifest {
         let k = self.keys();
         let ns = k.namespace().to_owned();
         let r = |id: &str, s: &str| format!("{ns}/robot/{id}/{s}");
+        let fleet_reads = || {
+            vec![
+                r("*", "telemetry/**"),
+                r("*", "pose"),
+                r("*", "odom"),
+                r("*", "event"),
+                r("*", "controller/event"),
+            ]
+        };
         let mut rules = Vec::new();
         let mut policies = Vec::new();
         let mut subjects = Vec::new();
@@ -902,7 +1136,7 @@ impl Manifest {
                         "trace",
                         "controller/event",
                         "fault/event",
-                        "telemetry/**",
+                        "telemetry/*/controller",
                     ]
                     .iter()
                     .map(|s| r(&sys, s))
@@ -928,11 +1162,17 @@ impl Manifest {
                 }
                 Component::RobotBridge => add(
                     cn,
-                    ["odom", "truth", "event", "fault/event", "telemetry/**"]
-                        .iter()
-                        .map(|s| r(&sys, s))
-                        .collect(),
-                    vec![r(&sys, "cmd"), k.arm(), k.estop()],
+                    [
+                        "odom",
+                        "truth",
+                        "event",
+                        "fault/event",
+                        "telemetry/*/robot-bridge",
+                    ]
+                    .iter()
+                    .map(|s| r(&sys, s))
+                    .collect(),
+                    vec![r(&sys, "cmd"), k.orders()],
                     vec![format!("{ns}/alive/{sys}/robot-bridge")],
                 ),
                 Component::CameraLocalizer => add(
@@ -942,31 +1182,46 @@ impl Manifest {
                         r("*", "camera/event"),
                         r("*", "fault/event"),
                         format!("{ns}/camera/*/image"),
-                        r("0", "telemetry/**"),
+                        r("0", "telemetry/*/camera-localizer"),
                     ],
-                    vec![r("*", "truth"), k.fleet("start")],
+                    vec![r("*", "truth"), k.orders_of(OrderKind::Start)],
                     vec![format!("{ns}/alive/0/camera-localizer")],
                 ),
                 Component::Recorder => add(
                     cn,
-                    vec![r("0", "telemetry/**")],
+                    vec![r("0", "telemetry/*/recorder")],
                     vec![k.everything()],
                     vec![format!("{ns}/alive/0/recorder")],
                 ),
                 // The MAVLink gateway shows positions and events besides telemetry.
-                Component::Fleet => add(
-                    cn,
-                    vec![format!("{ns}/fleet/**"), r("0", "telemetry/**")],
+                Component::Fleet if sys == self.ground => add(
+                    cn.clone(),
                     vec![
-                        r("*", "telemetry/**"),
-                        r("*", "pose"),
-                        r("*", "odom"),
-                        r("*", "event"),
-                        r("*", "controller/event"),
+                        format!("{ns}/fleet/order/{cn}/*"),
+                        r("0", "telemetry/*/fleet"),
                     ],
+                    fleet_reads(),
+                    Vec::new(),
+                ),
+                Component::Fleet => add(
+                    cn.clone(),
+                    [OrderKind::Engage, OrderKind::Disarm]
+                        .iter()
+                        .map(|o| k.order(&cn, *o))
+                        .collect(),
+                    fleet_reads(),
                     Vec::new(),
                 ),
             }
+        }
+        for o in &self.security.operators {
+            let cn = format!("{}{o}", crate::orders::OPERATOR_PREFIX);
+            add(
+                cn.clone(),
+                vec![format!("{ns}/fleet/order/{cn}/*")],
+                fleet_reads(),
+                Vec::new(),
+            );
         }
         json!({
             "enabled": true,
@@ -988,14 +1243,36 @@ pub fn check_certificate(
     id: &Identity,
     now: i64,
 ) -> Result<CertInfo, CertProblem> {
+    check_named(
+        ca_file,
+        ca_pem,
+        file,
+        pem,
+        &id.common_name(),
+        &id.describe(),
+        now,
+    )
+}
+
+fn der_of(file: &Path, pem: &[u8]) -> Result<Vec<u8>, CertProblem> {
+    let (_, p) = x509_parser::pem::parse_x509_pem(pem)
+        .map_err(|e| CertProblem::NotPem(file.to_owned(), e.to_string()))?;
+    Ok(p.contents)
+}
+
+/// As [`check_certificate`], for a common name `cn` (`who` names it in messages).
+pub fn check_named(
+    ca_file: &Path,
+    ca_pem: &[u8],
+    file: &Path,
+    pem: &[u8],
+    cn_expected: &str,
+    who: &str,
+    now: i64,
+) -> Result<CertInfo, CertProblem> {
     use x509_parser::prelude::*;
-    let parse_pem = |f: &Path, b: &[u8]| -> Result<Vec<u8>, CertProblem> {
-        let (_, p) =
-            parse_x509_pem(b).map_err(|e| CertProblem::NotPem(f.to_owned(), e.to_string()))?;
-        Ok(p.contents)
-    };
-    let ca_der = parse_pem(ca_file, ca_pem)?;
-    let der = parse_pem(file, pem)?;
+    let ca_der = der_of(ca_file, ca_pem)?;
+    let der = der_of(file, pem)?;
     let (_, ca) = parse_x509_certificate(&ca_der)
         .map_err(|e| CertProblem::NotPem(ca_file.to_owned(), e.to_string()))?;
     let (_, cert) = parse_x509_certificate(&der)
@@ -1026,19 +1303,65 @@ pub fn check_certificate(
             now,
         });
     }
-    let expected = id.common_name();
-    if cn != expected {
+    if cn != cn_expected {
         return Err(CertProblem::WrongName {
             file: file.to_owned(),
             found: cn,
-            expected,
-            who: id.describe(),
+            expected: cn_expected.to_owned(),
+            who: who.to_owned(),
         });
     }
     Ok(CertInfo {
         common_name: cn,
         not_after: to,
+        serial: cert.raw_serial_as_string(),
     })
+}
+
+/// The serials (`aa:bb:...`) a deny list (PEM CRL) revokes, once its signature by the CA is
+/// checked.
+pub fn revoked_serials(
+    crl_file: &Path,
+    crl_pem: &[u8],
+    ca_pem: &[u8],
+) -> Result<Vec<String>, CertProblem> {
+    use x509_parser::prelude::*;
+    let bad = |why: String| CertProblem::BadCrl {
+        crl: crl_file.to_owned(),
+        why,
+    };
+    let (_, p) = parse_x509_pem(crl_pem).map_err(|e| bad(e.to_string()))?;
+    let (_, crl) = parse_x509_crl(&p.contents).map_err(|e| bad(e.to_string()))?;
+    let ca_der = der_of(Path::new("ca.pem"), ca_pem).map_err(|e| bad(e.to_string()))?;
+    let (_, ca) = parse_x509_certificate(&ca_der).map_err(|e| bad(e.to_string()))?;
+    crl.verify_signature(ca.public_key())
+        .map_err(|e| bad(format!("signature: {e}")))?;
+    Ok(crl
+        .iter_revoked_certificates()
+        .map(|r| r.raw_serial_as_string())
+        .collect())
+}
+
+/// Checks the files of a bundle: the certificate against the CA (as [`check_named`]) and,
+/// when the bundle has one, against the deny list.
+pub fn check_files(f: &TlsFiles, cn: &str, who: &str, now: i64) -> Result<CertInfo, CertProblem> {
+    let read = |p: &Path| {
+        std::fs::read(p).map_err(|e| CertProblem::Unreadable(p.to_owned(), e.to_string()))
+    };
+    let ca = read(&f.ca)?;
+    let cert = read(&f.cert)?;
+    let info = check_named(&f.ca, &ca, &f.cert, &cert, cn, who, now)?;
+    if f.crl.exists() {
+        let crl = read(&f.crl)?;
+        if revoked_serials(&f.crl, &crl, &ca)?.contains(&info.serial) {
+            return Err(CertProblem::Revoked {
+                file: f.cert.clone(),
+                serial: info.serial,
+                crl: f.crl.clone(),
+            });
+        }
+    }
+    Ok(info)
 }
 
 /// The system clock in UNIX seconds (for drivers: certificate checks take `now` as a value).

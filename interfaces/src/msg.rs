@@ -31,6 +31,11 @@ pub struct Command {
     pub w: f64,
     /// The bridge must not apply this command after this time.
     pub valid_until: Stamp,
+    /// The sender's session: when its controller started (ns, its clock). Sequence numbers
+    /// (`header.seq`) increase within a session; a bridge refuses a command that does not
+    /// increase them, and one from an older session (absent in older recordings: 0).
+    #[serde(default)]
+    pub session: u64,
 }
 
 /// A Nash iterate (controller -> neighbours): the predicted trajectory of round q at step k.
@@ -172,6 +177,16 @@ pub enum BridgeEventKind {
     EstopStop,
     /// The e-stop was released (the base stays disarmed).
     EstopReleased,
+    /// A command whose sequence number did not increase for its sender's session (a replay
+    /// or a duplicate), or from an older session, was refused.
+    RejectedReplay,
+    /// A command valid further ahead than the bridge allows was refused.
+    RejectedTooFarAhead,
+    /// A fleet order was refused (role, replay, a body that disagrees with its key) or left
+    /// the latch to engages it had not seen.
+    OrderRefused,
+    /// The latch could not be written to the state file (the base is stopped all the same).
+    StateNotSaved,
 }
 
 /// A bridge event, with a human-readable detail.
@@ -371,7 +386,8 @@ has_header!(
     crate::telemetry::Status,
     crate::telemetry::StateChange,
     crate::telemetry::ArmCommand,
-    crate::telemetry::Estop
+    crate::telemetry::Estop,
+    crate::telemetry::Start
 );
 
 /// What the camera localiser noticed about a robot in a frame.

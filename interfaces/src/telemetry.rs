@@ -58,6 +58,10 @@ pub struct Heartbeat {
     /// time (the stepped clock): `fleet doctor` reads the clock offsets between hosts from it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sent: Option<crate::ids::Stamp>,
+    /// A bridge's e-stop latch: the engages that hold it (empty when released). A release
+    /// names the ones it has seen here, and undoes those only.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub latched_by: Vec<crate::orders::LatchRef>,
 }
 
 /// Messages one receiver got from one sender on one stream.
@@ -94,7 +98,8 @@ pub struct StateChange {
     pub reason: String,
 }
 
-/// Arm or disarm bases (`<ns>/fleet/arm`): one robot, or all of them.
+/// Arm or disarm bases (`<ns>/fleet/order/<issuer>/arm` or `disarm`): one robot, or all of
+/// them. `armed` must agree with the key's kind.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ArmCommand {
     pub header: Header,
@@ -104,11 +109,22 @@ pub struct ArmCommand {
     pub armed: bool,
 }
 
-/// Engage (latched at every bridge) or release the fleet's e-stop (`<ns>/fleet/estop`).
+/// Engage (latched at every bridge) or release the fleet's e-stop
+/// (`<ns>/fleet/order/<issuer>/engage` or `release`); `engaged` must agree with the key's kind.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Estop {
     pub header: Header,
     pub engaged: bool,
+    /// A release: the engages it undoes (seen in the bridges' heartbeats). A bridge latched by
+    /// an engage not named here stays latched.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub releases: Vec<crate::orders::LatchRef>,
+}
+
+/// The start signal of a run (`<ns>/fleet/order/<issuer>/start`): the camera's first frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Start {
+    pub header: Header,
 }
 
 /// Per-stream sequence numbers of one sender: each stream counts from 1.
@@ -262,6 +278,7 @@ pub struct Telemetry {
     pub links: LinkStats,
     /// The system clock read by the driver for the next heartbeat (`Heartbeat::sent`).
     wall: Option<crate::ids::Stamp>,
+    latched_by: Vec<crate::orders::LatchRef>,
 }
 
 impl Telemetry {
@@ -277,7 +294,13 @@ impl Telemetry {
             seqs: Sequences::default(),
             links: LinkStats::default(),
             wall: None,
+            latched_by: Vec::new(),
         }
+    }
+
+    /// The engages that hold a bridge's e-stop latch, for its heartbeats.
+    pub fn set_latched_by(&mut self, latched_by: Vec<crate::orders::LatchRef>) {
+        self.latched_by = latched_by;
     }
 
     /// The system clock now, for the next heartbeat's `sent` (drivers whose stamps are
@@ -360,6 +383,7 @@ impl Telemetry {
             uptime: (now - self.started).max(0.0),
             version: env!("CARGO_PKG_VERSION").into(),
             sent: self.wall.take(),
+            latched_by: self.latched_by.clone(),
         };
         let st = Status {
             header: self.header(Stream::Status, stamp),
@@ -413,12 +437,14 @@ pub fn counters<'a>(pairs: impl IntoIterator<Item = (&'a str, f64)>) -> BTreeMap
     pairs.into_iter().map(|(k, v)| (k.to_owned(), v)).collect()
 }
 
-/// The header of a fleet order (`ArmCommand`, `Estop`) issued at `stamp`: sender (0, fleet),
-/// sequence 1 (an order is one message, repeated until confirmed).
-pub fn order_header(stamp: crate::ids::Stamp) -> Header {
+/// The header of a fleet order (`ArmCommand`, `Estop`, `Start`) issued at `stamp` with the
+/// issuer's sequence number `seq` ([`crate::orders::next_seq`]); the sender is (0, fleet), and
+/// the issuer is the order's key, not the header. An order is one message, repeated (same
+/// bytes) until confirmed.
+pub fn order_header(stamp: crate::ids::Stamp, seq: u64) -> Header {
     Header {
         stamp,
-        seq: 1,
+        seq,
         sender: sender(0, Component::Fleet),
     }
 }

@@ -75,6 +75,22 @@ fn bad_fields_are_named() {
     })
     .unwrap_err();
     assert_eq!(fields(&e), vec!["security.enabled"], "{e}");
+    // Scouting with security on: refused, with the reason.
+    let e = with("scouting", |t| {
+        t.replace("scouting = false", "scouting = true")
+    })
+    .unwrap_err();
+    assert_eq!(fields(&e), vec!["zenoh.scouting"], "{e}");
+    assert!(
+        e.to_string()
+            .contains("past the router's access-control policy"),
+        "{e}"
+    );
+    let e = with("operator", |t| {
+        t.replace("enabled = true", "enabled = true\noperators = [\"a/b\"]")
+    })
+    .unwrap_err();
+    assert_eq!(fields(&e), vec!["security.operators[0]"], "{e}");
     let e = with("dup", |t| {
         t.replace("name = \"robot4\"", "name = \"robot3\"")
     })
@@ -233,14 +249,31 @@ fn the_policy_gives_each_role_only_its_own_keys() {
         "plan",
         "state",
         "trace",
-        "telemetry/heartbeat",
-        "telemetry/status",
+        "telemetry/heartbeat/controller",
+        "telemetry/status/controller",
     ] {
         assert!(put("controller-2", &format!("adrfc/robot/2/{s}")), "{s}");
         assert!(!put("controller-2", &format!("adrfc/robot/1/{s}")), "{s}");
     }
+    // Its telemetry keys name it: it cannot beat as robot 2's bridge.
+    assert!(!put(
+        "controller-2",
+        "adrfc/robot/2/telemetry/heartbeat/robot-bridge"
+    ));
+    assert!(put(
+        "robot-bridge-2",
+        "adrfc/robot/2/telemetry/heartbeat/robot-bridge"
+    ));
+    assert!(!put(
+        "robot-bridge-2",
+        "adrfc/robot/2/telemetry/state/controller"
+    ));
+    assert!(!put(
+        "camera-localizer-0",
+        "adrfc/robot/0/telemetry/heartbeat/recorder"
+    ));
     assert!(!put("controller-2", "adrfc/robot/2/pose"));
-    assert!(!put("controller-2", "adrfc/fleet/arm"));
+    assert!(!put("controller-2", "adrfc/fleet/order/controller-2/arm"));
     // It reads its pose and its neighbours' plans (1 and 3 in the line 1-2-3-4), not 4's.
     assert!(sub("controller-2", "adrfc/robot/2/pose"));
     assert!(sub("controller-2", "adrfc/robot/1/plan") && sub("controller-2", "adrfc/robot/3/plan"));
@@ -251,7 +284,11 @@ fn the_policy_gives_each_role_only_its_own_keys() {
     assert!(!sub("robot-bridge-2", "adrfc/robot/1/cmd"));
     assert!(!sub("robot-bridge-2", "adrfc/robot/2/plan"));
     assert!(!put("robot-bridge-2", "adrfc/robot/2/cmd"));
-    assert!(sub("robot-bridge-2", "adrfc/fleet/estop"));
+    assert!(sub("robot-bridge-2", "adrfc/fleet/order/**"));
+    assert!(!put(
+        "robot-bridge-2",
+        "adrfc/fleet/order/robot-bridge-2/release"
+    ));
     // The camera alone publishes poses.
     assert!(put("camera-localizer-0", "adrfc/robot/3/pose"));
     for cn in [
@@ -263,9 +300,57 @@ fn the_policy_gives_each_role_only_its_own_keys() {
     ] {
         assert!(!put(cn, "adrfc/robot/3/pose"), "{cn}");
     }
-    // The recorder reads everything; the operators publish orders and read telemetry only.
+    // The recorder reads everything.
     assert!(sub("recorder-0", "adrfc/**"));
-    assert!(put("fleet-robot1", "adrfc/fleet/estop"));
+    // Orders by role, each issuer under its own name only: the ground host's identity gives
+    // every order, a robot host's may engage the e-stop and disarm only.
+    for o in ["engage", "release", "arm", "disarm", "start"] {
+        assert!(
+            put(
+                "fleet-ground",
+                &format!("adrfc/fleet/order/fleet-ground/{o}")
+            ),
+            "{o}"
+        );
+        let stops = o == "engage" || o == "disarm";
+        assert_eq!(
+            put(
+                "fleet-robot1",
+                &format!("adrfc/fleet/order/fleet-robot1/{o}")
+            ),
+            stops,
+            "{o}"
+        );
+        assert!(
+            !put(
+                "fleet-robot1",
+                &format!("adrfc/fleet/order/fleet-ground/{o}")
+            ),
+            "{o}"
+        );
+        assert!(
+            !put(
+                "fleet-ground",
+                &format!("adrfc/fleet/order/fleet-robot1/{o}")
+            ),
+            "{o}"
+        );
+    }
+    // Only the launcher (the ground's identity) beats as system 0's fleet component.
+    assert!(put(
+        "fleet-ground",
+        "adrfc/robot/0/telemetry/heartbeat/fleet"
+    ));
+    assert!(!put(
+        "fleet-robot1",
+        "adrfc/robot/0/telemetry/heartbeat/fleet"
+    ));
+    assert!(!put(
+        "fleet-ground",
+        "adrfc/robot/0/telemetry/heartbeat/camera-localizer"
+    ));
+    // The camera reads the start signal; nobody else publishes it.
+    assert!(sub("camera-localizer-0", "adrfc/fleet/order/*/start"));
     assert!(!sub("fleet-robot1", "adrfc/robot/1/plan"));
     // A common name the manifest does not know gets nothing.
     assert!(!put("intruder-0", "adrfc/robot/1/cmd"));
@@ -280,6 +365,7 @@ fn security_checks_the_certificate_before_any_settings() {
         security: interfaces::manifest::Security {
             enabled: true,
             certs: Path::new("/nonexistent-certs").to_path_buf(),
+            ..interfaces::manifest::Security::default()
         },
         ..m
     };
@@ -289,7 +375,8 @@ fn security_checks_the_certificate_before_any_settings() {
     };
     let e = m.net_settings(&b1, false, 0).unwrap_err();
     assert!(
-        e.contains("refusing to start robot 1's bridge") && e.contains("/nonexistent-certs/ca.pem"),
+        e.contains("refusing to start robot 1's bridge")
+            && e.contains("/nonexistent-certs/robot1/ca.pem"),
         "{e}"
     );
 }

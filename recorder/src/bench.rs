@@ -95,6 +95,7 @@ pub fn workload(keys: &Keys, steps: u64) -> Result<Vec<(String, Vec<u8>, u64)>, 
                     v: 0.31,
                     w: -0.12,
                     valid_until: Stamp(t + 50_000_000),
+                    session: 1,
                 })?,
                 t,
             ));

@@ -88,7 +88,7 @@ mod tests {
         for k in 0..100 {
             sink.record(&key, &pose(k), 1_000 + k).unwrap();
         }
-        sink.record("t/robot/1/telemetry/heartbeat", b"{}", 5_000)
+        sink.record("t/robot/1/telemetry/heartbeat/controller", b"{}", 5_000)
             .unwrap();
         sink.record("t/robot/1/unknown", b"{}", 5_001).unwrap();
         let counts = sink.finish().unwrap();
@@ -106,7 +106,7 @@ mod tests {
             (100, Some("foxglove.PoseInFrame"))
         );
         assert_eq!(
-            info.channels["t/robot/1/telemetry/heartbeat"]
+            info.channels["t/robot/1/telemetry/heartbeat/controller"]
                 .schema
                 .as_deref(),
             Some("adrfc.Heartbeat")

@@ -12,7 +12,7 @@ use interfaces::config::Scenario;
 use interfaces::keys::Keys;
 use interfaces::net::NetSettings;
 use interfaces::telemetry::{counters, ComponentState, Telemetry};
-use interfaces::{Component, RobotId, Sender, Stamp};
+use interfaces::{Component, Sender, Stamp};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -246,7 +246,7 @@ impl Beat<'_> {
         {
             let _ = self
                 .session
-                .put(self.keys.robot(RobotId(0), stream), b)
+                .put(self.keys.sent_by(self.tel.sender(), stream), b)
                 .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
                 .wait();
         }

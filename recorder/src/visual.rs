@@ -875,6 +875,7 @@ mod tests {
             v: 0.2,
             w: -0.1,
             valid_until: Stamp(1),
+            session: 1,
         })
         .unwrap();
         let s = scenario();
@@ -925,6 +926,7 @@ mod tests {
             uptime: 1.0,
             version: "0".into(),
             sent: None,
+            latched_by: Vec::new(),
         })
         .unwrap();
         let mut m = Mapper::new(None);

@@ -110,6 +110,7 @@ fn publish(session: &zenoh::Session, keys: &Keys, poses: u64, commands: u64) {
                 v: 0.1,
                 w: 0.0,
                 valid_until: Stamp(0),
+                session: 1,
             };
             session
                 .put(

@@ -82,6 +82,7 @@ fn converted_recording_decodes_with_rerun() {
                 v: 0.3,
                 w: 0.0,
                 valid_until: Stamp(t + 50_000_000),
+                session: 1,
             };
             sink.record(
                 &keys.robot(id, Stream::Cmd),

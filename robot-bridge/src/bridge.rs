@@ -1,5 +1,6 @@
-//! The bridge's command handling, sans-IO: every command is checked (decodable, for this robot,
-//! finite, still valid, within the limits), and the base is stopped when no valid command
+//! The bridge's command handling, sans-IO: every command is checked (decodable, from this
+//! robot's controller, finite, still valid and not valid too far ahead, a new sequence number
+//! of its sender's session, within the limits), and the base is stopped when no valid command
 //! arrived within the timeout. Time comes in as nanoseconds on the bridge's clock.
 
 use interfaces::codec;
@@ -16,7 +17,13 @@ pub struct BridgeConfig {
     pub command_timeout: f64,
     /// Start armed (diagnostics; a fleet starts disarmed and is armed by `fleet arm`).
     pub start_armed: bool,
+    /// A command valid further than this ahead of the bridge's clock (s) is refused: the
+    /// manifest's command horizon plus the clock offset it allows (1.1 s by default).
+    pub max_ahead: f64,
 }
+
+/// The default of [`BridgeConfig::max_ahead`]: 1 s plus 0.1 s of clock offset.
+pub const DEFAULT_MAX_AHEAD: f64 = 1.1;
 
 /// What the bridge counted since it started (its status).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -24,8 +31,14 @@ pub struct BridgeCounters {
     pub applied: u64,
     /// Of the refused: beyond the limits.
     pub out_of_range: u64,
-    /// Refused: not decodable, for another robot, not finite, stale.
+    /// Refused: not decodable, for another robot, not finite, stale, valid too far ahead,
+    /// replayed.
     pub refused: u64,
+    /// Of the refused: a sequence number that did not increase for its sender's session, or
+    /// an older session.
+    pub replayed: u64,
+    /// Of the refused: a body that disagrees with the key (another robot, another sender).
+    pub mismatched: u64,
     /// Valid commands that arrived while the base was disarmed or e-stopped.
     pub disarmed: u64,
     pub watchdog_stops: u64,
@@ -42,6 +55,8 @@ pub struct BridgeCore {
     step: Option<u64>,
     current: (f64, f64),
     watchdog_stopped: bool,
+    /// The controller's session and the last sequence number taken from it.
+    session: Option<(u64, u64)>,
 }
 
 /// What the bridge reports.
@@ -58,6 +73,7 @@ impl BridgeCore {
             step: None,
             current: (0.0, 0.0),
             watchdog_stopped: false,
+            session: None,
         }
     }
 
@@ -86,15 +102,25 @@ impl BridgeCore {
                 return out;
             }
         };
-        if cmd.robot != self.cfg.robot {
+        // The key is robot i's `cmd`, which only robot i's controller may publish: a body
+        // that says otherwise is not believed.
+        let controller = interfaces::Sender {
+            system: self.cfg.robot.0,
+            component: interfaces::Component::Controller,
+        };
+        if cmd.robot != self.cfg.robot || cmd.header.sender != controller {
             out.push((
                 BridgeEventKind::RejectedMalformed,
                 format!(
-                    "command for robot {} on robot {}'s key",
-                    cmd.robot, self.cfg.robot
+                    "command for robot {} from {}/{} on robot {}'s key",
+                    cmd.robot,
+                    cmd.header.sender.system,
+                    cmd.header.sender.component.as_str(),
+                    self.cfg.robot
                 ),
             ));
             self.counters.refused += 1;
+            self.counters.mismatched += 1;
             return out;
         }
         if !(cmd.v.is_finite() && cmd.w.is_finite()) {
@@ -117,6 +143,37 @@ impl BridgeCore {
             self.counters.refused += 1;
             return out;
         }
+        let ahead = cmd.valid_until.0.saturating_sub(now.0) as f64 * 1e-9;
+        if ahead > self.cfg.max_ahead {
+            out.push((
+                BridgeEventKind::RejectedTooFarAhead,
+                format!(
+                    "command of step {} valid {ahead:.3} s ahead, more than the {} s allowed",
+                    cmd.step, self.cfg.max_ahead
+                ),
+            ));
+            self.counters.refused += 1;
+            return out;
+        }
+        let (session, seq) = (cmd.session, cmd.header.seq);
+        if let Some((current, last)) = self.session {
+            if session < current || (session == current && seq <= last) {
+                out.push((
+                    BridgeEventKind::RejectedReplay,
+                    if session < current {
+                        format!("command of step {} from an older session ({session} < {current})", cmd.step)
+                    } else {
+                        format!(
+                            "command of step {} numbered {seq}, not after the last one taken ({last})",
+                            cmd.step
+                        )
+                    },
+                ));
+                self.counters.refused += 1;
+                self.counters.replayed += 1;
+                return out;
+            }
+        }
         // Beyond the limits: refused, not clamped. The controllers never send such a command
         // (their inverse map applies the same limits), so one means a wrong sender.
         if cmd.v.abs() > self.cfg.v_max || cmd.w.abs() > self.cfg.w_max {
@@ -131,6 +188,7 @@ impl BridgeCore {
             self.counters.out_of_range += 1;
             return out;
         }
+        self.session = Some((session, seq));
         let (v, w) = (cmd.v, cmd.w);
         if !self.armed || self.estop {
             // Valid, but the base may not move: counted, and nothing is applied.
@@ -285,48 +343,30 @@ impl BridgeCore {
     }
 }
 
-/// A fleet order as the bridge sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FleetOrder {
-    Estop(bool),
-    Arm(bool),
-}
-
-/// Which fleet orders to apply. Senders repeat an order (with its first stamp) until it is
-/// confirmed, so a repeat can arrive after a newer order. Stopping orders (e-stop engage,
-/// disarm) are always applied; a release or an arm only when it was issued no earlier than the
-/// last stopping order, so that a repeated release cannot undo a later e-stop. Named choice:
-/// "issued" compares the senders' clocks; a release from a machine whose clock is behind the
-/// one that stopped the base is refused (and said so), never an e-stop.
-#[derive(Debug, Clone, Default)]
-pub struct OrderGate {
-    last_stop: Option<Stamp>,
-}
-
-impl OrderGate {
-    pub fn admit(&mut self, stamp: Stamp, order: FleetOrder) -> bool {
-        match order {
-            FleetOrder::Estop(true) | FleetOrder::Arm(false) => {
-                self.last_stop = Some(self.last_stop.map_or(stamp, |t| t.max(stamp)));
-                true
-            }
-            FleetOrder::Estop(false) | FleetOrder::Arm(true) => {
-                self.last_stop.is_none_or(|t| stamp >= t)
-            }
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use interfaces::{Component, Header, Sender};
 
     fn cmd(v: f64, w: f64, valid_until: u64, robot: u16) -> Vec<u8> {
+        use std::sync::atomic::{AtomicU64, Ordering};
+        // Each command its own number, as a controller's.
+        static SEQ: AtomicU64 = AtomicU64::new(1);
+        numbered(
+            v,
+            w,
+            valid_until,
+            robot,
+            7,
+            SEQ.fetch_add(1, Ordering::Relaxed),
+        )
+    }
+
+    fn numbered(v: f64, w: f64, valid_until: u64, robot: u16, session: u64, seq: u64) -> Vec<u8> {
         codec::encode(&Command {
             header: Header {
                 stamp: Stamp(0),
-                seq: 1,
+                seq,
                 sender: Sender {
                     system: robot,
                     component: Component::Controller,
@@ -337,6 +377,7 @@ mod tests {
             v,
             w,
             valid_until: Stamp(valid_until),
+            session,
         })
         .unwrap()
     }
@@ -348,7 +389,50 @@ mod tests {
             w_max: 3.0,
             command_timeout: 0.2,
             start_armed: true,
+            max_ahead: 2.0,
         })
+    }
+
+    #[test]
+    fn replayed_forged_and_far_future_commands_do_not_move_the_base() {
+        let mut b = core();
+        let s = |ms: u64| Stamp(ms * 1_000_000);
+        let go = numbered(0.3, 0.1, 1_000_000_000, 1, 100, 5);
+        assert!(b.on_command(s(0), &go).is_empty());
+        assert_eq!(b.tick(s(1)).0, (0.3, 0.1));
+        b.arm(false);
+        b.arm(true);
+        // The same command again (a replay or a duplicate), an older number, an older
+        // session: refused, the base stays stopped.
+        for (session, seq) in [(100, 5), (100, 4), (99, 50)] {
+            let r = b.on_command(s(2), &numbered(0.3, 0.1, 1_000_000_000, 1, session, seq));
+            assert_eq!(r[0].0, BridgeEventKind::RejectedReplay, "{session} {seq}");
+            assert_eq!(b.tick(s(3)).0, (0.0, 0.0));
+        }
+        // Valid until u64::MAX, or 2.5 s ahead with 2 s allowed: refused.
+        for until in [u64::MAX, 2_500_000_000] {
+            let r = b.on_command(s(0), &numbered(0.3, 0.1, until, 1, 100, 6));
+            assert_eq!(r[0].0, BridgeEventKind::RejectedTooFarAhead);
+            assert_eq!(b.tick(s(3)).0, (0.0, 0.0));
+        }
+        // Robot 1's key carrying another sender's body.
+        let mut forged: Command =
+            codec::decode(&numbered(0.3, 0.1, 1_000_000_000, 1, 100, 9)).unwrap();
+        forged.header.sender.component = Component::Fleet;
+        let r = b.on_command(s(4), &codec::encode(&forged).unwrap());
+        assert_eq!(r[0].0, BridgeEventKind::RejectedMalformed);
+        let c = b.counters();
+        assert_eq!((c.refused, c.replayed, c.mismatched), (6, 3, 1));
+        // A new number of the session, then a restarted controller (a newer session that
+        // counts from 1): applied.
+        assert!(b
+            .on_command(s(5), &numbered(0.2, 0.0, 1_000_000_000, 1, 100, 6))
+            .is_empty());
+        assert_eq!(b.tick(s(6)).0, (0.2, 0.0));
+        assert!(b
+            .on_command(s(7), &numbered(0.1, 0.0, 1_000_000_000, 1, 200, 1))
+            .is_empty());
+        assert_eq!(b.tick(s(8)).0, (0.1, 0.0));
     }
 
     #[test]
@@ -404,8 +488,9 @@ mod tests {
             ..core().cfg
         });
         let s = |ms: u64| Stamp(ms * 1_000_000);
-        let go = cmd(0.3, 0.1, 10_000_000_000, 1);
-        assert!(b.on_command(s(0), &go).is_empty());
+        // A new command each time (a repeated one is a replay).
+        let go = || cmd(0.3, 0.1, 1_000_000_000, 1);
+        assert!(b.on_command(s(0), &go()).is_empty());
         assert_eq!(b.tick(s(10)).0, (0.0, 0.0), "disarmed");
         assert_eq!(b.counters().disarmed, 1);
         assert_eq!(b.state().0, ComponentState::Standby);
@@ -414,44 +499,28 @@ mod tests {
         // Armed but no command yet: waiting, not a watchdog stop.
         assert!(b.tick(s(20)).1.is_none());
         assert_eq!(b.state().0, ComponentState::Active);
-        b.on_command(s(30), &go);
+        b.on_command(s(30), &go());
         assert_eq!(b.tick(s(40)).0, (0.3, 0.1));
         // The e-stop: zero at once, latched; arming is refused until the release.
         assert_eq!(b.estop(true).unwrap().0, BridgeEventKind::EstopStop);
         assert_eq!(b.tick(s(41)).0, (0.0, 0.0));
-        b.on_command(s(42), &go);
+        b.on_command(s(42), &go());
         assert_eq!(b.tick(s(43)).0, (0.0, 0.0));
         assert_eq!(b.arm(true).unwrap().0, BridgeEventKind::ArmRefused);
         assert_eq!((b.state().0, b.armed()), (ComponentState::Emergency, false));
         assert_eq!(b.estop(false).unwrap().0, BridgeEventKind::EstopReleased);
         assert_eq!((b.state().0, b.armed()), (ComponentState::Standby, false));
-        b.on_command(s(50), &go);
+        b.on_command(s(50), &go());
         assert_eq!(b.tick(s(51)).0, (0.0, 0.0), "released, still disarmed");
         // Re-armed, then commands stop: the watchdog makes the state critical.
         b.arm(true);
-        b.on_command(s(60), &go);
+        b.on_command(s(60), &go());
         assert_eq!(b.tick(s(61)).0, (0.3, 0.1));
         assert_eq!(b.tick(s(400)).1.unwrap().0, BridgeEventKind::WatchdogStop);
         assert_eq!(b.state().0, ComponentState::Critical);
         // Disarming stops it too.
-        b.on_command(s(410), &go);
+        b.on_command(s(410), &go());
         assert_eq!(b.arm(false).unwrap().0, BridgeEventKind::Disarmed);
         assert_eq!(b.tick(s(411)).0, (0.0, 0.0));
-    }
-
-    #[test]
-    fn stopping_orders_always_pass_and_older_releases_do_not() {
-        let mut g = OrderGate::default();
-        assert!(g.admit(Stamp(10), FleetOrder::Arm(true)));
-        assert!(g.admit(Stamp(20), FleetOrder::Estop(true)));
-        // A release issued before the e-stop (a repeat still in flight) is refused...
-        assert!(!g.admit(Stamp(15), FleetOrder::Estop(false)));
-        assert!(!g.admit(Stamp(10), FleetOrder::Arm(true)));
-        // ...an e-stop or a disarm is never refused, however old its stamp...
-        assert!(g.admit(Stamp(5), FleetOrder::Estop(true)));
-        assert!(g.admit(Stamp(1), FleetOrder::Arm(false)));
-        // ...and a later release passes.
-        assert!(g.admit(Stamp(30), FleetOrder::Estop(false)));
-        assert!(g.admit(Stamp(31), FleetOrder::Arm(true)));
     }
 }

@@ -60,8 +60,8 @@ pub fn command_target() -> Target {
         w_max: 3.0,
         command_timeout: 0.5,
         start_armed: true,
+        max_ahead: crate::bridge::DEFAULT_MAX_AHEAD,
     };
-    let mut core = BridgeCore::new(cfg);
     let now = Stamp(1_000_000_000_000);
     let seed = interfaces::codec::encode(&Command {
         header: Header {
@@ -77,9 +77,13 @@ pub fn command_target() -> Target {
         v: 0.5,
         w: -0.25,
         valid_until: Stamp(now.0 + 100_000_000),
+        session: 1,
     })
     .unwrap_or_default();
     Target::new("bridge cmd", vec![seed], move |b| {
+        // Each input to a bridge that has taken none yet: the seed's numbers would be a replay
+        // for one that took the seed.
+        let mut core = BridgeCore::new(cfg);
         let before = core.counters();
         let _ = core.on_command(now, b);
         let after = core.counters();

@@ -106,6 +106,16 @@ enum Command {
         /// Stop after this many seconds (0: run until SIGINT / SIGTERM).
         #[arg(long, default_value_t = 0.0)]
         duration: f64,
+        /// Where the bridge keeps its e-stop latch and the last order of each issuer
+        /// (`<namespace>-robot-bridge-<id>.json`), written before a stop is confirmed, so that
+        /// a restarted bridge comes back latched. Default $XDG_STATE_HOME/adrfc-stack (or
+        /// ~/.local/state/adrfc-stack); `fleet up` gives simulated bases the run's folder.
+        #[arg(long)]
+        state_dir: Option<PathBuf>,
+        /// Refuse commands valid further ahead of this bridge's clock than this (s); default
+        /// the manifest's command_horizon + max_clock_offset, or 1.1.
+        #[arg(long)]
+        max_ahead: Option<f64>,
     },
     /// Benchmark the streaming decoder on the default 77-byte-payload feedback frame: frames per
     /// second for framing alone and for framing plus decoding every sub-payload.
@@ -224,6 +234,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             armed,
             wheel_heading,
             duration,
+            state_dir,
+            max_ahead,
         } => {
             use robot_bridge::service;
             use std::sync::atomic::AtomicBool;
@@ -271,9 +283,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 ),
                 None => (v_max.unwrap_or(0.7), w_max.unwrap_or(W_MAX)),
             };
-            if !(v_max > 0.0 && w_max > 0.0 && cmd_timeout > 0.0) {
-                bail!("--v-max, --w-max and --cmd-timeout must be positive");
+            let max_ahead = max_ahead
+                .or(manifest.as_ref().map(|m| m.security.max_command_ahead()))
+                .unwrap_or(robot_bridge::bridge::DEFAULT_MAX_AHEAD);
+            if !(v_max > 0.0 && w_max > 0.0 && cmd_timeout > 0.0 && max_ahead > 0.0) {
+                bail!("--v-max, --w-max, --cmd-timeout and --max-ahead must be positive");
             }
+            let keys = net.keys();
+            let state_file = state_dir
+                .or_else(default_state_dir)
+                .context("no --state-dir, and neither XDG_STATE_HOME nor HOME is set")?
+                .join(format!("{}-robot-bridge-{robot}.json", keys.namespace()));
             let stop = Arc::new(AtomicBool::new(false));
             for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
                 signal_hook::flag::register(sig, Arc::clone(&stop))
@@ -295,8 +315,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     w_max,
                     command_timeout: cmd_timeout,
                     start_armed: armed,
+                    max_ahead,
                 },
-                keys: net.keys(),
+                keys,
+                authority: net.authority().map_err(anyhow::Error::msg)?,
+                state_file,
                 net: net
                     .settings_as(interfaces::Component::RobotBridge, robot)
                     .map_err(anyhow::Error::msg)?,
@@ -449,4 +472,15 @@ fn drive(port: &str, v: f64, w: f64, duration: f64, wheel_heading: bool) -> anyh
         print_new_odometry(&host);
     }
     Ok(())
+}
+
+/// $XDG_STATE_HOME/adrfc-stack, or ~/.local/state/adrfc-stack.
+fn default_state_dir() -> Option<PathBuf> {
+    let base = std::env::var_os("XDG_STATE_HOME")
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| {
+            std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local").join("state"))
+        })?;
+    Some(base.join("adrfc-stack"))
 }

@@ -1,13 +1,16 @@
 //! The bridge service: subscribes its robot's `cmd`, drives the base (a serial Kobuki, or the
 //! plant directly with `--sim`), publishes `odom` (and `truth` in simulation) and reports every
-//! refused or watchdog event on `event`. Bases start disarmed: `<ns>/fleet/arm` arms
-//! them, `<ns>/fleet/estop` stops them and latches. A heartbeat and a status every second, and
+//! refused or watchdog event on `event`. Bases start disarmed; fleet orders
+//! (`<ns>/fleet/order/<issuer>/<kind>`) arm, disarm, engage and release the e-stop, through the
+//! [`OrderGate`] of `interfaces::orders` (roles, replays, the latch as the set of engages that
+//! hold it). The gate's state is written to the state file before a stop is confirmed, and read
+//! back at start: a restarted bridge comes back latched. A heartbeat and a status every second, and
 //! a state change whenever the state machine moves, all from the loop that drives the base. Runs
 //! on Zenoh's synchronous API from a plain thread at 50 Hz (a simulated base: a whole number of
 //! ticks per sample, [`sim_tick`]), or, with the stepped clock ([`run_stepped`]), one sample per
 //! command.
 
-use crate::bridge::{BridgeConfig, BridgeCore, FleetOrder, OrderGate, Report};
+use crate::bridge::{BridgeConfig, BridgeCore, Report};
 use crate::serial::{LinkEvent, SerialHost};
 use interfaces::codec;
 use interfaces::faults::{Injector, MessageId};
@@ -16,10 +19,12 @@ use interfaces::msg::{
     BridgeEvent, BridgeEventKind, Command, FaultEvent, FaultKind, HasHeader, Odom, Pose,
 };
 use interfaces::net::NetSettings;
+use interfaces::orders::{Authority, GateState, LatchRef, OrderGate, OrderKind, Verdict};
 use interfaces::telemetry::{counters, ArmCommand, ComponentState, Estop, Telemetry};
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
 use plant::{Pose2, SimRobot};
 use serde::Serialize;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -41,6 +46,10 @@ pub enum Base {
 pub struct ServiceConfig {
     pub bridge: BridgeConfig,
     pub keys: Keys,
+    /// Who may give which order.
+    pub authority: Authority,
+    /// The gate's state file (the e-stop latch and each issuer's last order).
+    pub state_file: PathBuf,
     pub net: NetSettings,
     /// Stop after this long (None: until SIGINT / SIGTERM).
     pub duration: Option<Duration>,
@@ -54,6 +63,52 @@ pub struct ServiceConfig {
 pub enum ServiceError {
     #[error("Zenoh: {0}")]
     Zenoh(String),
+}
+
+/// The gate's state saved in `file` (absent: a bridge that never took an order). A file that
+/// cannot be read as one comes back latched, by an engage named `state-file#0` that a release
+/// from the ground must name like any other: a bridge that does not know whether it was
+/// stopped stays stopped.
+pub fn load_state(file: &Path) -> GateState {
+    match std::fs::read_to_string(file) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => GateState::default(),
+        Ok(text) => serde_json::from_str(&text).unwrap_or_else(|e| {
+            eprintln!(
+                "robot-bridge: {}: not a state file ({e}): starting latched",
+                file.display()
+            );
+            unreadable_state()
+        }),
+        Err(e) => {
+            eprintln!("robot-bridge: {}: {e}: starting latched", file.display());
+            unreadable_state()
+        }
+    }
+}
+
+fn unreadable_state() -> GateState {
+    let mut g = GateState::default();
+    g.latched_by.insert(LatchRef {
+        issuer: "state-file".into(),
+        seq: 0,
+    });
+    g
+}
+
+/// Writes the gate's state: to a temporary file, synced, then renamed over the old one, so
+/// that a crash leaves the old state or the new one, never half of one.
+pub fn save_state(file: &Path, state: &GateState) -> Result<(), String> {
+    use std::io::Write as _;
+    if let Some(dir) = file.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    }
+    let tmp = file.with_extension("json.tmp");
+    let text = serde_json::to_string_pretty(state).map_err(|e| e.to_string())?;
+    let mut f = std::fs::File::create(&tmp).map_err(|e| format!("{}: {e}", tmp.display()))?;
+    f.write_all(text.as_bytes())
+        .and_then(|_| f.sync_all())
+        .map_err(|e| format!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, file).map_err(|e| format!("{}: {e}", file.display()))
 }
 
 /// The bridge's clock: nanoseconds since the UNIX epoch (command validity is compared with it).
@@ -75,14 +130,19 @@ struct Io<'a> {
     keys: &'a Keys,
     robot: RobotId,
     cmd: Sub,
-    arm: Sub,
-    estop: Sub,
+    orders: Sub,
     tel: Telemetry,
     started: Instant,
     events: u64,
     gate: OrderGate,
-    /// The stamp of the last refused order (reported once).
-    last_refused: Option<Stamp>,
+    state_file: PathBuf,
+    /// The last refused order (issuer, sequence), reported once (senders repeat orders until
+    /// confirmed).
+    last_refused: Option<(String, u64)>,
+    /// Orders whose body disagrees with their key, or that do not decode.
+    orders_mismatched: u64,
+    /// The state file could not be written (reported once per failure streak).
+    save_failed: bool,
     faults: Option<Injector>,
     /// Commands the injection layer delays, and when they arrive.
     held: Vec<(Instant, Vec<u8>)>,
@@ -93,10 +153,25 @@ struct Io<'a> {
 impl<'a> Io<'a> {
     fn open(
         session: &'a zenoh::Session,
-        keys: &'a Keys,
-        robot: RobotId,
+        cfg: &'a ServiceConfig,
+        core: &mut BridgeCore,
     ) -> Result<Io<'a>, ServiceError> {
         let z = |e: zenoh::Error| ServiceError::Zenoh(e.to_string());
+        let (keys, robot) = (&cfg.keys, cfg.bridge.robot);
+        let gate = OrderGate::new(cfg.authority.clone(), load_state(&cfg.state_file));
+        if gate.latched() {
+            // A restarted bridge comes back latched.
+            core.estop(true);
+            eprintln!(
+                "robot-bridge[{robot}]: e-stop latched (restored from {}: {})",
+                cfg.state_file.display(),
+                gate.latched_by()
+                    .iter()
+                    .map(|r| r.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
         Ok(Io {
             session,
             keys,
@@ -105,8 +180,10 @@ impl<'a> Io<'a> {
                 .declare_subscriber(keys.robot(robot, Stream::Cmd))
                 .wait()
                 .map_err(z)?,
-            arm: session.declare_subscriber(keys.arm()).wait().map_err(z)?,
-            estop: session.declare_subscriber(keys.estop()).wait().map_err(z)?,
+            orders: session
+                .declare_subscriber(keys.orders())
+                .wait()
+                .map_err(z)?,
             tel: Telemetry::new(
                 Sender {
                     system: robot.0,
@@ -116,8 +193,11 @@ impl<'a> Io<'a> {
             ),
             started: Instant::now(),
             events: 0,
-            gate: OrderGate::default(),
+            gate,
+            state_file: cfg.state_file.clone(),
             last_refused: None,
+            orders_mismatched: 0,
+            save_failed: false,
             faults: None,
             held: Vec::new(),
             link_down: None,
@@ -235,46 +315,97 @@ impl<'a> Io<'a> {
         payload
     }
 
-    /// Applies the fleet's arm and e-stop messages through the [`OrderGate`] (stopping orders
-    /// always; a release or an arm only if issued after the last stopping order), e-stops first.
-    /// A refusal is reported once per order (senders repeat orders until confirmed).
+    /// Applies the fleet's orders through the [`OrderGate`]: the issuer and the kind come from
+    /// the key, a body that disagrees with them is dropped (counted), an order for another
+    /// base is not this bridge's. The gate's state is saved before the order takes effect, so
+    /// a stop is on disk before its heartbeat confirms it. A refusal is reported once per
+    /// order (senders repeat orders until confirmed).
     fn fleet(&mut self, core: &mut BridgeCore, stamp: Stamp) {
-        let mut orders: Vec<(Stamp, FleetOrder)> = Vec::new();
-        while let Ok(Some(sample)) = self.estop.try_recv() {
-            if let Ok(e) = codec::decode::<Estop>(&sample.payload().to_bytes()) {
-                orders.push((e.header.stamp, FleetOrder::Estop(e.engaged)));
-            }
-        }
-        while let Ok(Some(sample)) = self.arm.try_recv() {
-            if let Ok(a) = codec::decode::<ArmCommand>(&sample.payload().to_bytes()) {
-                if a.robot.is_none_or(|r| r == self.robot) {
-                    orders.push((a.header.stamp, FleetOrder::Arm(a.armed)));
-                }
-            }
-        }
-        for (issued, order) in orders {
-            let r = if self.gate.admit(issued, order) {
-                match order {
-                    FleetOrder::Estop(e) => core.estop(e),
-                    FleetOrder::Arm(a) => core.arm(a),
-                }
-            } else {
-                Some((
-                    BridgeEventKind::ArmRefused,
-                    "arm or release issued before the last e-stop or disarm: ignored".into(),
-                ))
+        while let Ok(Some(sample)) = self.orders.try_recv() {
+            let Some((issuer, kind)) = self.keys.parse_order(sample.key_expr().as_str()) else {
+                continue;
             };
-            let refused = r
-                .as_ref()
-                .is_some_and(|r| r.0 == BridgeEventKind::ArmRefused);
-            if refused && self.last_refused == Some(issued) {
+            let issuer = issuer.to_owned();
+            let payload = sample.payload().to_bytes();
+            let order = match kind {
+                OrderKind::Engage | OrderKind::Release => codec::decode::<Estop>(&payload)
+                    .ok()
+                    .filter(|e| e.engaged == (kind == OrderKind::Engage))
+                    .map(|e| (e.header.seq, None, e.releases)),
+                OrderKind::Arm | OrderKind::Disarm => codec::decode::<ArmCommand>(&payload)
+                    .ok()
+                    .filter(|a| a.armed == (kind == OrderKind::Arm))
+                    .map(|a| (a.header.seq, a.robot, Vec::new())),
+                OrderKind::Start => continue,
+            };
+            let Some((seq, target, releases)) = order else {
+                self.orders_mismatched += 1;
+                continue;
+            };
+            if target.is_some_and(|r| r != self.robot) {
+                continue;
+            }
+            let before = self.gate.state().clone();
+            let verdict = self.gate.admit(&issuer, kind, seq, &releases);
+            if self.gate.state() != &before {
+                self.save(stamp);
+            }
+            let r = match verdict {
+                Verdict::Apply => match kind {
+                    OrderKind::Engage => core.estop(true),
+                    OrderKind::Release => core.estop(false),
+                    OrderKind::Arm => core.arm(true),
+                    OrderKind::Disarm => core.arm(false),
+                    OrderKind::Start => None,
+                },
+                Verdict::Repeat => None,
+                Verdict::StillLatched(rest) => Some((
+                    BridgeEventKind::OrderRefused,
+                    format!(
+                        "release #{seq} from {issuer} undid what it named; still latched by {}",
+                        rest.iter()
+                            .map(|r| r.to_string())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                )),
+                Verdict::Refused(why) => Some((BridgeEventKind::OrderRefused, why)),
+            };
+            let refused = r.as_ref().is_some_and(|r| {
+                matches!(
+                    r.0,
+                    BridgeEventKind::OrderRefused | BridgeEventKind::ArmRefused
+                )
+            });
+            let id = (issuer, seq);
+            if refused && self.last_refused.as_ref() == Some(&id) {
                 continue;
             }
             if refused {
-                self.last_refused = Some(issued);
+                self.last_refused = Some(id);
             }
             if let Some(r) = r {
                 self.report(r, stamp);
+            }
+        }
+        self.tel.set_latched_by(self.gate.latched_by());
+    }
+
+    /// Saves the gate's state; a failure is reported (the base stops all the same).
+    fn save(&mut self, stamp: Stamp) {
+        match save_state(&self.state_file, self.gate.state()) {
+            Ok(()) => self.save_failed = false,
+            Err(e) => {
+                if !self.save_failed {
+                    self.report(
+                        (
+                            BridgeEventKind::StateNotSaved,
+                            format!("the e-stop latch could not be saved: {e}"),
+                        ),
+                        stamp,
+                    );
+                }
+                self.save_failed = true;
             }
         }
     }
@@ -308,7 +439,11 @@ impl<'a> Io<'a> {
                     ("commands_out_of_range", c.out_of_range as f64),
                     ("commands_refused", c.refused as f64),
                     ("commands_disarmed", c.disarmed as f64),
+                    ("commands_replayed", c.replayed as f64),
                     ("watchdog_stops", c.watchdog_stops as f64),
+                    ("mismatched", (c.mismatched + self.orders_mismatched) as f64),
+                    ("orders_refused", self.gate.refused as f64),
+                    ("latched", if self.gate.latched() { 1.0 } else { 0.0 }),
                 ]
                 .into_iter()
                 .chain(extra.iter().copied()),
@@ -317,7 +452,7 @@ impl<'a> Io<'a> {
         for (stream, b) in out {
             let _ = self
                 .session
-                .put(self.keys.robot(self.robot, stream), b)
+                .put(self.keys.sent_by(self.tel.sender(), stream), b)
                 .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
                 .wait();
         }
@@ -342,7 +477,8 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
     let robot = cfg.bridge.robot;
     let session = open_session(&cfg.net)
         .map_err(|e| ServiceError::Zenoh(format!("opening the session: {e}")))?;
-    let mut io = Io::open(&session, &cfg.keys, robot)?;
+    let mut core = BridgeCore::new(cfg.bridge);
+    let mut io = Io::open(&session, &cfg, &mut core)?;
     io.faults = cfg.faults.clone();
     // What the base runs while its link is down (the firmware keeps the last wheel command
     // until its own timeout), and since when.
@@ -353,7 +489,6 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
         .declare_token(cfg.keys.liveliness(robot.0, Component::RobotBridge))
         .wait()
         .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
-    let mut core = BridgeCore::new(cfg.bridge);
     let start = Instant::now();
     let mut pacer = crate::pace::Pacer::new(match &base {
         Base::Sim(plant) => sim_tick(plant.ts()),
@@ -546,14 +681,14 @@ pub fn run_stepped(
     let robot = cfg.bridge.robot;
     let session = open_session(&cfg.net)
         .map_err(|e| ServiceError::Zenoh(format!("opening the session: {e}")))?;
-    let mut io = Io::open(&session, &cfg.keys, robot)?;
+    let mut core = BridgeCore::new(cfg.bridge);
+    let mut io = Io::open(&session, &cfg, &mut core)?;
     let token = session
         .liveliness()
         .declare_token(cfg.keys.liveliness(robot.0, Component::RobotBridge))
         .wait()
         .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
     let ts = plant.ts();
-    let mut core = BridgeCore::new(cfg.bridge);
     let (mut k, mut ignored) = (0u64, 0u64);
     let truth = |k: u64, io: &mut Io, plant: &SimRobot| {
         let p = plant.pose();

@@ -49,6 +49,7 @@ fn command(v: f64, w: f64, seq: u64) -> Command {
         v,
         w,
         valid_until: Stamp(now_ns() + 500_000_000),
+        session: 1,
     }
 }
 
@@ -77,6 +78,8 @@ fn the_bridge_obeys_refuses_clamps_and_stops() {
             .args(["--listen", &format!("tcp/127.0.0.1:{p_bridge}")])
             .args(["--connect", &format!("tcp/127.0.0.1:{p_test}")])
             .args(["--cmd-timeout", "0.2", "--duration", "30"])
+            .arg("--state-dir")
+            .arg(std::env::temp_dir().join(&ns))
             .stderr(Stdio::null())
             .spawn()
             .unwrap(),

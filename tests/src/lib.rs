@@ -2,6 +2,8 @@
 //! (a rendezvous port and a namespace per test, so tests do not hear each other), and finding a
 //! component's process.
 
+pub mod gcs;
+
 use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 
@@ -299,6 +301,71 @@ impl Drop for Lan {
             let _ = ip(&["netns", "del", &self.ns(h)]);
         }
     }
+}
+
+/// A process of the test, stopped when the test ends early (an assertion failed): SIGINT
+/// first, so that a `fleet up` stops what it started, then SIGKILL after 10 s.
+#[derive(Debug)]
+pub struct Proc(pub std::process::Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(self.0.id() as i32),
+                nix::sys::signal::Signal::SIGINT,
+            );
+            if wait_exit(&mut self.0, std::time::Duration::from_secs(10)).is_none() {
+                let _ = self.0.kill();
+            }
+        }
+        let _ = self.0.wait();
+    }
+}
+
+impl std::ops::Deref for Proc {
+    type Target = std::process::Child;
+    fn deref(&self) -> &std::process::Child {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Proc {
+    fn deref_mut(&mut self) -> &mut std::process::Child {
+        &mut self.0
+    }
+}
+
+/// The test LAN, or None (said) where namespaces cannot be made.
+pub fn lan_or_skip(tag: &str, hosts: &[(&str, &str)]) -> Option<Lan> {
+    match Lan::new(tag, hosts) {
+        Ok(l) => Some(l),
+        Err(LanError::Unavailable(e)) => {
+            eprintln!("SKIPPED: network namespaces cannot be made here (the test needs root and iproute2): {e}");
+            None
+        }
+        Err(LanError::Failed(e)) => panic!("making the test LAN: {e}"),
+    }
+}
+
+/// Waits for `c` to exit, at most `within`.
+pub fn wait_exit(
+    c: &mut std::process::Child,
+    within: std::time::Duration,
+) -> Option<std::process::ExitStatus> {
+    let until = std::time::Instant::now() + within;
+    while std::time::Instant::now() < until {
+        if let Ok(Some(st)) = c.try_wait() {
+            return Some(st);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    None
+}
+
+/// A file's text, empty when it cannot be read.
+pub fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_default()
 }
 
 /// Asserts that a live run's series is the lockstep run's bit for bit: x, y, theta, v and w of

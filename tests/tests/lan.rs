@@ -12,12 +12,13 @@
 //! Needs root and iproute2 (`ip netns`): where namespaces cannot be made the test says so and
 //! passes without running.
 
-use e2e_tests::{bin, scenario_path, tmp, Lan};
+use e2e_tests::{bin, lan_or_skip, read, scenario_path, tmp, wait_exit, Lan, Proc};
 use interfaces::config::{Method, Scenario};
 use interfaces::telemetry::Status;
+use std::collections::BTreeMap;
 use std::io::Read as _;
 use std::path::Path;
-use std::process::{Child, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 const STEPS: u64 = 300;
@@ -86,38 +87,6 @@ components = [
     t
 }
 
-/// A process of the test, stopped when the test ends early (an assertion failed): SIGINT
-/// first, so that a `fleet up` stops what it started, then SIGKILL after 10 s.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Ok(None) = self.0.try_wait() {
-            let _ = nix::sys::signal::kill(
-                nix::unistd::Pid::from_raw(self.0.id() as i32),
-                nix::sys::signal::Signal::SIGINT,
-            );
-            if wait_exit(&mut self.0, Duration::from_secs(10)).is_none() {
-                let _ = self.0.kill();
-            }
-        }
-        let _ = self.0.wait();
-    }
-}
-
-impl std::ops::Deref for Proc {
-    type Target = Child;
-    fn deref(&self) -> &Child {
-        &self.0
-    }
-}
-
-impl std::ops::DerefMut for Proc {
-    fn deref_mut(&mut self) -> &mut Child {
-        &mut self.0
-    }
-}
-
 /// `fleet up --manifest M --host H` in host H's namespace, its output in `<dir>/<H>.log` and its
 /// own in `<dir>/<H>/`.
 fn fleet_up_on(lan: &Lan, dir: &Path, manifest: &str, host: &str, extra: &[&str]) -> Proc {
@@ -135,16 +104,23 @@ fn fleet_up_on(lan: &Lan, dir: &Path, manifest: &str, host: &str, extra: &[&str]
         .unwrap()
 }
 
-/// The test LAN, or None (said) where namespaces cannot be made.
-fn lan_or_skip(tag: &str, hosts: &[(&str, &str)]) -> Option<Lan> {
-    match Lan::new(tag, hosts) {
-        Ok(l) => Some(l),
-        Err(e2e_tests::LanError::Unavailable(e)) => {
-            eprintln!("SKIPPED: network namespaces cannot be made here (the test needs root and iproute2): {e}");
-            None
+/// The folder `<dir>/hosts/<name>/` of host `host`: the manifest, the design and `certs/<host>/`
+/// (the host's own bundle) copied from `dir`, as a lab copies each robot computer only its own
+/// files. Returns its manifest's path.
+fn host_folder(dir: &Path, manifest: &Path, host: &str, name: &str) -> String {
+    let to = dir.join("hosts").join(name);
+    let bundle = to.join("certs").join(host);
+    std::fs::create_dir_all(&bundle).unwrap();
+    std::fs::copy(dir.join("design.json"), to.join("design.json")).unwrap();
+    let m = to.join("lab.toml");
+    std::fs::copy(manifest, &m).unwrap();
+    let from = dir.join("certs").join(host);
+    if let Ok(entries) = std::fs::read_dir(&from) {
+        for e in entries.flatten() {
+            std::fs::copy(e.path(), bundle.join(e.file_name())).unwrap();
         }
-        Err(e2e_tests::LanError::Failed(e)) => panic!("making the test LAN: {e}"),
     }
+    m.display().to_string()
 }
 
 /// The paper scenario, its path, and its design, written to `<dir>/design.json` (the test
@@ -183,21 +159,6 @@ fn all_hosts_end_well(
     glog
 }
 
-fn wait_exit(c: &mut Child, within: Duration) -> Option<std::process::ExitStatus> {
-    let until = Instant::now() + within;
-    while Instant::now() < until {
-        if let Ok(Some(st)) = c.try_wait() {
-            return Some(st);
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    None
-}
-
-fn read(p: &Path) -> String {
-    std::fs::read_to_string(p).unwrap_or_default()
-}
-
 /// Each test starts a fleet of processes: one at a time on a small machine.
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
@@ -225,30 +186,33 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let certs = dir.join("certs");
     for f in [
-        "ca.pem",
-        "ca.key",
-        "controller-3.pem",
-        "robot-bridge-3.key",
-        "fleet-ground.pem",
+        "ground/ca.pem",
+        "robot3/controller-3.pem",
+        "robot3/robot-bridge-3.key",
+        "ground/fleet-ground.pem",
     ] {
         assert!(certs.join(f).exists(), "{f}");
     }
+    assert!(dir.join("certs-ca/ca.key").exists() && !certs.join("ca.key").exists());
+    // Each host gets its own folder: the manifest, the design and its own bundle only.
+    let host_manifest = |h: &str| host_folder(&dir, &manifest, h, h);
+    let m_of: std::collections::BTreeMap<String, String> =
+        ["ground", "robot1", "robot2", "robot3", "robot4"]
+            .iter()
+            .map(|h| ((*h).to_owned(), host_manifest(h)))
+            .collect();
 
     // A component given another role's certificate refuses to start, and the doctor says why.
-    let swapped = dir.join("certs-swapped");
-    std::fs::create_dir_all(&swapped).unwrap();
-    for e in std::fs::read_dir(&certs).unwrap().flatten() {
-        std::fs::copy(e.path(), swapped.join(e.file_name())).unwrap();
-    }
+    let manifest2 =
+        std::path::PathBuf::from(host_folder(&dir, &manifest, "robot2", "robot2-swapped"));
+    let swapped = manifest2.parent().unwrap().join("certs/robot2");
     for ext in ["pem", "key"] {
         std::fs::copy(
-            certs.join(format!("controller-2.{ext}")),
+            swapped.join(format!("controller-2.{ext}")),
             swapped.join(format!("robot-bridge-2.{ext}")),
         )
         .unwrap();
     }
-    let manifest2 = dir.join("lab-swapped.toml");
-    std::fs::write(&manifest2, manifest_text(&scenario, &ns, "certs-swapped")).unwrap();
     let o = lan
         .command("robot2", &bin("robot-bridge"))
         .args([
@@ -302,24 +266,32 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
 
     // One `fleet up` per host: robots 1 to 3 first (they wait for the router), then the
     // ground; robot 4 only after the doctor has looked.
-    let agent = |h: &str| (h.to_owned(), fleet_up_on(&lan, &dir, m, h, &[]));
+    let agent = |h: &str| (h.to_owned(), fleet_up_on(&lan, &dir, &m_of[h], h, &[]));
     let mut agents: Vec<(String, Proc)> = ROBOTS[..3].iter().map(|(h, _)| agent(h)).collect();
     let ground_log = dir.join("ground.log");
     let mut ground = fleet_up_on(
         &lan,
         &dir,
-        m,
+        &m_of["ground"],
         "ground",
         &["--no-rrd", "--go-timeout", "300"],
     );
 
     // An intruder with a self-signed certificate (and a controller's name) cannot join.
     let now = interfaces::manifest::unix_now();
-    let own = fleet::certs::make_leaf("controller-1", &[INTRUDER.into()], None, now, 30).unwrap();
+    let own = fleet::certs::make_leaf(
+        "controller-1",
+        fleet::certs::Use::Client,
+        &[],
+        None,
+        now,
+        30,
+    )
+    .unwrap();
     std::fs::write(dir.join("intruder.pem"), &own.cert).unwrap();
     std::fs::write(dir.join("intruder.key"), &own.key).unwrap();
     let router = format!("tls/{GROUND}:7447");
-    let ca = certs.join("ca.pem");
+    let ca = certs.join("ground/ca.pem");
     let o = lan
         .command("intruder", &bin("intruder"))
         .args([router.as_str(), ca.to_str().unwrap()])
@@ -337,8 +309,8 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
     let mut thief = lan
         .command("intruder", &bin("intruder"))
         .args([router.as_str(), ca.to_str().unwrap()])
-        .arg(certs.join("robot-bridge-2.pem"))
-        .arg(certs.join("robot-bridge-2.key"))
+        .arg(certs.join("robot2/robot-bridge-2.pem"))
+        .arg(certs.join("robot2/robot-bridge-2.key"))
         .args([ns.as_str(), "1"])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -360,7 +332,7 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
             .args([
                 "doctor",
                 "--manifest",
-                m,
+                &m_of["robot1"],
                 "--host",
                 "robot1",
                 "--window",
@@ -414,7 +386,7 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
             let log = std::fs::File::create(dir.join(format!("robot4-{b}.log"))).unwrap();
             let c = lan
                 .command("robot4", &bin(b))
-                .args(["run", "--robot", "4", "--manifest", m])
+                .args(["run", "--robot", "4", "--manifest", &m_of["robot4"]])
                 .stdin(Stdio::null())
                 .stdout(log.try_clone().unwrap())
                 .stderr(log)
@@ -455,7 +427,7 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
     let rec = equals_lockstep(&s, &d, &dir.join("ground"), &glog);
     // Robot 1's bridge never saw a command it did not apply (the thief's never arrived).
     let mut statuses = 0;
-    for r in rec.topic(&format!("{ns}/robot/1/telemetry/status")) {
+    for r in rec.topic(&format!("{ns}/robot/1/telemetry/status/robot-bridge")) {
         let st: Status = interfaces::codec::decode(&r.data).unwrap();
         if st.header.sender.component != interfaces::Component::RobotBridge {
             continue;
@@ -545,4 +517,402 @@ fn the_secured_manifest_runs_on_one_machine_without_a_host() {
     let log = String::from_utf8_lossy(&o.stderr).into_owned();
     assert!(o.status.success(), "{log}");
     equals_lockstep(&s, &d, &dir.join("out"), &log);
+}
+
+/// `zclient` in `host`'s namespace with a certificate `(ca, cert, key)`; (exit code, stdout).
+fn zclient(
+    lan: &Lan,
+    host: &str,
+    connect: &str,
+    tls: (&Path, &Path, &Path),
+    ns: &str,
+    args: &[&str],
+) -> (Option<i32>, String) {
+    let o = lan
+        .command(host, &bin("zclient"))
+        .args(["--connect", connect, "--tls"])
+        .args([tls.0, tls.1, tls.2])
+        .args(["--ns", ns])
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+    )
+}
+
+/// What `zclient watch` saw of each robot.
+fn watched(out: &str) -> BTreeMap<u16, serde_json::Value> {
+    let v: BTreeMap<String, serde_json::Value> =
+        serde_json::from_str(out.trim()).unwrap_or_else(|e| panic!("zclient watch: {e}: {out}"));
+    v.into_iter()
+        .map(|(k, v)| (k.parse().unwrap(), v))
+        .collect()
+}
+
+fn all_stopped_and_latched(seen: &BTreeMap<u16, serde_json::Value>, context: &str) {
+    for id in 1..=4u16 {
+        let s = &seen[&id];
+        assert!(
+            s["odom"].as_u64().unwrap() > 10,
+            "robot {id} ({context}): {s}"
+        );
+        assert_eq!(s["moving"], 0, "robot {id} moved ({context}): {s}");
+        assert_eq!(s["state"], "emergency", "robot {id} ({context}): {s}");
+        assert_eq!(s["armed"], false, "robot {id} ({context}): {s}");
+    }
+}
+
+/// The insiders of the perimeter (README, "Security"), in a secured real-time run across
+/// hosts: a robot host's identity may engage the e-stop but not release it or arm; robot 2's
+/// bridge certificate cannot forge robot 1's pose, another component's heartbeat or the
+/// ground's orders; a revoked, an expired and an other-CA certificate are refused at the
+/// handshake; an operator certificate may release and arm; and a router presenting the
+/// recorder's key, or any certificate but the router's own name, is refused by the clients.
+#[test]
+fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
+    use std::collections::BTreeMap as Map;
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut hosts = vec![("ground", GROUND)];
+    hosts.extend(ROBOTS);
+    hosts.push(("intruder", INTRUDER));
+    let Some(lan) = lan_or_skip("i", &hosts) else {
+        return;
+    };
+    let dir = tmp("lan-insiders");
+    let (_, scenario, _) = design_into(&dir);
+    let ns = format!("ins{}", std::process::id());
+    let manifest = dir.join("lab.toml");
+    let text = manifest_text(&scenario, &ns, "certs")
+        .replace("clock = \"stepped\"", "clock = \"realtime\"")
+        .replace(&format!("steps = {STEPS}"), "steps = 3000")
+        .replace(
+            "enabled = true",
+            "enabled = true\noperators = [\"alice\", \"eve\"]",
+        );
+    std::fs::write(&manifest, &text).unwrap();
+    let m = manifest.to_str().unwrap();
+    let fleet_cmd = |args: &[&str]| {
+        let o = std::process::Command::new(bin("fleet"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    fleet_cmd(&["certs", "--manifest", m]);
+    // Eve's certificate is revoked before the router starts.
+    fleet_cmd(&["certs", "--manifest", m, "--revoke", "operator-eve"]);
+    let m_of: Map<String, String> = ["ground", "robot1", "robot2", "robot3", "robot4"]
+        .iter()
+        .map(|h| ((*h).to_owned(), host_folder(&dir, &manifest, h, h)))
+        .collect();
+    let alice = host_folder(&dir, &manifest, "operator-alice", "alice");
+    let certs = dir.join("certs");
+    let ca = certs.join("ground/ca.pem");
+    let cert = |b: &str, cn: &str| {
+        (
+            certs.join(b).join(format!("{cn}.pem")),
+            certs.join(b).join(format!("{cn}.key")),
+        )
+    };
+    let router = format!("tls/{GROUND}:7447");
+
+    let mut agents: Vec<(String, Proc)> = ROBOTS
+        .iter()
+        .map(|(h, _)| ((*h).to_owned(), fleet_up_on(&lan, &dir, &m_of[*h], h, &[])))
+        .collect();
+    let ground_log = dir.join("ground.log");
+    let mut ground = fleet_up_on(&lan, &dir, &m_of["ground"], "ground", &["--no-rrd"]);
+    // What the bases do, read with robot 1's host identity.
+    let (r1c, r1k) = cert("robot1", "fleet-robot1");
+    let watch = |secs: &str| {
+        let (code, out) = zclient(
+            &lan,
+            "robot1",
+            &router,
+            (&ca, &r1c, &r1k),
+            &ns,
+            &["watch", secs],
+        );
+        assert_eq!(code, Some(0), "{out}");
+        watched(&out)
+    };
+    let until = Instant::now() + Duration::from_secs(180);
+    loop {
+        assert!(
+            ground.try_wait().unwrap().is_none() && Instant::now() < until,
+            "the run did not start: {}",
+            read(&ground_log)
+        );
+        let seen = watch("2");
+        if (1..=4).all(|i| seen.get(&i).is_some_and(|s| s["moving"].as_u64() > Some(5))) {
+            break;
+        }
+    }
+    // A robot host may engage the e-stop...
+    let fleet_on = |host: &str, manifest: &str, args: &[&str]| {
+        let o = lan
+            .command(host, &bin("fleet"))
+            .args(args)
+            .args(["--manifest", manifest])
+            .output()
+            .unwrap();
+        (
+            o.status.success(),
+            format!(
+                "{}{}",
+                String::from_utf8_lossy(&o.stdout),
+                String::from_utf8_lossy(&o.stderr)
+            ),
+        )
+    };
+    let (ok, out) = fleet_on("robot1", &m_of["robot1"], &["estop", "--host", "robot1"]);
+    assert!(ok && out.contains("confirmed by 4 base(s)"), "{out}");
+    all_stopped_and_latched(&watch("2"), "e-stop from robot 1's host");
+    // ...but neither release it nor arm: the router does not pass its order.
+    for order in [["estop", "--release"], ["arm", "--timeout"]] {
+        let mut args: Vec<&str> = order.to_vec();
+        if order[0] == "arm" {
+            args.push("3");
+        }
+        args.extend(["--host", "robot1"]);
+        let (ok, out) = fleet_on("robot1", &m_of["robot1"], &args);
+        assert!(!ok && out.contains("NOT confirmed"), "{args:?}: {out}");
+    }
+    all_stopped_and_latched(&watch("2"), "release and arm from robot 1's host");
+
+    // Robot 2's bridge certificate, stolen: robot 1's truth at (9, 9) on robot 2's truth key,
+    // robot 1's bridge's heartbeat (armed, released) on robot 2's heartbeat key, and the
+    // ground's release and arm.
+    let (b2c, b2k) = cert("robot2", "robot-bridge-2");
+    let thief = |key: String, body: String| {
+        let (code, out) = zclient(
+            &lan,
+            "intruder",
+            &router,
+            (&ca, &b2c, &b2k),
+            &ns,
+            &["put", &key, &body, "40"],
+        );
+        assert_eq!(code, Some(0), "{out}");
+    };
+    let now = interfaces::clock::system_stamp().0;
+    thief(
+        format!("{ns}/robot/2/truth"),
+        format!(
+            r#"{{"header":{{"stamp":{now},"seq":1,"sender":{{"system":2,"component":"robot-bridge"}}}},"robot":1,"frame":1,"x":9.0,"y":9.0,"theta":0.0,"quality":1.0}}"#
+        ),
+    );
+    let seq = now / 1000 + 1_000_000_000;
+    thief(
+        format!("{ns}/fleet/order/fleet-ground/release"),
+        format!(
+            r#"{{"header":{{"stamp":{now},"seq":{seq},"sender":{{"system":0,"component":"fleet"}}}},"engaged":false,"releases":[{{"issuer":"fleet-robot1","seq":1}}]}}"#
+        ),
+    );
+    thief(
+        format!("{ns}/fleet/order/fleet-ground/arm"),
+        format!(
+            r#"{{"header":{{"stamp":{now},"seq":{seq},"sender":{{"system":0,"component":"fleet"}}}},"armed":true}}"#
+        ),
+    );
+    let seen = watch("2");
+    all_stopped_and_latched(&seen, "the thief's orders");
+    assert!(
+        seen[&1]["nearest_to_9_9"].as_f64().unwrap() > 5.0,
+        "robot 1's pose went to (9, 9): {}",
+        seen[&1]
+    );
+    // The forged heartbeats come while the ground's status view listens.
+    let forged = lan
+        .command("intruder", &bin("zclient"))
+        .args(["--connect", &router, "--tls"])
+        .args([&ca, &b2c, &b2k])
+        .args(["--ns", &ns, "put"])
+        .arg(format!("{ns}/robot/2/telemetry/heartbeat/robot-bridge"))
+        .arg(format!(r#"{{"header":{{"stamp":{now},"seq":1,"sender":{{"system":1,"component":"robot-bridge"}}}},"state":"active","reason":"forged","armed":true,"uptime":1.0,"version":"0"}}"#))
+        .arg("100")
+        .stdout(Stdio::null())
+        .spawn()
+        .map(Proc)
+        .unwrap();
+    let (ok, out) = fleet_on(
+        "ground",
+        &m_of["ground"],
+        &[
+            "status", "--once", "--json", "--window", "3", "--host", "ground",
+        ],
+    );
+    drop(forged);
+    assert!(ok, "{out}");
+    let v: serde_json::Value = serde_json::from_str(&out[out.find('{').unwrap()..]).unwrap();
+    assert!(v["mismatched"].as_u64().unwrap() > 0, "{out}");
+    for r in v["components"].as_array().unwrap() {
+        assert_ne!(
+            r["reason"], "forged",
+            "a forged heartbeat was believed: {r}"
+        );
+        if r["component"] == "robot-bridge" {
+            assert_eq!(r["state"], "emergency", "{r}");
+        }
+    }
+    let camera = v["components"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["component"] == "camera-localizer")
+        .unwrap();
+    assert!(
+        camera["counters"]["mismatched"].as_f64().unwrap() > 0.0,
+        "{camera}"
+    );
+
+    // At the handshake: the revoked operator, an expired certificate of the lab's CA, and one
+    // of another CA, all with names the policy knows.
+    let bad = dir.join("bad");
+    std::fs::create_dir_all(&bad).unwrap();
+    let (_, lab) = fleet::certs::CaDir(dir.join("certs-ca")).issuer().unwrap();
+    let (_, other) =
+        fleet::certs::make_ca("lan-test lab CA", interfaces::manifest::unix_now(), 30).unwrap();
+    let t = interfaces::manifest::unix_now();
+    use fleet::certs::Use;
+    for (name, pem) in [
+        (
+            "expired",
+            fleet::certs::make_leaf_valid(
+                "fleet-robot1",
+                Use::Client,
+                &[],
+                Some(&lab),
+                t - 40 * 86_400,
+                t - 10 * 86_400,
+            )
+            .unwrap(),
+        ),
+        (
+            "other-ca",
+            fleet::certs::make_leaf("fleet-robot1", Use::Client, &[], Some(&other), t, 30).unwrap(),
+        ),
+    ] {
+        std::fs::write(bad.join(format!("{name}.pem")), &pem.cert).unwrap();
+        std::fs::write(bad.join(format!("{name}.key")), &pem.key).unwrap();
+    }
+    let (ec, ek) = cert("operator-eve", "operator-eve");
+    for (what, c, k) in [
+        ("revoked", ec.clone(), ek.clone()),
+        ("expired", bad.join("expired.pem"), bad.join("expired.key")),
+        (
+            "other CA",
+            bad.join("other-ca.pem"),
+            bad.join("other-ca.key"),
+        ),
+    ] {
+        let (code, out) = zclient(
+            &lan,
+            "intruder",
+            &router,
+            (&ca, &c, &k),
+            &ns,
+            &["serve", "0.1"],
+        );
+        assert_eq!(code, Some(3), "{what}: {out}");
+        assert!(out.starts_with("refused:"), "{what}: {out}");
+    }
+
+    // An operator may release and arm from any host; the bases drive again.
+    let (ok, out) = fleet_on(
+        "intruder",
+        &alice,
+        &["estop", "--release", "--operator", "alice"],
+    );
+    assert!(ok && out.contains("confirmed by 4 base(s)"), "{out}");
+    let (ok, out) = fleet_on("intruder", &alice, &["arm", "--operator", "alice"]);
+    assert!(ok && out.contains("confirmed by 4 base(s)"), "{out}");
+    let until = Instant::now() + Duration::from_secs(30);
+    while !(1..=4).all(|i| {
+        watch("1.5")
+            .get(&i)
+            .is_some_and(|s| s["moving"].as_u64() > Some(5))
+    }) {
+        assert!(
+            Instant::now() < until,
+            "the bases did not drive again after the operator's release and arm"
+        );
+    }
+
+    // The router pinned: a router with the recorder's key, or a lab-signed server certificate
+    // of another name, is refused by a client with the fleet's settings (which pin
+    // fleet-ground); the same router with a certificate named fleet-ground is accepted.
+    let fake = format!("tls/{INTRUDER}:7447");
+    let pinned = format!("{fake}#server_common_name=fleet-ground");
+    let server = |name: &str, cn: &str| {
+        let pem =
+            fleet::certs::make_leaf(cn, Use::Router, &[INTRUDER.to_owned()], Some(&lab), t, 30)
+                .unwrap();
+        std::fs::write(bad.join(format!("{name}.pem")), &pem.cert).unwrap();
+        std::fs::write(bad.join(format!("{name}.key")), &pem.key).unwrap();
+        (
+            bad.join(format!("{name}.pem")),
+            bad.join(format!("{name}.key")),
+        )
+    };
+    let (rc, rk) = cert("ground", "recorder-0");
+    for (what, (c, k), joins) in [
+        ("the recorder's key", (rc, rk), false),
+        (
+            "a server certificate named recorder-0",
+            server("named-recorder", "recorder-0"),
+            false,
+        ),
+        (
+            "a server certificate named fleet-ground",
+            server("named-ground", "fleet-ground"),
+            true,
+        ),
+    ] {
+        let mut fake_router = lan
+            .command("intruder", &bin("zclient"))
+            .args(["--mode", "router", "--listen", &fake, "--tls"])
+            .args([&ca, &c, &k])
+            .args(["--ns", &ns, "serve", "30"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .map(Proc)
+            .unwrap();
+        let mut line = String::new();
+        let _ = std::io::BufRead::read_line(
+            &mut std::io::BufReader::new(fake_router.stdout.as_mut().unwrap()),
+            &mut line,
+        );
+        assert_eq!(line.trim(), "serving", "{what}");
+        let (code, out) = zclient(
+            &lan,
+            "robot1",
+            &pinned,
+            (&ca, &r1c, &r1k),
+            &ns,
+            &["serve", "0.1"],
+        );
+        assert_eq!(code == Some(0), joins, "{what}: {out}");
+        drop(fake_router);
+    }
+
+    let _ = nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(ground.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    );
+    assert!(
+        wait_exit(&mut ground, Duration::from_secs(60)).is_some(),
+        "{}",
+        read(&ground_log)
+    );
+    for (h, c) in agents.iter_mut() {
+        assert!(
+            wait_exit(c, Duration::from_secs(60)).is_some(),
+            "{h}: {}",
+            read(&dir.join(format!("{h}.log")))
+        );
+    }
 }

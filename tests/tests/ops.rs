@@ -4,6 +4,7 @@
 //! and CRC (written from the MAVLink v2 spec, not the crate the gateway uses) and disarms a
 //! robot with a COMMAND_LONG over UDP.
 
+use e2e_tests::gcs::{ack_of, command_long, key_of, parse, timestamp_now, Frame, Signing};
 use e2e_tests::{bin, Net};
 use interfaces::keys::{Keys, Stream};
 use interfaces::telemetry::Heartbeat;
@@ -64,89 +65,11 @@ fn status(net: &Net) -> BTreeMap<(u64, String), serde_json::Value> {
         .collect()
 }
 
-/// CRC-16/MCRF4XX, MAVLink's checksum.
-fn x25(bytes: &[u8]) -> u16 {
-    let mut crc: u16 = 0xFFFF;
-    for &b in bytes {
-        let mut t = b ^ (crc & 0xFF) as u8;
-        t ^= t << 4;
-        crc = (crc >> 8) ^ (u16::from(t) << 8) ^ (u16::from(t) << 3) ^ (u16::from(t) >> 4);
-    }
-    crc
-}
-
-/// CRC_EXTRA of the messages this test reads or writes (from the common dialect's XML).
-fn crc_extra(msgid: u32) -> Option<u8> {
-    Some(match msgid {
-        0 => 50,    // HEARTBEAT
-        1 => 124,   // SYS_STATUS
-        30 => 39,   // ATTITUDE
-        32 => 185,  // LOCAL_POSITION_NED
-        33 => 104,  // GLOBAL_POSITION_INT
-        76 => 152,  // COMMAND_LONG
-        77 => 143,  // COMMAND_ACK
-        147 => 154, // BATTERY_STATUS
-        253 => 83,  // STATUSTEXT
-        _ => return None,
-    })
-}
-
-#[derive(Debug, Clone)]
-struct Frame {
-    sys: u8,
-    comp: u8,
-    msgid: u32,
-    /// The payload with MAVLink v2's truncated trailing zeros put back (up to 64 bytes).
-    payload: Vec<u8>,
-}
-
-/// Parses one MAVLink v2 datagram, checking the CRC of the messages it knows.
-fn parse(d: &[u8]) -> Option<Frame> {
-    if d.len() < 12 || d[0] != 0xFD {
-        return None;
-    }
-    let len = usize::from(d[1]);
-    if d.len() < 12 + len {
-        return None;
-    }
-    let msgid = u32::from(d[7]) | u32::from(d[8]) << 8 | u32::from(d[9]) << 16;
-    let mut c = d[1..10 + len].to_vec();
-    c.push(crc_extra(msgid)?);
-    let crc = u16::from_le_bytes([d[10 + len], d[11 + len]]);
-    assert_eq!(crc, x25(&c), "bad CRC on message {msgid}");
-    let mut payload = d[10..10 + len].to_vec();
-    payload.resize(64, 0);
-    Some(Frame {
-        sys: d[5],
-        comp: d[6],
-        msgid,
-        payload,
-    })
-}
-
-fn command_long(seq: u8, target: u8, command: u16, param1: f32) -> Vec<u8> {
-    let mut p = Vec::new();
-    p.extend_from_slice(&param1.to_le_bytes());
-    for _ in 0..6 {
-        p.extend_from_slice(&0f32.to_le_bytes());
-    }
-    p.extend_from_slice(&command.to_le_bytes());
-    p.extend_from_slice(&[target, 1, 0]);
-    while p.last() == Some(&0) {
-        p.pop();
-    }
-    let mut f = vec![0xFD, p.len() as u8, 0, 0, seq, 255, 190, 76, 0, 0];
-    f.extend_from_slice(&p);
-    let mut c = f[1..].to_vec();
-    c.push(152);
-    f.extend_from_slice(&x25(&c).to_le_bytes());
-    f
-}
-
 /// Reads frames until `want` returns true for one (or panics after `secs`), remembering where
 /// each vehicle's frames come from.
 fn until(
     gcs: &UdpSocket,
+    key: &[u8; 32],
     from: &mut BTreeMap<u8, SocketAddr>,
     secs: u64,
     what: &str,
@@ -156,7 +79,13 @@ fn until(
     let mut buf = [0u8; 512];
     while Instant::now() < end {
         if let Ok((n, addr)) = gcs.recv_from(&mut buf) {
-            if let Some(f) = parse(&buf[..n]) {
+            if let Some(f) = parse(&buf[..n], Some(key)) {
+                // Telemetry out is signed with the lab's key.
+                assert_eq!(
+                    f.signature_ok,
+                    Some(true),
+                    "an unsigned or forged frame: {f:?}"
+                );
                 from.insert(f.sys, addr);
                 if want(&f) {
                     return f;
@@ -197,6 +126,7 @@ fn commands(
                     v: 0.2,
                     w: 0.0,
                     valid_until: interfaces::Stamp(now + 500_000_000),
+                    session: 1,
                 };
                 let b = interfaces::codec::encode(&c).unwrap();
                 let _ = session
@@ -229,12 +159,35 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
     gcs.set_read_timeout(Some(Duration::from_millis(100)))
         .unwrap();
     let url = format!("udpout:{}", gcs.local_addr().unwrap());
+    // The lab's signing key, as the README makes it; the ground station takes its passphrase.
+    let dir = e2e_tests::tmp("ops-mavlink");
+    let key_file = dir.join("mavlink.key");
+    let (ok, text) = fleet(&net, &["mavlink", "--keygen", key_file.to_str().unwrap()]);
+    assert!(ok, "{text}");
+    let key = key_of(&std::fs::read_to_string(&key_file).unwrap());
+    let mut ts = timestamp_now();
+    let mut signed = |seq: u8, target: u8, command: u16, p1: f32| {
+        ts += 1;
+        command_long(
+            seq,
+            target,
+            command,
+            p1,
+            Signing::Signed {
+                key: &key,
+                link: 1,
+                ts,
+            },
+        )
+    };
+    let gateway_log = dir.join("gateway.log");
     procs.0.push(
         Process::new(bin("fleet"))
-            .args(["mavlink", "--url", &url, "--heading", "90"])
+            .args(["mavlink", "--url", &url, "--heading", "90", "--key"])
+            .arg(&key_file)
             .args(net.args())
             .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stderr(std::fs::File::create(&gateway_log).unwrap())
             .spawn()
             .unwrap(),
     );
@@ -331,7 +284,7 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
     // with a battery.
     let mut from = BTreeMap::new();
     for sys in [1u8, 2] {
-        let hb = until(&gcs, &mut from, 10, "armed heartbeat", |f| {
+        let hb = until(&gcs, &key, &mut from, 10, "armed heartbeat", |f| {
             f.msgid == 0 && f.sys == sys && f.payload[6] & 128 != 0
         });
         assert_eq!(
@@ -339,7 +292,7 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
             (1, 10, 0),
             "rover, generic"
         );
-        let g = until(&gcs, &mut from, 10, "GLOBAL_POSITION_INT", |f| {
+        let g = until(&gcs, &key, &mut from, 10, "GLOBAL_POSITION_INT", |f| {
             f.msgid == 33 && f.sys == sys
         });
         let lat = i32::from_le_bytes(g.payload[4..8].try_into().unwrap()) as f64 * 1e-7;
@@ -349,25 +302,33 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
         // 0.2 m/s (under 3 m: 4e-5 degrees of longitude there).
         assert!((lat - 47.397742).abs() < 1e-6, "{lat}");
         assert!(lon >= 8.545594 - 1e-7 && lon - 8.545594 < 4e-5, "{lon}");
-        let b = until(&gcs, &mut from, 10, "BATTERY_STATUS", |f| {
+        let b = until(&gcs, &key, &mut from, 10, "BATTERY_STATUS", |f| {
             f.msgid == 147 && f.sys == sys
         });
         // voltages[0] after current_consumed i32, energy_consumed i32, temperature i16.
         let mv = u16::from_le_bytes(b.payload[10..12].try_into().unwrap());
         assert_eq!(mv, 16_700, "the simulated base's 16.7 V");
     }
-    let ack_of = |f: &Frame| {
-        (
-            u16::from_le_bytes([f.payload[0], f.payload[1]]),
-            f.payload[2],
-        )
-    };
 
+    // An unsigned disarm is refused: robot 2 stays armed.
+    gcs.send_to(&command_long(0, 2, 400, 0.0, Signing::Unsigned), from[&2])
+        .unwrap();
+    let end = Instant::now() + Duration::from_secs(10);
+    while !std::fs::read_to_string(&gateway_log)
+        .unwrap_or_default()
+        .contains("refused: unsigned 1")
+    {
+        assert!(
+            Instant::now() < end,
+            "the gateway did not count the unsigned frame"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(next_beat(2).armed, "an unsigned disarm was obeyed");
     // Disarm robot 2 from the ground station: acknowledged once its bridge is disarmed; its
     // base stops, robot 1's goes on.
-    gcs.send_to(&command_long(0, 2, 400, 0.0), from[&2])
-        .unwrap();
-    let ack = until(&gcs, &mut from, 10, "COMMAND_ACK", |f| {
+    gcs.send_to(&signed(0, 2, 400, 0.0), from[&2]).unwrap();
+    let ack = until(&gcs, &key, &mut from, 10, "COMMAND_ACK", |f| {
         f.msgid == 77 && f.sys == 2
     });
     assert_eq!(
@@ -380,20 +341,18 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
     assert_eq!(speed(2), 0.0);
     assert!(moves(1), "robot 1 goes on");
     // A ground station's probe is answered as unsupported.
-    gcs.send_to(&command_long(1, 1, 512, 148.0), from[&1])
-        .unwrap();
-    let ack = until(&gcs, &mut from, 10, "COMMAND_ACK", |f| {
+    gcs.send_to(&signed(1, 1, 512, 148.0), from[&1]).unwrap();
+    let ack = until(&gcs, &key, &mut from, 10, "COMMAND_ACK", |f| {
         f.msgid == 77 && f.sys == 1
     });
     assert_eq!(ack_of(&ack), (512, 3));
 
     // The fleet e-stop from the ground station (flight termination, to every vehicle): both
     // vehicles acknowledge, every base stops and latches.
-    gcs.send_to(&command_long(2, 0, 185, 1.0), from[&1])
-        .unwrap();
+    gcs.send_to(&signed(2, 0, 185, 1.0), from[&1]).unwrap();
     let mut acked = std::collections::BTreeSet::new();
     while acked.len() < 2 {
-        let a = until(&gcs, &mut from, 10, "COMMAND_ACK", |f| f.msgid == 77);
+        let a = until(&gcs, &key, &mut from, 10, "COMMAND_ACK", |f| f.msgid == 77);
         assert_eq!(ack_of(&a), (185, 0));
         acked.insert(a.sys);
     }
@@ -404,6 +363,10 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
         assert_eq!(r["state"], "emergency", "{r}");
         assert_eq!(r["armed"], false, "{r}");
     }
+    // Releasing over MAVLink is denied by default (a ground station may stop, not start).
+    gcs.send_to(&signed(3, 0, 185, 0.0), from[&1]).unwrap();
+    let a = until(&gcs, &key, &mut from, 10, "COMMAND_ACK", |f| f.msgid == 77);
+    assert_eq!(ack_of(&a), (185, 2), "MAV_RESULT_DENIED");
     // Latched: arming is refused until the release, which leaves the bases disarmed.
     let (ok, text) = fleet(&net, &["arm", "--timeout", "2"]);
     assert!(!ok && text.contains("NOT confirmed"), "{text}");

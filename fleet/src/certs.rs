@@ -212,6 +212,31 @@ struct RevokedFile {
     revoked: Vec<Revoked>,
 }
 
+/// A certificate the CA issued, as the CA folder's `issued.toml` lists it: `--revoke NAME`
+/// revokes every one of that name still valid, so a leaked older key is refused too.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Issued {
+    pub name: String,
+    pub serial: String,
+    /// When it expires (UNIX s).
+    pub not_after: i64,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+struct IssuedFile {
+    #[serde(default)]
+    issued: Vec<Issued>,
+}
+
+/// The serial (`aa:bb:...`) and expiry (UNIX s) of a PEM certificate.
+fn serial_of(file: &Path, pem: &[u8]) -> Result<(String, i64), CertsError> {
+    use x509_parser::prelude::*;
+    let bad = |e: String| CertsError::Refused(format!("{}: {e}", file.display()));
+    let (_, p) = parse_x509_pem(pem).map_err(|e| bad(e.to_string()))?;
+    let (_, c) = parse_x509_certificate(&p.contents).map_err(|e| bad(e.to_string()))?;
+    Ok((c.raw_serial_as_string(), c.validity().not_after.timestamp()))
+}
+
 /// The CA folder: its certificate, key and list of revoked certificates.
 #[derive(Debug, Clone)]
 pub struct CaDir(pub PathBuf);
@@ -225,6 +250,31 @@ impl CaDir {
     }
     fn revoked(&self) -> PathBuf {
         self.0.join("revoked.toml")
+    }
+    fn issued(&self) -> PathBuf {
+        self.0.join("issued.toml")
+    }
+
+    pub fn issued_list(&self) -> Result<Vec<Issued>, CertsError> {
+        match std::fs::read_to_string(self.issued()) {
+            Ok(t) => toml::from_str::<IssuedFile>(&t)
+                .map(|f| f.issued)
+                .map_err(|e| CertsError::Refused(format!("{}: {e}", self.issued().display()))),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
+            Err(e) => Err(CertsError::Io(self.issued(), e)),
+        }
+    }
+
+    fn write_issued(&self, list: Vec<Issued>) -> Result<(), CertsError> {
+        let text = toml::to_string(&IssuedFile { issued: list })
+            .map_err(|e| CertsError::Refused(e.to_string()))?;
+        write(
+            &self.issued(),
+            &format!(
+                "# Certificates issued by `fleet certs` (revoked by name with --revoke).\n{text}"
+            ),
+            false,
+        )
     }
 
     /// The CA to sign with, read back: (its certificate's PEM, the issuer).
@@ -368,6 +418,19 @@ pub fn write_all(
     };
     let crl = make_crl(&issuer, &ca.revoked_list()?, now)?;
     let ground = interfaces::manifest::Identity::fleet(&m.ground);
+    let mut issued = match action {
+        Action::Create { .. } => Vec::new(),
+        Action::Renew => ca.issued_list()?,
+    };
+    let mut record = |cn: &str, f: &Path, pem: &str| -> Result<(), CertsError> {
+        let (serial, not_after) = serial_of(f, pem.as_bytes())?;
+        issued.push(Issued {
+            name: cn.to_owned(),
+            serial,
+            not_after,
+        });
+        Ok(())
+    };
     let bundle = |dir: PathBuf, written: &mut Vec<PathBuf>| -> Result<(), CertsError> {
         write(&dir.join("ca.pem"), &ca_pem, false)?;
         write(&dir.join(CRL_FILE), &crl, false)?;
@@ -395,6 +458,7 @@ pub fn write_all(
             let f = Manifest::files_in(&dir, &cn);
             write(&f.cert, &pem.cert, false)?;
             write(&f.key, &pem.key, true)?;
+            record(&cn, &f.cert, &pem.cert)?;
             written.extend([f.cert, f.key]);
         }
     }
@@ -406,8 +470,13 @@ pub fn write_all(
         let f = Manifest::files_in(&dir, &cn);
         write(&f.cert, &pem.cert, false)?;
         write(&f.key, &pem.key, true)?;
+        record(&cn, &f.cert, &pem.cert)?;
         written.extend([f.cert, f.key]);
     }
+    // Expired ones need no revoking: the list keeps the valid ones.
+    issued.retain(|i| i.not_after >= now);
+    ca.write_issued(issued)?;
+    written.push(ca.issued());
     // The MAVLink signing passphrase, in the ground's bundle: kept on renewal (the ground
     // stations have it), new with a new CA.
     let mav = out
@@ -420,44 +489,51 @@ pub fn write_all(
     Ok(written)
 }
 
-/// Revokes the certificate of common name `name` (found in the bundles under `out`): its
-/// serial goes to the CA folder's list, and a new deny list to every bundle. Returns the
-/// serial.
+/// Revokes the certificates of common name `name`: every one the CA issued under that name
+/// and still valid (`issued.toml`), and the one in the bundles under `out`. Their serials go to
+/// the CA folder's list, and a new deny list to every bundle. Returns the serials revoked.
+/// Revoke before renewing: the renewed certificate is then the only valid one.
 pub fn revoke(
     m: &Manifest,
     out: &Path,
     ca: &CaDir,
     name: &str,
     now: i64,
-) -> Result<String, CertsError> {
+) -> Result<Vec<String>, CertsError> {
     refuse_ca_among_bundles(out, ca)?;
     let (_, issuer) = ca.issuer()?;
-    let file = bundles(m, out)
+    let mut serials: Vec<String> = ca
+        .issued_list()?
+        .into_iter()
+        .filter(|i| i.name == name && i.not_after >= now)
+        .map(|i| i.serial)
+        .collect();
+    if let Some(file) = bundles(m, out)
         .into_iter()
         .map(|d| d.join(format!("{name}.pem")))
         .find(|p| p.exists())
-        .ok_or_else(|| {
-            CertsError::Refused(format!(
-                "no certificate `{name}.pem` in the bundles under {}",
-                out.display()
-            ))
-        })?;
-    let pem = std::fs::read(&file).map_err(|e| CertsError::Io(file.clone(), e))?;
-    let serial = {
-        use x509_parser::prelude::*;
-        let (_, p) = parse_x509_pem(&pem)
-            .map_err(|e| CertsError::Refused(format!("{}: {e}", file.display())))?;
-        let (_, c) = parse_x509_certificate(&p.contents)
-            .map_err(|e| CertsError::Refused(format!("{}: {e}", file.display())))?;
-        c.raw_serial_as_string()
-    };
+    {
+        let pem = std::fs::read(&file).map_err(|e| CertsError::Io(file.clone(), e))?;
+        serials.push(serial_of(&file, &pem)?.0);
+    }
+    serials.sort();
+    serials.dedup();
+    if serials.is_empty() {
+        return Err(CertsError::Refused(format!(
+            "no certificate `{name}` issued by the CA in {} nor in the bundles under {}",
+            ca.0.display(),
+            out.display()
+        )));
+    }
     let mut list = ca.revoked_list()?;
-    if !list.iter().any(|r| r.serial == serial) {
-        list.push(Revoked {
-            name: name.to_owned(),
-            serial: serial.clone(),
-            at: now,
-        });
+    for serial in &serials {
+        if !list.iter().any(|r| r.serial == *serial) {
+            list.push(Revoked {
+                name: name.to_owned(),
+                serial: serial.clone(),
+                at: now,
+            });
+        }
     }
     let text = toml::to_string(&RevokedFile {
         revoked: list.clone(),
@@ -474,7 +550,7 @@ pub fn revoke(
             write(&d.join(CRL_FILE), &crl, false)?;
         }
     }
-    Ok(serial)
+    Ok(serials)
 }
 
 /// The bundle folders of `m` under `out`.
@@ -670,7 +746,10 @@ mod tests {
         let s = m.net_settings(&b3, false, now).unwrap();
         assert_eq!(
             s.connect,
-            ["tls/192.168.50.1:7447#server_common_name=fleet-ground"]
+            [format!(
+                "tls/192.168.50.1:7447#server_common_name=fleet-ground;revocation_list_file={}",
+                out.join("robot3/revoked.pem").display()
+            )]
         );
         let r = m.launcher_settings(false, now).unwrap();
         assert_eq!(
@@ -683,11 +762,20 @@ mod tests {
         assert!(m.operator_settings("alice", false, now).is_ok());
         assert!(m.operator_settings("mallory", false, now).is_err());
         // Revoked: its serial in every bundle's deny list, and the component refuses to start.
-        let serial = revoke(&m, &out, &ca, "robot-bridge-3", now).unwrap();
+        let old_pem = std::fs::read(out.join("robot3/robot-bridge-3.pem")).unwrap();
+        // Renewed first (the leaked key is the older one): revoking the name revokes both.
+        write_all(&m, &out, &ca, now, 30, Action::Renew).unwrap();
+        let older = serial_of(Path::new("x"), &old_pem).unwrap().0;
+        let revoked = revoke(&m, &out, &ca, "robot-bridge-3", now).unwrap();
+        assert!(revoked.contains(&older), "{revoked:?}");
+        assert_eq!(revoked.len(), 2, "{revoked:?}");
+        let serial = revoked.iter().find(|s| **s != older).unwrap().clone();
         let crl = std::fs::read(out.join("robot1/revoked.pem")).unwrap();
         let ca_pem = std::fs::read(out.join("robot1/ca.pem")).unwrap();
         let listed = interfaces::manifest::revoked_serials(Path::new("x"), &crl, &ca_pem).unwrap();
-        assert_eq!(listed, std::slice::from_ref(&serial));
+        let mut listed = listed;
+        listed.sort();
+        assert_eq!(listed, revoked);
         let e = m.net_settings(&b3, false, now).unwrap_err();
         assert!(e.contains("revoked") && e.contains(&serial), "{e}");
         // Renewed with the same CA: a new serial passes; the list is kept.
@@ -696,10 +784,11 @@ mod tests {
         assert_eq!(std::fs::read(out.join("robot3/ca.pem")).unwrap(), old_ca);
         assert!(m.net_settings(&b3, false, now).is_ok());
         let crl = std::fs::read(out.join("robot3/revoked.pem")).unwrap();
-        assert_eq!(
-            interfaces::manifest::revoked_serials(Path::new("x"), &crl, &old_ca).unwrap(),
-            [serial]
-        );
+        let mut kept =
+            interfaces::manifest::revoked_serials(Path::new("x"), &crl, &old_ca).unwrap();
+        kept.sort();
+        assert_eq!(kept, revoked);
+        assert!(revoked.contains(&serial));
         // A deny list signed by another CA is not believed.
         let (_, other) = make_ca("other", now, 30).unwrap();
         let forged = make_crl(&other, &[], now).unwrap();

@@ -189,6 +189,25 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
                 format!("{}: {problem}", file.display()),
             );
         }
+        // The CA's own folder: its key belongs on the machine that makes certificates (the
+        // ground's, or one off the network), never on a robot computer.
+        let ca_key = crate::certs::default_ca_dir(m).join("ca.key");
+        if ca_key.exists() {
+            let robot_host = me.name != m.ground && !o.one_machine;
+            add(
+                if robot_host { Level::Fail } else { Level::Warn },
+                "keys",
+                format!(
+                    "{}: the CA's private key is on this host{}",
+                    ca_key.display(),
+                    if robot_host {
+                        ": whoever takes over a robot computer could make any certificate; keep it on the ground machine or offline"
+                    } else {
+                        " (the machine that makes certificates: keep it offline when you can)"
+                    }
+                ),
+            );
+        }
         let files = Manifest::files_in(&m.bundle_dir(&me.name), "");
         match (
             std::fs::read(&files.crl),

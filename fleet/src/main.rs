@@ -240,13 +240,18 @@ enum Command {
         /// loopback (--bind 127.0.0.1).
         #[arg(long, conflicts_with = "key")]
         insecure: bool,
-        /// Let the ground station release the e-stop and arm bases (without a manifest; with
-        /// one, its [mavlink] allow_release_and_arm).
+        /// Let the ground station release the e-stop and arm bases (without a manifest only;
+        /// with one, its [mavlink] allow_release_and_arm decides).
         #[arg(long)]
         allow_release_and_arm: bool,
         /// The link id of the gateway's signatures.
         #[arg(long, default_value_t = 0)]
         link_id: u8,
+        /// Where the gateway keeps the last signing timestamp of each ground-station stream
+        /// (`<namespace>-mavlink.json`), so that after a restart it still refuses replays of
+        /// the commands it took. Default $XDG_STATE_HOME/adrfc-stack.
+        #[arg(long)]
+        state_dir: Option<PathBuf>,
         /// Latitude of the floor's origin (degrees).
         #[arg(long, default_value_t = 47.397742, allow_hyphen_values = true)]
         lat: f64,
@@ -632,9 +637,9 @@ fn main() -> ExitCode {
                     anyhow::bail!("--days must be at least 1");
                 }
                 if let Some(name) = revoke {
-                    let serial = fleet::certs::revoke(&m, &out, &ca, &name, now)?;
+                    let serials = fleet::certs::revoke(&m, &out, &ca, &name, now)?.join(", ");
                     eprintln!(
-                        "fleet certs: {name} (serial {serial}) revoked: the deny list in every bundle under {} names it; copy each host its bundle's revoked.pem and restart the router (`fleet up` on {}), which then refuses it at the handshake",
+                        "fleet certs: {name} (serial(s) {serials}) revoked: the deny list in every bundle under {} names it; copy each host its bundle's revoked.pem and restart the router (`fleet up` on {}), which then refuses it at the handshake",
                         out.display(),
                         m.ground
                     );
@@ -716,6 +721,7 @@ fn main() -> ExitCode {
             insecure,
             allow_release_and_arm,
             link_id,
+            state_dir,
             lat,
             lon,
             alt,
@@ -732,6 +738,7 @@ fn main() -> ExitCode {
                 insecure,
                 allow_release_and_arm,
                 link_id,
+                state_dir,
                 lat,
                 lon,
                 alt,
@@ -1853,6 +1860,12 @@ fn report(file: &Path, scenario: Option<&Path>, out: Option<&Path>) -> anyhow::R
             String::new()
         }
     );
+    if r.mismatched > 0 {
+        println!(
+            "{} step trace(s) not used: their body names another robot or sender than their key",
+            r.mismatched
+        );
+    }
     if !r.faults.is_empty() {
         println!(
             "injected faults ([faults] of the scenario):\n{}",
@@ -2193,6 +2206,7 @@ struct MavlinkArgs {
     insecure: bool,
     allow_release_and_arm: bool,
     link_id: u8,
+    state_dir: Option<PathBuf>,
     lat: f64,
     lon: f64,
     alt: f64,
@@ -2237,12 +2251,20 @@ fn mavlink(a: MavlinkArgs, net: &interfaces::cli::NetArgs) -> anyhow::Result<()>
     } else {
         a.gcs.clone()
     };
+    if a.allow_release_and_arm && manifest.is_some() {
+        anyhow::bail!("--allow-release-and-arm is for a gateway without a manifest: with --manifest, its [mavlink] allow_release_and_arm decides (every host reads the same file)");
+    }
     let policy = fleet::mavlink_gw::Policy {
         allow_release_and_arm: a.allow_release_and_arm
             || manifest
                 .as_ref()
                 .is_some_and(|m| m.mavlink.allow_release_and_arm),
     };
+    let state_file = a
+        .state_dir
+        .clone()
+        .or_else(interfaces::cli::default_state_dir)
+        .map(|d| d.join(format!("{}-mavlink.json", net.keys().namespace())));
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))?;
@@ -2262,6 +2284,7 @@ fn mavlink(a: MavlinkArgs, net: &interfaces::cli::NetArgs) -> anyhow::Result<()>
         },
         keys: net.keys(),
         issuer: net.issuer().map_err(anyhow::Error::msg)?,
+        state_file,
         net: net.fleet_settings().map_err(anyhow::Error::msg)?,
     };
     fleet::mavlink_gw::check_config(&cfg)?;

@@ -193,6 +193,8 @@ pub struct Gateway {
     seen: std::collections::VecDeque<(u64, Vec<u8>)>,
     /// The number of the gateway's last order.
     last_seq: Option<u64>,
+    /// A command passed since the signing streams were last taken ([`Gateway::streams_to_save`]).
+    streams_moved: bool,
 }
 
 /// MAVLink's component id of an autopilot: the one ground stations make a vehicle of.
@@ -247,7 +249,22 @@ impl Gateway {
             signer,
             seen: Default::default(),
             last_seq: None,
+            streams_moved: false,
         }
+    }
+
+    /// Takes back the signing streams a gateway saved before it stopped.
+    pub fn restore_streams(&mut self, streams: &[crate::mavlink_sign::Stream]) {
+        if let Some(s) = &mut self.signer {
+            s.restore(streams);
+        }
+    }
+
+    /// The signing streams to save, once a command passed since they were last taken: a
+    /// restarted gateway that reads them back refuses replays of the commands it took.
+    pub fn streams_to_save(&mut self) -> Option<Vec<crate::mavlink_sign::Stream>> {
+        let moved = std::mem::take(&mut self.streams_moved);
+        self.signer.as_ref().filter(|_| moved).map(Signer::streams)
     }
 
     /// Counts a refusal.
@@ -308,6 +325,8 @@ impl Gateway {
                         }
                     }
                     self.seen.push_back((now_ms, bytes));
+                    // COMMAND_INT, COMMAND_LONG: what a replay would be worth saving against.
+                    self.streams_moved |= matches!(m.message_id(), 75 | 76);
                     let Ok(msg) =
                         MavMessage::parse(mavlink::MavlinkVersion::V2, m.message_id(), m.payload())
                     else {
@@ -961,6 +980,8 @@ pub struct GatewayConfig {
     pub keys: Keys,
     /// The identity its orders are issued under (its session's).
     pub issuer: String,
+    /// Where the signing streams are saved, so that a restart still refuses replays.
+    pub state_file: Option<std::path::PathBuf>,
     pub net: interfaces::net::NetSettings,
 }
 
@@ -1073,6 +1094,9 @@ pub fn run(
         cfg.policy,
         cfg.key.map(|k| Signer::new(k, cfg.link_id)),
     );
+    if let (Some(f), Some(_)) = (&cfg.state_file, cfg.key) {
+        gw.restore_streams(&crate::mavlink_sign::load_streams(f).map_err(GatewayError::Refused)?);
+    }
     let mut sockets: BTreeMap<u16, UdpSocket> = BTreeMap::new();
     let bind = std::net::SocketAddr::new(cfg.bind, 0);
     let started = Instant::now();
@@ -1138,6 +1162,12 @@ pub fn run(
                 let (replies, o) = gw.on_datagram(now_ms, crate::ops::now(), sign_now(), &buf[..n]);
                 send.extend(replies);
                 orders.extend(o);
+            }
+        }
+        // Saved before the orders go out: a restart never takes their frames again.
+        if let (Some(f), Some(streams)) = (&cfg.state_file, gw.streams_to_save()) {
+            if let Err(e) = crate::mavlink_sign::save_streams(f, &streams) {
+                eprintln!("fleet mavlink: the signing streams could not be saved ({e}): a restart would take a replay of the last minute's commands");
             }
         }
         let (acks, again) = gw.poll(now_ms);

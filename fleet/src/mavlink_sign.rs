@@ -119,6 +119,31 @@ impl Signer {
         Ok(())
     }
 
+    /// The last timestamp of each (link id, system, component) stream heard, to save: a
+    /// gateway that restarts with them still refuses replays of what it took before.
+    pub fn streams(&self) -> Vec<Stream> {
+        self.streams
+            .iter()
+            .map(|(&(link, system, component), &timestamp)| Stream {
+                link,
+                system,
+                component,
+                timestamp,
+            })
+            .collect()
+    }
+
+    /// Takes back saved streams (a later timestamp of a stream wins).
+    pub fn restore(&mut self, streams: &[Stream]) {
+        for s in streams {
+            let t = self
+                .streams
+                .entry((s.link, s.system, s.component))
+                .or_insert(0);
+            *t = (*t).max(s.timestamp);
+        }
+    }
+
     /// `msg` as a signed MAVLink 2 frame with `header`, at signing time `now`.
     pub fn sign<M: Message>(&mut self, header: MavHeader, msg: &M, now: u64) -> Vec<u8> {
         let mut raw = MAVLinkV2MessageRaw::new();
@@ -133,6 +158,39 @@ impl Signer {
         raw.signature_value_mut().copy_from_slice(&sig);
         raw.raw_bytes().to_vec()
     }
+}
+
+/// A signing stream's last timestamp, as the gateway saves it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Stream {
+    pub link: u8,
+    pub system: u8,
+    pub component: u8,
+    pub timestamp: u64,
+}
+
+/// The saved streams in `file` (none when it does not exist).
+pub fn load_streams(file: &Path) -> Result<Vec<Stream>, String> {
+    match std::fs::read_to_string(file) {
+        Ok(t) => serde_json::from_str(&t).map_err(|e| format!("{}: {e}", file.display())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
+        Err(e) => Err(format!("{}: {e}", file.display())),
+    }
+}
+
+/// Saves the streams to `file` (a temporary file, synced, renamed over it).
+pub fn save_streams(file: &Path, streams: &[Stream]) -> Result<(), String> {
+    use std::io::Write as _;
+    if let Some(d) = file.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(d).map_err(|e| format!("{}: {e}", d.display()))?;
+    }
+    let tmp = file.with_extension("json.tmp");
+    let text = serde_json::to_string(streams).map_err(|e| e.to_string())?;
+    let mut f = std::fs::File::create(&tmp).map_err(|e| format!("{}: {e}", tmp.display()))?;
+    f.write_all(text.as_bytes())
+        .and_then(|_| f.sync_all())
+        .map_err(|e| format!("{}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, file).map_err(|e| format!("{}: {e}", file.display()))
 }
 
 /// The key of a passphrase: SHA-256 of its text (surrounding whitespace removed), as
@@ -238,6 +296,16 @@ mod tests {
         let n = f4.len();
         f4[n - 1] ^= 1;
         assert_eq!(gw.verify(&read(&f4), now), Err(Refusal::BadSignature));
+        // A gateway restarted with the saved streams still refuses the replay.
+        let mut again = Signer::new(key, 0);
+        again.restore(&gw.streams());
+        assert_eq!(again.verify(&read(&f2), now), Err(Refusal::Replay));
+        let mut forgetful = Signer::new(key, 0);
+        assert_eq!(
+            forgetful.verify(&read(&f2), now),
+            Ok(()),
+            "without them it would not"
+        );
         // A new stream (another link id) from two minutes ago: a replay of an old capture.
         let mut old = Signer::new(key, 9);
         let f5 = old.sign(h, &msg, now - 2 * NEW_STREAM_AGE);

@@ -31,6 +31,8 @@ pub struct RunReport {
     pub steps_per_robot: BTreeMap<u16, u64>,
     /// Traces that did not decode.
     pub undecodable: u64,
+    /// Traces whose body names another robot or sender than their key (not used).
+    pub mismatched: u64,
     /// Every injected fault recorded (`[faults]`), in recording order.
     pub faults: Vec<FaultEvent>,
 }
@@ -95,6 +97,7 @@ pub fn from_messages<'a>(
 ) -> RunReport {
     let mut traces: BTreeMap<u16, BTreeMap<u64, StepTrace>> = BTreeMap::new();
     let mut undecodable = 0;
+    let mut mismatched = 0;
     let mut faults = Vec::new();
     for (topic, data) in messages {
         if let Some((_, Stream::Fault)) = keys.parse_robot(topic) {
@@ -102,11 +105,16 @@ pub fn from_messages<'a>(
                 faults.push(f);
             }
         }
-        if let Some((_, Stream::Trace)) = keys.parse_robot(topic) {
+        if let Some(o) = keys
+            .parse_origin(topic)
+            .filter(|o| o.stream == Stream::Trace)
+        {
             match codec::decode::<StepTrace>(data) {
-                Ok(t) => {
-                    traces.entry(t.robot.0).or_default().insert(t.step, t);
+                // Filed under the robot of its key, and only when its body agrees.
+                Ok(t) if o.agrees(t.header.sender, Some(t.robot)) => {
+                    traces.entry(o.robot.0).or_default().insert(t.step, t);
                 }
+                Ok(_) => mismatched += 1,
                 Err(_) => undecodable += 1,
             }
         }
@@ -178,6 +186,7 @@ pub fn from_messages<'a>(
         steps,
         steps_per_robot: traces.iter().map(|(id, t)| (*id, t.len() as u64)).collect(),
         undecodable,
+        mismatched,
         faults,
     }
 }

@@ -584,9 +584,11 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             alive.insert(key, up);
         }
         Input::Message(key, data) => {
-            let Some((id, stream)) = keys.parse_robot(&key) else {
+            // The live table believes a message only on its sender's own key.
+            let Some(origin) = keys.parse_origin(&key).filter(|o| o.agrees_with(&data)) else {
                 return;
             };
+            let (id, stream) = (origin.robot, origin.stream);
             let v = views.entry(id.0).or_default();
             match stream {
                 Stream::Pose => {

@@ -381,7 +381,11 @@ pub fn run_method_on(
             if tracing {
                 let truth = Pose {
                     header: Header {
-                        sender: bridge,
+                        // Robot i's bridge's, as its key says.
+                        sender: Sender {
+                            system: id.0,
+                            ..bridge
+                        },
                         ..true_pose.header
                     },
                     ..true_pose.clone()

@@ -213,3 +213,16 @@ impl Default for NetArgs {
         }
     }
 }
+
+/// Where services keep state that must survive a restart (the bridges' e-stop latch, the
+/// MAVLink gateway's signing streams): $XDG_STATE_HOME/adrfc-stack, or
+/// ~/.local/state/adrfc-stack; None when neither variable is set.
+pub fn default_state_dir() -> Option<PathBuf> {
+    let base = std::env::var_os("XDG_STATE_HOME")
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| {
+            std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local").join("state"))
+        })?;
+    Some(base.join("adrfc-stack"))
+}

@@ -143,6 +143,40 @@ impl Origin {
     pub fn agrees(&self, sender: crate::ids::Sender, robot: Option<RobotId>) -> bool {
         self.sender().is_none_or(|s| s == sender) && robot.is_none_or(|r| r == self.robot)
     }
+
+    /// Whether a payload names another sender (or robot) than its key: a message of the
+    /// contract whose `header.sender` or `robot` disagrees. A payload that does not decode as
+    /// one is not this (its reader reports it as undecodable).
+    pub fn disagrees(&self, payload: &[u8]) -> bool {
+        #[derive(serde::Deserialize)]
+        // Only that a header with a sender decodes matters here.
+        struct H {
+            #[allow(dead_code)]
+            sender: crate::ids::Sender,
+        }
+        #[derive(serde::Deserialize)]
+        struct Body {
+            #[allow(dead_code)]
+            header: H,
+        }
+        crate::codec::decode::<Body>(payload).is_ok() && !self.agrees_with(payload)
+    }
+
+    /// [`Origin::agrees`] for any message of the contract on a robot key, read from its JSON
+    /// (`header.sender` and, where it has one, `robot`); false for a payload without a header.
+    pub fn agrees_with(&self, payload: &[u8]) -> bool {
+        #[derive(serde::Deserialize)]
+        struct H {
+            sender: crate::ids::Sender,
+        }
+        #[derive(serde::Deserialize)]
+        struct Body {
+            header: H,
+            #[serde(default)]
+            robot: Option<RobotId>,
+        }
+        crate::codec::decode::<Body>(payload).is_ok_and(|b| self.agrees(b.header.sender, b.robot))
+    }
 }
 
 /// Builds the key expressions of one namespace.
@@ -398,6 +432,12 @@ mod tests {
             },
             Some(RobotId(1))
         ));
+        // The same, from the JSON of any message.
+        let odom = r#"{"header":{"stamp":1,"seq":1,"sender":{"system":2,"component":"robot-bridge"}},"robot":1}"#;
+        assert!(!t.agrees_with(odom.as_bytes()));
+        assert!(t.agrees_with(odom.replace("\"robot\":1", "\"robot\":2").as_bytes()));
+        assert!(!t.agrees_with(b"{}"));
+        assert!(t.disagrees(odom.as_bytes()) && !t.disagrees(b"{}"));
         let ok = k.order("fleet-ground", OrderKind::Release);
         assert_eq!(ok, "lab/fleet/order/fleet-ground/release");
         assert_eq!(

@@ -68,8 +68,9 @@ pub struct Security {
     /// certificates and keys of that host's identities only, so each host gets its own folder.
     #[serde(default = "default_certs")]
     pub certs: PathBuf,
-    /// Operators: `operator-<name>` certificates (`fleet certs --operator NAME`), which may give
-    /// every order (release, arm, start) from any host, as the ground host's identity may.
+    /// Operators: `operator-<name>` certificates (`fleet certs` makes one for each name listed),
+    /// which may give every order (release, arm, start) from any host, as the ground host's
+    /// identity may.
     #[serde(default)]
     pub operators: Vec<String>,
     /// The largest clock offset between hosts the fleet allows (s): `fleet doctor` warns
@@ -690,7 +691,7 @@ impl Manifest {
     /// Who may give which order: the ground host's identity and operators every order, robot
     /// hosts engage and disarm only (see `orders`).
     pub fn authority(&self) -> crate::orders::Authority {
-        crate::orders::Authority::new(&self.ground)
+        crate::orders::Authority::with_operators(&self.ground, &self.security.operators)
     }
 
     /// The MAVLink signing key's passphrase file: `[mavlink] key`, or the ground host's bundle's
@@ -1023,12 +1024,17 @@ impl Manifest {
             s.extra.push(p("connect_certificate", &f.cert));
             s.extra.push(p("connect_private_key", &f.key));
             if self.zenoh.topology == Topology::Router {
-                s.connect = vec![format!(
+                let mut ep = format!(
                     "{}#{}={}",
                     self.router_endpoint(one_machine),
                     TLS_SERVER_COMMON_NAME,
                     Identity::fleet(&self.ground).common_name()
-                )];
+                );
+                // A revoked router certificate is refused by its clients too.
+                if f.crl.exists() {
+                    ep.push_str(&format!(";{}={}", TLS_REVOCATION_LIST, f.crl.display()));
+                }
+                s.connect = vec![ep];
             }
         }
         // A link whose certificate expires is closed, not kept.

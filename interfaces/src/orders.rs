@@ -100,21 +100,32 @@ pub enum Role {
     Unknown,
 }
 
-/// Who may give which order: the roles, from the ground host's name.
+/// Who may give which order: the roles, from the ground host's name and the operators.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Authority {
     ground: String,
+    operators: Vec<String>,
 }
 
 impl Authority {
-    /// Roles of a fleet whose ground host is `ground_host`.
+    /// Roles of a fleet whose ground host is `ground_host`, without operators.
     pub fn new(ground_host: &str) -> Authority {
+        Authority::with_operators(ground_host, &[])
+    }
+
+    /// Roles of a fleet whose ground host is `ground_host`, with the operators `names` (the
+    /// manifest's `[security] operators`; their certificates are `operator-<name>`).
+    pub fn with_operators(ground_host: &str, names: &[String]) -> Authority {
         Authority {
             ground: format!("fleet-{ground_host}"),
+            operators: names
+                .iter()
+                .map(|n| format!("{OPERATOR_PREFIX}{n}"))
+                .collect(),
         }
     }
 
-    /// Roles of a fleet on one machine without a manifest ([`LOCAL_GROUND`]).
+    /// Roles of a fleet on one machine without a manifest ([`LOCAL_GROUND`], no operators).
     pub fn local() -> Authority {
         Authority::new(LOCAL_GROUND)
     }
@@ -125,11 +136,7 @@ impl Authority {
     }
 
     pub fn role(&self, issuer: &str) -> Role {
-        if issuer == self.ground
-            || issuer
-                .strip_prefix(OPERATOR_PREFIX)
-                .is_some_and(|n| !n.is_empty())
-        {
+        if issuer == self.ground || self.operators.iter().any(|o| o == issuer) {
             Role::Ground
         } else if issuer.strip_prefix("fleet-").is_some_and(|n| !n.is_empty()) {
             Role::RobotHost
@@ -150,7 +157,7 @@ impl Authority {
                 kind.as_str()
             )),
             Role::Unknown => Err(format!(
-                "{} from {issuer} refused: not a fleet or operator identity",
+                "{} from {issuer} refused: not a fleet identity or an operator of the manifest",
                 kind.as_str()
             )),
         }
@@ -210,8 +217,10 @@ pub enum Verdict {
 pub struct OrderGate {
     authority: Authority,
     state: GateState,
-    /// Orders refused (role, replay) since start.
+    /// Orders refused (role, replay) since start; the copies of an order (senders repeat it
+    /// until confirmed) count once.
     pub refused: u64,
+    last_refused: Option<(String, OrderKind, u64)>,
 }
 
 impl OrderGate {
@@ -220,6 +229,7 @@ impl OrderGate {
             authority,
             state,
             refused: 0,
+            last_refused: None,
         }
     }
 
@@ -241,6 +251,14 @@ impl OrderGate {
         self.state.latched_by.iter().cloned().collect()
     }
 
+    fn count_refused(&mut self, issuer: &str, kind: OrderKind, seq: u64) {
+        let id = (issuer.to_owned(), kind, seq);
+        if self.last_refused.as_ref() != Some(&id) {
+            self.refused += 1;
+            self.last_refused = Some(id);
+        }
+    }
+
     /// An order `kind` numbered `seq` from `issuer` (taken from its key); `releases` are the
     /// engages a release names.
     pub fn admit(
@@ -251,7 +269,7 @@ impl OrderGate {
         releases: &[LatchRef],
     ) -> Verdict {
         if let Err(why) = self.authority.allows(issuer, kind) {
-            self.refused += 1;
+            self.count_refused(issuer, kind, seq);
             return Verdict::Refused(why);
         }
         let last = self.state.last.get(issuer).copied();
@@ -259,7 +277,7 @@ impl OrderGate {
             return Verdict::Repeat;
         }
         if let Some(l) = last.filter(|l| kind.moves() && seq <= l.seq) {
-            self.refused += 1;
+            self.count_refused(issuer, kind, seq);
             return Verdict::Refused(format!(
                 "{} #{seq} from {issuer} refused: not newer than its last order #{} (a replay, or its clock went back)",
                 kind.as_str(),
@@ -270,13 +288,32 @@ impl OrderGate {
             self.state
                 .last
                 .insert(issuer.to_owned(), LastOrder { seq, kind });
+            bound(&mut self.state.last, MAX_ISSUERS, |l| l.seq);
         }
         match kind {
             OrderKind::Engage => {
-                self.state.latched_by.insert(LatchRef {
-                    issuer: issuer.to_owned(),
-                    seq,
-                });
+                // An issuer's newest engage stands for its older ones (a release that named an
+                // older one does not undo it), so the latch holds one engage per issuer.
+                let newer = self
+                    .state
+                    .latched_by
+                    .iter()
+                    .any(|r| r.issuer == issuer && r.seq >= seq);
+                if !newer {
+                    self.state.latched_by.retain(|r| r.issuer != issuer);
+                    self.state.latched_by.insert(LatchRef {
+                        issuer: issuer.to_owned(),
+                        seq,
+                    });
+                }
+                // Bounded (many issuers are only possible without security): dropping the
+                // oldest engage of a full latch never releases it.
+                while self.state.latched_by.len() > MAX_ISSUERS {
+                    let oldest = self.state.latched_by.iter().min_by_key(|r| r.seq).cloned();
+                    if let Some(o) = oldest {
+                        self.state.latched_by.remove(&o);
+                    }
+                }
                 Verdict::Apply
             }
             OrderKind::Release => {
@@ -290,6 +327,23 @@ impl OrderGate {
                 }
             }
             OrderKind::Arm | OrderKind::Disarm | OrderKind::Start => Verdict::Apply,
+        }
+    }
+}
+
+/// The most issuers a gate remembers (latch and last orders); beyond it the oldest is
+/// forgotten. Far more than a lab has identities: only an unsecured network has more.
+pub const MAX_ISSUERS: usize = 256;
+
+/// Keeps at most `max` entries of `m`, dropping those of the smallest `key`.
+fn bound<V>(m: &mut BTreeMap<String, V>, max: usize, key: impl Fn(&V) -> u64) {
+    while m.len() > max {
+        let oldest = m.iter().min_by_key(|(_, v)| key(v)).map(|(k, _)| k.clone());
+        match oldest {
+            Some(k) => {
+                m.remove(&k);
+            }
+            None => break,
         }
     }
 }
@@ -313,10 +367,14 @@ mod tests {
 
     #[test]
     fn roles_allow_the_ground_everything_and_robot_hosts_to_stop_only() {
-        let a = Authority::new("ground");
+        let a = Authority::with_operators("ground", &["alice".to_owned()]);
         for k in OrderKind::ALL {
             assert!(a.allows("fleet-ground", k).is_ok());
             assert!(a.allows("operator-alice", k).is_ok());
+            assert!(
+                a.allows("operator-mallory", k).is_err(),
+                "not an operator of the manifest"
+            );
             assert_eq!(a.allows("fleet-robot1", k).is_ok(), !k.moves(), "{k:?}");
             assert!(a.allows("robot-bridge-2", k).is_err());
             assert!(a.allows("operator-", k).is_err());
@@ -337,16 +395,16 @@ mod tests {
             Verdict::Repeat
         );
         assert!(g.latched());
-        // A robot host may not release, whatever it names.
-        assert!(matches!(
-            g.admit(
+        // A robot host may not release, whatever it names (its copies count once).
+        for _ in 0..3 {
+            let v = g.admit(
                 "fleet-robot1",
                 OrderKind::Release,
                 11,
-                &[r("fleet-robot1", 10)]
-            ),
-            Verdict::Refused(_)
-        ));
+                &[r("fleet-robot1", 10)],
+            );
+            assert!(matches!(v, Verdict::Refused(_)));
+        }
         // The ground releases what it saw...
         let release = [r("fleet-robot1", 10)];
         assert_eq!(
@@ -405,6 +463,35 @@ mod tests {
             back.latched_by.iter().cloned().collect::<Vec<_>>(),
             [r("fleet-ground", 2), r("fleet-robot2", 3)]
         );
+    }
+
+    #[test]
+    fn the_latch_holds_one_engage_per_issuer_and_stays_bounded() {
+        let mut g = OrderGate::new(Authority::new("ground"), GateState::default());
+        g.admit("fleet-robot1", OrderKind::Engage, 10, &[]);
+        g.admit("fleet-robot1", OrderKind::Engage, 20, &[]);
+        assert_eq!(g.latched_by(), [r("fleet-robot1", 20)]);
+        // A release that saw the older engage only leaves the newer.
+        assert_eq!(
+            g.admit(
+                "fleet-ground",
+                OrderKind::Release,
+                30,
+                &[r("fleet-robot1", 10)]
+            ),
+            Verdict::StillLatched(vec![r("fleet-robot1", 20)])
+        );
+        // A replayed older engage does not replace the newer one.
+        g.admit("fleet-robot1", OrderKind::Engage, 5, &[]);
+        assert_eq!(g.latched_by(), [r("fleet-robot1", 20)]);
+        // Thousands of issuers (an unsecured network): the gate stays bounded and latched.
+        for i in 0..1000u64 {
+            g.admit(&format!("fleet-h{i}"), OrderKind::Engage, 100 + i, &[]);
+        }
+        assert!(g.latched());
+        assert_eq!(g.state().latched_by.len(), MAX_ISSUERS);
+        assert!(g.state().last.len() <= MAX_ISSUERS);
+        assert!(g.latched_by().contains(&r("fleet-h999", 1099)));
     }
 
     #[test]

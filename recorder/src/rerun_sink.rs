@@ -262,8 +262,12 @@ impl RerunSink {
         payload: &[u8],
         t: u64,
     ) -> Result<bool, RerunError> {
-        if let Some((robot, stream)) = keys.parse_robot(key) {
-            self.ingest(robot, stream, payload)?;
+        if let Some(o) = keys.parse_origin(key) {
+            // The view shows a message only on its sender's own key (the MCAP file keeps
+            // everything, as it came).
+            if !o.disagrees(payload) {
+                self.ingest(o.robot, o.stream, payload)?;
+            }
             return Ok(true);
         }
         if let Some(camera) = keys.parse_camera_image(key) {

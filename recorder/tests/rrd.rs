@@ -12,12 +12,14 @@ use std::io::BufReader;
 
 const STEPS: u64 = 20;
 
-fn header(k: u64, c: Component) -> Header {
+/// A header of step k from `c` of `system` (the sender the message's key names: the viewer
+/// shows a message only on its sender's own key).
+fn header(k: u64, system: u16, c: Component) -> Header {
     Header {
         stamp: Stamp(k * 50_000_000),
         seq: k,
         sender: Sender {
-            system: 1,
+            system,
             component: c,
         },
     }
@@ -60,7 +62,7 @@ fn converted_recording_decodes_with_rerun() {
         for r in 1..=4u16 {
             let id = RobotId(r);
             let pose = Pose {
-                header: header(k, Component::CameraLocalizer),
+                header: header(k, 0, Component::CameraLocalizer),
                 robot: id,
                 frame: k,
                 x: f64::from(r) + 0.01 * k as f64,
@@ -76,7 +78,7 @@ fn converted_recording_decodes_with_rerun() {
             )
             .unwrap();
             let cmd = Command {
-                header: header(k, Component::Controller),
+                header: header(k, r, Component::Controller),
                 robot: id,
                 step: k,
                 v: 0.3,
@@ -93,7 +95,7 @@ fn converted_recording_decodes_with_rerun() {
         }
     }
     let ev = BridgeEvent {
-        header: header(3, Component::RobotBridge),
+        header: header(3, 2, Component::RobotBridge),
         robot: RobotId(2),
         kind: BridgeEventKind::WatchdogStop,
         detail: "no command for 0.5 s".into(),

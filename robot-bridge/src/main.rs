@@ -291,7 +291,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             let keys = net.keys();
             let state_file = state_dir
-                .or_else(default_state_dir)
+                .or_else(interfaces::cli::default_state_dir)
                 .context("no --state-dir, and neither XDG_STATE_HOME nor HOME is set")?
                 .join(format!("{}-robot-bridge-{robot}.json", keys.namespace()));
             let stop = Arc::new(AtomicBool::new(false));
@@ -472,15 +472,4 @@ fn drive(port: &str, v: f64, w: f64, duration: f64, wheel_heading: bool) -> anyh
         print_new_odometry(&host);
     }
     Ok(())
-}
-
-/// $XDG_STATE_HOME/adrfc-stack, or ~/.local/state/adrfc-stack.
-fn default_state_dir() -> Option<PathBuf> {
-    let base = std::env::var_os("XDG_STATE_HOME")
-        .filter(|v| !v.is_empty())
-        .map(PathBuf::from)
-        .or_else(|| {
-            std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local").join("state"))
-        })?;
-    Some(base.join("adrfc-stack"))
 }

@@ -108,7 +108,14 @@ pub fn save_state(file: &Path, state: &GateState) -> Result<(), String> {
     f.write_all(text.as_bytes())
         .and_then(|_| f.sync_all())
         .map_err(|e| format!("{}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, file).map_err(|e| format!("{}: {e}", file.display()))
+    std::fs::rename(&tmp, file).map_err(|e| format!("{}: {e}", file.display()))?;
+    // The rename itself is durable once the folder is synced.
+    if let Some(dir) = file.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::File::open(dir)
+            .and_then(|d| d.sync_all())
+            .map_err(|e| format!("{}: {e}", dir.display()))?;
+    }
+    Ok(())
 }
 
 /// The bridge's clock: nanoseconds since the UNIX epoch (command validity is compared with it).
@@ -415,6 +422,12 @@ impl<'a> Io<'a> {
         let (mut state, mut reason) = core.state();
         if let (ComponentState::Active, Some(why)) = (state, &self.link_down) {
             (state, reason) = (ComponentState::Critical, why.clone());
+        }
+        if state == ComponentState::Emergency && self.save_failed {
+            reason = format!(
+                "{reason} (NOT saved to {}: a restart would forget it)",
+                self.state_file.display()
+            );
         }
         self.tel.set_armed(core.armed());
         self.publish(core, stamp, state, reason, extra);

@@ -670,21 +670,18 @@ fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
     let (ok, out) = fleet_on("robot1", &m_of["robot1"], &["estop", "--host", "robot1"]);
     assert!(ok && out.contains("confirmed by 4 base(s)"), "{out}");
     all_stopped_and_latched(&watch("2"), "e-stop from robot 1's host");
-    // ...but neither release it nor arm: the router does not pass its order.
-    for order in [["estop", "--release"], ["arm", "--timeout"]] {
-        let mut args: Vec<&str> = order.to_vec();
-        if order[0] == "arm" {
-            args.push("3");
-        }
-        args.extend(["--host", "robot1"]);
-        let (ok, out) = fleet_on("robot1", &m_of["robot1"], &args);
-        assert!(!ok && out.contains("NOT confirmed"), "{args:?}: {out}");
-    }
-    all_stopped_and_latched(&watch("2"), "release and arm from robot 1's host");
+    // ...but not release it: the router does not pass its order.
+    let (ok, out) = fleet_on(
+        "robot1",
+        &m_of["robot1"],
+        &["estop", "--release", "--timeout", "3", "--host", "robot1"],
+    );
+    assert!(!ok && out.contains("NOT confirmed"), "{out}");
+    all_stopped_and_latched(&watch("2"), "release from robot 1's host");
 
-    // Robot 2's bridge certificate, stolen: robot 1's truth at (9, 9) on robot 2's truth key,
-    // robot 1's bridge's heartbeat (armed, released) on robot 2's heartbeat key, and the
-    // ground's release and arm.
+    // Robot 2's bridge certificate, stolen: robot 1's truth at (9, 9), robot 1's bridge's
+    // heartbeat (armed, released) on robot 2's heartbeat key, and the ground's release (now)
+    // and arm (once released).
     let (b2c, b2k) = cert("robot2", "robot-bridge-2");
     let thief = |key: String, body: String| {
         let (code, out) = zclient(
@@ -698,24 +695,36 @@ fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
         assert_eq!(code, Some(0), "{out}");
     };
     let now = interfaces::clock::system_stamp().0;
+    // On robot 1's own truth key (the router does not pass it), and on robot 2's.
+    thief(
+        format!("{ns}/robot/1/truth"),
+        format!(
+            r#"{{"header":{{"stamp":{now},"seq":1,"sender":{{"system":1,"component":"robot-bridge"}}}},"robot":1,"frame":1,"x":9.0,"y":9.0,"theta":0.0,"quality":1.0}}"#
+        ),
+    );
     thief(
         format!("{ns}/robot/2/truth"),
         format!(
             r#"{{"header":{{"stamp":{now},"seq":1,"sender":{{"system":2,"component":"robot-bridge"}}}},"robot":1,"frame":1,"x":9.0,"y":9.0,"theta":0.0,"quality":1.0}}"#
         ),
     );
+    // A release as the ground's, naming the engages that do hold the bases (their
+    // heartbeats say which): only the router's policy stops it.
     let seq = now / 1000 + 1_000_000_000;
+    let engages = watch("1.5")[&1]["latched_by"].clone();
+    assert!(
+        engages.as_array().is_some_and(|e| !e.is_empty()),
+        "{engages}"
+    );
     thief(
         format!("{ns}/fleet/order/fleet-ground/release"),
         format!(
-            r#"{{"header":{{"stamp":{now},"seq":{seq},"sender":{{"system":0,"component":"fleet"}}}},"engaged":false,"releases":[{{"issuer":"fleet-robot1","seq":1}}]}}"#
+            r#"{{"header":{{"stamp":{now},"seq":{seq},"sender":{{"system":0,"component":"fleet"}}}},"engaged":false,"releases":{engages}}}"#
         ),
     );
-    thief(
-        format!("{ns}/fleet/order/fleet-ground/arm"),
-        format!(
-            r#"{{"header":{{"stamp":{now},"seq":{seq},"sender":{{"system":0,"component":"fleet"}}}},"armed":true}}"#
-        ),
+    let forged_arm = format!(
+        r#"{{"header":{{"stamp":{now},"seq":{},"sender":{{"system":0,"component":"fleet"}}}},"armed":true}}"#,
+        seq + 1
     );
     let seen = watch("2");
     all_stopped_and_latched(&seen, "the thief's orders");
@@ -827,6 +836,20 @@ fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
         &["estop", "--release", "--operator", "alice"],
     );
     assert!(ok && out.contains("confirmed by 4 base(s)"), "{out}");
+    // Released and disarmed: neither the thief's arm (as the ground's) nor robot 1's host's
+    // arms them.
+    thief(format!("{ns}/fleet/order/fleet-ground/arm"), forged_arm);
+    let (ok, out) = fleet_on(
+        "robot1",
+        &m_of["robot1"],
+        &["arm", "--timeout", "3", "--host", "robot1"],
+    );
+    assert!(!ok && out.contains("NOT confirmed"), "{out}");
+    for (id, s) in watch("1.5") {
+        assert_eq!(s["moving"], 0, "robot {id}: {s}");
+        assert_eq!(s["armed"], false, "robot {id}: {s}");
+        assert_ne!(s["state"], "emergency", "robot {id}: {s}");
+    }
     let (ok, out) = fleet_on("intruder", &alice, &["arm", "--operator", "alice"]);
     assert!(ok && out.contains("confirmed by 4 base(s)"), "{out}");
     let until = Instant::now() + Duration::from_secs(30);
@@ -839,6 +862,13 @@ fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
             Instant::now() < until,
             "the bases did not drive again after the operator's release and arm"
         );
+    }
+    // A robot host may disarm: the bases stop.
+    let (ok, out) = fleet_on("robot1", &m_of["robot1"], &["disarm", "--host", "robot1"]);
+    assert!(ok && out.contains("confirmed by 4 base(s)"), "{out}");
+    for (id, s) in watch("1.5") {
+        assert_eq!(s["moving"], 0, "robot {id} moved after the disarm: {s}");
+        assert_eq!(s["armed"], false, "robot {id}: {s}");
     }
 
     // The router pinned: a router with the recorder's key, or a lab-signed server certificate

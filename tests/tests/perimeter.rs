@@ -33,6 +33,8 @@ struct Seen {
     moving: u64,
     state: Option<String>,
     armed: Option<bool>,
+    #[serde(default)]
+    latched_by: Vec<serde_json::Value>,
 }
 
 /// The unsecured Zenoh network of the ground host (loopback inside its namespace).
@@ -112,6 +114,14 @@ impl Ground<'_> {
             .unwrap();
         let text = String::from_utf8_lossy(&o.stdout);
         serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("zclient watch: {e}: {text}"))
+    }
+
+    /// The engages that latch robot 1's base, from its heartbeat.
+    fn latched_by(&self) -> Vec<serde_json::Value> {
+        self.watch(1.5)
+            .remove(&1)
+            .map(|s| s.latched_by)
+            .unwrap_or_default()
     }
 
     /// Commands for robots 1 and 2 for `secs`, in the background.
@@ -359,42 +369,40 @@ fn a_ground_station_without_the_key_can_neither_release_nor_arm_and_replays_fail
     assert!(acks.is_empty(), "a replay was answered: {acks:?}");
     stopped_and_latched(&g.watch(1.5), "after the replayed release");
 
-    // The intruder, from its own address and then from the ground station's (spoofed): a
-    // release, an arm and a disarm, signed with a wrong key, unsigned and as MAVLink 1.
-    let matrix = [("185", "0"), ("400", "1"), ("400", "0")];
-    let kinds = ["wrong-key", "unsigned", "v1"];
+    // The intruder, from its own address and from the ground station's (spoofed), signed with
+    // a wrong key, unsigned and as MAVLink 1: a release while the bases are latched, an arm
+    // once they are released (disarmed), a disarm once they are armed and driving. None of it
+    // changes what the bases do.
     let own = format!("{INTRUDER}:14550");
-    for bind in [own.as_str(), gcs_bind.as_str()] {
-        if bind == gcs_bind {
-            let ns = lan.ns("intruder");
-            let dev = String::from_utf8_lossy(
-                &std::process::Command::new("ip")
-                    .args(["-n", &ns, "-o", "link", "show", "type", "veth"])
-                    .output()
-                    .unwrap()
-                    .stdout,
-            )
-            .split(':')
-            .nth(1)
-            .map(|d| d.trim().split('@').next().unwrap_or("").to_owned())
-            .unwrap();
-            let o = std::process::Command::new("ip")
-                .args([
-                    "-n",
-                    &ns,
-                    "addr",
-                    "add",
-                    &format!("{GCS}/32"),
-                    "dev",
-                    &dev,
-                    "nodad",
-                ])
-                .output()
-                .unwrap();
-            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        }
-        for kind in kinds {
-            for (command, p1) in matrix {
+    let ns = lan.ns("intruder");
+    let dev = String::from_utf8_lossy(
+        &std::process::Command::new("ip")
+            .args(["-n", &ns, "-o", "link", "show", "type", "veth"])
+            .output()
+            .unwrap()
+            .stdout,
+    )
+    .split(':')
+    .nth(1)
+    .map(|d| d.trim().split('@').next().unwrap_or("").to_owned())
+    .unwrap();
+    let o = std::process::Command::new("ip")
+        .args([
+            "-n",
+            &ns,
+            "addr",
+            "add",
+            &format!("{GCS}/32"),
+            "dev",
+            &dev,
+            "nodad",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let intrude = |command: &str, p1: &str| {
+        for bind in [own.as_str(), gcs_bind.as_str()] {
+            for kind in ["wrong-key", "unsigned", "v1"] {
                 let (acks, _, _) = gcs(
                     &lan,
                     "intruder",
@@ -403,8 +411,72 @@ fn a_ground_station_without_the_key_can_neither_release_nor_arm_and_replays_fail
                 assert!(acks.is_empty(), "{bind} {kind} {command} {p1}: {acks:?}");
             }
         }
+    };
+    intrude("185", "0");
+    stopped_and_latched(&g.watch(1.5), "after the intruder's releases");
+    // The receivers check roles too: a correct release from a robot host's identity, or from a
+    // name that is no fleet identity, published straight on Zenoh (no router here to stop it),
+    // is refused by the bridges and counted.
+    let latched: Vec<String> = g
+        .status()
+        .get(&(1, "robot-bridge".to_owned()))
+        .map(|r| r["counters"]["orders_refused"].to_string())
+        .into_iter()
+        .collect();
+    assert_eq!(latched, ["0.0"], "no order refused yet");
+    let engages = g.latched_by();
+    for issuer in ["fleet-robot1", "intruder-0"] {
+        let body = serde_json::json!({
+            "header": {"stamp": 1, "seq": u64::MAX / 2, "sender": {"system": 0, "component": "fleet"}},
+            "engaged": false,
+            "releases": engages,
+        });
+        let (code, out) = {
+            let o = g
+                .zclient(&[
+                    "put",
+                    &format!("{}/fleet/order/{issuer}/release", g.ns),
+                    &body.to_string(),
+                    "5",
+                ])
+                .output()
+                .unwrap();
+            (
+                o.status.code(),
+                String::from_utf8_lossy(&o.stdout).into_owned(),
+            )
+        };
+        assert_eq!(code, Some(0), "{out}");
     }
-    stopped_and_latched(&g.watch(1.5), "after the intruder");
+    stopped_and_latched(
+        &g.watch(1.5),
+        "after releases from a robot host and a stranger",
+    );
+    let rows = g.status();
+    for id in [1u64, 2] {
+        let c = &rows[&(id, "robot-bridge".to_owned())]["counters"];
+        assert_eq!(c["orders_refused"], 2.0, "{c}");
+    }
+    // Released from the ground's command line: disarmed; the intruder's arm does not arm them.
+    let (ok, text) = g.fleet(&["estop", "--release", "--timeout", "10"]);
+    assert!(ok, "{text}");
+    intrude("400", "1");
+    for (id, s) in g.watch(1.5) {
+        assert_eq!((s.moving, s.armed), (0, Some(false)), "robot {id}: {s:?}");
+    }
+    // Armed from the ground's command line: the intruder's disarm does not stop them.
+    let (ok, text) = g.fleet(&["arm", "--timeout", "10"]);
+    assert!(ok, "{text}");
+    intrude("400", "0");
+    let seen = g.watch(1.5);
+    both_move(&seen, "after the intruder's disarms");
+    for (id, s) in seen {
+        assert_eq!(s.armed, Some(true), "robot {id}: {s:?}");
+    }
+    // Latched again, for what follows.
+    let (ok, text) = g.fleet(&["estop", "--timeout", "10"]);
+    assert!(ok, "{text}");
+    stopped_and_latched(&g.watch(1.5), "e-stop from the ground's command line");
 
     // A bridge restarted while latched comes back latched.
     let before = g.status()[&(1, "robot-bridge".to_owned())]["uptime"]

@@ -9,7 +9,7 @@
 //! COMMAND:
 //! - `watch SECONDS`: odometry, poses and bridge heartbeats of every robot; prints one JSON
 //!   object: per robot the odometry count, how many showed |v| > 0.02, the last pose and the
-//!   nearest any pose came to (9, 9), the last bridge state and armed flag;
+//!   nearest any pose came to (9, 9), the last bridge state, armed flag and latch;
 //! - `drive ROBOTS SECONDS [AHEAD] [SESSION] [FIRST_SEQ]`: commands (v = 0.2) to each robot of
 //!   ROBOTS (`1,2`) every 50 ms, valid AHEAD s (default 0.5), numbered from FIRST_SEQ (default
 //!   1) in SESSION (default now);
@@ -35,6 +35,8 @@ struct Seen {
     nearest_to_9_9: Option<f64>,
     state: Option<String>,
     armed: Option<bool>,
+    /// The engages that latch the base (its bridge's last heartbeat).
+    latched_by: Vec<interfaces::orders::LatchRef>,
 }
 
 fn main() {
@@ -156,6 +158,7 @@ fn main() {
                 {
                     e.state = Some(format!("{:?}", h.state).to_lowercase());
                     e.armed = Some(h.armed);
+                    e.latched_by = h.latched_by;
                 }
             }
             println!("{}", serde_json::to_string(&seen).unwrap_or_default());

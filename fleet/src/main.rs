@@ -34,6 +34,63 @@ struct ArmArgs {
     net: interfaces::cli::NetArgs,
 }
 
+/// The options of `fleet mavlink`.
+#[derive(clap::Args, Debug)]
+struct MavlinkArgs {
+    /// Where the ground station listens (udpout:HOST:PORT; 14550 is QGroundControl's).
+    #[arg(long, default_value = "udpout:127.0.0.1:14550")]
+    url: String,
+    /// The address the vehicle sockets bind; default this machine's address towards the
+    /// ground station (127.0.0.1 for the default URL).
+    #[arg(long)]
+    bind: Option<std::net::IpAddr>,
+    /// Ground-station address(es) frames are taken from (ADDR:PORT, repeatable); default
+    /// the --url's.
+    #[arg(long)]
+    gcs: Vec<std::net::SocketAddr>,
+    /// The signing passphrase file; default the manifest's [mavlink] key (the ground
+    /// host's bundle's mavlink.key, made by `fleet certs`).
+    #[arg(long)]
+    key: Option<PathBuf>,
+    /// Write a new random passphrase to this file (readable by its owner only), say how
+    /// to give it to the ground stations, and exit.
+    #[arg(long, value_name = "FILE")]
+    keygen: Option<PathBuf>,
+    /// With --keygen: replace an existing key file.
+    #[arg(long, requires = "keygen")]
+    force: bool,
+    /// Run without signing: frames in need no signature and frames out carry none. Only on
+    /// loopback (--bind 127.0.0.1).
+    #[arg(long, conflicts_with = "key")]
+    insecure: bool,
+    /// Let the ground station release the e-stop and arm bases (without a manifest only;
+    /// with one, its [mavlink] allow_release_and_arm decides).
+    #[arg(long)]
+    allow_release_and_arm: bool,
+    /// The link id of the gateway's signatures.
+    #[arg(long, default_value_t = 0)]
+    link_id: u8,
+    /// Where the gateway keeps the last signing timestamp of each ground-station stream
+    /// (`<namespace>-mavlink.json`), so that after a restart it still refuses replays of
+    /// the commands it took. Default $XDG_STATE_HOME/adrfc-stack.
+    #[arg(long)]
+    state_dir: Option<PathBuf>,
+    /// Latitude of the floor's origin (degrees).
+    #[arg(long, default_value_t = 47.397742, allow_hyphen_values = true)]
+    lat: f64,
+    /// Longitude of the floor's origin (degrees).
+    #[arg(long, default_value_t = 8.545594, allow_hyphen_values = true)]
+    lon: f64,
+    /// Altitude of the floor above mean sea level (m).
+    #[arg(long, default_value_t = 488.0, allow_hyphen_values = true)]
+    alt: f64,
+    /// Compass heading of the floor's x axis (degrees clockwise from north).
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    heading: f64,
+    #[command(flatten)]
+    net: interfaces::cli::NetArgs,
+}
+
 /// The scenario generators of `fleet scenario`.
 #[derive(Subcommand, Debug)]
 enum ScenarioKind {
@@ -208,65 +265,12 @@ enum Command {
     /// COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM param1 = 0 disarms that robot's base;
     /// MAV_CMD_DO_FLIGHTTERMINATION (185) with param1 = 1 is the fleet e-stop. Arming and the
     /// release (param1 = 0) are DENIED unless the manifest's [mavlink] allow_release_and_arm
-    /// (or --allow-release-and-arm) says otherwise. Every command gets a COMMAND_ACK
+    /// (without a manifest: --allow-release-and-arm) says otherwise. Every command gets a COMMAND_ACK
     /// (UNSUPPORTED for the others). Every frame in must be MAVLink 2 signed with the lab's key
     /// (--key; the ground station takes the passphrase in the key file: QGroundControl and
     /// MAVProxy as it is, pymavlink its SHA-256) from the ground station's address; frames out
     /// are signed. --insecure runs unsigned, on loopback only.
-    Mavlink {
-        /// Where the ground station listens (udpout:HOST:PORT; 14550 is QGroundControl's).
-        #[arg(long, default_value = "udpout:127.0.0.1:14550")]
-        url: String,
-        /// The address the vehicle sockets bind; default this machine's address towards the
-        /// ground station (127.0.0.1 for the default URL).
-        #[arg(long)]
-        bind: Option<std::net::IpAddr>,
-        /// Ground-station address(es) frames are taken from (ADDR:PORT, repeatable); default
-        /// the --url's.
-        #[arg(long)]
-        gcs: Vec<std::net::SocketAddr>,
-        /// The signing passphrase file; default the manifest's [mavlink] key (the ground
-        /// host's bundle's mavlink.key, made by `fleet certs`).
-        #[arg(long)]
-        key: Option<PathBuf>,
-        /// Write a new random passphrase to this file (readable by its owner only), say how
-        /// to give it to the ground stations, and exit.
-        #[arg(long, value_name = "FILE")]
-        keygen: Option<PathBuf>,
-        /// With --keygen: replace an existing key file.
-        #[arg(long, requires = "keygen")]
-        force: bool,
-        /// Run without signing: frames in need no signature and frames out carry none. Only on
-        /// loopback (--bind 127.0.0.1).
-        #[arg(long, conflicts_with = "key")]
-        insecure: bool,
-        /// Let the ground station release the e-stop and arm bases (without a manifest only;
-        /// with one, its [mavlink] allow_release_and_arm decides).
-        #[arg(long)]
-        allow_release_and_arm: bool,
-        /// The link id of the gateway's signatures.
-        #[arg(long, default_value_t = 0)]
-        link_id: u8,
-        /// Where the gateway keeps the last signing timestamp of each ground-station stream
-        /// (`<namespace>-mavlink.json`), so that after a restart it still refuses replays of
-        /// the commands it took. Default $XDG_STATE_HOME/adrfc-stack.
-        #[arg(long)]
-        state_dir: Option<PathBuf>,
-        /// Latitude of the floor's origin (degrees).
-        #[arg(long, default_value_t = 47.397742, allow_hyphen_values = true)]
-        lat: f64,
-        /// Longitude of the floor's origin (degrees).
-        #[arg(long, default_value_t = 8.545594, allow_hyphen_values = true)]
-        lon: f64,
-        /// Altitude of the floor above mean sea level (m).
-        #[arg(long, default_value_t = 488.0, allow_hyphen_values = true)]
-        alt: f64,
-        /// Compass heading of the floor's x axis (degrees clockwise from north).
-        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
-        heading: f64,
-        #[command(flatten)]
-        net: interfaces::cli::NetArgs,
-    },
+    Mavlink(MavlinkArgs),
     /// Table II of a recording, live (`fleet up`) or lockstep (`fleet experiment --record`),
     /// rebuilt from its step traces by the same code as `fleet experiment`.
     Report {
@@ -711,41 +715,7 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        Command::Mavlink {
-            url,
-            bind,
-            gcs,
-            key,
-            keygen,
-            force,
-            insecure,
-            allow_release_and_arm,
-            link_id,
-            state_dir,
-            lat,
-            lon,
-            alt,
-            heading,
-            net,
-        } => match mavlink(
-            MavlinkArgs {
-                url,
-                bind,
-                gcs,
-                key,
-                keygen,
-                force,
-                insecure,
-                allow_release_and_arm,
-                link_id,
-                state_dir,
-                lat,
-                lon,
-                alt,
-                heading,
-            },
-            &net,
-        ) {
+        Command::Mavlink(a) => match mavlink(a) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("error: {e:#}");
@@ -2195,25 +2165,8 @@ fn status(
     Ok(())
 }
 
-/// The options of `fleet mavlink`.
-struct MavlinkArgs {
-    url: String,
-    bind: Option<std::net::IpAddr>,
-    gcs: Vec<std::net::SocketAddr>,
-    key: Option<PathBuf>,
-    keygen: Option<PathBuf>,
-    force: bool,
-    insecure: bool,
-    allow_release_and_arm: bool,
-    link_id: u8,
-    state_dir: Option<PathBuf>,
-    lat: f64,
-    lon: f64,
-    alt: f64,
-    heading: f64,
-}
-
-fn mavlink(a: MavlinkArgs, net: &interfaces::cli::NetArgs) -> anyhow::Result<()> {
+fn mavlink(a: MavlinkArgs) -> anyhow::Result<()> {
+    let net = &a.net;
     if let Some(file) = &a.keygen {
         let pass = fleet::mavlink_sign::write_new_key(file, a.force)?;
         println!(

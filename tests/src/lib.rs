@@ -368,6 +368,37 @@ pub fn read(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_default()
 }
 
+/// Runs `c`: whether it succeeded, and its stdout then stderr.
+pub fn run_text(c: &mut std::process::Command) -> (bool, String) {
+    let o = c.output().expect("the command starts");
+    (
+        o.status.success(),
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        ),
+    )
+}
+
+/// The rows of a `fleet status --once --json` snapshot, by (system, component).
+pub fn status_rows(
+    v: &serde_json::Value,
+) -> std::collections::BTreeMap<(u64, String), serde_json::Value> {
+    v["components"]
+        .as_array()
+        .map(|a| a.as_slice())
+        .unwrap_or_default()
+        .iter()
+        .filter_map(|r| {
+            Some((
+                (r["system"].as_u64()?, r["component"].as_str()?.to_owned()),
+                r.clone(),
+            ))
+        })
+        .collect()
+}
+
 /// Asserts that a live run's series is the lockstep run's bit for bit: x, y, theta, v and w of
 /// every robot at every step, and E_f.
 pub fn assert_bit_for_bit(live: &fleet::world::Series, lockstep: &fleet::world::Series) {

@@ -652,19 +652,10 @@ fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
     }
     // A robot host may engage the e-stop...
     let fleet_on = |host: &str, manifest: &str, args: &[&str]| {
-        let o = lan
-            .command(host, &bin("fleet"))
-            .args(args)
-            .args(["--manifest", manifest])
-            .output()
-            .unwrap();
-        (
-            o.status.success(),
-            format!(
-                "{}{}",
-                String::from_utf8_lossy(&o.stdout),
-                String::from_utf8_lossy(&o.stderr)
-            ),
+        e2e_tests::run_text(
+            lan.command(host, &bin("fleet"))
+                .args(args)
+                .args(["--manifest", manifest]),
         )
     };
     let (ok, out) = fleet_on("robot1", &m_of["robot1"], &["estop", "--host", "robot1"]);

@@ -27,17 +27,7 @@ impl Drop for Kill {
 }
 
 fn fleet(net: &Net, args: &[&str]) -> (bool, String) {
-    let o = Process::new(bin("fleet"))
-        .args(args)
-        .args(net.args())
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
-    (o.status.success(), text)
+    e2e_tests::run_text(Process::new(bin("fleet")).args(args).args(net.args()))
 }
 
 /// `fleet status --once --json`: (system, component) -> row.
@@ -49,20 +39,7 @@ fn status(net: &Net) -> BTreeMap<(u64, String), serde_json::Value> {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    v["components"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| {
-            (
-                (
-                    r["system"].as_u64().unwrap(),
-                    r["component"].as_str().unwrap().to_owned(),
-                ),
-                r.clone(),
-            )
-        })
-        .collect()
+    e2e_tests::status_rows(&v)
 }
 
 /// Reads frames until `want` returns true for one (or panics after `secs`), remembering where

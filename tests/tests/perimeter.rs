@@ -139,20 +139,11 @@ impl Ground<'_> {
 
     /// `fleet ARGS` on the ground host's network; (success, output).
     fn fleet(&self, args: &[&str]) -> (bool, String) {
-        let o = self
-            .lan
-            .command("ground", &bin("fleet"))
-            .args(args)
-            .args(self.zenoh_args())
-            .output()
-            .unwrap();
-        (
-            o.status.success(),
-            format!(
-                "{}{}",
-                String::from_utf8_lossy(&o.stdout),
-                String::from_utf8_lossy(&o.stderr)
-            ),
+        e2e_tests::run_text(
+            self.lan
+                .command("ground", &bin("fleet"))
+                .args(args)
+                .args(self.zenoh_args()),
         )
     }
 
@@ -166,20 +157,7 @@ impl Ground<'_> {
             .next()
             .and_then(Result::ok)
             .unwrap_or_else(|| panic!("{text}"));
-        v["components"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|r| {
-                (
-                    (
-                        r["system"].as_u64().unwrap(),
-                        r["component"].as_str().unwrap().to_owned(),
-                    ),
-                    r.clone(),
-                )
-            })
-            .collect()
+        e2e_tests::status_rows(&v)
     }
 }
 

@@ -108,6 +108,9 @@ pub struct Summary {
     /// Poses of frames already stepped past (not used).
     pub stale_poses: u64,
     pub nash_rounds: u64,
+    /// Steps whose Nash iteration ended early because another round would not have fitted
+    /// before the deadline (real time, `online.adaptive_deadline`).
+    pub rounds_cut: u64,
     /// The step of an injected crash (`[faults] crashes`): the service stopped there as if
     /// killed, without a goodbye.
     pub crashed: Option<u64>,
@@ -138,6 +141,10 @@ struct Live<'a> {
     /// The commands' session (`Command::session`): the system clock at start, so that a
     /// restarted controller's numbering is newer than the one before it.
     cmd_session: u64,
+    /// The measured pose-to-command latency (s, a running average; real time).
+    latency: Option<f64>,
+    /// The time a Nash round takes, the neighbours' answer and a solve (s, a running average).
+    round_time: Option<f64>,
     /// When the last pose of this robot arrived (None before the first).
     last_pose_at: Option<Instant>,
     /// The pose-timeout failsafe holds zero, and when it last sent it.
@@ -319,6 +326,7 @@ impl Live<'_> {
         let s = self.summary.clone();
         let fallbacks = self.fallbacks as f64;
         let steps_last_second = self.recent.len() as f64;
+        let latency_ms = self.latency.unwrap_or(0.0) * 1e3;
         let stamp = self.now();
         self.tel.note_wall_clock(system_stamp());
         let beat = self
@@ -341,6 +349,8 @@ impl Live<'_> {
                     ("skipped_frames", s.skipped_frames as f64),
                     ("undecodable", s.undecodable as f64),
                     ("mismatched", s.mismatched as f64),
+                    ("rounds_cut", s.rounds_cut as f64),
+                    ("latency_ms", latency_ms),
                 ])
             });
         if let Some((hb, st)) = beat {
@@ -706,6 +716,8 @@ pub fn run(
         ),
         started: Instant::now(),
         cmd_session: system_stamp().0,
+        latency: None,
+        round_time: None,
         last_pose_at: None,
         failsafe: None,
         recent: VecDeque::new(),
@@ -811,7 +823,13 @@ pub fn run(
         };
         let deadline = live.deadline_of(stamp);
         let measured = [pose.x, pose.y, pose.theta];
-        let (y_e, warm_start) = core.begin_step(k, stamp, measured);
+        // Delay compensation (real time): the command acts the measured pose-to-command
+        // latency plus the actuation delay after the frame was captured.
+        let ahead = match (cfg.clock, s.online.delay_compensation) {
+            (Clock::Realtime, true) => live.latency.unwrap_or(0.0) + s.online.actuation_delay.get(),
+            _ => 0.0,
+        };
+        let (y_e, warm_start) = core.begin_step_ahead(k, stamp, measured, ahead);
         let reference = core.reference_at(k);
         live.put(Stream::Plan, &warm_start);
         let mut rounds: Vec<TraceRound> = Vec::new();
@@ -849,6 +867,7 @@ pub fn run(
             let r = core.nash_round(q, &inputs);
             solve_time += t0.elapsed().as_secs_f64();
             live.put(Stream::Plan, &r.plan);
+            let published = Instant::now();
             rounds.push(TraceRound {
                 q,
                 neighbours: inputs,
@@ -873,6 +892,18 @@ pub fn run(
                 }
             }
             if !ready || core.stops_after(q, r.change, &decision) {
+                break 'rounds;
+            }
+            // A round costs the neighbours' answer (just measured) and a solve: when another
+            // one would end after the deadline, this one is the last (real time).
+            let round = (published - t0).as_secs_f64() + published.elapsed().as_secs_f64();
+            let est = live.round_time.map_or(round, |e| 0.8 * e + 0.2 * round);
+            live.round_time = Some(est);
+            if cfg.clock == Clock::Realtime
+                && s.online.adaptive_deadline
+                && Instant::now() + Duration::from_secs_f64(est) > deadline
+            {
+                live.summary.rounds_cut += 1;
                 break 'rounds;
             }
         }
@@ -915,6 +946,13 @@ pub fn run(
             session: live.cmd_session,
         };
         live.put(Stream::Cmd, &cmd);
+        if cfg.clock == Clock::Realtime {
+            // The pose-to-command latency of this step, for the next one's prediction.
+            let l = system_stamp().0.saturating_sub(stamp.0) as f64 * 1e-9;
+            if l.is_finite() && l < 1.0 {
+                live.latency = Some(live.latency.map_or(l, |e| 0.8 * e + 0.2 * l));
+            }
+        }
         live.put(Stream::State, &out.state);
         let trace = StepTrace {
             header: out.state.header,
@@ -922,6 +960,8 @@ pub fn run(
             step: k,
             stamp,
             y_e,
+            lead: core.lead().0,
+            latency: core.lead().1,
             pose: measured,
             reference,
             warm_start,

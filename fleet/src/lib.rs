@@ -2,9 +2,11 @@
 //! the virtual robots on a simulated clock, the Table II metrics, the figures of Section IV,
 //! recordings of lockstep runs and re-simulation of recordings.
 
+pub mod anatomy;
 pub mod bench;
 pub mod bench_estop;
 pub mod bench_live;
+pub mod bench_robust;
 pub mod bench_scale;
 pub mod certs;
 pub mod doctor;

@@ -271,6 +271,34 @@ enum Command {
     /// MAVProxy as it is, pymavlink its SHA-256) from the ground station's address; frames out
     /// are signed. --insecure runs unsigned, on loopback only.
     Mavlink(MavlinkArgs),
+    /// Take a lockstep run apart, step by step and robot by robot: the mode, the terminal level
+    /// x'P3x of phi_hat(k) and of the plan's phi_hat(k+P|k), the bounds of U the plan holds, the
+    /// first input planned and applied, the speed asked and given, f_hat. Writes
+    /// <OUT>/anatomy.csv, <OUT>/summary.md and <OUT>/anatomy.svg (the robot with the most
+    /// fallback steps beside the one with the fewest). With --draw: the Monte Carlo draw of
+    /// `fleet sweep --monte-carlo` (same --seed and ranges).
+    Anatomy {
+        scenario: PathBuf,
+        #[arg(long, default_value = "ADRFC")]
+        method: String,
+        /// The Monte Carlo draw to run instead of the scenario's own start.
+        #[arg(long)]
+        draw: Option<u64>,
+        /// Seed of the draws (default: the scenario's seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long)]
+        vary_disturbances: bool,
+        /// Steps; default the scenario's.
+        #[arg(long)]
+        steps: Option<u64>,
+        #[arg(long, default_value = "out/anatomy")]
+        out: PathBuf,
+        /// A second scenario (the same draw): the figure shows the first run's robot with the
+        /// most fallback steps in both runs, and summary.md has both tables.
+        #[arg(long)]
+        against: Option<PathBuf>,
+    },
     /// Table II of a recording, live (`fleet up`) or lockstep (`fleet experiment --record`),
     /// rebuilt from its step traces by the same code as `fleet experiment`.
     Report {
@@ -282,6 +310,25 @@ enum Command {
         /// Write the metrics and series as JSON here.
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// Robustness in real time: for each pose delay (a `[faults]` rule on the camera's poses),
+    /// --runs real-time `fleet up` runs of the scenario, each judged by the report's convergence
+    /// rule; prints the share that converge and the median and worst convergence step, writes
+    /// <OUT>/robust.md and <OUT>/robust.json. (The lockstep half: `fleet sweep --monte-carlo`.)
+    BenchRobust {
+        scenario: PathBuf,
+        #[arg(long, default_value_t = 20)]
+        runs: usize,
+        /// Pose delays (s), comma-separated.
+        #[arg(long, value_delimiter = ',', default_value = "0,0.01,0.02,0.04")]
+        delays: Vec<f64>,
+        /// Steps of each run; default: the scenario's.
+        #[arg(long)]
+        steps: Option<u64>,
+        #[arg(long, default_value = "out/bench-robust")]
+        out: PathBuf,
+        #[command(flatten)]
+        net: interfaces::cli::NetArgs,
     },
     /// Benchmark the live stack: a real-time `fleet up` (4 controller processes at 1/Ts for the
     /// scenario's steps) measured from its recording (pose-to-command and Nash-round latency,
@@ -722,6 +769,31 @@ fn main() -> ExitCode {
                 ExitCode::from(2)
             }
         },
+        Command::Anatomy {
+            scenario,
+            method,
+            draw,
+            seed,
+            vary_disturbances,
+            steps,
+            out,
+            against,
+        } => match anatomy(
+            &scenario,
+            &method,
+            draw,
+            seed,
+            vary_disturbances,
+            steps,
+            &out,
+            against.as_deref(),
+        ) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(2)
+            }
+        },
         Command::Report {
             file,
             scenario,
@@ -731,6 +803,20 @@ fn main() -> ExitCode {
             Err(e) => {
                 eprintln!("error: {e:#}");
                 ExitCode::from(2)
+            }
+        },
+        Command::BenchRobust {
+            scenario,
+            runs,
+            delays,
+            steps,
+            out,
+            net,
+        } => match bench_robust(&scenario, runs, &delays, steps, &out, net) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                ExitCode::from(1)
             }
         },
         Command::BenchLive {
@@ -1135,6 +1221,94 @@ fn resim(
 }
 
 /// Reads a scenario; an invalid one is reported and gives exit code 2.
+#[allow(clippy::too_many_arguments)]
+fn anatomy(
+    file: &Path,
+    method: &str,
+    draw: Option<u64>,
+    seed: Option<u64>,
+    vary_disturbances: bool,
+    steps: Option<u64>,
+    out: &Path,
+    against: Option<&Path>,
+) -> anyhow::Result<()> {
+    let method = Method::ALL
+        .into_iter()
+        .find(|m| m.name().eq_ignore_ascii_case(method))
+        .with_context(|| format!("unknown method `{method}` (known: ADRFC, CM1..CM6)"))?;
+    let take_apart = |file: &Path| -> anyhow::Result<(Scenario, fleet::anatomy::Anatomy)> {
+        let s = Scenario::from_file(file)?;
+        let s = match draw {
+            Some(i) => fleet::study::draw(
+                &s,
+                &fleet::study::Ranges {
+                    vary_disturbances,
+                    ..fleet::study::Ranges::default()
+                },
+                seed.unwrap_or(s.seed),
+                i,
+            ),
+            None => s,
+        };
+        let d = fleet::study::design_of(&s).map_err(anyhow::Error::msg)?;
+        let a = fleet::anatomy::run(&s, &d, method, steps.unwrap_or(u64::from(s.steps)))?;
+        Ok((s, a))
+    };
+    let (s, a) = take_apart(file)?;
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(out.join("anatomy.csv"), fleet::anatomy::csv(&a))?;
+    let mut table = format!(
+        "`{}`: {}",
+        file.display(),
+        fleet::anatomy::summary_table(&a)
+    );
+    let most = a
+        .robots
+        .iter()
+        .max_by_key(|r| r.fallback_steps)
+        .context("no robot")?;
+    let until = most.last_fallback.map_or(200, |k| (k + 50).max(200));
+    let svg = match against {
+        Some(other) => {
+            let (t, b) = take_apart(other)?;
+            std::fs::write(out.join("anatomy-against.csv"), fleet::anatomy::csv(&b))?;
+            table.push_str(&format!(
+                "\n`{}`: {}",
+                other.display(),
+                fleet::anatomy::summary_table(&b)
+            ));
+            fleet::anatomy::figure(
+                &[(&a, most.robot, &s.name), (&b, most.robot, &t.name)],
+                until,
+                &format!(
+                    "{} on draw {:?}: {} against {}",
+                    a.method, draw, s.name, t.name
+                ),
+            )
+        }
+        None => {
+            let least = a
+                .robots
+                .iter()
+                .min_by_key(|r| r.fallback_steps)
+                .context("no robot")?;
+            fleet::anatomy::figure(
+                &[
+                    (&a, most.robot, "most fallback steps"),
+                    (&a, least.robot, "fewest"),
+                ],
+                until,
+                &format!("{} on {}", a.method, s.name),
+            )
+        }
+    };
+    std::fs::write(out.join("anatomy.svg"), svg)?;
+    std::fs::write(out.join("summary.md"), &table)?;
+    print!("{table}");
+    eprintln!("fleet anatomy: {} rows in {}", a.rows.len(), out.display());
+    Ok(())
+}
+
 fn load(path: &Path) -> Result<Scenario, ExitCode> {
     Scenario::from_file(path).map_err(|e| {
         eprintln!("error: {e}");
@@ -1900,6 +2074,99 @@ fn schema(out: &Path) -> anyhow::Result<()> {
         std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
     }
     println!("wrote {} schemas to {}", all.len(), out.display());
+    Ok(())
+}
+
+fn bench_robust(
+    file: &Path,
+    runs: usize,
+    delays: &[f64],
+    steps: Option<u64>,
+    out: &Path,
+    net: interfaces::cli::NetArgs,
+) -> anyhow::Result<()> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    if delays
+        .iter()
+        .any(|d| !(d.is_finite() && *d >= 0.0 && *d < 1.0))
+        || runs == 0
+    {
+        anyhow::bail!("--delays must be in [0, 1) s and --runs at least 1");
+    }
+    let text =
+        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let s = Scenario::from_file(file)?;
+    let steps = steps.unwrap_or(u64::from(s.steps));
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let d = design::run(&s).with_context(|| format!("design of {}", file.display()))?;
+    if !d.all_certificates_pass() {
+        anyhow::bail!("the design of {} fails its certificates", file.display());
+    }
+    let design_file = out.join("design.json");
+    std::fs::write(&design_file, serde_json::to_string(&d.to_json(&s, 0.0))?)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))?;
+    }
+    let mut rows = Vec::new();
+    for &delay in delays {
+        let dir = out.join(format!("delay-{:.0}ms", delay * 1e3));
+        let scenario = fleet::bench_robust::write_scenario(&dir, &text, delay)?;
+        let sd = Scenario::from_file(&scenario)?;
+        let mut results = Vec::new();
+        for run in 0..runs {
+            if stop.load(Ordering::Relaxed) {
+                anyhow::bail!("interrupted");
+            }
+            let cfg = fleet::up::UpConfig {
+                scenario_file: scenario.clone(),
+                design_file: design_file.clone(),
+                out: dir.join(format!("run{run}")),
+                clock: interfaces::clock::Clock::Realtime,
+                method: Method::Adrfc,
+                steps,
+                rrd: false,
+                rerun_spawn: false,
+                net: net.clone(),
+                go_timeout: std::time::Duration::from_secs(30),
+                cmd_timeout: 0.12,
+                deadline: 0.8,
+                bin_dir: fleet::up::bin_dir(),
+                rendered_camera: None,
+                manifest: None,
+                host: None,
+            };
+            let o = fleet::up::run(&cfg, &sd, Arc::clone(&stop))?;
+            let rec = recorder::read::load(&o.recording)?;
+            let r = fleet::report::of_recording(&sd, &rec);
+            let e = &r.series.e_f;
+            let mut tail = e[e.len() * 3 / 4..].to_vec();
+            tail.sort_by(f64::total_cmp);
+            let tail_median = tail.get(tail.len() / 2).copied().unwrap_or(f64::NAN);
+            eprintln!(
+                "bench-robust: pose delay {:.0} ms, run {}/{runs}: {}, E_f over the last quarter {tail_median:.4} (median){}",
+                delay * 1e3,
+                run + 1,
+                r.convergence_at
+                    .map_or("did not converge".into(), |k| format!("converged at step {k}")),
+                if o.dead.is_empty() {
+                    String::new()
+                } else {
+                    format!("; {}", o.dead.join("; "))
+                }
+            );
+            results.push((r.convergence_at, tail_median, o.dead));
+        }
+        rows.push(fleet::bench_robust::row(delay, results));
+    }
+    let table = fleet::bench_robust::table(&rows, &s.name, steps);
+    print!("{table}");
+    std::fs::write(out.join("robust.md"), &table)?;
+    std::fs::write(
+        out.join("robust.json"),
+        serde_json::to_string_pretty(&rows)?,
+    )?;
     Ok(())
 }
 

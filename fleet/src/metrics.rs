@@ -2,10 +2,12 @@
 //!
 //! The convergence rule: a run converges at step c when E_f is below the threshold at every
 //! step from c to the end and at least `hold` steps remain from c (`experiment.
-//! convergence_hold`, validated to be no shorter than the slowest disturbance period: 600 for
-//! the paper scenario, the joint period of its two sinusoids). Otherwise it has not converged,
-//! even if its last steps happen to be small: a lull between disturbance peaks is not
-//! convergence.
+//! convergence_hold`). The validator requires the hold to cover the slowest disturbance's
+//! period (each disturbance goes through all its phases below the threshold), not the joint
+//! period of all of them; the paper scenario's 600 is that joint period (its sinusoids' 150
+//! and 200 steps), so there every combination of their phases is seen. Otherwise a run has
+//! not converged, even if its last steps happen to be small: a lull between disturbance peaks
+//! is not convergence.
 
 use crate::world::Series;
 use interfaces::config::Scenario;

@@ -77,7 +77,7 @@ impl Report {
 /// Feeds one recorded step to `c` and returns the trace of what it answers (inputs copied from
 /// the recording, outputs from `c`).
 pub fn replay_step(c: &mut RobotController, t: &StepTrace) -> StepTrace {
-    let warm_start = c.begin_step_with_error(t.step, t.stamp, t.y_e);
+    let warm_start = c.begin_step_led(t.step, t.stamp, t.y_e, t.lead, t.latency);
     let rounds = t
         .rounds
         .iter()
@@ -100,6 +100,8 @@ pub fn replay_step(c: &mut RobotController, t: &StepTrace) -> StepTrace {
         step: t.step,
         stamp: t.stamp,
         y_e: t.y_e,
+        lead: t.lead,
+        latency: t.latency,
         pose: t.pose,
         reference: t.reference,
         warm_start,

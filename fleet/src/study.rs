@@ -529,8 +529,9 @@ pub fn quartiles(mut v: Vec<f64>) -> Option<Quartiles> {
     })
 }
 
-/// The mean of paired differences with a 95 % confidence interval (normal approximation,
-/// mean +- 1.96 s / sqrt(n)), and the share of pairs where the first is smaller.
+/// The mean of paired differences with a 95 % confidence interval (the paired bootstrap:
+/// [`BOOTSTRAP_RESAMPLES`] resamples of the pairs with replacement, seeded, the 2.5 % and 97.5 %
+/// points of the resampled means), and the share of pairs where the first is smaller.
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct Paired {
     pub n: usize,
@@ -547,15 +548,41 @@ pub fn paired(pairs: &[(f64, f64)]) -> Option<Paired> {
         return None;
     }
     let mean = d.iter().sum::<f64>() / n as f64;
-    let var = d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
-    let half = 1.96 * (var / n as f64).sqrt();
+    let (ci_low, ci_high) = bootstrap_mean_ci(&d, BOOTSTRAP_SEED);
     Some(Paired {
         n,
         mean,
-        ci_low: mean - half,
-        ci_high: mean + half,
+        ci_low,
+        ci_high,
         first_smaller: d.iter().filter(|x| **x < 0.0).count() as f64 / n as f64,
     })
+}
+
+/// Resamples of the bootstrap confidence intervals.
+pub const BOOTSTRAP_RESAMPLES: usize = 10_000;
+/// Their seed (the same intervals on every machine and run).
+pub const BOOTSTRAP_SEED: u64 = 0x5eed_b007;
+
+/// The 95 % bootstrap interval of the mean of `x`: the 2.5 % and 97.5 % points (nearest rank)
+/// of the means of [`BOOTSTRAP_RESAMPLES`] resamples with replacement, drawn from `seed`.
+pub fn bootstrap_mean_ci(x: &[f64], seed: u64) -> (f64, f64) {
+    let n = x.len();
+    if n == 0 {
+        return (f64::NAN, f64::NAN);
+    }
+    let mut rng = Rng::new(seed, n as u64);
+    let mut means: Vec<f64> = (0..BOOTSTRAP_RESAMPLES)
+        .map(|_| {
+            (0..n)
+                .map(|_| x[(rng.next_u64() % n as u64) as usize])
+                .sum::<f64>()
+                / n as f64
+        })
+        .collect();
+    means.sort_by(f64::total_cmp);
+    let at =
+        |q: f64| means[((q * BOOTSTRAP_RESAMPLES as f64) as usize).min(BOOTSTRAP_RESAMPLES - 1)];
+    (at(0.025), at(0.975))
 }
 
 /// Per method: the share of draws that converge and the distributions of the metrics.
@@ -563,6 +590,8 @@ pub fn paired(pairs: &[(f64, f64)]) -> Option<Paired> {
 pub struct MethodStats {
     pub method: String,
     pub converged: f64,
+    /// The 95 % bootstrap interval of the share that converged.
+    pub converged_ci: (f64, f64),
     pub convergence_step: Option<Quartiles>,
     pub transient_peak: Option<Quartiles>,
     pub steady_state_peak: Option<Quartiles>,
@@ -646,6 +675,12 @@ pub fn monte_carlo(
                 method: m.name().to_owned(),
                 converged: rs.iter().filter(|r| r.convergence_step.is_some()).count() as f64
                     / rs.len().max(1) as f64,
+                converged_ci: bootstrap_mean_ci(
+                    &rs.iter()
+                        .map(|r| f64::from(u8::from(r.convergence_step.is_some())))
+                        .collect::<Vec<_>>(),
+                    BOOTSTRAP_SEED,
+                ),
                 convergence_step: col(&|r| r.convergence_step.map(|k| k as f64)),
                 transient_peak: col(&|r| Some(r.transient_peak)),
                 steady_state_peak: col(&|r| r.steady_state_peak),
@@ -663,6 +698,11 @@ pub fn monte_carlo(
         paired(&v)
     };
     let mut pd = BTreeMap::new();
+    // Converged or not, draw by draw (1 or 0): the difference of the shares, paired.
+    pd.insert(
+        "converged".into(),
+        pairs(&|r| Some(f64::from(u8::from(r.convergence_step.is_some())))),
+    );
     pd.insert(
         "convergence_step".into(),
         pairs(&|r| r.convergence_step.map(|k| k as f64)),
@@ -705,7 +745,8 @@ pub fn monte_carlo_table(r: &MonteCarloResults) -> String {
         "Scenario `{}`, {} draws of {} steps, seed {}: start offsets dx, dy uniform in +-{} m, \
          dtheta in +-{} rad per robot{}. Convergence: E_f below {} from that step to the end \
          with at least {} steps left. Cells: median [first quartile, third quartile]; the \
-         convergence step and the steady peak over the draws that converge.\n",
+         convergence step and the steady peak are conditional: over the draws that converge \
+         only. Intervals: 95 %, paired bootstrap ({} resamples, seeded).\n",
         r.scenario,
         r.draws.len(),
         r.steps,
@@ -721,19 +762,22 @@ pub fn monte_carlo_table(r: &MonteCarloResults) -> String {
             String::new()
         },
         r.rule.threshold,
-        r.rule.hold
+        r.rule.hold,
+        BOOTSTRAP_RESAMPLES
     );
     let _ = writeln!(
         o,
-        "| method | converged | convergence step | transient peak | steady peak | RMS pos (m) |"
+        "| method | converged (95 % CI) | convergence step (if converged) | transient peak | steady peak (if converged) | RMS pos (m) |"
     );
     let _ = writeln!(o, "|---|---|---|---|---|---|");
     for st in &r.stats {
         let _ = writeln!(
             o,
-            "| {} | {:.1} % | {} | {} | {} | {} |",
+            "| {} | {:.1} % [{:.1}, {:.1}] | {} | {} | {} | {} |",
             st.method,
             100.0 * st.converged,
+            100.0 * st.converged_ci.0,
+            100.0 * st.converged_ci.1,
             q_text(&st.convergence_step, 0),
             q_text(&st.transient_peak, 3),
             q_text(&st.steady_state_peak, 4),
@@ -834,8 +878,20 @@ mod tests {
         // Differences -1, -1, 2: mean 0, s = sqrt(3), half width 1.96 sqrt(3)/sqrt(3) = 1.96.
         let p = paired(&[(1.0, 2.0), (2.0, 3.0), (5.0, 3.0)]).unwrap();
         assert!(p.mean.abs() < 1e-15);
-        assert!((p.ci_high - 1.96).abs() < 1e-12 && (p.ci_low + 1.96).abs() < 1e-12);
+        // The bootstrap interval, against the exact distribution of the resampled mean of
+        // [-1, -1, 2]: P(mean = -1) = 8/27, so the 2.5 % point is -1; P(mean <= 1) = 26/27 <
+        // 0.975, so the 97.5 % point is 2.
+        assert_eq!((p.ci_low, p.ci_high), (-1.0, 2.0));
         assert!((p.first_smaller - 2.0 / 3.0).abs() < 1e-15);
+        // On a large sample it agrees with the normal approximation.
+        let mut rng = Rng::new(3, 0);
+        let big: Vec<(f64, f64)> = (0..400).map(|_| (rng.unit(), 0.0)).collect();
+        let p = paired(&big).unwrap();
+        let sd = (1.0f64 / 12.0).sqrt() / 20.0;
+        assert!(
+            ((p.ci_high - p.ci_low) / (2.0 * 1.96 * sd) - 1.0).abs() < 0.1,
+            "{p:?}"
+        );
         assert!(paired(&[(1.0, 2.0)]).is_none());
     }
 

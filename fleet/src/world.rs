@@ -598,6 +598,8 @@ pub fn run_method_on(
                             step: k,
                             stamp,
                             y_e: p.y_e,
+                            lead: [0.0; 3],
+                            latency: 0.0,
                             pose: p.pose,
                             reference: p.reference,
                             warm_start: p.warm_start,

@@ -320,6 +320,8 @@ pub fn contract_targets() -> Vec<Target> {
                 step: 12,
                 stamp: h.stamp,
                 y_e: [0.1, -0.2, 0.3],
+                lead: [0.01, 0.0, -0.02],
+                latency: 0.03,
                 pose: [0.0, 1.0, 2.0],
                 reference: [0.1, 1.1, 2.1],
                 warm_start: plan.clone(),

@@ -219,6 +219,13 @@ pub struct StepTrace {
     pub stamp: Stamp,
     /// Input of the step: the measured tracking error (3).
     pub y_e: [f64; 3],
+    /// Input of the step: the delay compensation's lead, how far the error was predicted to
+    /// move before the command acts (plans start from phi_hat + lead; zero without it).
+    #[serde(default)]
+    pub lead: [f64; 3],
+    /// Input of the step: the pose-to-command latency (s) the lead was predicted over.
+    #[serde(default)]
+    pub latency: f64,
     /// The measured pose and the virtual robot's pose y_e was taken from (context for viewers;
     /// re-simulation uses `y_e`).
     pub pose: [f64; 3],

@@ -76,10 +76,13 @@ fn out_of_range_fields_are_named_with_their_range() {
         ),
         "robots[3].vmr_start",
     );
-    expect_invalid(
-        &paper_text().replace("u_e_min = [-0.5487, -0.4743]", "u_e_min = [0.1, -0.4743]"),
-        "limits.u_e_min[0]",
+    let text = paper_text();
+    let bad = text.replace(
+        "u_e_min = [\"4*pi/25 - 0.7\", -0.4743]",
+        "u_e_min = [0.1, -0.4743]",
     );
+    assert_ne!(bad, text, "the paper scenario's u_e_min line changed");
+    expect_invalid(&bad, "limits.u_e_min[0]");
 }
 
 #[test]

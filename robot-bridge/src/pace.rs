@@ -21,6 +21,11 @@ impl Pacer {
         self.period
     }
 
+    /// Time left until the end of the current period.
+    pub fn remaining(&self) -> Duration {
+        (self.next + self.period).saturating_duration_since(Instant::now())
+    }
+
     /// Sleeps until the end of the current period.
     pub fn wait(&mut self) {
         self.next += self.period;

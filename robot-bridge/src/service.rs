@@ -509,50 +509,32 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
     });
     let mut last = Instant::now();
     let mut frame = 0u64;
+    // What the simulated base's wheels run since `last`.
+    let mut applied = (0.0, 0.0);
+    let sim_link = |core: &BridgeCore| match (&cfg.faults, core.step()) {
+        (Some(f), Some(k)) => f.base_link_down(robot, k),
+        _ => false,
+    };
     while !stop.load(Ordering::Relaxed) && cfg.duration.is_none_or(|d| start.elapsed() < d) {
-        io.fleet(&mut core, now_stamp());
-        for payload in io.commands() {
-            for r in core.on_command(now_stamp(), &payload) {
-                io.report(r, now_stamp());
-            }
-        }
-        let ((v, w), r) = core.tick(now_stamp());
-        if let Some(r) = r {
-            io.report(r, now_stamp());
-        }
-        let down = match (&cfg.faults, core.step(), &base) {
-            (Some(f), Some(k), Base::Sim(_)) => f.base_link_down(robot, k),
-            _ => false,
-        };
-        if let Some(k) = core.step() {
-            io.base_link(down, k);
-        }
-        let (v, w) = if down {
-            let since = *outage.get_or_insert_with(Instant::now);
-            if since.elapsed() > Duration::from_secs_f64(FIRMWARE_TIMEOUT) {
-                wheels = (0.0, 0.0);
-            }
-            wheels
-        } else {
-            outage = None;
-            wheels = (v, w);
-            (v, w)
-        };
-        let dt = last.elapsed().as_secs_f64();
-        last = Instant::now();
+        let is_sim = matches!(base, Base::Sim(_));
+        let (v, w, down) = drive(&mut io, &mut core, &mut wheels, &mut outage, |c| {
+            is_sim && sim_link(c)
+        });
         let mut extra: Vec<(&str, f64)> = Vec::new();
         match &mut base {
             Base::Sim(plant) => {
-                let f_d = match core.step() {
-                    Some(k) if v != 0.0 || w != 0.0 => plant.f_d(k),
-                    _ => 0.0,
-                };
-                // Named choice: the command read at a tick drives the plant over the tick just
-                // ended, so a command acts up to a tick before it arrived. A hold from each
-                // command's arrival (tried 2026-12-22) adds that latency, and real-time runs
-                // chattered more often with it (README, "The live stack").
-                plant.advance(dt, v, w, f_d);
+                // Named choice: a command drives the simulated base from the moment it arrives
+                // (to within SIM_POLL, the loop below), as the Kobuki's firmware applies a
+                // Base Control within its 20 ms cycle; the plant advanced to now with what ran
+                // before it. (Until 2026-12-24 the command read at a tick drove the tick just
+                // ended, so a command acted up to a tick before it arrived and the delay the
+                // controller compensates was not the one the base had.)
+                let f_d = sim_f_d(plant, &core, applied);
+                plant.advance(last.elapsed().as_secs_f64(), applied.0, applied.1, f_d);
+                last = Instant::now();
+                applied = (v, w);
                 let p = plant.pose();
+                let f_d = sim_f_d(plant, &core, applied);
                 let odom = (!down).then(|| Odom {
                     header: io.header(now_stamp()),
                     robot,
@@ -626,6 +608,19 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
             }
         }
         io.telemetry(&core, now_stamp(), &extra);
+        if let Base::Sim(plant) = &mut base {
+            // Commands act as they arrive until the next tick's truth.
+            while pacer.remaining() > SIM_POLL && !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(SIM_POLL);
+                let (v, w, _) = drive(&mut io, &mut core, &mut wheels, &mut outage, sim_link);
+                if (v, w) != applied {
+                    let f_d = sim_f_d(plant, &core, applied);
+                    plant.advance(last.elapsed().as_secs_f64(), applied.0, applied.1, f_d);
+                    last = Instant::now();
+                    applied = (v, w);
+                }
+            }
+        }
         pacer.wait();
     }
     // Shutdown: stop the base and say so.
@@ -641,6 +636,54 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
     let _ = session.close().wait();
     Ok(events)
 }
+
+/// One pass of the bridge's input side: orders, commands, the watchdog and the base link
+/// (`link_down` says whether `[faults]` holds the simulated base's link down now). Returns the
+/// wheel command the base runs and whether its link is down: with the link down the base keeps
+/// its last wheel command until the firmware's own timeout.
+fn drive(
+    io: &mut Io,
+    core: &mut BridgeCore,
+    wheels: &mut (f64, f64),
+    outage: &mut Option<Instant>,
+    link_down: impl Fn(&BridgeCore) -> bool,
+) -> (f64, f64, bool) {
+    io.fleet(core, now_stamp());
+    for payload in io.commands() {
+        for r in core.on_command(now_stamp(), &payload) {
+            io.report(r, now_stamp());
+        }
+    }
+    let ((v, w), r) = core.tick(now_stamp());
+    if let Some(r) = r {
+        io.report(r, now_stamp());
+    }
+    let down = link_down(core);
+    if let Some(k) = core.step() {
+        io.base_link(down, k);
+    }
+    if down {
+        let since = *outage.get_or_insert_with(Instant::now);
+        if since.elapsed() > Duration::from_secs_f64(FIRMWARE_TIMEOUT) {
+            *wheels = (0.0, 0.0);
+        }
+    } else {
+        *outage = None;
+        *wheels = (v, w);
+    }
+    (wheels.0, wheels.1, down)
+}
+
+/// The disturbance f_d(k) of the simulated base's current step while its wheels turn.
+fn sim_f_d(plant: &SimRobot, core: &BridgeCore, (v, w): (f64, f64)) -> f64 {
+    match core.step() {
+        Some(k) if v != 0.0 || w != 0.0 => plant.f_d(k),
+        _ => 0.0,
+    }
+}
+
+/// How often the simulated base looks for a command between its ticks.
+const SIM_POLL: Duration = Duration::from_millis(1);
 
 /// The Kobuki firmware stops the wheels this long after the last Base Control (s).
 const FIRMWARE_TIMEOUT: f64 = 5.0;

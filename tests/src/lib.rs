@@ -124,21 +124,6 @@ pub fn load_run(
     (fleet::report::of_recording(&s, &rec), rec)
 }
 
-/// Whether a real-time `fleet up` failed only the way the method can from some starts (README,
-/// "Monte Carlo"): it ran to its end ([`ran_to_the_end`]) and said the run did not converge, E_f
-/// is above the threshold at the end, and a robot was in the fallback in the last 50 steps.
-/// `ok` is its exit status, `output` its stdout and stderr.
-pub fn held_in_the_fallback(ok: bool, output: &str, r: &fleet::report::RunReport) -> bool {
-    let in_fallback = r.series.robots.iter().any(|rb| {
-        rb.mode
-            .iter()
-            .rev()
-            .take(50)
-            .any(|m| *m == interfaces::msg::ControlMode::Fallback)
-    });
-    !ok && ran_to_the_end(ok, output) && r.below_from_at.is_none() && in_fallback
-}
-
 /// Whether a real-time `fleet up` ran to its end: it succeeded, or it failed only because the
 /// run did not converge by the rule. It stopped after its steps, and after that line it named
 /// no failure (each is a `fleet up: ` line: a component that exited, went away or could not be

@@ -95,27 +95,9 @@ fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_gathers() {
     // neighbours' plans of the step before (the lockstep world's rule for a delay of one Ts) and
     // its command goes out in time.
     let steps = 400;
-    // As in the live test of real time: from some starts the method holds a robot in the
-    // fallback (README, "Monte Carlo"); one such run, and only that failure, is allowed once.
-    let mut attempt = 1;
-    let (r, rec, stderr) = loop {
-        let run_out = if attempt == 1 {
-            out.clone()
-        } else {
-            tmp("faults-loss-again")
-        };
-        let (ok, stderr) =
-            fleet_up_status(&net, &scenario, &run_out, steps, &["--deadline", "0.1"]);
-        let (r, rec) = e2e_tests::load_run(&scenario, &run_out);
-        let only_unconverged = e2e_tests::held_in_the_fallback(ok, &stderr, &r);
-        if attempt == 1 && only_unconverged {
-            eprintln!("the first run did not gather (a robot held in the fallback); once more");
-            attempt += 1;
-            continue;
-        }
-        assert!(e2e_tests::ran_to_the_end(ok, &stderr), "{stderr}");
-        break (r, rec, stderr);
-    };
+    let (ok, stderr) = fleet_up_status(&net, &scenario, &out, steps, &["--deadline", "0.1"]);
+    let (r, rec) = e2e_tests::load_run(&scenario, &out);
+    assert!(e2e_tests::ran_to_the_end(ok, &stderr), "{stderr}");
     assert!(
         r.complete_steps >= steps - 10,
         "{} complete steps\n{stderr}",

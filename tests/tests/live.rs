@@ -120,40 +120,26 @@ fn a_real_time_live_run_gathers_and_holds_the_formation() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     // What holds on any machine (`e2e_tests::assert_gathers_and_holds`): every component runs
     // every step, the formation gathers and it is held. The stepped test checks the convergence
-    // exactly, against the lockstep run. From some starts the method holds a robot in the
-    // fallback far from its virtual robot (README, "Monte Carlo": 8.5 % of random starts for
-    // ADRFC): a first run that ends exactly so (every component alive, every step run, robots in
-    // the fallback at the end, E_f above the threshold) is allowed once, and said. Any other
-    // failure fails at once.
-    for attempt in 1..=2 {
-        let net = Net::new(&format!("realtime{attempt}"));
-        let out = tmp(&format!("realtime{attempt}"));
-        let steps = REALTIME_STEPS.to_string();
-        let o = fleet_up(&net, &out, &["--clock", "realtime", "--steps", &steps]);
-        let stdout = String::from_utf8_lossy(&o.stdout);
-        let stderr = String::from_utf8_lossy(&o.stderr);
-        let (r, _) = report(&out);
-        assert!(
-            r.complete_steps >= REALTIME_STEPS - 10,
-            "{} complete steps\n{stderr}",
-            r.complete_steps
-        );
-        let output = format!("{stdout}{stderr}");
-        let only_unconverged = e2e_tests::held_in_the_fallback(o.status.success(), &output, &r);
-        if attempt == 1 && only_unconverged {
-            eprintln!(
-                "real time: the first run did not gather (a robot held in the fallback); once more"
-            );
-            continue;
-        }
-        assert!(
-            e2e_tests::ran_to_the_end(o.status.success(), &output),
-            "{stderr}\n{stdout}"
-        );
-        let figures = e2e_tests::assert_gathers_and_holds(&r, &stdout);
-        eprintln!("real time (run {attempt}): {figures}");
-        return;
-    }
+    // exactly, against the lockstep run. One run, no second chance.
+    let net = Net::new("realtime");
+    let out = tmp("realtime");
+    let steps = REALTIME_STEPS.to_string();
+    let o = fleet_up(&net, &out, &["--clock", "realtime", "--steps", &steps]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    let (r, _) = report(&out);
+    assert!(
+        r.complete_steps >= REALTIME_STEPS - 10,
+        "{} complete steps\n{stderr}",
+        r.complete_steps
+    );
+    let output = format!("{stdout}{stderr}");
+    assert!(
+        e2e_tests::ran_to_the_end(o.status.success(), &output),
+        "{stderr}\n{stdout}"
+    );
+    let figures = e2e_tests::assert_gathers_and_holds(&r, &stdout);
+    eprintln!("real time: {figures}");
 }
 
 #[test]

@@ -25,11 +25,16 @@ impl Eso {
         }
     }
 
+    /// The output injection beta1 (y_e(k) - phi_hat(k)) the next update adds to phi_hat.
+    pub fn correction(&self, y: V3) -> Vector3<f64> {
+        self.beta1 * (Vector3::from(y) - self.phi_hat)
+    }
+
     /// One step with the measured y_e(k) and the applied u_e(k).
     pub fn update(&mut self, m: &Model5, y: V3, u_e: V2) {
         let innov = Vector3::from(y) - self.phi_hat;
         let pred = m.step(&self.phi_hat, u_e, &(self.f_hat * m.b_f));
-        self.phi_hat = pred + self.beta1 * innov;
+        self.phi_hat = pred + self.correction(y);
         self.f_hat -= self.beta2 * innov[2];
     }
 }

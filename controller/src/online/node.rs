@@ -16,6 +16,7 @@ use super::transform::{inverse_map, realised_u_e, tracking_error, ActuatorLimits
 use super::{fixed23, fixed3, Model5, V2, V3};
 use crate::certified::Certified;
 use crate::model::ErrorModel;
+use interfaces::angle::wrap;
 use interfaces::config::{Method, Scenario};
 use interfaces::msg::{ControlMode, ControllerState, Plan, SolveStatus};
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
@@ -102,6 +103,15 @@ pub struct RobotController {
     neighbour_outputs: Vec<NeighbourOutput>,
     /// The data of the last IDMPC solve (for recording and re-solving).
     last_mpc: Option<MpcData>,
+    /// The (v_a, w_a) of the last command (the one in flight when the next frame is taken).
+    last_command: (f64, f64),
+    /// Delay compensation: how far the error moves between the frame and the moment this
+    /// step's command acts (zero without it); plans start from phi_hat + lead.
+    lead: V3,
+    /// Delay compensation: the latency (s) the lead was predicted over, and the u_e the last
+    /// command realised (it drives the error until this step's command acts).
+    latency: f64,
+    last_realised: V2,
 }
 
 impl RobotController {
@@ -155,7 +165,7 @@ impl RobotController {
                     u_max,
                     m_ii,
                     form: s.online.mpc_form,
-                    fast_path: true,
+                    fast_path: s.online.fast_path,
                     max_iter: super::mpc::MAX_ITER,
                 },
             )?),
@@ -204,6 +214,10 @@ impl RobotController {
             solves: 0,
             neighbour_outputs: Vec::new(),
             last_mpc: None,
+            last_command: (0.0, 0.0),
+            lead: [0.0; 3],
+            latency: 0.0,
+            last_realised: [0.0; 2],
         })
     }
 
@@ -298,11 +312,20 @@ impl RobotController {
     }
 
     /// The constant term of the prediction (19a) for this method: B_f f_hat + H Y (INT),
-    /// H Y (DIE without integrated compensation), nothing (ESO).
+    /// H Y (DIE without integrated compensation), the ESO's correction beta1 (y - phi_hat)
+    /// (ESO, which compensates independently).
+    ///
+    /// Named choice (ESO plans): the roll-out holds the ESO's output injection of step k over
+    /// the horizon, as the DIE methods hold H Y(k), so that the plan's first step is the
+    /// ESO's own prediction of phi_hat(k+1); without it the plan contradicts the observer
+    /// from its first step, and the Nash rounds chase the difference.
     fn drift(&self) -> V3 {
         let hy = self.h_gain * Vector3::from(self.y_corr);
         match (self.cfg.observer, self.cfg.compensation) {
-            (ObserverKind::Eso, _) => [0.0; 3],
+            (ObserverKind::Eso, _) => match &self.observer {
+                Observer::Eso(e) => e.correction(self.y).into(),
+                Observer::Die(_) => [0.0; 3],
+            },
             (ObserverKind::Die, Compensation::Integrated) => {
                 (self.f_hat() * self.m5.b_f + hy).into()
             }
@@ -343,11 +366,27 @@ impl RobotController {
             .into()
     }
 
+    /// Where this step's plans start: phi_hat(k), plus the delay compensation's lead.
+    fn plan_start(&self) -> V3 {
+        let p = self.phi_hat();
+        [
+            p[0] + self.lead[0],
+            p[1] + self.lead[1],
+            p[2] + self.lead[2],
+        ]
+    }
+
+    /// The delay compensation's lead of the current step and the latency (s) it was predicted
+    /// over (zero without it).
+    pub fn lead(&self) -> (V3, f64) {
+        (self.lead, self.latency)
+    }
+
     /// The plan of the inputs `u` from phi_hat(k) on this method's prediction model.
     fn roll_out(&self, u: &[V2]) -> Vec<V3> {
         let drift = self.drift();
         let mut phi = Vec::with_capacity(u.len() + 1);
-        phi.push(self.phi_hat());
+        phi.push(self.plan_start());
         for ul in u {
             let last = phi[phi.len() - 1];
             phi.push(self.predict(last, *ul, drift));
@@ -364,7 +403,7 @@ impl RobotController {
         let drift = self.drift();
         let comp = self.compensation();
         let off = self.applied_offset();
-        let mut phi = vec![self.phi_hat()];
+        let mut phi = vec![self.plan_start()];
         let mut u = Vec::with_capacity(self.horizon);
         for l in 0..self.horizon {
             let kx = self.k_gain * Vector3::from(phi[l]);
@@ -377,7 +416,7 @@ impl RobotController {
     }
 
     fn in_terminal_set(&self) -> bool {
-        let x = self.phi_hat();
+        let x = self.plan_start();
         let v: f64 = (0..3)
             .map(|i| (0..3).map(|j| x[i] * self.p3[(i, j)] * x[j]).sum::<f64>())
             .sum();
@@ -388,15 +427,79 @@ impl RobotController {
     /// error (3) is taken against the virtual robot (1) at step k. Returns the tracking error
     /// and the round-0 plan (see [`Self::begin_step_with_error`]).
     pub fn begin_step(&mut self, k: u64, stamp: Stamp, pose: [f64; 3]) -> (V3, Plan) {
+        self.begin_step_ahead(k, stamp, pose, 0.0)
+    }
+
+    /// Step 3 with delay compensation (a named departure from the paper, real time only): the
+    /// command of this step takes effect `latency` seconds after the frame was captured, so the
+    /// plan starts from the error the robot will have then. The pose is predicted with the
+    /// unicycle (2) under the command in flight (the last one, its turn rate with f_hat where
+    /// the method compensates) and the virtual robot (1) is advanced by the same time; the
+    /// difference of the two tracking errors (3) is the lead. The observer keeps the measured
+    /// y_e (its model (5) is of the sampled error, and an innovation taken against a predicted
+    /// pose would feed the prediction's own error back into f_hat); only the plans and step 7
+    /// start from phi_hat + lead. With `latency` 0 (the stepped clock, lockstep) the lead is
+    /// zero and this is [`Self::begin_step`] exactly. Returns the measured y_e.
+    pub fn begin_step_ahead(
+        &mut self,
+        k: u64,
+        stamp: Stamp,
+        pose: [f64; 3],
+        latency: f64,
+    ) -> (V3, Plan) {
         let reference = self.reference_at(k);
         let y_e = tracking_error(reference, pose);
-        (y_e, self.begin_step_with_error(k, stamp, y_e))
+        let latency = if latency > 0.0 && latency.is_finite() {
+            latency
+        } else {
+            0.0
+        };
+        let lead = if latency > 0.0 {
+            let f = match self.cfg.compensation {
+                Compensation::None => 0.0,
+                _ => self.f_hat(),
+            };
+            let (v, w) = self.last_command;
+            let at = |p: [f64; 3]| plant::Pose2 {
+                x: p[0],
+                y: p[1],
+                theta: p[2],
+            };
+            let robot = plant::unicycle_step(at(pose), v, w + f, latency);
+            let vmr = plant::unicycle_step(at(reference), self.model.v_v, self.model.w_v, latency);
+            let ahead = tracking_error([vmr.x, vmr.y, vmr.theta], [robot.x, robot.y, robot.theta]);
+            // The heading error is an angle: the lead is the short way round.
+            [
+                ahead[0] - y_e[0],
+                ahead[1] - y_e[1],
+                wrap(ahead[2] - y_e[2]),
+            ]
+        } else {
+            [0.0; 3]
+        };
+        (y_e, self.begin_step_led(k, stamp, y_e, lead, latency))
     }
 
     /// Step 3 from the tracking error y_e(k) = phi_e(k) itself (re-simulation feeds recorded
     /// errors). Returns the round-0 plan (the previous plan shifted one step, re-rolled from
     /// phi_hat(k)), which carries y_e and y_hat for the neighbours' DIE corrections.
     pub fn begin_step_with_error(&mut self, k: u64, stamp: Stamp, y_e: V3) -> Plan {
+        self.begin_step_led(k, stamp, y_e, [0.0; 3], 0.0)
+    }
+
+    /// [`Self::begin_step_with_error`] with the delay compensation's lead and the latency it
+    /// was predicted over (see [`Self::begin_step_ahead`]); re-simulation feeds the recorded
+    /// ones.
+    pub fn begin_step_led(
+        &mut self,
+        k: u64,
+        stamp: Stamp,
+        y_e: V3,
+        lead: V3,
+        latency: f64,
+    ) -> Plan {
+        self.lead = lead;
+        self.latency = latency;
         self.step = k;
         self.stamp = stamp;
         self.y = y_e;
@@ -480,7 +583,7 @@ impl RobotController {
                 })
                 .collect();
             let data = MpcData {
-                phi_hat: self.phi_hat(),
+                phi_hat: self.plan_start(),
                 drift: self.drift(),
                 neighbour_heading,
             };
@@ -568,8 +671,27 @@ impl RobotController {
         let (v_v, w_v) = (self.model.v_v, self.model.w_v);
         let phi_hat = self.phi_hat();
         let f_hat = self.f_hat();
-        let act = inverse_map(u_e, v_v, w_v, phi_hat[2], self.limits);
-        let realised = realised_u_e(act.v, act.w, v_v, w_v, phi_hat[2]);
+        // The inverse map at the heading error the command acts at (with delay compensation,
+        // the predicted one), and the observer told the u_e that command realises there.
+        let theta_e = self.plan_start()[2];
+        let act = inverse_map(u_e, v_v, w_v, theta_e, self.limits);
+        self.last_command = (act.v, act.w);
+        let realised = realised_u_e(act.v, act.w, v_v, w_v, theta_e);
+        // Delay compensation, the observer's side: between this frame and the next the error
+        // is driven by the last command for the first `latency` seconds and by this one for
+        // the rest of the period, so the observer steps with that mix (Ts-weighted) instead of
+        // this command alone. A latency of a period or more is taken as one period.
+        let observed = if self.latency > 0.0 {
+            let a = (self.latency / self.ts).min(1.0);
+            [
+                a * self.last_realised[0] + (1.0 - a) * realised[0],
+                a * self.last_realised[1] + (1.0 - a) * realised[1],
+            ]
+        } else {
+            realised
+        };
+        self.last_realised = realised;
+        let realised = observed;
         match &mut self.observer {
             Observer::Die(d) => d.update(&self.m5, &self.h_gain, realised, self.y_corr),
             Observer::Eso(e) => e.update(&self.m5, self.y, realised),
@@ -651,6 +773,64 @@ mod tests {
             c.f_hat()
         );
         worst
+    }
+
+    /// Delay compensation: the step starts from the error between the virtual robot and the
+    /// robot `latency` ahead, under the command in flight with f_hat on its turn rate; checked
+    /// against a fine Euler integration of (2) and (1), not the exact arcs the code uses.
+    #[test]
+    fn delay_compensation_starts_from_the_pose_when_the_command_acts() {
+        let stepped = || {
+            let (mut c, _) = robot(Method::Adrfc, 1e6, [0.0; 3], 0.2);
+            c.begin_step(0, Stamp(0), [0.2, 2.3, 0.6]);
+            c.nash_round(1, &[]);
+            let out = c.finish_step(0.0);
+            (c, out.v, out.w)
+        };
+        let pose = [0.25, 2.32, 0.62];
+        // Latency 0 is the step without compensation.
+        let (mut a, _, _) = stepped();
+        let (mut b, _, _) = stepped();
+        assert_eq!(
+            a.begin_step_ahead(1, Stamp(0), pose, 0.0).0,
+            b.begin_step(1, Stamp(0), pose).0
+        );
+        let (mut c, v, w) = stepped();
+        assert!(v.abs() > 0.1, "a command in flight: v = {v}");
+        let f = c.f_hat();
+        let tau = 0.03;
+        let reference = c.reference_at(1);
+        let (y, plan) = c.begin_step_ahead(1, Stamp(0), pose, tau);
+        let euler = |mut p: [f64; 3], v: f64, w: f64| {
+            let n = 100_000;
+            let dt = tau / n as f64;
+            for _ in 0..n {
+                p = [
+                    p[0] + v * p[2].cos() * dt,
+                    p[1] + v * p[2].sin() * dt,
+                    p[2] + w * dt,
+                ];
+            }
+            p
+        };
+        let robot = euler(pose, v, w + f);
+        let vmr = euler(reference, c.model.v_v, c.model.w_v);
+        let want = tracking_error(vmr, robot);
+        // The observer keeps the measured error; the plan starts from phi_hat + lead, where
+        // the lead is how far the error moves until the command acts.
+        let plain = tracking_error(reference, pose);
+        assert_eq!(y, plain);
+        let (lead, _) = c.lead();
+        for i in 0..3 {
+            let moved = want[i] - plain[i];
+            assert!((lead[i] - moved).abs() < 1e-6, "{lead:?} against {moved}");
+        }
+        assert!(lead[0].abs() > 1e-3, "the error moves: {lead:?}");
+        let start = plan.phi_hat[0];
+        let phi_hat = c.phi_hat();
+        for i in 0..3 {
+            assert!((start[i] - phi_hat[i] - lead[i]).abs() < 1e-12);
+        }
     }
 
     /// IND methods plan on the nominal model: once the estimate has settled, the plan's second

@@ -184,6 +184,28 @@ pub struct OnlineParams {
     /// Stopping rule of the Nash iteration (Algorithm 1 step 6).
     #[serde(default)]
     pub nash_stop: NashStop,
+    /// Answer an IDMPC problem exactly without the conic solver where its minimiser is known in
+    /// closed form (the unconstrained, box or ellipsoid minimiser); false: Clarabel on every
+    /// solve.
+    #[serde(default = "yes")]
+    pub fast_path: bool,
+    /// Real time only (a named departure from the paper): each step starts from the pose the
+    /// robot is predicted to have when its command takes effect (the unicycle (2) from the
+    /// frame's capture, under the command in flight), against the virtual robot at that time.
+    #[serde(default = "yes")]
+    pub delay_compensation: bool,
+    /// What the delay compensation adds to the measured pose-to-command latency for the
+    /// command to reach the wheels (s): the bridge's loop picks a command up within one tick.
+    #[serde(default = "default_actuation_delay")]
+    pub actuation_delay: Num,
+    /// Real time only: a robot stops waiting for another Nash round once the round trip it
+    /// measured no longer fits before the step's deadline.
+    #[serde(default = "yes")]
+    pub adaptive_deadline: bool,
+}
+
+fn default_actuation_delay() -> Num {
+    Num(0.01)
 }
 
 /// When a robot stops the Nash iteration of a step.
@@ -213,6 +235,10 @@ impl Default for OnlineParams {
             eso_bandwidth: default_eso_bandwidth(),
             mpc_form: default_mpc_form(),
             nash_stop: NashStop::default(),
+            fast_path: true,
+            delay_compensation: true,
+            actuation_delay: default_actuation_delay(),
+            adaptive_deadline: true,
         }
     }
 }

@@ -88,7 +88,7 @@ impl Scenario {
 
     /// The scenario with one field set, as `fleet sweep --set` gives it: `path` is dotted
     /// (`online.eso_bandwidth`, `design.corrections.terminal_set_f_hat_margin`, `robots.2.
-    /// pinning`), `value` a number or an expression ("pi/4"). The result is validated; `origin`
+    /// pinning`), `value` `true`/`false`, a number or an expression ("pi/4"). The result is validated; `origin`
     /// names where the setting came from in messages.
     pub fn with_setting(
         &self,
@@ -126,7 +126,9 @@ impl Scenario {
             return Err(bad(path, "is a table or a list, not a value".into()));
         }
         let v = value.trim();
-        *at = if let Ok(i) = v.parse::<i64>() {
+        *at = if let Ok(b) = v.parse::<bool>() {
+            serde_json::json!(b)
+        } else if let Ok(i) = v.parse::<i64>() {
             serde_json::json!(i)
         } else if let Ok(x) = v.parse::<f64>() {
             serde_json::json!(x)
@@ -408,6 +410,13 @@ impl Scenario {
                 ),
             );
         }
+        let ad = self.online.actuation_delay.get();
+        if !(ad.is_finite() && (0.0..1.0).contains(&ad)) {
+            v.err(
+                "online.actuation_delay",
+                format!("{ad} is out of range [0, 1) s"),
+            );
+        }
         if self.experiment.methods.is_empty() {
             v.err("experiment.methods", "at least one method is required");
         }
@@ -431,7 +440,9 @@ impl Scenario {
                         format!(
                             "{hold} steps is shorter than the period of robot {}'s disturbance \
                              ({} steps); a run counts as converged only after E_f has stayed \
-                             below the threshold for at least the slowest period",
+                             below the threshold for at least the slowest period (the hold \
+                             covers each disturbance's period, not the joint period of all; \
+                             give their joint period to see every combination of phases)",
                             r.id,
                             period.ceil()
                         ),

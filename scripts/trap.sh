@@ -2,7 +2,7 @@
 # The fallback trap (README, "The fallback trap"): a trapped draw taken apart, the printed
 # scenario against the corrected one (docs/trap.svg), and the Monte Carlo of the printed
 # scenario with one suspect changed at a time (out/trap/variants.md). Needs the release build
-# (`cargo build --release --workspace`); about 15 minutes on two cores.
+# (`cargo build --release --workspace`); about 20 minutes on two cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 F=${FLEET:-target/release/fleet}
@@ -27,6 +27,11 @@ for v in printed box mu0 margin0 horizon16; do
     echo "trap.sh: the change for $v did not apply to $P" >&2
     exit 1
   fi
+done
+
+# The same draw with mu = 0 and with the margin at 0: does the base still cut the speed?
+for v in mu0 margin0; do
+  "$F" anatomy "$V/$v.toml" --draw 5 --seed 1 --out "$OUT/anatomy-$v"
 done
 
 converged() { # the share that converged of one method in a monte_carlo.md

@@ -1281,8 +1281,11 @@ fn anatomy(
                 &[(&a, most.robot, &s.name), (&b, most.robot, &t.name)],
                 until,
                 &format!(
-                    "{} on draw {:?}: {} against {}",
-                    a.method, draw, s.name, t.name
+                    "{} on {}: {} against {}",
+                    a.method,
+                    draw.map_or("the scenario's start".to_owned(), |d| format!("draw {d}")),
+                    s.name,
+                    t.name
                 ),
             )
         }

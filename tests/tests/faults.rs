@@ -89,13 +89,12 @@ fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_gathers() {
         &out,
         "[faults]\nseed = 11\n[[faults.links]]\nstream = \"plan\"\nloss = 0.1\ndelay = 0.02\n",
     );
-    // A round trip of plans takes 40 ms, most of a 50 ms step: waiting for them (the default
-    // deadline, 0.8 Ts) puts every command 40 ms after its frame, and the formation does not
-    // settle (see the README). With a deadline of 0.1 Ts each robot runs one Nash round with its
-    // neighbours' plans of the step before (the lockstep world's rule for a delay of one Ts) and
-    // its command goes out in time.
+    // A round trip of plans takes 40 ms, most of a 50 ms step. With the default deadline (0.8
+    // Ts) and the adaptive one (`[online] adaptive_deadline`), a robot stops waiting for a round
+    // whose measured round trip no longer fits, so its command still goes out early (README,
+    // "How much loss and delay the formation tolerates").
     let steps = 400;
-    let (ok, stderr) = fleet_up_status(&net, &scenario, &out, steps, &["--deadline", "0.1"]);
+    let (ok, stderr) = fleet_up_status(&net, &scenario, &out, steps, &[]);
     let (r, rec) = e2e_tests::load_run(&scenario, &out);
     assert!(e2e_tests::ran_to_the_end(ok, &stderr), "{stderr}");
     assert!(

@@ -145,6 +145,9 @@ struct Live<'a> {
     latency: Option<f64>,
     /// The time a Nash round takes, the neighbours' answer and a solve (s, a running average).
     round_time: Option<f64>,
+    /// The time the neighbours' warm starts take to arrive after this robot's (s, a running
+    /// average; real time, adaptive deadline).
+    warm_start_wait: Option<f64>,
     /// When the last pose of this robot arrived (None before the first).
     last_pose_at: Option<Instant>,
     /// The pose-timeout failsafe holds zero, and when it last sent it.
@@ -718,6 +721,7 @@ pub fn run(
         cmd_session: system_stamp().0,
         latency: None,
         round_time: None,
+        warm_start_wait: None,
         last_pose_at: None,
         failsafe: None,
         recent: VecDeque::new(),
@@ -834,12 +838,34 @@ pub fn run(
         live.put(Stream::Plan, &warm_start);
         let mut rounds: Vec<TraceRound> = Vec::new();
         let mut late: Vec<RobotId> = Vec::new();
+        let adaptive = cfg.clock == Clock::Realtime && s.online.adaptive_deadline;
+        let warm_started = Instant::now();
         'rounds: for q in 1..=q_max {
-            let ready = live.wait_until(deadline, |l| {
+            // Adaptive deadline, round 1: when the neighbours' warm starts would come after the
+            // deadline (the wait measured so far), round 1 runs at once with their plans of the
+            // step before (the lockstep rule for a delay of one Ts) instead of waiting for
+            // nothing. Each skip lowers the estimate by 5 %, so a link that recovers is tried
+            // again.
+            let mut until = deadline;
+            if let (true, 1, Some(est)) = (adaptive, q, live.warm_start_wait) {
+                if warm_started + Duration::from_secs_f64(est) > deadline {
+                    live.warm_start_wait = Some(0.95 * est);
+                    live.summary.rounds_cut += 1;
+                    until = Instant::now();
+                }
+            }
+            let ready = live.wait_until(until, |l| {
                 l.awaited()
                     .iter()
                     .all(|&j| l.book.input_for_round(j, k, q).is_some())
             });
+            if adaptive && q == 1 && until == deadline {
+                // As for the rounds below: a wait cut by the deadline counts twice.
+                let waited = warm_started.elapsed().as_secs_f64();
+                let wait = if ready { waited } else { 2.0 * waited };
+                live.warm_start_wait =
+                    Some(live.warm_start_wait.map_or(wait, |e| 0.8 * e + 0.2 * wait));
+            }
             let awaited = live.awaited();
             let mut inputs: Vec<Plan> = Vec::new();
             for &j in &live.neighbours {
@@ -877,11 +903,28 @@ pub fn run(
             if !ready {
                 break 'rounds;
             }
+            // Adaptive deadline (real time): a further round costs the neighbours' answer and a
+            // solve, the round time measured so far. When it would end after the deadline, this
+            // round is the last, before waiting for answers that could not be used. Each cut
+            // lowers the estimate by 5 %, so a link that recovers is tried again.
+            if let (true, Some(est)) = (adaptive, live.round_time) {
+                if published + Duration::from_secs_f64(est) > deadline {
+                    live.round_time = Some(0.95 * est);
+                    live.summary.rounds_cut += 1;
+                    break 'rounds;
+                }
+            }
             let ready = live.wait_until(deadline, |l| {
                 l.awaited()
                     .iter()
                     .all(|&j| l.book.for_decision(j, k, q).is_some())
             });
+            // The round's time: the solve and the wait for its answers. When they did not all
+            // come, the wait is only a lower bound of it; twice that is taken, so that the next
+            // steps cut instead of waiting until the deadline again (named choice).
+            let waited = published.elapsed().as_secs_f64();
+            let round = (published - t0).as_secs_f64() + if ready { waited } else { 2.0 * waited };
+            live.round_time = Some(live.round_time.map_or(round, |e| 0.8 * e + 0.2 * round));
             let awaited = live.awaited();
             let mut decision: Vec<Plan> = Vec::new();
             for &j in &live.neighbours {
@@ -894,17 +937,13 @@ pub fn run(
             if !ready || core.stops_after(q, r.change, &decision) {
                 break 'rounds;
             }
-            // A round costs the neighbours' answer (just measured) and a solve: when another
-            // one would end after the deadline, this one is the last (real time).
-            let round = (published - t0).as_secs_f64() + published.elapsed().as_secs_f64();
-            let est = live.round_time.map_or(round, |e| 0.8 * e + 0.2 * round);
-            live.round_time = Some(est);
-            if cfg.clock == Clock::Realtime
-                && s.online.adaptive_deadline
-                && Instant::now() + Duration::from_secs_f64(est) > deadline
-            {
-                live.summary.rounds_cut += 1;
-                break 'rounds;
+            // With the answers in, the next round would end after the deadline: this is the
+            // last one.
+            if let (true, Some(est)) = (adaptive, live.round_time) {
+                if Instant::now() + Duration::from_secs_f64(est) > deadline {
+                    live.summary.rounds_cut += 1;
+                    break 'rounds;
+                }
             }
         }
         late.sort();

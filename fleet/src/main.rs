@@ -2101,6 +2101,16 @@ fn bench_robust(
         std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
     let s = Scenario::from_file(file)?;
     let steps = steps.unwrap_or(u64::from(s.steps));
+    // A run converges only with the rule's hold left after its convergence step, so a shorter
+    // run could never count as converged.
+    let needed = 2 * u64::from(s.experiment.convergence_hold);
+    if steps < needed {
+        anyhow::bail!(
+            "--steps {steps} cannot show convergence: the rule needs E_f below the threshold for {} steps (experiment.convergence_hold of {}) after the convergence step; give at least {needed}",
+            s.experiment.convergence_hold,
+            file.display()
+        );
+    }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let d = design::run(&s).with_context(|| format!("design of {}", file.display()))?;
     if !d.all_certificates_pass() {

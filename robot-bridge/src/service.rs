@@ -674,7 +674,9 @@ fn drive(
     (wheels.0, wheels.1, down)
 }
 
-/// The disturbance f_d(k) of the simulated base's current step while its wheels turn.
+/// The disturbance f_d(k) of the simulated base's current step while its wheels turn. k is the
+/// step of the newest command, also over the part of the sample the previous command still
+/// drives: as in lockstep, f_d(k) acts over sample k, from frame k on, whichever command runs.
 fn sim_f_d(plant: &SimRobot, core: &BridgeCore, (v, w): (f64, f64)) -> f64 {
     match core.step() {
         Some(k) if v != 0.0 || w != 0.0 => plant.f_d(k),

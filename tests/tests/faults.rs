@@ -103,10 +103,19 @@ fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_gathers() {
         r.complete_steps
     );
     // 400 steps are shorter than the convergence rule's hold (600): the claim checked is the
-    // real-time test's, the formation gathers and is held (five runs on 2026-12-21 and
-    // 2026-12-22 stayed below the threshold from steps 108 to 114 to the end).
+    // real-time test's, the formation gathers and stays near it.
     let figures = e2e_tests::assert_gathers_and_holds(&r, &stderr);
     eprintln!("10 % plan loss, 20 ms delay: {figures}");
+    // The adaptive deadline acted: robot 2's controller cut rounds whose answers could not
+    // arrive before its deadline (its last status has the run's count).
+    let topic = format!("{}/robot/2/telemetry/status/controller", net.namespace);
+    let cut = rec
+        .topic(&topic)
+        .filter_map(|m| codec::decode::<interfaces::telemetry::Status>(&m.data).ok())
+        .filter_map(|st| st.counters.get("rounds_cut").copied())
+        .fold(0.0, f64::max);
+    assert!(cut > 0.0, "no Nash round was cut on {topic}");
+    eprintln!("rounds cut by robot 2's adaptive deadline: {cut}");
     // The injection acted where the plans arrive: each controller reports what it did to the
     // plans of its neighbours, by step.
     let ev = messages!(FaultEvent, &rec, 2, Stream::Fault);

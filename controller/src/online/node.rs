@@ -108,10 +108,9 @@ pub struct RobotController {
     /// Delay compensation: how far the error moves between the frame and the moment this
     /// step's command acts (zero without it); plans start from phi_hat + lead.
     lead: V3,
-    /// Delay compensation: the latency (s) the lead was predicted over, and the u_e the last
-    /// command realised (it drives the error until this step's command acts).
+    /// Delay compensation: the latency (s) the lead was predicted over (the last command
+    /// drives the error for that long into the sample).
     latency: f64,
-    last_realised: V2,
 }
 
 impl RobotController {
@@ -217,7 +216,6 @@ impl RobotController {
             last_command: (0.0, 0.0),
             lead: [0.0; 3],
             latency: 0.0,
-            last_realised: [0.0; 2],
         })
     }
 
@@ -675,7 +673,7 @@ impl RobotController {
         // the predicted one), and the observer told the u_e that command realises there.
         let theta_e = self.plan_start()[2];
         let act = inverse_map(u_e, v_v, w_v, theta_e, self.limits);
-        self.last_command = (act.v, act.w);
+        let (v0, w0) = std::mem::replace(&mut self.last_command, (act.v, act.w));
         let realised = realised_u_e(act.v, act.w, v_v, w_v, theta_e);
         // Delay compensation, the observer's side: between this frame and the next the error
         // is driven by the last command for the first `latency` seconds and by this one for
@@ -683,14 +681,15 @@ impl RobotController {
         // this command alone. A latency of a period or more is taken as one period.
         let observed = if self.latency > 0.0 {
             let a = (self.latency / self.ts).min(1.0);
+            // The last command's u_e at this step's heading error, as this one's.
+            let before = realised_u_e(v0, w0, v_v, w_v, theta_e);
             [
-                a * self.last_realised[0] + (1.0 - a) * realised[0],
-                a * self.last_realised[1] + (1.0 - a) * realised[1],
+                a * before[0] + (1.0 - a) * realised[0],
+                a * before[1] + (1.0 - a) * realised[1],
             ]
         } else {
             realised
         };
-        self.last_realised = realised;
         let realised = observed;
         match &mut self.observer {
             Observer::Die(d) => d.update(&self.m5, &self.h_gain, realised, self.y_corr),
@@ -788,13 +787,17 @@ mod tests {
             (c, out.v, out.w)
         };
         let pose = [0.25, 2.32, 0.62];
-        // Latency 0 is the step without compensation.
+        // Latency 0 is the step without compensation: with a command in flight, the lead is
+        // exactly zero (the prediction over no time moves nothing), so the plan starts from
+        // phi_hat itself.
         let (mut a, _, _) = stepped();
-        let (mut b, _, _) = stepped();
+        let (_, plan0) = a.begin_step_ahead(1, Stamp(0), pose, 0.0);
+        let (lead0, latency0) = a.lead();
         assert_eq!(
-            a.begin_step_ahead(1, Stamp(0), pose, 0.0).0,
-            b.begin_step(1, Stamp(0), pose).0
+            (lead0[0], lead0[1], lead0[2], latency0),
+            (0.0, 0.0, 0.0, 0.0)
         );
+        assert_eq!(plan0.phi_hat[0], a.phi_hat());
         let (mut c, v, w) = stepped();
         assert!(v.abs() > 0.1, "a command in flight: v = {v}");
         let f = c.f_hat();

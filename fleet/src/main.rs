@@ -2132,24 +2132,14 @@ fn bench_robust(
             if stop.load(Ordering::Relaxed) {
                 anyhow::bail!("interrupted");
             }
-            let cfg = fleet::up::UpConfig {
-                scenario_file: scenario.clone(),
-                design_file: design_file.clone(),
-                out: dir.join(format!("run{run}")),
-                clock: interfaces::clock::Clock::Realtime,
-                method: Method::Adrfc,
+            let cfg = fleet::up::UpConfig::bench(
+                scenario.clone(),
+                design_file.clone(),
+                dir.join(format!("run{run}")),
+                interfaces::clock::Clock::Realtime,
                 steps,
-                rrd: false,
-                rerun_spawn: false,
-                net: net.clone(),
-                go_timeout: std::time::Duration::from_secs(30),
-                cmd_timeout: 0.12,
-                deadline: 0.8,
-                bin_dir: fleet::up::bin_dir(),
-                rendered_camera: None,
-                manifest: None,
-                host: None,
-            };
+                net.clone(),
+            );
             let o = fleet::up::run(&cfg, &sd, Arc::clone(&stop))?;
             let rec = recorder::read::load(&o.recording)?;
             let r = fleet::report::of_recording(&sd, &rec);
@@ -2212,23 +2202,15 @@ fn bench_live(
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("installing signal handlers")?;
     }
-    let cfg = |clock: Clock, dir: &str| fleet::up::UpConfig {
-        scenario_file: file.to_path_buf(),
-        design_file: design_file.clone(),
-        out: out.join(dir),
-        clock,
-        method: Method::Adrfc,
-        steps,
-        rrd: false,
-        rerun_spawn: false,
-        net: net.clone(),
-        go_timeout: std::time::Duration::from_secs(30),
-        cmd_timeout: 0.12,
-        deadline: 0.8,
-        bin_dir: fleet::up::bin_dir(),
-        rendered_camera: None,
-        manifest: None,
-        host: None,
+    let cfg = |clock: Clock, dir: &str| {
+        fleet::up::UpConfig::bench(
+            file.to_path_buf(),
+            design_file.clone(),
+            out.join(dir),
+            clock,
+            steps,
+            net.clone(),
+        )
     };
     let mut failed = false;
     eprintln!("bench-live: real-time run, {steps} steps");

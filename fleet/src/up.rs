@@ -61,6 +61,38 @@ pub struct UpConfig {
     pub host: Option<String>,
 }
 
+impl UpConfig {
+    /// A benchmark's run on this machine: ADRFC, no Rerun file, the default go timeout,
+    /// command timeout and deadline, the binaries beside this one, no manifest.
+    pub fn bench(
+        scenario_file: PathBuf,
+        design_file: PathBuf,
+        out: PathBuf,
+        clock: Clock,
+        steps: u64,
+        net: NetArgs,
+    ) -> UpConfig {
+        UpConfig {
+            scenario_file,
+            design_file,
+            out,
+            clock,
+            method: Method::Adrfc,
+            steps,
+            rrd: false,
+            rerun_spawn: false,
+            net,
+            go_timeout: Duration::from_secs(30),
+            cmd_timeout: 0.12,
+            deadline: 0.8,
+            bin_dir: bin_dir(),
+            rendered_camera: None,
+            manifest: None,
+            host: None,
+        }
+    }
+}
+
 /// How a run ended.
 #[derive(Debug, Clone, Default)]
 pub struct UpOutcome {

@@ -116,6 +116,36 @@ pub struct Summary {
     pub crashed: Option<u64>,
 }
 
+/// Adaptive deadline: a running average of how long a wait takes (s), none before the first.
+#[derive(Debug, Default, Clone, Copy)]
+struct WaitEstimate(Option<f64>);
+
+impl WaitEstimate {
+    /// Whether a wait from `from` would end after `deadline` by the estimate.
+    fn ends_after(&self, from: Instant, deadline: Instant) -> bool {
+        self.0
+            .is_some_and(|e| from + Duration::from_secs_f64(e) > deadline)
+    }
+
+    /// Skips a wait from `from` that would end after `deadline`: each skip lowers the estimate
+    /// by 5 %, so a link that recovers is tried again.
+    fn skip(&mut self, from: Instant, deadline: Instant) -> bool {
+        let skip = self.ends_after(from, deadline);
+        if skip {
+            self.0 = self.0.map(|e| 0.95 * e);
+        }
+        skip
+    }
+
+    /// A wait of `waited` s after `work` s of work; `complete` when everything came. A wait the
+    /// deadline cut is only a lower bound of the time: twice it is taken, so that the next
+    /// steps skip instead of waiting until the deadline again (named choice).
+    fn record(&mut self, work: f64, waited: f64, complete: bool) {
+        let t = work + if complete { waited } else { 2.0 * waited };
+        self.0 = Some(self.0.map_or(t, |e| 0.8 * e + 0.2 * t));
+    }
+}
+
 /// The exit status of a controller stopped by an injected crash (EX_TEMPFAIL): `fleet up`
 /// restarts it when the crash has a `restart_after`.
 pub const CRASH_EXIT: u8 = 75;
@@ -143,11 +173,11 @@ struct Live<'a> {
     cmd_session: u64,
     /// The measured pose-to-command latency (s, a running average; real time).
     latency: Option<f64>,
-    /// The time a Nash round takes, the neighbours' answer and a solve (s, a running average).
-    round_time: Option<f64>,
-    /// The time the neighbours' warm starts take to arrive after this robot's (s, a running
-    /// average; real time, adaptive deadline).
-    warm_start_wait: Option<f64>,
+    /// The time a Nash round takes, the neighbours' answer and a solve.
+    round_time: WaitEstimate,
+    /// The time the neighbours' warm starts take to arrive after this robot's (real time,
+    /// adaptive deadline).
+    warm_start_wait: WaitEstimate,
     /// When the last pose of this robot arrived (None before the first).
     last_pose_at: Option<Instant>,
     /// The pose-timeout failsafe holds zero, and when it last sent it.
@@ -720,8 +750,8 @@ pub fn run(
         started: Instant::now(),
         cmd_session: system_stamp().0,
         latency: None,
-        round_time: None,
-        warm_start_wait: None,
+        round_time: WaitEstimate::default(),
+        warm_start_wait: WaitEstimate::default(),
         last_pose_at: None,
         failsafe: None,
         recent: VecDeque::new(),
@@ -844,15 +874,11 @@ pub fn run(
             // Adaptive deadline, round 1: when the neighbours' warm starts would come after the
             // deadline (the wait measured so far), round 1 runs at once with their plans of the
             // step before (the lockstep rule for a delay of one Ts) instead of waiting for
-            // nothing. Each skip lowers the estimate by 5 %, so a link that recovers is tried
-            // again.
+            // nothing.
             let mut until = deadline;
-            if let (true, 1, Some(est)) = (adaptive, q, live.warm_start_wait) {
-                if warm_started + Duration::from_secs_f64(est) > deadline {
-                    live.warm_start_wait = Some(0.95 * est);
-                    live.summary.rounds_cut += 1;
-                    until = Instant::now();
-                }
+            if adaptive && q == 1 && live.warm_start_wait.skip(warm_started, deadline) {
+                live.summary.rounds_cut += 1;
+                until = Instant::now();
             }
             let ready = live.wait_until(until, |l| {
                 l.awaited()
@@ -860,11 +886,8 @@ pub fn run(
                     .all(|&j| l.book.input_for_round(j, k, q).is_some())
             });
             if adaptive && q == 1 && until == deadline {
-                // As for the rounds below: a wait cut by the deadline counts twice.
                 let waited = warm_started.elapsed().as_secs_f64();
-                let wait = if ready { waited } else { 2.0 * waited };
-                live.warm_start_wait =
-                    Some(live.warm_start_wait.map_or(wait, |e| 0.8 * e + 0.2 * wait));
+                live.warm_start_wait.record(0.0, waited, ready);
             }
             let awaited = live.awaited();
             let mut inputs: Vec<Plan> = Vec::new();
@@ -905,26 +928,20 @@ pub fn run(
             }
             // Adaptive deadline (real time): a further round costs the neighbours' answer and a
             // solve, the round time measured so far. When it would end after the deadline, this
-            // round is the last, before waiting for answers that could not be used. Each cut
-            // lowers the estimate by 5 %, so a link that recovers is tried again.
-            if let (true, Some(est)) = (adaptive, live.round_time) {
-                if published + Duration::from_secs_f64(est) > deadline {
-                    live.round_time = Some(0.95 * est);
-                    live.summary.rounds_cut += 1;
-                    break 'rounds;
-                }
+            // round is the last, before waiting for answers that could not be used.
+            if adaptive && live.round_time.skip(published, deadline) {
+                live.summary.rounds_cut += 1;
+                break 'rounds;
             }
             let ready = live.wait_until(deadline, |l| {
                 l.awaited()
                     .iter()
                     .all(|&j| l.book.for_decision(j, k, q).is_some())
             });
-            // The round's time: the solve and the wait for its answers. When they did not all
-            // come, the wait is only a lower bound of it; twice that is taken, so that the next
-            // steps cut instead of waiting until the deadline again (named choice).
+            // The round's time: the solve and the wait for its answers.
             let waited = published.elapsed().as_secs_f64();
-            let round = (published - t0).as_secs_f64() + if ready { waited } else { 2.0 * waited };
-            live.round_time = Some(live.round_time.map_or(round, |e| 0.8 * e + 0.2 * round));
+            live.round_time
+                .record((published - t0).as_secs_f64(), waited, ready);
             let awaited = live.awaited();
             let mut decision: Vec<Plan> = Vec::new();
             for &j in &live.neighbours {
@@ -939,11 +956,9 @@ pub fn run(
             }
             // With the answers in, the next round would end after the deadline: this is the
             // last one.
-            if let (true, Some(est)) = (adaptive, live.round_time) {
-                if Instant::now() + Duration::from_secs_f64(est) > deadline {
-                    live.summary.rounds_cut += 1;
-                    break 'rounds;
-                }
+            if adaptive && live.round_time.ends_after(Instant::now(), deadline) {
+                live.summary.rounds_cut += 1;
+                break 'rounds;
             }
         }
         late.sort();
@@ -1051,4 +1066,34 @@ pub fn run(
     let _ = token.undeclare().wait();
     let _ = session.close().wait();
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The adaptive deadline's estimate, by hand: no skip before a first wait, a cut wait counts
+    /// twice, a skip lowers the estimate by 5 % until a wait fits again.
+    #[test]
+    fn wait_estimate_by_hand() {
+        let t0 = Instant::now();
+        let deadline = t0 + Duration::from_millis(40);
+        let mut w = WaitEstimate::default();
+        assert!(!w.skip(t0, deadline));
+        // A wait of 25 ms cut by the deadline after 1 ms of work: 1 + 2 * 25 = 51 ms.
+        w.record(0.001, 0.025, false);
+        assert!((w.0.unwrap() - 0.051).abs() < 1e-12);
+        assert!(w.ends_after(t0, deadline));
+        let mut skips = 0;
+        while w.skip(t0, deadline) {
+            skips += 1;
+        }
+        // 0.051 * 0.95^n <= 0.040 first at n = 5.
+        assert_eq!(skips, 5);
+        assert!(w.0.unwrap() <= 0.040);
+        // A complete wait of 10 ms pulls the average towards it.
+        let before = w.0.unwrap();
+        w.record(0.0, 0.010, true);
+        assert!((w.0.unwrap() - (0.8 * before + 0.2 * 0.010)).abs() < 1e-12);
+    }
 }

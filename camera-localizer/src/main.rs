@@ -12,7 +12,7 @@ use interfaces::clock::Clock;
 use interfaces::codec;
 use interfaces::config::Scenario;
 use interfaces::keys::Stream;
-use interfaces::msg::{CameraEvent, CameraImage, FaultEvent, Pose};
+use interfaces::msg::{CameraEvent, CameraImage, FaultEvent, Pose, PoseFrame};
 use interfaces::telemetry::{counters, ComponentState, Sequences, Telemetry};
 use interfaces::{Component, RobotId, Stamp};
 use std::collections::{BTreeMap, VecDeque};
@@ -395,6 +395,12 @@ fn rendered_camera(file: &std::path::Path, s: &Scenario) -> anyhow::Result<Rende
     Ok(cam)
 }
 
+/// What the real-time camera holds back for its latency.
+enum Out {
+    Pose(Pose),
+    Frame(PoseFrame),
+}
+
 fn sim(
     s: &Scenario,
     clock: Clock,
@@ -479,6 +485,26 @@ fn sim(
         if let Ok(b) = codec::encode(&p) {
             send(keys.robot(p.robot, Stream::Pose), b);
         }
+    };
+    // Every robot's pose of a frame in one message, for the controllers' safety filters (sent
+    // only when they filter: nobody else needs it).
+    let filtering = s.safety.filter;
+    let frame_key = keys.robot(RobotId(0), Stream::Poses);
+    let publish_frame = |f: &PoseFrame| {
+        if let Ok(b) = codec::encode(f) {
+            send(frame_key.clone(), b);
+        }
+    };
+    let frame_of = |k: u64, stamp: Stamp, poses: &[Pose]| {
+        let header = interfaces::Header {
+            stamp,
+            seq: k,
+            sender: interfaces::Sender {
+                system: 0,
+                component: Component::CameraLocalizer,
+            },
+        };
+        PoseFrame::of(header, k, poses)
     };
     // The dropout bursts of [faults], announced where they act.
     let fault_events = |k: u64, stamp: Stamp| {
@@ -583,7 +609,7 @@ fn sim(
     );
     let mut k = 0u64;
     let mut t0: Option<Instant> = None;
-    let mut delayed: VecDeque<(Instant, Pose)> = VecDeque::new();
+    let mut delayed: VecDeque<(Instant, Out)> = VecDeque::new();
     let mut waiting_since: Option<Instant> = None;
     let mut told = false;
     let latency = Duration::from_secs_f64(eye.latency());
@@ -650,8 +676,10 @@ fn sim(
             absorb(i, &mut truths, &mut started, &mut present, &mut guard);
         }
         while delayed.front().is_some_and(|(t, _)| *t <= Instant::now()) {
-            if let Some((_, p)) = delayed.pop_front() {
-                publish(&p);
+            match delayed.pop_front() {
+                Some((_, Out::Pose(p))) => publish(&p),
+                Some((_, Out::Frame(f))) => publish_frame(&f),
+                None => {}
             }
         }
         // Frame 0 waits for every component it publishes to (--wait-for).
@@ -690,6 +718,9 @@ fn sim(
                 for p in &seen.poses {
                     detections += 1;
                     publish(p);
+                }
+                if filtering {
+                    publish_frame(&frame_of(k, stamp, &seen.poses));
                 }
                 dropouts += seen.lost;
                 publish_extras(&seen);
@@ -732,7 +763,15 @@ fn sim(
                     if latency.is_zero() {
                         publish(p);
                     } else {
-                        delayed.push_back((Instant::now() + latency, p.clone()));
+                        delayed.push_back((Instant::now() + latency, Out::Pose(p.clone())));
+                    }
+                }
+                if filtering {
+                    let f = frame_of(k, stamp, &seen.poses);
+                    if latency.is_zero() {
+                        publish_frame(&f);
+                    } else {
+                        delayed.push_back((Instant::now() + latency, Out::Frame(f)));
                     }
                 }
                 dropouts += seen.lost;

@@ -14,8 +14,8 @@ use interfaces::config::{FaultStream, Method, Scenario};
 use interfaces::faults::{Delivery, Injector, MessageId};
 use interfaces::keys::{Keys, Stream};
 use interfaces::msg::{
-    Command, ControllerEvent, ControllerEventKind, FaultEvent, FaultKind, HasHeader, Plan, Pose,
-    StepTrace, TraceRound,
+    Command, ControllerEvent, ControllerEventKind, FaultEvent, FaultKind, FramePose, HasHeader,
+    Plan, Pose, PoseFrame, SafetyAction, StepTrace, TraceRound,
 };
 use interfaces::net::NetSettings;
 use interfaces::telemetry::{counters, ComponentState, Telemetry};
@@ -84,7 +84,12 @@ enum Input {
     /// A plan, and the robot whose key it came on.
     Plan(RobotId, Vec<u8>),
     Alive(String, bool),
+    /// The camera's frame of every robot's pose (safety filter).
+    Frame(Vec<u8>),
 }
+
+/// Frames of poses kept for the safety filter (the newest).
+const FRAMES_KEPT: usize = 8;
 
 /// The largest jump in frame number a pose may make (10^6 frames: 14 hours at 20 Hz).
 const MAX_FRAME_JUMP: u64 = 1_000_000;
@@ -114,6 +119,12 @@ pub struct Summary {
     /// The step of an injected crash (`[faults] crashes`): the service stopped there as if
     /// killed, without a goodbye.
     pub crashed: Option<u64>,
+    /// Steps whose command the safety filter changed.
+    pub filter_adjusted: u64,
+    /// Steps at which the safety filter stopped the robot (no safe command).
+    pub filter_stops: u64,
+    /// Steps that ran with the safety filter but no frame of poses yet (real time).
+    pub frameless_steps: u64,
 }
 
 /// Adaptive deadline: a running average of how long a wait takes (s), none before the first.
@@ -162,6 +173,8 @@ struct Live<'a> {
     /// Every liveliness token present.
     present: BTreeSet<String>,
     poses: VecDeque<Pose>,
+    /// The camera's newest frames of every robot's pose, by frame (safety filter).
+    frames: BTreeMap<u64, Vec<FramePose>>,
     last_frame: Option<u64>,
     session: &'a zenoh::Session,
     summary: Summary,
@@ -383,6 +396,8 @@ impl Live<'_> {
                     ("undecodable", s.undecodable as f64),
                     ("mismatched", s.mismatched as f64),
                     ("rounds_cut", s.rounds_cut as f64),
+                    ("filter_adjusted", s.filter_adjusted as f64),
+                    ("filter_stops", s.filter_stops as f64),
                     ("latency_ms", latency_ms),
                 ])
             });
@@ -518,6 +533,17 @@ impl Live<'_> {
                         }
                     } else {
                         self.take_pose(p);
+                    }
+                }
+                Ok(_) => self.summary.mismatched += 1,
+                Err(_) => self.summary.undecodable += 1,
+            },
+            // A frame counts only from the camera (its key is the camera's alone).
+            Input::Frame(bytes) => match codec::decode::<PoseFrame>(&bytes) {
+                Ok(f) if Some(f.header.sender) == Stream::Poses.sender_of(RobotId(0)) => {
+                    self.frames.insert(f.frame, f.poses);
+                    while self.frames.len() > FRAMES_KEPT {
+                        self.frames.pop_first();
                     }
                 }
                 Ok(_) => self.summary.mismatched += 1,
@@ -696,6 +722,21 @@ pub fn run(
         })
         .wait()
         .map_err(z)?;
+    // The safety filter needs the robots around, from the camera's frames.
+    let tx_frame = tx.clone();
+    let _frame_sub = if core.has_safety_filter() {
+        Some(
+            session
+                .declare_subscriber(cfg.keys.robot(RobotId(0), Stream::Poses))
+                .callback(move |sample| {
+                    let _ = tx_frame.send(Input::Frame(sample.payload().to_bytes().into_owned()));
+                })
+                .wait()
+                .map_err(z)?,
+        )
+    } else {
+        None
+    };
     let mut plan_subs = Vec::new();
     for &j in &neighbours {
         let tx_plan = tx.clone();
@@ -736,6 +777,7 @@ pub fn run(
         alive: BTreeMap::new(),
         present: BTreeSet::new(),
         poses: VecDeque::new(),
+        frames: BTreeMap::new(),
         last_frame: None,
         session: &session,
         summary: Summary::default(),
@@ -796,6 +838,7 @@ pub fn run(
     );
 
     let mut first_frame: Option<u64> = None;
+    let mut safety_stopped = false;
     while let Some(pose) = live.next_pose() {
         let k = pose.frame;
         // Time in the core's Nash rounds (the solves), waits for neighbours excluded.
@@ -984,7 +1027,58 @@ pub fn run(
         }
         let done = core.final_plan();
         live.put(Stream::Plan, &done);
-        let out = core.finish_step(solve_time);
+        // The safety filter's frame: with the stepped clock this frame's (the camera sends it
+        // with the poses, so it is waited for, as lockstep has it); in real time the newest.
+        let frame = if core.has_safety_filter() {
+            if cfg.clock == Clock::Stepped {
+                let far = Instant::now() + Duration::from_secs(3600);
+                if !live.wait_until(far, |l| l.frames.contains_key(&k)) {
+                    break;
+                }
+            }
+            let f = match cfg.clock {
+                Clock::Stepped => live.frames.get(&k),
+                Clock::Realtime => live.frames.values().next_back(),
+            };
+            if f.is_none() {
+                live.summary.frameless_steps += 1;
+            }
+            f.cloned()
+        } else {
+            None
+        };
+        let out = core.finish_step_among(solve_time, frame.as_deref().map(|f| (measured, f)));
+        if let Some(f) = &out.safety {
+            let nearest = f.nearest.map_or("no robot".to_owned(), |(j, sep)| {
+                format!("robot {j} nearest, bodies {sep:.3} m apart")
+            });
+            match f.action {
+                SafetyAction::Adjusted => live.summary.filter_adjusted += 1,
+                SafetyAction::Stopped => live.summary.filter_stops += 1,
+                _ => {}
+            }
+            let stopped = f.action == SafetyAction::Stopped;
+            if stopped != safety_stopped {
+                safety_stopped = stopped;
+                let (kind, what) = if stopped {
+                    (
+                        ControllerEventKind::SafetyStop,
+                        "no command keeps every barrier condition: stopping",
+                    )
+                } else {
+                    (
+                        ControllerEventKind::SafetyResumed,
+                        "a command keeps every barrier condition again",
+                    )
+                };
+                let ids: Vec<u16> = f.around.iter().map(|p| p.robot.0).collect();
+                live.event(
+                    kind,
+                    f.nearest.map(|n| n.0),
+                    format!("step {k}: {what} (robots around: {ids:?}; {nearest})"),
+                );
+            }
+        }
         let cmd_header = live.header(stamp);
         let cmd = Command {
             header: cmd_header,
@@ -1026,6 +1120,11 @@ pub fn run(
             w: out.w,
             u_e: out.u_e,
             state: out.state.clone(),
+            around: out
+                .safety
+                .as_ref()
+                .map(|f| f.around.clone())
+                .unwrap_or_default(),
         };
         live.put(Stream::Trace, &trace);
         live.summary.steps += 1;

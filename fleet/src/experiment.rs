@@ -113,7 +113,7 @@ pub fn table(r: &Results) -> String {
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "{:<6} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>6} {:>6}",
+        "{:<6} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>6} {:>6} {:>8} {:>7} {:>7}",
         "method",
         "conv.",
         "trans.",
@@ -125,13 +125,16 @@ pub fn table(r: &Results) -> String {
         "mean ms",
         "max ms",
         "nash",
-        "fallb."
+        "fallb.",
+        "min sep",
+        "contact",
+        "filter"
     );
     for name in &r.order {
         let m = &r.methods[name].metrics;
         let _ = writeln!(
             o,
-            "{:<6} {:>9} {:>9.4} {:>9} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>8.3} {:>8.3} {:>6.2} {:>6}",
+            "{:<6} {:>9} {:>9.4} {:>9} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>8.3} {:>8.3} {:>6.2} {:>6} {:>8} {:>7} {:>7}",
             name,
             conv_text(m.convergence_step),
             m.transient_peak,
@@ -143,15 +146,20 @@ pub fn table(r: &Results) -> String {
             m.mean_step_ms,
             m.max_step_ms,
             m.mean_nash_rounds,
-            m.fallbacks
+            m.fallbacks,
+            opt_text(m.min_separation, 3),
+            m.contact_robot_steps,
+            m.filter_adjusted + m.filter_stops
         );
     }
     let _ = writeln!(
         o,
         "conv.: the step from which E_f stays below {} to the end, with at least {} steps left (else\n\
          not conv.); trans./steady: max E_f before/after it; max e_f: max |f_d - f_hat|, late e_f:\n\
-         the same over the last quarter; ms: per robot and step.",
-        r.rule.threshold, r.rule.hold
+         the same over the last quarter; ms: per robot and step; min sep: the smallest distance\n\
+         between two bodies (radius {} m; negative: overlap), contact: robot-steps in contact,\n\
+         filter: robot-steps whose command the safety filter changed or stopped.",
+        r.rule.threshold, r.rule.hold, r.rule.body_radius
     );
     o
 }

@@ -11,7 +11,7 @@
 
 use crate::world::Series;
 use interfaces::config::Scenario;
-use interfaces::msg::ControlMode;
+use interfaces::msg::{ControlMode, SafetyAction};
 use serde::Serialize;
 
 /// The convergence rule's parameters.
@@ -21,6 +21,8 @@ pub struct Rule {
     pub threshold: f64,
     /// Steps that must remain below it after the convergence step.
     pub hold: u32,
+    /// The robots' body radius (m), for the separation figures.
+    pub body_radius: f64,
 }
 
 impl Rule {
@@ -28,6 +30,7 @@ impl Rule {
         Rule {
             threshold: s.experiment.convergence_threshold.get(),
             hold: s.experiment.convergence_hold,
+            body_radius: s.robot_body.radius.get(),
         }
     }
 }
@@ -63,6 +66,17 @@ pub struct Metrics {
     pub fallbacks: u64,
     /// Steps at which a robot used the terminal controller (15), summed over robots.
     pub terminal_steps: u64,
+    /// The smallest separation (centre distance minus two radii, m) between two robots over
+    /// the run, from the poses of every step (None with one robot); negative: a contact.
+    pub min_separation: Option<f64>,
+    /// Where it was: (step index, robot id, robot id).
+    pub closest: Option<(usize, u16, u16)>,
+    /// Robot-steps in contact: summed over steps, the robots whose body overlaps another's.
+    pub contact_robot_steps: u64,
+    /// Robot-steps whose command the safety filter changed.
+    pub filter_adjusted: u64,
+    /// Robot-steps at which the safety filter stopped the robot (no safe command).
+    pub filter_stops: u64,
 }
 
 /// Computes the metrics under the convergence rule.
@@ -116,6 +130,16 @@ pub fn compute(series: &Series, rule: Rule) -> Metrics {
         count += n;
     }
     let c = count.max(1) as f64;
+    let xs: Vec<&[f64]> = series.robots.iter().map(|r| r.x.as_slice()).collect();
+    let ys: Vec<&[f64]> = series.robots.iter().map(|r| r.y.as_slice()).collect();
+    let sep = interfaces::body::of_series(&xs, &ys, rule.body_radius);
+    let count_safety = |a: SafetyAction| {
+        series
+            .robots
+            .iter()
+            .map(|r| r.safety.iter().filter(|x| **x == a).count() as u64)
+            .sum()
+    };
     Metrics {
         converged: convergence_step.is_some(),
         convergence_step,
@@ -132,6 +156,13 @@ pub fn compute(series: &Series, rule: Rule) -> Metrics {
         mean_nash_rounds: rounds / c,
         fallbacks,
         terminal_steps: terminal,
+        min_separation: sep.min,
+        closest: sep
+            .at
+            .map(|(k, a, b)| (k, series.robots[a].id, series.robots[b].id)),
+        contact_robot_steps: sep.contact_robot_steps,
+        filter_adjusted: count_safety(SafetyAction::Adjusted),
+        filter_stops: count_safety(SafetyAction::Stopped),
     }
 }
 
@@ -150,6 +181,7 @@ mod tests {
         Rule {
             threshold: 0.05,
             hold,
+            body_radius: 0.177,
         }
     }
 

@@ -172,6 +172,7 @@ pub fn from_messages<'a>(
             rs.step_ms.push(st.solve_time * 1e3);
             rs.late_plans.push(t.late.len() as u32);
             rs.stepped.push(true);
+            rs.safety.push(st.safety);
         }
         e_f.push(formation_error(&topology, &thetas));
     }

@@ -93,7 +93,10 @@ pub fn replay_step(c: &mut RobotController, t: &StepTrace) -> StepTrace {
         .collect();
     let done = c.final_plan();
     // The solve time is a measurement of the recording run, not an output of the controller.
-    let out = c.finish_step(t.state.solve_time);
+    let around = c
+        .has_safety_filter()
+        .then_some((t.pose, t.around.as_slice()));
+    let out = c.finish_step_among(t.state.solve_time, around);
     StepTrace {
         header: out.state.header,
         robot: t.robot,
@@ -112,6 +115,7 @@ pub fn replay_step(c: &mut RobotController, t: &StepTrace) -> StepTrace {
         w: out.w,
         u_e: out.u_e,
         state: out.state,
+        around: out.safety.map(|f| f.around).unwrap_or_default(),
     }
 }
 

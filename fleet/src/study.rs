@@ -27,6 +27,12 @@ pub struct RunSummary {
     pub rms_heading_error: f64,
     pub mean_nash_rounds: f64,
     pub fallbacks: u64,
+    /// The smallest separation of two bodies over the run (m; negative: overlap).
+    pub min_separation: Option<f64>,
+    /// Robot-steps in contact.
+    pub contact_robot_steps: u64,
+    /// Robot-steps whose command the safety filter changed or stopped.
+    pub filter_steps: u64,
 }
 
 impl RunSummary {
@@ -41,6 +47,9 @@ impl RunSummary {
             rms_heading_error: m.rms_heading_error,
             mean_nash_rounds: m.mean_nash_rounds,
             fallbacks: m.fallbacks,
+            min_separation: m.min_separation,
+            contact_robot_steps: m.contact_robot_steps,
+            filter_steps: m.filter_adjusted + m.filter_stops,
         }
     }
 }
@@ -258,7 +267,7 @@ pub struct MetricDef {
     pub digits: usize,
 }
 
-pub const METRICS: [MetricDef; 6] = [
+pub const METRICS: [MetricDef; 8] = [
     MetricDef {
         name: "convergence step",
         file: "convergence_step",
@@ -300,6 +309,20 @@ pub const METRICS: [MetricDef; 6] = [
         unit: "rounds",
         get: |r| Some(r.mean_nash_rounds),
         digits: 2,
+    },
+    MetricDef {
+        name: "min separation of two bodies",
+        file: "min_separation",
+        unit: "m",
+        get: |r| r.min_separation,
+        digits: 3,
+    },
+    MetricDef {
+        name: "robot-steps in contact",
+        file: "contacts",
+        unit: "robot-steps",
+        get: |r| Some(r.contact_robot_steps as f64),
+        digits: 0,
     },
 ];
 
@@ -461,16 +484,37 @@ impl Rng {
 }
 
 /// Draw `i` of the study: the scenario with its robots' start offsets (and disturbances)
-/// replaced by draws from `ranges`, from the generator seeded by (seed, i).
+/// replaced by draws from `ranges`, from the generator seeded by (seed, i). A robot's offset is
+/// drawn again (up to [`REDRAWS`] times) while its body would start overlapping an earlier
+/// robot's: no draw starts with bodies inside each other.
 pub fn draw(s: &Scenario, ranges: &Ranges, seed: u64, i: u64) -> Scenario {
     let mut rng = Rng::new(seed, i);
     let mut t = s.clone();
+    let reach = 2.0 * s.robot_body.radius.get();
+    let mut starts: Vec<[f64; 2]> = Vec::new();
     for r in &mut t.robots {
-        r.start_offset = [
-            Num(rng.sym(ranges.position)),
-            Num(rng.sym(ranges.position)),
-            Num(rng.sym(ranges.heading)),
-        ];
+        let at = r.vmr_start.map(Num::get);
+        for _ in 0..REDRAWS {
+            r.start_offset = [
+                Num(rng.sym(ranges.position)),
+                Num(rng.sym(ranges.position)),
+                Num(rng.sym(ranges.heading)),
+            ];
+            let p = [
+                at[0] + r.start_offset[0].get(),
+                at[1] + r.start_offset[1].get(),
+            ];
+            if starts
+                .iter()
+                .all(|q| (p[0] - q[0]).hypot(p[1] - q[1]) >= reach)
+            {
+                break;
+            }
+        }
+        starts.push([
+            at[0] + r.start_offset[0].get(),
+            at[1] + r.start_offset[1].get(),
+        ]);
         if ranges.vary_disturbances {
             let scale = 1.0 + rng.sym(ranges.amplitude);
             let turn = 2.0 * std::f64::consts::PI * rng.unit();
@@ -491,6 +535,9 @@ pub fn draw(s: &Scenario, ranges: &Ranges, seed: u64, i: u64) -> Scenario {
     }
     t
 }
+
+/// How often a Monte Carlo draw tries again for a start that does not overlap.
+pub const REDRAWS: usize = 100;
 
 /// One draw: its start offsets and every method's run.
 #[derive(Debug, Clone, Serialize)]
@@ -596,6 +643,15 @@ pub struct MethodStats {
     pub transient_peak: Option<Quartiles>,
     pub steady_state_peak: Option<Quartiles>,
     pub rms_position_error: Option<Quartiles>,
+    /// Draws in which two bodies touched at some step.
+    pub draws_with_contact: u64,
+    /// Robot-steps in contact, over all draws.
+    pub contact_robot_steps: u64,
+    pub min_separation: Option<Quartiles>,
+    /// The smallest separation of any draw (m).
+    pub worst_separation: Option<f64>,
+    /// Robot-steps whose command the safety filter changed or stopped, over all draws.
+    pub filter_steps: u64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -685,6 +741,14 @@ pub fn monte_carlo(
                 transient_peak: col(&|r| Some(r.transient_peak)),
                 steady_state_peak: col(&|r| r.steady_state_peak),
                 rms_position_error: col(&|r| Some(r.rms_position_error)),
+                draws_with_contact: rs.iter().filter(|r| r.contact_robot_steps > 0).count() as u64,
+                contact_robot_steps: rs.iter().map(|r| r.contact_robot_steps).sum(),
+                min_separation: col(&|r| r.min_separation),
+                worst_separation: rs
+                    .iter()
+                    .filter_map(|r| r.min_separation)
+                    .min_by(f64::total_cmp),
+                filter_steps: rs.iter().map(|r| r.filter_steps).sum(),
             }
         })
         .collect();
@@ -782,6 +846,31 @@ pub fn monte_carlo_table(r: &MonteCarloResults) -> String {
             q_text(&st.transient_peak, 3),
             q_text(&st.steady_state_peak, 4),
             q_text(&st.rms_position_error, 4)
+        );
+    }
+    let _ = writeln!(
+        o,
+        "\nBodies (radius {} m): separation = centre distance minus two radii; a contact is a \
+         robot-step whose body overlaps another's.\n",
+        r.rule.body_radius
+    );
+    let _ = writeln!(
+        o,
+        "| method | draws with a contact | robot-steps in contact | min separation (m) | worst (m) | filter steps |"
+    );
+    let _ = writeln!(o, "|---|---|---|---|---|---|");
+    for st in &r.stats {
+        let _ = writeln!(
+            o,
+            "| {} | {} of {} | {} | {} | {} | {} |",
+            st.method,
+            st.draws_with_contact,
+            r.draws.len(),
+            st.contact_robot_steps,
+            q_text(&st.min_separation, 3),
+            st.worst_separation
+                .map_or("-".into(), |x| format!("{x:.3}")),
+            st.filter_steps
         );
     }
     let _ = writeln!(

@@ -193,6 +193,13 @@ fn steady(r: &CaseResult) -> String {
     }
 }
 
+/// The smallest separation of two bodies in a case (a contact is negative).
+fn sep(c: &CaseResult) -> String {
+    c.metrics
+        .min_separation
+        .map_or("-".into(), |x| format!("{x:.3}"))
+}
+
 /// The tables as Markdown: per method, plan loss down, delay across; then pose loss.
 pub fn table(r: &SweepResults) -> String {
     let mut o = String::new();
@@ -205,7 +212,7 @@ pub fn table(r: &SweepResults) -> String {
     let _ = writeln!(
         o,
         "Scenario `{}`, {} steps, fault seed {}. Each cell: convergence step / steady peak of E_f / \
-         fallbacks / late plans. Converged: E_f stays below {} from that step to the end, and at \
+         fallbacks / late plans / min separation of two bodies (m). Converged: E_f stays below {} from that step to the end, and at \
          least {} steps remain; a run that does not shows `not converged` and, in brackets, the \
          largest E_f of its last quarter.\n",
         r.scenario, r.steps, r.seed, r.rule.threshold, r.rule.hold
@@ -247,11 +254,12 @@ pub fn table(r: &SweepResults) -> String {
                             })
                             .map_or("-".into(), |c| {
                                 format!(
-                                    "{} / {} / {} / {}",
+                                    "{} / {} / {} / {} / {}",
                                     conv(c),
                                     steady(c),
                                     c.metrics.fallbacks,
-                                    c.late_plans
+                                    c.late_plans,
+                                    sep(c)
                                 )
                             })
                     })
@@ -269,20 +277,21 @@ pub fn table(r: &SweepResults) -> String {
             let _ = writeln!(o, "**{m}, camera dropout (pose loss)**\n");
             let _ = writeln!(
                 o,
-                "| pose loss | convergence | steady peak | fallbacks | missed steps | late plans |"
+                "| pose loss | convergence | steady peak | fallbacks | missed steps | late plans | min separation (m) |"
             );
-            let _ = writeln!(o, "|---|---|---|---|---|---|");
+            let _ = writeln!(o, "|---|---|---|---|---|---|---|");
             for c in pose {
                 if let Case::Pose { loss } = c.case {
                     let _ = writeln!(
                         o,
-                        "| {:.0} % | {} | {} | {} | {} | {} |",
+                        "| {:.0} % | {} | {} | {} | {} | {} | {} |",
                         loss * 100.0,
                         conv(c),
                         steady(c),
                         c.metrics.fallbacks,
                         c.missed_steps,
-                        c.late_plans
+                        c.late_plans,
+                        sep(c)
                     );
                 }
             }

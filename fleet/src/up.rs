@@ -11,7 +11,7 @@ use interfaces::keys::Stream;
 use interfaces::manifest::{CameraSource, ComponentSpec, Manifest};
 use interfaces::msg::{
     BridgeEvent, BridgeEventKind, Command, ControlMode, ControllerEvent, ControllerEventKind,
-    ControllerState, Pose,
+    ControllerState, Pose, SafetyAction,
 };
 use interfaces::Component;
 use nix::sys::signal::{kill, Signal};
@@ -435,6 +435,8 @@ struct RobotView {
     last_trace_step: Option<u64>,
     watchdog_stops: u64,
     lost_neighbours: BTreeSet<u16>,
+    /// Steps whose command the safety filter changed or stopped.
+    filtered: u64,
 }
 
 /// Stops a component with SIGINT and waits for it (SIGKILL after `grace`).
@@ -602,16 +604,19 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         cfg.out.join("logs").display()
     );
     let mut views: BTreeMap<u16, RobotView> = BTreeMap::new();
-    let mut poses: BTreeMap<u64, BTreeMap<u16, f64>> = BTreeMap::new();
+    let mut poses: BTreeMap<u64, BTreeMap<u16, [f64; 3]>> = BTreeMap::new();
     let mut e_f: BTreeMap<u64, f64> = BTreeMap::new();
+    // The bodies' separation over the frames seen whole, as the report computes it.
+    let mut sep = interfaces::body::Tally::new(s.robot_body.radius.get());
     let topology = controller::graph::Topology::from_scenario(s);
     let ids: Vec<u16> = s.robots.iter().map(|r| r.id.0).collect();
     let mut dead: Vec<String> = Vec::new();
     let absorb = |i: Input,
                   alive: &mut BTreeMap<String, bool>,
                   views: &mut BTreeMap<u16, RobotView>,
-                  poses: &mut BTreeMap<u64, BTreeMap<u16, f64>>,
-                  e_f: &mut BTreeMap<u64, f64>| match i {
+                  poses: &mut BTreeMap<u64, BTreeMap<u16, [f64; 3]>>,
+                  e_f: &mut BTreeMap<u64, f64>,
+                  sep: &mut interfaces::body::Tally| match i {
         Input::Alive(key, up) => {
             alive.insert(key, up);
         }
@@ -630,10 +635,20 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
                         }
                         v.frame = Some(p.frame);
                         let f = poses.entry(p.frame).or_default();
-                        f.insert(id.0, p.theta);
-                        let th: Vec<f64> = ids.iter().filter_map(|i| f.get(i).copied()).collect();
+                        f.insert(id.0, [p.x, p.y, p.theta]);
+                        let th: Vec<f64> =
+                            ids.iter().filter_map(|i| f.get(i).map(|q| q[2])).collect();
                         if th.len() == ids.len() {
-                            e_f.insert(p.frame, crate::world::formation_error(&topology, &th));
+                            let first = e_f
+                                .insert(p.frame, crate::world::formation_error(&topology, &th))
+                                .is_none();
+                            if first {
+                                let xy: Vec<[f64; 2]> = ids
+                                    .iter()
+                                    .filter_map(|i| f.get(i).map(|q| [q[0], q[1]]))
+                                    .collect();
+                                sep.add(&xy);
+                            }
                             let keep = p.frame;
                             poses.retain(|k, _| k.saturating_add(50) > keep);
                         }
@@ -645,6 +660,9 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
                         v.rounds = st.nash_rounds;
                         v.solve_ms = st.solve_time * 1e3;
                         v.late_plans = st.late_plans;
+                        if matches!(st.safety, SafetyAction::Adjusted | SafetyAction::Stopped) {
+                            v.filtered += 1;
+                        }
                     }
                 }
                 Stream::Cmd => {
@@ -743,19 +761,20 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
     let drain = |rx: &Receiver<Input>,
                  alive: &mut BTreeMap<String, bool>,
                  views: &mut BTreeMap<u16, RobotView>,
-                 poses: &mut BTreeMap<u64, BTreeMap<u16, f64>>,
-                 e_f: &mut BTreeMap<u64, f64>| {
+                 poses: &mut BTreeMap<u64, BTreeMap<u16, [f64; 3]>>,
+                 e_f: &mut BTreeMap<u64, f64>,
+                 sep: &mut interfaces::body::Tally| {
         if let Ok(i) = rx.recv_timeout(Duration::from_millis(50)) {
-            absorb(i, alive, views, poses, e_f);
+            absorb(i, alive, views, poses, e_f, sep);
         }
         while let Ok(i) = rx.try_recv() {
-            absorb(i, alive, views, poses, e_f);
+            absorb(i, alive, views, poses, e_f, sep);
         }
     };
     let mut restarts: Vec<(Instant, usize)> = Vec::new();
     let mut crashed: BTreeSet<String> = BTreeSet::new();
     loop {
-        drain(&rx, &mut alive, &mut views, &mut poses, &mut e_f);
+        drain(&rx, &mut alive, &mut views, &mut poses, &mut e_f, &mut sep);
         check_exits(&mut comps, &mut dead, &mut restarts, &mut crashed);
         // Every component alive, and every controller ready (it sees the components it
         // publishes to).
@@ -921,7 +940,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             let _ = session.put(&start_key, start_order.clone()).wait();
             last_start = Some(Instant::now());
         }
-        drain(&rx, &mut alive, &mut views, &mut poses, &mut e_f);
+        drain(&rx, &mut alive, &mut views, &mut poses, &mut e_f, &mut sep);
         check_exits(&mut comps, &mut dead, &mut restarts, &mut crashed);
         let now = Instant::now();
         let due: Vec<usize> = restarts
@@ -990,7 +1009,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             }) || (cfg.clock == Clock::Realtime
                 && run_start.elapsed().as_secs_f64() > cfg.steps as f64 * ts + 1.0));
         if last_table.elapsed() > Duration::from_millis(if tty { 250 } else { 2000 }) || finished {
-            let table = live_table(&views, &e_f, &ids);
+            let table = live_table(&views, &e_f, &sep.result(), &ids);
             if tty && table_lines > 0 {
                 eprint!("\x1b[{table_lines}A");
             }
@@ -1157,19 +1176,35 @@ fn respawn(cfg: &UpConfig, c: &mut Component_) -> Result<(), UpError> {
     Ok(())
 }
 
-fn live_table(views: &BTreeMap<u16, RobotView>, e_f: &BTreeMap<u64, f64>, ids: &[u16]) -> String {
+fn live_table(
+    views: &BTreeMap<u16, RobotView>,
+    e_f: &BTreeMap<u64, f64>,
+    sep: &interfaces::body::Separation,
+    ids: &[u16],
+) -> String {
     let mut o = String::new();
     let latest = e_f.iter().next_back();
     let _ = writeln!(
         o,
-        "frame {:>5}  E_f {:>8}",
+        "frame {:>5}  E_f {:>8}  min separation {:>7} m  robot-steps in contact {}",
         latest.map_or("-".into(), |(k, _)| k.to_string()),
-        latest.map_or("-".into(), |(_, e)| format!("{e:.4}"))
+        latest.map_or("-".into(), |(_, e)| format!("{e:.4}")),
+        sep.min.map_or("-".into(), |m| format!("{m:.3}")),
+        sep.contact_robot_steps
     );
     let _ = writeln!(
         o,
-        "{:>5} {:>6} {:>9} {:>6} {:>9} {:>6} {:>10} {:>9} {:>5}",
-        "robot", "frame", "mode", "rounds", "solve ms", "late", "cmd age ms", "watchdog", "lost"
+        "{:>5} {:>6} {:>9} {:>6} {:>9} {:>6} {:>10} {:>9} {:>5} {:>7}",
+        "robot",
+        "frame",
+        "mode",
+        "rounds",
+        "solve ms",
+        "late",
+        "cmd age ms",
+        "watchdog",
+        "lost",
+        "filter"
     );
     for id in ids {
         let v = views.get(id).cloned().unwrap_or_default();
@@ -1178,7 +1213,7 @@ fn live_table(views: &BTreeMap<u16, RobotView>, e_f: &BTreeMap<u64, f64>, ids: &
             .map_or("-".into(), |m| interfaces::codec::variant_name(&m));
         let _ = writeln!(
             o,
-            "{:>5} {:>6} {:>9} {:>6} {:>9.3} {:>6} {:>10} {:>9} {:>5}",
+            "{:>5} {:>6} {:>9} {:>6} {:>9.3} {:>6} {:>10} {:>9} {:>5} {:>7}",
             id,
             v.frame.map_or("-".into(), |f| f.to_string()),
             mode,
@@ -1198,7 +1233,8 @@ fn live_table(views: &BTreeMap<u16, RobotView>, e_f: &BTreeMap<u64, f64>, ids: &
                     .map(|n| n.to_string())
                     .collect::<Vec<_>>()
                     .join(",")
-            }
+            },
+            v.filtered
         );
     }
     o

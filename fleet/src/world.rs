@@ -14,7 +14,8 @@ use interfaces::config::{Method, NashStop, Scenario};
 use interfaces::faults::{Delivery, Injector, MessageId};
 use interfaces::keys::Stream;
 use interfaces::msg::{
-    Command, ControlMode, FaultEvent, FaultKind, Plan, Pose, SolveStatus, StepTrace, TraceRound,
+    Command, ControlMode, FaultEvent, FaultKind, Plan, Pose, PoseFrame, SafetyAction, SolveStatus,
+    StepTrace, TraceRound,
 };
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
 use plant::SimRobot;
@@ -129,6 +130,8 @@ pub struct RobotSeries {
     pub late_plans: Vec<u32>,
     /// Whether the robot's controller ran the step (not when its pose was lost or it was down).
     pub stepped: Vec<bool>,
+    /// What the safety filter did to the step's command.
+    pub safety: Vec<SafetyAction>,
 }
 
 /// A method's run.
@@ -289,6 +292,7 @@ pub fn run_method_on(
     for i in 0..n {
         ctrls.push(build(i)?);
     }
+    let filtering = ctrls.iter().any(|c| c.has_safety_filter());
     let mut robots: Vec<SimRobot> = (0..n).map(|i| SimRobot::of_scenario(s, i)).collect();
     let mut series: Vec<RobotSeries> = s
         .robots
@@ -362,6 +366,9 @@ pub fn run_method_on(
         let mut traces: Vec<Option<Pending>> = vec![None; n];
         // The poses the camera gets through (their controller may still be down).
         let mut posted: Vec<Option<Pose>> = vec![None; n];
+        // The poses the camera saw (its frame for the safety filters, whatever their own
+        // links lose).
+        let mut seen: Vec<Pose> = Vec::new();
         for i in 0..n {
             let id = ids[i];
             let p = robots[i].pose();
@@ -395,6 +402,9 @@ pub fn run_method_on(
             if net.inj.camera_dropout(id, k) {
                 continue;
             }
+            if filtering {
+                seen.push(true_pose.clone());
+            }
             // CHOICE: a pose that is late at all misses its step (a newer frame is there when
             // it arrives, and a controller never steps back).
             if !net.pose_arrives(id, k) {
@@ -402,6 +412,20 @@ pub fn run_method_on(
             }
             posted[i] = Some(true_pose);
         }
+        // The camera's frame of every pose, through the codec as the live camera sends it.
+        let frame = if filtering {
+            let header = Header {
+                stamp,
+                seq: k,
+                sender: camera,
+            };
+            let (bytes, f) = wire(&PoseFrame::of(header, k, &seen))?;
+            show(watch, RobotId(0), Stream::Poses, stamp.0, &bytes);
+            f.poses
+        } else {
+            Vec::new()
+        };
+        let mut measured: Vec<[f64; 3]> = vec![[0.0; 3]; n];
         // The poses through the codec and the controllers' step 3, on the pool.
         let begun = pool.map(&mut ctrls, |i, c| {
             posted[i].as_ref().map(|true_pose| {
@@ -431,6 +455,7 @@ pub fn run_method_on(
                 continue;
             };
             stepping[i] = true;
+            measured[i] = [pose.x, pose.y, pose.theta];
             ms[i] += dt * 1e3;
             if tracing {
                 traces[i] = Some(Pending {
@@ -566,7 +591,8 @@ pub fn run_method_on(
             stepping[i].then(|| {
                 let t0 = Instant::now();
                 c.count_late_plans(late[i].len() as u64);
-                let out = c.finish_step(solve_s[i]);
+                let out =
+                    c.finish_step_among(solve_s[i], filtering.then(|| (measured[i], &frame[..])));
                 let dt = t0.elapsed().as_secs_f64();
                 let cmd = Command {
                     header: out.state.header,
@@ -610,6 +636,7 @@ pub fn run_method_on(
                             w: out.w,
                             u_e: out.u_e,
                             state: out.state.clone(),
+                            around: out.safety.clone().map(|f| f.around).unwrap_or_default(),
                         };
                         publish(watch, id, Stream::Trace, stamp.0, &t)?;
                     }
@@ -656,6 +683,7 @@ pub fn run_method_on(
                     rs.mode.push(st.mode);
                     rs.solver_status.push(st.solver_status);
                     rs.nash_rounds.push(st.nash_rounds);
+                    rs.safety.push(st.safety);
                 }
                 None => {
                     // No step: the error against the virtual robot as it is, the estimate as
@@ -674,6 +702,7 @@ pub fn run_method_on(
                     rs.mode.push(ctrls[i].mode());
                     rs.solver_status.push(SolveStatus::NotRun);
                     rs.nash_rounds.push(0);
+                    rs.safety.push(SafetyAction::Off);
                 }
             }
             robots[i].step(k, v, w);

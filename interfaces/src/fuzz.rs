@@ -248,6 +248,7 @@ pub fn contract_targets() -> Vec<Target> {
         solve_time: 0.003,
         saturated: false,
         nash_rounds: 2,
+        safety: Default::default(),
         fallbacks: 1,
         late_plans: 0,
     };
@@ -264,6 +265,18 @@ pub fn contract_targets() -> Vec<Target> {
         message("msg Pose", vec![pose.clone()], |p: &Pose| {
             check_finite(&[p.x, p.y, p.theta, p.quality])
         }),
+        message(
+            "msg PoseFrame",
+            vec![crate::msg::PoseFrame::of(
+                h,
+                12,
+                std::slice::from_ref(&pose),
+            )],
+            |f: &crate::msg::PoseFrame| {
+                let xs: Vec<f64> = f.poses.iter().flat_map(|p| [p.x, p.y, p.theta]).collect();
+                check_finite(&xs)
+            },
+        ),
         message(
             "msg Command",
             vec![Command {
@@ -340,6 +353,12 @@ pub fn contract_targets() -> Vec<Target> {
                 w: -0.25,
                 u_e: [0.2, -0.1],
                 state: state.clone(),
+                around: vec![crate::msg::FramePose {
+                    robot: RobotId(2),
+                    x: 0.5,
+                    y: 1.5,
+                    theta: -1.0,
+                }],
             }],
             no_check,
         ),

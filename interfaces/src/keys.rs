@@ -36,10 +36,12 @@ pub enum Stream {
     Fault,
     /// camera localiser events about a robot (not seen, duplicate, jump)
     CameraEvent,
+    /// camera -> controllers: every robot's pose of a frame (under system 0)
+    Poses,
 }
 
 impl Stream {
-    pub const ALL: [Stream; 14] = [
+    pub const ALL: [Stream; 15] = [
         Stream::Pose,
         Stream::Cmd,
         Stream::Odom,
@@ -54,6 +56,7 @@ impl Stream {
         Stream::StateChange,
         Stream::Fault,
         Stream::CameraEvent,
+        Stream::Poses,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -72,6 +75,7 @@ impl Stream {
             Stream::StateChange => "telemetry/state",
             Stream::Fault => "fault/event",
             Stream::CameraEvent => "camera/event",
+            Stream::Poses => "poses",
         }
     }
 
@@ -106,7 +110,7 @@ impl Stream {
             | Stream::ControllerEvent
             | Stream::Trace => of(Component::Controller),
             Stream::Odom | Stream::Truth | Stream::Event => of(Component::RobotBridge),
-            Stream::Pose | Stream::CameraEvent => Some(Sender {
+            Stream::Pose | Stream::CameraEvent | Stream::Poses => Some(Sender {
                 system: 0,
                 component: Component::CameraLocalizer,
             }),

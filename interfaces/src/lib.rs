@@ -2,6 +2,7 @@
 //! stamps. This crate does no I/O except reading a configuration file (or a certificate) on request.
 
 pub mod angle;
+pub mod body;
 pub mod cli;
 pub mod clock;
 pub mod codec;

@@ -1048,11 +1048,12 @@ impl Manifest {
     /// denied but what each certificate's role needs.
     ///
     /// - robot i's controller publishes robot i's `cmd`, `plan`, `state`, `trace`, its events
-    ///   and its own telemetry (`.../telemetry/*/controller`), and reads robot i's `pose` and
-    ///   its neighbours' `plan`;
+    ///   and its own telemetry (`.../telemetry/*/controller`), and reads robot i's `pose`, the
+    ///   camera's frame of every pose (`robot/0/poses`, for its safety filter) and its
+    ///   neighbours' `plan`;
     /// - robot i's bridge publishes robot i's `odom`, `truth`, events and its own telemetry,
     ///   and reads robot i's `cmd` and the fleet's orders;
-    /// - the camera alone publishes `pose` (and its events and images); the simulated camera
+    /// - the camera alone publishes `pose` and `poses` (and its events and images); the simulated camera
     ///   reads `truth` and the start signal;
     /// - the recorder reads everything and publishes its own telemetry;
     /// - `fleet-<ground>` (the launcher, operator commands, the MAVLink gateway on the ground
@@ -1148,7 +1149,8 @@ impl Manifest {
                     .map(|s| r(&sys, s))
                     .collect();
                     publish.sort();
-                    let read = std::iter::once(r(&sys, "pose"))
+                    let read = [r(&sys, "pose"), r("0", "poses")]
+                        .into_iter()
                         .chain(
                             self.scenario
                                 .neighbours(robot)
@@ -1185,6 +1187,7 @@ impl Manifest {
                     cn,
                     vec![
                         r("*", "pose"),
+                        r("0", "poses"),
                         r("*", "camera/event"),
                         r("*", "fault/event"),
                         format!("{ns}/camera/*/image"),

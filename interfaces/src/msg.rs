@@ -18,6 +18,60 @@ pub struct Pose {
     pub quality: f64,
 }
 
+/// Every robot's pose of one camera frame, in one message (camera -> controllers' safety
+/// filters, which need the robots around them, not only their own pose).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct PoseFrame {
+    pub header: Header,
+    pub frame: u64,
+    /// The robots the camera saw in the frame, as in their `pose` messages.
+    pub poses: Vec<FramePose>,
+}
+
+/// One robot's pose in a [`PoseFrame`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct FramePose {
+    pub robot: RobotId,
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+}
+
+impl PoseFrame {
+    /// The frame of a set of pose messages (the camera's one frame).
+    pub fn of(header: Header, frame: u64, poses: &[Pose]) -> PoseFrame {
+        PoseFrame {
+            header,
+            frame,
+            poses: poses
+                .iter()
+                .map(|p| FramePose {
+                    robot: p.robot,
+                    x: p.x,
+                    y: p.y,
+                    theta: p.theta,
+                })
+                .collect(),
+        }
+    }
+}
+
+/// What the safety filter did to a step's command.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SafetyAction {
+    /// No filter (`[safety] filter = false`), or no robot around to filter against (absent in
+    /// older recordings).
+    #[default]
+    Off,
+    /// Every barrier condition held: the MPC's command went out unchanged, bit for bit.
+    Clear,
+    /// The command was changed as little as possible to keep the barrier conditions.
+    Adjusted,
+    /// No command keeps them all (the robot is boxed in): it stops.
+    Stopped,
+}
+
 /// A velocity command (controller -> bridge), valid until `valid_until`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Command {
@@ -118,11 +172,18 @@ pub struct ControllerState {
     #[serde(default)]
     pub saturated: bool,
     pub nash_rounds: u32,
+    /// What the safety filter did to the command (its `v`, `w` are the filtered ones).
+    #[serde(default, skip_serializing_if = "is_off")]
+    pub safety: SafetyAction,
     /// Fallbacks since start.
     pub fallbacks: u64,
     /// Neighbour plans replaced by an older one because they missed the step's deadline,
     /// since start (always 0 in lockstep and with the stepped clock).
     pub late_plans: u64,
+}
+
+fn is_off(a: &SafetyAction) -> bool {
+    *a == SafetyAction::Off
 }
 
 /// Odometry and base sensors from a bridge.
@@ -244,6 +305,10 @@ pub struct StepTrace {
     pub w: f64,
     pub u_e: [f64; 2],
     pub state: ControllerState,
+    /// Input of the step with the safety filter: the other robots' poses it filtered against
+    /// (those of the camera's frame within its sensing radius).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub around: Vec<FramePose>,
 }
 
 /// Something a controller noticed about its own run.
@@ -273,6 +338,11 @@ pub enum ControllerEventKind {
     /// The first step of a controller started into a running fleet (after a crash): its
     /// estimator starts from the scenario, its neighbours' plans are the current ones.
     Rejoined,
+    /// The safety filter found no command that keeps every barrier condition: the robot
+    /// stops (the detail names the robots around it).
+    SafetyStop,
+    /// A command keeps every barrier condition again after a safety stop.
+    SafetyResumed,
 }
 
 /// A controller event, with a human-readable detail.

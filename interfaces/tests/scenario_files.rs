@@ -157,6 +157,10 @@ fn a_setting_changes_one_field_and_is_validated() {
         .with_setting("online.eso_bandwidth", "10", "--set")
         .unwrap();
     assert_eq!(t.online.eso_bandwidth.get(), 10.0);
+    // A table that holds its defaults (and so is not serialised) can be set.
+    let t = s.with_setting("safety.filter", "false", "--set").unwrap();
+    assert!(!t.safety.filter && s.safety.filter);
+    assert_eq!(t.digest(), s.digest(), "the design does not depend on it");
     let t = s
         .with_setting(
             "design.corrections.terminal_set_f_hat_margin",
@@ -185,4 +189,58 @@ fn a_setting_changes_one_field_and_is_validated() {
     assert!(e.fields().contains(&"online.eso_bandwidth"), "{e}");
     let e = s.with_setting("online", "1", "--set").unwrap_err();
     assert!(e.to_string().contains("table"), "{e}");
+}
+
+#[test]
+fn a_formation_whose_bodies_do_not_fit_is_refused_naming_the_robots_and_the_distance() {
+    // Discs of 0.8 m around VMRs 1.531 m apart (the paper's neighbours on its 2 m circle).
+    let msg = expect_invalid(
+        &format!("{}\n[robot_body]\nradius = 0.8\n", paper_text()),
+        "robots[1].vmr_start",
+    );
+    assert!(
+        msg.contains("robots 1 and 2 are 1.531 m apart in the formation"),
+        "{msg}"
+    );
+    // The starts overlap too, and are named as such.
+    assert!(msg.contains("start") && msg.contains("overlap by"), "{msg}");
+    // The paper's bodies fit with the default margin.
+    let s = Scenario::from_toml_str(&paper_text(), "paper.toml").unwrap();
+    assert_eq!(
+        (s.robot_body.radius.get(), s.safety.filter),
+        (interfaces::config::TURTLEBOT2_RADIUS, true)
+    );
+}
+
+#[test]
+fn the_safety_filter_must_see_far_enough_and_leave_the_formation_alone() {
+    let msg = expect_invalid(
+        &format!("{}\n[safety]\nsensing_radius = 0.3\n", paper_text()),
+        "safety.sensing_radius",
+    );
+    assert!(msg.contains("can still bind"), "{msg}");
+    // Bodies of 0.68 m fit the formation (0.171 m apart, margin 0.05) but the filter would
+    // hold neighbours apart on the reference itself; without the filter that is accepted.
+    let big = paper_text()
+        .replace(
+            "start_offset = [0.30, -0.25, -0.25]",
+            "start_offset = [0.0, 0.0, 0.0]",
+        )
+        .replace(
+            "start_offset = [-0.25, -0.30, 0.20]",
+            "start_offset = [0.0, 0.0, 0.0]",
+        )
+        .replace(
+            "start_offset = [0.25, 0.30, -0.20]",
+            "start_offset = [0.0, 0.0, 0.0]",
+        )
+        .replace(
+            "start_offset = [-0.30, 0.25, 0.30]",
+            "start_offset = [0.0, 0.0, 0.0]",
+        );
+    let text = format!("{big}\n[robot_body]\nradius = 0.68\n\n[safety]\nsensing_radius = 3.0\n");
+    let msg = expect_invalid(&text, "robots[1].vmr_start");
+    assert!(msg.contains("the safety filter would act"), "{msg}");
+    let off = text.replace("[safety]\n", "[safety]\nfilter = false\n");
+    Scenario::from_toml_str(&off, "off.toml").unwrap();
 }

@@ -57,6 +57,7 @@ pub fn schema_of(stream: Stream) -> Option<(String, String)> {
         Stream::StateChange => s::<interfaces::telemetry::StateChange>(),
         Stream::Fault => s::<FaultEvent>(),
         Stream::CameraEvent => s::<interfaces::msg::CameraEvent>(),
+        Stream::Poses => s::<interfaces::msg::PoseFrame>(),
     }
 }
 

@@ -23,7 +23,7 @@ use interfaces::msg::{
 };
 use interfaces::telemetry::{ComponentState, Heartbeat, StateChange};
 use interfaces::RobotId;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// Longest trail and reference path kept per robot (points).
 pub const TRAIL_POINTS: usize = 4000;
@@ -127,6 +127,21 @@ pub struct Mapper {
     trails: BTreeMap<RobotId, Vec<[f32; 2]>>,
     paths: BTreeMap<RobotId, Vec<[f32; 2]>>,
     last_ef_step: Option<u64>,
+    /// Robots whose body touches another's at their latest pose.
+    touching: BTreeSet<RobotId>,
+}
+
+/// The colour of a body in contact.
+const CONTACT_RED: Rgba = [230, 30, 30, 255];
+
+/// A closed polyline of the disc of radius `r` around `c`.
+fn disc(c: [f64; 2], r: f64) -> Vec<[f32; 2]> {
+    (0..=24)
+        .map(|k| {
+            let a = k as f64 * std::f64::consts::TAU / 24.0;
+            p2(c[0] + r * a.cos(), c[1] + r * a.sin())
+        })
+        .collect()
 }
 
 fn push_bounded(v: &mut Vec<[f32; 2]>, p: [f32; 2]) {
@@ -267,10 +282,10 @@ impl Mapper {
             Stream::Fault => Some(self.fault(decode!(FaultEvent, "fault event"))),
             Stream::CameraEvent => Some(self.camera_event(decode!(CameraEvent, "camera event"))),
             // Plans are exchanged between neighbours; their content is in the trace and the
-            // state. Telemetry has no shapes yet.
+            // state. Telemetry has no shapes yet. A frame of poses repeats the poses.
             Stream::Heartbeat => Some(self.heartbeat(decode!(Heartbeat, "heartbeat"))),
             Stream::StateChange => Some(self.state_change(decode!(StateChange, "state change"))),
-            Stream::Plan | Stream::Status => None,
+            Stream::Plan | Stream::Status | Stream::Poses => None,
         }
     }
 
@@ -318,6 +333,52 @@ impl Mapper {
             ),
         ];
         self.poses.insert(id, (p.frame, [p.x, p.y, p.theta]));
+        // The body, red while it overlaps another robot's at the same frame (the figure of
+        // interfaces::body: centre distance below two radii).
+        let r = self
+            .scenario
+            .as_ref()
+            .map_or(interfaces::config::TURTLEBOT2_RADIUS, |s| {
+                s.robot_body.radius.get()
+            });
+        let touching: Vec<(RobotId, f64)> = self
+            .poses
+            .iter()
+            .filter(|(j, (f, _))| **j != id && *f == p.frame)
+            .map(|(j, (_, q))| {
+                (
+                    *j,
+                    interfaces::body::separation([p.x, p.y], [q[0], q[1]], r),
+                )
+            })
+            .filter(|(_, sep)| *sep < 0.0)
+            .collect();
+        let in_contact = !touching.is_empty();
+        entries.push(e(
+            format!("world/robots/{}/body", id.0),
+            Shape::Lines {
+                strips: vec![disc([p.x, p.y], r)],
+                colors: vec![if in_contact { CONTACT_RED } else { c }],
+                radius: if in_contact { 0.02 } else { 0.008 },
+            },
+        ));
+        if in_contact && self.touching.insert(id) {
+            let names: Vec<String> = touching
+                .iter()
+                .map(|(j, sep)| format!("robot {j} ({:.3} m)", -sep))
+                .collect();
+            entries.push(text(
+                id,
+                Level::Warn,
+                format!(
+                    "frame {}: body in contact: overlaps {}",
+                    p.frame,
+                    names.join(", ")
+                ),
+            ));
+        } else if !in_contact {
+            self.touching.remove(&id);
+        }
         entries.extend(self.formation(p.frame));
         Frame {
             step: Some(p.frame),
@@ -695,6 +756,69 @@ impl Mapper {
 mod tests {
     use super::*;
     use interfaces::{Component, Header, Sender, Stamp};
+
+    #[test]
+    fn each_body_is_drawn_and_turns_red_with_an_event_while_it_touches_another() {
+        let pose = |robot: u16, frame: u64, x: f64| Pose {
+            header: Header {
+                stamp: Stamp(1_000_000_000 + frame),
+                seq: frame,
+                sender: Sender {
+                    system: 0,
+                    component: Component::CameraLocalizer,
+                },
+            },
+            robot: RobotId(robot),
+            frame,
+            x,
+            y: 0.0,
+            theta: 0.0,
+            quality: 1.0,
+        };
+        let body = |f: &Frame| {
+            f.entries
+                .iter()
+                .find(|e| e.path.ends_with("/body"))
+                .map(|e| match &e.shape {
+                    Shape::Lines { strips, colors, .. } => (strips[0].clone(), colors[0]),
+                    other => panic!("{other:?}"),
+                })
+                .unwrap()
+        };
+        let warns = |f: &Frame| {
+            f.entries
+                .iter()
+                .filter(|e| {
+                    matches!(
+                        &e.shape,
+                        Shape::Text {
+                            level: Level::Warn,
+                            ..
+                        }
+                    )
+                })
+                .count()
+        };
+        let mut m = Mapper::new(None);
+        let a = m.pose(pose(1, 0, 0.0));
+        let (strip, colour) = body(&a);
+        // A TurtleBot 2's disc: every point 0.177 m from the centre.
+        assert!(strip
+            .iter()
+            .all(|p| (f64::from(p[0]).hypot(f64::from(p[1])) - 0.177).abs() < 1e-6));
+        assert_eq!(colour, robot_color(RobotId(1)));
+        // Robot 2 at 0.30 m: the bodies (0.354 m across two radii) overlap.
+        let b = m.pose(pose(2, 0, 0.30));
+        assert_eq!((body(&b).1, warns(&b)), (CONTACT_RED, 1));
+        // Still touching at the next frame: red, but one event per contact.
+        m.pose(pose(1, 1, 0.0));
+        let b = m.pose(pose(2, 1, 0.30));
+        assert_eq!((body(&b).1, warns(&b)), (CONTACT_RED, 0));
+        // Apart (0.40 m): the robot's own colour again.
+        m.pose(pose(1, 2, 0.0));
+        let b = m.pose(pose(2, 2, 0.40));
+        assert_eq!((body(&b).1, warns(&b)), (robot_color(RobotId(2)), 0));
+    }
 
     #[test]
     fn a_camera_image_maps_to_an_image_with_tag_outlines_and_ids() {

@@ -111,6 +111,51 @@ fn a_stepped_live_run_is_the_lockstep_run_bit_for_bit() {
     );
 }
 
+#[test]
+fn a_stepped_live_run_whose_safety_filter_acts_is_its_lockstep_run_bit_for_bit() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    // Two robots that must pass each other: their filters act from step 9 to 19.
+    let steps = 60u64;
+    let path = scenario_path().with_file_name("swap.toml");
+    let net = Net::new("swap");
+    let out = tmp("swap");
+    let o = Process::new(bin("fleet"))
+        .arg("up")
+        .arg(&path)
+        .args(["--out", out.to_str().unwrap(), "--no-rrd"])
+        .args(["--clock", "stepped", "--steps", &steps.to_string()])
+        .args(net.args())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    // Too short for the convergence rule: exit status 1 says only that.
+    assert!(
+        o.status.success() || o.status.code() == Some(1) && !stderr.contains("exited"),
+        "{stderr}\n{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    let (live, _) = e2e_tests::load_run(&path, &out);
+    assert_eq!(live.complete_steps, steps, "{stderr}");
+    assert!(live.metrics.filter_adjusted > 0, "{:?}", live.metrics);
+    assert_eq!(live.metrics.contact_robot_steps, 0);
+    let s = Scenario::from_file(&path).unwrap();
+    let d = design::run(&s).unwrap().certified(&s);
+    let lockstep = fleet::world::run_method(&s, &d, Method::Adrfc, steps, |_, _| {}).unwrap();
+    e2e_tests::assert_bit_for_bit(&live.series, &lockstep);
+    // The traces carry the poses the filter used: the recording re-simulates exactly.
+    let o = Process::new(bin("fleet"))
+        .arg("resim")
+        .arg(out.join("run.mcap"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success() && stdout.contains("no differences"),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
 /// Steps of the real-time run (nine runs on 2026-12-15 stayed below the threshold from steps 109
 /// to 210 to the end; the late runs since are in README, "Real time and latency").
 const REALTIME_STEPS: u64 = 400;

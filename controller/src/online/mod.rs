@@ -10,6 +10,7 @@ pub mod nash;
 pub mod node;
 #[cfg(test)]
 pub(crate) mod oracle;
+pub mod safety;
 pub mod transform;
 
 use nalgebra::{Matrix2x3, Matrix3, Matrix3x2, Vector2, Vector3};

@@ -12,13 +12,14 @@ use super::methods::{
     Compensation, ControllerKind, MethodConfig, ObserverKind, TerminalIngredients,
 };
 use super::mpc::{Mpc, MpcData, MpcError, MpcSetup, Variant};
+use super::safety::{Filtered, SafetyFilter};
 use super::transform::{inverse_map, realised_u_e, tracking_error, ActuatorLimits};
 use super::{fixed23, fixed3, Model5, V2, V3};
 use crate::certified::Certified;
 use crate::model::ErrorModel;
 use interfaces::angle::wrap;
 use interfaces::config::{Method, Scenario};
-use interfaces::msg::{ControlMode, ControllerState, Plan, SolveStatus};
+use interfaces::msg::{ControlMode, ControllerState, FramePose, Plan, SafetyAction, SolveStatus};
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
 use nalgebra::{Matrix2x3, Matrix3, Vector3};
 use plant::VirtualRobot;
@@ -52,6 +53,8 @@ pub struct StepOutput {
     pub v: f64,
     pub w: f64,
     pub state: ControllerState,
+    /// What the safety filter did (None without it or without a frame of poses).
+    pub safety: Option<Filtered>,
 }
 
 /// One robot's controller.
@@ -72,6 +75,8 @@ pub struct RobotController {
     u_min: V2,
     u_max: V2,
     limits: ActuatorLimits,
+    /// The barrier-certificate safety filter (None with `[safety] filter = false`).
+    safety: Option<SafetyFilter>,
     observer: Observer,
     mpc: Option<Mpc>,
     kappa: f64,
@@ -188,6 +193,7 @@ impl RobotController {
                 v_max: s.limits.v_max.get(),
                 w_max: s.limits.w_max.get(),
             },
+            safety: SafetyFilter::of(s),
             observer,
             mpc,
             kappa: s.design.kappa.get(),
@@ -660,6 +666,24 @@ impl RobotController {
     /// observer steps with the u_e the limited command realises. `solve_time` is the time the
     /// driver measured in this step's Nash rounds (the core reads no clock); it is reported.
     pub fn finish_step(&mut self, solve_time: f64) -> StepOutput {
+        self.finish_step_among(solve_time, None)
+    }
+
+    /// Whether this controller filters its commands (`[safety] filter`).
+    pub fn has_safety_filter(&self) -> bool {
+        self.safety.is_some()
+    }
+
+    /// [`Self::finish_step`] with the safety filter (README, "Robots have bodies"): `around`
+    /// is the robot's own measured pose of the step and the camera's frame of every robot's
+    /// pose. The filter acts on (v_a, w_a) after the inverse map and the actuator limits, and
+    /// the observer is told the u_e of the filtered command (the one the base runs). Without
+    /// a filter or a frame the command is the MPC's.
+    pub fn finish_step_among(
+        &mut self,
+        solve_time: f64,
+        around: Option<([f64; 3], &[FramePose])>,
+    ) -> StepOutput {
         if self.mode == ControlMode::Fallback {
             self.fallbacks += 1;
         }
@@ -672,7 +696,15 @@ impl RobotController {
         // The inverse map at the heading error the command acts at (with delay compensation,
         // the predicted one), and the observer told the u_e that command realises there.
         let theta_e = self.plan_start()[2];
-        let act = inverse_map(u_e, v_v, w_v, theta_e, self.limits);
+        let mut act = inverse_map(u_e, v_v, w_v, theta_e, self.limits);
+        let safety = match (&self.safety, around) {
+            (Some(f), Some((pose, frame))) => {
+                let out = f.filter(self.id, pose, act.v, act.w, frame);
+                (act.v, act.w) = (out.v, out.w);
+                Some(out)
+            }
+            _ => None,
+        };
         let (v0, w0) = std::mem::replace(&mut self.last_command, (act.v, act.w));
         let realised = realised_u_e(act.v, act.w, v_v, w_v, theta_e);
         // Delay compensation, the observer's side: between this frame and the next the error
@@ -710,6 +742,7 @@ impl RobotController {
             solve_time,
             saturated: act.saturated,
             nash_rounds: self.rounds,
+            safety: safety.as_ref().map_or(SafetyAction::Off, |f| f.action),
             fallbacks: self.fallbacks,
             late_plans: self.late_plans,
         };
@@ -718,6 +751,7 @@ impl RobotController {
             v: act.v,
             w: act.w,
             state,
+            safety,
         }
     }
 }

@@ -45,6 +45,90 @@ pub struct Scenario {
     /// Faults injected on purpose (none by default).
     #[serde(default, skip_serializing_if = "is_default")]
     pub faults: Faults,
+    /// The robots' footprint (a TurtleBot 2 by default).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub robot_body: RobotBody,
+    /// The barrier-certificate safety filter (a named addition to the paper; on by default).
+    #[serde(default, skip_serializing_if = "is_default")]
+    pub safety: SafetyParams,
+}
+
+/// Every robot is a disc of this radius around its pose; two bodies are in contact when their
+/// centres are closer than two radii. The formation must keep `margin` between bodies.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RobotBody {
+    /// Radius of the footprint (m; TurtleBot 2: 0.177).
+    #[serde(default = "default_body_radius")]
+    pub radius: Num,
+    /// Clearance the formation keeps between two bodies, and the safety filter with them (m).
+    #[serde(default = "default_body_margin")]
+    pub margin: Num,
+}
+
+/// The TurtleBot 2's (Kobuki) footprint radius.
+pub const TURTLEBOT2_RADIUS: f64 = 0.177;
+
+fn default_body_radius() -> Num {
+    Num(TURTLEBOT2_RADIUS)
+}
+fn default_body_margin() -> Num {
+    Num(0.05)
+}
+
+impl Default for RobotBody {
+    fn default() -> Self {
+        RobotBody {
+            radius: default_body_radius(),
+            margin: default_body_margin(),
+        }
+    }
+}
+
+/// The safety filter of each controller (README, "Robots have bodies"): after the MPC's
+/// command, the smallest change to it that keeps a barrier condition for every robot within
+/// the sensing radius, with a point `projection` ahead of the axle standing for the unicycle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SafetyParams {
+    /// false: the paper's pure method (the command goes out as the MPC made it).
+    #[serde(default = "yes")]
+    pub filter: bool,
+    /// The discrete-time barrier rate alpha in (0, 1]: h_ij(k+1) >= (1 - alpha) h_ij(k).
+    #[serde(default = "default_alpha")]
+    pub alpha: Num,
+    /// Distance l of the filtered point ahead of the axle (m).
+    #[serde(default = "default_projection")]
+    pub projection: Num,
+    /// Robots whose centres are farther than this are not considered (m); the validator
+    /// refuses a radius inside which a constraint could still bind.
+    #[serde(default = "default_sensing_radius")]
+    pub sensing_radius: Num,
+}
+
+/// CHOICE: alpha = 1, h_ij(k+1) >= 0: the least conservative discrete-time condition. With
+/// 0.5 the decentralised filter (which does not know the other robot moves away) held robots
+/// of dense formations in the MPC's fallback for the whole run (README, "Robots have bodies");
+/// the margin in D_s is the room for what the points' model leaves out.
+fn default_alpha() -> Num {
+    Num(1.0)
+}
+fn default_projection() -> Num {
+    Num(0.05)
+}
+fn default_sensing_radius() -> Num {
+    Num(1.0)
+}
+
+impl Default for SafetyParams {
+    fn default() -> Self {
+        SafetyParams {
+            filter: true,
+            alpha: default_alpha(),
+            projection: default_projection(),
+            sensing_radius: default_sensing_radius(),
+        }
+    }
 }
 
 impl Scenario {

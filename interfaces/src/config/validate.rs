@@ -105,6 +105,17 @@ impl Scenario {
         };
         let mut root = serde_json::to_value(self)
             .map_err(|e| bad(path, format!("the scenario does not serialise: {e}")))?;
+        // Tables left out of the serialisation while they hold their defaults can be set too.
+        if let serde_json::Value::Object(m) = &mut root {
+            for (key, table) in [
+                ("robot_body", serde_json::to_value(&self.robot_body)),
+                ("safety", serde_json::to_value(&self.safety)),
+            ] {
+                if let Ok(t) = table {
+                    m.entry(key).or_insert(t);
+                }
+            }
+        }
         let mut at = &mut root;
         for (n, key) in path.split('.').enumerate() {
             let so_far = path.split('.').take(n + 1).collect::<Vec<_>>().join(".");
@@ -171,6 +182,9 @@ impl Scenario {
         core.camera = Default::default();
         core.experiment = Default::default();
         core.faults = Default::default();
+        // The design does not depend on the bodies or the safety filter.
+        core.robot_body = Default::default();
+        core.safety = Default::default();
         let bytes = serde_json::to_vec(&core).unwrap_or_default();
         let mut h: u64 = 0xcbf2_9ce4_8422_2325;
         for b in bytes {
@@ -348,6 +362,28 @@ impl Scenario {
             }
         }
 
+        // Bodies and the safety filter.
+        v.positive("robot_body.radius", self.robot_body.radius);
+        v.range(
+            "robot_body.margin",
+            self.robot_body.margin,
+            0.0,
+            f64::INFINITY,
+            "[0, inf)",
+        );
+        v.range(
+            "safety.alpha",
+            self.safety.alpha,
+            f64::MIN_POSITIVE,
+            1.0,
+            "(0, 1]",
+        );
+        v.positive("safety.projection", self.safety.projection);
+        v.positive("safety.sensing_radius", self.safety.sensing_radius);
+        if v.errors.is_empty() {
+            self.validate_bodies(&mut v);
+        }
+
         // Algorithm parameters.
         let d = &self.design;
         v.positive("design.varpi", d.varpi);
@@ -452,6 +488,112 @@ impl Scenario {
         }
         self.validate_faults(&mut v);
         v.errors
+    }
+
+    /// Bodies: the formation's steady state (the VMRs, which turn rigidly about the circle's
+    /// centre, so one instant stands for all) keeps every two bodies `margin` apart; no two
+    /// robots start overlapping; with the safety filter on, its sensing radius reaches every
+    /// robot whose constraint can bind, and the steady state does not make it act (else it would
+    /// hold the formation off its own reference).
+    fn validate_bodies(&self, v: &mut Checker) {
+        const SHOWN: usize = 8;
+        let r = self.robot_body.radius.get();
+        let margin = self.robot_body.margin.get();
+        let vmr: Vec<[f64; 3]> = self
+            .robots
+            .iter()
+            .map(|b| b.vmr_start.map(Num::get))
+            .collect();
+        let start: Vec<[f64; 3]> = self
+            .robots
+            .iter()
+            .zip(&vmr)
+            .map(|(b, p)| {
+                let o = b.start_offset.map(Num::get);
+                [p[0] + o[0], p[1] + o[1], p[2] + o[2]]
+            })
+            .collect();
+        let id = |n: usize| self.robots[n].id;
+        let pairs =
+            |v: &mut Checker, field: &str, what: &dyn Fn(usize, usize) -> Option<String>| {
+                let mut bad = 0usize;
+                for b in 0..self.robots.len() {
+                    for a in 0..b {
+                        if let Some(m) = what(a, b) {
+                            bad += 1;
+                            if bad <= SHOWN {
+                                v.err(format!("robots[{b}].{field}"), m);
+                            }
+                        }
+                    }
+                }
+                if bad > SHOWN {
+                    v.err(
+                        format!("robots[].{field}"),
+                        format!("and {} more pairs like these", bad - SHOWN),
+                    );
+                }
+            };
+        let xy = |p: &[f64; 3]| [p[0], p[1]];
+        pairs(v, "vmr_start", &|a, b| {
+            let sep = crate::body::separation(xy(&vmr[a]), xy(&vmr[b]), r);
+            (sep < margin).then(|| {
+                format!(
+                    "robots {} and {} are {:.3} m apart in the formation: their bodies (robot_body.radius = {r}) \
+                     would be {sep:.3} m apart, less than robot_body.margin = {margin} \
+                     (`fleet scenario circle` makes formations that fit)",
+                    id(a),
+                    id(b),
+                    sep + 2.0 * r
+                )
+            })
+        });
+        pairs(v, "start_offset", &|a, b| {
+            let sep = crate::body::separation(xy(&start[a]), xy(&start[b]), r);
+            (sep < 0.0).then(|| {
+                format!(
+                    "robots {} and {} start {:.3} m apart: their bodies (robot_body.radius = {r}) overlap by {:.3} m",
+                    id(a),
+                    id(b),
+                    sep + 2.0 * r,
+                    -sep
+                )
+            })
+        });
+        if !self.safety.filter {
+            return;
+        }
+        let bar = crate::body::Barrier::of(self);
+        let needed = bar.sensing_needed();
+        let sensing = self.safety.sensing_radius.get();
+        if sensing < needed {
+            v.err(
+                "safety.sensing_radius",
+                format!(
+                    "{sensing} m is shorter than {needed:.3} m, the centre distance within which a barrier \
+                     constraint can still bind at the base's speed limits"
+                ),
+            );
+        }
+        let (vv, wv) = self.reference.velocities();
+        let point = |p: &[f64; 3]| crate::body::point_ahead(*p, bar.l);
+        let speed = |p: &[f64; 3]| crate::body::point_velocity(p[2], vv, wv, bar.l);
+        let needs = bar.reach_at(vv.hypot(bar.l * wv));
+        pairs(v, "vmr_start", &|a, b| {
+            let (pa, pb) = (point(&vmr[a]), point(&vmr[b]));
+            let d = [pa[0] - pb[0], pa[1] - pb[1]];
+            let ok = bar.holds(d, speed(&vmr[a])) && bar.holds([-d[0], -d[1]], speed(&vmr[b]));
+            (!ok).then(|| {
+                format!(
+                    "robots {} and {}: on the formation's reference the safety filter would act \
+                     (their points {:.3} m apart; at the reference speed it stays clear from {needs:.3} m): \
+                     space the formation wider (`fleet scenario circle` does) or set safety.filter = false",
+                    id(a),
+                    id(b),
+                    d[0].hypot(d[1])
+                )
+            })
+        });
     }
 
     /// The `[faults]` table: probabilities in [0, 1], delays finite and at least 0, robots of

@@ -470,10 +470,19 @@ fn serve(
             };
             *c.entry(name).or_default() += 1.0;
         }
-        for mut p in o.pose_messages(f.number, f.stamp) {
+        let poses = o.pose_messages(f.number, f.stamp);
+        for p in &poses {
+            let mut p = p.clone();
             p.header.seq = seqs.entry(p.robot).or_default().next(Stream::Pose);
             if let Ok(b) = codec::encode(&p) {
                 send(keys.robot(p.robot, Stream::Pose), b);
+            }
+        }
+        // Every robot seen in the frame, in one message, for the controllers' safety filters.
+        if let Some(first) = poses.first() {
+            let frame = interfaces::msg::PoseFrame::of(first.header, f.number, &poses);
+            if let Ok(b) = codec::encode(&frame) {
+                send(keys.robot(interfaces::RobotId(0), Stream::Poses), b);
             }
         }
         for ev in o.event_messages(f.number, f.stamp) {

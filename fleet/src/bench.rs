@@ -116,6 +116,11 @@ pub struct BenchReport {
     pub experiment_seconds: f64,
     pub experiment_methods: usize,
     pub experiment_steps: u64,
+    /// One call of the safety filter on every robot's command and frame of the ADRFC run
+    /// (None with `[safety] filter = false`); and, on the same frames, on a command of full
+    /// speed ahead (v_max, 0), over the calls that had to change it (the QP's path).
+    pub safety_filter: Option<Stats>,
+    pub safety_filter_adjusting: Option<Stats>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -220,6 +225,41 @@ pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, B
     };
     let control_step_mpc = step_times(true);
     let control_step_solving = step_times(false);
+    // The filter on the run's own frames and commands, each call timed alone.
+    let (mut calls, mut adjusting) = (Vec::new(), Vec::new());
+    let filter = controller::online::safety::SafetyFilter::of(s);
+    if let Some(f) = &filter {
+        let n = series.robots.len();
+        for k in 0..series.e_f.len() {
+            let frame: Vec<interfaces::msg::FramePose> = series
+                .robots
+                .iter()
+                .map(|r| interfaces::msg::FramePose {
+                    robot: interfaces::RobotId(r.id),
+                    x: r.x[k],
+                    y: r.y[k],
+                    theta: r.theta[k],
+                })
+                .collect();
+            for i in 0..n {
+                let pose = [frame[i].x, frame[i].y, frame[i].theta];
+                let (v, w) = (series.robots[i].v[k], series.robots[i].w[k]);
+                for (command, ahead) in [((v, w), false), ((f.v_max, 0.0), true)] {
+                    for _ in 0..repeats {
+                        let t0 = Instant::now();
+                        let out = f.filter(frame[i].robot, pose, command.0, command.1, &frame);
+                        let us = t0.elapsed().as_secs_f64() * 1e6;
+                        if !ahead {
+                            calls.push(us);
+                        } else if out.action != interfaces::msg::SafetyAction::Clear {
+                            adjusting.push(us);
+                        }
+                        std::hint::black_box(out);
+                    }
+                }
+            }
+        }
+    }
     let t0 = Instant::now();
     let all = experiment::run(s, d, &Method::ALL, steps, |_, _| {}, None)?;
     let experiment_seconds = t0.elapsed().as_secs_f64();
@@ -242,5 +282,7 @@ pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, B
         experiment_seconds,
         experiment_methods: Method::ALL.len(),
         experiment_steps: steps,
+        safety_filter: filter.map(|_| stats(calls)),
+        safety_filter_adjusting: filter.map(|_| stats(adjusting)),
     })
 }

@@ -54,6 +54,11 @@ pub struct Case {
     pub converged: bool,
     pub convergence_step: Option<usize>,
     pub fallbacks: u64,
+    /// The smallest separation of two bodies (m) and the robot-steps in contact.
+    pub min_separation: Option<f64>,
+    pub contact_robot_steps: u64,
+    /// Robot-steps whose command the safety filter changed or stopped.
+    pub filter_steps: u64,
 }
 
 /// The fitted growth of a cost in N: cost ~ N^exponent (least squares in log-log).
@@ -201,6 +206,9 @@ pub fn run(
                 converged: m.converged,
                 convergence_step: m.convergence_step,
                 fallbacks: m.fallbacks,
+                min_separation: m.min_separation,
+                contact_robot_steps: m.contact_robot_steps,
+                filter_steps: m.filter_adjusted + m.filter_stops,
             };
             progress(&case);
             mine.push(case);
@@ -236,13 +244,16 @@ pub fn markdown(r: &ScaleResults) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
-        "| topology | N | design (s) | step per robot, mean / p99 (ms) | Nash rounds | per robot and round (ms) | {timed} steps, 1 thread (s) | {threads} threads (s) | same bits | converged ({steps} steps) | robot-steps in fallback |"
+        "| topology | N | design (s) | step per robot, mean / p99 (ms) | Nash rounds | per robot and round (ms) | {timed} steps, 1 thread (s) | {threads} threads (s) | same bits | converged ({steps} steps) | robot-steps in fallback | radius of the circle (m) | min separation (m) | contacts | filtered |"
     );
-    let _ = writeln!(t, "|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        t,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
     for c in &r.cases {
         let _ = writeln!(
             t,
-            "| {} | {} | {:.2} | {:.3} / {:.3} | {:.2} | {:.3} | {:.2} | {:.2} | {} | {} | {:.1} % |",
+            "| {} | {} | {:.2} | {:.3} / {:.3} | {:.2} | {:.3} | {:.2} | {:.2} | {} | {} | {:.1} % | {:.2} | {} | {} | {} |",
             c.topology,
             c.robots,
             c.design_s,
@@ -255,7 +266,11 @@ pub fn markdown(r: &ScaleResults) -> String {
             if c.identical { "yes" } else { "NO" },
             c.convergence_step
                 .map_or("not converged".to_owned(), |s| format!("at {s}")),
-            100.0 * c.fallbacks as f64 / (c.robots as f64 * c.steps as f64).max(1.0)
+            100.0 * c.fallbacks as f64 / (c.robots as f64 * c.steps as f64).max(1.0),
+            crate::generate::radius_for(c.robots),
+            c.min_separation.map_or("-".into(), |x| format!("{x:.3}")),
+            c.contact_robot_steps,
+            c.filter_steps
         );
     }
     let _ = writeln!(

@@ -1363,6 +1363,10 @@ fn bench(s: &Scenario, file: &Path, repeats: usize, out: Option<&Path>) -> anyho
     row("control step, one robot (all)", &r.control_step);
     row("control step, one robot (MPC mode)", &r.control_step_mpc);
     row("control step, one robot (solving)", &r.control_step_solving);
+    if let (Some(all), Some(qp)) = (&r.safety_filter, &r.safety_filter_adjusting) {
+        row("safety filter, the run's commands", all);
+        row("  full speed ahead, changed (QP)", qp);
+    }
     let paths = |name: &str, p: &fleet::bench::Paths| {
         println!(
             "{name}: {} of {} without Clarabel (unconstrained {}, box {}, ellipsoid {}, \

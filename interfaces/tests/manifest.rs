@@ -289,8 +289,20 @@ fn the_policy_gives_each_role_only_its_own_keys() {
         "robot-bridge-2",
         "adrfc/fleet/order/robot-bridge-2/release"
     ));
-    // The camera alone publishes poses.
+    // Its safety filter reads the camera's frame of every pose, which it cannot publish.
+    assert!(sub("controller-2", "adrfc/robot/0/poses"));
+    assert!(!put("controller-2", "adrfc/robot/0/poses"));
+    // The camera alone publishes poses, and their frames.
     assert!(put("camera-localizer-0", "adrfc/robot/3/pose"));
+    assert!(put("camera-localizer-0", "adrfc/robot/0/poses"));
+    for cn in [
+        "controller-3",
+        "robot-bridge-3",
+        "recorder-0",
+        "fleet-ground",
+    ] {
+        assert!(!put(cn, "adrfc/robot/0/poses"), "{cn}");
+    }
     for cn in [
         "controller-3",
         "robot-bridge-3",

@@ -12,7 +12,7 @@ use super::methods::{
     Compensation, ControllerKind, MethodConfig, ObserverKind, TerminalIngredients,
 };
 use super::mpc::{Mpc, MpcData, MpcError, MpcSetup, Variant};
-use super::safety::{Filtered, SafetyFilter};
+use super::safety::{Filtered, Previous, SafetyFilter};
 use super::transform::{inverse_map, realised_u_e, tracking_error, ActuatorLimits};
 use super::{fixed23, fixed3, Model5, V2, V3};
 use crate::certified::Certified;
@@ -77,6 +77,8 @@ pub struct RobotController {
     limits: ActuatorLimits,
     /// The barrier-certificate safety filter (None with `[safety] filter = false`).
     safety: Option<SafetyFilter>,
+    /// The filter's last step: (step, own pose, the robots around), for its budget split.
+    safety_before: Option<(u64, [f64; 3], Vec<FramePose>)>,
     observer: Observer,
     mpc: Option<Mpc>,
     kappa: f64,
@@ -194,6 +196,7 @@ impl RobotController {
                 w_max: s.limits.w_max.get(),
             },
             safety: SafetyFilter::of(s),
+            safety_before: None,
             observer,
             mpc,
             kappa: s.design.kappa.get(),
@@ -699,8 +702,18 @@ impl RobotController {
         let mut act = inverse_map(u_e, v_v, w_v, theta_e, self.limits);
         let safety = match (&self.safety, around) {
             (Some(f), Some((pose, frame))) => {
-                let out = f.filter(self.id, pose, act.v, act.w, frame);
+                let previous = self
+                    .safety_before
+                    .as_ref()
+                    .filter(|(k, _, _)| k + 1 == self.step)
+                    .map(|(_, p, around)| Previous {
+                        pose: *p,
+                        around,
+                        ts: self.ts,
+                    });
+                let out = f.filter_after(self.id, pose, act.v, act.w, frame, previous.as_ref());
                 (act.v, act.w) = (out.v, out.w);
+                self.safety_before = Some((self.step, pose, out.around.clone()));
                 Some(out)
             }
             _ => None,

@@ -54,6 +54,15 @@ pub struct Filtered {
     pub nearest: Option<(RobotId, f64)>,
 }
 
+/// The step before's poses, for the budget split: this robot's pose and the robots that were
+/// within its sensing radius then (as [`Filtered::around`] gave them), one sampling period ago.
+#[derive(Debug, Clone, Copy)]
+pub struct Previous<'a> {
+    pub pose: [f64; 3],
+    pub around: &'a [FramePose],
+    pub ts: f64,
+}
+
 /// A half-plane a^T u <= b.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HalfPlane {
@@ -122,13 +131,25 @@ impl SafetyFilter {
         })
     }
 
-    /// Robot i's half of the pair's barrier condition against every robot of the frame within
+    /// Robot i's share of the pair's barrier condition against every robot of the frame within
     /// the sensing radius (robot `own` itself, and poses that are not finite, left out).
+    ///
+    /// CHOICE (the budget split): the pair's condition A_i + A_j <= 2 k h_ij, with
+    /// A_i = -2 d^T u_i and A_j = 2 d^T u_j (d = xi_i - xi_j), is split into
+    /// A_i <= k h_ij + (Ahat_i - Ahat_j) / 2 for robot i and the mirror image for robot j, where
+    /// Ahat are the same contributions at the velocities both robots' points had over the last
+    /// sample, taken from the camera's two frames. The two shares add up to the pair's budget
+    /// whatever the estimates are (both robots compute them from the same frames), so the
+    /// discrete barrier condition holds as with the even split of Wang et al.; but a robot that
+    /// follows another moving away at its speed is not held back as if the other stood still.
+    /// Without the step before (the first step, a robot just come within range) the split is
+    /// even: A_i <= k h_ij.
     pub fn barrier_planes(
         &self,
         own: RobotId,
         pose: [f64; 3],
         frame: &[FramePose],
+        previous: Option<&Previous>,
     ) -> (Vec<HalfPlane>, Vec<FramePose>, Option<(RobotId, f64)>) {
         let b = &self.barrier;
         let xi = point_ahead(pose, b.l);
@@ -139,10 +160,13 @@ impl SafetyFilter {
             if o.robot == own || !(o.x.is_finite() && o.y.is_finite() && o.theta.is_finite()) {
                 continue;
             }
-            let centre = (pose[0] - o.x).hypot(pose[1] - o.y);
-            if centre > self.sensing_radius {
+            // Squared first: most robots of a large fleet are far away.
+            let (dx, dy) = (pose[0] - o.x, pose[1] - o.y);
+            let d2 = dx * dx + dy * dy;
+            if d2 > self.sensing_radius * self.sensing_radius {
                 continue;
             }
+            let centre = d2.sqrt();
             let sep = centre - 2.0 * b.radius;
             if nearest.is_none_or(|(_, s)| sep < s) {
                 nearest = Some((o.robot, sep));
@@ -150,15 +174,30 @@ impl SafetyFilter {
             around.push(*o);
             let xj = point_ahead([o.x, o.y, o.theta], b.l);
             let d = [xi[0] - xj[0], xi[1] - xj[1]];
+            let credit = previous
+                .and_then(|p| {
+                    let before = p.around.iter().find(|q| q.robot == o.robot)?;
+                    let (xi0, xj0) = (
+                        point_ahead(p.pose, b.l),
+                        point_ahead([before.x, before.y, before.theta], b.l),
+                    );
+                    let ui = [(xi[0] - xi0[0]) / p.ts, (xi[1] - xi0[1]) / p.ts];
+                    let uj = [(xj[0] - xj0[0]) / p.ts, (xj[1] - xj0[1]) / p.ts];
+                    let (a_i, a_j) = (-2.0 * dot(d, ui), 2.0 * dot(d, uj));
+                    let c = 0.5 * (a_i - a_j);
+                    c.is_finite().then_some(c)
+                })
+                .unwrap_or(0.0);
             planes.push(HalfPlane {
                 a: [-2.0 * d[0], -2.0 * d[1]],
-                b: b.k * b.h(d),
+                b: b.k * b.h(d) + credit,
             });
         }
         (planes, around, nearest)
     }
 
-    /// The filtered command for the nominal (v, w) at `pose` among the robots of `frame`.
+    /// The filtered command for the nominal (v, w) at `pose` among the robots of `frame`, with
+    /// the even split of each pair's budget.
     pub fn filter(
         &self,
         own: RobotId,
@@ -167,8 +206,22 @@ impl SafetyFilter {
         w: f64,
         frame: &[FramePose],
     ) -> Filtered {
+        self.filter_after(own, pose, v, w, frame, None)
+    }
+
+    /// [`Self::filter`] with the step before's poses for the budget split
+    /// ([`Self::barrier_planes`]).
+    pub fn filter_after(
+        &self,
+        own: RobotId,
+        pose: [f64; 3],
+        v: f64,
+        w: f64,
+        frame: &[FramePose],
+        previous: Option<&Previous>,
+    ) -> Filtered {
         let l = self.barrier.l;
-        let (mut planes, around, nearest) = self.barrier_planes(own, pose, frame);
+        let (mut planes, around, nearest) = self.barrier_planes(own, pose, frame, previous);
         let u_hat = point_velocity(pose[2], v, w, l);
         if planes.iter().all(|p| dot(p.a, u_hat) <= p.b) {
             return Filtered {
@@ -433,6 +486,68 @@ mod tests {
     }
 
     #[test]
+    fn the_two_shares_of_a_pair_add_up_to_its_budget_and_a_follower_is_not_held_back() {
+        let f = filter();
+        let mut rng = SplitMix64::new(8);
+        let r = |rng: &mut SplitMix64, s: f64| (2.0 * rng.uniform() - 1.0) * s;
+        for _ in 0..200 {
+            let now = [
+                at(1, [r(&mut rng, 0.2), r(&mut rng, 0.2), r(&mut rng, 3.0)]),
+                at(
+                    2,
+                    [0.5 + r(&mut rng, 0.2), r(&mut rng, 0.2), r(&mut rng, 3.0)],
+                ),
+            ];
+            let before: Vec<FramePose> = now
+                .iter()
+                .map(|p| {
+                    at(
+                        p.robot.0,
+                        [p.x - r(&mut rng, 0.04), p.y - r(&mut rng, 0.04), p.theta],
+                    )
+                })
+                .collect();
+            let pose = |p: &FramePose| [p.x, p.y, p.theta];
+            let share = |i: usize, j: usize| {
+                let prev = Previous {
+                    pose: pose(&before[i]),
+                    around: &before[j..=j],
+                    ts: 0.05,
+                };
+                let (planes, _, _) =
+                    f.barrier_planes(now[i].robot, pose(&now[i]), &now[j..=j], Some(&prev));
+                planes[0]
+            };
+            let (a, b) = (share(0, 1), share(1, 0));
+            let xi = point_ahead(pose(&now[0]), f.barrier.l);
+            let xj = point_ahead(pose(&now[1]), f.barrier.l);
+            let h = f.barrier.h([xi[0] - xj[0], xi[1] - xj[1]]);
+            // Robot 1's share bounds -2 d^T u_1, robot 2's 2 d^T u_2 (its d is -d): together
+            // the pair's -2 d^T (u_1 - u_2) <= 2 k h, whatever the frames said.
+            assert!(
+                (a.b + b.b - 2.0 * f.barrier.k * h).abs() < 1e-9,
+                "{a:?} {b:?}"
+            );
+            assert_eq!(a.a, [-b.a[0], -b.a[1]]);
+        }
+        // Robot 2 follows robot 1 along +x, 0.55 m behind, both at 0.5 m/s over the last
+        // sample: the even split slows the follower, the split by their motion does not.
+        let (lead, follow) = ([0.55, 0.0, 0.0], [0.0, 0.0, 0.0]);
+        let step = 0.5 * 0.05;
+        let frame = [at(1, lead), at(2, follow)];
+        let before = [at(1, [lead[0] - step, 0.0, 0.0])];
+        let even = f.filter(RobotId(2), follow, 0.7, 0.0, &frame);
+        assert_eq!(even.action, SafetyAction::Adjusted);
+        let prev = Previous {
+            pose: [follow[0] - step, 0.0, 0.0],
+            around: &before,
+            ts: 0.05,
+        };
+        let split = f.filter_after(RobotId(2), follow, 0.7, 0.0, &frame, Some(&prev));
+        assert_eq!(split.action, SafetyAction::Clear);
+    }
+
+    #[test]
     fn a_boxed_in_robot_stops() {
         let f = filter();
         // Robot 1 between two robots, both already inside D_s of its point: moving away from
@@ -471,7 +586,7 @@ mod tests {
             if out.action == SafetyAction::Adjusted {
                 adjusted += 1;
                 assert!(out.v.abs() <= f.v_max && out.w.abs() <= f.w_max);
-                let (planes, _, _) = f.barrier_planes(RobotId(1), pose, &[at(2, other)]);
+                let (planes, _, _) = f.barrier_planes(RobotId(1), pose, &[at(2, other)], None);
                 let u = point_velocity(pose[2], out.v, out.w, f.barrier.l);
                 assert!(planes.iter().all(|p| p.holds(u)), "{pose:?} {other:?}");
             }

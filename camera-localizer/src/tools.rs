@@ -480,7 +480,11 @@ fn serve(
         }
         // Every robot seen in the frame, in one message, for the controllers' safety filters.
         if let Some(first) = poses.first() {
-            let frame = interfaces::msg::PoseFrame::of(first.header, f.number, &poses);
+            let header = interfaces::Header {
+                seq: f.number,
+                ..first.header
+            };
+            let frame = interfaces::msg::PoseFrame::of(header, f.number, &poses);
             if let Ok(b) = codec::encode(&frame) {
                 send(keys.robot(interfaces::RobotId(0), Stream::Poses), b);
             }

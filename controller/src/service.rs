@@ -90,6 +90,8 @@ enum Input {
 
 /// Frames of poses kept for the safety filter (the newest).
 const FRAMES_KEPT: usize = 8;
+/// The oldest frame of poses the filter uses in real time, in frames before the step's.
+const FRAME_AGE: u64 = 2;
 
 /// The largest jump in frame number a pose may make (10^6 frames: 14 hours at 20 Hz).
 const MAX_FRAME_JUMP: u64 = 1_000_000;
@@ -123,7 +125,8 @@ pub struct Summary {
     pub filter_adjusted: u64,
     /// Steps at which the safety filter stopped the robot (no safe command).
     pub filter_stops: u64,
-    /// Steps that ran with the safety filter but no frame of poses yet (real time).
+    /// Steps that ran with the safety filter but no recent frame of poses (real time): the
+    /// robot was stopped.
     pub frameless_steps: u64,
 }
 
@@ -175,6 +178,8 @@ struct Live<'a> {
     poses: VecDeque<Pose>,
     /// The camera's newest frames of every robot's pose, by frame (safety filter).
     frames: BTreeMap<u64, Vec<FramePose>>,
+    /// A frame with more poses than the scenario has robots is refused (mismatched).
+    max_poses: usize,
     last_frame: Option<u64>,
     session: &'a zenoh::Session,
     summary: Summary,
@@ -540,7 +545,10 @@ impl Live<'_> {
             },
             // A frame counts only from the camera (its key is the camera's alone).
             Input::Frame(bytes) => match codec::decode::<PoseFrame>(&bytes) {
-                Ok(f) if Some(f.header.sender) == Stream::Poses.sender_of(RobotId(0)) => {
+                Ok(f)
+                    if Some(f.header.sender) == Stream::Poses.sender_of(RobotId(0))
+                        && f.poses.len() <= self.max_poses =>
+                {
                     self.frames.insert(f.frame, f.poses);
                     while self.frames.len() > FRAMES_KEPT {
                         self.frames.pop_first();
@@ -778,6 +786,7 @@ pub fn run(
         present: BTreeSet::new(),
         poses: VecDeque::new(),
         frames: BTreeMap::new(),
+        max_poses: s.n_robots(),
         last_frame: None,
         session: &session,
         summary: Summary::default(),
@@ -1028,26 +1037,38 @@ pub fn run(
         let done = core.final_plan();
         live.put(Stream::Plan, &done);
         // The safety filter's frame: with the stepped clock this frame's (the camera sends it
-        // with the poses, so it is waited for, as lockstep has it); in real time the newest.
-        let frame = if core.has_safety_filter() {
+        // with the poses, so it is waited for, as lockstep has it); in real time the newest
+        // not older than FRAME_AGE frames and not ahead of this one. Without one the robot
+        // stops (the filter fails safe) and says so.
+        let out = if core.has_safety_filter() {
             if cfg.clock == Clock::Stepped {
                 let far = Instant::now() + Duration::from_secs(3600);
                 if !live.wait_until(far, |l| l.frames.contains_key(&k)) {
+                    eprintln!(
+                        "controller[{}]: stopped while waiting for the camera's frame of poses {k}",
+                        cfg.robot
+                    );
                     break;
                 }
             }
             let f = match cfg.clock {
                 Clock::Stepped => live.frames.get(&k),
-                Clock::Realtime => live.frames.values().next_back(),
+                Clock::Realtime => live
+                    .frames
+                    .range(k.saturating_sub(FRAME_AGE)..=k)
+                    .next_back()
+                    .map(|(_, f)| f),
             };
-            if f.is_none() {
-                live.summary.frameless_steps += 1;
+            match f.cloned() {
+                Some(f) => core.finish_step_among(solve_time, Some((measured, &f))),
+                None => {
+                    live.summary.frameless_steps += 1;
+                    core.finish_step_blind(solve_time)
+                }
             }
-            f.cloned()
         } else {
-            None
+            core.finish_step(solve_time)
         };
-        let out = core.finish_step_among(solve_time, frame.as_deref().map(|f| (measured, f)));
         if let Some(f) = &out.safety {
             let nearest = f.nearest.map_or("no robot".to_owned(), |(j, sep)| {
                 format!("robot {j} nearest, bodies {sep:.3} m apart")
@@ -1060,7 +1081,13 @@ pub fn run(
             let stopped = f.action == SafetyAction::Stopped;
             if stopped != safety_stopped {
                 safety_stopped = stopped;
-                let (kind, what) = if stopped {
+                let blind = stopped && f.around.is_empty() && f.nearest.is_none();
+                let (kind, what) = if blind {
+                    (
+                        ControllerEventKind::SafetyStop,
+                        "no recent frame of the robots' poses for the safety filter: stopping",
+                    )
+                } else if stopped {
                     (
                         ControllerEventKind::SafetyStop,
                         "no command keeps every barrier condition: stopping",

@@ -251,7 +251,7 @@ pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, B
                         let us = t0.elapsed().as_secs_f64() * 1e6;
                         if !ahead {
                             calls.push(us);
-                        } else if out.action != interfaces::msg::SafetyAction::Clear {
+                        } else if out.action == interfaces::msg::SafetyAction::Adjusted {
                             adjusting.push(us);
                         }
                         std::hint::black_box(out);

@@ -93,10 +93,16 @@ pub fn replay_step(c: &mut RobotController, t: &StepTrace) -> StepTrace {
         .collect();
     let done = c.final_plan();
     // The solve time is a measurement of the recording run, not an output of the controller.
-    let around = c
-        .has_safety_filter()
-        .then_some((t.pose, t.around.as_slice()));
-    let out = c.finish_step_among(t.state.solve_time, around);
+    // The filter as it ran: with the recorded frame, blind (stopped without a frame), or not.
+    use interfaces::msg::SafetyAction;
+    let blind = t.state.safety == SafetyAction::Stopped && t.around.is_empty();
+    let out = if c.has_safety_filter() && blind {
+        c.finish_step_blind(t.state.solve_time)
+    } else if c.has_safety_filter() && t.state.safety != SafetyAction::Off {
+        c.finish_step_among(t.state.solve_time, Some((t.pose, t.around.as_slice())))
+    } else {
+        c.finish_step_among(t.state.solve_time, None)
+    };
     StepTrace {
         header: out.state.header,
         robot: t.robot,

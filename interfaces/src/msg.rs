@@ -60,15 +60,16 @@ impl PoseFrame {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum SafetyAction {
-    /// No filter (`[safety] filter = false`), or no robot around to filter against (absent in
-    /// older recordings).
+    /// No filter (`[safety] filter = false`; absent in older recordings).
     #[default]
     Off,
-    /// Every barrier condition held: the MPC's command went out unchanged, bit for bit.
+    /// Every barrier condition held (or no robot was within the sensing radius): the MPC's
+    /// command went out unchanged, bit for bit.
     Clear,
     /// The command was changed as little as possible to keep the barrier conditions.
     Adjusted,
-    /// No command keeps them all (the robot is boxed in): it stops.
+    /// No command keeps them all (the robot is boxed in), or, in real time, no recent frame of
+    /// the robots around: it stops.
     Stopped,
 }
 

@@ -362,6 +362,19 @@ impl Mapper {
                 radius: if in_contact { 0.02 } else { 0.008 },
             },
         ));
+        // The other body of each contact turns red too (its pose of this frame came first).
+        for (j, _) in &touching {
+            if let Some((_, q)) = self.poses.get(j) {
+                entries.push(e(
+                    format!("world/robots/{}/body", j.0),
+                    Shape::Lines {
+                        strips: vec![disc([q[0], q[1]], r)],
+                        colors: vec![CONTACT_RED],
+                        radius: 0.02,
+                    },
+                ));
+            }
+        }
         if in_contact && self.touching.insert(id) {
             let names: Vec<String> = touching
                 .iter()
@@ -810,6 +823,9 @@ mod tests {
         // Robot 2 at 0.30 m: the bodies (0.354 m across two radii) overlap.
         let b = m.pose(pose(2, 0, 0.30));
         assert_eq!((body(&b).1, warns(&b)), (CONTACT_RED, 1));
+        // Robot 1's body, whose pose came first, is flagged with it.
+        assert!(b.entries.iter().any(|e| e.path == "world/robots/1/body"
+            && matches!(&e.shape, Shape::Lines { colors, .. } if colors[0] == CONTACT_RED)));
         // Still touching at the next frame: red, but one event per contact.
         m.pose(pose(1, 1, 0.0));
         let b = m.pose(pose(2, 1, 0.30));

@@ -24,6 +24,16 @@ use interfaces::{Component, Header, RobotId, Sender, Stamp};
 use nalgebra::{Matrix2x3, Matrix3, Vector3};
 use plant::VirtualRobot;
 
+/// What step 7's safety filter sees.
+enum Around<'a> {
+    /// No filtering (no filter, or a driver without frames: lockstep without the filter).
+    Unfiltered,
+    /// The robot's own pose and the camera's frame.
+    Frame([f64; 3], &'a [FramePose]),
+    /// A filter without a frame: fail safe.
+    Blind,
+}
+
 /// A neighbour j of robot i with its weight a_ij.
 #[derive(Debug, Clone, Copy)]
 pub struct Neighbour {
@@ -687,6 +697,21 @@ impl RobotController {
         solve_time: f64,
         around: Option<([f64; 3], &[FramePose])>,
     ) -> StepOutput {
+        let around = match around {
+            Some((pose, frame)) => Around::Frame(pose, frame),
+            None => Around::Unfiltered,
+        };
+        self.finish(solve_time, around)
+    }
+
+    /// Step 7 for a robot whose safety filter has no frame of the robots around it (real
+    /// time, the camera's frames lost): it fails safe, the command is zero (`Stopped`), and
+    /// the observer is told so. Without a filter this is [`Self::finish_step`].
+    pub fn finish_step_blind(&mut self, solve_time: f64) -> StepOutput {
+        self.finish(solve_time, Around::Blind)
+    }
+
+    fn finish(&mut self, solve_time: f64, around: Around) -> StepOutput {
         if self.mode == ControlMode::Fallback {
             self.fallbacks += 1;
         }
@@ -701,11 +726,23 @@ impl RobotController {
         let theta_e = self.plan_start()[2];
         let mut act = inverse_map(u_e, v_v, w_v, theta_e, self.limits);
         let safety = match (&self.safety, around) {
-            (Some(f), Some((pose, frame))) => {
+            (Some(_), Around::Blind) => {
+                (act.v, act.w) = (0.0, 0.0);
+                Some(Filtered {
+                    v: 0.0,
+                    w: 0.0,
+                    action: SafetyAction::Stopped,
+                    around: Vec::new(),
+                    nearest: None,
+                })
+            }
+            (Some(f), Around::Frame(pose, frame)) => {
                 let previous = self
                     .safety_before
                     .as_ref()
-                    .filter(|(k, _, _)| k + 1 == self.step)
+                    .filter(|(k, _, _)| {
+                        f.budget == interfaces::config::Budget::Motion && k + 1 == self.step
+                    })
                     .map(|(_, p, around)| Previous {
                         pose: *p,
                         around,

@@ -40,6 +40,8 @@ pub struct SafetyFilter {
     pub sensing_radius: f64,
     pub v_max: f64,
     pub w_max: f64,
+    /// The budget split: with `Motion` the driver passes the step before ([`Previous`]).
+    pub budget: interfaces::config::Budget,
 }
 
 /// What the filter made of a command.
@@ -128,22 +130,24 @@ impl SafetyFilter {
             sensing_radius: s.safety.sensing_radius.get(),
             v_max: s.limits.v_max.get(),
             w_max: s.limits.w_max.get(),
+            budget: s.safety.budget,
         })
     }
 
     /// Robot i's share of the pair's barrier condition against every robot of the frame within
     /// the sensing radius (robot `own` itself, and poses that are not finite, left out).
     ///
-    /// CHOICE (the budget split): the pair's condition A_i + A_j <= 2 k h_ij, with
-    /// A_i = -2 d^T u_i and A_j = 2 d^T u_j (d = xi_i - xi_j), is split into
-    /// A_i <= k h_ij + (Ahat_i - Ahat_j) / 2 for robot i and the mirror image for robot j, where
-    /// Ahat are the same contributions at the velocities both robots' points had over the last
-    /// sample, taken from the camera's two frames. The two shares add up to the pair's budget
-    /// whatever the estimates are (both robots compute them from the same frames), so the
-    /// discrete barrier condition holds as with the even split of Wang et al.; but a robot that
-    /// follows another moving away at its speed is not held back as if the other stood still.
-    /// Without the step before (the first step, a robot just come within range) the split is
-    /// even: A_i <= k h_ij.
+    /// The pair's condition is A_i + A_j <= 2 k h_ij, with A_i = -2 d^T u_i, A_j = 2 d^T u_j and
+    /// d = xi_i - xi_j. The even split (the default, Wang et al.'s): A_i <= k h_ij. A named
+    /// variant, `[safety] budget = "motion"` (the driver then passes `previous`):
+    /// A_i <= k h_ij + (Ahat_i - Ahat_j) / 2 and the mirror image for robot j, Ahat being the
+    /// same contributions at the velocities both points had over the last sample (the camera's
+    /// two frames). The two shares still add up to the pair's budget whatever the estimates are
+    /// (both robots compute them from the same frames), and a robot that follows another moving
+    /// away at its speed is not held back as if the other stood still. Without the step before
+    /// (the first step, a robot just come within range) it is the even split. Measured (README,
+    /// "Robots have bodies"): it acted twice as often as the even split in the paper's Monte
+    /// Carlo, so it is not the default.
     pub fn barrier_planes(
         &self,
         own: RobotId,
@@ -283,6 +287,7 @@ mod tests {
             sensing_radius: 1.0,
             v_max: 0.7,
             w_max: W_MAX,
+            budget: interfaces::config::Budget::Even,
         }
     }
 

@@ -104,6 +104,21 @@ pub struct SafetyParams {
     /// refuses a radius inside which a constraint could still bind.
     #[serde(default = "default_sensing_radius")]
     pub sensing_radius: Num,
+    /// How each pair's barrier budget is split between its two robots.
+    #[serde(default)]
+    pub budget: Budget,
+}
+
+/// The split of a pair's barrier budget (README, "Robots have bodies").
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Budget {
+    /// Half each (Wang, Ames and Egerstedt's decentralised form).
+    #[default]
+    Even,
+    /// Shifted by the motion both robots' points had over the last sample (from the camera's
+    /// frames): the shares still add up to the pair's budget.
+    Motion,
 }
 
 /// CHOICE: alpha = 1, h_ij(k+1) >= 0: the least conservative discrete-time condition. With
@@ -127,6 +142,7 @@ impl Default for SafetyParams {
             alpha: default_alpha(),
             projection: default_projection(),
             sensing_radius: default_sensing_radius(),
+            budget: Budget::Even,
         }
     }
 }

@@ -954,6 +954,47 @@ mod tests {
 
     /// Both solves fail (Clarabel gets one iteration, no fast path): the terminal controller
     /// (15) is applied, with the compensation -H1 f_hat once (it was added twice for CM4).
+    /// Step 7 with the safety filter: a blind step stops the robot and the observer is told
+    /// the zero command; a frame with nobody near leaves the MPC's command as it is.
+    #[test]
+    fn a_filter_without_a_frame_stops_and_one_with_nobody_near_leaves_the_command() {
+        let phi0 = [0.3, 0.05, -0.1];
+        let run = |blind: bool| {
+            let (mut c, _) = robot(Method::Adrfc, 1e6, phi0, 0.0);
+            assert!(c.has_safety_filter());
+            c.begin_step_with_error(0, Stamp(0), phi0);
+            c.nash_round(1, &[]);
+            let far = [FramePose {
+                robot: RobotId(9),
+                x: 50.0,
+                y: 50.0,
+                theta: 0.0,
+            }];
+            let out = if blind {
+                c.finish_step_blind(0.0)
+            } else {
+                c.finish_step_among(0.0, Some(([0.0, 0.0, 0.0], &far)))
+            };
+            (out, c.last_command)
+        };
+        let (out, last) = run(true);
+        assert_eq!((out.v, out.w, last), (0.0, 0.0, (0.0, 0.0)));
+        assert_eq!(out.state.safety, SafetyAction::Stopped);
+        let (out, last) = run(false);
+        assert_eq!(out.state.safety, SafetyAction::Clear);
+        assert!(out.v != 0.0 && last == (out.v, out.w));
+        // The same command as without any frame, bit for bit.
+        let (mut c, _) = robot(Method::Adrfc, 1e6, phi0, 0.0);
+        c.begin_step_with_error(0, Stamp(0), phi0);
+        c.nash_round(1, &[]);
+        let plain = c.finish_step(0.0);
+        assert_eq!(
+            (plain.v.to_bits(), plain.w.to_bits()),
+            (out.v.to_bits(), out.w.to_bits())
+        );
+        assert_eq!(plain.state.safety, SafetyAction::Off);
+    }
+
     #[test]
     fn the_last_fallback_applies_the_compensation_once() {
         let phi0 = [0.3, 0.05, -0.1];

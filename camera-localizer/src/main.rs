@@ -495,28 +495,21 @@ fn sim(
             send(frame_key.clone(), b);
         }
     };
-    let frame_of = |k: u64, stamp: Stamp, poses: &[Pose]| {
-        let header = interfaces::Header {
-            stamp,
-            seq: k,
-            sender: interfaces::Sender {
-                system: 0,
-                component: Component::CameraLocalizer,
-            },
-        };
-        PoseFrame::of(header, k, poses)
+    // The camera's header of frame k's messages (its frame events and frames of poses).
+    let header_of = |k: u64, stamp: Stamp| interfaces::Header {
+        stamp,
+        seq: k,
+        sender: interfaces::Sender {
+            system: 0,
+            component: Component::CameraLocalizer,
+        },
     };
+    let frame_of =
+        |k: u64, stamp: Stamp, poses: &[Pose]| PoseFrame::of(header_of(k, stamp), k, poses);
     // The dropout bursts of [faults], announced where they act.
     let fault_events = |k: u64, stamp: Stamp| {
         for f in faults.fault_events(k) {
-            let header = interfaces::Header {
-                stamp,
-                seq: k,
-                sender: interfaces::Sender {
-                    system: 0,
-                    component: Component::CameraLocalizer,
-                },
-            };
+            let header = header_of(k, stamp);
             let ev = FaultEvent::new(header, f.robot, f.kind, f.step, f.detail);
             eprintln!("camera-localizer: fault: {}", ev.detail);
             if let Ok(b) = codec::encode(&ev) {

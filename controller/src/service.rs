@@ -8,6 +8,7 @@
 use crate::certified::Certified;
 use crate::online::nash::{shifted, PlanBook};
 use crate::online::node::RobotController;
+use crate::online::safety::Filtered;
 use interfaces::clock::Clock;
 use interfaces::codec;
 use interfaces::config::{FaultStream, Method, Scenario};
@@ -180,6 +181,8 @@ struct Live<'a> {
     frames: BTreeMap<u64, Vec<FramePose>>,
     /// A frame with more poses than the scenario has robots is refused (mismatched).
     max_poses: usize,
+    /// The safety filter stopped the last step (its events say when that changes).
+    safety_stopped: bool,
     last_frame: Option<u64>,
     session: &'a zenoh::Session,
     summary: Summary,
@@ -614,6 +617,70 @@ impl Live<'_> {
         }
     }
 
+    /// The safety filter's frame for step k: with the stepped clock this frame's (the camera
+    /// sends it with the poses, so it is waited for, as lockstep has it); in real time the
+    /// newest not older than FRAME_AGE frames and not ahead of this one (Some(None): none, the
+    /// robot is to stop). None when a stop was requested while waiting.
+    fn frame_for(&mut self, k: u64) -> Option<Option<Vec<FramePose>>> {
+        if self.cfg.clock == Clock::Stepped {
+            let far = Instant::now() + Duration::from_secs(3600);
+            if !self.wait_until(far, |l| l.frames.contains_key(&k)) {
+                eprintln!(
+                    "controller[{}]: stopped while waiting for the camera's frame of poses {k}",
+                    self.cfg.robot
+                );
+                return None;
+            }
+            return Some(self.frames.get(&k).cloned());
+        }
+        Some(
+            self.frames
+                .range(k.saturating_sub(FRAME_AGE)..=k)
+                .next_back()
+                .map(|(_, f)| f.clone()),
+        )
+    }
+
+    /// Counts what the safety filter did at step k, and says when it stops or resumes.
+    fn note_safety(&mut self, k: u64, f: &Filtered) {
+        match f.action {
+            SafetyAction::Adjusted => self.summary.filter_adjusted += 1,
+            SafetyAction::Stopped => self.summary.filter_stops += 1,
+            _ => {}
+        }
+        let stopped = f.action == SafetyAction::Stopped;
+        if stopped == self.safety_stopped {
+            return;
+        }
+        self.safety_stopped = stopped;
+        let blind = stopped && f.around.is_empty() && f.nearest.is_none();
+        let (kind, what) = if blind {
+            (
+                ControllerEventKind::SafetyStop,
+                "no recent frame of the robots' poses for the safety filter: stopping",
+            )
+        } else if stopped {
+            (
+                ControllerEventKind::SafetyStop,
+                "no command keeps every barrier condition: stopping",
+            )
+        } else {
+            (
+                ControllerEventKind::SafetyResumed,
+                "a command keeps every barrier condition again",
+            )
+        };
+        let nearest = f.nearest.map_or("no robot".to_owned(), |(j, sep)| {
+            format!("robot {j} nearest, bodies {sep:.3} m apart")
+        });
+        let ids: Vec<u16> = f.around.iter().map(|p| p.robot.0).collect();
+        self.event(
+            kind,
+            f.nearest.map(|n| n.0),
+            format!("step {k}: {what} (robots around: {ids:?}; {nearest})"),
+        );
+    }
+
     /// Takes inputs until `done(self)` holds (true), the deadline passes or a stop is requested
     /// (false).
     fn wait_until(&mut self, deadline: Instant, done: impl Fn(&Self) -> bool) -> bool {
@@ -787,6 +854,7 @@ pub fn run(
         poses: VecDeque::new(),
         frames: BTreeMap::new(),
         max_poses: s.n_robots(),
+        safety_stopped: false,
         last_frame: None,
         session: &session,
         summary: Summary::default(),
@@ -847,7 +915,6 @@ pub fn run(
     );
 
     let mut first_frame: Option<u64> = None;
-    let mut safety_stopped = false;
     while let Some(pose) = live.next_pose() {
         let k = pose.frame;
         // Time in the core's Nash rounds (the solves), waits for neighbours excluded.
@@ -1036,76 +1103,24 @@ pub fn run(
         }
         let done = core.final_plan();
         live.put(Stream::Plan, &done);
-        // The safety filter's frame: with the stepped clock this frame's (the camera sends it
-        // with the poses, so it is waited for, as lockstep has it); in real time the newest
-        // not older than FRAME_AGE frames and not ahead of this one. Without one the robot
-        // stops (the filter fails safe) and says so.
         let out = if core.has_safety_filter() {
-            if cfg.clock == Clock::Stepped {
-                let far = Instant::now() + Duration::from_secs(3600);
-                if !live.wait_until(far, |l| l.frames.contains_key(&k)) {
-                    eprintln!(
-                        "controller[{}]: stopped while waiting for the camera's frame of poses {k}",
-                        cfg.robot
-                    );
-                    break;
-                }
-            }
-            let f = match cfg.clock {
-                Clock::Stepped => live.frames.get(&k),
-                Clock::Realtime => live
-                    .frames
-                    .range(k.saturating_sub(FRAME_AGE)..=k)
-                    .next_back()
-                    .map(|(_, f)| f),
+            let Some(frame) = live.frame_for(k) else {
+                break;
             };
-            match f.cloned() {
+            let out = match frame {
                 Some(f) => core.finish_step_among(solve_time, Some((measured, &f))),
                 None => {
                     live.summary.frameless_steps += 1;
                     core.finish_step_blind(solve_time)
                 }
+            };
+            if let Some(f) = &out.safety {
+                live.note_safety(k, f);
             }
+            out
         } else {
             core.finish_step(solve_time)
         };
-        if let Some(f) = &out.safety {
-            let nearest = f.nearest.map_or("no robot".to_owned(), |(j, sep)| {
-                format!("robot {j} nearest, bodies {sep:.3} m apart")
-            });
-            match f.action {
-                SafetyAction::Adjusted => live.summary.filter_adjusted += 1,
-                SafetyAction::Stopped => live.summary.filter_stops += 1,
-                _ => {}
-            }
-            let stopped = f.action == SafetyAction::Stopped;
-            if stopped != safety_stopped {
-                safety_stopped = stopped;
-                let blind = stopped && f.around.is_empty() && f.nearest.is_none();
-                let (kind, what) = if blind {
-                    (
-                        ControllerEventKind::SafetyStop,
-                        "no recent frame of the robots' poses for the safety filter: stopping",
-                    )
-                } else if stopped {
-                    (
-                        ControllerEventKind::SafetyStop,
-                        "no command keeps every barrier condition: stopping",
-                    )
-                } else {
-                    (
-                        ControllerEventKind::SafetyResumed,
-                        "a command keeps every barrier condition again",
-                    )
-                };
-                let ids: Vec<u16> = f.around.iter().map(|p| p.robot.0).collect();
-                live.event(
-                    kind,
-                    f.nearest.map(|n| n.0),
-                    format!("step {k}: {what} (robots around: {ids:?}; {nearest})"),
-                );
-            }
-        }
         let cmd_header = live.header(stamp);
         let cmd = Command {
             header: cmd_header,

@@ -264,75 +264,7 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
         .to_svg(),
     ));
 
-    // Fig. 12 (the project's): bodies. Where the two closest robots were at their closest, each
-    // robot's disc at that step over its path, and the smallest separation of any two bodies
-    // at every step against the margin and contact.
-    let radius = s.robot_body.radius.get();
-    let metrics = &r.methods[main].metrics;
-    if let Some((k_min, _, _)) = metrics.closest {
-        let disc = |x: f64, y: f64| -> Vec<(f64, f64)> {
-            (0..=36)
-                .map(|j| {
-                    let a = j as f64 * std::f64::consts::TAU / 36.0;
-                    (x + radius * a.cos(), y + radius * a.sin())
-                })
-                .collect()
-        };
-        let mut lines = Vec::new();
-        let from = k_min.saturating_sub(APPROACH / 2);
-        for (i, rb) in robots.iter().enumerate() {
-            let c = PALETTE[i % PALETTE.len()];
-            let to = (k_min + APPROACH / 2).min(rb.x.len());
-            lines.push(Line::new(
-                format!("MR{}", rb.id),
-                (from..to).map(|k| (rb.x[k], rb.y[k])).collect(),
-                c,
-            ));
-            lines.push(Line::new("", disc(rb.x[k_min], rb.y[k_min]), c));
-        }
-        let sep: Vec<f64> = (0..n_steps)
-            .map(|k| {
-                let p: Vec<[f64; 2]> = robots.iter().map(|rb| [rb.x[k], rb.y[k]]).collect();
-                interfaces::body::closest(&p, radius, &mut Vec::new()).map_or(f64::NAN, |c| c.0)
-            })
-            .collect();
-        let flat = |label: &str, y: f64, c: &str| {
-            Line::new(label, vec![(0.0, y), (n_steps as f64, y)], c).dashed()
-        };
-        figs.push((
-            "fig12_bodies.svg".into(),
-            Figure {
-                title: format!(
-                    "Fig. 12: bodies ({main}; radius {radius} m; safety filter {})",
-                    if s.safety.filter { "on" } else { "off" }
-                ),
-                columns: 2,
-                panels: vec![
-                    Panel {
-                        title: format!(
-                            "every body at step {k_min}, the closest approach ({:.3} m)",
-                            metrics.min_separation.unwrap_or(f64::NAN)
-                        ),
-                        xlabel: "x (m)".into(),
-                        ylabel: "y (m)".into(),
-                        lines,
-                        equal_aspect: true,
-                        log_y: false,
-                    },
-                    panel(
-                        "smallest separation of two bodies".into(),
-                        "m",
-                        vec![
-                            Line::steps("separation", &sep, PALETTE[0]),
-                            flat("margin", s.robot_body.margin.get(), "#2ca02c"),
-                            flat("contact", 0.0, "#d62728"),
-                        ],
-                    ),
-                ],
-            }
-            .to_svg(),
-        ));
-    }
+    figs.extend(bodies_figure(r, s, main));
 
     let per_robot =
         |title: &str, ylabel: &str, f: &dyn Fn(&world::RobotSeries) -> Vec<Line>| Figure {
@@ -512,4 +444,81 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
         .to_svg(),
     ));
     figs
+}
+
+/// Fig. 12 (the project's): bodies. Where the two closest robots were at their closest, each
+/// robot's disc at that step over its path, and the smallest separation of any two bodies at
+/// every step against the margin and contact (None with one robot).
+fn bodies_figure(r: &Results, s: &Scenario, main: &str) -> Option<(String, String)> {
+    let run = &r.methods[main].series;
+    let robots = &run.robots;
+    let n_steps = robots.first().map_or(0, |rb| rb.x.len());
+    let radius = s.robot_body.radius.get();
+    let metrics = &r.methods[main].metrics;
+    let (k_min, _, _) = metrics.closest?;
+    let disc = |x: f64, y: f64| -> Vec<(f64, f64)> {
+        (0..=36)
+            .map(|j| {
+                let a = j as f64 * std::f64::consts::TAU / 36.0;
+                (x + radius * a.cos(), y + radius * a.sin())
+            })
+            .collect()
+    };
+    let mut lines = Vec::new();
+    let from = k_min.saturating_sub(APPROACH / 2);
+    for (i, rb) in robots.iter().enumerate() {
+        let c = PALETTE[i % PALETTE.len()];
+        let to = (k_min + APPROACH / 2).min(rb.x.len());
+        lines.push(Line::new(
+            format!("MR{}", rb.id),
+            (from..to).map(|k| (rb.x[k], rb.y[k])).collect(),
+            c,
+        ));
+        lines.push(Line::new("", disc(rb.x[k_min], rb.y[k_min]), c));
+    }
+    let sep: Vec<f64> = (0..n_steps)
+        .map(|k| {
+            let p: Vec<[f64; 2]> = robots.iter().map(|rb| [rb.x[k], rb.y[k]]).collect();
+            interfaces::body::closest(&p, radius, &mut Vec::new()).map_or(f64::NAN, |c| c.0)
+        })
+        .collect();
+    let flat = |label: &str, y: f64, c: &str| {
+        Line::new(label, vec![(0.0, y), (n_steps as f64, y)], c).dashed()
+    };
+    Some((
+        "fig12_bodies.svg".into(),
+        Figure {
+            title: format!(
+                "Fig. 12: bodies ({main}; radius {radius} m; safety filter {})",
+                if s.safety.filter { "on" } else { "off" }
+            ),
+            columns: 2,
+            panels: vec![
+                Panel {
+                    title: format!(
+                        "every body at step {k_min}, the closest approach ({:.3} m)",
+                        metrics.min_separation.unwrap_or(f64::NAN)
+                    ),
+                    xlabel: "x (m)".into(),
+                    ylabel: "y (m)".into(),
+                    lines,
+                    equal_aspect: true,
+                    log_y: false,
+                },
+                Panel {
+                    title: "smallest separation of two bodies".into(),
+                    xlabel: "step k".into(),
+                    ylabel: "m".into(),
+                    lines: vec![
+                        Line::steps("separation", &sep, PALETTE[0]),
+                        flat("margin", s.robot_body.margin.get(), "#2ca02c"),
+                        flat("contact", 0.0, "#d62728"),
+                    ],
+                    equal_aspect: false,
+                    log_y: false,
+                },
+            ],
+        }
+        .to_svg(),
+    ))
 }

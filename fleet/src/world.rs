@@ -14,8 +14,8 @@ use interfaces::config::{Method, NashStop, Scenario};
 use interfaces::faults::{Delivery, Injector, MessageId};
 use interfaces::keys::Stream;
 use interfaces::msg::{
-    Command, ControlMode, FaultEvent, FaultKind, Plan, Pose, PoseFrame, SafetyAction, SolveStatus,
-    StepTrace, TraceRound,
+    Command, ControlMode, FaultEvent, FaultKind, FramePose, Plan, Pose, PoseFrame, SafetyAction,
+    SolveStatus, StepTrace, TraceRound,
 };
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
 use plant::SimRobot;
@@ -414,14 +414,7 @@ pub fn run_method_on(
         }
         // The camera's frame of every pose, through the codec as the live camera sends it.
         let frame = if filtering {
-            let header = Header {
-                stamp,
-                seq: k,
-                sender: camera,
-            };
-            let (bytes, f) = wire(&PoseFrame::of(header, k, &seen))?;
-            show(watch, RobotId(0), Stream::Poses, stamp.0, &bytes);
-            f.poses
+            camera_frame(watch, k, stamp, camera, &seen)?
         } else {
             Vec::new()
         };
@@ -719,6 +712,25 @@ pub fn run_method_on(
         e_f,
         robots: series,
     })
+}
+
+/// The camera's frame of every pose it saw at step k, through the codec as the live camera
+/// sends it (and shown to the watcher).
+fn camera_frame(
+    watch: &mut dyn Watch,
+    k: u64,
+    stamp: Stamp,
+    camera: Sender,
+    seen: &[Pose],
+) -> Result<Vec<FramePose>, CodecError> {
+    let header = Header {
+        stamp,
+        seq: k,
+        sender: camera,
+    };
+    let (bytes, f) = wire(&PoseFrame::of(header, k, seen))?;
+    show(watch, RobotId(0), Stream::Poses, stamp.0, &bytes);
+    Ok(f.poses)
 }
 
 /// A fault event of the lockstep world (sent as the fleet).

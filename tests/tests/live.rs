@@ -17,9 +17,18 @@ use zenoh::Wait;
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 fn fleet_up(net: &Net, out: &std::path::Path, extra: &[&str]) -> Output {
+    fleet_up_of(&scenario_path(), net, out, extra)
+}
+
+fn fleet_up_of(
+    scenario: &std::path::Path,
+    net: &Net,
+    out: &std::path::Path,
+    extra: &[&str],
+) -> Output {
     Process::new(bin("fleet"))
         .arg("up")
-        .arg(scenario_path())
+        .arg(scenario)
         .args(["--out", out.to_str().unwrap(), "--no-rrd"])
         .args(extra)
         .args(net.args())
@@ -119,14 +128,12 @@ fn a_stepped_live_run_whose_safety_filter_acts_is_its_lockstep_run_bit_for_bit()
     let path = scenario_path().with_file_name("swap.toml");
     let net = Net::new("swap");
     let out = tmp("swap");
-    let o = Process::new(bin("fleet"))
-        .arg("up")
-        .arg(&path)
-        .args(["--out", out.to_str().unwrap(), "--no-rrd"])
-        .args(["--clock", "stepped", "--steps", &steps.to_string()])
-        .args(net.args())
-        .output()
-        .unwrap();
+    let o = fleet_up_of(
+        &path,
+        &net,
+        &out,
+        &["--clock", "stepped", "--steps", &steps.to_string()],
+    );
     let stderr = String::from_utf8_lossy(&o.stderr);
     // Too short for the convergence rule: exit status 1 says only that.
     assert!(

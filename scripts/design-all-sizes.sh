@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Designs every generated circle scenario from 2 to 128 robots with each topology (README,
+# Designs every generated circle scenario from 2 to 128 robots with each topology (docs/src/guide/scale.md,
 # "Scale"): `scripts/design-all-sizes.sh [KERNEL]`, KERNEL an OPENBLAS_CORETYPE (default: the
 # CPU's). Needs the release binaries (`cargo build --release -p fleet -p design`). Prints each
 # failure and the count; exit status 1 if any design fails.

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Table II and the early-disturbance table for the corrected paper scenarios and the printed
-# ones, side by side (README, "What the simulation shows"): out/paper-tables/tables.md. Needs
+# ones, side by side (docs/src/paper/experiment.md, "What the simulation shows"): out/paper-tables/tables.md. Needs
 # the release build (`cargo build --release -p fleet`); under a minute on two cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."

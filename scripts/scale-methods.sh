@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Every method on generated formations of 16 and 64 robots, line and ring (README, "What the
+# Every method on generated formations of 16 and 64 robots, line and ring (docs/src/guide/scale.md, "What the
 # method does at scale"): `fleet experiment` of each, then one Markdown table with per method
 # the convergence step (or not conv.) / RMS position error (m) / share of robot-steps in the
 # fallback / robot-steps in contact. Needs the release build and python3; writes

@@ -3,7 +3,27 @@
 # Clarabel's SDP solver links Debian's OpenBLAS (libopenblas-dev) and libgfortran-12-dev.
 # Installs missing packages when it may (root, or passwordless sudo); otherwise prints the
 # exact command to run and fails.
+#
+# `scripts/setup.sh robot` instead builds what a robot computer runs, and only that: the host
+# agent (`fleet up --manifest M --host robotN`, the robot build of `fleet`: arm/disarm/estop,
+# status, doctor too), the controller and the bridge, into target/release/. That build has no
+# SDP design, no OpenBLAS and no rerun, so it needs no Debian package.
 set -euo pipefail
+
+if [ "${1:-}" = "robot" ]; then
+  if ! command -v cargo >/dev/null 2>&1; then
+    echo "setup: cargo is not on PATH; install the Rust toolchain (rustup) first" >&2
+    exit 1
+  fi
+  cd "$(dirname "$0")/.."
+  # One build of the three packages: features are unified among them only, so Clarabel comes
+  # without its SDP cones and nothing links BLAS.
+  exec cargo build --release --locked -p controller -p robot-bridge -p fleet \
+    --no-default-features --features fleet/live
+elif [ -n "${1:-}" ]; then
+  echo "setup: unknown argument \`$1\` (none: the ground's packages; \`robot\`: build a robot computer's binaries)" >&2
+  exit 2
+fi
 
 packages=(libopenblas-dev libgfortran-12-dev)
 missing=()

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The fallback trap (README, "The fallback trap"): a trapped draw taken apart, the printed
-# scenario against the corrected one (docs/trap.svg), and the Monte Carlo of the printed
+# The fallback trap (docs/src/results/trap.md, "The fallback trap"): a trapped draw taken apart, the printed
+# scenario against the corrected one (docs/src/images/trap.svg), and the Monte Carlo of the printed
 # scenario with one suspect changed at a time (out/trap/variants.md). Needs the release build
 # (`cargo build --release --workspace`); about 20 minutes on two cores.
 set -euo pipefail
@@ -14,7 +14,7 @@ mkdir -p "$V" docs
 
 # The trapped draw: draw 5 of seed 1, the printed box against the corrected one.
 "$F" anatomy "$P" --draw 5 --seed 1 --against scenarios/paper.toml --out "$OUT/anatomy"
-cp "$OUT/anatomy/anatomy.svg" docs/trap.svg
+cp "$OUT/anatomy/anatomy.svg" docs/src/images/trap.svg
 
 # One change each from the printed scenario.
 cp "$P" "$V/printed.toml"

@@ -45,7 +45,7 @@ pub struct RobotTag {
     #[serde(default)]
     pub offset: [f64; 2],
     /// The tag's +x axis relative to the robot's x axis, rad. A tag printed by a tool whose
-    /// layout is turned by 180 degrees from AprilRobotics' needs π here (see the README).
+    /// layout is turned by 180 degrees from AprilRobotics' needs π here (see the book, docs/).
     #[serde(default)]
     pub yaw: f64,
     /// Radius of the robot's top plate (renderer only), m.

@@ -1,6 +1,5 @@
 //! `camera-localizer`: robot poses over Zenoh. `sim` is the simulated camera of the live stack.
 
-use anyhow::Context as _;
 use camera_localizer::config::CameraConfig;
 use camera_localizer::frame::{expand, Files, FrameSource, Raw};
 use camera_localizer::pipeline::ImageClock;
@@ -34,6 +33,10 @@ mod tools;
     long_about = "Robot poses for the controllers, one `pose` per robot and frame on <ns>/robot/<id>/pose.\n\nA real camera: write camera.toml (intrinsics YAML, floor.toml with the reference tags, the robots' tags), run `calibrate` on frames of the floor, then `run`. `locate` runs the same pipeline offline and prints JSON lines; `render` draws synthetic frames through the same camera model; `bench` times the pipeline. `sim` is the simulated camera of the live stack (with --rendered, through rendered frames and the real detector)."
 )]
 struct Cli {
+    /// How diagnostics are written to stderr: readable lines or JSON lines for a log collector
+    /// (RUST_LOG filters either).
+    #[arg(long, value_enum, global = true, default_value = "text")]
+    log_format: node::log::LogFormat,
     #[command(subcommand)]
     command: Command,
 }
@@ -199,9 +202,9 @@ fn open_device(d: &std::path::Path) -> anyhow::Result<Box<dyn FrameSource + Send
 }
 
 fn main() -> ExitCode {
-    // Zenoh's own log, when RUST_LOG asks for it (e.g. RUST_LOG=zenoh=debug).
-    zenoh::try_init_log_from_env();
-    let (scenario, clock, steps, wait_start, rendered, net) = match Cli::parse().command {
+    let cli = Cli::parse();
+    node::log::init("camera-localizer", cli.log_format);
+    let (scenario, clock, steps, wait_start, rendered, net) = match cli.command {
         Command::Sim {
             scenario,
             clock,
@@ -214,7 +217,7 @@ fn main() -> ExitCode {
             return match tools::run(other) {
                 Ok(()) => ExitCode::SUCCESS,
                 Err(e) => {
-                    eprintln!("error: {e:#}");
+                    tracing::error!("{e:#}");
                     ExitCode::from(1)
                 }
             }
@@ -223,12 +226,12 @@ fn main() -> ExitCode {
     let s = match Scenario::from_file(&scenario) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("error: {e}");
+            tracing::error!("{e}");
             return ExitCode::from(2);
         }
     };
     if let Some(why) = refuse(&s, clock) {
-        eprintln!("error: {}: {why}", scenario.display());
+        tracing::error!("{}: {why}", scenario.display());
         return ExitCode::from(2);
     }
     let eye = match rendered {
@@ -236,7 +239,7 @@ fn main() -> ExitCode {
         Some(c) => match rendered_camera(&c, &s) {
             Ok(r) => Eye::Rendered(Box::new(r)),
             Err(e) => {
-                eprintln!("error: {e:#}");
+                tracing::error!("{e:#}");
                 return ExitCode::from(2);
             }
         },
@@ -251,7 +254,7 @@ fn main() -> ExitCode {
     ) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            tracing::error!("{e:#}");
             ExitCode::from(1)
         }
     }
@@ -279,24 +282,11 @@ fn refuse(s: &Scenario, clock: Clock) -> Option<String> {
 
 /// The stop flag that SIGINT / SIGTERM set, and the Zenoh session of `net` (`sim` and `run`).
 fn open_session(net: &NetArgs) -> anyhow::Result<(Arc<AtomicBool>, zenoh::Session)> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing signal handlers")?;
-    }
-    let mut config = zenoh::Config::default();
+    let stop = node::stop_flag()?;
     let settings = net
         .settings_as(Component::CameraLocalizer, 0)
         .map_err(anyhow::Error::msg)?;
-    for (k, v) in settings.config_pairs() {
-        config
-            .insert_json5(&k, &v)
-            .map_err(|e| anyhow::anyhow!("Zenoh setting {k} = {v}: {e}"))?;
-    }
-    let session = zenoh::open(config)
-        .wait()
-        .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))?;
-    Ok((stop, session))
+    Ok((stop, node::open(&settings)?))
 }
 
 /// Where the simulated camera's poses come from.
@@ -363,7 +353,7 @@ impl Eye {
                         .image_message(&g, &out, k, stamp, p.camera, p.image_downscale)
                     {
                         Ok(i) => seen.image = Some(i),
-                        Err(e) => eprintln!("camera-localizer: image of frame {k}: {e}"),
+                        Err(e) => tracing::info!("image of frame {k}: {e}"),
                     }
                 }
                 seen.findings = out.findings.iter().map(|f| f.describe()).collect();
@@ -387,8 +377,8 @@ fn rendered_camera(file: &std::path::Path, s: &Scenario) -> anyhow::Result<Rende
     }
     let cam = RenderedCamera::new(loaded, s.seed)
         .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
-    eprintln!(
-        "camera-localizer: rendered camera {} calibrated from the bare floor, {:.3} px RMS",
+    tracing::info!(
+        "rendered camera {} calibrated from the bare floor, {:.3} px RMS",
         file.display(),
         cam.calibration_rms_px
     );
@@ -511,7 +501,7 @@ fn sim(
         for f in faults.fault_events(k) {
             let header = header_of(k, stamp);
             let ev = FaultEvent::new(header, f.robot, f.kind, f.step, f.detail);
-            eprintln!("camera-localizer: fault: {}", ev.detail);
+            tracing::info!("fault: {}", ev.detail);
             if let Ok(b) = codec::encode(&ev) {
                 send(keys.robot(f.robot, Stream::Fault), b);
             }
@@ -570,7 +560,7 @@ fn sim(
             camera_localizer::guard::StartVerdict::Start => *started = true,
             camera_localizer::guard::StartVerdict::Repeat => {}
             camera_localizer::guard::StartVerdict::Refused(why) => {
-                eprintln!("camera-localizer: {why}")
+                tracing::info!("{why}")
             }
         },
         Input::Alive(key, up) => {
@@ -591,8 +581,8 @@ fn sim(
             }
         }
     };
-    eprintln!(
-        "camera-localizer: simulated camera for {} robots, {clock} clock, {steps} frames{}",
+    tracing::info!(
+        "simulated camera for {} robots, {clock} clock, {steps} frames{}",
         ids.len(),
         if wait_start {
             ", waiting for the start signal"
@@ -608,7 +598,7 @@ fn sim(
     let latency = Duration::from_secs_f64(eye.latency());
     let publish_extras = |seen: &Seen| {
         for ev in &seen.events {
-            eprintln!("camera-localizer: frame {}: {}", ev.frame, ev.detail);
+            tracing::info!("frame {}: {}", ev.frame, ev.detail);
             if let Ok(b) = codec::encode(ev) {
                 send(keys.robot(ev.robot, Stream::CameraEvent), b);
             }
@@ -691,8 +681,8 @@ fn sim(
                     let since = *waiting_since.get_or_insert_with(Instant::now);
                     if since.elapsed() > Duration::from_secs(10) && !told {
                         told = true;
-                        eprintln!(
-                            "camera-localizer: frame {k} waits for the true pose of robot(s) {} (no command of step {} reached their base: its controller or base is late)",
+                        tracing::info!(
+                            "frame {k} waits for the true pose of robot(s) {} (no command of step {} reached their base: its controller or base is late)",
                             missing.join(", "),
                             k.saturating_sub(1)
                         );
@@ -774,7 +764,7 @@ fn sim(
             }
         }
         if k == steps {
-            eprintln!("camera-localizer: published {steps} frames");
+            tracing::info!("published {steps} frames");
         }
     }
     telemetry(
@@ -788,6 +778,6 @@ fn sim(
     );
     let _ = token.undeclare().wait();
     let _ = session.close().wait();
-    eprintln!("camera-localizer: stopped after {k} frames");
+    tracing::info!("stopped after {k} frames");
     Ok(())
 }

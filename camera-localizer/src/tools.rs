@@ -98,13 +98,13 @@ fn locate(config: &Path, source: &SourceArgs, fps: Option<f64>) -> anyhow::Resul
         let f = match f {
             Ok(f) => f,
             Err(e) => {
-                eprintln!("camera-localizer: {e}");
+                tracing::info!("{e}");
                 failed += 1;
                 continue;
             }
         };
         if let Some(why) = wrong_size(&f, &loaded.intrinsics) {
-            eprintln!("camera-localizer: {why}");
+            tracing::info!("{why}");
             failed += 1;
             continue;
         }
@@ -166,7 +166,7 @@ fn calibrate_cmd(
             .filter(|x| loaded.floor.tags.iter().any(|t| t.id == x.id))
             .map(|x| x.id)
             .collect();
-        eprintln!("{}: floor tags {floor:?}", f.display());
+        tracing::info!("{}: floor tags {floor:?}", f.display());
         dets.push(d);
     }
     let cal = calibrate(
@@ -176,17 +176,23 @@ fn calibrate_cmd(
         loaded.config.max_reprojection_px,
     )
     .with_context(|| format!("calibrating {}", config.display()))?;
-    println!("tag   seen   rms (px)   max (px)");
+    node::outln!("tag   seen   rms (px)   max (px)");
     for t in &cal.tags {
-        println!(
+        node::outln!(
             "{:>3}  {:>5}  {:>9.3}  {:>9.3}",
-            t.id, t.seen, t.rms_px, t.max_px
+            t.id,
+            t.seen,
+            t.rms_px,
+            t.max_px
         );
     }
     let p = cal.camera_position;
-    println!(
+    node::outln!(
         "camera at ({:.3}, {:.3}, {:.3}) m; RMS over every corner {:.3} px",
-        p[0], p[1], p[2], cal.rms_px
+        p[0],
+        p[1],
+        p[2],
+        cal.rms_px
     );
     let path = out.unwrap_or_else(|| loaded.extrinsics_path());
     let text = format!(
@@ -195,7 +201,7 @@ fn calibrate_cmd(
         toml::to_string(&cal)?
     );
     std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
-    println!("wrote {}", path.display());
+    node::outln!("wrote {}", path.display());
     Ok(())
 }
 
@@ -285,7 +291,7 @@ fn bench(config: &Path, frames: u32) -> anyhow::Result<()> {
         ("noisy (sd 3)", look(3.0, 0.8)),
         ("very noisy (sd 6)", look(6.0, 1.0)),
     ];
-    println!(
+    node::outln!(
         "{} x {}, {} floor tags, 4 robots, detector decimation {} on {} thread(s), {frames} frames per case",
         k.width,
         k.height,
@@ -293,8 +299,8 @@ fn bench(config: &Path, frames: u32) -> anyhow::Result<()> {
         loaded.config.detector.decimation,
         loaded.config.detector.threads
     );
-    println!("| case | ms/frame mean | p50 | p99 | robots found | worst position (mm) | worst heading (deg) |");
-    println!("|---|---|---|---|---|---|---|");
+    node::outln!("| case | ms/frame mean | p50 | p99 | robots found | worst position (mm) | worst heading (deg) |");
+    node::outln!("|---|---|---|---|---|---|---|");
     for (name, look) in cases {
         let det = camera_localizer::detect::for_camera(&loaded.config.detector, &k)
             .map_err(anyhow::Error::msg)?;
@@ -321,7 +327,7 @@ fn bench(config: &Path, frames: u32) -> anyhow::Result<()> {
         let q =
             |p: f64| times[((p * times.len() as f64).ceil() as usize).clamp(1, times.len()) - 1];
         let mean = times.iter().sum::<f64>() / times.len().max(1) as f64;
-        println!(
+        node::outln!(
             "| {name} | {mean:.2} | {:.2} | {:.2} | {found} of {} | {:.2} | {:.3} |",
             q(0.5),
             q(0.99),
@@ -392,8 +398,8 @@ fn serve(
     let up = Instant::now();
     let mut c: BTreeMap<&str, f64> = BTreeMap::new();
     let mut last_ms = 0.0;
-    eprintln!(
-        "camera-localizer: {} robots from {}",
+    tracing::info!(
+        "{} robots from {}",
         loaded.config.robots.len(),
         config.display()
     );
@@ -442,7 +448,7 @@ fn serve(
             }
             Some(Ok(f)) => f,
             Some(Err(e)) => {
-                eprintln!("camera-localizer: {e}");
+                tracing::info!("{e}");
                 *c.entry("frame_errors").or_default() += 1.0;
                 if matches!(e, FrameError::Truncated { .. } | FrameError::Read { .. }) {
                     reason = e.to_string();
@@ -452,7 +458,7 @@ fn serve(
             }
         };
         if let Some(why) = wrong_size(&f, &loaded.intrinsics) {
-            eprintln!("camera-localizer: {why}");
+            tracing::info!("{why}");
             *c.entry("frame_errors").or_default() += 1.0;
             continue;
         }
@@ -490,7 +496,7 @@ fn serve(
             }
         }
         for ev in o.event_messages(f.number, f.stamp) {
-            eprintln!("camera-localizer: {}: {}", frame_name(&f), ev.detail);
+            tracing::info!("{}: {}", frame_name(&f), ev.detail);
             if let Ok(b) = codec::encode(&ev) {
                 send(keys.robot(ev.robot, Stream::CameraEvent), b);
             }
@@ -509,7 +515,7 @@ fn serve(
                         send(image_key.clone(), b);
                     }
                 }
-                Err(e) => eprintln!("camera-localizer: image of {}: {e}", frame_name(&f)),
+                Err(e) => tracing::info!("image of {}: {e}", frame_name(&f)),
             }
         }
     }
@@ -525,8 +531,8 @@ fn serve(
     }
     let _ = token.undeclare().wait();
     let _ = session.close().wait();
-    eprintln!(
-        "camera-localizer: stopped after {} frames ({reason})",
+    tracing::info!(
+        "stopped after {} frames ({reason})",
         c.get("frames").copied().unwrap_or(0.0)
     );
     Ok(())

@@ -61,6 +61,24 @@ impl Topology {
     }
 }
 
+/// E_f of Section IV-B: sqrt(sum_i (sum_j a_ij |theta_i - theta_j - theta^r_ij|)^2), angles wrapped.
+pub fn formation_error(topology: &Topology, theta: &[f64]) -> f64 {
+    let n = theta.len();
+    let mut total = 0.0;
+    for i in 0..n {
+        let mut s = 0.0;
+        for j in 0..n {
+            let a = topology.adjacency[(i, j)];
+            if a != 0.0 {
+                s += a * interfaces::angle::wrap(theta[i] - theta[j] - topology.theta_r[(i, j)])
+                    .abs();
+            }
+        }
+        total += s * s;
+    }
+    total.sqrt()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -11,8 +11,6 @@ use interfaces::config::{Method, NashStop, Scenario};
 use interfaces::RobotId;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 use std::time::Duration;
 
 #[derive(Parser, Debug)]
@@ -22,6 +20,10 @@ use std::time::Duration;
     about = "ADRFC controller of one robot over Zenoh: DIE + IDMPC + Nash iteration with its neighbours"
 )]
 struct Cli {
+    /// How diagnostics are written to stderr: readable lines or JSON lines for a log collector
+    /// (RUST_LOG filters either).
+    #[arg(long, value_enum, global = true, default_value = "text")]
+    log_format: node::log::LogFormat,
     #[command(subcommand)]
     command: Command,
 }
@@ -45,8 +47,8 @@ enum Command {
         #[arg(long, required_unless_present = "manifest")]
         design: Option<PathBuf>,
         /// Method of Table I (ADRFC, CM1..CM6); default ADRFC, or the manifest's.
-        #[arg(long)]
-        method: Option<String>,
+        #[arg(long, value_enum, ignore_case = true)]
+        method: Option<Method>,
         /// stepped (simulated time: waits for every neighbour, deterministic) or realtime;
         /// default realtime, or the manifest's.
         #[arg(long)]
@@ -71,9 +73,13 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    // Zenoh's own log, when RUST_LOG asks for it (e.g. RUST_LOG=zenoh=debug).
-    zenoh::try_init_log_from_env();
     let cli = Cli::parse();
+    let name = match &cli.command {
+        Command::Run { robot, .. } => format!("controller[{robot}]"),
+        #[allow(unreachable_patterns)]
+        _ => "controller".to_owned(),
+    };
+    node::log::init(&name, cli.log_format);
     match cli.command {
         Command::Run {
             robot,
@@ -91,7 +97,7 @@ fn main() -> ExitCode {
             let manifest = match net.manifest() {
                 Ok(m) => m,
                 Err(e) => {
-                    eprintln!("error: {e}");
+                    tracing::error!("{e}");
                     return ExitCode::from(2);
                 }
             };
@@ -107,15 +113,15 @@ fn main() -> ExitCode {
                 (s, d, Some(m)) => match d.or(m.design.clone()) {
                     Some(d) => (s.unwrap_or(m.scenario_file.clone()), d),
                     None => {
-                        eprintln!("error: {}: no `design`: give --design", m.file.display());
+                        tracing::error!("{}: no `design`: give --design", m.file.display());
                         return ExitCode::from(2);
                     }
                 },
                 _ => unreachable!("clap requires --scenario and --design without --manifest"),
             };
             let method = method
-                .or(manifest.as_ref().map(|m| m.method.name().to_owned()))
-                .unwrap_or_else(|| "ADRFC".to_owned());
+                .or(manifest.as_ref().map(|m| m.method))
+                .unwrap_or(Method::Adrfc);
             let clock = clock
                 .or(manifest.as_ref().map(|m| m.clock))
                 .unwrap_or(Clock::Realtime);
@@ -130,7 +136,7 @@ fn main() -> ExitCode {
             let s = match Scenario::from_file(&scenario) {
                 Ok(s) => s,
                 Err(e) => {
-                    eprintln!("error: {e}");
+                    tracing::error!("{e}");
                     return ExitCode::from(2);
                 }
             };
@@ -138,7 +144,7 @@ fn main() -> ExitCode {
                 &s,
                 &design,
                 RobotId(robot),
-                &method,
+                method,
                 clock,
                 deadline,
                 validity,
@@ -148,11 +154,11 @@ fn main() -> ExitCode {
             ) {
                 Ok(None) => ExitCode::SUCCESS,
                 Ok(Some(k)) => {
-                    eprintln!("controller[{robot}]: crashed at step {k} (injected by [faults])");
+                    tracing::info!("crashed at step {k} (injected by [faults])");
                     ExitCode::from(service::CRASH_EXIT)
                 }
                 Err(e) => {
-                    eprintln!("error: {e:#}");
+                    tracing::error!("{e:#}");
                     ExitCode::from(2)
                 }
             }
@@ -165,7 +171,7 @@ fn run(
     s: &Scenario,
     design: &std::path::Path,
     robot: RobotId,
-    method: &str,
+    method: Method,
     clock: Clock,
     deadline: f64,
     validity: f64,
@@ -187,10 +193,6 @@ fn run(
     if clock == Clock::Stepped && !s.faults.is_empty() {
         bail!("{}", interfaces::faults::STEPPED_REFUSAL);
     }
-    let method = Method::ALL
-        .into_iter()
-        .find(|m| m.name().eq_ignore_ascii_case(method))
-        .with_context(|| format!("--method: unknown method `{method}` (known: ADRFC, CM1..CM6)"))?;
     for (flag, x) in [
         ("--deadline", deadline),
         ("--validity", validity),
@@ -205,11 +207,7 @@ fn run(
     let text =
         std::fs::read_to_string(design).with_context(|| format!("reading {}", design.display()))?;
     let d = Certified::from_design_json(s, &text, &design.display().to_string())?;
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing signal handlers")?;
-    }
+    let stop = node::stop_flag()?;
     let wait_for = net.wait_for_keys().map_err(anyhow::Error::msg)?;
     let cfg = ServiceConfig {
         wait_for,
@@ -231,8 +229,8 @@ fn run(
         .iter()
         .map(|(j, n)| format!("{n} from robot {j}"))
         .collect();
-    eprintln!(
-        "controller[{robot}]: stopped after {} steps; {} late plans{}, {} late steps, {} skipped frames, {} pose timeouts, {} undecodable messages",
+    tracing::info!(
+        "stopped after {} steps; {} late plans{}, {} late steps, {} skipped frames, {} pose timeouts, {} undecodable messages",
         summary.steps,
         summary.late_plans,
         if by.is_empty() { String::new() } else { format!(" ({})", by.join(", ")) },

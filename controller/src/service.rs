@@ -69,15 +69,7 @@ pub enum ServiceError {
 }
 
 fn open_session(net: &NetSettings) -> Result<zenoh::Session, ServiceError> {
-    let mut config = zenoh::Config::default();
-    for (k, v) in net.config_pairs() {
-        config
-            .insert_json5(&k, &v)
-            .map_err(|e| ServiceError::Zenoh(format!("setting {k} = {v}: {e}")))?;
-    }
-    zenoh::open(config)
-        .wait()
-        .map_err(|e| ServiceError::Zenoh(format!("opening the session: {e}")))
+    node::open(net).map_err(|e| ServiceError::Zenoh(e.to_string()))
 }
 
 enum Input {
@@ -248,11 +240,7 @@ impl Live<'_> {
                     .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
                     .wait();
             }
-            Err(e) => eprintln!(
-                "controller[{}]: not sent on {}: {e}",
-                self.cfg.robot,
-                stream.as_str()
-            ),
+            Err(e) => tracing::info!("not sent on {}: {e}", stream.as_str()),
         }
     }
 
@@ -264,7 +252,7 @@ impl Live<'_> {
     }
 
     fn event(&mut self, kind: ControllerEventKind, neighbour: Option<RobotId>, detail: String) {
-        eprintln!("controller[{}]: {kind:?}: {detail}", self.cfg.robot);
+        tracing::info!("{kind:?}: {detail}");
         let stamp = self.now();
         let ev = ControllerEvent {
             header: self.header(stamp),
@@ -625,10 +613,7 @@ impl Live<'_> {
         if self.cfg.clock == Clock::Stepped {
             let far = Instant::now() + Duration::from_secs(3600);
             if !self.wait_until(far, |l| l.frames.contains_key(&k)) {
-                eprintln!(
-                    "controller[{}]: stopped while waiting for the camera's frame of poses {k}",
-                    self.cfg.robot
-                );
+                tracing::info!("stopped while waiting for the camera's frame of poses {k}");
                 return None;
             }
             return Some(self.frames.get(&k).cloned());
@@ -935,7 +920,7 @@ pub fn run(
                 c.restart_after
                     .map_or(String::new(), |r| format!(": restart after {r} steps"))
             );
-            eprintln!("controller[{}]: {detail}", cfg.robot);
+            tracing::info!("{detail}");
             live.fault(FaultKind::Crash, k, detail);
             live.summary.crashed = Some(k);
             return Ok(live.summary.clone());

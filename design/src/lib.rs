@@ -25,7 +25,7 @@ use serde::Serialize;
 /// of (13), and its optimum determines H only in part (H31, x error into the heading estimate,
 /// is nearly free), so each solve stops at another point of the optimal set. Over the OpenBLAS
 /// kernels Prescott, Haswell, SkylakeX and Zen, H31 moves by 1.1e-3 (2.9e-3 of max |H|), every
-/// other entry by at most 5.1e-5 of it, and the DIE's spectral radii by 4e-7 (see the README).
+/// other entry by at most 5.1e-5 of it, and the DIE's spectral radii by 4e-7 (see docs/src/paper/design.md).
 pub const H_TOLERANCE: f64 = 1e-2;
 
 /// The gains printed in Section IV, for comparison.
@@ -64,12 +64,16 @@ pub enum DesignError {
         iterations: u32,
         check: String,
     },
-    #[error("problem ({problem}) with the selected corrections is {verdict:?}: {evidence}. Select a correction in [design.corrections] (see the README)")]
+    #[error("problem ({problem}) with the selected corrections is {verdict:?}: {evidence}. Select a correction in [design.corrections] (see docs/src/paper/design.md)")]
     NotWellPosed {
         problem: &'static str,
         verdict: Verdict,
         evidence: String,
     },
+    #[error(
+        "the design of {0} fails its certificates; run `design` on the scenario for the report"
+    )]
+    Uncertified(String),
 }
 
 /// One correction of the printed formulation that was applied.
@@ -263,7 +267,7 @@ fn setting(s: &Scenario) -> Result<Setting, DesignError> {
 }
 
 /// The largest spread lambda_max / lambda_min of M at which (13) was found solvable with the
-/// paper's model and parameters (README, "Scale"; 10 solvable, 11 certified infeasible).
+/// paper's model and parameters (docs/src/guide/scale.md, "Scale"; 10 solvable, 11 certified infeasible).
 pub const MEASURED_MAX_SPREAD_13: f64 = 10.0;
 
 fn spread_hint(lambdas: &[f64]) -> String {
@@ -272,7 +276,7 @@ fn spread_hint(lambdas: &[f64]) -> String {
         lambdas.last().copied().unwrap_or(f64::NAN),
     );
     format!(
-        "M = L + G has eigenvalues from {lo:.4} to {hi:.4}, a spread of {:.1}; (13) asks one gain H for all of them, and with the paper's model it has no solution beyond a spread of about {MEASURED_MAX_SPREAD_13} (raise the pinning gains g_i, or pin more robots; see the README, \"Scale\")",
+        "M = L + G has eigenvalues from {lo:.4} to {hi:.4}, a spread of {:.1}; (13) asks one gain H for all of them, and with the paper's model it has no solution beyond a spread of about {MEASURED_MAX_SPREAD_13} (raise the pinning gains g_i, or pin more robots; see docs/src/guide/scale.md, \"Scale\")",
         hi / lo
     )
 }
@@ -651,6 +655,17 @@ fn paper_checks(ctx: &Context, k: &Mat<f64>, h: f64, est_c: f64) -> PaperChecks 
         printed_w3_lmi16_estimation_min_eig: min_eig(&lmi_b),
         printed_w3_input_reach: reach,
         input_half_widths: ctx.half_widths,
+    }
+}
+
+/// [`run`], refusing a design whose certificates do not all pass: what every run of the
+/// stack needs before a controller may use the design.
+pub fn run_certified(s: &Scenario) -> Result<Design, DesignError> {
+    let d = run(s)?;
+    if d.all_certificates_pass() {
+        Ok(d)
+    } else {
+        Err(DesignError::Uncertified(s.name.clone()))
     }
 }
 

@@ -16,6 +16,10 @@ use std::time::Instant;
 #[derive(Parser, Debug)]
 #[command(name = "design", version)]
 struct Cli {
+    /// How diagnostics are written to stderr: readable lines or JSON lines for a log collector
+    /// (RUST_LOG filters either).
+    #[arg(long, value_enum, global = true, default_value = "text")]
+    log_format: node::log::LogFormat,
     /// Scenario file (TOML), e.g. scenarios/paper.toml.
     scenario: PathBuf,
     /// Output directory for design.json (created if missing).
@@ -28,10 +32,11 @@ struct Cli {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    node::log::init("design", cli.log_format);
     let s = match Scenario::from_file(&cli.scenario) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("error: {e}");
+            tracing::error!("{e}");
             return ExitCode::from(2);
         }
     };
@@ -39,7 +44,7 @@ fn main() -> ExitCode {
         Ok(true) => ExitCode::SUCCESS,
         Ok(false) => ExitCode::from(1),
         Err(e) => {
-            eprintln!("error: {e:#}");
+            tracing::error!("{e:#}");
             ExitCode::from(1)
         }
     }
@@ -55,20 +60,20 @@ fn design(
     let d = design::run(s).with_context(|| format!("design of {}", file.display()))?;
     let seconds = start.elapsed().as_secs_f64();
     if !quiet {
-        print!("{}", d.text_report());
+        node::out!("{}", d.text_report());
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let path = out.join("design.json");
     let json = serde_json::to_string_pretty(&d.to_json(s, seconds))?;
     std::fs::write(&path, json).with_context(|| format!("writing {}", path.display()))?;
-    println!(
+    node::outln!(
         "design of scenario `{}` took {seconds:.2} s (OpenBLAS kernel {}); wrote {}",
         s.name,
         d.blas_core,
         path.display()
     );
     if !d.all_certificates_pass() {
-        eprintln!("error: some certificates fail; see the report");
+        tracing::error!("some certificates fail; see the report");
     }
     Ok(d.all_certificates_pass())
 }

@@ -117,3 +117,59 @@ fn unknown_methods_and_bad_files_exit_2() {
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
 }
+
+/// `fleet ... | head`: a reader that has gone ends the output quietly, with success, instead of
+/// a panic on the broken pipe.
+#[test]
+fn a_closed_standard_output_ends_the_output_quietly() {
+    let (reader, writer) = std::io::pipe().unwrap();
+    // Closed before the program starts: its first write meets a broken pipe.
+    drop(reader);
+    let o = Command::new(env!("CARGO_BIN_EXE_fleet"))
+        .args(["scenario", "circle", "--robots", "4"])
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{:?}: {stderr}", o.status);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+/// Methods are typed: an unknown one is refused by the parser, which lists the known ones, and
+/// case does not matter.
+#[test]
+fn methods_are_a_closed_list() {
+    let o = Command::new(env!("CARGO_BIN_EXE_fleet"))
+        .args(["anatomy", scenario().to_str().unwrap(), "--method", "CM7"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("CM7") && err.contains("ADRFC") && err.contains("CM6"),
+        "{err}"
+    );
+}
+
+/// `--log-format json` writes each diagnostic as one JSON object per line.
+#[test]
+fn diagnostics_can_be_json_lines() {
+    let o = Command::new(env!("CARGO_BIN_EXE_fleet"))
+        .args(["--log-format", "json", "report", "/nonexistent/run.mcap"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    let line = err.lines().next().expect("an error line");
+    let v: serde_json::Value = serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {err}"));
+    assert_eq!(v["level"], "ERROR", "{v}");
+    assert_eq!(v["component"], "fleet report", "{v}");
+    assert!(
+        v["message"]
+            .as_str()
+            .unwrap()
+            .contains("/nonexistent/run.mcap"),
+        "{v}"
+    );
+}

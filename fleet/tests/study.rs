@@ -1,8 +1,8 @@
 //! The studies of `fleet sweep`: Monte Carlo draws give the same results on one thread and two,
 //! and the sensitivity grid redesigns where a parameter enters the design and runs every point.
 
-use fleet::study::{self, Axis, Ranges};
 use interfaces::config::{Method, Scenario};
+use lab::study::{self, Axis, Ranges};
 use std::process::Command;
 
 fn scenario() -> Scenario {

@@ -114,7 +114,7 @@ pub struct Plan {
     #[serde(default)]
     pub change: f64,
     /// The sender has stopped iterating at this step: this is its final plan, the one its
-    /// neighbours use for every further round (see the README, "Nash iteration").
+    /// neighbours use for every further round (see docs/src/guide/live-stack.md, "Nash iteration").
     #[serde(default)]
     pub done: bool,
 }

@@ -18,6 +18,15 @@ impl SplitMix64 {
         z ^ (z >> 31)
     }
 
+    /// Uniform in 0..n (0 for n = 0).
+    pub fn below(&mut self, n: usize) -> usize {
+        if n == 0 {
+            0
+        } else {
+            (self.next_u64() % n as u64) as usize
+        }
+    }
+
     /// Uniform in [0, 1).
     pub fn uniform(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
@@ -29,4 +38,10 @@ impl SplitMix64 {
         let u2 = self.uniform();
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
+}
+
+/// One step of SplitMix64 from `z`: a well-mixed 64-bit hash (the fault injector's decisions
+/// hash a message's identity with it).
+pub fn mix(z: u64) -> u64 {
+    SplitMix64::new(z).next_u64()
 }

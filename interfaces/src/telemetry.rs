@@ -81,7 +81,7 @@ pub struct LinkStat {
     pub resyncs: u64,
 }
 
-/// 1 Hz: a component's counters (named per component, see the README) and what it receives.
+/// 1 Hz: a component's counters (named per component, see the book, docs/) and what it receives.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Status {
     pub header: Header,

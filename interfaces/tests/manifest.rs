@@ -1,5 +1,5 @@
 //! The fleet manifest: the example validates, bad fields are named, and the settings and the
-//! access-control policy derived from it are what the README says.
+//! access-control policy derived from it are what docs/src/guide/lan.md says.
 
 use interfaces::config::ConfigError;
 use interfaces::manifest::{Identity, Manifest, Topology};

@@ -18,6 +18,10 @@ use std::time::Duration;
     about = "MCAP and Rerun recordings of the stack's messages: record, info, convert, replay, bench"
 )]
 struct Cli {
+    /// How diagnostics are written to stderr: readable lines or JSON lines for a log collector
+    /// (RUST_LOG filters either).
+    #[arg(long, value_enum, global = true, default_value = "text")]
+    log_format: node::log::LogFormat,
     #[command(subcommand)]
     command: Command,
 }
@@ -159,11 +163,7 @@ fn parse_size(s: &str) -> Result<u64, String> {
 }
 
 fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))
-            .context("installing signal handlers")?;
-    }
+    let stop = node::stop_flag()?;
     Ok(stop)
 }
 
@@ -172,12 +172,12 @@ fn read_text(path: &Path, what: &str) -> anyhow::Result<String> {
 }
 
 fn main() -> ExitCode {
-    // Zenoh's own log, when RUST_LOG asks for it (e.g. RUST_LOG=zenoh=debug).
-    zenoh::try_init_log_from_env();
-    match run(Cli::parse().command) {
+    let cli = Cli::parse();
+    node::log::init("recorder", cli.log_format);
+    match run(cli.command) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            tracing::error!("{e:#}");
             ExitCode::from(1)
         }
     }
@@ -274,8 +274,8 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
                 .with_context(|| format!("recording into {}", out.display()))?;
             let total: u64 = r.counts.messages.values().sum();
             let files: Vec<String> = r.files.iter().map(|p| p.display().to_string()).collect();
-            eprintln!(
-                "recorder: {total} messages on {} channels in {}; {} dropped (queue full){}",
+            tracing::info!(
+                "{total} messages on {} channels in {}; {} dropped (queue full){}",
                 r.counts.messages.len(),
                 files.join(", "),
                 r.dropped,
@@ -286,7 +286,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
                 }
             );
             if let Some(why) = r.stopped {
-                eprintln!("recorder: {why}");
+                tracing::info!("{why}");
                 return Ok(ExitCode::from(3));
             }
             Ok(ExitCode::SUCCESS)
@@ -348,16 +348,16 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
         } => {
             let rec = recorder::read::load(&file)?;
             if let Some(cut) = &rec.truncated {
-                eprintln!(
-                    "recorder: {} is incomplete ({cut}); converting what it holds",
+                tracing::info!(
+                    "{} is incomplete ({cut}); converting what it holds",
                     file.display()
                 );
             }
             let scenario = scenario.map(Scenario::from_file).transpose()?;
             let r = recorder::convert::to_rrd(&rec, &rrd, scenario)
                 .with_context(|| format!("converting {} into {}", file.display(), rrd.display()))?;
-            eprintln!(
-                "recorder: {} messages ({} outside the robot streams) -> {} Rerun entries in {}",
+            tracing::info!(
+                "{} messages ({} outside the robot streams) -> {} Rerun entries in {}",
                 r.messages,
                 r.unmapped,
                 r.entries,
@@ -383,38 +383,38 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
                 .iter()
                 .filter(|m| !m.topic.ends_with("/foxglove"))
                 .count();
-            eprintln!(
-                "recorder: replaying {total} messages of {} at {speed}x{}",
+            tracing::info!(
+                "replaying {total} messages of {} at {speed}x{}",
                 file.display(),
                 if looped { ", looping" } else { "" }
             );
             let sent = recorder::replay::replay(&rec, &session, speed, looped, &stop, |n| {
                 if n % 10_000 == 0 {
-                    eprintln!("recorder: {n} sent");
+                    tracing::info!("{n} sent");
                 }
             })?;
             let _ = session.close().wait();
-            eprintln!("recorder: replay done, {sent} messages sent");
+            tracing::info!("replay done, {sent} messages sent");
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench { steps, runs, dir } => {
             let r = recorder::bench::run(&dir, steps, runs)?;
-            println!(
+            node::outln!(
                 "{} messages ({:.1} MB of JSON), best of {runs}:",
                 r.messages,
                 r.payload_bytes as f64 / 1e6
             );
-            println!(
+            node::outln!(
                 "  recorder sink  {:>10.0} msg/s  file {:.1} MB (with Foxglove twins and schemas)",
                 r.sink_msgs_per_s,
                 r.sink_file_bytes as f64 / 1e6
             );
-            println!(
+            node::outln!(
                 "  raw mcap       {:>10.0} msg/s  file {:.1} MB",
                 r.raw_msgs_per_s,
                 r.raw_file_bytes as f64 / 1e6
             );
-            println!("  sink / raw     {:>10.2}", r.ratio);
+            node::outln!("  sink / raw     {:>10.2}", r.ratio);
             Ok(ExitCode::SUCCESS)
         }
     }

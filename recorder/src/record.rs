@@ -166,8 +166,8 @@ impl Rolling {
         )?);
         self.opened = Instant::now();
         self.report.files.push(self.path.clone());
-        eprintln!(
-            "recorder: now writing {} ({dropped} dropped so far)",
+        tracing::info!(
+            "now writing {} ({dropped} dropped so far)",
             self.path.display()
         );
         Ok(())
@@ -176,12 +176,7 @@ impl Rolling {
 
 /// Opens a Zenoh session with the given network settings (record and replay).
 pub fn open_session(net: &NetSettings) -> Result<zenoh::Session, RecordError> {
-    let z = |e: zenoh::Error| RecordError::Zenoh(e.to_string());
-    let mut config = zenoh::Config::default();
-    for (k, v) in net.config_pairs() {
-        config.insert_json5(&k, &v).map_err(z)?;
-    }
-    zenoh::open(config).wait().map_err(z)
+    node::open(net).map_err(|e| RecordError::Zenoh(e.to_string()))
 }
 
 /// Shows one received message in Rerun, when there is a Rerun sink.
@@ -309,7 +304,7 @@ pub fn record(
         .declare_token(keys.liveliness(0, interfaces::Component::Recorder))
         .wait()
         .map_err(z)?;
-    eprintln!("recorder: recording into {}", files.path.display());
+    tracing::info!("recording into {}", files.path.display());
     let start = Instant::now();
     let mut last_flush = Instant::now();
     let mut stopped = None;

@@ -77,9 +77,39 @@ fn start(name: &str, extra: &[&str]) -> (zenoh::Session, Keys, Reaped, PathBuf, 
     assert!(lines.next().unwrap().unwrap().contains("recording"));
     // Keep draining stderr, so that the recorder's last words do not hit a closed pipe.
     std::thread::spawn(move || for _ in lines {});
-    // Let the subscription reach the publisher's session.
-    std::thread::sleep(Duration::from_millis(800));
-    (session, Keys::new(ns), Reaped(child), out, p_test)
+    // The recorder declares its token once its file and subscriptions are ready; declarations
+    // arrive in order, so once the token is here its subscription is too.
+    let keys = Keys::new(ns);
+    let alive = session
+        .liveliness()
+        .declare_subscriber(keys.liveliness(0, Component::Recorder))
+        .history(true)
+        .wait()
+        .unwrap();
+    alive
+        .recv_timeout(Duration::from_secs(20))
+        .unwrap()
+        .expect("the recorder's liveliness token within 20 s");
+    (session, keys, Reaped(child), out, p_test)
+}
+
+/// Waits until `done` holds (polling, at most 20 s): a condition, never a fixed time.
+fn wait_until(what: &str, mut done: impl FnMut() -> bool) {
+    let until = std::time::Instant::now() + Duration::from_secs(20);
+    while !done() {
+        assert!(
+            std::time::Instant::now() < until,
+            "still waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// The messages on `topic` in the recording so far (its flushed chunks).
+fn count(path: &Path, topic: &str) -> u64 {
+    std::fs::read(path)
+        .map(|b| total(&recorder::info::read(&b), topic))
+        .unwrap_or(0)
 }
 
 fn publish(session: &zenoh::Session, keys: &Keys, poses: u64, commands: u64) {
@@ -120,7 +150,6 @@ fn publish(session: &zenoh::Session, keys: &Keys, poses: u64, commands: u64) {
                 .wait()
                 .unwrap();
         }
-        std::thread::sleep(Duration::from_millis(5));
     }
 }
 
@@ -147,7 +176,12 @@ fn what_was_published_is_recorded() {
         .unwrap();
     publish(&session, &keys, 50, 30);
     token.undeclare().wait().unwrap();
-    std::thread::sleep(Duration::from_millis(500));
+    let alive_key = keys.liveliness(5, Component::RobotBridge);
+    wait_until("every message in the file", || {
+        count(&out, &keys.robot(RobotId(2), Stream::Pose)) == 50
+            && count(&out, &keys.robot(RobotId(2), Stream::Cmd)) == 30
+            && count(&out, &alive_key) == 2
+    });
     signal(&rec.0, "-TERM");
     assert!(rec.0.wait().unwrap().success());
     let info = read(&out);
@@ -178,7 +212,10 @@ fn what_was_published_is_recorded() {
 fn a_killed_recorder_leaves_its_flushed_chunks_readable() {
     let (session, keys, mut rec, out, _) = start("kill", &["--flush-every", "0.2"]);
     publish(&session, &keys, 40, 0);
-    std::thread::sleep(Duration::from_millis(800));
+    let pose = keys.robot(RobotId(2), Stream::Pose);
+    wait_until("the 40 poses in flushed chunks", || {
+        count(&out, &pose) == 40
+    });
     signal(&rec.0, "-KILL");
     let _ = rec.0.wait();
     let info = read(&out);
@@ -211,19 +248,29 @@ fn live_rerun_file_and_split_files_hold_everything() {
         ],
     );
     publish(&session, &keys, 120, 120);
-    std::thread::sleep(Duration::from_millis(500));
+    let dir = out.parent().unwrap().to_owned();
+    let files = || {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("run-"))
+            .collect();
+        files.sort();
+        files
+    };
+    let (pose, cmd) = (
+        keys.robot(RobotId(2), Stream::Pose),
+        keys.robot(RobotId(2), Stream::Cmd),
+    );
+    wait_until("every message in the split files", || {
+        let f = files();
+        f.iter().map(|f| count(f, &pose)).sum::<u64>() == 120
+            && f.iter().map(|f| count(f, &cmd)).sum::<u64>() == 120
+    });
     signal(&rec.0, "-INT");
     assert!(rec.0.wait().unwrap().success());
-    let dir = out.parent().unwrap();
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("run-"))
-        .collect();
-    files.sort();
+    let files = files();
     assert!(files.len() >= 2, "split into {files:?}");
-    let pose = keys.robot(RobotId(2), Stream::Pose);
-    let cmd = keys.robot(RobotId(2), Stream::Cmd);
     let (mut poses, mut cmds) = (0, 0);
     for f in &files {
         let info = read(f);
@@ -261,7 +308,10 @@ fn low_disk_space_stops_the_recording_cleanly() {
 fn replay_republishes_with_the_recorded_spacing() {
     let (session, keys, mut rec, out, port) = start("replay", &[]);
     publish(&session, &keys, 30, 10);
-    std::thread::sleep(Duration::from_millis(300));
+    wait_until("every message in the file", || {
+        count(&out, &keys.robot(RobotId(2), Stream::Pose)) == 30
+            && count(&out, &keys.robot(RobotId(2), Stream::Cmd)) == 10
+    });
     signal(&rec.0, "-TERM");
     assert!(rec.0.wait().unwrap().success());
     // Replay into the test session, at double speed, and count what arrives.
@@ -276,8 +326,21 @@ fn replay_republishes_with_the_recorded_spacing() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    std::thread::sleep(Duration::from_millis(300));
+    // Receive until the replayed poses and commands are all here (or 20 s have passed).
+    let (pose, cmd) = (
+        keys.robot(RobotId(2), Stream::Pose),
+        keys.robot(RobotId(2), Stream::Cmd),
+    );
     let mut got = std::collections::BTreeMap::<String, u64>::new();
+    let until = std::time::Instant::now() + Duration::from_secs(20);
+    while got.get(&pose) < Some(&30) || got.get(&cmd) < Some(&10) {
+        let left = until.saturating_duration_since(std::time::Instant::now());
+        match sub.recv_timeout(left) {
+            Ok(Some(s)) => *got.entry(s.key_expr().as_str().to_owned()).or_insert(0) += 1,
+            _ => break,
+        }
+    }
+    // Anything that came with them (no twins must be among it).
     while let Ok(Some(s)) = sub.try_recv() {
         *got.entry(s.key_expr().as_str().to_owned()).or_insert(0) += 1;
     }

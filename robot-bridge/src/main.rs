@@ -21,6 +21,10 @@ const W_MAX: f64 = 3.14;
     about = "Kobuki (TurtleBot 2) bridge: simulated base on a pseudo-terminal and host diagnostics"
 )]
 struct Cli {
+    /// How diagnostics are written to stderr: readable lines or JSON lines for a log collector
+    /// (RUST_LOG filters either).
+    #[arg(long, value_enum, global = true, default_value = "text")]
+    log_format: node::log::LogFormat,
     #[command(subcommand)]
     command: Command,
 }
@@ -164,13 +168,22 @@ fn parse_version(s: &str) -> anyhow::Result<Version> {
     })
 }
 
+/// The prefix of the log lines: the robot of `run`, the simulated firmware of `sim-kobuki`.
+fn log_name(c: &Command) -> String {
+    match c {
+        Command::Run { robot, .. } => format!("robot-bridge[{robot}]"),
+        Command::SimKobuki { .. } => "sim-kobuki".to_owned(),
+        _ => "robot-bridge".to_owned(),
+    }
+}
+
 fn main() -> std::process::ExitCode {
-    // Zenoh's own log, when RUST_LOG asks for it (e.g. RUST_LOG=zenoh=debug).
-    zenoh::try_init_log_from_env();
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    node::log::init(&log_name(&cli.command), cli.log_format);
+    match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            tracing::error!("{e:#}");
             std::process::ExitCode::from(1)
         }
     }
@@ -194,7 +207,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             let mut pty = robot_bridge::pty::Pty::open(&link)
                 .with_context(|| format!("creating {}", link.display()))?;
-            eprintln!("sim-kobuki: device linked at {}", link.display());
+            tracing::info!("device linked at {}", link.display());
             let mut sim = SimKobuki::new(cfg);
             let start = Instant::now();
             let every = (status_every > 0.0).then(|| Duration::from_secs_f64(status_every));
@@ -203,7 +216,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 &mut sim,
                 every,
                 |s| {
-                    println!(
+                    node::outln!(
                         "{}",
                         serde_json::json!({"t": s.t, "x": s.pose.x, "y": s.pose.y, "theta": s.pose.theta,
                             "v": s.v, "w": s.w, "battery": s.battery, "commands": s.commands, "timed_out": s.timed_out})
@@ -238,8 +251,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             max_ahead,
         } => {
             use robot_bridge::service;
-            use std::sync::atomic::AtomicBool;
-            use std::sync::Arc;
+
             let id = interfaces::RobotId(robot);
             // What the command line does not give comes from the manifest (if any).
             let manifest = net.manifest().map_err(anyhow::Error::msg)?;
@@ -294,11 +306,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 .or_else(interfaces::cli::default_state_dir)
                 .context("no --state-dir, and neither XDG_STATE_HOME nor HOME is set")?
                 .join(format!("{}-robot-bridge-{robot}.json", keys.namespace()));
-            let stop = Arc::new(AtomicBool::new(false));
-            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-                signal_hook::flag::register(sig, Arc::clone(&stop))
-                    .context("installing signal handlers")?;
-            }
+            let stop = node::stop_flag()?;
             let plant = match &scenario {
                 Some(s) => {
                     let i = s.index_of(id).with_context(|| {
@@ -332,7 +340,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let events = match (sim, clock) {
                 (true, Clock::Stepped) => {
                     let plant = plant.context("--clock stepped needs --scenario")?;
-                    eprintln!("robot-bridge[{robot}]: running (simulated base, stepped clock)");
+                    tracing::info!("running (simulated base, stepped clock)");
                     service::run_stepped(cfg, plant, stop)?
                 }
                 (true, Clock::Realtime) => {
@@ -340,12 +348,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                         Some(p) => service::Base::Sim(p),
                         None => service::sim_base(id, disturbance),
                     };
-                    eprintln!("robot-bridge[{robot}]: running (simulated base)");
+                    tracing::info!("running (simulated base)");
                     service::run(cfg, base, stop)?
                 }
                 (false, _) => {
                     let p = port.context("give --port <device> or --sim")?;
-                    eprintln!("robot-bridge[{robot}]: running (serial base)");
+                    tracing::info!("running (serial base)");
                     service::run(
                         cfg,
                         service::Base::Serial(Box::new(SerialHost::new(&p, !wheel_heading))),
@@ -353,7 +361,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     )?
                 }
             };
-            eprintln!("robot-bridge[{robot}]: stopped after {events} events");
+            tracing::info!("stopped after {events} events");
             Ok(())
         }
         Command::BenchDecoder { frames, chunk } => {
@@ -392,7 +400,7 @@ fn bench_decoder(frames: usize, chunk: usize) {
             decoded = d.stats().frames;
             std::hint::black_box(items);
         }
-        println!(
+        node::outln!(
             "{}: {} frames of {} bytes in {:.3} s (best of 5): {:.2} M frames/s, {:.0} MB/s",
             if full {
                 "framing + sub-payloads"
@@ -424,7 +432,7 @@ fn drive(port: &str, v: f64, w: f64, duration: f64, wheel_heading: bool) -> anyh
                     firmware,
                     udid,
                 }) => {
-                    println!(
+                    node::outln!(
                         "{}",
                         serde_json::json!({"hardware": hardware.to_string(), "firmware": firmware.to_string(),
                             "udid": format!("{}-{}-{}", udid[0], udid[1], udid[2])})
@@ -447,7 +455,7 @@ fn drive(port: &str, v: f64, w: f64, duration: f64, wheel_heading: bool) -> anyh
         if let Some(o) = host.core.odometry() {
             if last_ts != Some(o.timestamp) {
                 last_ts = Some(o.timestamp);
-                println!(
+                node::outln!(
                     "{}",
                     serde_json::json!({"time": host.now() - t0, "x": o.x, "y": o.y, "theta": o.theta,
                         "v": o.v, "w": o.w, "left_encoder": o.left_encoder, "right_encoder": o.right_encoder})
@@ -459,7 +467,7 @@ fn drive(port: &str, v: f64, w: f64, duration: f64, wheel_heading: bool) -> anyh
         host.poll();
         print_new_odometry(&host);
         if !host.core.is_alive(host.now()) && host.now() - t0 > 0.5 {
-            eprintln!("warning: {port}: no valid frame for more than 0.1 s");
+            tracing::warn!("{port}: no valid frame for more than 0.1 s");
         }
     }
     // Stop: the next frames carry (0, 0). Keep answering, and reporting odometry, until the base

@@ -73,14 +73,14 @@ pub fn load_state(file: &Path) -> GateState {
     match std::fs::read_to_string(file) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => GateState::default(),
         Ok(text) => serde_json::from_str(&text).unwrap_or_else(|e| {
-            eprintln!(
-                "robot-bridge: {}: not a state file ({e}): starting latched",
+            tracing::info!(
+                "{}: not a state file ({e}): starting latched",
                 file.display()
             );
             unreadable_state()
         }),
         Err(e) => {
-            eprintln!("robot-bridge: {}: {e}: starting latched", file.display());
+            tracing::info!("{}: {e}: starting latched", file.display());
             unreadable_state()
         }
     }
@@ -121,12 +121,8 @@ pub fn save_state(file: &Path, state: &GateState) -> Result<(), String> {
 /// The bridge's clock: nanoseconds since the UNIX epoch (command validity is compared with it).
 pub use interfaces::clock::system_stamp as now_stamp;
 
-pub fn open_session(net: &NetSettings) -> zenoh::Result<zenoh::Session> {
-    let mut config = zenoh::Config::default();
-    for (k, v) in net.config_pairs() {
-        config.insert_json5(&k, &v)?;
-    }
-    zenoh::open(config).wait()
+pub fn open_session(net: &NetSettings) -> Result<zenoh::Session, node::NodeError> {
+    node::open(net)
 }
 
 type Sub = Subscriber<FifoChannelHandler<Sample>>;
@@ -169,8 +165,8 @@ impl<'a> Io<'a> {
         if gate.latched() {
             // A restarted bridge comes back latched.
             core.estop(true);
-            eprintln!(
-                "robot-bridge[{robot}]: e-stop latched (restored from {}: {})",
+            tracing::info!(
+                "e-stop latched (restored from {}: {})",
                 cfg.state_file.display(),
                 gate.latched_by()
                     .iter()
@@ -237,7 +233,7 @@ impl<'a> Io<'a> {
     }
 
     fn report(&mut self, r: Report, stamp: Stamp) {
-        eprintln!("robot-bridge[{}]: {:?}: {}", self.robot, r.0, r.1);
+        tracing::info!("{:?}: {}", r.0, r.1);
         self.events += 1;
         let ev = BridgeEvent {
             header: self.header(stamp),
@@ -698,7 +694,7 @@ const SERIAL_TICK: Duration = Duration::from_millis(20);
 /// against 20 frames a second (2.5 ticks a frame) a command was held alternately for two and
 /// three ticks (40 and 60 ms) and the camera's truth alternated between two ages, a
 /// period-2 excitation that locked neighbouring robots into a chattering cycle (speed at
-/// v_max every other step) in some real-time runs (README, "The live stack"). With whole
+/// v_max every other step) in some real-time runs (docs/src/guide/live-stack.md, "The live stack"). With whole
 /// ticks per sample, commands that arrive at the same point of their samples are each held for
 /// Ts, and every truth has the same age.
 pub fn sim_tick(ts: f64) -> Duration {
@@ -804,7 +800,7 @@ pub fn run_stepped(
             truth(k, &mut io, &plant);
         }
     }
-    eprintln!("robot-bridge[{robot}]: stepped through {k} samples ({ignored} commands of other steps ignored)");
+    tracing::info!("stepped through {k} samples ({ignored} commands of other steps ignored)");
     io.poweroff(&core, Stamp::of_step(k, ts));
     let events = io.events;
     drop(io);

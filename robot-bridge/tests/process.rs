@@ -149,7 +149,7 @@ fn killing_the_host_leaves_the_base_stopped_after_the_firmware_timeout() {
 #[test]
 fn the_host_reopens_the_port_after_the_device_disappears() {
     let l = link("reopen");
-    let first = start_sim(&l, &[]);
+    let mut first = start_sim(&l, &["--status-every", "0.1"]);
     let _host = Sim(bin()
         .args([
             "drive",
@@ -164,10 +164,20 @@ fn the_host_reopens_the_port_after_the_device_disappears() {
         .stderr(Stdio::null())
         .spawn()
         .unwrap());
-    std::thread::sleep(Duration::from_millis(1500));
+    // The host drives the first base (its status says so) before the device disappears.
+    let t0 = Instant::now();
+    for line in BufReader::new(first.0.stdout.take().unwrap()).lines() {
+        let s: serde_json::Value = serde_json::from_str(&line.unwrap()).unwrap();
+        if s["commands"].as_u64().unwrap() > 10 && s["v"].as_f64().unwrap() > 0.0 {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "the host did not drive the first base: {s}"
+        );
+    }
     drop(first); // the device disappears
     let _ = std::fs::remove_file(&l);
-    std::thread::sleep(Duration::from_millis(300));
     let mut second = start_sim(&l, &["--status-every", "0.1"]);
     let lines = BufReader::new(second.0.stdout.take().unwrap()).lines();
     let t0 = Instant::now();

@@ -106,14 +106,9 @@ fn the_bridge_obeys_refuses_clamps_and_stops() {
         })
         .wait()
         .unwrap();
-    let t0 = Instant::now();
-    while truth.lock().unwrap().is_empty() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(15),
-            "no truth from the bridge"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_until("the bridge's first truth", || {
+        !truth.lock().unwrap().is_empty()
+    });
     let put = |bytes: Vec<u8>| {
         session
             .put(keys.robot(RobotId(7), Stream::Cmd), bytes)
@@ -129,19 +124,28 @@ fn the_bridge_obeys_refuses_clamps_and_stops() {
     }
     let x1 = x_now();
     assert!((x1 - x0 - 0.3).abs() < 0.06, "moved {}", x1 - x0);
-    // Silence: stopped within the timeout (0.2 s plus one cycle and the network).
+    // Silence: the watchdog stops the base (within the timeout: 0.2 s plus one cycle and the
+    // network, so it coasts less than 0.35 s at 0.3 m/s), and it then stays where it is.
     let silent = Instant::now();
-    std::thread::sleep(Duration::from_millis(400));
+    let has = |kind: BridgeEventKind| events.lock().unwrap().iter().any(|e| e.kind == kind);
+    wait_until("the watchdog's stop", || has(BridgeEventKind::WatchdogStop));
+    let stopped_after = silent.elapsed();
+    // The truth samples after the stop (the simulated base's, at its loop rate): the pose of
+    // the first after the stop is the pose of the tenth.
+    let n = truth.lock().unwrap().len();
+    wait_until("a truth sample after the stop", || {
+        truth.lock().unwrap().len() > n
+    });
     let x2 = x_now();
-    std::thread::sleep(Duration::from_millis(300));
+    wait_until("ten more truth samples", || {
+        truth.lock().unwrap().len() > n + 10
+    });
     assert_eq!(x_now(), x2, "still moving after the command stream stopped");
-    assert!(x2 - x1 < 0.3 * 0.35, "coasted {} m", x2 - x1);
-    let stopped = events
-        .lock()
-        .unwrap()
-        .iter()
-        .any(|e| e.kind == BridgeEventKind::WatchdogStop);
-    assert!(stopped, "no watchdog event within {:?}", silent.elapsed());
+    assert!(
+        x2 - x1 < 0.3 * 0.35,
+        "coasted {} m (stopped after {stopped_after:?})",
+        x2 - x1
+    );
     // A NaN (null on the wire) is refused; so is an over-limit command.
     let mut nan = serde_json::to_value(command(0.3, 0.0, 100)).unwrap();
     nan["v"] = serde_json::Value::Null;
@@ -156,7 +160,9 @@ fn the_bridge_obeys_refuses_clamps_and_stops() {
         std::thread::sleep(Duration::from_millis(50));
     }
     let x3 = x_now();
-    std::thread::sleep(Duration::from_millis(100));
+    wait_until("both refusals", || {
+        has(BridgeEventKind::RejectedNotFinite) && has(BridgeEventKind::RejectedOutOfRange)
+    });
     let kinds: Vec<BridgeEventKind> = events.lock().unwrap().iter().map(|e| e.kind).collect();
     assert!(
         kinds.contains(&BridgeEventKind::RejectedNotFinite),
@@ -169,4 +175,13 @@ fn the_bridge_obeys_refuses_clamps_and_stops() {
     // 0.5 s of commands at 5 m/s move the base no further than the limit would.
     assert!(x3 - x2 < 0.7 * 0.5 + 0.1, "moved {} m", x3 - x2);
     let _ = session.close().wait();
+}
+
+/// Waits until `done` holds (polling, at most 15 s): a condition, never a fixed time.
+fn wait_until(what: &str, mut done: impl FnMut() -> bool) {
+    let until = Instant::now() + Duration::from_secs(15);
+    while !done() {
+        assert!(Instant::now() < until, "still waiting for {what}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
 }

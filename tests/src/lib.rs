@@ -118,10 +118,10 @@ pub fn tmp(name: &str) -> PathBuf {
 pub fn load_run(
     scenario: &Path,
     out: &Path,
-) -> (fleet::report::RunReport, recorder::read::Recording) {
+) -> (lab::report::RunReport, recorder::read::Recording) {
     let rec = recorder::read::load(&out.join("run.mcap")).unwrap();
     let s = interfaces::config::Scenario::from_file(scenario).unwrap();
-    (fleet::report::of_recording(&s, &rec), rec)
+    (lab::report::of_recording(&s, &rec), rec)
 }
 
 /// Whether a real-time `fleet up` ran to its end: it succeeded, or it failed only because the
@@ -129,7 +129,7 @@ pub fn load_run(
 /// no failure (each is a `fleet up: ` line: a component that exited, went away or could not be
 /// restarted, every controller gone). A real-time run shorter than the rule's hold succeeds
 /// only when E_f is below the threshold at its last step, which depends on the machine's
-/// latency (README, "Real time and latency"); what the run must show instead is
+/// latency (docs/src/guide/live-stack.md, "Real time and latency"); what the run must show instead is
 /// [`assert_gathers_and_holds`]. `ok` is its exit status, `output` its stdout and stderr.
 pub fn ran_to_the_end(ok: bool, output: &str) -> bool {
     if ok {
@@ -146,13 +146,13 @@ pub fn ran_to_the_end(ok: bool, output: &str) -> bool {
 
 /// By this step a real-time run of the paper scenario has gathered: E_f has fallen below the
 /// convergence threshold (lockstep: step 110). In 60 runs of the real-time test on 2026-12-21
-/// and 2026-12-22 (with three variants of the simulated base's loop, README) the first crossing
+/// and 2026-12-22 (with three variants of the simulated base's loop, docs/src/guide/live-stack.md) the first crossing
 /// came at steps 64 to 120, whatever the machine's latency.
 pub const REALTIME_GATHERED_BY: u64 = 300;
 /// After its first crossing E_f stays below this: ten times the threshold, a quarter of the
 /// transient peak (2.2). Calm runs stay below 0.035; with a pose-to-command latency of 7 to
 /// 22 ms (median) two neighbours can lock into a period-2 cycle at the speed limit, and in those
-/// 60 runs E_f then reached 0.33 (README, "Real time and latency").
+/// 60 runs E_f then reached 0.33 (docs/src/guide/live-stack.md, "Real time and latency").
 pub const REALTIME_HELD_BELOW: f64 = 0.5;
 /// Over the last 100 steps the median E_f is below this many thresholds (measured: at most 1.3).
 pub const REALTIME_TAIL_MEDIAN: f64 = 2.0;
@@ -161,9 +161,9 @@ pub const REALTIME_TAIL_MEDIAN: f64 = 2.0;
 /// report's rule, the scenario's) for the first time by [`REALTIME_GATHERED_BY`], below
 /// [`REALTIME_HELD_BELOW`] after that, and a median below [`REALTIME_TAIL_MEDIAN`] thresholds
 /// over the last 100 steps. Whether E_f stays below the
-/// threshold from a given step to the end depends on the machine's latency (README, "Real time
+/// threshold from a given step to the end depends on the machine's latency (docs/src/guide/live-stack.md, "Real time
 /// and latency"). Returns the figures in words; `context` goes into a failure's message.
-pub fn assert_gathers_and_holds(r: &fleet::report::RunReport, context: &str) -> String {
+pub fn assert_gathers_and_holds(r: &lab::report::RunReport, context: &str) -> String {
     let threshold = r.metrics.rule.threshold;
     let e = &r.series.e_f;
     let first = e
@@ -386,7 +386,7 @@ pub fn status_rows(
 
 /// Asserts that a live run's series is the lockstep run's bit for bit: x, y, theta, v and w of
 /// every robot at every step, and E_f.
-pub fn assert_bit_for_bit(live: &fleet::world::Series, lockstep: &fleet::world::Series) {
+pub fn assert_bit_for_bit(live: &lab::world::Series, lockstep: &lab::world::Series) {
     assert_eq!(live.robots.len(), lockstep.robots.len());
     for (a, b) in live.robots.iter().zip(&lockstep.robots) {
         assert_eq!(a.id, b.id);

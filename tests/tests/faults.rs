@@ -91,7 +91,7 @@ fn a_real_time_run_with_ten_percent_plan_loss_and_20_ms_delay_gathers() {
     );
     // A round trip of plans takes 40 ms, most of a 50 ms step. With the default deadline (0.8
     // Ts) and the adaptive one (`[online] adaptive_deadline`), a robot stops waiting for a round
-    // whose measured round trip no longer fits, so its command still goes out early (README,
+    // whose measured round trip no longer fits, so its command still goes out early (docs/src/results/faults.md,
     // "How much loss and delay the formation tolerates").
     let steps = 400;
     let (ok, stderr) = fleet_up_status(&net, &scenario, &out, steps, &[]);
@@ -262,7 +262,7 @@ fn a_crashed_controller_is_restarted_by_fleet_up_and_rejoins_without_the_others_
         ),
     );
     // Robot 3's base stops while its controller is down and the formation has to gather again
-    // after it. It does not always (see the README: robots 2 and 3 can stay in the fallback far
+    // after it. It does not always (see the book, docs/: robots 2 and 3 can stay in the fallback far
     // behind their virtual robots), so `fleet up` may exit 1 for that reason alone; every other
     // failure fails the test.
     let steps = 500;

@@ -1,4 +1,4 @@
-//! The stack across machines, as the README's "Deploying on a LAN" describes it: Linux network
+//! The stack across machines, as docs/src/guide/lan.md, "Deploying on a LAN" describes it: Linux network
 //! namespaces stand in for the hosts (a ground host, one per robot, and an intruder), joined by
 //! veth pairs on a private bridge. Certificates come from `fleet certs`, each host runs
 //! `fleet up --manifest lab.toml --host NAME`, security is on (TLS with mutual authentication
@@ -178,7 +178,7 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
     std::fs::write(&manifest, manifest_text(&scenario, &ns, "certs")).unwrap();
     let m = manifest.to_str().unwrap();
 
-    // Certificates, as the README says.
+    // Certificates, as docs/src/guide/lan.md says.
     let o = std::process::Command::new(bin("fleet"))
         .args(["certs", "--manifest", m])
         .output()
@@ -279,15 +279,8 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
 
     // An intruder with a self-signed certificate (and a controller's name) cannot join.
     let now = interfaces::manifest::unix_now();
-    let own = fleet::certs::make_leaf(
-        "controller-1",
-        fleet::certs::Use::Client,
-        &[],
-        None,
-        now,
-        30,
-    )
-    .unwrap();
+    let own =
+        ops::certs::make_leaf("controller-1", ops::certs::Use::Client, &[], None, now, 30).unwrap();
     std::fs::write(dir.join("intruder.pem"), &own.cert).unwrap();
     std::fs::write(dir.join("intruder.key"), &own.key).unwrap();
     let router = format!("tls/{GROUND}:7447");
@@ -378,7 +371,7 @@ fn a_secured_stepped_run_across_hosts_is_the_lockstep_run_and_intruders_get_noth
         assert!(doc.contains(&format!("host {h}'s clock is")), "{h}: {doc}");
     }
     assert!(doc.contains("host robot4: no heartbeat"), "{doc}");
-    // Robot 4's components are started by hand, with nothing but the manifest (README: "A
+    // Robot 4's components are started by hand, with nothing but the manifest (docs/src/guide/lan.md: "A
     // component started by hand takes its settings from the manifest").
     let by_hand: Vec<(String, Proc)> = ["controller", "robot-bridge"]
         .iter()
@@ -460,7 +453,7 @@ fn equals_lockstep(
     let (live, rec) = e2e_tests::load_run(&scenario_path(), out);
     assert_eq!(live.complete_steps, STEPS, "{log}");
     let lockstep =
-        fleet::world::run_method(s, &d.certified(s), Method::Adrfc, STEPS, |_, _| {}).unwrap();
+        lab::world::run_method(s, &d.certified(s), Method::Adrfc, STEPS, |_, _| {}).unwrap();
     e2e_tests::assert_bit_for_bit(&live.series, &lockstep);
     rec
 }
@@ -564,7 +557,7 @@ fn all_stopped_and_latched(seen: &BTreeMap<u16, serde_json::Value>, context: &st
     }
 }
 
-/// The insiders of the perimeter (README, "Security"), in a secured real-time run across
+/// The insiders of the perimeter (docs/src/guide/lan.md, "Security"), in a secured real-time run across
 /// hosts: a robot host's identity may engage the e-stop but not release it or arm; robot 2's
 /// bridge certificate cannot forge robot 1's pose, another component's heartbeat or the
 /// ground's orders; a revoked, an expired and an other-CA certificate are refused at the
@@ -772,15 +765,15 @@ fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
     // of another CA, all with names the policy knows.
     let bad = dir.join("bad");
     std::fs::create_dir_all(&bad).unwrap();
-    let (_, lab) = fleet::certs::CaDir(dir.join("certs-ca")).issuer().unwrap();
+    let (_, lab) = ops::certs::CaDir(dir.join("certs-ca")).issuer().unwrap();
     let (_, other) =
-        fleet::certs::make_ca("lan-test lab CA", interfaces::manifest::unix_now(), 30).unwrap();
+        ops::certs::make_ca("lan-test lab CA", interfaces::manifest::unix_now(), 30).unwrap();
     let t = interfaces::manifest::unix_now();
-    use fleet::certs::Use;
+    use ops::certs::Use;
     for (name, pem) in [
         (
             "expired",
-            fleet::certs::make_leaf_valid(
+            ops::certs::make_leaf_valid(
                 "fleet-robot1",
                 Use::Client,
                 &[],
@@ -792,7 +785,7 @@ fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
         ),
         (
             "other-ca",
-            fleet::certs::make_leaf("fleet-robot1", Use::Client, &[], Some(&other), t, 30).unwrap(),
+            ops::certs::make_leaf("fleet-robot1", Use::Client, &[], Some(&other), t, 30).unwrap(),
         ),
     ] {
         std::fs::write(bad.join(format!("{name}.pem")), &pem.cert).unwrap();
@@ -868,9 +861,8 @@ fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
     let fake = format!("tls/{INTRUDER}:7447");
     let pinned = format!("{fake}#server_common_name=fleet-ground");
     let server = |name: &str, cn: &str| {
-        let pem =
-            fleet::certs::make_leaf(cn, Use::Router, &[INTRUDER.to_owned()], Some(&lab), t, 30)
-                .unwrap();
+        let pem = ops::certs::make_leaf(cn, Use::Router, &[INTRUDER.to_owned()], Some(&lab), t, 30)
+            .unwrap();
         std::fs::write(bad.join(format!("{name}.pem")), &pem.cert).unwrap();
         std::fs::write(bad.join(format!("{name}.key")), &pem.key).unwrap();
         (

@@ -77,7 +77,7 @@ fn scenario() -> Scenario {
     Scenario::from_file(scenario_path()).unwrap()
 }
 
-fn report(out: &std::path::Path) -> (fleet::report::RunReport, recorder::read::Recording) {
+fn report(out: &std::path::Path) -> (lab::report::RunReport, recorder::read::Recording) {
     e2e_tests::load_run(&scenario_path(), out)
 }
 
@@ -104,7 +104,7 @@ fn a_stepped_live_run_is_the_lockstep_run_bit_for_bit() {
     // The same scenario in the lockstep world, with the design made here (same kernel).
     let s = scenario();
     let d = design::run(&s).unwrap().certified(&s);
-    let lockstep = fleet::world::run_method(&s, &d, Method::Adrfc, steps, |_, _| {}).unwrap();
+    let lockstep = lab::world::run_method(&s, &d, Method::Adrfc, steps, |_, _| {}).unwrap();
     e2e_tests::assert_bit_for_bit(&live.series, &lockstep);
     // The live recording re-simulates exactly, like a lockstep one.
     let o = Process::new(bin("fleet"))
@@ -147,7 +147,7 @@ fn a_stepped_live_run_whose_safety_filter_acts_is_its_lockstep_run_bit_for_bit()
     assert_eq!(live.metrics.contact_robot_steps, 0);
     let s = Scenario::from_file(&path).unwrap();
     let d = design::run(&s).unwrap().certified(&s);
-    let lockstep = fleet::world::run_method(&s, &d, Method::Adrfc, steps, |_, _| {}).unwrap();
+    let lockstep = lab::world::run_method(&s, &d, Method::Adrfc, steps, |_, _| {}).unwrap();
     e2e_tests::assert_bit_for_bit(&live.series, &lockstep);
     // The traces carry the poses the filter used: the recording re-simulates exactly.
     let o = Process::new(bin("fleet"))
@@ -164,7 +164,7 @@ fn a_stepped_live_run_whose_safety_filter_acts_is_its_lockstep_run_bit_for_bit()
 }
 
 /// Steps of the real-time run (nine runs on 2026-12-15 stayed below the threshold from steps 109
-/// to 210 to the end; the late runs since are in README, "Real time and latency").
+/// to 210 to the end; the late runs since are in docs/src/guide/live-stack.md, "Real time and latency").
 const REALTIME_STEPS: u64 = 400;
 
 #[test]

@@ -136,7 +136,7 @@ fn bases_start_disarmed_and_obey_arm_estop_and_a_ground_station() {
     gcs.set_read_timeout(Some(Duration::from_millis(100)))
         .unwrap();
     let url = format!("udpout:{}", gcs.local_addr().unwrap());
-    // The lab's signing key, as the README makes it; the ground station takes its passphrase.
+    // The lab's signing key, as docs/src/guide/lan.md makes it; the ground station takes its passphrase.
     let dir = e2e_tests::tmp("ops-mavlink");
     let key_file = dir.join("mavlink.key");
     let (ok, text) = fleet(&net, &["mavlink", "--keygen", key_file.to_str().unwrap()]);

@@ -1,5 +1,5 @@
 //! The safety perimeter, tried as an attacker would, across network namespaces with the real
-//! binaries (README, "Security"). Each case asserts on what the bases do (their odometry and
+//! binaries (docs/src/guide/lan.md, "Security"). Each case asserts on what the bases do (their odometry and
 //! armed state, read by an independent Zenoh client), not only on logs.
 //!
 //! MAVLink: a ground station (`gcs`, the tests' own MAVLink writer) on its own host, the
@@ -260,7 +260,7 @@ fn a_ground_station_without_the_key_can_neither_release_nor_arm_and_replays_fail
         ns: format!("mav{}", std::process::id()),
         dir: dir.clone(),
     };
-    // The lab's key, as the README makes it.
+    // The lab's key, as docs/src/guide/lan.md makes it.
     let key = dir.join("mavlink.key");
     let (ok, text) = g.fleet(&["mavlink", "--keygen", key.to_str().unwrap()]);
     assert!(ok, "{text}");

@@ -917,7 +917,7 @@ fn build_solver(
     // AlmostSolved or NumericalError (other BLAS kernels' designs, or the SOCP form), and the
     // forms no longer agree to their duality gap; smaller static regularisation, looser
     // tolerances, equilibration off and objective scaling gain nothing worth their loss. The
-    // exact fast path is the speed-up kept (README, "Speed").
+    // exact fast path is the speed-up kept (docs/src/results/speed.md, "Speed").
     let settings = DefaultSettings {
         verbose: false,
         presolve_enable: false,

@@ -687,7 +687,7 @@ impl RobotController {
         self.safety.is_some()
     }
 
-    /// [`Self::finish_step`] with the safety filter (README, "Robots have bodies"): `around`
+    /// [`Self::finish_step`] with the safety filter (docs/src/guide/bodies.md, "Robots have bodies"): `around`
     /// is the robot's own measured pose of the step and the camera's frame of every robot's
     /// pose. The filter acts on (v_a, w_a) after the inverse map and the actuator limits, and
     /// the observer is told the u_e of the filtered command (the one the base runs). Without

@@ -1,4 +1,4 @@
-//! The barrier-certificate safety filter: a named addition to the paper (README, "Robots have
+//! The barrier-certificate safety filter: a named addition to the paper (docs/src/guide/bodies.md, "Robots have
 //! bodies"), applied after step 7's inverse map and actuator limits; off with
 //! `[safety] filter = false`.
 //!
@@ -145,7 +145,7 @@ impl SafetyFilter {
     /// two frames). The two shares still add up to the pair's budget whatever the estimates are
     /// (both robots compute them from the same frames), and a robot that follows another moving
     /// away at its speed is not held back as if the other stood still. Without the step before
-    /// (the first step, a robot just come within range) it is the even split. Measured (README,
+    /// (the first step, a robot just come within range) it is the even split. Measured (docs/src/guide/bodies.md,
     /// "Robots have bodies"): it acted twice as often as the even split in the paper's Monte
     /// Carlo, so it is not the default.
     pub fn barrier_planes(

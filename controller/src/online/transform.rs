@@ -22,7 +22,7 @@ pub struct ActuatorLimits {
 pub struct Actuation {
     pub v: f64,
     pub w: f64,
-    /// The actuator limits cut the command (README item 8: U allows v_a above 0.7 m/s).
+    /// The actuator limits cut the command (docs/src/paper/experiment.md, item 8: U allows v_a above 0.7 m/s).
     pub saturated: bool,
 }
 

@@ -85,7 +85,7 @@ impl Default for RobotBody {
     }
 }
 
-/// The safety filter of each controller (README, "Robots have bodies"): after the MPC's
+/// The safety filter of each controller (docs/src/guide/bodies.md, "Robots have bodies"): after the MPC's
 /// command, the smallest change to it that keeps a barrier condition for every robot within
 /// the sensing radius, with a point `projection` ahead of the axle standing for the unicycle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -109,7 +109,7 @@ pub struct SafetyParams {
     pub budget: Budget,
 }
 
-/// The split of a pair's barrier budget (README, "Robots have bodies").
+/// The split of a pair's barrier budget (docs/src/guide/bodies.md, "Robots have bodies").
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Budget {
@@ -123,7 +123,7 @@ pub enum Budget {
 
 /// CHOICE: alpha = 1, h_ij(k+1) >= 0: the least conservative discrete-time condition. With
 /// 0.5 the decentralised filter (which does not know the other robot moves away) held robots
-/// of dense formations in the MPC's fallback for the whole run (README, "Robots have bodies");
+/// of dense formations in the MPC's fallback for the whole run (docs/src/guide/bodies.md, "Robots have bodies");
 /// the margin in D_s is the room for what the points' model leaves out.
 fn default_alpha() -> Num {
     Num(1.0)
@@ -210,29 +210,47 @@ impl Default for CameraParams {
 
 /// The methods of Table I.
 #[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, JsonSchema,
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    Serialize,
+    Deserialize,
+    JsonSchema,
+    clap::ValueEnum,
 )]
 pub enum Method {
     /// DIE + IDMPC, integrated compensation, terminal set and penalty from (16) and (18).
     #[serde(rename = "ADRFC")]
+    #[value(name = "ADRFC")]
     Adrfc,
     /// As ADRFC with CM1's plain Lyapunov terminal penalty and level-set terminal set.
     #[serde(rename = "CM1")]
+    #[value(name = "CM1")]
     Cm1,
     /// DIE + state feedback (15), independent compensation.
     #[serde(rename = "CM2")]
+    #[value(name = "CM2")]
     Cm2,
     /// ESO + state feedback (15), independent compensation.
     #[serde(rename = "CM3")]
+    #[value(name = "CM3")]
     Cm3,
     /// DIE + IDMPC on the nominal model, compensation added independently.
     #[serde(rename = "CM4")]
+    #[value(name = "CM4")]
     Cm4,
     /// ESO + IDMPC on the nominal model, compensation added independently.
     #[serde(rename = "CM5")]
+    #[value(name = "CM5")]
     Cm5,
     /// DIE + IDMPC without any disturbance rejection.
     #[serde(rename = "CM6")]
+    #[value(name = "CM6")]
     Cm6,
 }
 
@@ -355,7 +373,7 @@ pub struct ExperimentParams {
     pub convergence_threshold: Num,
     /// Steps that must remain after the convergence step, all with E_f below the threshold,
     /// for a run to count as converged (at least the slowest disturbance's period; the
-    /// README's "convergence rule").
+    /// docs/src/paper/experiment.md, "convergence rule").
     #[serde(default = "default_hold")]
     pub convergence_hold: u32,
 }
@@ -589,7 +607,7 @@ pub struct DesignParams {
     /// Margin tau that makes the strict LMI (13) solvable: the LMI is imposed as Theta <= -tau I.
     #[serde(default = "default_lmi_margin")]
     pub lmi_margin: Num,
-    /// Named corrections of the printed formulation (see the README, "Offline design").
+    /// Named corrections of the printed formulation (see docs/src/paper/design.md, "Offline design").
     #[serde(default)]
     pub corrections: Corrections,
 }

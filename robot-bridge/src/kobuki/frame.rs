@@ -107,17 +107,17 @@ impl FrameDecoder {
 mod tests {
     use super::*;
 
-    /// Deterministic xorshift generator for the property tests.
-    pub(crate) struct Rng(pub u64);
+    /// The stack's PRNG, for the property tests.
+    pub(crate) struct Rng(interfaces::rng::SplitMix64);
     impl Rng {
+        pub fn new(seed: u64) -> Rng {
+            Rng(interfaces::rng::SplitMix64::new(seed))
+        }
         pub fn next(&mut self) -> u64 {
-            self.0 ^= self.0 << 13;
-            self.0 ^= self.0 >> 7;
-            self.0 ^= self.0 << 17;
-            self.0
+            self.0.next_u64()
         }
         pub fn below(&mut self, n: usize) -> usize {
-            (self.next() % n.max(1) as u64) as usize
+            self.0.below(n.max(1))
         }
     }
 
@@ -148,7 +148,7 @@ mod tests {
 
     #[test]
     fn every_chunking_gives_the_same_frames() {
-        let mut rng = Rng(0x9E3779B97F4A7C15);
+        let mut rng = Rng::new(0x9E3779B97F4A7C15);
         let (bytes, payloads) = stream(&mut rng, 40);
         for chunk in [1, 2, 3, 5, 7, 16, 77, 1000] {
             let mut d = FrameDecoder::new();
@@ -175,7 +175,7 @@ mod tests {
 
     #[test]
     fn random_bytes_never_panic() {
-        let mut rng = Rng(12345);
+        let mut rng = Rng::new(12345);
         for _ in 0..2000 {
             let n = rng.below(300);
             let bytes: Vec<u8> = (0..n)
@@ -206,7 +206,7 @@ mod tests {
 
     #[test]
     fn corruption_loses_only_the_damaged_frames() {
-        let mut rng = Rng(777);
+        let mut rng = Rng::new(777);
         for _ in 0..300 {
             let (mut bytes, payloads) = stream(&mut rng, 12);
             // Corrupt one byte inside frame `victim` (not its header, so the others stay framed).

@@ -7,8 +7,8 @@ cd "$(dirname "$0")/.."
 F=${FLEET:-target/release/fleet}
 OUT=${OUT:-out/paper-tables}
 mkdir -p "$OUT"
-table() { # the Table II rows of `fleet experiment`'s output, one line per method
-  sed 's/not conv\./not-conv./' "$1" | awk '/^method /{on=1; next} on && NF==12 {print} on && NF!=12 {on=0}'
+table() { # the Table II rows of `fleet experiment`'s output (15 columns), one line per method
+  sed 's/not conv\./not-conv./' "$1" | awk '/^method /{on=1; next} on && NF==15 {print} on && NF!=15 {on=0}'
 }
 {
   for pair in "paper paper-as-printed" "paper-early-disturbance paper-early-disturbance-as-printed"; do
@@ -22,7 +22,7 @@ table() { # the Table II rows of `fleet experiment`'s output, one line per metho
     echo "|---|---|---|---|---|---|---|---|"
     join <(table "$OUT/$1.txt" | sort) <(table "$OUT/$2.txt" | sort) | sort -k1,1 |
       awk '{printf "| %s | %s / %s | %.3f / %.3f | %s / %s | %.3f / %.3f | %.3f / %.3f | %.2f / %.2f | %s / %s |\n",
-        $1, $2, $13, $3, $14, $4, $15, $5, $16, $8, $19, $11, $22, $12, $23}'
+        $1, $2, $16, $3, $17, $4, $18, $5, $19, $8, $22, $11, $25, $12, $26}'
     echo
   done
 } | sed 's/not-conv\./not conv./g' | tee "$OUT/tables.md"

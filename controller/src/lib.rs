@@ -9,3 +9,4 @@ pub mod linalg;
 pub mod model;
 pub mod online;
 pub mod service;
+pub mod watch;

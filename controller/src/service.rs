@@ -9,6 +9,7 @@ use crate::certified::Certified;
 use crate::online::nash::{shifted, PlanBook};
 use crate::online::node::RobotController;
 use crate::online::safety::Filtered;
+use crate::watch::{Change, Neighbours, PoseWatch, WaitEstimate};
 use interfaces::clock::Clock;
 use interfaces::codec;
 use interfaces::config::{FaultStream, Method, Scenario};
@@ -123,36 +124,6 @@ pub struct Summary {
     pub frameless_steps: u64,
 }
 
-/// Adaptive deadline: a running average of how long a wait takes (s), none before the first.
-#[derive(Debug, Default, Clone, Copy)]
-struct WaitEstimate(Option<f64>);
-
-impl WaitEstimate {
-    /// Whether a wait from `from` would end after `deadline` by the estimate.
-    fn ends_after(&self, from: Instant, deadline: Instant) -> bool {
-        self.0
-            .is_some_and(|e| from + Duration::from_secs_f64(e) > deadline)
-    }
-
-    /// Skips a wait from `from` that would end after `deadline`: each skip lowers the estimate
-    /// by 5 %, so a link that recovers is tried again.
-    fn skip(&mut self, from: Instant, deadline: Instant) -> bool {
-        let skip = self.ends_after(from, deadline);
-        if skip {
-            self.0 = self.0.map(|e| 0.95 * e);
-        }
-        skip
-    }
-
-    /// A wait of `waited` s after `work` s of work; `complete` when everything came. A wait the
-    /// deadline cut is only a lower bound of the time: twice it is taken, so that the next
-    /// steps skip instead of waiting until the deadline again (named choice).
-    fn record(&mut self, work: f64, waited: f64, complete: bool) {
-        let t = work + if complete { waited } else { 2.0 * waited };
-        self.0 = Some(self.0.map_or(t, |e| 0.8 * e + 0.2 * t));
-    }
-}
-
 /// The exit status of a controller stopped by an injected crash (EX_TEMPFAIL): `fleet up`
 /// restarts it when the crash has a `restart_after`.
 pub const CRASH_EXIT: u8 = 75;
@@ -162,10 +133,9 @@ struct Live<'a> {
     ts: f64,
     rx: Receiver<Input>,
     stop: Arc<AtomicBool>,
-    neighbours: Vec<RobotId>,
+    /// The neighbours and their controllers' liveliness.
+    peers: Neighbours,
     book: PlanBook,
-    /// Neighbour -> whether its liveliness token is present (absent until first seen).
-    alive: BTreeMap<RobotId, bool>,
     /// Every liveliness token present.
     present: BTreeSet<String>,
     poses: VecDeque<Pose>,
@@ -191,10 +161,8 @@ struct Live<'a> {
     /// The time the neighbours' warm starts take to arrive after this robot's (real time,
     /// adaptive deadline).
     warm_start_wait: WaitEstimate,
-    /// When the last pose of this robot arrived (None before the first).
-    last_pose_at: Option<Instant>,
-    /// The pose-timeout failsafe holds zero, and when it last sent it.
-    failsafe: Option<Option<Instant>>,
+    /// The pose-timeout failsafe.
+    pose_watch: PoseWatch,
     /// The last second's steps: (end, solve time s, Nash rounds).
     recent: VecDeque<(Instant, f64, u32)>,
     fallbacks: u64,
@@ -275,12 +243,7 @@ impl Live<'_> {
 
     /// Why the controller is active: tracking, with the neighbours it iterates without.
     fn active_reason(&self) -> String {
-        let lost: Vec<String> = self
-            .alive
-            .iter()
-            .filter(|(_, up)| !**up)
-            .map(|(j, _)| j.to_string())
-            .collect();
+        let lost: Vec<String> = self.peers.lost().iter().map(|j| j.to_string()).collect();
         if lost.is_empty() {
             "tracking".into()
         } else {
@@ -292,31 +255,24 @@ impl Live<'_> {
     /// the heartbeat. A loop stuck in a solve does neither, and its heartbeat stops.
     fn tick(&mut self) {
         if self.cfg.clock == Clock::Realtime {
-            let limit = Duration::from_secs_f64(self.cfg.pose_timeout * self.ts);
-            if self.last_pose_at.is_some_and(|t| t.elapsed() > limit) {
-                if self.failsafe.is_none() {
-                    self.failsafe = Some(None);
-                    self.summary.pose_timeouts += 1;
-                    let camera = self.cfg.keys.liveliness(0, Component::CameraLocalizer);
-                    let why = if self.present.contains(&camera) {
-                        "the camera-localizer is up"
-                    } else {
-                        "the camera-localizer is gone"
-                    };
-                    let reason = format!(
-                        "no pose for {} frames ({why}): holding zero",
-                        self.cfg.pose_timeout
-                    );
-                    self.set_state(ComponentState::Critical, reason.clone(), false);
-                    self.event(ControllerEventKind::PoseTimeout, None, reason);
-                }
-                if self
-                    .failsafe
-                    .is_some_and(|z| z.is_none_or(|t| t.elapsed().as_secs_f64() >= self.ts))
-                {
-                    self.failsafe = Some(Some(Instant::now()));
-                    self.hold_zero();
-                }
+            let f = self.pose_watch.tick(Instant::now());
+            if f.enter {
+                self.summary.pose_timeouts += 1;
+                let camera = self.cfg.keys.liveliness(0, Component::CameraLocalizer);
+                let why = if self.present.contains(&camera) {
+                    "the camera-localizer is up"
+                } else {
+                    "the camera-localizer is gone"
+                };
+                let reason = format!(
+                    "no pose for {} frames ({why}): holding zero",
+                    self.cfg.pose_timeout
+                );
+                self.set_state(ComponentState::Critical, reason.clone(), false);
+                self.event(ControllerEventKind::PoseTimeout, None, reason);
+            }
+            if f.hold_zero {
+                self.hold_zero();
             }
         }
         self.beat();
@@ -364,7 +320,7 @@ impl Live<'_> {
         } else {
             self.recent.iter().map(|r| f64::from(r.2)).sum::<f64>() / self.recent.len() as f64
         };
-        let lost = self.alive.values().filter(|up| !**up).count() as f64;
+        let lost = self.peers.lost().len() as f64;
         let s = self.summary.clone();
         let fallbacks = self.fallbacks as f64;
         let steps_last_second = self.recent.len() as f64;
@@ -419,7 +375,7 @@ impl Live<'_> {
             self.summary.undecodable += 1;
             return;
         }
-        self.last_pose_at = Some(Instant::now());
+        self.pose_watch.pose(Instant::now());
         self.poses.push_back(p);
     }
 
@@ -552,7 +508,7 @@ impl Live<'_> {
             Input::Plan(from, bytes) => match codec::decode::<Plan>(&bytes) {
                 Ok(p)
                     if p.robot == from
-                        && self.neighbours.contains(&p.robot)
+                        && self.peers.contains(p.robot)
                         && Some(p.header.sender) == Stream::Plan.sender_of(from) =>
                 {
                     self.tel.links.observe(&p.header, Stream::Plan);
@@ -578,23 +534,18 @@ impl Live<'_> {
                 let Some((system, "controller")) = self.cfg.keys.parse_liveliness(&key) else {
                     return;
                 };
-                let id = RobotId(system);
-                if !self.neighbours.contains(&id) {
-                    return;
-                }
-                let before = self.alive.insert(id, up);
-                match (before, up) {
-                    (Some(true), false) => self.event(
+                match self.peers.token(RobotId(system), up) {
+                    Some(Change::Lost(id)) => self.event(
                         ControllerEventKind::NeighbourLost,
                         Some(id),
                         format!("robot {id}'s controller is gone: dropped from the iteration"),
                     ),
-                    (Some(false), true) => self.event(
+                    Some(Change::Back(id)) => self.event(
                         ControllerEventKind::NeighbourBack,
                         Some(id),
                         format!("robot {id}'s controller is back"),
                     ),
-                    _ => return,
+                    None => return,
                 }
                 // A named transition of the active state (the iteration goes on without it).
                 if self.tel.state().0 == ComponentState::Active {
@@ -700,14 +651,7 @@ impl Live<'_> {
     /// Neighbours whose plans a step waits for: all of them with the stepped clock; in real time
     /// those whose liveliness token is present.
     fn awaited(&self) -> Vec<RobotId> {
-        self.neighbours
-            .iter()
-            .copied()
-            .filter(|j| match self.cfg.clock {
-                Clock::Stepped => self.alive.get(j) != Some(&false),
-                Clock::Realtime => self.alive.get(j) == Some(&true),
-            })
-            .collect()
+        self.peers.awaited(self.cfg.clock)
     }
 
     /// The next pose: the oldest waiting with the stepped clock, the newest in real time (the
@@ -832,9 +776,8 @@ pub fn run(
         ts: s.sampling_period.get(),
         rx,
         stop: Arc::clone(&stop),
-        neighbours: neighbours.clone(),
+        peers: Neighbours::new(neighbours.clone()),
         book: PlanBook::new(),
-        alive: BTreeMap::new(),
         present: BTreeSet::new(),
         poses: VecDeque::new(),
         frames: BTreeMap::new(),
@@ -856,8 +799,10 @@ pub fn run(
         latency: None,
         round_time: WaitEstimate::default(),
         warm_start_wait: WaitEstimate::default(),
-        last_pose_at: None,
-        failsafe: None,
+        pose_watch: PoseWatch::new(
+            Duration::from_secs_f64(cfg.pose_timeout * s.sampling_period.get()),
+            Duration::from_secs_f64(s.sampling_period.get()),
+        ),
         recent: VecDeque::new(),
         fallbacks: 0,
         inj: Injector::of(s),
@@ -941,7 +886,7 @@ pub fn run(
             live.event(ControllerEventKind::Rejoined, None, detail);
         }
         live.fault_events(live.last_frame, k);
-        if live.failsafe.take().is_some() {
+        if live.pose_watch.stepped() {
             live.event(
                 ControllerEventKind::PosesBack,
                 None,
@@ -995,7 +940,7 @@ pub fn run(
             }
             let awaited = live.awaited();
             let mut inputs: Vec<Plan> = Vec::new();
-            for &j in &live.neighbours {
+            for j in live.peers.ids().to_vec() {
                 match live.book.input_for_round(j, k, q) {
                     Some(p) => inputs.push(p.clone()),
                     None if awaited.contains(&j) => {
@@ -1048,7 +993,7 @@ pub fn run(
                 .record((published - t0).as_secs_f64(), waited, ready);
             let awaited = live.awaited();
             let mut decision: Vec<Plan> = Vec::new();
-            for &j in &live.neighbours {
+            for j in live.peers.ids().to_vec() {
                 match live.book.for_decision(j, k, q) {
                     Some(p) => decision.push(p.clone()),
                     None if awaited.contains(&j) => late.push(j),
@@ -1192,34 +1137,4 @@ pub fn run(
     let _ = token.undeclare().wait();
     let _ = session.close().wait();
     Ok(summary)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The adaptive deadline's estimate, by hand: no skip before a first wait, a cut wait counts
-    /// twice, a skip lowers the estimate by 5 % until a wait fits again.
-    #[test]
-    fn wait_estimate_by_hand() {
-        let t0 = Instant::now();
-        let deadline = t0 + Duration::from_millis(40);
-        let mut w = WaitEstimate::default();
-        assert!(!w.skip(t0, deadline));
-        // A wait of 25 ms cut by the deadline after 1 ms of work: 1 + 2 * 25 = 51 ms.
-        w.record(0.001, 0.025, false);
-        assert!((w.0.unwrap() - 0.051).abs() < 1e-12);
-        assert!(w.ends_after(t0, deadline));
-        let mut skips = 0;
-        while w.skip(t0, deadline) {
-            skips += 1;
-        }
-        // 0.051 * 0.95^n <= 0.040 first at n = 5.
-        assert_eq!(skips, 5);
-        assert!(w.0.unwrap() <= 0.040);
-        // A complete wait of 10 ms pulls the average towards it.
-        let before = w.0.unwrap();
-        w.record(0.0, 0.010, true);
-        assert!((w.0.unwrap() - (0.8 * before + 0.2 * 0.010)).abs() < 1e-12);
-    }
 }

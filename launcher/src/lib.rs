@@ -5,19 +5,12 @@
 
 use interfaces::cli::NetArgs;
 use interfaces::clock::Clock;
-use interfaces::codec;
 use interfaces::config::{Method, Scenario};
 use interfaces::keys::Stream;
 use interfaces::manifest::{CameraSource, ComponentSpec, Manifest};
-use interfaces::msg::{
-    BridgeEvent, BridgeEventKind, Command, ControlMode, ControllerEvent, ControllerEventKind,
-    ControllerState, Pose, SafetyAction,
-};
 use interfaces::Component;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
-use std::collections::{BTreeMap, BTreeSet};
-use std::fmt::Write as _;
 use std::fs::File;
 use std::io::IsTerminal;
 use std::os::unix::process::CommandExt as _;
@@ -28,6 +21,12 @@ use std::sync::mpsc::{channel, Receiver};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
+
+pub mod supervise;
+pub mod table;
+
+use supervise::{Death, ExitVerdict, GoNoGo, Member, Supervisor};
+use table::LiveView;
 
 /// What `fleet up` runs.
 #[derive(Debug, Clone)]
@@ -422,23 +421,6 @@ enum Input {
     Message(String, Vec<u8>),
 }
 
-#[derive(Debug, Default, Clone)]
-struct RobotView {
-    frame: Option<u64>,
-    mode: Option<ControlMode>,
-    rounds: u32,
-    solve_ms: f64,
-    late_plans: u64,
-    last_cmd: Option<Instant>,
-    last_cmd_step: Option<u64>,
-    /// The last step whose trace (published after the command and the state) was seen.
-    last_trace_step: Option<u64>,
-    watchdog_stops: u64,
-    lost_neighbours: BTreeSet<u16>,
-    /// Steps whose command the safety filter changed or stopped.
-    filtered: u64,
-}
-
 /// Stops a component with SIGINT and waits for it (SIGKILL after `grace`).
 fn stop(c: &mut Component_, grace: Duration) {
     if c.exited.is_some() {
@@ -484,7 +466,6 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             interfaces::manifest::Identity::fleet(interfaces::orders::LOCAL_GROUND).common_name()
         }
     };
-    let recording = cfg.out.join("run.mcap");
     // Fleet's own session: it watches everything and sends the start signal; with a manifest's
     // router topology it is the router, holding the access-control policy.
     let settings = match &cfg.manifest {
@@ -493,40 +474,76 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
             .map_err(UpError::Refused)?,
         None => cfg.net.settings(),
     };
-    let session = node::open(&settings).map_err(|e| UpError::Zenoh(e.to_string()))?;
+    let z = |e: node::NodeError| UpError::Zenoh(e.to_string());
+    let session = node::open(&settings).map_err(z)?;
     // Its own token, like every component's (`fleet status` shows a component without one as
     // gone).
-    let _token = session
-        .liveliness()
-        .declare_token(keys.liveliness(0, Component::Fleet))
-        .wait()
-        .map_err(|e| UpError::Zenoh(e.to_string()))?;
+    let _token = node::token(&session, &keys.liveliness(0, Component::Fleet)).map_err(z)?;
     let (tx, rx) = channel::<Input>();
-    let tx2 = tx.clone();
-    let _alive = session
-        .liveliness()
-        .declare_subscriber(keys.liveliness_all())
-        .history(true)
-        .callback(move |sample| {
-            let up = sample.kind() == zenoh::sample::SampleKind::Put;
-            let _ = tx.send(Input::Alive(sample.key_expr().as_str().to_owned(), up));
-        })
-        .wait()
-        .map_err(|e| UpError::Zenoh(e.to_string()))?;
-    let tx3 = tx2.clone();
-    let _ready = session
-        .liveliness()
-        .declare_subscriber(keys.ready_all())
-        .history(true)
-        .callback(move |sample| {
-            let up = sample.kind() == zenoh::sample::SampleKind::Put;
-            let _ = tx3.send(Input::Alive(sample.key_expr().as_str().to_owned(), up));
-        })
-        .wait()
-        .map_err(|e| UpError::Zenoh(e.to_string()))?;
-    // Only what the live table shows (plans and traces, the bulk of the traffic, are the
-    // recorder's).
-    let mut watched = Vec::new();
+    let _watching = watch(&session, &keys, tx).map_err(z)?;
+    let mut run = Run {
+        comps: start_all(cfg, s)?,
+        sup: Supervisor::new(keys.clone(), Vec::new(), Instant::now(), cfg.go_timeout),
+        view: LiveView::new(keys.clone(), s),
+        dead: Vec::new(),
+        rendered: 0,
+        rx,
+    };
+    run.sup = Supervisor::new(
+        keys.clone(),
+        run.comps.iter().map(|c| member(c, s)).collect(),
+        Instant::now(),
+        cfg.go_timeout,
+    );
+    tracing::info!(
+        "{} components started (logs in {}); waiting for their liveliness tokens",
+        run.comps.len(),
+        cfg.out.join("logs").display()
+    );
+    if let Err(e) = run.go_no_go(cfg, &stop_flag) {
+        run.stop_all();
+        return Err(e);
+    }
+    let recording = cfg.out.join("run.mcap");
+    tracing::info!(
+        "go after {:.1} s: {} robots, {} clock, {}, {} steps; recording {}",
+        run.sup.since_start(Instant::now()),
+        run.view.ids().len(),
+        cfg.clock,
+        cfg.method.name(),
+        cfg.steps,
+        recording.display()
+    );
+    if let Err(e) = arm(&session, &keys, &issuer, run.view.ids(), &run.sup) {
+        run.stop_all();
+        return Err(e);
+    }
+    let (interrupted, run_seconds) = run.supervise(cfg, s, &session, &issuer, &stop_flag)?;
+    let completed_steps = run.view.completed_steps();
+    run.shutdown(&session, &issuer);
+    let _ = session.close().wait();
+    Ok(UpOutcome {
+        dead: run.dead,
+        completed_steps,
+        interrupted,
+        recording,
+        run_seconds,
+    })
+}
+
+/// The launcher's subscriptions, delivering into `tx`: every liveliness and readiness token
+/// (with those already there), and the streams the live table shows (plans and traces, the
+/// bulk of the traffic, are the recorder's).
+fn watch(
+    session: &zenoh::Session,
+    keys: &interfaces::keys::Keys,
+    tx: std::sync::mpsc::Sender<Input>,
+) -> Result<Vec<zenoh::pubsub::Subscriber<()>>, node::NodeError> {
+    let alive = |k: &str, up: bool| Input::Alive(k.to_owned(), up);
+    let mut subs = vec![
+        node::liveliness_into(session, &keys.liveliness_all(), tx.clone(), alive)?,
+        node::liveliness_into(session, &keys.ready_all(), tx.clone(), alive)?,
+    ];
     for stream in [
         Stream::Pose,
         Stream::State,
@@ -535,325 +552,99 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         Stream::Event,
         Stream::ControllerEvent,
     ] {
-        let tx = tx2.clone();
-        watched.push(
-            session
-                .declare_subscriber(keys.all_robots(stream))
-                .callback(move |sample| {
-                    let _ = tx.send(Input::Message(
-                        sample.key_expr().as_str().to_owned(),
-                        sample.payload().to_bytes().into_owned(),
-                    ));
-                })
-                .wait()
-                .map_err(|e| UpError::Zenoh(e.to_string()))?,
-        );
+        subs.push(node::subscribe_into(
+            session,
+            &keys.all_robots(stream),
+            tx.clone(),
+            |k, data| Some(Input::Message(k.to_owned(), data)),
+        )?);
     }
+    Ok(subs)
+}
+
+/// Starts this host's components of the plan (the others are placeholders, watched by their
+/// tokens); on a failure, stops the ones started.
+fn start_all(cfg: &UpConfig, s: &Scenario) -> Result<Vec<Component_>, UpError> {
     let mut comps: Vec<Component_> = Vec::new();
     // The simulated bases of this run are new bases: no latch of an earlier run in this folder.
     let _ = std::fs::remove_dir_all(cfg.out.join(SIM_STATE_DIR));
-    let started = (|| -> Result<(), UpError> {
-        for p in plan(cfg, s) {
-            let here = match (&cfg.host, &p.host) {
-                (Some(mine), Some(theirs)) => mine == theirs,
-                _ => true,
-            };
-            if here {
-                comps.push(spawn(cfg, p)?);
-            } else {
-                comps.push(Component_ {
-                    name: p.name,
-                    token: p.token,
-                    child: None,
-                    remote: p.host,
-                    log: PathBuf::new(),
-                    exited: None,
-                    bin: p.bin.into(),
-                    args: p.args,
-                    restarts: 0,
-                });
+    for p in plan(cfg, s) {
+        let here = match (&cfg.host, &p.host) {
+            (Some(mine), Some(theirs)) => mine == theirs,
+            _ => true,
+        };
+        if !here {
+            comps.push(Component_ {
+                name: p.name,
+                token: p.token,
+                child: None,
+                remote: p.host,
+                log: PathBuf::new(),
+                exited: None,
+                bin: p.bin.into(),
+                args: p.args,
+                restarts: 0,
+            });
+            continue;
+        }
+        match spawn(cfg, p) {
+            Ok(c) => comps.push(c),
+            Err(e) => {
+                for c in comps.iter_mut().rev() {
+                    stop(c, Duration::from_secs(2));
+                }
+                return Err(e);
             }
         }
-        Ok(())
-    })();
-    if let Err(e) = started {
-        for c in comps.iter_mut().rev() {
-            stop(c, Duration::from_secs(2));
-        }
-        return Err(e);
     }
+    Ok(comps)
+}
 
-    // Go/no-go: every component's token present, none exited.
-    let mut alive: BTreeMap<String, bool> = BTreeMap::new();
-    let expected: Vec<String> = comps
+/// The supervisor's view of a component: its token, and for a controller the restart delay
+/// of each of its robot's injected crashes, in step order.
+fn member(c: &Component_, s: &Scenario) -> Member {
+    let mut crashes: Vec<&interfaces::config::Crash> = s
+        .faults
+        .crashes
         .iter()
-        .map(|c| keys.liveliness(c.token.0, c.token.1))
+        .filter(|x| c.token.1 == Component::Controller && x.robot.0 == c.token.0)
         .collect();
-    let go_start = Instant::now();
-    tracing::info!(
-        "{} components started (logs in {}); waiting for their liveliness tokens",
-        comps.len(),
-        cfg.out.join("logs").display()
-    );
-    let mut views: BTreeMap<u16, RobotView> = BTreeMap::new();
-    let mut poses: BTreeMap<u64, BTreeMap<u16, [f64; 3]>> = BTreeMap::new();
-    let mut e_f: BTreeMap<u64, f64> = BTreeMap::new();
-    // The bodies' separation over the frames seen whole, as the report computes it.
-    let mut sep = interfaces::body::Tally::new(s.robot_body.radius.get());
-    let topology = controller::graph::Topology::from_scenario(s);
-    let ids: Vec<u16> = s.robots.iter().map(|r| r.id.0).collect();
-    let mut dead: Vec<String> = Vec::new();
-    let absorb = |i: Input,
-                  alive: &mut BTreeMap<String, bool>,
-                  views: &mut BTreeMap<u16, RobotView>,
-                  poses: &mut BTreeMap<u64, BTreeMap<u16, [f64; 3]>>,
-                  e_f: &mut BTreeMap<u64, f64>,
-                  sep: &mut interfaces::body::Tally| match i {
-        Input::Alive(key, up) => {
-            alive.insert(key, up);
-        }
-        Input::Message(key, data) => {
-            // The live table believes a message only on its sender's own key.
-            let Some(origin) = keys.parse_origin(&key).filter(|o| o.agrees_with(&data)) else {
-                return;
-            };
-            let (id, stream) = (origin.robot, origin.stream);
-            let v = views.entry(id.0).or_default();
-            match stream {
-                Stream::Pose => {
-                    if let Ok(p) = codec::decode::<Pose>(&data) {
-                        if p.robot != id || !ids.contains(&id.0) {
-                            return;
-                        }
-                        v.frame = Some(p.frame);
-                        let f = poses.entry(p.frame).or_default();
-                        f.insert(id.0, [p.x, p.y, p.theta]);
-                        let th: Vec<f64> =
-                            ids.iter().filter_map(|i| f.get(i).map(|q| q[2])).collect();
-                        if th.len() == ids.len() {
-                            let first = e_f
-                                .insert(p.frame, controller::graph::formation_error(&topology, &th))
-                                .is_none();
-                            if first {
-                                let xy: Vec<[f64; 2]> = ids
-                                    .iter()
-                                    .filter_map(|i| f.get(i).map(|q| [q[0], q[1]]))
-                                    .collect();
-                                sep.add(&xy);
-                            }
-                            let keep = p.frame;
-                            poses.retain(|k, _| k.saturating_add(50) > keep);
-                        }
-                    }
-                }
-                Stream::State => {
-                    if let Ok(st) = codec::decode::<ControllerState>(&data) {
-                        v.mode = Some(st.mode);
-                        v.rounds = st.nash_rounds;
-                        v.solve_ms = st.solve_time * 1e3;
-                        v.late_plans = st.late_plans;
-                        if matches!(st.safety, SafetyAction::Adjusted | SafetyAction::Stopped) {
-                            v.filtered += 1;
-                        }
-                    }
-                }
-                Stream::Cmd => {
-                    if let Ok(c) = codec::decode::<Command>(&data) {
-                        v.last_cmd = Some(Instant::now());
-                        v.last_cmd_step = Some(c.step);
-                    }
-                }
-                Stream::Trace => {
-                    // Only the step: the rest of the trace is the recorder's.
-                    #[derive(serde::Deserialize)]
-                    struct StepOf {
-                        step: u64,
-                    }
-                    if let Ok(t) = serde_json::from_slice::<StepOf>(&data) {
-                        v.last_trace_step = Some(t.step);
-                    }
-                }
-                Stream::Event => {
-                    if let Ok(e) = codec::decode::<BridgeEvent>(&data) {
-                        if e.kind == BridgeEventKind::WatchdogStop {
-                            v.watchdog_stops += 1;
-                        }
-                    }
-                }
-                Stream::ControllerEvent => {
-                    if let Ok(e) = codec::decode::<ControllerEvent>(&data) {
-                        match (e.kind, e.neighbour) {
-                            (ControllerEventKind::NeighbourLost, Some(n)) => {
-                                v.lost_neighbours.insert(n.0);
-                            }
-                            (ControllerEventKind::NeighbourBack, Some(n)) => {
-                                v.lost_neighbours.remove(&n.0);
-                            }
-                            _ => {}
-                        }
-                    }
-                }
-                _ => {}
-            }
-        }
-    };
-    // A controller that exits with the crash status of `[faults]` is not a failure: it is
-    // started again after its `restart_after`, or stays down.
-    // The n-th crash of a robot (in step order) is its n-th exit with the crash status.
-    let crash_of = |c: &Component_| {
-        let mut mine: Vec<&interfaces::config::Crash> = s
-            .faults
-            .crashes
+    crashes.sort_by_key(|x| x.at_step);
+    let ts = s.sampling_period.get();
+    Member {
+        name: c.name.clone(),
+        token: c.token,
+        remote: c.remote.clone(),
+        crashes: crashes
             .iter()
-            .filter(|x| x.robot.0 == c.token.0)
-            .collect();
-        mine.sort_by_key(|x| x.at_step);
-        mine.get(c.restarts as usize).map(|x| x.restart_after)
-    };
-    let check_exits = |comps: &mut Vec<Component_>,
-                       dead: &mut Vec<String>,
-                       restarts: &mut Vec<(Instant, usize)>,
-                       crashed: &mut BTreeSet<String>| {
-        for (i, c) in comps.iter_mut().enumerate() {
-            if c.exited.is_none() {
-                if let Some(Ok(Some(st))) = c.child.as_mut().map(Child::try_wait) {
-                    c.exited = Some(st.to_string());
-                    let injected = c.token.1 == Component::Controller
-                        && st.code() == Some(i32::from(controller::service::CRASH_EXIT));
-                    if let (true, Some(after)) = (injected, crash_of(c)) {
-                        crashed.insert(c.name.clone());
-                        match after {
-                            Some(r) => {
-                                let wait =
-                                    Duration::from_secs_f64(r as f64 * s.sampling_period.get());
-                                tracing::info!(
-                                    "{} crashed (injected by [faults]); restarting it in {:.2} s",
-                                    c.name,
-                                    wait.as_secs_f64()
-                                );
-                                restarts.push((Instant::now() + wait, i));
-                            }
-                            None => tracing::info!(
-                                "{} crashed (injected by [faults]); it stays down",
-                                c.name
-                            ),
-                        }
-                        continue;
-                    }
-                    dead.push(format!(
-                        "{} exited ({st}); its log {} ends:\n    {}",
-                        c.name,
-                        c.log.display(),
-                        tail(&c.log, 5)
-                    ));
-                }
-            }
-        }
-    };
-    let drain = |rx: &Receiver<Input>,
-                 alive: &mut BTreeMap<String, bool>,
-                 views: &mut BTreeMap<u16, RobotView>,
-                 poses: &mut BTreeMap<u64, BTreeMap<u16, [f64; 3]>>,
-                 e_f: &mut BTreeMap<u64, f64>,
-                 sep: &mut interfaces::body::Tally| {
-        if let Ok(i) = rx.recv_timeout(Duration::from_millis(50)) {
-            absorb(i, alive, views, poses, e_f, sep);
-        }
-        while let Ok(i) = rx.try_recv() {
-            absorb(i, alive, views, poses, e_f, sep);
-        }
-    };
-    let mut restarts: Vec<(Instant, usize)> = Vec::new();
-    let mut crashed: BTreeSet<String> = BTreeSet::new();
-    loop {
-        drain(&rx, &mut alive, &mut views, &mut poses, &mut e_f, &mut sep);
-        check_exits(&mut comps, &mut dead, &mut restarts, &mut crashed);
-        // Every component alive, and every controller ready (it sees the components it
-        // publishes to).
-        let missing: Vec<String> = comps
-            .iter()
-            .zip(&expected)
-            .filter_map(|(c, k)| {
-                if alive.get(k) != Some(&true) {
-                    Some(c.name.clone())
-                } else if c.token.1 == Component::Controller
-                    && alive.get(&keys.ready(c.token.0, c.token.1)) != Some(&true)
-                {
-                    Some(format!(
-                        "{} (not ready: it does not see its base, neighbours and recorder yet)",
-                        c.name
-                    ))
-                } else {
-                    None
-                }
+            .map(|x| {
+                x.restart_after
+                    .map(|r| Duration::from_secs_f64(r as f64 * ts))
             })
-            .collect();
-        if !dead.is_empty() {
-            for c in comps.iter_mut().rev() {
-                stop(c, Duration::from_secs(2));
-            }
-            return Err(UpError::NoGo {
-                seconds: go_start.elapsed().as_secs_f64(),
-                missing: dead.join("\n"),
-            });
-        }
-        if missing.is_empty() {
-            break;
-        }
-        if stop_flag.load(Ordering::Relaxed) || go_start.elapsed() > cfg.go_timeout {
-            let logs: Vec<String> = comps
-                .iter()
-                .filter(|c| missing.iter().any(|m| m.starts_with(&c.name)))
-                .map(|c| match &c.remote {
-                    Some(h) => format!(
-                        "{} runs on host {h}: is `fleet up --manifest {} --host {h}` running there? Its log is there; `fleet doctor --manifest {}` explains what it sees",
-                        c.name,
-                        cfg.net.manifest.as_deref().unwrap_or(Path::new("?")).display(),
-                        cfg.net.manifest.as_deref().unwrap_or(Path::new("?")).display(),
-                    ),
-                    None => format!("{} ends:\n    {}", c.log.display(), tail(&c.log, 3)),
-                })
-                .collect();
-            let why = format!(
-                "no liveliness token from {}; {}",
-                missing.join(", "),
-                logs.join("\n")
-            );
-            for c in comps.iter_mut().rev() {
-                stop(c, Duration::from_secs(2));
-            }
-            return Err(UpError::NoGo {
-                seconds: go_start.elapsed().as_secs_f64(),
-                missing: why,
-            });
-        }
+            .collect(),
     }
-    tracing::info!(
-        "go after {:.1} s: {} robots, {} clock, {}, {} steps; recording {}",
-        go_start.elapsed().as_secs_f64(),
-        ids.len(),
-        cfg.clock,
-        cfg.method.name(),
-        cfg.steps,
-        recording.display()
-    );
+}
 
-    // Bases start disarmed: arm them now, and go only once every one says so.
+/// Bases start disarmed: arms them, and refuses to go unless every one confirms.
+fn arm(
+    session: &zenoh::Session,
+    keys: &interfaces::keys::Keys,
+    issuer: &str,
+    ids: &[u16],
+    sup: &Supervisor,
+) -> Result<(), UpError> {
     let armed = ops::orders::send(
-        &session,
-        &keys,
-        &issuer,
+        session,
+        keys,
+        issuer,
         ops::orders::Order::Arm(None),
-        &ids,
+        ids,
         Duration::from_secs(5),
     )
     .map_err(|e| UpError::Zenoh(e.to_string()))?;
     if !armed.missing.is_empty() {
-        for c in comps.iter_mut().rev() {
-            stop(c, Duration::from_secs(2));
-        }
         return Err(UpError::NoGo {
-            seconds: go_start.elapsed().as_secs_f64(),
+            seconds: sup.since_start(Instant::now()),
             missing: format!(
                 "the bases of robot(s) {:?} did not confirm arming within 5 s",
                 armed.missing
@@ -865,250 +656,440 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         armed.confirmed.len(),
         armed.seconds * 1e3
     );
+    Ok(())
+}
 
-    // Start: repeated (the same order, one number) until the first pose shows the camera has it.
-    let start_key = keys.order(&issuer, interfaces::orders::OrderKind::Start);
-    let start_order = interfaces::codec::encode(&interfaces::telemetry::Start {
-        header: interfaces::telemetry::order_header(
-            ops::orders::now(),
-            interfaces::orders::next_seq(ops::orders::now().0, None),
-        ),
-    })
-    .map_err(|e| UpError::Zenoh(e.to_string()))?;
-    let run_start = Instant::now();
-    let mut last_start: Option<Instant> = None;
-    let tty = std::io::stderr().is_terminal();
-    let mut last_table = Instant::now();
-    let mut table_lines = 0usize;
-    let mut reported_lost: BTreeSet<String> = BTreeSet::new();
-    let mut gone_since: BTreeMap<String, Instant> = BTreeMap::new();
-    let ts = s.sampling_period.get();
-    // Real time ends by the clock (`finished`). A stepped run has no pace of its own (a
-    // rendered camera in a debug build takes 0.4 s a step): it fails only when no step is made
-    // for longer than the controllers' default --stepped-timeout (30 s), so that a silent
-    // neighbour is first reported by them.
-    let stall_limit = Duration::from_secs(45);
-    let mut progress = (0u64, Instant::now());
-    let last_step = cfg.steps.saturating_sub(1);
-    let mut interrupted = false;
-    // The launcher's own telemetry (system 0, component fleet), from its loop.
-    let mut tel = interfaces::telemetry::Telemetry::new(
-        interfaces::Sender {
-            system: 0,
-            component: Component::Fleet,
-        },
-        0.0,
-    );
-    let beat = |tel: &mut interfaces::telemetry::Telemetry,
-                state: interfaces::telemetry::ComponentState,
-                reason: String,
-                c: [(&str, f64); 3]| {
-        let now = run_start.elapsed().as_secs_f64();
-        let out = tel.update(now, ops::orders::now(), state, reason, || {
-            interfaces::telemetry::counters(c)
-        });
-        for (stream, b) in out {
-            let _ = session
-                .put(keys.sent_by(tel.sender(), stream), b)
-                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                .wait();
-        }
-    };
-    loop {
-        let frame = views.values().filter_map(|v| v.frame).min().unwrap_or(0);
-        beat(
-            &mut tel,
-            interfaces::telemetry::ComponentState::Active,
-            format!("running `{}` ({} clock)", s.name, cfg.clock),
-            [
-                ("robots", ids.len() as f64),
-                ("frame", frame as f64),
-                ("dead_components", dead.len() as f64),
-            ],
-        );
-        if views.values().all(|v| v.frame.is_none())
-            && last_start.is_none_or(|t| t.elapsed() > Duration::from_millis(500))
-        {
-            let _ = session.put(&start_key, start_order.clone()).wait();
-            last_start = Some(Instant::now());
-        }
-        drain(&rx, &mut alive, &mut views, &mut poses, &mut e_f, &mut sep);
-        check_exits(&mut comps, &mut dead, &mut restarts, &mut crashed);
+/// A run under way: the processes (this driver's), the supervisor and the live view (cores),
+/// the deaths as the user reads them, and the launcher's inputs.
+struct Run {
+    comps: Vec<Component_>,
+    sup: Supervisor,
+    view: LiveView,
+    dead: Vec<String>,
+    /// The supervisor's deaths already in `dead`.
+    rendered: usize,
+    rx: Receiver<Input>,
+}
+
+impl Run {
+    /// Takes the inputs that arrived (waiting at most 50 ms for the first).
+    fn drain(&mut self) {
         let now = Instant::now();
-        let due: Vec<usize> = restarts
-            .iter()
-            .filter(|(t, _)| *t <= now)
-            .map(|(_, i)| *i)
-            .collect();
-        restarts.retain(|(t, _)| *t > now);
-        for i in due {
-            let c = &mut comps[i];
-            match respawn(cfg, c) {
-                Ok(()) => tracing::info!("{} started again (log {})", c.name, c.log.display()),
-                Err(e) => dead.push(format!("restarting {}: {e}", c.name)),
+        let first = self.rx.recv_timeout(Duration::from_millis(50)).ok();
+        let rest: Vec<Input> = self.rx.try_iter().collect();
+        for i in first.into_iter().chain(rest) {
+            match i {
+                Input::Alive(key, up) => self.sup.token(key, up),
+                Input::Message(key, data) => self.view.absorb(&key, &data, now),
             }
         }
-        for (c, k) in comps.iter().zip(&expected) {
-            if crashed.contains(&c.name) {
+    }
+
+    /// Passes every local process that exited to the supervisor, and says what it decided.
+    fn check_exits(&mut self) {
+        let now = Instant::now();
+        for i in 0..self.comps.len() {
+            let c = &mut self.comps[i];
+            if c.exited.is_some() {
                 continue;
             }
-            if alive.get(k) != Some(&false) {
-                gone_since.remove(&c.name);
+            let Some(Ok(Some(st))) = c.child.as_mut().map(Child::try_wait) else {
                 continue;
+            };
+            c.exited = Some(st.to_string());
+            match self.sup.exited(i, st.code(), st.to_string(), now) {
+                ExitVerdict::RestartAt(t) => tracing::info!(
+                    "{} crashed (injected by [faults]); restarting it in {:.2} s",
+                    c.name,
+                    t.saturating_duration_since(now).as_secs_f64()
+                ),
+                ExitVerdict::StaysDown => {
+                    tracing::info!("{} crashed (injected by [faults]); it stays down", c.name)
+                }
+                ExitVerdict::Died => {}
             }
-            // A controller's token can go a moment before its exit is seen, and its exit status
-            // says whether it was an injected crash: it is lost after a second without either.
-            let since = *gone_since
-                .entry(c.name.clone())
-                .or_insert_with(Instant::now);
-            if c.token.1 == Component::Controller && since.elapsed() < Duration::from_secs(1) {
-                continue;
-            }
-            if reported_lost.insert(c.name.clone()) {
-                dead.push(match &c.remote {
-                    Some(h) => format!(
-                        "{}'s liveliness token went away; it runs on host {h}, its log is there",
-                        c.name
-                    ),
-                    None => format!(
-                        "{}'s liveliness token went away; its log {} ends:\n    {}",
+        }
+        self.render_deaths();
+    }
+
+    /// The supervisor's new deaths, in the user's words (with the end of the log when it is
+    /// here).
+    fn render_deaths(&mut self) {
+        let deaths: Vec<Death> = self.sup.deaths()[self.rendered..].to_vec();
+        self.rendered = self.sup.deaths().len();
+        for d in deaths {
+            let text = match d {
+                Death::Exited { member, status } => {
+                    let c = &self.comps[member];
+                    format!(
+                        "{} exited ({status}); its log {} ends:\n    {}",
                         c.name,
                         c.log.display(),
                         tail(&c.log, 5)
-                    ),
-                });
+                    )
+                }
+                Death::TokenGone { member } => {
+                    let c = &self.comps[member];
+                    match &c.remote {
+                        Some(h) => format!(
+                            "{}'s liveliness token went away; it runs on host {h}, its log is there",
+                            c.name
+                        ),
+                        None => format!(
+                            "{}'s liveliness token went away; its log {} ends:\n    {}",
+                            c.name,
+                            c.log.display(),
+                            tail(&c.log, 5)
+                        ),
+                    }
+                }
+                Death::RestartFailed { member, why } => {
+                    format!("restarting {}: {why}", self.comps[member].name)
+                }
+            };
+            self.dead.push(text);
+        }
+    }
+
+    /// A failure the supervisor does not decide (the run's own), after its deaths so far.
+    fn fail(&mut self, why: String) {
+        self.render_deaths();
+        self.dead.push(why);
+    }
+
+    fn stop_all(&mut self) {
+        for c in self.comps.iter_mut().rev() {
+            stop(c, Duration::from_secs(2));
+        }
+    }
+
+    /// Go/no-go: waits until every component's token is present and every controller ready;
+    /// no-go when one dies first, at the timeout or when the operator stops.
+    fn go_no_go(&mut self, cfg: &UpConfig, stop_flag: &AtomicBool) -> Result<(), UpError> {
+        loop {
+            self.drain();
+            self.check_exits();
+            let now = Instant::now();
+            match self.sup.go_no_go(now, stop_flag.load(Ordering::Relaxed)) {
+                GoNoGo::Wait => {}
+                GoNoGo::Go => return Ok(()),
+                GoNoGo::Died => {
+                    return Err(UpError::NoGo {
+                        seconds: self.sup.since_start(now),
+                        missing: self.dead.join("\n"),
+                    })
+                }
+                GoNoGo::Missing(missing) => {
+                    return Err(UpError::NoGo {
+                        seconds: self.sup.since_start(now),
+                        missing: self.why_missing(cfg, &missing),
+                    })
+                }
             }
         }
-        let live_controllers: Vec<u16> = comps
+    }
+
+    /// Why go/no-go found these components missing: where each runs and the end of its log.
+    fn why_missing(&self, cfg: &UpConfig, missing: &[(usize, String)]) -> String {
+        let manifest = cfg
+            .net
+            .manifest
+            .as_deref()
+            .unwrap_or(Path::new("?"))
+            .display();
+        let logs: Vec<String> = missing
             .iter()
-            .zip(&expected)
-            .filter(|(c, k)| c.token.1 == Component::Controller && alive.get(*k) == Some(&true))
-            .map(|(c, _)| c.token.0)
+            .map(|&(i, _)| {
+                let c = &self.comps[i];
+                match &c.remote {
+                    Some(h) => format!(
+                        "{} runs on host {h}: is `fleet up --manifest {manifest} --host {h}` running there? Its log is there; `fleet doctor --manifest {manifest}` explains what it sees",
+                        c.name,
+                    ),
+                    None => format!("{} ends:\n    {}", c.log.display(), tail(&c.log, 3)),
+                }
+            })
             .collect();
-        // Done when every live controller's last trace is out (it follows the command and the
-        // state, so the recorder has the whole step too); in real time also once the camera's
-        // last frame is a second old (a dropped pose means no command for that frame).
-        let finished = !live_controllers.is_empty()
-            && (live_controllers.iter().all(|id| {
-                views
-                    .get(id)
-                    .and_then(|v| v.last_trace_step)
-                    .is_some_and(|k| k >= last_step)
-            }) || (cfg.clock == Clock::Realtime
-                && run_start.elapsed().as_secs_f64() > cfg.steps as f64 * ts + 1.0));
-        if last_table.elapsed() > Duration::from_millis(if tty { 250 } else { 2000 }) || finished {
-            let table = live_table(&views, &e_f, &sep.result(), &ids);
-            if tty && table_lines > 0 {
-                eprint!("\x1b[{table_lines}A");
+        let names: Vec<&str> = missing.iter().map(|(_, n)| n.as_str()).collect();
+        format!(
+            "no liveliness token from {}; {}",
+            names.join(", "),
+            logs.join("\n")
+        )
+    }
+
+    /// Restarts the crashed components whose delay is over.
+    fn restart_due(&mut self, cfg: &UpConfig) {
+        for i in self.sup.due_restarts(Instant::now()) {
+            let c = &mut self.comps[i];
+            match respawn(cfg, c) {
+                Ok(()) => tracing::info!("{} started again (log {})", c.name, c.log.display()),
+                Err(e) => self.sup.restart_failed(i, e.to_string()),
             }
-            eprint!("{table}");
-            table_lines = table.lines().count();
-            last_table = Instant::now();
         }
-        if finished {
-            break;
-        }
-        if live_controllers.is_empty() && run_start.elapsed() > Duration::from_secs(2) {
-            dead.push("every controller is gone".into());
-            break;
-        }
-        if stop_flag.load(Ordering::Relaxed) {
-            interrupted = true;
-            // Ctrl-C is an e-stop: latched at every base before anything is stopped.
-            match ops::orders::send(
-                &session,
+        self.render_deaths();
+    }
+
+    /// The run: the start signal until the camera's first frame, the launcher's telemetry,
+    /// restarts, lost tokens, the live table, until every controller has traced the last step
+    /// (or real time is over), every controller is gone, the run stalls, or Ctrl-C (an
+    /// e-stop). Returns whether it was interrupted and the seconds from the start signal.
+    fn supervise(
+        &mut self,
+        cfg: &UpConfig,
+        s: &Scenario,
+        session: &zenoh::Session,
+        issuer: &str,
+        stop_flag: &AtomicBool,
+    ) -> Result<(bool, f64), UpError> {
+        let keys = cfg.net.keys();
+        let start = Starter::new(&keys, issuer)?;
+        let run_start = Instant::now();
+        let mut beat = Beat::new(run_start);
+        let mut table = TableOut::new();
+        let ts = s.sampling_period.get();
+        // Real time ends by the clock. A stepped run has no pace of its own (a rendered camera
+        // in a debug build takes 0.4 s a step): it fails only when no step is made for longer
+        // than the controllers' default --stepped-timeout (30 s), so that a silent neighbour is
+        // first reported by them.
+        let stall_limit = Duration::from_secs(45);
+        let mut progress = (0u64, Instant::now());
+        let last_step = cfg.steps.saturating_sub(1);
+        let mut interrupted = false;
+        loop {
+            let frame = self.view.frame();
+            beat.send(
+                session,
                 &keys,
-                &issuer,
-                ops::orders::Order::Estop,
-                &ids,
+                interfaces::telemetry::ComponentState::Active,
+                format!("running `{}` ({} clock)", s.name, cfg.clock),
+                [
+                    ("robots", self.view.ids().len() as f64),
+                    ("frame", frame as f64),
+                    ("dead_components", self.dead.len() as f64),
+                ],
+            );
+            if self.view.before_first_pose() {
+                start.maybe_send(session);
+            }
+            self.drain();
+            self.check_exits();
+            self.restart_due(cfg);
+            self.sup.lost(Instant::now());
+            self.render_deaths();
+            let live = self.sup.live_controllers();
+            // Done when every live controller's last trace is out (it follows the command and
+            // the state, so the recorder has the whole step too); in real time also once the
+            // camera's last frame is a second old (a dropped pose means no command for it).
+            let finished = !live.is_empty()
+                && (self.view.traced_through(&live, last_step)
+                    || (cfg.clock == Clock::Realtime
+                        && run_start.elapsed().as_secs_f64() > cfg.steps as f64 * ts + 1.0));
+            table.show(&self.view, finished);
+            if finished {
+                break;
+            }
+            if live.is_empty() && run_start.elapsed() > Duration::from_secs(2) {
+                self.fail("every controller is gone".into());
+                break;
+            }
+            if stop_flag.load(Ordering::Relaxed) {
+                interrupted = true;
+                estop(session, &keys, issuer, self.view.ids());
+                break;
+            }
+            if frame > progress.0 {
+                progress = (frame, Instant::now());
+            }
+            if cfg.clock == Clock::Stepped && progress.1.elapsed() > stall_limit {
+                self.fail(format!(
+                    "the run made no step for {:.0} s (stalled at step {frame} of {})",
+                    stall_limit.as_secs_f64(),
+                    cfg.steps
+                ));
+                break;
+            }
+        }
+        beat.send(
+            session,
+            &keys,
+            interfaces::telemetry::ComponentState::Poweroff,
+            "stopping the stack".into(),
+            [
+                ("robots", self.view.ids().len() as f64),
+                ("frame", 0.0),
+                ("dead_components", self.dead.len() as f64),
+            ],
+        );
+        Ok((interrupted, run_start.elapsed().as_secs_f64()))
+    }
+
+    /// The end of a run: the bases on other hosts disarmed first (their host agents stop them
+    /// once this session is gone), then the orderly stop: the bases (they stop the robots),
+    /// the recorder (it closes the file with what it has), the controllers and the camera.
+    fn shutdown(&mut self, session: &zenoh::Session, issuer: &str) {
+        let remote_bases: Vec<u16> = self
+            .comps
+            .iter()
+            .filter(|c| c.remote.is_some() && c.token.1 == Component::RobotBridge)
+            .map(|c| c.token.0)
+            .collect();
+        if !remote_bases.is_empty() {
+            let keys = self.sup.keys().clone();
+            match ops::orders::send(
+                session,
+                &keys,
+                issuer,
+                ops::orders::Order::Disarm(None),
+                &remote_bases,
                 Duration::from_secs(2),
             ) {
-                Ok(o) if o.missing.is_empty() => tracing::info!(
-                    "interrupted: e-stop latched at {} bases in {:.0} ms",
-                    o.confirmed.len(),
-                    o.seconds * 1e3
-                ),
+                Ok(o) if o.missing.is_empty() => {}
                 Ok(o) => tracing::info!(
-                    "interrupted: e-stop NOT confirmed by robot(s) {:?} (their bridges are stopped next)",
+                    "the bases of robot(s) {:?} did not confirm disarming",
                     o.missing
                 ),
-                Err(e) => tracing::info!("interrupted: e-stop not sent: {e}"),
+                Err(e) => tracing::info!("disarming the other hosts' bases: {e}"),
             }
-            break;
         }
-        if frame > progress.0 {
-            progress = (frame, Instant::now());
-        }
-        if cfg.clock == Clock::Stepped && progress.1.elapsed() > stall_limit {
-            dead.push(format!(
-                "the run made no step for {:.0} s (stalled at step {frame} of {})",
-                stall_limit.as_secs_f64(),
-                cfg.steps
-            ));
-            break;
+        for kind in [
+            Component::RobotBridge,
+            Component::Recorder,
+            Component::Controller,
+            Component::CameraLocalizer,
+        ] {
+            for c in self.comps.iter_mut().filter(|c| c.token.1 == kind) {
+                stop(c, Duration::from_secs(10));
+            }
         }
     }
-    beat(
-        &mut tel,
-        interfaces::telemetry::ComponentState::Poweroff,
-        "stopping the stack".into(),
-        [
-            ("robots", ids.len() as f64),
-            ("frame", 0.0),
-            ("dead_components", dead.len() as f64),
-        ],
-    );
-    let run_seconds = run_start.elapsed().as_secs_f64();
-    let completed = ids
-        .iter()
-        .filter_map(|id| views.get(id).and_then(|v| v.last_cmd_step))
-        .min()
-        .map_or(0, |k| k + 1);
-    // Bases on other hosts are disarmed first (their host agents stop them once this session
-    // is gone).
-    let remote_bases: Vec<u16> = comps
-        .iter()
-        .filter(|c| c.remote.is_some() && c.token.1 == Component::RobotBridge)
-        .map(|c| c.token.0)
-        .collect();
-    if !remote_bases.is_empty() {
-        match ops::orders::send(
-            &session,
-            &keys,
-            &issuer,
-            ops::orders::Order::Disarm(None),
-            &remote_bases,
-            Duration::from_secs(2),
-        ) {
-            Ok(o) if o.missing.is_empty() => {}
-            Ok(o) => tracing::info!(
-                "the bases of robot(s) {:?} did not confirm disarming",
-                o.missing
+}
+
+/// Ctrl-C is an e-stop: latched at every base before anything is stopped.
+fn estop(session: &zenoh::Session, keys: &interfaces::keys::Keys, issuer: &str, ids: &[u16]) {
+    match ops::orders::send(
+        session,
+        keys,
+        issuer,
+        ops::orders::Order::Estop,
+        ids,
+        Duration::from_secs(2),
+    ) {
+        Ok(o) if o.missing.is_empty() => tracing::info!(
+            "interrupted: e-stop latched at {} bases in {:.0} ms",
+            o.confirmed.len(),
+            o.seconds * 1e3
+        ),
+        Ok(o) => tracing::info!(
+            "interrupted: e-stop NOT confirmed by robot(s) {:?} (their bridges are stopped next)",
+            o.missing
+        ),
+        Err(e) => tracing::info!("interrupted: e-stop not sent: {e}"),
+    }
+}
+
+/// The start signal: the same order (one number), repeated every 0.5 s until the first pose
+/// shows the camera has it.
+struct Starter {
+    key: String,
+    order: Vec<u8>,
+    last: std::cell::Cell<Option<Instant>>,
+}
+
+impl Starter {
+    fn new(keys: &interfaces::keys::Keys, issuer: &str) -> Result<Starter, UpError> {
+        let order = interfaces::codec::encode(&interfaces::telemetry::Start {
+            header: interfaces::telemetry::order_header(
+                ops::orders::now(),
+                interfaces::orders::next_seq(ops::orders::now().0, None),
             ),
-            Err(e) => tracing::info!("disarming the other hosts' bases: {e}"),
+        })
+        .map_err(|e| UpError::Zenoh(e.to_string()))?;
+        Ok(Starter {
+            key: keys.order(issuer, interfaces::orders::OrderKind::Start),
+            order,
+            last: std::cell::Cell::new(None),
+        })
+    }
+
+    fn maybe_send(&self, session: &zenoh::Session) {
+        if self
+            .last
+            .get()
+            .is_none_or(|t| t.elapsed() > Duration::from_millis(500))
+        {
+            let _ = session.put(&self.key, self.order.clone()).wait();
+            self.last.set(Some(Instant::now()));
         }
     }
-    // Orderly stop: the bases first (they stop the robots), then the recorder (it closes the
-    // file with what it has), then the controllers and the camera.
-    let order = [
-        Component::RobotBridge,
-        Component::Recorder,
-        Component::Controller,
-        Component::CameraLocalizer,
-    ];
-    for kind in order {
-        for c in comps.iter_mut().filter(|c| c.token.1 == kind) {
-            stop(c, Duration::from_secs(10));
+}
+
+/// The launcher's own telemetry (system 0, component fleet), from its loop.
+struct Beat {
+    tel: interfaces::telemetry::Telemetry,
+    started: Instant,
+}
+
+impl Beat {
+    fn new(started: Instant) -> Beat {
+        Beat {
+            tel: interfaces::telemetry::Telemetry::new(
+                interfaces::Sender {
+                    system: 0,
+                    component: Component::Fleet,
+                },
+                0.0,
+            ),
+            started,
         }
     }
-    let _ = session.close().wait();
-    Ok(UpOutcome {
-        dead,
-        completed_steps: completed,
-        interrupted,
-        recording,
-        run_seconds,
-    })
+
+    fn send(
+        &mut self,
+        session: &zenoh::Session,
+        keys: &interfaces::keys::Keys,
+        state: interfaces::telemetry::ComponentState,
+        reason: String,
+        c: [(&str, f64); 3],
+    ) {
+        let now = self.started.elapsed().as_secs_f64();
+        let out = self.tel.update(now, ops::orders::now(), state, reason, || {
+            interfaces::telemetry::counters(c)
+        });
+        node::publish_telemetry(session, keys, &self.tel, out);
+    }
+}
+
+/// The live table on stderr: redrawn in place on a terminal (4 Hz), a new table every 2 s
+/// otherwise (a log file).
+struct TableOut {
+    tty: bool,
+    last: Instant,
+    lines: usize,
+}
+
+impl TableOut {
+    fn new() -> TableOut {
+        TableOut {
+            tty: std::io::stderr().is_terminal(),
+            last: Instant::now(),
+            lines: 0,
+        }
+    }
+
+    fn show(&mut self, view: &LiveView, force: bool) {
+        let every = Duration::from_millis(if self.tty { 250 } else { 2000 });
+        if !force && self.last.elapsed() <= every {
+            return;
+        }
+        let table = view.render(Instant::now());
+        if self.tty && self.lines > 0 {
+            eprint!("\x1b[{}A", self.lines);
+        }
+        eprint!("{table}");
+        self.lines = table.lines().count();
+        self.last = Instant::now();
+    }
 }
 
 fn spawn_raw(
@@ -1162,70 +1143,6 @@ fn respawn(cfg: &UpConfig, c: &mut Component_) -> Result<(), UpError> {
     c.log = fresh.log;
     c.exited = None;
     Ok(())
-}
-
-fn live_table(
-    views: &BTreeMap<u16, RobotView>,
-    e_f: &BTreeMap<u64, f64>,
-    sep: &interfaces::body::Separation,
-    ids: &[u16],
-) -> String {
-    let mut o = String::new();
-    let latest = e_f.iter().next_back();
-    let _ = writeln!(
-        o,
-        "frame {:>5}  E_f {:>8}  min separation {:>7} m  robot-steps in contact {}",
-        latest.map_or("-".into(), |(k, _)| k.to_string()),
-        latest.map_or("-".into(), |(_, e)| format!("{e:.4}")),
-        sep.min.map_or("-".into(), |m| format!("{m:.3}")),
-        sep.contact_robot_steps
-    );
-    let _ = writeln!(
-        o,
-        "{:>5} {:>6} {:>9} {:>6} {:>9} {:>6} {:>10} {:>9} {:>5} {:>7}",
-        "robot",
-        "frame",
-        "mode",
-        "rounds",
-        "solve ms",
-        "late",
-        "cmd age ms",
-        "watchdog",
-        "lost",
-        "filter"
-    );
-    for id in ids {
-        let v = views.get(id).cloned().unwrap_or_default();
-        let mode = v
-            .mode
-            .map_or("-".into(), |m| interfaces::codec::variant_name(&m));
-        let _ = writeln!(
-            o,
-            "{:>5} {:>6} {:>9} {:>6} {:>9.3} {:>6} {:>10} {:>9} {:>5} {:>7}",
-            id,
-            v.frame.map_or("-".into(), |f| f.to_string()),
-            mode,
-            v.rounds,
-            v.solve_ms,
-            v.late_plans,
-            v.last_cmd.map_or("-".into(), |t| format!(
-                "{:.0}",
-                t.elapsed().as_secs_f64() * 1e3
-            )),
-            v.watchdog_stops,
-            if v.lost_neighbours.is_empty() {
-                "-".to_owned()
-            } else {
-                v.lost_neighbours
-                    .iter()
-                    .map(|n| n.to_string())
-                    .collect::<Vec<_>>()
-                    .join(",")
-            },
-            v.filtered
-        );
-    }
-    o
 }
 
 /// Where the other binaries are: next to this one.

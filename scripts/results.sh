@@ -15,7 +15,6 @@ cp out/scale-methods/table.md "$T/scale-methods.md"
 if [ "${1:-}" = "--all" ]; then
   scripts/monte-carlo.sh
   scripts/trap.sh
-  cp out/trap/variants.md "$T/trap-variants.md"
   scripts/safety.sh
 fi
 echo "wrote the tables in $T" >&2

@@ -14,6 +14,7 @@ pub mod pipeline;
 pub mod refine;
 pub mod render;
 pub mod rendered;
+pub mod schedule;
 pub mod sim;
 pub mod tag;
 pub mod tag36h11;

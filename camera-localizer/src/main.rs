@@ -4,6 +4,7 @@ use camera_localizer::config::CameraConfig;
 use camera_localizer::frame::{expand, Files, FrameSource, Raw};
 use camera_localizer::pipeline::ImageClock;
 use camera_localizer::rendered::RenderedCamera;
+use camera_localizer::schedule::{Next, Schedule};
 use camera_localizer::sim::SimCamera;
 use clap::{Parser, Subcommand};
 use interfaces::cli::NetArgs;
@@ -401,47 +402,27 @@ fn sim(
 ) -> anyhow::Result<()> {
     let (stop, session) = open_session(net)?;
     let keys = net.keys();
-    let z = |e: zenoh::Error| anyhow::anyhow!("{e}");
     let (tx, rx) = channel::<Input>();
-    let tx2 = tx.clone();
-    let tx3 = tx.clone();
-    let _truths = session
-        .declare_subscriber(keys.all_robots(Stream::Truth))
-        .callback(move |sample| {
-            let _ = tx.send(Input::Truth(
-                sample.key_expr().as_str().to_owned(),
-                sample.payload().to_bytes().into_owned(),
-            ));
-        })
-        .wait()
-        .map_err(z)?;
-    let _start = session
-        .declare_subscriber(keys.orders_of(interfaces::orders::OrderKind::Start))
-        .callback(move |sample| {
-            let _ = tx2.send(Input::Start(
-                sample.key_expr().as_str().to_owned(),
-                sample.payload().to_bytes().into_owned(),
-            ));
-        })
-        .wait()
-        .map_err(z)?;
-    let _alive = session
-        .liveliness()
-        .declare_subscriber(keys.liveliness_all())
-        .history(true)
-        .callback(move |sample| {
-            let up = sample.kind() == zenoh::sample::SampleKind::Put;
-            let _ = tx3.send(Input::Alive(sample.key_expr().as_str().to_owned(), up));
-        })
-        .wait()
-        .map_err(z)?;
+    let _subs = [
+        node::subscribe_into(
+            &session,
+            &keys.all_robots(Stream::Truth),
+            tx.clone(),
+            |k, b| Some(Input::Truth(k.to_owned(), b)),
+        )?,
+        node::subscribe_into(
+            &session,
+            &keys.orders_of(interfaces::orders::OrderKind::Start),
+            tx.clone(),
+            |k, b| Some(Input::Start(k.to_owned(), b)),
+        )?,
+        node::liveliness_into(&session, &keys.liveliness_all(), tx, |k, up| {
+            Input::Alive(k.to_owned(), up)
+        })?,
+    ];
     let wanted = net.wait_for_keys().map_err(anyhow::Error::msg)?;
     let mut present: std::collections::BTreeSet<String> = Default::default();
-    let token = session
-        .liveliness()
-        .declare_token(keys.liveliness(0, Component::CameraLocalizer))
-        .wait()
-        .map_err(z)?;
+    let token = node::token(&session, &keys.liveliness(0, Component::CameraLocalizer))?;
     let ids: Vec<RobotId> = s.robots.iter().map(|r| r.id).collect();
     let ts = s.sampling_period.get();
     let faults = SimCamera::new(s);
@@ -453,60 +434,18 @@ fn sim(
         Eye::Sim(_) => String::new(),
         Eye::Rendered(r) => keys.camera_image(r.config().config.publish.camera),
     };
-    // Truths by robot: with the stepped clock every frame waiting; in real time the newest.
-    let mut truths: BTreeMap<RobotId, BTreeMap<u64, [f64; 3]>> = BTreeMap::new();
-    let mut started = !wait_start;
+    // The stepped camera has no latency: a frame is a step.
+    let latency = match clock {
+        Clock::Stepped => Duration::ZERO,
+        Clock::Realtime => Duration::from_secs_f64(eye.latency()),
+    };
+    let mut sched: Schedule<Out> =
+        Schedule::new(clock, ts, steps, ids.clone(), latency, !wait_start);
     let mut guard = camera_localizer::guard::Guard::new(
         keys.clone(),
         net.authority().map_err(anyhow::Error::msg)?,
     );
-    // Each robot's pose key is its own stream: numbered apart, so that its controller counts
-    // lost and reordered poses.
-    let mut seqs: BTreeMap<RobotId, Sequences> = BTreeMap::new();
-    let send = |key: String, b: Vec<u8>| {
-        let _ = session
-            .put(key, b)
-            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-            .wait();
-    };
-    let mut publish = |p: &Pose| {
-        let mut p = p.clone();
-        p.header.seq = seqs.entry(p.robot).or_default().next(Stream::Pose);
-        if let Ok(b) = codec::encode(&p) {
-            send(keys.robot(p.robot, Stream::Pose), b);
-        }
-    };
-    // Every robot's pose of a frame in one message, for the controllers' safety filters (sent
-    // only when they filter: nobody else needs it).
-    let filtering = s.safety.filter;
-    let frame_key = keys.robot(RobotId(0), Stream::Poses);
-    let publish_frame = |f: &PoseFrame| {
-        if let Ok(b) = codec::encode(f) {
-            send(frame_key.clone(), b);
-        }
-    };
-    // The camera's header of frame k's messages (its frame events and frames of poses).
-    let header_of = |k: u64, stamp: Stamp| interfaces::Header {
-        stamp,
-        seq: k,
-        sender: interfaces::Sender {
-            system: 0,
-            component: Component::CameraLocalizer,
-        },
-    };
-    let frame_of =
-        |k: u64, stamp: Stamp, poses: &[Pose]| PoseFrame::of(header_of(k, stamp), k, poses);
-    // The dropout bursts of [faults], announced where they act.
-    let fault_events = |k: u64, stamp: Stamp| {
-        for f in faults.fault_events(k) {
-            let header = header_of(k, stamp);
-            let ev = FaultEvent::new(header, f.robot, f.kind, f.step, f.detail);
-            tracing::info!("fault: {}", ev.detail);
-            if let Ok(b) = codec::encode(&ev) {
-                send(keys.robot(f.robot, Stream::Fault), b);
-            }
-        }
-    };
+    let mut out = SimOut::new(&session, &keys, s.safety.filter, image_key);
     let mut tel = Telemetry::new(
         interfaces::Sender {
             system: 0,
@@ -517,13 +456,12 @@ fn sim(
     let up = Instant::now();
     let (mut detections, mut dropouts) = (0u64, 0u64);
     let mut recent: VecDeque<Instant> = VecDeque::new();
-    let telemetry = |tel: &mut Telemetry,
-                     state: (ComponentState, String),
-                     frames: u64,
-                     detections: u64,
-                     dropouts: u64,
-                     recent: &mut VecDeque<Instant>,
-                     guard: &camera_localizer::guard::Guard| {
+    let mut telemetry = |state: (ComponentState, String),
+                         frames: u64,
+                         detections: u64,
+                         dropouts: u64,
+                         recent: &mut VecDeque<Instant>,
+                         guard: &camera_localizer::guard::Guard| {
         while recent
             .front()
             .is_some_and(|t| t.elapsed() > Duration::from_secs(1))
@@ -531,7 +469,7 @@ fn sim(
             recent.pop_front();
         }
         let rate = recent.len() as f64;
-        let out = tel.update(
+        let update = tel.update(
             up.elapsed().as_secs_f64(),
             system_stamp(),
             state.0,
@@ -547,17 +485,14 @@ fn sim(
                 ])
             },
         );
-        for (stream, b) in out {
-            send(keys.sent_by(tel.sender(), stream), b);
-        }
+        node::publish_telemetry(&session, &keys, &tel, update);
     };
     let absorb = |i: Input,
-                  truths: &mut BTreeMap<RobotId, BTreeMap<u64, [f64; 3]>>,
-                  started: &mut bool,
+                  sched: &mut Schedule<Out>,
                   present: &mut std::collections::BTreeSet<String>,
                   guard: &mut camera_localizer::guard::Guard| match i {
         Input::Start(key, b) => match guard.start(&key, &b) {
-            camera_localizer::guard::StartVerdict::Start => *started = true,
+            camera_localizer::guard::StartVerdict::Start => sched.start(),
             camera_localizer::guard::StartVerdict::Repeat => {}
             camera_localizer::guard::StartVerdict::Refused(why) => {
                 tracing::info!("{why}")
@@ -573,11 +508,7 @@ fn sim(
         Input::Truth(key, b) => {
             // Filed under the robot its key names, and only if the body agrees.
             if let Some(t) = guard.truth(&key, &b) {
-                let frames = truths.entry(t.robot).or_default();
-                if clock == Clock::Realtime {
-                    frames.clear();
-                }
-                frames.insert(t.frame, [t.x, t.y, t.theta]);
+                sched.truth(t.robot, t.frame, [t.x, t.y, t.theta]);
             }
         }
     };
@@ -590,30 +521,13 @@ fn sim(
             ""
         }
     );
-    let mut k = 0u64;
-    let mut t0: Option<Instant> = None;
-    let mut delayed: VecDeque<(Instant, Out)> = VecDeque::new();
-    let mut waiting_since: Option<Instant> = None;
-    let mut told = false;
-    let latency = Duration::from_secs_f64(eye.latency());
-    let publish_extras = |seen: &Seen| {
-        for ev in &seen.events {
-            tracing::info!("frame {}: {}", ev.frame, ev.detail);
-            if let Ok(b) = codec::encode(ev) {
-                send(keys.robot(ev.robot, Stream::CameraEvent), b);
-            }
-        }
-        if let Some(b) = seen.image.as_ref().and_then(|i| codec::encode(i).ok()) {
-            send(image_key.clone(), b);
-        }
-    };
     while !stop.load(Ordering::Relaxed) {
-        let state = if !started {
+        let state = if !sched.started() {
             (
                 ComponentState::Standby,
                 "waiting for the start signal".to_owned(),
             )
-        } else if k >= steps {
+        } else if sched.done() {
             (
                 ComponentState::Standby,
                 format!("all {steps} frames published"),
@@ -621,154 +535,81 @@ fn sim(
         } else {
             (ComponentState::Active, "publishing frames".to_owned())
         };
-        telemetry(
-            &mut tel,
-            state,
-            k,
-            detections,
-            dropouts,
-            &mut recent,
-            &guard,
-        );
-        // What to wait for next: the start signal, the next frame's truths (stepped), or the
-        // next frame time or delayed pose (real time).
-        let wake = match (started, clock) {
-            (false, _) | (true, Clock::Stepped) => Instant::now() + Duration::from_millis(50),
-            // Every frame is out: only the delayed poses and the heartbeat are left.
-            (true, Clock::Realtime) if k >= steps => {
-                let beat = Instant::now() + Duration::from_millis(50);
-                delayed.front().map_or(beat, |(t, _)| (*t).min(beat))
-            }
-            (true, Clock::Realtime) => {
-                let next = t0.map_or(Instant::now(), |t| {
-                    t + Duration::from_secs_f64(k as f64 * ts)
-                });
-                let due = delayed.front().map(|(t, _)| *t);
-                due.map_or(next, |d| d.min(next))
-            }
-        };
+        let k = sched.frame();
+        telemetry(state, k, detections, dropouts, &mut recent, &guard);
+        // Wait for the start signal, the next frame's truths (stepped), or the next frame time
+        // or delayed pose (real time).
         let now = Instant::now();
+        let wake = sched.wake(now);
         if wake > now {
             match rx.recv_timeout(wake - now) {
-                Ok(i) => absorb(i, &mut truths, &mut started, &mut present, &mut guard),
+                Ok(i) => absorb(i, &mut sched, &mut present, &mut guard),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => break,
             }
         }
         while let Ok(i) = rx.try_recv() {
-            absorb(i, &mut truths, &mut started, &mut present, &mut guard);
+            absorb(i, &mut sched, &mut present, &mut guard);
         }
-        while delayed.front().is_some_and(|(t, _)| *t <= Instant::now()) {
-            match delayed.pop_front() {
-                Some((_, Out::Pose(p))) => publish(&p),
-                Some((_, Out::Frame(f))) => publish_frame(&f),
-                None => {}
-            }
+        for m in sched.due(Instant::now()) {
+            out.send(m);
         }
         // Frame 0 waits for every component it publishes to (--wait-for).
-        if !started || k >= steps || (k == 0 && !wanted.iter().all(|w| present.contains(w))) {
-            continue;
-        }
-        match clock {
-            Clock::Stepped => {
-                let missing: Vec<String> = ids
-                    .iter()
-                    .filter(|id| !truths.get(id).is_some_and(|f| f.contains_key(&k)))
-                    .map(|id| id.to_string())
-                    .collect();
-                if !missing.is_empty() {
-                    // Frame k waits for every base; say who keeps it waiting.
-                    let since = *waiting_since.get_or_insert_with(Instant::now);
-                    if since.elapsed() > Duration::from_secs(10) && !told {
-                        told = true;
-                        tracing::info!(
-                            "frame {k} waits for the true pose of robot(s) {} (no command of step {} reached their base: its controller or base is late)",
-                            missing.join(", "),
-                            k.saturating_sub(1)
-                        );
-                    }
-                    continue;
-                }
-                waiting_since = None;
-                told = false;
-                let stamp = Stamp::of_step(k, ts);
-                fault_events(k, stamp);
-                let frame: Vec<(RobotId, Option<[f64; 3]>)> = ids
-                    .iter()
-                    .map(|id| (*id, truths.get_mut(id).and_then(|f| f.remove(&k))))
-                    .collect();
-                let seen = eye.frame(k, stamp, &frame, &mut images)?;
-                for p in &seen.poses {
-                    detections += 1;
-                    publish(p);
-                }
-                if filtering {
-                    publish_frame(&frame_of(k, stamp, &seen.poses));
-                }
-                dropouts += seen.lost;
-                publish_extras(&seen);
-                if seen.lost > 0 {
-                    // With the stepped clock a missing pose stops the fleet (its controller
-                    // waits for it, and frame k + 1 for its base): end with the reason rather
-                    // than hang.
-                    anyhow::bail!(
-                        "frame {k}: the rendered camera localised {} of {} robots ({}); the stepped clock needs every robot in every frame",
-                        seen.poses.len(),
-                        ids.len(),
-                        seen.findings.join("; ")
+        let listening = wanted.iter().all(|w| present.contains(w));
+        let (k, truths) = match sched.next(Instant::now(), listening) {
+            Next::Idle => continue,
+            Next::Waiting { missing, tell } => {
+                if tell {
+                    let m: Vec<String> = missing.iter().map(|id| id.to_string()).collect();
+                    tracing::info!(
+                        "frame {k} waits for the true pose of robot(s) {} (no command of step {} reached their base: its controller or base is late)",
+                        m.join(", "),
+                        k.saturating_sub(1)
                     );
                 }
-                recent.push_back(Instant::now());
-                for f in truths.values_mut() {
-                    f.retain(|frame, _| *frame > k);
-                }
-                k += 1;
+                continue;
             }
-            Clock::Realtime => {
-                let start = *t0.get_or_insert_with(Instant::now);
-                if Instant::now() < start + Duration::from_secs_f64(k as f64 * ts) {
-                    continue;
-                }
-                let stamp = system_stamp();
-                fault_events(k, stamp);
-                let frame: Vec<(RobotId, Option<[f64; 3]>)> = ids
-                    .iter()
-                    .map(|id| {
-                        (
-                            *id,
-                            truths.get(id).and_then(|f| f.values().next_back().copied()),
-                        )
-                    })
-                    .collect();
-                let seen = eye.frame(k, stamp, &frame, &mut images)?;
-                for p in &seen.poses {
-                    detections += 1;
-                    if latency.is_zero() {
-                        publish(p);
-                    } else {
-                        delayed.push_back((Instant::now() + latency, Out::Pose(p.clone())));
-                    }
-                }
-                if filtering {
-                    let f = frame_of(k, stamp, &seen.poses);
-                    if latency.is_zero() {
-                        publish_frame(&f);
-                    } else {
-                        delayed.push_back((Instant::now() + latency, Out::Frame(f)));
-                    }
-                }
-                dropouts += seen.lost;
-                publish_extras(&seen);
-                recent.push_back(Instant::now());
-                k += 1;
+            Next::Take { k, truths } => (k, truths),
+        };
+        let stamp = match clock {
+            Clock::Stepped => Stamp::of_step(k, ts),
+            Clock::Realtime => system_stamp(),
+        };
+        out.fault_events(&faults, k, stamp);
+        let seen = eye.frame(k, stamp, &truths, &mut images)?;
+        let now = Instant::now();
+        for p in &seen.poses {
+            detections += 1;
+            if let Some(m) = sched.publish(now, Out::Pose(p.clone())) {
+                out.send(m);
             }
         }
-        if k == steps {
+        if out.filtering {
+            let f = PoseFrame::of(camera_header(k, stamp), k, &seen.poses);
+            if let Some(m) = sched.publish(now, Out::Frame(f)) {
+                out.send(m);
+            }
+        }
+        dropouts += seen.lost;
+        out.extras(&seen);
+        if clock == Clock::Stepped && seen.lost > 0 {
+            // With the stepped clock a missing pose stops the fleet (its controller waits for
+            // it, and frame k + 1 for its base): end with the reason rather than hang.
+            anyhow::bail!(
+                "frame {k}: the rendered camera localised {} of {} robots ({}); the stepped clock needs every robot in every frame",
+                seen.poses.len(),
+                ids.len(),
+                seen.findings.join("; ")
+            );
+        }
+        recent.push_back(Instant::now());
+        sched.taken();
+        if sched.done() {
             tracing::info!("published {steps} frames");
         }
     }
+    let k = sched.frame();
     telemetry(
-        &mut tel,
         (ComponentState::Poweroff, "stopping".into()),
         k,
         detections,
@@ -780,4 +621,92 @@ fn sim(
     let _ = session.close().wait();
     tracing::info!("stopped after {k} frames");
     Ok(())
+}
+
+/// The camera's header of frame k's messages (its frame events and frames of poses).
+fn camera_header(k: u64, stamp: Stamp) -> interfaces::Header {
+    interfaces::Header {
+        stamp,
+        seq: k,
+        sender: interfaces::Sender {
+            system: 0,
+            component: Component::CameraLocalizer,
+        },
+    }
+}
+
+/// What the simulated camera publishes: each robot's poses (numbered per robot, so that its
+/// controller counts lost and reordered poses), the frame of every pose (for the controllers'
+/// safety filters, sent only when they filter), frame events, images and fault events.
+struct SimOut<'a> {
+    session: &'a zenoh::Session,
+    keys: &'a interfaces::keys::Keys,
+    filtering: bool,
+    image_key: String,
+    seqs: BTreeMap<RobotId, Sequences>,
+}
+
+impl<'a> SimOut<'a> {
+    fn new(
+        session: &'a zenoh::Session,
+        keys: &'a interfaces::keys::Keys,
+        filtering: bool,
+        image_key: String,
+    ) -> SimOut<'a> {
+        SimOut {
+            session,
+            keys,
+            filtering,
+            image_key,
+            seqs: BTreeMap::new(),
+        }
+    }
+
+    fn put(&self, key: String, b: Vec<u8>) {
+        let _ = self
+            .session
+            .put(key, b)
+            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+            .wait();
+    }
+
+    fn send(&mut self, m: Out) {
+        match m {
+            Out::Pose(mut p) => {
+                p.header.seq = self.seqs.entry(p.robot).or_default().next(Stream::Pose);
+                if let Ok(b) = codec::encode(&p) {
+                    self.put(self.keys.robot(p.robot, Stream::Pose), b);
+                }
+            }
+            Out::Frame(f) => {
+                if let Ok(b) = codec::encode(&f) {
+                    self.put(self.keys.robot(RobotId(0), Stream::Poses), b);
+                }
+            }
+        }
+    }
+
+    /// A frame's events and image.
+    fn extras(&self, seen: &Seen) {
+        for ev in &seen.events {
+            tracing::info!("frame {}: {}", ev.frame, ev.detail);
+            if let Ok(b) = codec::encode(ev) {
+                self.put(self.keys.robot(ev.robot, Stream::CameraEvent), b);
+            }
+        }
+        if let Some(b) = seen.image.as_ref().and_then(|i| codec::encode(i).ok()) {
+            self.put(self.image_key.clone(), b);
+        }
+    }
+
+    /// The dropout bursts of [faults], announced where they act.
+    fn fault_events(&self, faults: &SimCamera, k: u64, stamp: Stamp) {
+        for f in faults.fault_events(k) {
+            let ev = FaultEvent::new(camera_header(k, stamp), f.robot, f.kind, f.step, f.detail);
+            tracing::info!("fault: {}", ev.detail);
+            if let Ok(b) = codec::encode(&ev) {
+                self.put(self.keys.robot(f.robot, Stream::Fault), b);
+            }
+        }
+    }
 }

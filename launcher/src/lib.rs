@@ -674,13 +674,13 @@ struct Run {
 impl Run {
     /// Takes the inputs that arrived (waiting at most 50 ms for the first).
     fn drain(&mut self) {
-        let now = Instant::now();
         let first = self.rx.recv_timeout(Duration::from_millis(50)).ok();
         let rest: Vec<Input> = self.rx.try_iter().collect();
         for i in first.into_iter().chain(rest) {
             match i {
                 Input::Alive(key, up) => self.sup.token(key, up),
-                Input::Message(key, data) => self.view.absorb(&key, &data, now),
+                // Stamped as it is taken, as the command ages of the table need.
+                Input::Message(key, data) => self.view.absorb(&key, &data, Instant::now()),
             }
         }
     }
@@ -1082,11 +1082,14 @@ impl TableOut {
         if !force && self.last.elapsed() <= every {
             return;
         }
+        use std::io::Write as _;
         let table = view.render(Instant::now());
+        let mut err = std::io::stderr().lock();
+        // A closed stderr (a log collector gone) ends the table, not the run.
         if self.tty && self.lines > 0 {
-            eprint!("\x1b[{}A", self.lines);
+            let _ = write!(err, "\x1b[{}A", self.lines);
         }
-        eprint!("{table}");
+        let _ = err.write_all(table.as_bytes());
         self.lines = table.lines().count();
         self.last = Instant::now();
     }

@@ -12,13 +12,13 @@ pub use interfaces::telemetry::Telemetry;
 /// Why the runtime could not set something up.
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
-    #[error("Zenoh setting {key} = {value}: {reason}")]
+    #[error("setting {key} = {value}: {reason}")]
     Setting {
         key: String,
         value: String,
         reason: String,
     },
-    #[error("opening the Zenoh session: {0}")]
+    #[error("opening the session: {0}")]
     Open(String),
     #[error("{what} on {key}: {reason}")]
     Declare {

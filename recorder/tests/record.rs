@@ -150,6 +150,9 @@ fn publish(session: &zenoh::Session, keys: &Keys, poses: u64, commands: u64) {
                 .wait()
                 .unwrap();
         }
+        // A publisher's pace (200 Hz), so that flushes and splits fall between messages: the
+        // input's timing, not a wait for the recorder.
+        std::thread::sleep(Duration::from_millis(5));
     }
 }
 

@@ -131,14 +131,14 @@ fn the_bridge_obeys_refuses_clamps_and_stops() {
     wait_until("the watchdog's stop", || has(BridgeEventKind::WatchdogStop));
     let stopped_after = silent.elapsed();
     // The truth samples after the stop (the simulated base's, at its loop rate): the pose of
-    // the first after the stop is the pose of the tenth.
+    // the first after the stop is the pose of the twentieth.
     let n = truth.lock().unwrap().len();
     wait_until("a truth sample after the stop", || {
         truth.lock().unwrap().len() > n
     });
     let x2 = x_now();
-    wait_until("ten more truth samples", || {
-        truth.lock().unwrap().len() > n + 10
+    wait_until("twenty more truth samples", || {
+        truth.lock().unwrap().len() > n + 20
     });
     assert_eq!(x_now(), x2, "still moving after the command stream stopped");
     assert!(

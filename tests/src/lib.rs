@@ -127,7 +127,7 @@ pub fn load_run(
 /// Whether a real-time `fleet up` ran to its end: it succeeded, or it failed only because the
 /// run did not converge by the rule. It stopped after its steps, and after that line it named
 /// no failure (each is a `fleet up: ` line: a component that exited, went away or could not be
-/// restarted, every controller gone). A real-time run shorter than the rule's hold succeeds
+/// restarted, every controller gone; a warning, such as a recording cut short, is not one). A real-time run shorter than the rule's hold succeeds
 /// only when E_f is below the threshold at its last step, which depends on the machine's
 /// latency (docs/src/guide/live-stack.md, "Real time and latency"); what the run must show instead is
 /// [`assert_gathers_and_holds`]. `ok` is its exit status, `output` its stdout and stderr.
@@ -141,7 +141,7 @@ pub fn ran_to_the_end(ok: bool, output: &str) -> bool {
     let stopped = after.next().is_some();
     stopped
         && output.contains("the run did not converge")
-        && !after.any(|l| l.starts_with("fleet up: "))
+        && !after.any(|l| l.starts_with("fleet up: ") && !l.starts_with("fleet up: warning: "))
 }
 
 /// By this step a real-time run of the paper scenario has gathered: E_f has fallen below the

@@ -2,7 +2,7 @@
 //! network: which plan of each neighbour a round uses, which one the stopping decision after a
 //! round uses, and what replaces a plan that missed the step's deadline. Sans-IO: the driver
 //! files every plan it receives and asks. The rules give exactly what the lockstep world gives
-//! its controllers (see `fleet::world`): round q uses each neighbour's round q-1 plan, or its
+//! its controllers (see `lab::world`): round q uses each neighbour's round q-1 plan, or its
 //! final plan once it has stopped; the decision after round q uses its round-q plan, or its
 //! final plan.
 

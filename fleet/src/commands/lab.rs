@@ -859,7 +859,7 @@ pub(crate) fn report(
 ) -> anyhow::Result<ExitCode> {
     let rec = recorder::read::load(file)?;
     if let Some(cut) = &rec.truncated {
-        tracing::info!(
+        tracing::warn!(
             "{} is incomplete ({cut}); reporting what it holds",
             file.display()
         );

@@ -417,7 +417,7 @@ fn sim(
             |k, b| Some(Input::Start(k.to_owned(), b)),
         )?,
         node::liveliness_into(&session, &keys.liveliness_all(), tx, |k, up| {
-            Input::Alive(k.to_owned(), up)
+            Some(Input::Alive(k.to_owned(), up))
         })?,
     ];
     let wanted = net.wait_for_keys().map_err(anyhow::Error::msg)?;

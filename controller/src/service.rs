@@ -696,6 +696,56 @@ impl Live<'_> {
     }
 }
 
+/// The controller's inputs, into `tx`: its own pose, the camera's frames of every pose (when it
+/// filters), each neighbour's plans on that neighbour's key, and every liveliness token (with
+/// those already there).
+fn subscribe(
+    session: &zenoh::Session,
+    cfg: &ServiceConfig,
+    neighbours: &[RobotId],
+    frames: bool,
+    tx: std::sync::mpsc::Sender<Input>,
+) -> Result<Vec<zenoh::pubsub::Subscriber<()>>, ServiceError> {
+    let z = |e: node::NodeError| ServiceError::Zenoh(e.to_string());
+    let mut subs = vec![node::subscribe_into(
+        session,
+        &cfg.keys.robot(cfg.robot, Stream::Pose),
+        tx.clone(),
+        |_, b| Some(Input::Pose(b)),
+    )
+    .map_err(z)?];
+    // The safety filter needs the robots around, from the camera's frames.
+    if frames {
+        subs.push(
+            node::subscribe_into(
+                session,
+                &cfg.keys.robot(RobotId(0), Stream::Poses),
+                tx.clone(),
+                |_, b| Some(Input::Frame(b)),
+            )
+            .map_err(z)?,
+        );
+    }
+    for &j in neighbours {
+        subs.push(
+            node::subscribe_into(
+                session,
+                &cfg.keys.robot(j, Stream::Plan),
+                tx.clone(),
+                move |_, b| Some(Input::Plan(j, b)),
+            )
+            .map_err(z)?,
+        );
+    }
+    subs.push(
+        node::liveliness_into(session, &cfg.keys.liveliness_all(), tx, |k, up| {
+            Some(Input::Alive(k.to_owned(), up))
+        })
+        .map_err(z)?,
+    );
+    Ok(subs)
+}
+
 /// Runs robot `cfg.robot`'s controller until `stop` is set.
 pub fn run(
     cfg: &ServiceConfig,
@@ -717,59 +767,12 @@ pub fn run(
     let neighbours: Vec<RobotId> = core.neighbours().iter().map(|n| n.id).collect();
     let session = open_session(&cfg.net)?;
     let (tx, rx) = channel::<Input>();
-    let z = |e: zenoh::Error| ServiceError::Zenoh(e.to_string());
-    let tx_pose = tx.clone();
-    let _pose_sub = session
-        .declare_subscriber(cfg.keys.robot(cfg.robot, Stream::Pose))
-        .callback(move |sample| {
-            let _ = tx_pose.send(Input::Pose(sample.payload().to_bytes().into_owned()));
-        })
-        .wait()
-        .map_err(z)?;
-    // The safety filter needs the robots around, from the camera's frames.
-    let tx_frame = tx.clone();
-    let _frame_sub = if core.has_safety_filter() {
-        Some(
-            session
-                .declare_subscriber(cfg.keys.robot(RobotId(0), Stream::Poses))
-                .callback(move |sample| {
-                    let _ = tx_frame.send(Input::Frame(sample.payload().to_bytes().into_owned()));
-                })
-                .wait()
-                .map_err(z)?,
-        )
-    } else {
-        None
-    };
-    let mut plan_subs = Vec::new();
-    for &j in &neighbours {
-        let tx_plan = tx.clone();
-        plan_subs.push(
-            session
-                .declare_subscriber(cfg.keys.robot(j, Stream::Plan))
-                .callback(move |sample| {
-                    let _ = tx_plan.send(Input::Plan(j, sample.payload().to_bytes().into_owned()));
-                })
-                .wait()
-                .map_err(z)?,
-        );
-    }
-    let tx_alive = tx;
-    let _alive_sub = session
-        .liveliness()
-        .declare_subscriber(cfg.keys.liveliness_all())
-        .history(true)
-        .callback(move |sample| {
-            let up = sample.kind() == zenoh::sample::SampleKind::Put;
-            let _ = tx_alive.send(Input::Alive(sample.key_expr().as_str().to_owned(), up));
-        })
-        .wait()
-        .map_err(z)?;
-    let token = session
-        .liveliness()
-        .declare_token(cfg.keys.liveliness(cfg.robot.0, Component::Controller))
-        .wait()
-        .map_err(z)?;
+    let subs = subscribe(&session, cfg, &neighbours, core.has_safety_filter(), tx)?;
+    let token = node::token(
+        &session,
+        &cfg.keys.liveliness(cfg.robot.0, Component::Controller),
+    )
+    .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
 
     let mut live = Live {
         cfg,
@@ -833,11 +836,11 @@ pub fn run(
             return Ok(live.summary.clone());
         }
     }
-    let ready = session
-        .liveliness()
-        .declare_token(cfg.keys.ready(cfg.robot.0, Component::Controller))
-        .wait()
-        .map_err(z)?;
+    let ready = node::token(
+        &session,
+        &cfg.keys.ready(cfg.robot.0, Component::Controller),
+    )
+    .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
     live.set_state(
         ComponentState::Standby,
         "waiting for the first pose".into(),
@@ -1132,7 +1135,7 @@ pub fn run(
     live.beat();
     let summary = live.summary.clone();
     drop(live);
-    drop(plan_subs);
+    drop(subs);
     let _ = ready.undeclare().wait();
     let _ = token.undeclare().wait();
     let _ = session.close().wait();

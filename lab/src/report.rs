@@ -191,3 +191,98 @@ pub fn from_messages<'a>(
         faults,
     }
 }
+
+/// What `fleet report` prints of a recording (`file` names it): Table II of the run, the span
+/// of its steps and traces per robot, the traces not used, and the injected faults.
+pub fn text(file: &str, s: &Scenario, method: &str, r: &RunReport) -> String {
+    use std::fmt::Write as _;
+    let results = crate::experiment::Results {
+        scenario: s.name.clone(),
+        steps: r.complete_steps,
+        rule: metrics::Rule::of(s),
+        methods: [(
+            method.to_owned(),
+            crate::experiment::MethodResult {
+                metrics: r.metrics.clone(),
+                series: r.series.clone(),
+            },
+        )]
+        .into_iter()
+        .collect(),
+        order: vec![method.to_owned()],
+    };
+    let mut o = crate::experiment::table(&results);
+    let per: Vec<String> = r
+        .steps_per_robot
+        .iter()
+        .map(|(id, n)| format!("robot {id}: {n}"))
+        .collect();
+    let span = match (r.steps.first(), r.steps.last()) {
+        (Some(a), Some(b)) if r.steps.len() as u64 != b - a + 1 || *a != 0 => format!(
+            " between steps {a} and {b} (the convergence step counts from step {a}: step {})",
+            r.convergence_at.map_or("-".into(), |k| k.to_string())
+        ),
+        _ => String::new(),
+    };
+    let _ = writeln!(
+        o,
+        "{file}: {} complete steps{span} (step traces per robot: {}){}",
+        r.complete_steps,
+        per.join(", "),
+        if r.undecodable > 0 {
+            format!(", {} undecodable traces", r.undecodable)
+        } else {
+            String::new()
+        }
+    );
+    if r.mismatched > 0 {
+        let _ = writeln!(
+            o,
+            "{} step trace(s) not used: their body names another robot or sender than their key",
+            r.mismatched
+        );
+    }
+    if !r.faults.is_empty() {
+        let _ = writeln!(
+            o,
+            "injected faults ([faults] of the scenario):\n{}",
+            r.faults_text().trim_end()
+        );
+    }
+    o
+}
+
+/// A recorded run by the convergence rule.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Verdict {
+    Converged,
+    /// E_f below the threshold at the end of a run too short for the rule to decide (fewer
+    /// than twice its hold): said, not a failure.
+    NotJudged(String),
+    NotConverged(String),
+}
+
+/// The run's verdict, with the sentence `fleet report` prints for it.
+pub fn verdict(r: &RunReport) -> Verdict {
+    let rule = r.metrics.rule;
+    match (r.metrics.convergence_step, r.metrics.below_from) {
+        (Some(_), _) if r.complete_steps > 0 => Verdict::Converged,
+        (None, Some(_)) if r.complete_steps < 2 * u64::from(rule.hold) => {
+            Verdict::NotJudged(format!(
+            "convergence not judged: E_f stays below {} from step {} to the end of {} complete \
+             steps, fewer than the {} the rule needs below it (experiment.convergence_hold); \
+             run at least {} steps to judge",
+            rule.threshold,
+            r.below_from_at.unwrap_or(0),
+            r.complete_steps,
+            rule.hold,
+            2 * u64::from(rule.hold)
+        ))
+        }
+        _ => Verdict::NotConverged(format!(
+            "the run did not converge: E_f does not stay below {} for the last {} of its {} \
+             complete steps",
+            rule.threshold, rule.hold, r.complete_steps
+        )),
+    }
+}

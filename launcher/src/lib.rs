@@ -539,7 +539,7 @@ fn watch(
     keys: &interfaces::keys::Keys,
     tx: std::sync::mpsc::Sender<Input>,
 ) -> Result<Vec<zenoh::pubsub::Subscriber<()>>, node::NodeError> {
-    let alive = |k: &str, up: bool| Input::Alive(k.to_owned(), up);
+    let alive = |k: &str, up: bool| Some(Input::Alive(k.to_owned(), up));
     let mut subs = vec![
         node::liveliness_into(session, &keys.liveliness_all(), tx.clone(), alive)?,
         node::liveliness_into(session, &keys.ready_all(), tx.clone(), alive)?,

@@ -81,12 +81,12 @@ pub fn token(
 
 /// Subscribes to the liveliness tokens under `key_expr`, the ones already there included:
 /// `f(key, alive)` turns each appearance (`true`) or disappearance (`false`) into the service's
-/// input, sent into `tx`.
+/// input, sent into `tx` (a token `f` is not interested in, `None`, is dropped).
 pub fn liveliness_into<T: Send + 'static>(
     session: &zenoh::Session,
     key_expr: &str,
     tx: Sender<T>,
-    f: impl Fn(&str, bool) -> T + Send + Sync + 'static,
+    f: impl Fn(&str, bool) -> Option<T> + Send + Sync + 'static,
 ) -> Result<zenoh::pubsub::Subscriber<()>, NodeError> {
     session
         .liveliness()
@@ -94,7 +94,9 @@ pub fn liveliness_into<T: Send + 'static>(
         .history(true)
         .callback(move |s| {
             let alive = s.kind() == zenoh::sample::SampleKind::Put;
-            let _ = tx.send(f(s.key_expr().as_str(), alive));
+            if let Some(x) = f(s.key_expr().as_str(), alive) {
+                let _ = tx.send(x);
+            }
         })
         .wait()
         .map_err(|e| declare("liveliness subscriber", key_expr, e))

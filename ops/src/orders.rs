@@ -98,41 +98,36 @@ pub fn send(
     timeout: Duration,
 ) -> Result<OrderOutcome, OpsError> {
     let (tx, rx) = channel::<Input>();
-    let tx2 = tx.clone();
+    let z = |e: node::NodeError| OpsError::Zenoh(e.to_string());
     let k2 = keys.clone();
-    let _alive = session
-        .liveliness()
-        .declare_subscriber(keys.liveliness_all())
-        .history(true)
-        .callback(move |s| {
-            if let Some((system, "robot-bridge")) = k2.parse_liveliness(s.key_expr().as_str()) {
-                let up = s.kind() == zenoh::sample::SampleKind::Put;
-                let _ = tx.send(Input::Alive(system, up));
-            }
-        })
-        .wait()
-        .map_err(|e| OpsError::Zenoh(e.to_string()))?;
+    let _alive = node::liveliness_into(
+        session,
+        &keys.liveliness_all(),
+        tx.clone(),
+        move |k, up| match k2.parse_liveliness(k) {
+            Some((system, "robot-bridge")) => Some(Input::Alive(system, up)),
+            _ => None,
+        },
+    )
+    .map_err(z)?;
     let k3 = keys.clone();
-    let _beats = session
-        .declare_subscriber(keys.all_robots(Stream::Heartbeat))
-        .callback(move |s| {
-            let Some(o) = k3.parse_origin(s.key_expr().as_str()) else {
-                return;
-            };
+    // A bridge's heartbeat, believed only on its own key.
+    let _beats = node::subscribe_into(
+        session,
+        &keys.all_robots(Stream::Heartbeat),
+        tx,
+        move |k, b| {
+            let o = k3.parse_origin(k)?;
             if o.component != Some(Component::RobotBridge) {
-                return;
+                return None;
             }
-            match codec::decode::<Heartbeat>(&s.payload().to_bytes()) {
-                Ok(h) if o.agrees(h.header.sender, None) => {
-                    let _ = tx2.send(Input::Beat(h));
-                }
-                _ => {
-                    let _ = tx2.send(Input::Mismatched);
-                }
-            }
-        })
-        .wait()
-        .map_err(|e| OpsError::Zenoh(e.to_string()))?;
+            Some(match codec::decode::<Heartbeat>(&b) {
+                Ok(h) if o.agrees(h.header.sender, None) => Input::Beat(h),
+                _ => Input::Mismatched,
+            })
+        },
+    )
+    .map_err(z)?;
     // The order's stamp and number are taken at its first publication; repeats carry the
     // same bytes, so a bridge tells a repeat from a newer order (`interfaces::orders`).
     let encode = |stamp: Stamp, releases: Vec<LatchRef>| {

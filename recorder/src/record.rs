@@ -235,16 +235,10 @@ struct Beat<'a> {
 impl Beat<'_> {
     fn tick(&mut self, state: ComponentState, reason: String, c: [(&str, f64); 4]) {
         let now = self.up.elapsed().as_secs_f64();
-        for (stream, b) in self
+        let out = self
             .tel
-            .update(now, Stamp(now_ns()), state, reason, || counters(c))
-        {
-            let _ = self
-                .session
-                .put(self.keys.sent_by(self.tel.sender(), stream), b)
-                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                .wait();
-        }
+            .update(now, Stamp(now_ns()), state, reason, || counters(c));
+        node::publish_telemetry(self.session, self.keys, &self.tel, out);
     }
 }
 
@@ -299,11 +293,11 @@ pub fn record(
     let mut files = Rolling::open(opts)?;
     // Announced once the file is open and every subscription is in place: a launcher waiting
     // for it knows that from now on everything is recorded.
-    let token = session
-        .liveliness()
-        .declare_token(keys.liveliness(0, interfaces::Component::Recorder))
-        .wait()
-        .map_err(z)?;
+    let token = node::token(
+        &session,
+        &keys.liveliness(0, interfaces::Component::Recorder),
+    )
+    .map_err(|e| RecordError::Zenoh(e.to_string()))?;
     tracing::info!("recording into {}", files.path.display());
     let start = Instant::now();
     let mut last_flush = Instant::now();

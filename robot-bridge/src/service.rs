@@ -458,13 +458,7 @@ impl<'a> Io<'a> {
                 .chain(extra.iter().copied()),
             )
         });
-        for (stream, b) in out {
-            let _ = self
-                .session
-                .put(self.keys.sent_by(self.tel.sender(), stream), b)
-                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                .wait();
-        }
+        node::publish_telemetry(self.session, self.keys, &self.tel, out);
     }
 
     /// The last state change, with a heartbeat and the final counters (so that every view and
@@ -484,8 +478,7 @@ impl<'a> Io<'a> {
 /// Runs the service until `stop` is set (or the duration ends). Returns the number of events.
 pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<u64, ServiceError> {
     let robot = cfg.bridge.robot;
-    let session = open_session(&cfg.net)
-        .map_err(|e| ServiceError::Zenoh(format!("opening the session: {e}")))?;
+    let session = open_session(&cfg.net).map_err(|e| ServiceError::Zenoh(e.to_string()))?;
     let mut core = BridgeCore::new(cfg.bridge);
     let mut io = Io::open(&session, &cfg, &mut core)?;
     io.faults = cfg.faults.clone();
@@ -493,11 +486,11 @@ pub fn run(cfg: ServiceConfig, mut base: Base, stop: Arc<AtomicBool>) -> Result<
     // until its own timeout), and since when.
     let mut wheels = (0.0, 0.0);
     let mut outage: Option<Instant> = None;
-    let token = session
-        .liveliness()
-        .declare_token(cfg.keys.liveliness(robot.0, Component::RobotBridge))
-        .wait()
-        .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
+    let token = node::token(
+        &session,
+        &cfg.keys.liveliness(robot.0, Component::RobotBridge),
+    )
+    .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
     let start = Instant::now();
     let mut pacer = crate::pace::Pacer::new(match &base {
         Base::Sim(plant) => sim_tick(plant.ts()),
@@ -733,15 +726,14 @@ pub fn run_stepped(
     stop: Arc<AtomicBool>,
 ) -> Result<u64, ServiceError> {
     let robot = cfg.bridge.robot;
-    let session = open_session(&cfg.net)
-        .map_err(|e| ServiceError::Zenoh(format!("opening the session: {e}")))?;
+    let session = open_session(&cfg.net).map_err(|e| ServiceError::Zenoh(e.to_string()))?;
     let mut core = BridgeCore::new(cfg.bridge);
     let mut io = Io::open(&session, &cfg, &mut core)?;
-    let token = session
-        .liveliness()
-        .declare_token(cfg.keys.liveliness(robot.0, Component::RobotBridge))
-        .wait()
-        .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
+    let token = node::token(
+        &session,
+        &cfg.keys.liveliness(robot.0, Component::RobotBridge),
+    )
+    .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
     let ts = plant.ts();
     let (mut k, mut ignored) = (0u64, 0u64);
     let truth = |k: u64, io: &mut Io, plant: &SimRobot| {

@@ -879,87 +879,22 @@ pub(crate) fn report(
         .get(recorder::sink::meta::METHOD)
         .cloned()
         .unwrap_or_else(|| "run".to_owned());
-    let results = experiment::Results {
-        scenario: s.name.clone(),
-        steps: r.complete_steps,
-        rule: lab::metrics::Rule::of(&s),
-        methods: [(
-            method.clone(),
-            experiment::MethodResult {
-                metrics: r.metrics.clone(),
-                series: r.series.clone(),
-            },
-        )]
-        .into_iter()
-        .collect(),
-        order: vec![method],
-    };
-    node::out!("{}", experiment::table(&results));
-    let per: Vec<String> = r
-        .steps_per_robot
-        .iter()
-        .map(|(id, n)| format!("robot {id}: {n}"))
-        .collect();
-    let span = match (r.steps.first(), r.steps.last()) {
-        (Some(a), Some(b)) if r.steps.len() as u64 != b - a + 1 || *a != 0 => format!(
-            " between steps {a} and {b} (the convergence step counts from step {a}: step {})",
-            r.convergence_at.map_or("-".into(), |k| k.to_string())
-        ),
-        _ => String::new(),
-    };
-    node::outln!(
-        "{}: {} complete steps{span} (step traces per robot: {}){}",
-        file.display(),
-        r.complete_steps,
-        per.join(", "),
-        if r.undecodable > 0 {
-            format!(", {} undecodable traces", r.undecodable)
-        } else {
-            String::new()
-        }
+    node::out!(
+        "{}",
+        lab::report::text(&file.display().to_string(), &s, &method, &r)
     );
-    if r.mismatched > 0 {
-        node::outln!(
-            "{} step trace(s) not used: their body names another robot or sender than their key",
-            r.mismatched
-        );
-    }
-    if !r.faults.is_empty() {
-        node::outln!(
-            "injected faults ([faults] of the scenario):\n{}",
-            r.faults_text().trim_end()
-        );
-    }
     if let Some(p) = out {
         std::fs::write(p, serde_json::to_vec(&r)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
-    let rule = r.metrics.rule;
-    Ok(match (r.metrics.convergence_step, r.metrics.below_from) {
-        (Some(_), _) if r.complete_steps > 0 => ExitCode::SUCCESS,
-        // E_f below the threshold at the end of a run shorter than the paper scenarios' length
-        // (twice the hold): the rule cannot decide yet; said, and not a failure.
-        (None, Some(_)) if r.complete_steps < 2 * u64::from(rule.hold) => {
-            node::outln!(
-                "convergence not judged: E_f stays below {} from step {} to the end of {} complete \
-                 steps, fewer than the {} the rule needs below it (experiment.convergence_hold); \
-                 run at least {} steps to judge",
-                rule.threshold,
-                r.below_from_at.unwrap_or(0),
-                r.complete_steps,
-                rule.hold,
-                2 * u64::from(rule.hold)
-            );
+    Ok(match lab::report::verdict(&r) {
+        lab::report::Verdict::Converged => ExitCode::SUCCESS,
+        lab::report::Verdict::NotJudged(why) => {
+            node::outln!("{why}");
             ExitCode::SUCCESS
         }
-        _ => {
-            node::outln!(
-                "the run did not converge: E_f does not stay below {} for the last {} of its {} \
-                 complete steps",
-                rule.threshold,
-                rule.hold,
-                r.complete_steps
-            );
+        lab::report::Verdict::NotConverged(why) => {
+            node::outln!("{why}");
             ExitCode::from(1)
         }
     })

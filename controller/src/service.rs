@@ -6,10 +6,12 @@
 //! neighbour's last one, and a neighbour whose liveliness token went away is dropped.
 
 use crate::certified::Certified;
-use crate::online::nash::{shifted, PlanBook};
-use crate::online::node::RobotController;
+use crate::online::nash::PlanBook;
+use crate::online::node::{RobotController, StepOutput};
 use crate::online::safety::Filtered;
-use crate::watch::{Change, Neighbours, PoseWatch, WaitEstimate};
+use crate::watch::{
+    late_by, step_deadline, Change, LateNotice, Neighbours, PoseWatch, WaitEstimate,
+};
 use interfaces::clock::Clock;
 use interfaces::codec;
 use interfaces::config::{FaultStream, Method, Scenario};
@@ -173,6 +175,8 @@ struct Live<'a> {
     held: Vec<(Instant, Held)>,
     /// Message faults since the last step's events: (stream, sender, kind) -> count.
     injected: BTreeMap<(FaultStream, Option<RobotId>, FaultKind), u32>,
+    /// The late-plan events' throttle.
+    late_notice: LateNotice,
 }
 
 /// A delayed message.
@@ -181,7 +185,57 @@ enum Held {
     Plan(Plan),
 }
 
-impl Live<'_> {
+impl<'a> Live<'a> {
+    fn new(
+        cfg: &'a ServiceConfig,
+        s: &Scenario,
+        rx: Receiver<Input>,
+        stop: Arc<AtomicBool>,
+        neighbours: Vec<RobotId>,
+        session: &'a zenoh::Session,
+    ) -> Live<'a> {
+        let ts = s.sampling_period.get();
+        Live {
+            cfg,
+            ts,
+            rx,
+            stop,
+            peers: Neighbours::new(neighbours),
+            book: PlanBook::new(),
+            present: BTreeSet::new(),
+            poses: VecDeque::new(),
+            frames: BTreeMap::new(),
+            max_poses: s.n_robots(),
+            safety_stopped: false,
+            last_frame: None,
+            session,
+            summary: Summary::default(),
+            last_step: 0,
+            tel: Telemetry::new(
+                Sender {
+                    system: cfg.robot.0,
+                    component: Component::Controller,
+                },
+                0.0,
+            ),
+            started: Instant::now(),
+            cmd_session: system_stamp().0,
+            latency: None,
+            round_time: WaitEstimate::default(),
+            warm_start_wait: WaitEstimate::default(),
+            pose_watch: PoseWatch::new(
+                Duration::from_secs_f64(cfg.pose_timeout * ts),
+                Duration::from_secs_f64(ts),
+            ),
+            recent: VecDeque::new(),
+            fallbacks: 0,
+            inj: Injector::of(s),
+            held: Vec::new(),
+            injected: BTreeMap::new(),
+            late_notice: LateNotice::default(),
+        }
+    }
+
     fn header(&mut self, stamp: Stamp) -> Header {
         Header {
             stamp,
@@ -682,18 +736,282 @@ impl Live<'_> {
         }
     }
 
-    /// The step's deadline as an Instant: its frame's stamp plus the configured fraction of Ts
-    /// (real time), or the stepped timeout from now.
+    /// The step's deadline ([`step_deadline`]).
     fn deadline_of(&self, stamp: Stamp) -> Instant {
-        match self.cfg.clock {
-            Clock::Stepped => Instant::now() + self.cfg.stepped_timeout,
-            Clock::Realtime => {
-                let due = stamp.0 as f64 * 1e-9 + self.cfg.deadline * self.ts;
-                let left = due - system_stamp().as_secs();
-                Instant::now() + Duration::from_secs_f64(left.max(0.0))
+        let c = self.cfg;
+        let now = Instant::now();
+        step_deadline(
+            c.clock,
+            stamp,
+            c.deadline,
+            self.ts,
+            c.stepped_timeout,
+            now,
+            system_stamp(),
+        )
+    }
+
+    /// A step's start on the pose of frame k: an injected crash due (true: the service stops
+    /// as if killed, no goodbye; the token goes with the session), the rejoin of a restarted
+    /// controller, the faults since the last step, the failsafe's end, the active state.
+    fn begin(&mut self, s: &Scenario, first: u64, k: u64) -> bool {
+        let me = self.cfg.robot;
+        let crash = s.faults.crashes.iter();
+        if let Some(c) = crash
+            .clone()
+            .find(|c| c.robot == me && first < c.at_step && k >= c.at_step)
+        {
+            let detail = format!(
+                "robot {me}'s controller crashes at step {} (injected){}",
+                c.at_step,
+                c.restart_after
+                    .map_or(String::new(), |r| format!(": restart after {r} steps"))
+            );
+            tracing::info!("{detail}");
+            self.fault(FaultKind::Crash, k, detail);
+            self.summary.crashed = Some(k);
+            return true;
+        }
+        if self.summary.steps == 0 && k > 0 {
+            // Started into a running fleet (a restart): nothing of the old process is kept.
+            let restart = crash
+                .clone()
+                .any(|c| c.robot == me && c.restart_step().is_some_and(|r| r <= k));
+            let detail = format!(
+                "joined at step {k}: estimator from the scenario's estimator_start, neighbours' current plans"
+            );
+            if restart {
+                self.fault(FaultKind::Restart, k, detail.clone());
+            }
+            self.event(ControllerEventKind::Rejoined, None, detail);
+        }
+        self.fault_events(self.last_frame, k);
+        if self.pose_watch.stepped() {
+            self.event(
+                ControllerEventKind::PosesBack,
+                None,
+                format!("pose of frame {k} arrived: stepping again"),
+            );
+        }
+        if self.tel.state().0 != ComponentState::Active {
+            let reason = self.active_reason();
+            self.set_state(ComponentState::Active, reason, false);
+        }
+        self.last_frame = Some(k);
+        self.last_step = k;
+        self.book.prune(k);
+        false
+    }
+
+    /// Algorithm 1's iteration of step k over the network: round q solves on the neighbours'
+    /// plans that came by the deadline (late ones replaced, [`PlanBook::round_inputs`]), and
+    /// the decision after it waits for their answers. The deadline ends it after its round;
+    /// the adaptive deadline (real time) ends it before a wait that would end after it.
+    fn iterate(
+        &mut self,
+        core: &mut RobotController,
+        k: u64,
+        deadline: Instant,
+        adaptive: bool,
+    ) -> Iterated {
+        let mut it = Iterated::default();
+        let warm_started = Instant::now();
+        for q in 1..=core.q_max() {
+            // Adaptive deadline, round 1: when the neighbours' warm starts would come after the
+            // deadline (the wait measured so far), round 1 runs at once with their plans of the
+            // step before (the lockstep rule for a delay of one Ts) instead of waiting for
+            // nothing.
+            let mut until = deadline;
+            if adaptive && q == 1 && self.warm_start_wait.skip(warm_started, deadline) {
+                self.summary.rounds_cut += 1;
+                until = Instant::now();
+            }
+            let ready = self.wait_until(until, |l| {
+                l.awaited()
+                    .iter()
+                    .all(|&j| l.book.input_for_round(j, k, q).is_some())
+            });
+            if adaptive && q == 1 && until == deadline {
+                let waited = warm_started.elapsed().as_secs_f64();
+                self.warm_start_wait.record(0.0, waited, ready);
+            }
+            let g = self
+                .book
+                .round_inputs(self.peers.ids(), &self.awaited(), k, q);
+            self.summary.missing_plans += g.missing;
+            it.late.extend(g.late);
+            // The round runs even when the deadline came first (with the replacements), so the
+            // step always has its solve; the iteration ends after it.
+            let t0 = Instant::now();
+            let r = core.nash_round(q, &g.plans);
+            it.solve_time += t0.elapsed().as_secs_f64();
+            self.put(Stream::Plan, &r.plan);
+            let published = Instant::now();
+            it.rounds.push(TraceRound {
+                q,
+                neighbours: g.plans,
+                plan: r.plan.clone(),
+                change: r.change,
+            });
+            if !ready {
+                break;
+            }
+            // Adaptive deadline (real time): a further round costs the neighbours' answer and a
+            // solve, the round time measured so far. When it would end after the deadline, this
+            // round is the last, before waiting for answers that could not be used.
+            if adaptive && self.round_time.skip(published, deadline) {
+                self.summary.rounds_cut += 1;
+                break;
+            }
+            let ready = self.wait_until(deadline, |l| {
+                l.awaited()
+                    .iter()
+                    .all(|&j| l.book.for_decision(j, k, q).is_some())
+            });
+            // The round's time: the solve and the wait for its answers.
+            let waited = published.elapsed().as_secs_f64();
+            self.round_time
+                .record((published - t0).as_secs_f64(), waited, ready);
+            let d = self
+                .book
+                .decision_inputs(self.peers.ids(), &self.awaited(), k, q);
+            it.late.extend(d.late);
+            if !ready || core.stops_after(q, r.change, &d.plans) {
+                break;
+            }
+            // With the answers in, the next round would end after the deadline: this is the
+            // last one.
+            if adaptive && self.round_time.ends_after(Instant::now(), deadline) {
+                self.summary.rounds_cut += 1;
+                break;
+            }
+        }
+        it.late.sort();
+        it.late.dedup();
+        it
+    }
+
+    /// Counts the step's late neighbours, with an event for each (at most one per neighbour
+    /// and second, [`LateNotice`]).
+    fn count_late(&mut self, core: &mut RobotController, k: u64, late: &[RobotId]) {
+        if late.is_empty() {
+            return;
+        }
+        core.count_late_plans(late.len() as u64);
+        self.summary.late_plans += late.len() as u64;
+        for &j in late {
+            *self.summary.late_by_neighbour.entry(j.0).or_default() += 1;
+            if self.late_notice.tell(j, Instant::now()) {
+                self.event(
+                    ControllerEventKind::LatePlan,
+                    Some(j),
+                    format!(
+                        "robot {j}'s plan of step {k} missed the deadline: its last plan is used"
+                    ),
+                );
             }
         }
     }
+
+    /// The step's output after its iteration: through the safety filter among the robots
+    /// around when it has one (None: stopped while waiting for the frame).
+    fn finish(
+        &mut self,
+        core: &mut RobotController,
+        k: u64,
+        measured: [f64; 3],
+        solve_time: f64,
+    ) -> Option<StepOutput> {
+        if !core.has_safety_filter() {
+            return Some(core.finish_step(solve_time));
+        }
+        let out = match self.frame_for(k)? {
+            Some(f) => core.finish_step_among(solve_time, Some((measured, &f))),
+            None => {
+                self.summary.frameless_steps += 1;
+                core.finish_step_blind(solve_time)
+            }
+        };
+        if let Some(f) = &out.safety {
+            self.note_safety(k, f);
+        }
+        Some(out)
+    }
+
+    /// The step's command, valid for `validity` samples after its frame's stamp; in real time
+    /// the pose-to-command latency it had, for the next step's prediction.
+    fn command(&mut self, k: u64, stamp: Stamp, out: &StepOutput) {
+        let cmd = Command {
+            header: self.header(stamp),
+            robot: self.cfg.robot,
+            step: k,
+            v: out.v,
+            w: out.w,
+            valid_until: Stamp(
+                stamp
+                    .0
+                    .saturating_add(Stamp::from_secs(self.cfg.validity * self.ts).0),
+            ),
+            session: self.cmd_session,
+        };
+        self.put(Stream::Cmd, &cmd);
+        if self.cfg.clock == Clock::Realtime {
+            let l = system_stamp().0.saturating_sub(stamp.0) as f64 * 1e-9;
+            if l.is_finite() && l < 1.0 {
+                self.latency = Some(self.latency.map_or(l, |e| 0.8 * e + 0.2 * l));
+            }
+        }
+    }
+
+    /// The step's state and trace out, its counts, and a late-step event when the command
+    /// went out after the deadline (real time).
+    fn close_step(&mut self, trace: StepTrace, out: &StepOutput, deadline: Instant) {
+        self.put(Stream::State, &out.state);
+        self.put(Stream::Trace, &trace);
+        self.summary.steps += 1;
+        self.summary.nash_rounds += u64::from(out.state.nash_rounds);
+        self.fallbacks = out.state.fallbacks;
+        self.recent
+            .push_back((Instant::now(), out.state.solve_time, out.state.nash_rounds));
+        self.tick();
+        if self.cfg.clock != Clock::Realtime {
+            return;
+        }
+        if let Some(by) = late_by(deadline, Instant::now()) {
+            self.summary.late_steps += 1;
+            self.event(
+                ControllerEventKind::LateStep,
+                None,
+                format!(
+                    "step {}'s command went out {:.1} ms after its deadline",
+                    trace.step,
+                    by.as_secs_f64() * 1e3
+                ),
+            );
+        }
+    }
+
+    /// The goodbye: the stopped event and the power-off state.
+    fn stopped(&mut self) {
+        let s = &self.summary;
+        let detail = format!(
+            "after {} steps ({} late plans, {} late steps, {} skipped frames)",
+            s.steps, s.late_plans, s.late_steps, s.skipped_frames
+        );
+        self.event(ControllerEventKind::Stopped, None, detail);
+        self.set_state(ComponentState::Poweroff, "stopping".into(), false);
+        self.beat();
+    }
+}
+
+/// What one step's Nash iteration gave.
+#[derive(Default)]
+struct Iterated {
+    rounds: Vec<TraceRound>,
+    /// Neighbours late for a round or a decision, each once.
+    late: Vec<RobotId>,
+    /// Time in the solves (s), the waits for neighbours excluded.
+    solve_time: f64,
 }
 
 /// The controller's inputs, into `tx`: its own pose, the camera's frames of every pose (when it
@@ -766,52 +1084,15 @@ pub fn run(
         })?;
     let neighbours: Vec<RobotId> = core.neighbours().iter().map(|n| n.id).collect();
     let session = open_session(&cfg.net)?;
+    let z = |e: node::NodeError| ServiceError::Zenoh(e.to_string());
     let (tx, rx) = channel::<Input>();
     let subs = subscribe(&session, cfg, &neighbours, core.has_safety_filter(), tx)?;
     let token = node::token(
         &session,
         &cfg.keys.liveliness(cfg.robot.0, Component::Controller),
     )
-    .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
-
-    let mut live = Live {
-        cfg,
-        ts: s.sampling_period.get(),
-        rx,
-        stop: Arc::clone(&stop),
-        peers: Neighbours::new(neighbours.clone()),
-        book: PlanBook::new(),
-        present: BTreeSet::new(),
-        poses: VecDeque::new(),
-        frames: BTreeMap::new(),
-        max_poses: s.n_robots(),
-        safety_stopped: false,
-        last_frame: None,
-        session: &session,
-        summary: Summary::default(),
-        last_step: 0,
-        tel: Telemetry::new(
-            Sender {
-                system: cfg.robot.0,
-                component: Component::Controller,
-            },
-            0.0,
-        ),
-        started: Instant::now(),
-        cmd_session: system_stamp().0,
-        latency: None,
-        round_time: WaitEstimate::default(),
-        warm_start_wait: WaitEstimate::default(),
-        pose_watch: PoseWatch::new(
-            Duration::from_secs_f64(cfg.pose_timeout * s.sampling_period.get()),
-            Duration::from_secs_f64(s.sampling_period.get()),
-        ),
-        recent: VecDeque::new(),
-        fallbacks: 0,
-        inj: Injector::of(s),
-        held: Vec::new(),
-        injected: BTreeMap::new(),
-    };
+    .map_err(z)?;
+    let mut live = Live::new(cfg, s, rx, stop, neighbours.clone(), &session);
     live.beat();
     live.event(
         ControllerEventKind::Started,
@@ -825,8 +1106,6 @@ pub fn run(
             neighbours.iter().map(|n| n.0).collect::<Vec<_>>()
         ),
     );
-    let q_max = s.design.q_max;
-    let mut late_events: BTreeMap<RobotId, Instant> = BTreeMap::new();
     // The components this one publishes to must see its messages from the first step on; the
     // readiness token says that they do.
     if !cfg.wait_for.is_empty() {
@@ -840,69 +1119,19 @@ pub fn run(
         &session,
         &cfg.keys.ready(cfg.robot.0, Component::Controller),
     )
-    .map_err(|e| ServiceError::Zenoh(e.to_string()))?;
+    .map_err(z)?;
     live.set_state(
         ComponentState::Standby,
         "waiting for the first pose".into(),
         false,
     );
-
+    let adaptive = cfg.clock == Clock::Realtime && s.online.adaptive_deadline;
     let mut first_frame: Option<u64> = None;
     while let Some(pose) = live.next_pose() {
         let k = pose.frame;
-        // Time in the core's Nash rounds (the solves), waits for neighbours excluded.
-        let mut solve_time = 0.0;
-        let first = *first_frame.get_or_insert(k);
-        // An injected crash of a controller that was running before its step: gone at once,
-        // as if killed (no goodbye; the token goes with the session).
-        if let Some(c) = s
-            .faults
-            .crashes
-            .iter()
-            .find(|c| c.robot == cfg.robot && first < c.at_step && k >= c.at_step)
-        {
-            let detail = format!(
-                "robot {}'s controller crashes at step {} (injected){}",
-                cfg.robot,
-                c.at_step,
-                c.restart_after
-                    .map_or(String::new(), |r| format!(": restart after {r} steps"))
-            );
-            tracing::info!("{detail}");
-            live.fault(FaultKind::Crash, k, detail);
-            live.summary.crashed = Some(k);
+        if live.begin(s, *first_frame.get_or_insert(k), k) {
             return Ok(live.summary.clone());
         }
-        if live.summary.steps == 0 && k > 0 {
-            // Started into a running fleet (a restart): nothing of the old process is kept.
-            let restart = s
-                .faults
-                .crashes
-                .iter()
-                .any(|c| c.robot == cfg.robot && c.restart_step().is_some_and(|r| r <= k));
-            let detail = format!(
-                "joined at step {k}: estimator from the scenario's estimator_start, neighbours' current plans"
-            );
-            if restart {
-                live.fault(FaultKind::Restart, k, detail.clone());
-            }
-            live.event(ControllerEventKind::Rejoined, None, detail);
-        }
-        live.fault_events(live.last_frame, k);
-        if live.pose_watch.stepped() {
-            live.event(
-                ControllerEventKind::PosesBack,
-                None,
-                format!("pose of frame {k} arrived: stepping again"),
-            );
-        }
-        if live.tel.state().0 != ComponentState::Active {
-            let reason = live.active_reason();
-            live.set_state(ComponentState::Active, reason, false);
-        }
-        live.last_frame = Some(k);
-        live.last_step = k;
-        live.book.prune(k);
         let stamp = match cfg.clock {
             Clock::Stepped => Stamp::of_step(k, live.ts),
             Clock::Realtime => pose.header.stamp,
@@ -918,165 +1147,14 @@ pub fn run(
         let (y_e, warm_start) = core.begin_step_ahead(k, stamp, measured, ahead);
         let reference = core.reference_at(k);
         live.put(Stream::Plan, &warm_start);
-        let mut rounds: Vec<TraceRound> = Vec::new();
-        let mut late: Vec<RobotId> = Vec::new();
-        let adaptive = cfg.clock == Clock::Realtime && s.online.adaptive_deadline;
-        let warm_started = Instant::now();
-        'rounds: for q in 1..=q_max {
-            // Adaptive deadline, round 1: when the neighbours' warm starts would come after the
-            // deadline (the wait measured so far), round 1 runs at once with their plans of the
-            // step before (the lockstep rule for a delay of one Ts) instead of waiting for
-            // nothing.
-            let mut until = deadline;
-            if adaptive && q == 1 && live.warm_start_wait.skip(warm_started, deadline) {
-                live.summary.rounds_cut += 1;
-                until = Instant::now();
-            }
-            let ready = live.wait_until(until, |l| {
-                l.awaited()
-                    .iter()
-                    .all(|&j| l.book.input_for_round(j, k, q).is_some())
-            });
-            if adaptive && q == 1 && until == deadline {
-                let waited = warm_started.elapsed().as_secs_f64();
-                live.warm_start_wait.record(0.0, waited, ready);
-            }
-            let awaited = live.awaited();
-            let mut inputs: Vec<Plan> = Vec::new();
-            for j in live.peers.ids().to_vec() {
-                match live.book.input_for_round(j, k, q) {
-                    Some(p) => inputs.push(p.clone()),
-                    None if awaited.contains(&j) => {
-                        // Late: its newest plan of this step, else its last one shifted.
-                        late.push(j);
-                        let replacement = live
-                            .book
-                            .newest_of(j, k)
-                            .cloned()
-                            .or_else(|| live.book.newest_before(j, k).map(|p| shifted(p, k)));
-                        if replacement.is_none() {
-                            live.summary.missing_plans += 1;
-                        }
-                        inputs.extend(replacement);
-                    }
-                    None => {}
-                }
-            }
-            // The round runs even when the deadline came first (with the replacements), so the
-            // step always has its solve; the iteration ends after it.
-            let t0 = Instant::now();
-            let r = core.nash_round(q, &inputs);
-            solve_time += t0.elapsed().as_secs_f64();
-            live.put(Stream::Plan, &r.plan);
-            let published = Instant::now();
-            rounds.push(TraceRound {
-                q,
-                neighbours: inputs,
-                plan: r.plan.clone(),
-                change: r.change,
-            });
-            if !ready {
-                break 'rounds;
-            }
-            // Adaptive deadline (real time): a further round costs the neighbours' answer and a
-            // solve, the round time measured so far. When it would end after the deadline, this
-            // round is the last, before waiting for answers that could not be used.
-            if adaptive && live.round_time.skip(published, deadline) {
-                live.summary.rounds_cut += 1;
-                break 'rounds;
-            }
-            let ready = live.wait_until(deadline, |l| {
-                l.awaited()
-                    .iter()
-                    .all(|&j| l.book.for_decision(j, k, q).is_some())
-            });
-            // The round's time: the solve and the wait for its answers.
-            let waited = published.elapsed().as_secs_f64();
-            live.round_time
-                .record((published - t0).as_secs_f64(), waited, ready);
-            let awaited = live.awaited();
-            let mut decision: Vec<Plan> = Vec::new();
-            for j in live.peers.ids().to_vec() {
-                match live.book.for_decision(j, k, q) {
-                    Some(p) => decision.push(p.clone()),
-                    None if awaited.contains(&j) => late.push(j),
-                    None => {}
-                }
-            }
-            if !ready || core.stops_after(q, r.change, &decision) {
-                break 'rounds;
-            }
-            // With the answers in, the next round would end after the deadline: this is the
-            // last one.
-            if adaptive && live.round_time.ends_after(Instant::now(), deadline) {
-                live.summary.rounds_cut += 1;
-                break 'rounds;
-            }
-        }
-        late.sort();
-        late.dedup();
-        if !late.is_empty() {
-            core.count_late_plans(late.len() as u64);
-            live.summary.late_plans += late.len() as u64;
-            for &j in &late {
-                *live.summary.late_by_neighbour.entry(j.0).or_default() += 1;
-                // One event per neighbour and second at most; the state counts every one.
-                let quiet = late_events
-                    .get(&j)
-                    .is_some_and(|t| t.elapsed() < Duration::from_secs(1));
-                if !quiet {
-                    late_events.insert(j, Instant::now());
-                    live.event(
-                        ControllerEventKind::LatePlan,
-                        Some(j),
-                        format!("robot {j}'s plan of step {k} missed the deadline: its last plan is used"),
-                    );
-                }
-            }
-        }
+        let it = live.iterate(&mut core, k, deadline, adaptive);
+        live.count_late(&mut core, k, &it.late);
         let done = core.final_plan();
         live.put(Stream::Plan, &done);
-        let out = if core.has_safety_filter() {
-            let Some(frame) = live.frame_for(k) else {
-                break;
-            };
-            let out = match frame {
-                Some(f) => core.finish_step_among(solve_time, Some((measured, &f))),
-                None => {
-                    live.summary.frameless_steps += 1;
-                    core.finish_step_blind(solve_time)
-                }
-            };
-            if let Some(f) = &out.safety {
-                live.note_safety(k, f);
-            }
-            out
-        } else {
-            core.finish_step(solve_time)
+        let Some(out) = live.finish(&mut core, k, measured, it.solve_time) else {
+            break;
         };
-        let cmd_header = live.header(stamp);
-        let cmd = Command {
-            header: cmd_header,
-            robot: cfg.robot,
-            step: k,
-            v: out.v,
-            w: out.w,
-            valid_until: Stamp(
-                stamp
-                    .0
-                    .saturating_add(Stamp::from_secs(cfg.validity * live.ts).0),
-            ),
-            session: live.cmd_session,
-        };
-        live.put(Stream::Cmd, &cmd);
-        if cfg.clock == Clock::Realtime {
-            // The pose-to-command latency of this step, for the next one's prediction.
-            let l = system_stamp().0.saturating_sub(stamp.0) as f64 * 1e-9;
-            if l.is_finite() && l < 1.0 {
-                live.latency = Some(live.latency.map_or(l, |e| 0.8 * e + 0.2 * l));
-            }
-        }
-        live.put(Stream::State, &out.state);
+        live.command(k, stamp, &out);
         let trace = StepTrace {
             header: out.state.header,
             robot: cfg.robot,
@@ -1088,9 +1166,9 @@ pub fn run(
             pose: measured,
             reference,
             warm_start,
-            rounds,
+            rounds: it.rounds,
             done,
-            late: late.clone(),
+            late: it.late,
             v: out.v,
             w: out.w,
             u_e: out.u_e,
@@ -1101,38 +1179,9 @@ pub fn run(
                 .map(|f| f.around.clone())
                 .unwrap_or_default(),
         };
-        live.put(Stream::Trace, &trace);
-        live.summary.steps += 1;
-        live.summary.nash_rounds += u64::from(out.state.nash_rounds);
-        live.fallbacks = out.state.fallbacks;
-        live.recent
-            .push_back((Instant::now(), out.state.solve_time, out.state.nash_rounds));
-        live.tick();
-        if cfg.clock == Clock::Realtime && Instant::now() > deadline {
-            live.summary.late_steps += 1;
-            live.event(
-                ControllerEventKind::LateStep,
-                None,
-                format!(
-                    "step {k}'s command went out {:.1} ms after its deadline",
-                    (Instant::now() - deadline).as_secs_f64() * 1e3
-                ),
-            );
-        }
+        live.close_step(trace, &out, deadline);
     }
-    live.event(
-        ControllerEventKind::Stopped,
-        None,
-        format!(
-            "after {} steps ({} late plans, {} late steps, {} skipped frames)",
-            live.summary.steps,
-            live.summary.late_plans,
-            live.summary.late_steps,
-            live.summary.skipped_frames
-        ),
-    );
-    live.set_state(ComponentState::Poweroff, "stopping".into(), false);
-    live.beat();
+    live.stopped();
     let summary = live.summary.clone();
     drop(live);
     drop(subs);

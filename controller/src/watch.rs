@@ -3,10 +3,12 @@
 //! - [`PoseWatch`]: the pose-timeout failsafe (no pose for `pose_timeout` samples: enter the
 //!   failsafe once, then hold zero once per sample until a pose steps again);
 //! - [`Neighbours`]: the neighbours' liveliness (lost and back, whom a step waits for);
-//! - [`WaitEstimate`]: the adaptive deadline's estimate of how long a wait takes.
+//! - [`WaitEstimate`]: the adaptive deadline's estimate of how long a wait takes;
+//! - [`step_deadline`] and [`LateNotice`]: a step's deadline and the throttle of the late-plan
+//!   events.
 
 use interfaces::clock::Clock;
-use interfaces::RobotId;
+use interfaces::{RobotId, Stamp};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
@@ -183,6 +185,54 @@ impl WaitEstimate {
     }
 }
 
+/// The deadline of a step whose frame is stamped `stamp`, as an `Instant`: in real time the
+/// stamp plus `fraction` of Ts (`now_stamp` is the system clock at `now`; a frame already past
+/// it gets `now`); with the stepped clock `stepped_timeout` from `now`.
+pub fn step_deadline(
+    clock: Clock,
+    stamp: Stamp,
+    fraction: f64,
+    ts: f64,
+    stepped_timeout: Duration,
+    now: Instant,
+    now_stamp: Stamp,
+) -> Instant {
+    match clock {
+        Clock::Stepped => now + stepped_timeout,
+        Clock::Realtime => {
+            let due = stamp.0 as f64 * 1e-9 + fraction * ts;
+            let left = due - now_stamp.as_secs();
+            now + Duration::from_secs_f64(left.max(0.0))
+        }
+    }
+}
+
+/// How long after `deadline` a command went out at `now` (None when in time).
+pub fn late_by(deadline: Instant, now: Instant) -> Option<Duration> {
+    (now > deadline).then(|| now - deadline)
+}
+
+/// The late-plan events: one per neighbour and second at most (the counters count every late
+/// plan).
+#[derive(Debug, Default, Clone)]
+pub struct LateNotice {
+    told: BTreeMap<RobotId, Instant>,
+}
+
+impl LateNotice {
+    /// Whether to tell that `j` was late at `now` (and remember it if so).
+    pub fn tell(&mut self, j: RobotId, now: Instant) -> bool {
+        let quiet = self
+            .told
+            .get(&j)
+            .is_some_and(|t| now.saturating_duration_since(*t) < Duration::from_secs(1));
+        if !quiet {
+            self.told.insert(j, now);
+        }
+        !quiet
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -280,5 +330,45 @@ mod tests {
         let before = e.seconds().unwrap();
         e.record(0.005, 0.010, true);
         assert!((e.seconds().unwrap() - (0.8 * before + 0.2 * 0.015)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_deadline_is_a_fraction_of_ts_after_the_frame_or_the_stepped_timeout() {
+        let now = Instant::now();
+        let timeout = Duration::from_secs(2);
+        // A frame stamped at 100.000 s, the clock at 100.010 s, 80 % of 50 ms: 30 ms left.
+        let stamp = Stamp::from_secs(100.0);
+        let at = Stamp::from_secs(100.010);
+        let d = step_deadline(Clock::Realtime, stamp, 0.8, 0.05, timeout, now, at);
+        assert!(((d - now).as_secs_f64() - 0.030).abs() < 1e-6);
+        // A frame that arrives after its deadline: due now.
+        let late = Stamp::from_secs(100.2);
+        assert_eq!(
+            step_deadline(Clock::Realtime, stamp, 0.8, 0.05, timeout, now, late),
+            now
+        );
+        // The stepped clock ignores the stamps.
+        assert_eq!(
+            step_deadline(Clock::Stepped, stamp, 0.8, 0.05, timeout, now, late),
+            now + timeout
+        );
+        // A command after it is late by the difference.
+        assert_eq!(late_by(d, d), None);
+        assert_eq!(
+            late_by(d, d + Duration::from_millis(3)),
+            Some(Duration::from_millis(3))
+        );
+    }
+
+    #[test]
+    fn a_late_neighbour_is_told_once_a_second() {
+        let t0 = Instant::now();
+        let (a, b) = (RobotId(1), RobotId(2));
+        let mut n = LateNotice::default();
+        assert!(n.tell(a, t0));
+        assert!(n.tell(b, t0), "per neighbour");
+        assert!(!n.tell(a, t0 + Duration::from_millis(999)));
+        assert!(n.tell(a, t0 + Duration::from_secs(1)));
+        assert!(!n.tell(a, t0 + Duration::from_millis(1500)));
     }
 }

@@ -168,3 +168,46 @@ fn resim_refuses_a_recording_without_traces() {
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("no step traces"), "{}", text(&o));
 }
+
+#[test]
+fn a_recording_with_late_plans_resimulates_exactly() {
+    // Plans lost and delayed: the late neighbours are an input of the recording, and the
+    // re-simulation counts them as the run did.
+    let out = tmp("late");
+    let mut toml = std::fs::read_to_string(scenario()).unwrap();
+    assert!(!toml.contains("[faults]"));
+    toml.push_str(
+        "\n[faults]\nseed = 3\n[[faults.links]]\nstream = \"plan\"\nloss = 0.3\ndelay = 0.05\n",
+    );
+    let lossy = out.join("lossy.toml");
+    std::fs::write(&lossy, toml).unwrap();
+    let o = fleet(&[
+        "experiment",
+        lossy.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--methods",
+        "ADRFC",
+        "--steps",
+        STEPS,
+        "--quiet",
+        "--record",
+        "--no-rrd",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let mcap = out.join("ADRFC.mcap");
+    let rec = recorder::read::parse(&std::fs::read(&mcap).unwrap()).unwrap();
+    let late: usize = rec
+        .messages
+        .iter()
+        .filter(|m| m.topic.ends_with("/trace"))
+        .map(|m| {
+            let t: interfaces::msg::StepTrace = interfaces::codec::decode(&m.data).unwrap();
+            t.late.len()
+        })
+        .sum();
+    assert!(late > 0, "the faults made plans late");
+    let o = fleet(&["resim", mcap.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("no differences"), "{}", text(&o));
+}

@@ -92,6 +92,9 @@ pub fn replay_step(c: &mut RobotController, t: &StepTrace) -> StepTrace {
         })
         .collect();
     let done = c.final_plan();
+    // The neighbours late at the step are an input of the recording (its network), counted
+    // in the state as the run counted them.
+    c.count_late_plans(t.late.len() as u64);
     // The solve time is a measurement of the recording run, not an output of the controller.
     // The filter as it ran: with the recorded frame, blind (stopped without a frame), or not.
     use interfaces::msg::SafetyAction;

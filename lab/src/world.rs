@@ -4,8 +4,8 @@
 //! a clock except the timing of each controller call, which is reported and never fed back.
 
 use controller::certified::Certified;
-use controller::online::nash::{shifted, PlanBook};
-use controller::online::node::RobotController;
+use controller::online::nash::PlanBook;
+use controller::online::node::{RobotController, StepOutput};
 use interfaces::codec::{self, CodecError};
 use interfaces::config::FaultStream;
 use interfaces::config::{Method, NashStop, Scenario};
@@ -261,105 +261,225 @@ pub fn run_method_on(
     watch: &mut dyn Watch,
     threads: usize,
 ) -> Result<Series, RunError> {
-    let pool = Pool::new(threads);
-    let tracing = watch.wants_messages();
-    let ts = s.sampling_period.get();
-    let n = s.n_robots();
-    let build = |i: usize| {
-        RobotController::new(s, d, method, i).map_err(|source| RunError::Build {
-            robot: s.robots[i].id.0,
+    let mut world = Lockstep::new(s, d, method, threads, watch.wants_messages())?;
+    let mut e_f = Vec::with_capacity(steps as usize);
+    for k in 0..steps {
+        let thetas: Vec<f64> = world.robots.iter().map(|r| r.pose().theta).collect();
+        e_f.push(formation_error(&d.topology, &thetas));
+        world.step(k, watch)?;
+    }
+    Ok(Series {
+        e_f,
+        robots: world.series,
+    })
+}
+
+/// The camera's sender.
+const CAMERA: Sender = Sender {
+    system: 0,
+    component: Component::CameraLocalizer,
+};
+
+/// The lockstep world between its steps: the controllers, the plants, the network and the
+/// bases, and the series being written.
+struct Lockstep<'a> {
+    s: &'a Scenario,
+    d: &'a Certified,
+    method: Method,
+    pool: Pool,
+    /// Whether the watch wants every message (traces, states, truth and fault events too).
+    tracing: bool,
+    ts: f64,
+    n: usize,
+    ctrls: Vec<RobotController>,
+    /// Some controller filters its commands among the robots around (the camera's frames).
+    filtering: bool,
+    robots: Vec<SimRobot>,
+    series: Vec<RobotSeries>,
+    ids: Vec<RobotId>,
+    neighbours: Vec<Vec<RobotId>>,
+    index: BTreeMap<RobotId, usize>,
+    net: Net,
+    /// Each base's bridge: the newest command it has, and what its wheels do.
+    bases: Vec<Base>,
+}
+
+/// One step between its phases, per robot.
+struct StepState {
+    k: u64,
+    stamp: Stamp,
+    /// Time in the controller's calls (ms).
+    ms: Vec<f64>,
+    /// Time in the Nash rounds (the solves, s), reported in the robot's state.
+    solve_s: Vec<f64>,
+    /// The controller is down (crashed).
+    down: Vec<bool>,
+    /// The robot steps: its pose came through and its controller runs.
+    stepping: Vec<bool>,
+    /// The step traces being filled in (when tracing).
+    traces: Vec<Option<Pending>>,
+    measured: Vec<[f64; 3]>,
+    /// The camera's frame of every pose (safety filters).
+    frame: Vec<FramePose>,
+    /// The neighbours each robot waits for: those whose controller runs (a crashed one's
+    /// liveliness token is gone, as in the live stack).
+    awaited: Vec<Vec<RobotId>>,
+    finals: Vec<Option<Plan>>,
+    late: Vec<Vec<RobotId>>,
+}
+
+impl<'a> Lockstep<'a> {
+    fn new(
+        s: &'a Scenario,
+        d: &'a Certified,
+        method: Method,
+        threads: usize,
+        tracing: bool,
+    ) -> Result<Lockstep<'a>, RunError> {
+        let n = s.n_robots();
+        let ts = s.sampling_period.get();
+        let mut w = Lockstep {
+            s,
+            d,
+            method,
+            pool: Pool::new(threads),
+            tracing,
+            ts,
+            n,
+            ctrls: Vec::with_capacity(n),
+            filtering: false,
+            robots: (0..n).map(|i| SimRobot::of_scenario(s, i)).collect(),
+            series: s
+                .robots
+                .iter()
+                .map(|r| RobotSeries {
+                    id: r.id.0,
+                    ..RobotSeries::default()
+                })
+                .collect(),
+            ids: s.robots.iter().map(|r| r.id).collect(),
+            neighbours: Vec::new(),
+            index: s.robot_index(),
+            net: Net::new(Injector::of(s), n),
+            bases: vec![
+                Base {
+                    ts,
+                    ..Base::default()
+                };
+                n
+            ],
+        };
+        for i in 0..n {
+            let c = w.build(i)?;
+            w.ctrls.push(c);
+        }
+        w.filtering = w.ctrls.iter().any(|c| c.has_safety_filter());
+        w.neighbours = w
+            .ctrls
+            .iter()
+            .map(|c| c.neighbours().iter().map(|nb| nb.id).collect())
+            .collect();
+        Ok(w)
+    }
+
+    fn build(&self, i: usize) -> Result<RobotController, RunError> {
+        RobotController::new(self.s, self.d, self.method, i).map_err(|source| RunError::Build {
+            robot: self.s.robots[i].id.0,
             source,
         })
-    };
-    let mut ctrls = Vec::with_capacity(n);
-    for i in 0..n {
-        ctrls.push(build(i)?);
     }
-    let filtering = ctrls.iter().any(|c| c.has_safety_filter());
-    let mut robots: Vec<SimRobot> = (0..n).map(|i| SimRobot::of_scenario(s, i)).collect();
-    let mut series: Vec<RobotSeries> = s
-        .robots
-        .iter()
-        .map(|r| RobotSeries {
-            id: r.id.0,
-            ..RobotSeries::default()
-        })
-        .collect();
-    let mut e_f = Vec::with_capacity(steps as usize);
-    let kappa = s.design.kappa.get();
-    let q_max = s.design.q_max;
-    let camera = Sender {
-        system: 0,
-        component: Component::CameraLocalizer,
-    };
-    let bridge = Sender {
-        system: 0,
-        component: Component::RobotBridge,
-    };
-    let ids: Vec<RobotId> = s.robots.iter().map(|r| r.id).collect();
-    let neighbours: Vec<Vec<RobotId>> = ctrls
-        .iter()
-        .map(|c| c.neighbours().iter().map(|nb| nb.id).collect())
-        .collect();
-    let index: BTreeMap<RobotId, usize> = s.robot_index();
-    let mut net = Net::new(Injector::of(s), n);
-    // Each base's bridge: the newest command it has, and what its wheels do.
-    let mut bases: Vec<Base> = vec![
-        Base {
-            ts,
-            ..Base::default()
+
+    /// One step of the world: faults, camera, step 3, the Nash rounds, step 7 and the plant.
+    fn step(&mut self, k: u64, watch: &mut dyn Watch) -> Result<(), RunError> {
+        let stamp = Stamp::of_step(k, self.ts);
+        self.scheduled_faults(k, stamp, watch)?;
+        self.net.arrive(k);
+        let n = self.n;
+        let down: Vec<bool> = self
+            .ids
+            .iter()
+            .map(|&id| self.net.inj.controller_down(id, k))
+            .collect();
+        let (posted, frame) = self.camera(k, stamp, watch)?;
+        let mut st = StepState {
+            k,
+            stamp,
+            ms: vec![0.0; n],
+            solve_s: vec![0.0; n],
+            awaited: self
+                .neighbours
+                .iter()
+                .map(|nb| {
+                    nb.iter()
+                        .copied()
+                        .filter(|j| !down[self.index[j]])
+                        .collect()
+                })
+                .collect(),
+            down,
+            stepping: vec![false; n],
+            traces: vec![None; n],
+            measured: vec![[0.0; 3]; n],
+            frame,
+            finals: vec![None; n],
+            late: vec![Vec::new(); n],
         };
-        n
-    ];
+        self.begin(&mut st, &posted, watch)?;
+        self.nash(&mut st, watch)?;
+        watch.step(k, &self.ctrls);
+        self.finish(&mut st, watch)?;
+        if self.tracing {
+            for ev in self.net.flush(k, stamp) {
+                publish(watch, ev.robot, Stream::Fault, stamp.0, &ev)?;
+            }
+        } else {
+            self.net.counts.clear();
+        }
+        Ok(())
+    }
 
-    for k in 0..steps {
-        let stamp = Stamp::of_step(k, ts);
-        let mut ms = vec![0.0f64; n];
-        // Time in each robot's Nash rounds (its solves), reported in its state.
-        let mut solve_s = vec![0.0f64; n];
-        let thetas: Vec<f64> = robots.iter().map(|r| r.pose().theta).collect();
-        e_f.push(formation_error(&d.topology, &thetas));
-
-        // Scheduled faults of the step: crashes and restarts act now.
-        for f in net.inj.scheduled_at(k) {
-            let Some(&i) = index.get(&f.robot) else {
+    /// Scheduled faults of the step: crashes and restarts act now.
+    fn scheduled_faults(
+        &mut self,
+        k: u64,
+        stamp: Stamp,
+        watch: &mut dyn Watch,
+    ) -> Result<(), RunError> {
+        for f in self.net.inj.scheduled_at(k) {
+            let Some(&i) = self.index.get(&f.robot) else {
                 continue;
             };
             if f.kind == FaultKind::Restart {
                 // A fresh process: the estimator from the scenario, no plans yet.
-                ctrls[i] = build(i)?;
-                net.books[i] = PlanBook::new();
+                self.ctrls[i] = self.build(i)?;
+                self.net.books[i] = PlanBook::new();
             }
-            if tracing {
+            if self.tracing {
                 let ev = fault_event(f.robot, k, stamp, f.kind, f.detail);
                 publish(watch, f.robot, Stream::Fault, stamp.0, &ev)?;
             }
         }
-        net.arrive(k);
-        let down: Vec<bool> = ids
-            .iter()
-            .map(|&id| net.inj.controller_down(id, k))
-            .collect();
+        Ok(())
+    }
 
-        // Step 3: poses from the (simulated) camera; each controller takes its tracking error
-        // against its virtual robot and publishes its warm-start plan. A robot whose pose is
-        // lost (or whose controller is down) does not step.
-        let mut stepping = vec![false; n];
-        // Per robot: (warm start, y_e, pose, reference, rounds) until the step's outputs exist.
-        let mut traces: Vec<Option<Pending>> = vec![None; n];
-        // The poses the camera gets through (their controller may still be down).
-        let mut posted: Vec<Option<Pose>> = vec![None; n];
-        // The poses the camera saw (its frame for the safety filters, whatever their own
-        // links lose).
+    /// The (simulated) camera of step k: the poses it gets through to each controller, and
+    /// its frame of every pose it saw (for the safety filters, whatever their own links lose).
+    fn camera(
+        &mut self,
+        k: u64,
+        stamp: Stamp,
+        watch: &mut dyn Watch,
+    ) -> Result<(Vec<Option<Pose>>, Vec<FramePose>), RunError> {
+        let mut posted: Vec<Option<Pose>> = vec![None; self.n];
         let mut seen: Vec<Pose> = Vec::new();
-        for i in 0..n {
-            let id = ids[i];
-            let p = robots[i].pose();
+        for i in 0..self.n {
+            let id = self.ids[i];
+            let p = self.robots[i].pose();
             let true_pose = Pose {
                 header: Header {
                     stamp,
                     seq: k,
-                    sender: camera,
+                    sender: CAMERA,
                 },
                 robot: id,
                 frame: k,
@@ -368,42 +488,48 @@ pub fn run_method_on(
                 theta: p.theta,
                 quality: 1.0,
             };
-            if tracing {
-                let truth = Pose {
-                    header: Header {
-                        // Robot i's bridge's, as its key says.
-                        sender: Sender {
-                            system: id.0,
-                            ..bridge
-                        },
-                        ..true_pose.header
-                    },
-                    ..true_pose.clone()
+            if self.tracing {
+                // Robot i's bridge's truth, as its key says.
+                let mut truth = true_pose.clone();
+                truth.header.sender = Sender {
+                    system: id.0,
+                    component: Component::RobotBridge,
                 };
                 publish(watch, id, Stream::Truth, stamp.0, &truth)?;
             }
-            if net.inj.camera_dropout(id, k) {
+            if self.net.inj.camera_dropout(id, k) {
                 continue;
             }
-            if filtering {
+            if self.filtering {
                 seen.push(true_pose.clone());
             }
             // CHOICE: a pose that is late at all misses its step (a newer frame is there when
             // it arrives, and a controller never steps back).
-            if !net.pose_arrives(id, k) {
+            if !self.net.pose_arrives(id, k) {
                 continue;
             }
             posted[i] = Some(true_pose);
         }
         // The camera's frame of every pose, through the codec as the live camera sends it.
-        let frame = if filtering {
-            camera_frame(watch, k, stamp, camera, &seen)?
+        let frame = if self.filtering {
+            camera_frame(watch, k, stamp, CAMERA, &seen)?
         } else {
             Vec::new()
         };
-        let mut measured: Vec<[f64; 3]> = vec![[0.0; 3]; n];
-        // The poses through the codec and the controllers' step 3, on the pool.
-        let begun = pool.map(&mut ctrls, |i, c| {
+        Ok((posted, frame))
+    }
+
+    /// Step 3: each controller whose pose came through takes its tracking error against its
+    /// virtual robot and publishes its warm-start plan (on the pool). A robot whose pose is
+    /// lost, or whose controller is down, does not step.
+    fn begin(
+        &mut self,
+        st: &mut StepState,
+        posted: &[Option<Pose>],
+        watch: &mut dyn Watch,
+    ) -> Result<(), RunError> {
+        let (k, stamp, down) = (st.k, st.stamp, &st.down);
+        let begun = self.pool.map(&mut self.ctrls, |i, c| {
             posted[i].as_ref().map(|true_pose| {
                 let (pose_bytes, pose) = wire(true_pose)?;
                 if down[i] {
@@ -424,17 +550,17 @@ pub fn run_method_on(
             let Some(begun) = begun else {
                 continue;
             };
-            let id = ids[i];
+            let id = self.ids[i];
             let (pose_bytes, started) = begun?;
             show(watch, id, Stream::Pose, stamp.0, &pose_bytes);
             let Some((pose, y_e, plan, dt, reference, plan_bytes, sent)) = started else {
                 continue;
             };
-            stepping[i] = true;
-            measured[i] = [pose.x, pose.y, pose.theta];
-            ms[i] += dt * 1e3;
-            if tracing {
-                traces[i] = Some(Pending {
+            st.stepping[i] = true;
+            st.measured[i] = [pose.x, pose.y, pose.theta];
+            st.ms[i] += dt * 1e3;
+            if self.tracing {
+                st.traces[i] = Some(Pending {
                     warm_start: plan,
                     y_e,
                     pose: [pose.x, pose.y, pose.theta],
@@ -443,132 +569,163 @@ pub fn run_method_on(
                 });
             }
             show(watch, id, Stream::Plan, stamp.0, &plan_bytes);
-            net.send_plan(&neighbours[i], &index, &down, &sent);
+            self.net
+                .send_plan(&self.neighbours[i], &self.index, &st.down, &sent);
         }
-        // The neighbours each robot waits for: those whose controller runs (a crashed one's
-        // liveliness token is gone, as in the live stack).
-        let awaited: Vec<Vec<RobotId>> = neighbours
-            .iter()
-            .map(|nb| nb.iter().copied().filter(|j| !down[index[j]]).collect())
-            .collect();
-        // Steps 4-6: Nash rounds. Each robot iterates with its neighbours' plans as the live
-        // service gets them (the same plan book picks them: round q uses round q-1, or the
-        // final plan of a neighbour that stopped) until it stops (the scenario's rule), then
-        // publishes its final plan. A plan that is not there (lost, delayed) is late, as at the
-        // live service's deadline: the round runs with the neighbour's newest plan of the step,
-        // else its last one shifted, and the robot stops iterating after it.
-        let mut active = stepping.clone();
-        let mut finals: Vec<Option<Plan>> = vec![None; n];
-        let mut late: Vec<Vec<RobotId>> = vec![Vec::new(); n];
-        for q in 1..=q_max {
-            let mut changes = vec![0.0f64; n];
-            let mut cut = vec![false; n];
+        Ok(())
+    }
+
+    /// Steps 4-6: Nash rounds. Each robot iterates with its neighbours' plans as the live
+    /// service gets them (the same plan book picks them: round q uses round q-1, or the final
+    /// plan of a neighbour that stopped) until it stops (the scenario's rule), then publishes
+    /// its final plan. A plan that is not there (lost, delayed) is late, as at the live
+    /// service's deadline: the round runs with the neighbour's newest plan of the step, else
+    /// its last one shifted, and the robot stops iterating after it.
+    fn nash(&mut self, st: &mut StepState, watch: &mut dyn Watch) -> Result<(), RunError> {
+        let mut active = st.stepping.clone();
+        for q in 1..=self.s.design.q_max {
             // CHOICE: every robot's inputs of round q are taken from the plan books as they
             // stand when the round starts, so the robots of a round are independent and run
             // in parallel; a late plan's replacement is the neighbour's newest plan filed
             // before the round (never one of the same round, whatever the robots' order).
-            let mut inputs: Vec<Vec<Plan>> = vec![Vec::new(); n];
-            for i in (0..n).filter(|&i| active[i]) {
-                let book = &net.books[i];
-                for &j in &awaited[i] {
-                    match book.input_for_round(j, k, q) {
-                        Some(p) => inputs[i].push(p.clone()),
-                        None => {
-                            late[i].push(j);
-                            cut[i] = true;
-                            inputs[i].extend(
-                                book.newest_of(j, k)
-                                    .cloned()
-                                    .or_else(|| book.newest_before(j, k).map(|p| shifted(p, k))),
-                            );
-                        }
-                    }
-                }
+            let mut inputs: Vec<Vec<Plan>> = vec![Vec::new(); self.n];
+            let mut cut = vec![false; self.n];
+            for i in (0..self.n).filter(|&i| active[i]) {
+                let g = self.net.books[i].round_inputs(&st.awaited[i], &st.awaited[i], st.k, q);
+                cut[i] = !g.late.is_empty();
+                st.late[i].extend(g.late);
+                inputs[i] = g.plans;
             }
-            let results = pool.map(&mut ctrls, |i, c| {
-                active[i].then(|| {
-                    let t0 = Instant::now();
-                    let r = c.nash_round(q, &inputs[i]);
-                    let dt = t0.elapsed().as_secs_f64();
-                    wire(&r.plan).map(|w| (r, dt, w))
-                })
-            });
-            for (i, (result, inputs)) in results.into_iter().zip(inputs).enumerate() {
-                let Some(result) = result else {
-                    continue;
-                };
-                let (r, dt, (bytes, plan)) = result?;
-                ms[i] += dt * 1e3;
-                solve_s[i] += dt;
-                changes[i] = r.change;
-                if let Some(t) = traces[i].as_mut() {
-                    t.rounds.push(TraceRound {
-                        q,
-                        neighbours: inputs,
-                        plan: r.plan.clone(),
-                        change: r.change,
-                    });
-                }
-                // Filed after the round: the other robots' round q + 1 asks for these.
-                show(watch, ids[i], Stream::Plan, stamp.0, &bytes);
-                net.send_plan(&neighbours[i], &index, &down, &plan);
-            }
-            let stop: Vec<bool> = match s.online.nash_stop {
-                NashStop::Neighbourhood => (0..n)
-                    .map(|i| {
-                        if !active[i] || cut[i] {
-                            return active[i];
-                        }
-                        let mut decision: Vec<Plan> = Vec::new();
-                        let mut missing = false;
-                        for &j in &awaited[i] {
-                            match net.books[i].for_decision(j, k, q) {
-                                Some(p) => decision.push(p.clone()),
-                                None => {
-                                    late[i].push(j);
-                                    missing = true;
-                                }
-                            }
-                        }
-                        missing || ctrls[i].stops_after(q, changes[i], &decision)
-                    })
-                    .collect(),
-                NashStop::Fleet => {
-                    let all = q >= q_max || (0..n).all(|i| !active[i] || changes[i] <= kappa);
-                    (0..n).map(|i| active[i] && (all || cut[i])).collect()
-                }
-            };
-            let stopping: Vec<bool> = (0..n).map(|i| active[i] && stop[i]).collect();
-            let done = pool.map(&mut ctrls, |i, c| {
-                stopping[i].then(|| wire(&c.final_plan()))
-            });
-            for (i, done) in done.into_iter().enumerate() {
-                let Some(done) = done else {
-                    continue;
-                };
-                let (bytes, done) = done?;
-                show(watch, ids[i], Stream::Plan, stamp.0, &bytes);
-                net.send_plan(&neighbours[i], &index, &down, &done);
-                finals[i] = Some(done);
-                active[i] = false;
+            let changes = self.solve_round(st, q, &active, inputs, watch)?;
+            let stop = self.stops(st, q, &active, &cut, &changes);
+            let stopping: Vec<bool> = (0..self.n).map(|i| active[i] && stop[i]).collect();
+            self.settle(st, &stopping, watch)?;
+            for (a, s) in active.iter_mut().zip(&stopping) {
+                *a &= !s;
             }
             if !active.iter().any(|a| *a) {
                 break;
             }
         }
-        for l in &mut late {
+        for l in &mut st.late {
             l.sort();
             l.dedup();
         }
-        watch.step(k, &ctrls);
-        // Step 7: commands to the bases (the controllers' part on the pool); the plant moves
-        // one sample.
-        let finished = pool.map(&mut ctrls, |i, c| {
-            stepping[i].then(|| {
+        Ok(())
+    }
+
+    /// Round q's solves of the active robots (on the pool), their plans sent; returns each
+    /// robot's change ||u^q - u^{q-1}||.
+    fn solve_round(
+        &mut self,
+        st: &mut StepState,
+        q: u32,
+        active: &[bool],
+        inputs: Vec<Vec<Plan>>,
+        watch: &mut dyn Watch,
+    ) -> Result<Vec<f64>, RunError> {
+        let mut changes = vec![0.0f64; self.n];
+        let results = self.pool.map(&mut self.ctrls, |i, c| {
+            active[i].then(|| {
                 let t0 = Instant::now();
-                c.count_late_plans(late[i].len() as u64);
-                let out =
-                    c.finish_step_among(solve_s[i], filtering.then(|| (measured[i], &frame[..])));
+                let r = c.nash_round(q, &inputs[i]);
+                let dt = t0.elapsed().as_secs_f64();
+                wire(&r.plan).map(|w| (r, dt, w))
+            })
+        });
+        for (i, (result, inputs)) in results.into_iter().zip(inputs).enumerate() {
+            let Some(result) = result else {
+                continue;
+            };
+            let (r, dt, (bytes, plan)) = result?;
+            st.ms[i] += dt * 1e3;
+            st.solve_s[i] += dt;
+            changes[i] = r.change;
+            if let Some(t) = st.traces[i].as_mut() {
+                t.rounds.push(TraceRound {
+                    q,
+                    neighbours: inputs,
+                    plan: r.plan.clone(),
+                    change: r.change,
+                });
+            }
+            // Filed after the round: the other robots' round q + 1 asks for these.
+            show(watch, self.ids[i], Stream::Plan, st.stamp.0, &bytes);
+            self.net
+                .send_plan(&self.neighbours[i], &self.index, &st.down, &plan);
+        }
+        Ok(changes)
+    }
+
+    /// Which active robots stop after round q, by the scenario's rule: per neighbourhood (a
+    /// robot cut by a late plan stops; a decision missing an answer is late and stops), or
+    /// fleet-wide (every change at most kappa, or q_max).
+    fn stops(
+        &self,
+        st: &mut StepState,
+        q: u32,
+        active: &[bool],
+        cut: &[bool],
+        changes: &[f64],
+    ) -> Vec<bool> {
+        match self.s.online.nash_stop {
+            NashStop::Neighbourhood => (0..self.n)
+                .map(|i| {
+                    if !active[i] || cut[i] {
+                        return active[i];
+                    }
+                    let d =
+                        self.net.books[i].decision_inputs(&st.awaited[i], &st.awaited[i], st.k, q);
+                    let missing = !d.late.is_empty();
+                    st.late[i].extend(d.late);
+                    missing || self.ctrls[i].stops_after(q, changes[i], &d.plans)
+                })
+                .collect(),
+            NashStop::Fleet => {
+                let kappa = self.s.design.kappa.get();
+                let all = q >= self.s.design.q_max
+                    || (0..self.n).all(|i| !active[i] || changes[i] <= kappa);
+                (0..self.n).map(|i| active[i] && (all || cut[i])).collect()
+            }
+        }
+    }
+
+    /// The final plans of the robots that stop (on the pool), sent to their neighbours.
+    fn settle(
+        &mut self,
+        st: &mut StepState,
+        stopping: &[bool],
+        watch: &mut dyn Watch,
+    ) -> Result<(), RunError> {
+        let done = self.pool.map(&mut self.ctrls, |i, c| {
+            stopping[i].then(|| wire(&c.final_plan()))
+        });
+        for (i, done) in done.into_iter().enumerate() {
+            let Some(done) = done else {
+                continue;
+            };
+            let (bytes, done) = done?;
+            show(watch, self.ids[i], Stream::Plan, st.stamp.0, &bytes);
+            self.net
+                .send_plan(&self.neighbours[i], &self.index, &st.down, &done);
+            st.finals[i] = Some(done);
+        }
+        Ok(())
+    }
+
+    /// Step 7: the stepping controllers' commands to the bases (on the pool); each bridge
+    /// applies its newest valid one and the plant moves one sample.
+    fn finish(&mut self, st: &mut StepState, watch: &mut dyn Watch) -> Result<(), RunError> {
+        let (k, ts, filtering) = (st.k, self.ts, self.filtering);
+        let ids = &self.ids;
+        let finished = self.pool.map(&mut self.ctrls, |i, c| {
+            st.stepping[i].then(|| {
+                let t0 = Instant::now();
+                c.count_late_plans(st.late[i].len() as u64);
+                let out = c.finish_step_among(
+                    st.solve_s[i],
+                    filtering.then(|| (st.measured[i], &st.frame[..])),
+                );
                 let dt = t0.elapsed().as_secs_f64();
                 let cmd = Command {
                     header: out.state.header,
@@ -583,118 +740,129 @@ pub fn run_method_on(
             })
         });
         for (i, finished) in finished.into_iter().enumerate() {
-            let id = ids[i];
-            let reference = ctrls[i].reference_at(k);
+            let id = self.ids[i];
             let mut row = None;
             if let Some(finished) = finished {
                 let (out, dt, (bytes, cmd)) = finished?;
-                ms[i] += dt * 1e3;
-                show(watch, id, Stream::Cmd, stamp.0, &bytes);
-                net.send_cmd(i, id, cmd);
-                if tracing {
-                    publish(watch, id, Stream::State, stamp.0, &out.state)?;
-                    if let (Some(p), Some(done)) = (traces[i].take(), finals[i].take()) {
-                        let t = StepTrace {
-                            header: out.state.header,
-                            robot: id,
-                            step: k,
-                            stamp,
-                            y_e: p.y_e,
-                            lead: [0.0; 3],
-                            latency: 0.0,
-                            pose: p.pose,
-                            reference: p.reference,
-                            warm_start: p.warm_start,
-                            rounds: p.rounds,
-                            done,
-                            late: late[i].clone(),
-                            v: out.v,
-                            w: out.w,
-                            u_e: out.u_e,
-                            state: out.state.clone(),
-                            around: out.safety.clone().map(|f| f.around).unwrap_or_default(),
-                        };
-                        publish(watch, id, Stream::Trace, stamp.0, &t)?;
-                    }
+                st.ms[i] += dt * 1e3;
+                show(watch, id, Stream::Cmd, st.stamp.0, &bytes);
+                self.net.send_cmd(i, id, cmd);
+                if self.tracing {
+                    self.trace(st, i, &out, watch)?;
                 }
                 row = Some(out);
             }
-            // The bridge: its newest command while valid, else zero; without its base link
-            // the base keeps its last wheel command until the firmware's timeout.
-            let newest = net.cmds[i]
-                .iter()
-                .filter(|(at, _)| *at <= k)
-                .map(|(_, c)| c)
-                .max_by_key(|c| c.step)
-                .cloned();
-            let link = !net.inj.base_link_down(id, k);
-            let (v, w) = bases[i].wheels(k, stamp, newest.as_ref(), link);
-            net.cmds[i]
-                .retain(|(at, c)| *at > k || newest.as_ref().is_some_and(|n| c.step >= n.step));
-            let f_d = robots[i].f_d(k);
-            let rs = &mut series[i];
-            let p = robots[i].pose();
-            rs.x.push(p.x);
-            rs.y.push(p.y);
-            rs.theta.push(p.theta);
-            rs.x_ref.push(reference[0]);
-            rs.y_ref.push(reference[1]);
-            rs.theta_ref.push(reference[2]);
-            rs.v.push(v);
-            rs.w.push(w);
-            rs.f_d.push(f_d);
-            rs.step_ms.push(ms[i]);
-            rs.late_plans.push(late[i].len() as u32);
-            rs.stepped.push(stepping[i]);
-            match row {
-                Some(out) => {
-                    let st = &out.state;
-                    rs.u_e1.push(out.u_e[0]);
-                    rs.u_e2.push(out.u_e[1]);
-                    rs.f_hat.push(st.f_hat);
-                    rs.x_e.push(st.phi_e[0]);
-                    rs.y_e.push(st.phi_e[1]);
-                    rs.theta_e.push(st.phi_e[2]);
-                    rs.theta_e_hat.push(st.phi_hat[2]);
-                    rs.mode.push(st.mode);
-                    rs.solver_status.push(st.solver_status);
-                    rs.nash_rounds.push(st.nash_rounds);
-                    rs.safety.push(st.safety);
-                }
-                None => {
-                    // No step: the error against the virtual robot as it is, the estimate as
-                    // the (possibly stale) controller holds it.
-                    let y = controller::online::transform::tracking_error(
-                        reference,
-                        [p.x, p.y, p.theta],
-                    );
-                    rs.u_e1.push(0.0);
-                    rs.u_e2.push(0.0);
-                    rs.f_hat.push(ctrls[i].f_hat());
-                    rs.x_e.push(y[0]);
-                    rs.y_e.push(y[1]);
-                    rs.theta_e.push(y[2]);
-                    rs.theta_e_hat.push(ctrls[i].phi_hat()[2]);
-                    rs.mode.push(ctrls[i].mode());
-                    rs.solver_status.push(SolveStatus::NotRun);
-                    rs.nash_rounds.push(0);
-                    rs.safety.push(SafetyAction::Off);
-                }
-            }
-            robots[i].step(k, v, w);
+            self.move_robot(st, i, row);
         }
-        if tracing {
-            for ev in net.flush(k, stamp) {
-                publish(watch, ev.robot, Stream::Fault, stamp.0, &ev)?;
-            }
-        } else {
-            net.counts.clear();
-        }
+        Ok(())
     }
-    Ok(Series {
-        e_f,
-        robots: series,
-    })
+
+    /// Robot i's state and step trace of the step (when tracing).
+    fn trace(
+        &self,
+        st: &mut StepState,
+        i: usize,
+        out: &StepOutput,
+        watch: &mut dyn Watch,
+    ) -> Result<(), RunError> {
+        let id = self.ids[i];
+        let stamp = st.stamp;
+        publish(watch, id, Stream::State, stamp.0, &out.state)?;
+        let (Some(p), Some(done)) = (st.traces[i].take(), st.finals[i].take()) else {
+            return Ok(());
+        };
+        let t = StepTrace {
+            header: out.state.header,
+            robot: id,
+            step: st.k,
+            stamp,
+            y_e: p.y_e,
+            lead: [0.0; 3],
+            latency: 0.0,
+            pose: p.pose,
+            reference: p.reference,
+            warm_start: p.warm_start,
+            rounds: p.rounds,
+            done,
+            late: st.late[i].clone(),
+            v: out.v,
+            w: out.w,
+            u_e: out.u_e,
+            state: out.state.clone(),
+            around: out.safety.clone().map(|f| f.around).unwrap_or_default(),
+        };
+        publish(watch, id, Stream::Trace, stamp.0, &t)?;
+        Ok(())
+    }
+
+    /// Robot i's bridge and plant: its newest command while valid, else zero (without its
+    /// base link the base keeps its last wheel command until the firmware's timeout); the
+    /// series' row of the step; the robot moves one sample.
+    fn move_robot(&mut self, st: &StepState, i: usize, row: Option<StepOutput>) {
+        let (k, id) = (st.k, self.ids[i]);
+        let reference = self.ctrls[i].reference_at(k);
+        let cmds = &mut self.net.cmds[i];
+        let newest = cmds
+            .iter()
+            .filter(|(at, _)| *at <= k)
+            .map(|(_, c)| c)
+            .max_by_key(|c| c.step)
+            .cloned();
+        let link = !self.net.inj.base_link_down(id, k);
+        let (v, w) = self.bases[i].wheels(k, st.stamp, newest.as_ref(), link);
+        self.net.cmds[i]
+            .retain(|(at, c)| *at > k || newest.as_ref().is_some_and(|n| c.step >= n.step));
+        let f_d = self.robots[i].f_d(k);
+        let p = self.robots[i].pose();
+        let rs = &mut self.series[i];
+        rs.x.push(p.x);
+        rs.y.push(p.y);
+        rs.theta.push(p.theta);
+        rs.x_ref.push(reference[0]);
+        rs.y_ref.push(reference[1]);
+        rs.theta_ref.push(reference[2]);
+        rs.v.push(v);
+        rs.w.push(w);
+        rs.f_d.push(f_d);
+        rs.step_ms.push(st.ms[i]);
+        rs.late_plans.push(st.late[i].len() as u32);
+        rs.stepped.push(st.stepping[i]);
+        match row {
+            Some(out) => {
+                let s = &out.state;
+                rs.u_e1.push(out.u_e[0]);
+                rs.u_e2.push(out.u_e[1]);
+                rs.f_hat.push(s.f_hat);
+                rs.x_e.push(s.phi_e[0]);
+                rs.y_e.push(s.phi_e[1]);
+                rs.theta_e.push(s.phi_e[2]);
+                rs.theta_e_hat.push(s.phi_hat[2]);
+                rs.mode.push(s.mode);
+                rs.solver_status.push(s.solver_status);
+                rs.nash_rounds.push(s.nash_rounds);
+                rs.safety.push(s.safety);
+            }
+            None => {
+                // No step: the error against the virtual robot as it is, the estimate as the
+                // (possibly stale) controller holds it.
+                let c = &self.ctrls[i];
+                let y =
+                    controller::online::transform::tracking_error(reference, [p.x, p.y, p.theta]);
+                rs.u_e1.push(0.0);
+                rs.u_e2.push(0.0);
+                rs.f_hat.push(c.f_hat());
+                rs.x_e.push(y[0]);
+                rs.y_e.push(y[1]);
+                rs.theta_e.push(y[2]);
+                rs.theta_e_hat.push(c.phi_hat()[2]);
+                rs.mode.push(c.mode());
+                rs.solver_status.push(SolveStatus::NotRun);
+                rs.nash_rounds.push(0);
+                rs.safety.push(SafetyAction::Off);
+            }
+        }
+        self.robots[i].step(k, v, w);
+    }
 }
 
 /// The camera's frame of every pose it saw at step k, through the codec as the live camera

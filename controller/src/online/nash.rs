@@ -84,6 +84,66 @@ impl PlanBook {
     }
 }
 
+/// The neighbours' plans one solve or one decision uses, and who was late for it.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Gathered {
+    /// In the order of the neighbours given.
+    pub plans: Vec<Plan>,
+    /// Awaited neighbours whose plan had not arrived.
+    pub late: Vec<RobotId>,
+    /// Late ones with nothing to replace them (no plan of theirs filed at all).
+    pub missing: u64,
+}
+
+impl PlanBook {
+    /// The inputs of round q of step k from `ids`: each one's [`PlanBook::input_for_round`];
+    /// an awaited neighbour without it is late and replaced by its newest plan of step k, else
+    /// its newest earlier plan [`shifted`] to k, else left out (missing). A neighbour not
+    /// awaited (its controller is gone) is left out.
+    pub fn round_inputs(&self, ids: &[RobotId], awaited: &[RobotId], k: u64, q: u32) -> Gathered {
+        let mut g = Gathered::default();
+        for &j in ids {
+            match self.input_for_round(j, k, q) {
+                Some(p) => g.plans.push(p.clone()),
+                None if awaited.contains(&j) => {
+                    g.late.push(j);
+                    let replacement = self
+                        .newest_of(j, k)
+                        .cloned()
+                        .or_else(|| self.newest_before(j, k).map(|p| shifted(p, k)));
+                    if replacement.is_none() {
+                        g.missing += 1;
+                    }
+                    g.plans.extend(replacement);
+                }
+                None => {}
+            }
+        }
+        g
+    }
+
+    /// The plans the stopping decision after round q of step k uses: each one's
+    /// [`PlanBook::for_decision`]; an awaited neighbour without it is late (no replacement:
+    /// the decision goes without it).
+    pub fn decision_inputs(
+        &self,
+        ids: &[RobotId],
+        awaited: &[RobotId],
+        k: u64,
+        q: u32,
+    ) -> Gathered {
+        let mut g = Gathered::default();
+        for &j in ids {
+            match self.for_decision(j, k, q) {
+                Some(p) => g.plans.push(p.clone()),
+                None if awaited.contains(&j) => g.late.push(j),
+                None => {}
+            }
+        }
+        g
+    }
+}
+
 /// A neighbour's last plan moved to step k, for when its plan of step k missed the deadline:
 /// the predictions shifted by the steps between (the last entry repeated), marked final, so the
 /// iteration treats the neighbour as settled.
@@ -214,5 +274,37 @@ mod tests {
             assert_eq!(filed, plans.len());
             assert_eq!(answers(&b), want);
         }
+    }
+
+    #[test]
+    fn a_late_plan_is_replaced_by_the_newest_of_the_step_else_the_last_one_shifted() {
+        let (a, b, c, gone) = (RobotId(1), RobotId(2), RobotId(3), RobotId(4));
+        let ids = [a, b, c, gone];
+        let awaited = [a, b, c];
+        let mut book = PlanBook::new();
+        // Step 7, round 2 needs round-1 plans. a sent it; b only its warm start (round 0) of
+        // step 7; c only its final plan of step 6; gone sent nothing and is not awaited.
+        book.insert(plan(1, 7, 1, false));
+        book.insert(plan(2, 7, 0, false));
+        book.insert(plan(3, 6, 2, true));
+        let g = book.round_inputs(&ids, &awaited, 7, 2);
+        assert_eq!(g.late, [b, c]);
+        assert_eq!(g.missing, 0);
+        let got: Vec<(u16, u64, u32, bool)> = g
+            .plans
+            .iter()
+            .map(|p| (p.robot.0, p.step, p.round, p.done))
+            .collect();
+        // b: its newest plan of step 7 as it is; c: its step-6 plan moved to 7 and settled.
+        assert_eq!(got, [(1, 7, 1, false), (2, 7, 0, false), (3, 7, 2, true)]);
+        assert_eq!(g.plans[2], shifted(&plan(3, 6, 2, true), 7));
+        // A neighbour with no plan at all is missing, not invented.
+        let g = book.round_inputs(&[gone], &[gone], 7, 2);
+        assert_eq!((g.late, g.missing, g.plans.len()), (vec![gone], 1, 0));
+        // The decision after round 2 has no replacements: only who is late.
+        let d = book.decision_inputs(&ids, &awaited, 7, 1);
+        assert_eq!(d.late, [b, c]);
+        assert_eq!(d.plans.len(), 1);
+        assert_eq!(d.missing, 0);
     }
 }

@@ -322,6 +322,11 @@ impl RobotController {
         [p.x, p.y, p.theta]
     }
 
+    /// The most Nash rounds of a step (q_max).
+    pub fn q_max(&self) -> u32 {
+        self.q_max
+    }
+
     /// Counts neighbour plans a driver replaced because they missed a deadline (reported in the
     /// controller state).
     pub fn count_late_plans(&mut self, n: u64) {

@@ -12,6 +12,7 @@ use interfaces::clock::Clock;
 use interfaces::codec;
 use interfaces::config::Scenario;
 use interfaces::keys::Stream;
+use interfaces::launch::CameraSim;
 use interfaces::msg::{CameraEvent, CameraImage, FaultEvent, Pose, PoseFrame};
 use interfaces::telemetry::{counters, ComponentState, Sequences, Telemetry};
 use interfaces::{Component, RobotId, Stamp};
@@ -50,25 +51,8 @@ enum Command {
     /// stepped clock frame k is published when every robot's truth of frame k is in (latency
     /// does not apply). Declares `<ns>/alive/0/camera-localizer`; stops on SIGINT / SIGTERM.
     Sim {
-        /// Scenario file (TOML).
-        #[arg(long)]
-        scenario: PathBuf,
-        /// stepped or realtime.
-        #[arg(long, default_value = "realtime")]
-        clock: Clock,
-        /// Frames to publish (default: the scenario's steps); then the camera idles.
-        #[arg(long)]
-        steps: Option<u64>,
-        /// Wait for the start signal on `<ns>/fleet/start` (what `fleet up` sends once every
-        /// component is up) before frame 0.
-        #[arg(long)]
-        wait_start: bool,
-        /// Render each frame of the true poses through this camera config ([mount], [look],
-        /// the robots' tags) and localise it with the AprilTag pipeline instead of adding the
-        /// scenario's [camera] noise. The camera is calibrated from a rendered frame of the
-        /// bare floor first. Robot ids of the config must be the scenario's.
-        #[arg(long, value_name = "CAMERA_TOML")]
-        rendered: Option<PathBuf>,
+        #[command(flatten)]
+        launch: CameraSim,
         #[command(flatten)]
         net: NetArgs,
     },
@@ -207,11 +191,14 @@ fn main() -> ExitCode {
     node::log::init("camera-localizer", cli.log_format);
     let (scenario, clock, steps, wait_start, rendered, net) = match cli.command {
         Command::Sim {
-            scenario,
-            clock,
-            steps,
-            wait_start,
-            rendered,
+            launch:
+                CameraSim {
+                    scenario,
+                    clock,
+                    steps,
+                    wait_start,
+                    rendered,
+                },
             net,
         } => (scenario, clock, steps, wait_start, rendered, net),
         other => {
@@ -708,5 +695,43 @@ impl<'a> SimOut<'a> {
                 self.put(self.keys.robot(f.robot, Stream::Fault), b);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use interfaces::launch::CameraDevice;
+
+    #[test]
+    fn the_launchers_command_lines_parse_into_the_same_options() {
+        let sim = CameraSim {
+            scenario: "runs/s.toml".into(),
+            clock: Clock::Stepped,
+            steps: Some(120),
+            wait_start: true,
+            rendered: Some("scenarios/camera/lab.toml".into()),
+        };
+        let argv: Vec<String> = std::iter::once("camera-localizer".to_owned())
+            .chain(sim.argv())
+            .collect();
+        let Command::Sim { launch, .. } = Cli::try_parse_from(&argv).unwrap().command else {
+            panic!("{argv:?} is not `sim`");
+        };
+        assert_eq!(launch, sim);
+        let device = CameraDevice {
+            config: "camera.toml".into(),
+            device: "/dev/video2".into(),
+        };
+        let argv: Vec<String> = std::iter::once("camera-localizer".to_owned())
+            .chain(device.argv())
+            .collect();
+        let Command::Run { config, source, .. } = Cli::try_parse_from(&argv).unwrap().command
+        else {
+            panic!("{argv:?} is not `run`");
+        };
+        assert_eq!(config, device.config);
+        assert_eq!(source.device.as_ref(), Some(&device.device));
+        assert!(source.frames.is_empty() && source.raw.is_none());
     }
 }

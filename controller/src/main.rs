@@ -8,8 +8,8 @@ use controller::service::{self, ServiceConfig};
 use interfaces::cli::NetArgs;
 use interfaces::clock::Clock;
 use interfaces::config::{Method, NashStop, Scenario};
+use interfaces::launch::ControllerRun;
 use interfaces::RobotId;
-use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -37,26 +37,8 @@ enum Command {
     /// late plans or steps to `controller/event`. Declares the liveliness token
     /// `<ns>/alive/<id>/controller`. Stops on SIGINT / SIGTERM.
     Run {
-        /// Robot id (as in the scenario's [[robots]]).
-        #[arg(long)]
-        robot: u16,
-        /// Scenario file (TOML); default: the manifest's.
-        #[arg(long, required_unless_present = "manifest")]
-        scenario: Option<PathBuf>,
-        /// The design.json that `design` wrote for this scenario; default: the manifest's.
-        #[arg(long, required_unless_present = "manifest")]
-        design: Option<PathBuf>,
-        /// Method of Table I (ADRFC, CM1..CM6); default ADRFC, or the manifest's.
-        #[arg(long, value_enum, ignore_case = true)]
-        method: Option<Method>,
-        /// stepped (simulated time: waits for every neighbour, deterministic) or realtime;
-        /// default realtime, or the manifest's.
-        #[arg(long)]
-        clock: Option<Clock>,
-        /// Real time: each step's deadline, as a fraction of Ts after its frame's stamp;
-        /// default 0.8, or the manifest entry's `deadline`.
-        #[arg(long)]
-        deadline: Option<f64>,
+        #[command(flatten)]
+        launch: ControllerRun,
         /// A command is valid for this many samples after its frame's stamp.
         #[arg(long, default_value_t = 2.0)]
         validity: f64,
@@ -75,19 +57,22 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let name = match &cli.command {
-        Command::Run { robot, .. } => format!("controller[{robot}]"),
+        Command::Run { launch, .. } => format!("controller[{}]", launch.robot),
         #[allow(unreachable_patterns)]
         _ => "controller".to_owned(),
     };
     node::log::init(&name, cli.log_format);
     match cli.command {
         Command::Run {
-            robot,
-            scenario,
-            design,
-            method,
-            clock,
-            deadline,
+            launch:
+                ControllerRun {
+                    robot,
+                    scenario,
+                    design,
+                    method,
+                    clock,
+                    deadline,
+                },
             validity,
             stepped_timeout,
             pose_timeout,
@@ -240,4 +225,39 @@ fn run(
         summary.undecodable
     );
     Ok(summary.crashed)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_launchers_command_line_parses_into_the_same_options() {
+        let full = ControllerRun {
+            robot: 3,
+            scenario: Some("runs/s.toml".into()),
+            design: Some("runs/design.json".into()),
+            method: Some(Method::Cm4),
+            clock: Some(Clock::Stepped),
+            deadline: Some(0.65),
+        };
+        let bare = ControllerRun {
+            robot: 1,
+            scenario: None,
+            design: None,
+            method: None,
+            clock: None,
+            deadline: None,
+        };
+        for launch in [full, bare] {
+            let mut argv = vec!["controller".to_owned()];
+            argv.extend(launch.argv());
+            if launch.scenario.is_none() {
+                argv.extend(["--manifest".to_owned(), "lab.toml".to_owned()]);
+            }
+            let cli = Cli::try_parse_from(&argv).unwrap_or_else(|e| panic!("{argv:?}: {e}"));
+            let Command::Run { launch: got, .. } = cli.command;
+            assert_eq!(got, launch);
+        }
+    }
 }

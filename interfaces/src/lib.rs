@@ -12,6 +12,7 @@ pub mod faults;
 pub mod fuzz;
 pub mod ids;
 pub mod keys;
+pub mod launch;
 pub mod manifest;
 pub mod msg;
 pub mod net;

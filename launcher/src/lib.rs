@@ -7,6 +7,7 @@ use interfaces::cli::NetArgs;
 use interfaces::clock::Clock;
 use interfaces::config::{Method, Scenario};
 use interfaces::keys::Stream;
+use interfaces::launch::{BridgeRun, CameraDevice, CameraSim, ControllerRun, RecorderRecord};
 use interfaces::manifest::{CameraSource, ComponentSpec, Manifest};
 use interfaces::Component;
 use nix::sys::signal::{kill, Signal};
@@ -156,73 +157,43 @@ pub const SIM_STATE_DIR: &str = "state";
 /// Every component of the run, in start order: the recorder first, then per robot its bridge
 /// and controller, then the camera (it starts the run once every controller is ready).
 fn plan(cfg: &UpConfig, s: &Scenario) -> Vec<Planned> {
-    let scenario = cfg.scenario_file.display().to_string();
-    let design = cfg.design_file.display().to_string();
-    let clock = cfg.clock.to_string();
-    let recording = cfg.out.join("run.mcap");
+    let scenario = Some(cfg.scenario_file.clone());
     let recorder = |rrd: bool| {
-        let mut a = vec![
-            "record".to_owned(),
-            "--out".to_owned(),
-            recording.display().to_string(),
-            "--scenario".to_owned(),
-            scenario.clone(),
-            "--design".to_owned(),
-            design.clone(),
-            "--method".to_owned(),
-            cfg.method.name().to_owned(),
-        ];
-        if rrd {
-            a.extend([
-                "--rrd".to_owned(),
-                cfg.out.join("run.rrd").display().to_string(),
-            ]);
+        RecorderRecord {
+            out: cfg.out.join("run.mcap"),
+            rrd: rrd.then(|| cfg.out.join("run.rrd")),
+            rerun_spawn: cfg.rerun_spawn,
+            scenario: scenario.clone(),
+            design: Some(cfg.design_file.clone()),
+            method: Some(cfg.method),
         }
-        if cfg.rerun_spawn {
-            a.push("--rerun-spawn".to_owned());
-        }
-        a
+        .argv()
     };
     let bridge = |id: u16, port: Option<&str>, cmd_timeout: f64| {
-        let mut a = vec!["run".to_owned(), "--robot".into(), id.to_string()];
-        match port {
-            Some(p) => a.extend(["--port".to_owned(), p.to_owned()]),
-            None => a.extend([
-                "--sim".to_owned(),
-                "--scenario".into(),
-                scenario.clone(),
-                "--clock".into(),
-                clock.clone(),
-            ]),
-        }
-        a.extend(["--cmd-timeout".to_owned(), cmd_timeout.to_string()]);
-        if port.is_none() {
+        BridgeRun {
+            robot: id,
+            port: port.map(str::to_owned),
+            sim: port.is_none(),
+            scenario: port.is_none().then(|| cfg.scenario_file.clone()),
+            clock: port.is_none().then_some(cfg.clock),
+            cmd_timeout: Some(cmd_timeout),
             // Named choice: a simulated base is a new base each run, so its e-stop latch
             // lives in the run's folder (cleared when the run starts); a real base keeps its
             // latch in its host's state directory across runs.
-            a.extend([
-                "--state-dir".to_owned(),
-                cfg.out.join(SIM_STATE_DIR).display().to_string(),
-            ]);
+            state_dir: port.is_none().then(|| cfg.out.join(SIM_STATE_DIR)),
         }
-        a
+        .argv()
     };
     let controller = |id: u16, deadline: f64| {
-        vec![
-            "run".to_owned(),
-            "--robot".into(),
-            id.to_string(),
-            "--scenario".into(),
-            scenario.clone(),
-            "--design".into(),
-            design.clone(),
-            "--method".into(),
-            cfg.method.name().into(),
-            "--clock".into(),
-            clock.clone(),
-            "--deadline".into(),
-            deadline.to_string(),
-        ]
+        ControllerRun {
+            robot: id,
+            scenario: scenario.clone(),
+            design: Some(cfg.design_file.clone()),
+            method: Some(cfg.method),
+            clock: Some(cfg.clock),
+            deadline: Some(deadline),
+        }
+        .argv()
     };
     // What a controller publishes to: its base, its neighbours, the recorder.
     let controller_waits = |id: u16| -> Vec<String> {
@@ -242,23 +213,14 @@ fn plan(cfg: &UpConfig, s: &Scenario) -> Vec<Planned> {
         .chain(std::iter::once("0/recorder".to_owned()))
         .collect();
     let sim_camera = |rendered: Option<&Path>| -> Vec<String> {
-        vec![
-            "sim".to_owned(),
-            "--scenario".into(),
-            scenario.clone(),
-            "--clock".into(),
-            clock.clone(),
-            "--steps".into(),
-            cfg.steps.to_string(),
-            "--wait-start".into(),
-        ]
-        .into_iter()
-        .chain(
-            rendered
-                .iter()
-                .flat_map(|c| ["--rendered".to_owned(), c.display().to_string()]),
-        )
-        .collect()
+        CameraSim {
+            scenario: cfg.scenario_file.clone(),
+            clock: cfg.clock,
+            steps: Some(cfg.steps),
+            wait_start: true,
+            rendered: rendered.map(Path::to_path_buf),
+        }
+        .argv()
     };
     let mut out = Vec::new();
     let Some(m) = &cfg.manifest else {
@@ -353,16 +315,11 @@ fn plan(cfg: &UpConfig, s: &Scenario) -> Vec<Planned> {
                 args: match source {
                     CameraSource::Sim => sim_camera(None),
                     CameraSource::Rendered => sim_camera(config.as_deref()),
-                    CameraSource::Device => vec![
-                        "run".to_owned(),
-                        "--config".into(),
-                        config
-                            .as_deref()
-                            .map(|p| p.display().to_string())
-                            .unwrap_or_default(),
-                        "--device".into(),
-                        device.clone().unwrap_or_default(),
-                    ],
+                    CameraSource::Device => CameraDevice {
+                        config: config.clone().unwrap_or_default(),
+                        device: device.clone().unwrap_or_default().into(),
+                    }
+                    .argv(),
                 },
                 token: (0, Component::CameraLocalizer),
                 wait_for: camera_waits.clone(),

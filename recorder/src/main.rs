@@ -4,6 +4,7 @@ use anyhow::Context as _;
 use clap::{Parser, Subcommand};
 use interfaces::config::Scenario;
 use interfaces::keys::Keys;
+use interfaces::launch::RecorderRecord;
 use recorder::rerun_sink::Target;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -35,66 +36,7 @@ enum Command {
     /// closed every --flush-every seconds; optionally also to Rerun (file, running or spawned
     /// viewer). SIGINT / SIGTERM close the file with its summary. Exit code 3: stopped because
     /// free disk space ran low (the files are closed and complete).
-    Record {
-        /// Output file (with --split-*: <stem>-000.mcap, <stem>-001.mcap, ...).
-        #[arg(long)]
-        out: PathBuf,
-        /// Also write a Rerun recording here.
-        #[arg(long)]
-        rrd: Option<PathBuf>,
-        /// Also stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
-        #[arg(long)]
-        rerun_connect: Option<String>,
-        /// Also start a Rerun viewer (the `rerun` program on PATH) and stream to it.
-        #[arg(long)]
-        rerun_spawn: bool,
-        /// Scenario (TOML) of the run: stored in the metadata; gives Rerun the formation edges,
-        /// the input limits and f_d.
-        #[arg(long)]
-        scenario: Option<PathBuf>,
-        /// design.json of `design`, stored in the metadata.
-        #[arg(long)]
-        design: Option<PathBuf>,
-        /// The method of Table I the controllers run, stored in the metadata (so that
-        /// `fleet resim` and `fleet report` need not be told).
-        #[arg(long)]
-        method: Option<String>,
-        /// Key namespace.
-        #[arg(long, default_value = interfaces::keys::DEFAULT_NAMESPACE)]
-        namespace: String,
-        /// Zenoh endpoints to listen on (repeatable); default tcp/127.0.0.1:7447.
-        #[arg(long)]
-        listen: Vec<String>,
-        /// Zenoh endpoints to connect to (repeatable); default tcp/127.0.0.1:7447.
-        #[arg(long)]
-        connect: Vec<String>,
-        /// A fleet manifest (e.g. scenarios/lab.toml): the namespace, endpoints and TLS files
-        /// come from it, for its recorder (--namespace, --listen and --connect are ignored).
-        #[arg(long)]
-        manifest: Option<PathBuf>,
-        /// With --manifest: the whole fleet runs on this machine (every host is 127.0.0.1).
-        #[arg(long, requires = "manifest")]
-        on_one_machine: bool,
-        /// Close the current chunk this often (s): at most this much is lost if killed.
-        #[arg(long, default_value_t = 0.5)]
-        flush_every: f64,
-        /// Stop after this many seconds (0: until SIGINT / SIGTERM).
-        #[arg(long, default_value_t = 0.0)]
-        duration: f64,
-        /// Roll over to the next numbered file once the current one has this many bytes on disk
-        /// (suffixes k, M, G: 500M). Checked at every flush.
-        #[arg(long, value_parser = parse_size)]
-        split_size: Option<u64>,
-        /// Roll over to the next numbered file after this many seconds.
-        #[arg(long)]
-        split_duration: Option<f64>,
-        /// Stop cleanly when the output's file system has less than this many MiB free.
-        #[arg(long, default_value_t = 200)]
-        min_free_mb: u64,
-        /// Messages queued between Zenoh and the writer; beyond, messages are dropped and counted.
-        #[arg(long, default_value_t = 100_000)]
-        queue: usize,
-    },
+    Record(Box<RecordArgs>),
     /// Print a recording's metadata keys, channels, schemas, message counts and time span. A
     /// file cut short by a crash is read up to its last complete chunk, and the cut is reported.
     Info {
@@ -145,6 +87,51 @@ enum Command {
     },
 }
 
+/// `record`'s options: what `fleet up` gives ([`RecorderRecord`]) and the recorder's own.
+#[derive(clap::Args, Debug)]
+struct RecordArgs {
+    #[command(flatten)]
+    launch: RecorderRecord,
+    /// Also stream to a running Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
+    #[arg(long)]
+    rerun_connect: Option<String>,
+    /// Key namespace.
+    #[arg(long, default_value = interfaces::keys::DEFAULT_NAMESPACE)]
+    namespace: String,
+    /// Zenoh endpoints to listen on (repeatable); default tcp/127.0.0.1:7447.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Zenoh endpoints to connect to (repeatable); default tcp/127.0.0.1:7447.
+    #[arg(long)]
+    connect: Vec<String>,
+    /// A fleet manifest (e.g. scenarios/lab.toml): the namespace, endpoints and TLS files
+    /// come from it, for its recorder (--namespace, --listen and --connect are ignored).
+    #[arg(long)]
+    manifest: Option<PathBuf>,
+    /// With --manifest: the whole fleet runs on this machine (every host is 127.0.0.1).
+    #[arg(long, requires = "manifest")]
+    on_one_machine: bool,
+    /// Close the current chunk this often (s): at most this much is lost if killed.
+    #[arg(long, default_value_t = 0.5)]
+    flush_every: f64,
+    /// Stop after this many seconds (0: until SIGINT / SIGTERM).
+    #[arg(long, default_value_t = 0.0)]
+    duration: f64,
+    /// Roll over to the next numbered file once the current one has this many bytes on disk
+    /// (suffixes k, M, G: 500M). Checked at every flush.
+    #[arg(long, value_parser = parse_size)]
+    split_size: Option<u64>,
+    /// Roll over to the next numbered file after this many seconds.
+    #[arg(long)]
+    split_duration: Option<f64>,
+    /// Stop cleanly when the output's file system has less than this many MiB free.
+    #[arg(long, default_value_t = 200)]
+    min_free_mb: u64,
+    /// Messages queued between Zenoh and the writer; beyond, messages are dropped and counted.
+    #[arg(long, default_value_t = 100_000)]
+    queue: usize,
+}
+
 /// `500M`, `20k`, `1G` or plain bytes.
 fn parse_size(s: &str) -> Result<u64, String> {
     let s = s.trim();
@@ -185,162 +172,8 @@ fn main() -> ExitCode {
 
 fn run(command: Command) -> anyhow::Result<ExitCode> {
     match command {
-        Command::Record {
-            out,
-            rrd,
-            rerun_connect,
-            rerun_spawn,
-            scenario,
-            design,
-            method,
-            namespace,
-            listen,
-            connect,
-            manifest,
-            on_one_machine,
-            flush_every,
-            duration,
-            split_size,
-            split_duration,
-            min_free_mb,
-            queue,
-        } => {
-            let (net, namespace) = match manifest {
-                Some(m) => {
-                    let m = interfaces::manifest::Manifest::from_file(&m)?;
-                    let id = interfaces::manifest::Identity {
-                        component: interfaces::Component::Recorder,
-                        system: "0".into(),
-                    };
-                    let net = m
-                        .net_settings(&id, on_one_machine, interfaces::manifest::unix_now())
-                        .map_err(anyhow::Error::msg)?;
-                    (net, m.namespace)
-                }
-                None => (
-                    interfaces::net::NetSettings::with_endpoints(listen, connect),
-                    namespace,
-                ),
-            };
-            let stop = stop_flag()?;
-            let scenario_path = scenario;
-            let (scenario_text, scenario) = match &scenario_path {
-                Some(p) => {
-                    let text = read_text(p, "scenario")?;
-                    let s = Scenario::from_toml_str(&text, p)?;
-                    (Some(text), Some(s))
-                }
-                None => (None, None),
-            };
-            let design_text = design
-                .as_deref()
-                .map(|p| read_text(p, "design"))
-                .transpose()?;
-            let scenario_file = scenario_path.as_ref().map(|p| p.display().to_string());
-            let metadata = recorder::sink::metadata(
-                &namespace,
-                scenario_file.as_deref().zip(scenario_text.as_deref()),
-                design_text.as_deref(),
-                method.as_deref(),
-            );
-            let mut targets = Vec::new();
-            if let Some(p) = rrd {
-                targets.push(Target::File(p));
-            }
-            if let Some(url) = rerun_connect {
-                targets.push(Target::Connect(url));
-            }
-            if rerun_spawn {
-                targets.push(Target::Spawn);
-            }
-            let opts = recorder::record::RecordOptions {
-                out: out.clone(),
-                keys: Keys::new(namespace),
-                flush_every: Duration::from_secs_f64(flush_every.max(0.01)),
-                duration: (duration > 0.0).then(|| Duration::from_secs_f64(duration)),
-                split: recorder::record::Split {
-                    size: split_size,
-                    duration: split_duration
-                        .filter(|d| *d > 0.0)
-                        .map(Duration::from_secs_f64),
-                },
-                min_free: min_free_mb << 20,
-                metadata,
-                rerun: targets,
-                scenario,
-                queue,
-            };
-            let r = recorder::record::record(opts, &net, stop)
-                .with_context(|| format!("recording into {}", out.display()))?;
-            let total: u64 = r.counts.messages.values().sum();
-            let files: Vec<String> = r.files.iter().map(|p| p.display().to_string()).collect();
-            tracing::info!(
-                "{total} messages on {} channels in {}; {} dropped (queue full){}",
-                r.counts.messages.len(),
-                files.join(", "),
-                r.dropped,
-                if r.rerun_entries > 0 {
-                    format!("; {} Rerun entries", r.rerun_entries)
-                } else {
-                    String::new()
-                }
-            );
-            if let Some(why) = r.stopped {
-                tracing::info!("{why}");
-                return Ok(ExitCode::from(3));
-            }
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Info { file } => {
-            use std::fmt::Write as _;
-            let bytes =
-                std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
-            let info = recorder::info::read(&bytes);
-            // Built whole, then written once: a closed pipe (`| head`) ends the output quietly.
-            let mut o = String::new();
-            if let Ok(rec) = recorder::read::parse(&bytes) {
-                for (k, v) in &rec.metadata {
-                    let first = v.lines().next().unwrap_or("");
-                    let shown: String = first.chars().take(100).collect();
-                    let more = if shown.len() < v.len() {
-                        format!(" ... ({} bytes)", v.len())
-                    } else {
-                        String::new()
-                    };
-                    let _ = writeln!(o, "metadata {k}: {shown}{more}");
-                }
-            }
-            let _ = writeln!(
-                o,
-                "{:<48} {:<24} {:>9} {:>14} {:>10}",
-                "channel", "schema", "messages", "span (s)", "monotonic"
-            );
-            for (topic, c) in &info.channels {
-                let _ = writeln!(
-                    o,
-                    "{topic:<48} {:<24} {:>9} {:>14.3} {:>10}",
-                    c.schema.as_deref().unwrap_or("(none)"),
-                    c.messages,
-                    (c.last_log_time.saturating_sub(c.first_log_time)) as f64 * 1e-9,
-                    c.monotonic
-                );
-            }
-            if let Some(cut) = info.truncated {
-                let _ = writeln!(
-                    o,
-                    "{}: incomplete after the last complete chunk ({cut})",
-                    file.display()
-                );
-            }
-            use std::io::Write as _;
-            match std::io::stdout().lock().write_all(o.as_bytes()) {
-                Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
-                    Err(e).context("writing to stdout")?
-                }
-                _ => {}
-            }
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Record(a) => record(*a),
+        Command::Info { file } => info(&file),
         Command::Convert {
             file,
             rrd,
@@ -417,5 +250,192 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
             node::outln!("  sink / raw     {:>10.2}", r.ratio);
             Ok(ExitCode::SUCCESS)
         }
+    }
+}
+
+/// `record`: everything under the namespace into MCAP (and Rerun) until a stop.
+fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
+    let RecordArgs {
+        launch:
+            RecorderRecord {
+                out,
+                rrd,
+                rerun_spawn,
+                scenario,
+                design,
+                method,
+            },
+        rerun_connect,
+        namespace,
+        listen,
+        connect,
+        manifest,
+        on_one_machine,
+        flush_every,
+        duration,
+        split_size,
+        split_duration,
+        min_free_mb,
+        queue,
+    } = a;
+    let (net, namespace) = match manifest {
+        Some(m) => {
+            let m = interfaces::manifest::Manifest::from_file(&m)?;
+            let id = interfaces::manifest::Identity {
+                component: interfaces::Component::Recorder,
+                system: "0".into(),
+            };
+            let net = m
+                .net_settings(&id, on_one_machine, interfaces::manifest::unix_now())
+                .map_err(anyhow::Error::msg)?;
+            (net, m.namespace)
+        }
+        None => (
+            interfaces::net::NetSettings::with_endpoints(listen, connect),
+            namespace,
+        ),
+    };
+    let stop = stop_flag()?;
+    let (scenario_text, scenario) = match &scenario {
+        Some(p) => {
+            let text = read_text(p, "scenario")?;
+            let s = Scenario::from_toml_str(&text, p)?;
+            (Some((p.display().to_string(), text)), Some(s))
+        }
+        None => (None, None),
+    };
+    let design_text = design
+        .as_deref()
+        .map(|p| read_text(p, "design"))
+        .transpose()?;
+    let metadata = recorder::sink::metadata(
+        &namespace,
+        scenario_text
+            .as_ref()
+            .map(|(f, t)| (f.as_str(), t.as_str())),
+        design_text.as_deref(),
+        method.map(|m| m.name()),
+    );
+    let mut targets = Vec::new();
+    if let Some(p) = rrd {
+        targets.push(Target::File(p));
+    }
+    if let Some(url) = rerun_connect {
+        targets.push(Target::Connect(url));
+    }
+    if rerun_spawn {
+        targets.push(Target::Spawn);
+    }
+    let opts = recorder::record::RecordOptions {
+        out: out.clone(),
+        keys: Keys::new(namespace),
+        flush_every: Duration::from_secs_f64(flush_every.max(0.01)),
+        duration: (duration > 0.0).then(|| Duration::from_secs_f64(duration)),
+        split: recorder::record::Split {
+            size: split_size,
+            duration: split_duration
+                .filter(|d| *d > 0.0)
+                .map(Duration::from_secs_f64),
+        },
+        min_free: min_free_mb << 20,
+        metadata,
+        rerun: targets,
+        scenario,
+        queue,
+    };
+    let r = recorder::record::record(opts, &net, stop)
+        .with_context(|| format!("recording into {}", out.display()))?;
+    let total: u64 = r.counts.messages.values().sum();
+    let files: Vec<String> = r.files.iter().map(|p| p.display().to_string()).collect();
+    tracing::info!(
+        "{total} messages on {} channels in {}; {} dropped (queue full){}",
+        r.counts.messages.len(),
+        files.join(", "),
+        r.dropped,
+        if r.rerun_entries > 0 {
+            format!("; {} Rerun entries", r.rerun_entries)
+        } else {
+            String::new()
+        }
+    );
+    if let Some(why) = r.stopped {
+        tracing::info!("{why}");
+        return Ok(ExitCode::from(3));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `info`: a recording's metadata, channels and counts.
+fn info(file: &Path) -> anyhow::Result<ExitCode> {
+    use std::fmt::Write as _;
+    let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+    let info = recorder::info::read(&bytes);
+    // Built whole, then written once: a closed pipe (`| head`) ends the output quietly.
+    let mut o = String::new();
+    if let Ok(rec) = recorder::read::parse(&bytes) {
+        for (k, v) in &rec.metadata {
+            let first = v.lines().next().unwrap_or("");
+            let shown: String = first.chars().take(100).collect();
+            let more = if shown.len() < v.len() {
+                format!(" ... ({} bytes)", v.len())
+            } else {
+                String::new()
+            };
+            let _ = writeln!(o, "metadata {k}: {shown}{more}");
+        }
+    }
+    let _ = writeln!(
+        o,
+        "{:<48} {:<24} {:>9} {:>14} {:>10}",
+        "channel", "schema", "messages", "span (s)", "monotonic"
+    );
+    for (topic, c) in &info.channels {
+        let _ = writeln!(
+            o,
+            "{topic:<48} {:<24} {:>9} {:>14.3} {:>10}",
+            c.schema.as_deref().unwrap_or("(none)"),
+            c.messages,
+            (c.last_log_time.saturating_sub(c.first_log_time)) as f64 * 1e-9,
+            c.monotonic
+        );
+    }
+    if let Some(cut) = info.truncated {
+        let _ = writeln!(
+            o,
+            "{}: incomplete after the last complete chunk ({cut})",
+            file.display()
+        );
+    }
+    use std::io::Write as _;
+    match std::io::stdout().lock().write_all(o.as_bytes()) {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            Err(e).context("writing to stdout")?
+        }
+        _ => {}
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_launchers_command_line_parses_into_the_same_options() {
+        let launch = RecorderRecord {
+            out: "runs/run.mcap".into(),
+            rrd: Some("runs/run.rrd".into()),
+            rerun_spawn: true,
+            scenario: Some("runs/s.toml".into()),
+            design: Some("runs/design.json".into()),
+            method: Some(interfaces::config::Method::Cm1),
+        };
+        let argv: Vec<String> = std::iter::once("recorder".to_owned())
+            .chain(launch.argv())
+            .collect();
+        let Command::Record(got) = Cli::try_parse_from(&argv).unwrap().command else {
+            panic!("{argv:?} is not `record`");
+        };
+        assert_eq!(got.launch, launch);
     }
 }

@@ -3,6 +3,7 @@
 use anyhow::{bail, Context as _};
 use clap::{Parser, Subcommand};
 use interfaces::clock::Clock;
+use interfaces::launch::BridgeRun;
 use robot_bridge::host::HostEvent;
 use robot_bridge::kobuki::feedback::Version;
 use robot_bridge::serial::{LinkEvent, SerialHost};
@@ -60,67 +61,7 @@ enum Command {
     /// `odom` (and `truth` with --sim) and reports refused and watchdog events on
     /// `event`. Stops the base when no valid command arrived within --cmd-timeout, and on
     /// SIGINT / SIGTERM. With no network flags it works on one machine.
-    Run {
-        /// Robot id.
-        #[arg(long)]
-        robot: u16,
-        /// Serial device of the Kobuki (e.g. /dev/kobuki, or a sim-kobuki link). With
-        /// --manifest and neither --port nor --sim: the entry's `serial`, or a simulated base
-        /// in the manifest's scenario and clock.
-        #[arg(long, conflicts_with = "sim", required_unless_present_any = ["sim", "manifest"])]
-        port: Option<String>,
-        /// Drive the simulated plant directly instead of a serial base.
-        #[arg(long)]
-        sim: bool,
-        /// With --sim: the scenario the robot is in. The plant starts at its start pose, turns
-        /// with its disturbance profile f_d(k) (k: the commanded step), and the limits come
-        /// from the scenario.
-        #[arg(long, requires = "sim")]
-        scenario: Option<PathBuf>,
-        /// With --sim: stepped (one sample of Ts per command, for `fleet up --clock stepped`)
-        /// or realtime (the default).
-        #[arg(long, requires = "sim")]
-        clock: Option<Clock>,
-        /// Angular-velocity disturbance of the simulated plant without a scenario (rad/s).
-        #[arg(
-            long,
-            default_value_t = 0.0,
-            allow_hyphen_values = true,
-            conflicts_with = "scenario"
-        )]
-        disturbance: f64,
-        #[command(flatten)]
-        net: interfaces::cli::NetArgs,
-        /// Linear velocity limit (m/s); default 0.7, or the scenario's.
-        #[arg(long)]
-        v_max: Option<f64>,
-        /// Angular velocity limit (rad/s); default pi, or the scenario's.
-        #[arg(long)]
-        w_max: Option<f64>,
-        /// Stop the base when no valid command arrived for this long (s); default 0.2, or the
-        /// manifest entry's `cmd_timeout`.
-        #[arg(long)]
-        cmd_timeout: Option<f64>,
-        /// Start armed. Without it the base moves only after `fleet arm` (or `fleet up`).
-        #[arg(long)]
-        armed: bool,
-        /// Integrate the wheel heading instead of the gyro's (serial base).
-        #[arg(long)]
-        wheel_heading: bool,
-        /// Stop after this many seconds (0: run until SIGINT / SIGTERM).
-        #[arg(long, default_value_t = 0.0)]
-        duration: f64,
-        /// Where the bridge keeps its e-stop latch and the last order of each issuer
-        /// (`<namespace>-robot-bridge-<id>.json`), written before a stop is confirmed, so that
-        /// a restarted bridge comes back latched. Default $XDG_STATE_HOME/adrfc-stack (or
-        /// ~/.local/state/adrfc-stack); `fleet up` gives simulated bases the run's folder.
-        #[arg(long)]
-        state_dir: Option<PathBuf>,
-        /// Refuse commands valid further ahead of this bridge's clock than this (s); default
-        /// the manifest's command_horizon + max_clock_offset, or 1.1.
-        #[arg(long)]
-        max_ahead: Option<f64>,
-    },
+    Run(Box<RunArgs>),
     /// Benchmark the streaming decoder on the default 77-byte-payload feedback frame: frames per
     /// second for framing alone and for framing plus decoding every sub-payload.
     BenchDecoder {
@@ -152,6 +93,42 @@ enum Command {
     },
 }
 
+/// `run`'s options: the launcher's part ([`BridgeRun`]) and the bridge's own.
+#[derive(clap::Args, Debug)]
+struct RunArgs {
+    #[command(flatten)]
+    launch: BridgeRun,
+    /// Angular-velocity disturbance of the simulated plant without a scenario (rad/s).
+    #[arg(
+        long,
+        default_value_t = 0.0,
+        allow_hyphen_values = true,
+        conflicts_with = "scenario"
+    )]
+    disturbance: f64,
+    #[command(flatten)]
+    net: interfaces::cli::NetArgs,
+    /// Linear velocity limit (m/s); default 0.7, or the scenario's.
+    #[arg(long)]
+    v_max: Option<f64>,
+    /// Angular velocity limit (rad/s); default pi, or the scenario's.
+    #[arg(long)]
+    w_max: Option<f64>,
+    /// Start armed. Without it the base moves only after `fleet arm` (or `fleet up`).
+    #[arg(long)]
+    armed: bool,
+    /// Integrate the wheel heading instead of the gyro's (serial base).
+    #[arg(long)]
+    wheel_heading: bool,
+    /// Stop after this many seconds (0: run until SIGINT / SIGTERM).
+    #[arg(long, default_value_t = 0.0)]
+    duration: f64,
+    /// Refuse commands valid further ahead of this bridge's clock than this (s); default
+    /// the manifest's command_horizon + max_clock_offset, or 1.1.
+    #[arg(long)]
+    max_ahead: Option<f64>,
+}
+
 fn parse_version(s: &str) -> anyhow::Result<Version> {
     let parts: Vec<&str> = s.split('.').collect();
     if parts.len() != 3 {
@@ -171,7 +148,7 @@ fn parse_version(s: &str) -> anyhow::Result<Version> {
 /// The prefix of the log lines: the robot of `run`, the simulated firmware of `sim-kobuki`.
 fn log_name(c: &Command) -> String {
     match c {
-        Command::Run { robot, .. } => format!("robot-bridge[{robot}]"),
+        Command::Run(a) => format!("robot-bridge[{}]", a.launch.robot),
         Command::SimKobuki { .. } => "sim-kobuki".to_owned(),
         _ => "robot-bridge".to_owned(),
     }
@@ -233,142 +210,169 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             duration,
             wheel_heading,
         } => drive(&port, v, w, duration, wheel_heading),
-        Command::Run {
-            robot,
-            port,
-            sim,
-            scenario,
-            clock,
-            disturbance,
-            net,
-            v_max,
-            w_max,
-            cmd_timeout,
-            armed,
-            wheel_heading,
-            duration,
-            state_dir,
-            max_ahead,
-        } => {
-            use robot_bridge::service;
-
-            let id = interfaces::RobotId(robot);
-            // What the command line does not give comes from the manifest (if any).
-            let manifest = net.manifest().map_err(anyhow::Error::msg)?;
-            let (serial, entry_timeout) = match manifest.as_ref().and_then(|m| {
-                m.find(&interfaces::manifest::Identity {
-                    component: interfaces::Component::RobotBridge,
-                    system: robot.to_string(),
-                })
-            }) {
-                Some((
-                    _,
-                    interfaces::manifest::ComponentSpec::RobotBridge {
-                        serial,
-                        cmd_timeout,
-                        ..
-                    },
-                )) => (serial.clone(), *cmd_timeout),
-                _ => (None, None),
-            };
-            let (port, sim, scenario, clock) = match (&manifest, port.is_none() && !sim) {
-                (Some(_), true) if serial.is_some() => (serial, false, None, None),
-                (Some(m), true) => (
-                    None,
-                    true,
-                    scenario.or(Some(m.scenario_file.clone())),
-                    clock.or(Some(m.clock)),
-                ),
-                _ => (port, sim, scenario, clock),
-            };
-            let clock = clock.unwrap_or(Clock::Realtime);
-            let cmd_timeout = cmd_timeout.or(entry_timeout).unwrap_or(0.2);
-            let scenario = scenario
-                .map(|p| {
-                    interfaces::config::Scenario::from_file(&p).map_err(|e| anyhow::anyhow!("{e}"))
-                })
-                .transpose()?;
-            let (v_max, w_max) = match &scenario {
-                Some(s) => (
-                    v_max.unwrap_or(s.limits.v_max.get()),
-                    w_max.unwrap_or(s.limits.w_max.get()),
-                ),
-                None => (v_max.unwrap_or(0.7), w_max.unwrap_or(W_MAX)),
-            };
-            let max_ahead = max_ahead
-                .or(manifest.as_ref().map(|m| m.security.max_command_ahead()))
-                .unwrap_or(robot_bridge::bridge::DEFAULT_MAX_AHEAD);
-            if !(v_max > 0.0 && w_max > 0.0 && cmd_timeout > 0.0 && max_ahead > 0.0) {
-                bail!("--v-max, --w-max, --cmd-timeout and --max-ahead must be positive");
-            }
-            let keys = net.keys();
-            let state_file = state_dir
-                .or_else(interfaces::cli::default_state_dir)
-                .context("no --state-dir, and neither XDG_STATE_HOME nor HOME is set")?
-                .join(format!("{}-robot-bridge-{robot}.json", keys.namespace()));
-            let stop = node::stop_flag()?;
-            let plant = match &scenario {
-                Some(s) => {
-                    let i = s.index_of(id).with_context(|| {
-                        format!("--robot {robot}: not a robot of scenario `{}`", s.name)
-                    })?;
-                    Some(plant::SimRobot::of_scenario(s, i))
-                }
-                None => None,
-            };
-            let cfg = service::ServiceConfig {
-                bridge: robot_bridge::bridge::BridgeConfig {
-                    robot: id,
-                    v_max,
-                    w_max,
-                    command_timeout: cmd_timeout,
-                    start_armed: armed,
-                    max_ahead,
-                },
-                keys,
-                authority: net.authority().map_err(anyhow::Error::msg)?,
-                state_file,
-                net: net
-                    .settings_as(interfaces::Component::RobotBridge, robot)
-                    .map_err(anyhow::Error::msg)?,
-                duration: (duration > 0.0).then(|| Duration::from_secs_f64(duration)),
-                faults: scenario.as_ref().map(interfaces::faults::Injector::of),
-            };
-            if clock == Clock::Stepped && scenario.as_ref().is_some_and(|s| !s.faults.is_empty()) {
-                anyhow::bail!("{}", interfaces::faults::STEPPED_REFUSAL);
-            }
-            let events = match (sim, clock) {
-                (true, Clock::Stepped) => {
-                    let plant = plant.context("--clock stepped needs --scenario")?;
-                    tracing::info!("running (simulated base, stepped clock)");
-                    service::run_stepped(cfg, plant, stop)?
-                }
-                (true, Clock::Realtime) => {
-                    let base = match plant {
-                        Some(p) => service::Base::Sim(p),
-                        None => service::sim_base(id, disturbance),
-                    };
-                    tracing::info!("running (simulated base)");
-                    service::run(cfg, base, stop)?
-                }
-                (false, _) => {
-                    let p = port.context("give --port <device> or --sim")?;
-                    tracing::info!("running (serial base)");
-                    service::run(
-                        cfg,
-                        service::Base::Serial(Box::new(SerialHost::new(&p, !wheel_heading))),
-                        stop,
-                    )?
-                }
-            };
-            tracing::info!("stopped after {events} events");
-            Ok(())
-        }
+        Command::Run(a) => serve(*a),
         Command::BenchDecoder { frames, chunk } => {
             bench_decoder(frames, chunk.max(1));
             Ok(())
         }
     }
+}
+
+/// Where a bridge's base is and how it runs, the command line completed from the manifest.
+struct Resolved {
+    port: Option<String>,
+    sim: bool,
+    scenario: Option<interfaces::config::Scenario>,
+    clock: Clock,
+    cmd_timeout: f64,
+}
+
+/// What the command line does not give comes from the manifest's entry of this bridge (if
+/// any): its serial port, else a simulated base in the manifest's scenario and clock, and its
+/// command timeout.
+fn resolve(
+    launch: BridgeRun,
+    manifest: Option<&interfaces::manifest::Manifest>,
+) -> anyhow::Result<Resolved> {
+    let BridgeRun {
+        robot,
+        port,
+        sim,
+        scenario,
+        clock,
+        cmd_timeout,
+        ..
+    } = launch;
+    let (serial, entry_timeout) = match manifest.and_then(|m| {
+        m.find(&interfaces::manifest::Identity {
+            component: interfaces::Component::RobotBridge,
+            system: robot.to_string(),
+        })
+    }) {
+        Some((
+            _,
+            interfaces::manifest::ComponentSpec::RobotBridge {
+                serial,
+                cmd_timeout,
+                ..
+            },
+        )) => (serial.clone(), *cmd_timeout),
+        _ => (None, None),
+    };
+    let (port, sim, scenario, clock) = match (manifest, port.is_none() && !sim) {
+        (Some(_), true) if serial.is_some() => (serial, false, None, None),
+        (Some(m), true) => (
+            None,
+            true,
+            scenario.or(Some(m.scenario_file.clone())),
+            clock.or(Some(m.clock)),
+        ),
+        _ => (port, sim, scenario, clock),
+    };
+    let scenario = scenario
+        .map(|p| interfaces::config::Scenario::from_file(&p).map_err(|e| anyhow::anyhow!("{e}")))
+        .transpose()?;
+    Ok(Resolved {
+        port,
+        sim,
+        scenario,
+        clock: clock.unwrap_or(Clock::Realtime),
+        cmd_timeout: cmd_timeout.or(entry_timeout).unwrap_or(0.2),
+    })
+}
+
+/// `run`: the bridge service until SIGINT / SIGTERM (or --duration).
+fn serve(a: RunArgs) -> anyhow::Result<()> {
+    use robot_bridge::service;
+
+    let robot = a.launch.robot;
+    let id = interfaces::RobotId(robot);
+    let state_dir = a.launch.state_dir.clone();
+    let manifest = a.net.manifest().map_err(anyhow::Error::msg)?;
+    let Resolved {
+        port,
+        sim,
+        scenario,
+        clock,
+        cmd_timeout,
+    } = resolve(a.launch, manifest.as_ref())?;
+    let (v_max, w_max) = match &scenario {
+        Some(s) => (
+            a.v_max.unwrap_or(s.limits.v_max.get()),
+            a.w_max.unwrap_or(s.limits.w_max.get()),
+        ),
+        None => (a.v_max.unwrap_or(0.7), a.w_max.unwrap_or(W_MAX)),
+    };
+    let max_ahead = a
+        .max_ahead
+        .or(manifest.as_ref().map(|m| m.security.max_command_ahead()))
+        .unwrap_or(robot_bridge::bridge::DEFAULT_MAX_AHEAD);
+    if !(v_max > 0.0 && w_max > 0.0 && cmd_timeout > 0.0 && max_ahead > 0.0) {
+        bail!("--v-max, --w-max, --cmd-timeout and --max-ahead must be positive");
+    }
+    let keys = a.net.keys();
+    let state_file = state_dir
+        .or_else(interfaces::cli::default_state_dir)
+        .context("no --state-dir, and neither XDG_STATE_HOME nor HOME is set")?
+        .join(format!("{}-robot-bridge-{robot}.json", keys.namespace()));
+    let stop = node::stop_flag()?;
+    let plant = match &scenario {
+        Some(s) => {
+            let i = s.index_of(id).with_context(|| {
+                format!("--robot {robot}: not a robot of scenario `{}`", s.name)
+            })?;
+            Some(plant::SimRobot::of_scenario(s, i))
+        }
+        None => None,
+    };
+    let cfg = service::ServiceConfig {
+        bridge: robot_bridge::bridge::BridgeConfig {
+            robot: id,
+            v_max,
+            w_max,
+            command_timeout: cmd_timeout,
+            start_armed: a.armed,
+            max_ahead,
+        },
+        keys,
+        authority: a.net.authority().map_err(anyhow::Error::msg)?,
+        state_file,
+        net: a
+            .net
+            .settings_as(interfaces::Component::RobotBridge, robot)
+            .map_err(anyhow::Error::msg)?,
+        duration: (a.duration > 0.0).then(|| Duration::from_secs_f64(a.duration)),
+        faults: scenario.as_ref().map(interfaces::faults::Injector::of),
+    };
+    if clock == Clock::Stepped && scenario.as_ref().is_some_and(|s| !s.faults.is_empty()) {
+        anyhow::bail!("{}", interfaces::faults::STEPPED_REFUSAL);
+    }
+    let events = match (sim, clock) {
+        (true, Clock::Stepped) => {
+            let plant = plant.context("--clock stepped needs --scenario")?;
+            tracing::info!("running (simulated base, stepped clock)");
+            service::run_stepped(cfg, plant, stop)?
+        }
+        (true, Clock::Realtime) => {
+            let base = match plant {
+                Some(p) => service::Base::Sim(p),
+                None => service::sim_base(id, a.disturbance),
+            };
+            tracing::info!("running (simulated base)");
+            service::run(cfg, base, stop)?
+        }
+        (false, _) => {
+            let p = port.context("give --port <device> or --sim")?;
+            tracing::info!("running (serial base)");
+            service::run(
+                cfg,
+                service::Base::Serial(Box::new(SerialHost::new(&p, !a.wheel_heading))),
+                stop,
+            )?
+        }
+    };
+    tracing::info!("stopped after {events} events");
+    Ok(())
 }
 
 fn bench_decoder(frames: usize, chunk: usize) {
@@ -480,4 +484,40 @@ fn drive(port: &str, v: f64, w: f64, duration: f64, wheel_heading: bool) -> anyh
         print_new_odometry(&host);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_launchers_command_line_parses_into_the_same_options() {
+        let sim = BridgeRun {
+            robot: 2,
+            port: None,
+            sim: true,
+            scenario: Some("runs/s.toml".into()),
+            clock: Some(Clock::Stepped),
+            cmd_timeout: Some(0.35),
+            state_dir: Some("runs/state".into()),
+        };
+        let serial = BridgeRun {
+            robot: 4,
+            port: Some("/dev/kobuki".into()),
+            sim: false,
+            scenario: None,
+            clock: None,
+            cmd_timeout: Some(0.2),
+            state_dir: None,
+        };
+        for launch in [sim, serial] {
+            let mut argv = vec!["robot-bridge".to_owned()];
+            argv.extend(launch.argv());
+            let cli = Cli::try_parse_from(&argv).unwrap_or_else(|e| panic!("{argv:?}: {e}"));
+            let Command::Run(got) = cli.command else {
+                panic!("{argv:?} is not `run`");
+            };
+            assert_eq!(got.launch, launch);
+        }
+    }
 }

@@ -1,0 +1,227 @@
+//! The command lines `fleet up` starts its components with, as typed options that the
+//! components' own parsers take (`#[command(flatten)]`): one struct per subcommand it starts,
+//! written back to arguments by `argv`, so the launcher and the binaries share one contract.
+//! Each binary tests that `argv` parses back into the same value.
+
+use crate::clock::Clock;
+use crate::config::Method;
+use std::path::PathBuf;
+
+/// Pushes `--flag value` when there is a value.
+fn opt(a: &mut Vec<String>, flag: &str, v: Option<impl ToString>) {
+    if let Some(v) = v {
+        a.push(flag.to_owned());
+        a.push(v.to_string());
+    }
+}
+
+/// Pushes `--flag` when set.
+fn flag(a: &mut Vec<String>, flag: &str, on: bool) {
+    if on {
+        a.push(flag.to_owned());
+    }
+}
+
+fn path(p: &Option<PathBuf>) -> Option<String> {
+    p.as_ref().map(|p| p.display().to_string())
+}
+
+/// `controller run`: which robot, what it runs, and its deadline.
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct ControllerRun {
+    /// Robot id (as in the scenario's [[robots]]).
+    #[arg(long)]
+    pub robot: u16,
+    /// Scenario file (TOML); default: the manifest's.
+    #[arg(long, required_unless_present = "manifest")]
+    pub scenario: Option<PathBuf>,
+    /// The design.json that `design` wrote for this scenario; default: the manifest's.
+    #[arg(long, required_unless_present = "manifest")]
+    pub design: Option<PathBuf>,
+    /// Method of Table I (ADRFC, CM1..CM6); default ADRFC, or the manifest's.
+    #[arg(long, value_enum, ignore_case = true)]
+    pub method: Option<Method>,
+    /// stepped (simulated time: waits for every neighbour, deterministic) or realtime;
+    /// default realtime, or the manifest's.
+    #[arg(long)]
+    pub clock: Option<Clock>,
+    /// Real time: each step's deadline, as a fraction of Ts after its frame's stamp;
+    /// default 0.8, or the manifest entry's `deadline`.
+    #[arg(long)]
+    pub deadline: Option<f64>,
+}
+
+impl ControllerRun {
+    /// `run` and the options, as the controller parses them.
+    pub fn argv(&self) -> Vec<String> {
+        let mut a = vec![
+            "run".to_owned(),
+            "--robot".to_owned(),
+            self.robot.to_string(),
+        ];
+        opt(&mut a, "--scenario", path(&self.scenario));
+        opt(&mut a, "--design", path(&self.design));
+        opt(&mut a, "--method", self.method.map(|m| m.name()));
+        opt(&mut a, "--clock", self.clock);
+        opt(&mut a, "--deadline", self.deadline);
+        a
+    }
+}
+
+/// `robot-bridge run`: which robot, which base (a serial port or the simulated plant), its
+/// command timeout and where it keeps its e-stop latch.
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct BridgeRun {
+    /// Robot id.
+    #[arg(long)]
+    pub robot: u16,
+    /// Serial device of the Kobuki (e.g. /dev/kobuki, or a sim-kobuki link). With
+    /// --manifest and neither --port nor --sim: the entry's `serial`, or a simulated base
+    /// in the manifest's scenario and clock.
+    #[arg(long, conflicts_with = "sim", required_unless_present_any = ["sim", "manifest"])]
+    pub port: Option<String>,
+    /// Drive the simulated plant directly instead of a serial base.
+    #[arg(long)]
+    pub sim: bool,
+    /// With --sim: the scenario the robot is in. The plant starts at its start pose, turns
+    /// with its disturbance profile f_d(k) (k: the commanded step), and the limits come
+    /// from the scenario.
+    #[arg(long, requires = "sim")]
+    pub scenario: Option<PathBuf>,
+    /// With --sim: stepped (one sample of Ts per command, for `fleet up --clock stepped`)
+    /// or realtime (the default).
+    #[arg(long, requires = "sim")]
+    pub clock: Option<Clock>,
+    /// Stop the base when no valid command arrived for this long (s); default 0.2, or the
+    /// manifest entry's `cmd_timeout`.
+    #[arg(long)]
+    pub cmd_timeout: Option<f64>,
+    /// Where the bridge keeps its e-stop latch and the last order of each issuer
+    /// (`<namespace>-robot-bridge-<id>.json`), written before a stop is confirmed, so that
+    /// a restarted bridge comes back latched. Default $XDG_STATE_HOME/adrfc-stack (or
+    /// ~/.local/state/adrfc-stack); `fleet up` gives simulated bases the run's folder.
+    #[arg(long)]
+    pub state_dir: Option<PathBuf>,
+}
+
+impl BridgeRun {
+    /// `run` and the options, as the bridge parses them.
+    pub fn argv(&self) -> Vec<String> {
+        let mut a = vec![
+            "run".to_owned(),
+            "--robot".to_owned(),
+            self.robot.to_string(),
+        ];
+        opt(&mut a, "--port", self.port.as_ref());
+        flag(&mut a, "--sim", self.sim);
+        opt(&mut a, "--scenario", path(&self.scenario));
+        opt(&mut a, "--clock", self.clock);
+        opt(&mut a, "--cmd-timeout", self.cmd_timeout);
+        opt(&mut a, "--state-dir", path(&self.state_dir));
+        a
+    }
+}
+
+/// `camera-localizer sim`: the simulated camera of a scenario.
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct CameraSim {
+    /// Scenario file (TOML).
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// stepped or realtime.
+    #[arg(long, default_value = "realtime")]
+    pub clock: Clock,
+    /// Frames to publish (default: the scenario's steps); then the camera idles.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Wait for the start signal on `<ns>/fleet/start` (what `fleet up` sends once every
+    /// component is up) before frame 0.
+    #[arg(long)]
+    pub wait_start: bool,
+    /// Render each frame of the true poses through this camera config ([mount], [look],
+    /// the robots' tags) and localise it with the AprilTag pipeline instead of adding the
+    /// scenario's [camera] noise. The camera is calibrated from a rendered frame of the
+    /// bare floor first. Robot ids of the config must be the scenario's.
+    #[arg(long, value_name = "CAMERA_TOML")]
+    pub rendered: Option<PathBuf>,
+}
+
+impl CameraSim {
+    /// `sim` and the options, as the camera parses them.
+    pub fn argv(&self) -> Vec<String> {
+        let mut a = vec![
+            "sim".to_owned(),
+            "--scenario".to_owned(),
+            self.scenario.display().to_string(),
+            "--clock".to_owned(),
+            self.clock.to_string(),
+        ];
+        opt(&mut a, "--steps", self.steps);
+        flag(&mut a, "--wait-start", self.wait_start);
+        opt(&mut a, "--rendered", path(&self.rendered));
+        a
+    }
+}
+
+/// `camera-localizer run` on a V4L2 camera: its config and device (the camera parses the
+/// device among its frame sources).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraDevice {
+    pub config: PathBuf,
+    pub device: PathBuf,
+}
+
+impl CameraDevice {
+    /// `run` and the options, as the camera parses them.
+    pub fn argv(&self) -> Vec<String> {
+        vec![
+            "run".to_owned(),
+            "--config".to_owned(),
+            self.config.display().to_string(),
+            "--device".to_owned(),
+            self.device.display().to_string(),
+        ]
+    }
+}
+
+/// `recorder record`: where the run is written and what it ran.
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct RecorderRecord {
+    /// Output file (with --split-*: <stem>-000.mcap, <stem>-001.mcap, ...).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write a Rerun recording here.
+    #[arg(long)]
+    pub rrd: Option<PathBuf>,
+    /// Also start a Rerun viewer (the `rerun` program on PATH) and stream to it.
+    #[arg(long)]
+    pub rerun_spawn: bool,
+    /// Scenario (TOML) of the run: stored in the metadata; gives Rerun the formation edges,
+    /// the input limits and f_d.
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// design.json of `design`, stored in the metadata.
+    #[arg(long)]
+    pub design: Option<PathBuf>,
+    /// The method of Table I the controllers run, stored in the metadata (so that
+    /// `fleet resim` and `fleet report` need not be told).
+    #[arg(long, value_enum, ignore_case = true)]
+    pub method: Option<Method>,
+}
+
+impl RecorderRecord {
+    /// `record` and the options, as the recorder parses them.
+    pub fn argv(&self) -> Vec<String> {
+        let mut a = vec![
+            "record".to_owned(),
+            "--out".to_owned(),
+            self.out.display().to_string(),
+        ];
+        opt(&mut a, "--rrd", path(&self.rrd));
+        flag(&mut a, "--rerun-spawn", self.rerun_spawn);
+        opt(&mut a, "--scenario", path(&self.scenario));
+        opt(&mut a, "--design", path(&self.design));
+        opt(&mut a, "--method", self.method.map(|m| m.name()));
+        a
+    }
+}

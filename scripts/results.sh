@@ -1,20 +1,105 @@
 #!/usr/bin/env bash
-# Regenerates the tables the book's pages include (docs/src/results/tables/): runs the scripts
-# that measure them and copies each table they write. `scripts/results.sh` runs the fast ones
-# (paper tables, every method at scale: a few minutes on two cores); `--all` adds the Monte
-# Carlo, the fallback trap and the safety studies (about an hour). Needs the release build
-# (`cargo build --release --workspace`).
+# Regenerates the tables the book's pages include (docs/src/results/tables/): runs the studies
+# and copies each table they write, so that no figure of the results pages is pasted.
+#
+#   scripts/results.sh           # the fast ones: Table II, every method at scale, faults,
+#                                # sensitivity (a few minutes on two cores)
+#   scripts/results.sh --all     # and the Monte Carlo, the fallback trap, the safety filter,
+#                                # speed and decoders (about an hour and a half)
+#   scripts/results.sh --only monte-carlo   # one study: paper, scale, faults, sensitivity,
+#                                # monte-carlo, trap, safety, speed, decoders
+#
+# Needs the release build (`cargo build --release --workspace`); FLEET names another binary.
+# Each table file starts with a line naming the command, the machine's cores and the date.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+export FLEET=${FLEET:-${CARGO_TARGET_DIR:-target}/release/fleet}
 T=docs/src/results/tables
 mkdir -p "$T"
-scripts/paper-tables.sh >/dev/null
-cp out/paper-tables/tables.md "$T/paper-tables.md"
-scripts/scale-methods.sh >/dev/null
-cp out/scale-methods/table.md "$T/scale-methods.md"
-if [ "${1:-}" = "--all" ]; then
-  scripts/monte-carlo.sh
-  scripts/trap.sh
-  scripts/safety.sh
+ALL=false
+ONLY=
+case "${1:-}" in
+  --all) ALL=true ;;
+  --only) ONLY=${2:?--only needs a study}; ALL=true ;;
+  "") ;;
+  *) echo "usage: scripts/results.sh [--all | --only STUDY]" >&2; exit 2 ;;
+esac
+
+want() { [ -z "$ONLY" ] || [ "$ONLY" = "$1" ]; }
+
+# `stamp CMD`: the first line of a table file, what produced it, where and when.
+stamp() {
+  echo "*Written by \`scripts/results.sh\` from \`$1\`, on $(nproc) cores ($(uname -m)), $(date -u +%F).*"
+  echo
+}
+
+# `table NAME CMD SOURCE...`: the sources, one after the other, as $T/NAME.md.
+table() {
+  local name=$1 cmd=$2
+  shift 2
+  { stamp "$cmd"; for f in "$@"; do cat "$f"; echo; done; } > "$T/$name.md"
+  echo "wrote $T/$name.md" >&2
+}
+
+if want paper; then
+  scripts/paper-tables.sh >/dev/null
+  table paper-tables "scripts/paper-tables.sh" out/paper-tables/tables.md
+fi
+if want scale; then
+  scripts/scale-methods.sh >/dev/null
+  table scale-methods "scripts/scale-methods.sh" out/scale-methods/table.md
+fi
+if want faults; then
+  "$FLEET" sweep-faults scenarios/paper.toml --out out/sweep-faults >/dev/null
+  table faults "fleet sweep-faults scenarios/paper.toml --out out/sweep-faults" \
+    out/sweep-faults/table.md
+fi
+if want sensitivity; then
+  set -- --set design.corrections.terminal_set_f_hat_margin=0,0.1,0.2,0.3 \
+    --set online.eso_bandwidth=2,5,10
+  "$FLEET" sweep scenarios/paper.toml "$@" --out out/sensitivity --quiet >/dev/null
+  table sensitivity "fleet sweep scenarios/paper.toml $* --out out/sensitivity" \
+    out/sensitivity/sensitivity.md
+  set --
+fi
+$ALL || { echo "the fast tables are in $T (--all for the rest)" >&2; exit 0; }
+
+if want monte-carlo; then
+  scripts/monte-carlo.sh >/dev/null
+  for d in monte-carlo-1000 monte-carlo-1000-vary monte-carlo monte-carlo-vary; do
+    table "$d" "scripts/monte-carlo.sh (out/$d)" "out/$d/monte_carlo.md"
+  done
+fi
+if want trap; then
+  scripts/trap.sh >/dev/null
+  table trap-variants "scripts/trap.sh" out/trap/variants.md
+  table trap-anatomy "scripts/trap.sh (fleet anatomy, draw 5 of seed 1)" \
+    out/trap/anatomy/summary.md out/trap/anatomy-mu0/summary.md \
+    out/trap/anatomy-margin0/summary.md
+fi
+if want safety; then
+  scripts/safety.sh >/dev/null
+  for v in on off; do
+    { echo "With the filter $v:"; echo; echo '```text'; cat "out/safety/swap-$v.txt"; echo '```'; } \
+      > "out/safety/swap-$v.md"
+  done
+  table safety-swap "scripts/safety.sh (fleet experiment scenarios/swap.toml, filter on and off)" \
+    out/safety/swap-on.md out/safety/swap-off.md
+  table safety-monte-carlo "scripts/safety.sh (Monte Carlo, filter on and off)" \
+    out/safety/mc-paper-on/monte_carlo.md out/safety/mc-paper-off/monte_carlo.md \
+    out/safety/mc-dense-on/monte_carlo.md out/safety/mc-dense-off/monte_carlo.md
+fi
+if want speed; then
+  mkdir -p out/speed
+  "$FLEET" bench scenarios/paper.toml --out out/speed/bench.json > out/speed/bench.txt
+  { echo '```text'; cat out/speed/bench.txt; echo '```'; } > out/speed/bench.md
+  table speed "fleet bench scenarios/paper.toml" out/speed/bench.md
+fi
+if want decoders; then
+  INPUTS=${INPUTS:-1000000}
+  mkdir -p out/decoders
+  "$FLEET" fuzz-bench --inputs "$INPUTS" --out out/decoders/rows.json > out/decoders/table.txt
+  { echo '```text'; cat out/decoders/table.txt; echo '```'; } > out/decoders/table.md
+  table decoders "fleet fuzz-bench --inputs $INPUTS" out/decoders/table.md
 fi
 echo "wrote the tables in $T" >&2

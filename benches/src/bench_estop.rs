@@ -17,7 +17,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command as Process, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::channel;
+use std::sync::mpsc::{channel, Receiver};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -95,30 +95,19 @@ fn largest(v: &[f64]) -> Option<f64> {
     v.iter().copied().reduce(f64::max)
 }
 
-/// Runs the benchmark: `robots` bases, `reps` e-stops. Progress on stderr.
-pub fn run(
-    robots: u16,
-    reps: usize,
+/// A simulated firmware and a real bridge for each of `ids`, in `dir`.
+fn start_bases(
+    bridge: &Path,
+    ids: &[u16],
     dir: &Path,
     net: &interfaces::cli::NetArgs,
-) -> Result<EstopReport, BenchError> {
-    let bridge = launcher::bin_dir().join("robot-bridge");
-    if !bridge.exists() {
-        return Err(BenchError::Setup(format!(
-            "{} not found; build the workspace first",
-            bridge.display()
-        )));
-    }
-    std::fs::create_dir_all(dir)
-        .map_err(|e| BenchError::Setup(format!("{}: {e}", dir.display())))?;
-    let _ = std::fs::remove_dir_all(dir.join("state"));
+) -> Result<Procs, BenchError> {
     let mut procs = Procs(Vec::new());
-    let ids: Vec<u16> = (1..=robots).collect();
-    for &id in &ids {
+    for &id in ids {
         let link: PathBuf = dir.join(format!("kobuki-{id}"));
         let _ = std::fs::remove_file(&link);
         procs.0.push(spawn(
-            &bridge,
+            bridge,
             &[
                 "sim-kobuki".into(),
                 "--link".into(),
@@ -136,26 +125,221 @@ pub fn run(
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        let mut args: Vec<String> = vec![
-            "run".into(),
-            "--port".into(),
-            link.display().to_string(),
-            "--robot".into(),
-            id.to_string(),
+        let mut args = interfaces::launch::BridgeRun {
+            robot: id,
+            port: Some(link.display().to_string()),
+            sim: false,
+            scenario: None,
+            clock: None,
             // The commands come from this process at 20 Hz; 0.5 s keeps a late one valid.
-            "--cmd-timeout".into(),
-            "0.5".into(),
+            cmd_timeout: Some(0.5),
             // Each benchmark's simulated firmwares are new bases: no latch of an earlier run.
-            "--state-dir".into(),
-            dir.join("state").display().to_string(),
-        ];
+            state_dir: Some(dir.join("state")),
+        }
+        .argv();
         args.extend(net.to_args());
         procs.0.push(spawn(
-            &bridge,
+            bridge,
             &args,
             &dir.join(format!("robot-bridge-{id}.log")),
         )?);
     }
+    Ok(procs)
+}
+
+/// The controllers' stand-in: forward at 0.2 m/s, every 50 ms, each valid for 0.5 s, until
+/// `stop`.
+fn command_publisher(
+    session: &zenoh::Session,
+    keys: &Keys,
+    ids: &[u16],
+    stop: &Arc<AtomicBool>,
+) -> std::thread::JoinHandle<()> {
+    let (session, keys, ids, stop) = (
+        session.clone(),
+        keys.clone(),
+        ids.to_vec(),
+        Arc::clone(stop),
+    );
+    std::thread::spawn(move || {
+        let mut step = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            for &id in &ids {
+                let now = orders::now();
+                let c = Command {
+                    header: Header {
+                        stamp: now,
+                        seq: step + 1,
+                        sender: Sender {
+                            system: id,
+                            component: Component::Controller,
+                        },
+                    },
+                    robot: RobotId(id),
+                    step,
+                    v: 0.2,
+                    w: 0.0,
+                    valid_until: interfaces::Stamp(now.0 + 500_000_000),
+                    session: 1,
+                };
+                if let Ok(b) = codec::encode(&c) {
+                    let _ = session.put(keys.robot(RobotId(id), Stream::Cmd), b).wait();
+                }
+            }
+            step += 1;
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    })
+}
+
+/// The bench's open session, its bases and their odometry (stamped on arrival).
+struct Rig<'a> {
+    session: zenoh::Session,
+    keys: Keys,
+    ids: Vec<u16>,
+    net: &'a interfaces::cli::NetArgs,
+    rx: Receiver<(Instant, Odom)>,
+}
+
+/// What one repetition measured.
+struct Rep {
+    /// Seconds from the order (or the process's start) to the last base at zero speed.
+    worst: f64,
+    /// Open session: the bridges' confirmation (s after the first publication).
+    confirm: Option<f64>,
+}
+
+impl Rig<'_> {
+    fn order(&self, o: Order, wait: Duration) -> Result<orders::OrderOutcome, BenchError> {
+        Ok(orders::send(
+            &self.session,
+            &self.keys,
+            LOCAL,
+            o,
+            &self.ids,
+            wait,
+        )?)
+    }
+
+    /// Arms every base and waits until each moves.
+    fn arm_until_moving(&self) -> Result<(), BenchError> {
+        let armed = self.order(Order::Arm(None), Duration::from_secs(10))?;
+        if !armed.missing.is_empty() {
+            return Err(BenchError::Setup(format!(
+                "bases {:?} did not arm",
+                armed.missing
+            )));
+        }
+        let mut is_moving: BTreeMap<u16, bool> = BTreeMap::new();
+        let end = Instant::now() + Duration::from_secs(10);
+        while is_moving.values().filter(|m| **m).count() < self.ids.len() {
+            if Instant::now() > end {
+                return Err(BenchError::Setup(format!(
+                    "bases not moving after arming: {is_moving:?}"
+                )));
+            }
+            if let Ok((_, o)) = self.rx.recv_timeout(Duration::from_millis(100)) {
+                is_moving.insert(o.robot.0, o.v.abs() > 0.05);
+            }
+        }
+        while self.rx.try_recv().is_ok() {}
+        Ok(())
+    }
+
+    /// One e-stop: by running `fleet estop` as an operator does (`cli`, timed from the spawn
+    /// of the process, session set-up included) or from the open session (timed from the
+    /// first publication: `send` publishes at once, its repeats follow).
+    fn estop(&self, cli: bool) -> Result<(Instant, Option<f64>), BenchError> {
+        let t0 = Instant::now();
+        if !cli {
+            let out = self.order(Order::Estop, Duration::from_secs(5))?;
+            if out.first_put.is_none() {
+                return Err(BenchError::Setup("the e-stop was never published".into()));
+            }
+            return Ok((t0, Some(out.seconds)));
+        }
+        let mut args = vec!["estop".to_owned()];
+        args.extend(self.net.to_args());
+        let o = Process::new(launcher::bin_dir().join("fleet"))
+            .args(&args)
+            .output()
+            .map_err(|e| BenchError::Setup(format!("fleet estop: {e}")))?;
+        if !o.status.success() {
+            return Err(BenchError::Setup(format!(
+                "fleet estop failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            )));
+        }
+        Ok((t0, None))
+    }
+
+    /// Seconds from `t0` until the last base's odometry shows zero speed (odometry that
+    /// arrived meanwhile is in the channel, stamped on arrival).
+    fn until_still(&self, t0: Instant) -> Result<f64, BenchError> {
+        let still = |o: &Odom| o.v.abs() < 1e-3 && o.w.abs() < 1e-3;
+        let mut stopped_at: BTreeMap<u16, f64> = BTreeMap::new();
+        let end = Instant::now() + Duration::from_secs(5);
+        while stopped_at.len() < self.ids.len() && Instant::now() < end {
+            if let Ok((at, o)) = self.rx.recv_timeout(Duration::from_millis(100)) {
+                if at >= t0 && still(&o) {
+                    stopped_at
+                        .entry(o.robot.0)
+                        .or_insert(at.duration_since(t0).as_secs_f64());
+                }
+            }
+        }
+        if stopped_at.len() < self.ids.len() {
+            return Err(BenchError::Setup(format!(
+                "only bases {:?} stopped",
+                stopped_at.keys()
+            )));
+        }
+        Ok(stopped_at.values().copied().fold(0.0, f64::max))
+    }
+
+    /// Repetition `rep` of `reps`: arm, wait until every base moves, e-stop (odd ones by
+    /// `fleet estop`), time until every base is still, release.
+    fn repetition(&self, rep: usize, reps: usize) -> Result<Rep, BenchError> {
+        self.arm_until_moving()?;
+        let (t0, confirm) = self.estop(rep % 2 == 1)?;
+        let worst = self.until_still(t0)?;
+        match confirm {
+            Some(c) => tracing::info!(
+                "e-stop {}/{reps} (open session): every base at zero speed {:.1} ms after the order (bridges confirmed {:.1} ms after its first publication)",
+                rep + 1,
+                worst * 1e3,
+                c * 1e3
+            ),
+            None => tracing::info!(
+                "e-stop {}/{reps} (`fleet estop`): every base at zero speed {:.1} ms after the process started",
+                rep + 1,
+                worst * 1e3
+            ),
+        }
+        self.order(Order::Release, Duration::from_secs(5))?;
+        Ok(Rep { worst, confirm })
+    }
+}
+
+/// Runs the benchmark: `robots` bases, `reps` e-stops. Progress on stderr.
+pub fn run(
+    robots: u16,
+    reps: usize,
+    dir: &Path,
+    net: &interfaces::cli::NetArgs,
+) -> Result<EstopReport, BenchError> {
+    let bridge = launcher::bin_dir().join("robot-bridge");
+    if !bridge.exists() {
+        return Err(BenchError::Setup(format!(
+            "{} not found; build the workspace first",
+            bridge.display()
+        )));
+    }
+    std::fs::create_dir_all(dir)
+        .map_err(|e| BenchError::Setup(format!("{}: {e}", dir.display())))?;
+    let _ = std::fs::remove_dir_all(dir.join("state"));
+    let ids: Vec<u16> = (1..=robots).collect();
+    let procs = start_bases(&bridge, &ids, dir, net)?;
     let session = orders::open(&net.settings())?;
     let keys: Keys = net.keys();
     let (tx, rx) = channel::<(Instant, Odom)>();
@@ -168,168 +352,32 @@ pub fn run(
         })
         .wait()
         .map_err(|e| BenchError::Setup(e.to_string()))?;
-    // The controllers' stand-in: forward at 0.2 m/s, every 50 ms, each valid for 0.5 s.
     let stop = Arc::new(AtomicBool::new(false));
-    let publisher = {
-        let (session, keys, ids, stop) = (
-            session.clone(),
-            keys.clone(),
-            ids.clone(),
-            Arc::clone(&stop),
-        );
-        std::thread::spawn(move || {
-            let mut step = 0u64;
-            while !stop.load(Ordering::Relaxed) {
-                for &id in &ids {
-                    let now = orders::now();
-                    let c = Command {
-                        header: Header {
-                            stamp: now,
-                            seq: step + 1,
-                            sender: Sender {
-                                system: id,
-                                component: Component::Controller,
-                            },
-                        },
-                        robot: RobotId(id),
-                        step,
-                        v: 0.2,
-                        w: 0.0,
-                        valid_until: interfaces::Stamp(now.0 + 500_000_000),
-                        session: 1,
-                    };
-                    if let Ok(b) = codec::encode(&c) {
-                        let _ = session.put(keys.robot(RobotId(id), Stream::Cmd), b).wait();
-                    }
-                }
-                step += 1;
-                std::thread::sleep(Duration::from_millis(50));
-            }
-        })
+    let publisher = command_publisher(&session, &keys, &ids, &stop);
+    let rig = Rig {
+        session,
+        keys,
+        ids,
+        net,
+        rx,
     };
-    let moving = |o: &Odom| o.v.abs() > 0.05;
-    let still = |o: &Odom| o.v.abs() < 1e-3 && o.w.abs() < 1e-3;
     let mut all_stopped = Vec::new();
     let mut confirmed = Vec::new();
     let mut cli_stopped = Vec::new();
-    let result = (|| {
-        for rep in 0..reps {
-            let armed = orders::send(
-                &session,
-                &keys,
-                LOCAL,
-                Order::Arm(None),
-                &ids,
-                Duration::from_secs(10),
-            )?;
-            if !armed.missing.is_empty() {
-                return Err(BenchError::Setup(format!(
-                    "bases {:?} did not arm",
-                    armed.missing
-                )));
-            }
-            // Every base moving.
-            let mut is_moving: BTreeMap<u16, bool> = BTreeMap::new();
-            let end = Instant::now() + Duration::from_secs(10);
-            while is_moving.values().filter(|m| **m).count() < ids.len() {
-                if Instant::now() > end {
-                    return Err(BenchError::Setup(format!(
-                        "bases not moving after arming: {is_moving:?}"
-                    )));
-                }
-                if let Ok((_, o)) = rx.recv_timeout(Duration::from_millis(100)) {
-                    is_moving.insert(o.robot.0, moving(&o));
-                }
-            }
-            while rx.try_recv().is_ok() {}
-            // Odd repetitions: `fleet estop` as an operator runs it (timed from the spawn of the
-            // process, session set-up included); even ones: an open session (timed from the
-            // first publication).
-            let cli = rep % 2 == 1;
-            let (t0, confirm) = if cli {
-                let t0 = Instant::now();
-                let mut args = vec!["estop".to_owned()];
-                args.extend(net.to_args());
-                let o = Process::new(launcher::bin_dir().join("fleet"))
-                    .args(&args)
-                    .output()
-                    .map_err(|e| BenchError::Setup(format!("fleet estop: {e}")))?;
-                if !o.status.success() {
-                    return Err(BenchError::Setup(format!(
-                        "fleet estop failed: {}",
-                        String::from_utf8_lossy(&o.stderr)
-                    )));
-                }
-                (t0, None)
-            } else {
-                // From the call: `send` publishes at once (its repeats follow).
-                let t0 = Instant::now();
-                let out = orders::send(
-                    &session,
-                    &keys,
-                    LOCAL,
-                    Order::Estop,
-                    &ids,
-                    Duration::from_secs(5),
-                )?;
-                if out.first_put.is_none() {
-                    return Err(BenchError::Setup("the e-stop was never published".into()));
-                }
-                (t0, Some(out.seconds))
-            };
-            // Odometry that arrived meanwhile is in the channel, stamped on arrival.
-            let mut stopped_at: BTreeMap<u16, f64> = BTreeMap::new();
-            let end = Instant::now() + Duration::from_secs(5);
-            while stopped_at.len() < ids.len() && Instant::now() < end {
-                if let Ok((at, o)) = rx.recv_timeout(Duration::from_millis(100)) {
-                    if at >= t0 && still(&o) {
-                        stopped_at
-                            .entry(o.robot.0)
-                            .or_insert(at.duration_since(t0).as_secs_f64());
-                    }
-                }
-            }
-            if stopped_at.len() < ids.len() {
-                return Err(BenchError::Setup(format!(
-                    "only bases {:?} stopped",
-                    stopped_at.keys()
-                )));
-            }
-            let worst = stopped_at.values().copied().fold(0.0, f64::max);
-            match confirm {
-                Some(c) => tracing::info!(
-                    "e-stop {}/{reps} (open session): every base at zero speed {:.1} ms after the order (bridges confirmed {:.1} ms after its first publication)",
-                    rep + 1,
-                    worst * 1e3,
-                    c * 1e3
-                ),
-                None => tracing::info!(
-                    "e-stop {}/{reps} (`fleet estop`): every base at zero speed {:.1} ms after the process started",
-                    rep + 1,
-                    worst * 1e3
-                ),
-            }
-            if cli {
-                cli_stopped.push(worst);
-            } else {
-                confirmed.push(confirm);
-                all_stopped.push(worst);
-            }
-            orders::send(
-                &session,
-                &keys,
-                LOCAL,
-                Order::Release,
-                &ids,
-                Duration::from_secs(5),
-            )?;
+    let result = (0..reps).try_for_each(|rep| {
+        let r = rig.repetition(rep, reps)?;
+        if rep % 2 == 1 {
+            cli_stopped.push(r.worst);
+        } else {
+            confirmed.push(r.confirm);
+            all_stopped.push(r.worst);
         }
-        Ok(())
-    })();
+        Ok::<_, BenchError>(())
+    });
     stop.store(true, Ordering::Relaxed);
     let _ = publisher.join();
     drop(odom);
-    let _ = session.close().wait();
+    let _ = rig.session.close().wait();
     drop(procs);
     result?;
     Ok(EstopReport {

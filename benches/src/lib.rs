@@ -7,3 +7,4 @@ pub mod bench_live;
 pub mod bench_robust;
 pub mod bench_scale;
 pub mod fuzz_bench;
+pub mod live_runs;

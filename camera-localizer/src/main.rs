@@ -385,7 +385,7 @@ fn sim(
     steps: u64,
     wait_start: bool,
     net: &NetArgs,
-    mut eye: Eye,
+    eye: Eye,
 ) -> anyhow::Result<()> {
     let (stop, session) = open_session(net)?;
     let keys = net.keys();
@@ -407,57 +407,167 @@ fn sim(
             Some(Input::Alive(k.to_owned(), up))
         })?,
     ];
-    let wanted = net.wait_for_keys().map_err(anyhow::Error::msg)?;
-    let mut present: std::collections::BTreeSet<String> = Default::default();
     let token = node::token(&session, &keys.liveliness(0, Component::CameraLocalizer))?;
-    let ids: Vec<RobotId> = s.robots.iter().map(|r| r.id).collect();
-    let ts = s.sampling_period.get();
-    let faults = SimCamera::new(s);
-    let mut images = ImageClock::new(match &eye {
-        Eye::Sim(_) => 0.0,
-        Eye::Rendered(r) => r.config().config.publish.image_period,
-    });
-    let image_key = match &eye {
-        Eye::Sim(_) => String::new(),
-        Eye::Rendered(r) => keys.camera_image(r.config().config.publish.camera),
-    };
-    // The stepped camera has no latency: a frame is a step.
-    let latency = match clock {
-        Clock::Stepped => Duration::ZERO,
-        Clock::Realtime => Duration::from_secs_f64(eye.latency()),
-    };
-    let mut sched: Schedule<Out> =
-        Schedule::new(clock, ts, steps, ids.clone(), latency, !wait_start);
-    let mut guard = camera_localizer::guard::Guard::new(
-        keys.clone(),
-        net.authority().map_err(anyhow::Error::msg)?,
+    let mut cam = SimCam::new(s, clock, steps, wait_start, net, eye, &session, &keys)?;
+    tracing::info!(
+        "simulated camera for {} robots, {clock} clock, {steps} frames{}",
+        s.robots.len(),
+        if wait_start {
+            ", waiting for the start signal"
+        } else {
+            ""
+        }
     );
-    let mut out = SimOut::new(&session, &keys, s.safety.filter, image_key);
-    let mut tel = Telemetry::new(
-        interfaces::Sender {
-            system: 0,
-            component: Component::CameraLocalizer,
-        },
-        0.0,
-    );
-    let up = Instant::now();
-    let (mut detections, mut dropouts) = (0u64, 0u64);
-    let mut recent: VecDeque<Instant> = VecDeque::new();
-    let mut telemetry = |state: (ComponentState, String),
-                         frames: u64,
-                         detections: u64,
-                         dropouts: u64,
-                         recent: &mut VecDeque<Instant>,
-                         guard: &camera_localizer::guard::Guard| {
-        while recent
+    while !stop.load(Ordering::Relaxed) {
+        cam.telemetry(cam.state());
+        if !cam.wait(&rx) {
+            break;
+        }
+        for m in cam.sched.due(Instant::now()) {
+            cam.out.send(m);
+        }
+        // Frame 0 waits for every component it publishes to (--wait-for).
+        let listening = cam.wanted.iter().all(|w| cam.present.contains(w));
+        let k = cam.sched.frame();
+        match cam.sched.next(Instant::now(), listening) {
+            Next::Idle => {}
+            Next::Waiting { missing, tell } => {
+                if tell {
+                    let m: Vec<String> = missing.iter().map(|id| id.to_string()).collect();
+                    tracing::info!(
+                        "frame {k} waits for the true pose of robot(s) {} (no command of step {} reached their base: its controller or base is late)",
+                        m.join(", "),
+                        k.saturating_sub(1)
+                    );
+                }
+            }
+            Next::Take { k, truths } => cam.take(k, &truths)?,
+        }
+    }
+    let k = cam.sched.frame();
+    cam.telemetry((ComponentState::Poweroff, "stopping".into()));
+    let _ = token.undeclare().wait();
+    let _ = session.close().wait();
+    tracing::info!("stopped after {k} frames");
+    Ok(())
+}
+
+/// The simulated camera service between its wake-ups: the frame schedule, what it sees and
+/// publishes, and its telemetry.
+struct SimCam<'a> {
+    session: &'a zenoh::Session,
+    keys: &'a interfaces::keys::Keys,
+    clock: Clock,
+    ts: f64,
+    steps: u64,
+    robots: usize,
+    sched: Schedule<Out>,
+    guard: camera_localizer::guard::Guard,
+    /// The liveliness tokens present, and those frame 0 waits for (--wait-for).
+    present: std::collections::BTreeSet<String>,
+    wanted: Vec<String>,
+    eye: Eye,
+    images: ImageClock,
+    /// The scenario's camera faults (events).
+    faults: SimCamera,
+    out: SimOut<'a>,
+    tel: Telemetry,
+    up: Instant,
+    detections: u64,
+    dropouts: u64,
+    /// The frames of the last second, for the frame rate.
+    recent: VecDeque<Instant>,
+}
+
+impl<'a> SimCam<'a> {
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        s: &Scenario,
+        clock: Clock,
+        steps: u64,
+        wait_start: bool,
+        net: &NetArgs,
+        eye: Eye,
+        session: &'a zenoh::Session,
+        keys: &'a interfaces::keys::Keys,
+    ) -> anyhow::Result<SimCam<'a>> {
+        let ids: Vec<RobotId> = s.robots.iter().map(|r| r.id).collect();
+        let ts = s.sampling_period.get();
+        let (image_period, image_key) = match &eye {
+            Eye::Sim(_) => (0.0, String::new()),
+            Eye::Rendered(r) => (
+                r.config().config.publish.image_period,
+                keys.camera_image(r.config().config.publish.camera),
+            ),
+        };
+        // The stepped camera has no latency: a frame is a step.
+        let latency = match clock {
+            Clock::Stepped => Duration::ZERO,
+            Clock::Realtime => Duration::from_secs_f64(eye.latency()),
+        };
+        Ok(SimCam {
+            session,
+            keys,
+            clock,
+            ts,
+            steps,
+            robots: ids.len(),
+            sched: Schedule::new(clock, ts, steps, ids, latency, !wait_start),
+            guard: camera_localizer::guard::Guard::new(
+                keys.clone(),
+                net.authority().map_err(anyhow::Error::msg)?,
+            ),
+            present: Default::default(),
+            wanted: net.wait_for_keys().map_err(anyhow::Error::msg)?,
+            eye,
+            images: ImageClock::new(image_period),
+            faults: SimCamera::new(s),
+            out: SimOut::new(session, keys, s.safety.filter, image_key),
+            tel: Telemetry::new(
+                interfaces::Sender {
+                    system: 0,
+                    component: Component::CameraLocalizer,
+                },
+                0.0,
+            ),
+            up: Instant::now(),
+            detections: 0,
+            dropouts: 0,
+            recent: VecDeque::new(),
+        })
+    }
+
+    /// The state the heartbeat says.
+    fn state(&self) -> (ComponentState, String) {
+        if !self.sched.started() {
+            (
+                ComponentState::Standby,
+                "waiting for the start signal".to_owned(),
+            )
+        } else if self.sched.done() {
+            (
+                ComponentState::Standby,
+                format!("all {} frames published", self.steps),
+            )
+        } else {
+            (ComponentState::Active, "publishing frames".to_owned())
+        }
+    }
+
+    /// Heartbeat and status when due.
+    fn telemetry(&mut self, state: (ComponentState, String)) {
+        while self
+            .recent
             .front()
             .is_some_and(|t| t.elapsed() > Duration::from_secs(1))
         {
-            recent.pop_front();
+            self.recent.pop_front();
         }
-        let rate = recent.len() as f64;
-        let update = tel.update(
-            up.elapsed().as_secs_f64(),
+        let (frames, rate) = (self.sched.frame(), self.recent.len() as f64);
+        let (detections, dropouts) = (self.detections, self.dropouts);
+        let guard = &self.guard;
+        let update = self.tel.update(
+            self.up.elapsed().as_secs_f64(),
             system_stamp(),
             state.0,
             state.1,
@@ -472,142 +582,93 @@ fn sim(
                 ])
             },
         );
-        node::publish_telemetry(&session, &keys, &tel, update);
-    };
-    let absorb = |i: Input,
-                  sched: &mut Schedule<Out>,
-                  present: &mut std::collections::BTreeSet<String>,
-                  guard: &mut camera_localizer::guard::Guard| match i {
-        Input::Start(key, b) => match guard.start(&key, &b) {
-            camera_localizer::guard::StartVerdict::Start => sched.start(),
-            camera_localizer::guard::StartVerdict::Repeat => {}
-            camera_localizer::guard::StartVerdict::Refused(why) => {
-                tracing::info!("{why}")
+        node::publish_telemetry(self.session, self.keys, &self.tel, update);
+    }
+
+    fn absorb(&mut self, i: Input) {
+        use camera_localizer::guard::StartVerdict;
+        match i {
+            Input::Start(key, b) => match self.guard.start(&key, &b) {
+                StartVerdict::Start => self.sched.start(),
+                StartVerdict::Repeat => {}
+                StartVerdict::Refused(why) => tracing::info!("{why}"),
+            },
+            Input::Alive(key, up) => {
+                if up {
+                    self.present.insert(key);
+                } else {
+                    self.present.remove(&key);
+                }
             }
-        },
-        Input::Alive(key, up) => {
-            if up {
-                present.insert(key);
-            } else {
-                present.remove(&key);
+            Input::Truth(key, b) => {
+                // Filed under the robot its key names, and only if the body agrees.
+                if let Some(t) = self.guard.truth(&key, &b) {
+                    self.sched.truth(t.robot, t.frame, [t.x, t.y, t.theta]);
+                }
             }
         }
-        Input::Truth(key, b) => {
-            // Filed under the robot its key names, and only if the body agrees.
-            if let Some(t) = guard.truth(&key, &b) {
-                sched.truth(t.robot, t.frame, [t.x, t.y, t.theta]);
-            }
-        }
-    };
-    tracing::info!(
-        "simulated camera for {} robots, {clock} clock, {steps} frames{}",
-        ids.len(),
-        if wait_start {
-            ", waiting for the start signal"
-        } else {
-            ""
-        }
-    );
-    while !stop.load(Ordering::Relaxed) {
-        let state = if !sched.started() {
-            (
-                ComponentState::Standby,
-                "waiting for the start signal".to_owned(),
-            )
-        } else if sched.done() {
-            (
-                ComponentState::Standby,
-                format!("all {steps} frames published"),
-            )
-        } else {
-            (ComponentState::Active, "publishing frames".to_owned())
-        };
-        let k = sched.frame();
-        telemetry(state, k, detections, dropouts, &mut recent, &guard);
-        // Wait for the start signal, the next frame's truths (stepped), or the next frame time
-        // or delayed pose (real time).
+    }
+
+    /// Waits for the start signal, the next frame's truths (stepped), or the next frame time
+    /// or delayed pose (real time), and takes every input that came (false: the inputs are
+    /// gone).
+    fn wait(&mut self, rx: &std::sync::mpsc::Receiver<Input>) -> bool {
         let now = Instant::now();
-        let wake = sched.wake(now);
+        let wake = self.sched.wake(now);
         if wake > now {
             match rx.recv_timeout(wake - now) {
-                Ok(i) => absorb(i, &mut sched, &mut present, &mut guard),
+                Ok(i) => self.absorb(i),
                 Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => break,
+                Err(RecvTimeoutError::Disconnected) => return false,
             }
         }
         while let Ok(i) = rx.try_recv() {
-            absorb(i, &mut sched, &mut present, &mut guard);
+            self.absorb(i);
         }
-        for m in sched.due(Instant::now()) {
-            out.send(m);
-        }
-        // Frame 0 waits for every component it publishes to (--wait-for).
-        let listening = wanted.iter().all(|w| present.contains(w));
-        let (k, truths) = match sched.next(Instant::now(), listening) {
-            Next::Idle => continue,
-            Next::Waiting { missing, tell } => {
-                if tell {
-                    let m: Vec<String> = missing.iter().map(|id| id.to_string()).collect();
-                    tracing::info!(
-                        "frame {k} waits for the true pose of robot(s) {} (no command of step {} reached their base: its controller or base is late)",
-                        m.join(", "),
-                        k.saturating_sub(1)
-                    );
-                }
-                continue;
-            }
-            Next::Take { k, truths } => (k, truths),
-        };
-        let stamp = match clock {
-            Clock::Stepped => Stamp::of_step(k, ts),
+        true
+    }
+
+    /// Frame k of the true poses: seen by the eye, each pose (and the frame of every pose,
+    /// for the safety filters) published after the latency, the camera's extras.
+    fn take(&mut self, k: u64, truths: &[(RobotId, Option<[f64; 3]>)]) -> anyhow::Result<()> {
+        let stamp = match self.clock {
+            Clock::Stepped => Stamp::of_step(k, self.ts),
             Clock::Realtime => system_stamp(),
         };
-        out.fault_events(&faults, k, stamp);
-        let seen = eye.frame(k, stamp, &truths, &mut images)?;
+        self.out.fault_events(&self.faults, k, stamp);
+        let seen = self.eye.frame(k, stamp, truths, &mut self.images)?;
         let now = Instant::now();
         for p in &seen.poses {
-            detections += 1;
-            if let Some(m) = sched.publish(now, Out::Pose(p.clone())) {
-                out.send(m);
+            self.detections += 1;
+            if let Some(m) = self.sched.publish(now, Out::Pose(p.clone())) {
+                self.out.send(m);
             }
         }
-        if out.filtering {
+        if self.out.filtering {
             let f = PoseFrame::of(camera_header(k, stamp), k, &seen.poses);
-            if let Some(m) = sched.publish(now, Out::Frame(f)) {
-                out.send(m);
+            if let Some(m) = self.sched.publish(now, Out::Frame(f)) {
+                self.out.send(m);
             }
         }
-        dropouts += seen.lost;
-        out.extras(&seen);
-        if clock == Clock::Stepped && seen.lost > 0 {
+        self.dropouts += seen.lost;
+        self.out.extras(&seen);
+        if self.clock == Clock::Stepped && seen.lost > 0 {
             // With the stepped clock a missing pose stops the fleet (its controller waits for
             // it, and frame k + 1 for its base): end with the reason rather than hang.
             anyhow::bail!(
                 "frame {k}: the rendered camera localised {} of {} robots ({}); the stepped clock needs every robot in every frame",
                 seen.poses.len(),
-                ids.len(),
+                self.robots,
                 seen.findings.join("; ")
             );
         }
-        recent.push_back(Instant::now());
-        sched.taken();
-        if sched.done() {
-            tracing::info!("published {steps} frames");
+        self.recent.push_back(Instant::now());
+        self.sched.taken();
+        if self.sched.done() {
+            tracing::info!("published {} frames", self.steps);
         }
+        Ok(())
     }
-    let k = sched.frame();
-    telemetry(
-        (ComponentState::Poweroff, "stopping".into()),
-        k,
-        detections,
-        dropouts,
-        &mut recent,
-        &guard,
-    );
-    let _ = token.undeclare().wait();
-    let _ = session.close().wait();
-    tracing::info!("stopped after {k} frames");
-    Ok(())
 }
 
 /// The camera's header of frame k's messages (its frame events and frames of poses).

@@ -347,8 +347,92 @@ fn serve(
     net: &NetArgs,
 ) -> anyhow::Result<()> {
     let (loaded, mut pipe) = pipeline(config)?;
-    // Frames are read on a thread of their own, so that a stalled source does not stop the
-    // heartbeat or the reaction to SIGINT / SIGTERM.
+    let frames = reader(source)?;
+    let live = source.device.is_some();
+    let (stop, session) = super::open_session(net)?;
+    let keys = net.keys();
+    let token = node::token(
+        &session,
+        &keys.liveliness(0, interfaces::Component::CameraLocalizer),
+    )?;
+    let publish = &loaded.config.publish;
+    let mut out = Served {
+        session: &session,
+        keys: &keys,
+        image_key: keys.camera_image(publish.camera),
+        images: ImageClock::new(publish.image_period),
+        seqs: BTreeMap::new(),
+        tel: Telemetry::new(camera_localizer::pipeline::SENDER, 0.0),
+        up: Instant::now(),
+        c: BTreeMap::new(),
+    };
+    let mut last_ms = 0.0;
+    tracing::info!(
+        "{} robots from {}",
+        loaded.config.robots.len(),
+        config.display()
+    );
+    let mut next_due = Instant::now();
+    let mut reason = "publishing poses".to_owned();
+    while !stop.load(Ordering::Relaxed) {
+        out.beat(ComponentState::Active, &reason, Some(last_ms));
+        if let Some(r) = rate.filter(|r| *r > 0.0) {
+            let now = Instant::now();
+            if next_due > now {
+                std::thread::sleep(next_due - now);
+            }
+            next_due = next_due.max(now) + Duration::from_secs_f64(1.0 / r);
+        }
+        let next = match frames.recv_timeout(Duration::from_millis(200)) {
+            Ok(f) => f,
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                reason = "waiting for frames".into();
+                continue;
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => None,
+        };
+        reason = "publishing poses".into();
+        let f = match next {
+            None => {
+                reason = "end of the frames".into();
+                break;
+            }
+            Some(Ok(f)) => f,
+            Some(Err(e)) => {
+                tracing::info!("{e}");
+                out.count("frame_errors", 1.0);
+                if matches!(e, FrameError::Truncated { .. } | FrameError::Read { .. }) {
+                    reason = e.to_string();
+                    break;
+                }
+                continue;
+            }
+        };
+        if let Some(why) = wrong_size(&f, &loaded.intrinsics) {
+            tracing::info!("{why}");
+            out.count("frame_errors", 1.0);
+            continue;
+        }
+        let t0 = Instant::now();
+        let o = pipe.process(frame_time(&f, rate, live), &f.image);
+        last_ms = t0.elapsed().as_secs_f64() * 1e3;
+        out.frame(&f, &o, &pipe, publish);
+    }
+    out.beat(ComponentState::Poweroff, &reason, None);
+    let _ = token.undeclare().wait();
+    let _ = session.close().wait();
+    tracing::info!(
+        "stopped after {} frames ({reason})",
+        out.c.get("frames").copied().unwrap_or(0.0)
+    );
+    Ok(())
+}
+
+/// The frames of `source`, read on a thread of their own so that a stalled source does not
+/// stop the heartbeat or the reaction to SIGINT / SIGTERM (None: the end of the frames).
+fn reader(
+    source: &SourceArgs,
+) -> anyhow::Result<std::sync::mpsc::Receiver<Option<Result<Frame, FrameError>>>> {
     let (frames_tx, frames_rx) =
         std::sync::mpsc::sync_channel::<Option<Result<Frame, FrameError>>>(2);
     let (opened_tx, opened_rx) = std::sync::mpsc::channel::<Result<(), String>>();
@@ -376,97 +460,66 @@ fn serve(
         .recv()
         .map_err(|_| anyhow::anyhow!("the frame reader stopped"))?
         .map_err(anyhow::Error::msg)?;
-    let live = source.device.is_some();
-    let (stop, session) = super::open_session(net)?;
-    let keys = net.keys();
-    let token = session
-        .liveliness()
-        .declare_token(keys.liveliness(0, interfaces::Component::CameraLocalizer))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let send = |key: String, b: Vec<u8>| {
-        let _ = session
+    Ok(frames_rx)
+}
+
+/// What `run` publishes, and its counters.
+struct Served<'a> {
+    session: &'a zenoh::Session,
+    keys: &'a interfaces::keys::Keys,
+    image_key: String,
+    images: ImageClock,
+    seqs: BTreeMap<RobotId, Sequences>,
+    tel: Telemetry,
+    up: Instant,
+    c: BTreeMap<&'static str, f64>,
+}
+
+impl Served<'_> {
+    fn send(&self, key: String, b: Vec<u8>) {
+        let _ = self
+            .session
             .put(key, b)
             .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
             .wait();
-    };
-    let publish = &loaded.config.publish;
-    let image_key = keys.camera_image(publish.camera);
-    let mut images = ImageClock::new(publish.image_period);
-    let mut seqs: BTreeMap<RobotId, Sequences> = BTreeMap::new();
-    let mut tel = Telemetry::new(camera_localizer::pipeline::SENDER, 0.0);
-    let up = Instant::now();
-    let mut c: BTreeMap<&str, f64> = BTreeMap::new();
-    let mut last_ms = 0.0;
-    tracing::info!(
-        "{} robots from {}",
-        loaded.config.robots.len(),
-        config.display()
-    );
-    let mut next_due = Instant::now();
-    let mut reason = "publishing poses".to_owned();
-    while !stop.load(Ordering::Relaxed) {
-        let beat = |tel: &mut Telemetry, c: &BTreeMap<&str, f64>, state, reason: &str, ms: f64| {
-            let out = tel.update(
-                up.elapsed().as_secs_f64(),
-                interfaces::clock::system_stamp(),
-                state,
-                reason,
-                || {
-                    counters(
-                        c.iter()
-                            .map(|(k, v)| (*k, *v))
-                            .chain([("ms_per_frame", ms)]),
-                    )
-                },
-            );
-            for (stream, b) in out {
-                send(keys.sent_by(tel.sender(), stream), b);
-            }
-        };
-        beat(&mut tel, &c, ComponentState::Active, &reason, last_ms);
-        if let Some(r) = rate.filter(|r| *r > 0.0) {
-            let now = Instant::now();
-            if next_due > now {
-                std::thread::sleep(next_due - now);
-            }
-            next_due = next_due.max(now) + Duration::from_secs_f64(1.0 / r);
+    }
+
+    fn count(&mut self, what: &'static str, n: f64) {
+        *self.c.entry(what).or_default() += n;
+    }
+
+    /// Heartbeat and status when due (with the last frame's time, `ms`, while running).
+    fn beat(&mut self, state: ComponentState, reason: &str, ms: Option<f64>) {
+        let c = &self.c;
+        let out = self.tel.update(
+            self.up.elapsed().as_secs_f64(),
+            interfaces::clock::system_stamp(),
+            state,
+            reason,
+            || {
+                counters(
+                    c.iter()
+                        .map(|(k, v)| (*k, *v))
+                        .chain(ms.map(|ms| ("ms_per_frame", ms))),
+                )
+            },
+        );
+        for (stream, b) in out {
+            self.send(self.keys.sent_by(self.tel.sender(), stream), b);
         }
-        let next = match frames_rx.recv_timeout(Duration::from_millis(200)) {
-            Ok(f) => f,
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
-                reason = "waiting for frames".into();
-                continue;
-            }
-            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => None,
-        };
-        reason = "publishing poses".into();
-        let f = match next {
-            None => {
-                reason = "end of the frames".into();
-                break;
-            }
-            Some(Ok(f)) => f,
-            Some(Err(e)) => {
-                tracing::info!("{e}");
-                *c.entry("frame_errors").or_default() += 1.0;
-                if matches!(e, FrameError::Truncated { .. } | FrameError::Read { .. }) {
-                    reason = e.to_string();
-                    break;
-                }
-                continue;
-            }
-        };
-        if let Some(why) = wrong_size(&f, &loaded.intrinsics) {
-            tracing::info!("{why}");
-            *c.entry("frame_errors").or_default() += 1.0;
-            continue;
-        }
-        let t0 = Instant::now();
-        let o = pipe.process(frame_time(&f, rate, live), &f.image);
-        last_ms = t0.elapsed().as_secs_f64() * 1e3;
-        *c.entry("frames").or_default() += 1.0;
-        *c.entry("detections").or_default() += o.poses.len() as f64;
+    }
+
+    /// One localised frame: its counters, a pose per robot, the frame of every pose (for the
+    /// controllers' safety filters), its events, and the image when due.
+    fn frame(
+        &mut self,
+        f: &Frame,
+        o: &camera_localizer::pipeline::Output,
+        pipe: &camera_localizer::pipeline::Pipeline,
+        publish: &camera_localizer::config::Publish,
+    ) {
+        self.count("frames", 1.0);
+        self.count("detections", o.poses.len() as f64);
         for finding in &o.findings {
             let name = match finding {
                 camera_localizer::locate::Finding::NotSeen { .. } => "not_seen",
@@ -474,17 +527,16 @@ fn serve(
                 camera_localizer::locate::Finding::NotSquare { .. } => "not_square",
                 camera_localizer::locate::Finding::Jump { .. } => "jumps",
             };
-            *c.entry(name).or_default() += 1.0;
+            self.count(name, 1.0);
         }
         let poses = o.pose_messages(f.number, f.stamp);
         for p in &poses {
             let mut p = p.clone();
-            p.header.seq = seqs.entry(p.robot).or_default().next(Stream::Pose);
+            p.header.seq = self.seqs.entry(p.robot).or_default().next(Stream::Pose);
             if let Ok(b) = codec::encode(&p) {
-                send(keys.robot(p.robot, Stream::Pose), b);
+                self.send(self.keys.robot(p.robot, Stream::Pose), b);
             }
         }
-        // Every robot seen in the frame, in one message, for the controllers' safety filters.
         if let Some(first) = poses.first() {
             let header = interfaces::Header {
                 seq: f.number,
@@ -492,19 +544,19 @@ fn serve(
             };
             let frame = interfaces::msg::PoseFrame::of(header, f.number, &poses);
             if let Ok(b) = codec::encode(&frame) {
-                send(keys.robot(interfaces::RobotId(0), Stream::Poses), b);
+                self.send(self.keys.robot(interfaces::RobotId(0), Stream::Poses), b);
             }
         }
         for ev in o.event_messages(f.number, f.stamp) {
-            tracing::info!("{}: {}", frame_name(&f), ev.detail);
+            tracing::info!("{}: {}", frame_name(f), ev.detail);
             if let Ok(b) = codec::encode(&ev) {
-                send(keys.robot(ev.robot, Stream::CameraEvent), b);
+                self.send(self.keys.robot(ev.robot, Stream::CameraEvent), b);
             }
         }
-        if images.due(f.stamp.as_secs()) {
+        if self.images.due(f.stamp.as_secs()) {
             match pipe.image_message(
                 &f.image,
-                &o,
+                o,
                 f.number,
                 f.stamp,
                 publish.camera,
@@ -512,28 +564,11 @@ fn serve(
             ) {
                 Ok(img) => {
                     if let Ok(b) = codec::encode(&img) {
-                        send(image_key.clone(), b);
+                        self.send(self.image_key.clone(), b);
                     }
                 }
-                Err(e) => tracing::info!("image of {}: {e}", frame_name(&f)),
+                Err(e) => tracing::info!("image of {}: {e}", frame_name(f)),
             }
         }
     }
-    let out = tel.update(
-        up.elapsed().as_secs_f64(),
-        interfaces::clock::system_stamp(),
-        ComponentState::Poweroff,
-        reason.clone(),
-        || counters(c.iter().map(|(k, v)| (*k, *v))),
-    );
-    for (stream, b) in out {
-        send(keys.sent_by(tel.sender(), stream), b);
-    }
-    let _ = token.undeclare().wait();
-    let _ = session.close().wait();
-    tracing::info!(
-        "stopped after {} frames ({reason})",
-        c.get("frames").copied().unwrap_or(0.0)
-    );
-    Ok(())
 }

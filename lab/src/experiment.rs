@@ -181,25 +181,38 @@ fn snapshot_steps(n: usize) -> Vec<usize> {
     k
 }
 
-/// The figures of Section IV, as (file name, SVG text).
+/// The figures of Section IV, as (file name, SVG text): of the main method (ADRFC, else the
+/// first), and of every method where they compare.
 pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
-    let mut figs = Vec::new();
     let main = r.order.iter().find(|n| *n == "ADRFC").or(r.order.first());
     let Some(main) = main else {
-        return figs;
+        return Vec::new();
     };
-    let run = &r.methods[main].series;
-    let robots = &run.robots;
-    let panel = |title: String, ylabel: &str, lines: Vec<Line>| Panel {
+    let robots = &r.methods[main].series.robots;
+    let mut figs = vec![fig4(s, main, robots)];
+    figs.extend(bodies_figure(r, s, main));
+    figs.extend(per_robot_figures(s, main, robots));
+    figs.extend(comparisons(r, robots));
+    figs
+}
+
+/// A panel over the steps.
+fn panel(title: String, ylabel: &str, lines: Vec<Line>) -> Panel {
+    Panel {
         title,
         xlabel: "step k".into(),
         ylabel: ylabel.into(),
         lines,
         equal_aspect: false,
         log_y: false,
-    };
+    }
+}
 
-    // Fig. 4: the approach (every robot goes round the same circle afterwards, so the whole
+/// Fig. 4: the approach (every robot goes round the same circle afterwards, so the whole run
+/// would draw four paths on one circle): paths over the first APPROACH steps, the reference
+/// circle once, where each robot started, and the formation (robots joined along the
+/// topology's edges) at a few steps.
+fn fig4(s: &Scenario, main: &str, robots: &[world::RobotSeries]) -> (String, String) {
     // run would draw four paths on one circle): paths over the first APPROACH steps, the
     // reference circle once, where each robot started, and the formation (robots joined along
     // the topology's edges) at a few steps.
@@ -247,7 +260,7 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
         let grey = ["#000000", "#444444", "#777777", "#aaaaaa"][n % 4];
         lines.push(Line::new(format!("formation, k = {k}"), pts, grey).faint());
     }
-    figs.push((
+    (
         "fig4_trajectories.svg".into(),
         Figure {
             title: format!("Fig. 4: trajectories ({main})"),
@@ -262,10 +275,17 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
             }],
         }
         .to_svg(),
-    ));
+    )
+}
 
-    figs.extend(bodies_figure(r, s, main));
-
+/// Figs. 5 to 7, a panel per robot of the main method: heading error, disturbance and
+/// velocities, each with its estimate or limits.
+fn per_robot_figures(
+    s: &Scenario,
+    main: &str,
+    robots: &[world::RobotSeries],
+) -> Vec<(String, String)> {
+    let mut out = Vec::new();
     let per_robot =
         |title: &str, ylabel: &str, f: &dyn Fn(&world::RobotSeries) -> Vec<Line>| Figure {
             title: format!("{title} ({main})"),
@@ -275,7 +295,7 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
                 .map(|rb| panel(format!("robot {}", rb.id), ylabel, f(rb)))
                 .collect(),
         };
-    figs.push((
+    out.push((
         "fig5_heading_error.svg".into(),
         per_robot("Fig. 5: heading error and its estimate", "rad", &|rb| {
             vec![
@@ -285,7 +305,7 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
         })
         .to_svg(),
     ));
-    figs.push((
+    out.push((
         "fig6_disturbance.svg".into(),
         per_robot("Fig. 6: disturbance and its estimate", "rad/s", &|rb| {
             vec![
@@ -296,7 +316,7 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
         .to_svg(),
     ));
     let (vm, wm) = (s.limits.v_max.get(), s.limits.w_max.get());
-    figs.push((
+    out.push((
         "fig7_velocities.svg".into(),
         per_robot("Fig. 7: velocities and limits", "m/s, rad/s", &|rb| {
             let n = rb.v.len();
@@ -312,6 +332,13 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
         })
         .to_svg(),
     ));
+    out
+}
+
+/// Figs. 8 to 11, every method: the formation error, the estimation errors, robot 1's heading
+/// and the compute time.
+fn comparisons(r: &Results, robots: &[world::RobotSeries]) -> Vec<(String, String)> {
+    let mut out = Vec::new();
     let all = |f: &dyn Fn(&MethodResult) -> &[f64]| -> Vec<Line> {
         r.order
             .iter()
@@ -355,7 +382,7 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
     threshold(&mut linear);
     let mut log = e_f_lines();
     threshold(&mut log);
-    figs.push((
+    out.push((
         "fig8_formation_error.svg".into(),
         Figure {
             title: "Fig. 8: formation error E_f".into(),
@@ -394,7 +421,7 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
             )
         })
         .collect();
-    figs.push((
+    out.push((
         "fig9_estimation_error.svg".into(),
         Figure {
             title: "Fig. 9: disturbance estimation error".into(),
@@ -403,7 +430,7 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
         }
         .to_svg(),
     ));
-    figs.push((
+    out.push((
         "fig10_theta_a1.svg".into(),
         Figure {
             title: "Fig. 10: heading of robot 1".into(),
@@ -430,7 +457,7 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
             Line::steps(n.clone(), &mean, PALETTE[i % PALETTE.len()])
         })
         .collect();
-    figs.push((
+    out.push((
         "fig11_iteration_time.svg".into(),
         Figure {
             title: "Fig. 11: compute time per robot and step".into(),
@@ -443,7 +470,7 @@ pub fn figures(r: &Results, s: &Scenario) -> Vec<(String, String)> {
         }
         .to_svg(),
     ));
-    figs
+    out
 }
 
 /// Fig. 12 (the project's): bodies. Where the two closest robots were at their closest, each

@@ -145,70 +145,123 @@ impl Figure {
     }
 }
 
-fn panel_svg(o: &mut String, p: &Panel, ox: f64, oy: f64, pw: f64, ph: f64) {
-    let (l, r, t, b) = (70.0, 20.0 + LEGEND_W, 30.0, 50.0);
-    // In a log panel the y values are drawn as log10(y).
-    let ty = |y: f64| {
-        if !p.log_y {
+/// A panel's plot area: where it is on the page and the data ranges it shows.
+struct Area {
+    ox: f64,
+    oy: f64,
+    /// Left and top margins, and the plot area's width and height.
+    l: f64,
+    t: f64,
+    iw: f64,
+    ih: f64,
+    x0: f64,
+    x1: f64,
+    y0: f64,
+    y1: f64,
+    log_y: bool,
+}
+
+impl Area {
+    /// The panel's data ranges (padded; whole decades in a log panel; one metre the same on
+    /// both axes with `equal_aspect`) in its box on the page.
+    fn of(p: &Panel, ox: f64, oy: f64, pw: f64, ph: f64) -> Area {
+        let (l, r, t, b) = (70.0, 20.0 + LEGEND_W, 30.0, 50.0);
+        let mut a = Area {
+            ox,
+            oy,
+            l,
+            t,
+            iw: pw - l - r,
+            ih: ph - t - b,
+            x0: f64::INFINITY,
+            x1: f64::NEG_INFINITY,
+            y0: f64::INFINITY,
+            y1: f64::NEG_INFINITY,
+            log_y: p.log_y,
+        };
+        for line in &p.lines {
+            for &(x, y) in &line.points {
+                let y = a.ty(y);
+                if x.is_finite() && y.is_finite() {
+                    a.x0 = a.x0.min(x);
+                    a.x1 = a.x1.max(x);
+                    a.y0 = a.y0.min(y);
+                    a.y1 = a.y1.max(y);
+                }
+            }
+        }
+        if !a.x0.is_finite() {
+            (a.x0, a.x1, a.y0, a.y1) = (0.0, 1.0, 0.0, 1.0);
+        }
+        if a.x1 - a.x0 < 1e-12 {
+            a.x1 = a.x0 + 1.0;
+        }
+        if a.y1 - a.y0 < 1e-12 {
+            a.y0 -= 0.5;
+            a.y1 += 0.5;
+        }
+        if p.log_y {
+            // Whole decades.
+            a.y0 = a.y0.floor();
+            a.y1 = a.y1.ceil().max(a.y0 + 1.0);
+        }
+        let pad = if p.log_y { 0.0 } else { 0.05 * (a.y1 - a.y0) };
+        a.y0 -= pad;
+        a.y1 += pad;
+        if p.equal_aspect {
+            // Widen the smaller range so that one metre is the same length on both axes.
+            let sx = (a.x1 - a.x0) / a.iw;
+            let sy = (a.y1 - a.y0) / a.ih;
+            if sx > sy {
+                let c = 0.5 * (a.y0 + a.y1);
+                a.y0 = c - 0.5 * sx * a.ih;
+                a.y1 = c + 0.5 * sx * a.ih;
+            } else {
+                let c = 0.5 * (a.x0 + a.x1);
+                a.x0 = c - 0.5 * sy * a.iw;
+                a.x1 = c + 0.5 * sy * a.iw;
+            }
+        }
+        a
+    }
+
+    /// In a log panel the y values are drawn as log10(y).
+    fn ty(&self, y: f64) -> f64 {
+        if !self.log_y {
             y
         } else if y > 0.0 {
             y.log10()
         } else {
             f64::NAN
         }
-    };
-    let (mut x0, mut x1, mut y0, mut y1) = (
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-    );
+    }
+
+    fn px(&self, x: f64) -> f64 {
+        self.ox + self.l + (x - self.x0) / (self.x1 - self.x0) * self.iw
+    }
+
+    fn py(&self, y: f64) -> f64 {
+        self.oy + self.t + (1.0 - (y - self.y0) / (self.y1 - self.y0)) * self.ih
+    }
+}
+
+fn panel_svg(o: &mut String, p: &Panel, ox: f64, oy: f64, pw: f64, ph: f64) {
+    let a = Area::of(p, ox, oy, pw, ph);
+    axes(o, p, &a, ph);
+    let mut legend_row = 0usize;
     for line in &p.lines {
-        for &(x, y) in &line.points {
-            let y = ty(y);
-            if x.is_finite() && y.is_finite() {
-                x0 = x0.min(x);
-                x1 = x1.max(x);
-                y0 = y0.min(y);
-                y1 = y1.max(y);
-            }
+        line_svg(o, line, &a);
+        if !line.label.is_empty() {
+            legend(o, line, &a, legend_row);
+            legend_row += 1;
         }
     }
-    if !x0.is_finite() {
-        (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
-    }
-    if x1 - x0 < 1e-12 {
-        x1 = x0 + 1.0;
-    }
-    if y1 - y0 < 1e-12 {
-        y0 -= 0.5;
-        y1 += 0.5;
-    }
-    if p.log_y {
-        // Whole decades.
-        y0 = y0.floor();
-        y1 = y1.ceil().max(y0 + 1.0);
-    }
-    let pad = if p.log_y { 0.0 } else { 0.05 * (y1 - y0) };
-    y0 -= pad;
-    y1 += pad;
-    let (iw, ih) = (pw - l - r, ph - t - b);
-    if p.equal_aspect {
-        // Widen the smaller range so that one metre is the same length on both axes.
-        let sx = (x1 - x0) / iw;
-        let sy = (y1 - y0) / ih;
-        if sx > sy {
-            let c = 0.5 * (y0 + y1);
-            y0 = c - 0.5 * sx * ih;
-            y1 = c + 0.5 * sx * ih;
-        } else {
-            let c = 0.5 * (x0 + x1);
-            x0 = c - 0.5 * sy * iw;
-            x1 = c + 0.5 * sy * iw;
-        }
-    }
-    let px = |x: f64| ox + l + (x - x0) / (x1 - x0) * iw;
-    let py = |y: f64| oy + t + (1.0 - (y - y0) / (y1 - y0)) * ih;
+}
+
+/// The box, the title, the ticks with their grid lines and the axis labels.
+fn axes(o: &mut String, p: &Panel, a: &Area, ph: f64) {
+    let (ox, oy, l, t, iw, ih) = (a.ox, a.oy, a.l, a.t, a.iw, a.ih);
+    let (x0, x1, y0, y1) = (a.x0, a.x1, a.y0, a.y1);
     let _ = writeln!(
         o,
         r##"<rect x="{}" y="{}" width="{iw}" height="{ih}" fill="none" stroke="#444"/>"##,
@@ -228,7 +281,7 @@ fn panel_svg(o: &mut String, p: &Panel, ox: f64, oy: f64, pw: f64, ph: f64) {
         let _ = writeln!(
             o,
             r##"<line x1="{0}" y1="{1}" x2="{0}" y2="{2}" stroke="#ddd"/><text x="{0}" y="{3}" font-size="11" text-anchor="middle">{4}</text>"##,
-            px(v),
+            a.px(v),
             oy + t,
             oy + t + ih,
             oy + t + ih + 15.0,
@@ -247,11 +300,11 @@ fn panel_svg(o: &mut String, p: &Panel, ox: f64, oy: f64, pw: f64, ph: f64) {
         let _ = writeln!(
             o,
             r##"<line x1="{1}" y1="{0}" x2="{2}" y2="{0}" stroke="#ddd"/><text x="{3}" y="{4}" font-size="11" text-anchor="end">{5}</text>"##,
-            py(v),
+            a.py(v),
             ox + l,
             ox + l + iw,
             ox + l - 5.0,
-            py(v) + 4.0,
+            a.py(v) + 4.0,
             label
         );
         v += ys;
@@ -270,80 +323,85 @@ fn panel_svg(o: &mut String, p: &Panel, ox: f64, oy: f64, pw: f64, ph: f64) {
         oy + t + ih / 2.0,
         esc(&p.ylabel)
     );
-    let mut legend_row = 0usize;
-    for line in &p.lines {
-        let dash = if line.dashed {
-            r#" stroke-dasharray="6,4""#
-        } else {
-            ""
-        };
-        let (width, opacity) = if line.faint { (0.9, 0.5) } else { (1.4, 1.0) };
-        if line.markers {
-            for &(x, y) in &line.points {
-                let y = ty(y);
-                if x.is_finite() && y.is_finite() {
-                    let _ = writeln!(
-                        o,
-                        r#"<circle cx="{:.1}" cy="{:.1}" r="4" fill="white" stroke="{}" stroke-width="2"/>"#,
-                        px(x),
-                        py(y),
-                        line.color
-                    );
-                }
-            }
-        } else {
-            let mut d = String::new();
-            let mut pen_up = true;
-            for &(x, y) in &line.points {
-                let y = ty(y);
-                if !(x.is_finite() && y.is_finite()) {
-                    pen_up = true;
-                    continue;
-                }
-                let _ = write!(
-                    d,
-                    "{}{:.1},{:.1} ",
-                    if pen_up { "M" } else { "L" },
-                    px(x),
-                    py(y)
+}
+
+fn dash_of(line: &Line) -> &'static str {
+    if line.dashed {
+        r#" stroke-dasharray="6,4""#
+    } else {
+        ""
+    }
+}
+
+/// A line as a path (pen lifted over non-finite points), or its points as markers.
+fn line_svg(o: &mut String, line: &Line, a: &Area) {
+    let dash = dash_of(line);
+    let (width, opacity) = if line.faint { (0.9, 0.5) } else { (1.4, 1.0) };
+    if line.markers {
+        for &(x, y) in &line.points {
+            let y = a.ty(y);
+            if x.is_finite() && y.is_finite() {
+                let _ = writeln!(
+                    o,
+                    r#"<circle cx="{:.1}" cy="{:.1}" r="4" fill="white" stroke="{}" stroke-width="2"/>"#,
+                    a.px(x),
+                    a.py(y),
+                    line.color
                 );
-                pen_up = false;
             }
-            let _ = writeln!(
-                o,
-                r#"<path d="{d}" fill="none" stroke="{}" stroke-width="{width}" stroke-opacity="{opacity}"{dash}/>"#,
-                line.color
-            );
         }
-        if line.label.is_empty() {
+        return;
+    }
+    let mut d = String::new();
+    let mut pen_up = true;
+    for &(x, y) in &line.points {
+        let y = a.ty(y);
+        if !(x.is_finite() && y.is_finite()) {
+            pen_up = true;
             continue;
         }
-        // The legend sits in its own column right of the plot area.
-        let ly = oy + t + 10.0 + 15.0 * legend_row as f64;
-        let lx = ox + l + iw + 10.0;
-        legend_row += 1;
-        let mark = if line.markers {
-            format!(
-                r#"<circle cx="{}" cy="{}" r="4" fill="white" stroke="{}" stroke-width="2"/>"#,
-                lx + 9.0,
-                ly - 4.0,
-                line.color
-            )
-        } else {
-            format!(
-                r#"<line x1="{lx}" y1="{0}" x2="{1}" y2="{0}" stroke="{2}" stroke-width="2"{dash}/>"#,
-                ly - 4.0,
-                lx + 18.0,
-                line.color
-            )
-        };
-        let _ = writeln!(
-            o,
-            r#"{mark}<text x="{}" y="{ly}" font-size="11">{}</text>"#,
-            lx + 22.0,
-            esc(&line.label)
+        let _ = write!(
+            d,
+            "{}{:.1},{:.1} ",
+            if pen_up { "M" } else { "L" },
+            a.px(x),
+            a.py(y)
         );
+        pen_up = false;
     }
+    let _ = writeln!(
+        o,
+        r#"<path d="{d}" fill="none" stroke="{}" stroke-width="{width}" stroke-opacity="{opacity}"{dash}/>"#,
+        line.color
+    );
+}
+
+/// Row `row` of the legend, which sits in its own column right of the plot area.
+fn legend(o: &mut String, line: &Line, a: &Area, row: usize) {
+    let dash = dash_of(line);
+    let ly = a.oy + a.t + 10.0 + 15.0 * row as f64;
+    let lx = a.ox + a.l + a.iw + 10.0;
+    let mark = if line.markers {
+        format!(
+            r#"<circle cx="{}" cy="{}" r="4" fill="white" stroke="{}" stroke-width="2"/>"#,
+            lx + 9.0,
+            ly - 4.0,
+            line.color
+        )
+    } else {
+        format!(
+            r#"<line x1="{lx}" y1="{0}" x2="{1}" y2="{0}" stroke="{2}" stroke-width="2"{dash}/>"#,
+            ly - 4.0,
+            lx + 18.0,
+            line.color
+        )
+    };
+    let _ = writeln!(
+        o,
+        r#"{mark}<text x="{}" y="{ly}" font-size="11">{}</text>"#,
+        lx + 22.0,
+        esc(&line.label)
+    );
 }
 
 #[cfg(test)]

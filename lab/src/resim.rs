@@ -74,6 +74,43 @@ impl Report {
     }
 }
 
+/// The report as a table: per robot the steps compared, how many differ, the largest
+/// differences of v and w and the first difference; then the first of all.
+pub fn text(r: &Report) -> String {
+    use std::fmt::Write as _;
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "{:>6} {:>7} {:>9} {:>12} {:>12}  first difference",
+        "robot", "steps", "differing", "max |dv|", "max |dw|"
+    );
+    for rr in &r.robots {
+        let first = rr.first.as_ref().map_or("none".to_owned(), |d| {
+            format!(
+                "step {} field {}: recorded {} re-simulated {}",
+                d.step, d.field, d.recorded, d.resimulated
+            )
+        });
+        let _ = writeln!(
+            o,
+            "{:>6} {:>7} {:>9} {:>12.3e} {:>12.3e}  {first}",
+            rr.robot, rr.steps, rr.differing_steps, rr.max_abs_dv, rr.max_abs_dw
+        );
+        if let Some(why) = &rr.stopped {
+            let _ = writeln!(o, "       stopped: {why}");
+        }
+    }
+    let _ = match r.first() {
+        None => writeln!(o, "no differences"),
+        Some(d) => writeln!(
+            o,
+            "first difference: robot {} step {} field {}",
+            d.robot, d.step, d.field
+        ),
+    };
+    o
+}
+
 /// Feeds one recorded step to `c` and returns the trace of what it answers (inputs copied from
 /// the recording, outputs from `c`).
 pub fn replay_step(c: &mut RobotController, t: &StepTrace) -> StepTrace {

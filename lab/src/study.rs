@@ -457,6 +457,45 @@ impl Default for Ranges {
     }
 }
 
+impl Ranges {
+    /// Offsets at least 0, the amplitude's range in [0, 1).
+    pub fn check(&self) -> Result<(), String> {
+        if self.position >= 0.0 && self.heading >= 0.0 && (0.0..1.0).contains(&self.amplitude) {
+            Ok(())
+        } else {
+            Err("--position-range and --heading-range must be at least 0, --amplitude-range in [0, 1)".into())
+        }
+    }
+}
+
+/// What `fleet sweep` runs: a sensitivity grid or a Monte Carlo.
+#[derive(Debug, Clone)]
+pub enum Study {
+    /// Every combination of the axes' values.
+    Grid(Vec<Axis>),
+    /// This many seeded draws (at least 2).
+    MonteCarlo(u64),
+}
+
+impl Study {
+    /// The study of `--set` axes (`PATH=V1,V2,...`) or of `--monte-carlo N`, one of the two.
+    pub fn of(set: &[String], monte_carlo: Option<u64>) -> Result<Study, String> {
+        match (set.is_empty(), monte_carlo) {
+            (false, None) => set
+                .iter()
+                .map(|a| Axis::parse(a).map_err(|e| format!("--set {e}")))
+                .collect::<Result<Vec<_>, _>>()
+                .map(Study::Grid),
+            (true, Some(n)) if n >= 2 => Ok(Study::MonteCarlo(n)),
+            (true, Some(_)) => Err("--monte-carlo needs at least 2 draws".into()),
+            (true, None) => {
+                Err("give --set PATH=V1,V2,... (a sensitivity grid) or --monte-carlo N".into())
+            }
+            (false, Some(_)) => Err("--set and --monte-carlo do not go together".into()),
+        }
+    }
+}
+
 /// The study's generator: the stack's SplitMix64, seeded per draw by (seed, draw index).
 #[derive(Debug, Clone)]
 pub struct Rng(interfaces::rng::SplitMix64);
@@ -1023,5 +1062,35 @@ mod tests {
         let mean = xs.iter().sum::<f64>() / 1000.0;
         assert!(mean.abs() < 0.04, "{mean}");
         assert_ne!(Rng::new(7, 4).next_u64(), Rng::new(7, 3).next_u64());
+    }
+
+    #[test]
+    fn a_study_is_a_grid_or_a_monte_carlo_never_both() {
+        let grid = Study::of(&["online.eso_bandwidth=2,5".into()], None).unwrap();
+        assert!(matches!(&grid, Study::Grid(axes) if axes.len() == 1));
+        assert!(matches!(Study::of(&[], Some(2)), Ok(Study::MonteCarlo(2))));
+        for (set, mc, says) in [
+            (vec![], Some(1), "at least 2 draws"),
+            (vec![], None, "give --set"),
+            (
+                vec!["online.eso_bandwidth=2".to_owned()],
+                Some(5),
+                "do not go together",
+            ),
+            (
+                vec!["no_equals_sign".to_owned()],
+                None,
+                "--set `no_equals_sign`",
+            ),
+        ] {
+            let e = Study::of(&set, mc).unwrap_err();
+            assert!(e.contains(says), "{e}");
+        }
+        assert!(Ranges::default().check().is_ok());
+        let bad = Ranges {
+            amplitude: 1.0,
+            ..Ranges::default()
+        };
+        assert!(bad.check().is_err());
     }
 }

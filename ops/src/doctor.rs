@@ -147,11 +147,30 @@ pub fn custody(m: &Manifest, host: &str, one_machine: bool) -> Vec<(std::path::P
 }
 
 /// Runs every check and returns the findings in order. The first `FAIL` is the first reason.
+/// The findings so far.
+#[derive(Debug, Default)]
+struct Findings(Vec<Finding>);
+
+impl Findings {
+    fn add(&mut self, level: Level, check: &'static str, text: String) {
+        self.0.push(Finding { level, check, text });
+    }
+}
+
+/// What the doctor heard while it listened: the liveliness tokens present, each component's
+/// clock offsets (ms) and last heartbeat reason, and heartbeats not believed.
+#[derive(Debug, Default)]
+struct Heard {
+    alive: std::collections::BTreeSet<String>,
+    offsets: BTreeMap<(u16, String), Vec<f64>>,
+    reasons: BTreeMap<(u16, String), String>,
+    mismatched: u64,
+}
+
 pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
-    let mut f = Vec::new();
-    let mut add = |level, check, text: String| f.push(Finding { level, check, text });
+    let mut f = Findings::default();
     let Some(me) = m.host(&o.host) else {
-        add(
+        f.add(
             Level::Fail,
             "manifest",
             format!(
@@ -161,9 +180,9 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
                 m.host_names()
             ),
         );
-        return f;
+        return f.0;
     };
-    add(
+    f.add(
         Level::Ok,
         "manifest",
         format!(
@@ -180,114 +199,144 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
             me.address
         ),
     );
-    // What this host holds: never the CA's key, and (on a LAN) no other host's keys.
     if m.security.enabled {
-        for (file, problem) in custody(m, &me.name, o.one_machine) {
-            add(
-                Level::Fail,
-                "keys",
-                format!("{}: {problem}", file.display()),
-            );
-        }
-        // The CA's own folder: its key belongs on the machine that makes certificates (the
-        // ground's, or one off the network), never on a robot computer.
-        let ca_key = crate::certs::default_ca_dir(m).join("ca.key");
-        if ca_key.exists() {
-            let robot_host = me.name != m.ground && !o.one_machine;
-            add(
-                if robot_host { Level::Fail } else { Level::Warn },
-                "keys",
-                format!(
-                    "{}: the CA's private key is on this host{}",
-                    ca_key.display(),
-                    if robot_host {
-                        ": whoever takes over a robot computer could make any certificate; keep it on the ground machine or offline"
-                    } else {
-                        " (the machine that makes certificates: keep it offline when you can)"
-                    }
-                ),
-            );
-        }
-        let files = Manifest::files_in(&m.bundle_dir(&me.name), "");
-        match (
-            std::fs::read(&files.crl),
-            std::fs::read(&files.ca),
-        ) {
-            (Ok(crl), Ok(ca)) => {
-                match interfaces::manifest::revoked_serials(&files.crl, &crl, &ca) {
-                    Ok(v) => add(
-                        Level::Ok,
-                        "revocation",
-                        format!(
-                            "deny list {}: {} certificate(s) revoked{}",
-                            files.crl.display(),
-                            v.len(),
-                            if v.is_empty() {
-                                String::new()
-                            } else {
-                                format!(" (serials {})", v.join(", "))
-                            }
-                        ),
-                    ),
-                    Err(e) => add(Level::Fail, "revocation", e.to_string()),
+        keys(m, me, o, &mut f);
+        certificates(m, me, o, &mut f);
+    }
+    if endpoints(m, o, &mut f) {
+        f.add(
+            Level::Warn,
+            "session",
+            "not tried: without the router nothing can be joined, and no token or heartbeat seen"
+                .into(),
+        );
+        return f.0;
+    }
+    let Some(heard) = listen(m, me, o, &mut f) else {
+        return f.0;
+    };
+    tokens(m, o, &heard, &mut f);
+    clocks(m, o, &heard, &mut f);
+    f.0
+}
+
+/// What this host holds: never the CA's key, and (on a LAN) no other host's keys; the deny
+/// list of revoked certificates.
+fn keys(m: &Manifest, me: &interfaces::manifest::Host, o: &DoctorOptions, f: &mut Findings) {
+    for (file, problem) in custody(m, &me.name, o.one_machine) {
+        f.add(
+            Level::Fail,
+            "keys",
+            format!("{}: {problem}", file.display()),
+        );
+    }
+    // The CA's own folder: its key belongs on the machine that makes certificates (the
+    // ground's, or one off the network), never on a robot computer.
+    let ca_key = crate::certs::default_ca_dir(m).join("ca.key");
+    if ca_key.exists() {
+        let robot_host = me.name != m.ground && !o.one_machine;
+        f.add(
+            if robot_host { Level::Fail } else { Level::Warn },
+            "keys",
+            format!(
+                "{}: the CA's private key is on this host{}",
+                ca_key.display(),
+                if robot_host {
+                    ": whoever takes over a robot computer could make any certificate; keep it on the ground machine or offline"
+                } else {
+                    " (the machine that makes certificates: keep it offline when you can)"
                 }
-            }
-            _ => add(
-                Level::Warn,
-                "revocation",
-                format!(
-                    "no deny list at {}: the router refuses no revoked certificate (`fleet certs` writes one)",
-                    files.crl.display()
+            ),
+        );
+    }
+    let files = Manifest::files_in(&m.bundle_dir(&me.name), "");
+    match (
+        std::fs::read(&files.crl),
+        std::fs::read(&files.ca),
+    ) {
+        (Ok(crl), Ok(ca)) => {
+            match interfaces::manifest::revoked_serials(&files.crl, &crl, &ca) {
+                Ok(v) => f.add(
+                    Level::Ok,
+                    "revocation",
+                    format!(
+                        "deny list {}: {} certificate(s) revoked{}",
+                        files.crl.display(),
+                        v.len(),
+                        if v.is_empty() {
+                            String::new()
+                        } else {
+                            format!(" (serials {})", v.join(", "))
+                        }
+                    ),
                 ),
+                Err(e) => f.add(Level::Fail, "revocation", e.to_string()),
+            }
+        }
+        _ => f.add(
+            Level::Warn,
+            "revocation",
+            format!(
+                "no deny list at {}: the router refuses no revoked certificate (`fleet certs` writes one)",
+                files.crl.display()
+            ),
+        ),
+    }
+}
+
+/// Certificates: every one found here is checked; this host's own must be here. The good
+/// ones are summed up in one line.
+fn certificates(
+    m: &Manifest,
+    me: &interfaces::manifest::Host,
+    o: &DoctorOptions,
+    f: &mut Findings,
+) {
+    let mut good: Vec<i64> = Vec::new();
+    for (id, host) in m.identities() {
+        let files = m.tls_files(&id);
+        let here = host.name == me.name;
+        if !files.cert.exists() && !here {
+            continue;
+        }
+        match m.check_certificate(&id, o.now) {
+            Ok(info) => {
+                let days = (info.not_after - o.now) / 86_400;
+                if days < 30 {
+                    f.add(
+                        Level::Warn,
+                        "certificate",
+                        format!(
+                            "{} ({}) expires in {days} days: make new ones with `fleet certs`",
+                            files.cert.display(),
+                            id.describe()
+                        ),
+                    );
+                }
+                good.push(days);
+            }
+            Err(e) => f.add(
+                Level::Fail,
+                "certificate",
+                format!("{} cannot join: {e}", id.describe()),
             ),
         }
     }
-    // Certificates: every one found here is checked; this host's own must be here. The good
-    // ones are summed up in one line.
-    if m.security.enabled {
-        let mut good: Vec<i64> = Vec::new();
-        for (id, host) in m.identities() {
-            let files = m.tls_files(&id);
-            let here = host.name == me.name;
-            if !files.cert.exists() && !here {
-                continue;
-            }
-            match m.check_certificate(&id, o.now) {
-                Ok(info) => {
-                    let days = (info.not_after - o.now) / 86_400;
-                    if days < 30 {
-                        add(
-                            Level::Warn,
-                            "certificate",
-                            format!(
-                                "{} ({}) expires in {days} days: make new ones with `fleet certs`",
-                                files.cert.display(),
-                                id.describe()
-                            ),
-                        );
-                    }
-                    good.push(days);
-                }
-                Err(e) => add(
-                    Level::Fail,
-                    "certificate",
-                    format!("{} cannot join: {e}", id.describe()),
-                ),
-            }
-        }
-        if let Some(min) = good.iter().min() {
-            add(
-                Level::Ok,
-                "certificate",
-                format!(
-                    "{} certificate(s) in {}: signed by the lab CA, made for their component, valid for {min} more days at least",
-                    good.len(),
-                    m.security.certs.display()
-                ),
-            );
-        }
+    if let Some(min) = good.iter().min() {
+        f.add(
+            Level::Ok,
+            "certificate",
+            format!(
+                "{} certificate(s) in {}: signed by the lab CA, made for their component, valid for {min} more days at least",
+                good.len(),
+                m.security.certs.display()
+            ),
+        );
     }
-    // Endpoints.
+}
+
+/// Endpoints: whether each answers a TCP connection. True when the router is down.
+fn endpoints(m: &Manifest, o: &DoctorOptions, f: &mut Findings) -> bool {
     let mut router_down = false;
     for (id, e) in m.endpoints(o.one_machine) {
         let host = m
@@ -295,14 +344,14 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
             .map(|(h, _)| h.name.clone())
             .unwrap_or_else(|| m.ground.clone());
         match probe(&e, o.connect_timeout) {
-            None => add(
+            None => f.add(
                 Level::Ok,
                 "endpoint",
                 format!("{} answers at {e}", who_listens(m, &id)),
             ),
             Some(why) => {
                 router_down |= m.zenoh.topology == Topology::Router;
-                add(
+                f.add(
                     Level::Fail,
                     "endpoint",
                     if o.one_machine {
@@ -322,28 +371,30 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
             }
         }
     }
-    if router_down {
-        add(
-            Level::Warn,
-            "session",
-            "not tried: without the router nothing can be joined, and no token or heartbeat seen"
-                .into(),
-        );
-        return f;
-    }
+    router_down
+}
+
+/// Joins the fleet's network as this host's fleet identity and listens for `o.listen` to the
+/// liveliness tokens and the heartbeats (None when it could not join).
+fn listen(
+    m: &Manifest,
+    me: &interfaces::manifest::Host,
+    o: &DoctorOptions,
+    f: &mut Findings,
+) -> Option<Heard> {
     // The session, as this host's fleet identity.
     let settings = match m.net_settings(&Identity::fleet(&me.name), o.one_machine, o.now) {
         Ok(s) => s,
         Err(e) => {
-            add(Level::Fail, "session", e);
-            return f;
+            f.add(Level::Fail, "session", e);
+            return None;
         }
     };
     let mut config = match node::config(&settings) {
         Ok(c) => c,
         Err(e) => {
-            add(Level::Fail, "session", e.to_string());
-            return f;
+            f.add(Level::Fail, "session", e.to_string());
+            return None;
         }
     };
     // Only a short wait for the router here: the endpoint check above already said whether it
@@ -354,7 +405,7 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
     let session = match node::open_config(config) {
         Ok(s) => s,
         Err(e) => {
-            add(
+            f.add(
                 Level::Fail,
                 "session",
                 format!(
@@ -367,10 +418,10 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
                     }
                 ),
             );
-            return f;
+            return None;
         }
     };
-    add(
+    f.add(
         Level::Ok,
         "session",
         format!("joined the fleet's network as fleet-{}", me.name),
@@ -404,22 +455,18 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
         })
         .wait();
     if let Err(e) = tokens.as_ref().and(beats.as_ref()) {
-        add(Level::Fail, "session", format!("cannot subscribe: {e}"));
-        return f;
+        f.add(Level::Fail, "session", format!("cannot subscribe: {e}"));
+        return None;
     }
     let until = Instant::now() + o.listen;
-    let mut alive = std::collections::BTreeSet::new();
-    // (system, component) -> (offset samples in ms, the last heartbeat)
-    let mut offsets: BTreeMap<(u16, String), Vec<f64>> = BTreeMap::new();
-    let mut reasons: BTreeMap<(u16, String), String> = BTreeMap::new();
-    let mut mismatched = 0u64;
+    let mut heard = Heard::default();
     while let Some(left) = until.checked_duration_since(Instant::now()) {
         let Ok((key, data, at)) = rx.recv_timeout(left) else {
             break;
         };
         match data {
             None => {
-                alive.insert(key);
+                heard.alive.insert(key);
             }
             Some(b) => {
                 // A heartbeat counts only on its sender's own key.
@@ -428,20 +475,21 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
                     continue;
                 };
                 if !origin.is_some_and(|o| o.agrees(hb.header.sender, None)) {
-                    mismatched += 1;
+                    heard.mismatched += 1;
                     continue;
                 }
                 let who = (
                     hb.header.sender.system,
                     hb.header.sender.component.as_str().to_owned(),
                 );
-                reasons.insert(who.clone(), hb.reason.clone());
+                heard.reasons.insert(who.clone(), hb.reason.clone());
                 // A stamp before 2001 is simulated time: the system clock is in `sent`.
                 let wall = hb
                     .sent
                     .or((hb.header.stamp.0 > 1_000_000_000_000_000_000).then_some(hb.header.stamp));
                 if let Some(w) = wall {
-                    offsets
+                    heard
+                        .offsets
                         .entry(who)
                         .or_default()
                         .push((w.0 as i64 - at) as f64 * 1e-6);
@@ -452,16 +500,21 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
     drop(tokens);
     drop(beats);
     let _ = session.close().wait();
-    // Tokens: the launcher's, then every component's.
+    Some(heard)
+}
+
+/// Tokens: the launcher's, then every component's.
+fn tokens(m: &Manifest, o: &DoctorOptions, heard: &Heard, f: &mut Findings) {
+    let keys = m.keys();
     let launcher = keys.liveliness(0, Component::Fleet);
-    if alive.contains(&launcher) {
-        add(
+    if heard.alive.contains(&launcher) {
+        f.add(
             Level::Ok,
             "token",
             format!("the launcher (`fleet up` on host {}) is up", m.ground),
         );
     } else {
-        add(
+        f.add(
             Level::Fail,
             "token",
             format!(
@@ -479,18 +532,19 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
     for (h, c) in m.components() {
         let id = c.identity();
         let key = keys.liveliness(c.system(), c.component());
-        if alive.contains(&key) {
-            let state = reasons
+        if heard.alive.contains(&key) {
+            let state = heard
+                .reasons
                 .get(&(c.system(), c.component().as_str().to_owned()))
                 .map(|r| format!(": {r}"))
                 .unwrap_or_default();
-            add(
+            f.add(
                 Level::Ok,
                 "token",
                 format!("{} on host {} is up{state}", id.describe(), h.name),
             );
         } else {
-            add(
+            f.add(
                 Level::Fail,
                 "token",
                 format!(
@@ -506,18 +560,21 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
             );
         }
     }
-    // Clock offsets, per host: the median over its components' heartbeats of (their clock at
-    // sending - ours at receiving), which includes the one-way latency.
+}
+
+/// Clock offsets, per host: the median over its components' heartbeats of (their clock at
+/// sending - ours at receiving), which includes the one-way latency.
+fn clocks(m: &Manifest, o: &DoctorOptions, heard: &Heard, f: &mut Findings) {
     let mut per_host: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     let limit_ms = m.security.max_clock_offset * 1e3;
-    if mismatched > 0 {
-        add(
+    if heard.mismatched > 0 {
+        f.add(
             Level::Warn,
             "identity",
-            format!("{mismatched} heartbeat(s) not believed: their body names another sender than their key (a forged or misconfigured component)"),
+            format!("{} heartbeat(s) not believed: their body names another sender than their key (a forged or misconfigured component)", heard.mismatched),
         );
     }
-    for ((system, comp), v) in &offsets {
+    for ((system, comp), v) in &heard.offsets {
         let host = m
             .components()
             .into_iter()
@@ -531,7 +588,7 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
             Some(v) if !v.is_empty() => {
                 v.sort_by(f64::total_cmp);
                 let med = v[v.len() / 2];
-                add(
+                f.add(
                     if med.abs() > limit_ms { Level::Warn } else { Level::Ok },
                     "clock",
                     format!(
@@ -546,7 +603,7 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
                     ),
                 );
             }
-            _ => add(
+            _ => f.add(
                 Level::Warn,
                 "clock",
                 format!(
@@ -557,7 +614,6 @@ pub fn run(m: &Manifest, o: &DoctorOptions) -> Vec<Finding> {
             ),
         }
     }
-    f
 }
 
 /// The findings as text: one line each, then the first failure's reason.

@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use benches::bench::cell;
+use benches::live_runs;
 
 #[derive(clap::Subcommand, Debug)]
 pub enum Command {
@@ -175,7 +176,8 @@ pub fn run(command: Command) -> ExitCode {
                 Err(code) => return code,
             };
             match bench_live(&s, &scenario, steps, &out, json.as_deref(), net) {
-                Ok(code) => code,
+                Ok(true) => ExitCode::SUCCESS,
+                Ok(false) => ExitCode::from(1),
                 Err(e) => {
                     tracing::error!("{e:#}");
                     ExitCode::from(1)
@@ -189,7 +191,13 @@ pub fn run(command: Command) -> ExitCode {
             steps,
             out,
             net,
-        } => match bench_robust(&scenario, runs, &delays, steps, &out, net) {
+        } => match node::stop_flag()
+            .map_err(anyhow::Error::from)
+            .and_then(|stop| {
+                let table = live_runs::robust(&scenario, runs, &delays, steps, &out, net, &stop)?;
+                node::out!("{table}");
+                Ok(())
+            }) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
                 tracing::error!("{e:#}");
@@ -472,191 +480,25 @@ pub(crate) fn fuzz_bench(
     Ok(bad.is_empty())
 }
 
-pub(crate) fn bench_robust(
-    file: &Path,
-    runs: usize,
-    delays: &[f64],
-    steps: Option<u64>,
-    out: &Path,
-    net: interfaces::cli::NetArgs,
-) -> anyhow::Result<()> {
-    use std::sync::atomic::Ordering;
-    use std::sync::Arc;
-    if delays
-        .iter()
-        .any(|d| !(d.is_finite() && *d >= 0.0 && *d < 1.0))
-        || runs == 0
-    {
-        anyhow::bail!("--delays must be in [0, 1) s and --runs at least 1");
-    }
-    let text =
-        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
-    let s = Scenario::from_file(file)?;
-    let steps = steps.unwrap_or(u64::from(s.steps));
-    // A run converges only with the rule's hold left after its convergence step, so a shorter
-    // run could never count as converged.
-    let needed = 2 * u64::from(s.experiment.convergence_hold);
-    if steps < needed {
-        anyhow::bail!(
-            "--steps {steps} cannot show convergence: the rule needs E_f below the threshold for {} steps (experiment.convergence_hold of {}) after the convergence step; give at least {needed}",
-            s.experiment.convergence_hold,
-            file.display()
-        );
-    }
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let d = design::run_certified(&s).with_context(|| format!("design of {}", file.display()))?;
-    let design_file = out.join("design.json");
-    std::fs::write(&design_file, serde_json::to_string(&d.to_json(&s, 0.0))?)?;
-    let stop = node::stop_flag()?;
-    let mut rows = Vec::new();
-    for &delay in delays {
-        let dir = out.join(format!("delay-{:.0}ms", delay * 1e3));
-        let scenario = benches::bench_robust::write_scenario(&dir, &text, delay)?;
-        let sd = Scenario::from_file(&scenario)?;
-        let mut results = Vec::new();
-        for run in 0..runs {
-            if stop.load(Ordering::Relaxed) {
-                anyhow::bail!("interrupted");
-            }
-            let cfg = launcher::UpConfig::bench(
-                scenario.clone(),
-                design_file.clone(),
-                dir.join(format!("run{run}")),
-                interfaces::clock::Clock::Realtime,
-                steps,
-                net.clone(),
-            );
-            let o = launcher::run(&cfg, &sd, Arc::clone(&stop))?;
-            let rec = recorder::read::load(&o.recording)?;
-            let r = lab::report::of_recording(&sd, &rec);
-            let e = &r.series.e_f;
-            let mut tail = e[e.len() * 3 / 4..].to_vec();
-            tail.sort_by(f64::total_cmp);
-            let tail_median = tail.get(tail.len() / 2).copied().unwrap_or(f64::NAN);
-            tracing::info!(
-                "pose delay {:.0} ms, run {}/{runs}: {}, E_f over the last quarter {tail_median:.4} (median){}",
-                delay * 1e3,
-                run + 1,
-                r.convergence_at
-                    .map_or("did not converge".into(), |k| format!("converged at step {k}")),
-                if o.dead.is_empty() {
-                    String::new()
-                } else {
-                    format!("; {}", o.dead.join("; "))
-                }
-            );
-            results.push((r.convergence_at, tail_median, o.dead));
-        }
-        rows.push(benches::bench_robust::row(delay, results));
-    }
-    let table = benches::bench_robust::table(&rows, &s.name, steps);
-    node::out!("{table}");
-    std::fs::write(out.join("robust.md"), &table)?;
-    std::fs::write(
-        out.join("robust.json"),
-        serde_json::to_string_pretty(&rows)?,
-    )?;
-    Ok(())
-}
-
-pub(crate) fn bench_live(
+/// `bench-live`: the benchmark's table on stdout, its JSON to `json`; false when a component
+/// died.
+fn bench_live(
     s: &Scenario,
     file: &Path,
     steps: Option<u64>,
     out: &Path,
     json: Option<&Path>,
     net: interfaces::cli::NetArgs,
-) -> anyhow::Result<ExitCode> {
-    use interfaces::clock::Clock;
-
-    use std::sync::Arc;
-    let steps = steps.unwrap_or(u64::from(s.steps));
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let d = design::run_certified(s).with_context(|| format!("design of {}", file.display()))?;
-    let design_file = out.join("design.json");
-    std::fs::write(&design_file, serde_json::to_string(&d.to_json(s, 0.0))?)
-        .with_context(|| format!("writing {}", design_file.display()))?;
+) -> anyhow::Result<bool> {
     let stop = node::stop_flag()?;
-    let cfg = |clock: Clock, dir: &str| {
-        launcher::UpConfig::bench(
-            file.to_path_buf(),
-            design_file.clone(),
-            out.join(dir),
-            clock,
-            steps,
-            net.clone(),
-        )
-    };
-    let mut failed = false;
-    tracing::info!("real-time run, {steps} steps");
-    let rt = launcher::run(&cfg(Clock::Realtime, "realtime"), s, Arc::clone(&stop))?;
-    for dd in &rt.dead {
-        tracing::info!("{dd}");
-        failed = true;
+    let r = live_runs::live(s, file, steps, out, net, &stop)?;
+    for d in &r.dead {
+        tracing::info!("{d}");
     }
-    let rec = recorder::read::load(&rt.recording)?;
-    let keys = recorder::convert::keys_of(&rec);
-    let live = benches::bench_live::analyse(
-        &keys,
-        rec.messages
-            .iter()
-            .map(|m| (m.topic.as_str(), m.log_time, m.data.as_slice())),
-    );
-    tracing::info!("stepped run, {steps} steps");
-    let st = launcher::run(&cfg(Clock::Stepped, "stepped"), s, Arc::clone(&stop))?;
-    for dd in &st.dead {
-        tracing::info!("{dd}");
-        failed = true;
-    }
-    let certified = d.certified(s);
-    let t0 = Instant::now();
-    lab::world::run_method(s, &certified, Method::Adrfc, steps, |_, _| {})?;
-    let lockstep = t0.elapsed().as_secs_f64();
-    let q = |name: &str, x: &benches::bench_live::Quantiles| {
-        node::outln!(
-            "{name:<34} {:>7} {} {} {}",
-            x.samples,
-            cell(x.p50_ms, 9, 3),
-            cell(x.p99_ms, 9, 3),
-            cell(x.max_ms, 9, 3)
-        );
-    };
-    node::outln!(
-        "{:<34} {:>7} {:>9} {:>9} {:>9}",
-        "ms",
-        "n",
-        "p50",
-        "p99",
-        "max"
-    );
-    q("pose to command (real time)", &live.pose_to_command);
-    q("Nash round (real time)", &live.nash_round);
-    node::outln!(
-        "real time: {} commands, {} rounds per step, {} late plans, {} late steps",
-        live.steps,
-        cell(live.mean_rounds_per_step, 0, 2),
-        live.late_plans,
-        live.late_steps
-    );
-    node::outln!(
-        "stepped run {:.2} s, lockstep run {:.2} s: {:.1} times slower",
-        st.run_seconds,
-        lockstep,
-        st.run_seconds / lockstep
-    );
+    node::out!("{}", r.text());
     if let Some(p) = json {
-        let report = serde_json::json!({
-            "steps": steps,
-            "realtime": live,
-            "stepped_seconds": st.run_seconds,
-            "lockstep_seconds": lockstep,
-        });
-        std::fs::write(p, serde_json::to_vec_pretty(&report)?)
+        std::fs::write(p, serde_json::to_vec_pretty(&r)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
-    Ok(if failed {
-        ExitCode::from(1)
-    } else {
-        ExitCode::SUCCESS
-    })
+    Ok(r.dead.is_empty())
 }

@@ -9,6 +9,7 @@ use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use lab::experiment;
+use lab::study::Study;
 
 #[derive(clap::Subcommand, Debug)]
 pub enum Command {
@@ -266,34 +267,15 @@ pub fn run(command: Command) -> ExitCode {
                 amplitude: amplitude_range,
                 vary_disturbances,
             };
-            if !(ranges.position >= 0.0
-                && ranges.heading >= 0.0
-                && (0.0..1.0).contains(&ranges.amplitude))
-            {
-                return bad("--position-range and --heading-range must be at least 0, --amplitude-range in [0, 1)".into());
+            if let Err(e) = ranges.check() {
+                return bad(e);
             }
+            let study = match Study::of(&set, monte_carlo) {
+                Ok(study) => study,
+                Err(e) => return bad(e),
+            };
             let threads = threads.unwrap_or_else(lab::world::cores).max(1);
             let steps = steps.unwrap_or(u64::from(s.steps));
-            let study = match (set.is_empty(), monte_carlo) {
-                (false, None) => {
-                    let mut axes = Vec::new();
-                    for a in &set {
-                        match lab::study::Axis::parse(a) {
-                            Ok(a) => axes.push(a),
-                            Err(e) => return bad(format!("--set {e}")),
-                        }
-                    }
-                    Study::Grid(axes)
-                }
-                (true, Some(n)) if n >= 2 => Study::MonteCarlo(n),
-                (true, Some(_)) => return bad("--monte-carlo needs at least 2 draws".into()),
-                (true, None) => {
-                    return bad(
-                        "give --set PATH=V1,V2,... (a sensitivity grid) or --monte-carlo N".into(),
-                    )
-                }
-                (false, Some(_)) => return bad("--set and --monte-carlo do not go together".into()),
-            };
             let opts = SweepOpts {
                 methods,
                 steps,
@@ -488,42 +470,7 @@ pub(crate) fn resim(
         method.name()
     );
     let r = lab::resim::run(&s, &d, method, &traces)?;
-    node::outln!(
-        "{:>6} {:>7} {:>9} {:>12} {:>12}  first difference",
-        "robot",
-        "steps",
-        "differing",
-        "max |dv|",
-        "max |dw|"
-    );
-    for rr in &r.robots {
-        let first = rr.first.as_ref().map_or("none".to_owned(), |d| {
-            format!(
-                "step {} field {}: recorded {} re-simulated {}",
-                d.step, d.field, d.recorded, d.resimulated
-            )
-        });
-        node::outln!(
-            "{:>6} {:>7} {:>9} {:>12.3e} {:>12.3e}  {first}",
-            rr.robot,
-            rr.steps,
-            rr.differing_steps,
-            rr.max_abs_dv,
-            rr.max_abs_dw
-        );
-        if let Some(why) = &rr.stopped {
-            node::outln!("       stopped: {why}");
-        }
-    }
-    match r.first() {
-        None => node::outln!("no differences"),
-        Some(d) => node::outln!(
-            "first difference: robot {} step {} field {}",
-            d.robot,
-            d.step,
-            d.field
-        ),
-    }
+    node::out!("{}", lab::resim::text(&r));
     if let Some(p) = out {
         std::fs::write(p, serde_json::to_vec_pretty(&r)?)
             .with_context(|| format!("writing {}", p.display()))?;
@@ -631,11 +578,6 @@ pub(crate) fn certified_design(
     let full = design::run_certified(s).with_context(|| format!("design of {}", file.display()))?;
     let d = full.certified(s);
     Ok((full, d))
-}
-
-pub(crate) enum Study {
-    Grid(Vec<lab::study::Axis>),
-    MonteCarlo(u64),
 }
 
 pub(crate) struct SweepOpts {

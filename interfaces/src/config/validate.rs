@@ -215,7 +215,18 @@ impl Scenario {
             v.err("name", "must not be empty");
         }
 
-        // Robots.
+        self.validate_robots(&mut v);
+        self.validate_topology(&mut v);
+        self.validate_reference(&mut v);
+        self.validate_limits(&mut v);
+        self.validate_bodies_and_filter(&mut v);
+        self.validate_parameters(&mut v);
+        self.validate_faults(&mut v);
+        v.errors
+    }
+
+    /// The robots: unique ids, pinning gains, finite starts and disturbances.
+    fn validate_robots(&self, v: &mut Checker) {
         if self.robots.is_empty() {
             v.err("robots", "at least one robot is required");
         }
@@ -255,8 +266,12 @@ impl Scenario {
                 Num(r.disturbance.bound()),
             );
         }
+    }
 
-        // Topology.
+    /// The topology: edges between robots of the scenario, and a pinned robot in every
+    /// connected component (M = L + G nonsingular).
+    fn validate_topology(&self, v: &mut Checker) {
+        let ids: BTreeSet<RobotId> = self.robots.iter().map(|r| r.id).collect();
         let mut seen = BTreeSet::new();
         for (n, e) in self.fleet.edges.iter().enumerate() {
             let at = format!("fleet.edges[{n}]");
@@ -297,8 +312,10 @@ impl Scenario {
                 }
             }
         }
+    }
 
-        // Reference and its consistency with the VMR starts and the formation.
+    /// The reference and its consistency with the VMR starts and the formation.
+    fn validate_reference(&self, v: &mut Checker) {
         let (vv, wv) = self.reference.velocities();
         match &self.reference {
             Reference::Circle { centre, radius, .. } => {
@@ -344,8 +361,10 @@ impl Scenario {
                 }
             }
         }
+    }
 
-        // Limits.
+    /// The limits.
+    fn validate_limits(&self, v: &mut Checker) {
         v.positive("limits.v_max", self.limits.v_max);
         v.positive("limits.w_max", self.limits.w_max);
         for c in 0..2 {
@@ -361,8 +380,10 @@ impl Scenario {
                 );
             }
         }
+    }
 
-        // Bodies and the safety filter.
+    /// Bodies and the safety filter.
+    fn validate_bodies_and_filter(&self, v: &mut Checker) {
         v.positive("robot_body.radius", self.robot_body.radius);
         v.range(
             "robot_body.margin",
@@ -381,10 +402,12 @@ impl Scenario {
         v.positive("safety.projection", self.safety.projection);
         v.positive("safety.sensing_radius", self.safety.sensing_radius);
         if v.errors.is_empty() {
-            self.validate_bodies(&mut v);
+            self.validate_bodies(v);
         }
+    }
 
-        // Algorithm parameters.
+    /// The algorithm parameters.
+    fn validate_parameters(&self, v: &mut Checker) {
         let d = &self.design;
         v.positive("design.varpi", d.varpi);
         if d.horizon == 0 || d.horizon > 100 {
@@ -486,8 +509,6 @@ impl Scenario {
                 }
             }
         }
-        self.validate_faults(&mut v);
-        v.errors
     }
 
     /// Bodies: the formation's steady state (the VMRs, which turn rigidly about the circle's

@@ -8,6 +8,8 @@
 #                                # speed and decoders (about an hour and a half)
 #   scripts/results.sh --only monte-carlo   # one study: paper, scale, faults, sensitivity,
 #                                # monte-carlo, trap, safety, speed, decoders
+#   scripts/results.sh --tables-only         # the table files again from the studies' last
+#                                # outputs in out/, without running them (dated by those outputs)
 #
 # Needs the release build (`cargo build --release --workspace`); FLEET names another binary.
 # Each table file starts with a line naming the command, the machine's cores and the date.
@@ -18,18 +20,21 @@ T=docs/src/results/tables
 mkdir -p "$T"
 ALL=false
 ONLY=
+RUN=true
 case "${1:-}" in
   --all) ALL=true ;;
   --only) ONLY=${2:?--only needs a study}; ALL=true ;;
+  --tables-only) ALL=true; RUN=false ;;
   "") ;;
-  *) echo "usage: scripts/results.sh [--all | --only STUDY]" >&2; exit 2 ;;
+  *) echo "usage: scripts/results.sh [--all | --only STUDY | --tables-only]" >&2; exit 2 ;;
 esac
 
 want() { [ -z "$ONLY" ] || [ "$ONLY" = "$1" ]; }
 
-# `stamp CMD`: the first line of a table file, what produced it, where and when.
+# `stamp CMD SOURCE`: the first line of a table file, what produced it, where and when (the
+# date of the study's output).
 stamp() {
-  echo "*Written by \`scripts/results.sh\` from \`$1\`, on $(nproc) cores ($(uname -m)), $(date -u +%F).*"
+  echo "*Written by \`scripts/results.sh\` from \`$1\`, on $(nproc) cores ($(uname -m)), $(date -u -r "$2" +%F).*"
   echo
 }
 
@@ -37,27 +42,39 @@ stamp() {
 table() {
   local name=$1 cmd=$2
   shift 2
-  { stamp "$cmd"; for f in "$@"; do cat "$f"; echo; done; } > "$T/$name.md"
+  { stamp "$cmd" "$1"; for f in "$@"; do cat "$f"; echo; done; } > "$T/$name.md"
   echo "wrote $T/$name.md" >&2
 }
 
+# `labelled OUT (LABEL FILE)...`: each file under its label, as OUT.
+labelled() {
+  local out=$1
+  shift
+  : > "$out"
+  while [ $# -gt 1 ]; do
+    { echo "$1"; echo; cat "$2"; echo; } >> "$out"
+    touch -r "$2" "$out"
+    shift 2
+  done
+}
+
 if want paper; then
-  scripts/paper-tables.sh >/dev/null
+  $RUN && scripts/paper-tables.sh >/dev/null
   table paper-tables "scripts/paper-tables.sh" out/paper-tables/tables.md
 fi
 if want scale; then
-  scripts/scale-methods.sh >/dev/null
+  $RUN && scripts/scale-methods.sh >/dev/null
   table scale-methods "scripts/scale-methods.sh" out/scale-methods/table.md
 fi
 if want faults; then
-  "$FLEET" sweep-faults scenarios/paper.toml --out out/sweep-faults >/dev/null
+  $RUN && "$FLEET" sweep-faults scenarios/paper.toml --out out/sweep-faults >/dev/null
   table faults "fleet sweep-faults scenarios/paper.toml --out out/sweep-faults" \
     out/sweep-faults/table.md
 fi
 if want sensitivity; then
   set -- --set design.corrections.terminal_set_f_hat_margin=0,0.1,0.2,0.3 \
     --set online.eso_bandwidth=2,5,10
-  "$FLEET" sweep scenarios/paper.toml "$@" --out out/sensitivity --quiet >/dev/null
+  $RUN && "$FLEET" sweep scenarios/paper.toml "$@" --out out/sensitivity --quiet >/dev/null
   table sensitivity "fleet sweep scenarios/paper.toml $* --out out/sensitivity" \
     out/sensitivity/sensitivity.md
   set --
@@ -65,41 +82,48 @@ fi
 $ALL || { echo "the fast tables are in $T (--all for the rest)" >&2; exit 0; }
 
 if want monte-carlo; then
-  scripts/monte-carlo.sh >/dev/null
+  $RUN && scripts/monte-carlo.sh >/dev/null
   for d in monte-carlo-1000 monte-carlo-1000-vary monte-carlo monte-carlo-vary; do
     table "$d" "scripts/monte-carlo.sh (out/$d)" "out/$d/monte_carlo.md"
   done
 fi
 if want trap; then
-  scripts/trap.sh >/dev/null
+  # Without a run, the variants' table is built again from the last run's Monte Carlo outputs.
+  if $RUN; then scripts/trap.sh >/dev/null; else scripts/trap.sh --table-only >/dev/null; fi
   table trap-variants "scripts/trap.sh" out/trap/variants.md
   table trap-anatomy "scripts/trap.sh (fleet anatomy, draw 5 of seed 1)" \
     out/trap/anatomy/summary.md out/trap/anatomy-mu0/summary.md \
     out/trap/anatomy-margin0/summary.md
 fi
 if want safety; then
-  scripts/safety.sh >/dev/null
+  $RUN && scripts/safety.sh >/dev/null
   for v in on off; do
     { echo "With the filter $v:"; echo; echo '```text'; cat "out/safety/swap-$v.txt"; echo '```'; } \
       > "out/safety/swap-$v.md"
+    touch -r "out/safety/swap-$v.txt" "out/safety/swap-$v.md"
   done
   table safety-swap "scripts/safety.sh (fleet experiment scenarios/swap.toml, filter on and off)" \
     out/safety/swap-on.md out/safety/swap-off.md
+  labelled out/safety/monte-carlo.md \
+    "**The paper scenario, filter on**" out/safety/mc-paper-on/monte_carlo.md \
+    "**The paper scenario, filter off**" out/safety/mc-paper-off/monte_carlo.md \
+    "**The ring of 16, filter on**" out/safety/mc-dense-on/monte_carlo.md \
+    "**The ring of 16, filter off**" out/safety/mc-dense-off/monte_carlo.md
   table safety-monte-carlo "scripts/safety.sh (Monte Carlo, filter on and off)" \
-    out/safety/mc-paper-on/monte_carlo.md out/safety/mc-paper-off/monte_carlo.md \
-    out/safety/mc-dense-on/monte_carlo.md out/safety/mc-dense-off/monte_carlo.md
+    out/safety/monte-carlo.md
 fi
 if want speed; then
   mkdir -p out/speed
-  "$FLEET" bench scenarios/paper.toml --out out/speed/bench.json > out/speed/bench.txt
+  $RUN && "$FLEET" bench scenarios/paper.toml --out out/speed/bench.json > out/speed/bench.txt
   { echo '```text'; cat out/speed/bench.txt; echo '```'; } > out/speed/bench.md
+  touch -r out/speed/bench.txt out/speed/bench.md
   table speed "fleet bench scenarios/paper.toml" out/speed/bench.md
 fi
 if want decoders; then
   INPUTS=${INPUTS:-1000000}
   mkdir -p out/decoders
-  "$FLEET" fuzz-bench --inputs "$INPUTS" --out out/decoders/rows.json > out/decoders/table.txt
-  { echo '```text'; cat out/decoders/table.txt; echo '```'; } > out/decoders/table.md
+  # Its output is a Markdown table and a line of totals.
+  $RUN && "$FLEET" fuzz-bench --inputs "$INPUTS" --out out/decoders/rows.json > out/decoders/table.md
   table decoders "fleet fuzz-bench --inputs $INPUTS" out/decoders/table.md
 fi
 echo "wrote the tables in $T" >&2

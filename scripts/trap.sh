@@ -3,8 +3,11 @@
 # scenario against the corrected one (docs/src/images/trap.svg), and the Monte Carlo of the printed
 # scenario with one suspect changed at a time (out/trap/variants.md). Needs the release build
 # (`cargo build --release --workspace`); about 20 minutes on two cores.
+# `scripts/trap.sh --table-only` rebuilds out/trap/variants.md from the last run's outputs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+TABLE_ONLY=false
+[ "${1:-}" = "--table-only" ] && TABLE_ONLY=true
 F=${FLEET:-target/release/fleet}
 OUT=${OUT:-out/trap}
 DRAWS=${DRAWS:-200}
@@ -35,7 +38,8 @@ for v in mu0 margin0; do
 done
 
 converged() { # the share that converged of one method in a monte_carlo.md
-  awk -F'|' -v m="$2" '$2 ~ "^ "m" $" {gsub(/^ +| +$/, "", $3); split($3, a, " "); print a[1] " " a[2]}' "$1"
+  # The first table's row (the file has more tables with a row per method).
+  awk -F'|' -v m="$2" '$2 ~ "^ "m" $" {gsub(/^ +| +$/, "", $3); split($3, a, " "); print a[1] " " a[2]; exit}' "$1"
 }
 {
   echo "Monte Carlo of \`$P\` with one change each: $DRAWS draws of seed 1 (start offsets), and of seed 1 with --vary-disturbances; the share of draws that converge. \`scripts/trap.sh\`."
@@ -47,7 +51,7 @@ converged() { # the share that converged of one method in a monte_carlo.md
       extra=()
       [ "$study" = disturbances ] && extra=(--vary-disturbances)
       dir="$OUT/mc-$v-$study"
-      "$F" sweep "$V/$v.toml" --monte-carlo "$DRAWS" --seed 1 --methods ADRFC,CM4,CM1 "${extra[@]}" --out "$dir" >/dev/null
+      $TABLE_ONLY || "$F" sweep "$V/$v.toml" --monte-carlo "$DRAWS" --seed 1 --methods ADRFC,CM4,CM1 "${extra[@]}" --out "$dir" >/dev/null
       md="$dir/monte_carlo.md"
       echo "| $v | $study | $(converged "$md" ADRFC) | $(converged "$md" CM4) | $(converged "$md" CM1) |"
     done

@@ -504,9 +504,7 @@ impl Served<'_> {
                 )
             },
         );
-        for (stream, b) in out {
-            self.send(self.keys.sent_by(self.tel.sender(), stream), b);
-        }
+        node::publish_telemetry(self.session, self.keys, &self.tel, out);
     }
 
     /// One localised frame: its counters, a pose per robot, the frame of every pose (for the

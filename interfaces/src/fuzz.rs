@@ -1,34 +1,25 @@
-//! Seeded inputs for robustness tests and the `fleet fuzz-bench` command: a small PRNG
-//! (xorshift64*), mutations of valid messages (bytes flipped, inserted, deleted, duplicated,
+//! Seeded inputs for robustness tests and the `fleet fuzz-bench` command: the stack's PRNG,
+//! mutations of valid messages (bytes flipped, inserted, deleted, duplicated,
 //! cut), decoders of outside input as [`Target`]s and [`drive`], which pushes inputs through one
 //! and counts what happened. A failure is reproducible from its seed and iteration.
 
-/// xorshift64* (Vigna): fast and good enough for test inputs; never zero. A named exception
-/// to the stack's one generator (`crate::rng`): the recorded fuzz campaign
-/// (docs/src/results/decoders.md) is reproduced from its seeds with this stream, so it changes
-/// only together with a new campaign.
+/// The fuzzer's generator: the stack's one PRNG ([`crate::rng::SplitMix64`]), with byte
+/// strings on top.
 #[derive(Debug, Clone)]
-pub struct Rng(u64);
+pub struct Rng(crate::rng::SplitMix64);
 
 impl Rng {
     pub fn new(seed: u64) -> Rng {
-        Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+        Rng(crate::rng::SplitMix64::new(seed))
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
+        self.0.next_u64()
     }
 
     /// A number in 0..n (0 for n = 0).
     pub fn below(&mut self, n: usize) -> usize {
-        if n == 0 {
-            0
-        } else {
-            (self.next_u64() % n as u64) as usize
-        }
+        self.0.below(n)
     }
 
     pub fn bytes(&mut self, max_len: usize) -> Vec<u8> {
@@ -210,6 +201,7 @@ fn no_check<T>(_: &T) -> Result<(), String> {
 
 /// Every message type of the contract as a target (the JSON codec of each), and the scenario
 /// parser with the paper's scenario file.
+// A straight list: one valid sample of each message type, then one target per type.
 pub fn contract_targets() -> Vec<Target> {
     use crate::msg::*;
     use crate::telemetry::*;

@@ -440,205 +440,8 @@ impl Manifest {
         if let Err(e) = &clock {
             errors.push(field("clock", e.clone()));
         }
-        if raw.namespace.trim_matches('/').is_empty()
-            || raw.namespace.contains(['*', '$', '?', '#'])
-        {
-            errors.push(field(
-                "namespace",
-                "must be a plain key prefix (no wildcards), e.g. \"adrfc\"",
-            ));
-        }
-        if raw.steps == Some(0) {
-            errors.push(field("steps", "must be at least 1"));
-        }
-        if !(raw.zenoh.connect_timeout.is_finite() && raw.zenoh.connect_timeout > 0.0) {
-            errors.push(field(
-                "zenoh.connect_timeout",
-                "must be a positive number of seconds",
-            ));
-        }
-        let listeners = raw.hosts.iter().map(|h| h.components.len()).sum::<usize>();
-        if raw.zenoh.port == 0 {
-            errors.push(field("zenoh.port", "must be a port number, not 0"));
-        } else if raw.zenoh.topology == Topology::Peers
-            && usize::from(raw.zenoh.port) + listeners > usize::from(u16::MAX)
-        {
-            errors.push(field(
-                "zenoh.port",
-                format!("the peers listen on port to port + {listeners}, beyond 65535"),
-            ));
-        }
-        let stepped = raw.clock == "stepped";
-        if raw.security.enabled && raw.zenoh.scouting {
-            errors.push(field("zenoh.scouting", "must be false with security on: a peer found by multicast scouting links to others directly, past the router's access-control policy (eclipse-zenoh/zenoh#2137), and scouting announces the fleet to the whole LAN"));
-        }
-        for (i, o) in raw.security.operators.iter().enumerate() {
-            if !crate::orders::valid_issuer(&format!("operator-{o}")) {
-                errors.push(field(
-                    format!("security.operators[{i}]"),
-                    format!("`{o}`: letters, digits, - and _ only (it names a certificate)"),
-                ));
-            }
-        }
-        if !(raw.security.max_clock_offset.is_finite() && raw.security.max_clock_offset >= 0.0) {
-            errors.push(field(
-                "security.max_clock_offset",
-                "must be a number of seconds, 0 or more",
-            ));
-        }
-        if !(raw.security.command_horizon.is_finite() && raw.security.command_horizon > 0.0) {
-            errors.push(field(
-                "security.command_horizon",
-                "must be a positive number of seconds",
-            ));
-        }
-        if raw.security.enabled && raw.zenoh.topology != Topology::Router {
-            errors.push(field("security.enabled", "needs zenoh.topology = \"router\": the access-control policy is held by the router, which every link then ends at (with peers each would have to hold it, and a peer found by scouting bypasses it)"));
-        }
-        let mut names = BTreeSet::new();
-        let mut seen: Vec<(Identity, String)> = Vec::new();
-        let robots: BTreeSet<u16> = scenario.robots.iter().map(|r| r.id.0).collect();
-        let robot_list = robots
-            .iter()
-            .map(|r| r.to_string())
-            .collect::<Vec<_>>()
-            .join(", ");
-        for (h, host) in raw.hosts.iter().enumerate() {
-            let at = format!("hosts[{h}]");
-            if host.name.is_empty()
-                || !host
-                    .name
-                    .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-            {
-                errors.push(field(
-                    format!("{at}.name"),
-                    format!(
-                        "`{}`: letters, digits, - and _ only (it names certificates and logs)",
-                        host.name
-                    ),
-                ));
-            }
-            if !names.insert(host.name.clone()) {
-                errors.push(field(
-                    format!("{at}.name"),
-                    format!("host `{}` is listed twice", host.name),
-                ));
-            }
-            for (c, spec) in host.components.iter().enumerate() {
-                let at = format!("{at}.components[{c}]");
-                if let ComponentSpec::RobotBridge { robot, .. }
-                | ComponentSpec::Controller { robot, .. } = spec
-                {
-                    if !robots.contains(robot) {
-                        errors.push(field(
-                            format!("{at}.robot"),
-                            format!(
-                                "robot {robot} is not in the scenario {} (robots {robot_list})",
-                                scenario_file.display()
-                            ),
-                        ));
-                    }
-                }
-                match spec {
-                    ComponentSpec::RobotBridge {
-                        serial,
-                        cmd_timeout,
-                        ..
-                    } => {
-                        if cmd_timeout.is_some_and(|t| !(t.is_finite() && t > 0.0)) {
-                            errors.push(field(
-                                format!("{at}.cmd_timeout"),
-                                "must be a positive number of seconds",
-                            ));
-                        }
-                        if serial.is_some() && stepped {
-                            errors.push(field(
-                                format!("{at}.serial"),
-                                "a real base cannot run the stepped clock (it does not wait for the next command): use clock = \"realtime\", or a simulated base",
-                            ));
-                        }
-                    }
-                    ComponentSpec::Controller {
-                        deadline: Some(d), ..
-                    } if !(d.is_finite() && *d > 0.0) => errors.push(field(
-                        format!("{at}.deadline"),
-                        "must be a positive fraction of Ts",
-                    )),
-                    ComponentSpec::CameraLocalizer {
-                        source,
-                        config,
-                        device,
-                    } => {
-                        if *source != CameraSource::Sim && config.is_none() {
-                            errors.push(field(
-                                format!("{at}.config"),
-                                "a rendered or device camera needs its camera config (camera.toml)",
-                            ));
-                        }
-                        if (*source == CameraSource::Device) != device.is_some() {
-                            errors.push(field(
-                                format!("{at}.device"),
-                                "is given exactly when source = \"device\"",
-                            ));
-                        }
-                        if *source == CameraSource::Device && stepped {
-                            errors.push(field(
-                                format!("{at}.source"),
-                                "a real camera cannot run the stepped clock: use clock = \"realtime\", or source = \"sim\" or \"rendered\"",
-                            ));
-                        }
-                    }
-                    // (An unknown ground host is reported once, as `ground`.)
-                    ComponentSpec::Recorder { .. }
-                        if host.name != raw.ground && raw.hosts.iter().any(|h| h.name == raw.ground) =>
-                    {
-                        errors.push(field(
-                            at.clone(),
-                            format!(
-                                "the recorder runs on the ground host `{}`: the launcher there reads its recording for the run's report",
-                                raw.ground
-                            ),
-                        ))
-                    }
-                    _ => {}
-                }
-                let id = spec.identity();
-                if let Some((_, other)) = seen.iter().find(|(i, _)| *i == id) {
-                    errors.push(field(
-                        at.clone(),
-                        format!("{} is already on host `{other}`", id.describe()),
-                    ));
-                }
-                seen.push((id, host.name.clone()));
-            }
-        }
-        if !names.contains(&raw.ground) {
-            errors.push(field(
-                "ground",
-                format!("host `{}` is not among the hosts", raw.ground),
-            ));
-        }
-        for r in &robots {
-            for c in [Component::RobotBridge, Component::Controller] {
-                let id = Identity {
-                    component: c,
-                    system: r.to_string(),
-                };
-                if !seen.iter().any(|(i, _)| *i == id) {
-                    errors.push(field("hosts", format!("no host runs {}", id.describe())));
-                }
-            }
-        }
-        for c in [Component::CameraLocalizer, Component::Recorder] {
-            let id = Identity {
-                component: c,
-                system: "0".into(),
-            };
-            if !seen.iter().any(|(i, _)| *i == id) {
-                errors.push(field("hosts", format!("no host runs {}", id.describe())));
-            }
-        }
+        check_settings(&raw, &mut errors);
+        check_hosts(&raw, &scenario, &scenario_file, &mut errors);
         if !errors.is_empty() {
             return Err(ConfigError::Invalid {
                 file: file.to_owned(),
@@ -1067,178 +870,213 @@ impl Manifest {
     /// them.
     pub fn access_control(&self) -> serde_json::Value {
         use serde_json::json;
-        let k = self.keys();
-        let ns = k.namespace().to_owned();
-        let r = |id: &str, s: &str| format!("{ns}/robot/{id}/{s}");
-        let fleet_reads = || {
-            vec![
-                r("*", "telemetry/**"),
-                r("*", "pose"),
-                r("*", "odom"),
-                r("*", "event"),
-                r("*", "controller/event"),
-            ]
-        };
-        let mut rules = Vec::new();
-        let mut policies = Vec::new();
-        let mut subjects = Vec::new();
-        let mut add = |cn: String, publish: Vec<String>, read: Vec<String>, tokens: Vec<String>| {
-            let n = subjects.len();
-            subjects.push(json!({"id": format!("s{n}"), "cert_common_names": [cn]}));
-            let mut ids = Vec::new();
-            let mut rule = |messages: serde_json::Value,
-                            flows: serde_json::Value,
-                            keys: &[String],
-                            tag: &str| {
-                if keys.is_empty() {
-                    return;
-                }
-                let id = format!("r{n}{tag}");
-                rules.push(json!({"id": id, "permission": "allow", "flows": flows, "messages": messages, "key_exprs": keys}));
-                ids.push(id);
-            };
-            rule(json!(["put", "delete"]), json!(["ingress"]), &publish, "p");
-            rule(
-                json!(["declare_subscriber"]),
-                json!(["ingress"]),
-                &read,
-                "s",
-            );
-            rule(json!(["put", "delete"]), json!(["egress"]), &read, "r");
-            rule(
-                json!(["liveliness_token"]),
-                json!(["ingress"]),
-                &tokens,
-                "t",
-            );
-            rule(
-                json!(["declare_liveliness_subscriber", "liveliness_query"]),
-                json!(["ingress"]),
-                &[format!("{ns}/alive/**"), format!("{ns}/ready/**")],
-                "l",
-            );
-            rule(
-                json!([
-                    "liveliness_token",
-                    "declare_subscriber",
-                    "declare_queryable",
-                    "reply"
-                ]),
-                json!(["egress"]),
-                &[format!("{ns}/**")],
-                "d",
-            );
-            policies.push(json!({"rules": ids, "subjects": [format!("s{n}")]}));
-        };
+        let mut p = Policy::new(self.keys().namespace());
         for (id, _) in self.identities() {
-            let cn = id.common_name();
-            let sys = id.system.clone();
-            match id.component {
-                Component::Controller => {
-                    let robot: u16 = sys.parse().unwrap_or(0);
-                    let mut publish: Vec<String> = [
-                        "cmd",
-                        "plan",
-                        "state",
-                        "trace",
-                        "controller/event",
-                        "fault/event",
-                        "telemetry/*/controller",
-                    ]
-                    .iter()
-                    .map(|s| r(&sys, s))
-                    .collect();
-                    publish.sort();
-                    let read = [r(&sys, "pose"), r("0", "poses")]
-                        .into_iter()
-                        .chain(
-                            self.scenario
-                                .neighbours(robot)
-                                .into_iter()
-                                .map(|j| r(&j.to_string(), "plan")),
-                        )
-                        .collect();
-                    add(
-                        cn,
-                        publish,
-                        read,
-                        vec![
-                            format!("{ns}/alive/{sys}/controller"),
-                            format!("{ns}/ready/{sys}/controller"),
-                        ],
-                    );
-                }
-                Component::RobotBridge => add(
-                    cn,
-                    [
-                        "odom",
-                        "truth",
-                        "event",
-                        "fault/event",
-                        "telemetry/*/robot-bridge",
-                    ]
-                    .iter()
-                    .map(|s| r(&sys, s))
-                    .collect(),
-                    vec![r(&sys, "cmd"), k.orders()],
-                    vec![format!("{ns}/alive/{sys}/robot-bridge")],
-                ),
-                Component::CameraLocalizer => add(
-                    cn,
-                    vec![
-                        r("*", "pose"),
-                        r("0", "poses"),
-                        r("*", "camera/event"),
-                        r("*", "fault/event"),
-                        format!("{ns}/camera/*/image"),
-                        r("0", "telemetry/*/camera-localizer"),
-                    ],
-                    vec![r("*", "truth"), k.orders_of(OrderKind::Start)],
-                    vec![format!("{ns}/alive/0/camera-localizer")],
-                ),
-                Component::Recorder => add(
-                    cn,
-                    vec![r("0", "telemetry/*/recorder")],
-                    vec![k.everything()],
-                    vec![format!("{ns}/alive/0/recorder")],
-                ),
-                // The MAVLink gateway shows positions and events besides telemetry.
-                Component::Fleet if sys == self.ground => add(
-                    cn.clone(),
-                    vec![
-                        format!("{ns}/fleet/order/{cn}/*"),
-                        r("0", "telemetry/*/fleet"),
-                    ],
-                    fleet_reads(),
-                    Vec::new(),
-                ),
-                Component::Fleet => add(
-                    cn.clone(),
-                    [OrderKind::Engage, OrderKind::Disarm]
-                        .iter()
-                        .map(|o| k.order(&cn, *o))
-                        .collect(),
-                    fleet_reads(),
-                    Vec::new(),
-                ),
-            }
+            let g = self.grant(&id);
+            p.add(id.common_name(), g);
         }
         for o in &self.security.operators {
             let cn = format!("{}{o}", crate::orders::OPERATOR_PREFIX);
-            add(
-                cn.clone(),
-                vec![format!("{ns}/fleet/order/{cn}/*")],
-                fleet_reads(),
-                Vec::new(),
-            );
+            let g = Grant {
+                publish: vec![format!("{}/fleet/order/{cn}/*", p.ns)],
+                read: self.fleet_reads(),
+                tokens: Vec::new(),
+            };
+            p.add(cn, g);
         }
         json!({
             "enabled": true,
             "default_permission": "deny",
-            "rules": rules,
-            "subjects": subjects,
-            "policies": policies,
+            "rules": p.rules,
+            "subjects": p.subjects,
+            "policies": p.policies,
         })
+    }
+
+    /// What the launcher, operators and host agents read.
+    fn fleet_reads(&self) -> Vec<String> {
+        let k = self.keys();
+        ["telemetry/**", "pose", "odom", "event", "controller/event"]
+            .iter()
+            .map(|s| format!("{}/robot/*/{s}", k.namespace()))
+            .collect()
+    }
+
+    /// What identity `id` may publish, read and declare as tokens (see
+    /// [`Manifest::access_control`]).
+    fn grant(&self, id: &Identity) -> Grant {
+        let k = self.keys();
+        let ns = k.namespace().to_owned();
+        let r = |id: &str, s: &str| format!("{ns}/robot/{id}/{s}");
+        let cn = id.common_name();
+        let sys = id.system.clone();
+        let own =
+            |streams: &[&str]| -> Vec<String> { streams.iter().map(|s| r(&sys, s)).collect() };
+        match id.component {
+            Component::Controller => {
+                let robot: u16 = sys.parse().unwrap_or(0);
+                let mut publish = own(&[
+                    "cmd",
+                    "plan",
+                    "state",
+                    "trace",
+                    "controller/event",
+                    "fault/event",
+                    "telemetry/*/controller",
+                ]);
+                publish.sort();
+                let read = [r(&sys, "pose"), r("0", "poses")]
+                    .into_iter()
+                    .chain(
+                        self.scenario
+                            .neighbours(robot)
+                            .into_iter()
+                            .map(|j| r(&j.to_string(), "plan")),
+                    )
+                    .collect();
+                Grant {
+                    publish,
+                    read,
+                    tokens: vec![
+                        format!("{ns}/alive/{sys}/controller"),
+                        format!("{ns}/ready/{sys}/controller"),
+                    ],
+                }
+            }
+            Component::RobotBridge => Grant {
+                publish: own(&[
+                    "odom",
+                    "truth",
+                    "event",
+                    "fault/event",
+                    "telemetry/*/robot-bridge",
+                ]),
+                read: vec![r(&sys, "cmd"), k.orders()],
+                tokens: vec![format!("{ns}/alive/{sys}/robot-bridge")],
+            },
+            Component::CameraLocalizer => Grant {
+                publish: vec![
+                    r("*", "pose"),
+                    r("0", "poses"),
+                    r("*", "camera/event"),
+                    r("*", "fault/event"),
+                    format!("{ns}/camera/*/image"),
+                    r("0", "telemetry/*/camera-localizer"),
+                ],
+                read: vec![r("*", "truth"), k.orders_of(OrderKind::Start)],
+                tokens: vec![format!("{ns}/alive/0/camera-localizer")],
+            },
+            Component::Recorder => Grant {
+                publish: vec![r("0", "telemetry/*/recorder")],
+                read: vec![k.everything()],
+                tokens: vec![format!("{ns}/alive/0/recorder")],
+            },
+            // The MAVLink gateway shows positions and events besides telemetry.
+            Component::Fleet if sys == self.ground => Grant {
+                publish: vec![
+                    format!("{ns}/fleet/order/{cn}/*"),
+                    r("0", "telemetry/*/fleet"),
+                ],
+                read: self.fleet_reads(),
+                tokens: Vec::new(),
+            },
+            Component::Fleet => Grant {
+                publish: [OrderKind::Engage, OrderKind::Disarm]
+                    .iter()
+                    .map(|o| k.order(&cn, *o))
+                    .collect(),
+                read: self.fleet_reads(),
+                tokens: Vec::new(),
+            },
+        }
+    }
+}
+
+/// One identity's part of the access-control policy.
+struct Grant {
+    publish: Vec<String>,
+    read: Vec<String>,
+    tokens: Vec<String>,
+}
+
+/// The router's access-control policy being written: a subject per certificate name, its rules
+/// and the policy that joins them.
+struct Policy {
+    ns: String,
+    rules: Vec<serde_json::Value>,
+    policies: Vec<serde_json::Value>,
+    subjects: Vec<serde_json::Value>,
+}
+
+impl Policy {
+    fn new(ns: &str) -> Policy {
+        Policy {
+            ns: ns.to_owned(),
+            rules: Vec::new(),
+            policies: Vec::new(),
+            subjects: Vec::new(),
+        }
+    }
+
+    /// The subject `cn` with its grant: its publications (ingress), its subscriptions (their
+    /// declarations in, their data out), its tokens, everyone's liveliness to watch, and the
+    /// declarations and replies it may be told of.
+    fn add(&mut self, cn: String, g: Grant) {
+        use serde_json::json;
+        let ns = self.ns.clone();
+        let n = self.subjects.len();
+        self.subjects
+            .push(json!({"id": format!("s{n}"), "cert_common_names": [cn]}));
+        let mut ids = Vec::new();
+        let mut rule = |messages: serde_json::Value,
+                        flows: serde_json::Value,
+                        keys: &[String],
+                        tag: &str| {
+            if keys.is_empty() {
+                return;
+            }
+            let id = format!("r{n}{tag}");
+            self.rules.push(json!({"id": id, "permission": "allow", "flows": flows, "messages": messages, "key_exprs": keys}));
+            ids.push(id);
+        };
+        rule(
+            json!(["put", "delete"]),
+            json!(["ingress"]),
+            &g.publish,
+            "p",
+        );
+        rule(
+            json!(["declare_subscriber"]),
+            json!(["ingress"]),
+            &g.read,
+            "s",
+        );
+        rule(json!(["put", "delete"]), json!(["egress"]), &g.read, "r");
+        rule(
+            json!(["liveliness_token"]),
+            json!(["ingress"]),
+            &g.tokens,
+            "t",
+        );
+        rule(
+            json!(["declare_liveliness_subscriber", "liveliness_query"]),
+            json!(["ingress"]),
+            &[format!("{ns}/alive/**"), format!("{ns}/ready/**")],
+            "l",
+        );
+        rule(
+            json!([
+                "liveliness_token",
+                "declare_subscriber",
+                "declare_queryable",
+                "reply"
+            ]),
+            json!(["egress"]),
+            &[format!("{ns}/**")],
+            "d",
+        );
+        self.policies
+            .push(json!({"rules": ids, "subjects": [format!("s{n}")]}));
     }
 }
 
@@ -1378,4 +1216,227 @@ pub fn unix_now() -> i64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_secs() as i64)
+}
+
+/// The manifest's settings outside its hosts: namespace, steps, Zenoh and security.
+fn check_settings(raw: &ManifestFile, errors: &mut Vec<FieldError>) {
+    if raw.namespace.trim_matches('/').is_empty() || raw.namespace.contains(['*', '$', '?', '#']) {
+        errors.push(field(
+            "namespace",
+            "must be a plain key prefix (no wildcards), e.g. \"adrfc\"",
+        ));
+    }
+    if raw.steps == Some(0) {
+        errors.push(field("steps", "must be at least 1"));
+    }
+    if !(raw.zenoh.connect_timeout.is_finite() && raw.zenoh.connect_timeout > 0.0) {
+        errors.push(field(
+            "zenoh.connect_timeout",
+            "must be a positive number of seconds",
+        ));
+    }
+    let listeners = raw.hosts.iter().map(|h| h.components.len()).sum::<usize>();
+    if raw.zenoh.port == 0 {
+        errors.push(field("zenoh.port", "must be a port number, not 0"));
+    } else if raw.zenoh.topology == Topology::Peers
+        && usize::from(raw.zenoh.port) + listeners > usize::from(u16::MAX)
+    {
+        errors.push(field(
+            "zenoh.port",
+            format!("the peers listen on port to port + {listeners}, beyond 65535"),
+        ));
+    }
+    if raw.security.enabled && raw.zenoh.scouting {
+        errors.push(field("zenoh.scouting", "must be false with security on: a peer found by multicast scouting links to others directly, past the router's access-control policy (eclipse-zenoh/zenoh#2137), and scouting announces the fleet to the whole LAN"));
+    }
+    for (i, o) in raw.security.operators.iter().enumerate() {
+        if !crate::orders::valid_issuer(&format!("operator-{o}")) {
+            errors.push(field(
+                format!("security.operators[{i}]"),
+                format!("`{o}`: letters, digits, - and _ only (it names a certificate)"),
+            ));
+        }
+    }
+    if !(raw.security.max_clock_offset.is_finite() && raw.security.max_clock_offset >= 0.0) {
+        errors.push(field(
+            "security.max_clock_offset",
+            "must be a number of seconds, 0 or more",
+        ));
+    }
+    if !(raw.security.command_horizon.is_finite() && raw.security.command_horizon > 0.0) {
+        errors.push(field(
+            "security.command_horizon",
+            "must be a positive number of seconds",
+        ));
+    }
+    if raw.security.enabled && raw.zenoh.topology != Topology::Router {
+        errors.push(field("security.enabled", "needs zenoh.topology = \"router\": the access-control policy is held by the router, which every link then ends at (with peers each would have to hold it, and a peer found by scouting bypasses it)"));
+    }
+}
+
+/// The hosts and their components: names, robots of the scenario, each component's fields,
+/// each identity once, and every robot's bridge and controller, the camera and the recorder
+/// on some host.
+fn check_hosts(
+    raw: &ManifestFile,
+    scenario: &Scenario,
+    scenario_file: &Path,
+    errors: &mut Vec<FieldError>,
+) {
+    let mut names = BTreeSet::new();
+    let mut seen: Vec<(Identity, String)> = Vec::new();
+    let robots: BTreeSet<u16> = scenario.robots.iter().map(|r| r.id.0).collect();
+    let robot_list = robots
+        .iter()
+        .map(|r| r.to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
+    for (h, host) in raw.hosts.iter().enumerate() {
+        let at = format!("hosts[{h}]");
+        if host.name.is_empty()
+            || !host
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            errors.push(field(
+                format!("{at}.name"),
+                format!(
+                    "`{}`: letters, digits, - and _ only (it names certificates and logs)",
+                    host.name
+                ),
+            ));
+        }
+        if !names.insert(host.name.clone()) {
+            errors.push(field(
+                format!("{at}.name"),
+                format!("host `{}` is listed twice", host.name),
+            ));
+        }
+        for (c, spec) in host.components.iter().enumerate() {
+            let at = format!("{at}.components[{c}]");
+            if let ComponentSpec::RobotBridge { robot, .. }
+            | ComponentSpec::Controller { robot, .. } = spec
+            {
+                if !robots.contains(robot) {
+                    errors.push(field(
+                        format!("{at}.robot"),
+                        format!(
+                            "robot {robot} is not in the scenario {} (robots {robot_list})",
+                            scenario_file.display()
+                        ),
+                    ));
+                }
+            }
+            check_component(raw, host, spec, &at, errors);
+            let id = spec.identity();
+            if let Some((_, other)) = seen.iter().find(|(i, _)| *i == id) {
+                errors.push(field(
+                    at.clone(),
+                    format!("{} is already on host `{other}`", id.describe()),
+                ));
+            }
+            seen.push((id, host.name.clone()));
+        }
+    }
+    if !names.contains(&raw.ground) {
+        errors.push(field(
+            "ground",
+            format!("host `{}` is not among the hosts", raw.ground),
+        ));
+    }
+    for r in &robots {
+        for c in [Component::RobotBridge, Component::Controller] {
+            let id = Identity {
+                component: c,
+                system: r.to_string(),
+            };
+            if !seen.iter().any(|(i, _)| *i == id) {
+                errors.push(field("hosts", format!("no host runs {}", id.describe())));
+            }
+        }
+    }
+    for c in [Component::CameraLocalizer, Component::Recorder] {
+        let id = Identity {
+            component: c,
+            system: "0".into(),
+        };
+        if !seen.iter().any(|(i, _)| *i == id) {
+            errors.push(field("hosts", format!("no host runs {}", id.describe())));
+        }
+    }
+}
+
+/// One component's own fields, at `at` of `host`.
+fn check_component(
+    raw: &ManifestFile,
+    host: &Host,
+    spec: &ComponentSpec,
+    at: &str,
+    errors: &mut Vec<FieldError>,
+) {
+    let stepped = raw.clock == "stepped";
+    match spec {
+        ComponentSpec::RobotBridge {
+            serial,
+            cmd_timeout,
+            ..
+        } => {
+            if cmd_timeout.is_some_and(|t| !(t.is_finite() && t > 0.0)) {
+                errors.push(field(
+                    format!("{at}.cmd_timeout"),
+                    "must be a positive number of seconds",
+                ));
+            }
+            if serial.is_some() && stepped {
+                errors.push(field(
+                    format!("{at}.serial"),
+                    "a real base cannot run the stepped clock (it does not wait for the next command): use clock = \"realtime\", or a simulated base",
+                ));
+            }
+        }
+        ComponentSpec::Controller {
+            deadline: Some(d), ..
+        } if !(d.is_finite() && *d > 0.0) => errors.push(field(
+            format!("{at}.deadline"),
+            "must be a positive fraction of Ts",
+        )),
+        ComponentSpec::CameraLocalizer {
+            source,
+            config,
+            device,
+        } => {
+            if *source != CameraSource::Sim && config.is_none() {
+                errors.push(field(
+                    format!("{at}.config"),
+                    "a rendered or device camera needs its camera config (camera.toml)",
+                ));
+            }
+            if (*source == CameraSource::Device) != device.is_some() {
+                errors.push(field(
+                    format!("{at}.device"),
+                    "is given exactly when source = \"device\"",
+                ));
+            }
+            if *source == CameraSource::Device && stepped {
+                errors.push(field(
+                    format!("{at}.source"),
+                    "a real camera cannot run the stepped clock: use clock = \"realtime\", or source = \"sim\" or \"rendered\"",
+                ));
+            }
+        }
+        // (An unknown ground host is reported once, as `ground`.)
+        ComponentSpec::Recorder { .. }
+            if host.name != raw.ground && raw.hosts.iter().any(|h| h.name == raw.ground) =>
+        {
+            errors.push(field(
+                at.to_owned(),
+                format!(
+                    "the recorder runs on the ground host `{}`: the launcher there reads its recording for the run's report",
+                    raw.ground
+                ),
+            ))
+        }
+        _ => {}
+    }
 }

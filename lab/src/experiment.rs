@@ -213,9 +213,6 @@ fn panel(title: String, ylabel: &str, lines: Vec<Line>) -> Panel {
 /// circle once, where each robot started, and the formation (robots joined along the
 /// topology's edges) at a few steps.
 fn fig4(s: &Scenario, main: &str, robots: &[world::RobotSeries]) -> (String, String) {
-    // run would draw four paths on one circle): paths over the first APPROACH steps, the
-    // reference circle once, where each robot started, and the formation (robots joined along
-    // the topology's edges) at a few steps.
     let window = |v: &[f64]| v.iter().take(APPROACH + 1).copied().collect::<Vec<f64>>();
     let mut lines = Vec::new();
     for (i, rb) in robots.iter().enumerate() {

@@ -195,6 +195,7 @@ fn angle(i: usize, n: usize) -> f64 {
 }
 
 /// The scenario text: valid TOML that `Scenario::from_toml_str` accepts.
+// A template: most of its length is the TOML text it writes, line by line.
 pub fn circle(c: Circle) -> Result<String, GenerateError> {
     let n = c.robots;
     if !(2..=MAX_ROBOTS).contains(&n) {

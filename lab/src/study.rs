@@ -57,8 +57,18 @@ impl RunSummary {
 pub enum StudyError {
     #[error(transparent)]
     Setting(#[from] ConfigError),
-    #[error("`{0}`: expected PATH=V1,V2,... (e.g. online.eso_bandwidth=2,5,10)")]
+    #[error("--set `{0}`: expected PATH=V1,V2,... (e.g. online.eso_bandwidth=2,5,10)")]
     Axis(String),
+    #[error("--monte-carlo needs at least 2 draws")]
+    Draws,
+    #[error("give --set PATH=V1,V2,... (a sensitivity grid) or --monte-carlo N")]
+    Nothing,
+    #[error("--set and --monte-carlo do not go together")]
+    Both,
+    #[error(
+        "--position-range and --heading-range must be at least 0, --amplitude-range in [0, 1)"
+    )]
+    Ranges,
     #[error(transparent)]
     Run(#[from] RunError),
     #[error("the design of the scenario fails: {0}")]
@@ -459,11 +469,11 @@ impl Default for Ranges {
 
 impl Ranges {
     /// Offsets at least 0, the amplitude's range in [0, 1).
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), StudyError> {
         if self.position >= 0.0 && self.heading >= 0.0 && (0.0..1.0).contains(&self.amplitude) {
             Ok(())
         } else {
-            Err("--position-range and --heading-range must be at least 0, --amplitude-range in [0, 1)".into())
+            Err(StudyError::Ranges)
         }
     }
 }
@@ -479,19 +489,17 @@ pub enum Study {
 
 impl Study {
     /// The study of `--set` axes (`PATH=V1,V2,...`) or of `--monte-carlo N`, one of the two.
-    pub fn of(set: &[String], monte_carlo: Option<u64>) -> Result<Study, String> {
+    pub fn of(set: &[String], monte_carlo: Option<u64>) -> Result<Study, StudyError> {
         match (set.is_empty(), monte_carlo) {
             (false, None) => set
                 .iter()
-                .map(|a| Axis::parse(a).map_err(|e| format!("--set {e}")))
+                .map(|a| Axis::parse(a.as_str()))
                 .collect::<Result<Vec<_>, _>>()
                 .map(Study::Grid),
             (true, Some(n)) if n >= 2 => Ok(Study::MonteCarlo(n)),
-            (true, Some(_)) => Err("--monte-carlo needs at least 2 draws".into()),
-            (true, None) => {
-                Err("give --set PATH=V1,V2,... (a sensitivity grid) or --monte-carlo N".into())
-            }
-            (false, Some(_)) => Err("--set and --monte-carlo do not go together".into()),
+            (true, Some(_)) => Err(StudyError::Draws),
+            (true, None) => Err(StudyError::Nothing),
+            (false, Some(_)) => Err(StudyError::Both),
         }
     }
 }
@@ -1083,7 +1091,7 @@ mod tests {
                 "--set `no_equals_sign`",
             ),
         ] {
-            let e = Study::of(&set, mc).unwrap_err();
+            let e = Study::of(&set, mc).unwrap_err().to_string();
             assert!(e.contains(says), "{e}");
         }
         assert!(Ranges::default().check().is_ok());

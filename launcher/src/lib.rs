@@ -157,108 +157,14 @@ pub const SIM_STATE_DIR: &str = "state";
 /// Every component of the run, in start order: the recorder first, then per robot its bridge
 /// and controller, then the camera (it starts the run once every controller is ready).
 fn plan(cfg: &UpConfig, s: &Scenario) -> Vec<Planned> {
-    let scenario = Some(cfg.scenario_file.clone());
-    let recorder = |rrd: bool| {
-        RecorderRecord {
-            out: cfg.out.join("run.mcap"),
-            rrd: rrd.then(|| cfg.out.join("run.rrd")),
-            rerun_spawn: cfg.rerun_spawn,
-            scenario: scenario.clone(),
-            design: Some(cfg.design_file.clone()),
-            method: Some(cfg.method),
-        }
-        .argv()
-    };
-    let bridge = |id: u16, port: Option<&str>, cmd_timeout: f64| {
-        BridgeRun {
-            robot: id,
-            port: port.map(str::to_owned),
-            sim: port.is_none(),
-            scenario: port.is_none().then(|| cfg.scenario_file.clone()),
-            clock: port.is_none().then_some(cfg.clock),
-            cmd_timeout: Some(cmd_timeout),
-            // Named choice: a simulated base is a new base each run, so its e-stop latch
-            // lives in the run's folder (cleared when the run starts); a real base keeps its
-            // latch in its host's state directory across runs.
-            state_dir: port.is_none().then(|| cfg.out.join(SIM_STATE_DIR)),
-        }
-        .argv()
-    };
-    let controller = |id: u16, deadline: f64| {
-        ControllerRun {
-            robot: id,
-            scenario: scenario.clone(),
-            design: Some(cfg.design_file.clone()),
-            method: Some(cfg.method),
-            clock: Some(cfg.clock),
-            deadline: Some(deadline),
-        }
-        .argv()
-    };
-    // What a controller publishes to: its base, its neighbours, the recorder.
-    let controller_waits = |id: u16| -> Vec<String> {
-        std::iter::once(format!("{id}/robot-bridge"))
-            .chain(
-                s.neighbours(id)
-                    .into_iter()
-                    .map(|j| format!("{j}/controller")),
-            )
-            .chain(std::iter::once("0/recorder".to_owned()))
-            .collect()
-    };
-    let camera_waits: Vec<String> = s
-        .robots
-        .iter()
-        .map(|r| format!("{}/controller", r.id.0))
-        .chain(std::iter::once("0/recorder".to_owned()))
-        .collect();
-    let sim_camera = |rendered: Option<&Path>| -> Vec<String> {
-        CameraSim {
-            scenario: cfg.scenario_file.clone(),
-            clock: cfg.clock,
-            steps: Some(cfg.steps),
-            wait_start: true,
-            rendered: rendered.map(Path::to_path_buf),
-        }
-        .argv()
-    };
-    let mut out = Vec::new();
+    let p = Planner { cfg, s };
     let Some(m) = &cfg.manifest else {
-        out.push(Planned {
-            name: "recorder".into(),
-            bin: "recorder",
-            args: recorder(cfg.rrd),
-            token: (0, Component::Recorder),
-            wait_for: Vec::new(),
-            host: None,
-        });
+        let mut out = vec![p.recorder(cfg.rrd, None)];
         for r in &s.robots {
-            let id = r.id.0;
-            out.push(Planned {
-                name: format!("robot-bridge-{id}"),
-                bin: "robot-bridge",
-                args: bridge(id, None, cfg.cmd_timeout),
-                token: (id, Component::RobotBridge),
-                wait_for: Vec::new(),
-                host: None,
-            });
-            out.push(Planned {
-                name: format!("controller-{id}"),
-                bin: "controller",
-                args: controller(id, cfg.deadline),
-                token: (id, Component::Controller),
-                wait_for: controller_waits(id),
-                host: None,
-            });
+            out.push(p.bridge(r.id.0, None, cfg.cmd_timeout, None));
+            out.push(p.controller(r.id.0, cfg.deadline, None));
         }
-        out.push(Planned {
-            name: "camera-localizer".into(),
-            bin: "camera-localizer",
-            args: sim_camera(cfg.rendered_camera.as_deref()),
-            token: (0, Component::CameraLocalizer),
-            wait_for: camera_waits,
-            host: None,
-        });
+        out.push(p.camera(p.sim_camera(cfg.rendered_camera.as_deref()), None));
         return out;
     };
     let rank = |c: &ComponentSpec| match c {
@@ -269,65 +175,167 @@ fn plan(cfg: &UpConfig, s: &Scenario) -> Vec<Planned> {
     };
     let mut specs = m.components();
     specs.sort_by_key(|(_, c)| (rank(c), c.system()));
-    for (h, c) in specs {
-        let host = Some(h.name.clone());
-        let id = c.system();
-        out.push(match c {
-            ComponentSpec::Recorder { rrd } => Planned {
-                name: "recorder".into(),
-                bin: "recorder",
-                args: recorder(*rrd && cfg.rrd),
-                token: (0, Component::Recorder),
-                wait_for: Vec::new(),
-                host,
-            },
-            ComponentSpec::RobotBridge {
-                serial,
-                cmd_timeout,
-                ..
-            } => Planned {
-                name: format!("robot-bridge-{id}"),
-                bin: "robot-bridge",
-                args: bridge(
+    specs
+        .into_iter()
+        .map(|(h, c)| {
+            let host = Some(h.name.clone());
+            let id = c.system();
+            match c {
+                ComponentSpec::Recorder { rrd } => p.recorder(*rrd && cfg.rrd, host),
+                ComponentSpec::RobotBridge {
+                    serial,
+                    cmd_timeout,
+                    ..
+                } => p.bridge(
                     id,
                     serial.as_deref(),
                     cmd_timeout.unwrap_or(cfg.cmd_timeout),
+                    host,
                 ),
-                token: (id, Component::RobotBridge),
-                wait_for: Vec::new(),
-                host,
-            },
-            ComponentSpec::Controller { deadline, .. } => Planned {
-                name: format!("controller-{id}"),
-                bin: "controller",
-                args: controller(id, deadline.unwrap_or(cfg.deadline)),
-                token: (id, Component::Controller),
-                wait_for: controller_waits(id),
-                host,
-            },
-            ComponentSpec::CameraLocalizer {
-                source,
-                config,
-                device,
-            } => Planned {
-                name: "camera-localizer".into(),
-                bin: "camera-localizer",
-                args: match source {
-                    CameraSource::Sim => sim_camera(None),
-                    CameraSource::Rendered => sim_camera(config.as_deref()),
-                    CameraSource::Device => CameraDevice {
-                        config: config.clone().unwrap_or_default(),
-                        device: device.clone().unwrap_or_default().into(),
-                    }
-                    .argv(),
-                },
-                token: (0, Component::CameraLocalizer),
-                wait_for: camera_waits.clone(),
-                host,
-            },
-        });
+                ComponentSpec::Controller { deadline, .. } => {
+                    p.controller(id, deadline.unwrap_or(cfg.deadline), host)
+                }
+                ComponentSpec::CameraLocalizer {
+                    source,
+                    config,
+                    device,
+                } => {
+                    let args = match source {
+                        CameraSource::Sim => p.sim_camera(None),
+                        CameraSource::Rendered => p.sim_camera(config.as_deref()),
+                        CameraSource::Device => CameraDevice {
+                            config: config.clone().unwrap_or_default(),
+                            device: device.clone().unwrap_or_default().into(),
+                        }
+                        .argv(),
+                    };
+                    p.camera(args, host)
+                }
+            }
+        })
+        .collect()
+}
+
+/// Each component's command line (typed options shared with its binary,
+/// `interfaces::launch`) and the tokens it waits for.
+struct Planner<'a> {
+    cfg: &'a UpConfig,
+    s: &'a Scenario,
+}
+
+impl Planner<'_> {
+    fn recorder(&self, rrd: bool, host: Option<String>) -> Planned {
+        let cfg = self.cfg;
+        Planned {
+            name: "recorder".into(),
+            bin: "recorder",
+            args: RecorderRecord {
+                out: cfg.out.join("run.mcap"),
+                rrd: rrd.then(|| cfg.out.join("run.rrd")),
+                rerun_spawn: cfg.rerun_spawn,
+                scenario: Some(cfg.scenario_file.clone()),
+                design: Some(cfg.design_file.clone()),
+                method: Some(cfg.method),
+            }
+            .argv(),
+            token: (0, Component::Recorder),
+            wait_for: Vec::new(),
+            host,
+        }
     }
-    out
+
+    /// Robot `id`'s bridge, on the serial `port` or (none) a simulated base.
+    fn bridge(
+        &self,
+        id: u16,
+        port: Option<&str>,
+        cmd_timeout: f64,
+        host: Option<String>,
+    ) -> Planned {
+        let cfg = self.cfg;
+        let sim = port.is_none();
+        Planned {
+            name: format!("robot-bridge-{id}"),
+            bin: "robot-bridge",
+            args: BridgeRun {
+                robot: id,
+                port: port.map(str::to_owned),
+                sim,
+                scenario: sim.then(|| cfg.scenario_file.clone()),
+                clock: sim.then_some(cfg.clock),
+                cmd_timeout: Some(cmd_timeout),
+                // Named choice: a simulated base is a new base each run, so its e-stop latch
+                // lives in the run's folder (cleared when the run starts); a real base keeps
+                // its latch in its host's state directory across runs.
+                state_dir: sim.then(|| cfg.out.join(SIM_STATE_DIR)),
+            }
+            .argv(),
+            token: (id, Component::RobotBridge),
+            wait_for: Vec::new(),
+            host,
+        }
+    }
+
+    /// Robot `id`'s controller; it waits for what it publishes to: its base, its neighbours,
+    /// the recorder.
+    fn controller(&self, id: u16, deadline: f64, host: Option<String>) -> Planned {
+        let cfg = self.cfg;
+        Planned {
+            name: format!("controller-{id}"),
+            bin: "controller",
+            args: ControllerRun {
+                robot: id,
+                scenario: Some(cfg.scenario_file.clone()),
+                design: Some(cfg.design_file.clone()),
+                method: Some(cfg.method),
+                clock: Some(cfg.clock),
+                deadline: Some(deadline),
+            }
+            .argv(),
+            token: (id, Component::Controller),
+            wait_for: std::iter::once(format!("{id}/robot-bridge"))
+                .chain(
+                    self.s
+                        .neighbours(id)
+                        .into_iter()
+                        .map(|j| format!("{j}/controller")),
+                )
+                .chain(std::iter::once("0/recorder".to_owned()))
+                .collect(),
+            host,
+        }
+    }
+
+    /// The simulated camera's command line (rendered through `rendered` if given).
+    fn sim_camera(&self, rendered: Option<&Path>) -> Vec<String> {
+        let cfg = self.cfg;
+        CameraSim {
+            scenario: cfg.scenario_file.clone(),
+            clock: cfg.clock,
+            steps: Some(cfg.steps),
+            wait_start: true,
+            rendered: rendered.map(Path::to_path_buf),
+        }
+        .argv()
+    }
+
+    /// The camera; it waits for every controller and the recorder.
+    fn camera(&self, args: Vec<String>, host: Option<String>) -> Planned {
+        Planned {
+            name: "camera-localizer".into(),
+            bin: "camera-localizer",
+            args,
+            token: (0, Component::CameraLocalizer),
+            wait_for: self
+                .s
+                .robots
+                .iter()
+                .map(|r| format!("{}/controller", r.id.0))
+                .chain(std::iter::once("0/recorder".to_owned()))
+                .collect(),
+            host,
+        }
+    }
 }
 
 fn spawn(cfg: &UpConfig, p: Planned) -> Result<Component_, UpError> {

@@ -709,88 +709,7 @@ impl Gateway {
                 }
             }
             MavMessage::COMMAND_LONG(c) => {
-                let mut estop: Option<Order> = None;
-                let orders_something = matches!(
-                    c.command,
-                    MavCmd::MAV_CMD_COMPONENT_ARM_DISARM | MavCmd::MAV_CMD_DO_FLIGHTTERMINATION
-                );
-                let seq = if orders_something {
-                    self.next_seq(stamp)
-                } else {
-                    0
-                };
-                let releases =
-                    if c.command == MavCmd::MAV_CMD_DO_FLIGHTTERMINATION && c.param1 < 0.5 {
-                        self.latches()
-                    } else {
-                        Vec::new()
-                    };
-                for t in self.addressed(c.target_system) {
-                    match c.command {
-                        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-                            let arm = c.param1 >= 0.5;
-                            let latched = self.vehicles[&t]
-                                .bridge
-                                .as_ref()
-                                .is_some_and(|(_, h)| h.state == ComponentState::Emergency);
-                            if arm && latched {
-                                replies.push(ack(
-                                    t,
-                                    c.command,
-                                    MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
-                                ));
-                                continue;
-                            }
-                            let order = Order::Arm {
-                                robot: RobotId(t),
-                                armed: arm,
-                                stamp,
-                                seq,
-                            };
-                            orders.push(order.clone());
-                            self.pending.push(Pending {
-                                robot: t,
-                                command: c.command,
-                                order,
-                                created_ms: now_ms,
-                                deadline_ms: now_ms + CONFIRM_MS,
-                                sent_ms: now_ms,
-                            });
-                        }
-                        MavCmd::MAV_CMD_DO_FLIGHTTERMINATION => {
-                            let order = estop
-                                .get_or_insert(Order::Estop {
-                                    engaged: c.param1 >= 0.5,
-                                    stamp,
-                                    seq,
-                                    releases: releases.clone(),
-                                })
-                                .clone();
-                            self.pending.push(Pending {
-                                robot: t,
-                                command: c.command,
-                                order,
-                                created_ms: now_ms,
-                                deadline_ms: now_ms + CONFIRM_MS,
-                                sent_ms: now_ms,
-                            });
-                        }
-                        _ => replies.push(ack(t, c.command, MavResult::MAV_RESULT_UNSUPPORTED)),
-                    }
-                }
-                // An e-stop for everyone goes out even before any vehicle is known.
-                if estop.is_none()
-                    && c.command == MavCmd::MAV_CMD_DO_FLIGHTTERMINATION
-                    && c.target_system == 0
-                {
-                    estop = Some(Order::Estop {
-                        engaged: c.param1 >= 0.5,
-                        stamp,
-                        seq,
-                        releases,
-                    });
-                }
-                orders.extend(estop);
+                self.on_command(now_ms, stamp, c, &mut replies, &mut orders)
             }
             MavMessage::COMMAND_INT(c) => {
                 for t in self.addressed(c.target_system) {
@@ -826,6 +745,104 @@ impl Gateway {
             _ => {}
         }
         (replies, orders)
+    }
+
+    /// Vehicle `t`'s `command`, answered once its bridge confirms `order` (or at the deadline).
+    fn await_confirmation(&mut self, t: u16, command: MavCmd, order: Order, now_ms: u64) {
+        self.pending.push(Pending {
+            robot: t,
+            command,
+            order,
+            created_ms: now_ms,
+            deadline_ms: now_ms + CONFIRM_MS,
+            sent_ms: now_ms,
+        });
+    }
+
+    /// An accepted COMMAND_LONG: arming or disarming each vehicle addressed (arming refused
+    /// while its bridge is latched), or the e-stop's engage or release (one order for every
+    /// vehicle, out even before any vehicle is known); other commands are unsupported.
+    fn on_command(
+        &mut self,
+        now_ms: u64,
+        stamp: Stamp,
+        c: &mavlink::dialects::common::COMMAND_LONG_DATA,
+        replies: &mut Vec<(u16, MavMessage)>,
+        orders: &mut Vec<Order>,
+    ) {
+        let ack = |t: u16, command: MavCmd, result: MavResult| {
+            (
+                t,
+                MavMessage::COMMAND_ACK(COMMAND_ACK_DATA { command, result }),
+            )
+        };
+        let mut estop: Option<Order> = None;
+        let orders_something = matches!(
+            c.command,
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM | MavCmd::MAV_CMD_DO_FLIGHTTERMINATION
+        );
+        let seq = if orders_something {
+            self.next_seq(stamp)
+        } else {
+            0
+        };
+        let releases = if c.command == MavCmd::MAV_CMD_DO_FLIGHTTERMINATION && c.param1 < 0.5 {
+            self.latches()
+        } else {
+            Vec::new()
+        };
+        for t in self.addressed(c.target_system) {
+            match c.command {
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                    let arm = c.param1 >= 0.5;
+                    let latched = self.vehicles[&t]
+                        .bridge
+                        .as_ref()
+                        .is_some_and(|(_, h)| h.state == ComponentState::Emergency);
+                    if arm && latched {
+                        replies.push(ack(
+                            t,
+                            c.command,
+                            MavResult::MAV_RESULT_TEMPORARILY_REJECTED,
+                        ));
+                        continue;
+                    }
+                    let order = Order::Arm {
+                        robot: RobotId(t),
+                        armed: arm,
+                        stamp,
+                        seq,
+                    };
+                    orders.push(order.clone());
+                    self.await_confirmation(t, c.command, order, now_ms);
+                }
+                MavCmd::MAV_CMD_DO_FLIGHTTERMINATION => {
+                    let order = estop
+                        .get_or_insert(Order::Estop {
+                            engaged: c.param1 >= 0.5,
+                            stamp,
+                            seq,
+                            releases: releases.clone(),
+                        })
+                        .clone();
+                    self.await_confirmation(t, c.command, order, now_ms);
+                }
+                _ => replies.push(ack(t, c.command, MavResult::MAV_RESULT_UNSUPPORTED)),
+            }
+        }
+        // An e-stop for everyone goes out even before any vehicle is known.
+        if estop.is_none()
+            && c.command == MavCmd::MAV_CMD_DO_FLIGHTTERMINATION
+            && c.target_system == 0
+        {
+            estop = Some(Order::Estop {
+                engaged: c.param1 >= 0.5,
+                stamp,
+                seq,
+                releases,
+            });
+        }
+        orders.extend(estop);
     }
 
     /// Pending commands at `now_ms`: ACCEPTED once the robot's bridge beats in the ordered
@@ -1067,30 +1084,7 @@ pub fn run(
     let session = node::open(&cfg.net).map_err(|e| GatewayError::Zenoh(e.to_string()))?;
     let (tx, rx) = std::sync::mpsc::channel::<(Origin, Vec<u8>)>();
     let keys = cfg.keys.clone();
-    let mut subs = Vec::new();
-    for stream in [
-        Stream::Heartbeat,
-        Stream::Status,
-        Stream::Pose,
-        Stream::Odom,
-        Stream::StateChange,
-        Stream::Event,
-        Stream::ControllerEvent,
-    ] {
-        let tx = tx.clone();
-        let k = keys.clone();
-        subs.push(
-            session
-                .declare_subscriber(keys.all_robots(stream))
-                .callback(move |s| {
-                    if let Some(o) = k.parse_origin(s.key_expr().as_str()) {
-                        let _ = tx.send((o, s.payload().to_bytes().into_owned()));
-                    }
-                })
-                .wait()
-                .map_err(|e| GatewayError::Zenoh(e.to_string()))?,
-        );
-    }
+    let subs = subscribe(&session, &keys, tx)?;
     let mut gw = Gateway::new(
         cfg.origin,
         cfg.policy,
@@ -1103,25 +1097,7 @@ pub fn run(
     let bind = std::net::SocketAddr::new(cfg.bind, 0);
     let started = Instant::now();
     let (mut last_slow, mut last_fast) = (None::<Instant>, None::<Instant>);
-    tracing::info!(
-        "sending to {target} (udpout) from {}, {}; taking commands from {} only; a ground station may {}; vehicles appear with their robots' heartbeats",
-        cfg.bind,
-        if cfg.key.is_some() {
-            "signed (MAVLink 2 signing)"
-        } else {
-            "UNSIGNED (--insecure)"
-        },
-        cfg.gcs
-            .iter()
-            .map(|a| a.to_string())
-            .collect::<Vec<_>>()
-            .join(", "),
-        if cfg.policy.allow_release_and_arm {
-            "engage and release the e-stop, arm and disarm"
-        } else {
-            "engage the e-stop and disarm (releasing and arming: DENIED)"
-        }
-    );
+    announce(cfg, target);
     let mut buf = [0u8; 2048];
     let mut told = String::new();
     let mut last_told: Option<Instant> = None;
@@ -1176,15 +1152,7 @@ pub fn run(
         let (acks, again) = gw.poll(now_ms);
         send.extend(acks);
         orders.extend(again);
-        for o in &orders {
-            let (key, payload) = order_message(&keys, &cfg.issuer, o);
-            if let Ok(p) = payload {
-                let _ = session
-                    .put(key, p)
-                    .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                    .wait();
-            }
-        }
+        publish_orders(&session, &keys, &cfg.issuer, &orders);
         for (t, r) in &send {
             if let MavMessage::COMMAND_ACK(a) = r {
                 tracing::info!("vehicle {t}: {:?} -> {:?}", a.command, a.result);
@@ -1213,6 +1181,72 @@ pub fn run(
     drop(subs);
     let _ = session.close().wait();
     Ok(())
+}
+
+/// The robots' telemetry, poses, odometry and events, with the origin their key names.
+fn subscribe(
+    session: &zenoh::Session,
+    keys: &Keys,
+    tx: std::sync::mpsc::Sender<(Origin, Vec<u8>)>,
+) -> Result<Vec<zenoh::pubsub::Subscriber<()>>, GatewayError> {
+    [
+        Stream::Heartbeat,
+        Stream::Status,
+        Stream::Pose,
+        Stream::Odom,
+        Stream::StateChange,
+        Stream::Event,
+        Stream::ControllerEvent,
+    ]
+    .into_iter()
+    .map(|stream| {
+        let k = keys.clone();
+        node::subscribe_into(
+            session,
+            &keys.all_robots(stream),
+            tx.clone(),
+            move |key, b| k.parse_origin(key).map(|o| (o, b)),
+        )
+        .map_err(|e| GatewayError::Zenoh(e.to_string()))
+    })
+    .collect()
+}
+
+/// What the gateway sends where, and what a ground station may do.
+fn announce(cfg: &GatewayConfig, target: std::net::SocketAddr) {
+    tracing::info!(
+        "sending to {target} (udpout) from {}, {}; taking commands from {} only; a ground station may {}; vehicles appear with their robots' heartbeats",
+        cfg.bind,
+        if cfg.key.is_some() {
+            "signed (MAVLink 2 signing)"
+        } else {
+            "UNSIGNED (--insecure)"
+        },
+        cfg.gcs
+            .iter()
+            .map(|a| a.to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+        if cfg.policy.allow_release_and_arm {
+            "engage and release the e-stop, arm and disarm"
+        } else {
+            "engage the e-stop and disarm (releasing and arming: DENIED)"
+        }
+    );
+}
+
+/// The orders the core gave, each on its key as `issuer`.
+fn publish_orders(session: &zenoh::Session, keys: &Keys, issuer: &str, orders: &[Order]) {
+    use zenoh::Wait;
+    for o in orders {
+        let (key, payload) = order_message(keys, issuer, o);
+        if let Ok(p) = payload {
+            let _ = session
+                .put(key, p)
+                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                .wait();
+        }
+    }
 }
 
 /// A COMMAND_LONG to `target` with the first two parameters given, the others 0.

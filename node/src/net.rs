@@ -121,6 +121,28 @@ pub fn subscribe_into<T: Send + 'static>(
         .map_err(|e| declare("subscriber", key_expr, e))
 }
 
+/// As [`subscribe_into`], into a queue of its own of at most `cap` messages: when the receiver
+/// falls behind, newer messages are dropped rather than queued without bound (the callback
+/// never blocks Zenoh).
+pub fn subscribe_bounded<T: Send + 'static>(
+    session: &zenoh::Session,
+    key_expr: &str,
+    cap: usize,
+    f: impl Fn(&str, Vec<u8>) -> Option<T> + Send + Sync + 'static,
+) -> Result<(zenoh::pubsub::Subscriber<()>, std::sync::mpsc::Receiver<T>), NodeError> {
+    let (tx, rx) = std::sync::mpsc::sync_channel(cap);
+    let sub = session
+        .declare_subscriber(key_expr.to_owned())
+        .callback(move |s| {
+            if let Some(x) = f(s.key_expr().as_str(), s.payload().to_bytes().into_owned()) {
+                let _ = tx.try_send(x);
+            }
+        })
+        .wait()
+        .map_err(|e| declare("subscriber", key_expr, e))?;
+    Ok((sub, rx))
+}
+
 /// Puts a component's telemetry output (what [`Telemetry::update`] returns) on the keys of its
 /// streams, as JSON. A put that fails is dropped: telemetry is best effort, the next beat
 /// follows within a second.

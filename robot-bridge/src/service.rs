@@ -26,11 +26,10 @@ use plant::{Pose2, SimRobot};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
-use zenoh::sample::Sample;
 use zenoh::Wait;
 
 /// The base the bridge drives.
@@ -121,19 +120,22 @@ pub fn save_state(file: &Path, state: &GateState) -> Result<(), String> {
 /// The bridge's clock: nanoseconds since the UNIX epoch (command validity is compared with it).
 pub use interfaces::clock::system_stamp as now_stamp;
 
+/// Commands and orders waiting to be taken, at most (the bridge takes them every loop).
+const QUEUE: usize = 256;
+
 pub fn open_session(net: &NetSettings) -> Result<zenoh::Session, node::NodeError> {
     node::open(net)
 }
-
-type Sub = Subscriber<FifoChannelHandler<Sample>>;
 
 /// The service's side of Zenoh: subscriptions, events, telemetry.
 struct Io<'a> {
     session: &'a zenoh::Session,
     keys: &'a Keys,
     robot: RobotId,
-    cmd: Sub,
-    orders: Sub,
+    /// This robot's commands, and the fleet's orders with their keys.
+    cmd: Receiver<Vec<u8>>,
+    orders: Receiver<(String, Vec<u8>)>,
+    _subs: [Subscriber<()>; 2],
     tel: Telemetry,
     started: Instant,
     events: u64,
@@ -159,8 +161,21 @@ impl<'a> Io<'a> {
         cfg: &'a ServiceConfig,
         core: &mut BridgeCore,
     ) -> Result<Io<'a>, ServiceError> {
-        let z = |e: zenoh::Error| ServiceError::Zenoh(e.to_string());
+        let z = |e: node::NodeError| ServiceError::Zenoh(e.to_string());
         let (keys, robot) = (&cfg.keys, cfg.bridge.robot);
+        // Bounded: a flood of commands or orders cannot grow the bridge without limit (the
+        // newest are dropped once QUEUE are waiting; commands come at 1/Ts).
+        let (cmd_sub, cmd) =
+            node::subscribe_bounded(session, &keys.robot(robot, Stream::Cmd), QUEUE, |_, b| {
+                Some(b)
+            })
+            .map_err(z)?;
+        let (orders_sub, orders) =
+            node::subscribe_bounded(session, &keys.orders(), QUEUE, |k, b| {
+                Some((k.to_owned(), b))
+            })
+            .map_err(z)?;
+        let subs = [cmd_sub, orders_sub];
         let gate = OrderGate::new(cfg.authority.clone(), load_state(&cfg.state_file));
         if gate.latched() {
             // A restarted bridge comes back latched.
@@ -179,14 +194,9 @@ impl<'a> Io<'a> {
             session,
             keys,
             robot,
-            cmd: session
-                .declare_subscriber(keys.robot(robot, Stream::Cmd))
-                .wait()
-                .map_err(z)?,
-            orders: session
-                .declare_subscriber(keys.orders())
-                .wait()
-                .map_err(z)?,
+            cmd,
+            orders,
+            _subs: subs,
             tel: Telemetry::new(
                 Sender {
                     system: robot.0,
@@ -254,8 +264,8 @@ impl<'a> Io<'a> {
             .partition(|(t, _)| *t <= now);
         self.held = later;
         out.extend(due.into_iter().map(|(_, b)| b));
-        while let Ok(Some(sample)) = self.cmd.try_recv() {
-            let payload = self.observe(&sample);
+        while let Ok(payload) = self.cmd.try_recv() {
+            let payload = self.observe(payload);
             let step = codec::decode::<Command>(&payload).ok().map(|c| c.step);
             match (&self.faults, step) {
                 (Some(f), Some(k)) => {
@@ -310,8 +320,7 @@ impl<'a> Io<'a> {
         self.report((kind, detail), stamp);
     }
 
-    fn observe(&mut self, sample: &Sample) -> Vec<u8> {
-        let payload = sample.payload().to_bytes().into_owned();
+    fn observe(&mut self, payload: Vec<u8>) -> Vec<u8> {
         if let Ok(c) = codec::decode::<Command>(&payload) {
             self.tel.links.observe(c.header(), Stream::Cmd);
         }
@@ -324,12 +333,11 @@ impl<'a> Io<'a> {
     /// a stop is on disk before its heartbeat confirms it. A refusal is reported once per
     /// order (senders repeat orders until confirmed).
     fn fleet(&mut self, core: &mut BridgeCore, stamp: Stamp) {
-        while let Ok(Some(sample)) = self.orders.try_recv() {
-            let Some((issuer, kind)) = self.keys.parse_order(sample.key_expr().as_str()) else {
+        while let Ok((key, payload)) = self.orders.try_recv() {
+            let Some((issuer, kind)) = self.keys.parse_order(&key) else {
                 continue;
             };
             let issuer = issuer.to_owned();
-            let payload = sample.payload().to_bytes();
             let order = match kind {
                 OrderKind::Engage | OrderKind::Release => codec::decode::<Estop>(&payload)
                     .ok()
@@ -758,12 +766,12 @@ pub fn run_stepped(
         io.fleet(&mut core, now);
         io.telemetry(&core, now, &sim);
         let payloads = match io.cmd.recv_timeout(Duration::from_millis(50)) {
-            Ok(Some(s)) => {
-                let mut all = vec![io.observe(&s)];
+            Ok(p) => {
+                let mut all = vec![io.observe(p)];
                 all.extend(io.commands());
                 all
             }
-            Ok(None) => {
+            Err(RecvTimeoutError::Timeout) => {
                 if k == 0 && last_truth.elapsed() >= Duration::from_millis(100) {
                     truth(0, &mut io, &plant);
                     last_truth = Instant::now();

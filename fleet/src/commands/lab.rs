@@ -59,57 +59,7 @@ pub enum Command {
     /// converge and the median and quartiles of each metric, and paired differences of
     /// --pair), <OUT>/results.json and <OUT>/monte_carlo.svg. Every method of the scenario's
     /// [experiment] unless --methods.
-    Sweep {
-        /// Scenario file (TOML), e.g. scenarios/paper.toml.
-        scenario: PathBuf,
-        /// A grid axis: a dotted scenario field and its values, e.g.
-        /// design.corrections.terminal_set_f_hat_margin=0,0.1,0.2,0.3 or
-        /// online.eso_bandwidth=2,5,10.
-        #[arg(long = "set", value_name = "PATH=V1,V2,...")]
-        set: Vec<String>,
-        /// Monte Carlo draws instead of a grid.
-        #[arg(long, value_name = "N")]
-        monte_carlo: Option<u64>,
-        /// Also draw disturbance amplitudes (scaled by 1 +- --amplitude-range) and sinusoid
-        /// phases (uniform in [0, 2 pi)).
-        #[arg(long)]
-        vary_disturbances: bool,
-        /// Start offsets dx, dy uniform in +-this (m).
-        #[arg(long, default_value_t = 0.4)]
-        position_range: f64,
-        /// Start heading offsets uniform in +-this (rad).
-        #[arg(long, default_value_t = 0.4)]
-        heading_range: f64,
-        /// Relative amplitude range for --vary-disturbances.
-        #[arg(long, default_value_t = 0.25)]
-        amplitude_range: f64,
-        /// Seed of the draws (default: the scenario's seed).
-        #[arg(long)]
-        seed: Option<u64>,
-        /// The two methods whose paired differences (first minus second) are reported.
-        #[arg(
-            long,
-            value_enum,
-            ignore_case = true,
-            value_delimiter = ',',
-            default_value = "ADRFC,CM4"
-        )]
-        pair: Vec<Method>,
-        /// Comma-separated methods (default: the scenario's [experiment] methods).
-        #[arg(long, value_enum, ignore_case = true, value_delimiter = ',')]
-        methods: Option<Vec<Method>>,
-        /// Number of steps; default: the scenario's `steps`.
-        #[arg(long)]
-        steps: Option<u64>,
-        /// Threads for the runs (default: every core).
-        #[arg(long)]
-        threads: Option<usize>,
-        #[arg(long, default_value = "out/sweep")]
-        out: PathBuf,
-        /// No progress bar.
-        #[arg(long)]
-        quiet: bool,
-    },
+    Sweep(Box<SweepArgs>),
     /// The robustness table: the scenario's lockstep run with plan loss 0/10/20/40 % crossed
     /// with plan delay 0/1/2 Ts, and with pose loss (camera dropout) 0/10/20/40 %, for ADRFC and
     /// CM4 (each case adds one link rule to the scenario's own [faults], seeded by it). Prints
@@ -196,6 +146,60 @@ impl Command {
     }
 }
 
+/// `fleet sweep`'s options.
+#[derive(clap::Args, Debug)]
+pub struct SweepArgs {
+    /// Scenario file (TOML), e.g. scenarios/paper.toml.
+    scenario: PathBuf,
+    /// A grid axis: a dotted scenario field and its values, e.g.
+    /// design.corrections.terminal_set_f_hat_margin=0,0.1,0.2,0.3 or
+    /// online.eso_bandwidth=2,5,10.
+    #[arg(long = "set", value_name = "PATH=V1,V2,...")]
+    set: Vec<String>,
+    /// Monte Carlo draws instead of a grid.
+    #[arg(long, value_name = "N")]
+    monte_carlo: Option<u64>,
+    /// Also draw disturbance amplitudes (scaled by 1 +- --amplitude-range) and sinusoid
+    /// phases (uniform in [0, 2 pi)).
+    #[arg(long)]
+    vary_disturbances: bool,
+    /// Start offsets dx, dy uniform in +-this (m).
+    #[arg(long, default_value_t = 0.4)]
+    position_range: f64,
+    /// Start heading offsets uniform in +-this (rad).
+    #[arg(long, default_value_t = 0.4)]
+    heading_range: f64,
+    /// Relative amplitude range for --vary-disturbances.
+    #[arg(long, default_value_t = 0.25)]
+    amplitude_range: f64,
+    /// Seed of the draws (default: the scenario's seed).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// The two methods whose paired differences (first minus second) are reported.
+    #[arg(
+        long,
+        value_enum,
+        ignore_case = true,
+        value_delimiter = ',',
+        default_value = "ADRFC,CM4"
+    )]
+    pair: Vec<Method>,
+    /// Comma-separated methods (default: the scenario's [experiment] methods).
+    #[arg(long, value_enum, ignore_case = true, value_delimiter = ',')]
+    methods: Option<Vec<Method>>,
+    /// Number of steps; default: the scenario's `steps`.
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Threads for the runs (default: every core).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long, default_value = "out/sweep")]
+    out: PathBuf,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
 pub fn run(command: Command) -> ExitCode {
     match command {
         Command::Experiment {
@@ -232,74 +236,7 @@ pub fn run(command: Command) -> ExitCode {
                 ExitCode::from(2)
             }
         },
-        Command::Sweep {
-            scenario,
-            set,
-            monte_carlo,
-            vary_disturbances,
-            position_range,
-            heading_range,
-            amplitude_range,
-            seed,
-            pair,
-            methods,
-            steps,
-            threads,
-            out,
-            quiet,
-        } => {
-            let s = match load(&scenario) {
-                Ok(s) => s,
-                Err(code) => return code,
-            };
-            let bad = |e: String| {
-                tracing::error!("{e}");
-                ExitCode::from(2)
-            };
-            let methods = methods_or_scenarios(methods, &s);
-            let pair = match pair[..] {
-                [a, b] => (a, b),
-                _ => return bad("--pair takes two methods, e.g. ADRFC,CM4".into()),
-            };
-            let ranges = lab::study::Ranges {
-                position: position_range,
-                heading: heading_range,
-                amplitude: amplitude_range,
-                vary_disturbances,
-            };
-            if let Err(e) = ranges.check() {
-                return bad(e);
-            }
-            let study = match Study::of(&set, monte_carlo) {
-                Ok(study) => study,
-                Err(e) => return bad(e),
-            };
-            let threads = threads.unwrap_or_else(lab::world::cores).max(1);
-            let steps = steps.unwrap_or(u64::from(s.steps));
-            let opts = SweepOpts {
-                methods,
-                steps,
-                threads,
-                out,
-                quiet,
-                seed: seed.unwrap_or(s.seed),
-                ranges,
-                pair,
-            };
-            match run_study(&s, &scenario, &study, &opts) {
-                Ok(()) => ExitCode::SUCCESS,
-                Err(e) => {
-                    tracing::error!("{e:#}");
-                    if e.downcast_ref::<lab::study::StudyError>()
-                        .is_some_and(|e| matches!(e, lab::study::StudyError::Setting(_)))
-                    {
-                        ExitCode::from(2)
-                    } else {
-                        ExitCode::from(1)
-                    }
-                }
-            }
-        }
+        Command::Sweep(a) => sweep(*a),
         Command::SweepFaults {
             scenario,
             out,
@@ -377,6 +314,55 @@ pub fn run(command: Command) -> ExitCode {
                 ExitCode::from(2)
             }
         },
+    }
+}
+
+/// `fleet sweep`: a sensitivity grid or a Monte Carlo (exit status 2 for bad input).
+fn sweep(a: SweepArgs) -> ExitCode {
+    let s = match load(&a.scenario) {
+        Ok(s) => s,
+        Err(code) => return code,
+    };
+    let bad = |e: String| {
+        tracing::error!("{e}");
+        ExitCode::from(2)
+    };
+    let pair = match a.pair[..] {
+        [x, y] => (x, y),
+        _ => return bad("--pair takes two methods, e.g. ADRFC,CM4".into()),
+    };
+    let ranges = lab::study::Ranges {
+        position: a.position_range,
+        heading: a.heading_range,
+        amplitude: a.amplitude_range,
+        vary_disturbances: a.vary_disturbances,
+    };
+    if let Err(e) = ranges.check() {
+        return bad(e.to_string());
+    }
+    let study = match Study::of(&a.set, a.monte_carlo) {
+        Ok(study) => study,
+        Err(e) => return bad(e.to_string()),
+    };
+    let opts = SweepOpts {
+        methods: methods_or_scenarios(a.methods, &s),
+        steps: a.steps.unwrap_or(u64::from(s.steps)),
+        threads: a.threads.unwrap_or_else(lab::world::cores).max(1),
+        out: a.out,
+        quiet: a.quiet,
+        seed: a.seed.unwrap_or(s.seed),
+        ranges,
+        pair,
+    };
+    match run_study(&s, &a.scenario, &study, &opts) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            let setting = e
+                .downcast_ref::<lab::study::StudyError>()
+                .is_some_and(|e| matches!(e, lab::study::StudyError::Setting(_)));
+            ExitCode::from(if setting { 2 } else { 1 })
+        }
     }
 }
 

@@ -413,6 +413,37 @@ fn stop(c: &mut Component_, grace: Duration) {
     }
 }
 
+/// What `fleet up` refuses before it starts anything: timeouts and the deadline that are not
+/// positive, camera dropout with the stepped clock (a lost pose means no command, and the next
+/// frame would wait for it forever), and the lockstep-only fleet-wide Nash stop.
+pub fn check(
+    s: &Scenario,
+    file: &Path,
+    clock: Clock,
+    go_timeout: f64,
+    cmd_timeout: f64,
+    deadline: f64,
+) -> Result<(), UpError> {
+    for (flag, x) in [
+        ("--go-timeout", go_timeout),
+        ("--cmd-timeout", cmd_timeout),
+        ("--deadline", deadline),
+    ] {
+        if !(x.is_finite() && x > 0.0) {
+            return Err(UpError::Refused(format!(
+                "{flag} must be a positive number of seconds (or fraction of Ts), not {x}"
+            )));
+        }
+    }
+    if clock == Clock::Stepped && s.camera.dropout.get() > 0.0 {
+        return Err(UpError::Refused(format!("{}: camera.dropout must be 0 with the stepped clock (a lost pose means no command, and the next frame would wait for it forever)", file.display())));
+    }
+    if s.online.nash_stop == interfaces::config::NashStop::Fleet {
+        return Err(UpError::Refused(format!("{}: online.nash_stop = \"fleet\" is a lockstep option; the live stack stops by neighbourhood", file.display())));
+    }
+    Ok(())
+}
+
 /// Runs the stack until the run completes, a stop is requested, or go/no-go fails.
 pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<UpOutcome, UpError> {
     if cfg.clock == Clock::Stepped && !s.faults.is_empty() {
@@ -1241,4 +1272,38 @@ pub fn host_agent(
         let _ = s.close().wait();
     }
     Ok(dead)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper() -> Scenario {
+        let text = include_str!("../../scenarios/paper.toml");
+        Scenario::from_toml_str(text, "paper.toml").unwrap()
+    }
+
+    #[test]
+    fn up_refuses_bad_timeouts_dropout_when_stepped_and_the_fleet_wide_stop() {
+        let s = paper();
+        let f = Path::new("paper.toml");
+        assert!(check(&s, f, Clock::Realtime, 30.0, 0.2, 0.8).is_ok());
+        for (go, cmd, deadline, flag) in [
+            (0.0, 0.2, 0.8, "--go-timeout"),
+            (30.0, f64::NAN, 0.8, "--cmd-timeout"),
+            (30.0, 0.2, -1.0, "--deadline"),
+        ] {
+            let e = check(&s, f, Clock::Realtime, go, cmd, deadline).unwrap_err();
+            assert!(e.to_string().starts_with(flag), "{e}");
+        }
+        let mut lossy = paper();
+        lossy.camera.dropout = serde_json::from_str("0.1").unwrap();
+        assert!(check(&lossy, f, Clock::Realtime, 30.0, 0.2, 0.8).is_ok());
+        let e = check(&lossy, f, Clock::Stepped, 30.0, 0.2, 0.8).unwrap_err();
+        assert!(e.to_string().contains("camera.dropout"), "{e}");
+        let mut fleet = paper();
+        fleet.online.nash_stop = interfaces::config::NashStop::Fleet;
+        let e = check(&fleet, f, Clock::Realtime, 30.0, 0.2, 0.8).unwrap_err();
+        assert!(e.to_string().contains("nash_stop"), "{e}");
+    }
 }

@@ -188,23 +188,7 @@ pub(crate) fn up(
     net: interfaces::cli::NetArgs,
     manifest: Option<interfaces::manifest::Manifest>,
 ) -> anyhow::Result<ExitCode> {
-    for (flag, x) in [
-        ("--go-timeout", go_timeout),
-        ("--cmd-timeout", cmd_timeout),
-        ("--deadline", deadline),
-    ] {
-        if !(x.is_finite() && x > 0.0) {
-            anyhow::bail!(
-                "{flag} must be a positive number of seconds (or fraction of Ts), not {x}"
-            );
-        }
-    }
-    if clock == interfaces::clock::Clock::Stepped && s.camera.dropout.get() > 0.0 {
-        anyhow::bail!("{}: camera.dropout must be 0 with the stepped clock (a lost pose means no command, and the next frame would wait for it forever)", file.display());
-    }
-    if s.online.nash_stop == interfaces::config::NashStop::Fleet {
-        anyhow::bail!("{}: online.nash_stop = \"fleet\" is a lockstep option; the live stack stops by neighbourhood", file.display());
-    }
+    launcher::check(s, file, clock, go_timeout, cmd_timeout, deadline)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let design_path = design_for(s, file, out, design_file)?;
     let stop = node::stop_flag()?;

@@ -5,9 +5,11 @@
 #   scripts/results.sh           # the fast ones: Table II, every method at scale, faults,
 #                                # sensitivity (a few minutes on two cores)
 #   scripts/results.sh --all     # and the Monte Carlo, the fallback trap, the safety filter,
-#                                # speed and decoders (about an hour and a half)
+#                                # speed, decoders, the cost against N and the live stack's
+#                                # timing and robustness (about two hours)
 #   scripts/results.sh --only monte-carlo   # one study: paper, scale, faults, sensitivity,
-#                                # monte-carlo, trap, safety, speed, decoders
+#                                # monte-carlo, trap, safety, speed, decoders, bench-scale,
+#                                # live, robust, alpha, ops
 #   scripts/results.sh --tables-only         # the table files again from the studies' last
 #                                # outputs in out/, without running them (dated by those outputs)
 #
@@ -65,6 +67,9 @@ fi
 if want scale; then
   $RUN && scripts/scale-methods.sh >/dev/null
   table scale-methods "scripts/scale-methods.sh" out/scale-methods/table.md
+  $RUN && BOX=printed scripts/scale-methods.sh >/dev/null
+  table scale-methods-printed "BOX=printed scripts/scale-methods.sh" \
+    out/scale-methods-printed/table.md
 fi
 if want faults; then
   $RUN && "$FLEET" sweep-faults scenarios/paper.toml --out out/sweep-faults >/dev/null
@@ -125,5 +130,91 @@ if want decoders; then
   # Its output is a Markdown table and a line of totals.
   $RUN && "$FLEET" fuzz-bench --inputs "$INPUTS" --out out/decoders/rows.json > out/decoders/table.md
   table decoders "fleet fuzz-bench --inputs $INPUTS" out/decoders/table.md
+fi
+if want bench-scale; then
+  $RUN && "$FLEET" bench-scale --out out/bench-scale >/dev/null
+  table bench-scale "fleet bench-scale --out out/bench-scale" out/bench-scale/scale.md
+fi
+# `textblock TXT`: TXT as a fenced block in TXT's .md, dated by TXT.
+textblock() {
+  { echo '```text'; cat "$1"; echo '```'; } > "${1%.txt}.md"
+  touch -r "$1" "${1%.txt}.md"
+}
+if want live; then
+  # The live stack's timing from its recording: the paper's four robots and a generated line of
+  # 16, 600 steps each (a real-time and a stepped run of each).
+  mkdir -p out/live
+  if $RUN; then
+    "$FLEET" scenario circle --robots 16 > out/live/line16.toml
+    "$FLEET" bench-live scenarios/paper.toml --steps 600 --out out/live/paper > out/live/paper.txt
+    "$FLEET" bench-live out/live/line16.toml --steps 600 --out out/live/line16 > out/live/line16.txt
+  fi
+  textblock out/live/paper.txt
+  textblock out/live/line16.txt
+  labelled out/live/bench-live.md \
+    "**The paper's four robots** (\`fleet bench-live scenarios/paper.toml --steps 600\`)" out/live/paper.md \
+    "**A generated line of 16** (\`fleet scenario circle --robots 16\`, then \`fleet bench-live\` of it, 600 steps)" out/live/line16.md
+  table bench-live "fleet bench-live (paper and a line of 16, 600 steps)" out/live/bench-live.md
+fi
+if want robust; then
+  # Real-time runs under a pose delay, with the delay compensation (the default) and without.
+  RUNS=${RUNS:-3}
+  mkdir -p out/robust
+  sed 's/^\[online\]$/[online]\ndelay_compensation = false/' scenarios/paper.toml \
+    > out/robust/paper-no-compensation.toml
+  if $RUN; then
+    "$FLEET" bench-robust scenarios/paper.toml --runs "$RUNS" --delays 0,0.01,0.02,0.04 \
+      --out out/robust/on >/dev/null
+    "$FLEET" bench-robust out/robust/paper-no-compensation.toml --runs "$RUNS" \
+      --delays 0.02,0.04 --out out/robust/off >/dev/null
+  fi
+  labelled out/robust/robust.md \
+    "**With the delay compensation** (the default)" out/robust/on/robust.md \
+    "**Without it** (\`[online] delay_compensation = false\`)" out/robust/off/robust.md
+  table robust "fleet bench-robust scenarios/paper.toml --runs $RUNS (and without the compensation)" \
+    out/robust/robust.md
+fi
+if want alpha; then
+  # The barrier condition's alpha on a generated line of 32 (VMRs 0.67 m apart): ADRFC's
+  # convergence step and robot-steps in the fallback per seed, alpha 0.5 and 1.
+  mkdir -p out/alpha
+  if $RUN; then
+    for seed in 1 2 3 4; do
+      "$FLEET" scenario circle --robots 32 --seed "$seed" > "out/alpha/line32-$seed.toml"
+      for a in 0.5 1; do
+        f="out/alpha/line32-$seed-alpha$a.toml"
+        sed "s/^\[safety\]$/[safety]\nalpha = $a/" "out/alpha/line32-$seed.toml" > "$f"
+        "$FLEET" experiment "$f" --methods ADRFC --out "out/alpha/$seed-$a" --quiet \
+          >/dev/null
+      done
+    done
+  fi
+  python3 - > out/alpha/table.md <<'PY'
+import json
+print("| seed | alpha = 0.5 | alpha = 1 |")
+print("|---|---|---|")
+for seed in (1, 2, 3, 4):
+    cells = []
+    for a in ("0.5", "1"):
+        m = json.load(open(f"out/alpha/{seed}-{a}/results.json"))["methods"]["ADRFC"]["metrics"]
+        conv = m["convergence_step"]
+        cells.append("%s / %d" % (conv if conv is not None else "not conv.", m["fallbacks"]))
+    print(f"| {seed} | " + " | ".join(cells) + " |")
+PY
+  touch -r out/alpha/1-1/results.json out/alpha/table.md
+  table alpha "scripts/results.sh --only alpha (fleet experiment of a generated line of 32, ADRFC)" \
+    out/alpha/table.md
+fi
+if want ops; then
+  # The e-stop's latency and the recorder's throughput.
+  mkdir -p out/ops
+  if $RUN; then
+    "$FLEET" bench-estop --out out/ops/bench-estop > out/ops/estop.txt
+    "${FLEET%/*}/recorder" bench --steps 5000 --runs 3 --dir out/ops/recorder-bench > out/ops/recorder.txt
+  fi
+  textblock out/ops/estop.txt
+  textblock out/ops/recorder.txt
+  table estop "fleet bench-estop" out/ops/estop.md
+  table recorder-bench "recorder bench --steps 5000 --runs 3" out/ops/recorder.md
 fi
 echo "wrote the tables in $T" >&2

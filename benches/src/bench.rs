@@ -225,41 +225,8 @@ pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, B
     };
     let control_step_mpc = step_times(true);
     let control_step_solving = step_times(false);
-    // The filter on the run's own frames and commands, each call timed alone.
-    let (mut calls, mut adjusting) = (Vec::new(), Vec::new());
     let filter = controller::online::safety::SafetyFilter::of(s);
-    if let Some(f) = &filter {
-        let n = series.robots.len();
-        for k in 0..series.e_f.len() {
-            let frame: Vec<interfaces::msg::FramePose> = series
-                .robots
-                .iter()
-                .map(|r| interfaces::msg::FramePose {
-                    robot: interfaces::RobotId(r.id),
-                    x: r.x[k],
-                    y: r.y[k],
-                    theta: r.theta[k],
-                })
-                .collect();
-            for i in 0..n {
-                let pose = [frame[i].x, frame[i].y, frame[i].theta];
-                let (v, w) = (series.robots[i].v[k], series.robots[i].w[k]);
-                for (command, ahead) in [((v, w), false), ((f.v_max, 0.0), true)] {
-                    for _ in 0..repeats {
-                        let t0 = Instant::now();
-                        let out = f.filter(frame[i].robot, pose, command.0, command.1, &frame);
-                        let us = t0.elapsed().as_secs_f64() * 1e6;
-                        if !ahead {
-                            calls.push(us);
-                        } else if out.action == interfaces::msg::SafetyAction::Adjusted {
-                            adjusting.push(us);
-                        }
-                        std::hint::black_box(out);
-                    }
-                }
-            }
-        }
-    }
+    let timed = filter.as_ref().map(|f| time_filter(f, &series, repeats));
     let t0 = Instant::now();
     let all = experiment::run(s, d, &Method::ALL, steps, |_, _| {}, None)?;
     let experiment_seconds = t0.elapsed().as_secs_f64();
@@ -282,7 +249,48 @@ pub fn run(s: &Scenario, d: &Certified, repeats: usize) -> Result<BenchReport, B
         experiment_seconds,
         experiment_methods: Method::ALL.len(),
         experiment_steps: steps,
-        safety_filter: filter.map(|_| stats(calls)),
-        safety_filter_adjusting: filter.map(|_| stats(adjusting)),
+        safety_filter: timed.as_ref().map(|t| stats(t.0.clone())),
+        safety_filter_adjusting: timed.map(|t| stats(t.1)),
     })
+}
+
+/// The safety filter on a run's own frames and commands, each call timed alone (us): every
+/// call, and the calls that adjust a command (the reference speed straight ahead).
+fn time_filter(
+    f: &controller::online::safety::SafetyFilter,
+    series: &world::Series,
+    repeats: usize,
+) -> (Vec<f64>, Vec<f64>) {
+    let (mut calls, mut adjusting) = (Vec::new(), Vec::new());
+    let n = series.robots.len();
+    for k in 0..series.e_f.len() {
+        let frame: Vec<interfaces::msg::FramePose> = series
+            .robots
+            .iter()
+            .map(|r| interfaces::msg::FramePose {
+                robot: interfaces::RobotId(r.id),
+                x: r.x[k],
+                y: r.y[k],
+                theta: r.theta[k],
+            })
+            .collect();
+        for i in 0..n {
+            let pose = [frame[i].x, frame[i].y, frame[i].theta];
+            let (v, w) = (series.robots[i].v[k], series.robots[i].w[k]);
+            for (command, ahead) in [((v, w), false), ((f.v_max, 0.0), true)] {
+                for _ in 0..repeats {
+                    let t0 = Instant::now();
+                    let out = f.filter(frame[i].robot, pose, command.0, command.1, &frame);
+                    let us = t0.elapsed().as_secs_f64() * 1e6;
+                    if !ahead {
+                        calls.push(us);
+                    } else if out.action == interfaces::msg::SafetyAction::Adjusted {
+                        adjusting.push(us);
+                    }
+                    std::hint::black_box(out);
+                }
+            }
+        }
+    }
+    (calls, adjusting)
 }

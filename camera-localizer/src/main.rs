@@ -232,14 +232,12 @@ fn main() -> ExitCode {
             }
         },
     };
-    match sim(
-        &s,
+    let run = SimRun {
         clock,
-        steps.unwrap_or(u64::from(s.steps)),
+        steps: steps.unwrap_or(u64::from(s.steps)),
         wait_start,
-        &net,
-        eye,
-    ) {
+    };
+    match sim(&s, run, &net, eye) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             tracing::error!("{e:#}");
@@ -379,14 +377,20 @@ enum Out {
     Frame(PoseFrame),
 }
 
-fn sim(
-    s: &Scenario,
+/// How the simulated camera runs: its clock, its frames, whether frame 0 waits for the start.
+#[derive(Debug, Clone, Copy)]
+struct SimRun {
     clock: Clock,
     steps: u64,
     wait_start: bool,
-    net: &NetArgs,
-    eye: Eye,
-) -> anyhow::Result<()> {
+}
+
+fn sim(s: &Scenario, run: SimRun, net: &NetArgs, eye: Eye) -> anyhow::Result<()> {
+    let SimRun {
+        clock,
+        steps,
+        wait_start,
+    } = run;
     let (stop, session) = open_session(net)?;
     let keys = net.keys();
     let (tx, rx) = channel::<Input>();
@@ -408,7 +412,7 @@ fn sim(
         })?,
     ];
     let token = node::token(&session, &keys.liveliness(0, Component::CameraLocalizer))?;
-    let mut cam = SimCam::new(s, clock, steps, wait_start, net, eye, &session, &keys)?;
+    let mut cam = SimCam::new(s, run, net, eye, &session, &keys)?;
     tracing::info!(
         "simulated camera for {} robots, {clock} clock, {steps} frames{}",
         s.robots.len(),
@@ -480,17 +484,19 @@ struct SimCam<'a> {
 }
 
 impl<'a> SimCam<'a> {
-    #[allow(clippy::too_many_arguments)]
     fn new(
         s: &Scenario,
-        clock: Clock,
-        steps: u64,
-        wait_start: bool,
+        run: SimRun,
         net: &NetArgs,
         eye: Eye,
         session: &'a zenoh::Session,
         keys: &'a interfaces::keys::Keys,
     ) -> anyhow::Result<SimCam<'a>> {
+        let SimRun {
+            clock,
+            steps,
+            wait_start,
+        } = run;
         let ids: Vec<RobotId> = s.robots.iter().map(|r| r.id).collect();
         let ts = s.sampling_period.get();
         let (image_period, image_key) = match &eye {
@@ -711,11 +717,7 @@ impl<'a> SimOut<'a> {
     }
 
     fn put(&self, key: String, b: Vec<u8>) {
-        let _ = self
-            .session
-            .put(key, b)
-            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-            .wait();
+        let _ = node::put_json(self.session, key, b);
     }
 
     fn send(&mut self, m: Out) {

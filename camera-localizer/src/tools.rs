@@ -477,11 +477,7 @@ struct Served<'a> {
 
 impl Served<'_> {
     fn send(&self, key: String, b: Vec<u8>) {
-        let _ = self
-            .session
-            .put(key, b)
-            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-            .wait();
+        let _ = node::put_json(self.session, key, b);
     }
 
     fn count(&mut self, what: &'static str, n: f64) {

@@ -10,7 +10,7 @@ use crate::online::nash::PlanBook;
 use crate::online::node::{RobotController, StepOutput};
 use crate::online::safety::Filtered;
 use crate::watch::{
-    late_by, step_deadline, Change, LateNotice, Neighbours, PoseWatch, WaitEstimate,
+    late_by, step_deadline, Awaiting, Change, Iteration, LateNotice, Neighbours, Next, PoseWatch,
 };
 use interfaces::clock::Clock;
 use interfaces::codec;
@@ -158,11 +158,8 @@ struct Live<'a> {
     cmd_session: u64,
     /// The measured pose-to-command latency (s, a running average; real time).
     latency: Option<f64>,
-    /// The time a Nash round takes, the neighbours' answer and a solve.
-    round_time: WaitEstimate,
-    /// The time the neighbours' warm starts take to arrive after this robot's (real time,
-    /// adaptive deadline).
-    warm_start_wait: WaitEstimate,
+    /// Algorithm 1's iteration of a step, with the adaptive deadline's estimates.
+    iteration: Iteration,
     /// The pose-timeout failsafe.
     pose_watch: PoseWatch,
     /// The last second's steps: (end, solve time s, Nash rounds).
@@ -221,8 +218,7 @@ impl<'a> Live<'a> {
             started: Instant::now(),
             cmd_session: system_stamp().0,
             latency: None,
-            round_time: WaitEstimate::default(),
-            warm_start_wait: WaitEstimate::default(),
+            iteration: Iteration::default(),
             pose_watch: PoseWatch::new(
                 Duration::from_secs_f64(cfg.pose_timeout * ts),
                 Duration::from_secs_f64(ts),
@@ -256,11 +252,8 @@ impl<'a> Live<'a> {
     fn send<T: Serialize>(&self, stream: Stream, msg: &T) {
         match codec::encode(msg) {
             Ok(bytes) => {
-                let _ = self
-                    .session
-                    .put(self.cfg.keys.sent_by(self.tel.sender(), stream), bytes)
-                    .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                    .wait();
+                let key = self.cfg.keys.sent_by(self.tel.sender(), stream);
+                let _ = node::put_json(self.session, key, bytes);
             }
             Err(e) => tracing::info!("not sent on {}: {e}", stream.as_str()),
         }
@@ -803,10 +796,10 @@ impl<'a> Live<'a> {
         false
     }
 
-    /// Algorithm 1's iteration of step k over the network: round q solves on the neighbours'
-    /// plans that came by the deadline (late ones replaced, [`PlanBook::round_inputs`]), and
-    /// the decision after it waits for their answers. The deadline ends it after its round;
-    /// the adaptive deadline (real time) ends it before a wait that would end after it.
+    /// Algorithm 1's iteration of step k over the network, driven as [`Iteration`] says: the
+    /// waits take inputs, round q solves on the neighbours' plans that came (late ones
+    /// replaced, [`PlanBook::round_inputs`]), the decision on their answers
+    /// ([`PlanBook::decision_inputs`]).
     fn iterate(
         &mut self,
         core: &mut RobotController,
@@ -815,77 +808,52 @@ impl<'a> Live<'a> {
         adaptive: bool,
     ) -> Iterated {
         let mut it = Iterated::default();
-        let warm_started = Instant::now();
-        for q in 1..=core.q_max() {
-            // Adaptive deadline, round 1: when the neighbours' warm starts would come after the
-            // deadline (the wait measured so far), round 1 runs at once with their plans of the
-            // step before (the lockstep rule for a delay of one Ts) instead of waiting for
-            // nothing.
-            let mut until = deadline;
-            if adaptive && q == 1 && self.warm_start_wait.skip(warm_started, deadline) {
-                self.summary.rounds_cut += 1;
-                until = Instant::now();
-            }
-            let ready = self.wait_until(until, |l| {
-                l.awaited()
-                    .iter()
-                    .all(|&j| l.book.input_for_round(j, k, q).is_some())
-            });
-            if adaptive && q == 1 && until == deadline {
-                let waited = warm_started.elapsed().as_secs_f64();
-                self.warm_start_wait.record(0.0, waited, ready);
-            }
-            let g = self
-                .book
-                .round_inputs(self.peers.ids(), &self.awaited(), k, q);
-            self.summary.missing_plans += g.missing;
-            it.late.extend(g.late);
-            // The round runs even when the deadline came first (with the replacements), so the
-            // step always has its solve; the iteration ends after it.
-            let t0 = Instant::now();
-            let r = core.nash_round(q, &g.plans);
-            it.solve_time += t0.elapsed().as_secs_f64();
-            self.put(Stream::Plan, &r.plan);
-            let published = Instant::now();
-            it.rounds.push(TraceRound {
-                q,
-                neighbours: g.plans,
-                plan: r.plan.clone(),
-                change: r.change,
-            });
-            if !ready {
-                break;
-            }
-            // Adaptive deadline (real time): a further round costs the neighbours' answer and a
-            // solve, the round time measured so far. When it would end after the deadline, this
-            // round is the last, before waiting for answers that could not be used.
-            if adaptive && self.round_time.skip(published, deadline) {
-                self.summary.rounds_cut += 1;
-                break;
-            }
-            let ready = self.wait_until(deadline, |l| {
-                l.awaited()
-                    .iter()
-                    .all(|&j| l.book.for_decision(j, k, q).is_some())
-            });
-            // The round's time: the solve and the wait for its answers.
-            let waited = published.elapsed().as_secs_f64();
-            self.round_time
-                .record((published - t0).as_secs_f64(), waited, ready);
-            let d = self
-                .book
-                .decision_inputs(self.peers.ids(), &self.awaited(), k, q);
-            it.late.extend(d.late);
-            if !ready || core.stops_after(q, r.change, &d.plans) {
-                break;
-            }
-            // With the answers in, the next round would end after the deadline: this is the
-            // last one.
-            if adaptive && self.round_time.ends_after(Instant::now(), deadline) {
-                self.summary.rounds_cut += 1;
-                break;
-            }
+        let mut change = 0.0;
+        let mut next = self
+            .iteration
+            .begin(core.q_max(), deadline, adaptive, Instant::now());
+        loop {
+            next = match next {
+                Next::Wait { what, until } => {
+                    let ready = self.wait_until(until, |l| {
+                        l.awaited().iter().all(|&j| match what {
+                            Awaiting::Round(q) => l.book.input_for_round(j, k, q).is_some(),
+                            Awaiting::Decision(q) => l.book.for_decision(j, k, q).is_some(),
+                        })
+                    });
+                    self.iteration.waited(ready, Instant::now())
+                }
+                Next::Solve(q) => {
+                    let g = self
+                        .book
+                        .round_inputs(self.peers.ids(), &self.awaited(), k, q);
+                    self.summary.missing_plans += g.missing;
+                    it.late.extend(g.late);
+                    let t0 = Instant::now();
+                    let r = core.nash_round(q, &g.plans);
+                    it.solve_time += t0.elapsed().as_secs_f64();
+                    self.put(Stream::Plan, &r.plan);
+                    change = r.change;
+                    it.rounds.push(TraceRound {
+                        q,
+                        neighbours: g.plans,
+                        plan: r.plan,
+                        change: r.change,
+                    });
+                    self.iteration.solved(t0, Instant::now())
+                }
+                Next::Decide(q) => {
+                    let d = self
+                        .book
+                        .decision_inputs(self.peers.ids(), &self.awaited(), k, q);
+                    it.late.extend(d.late);
+                    let stops = core.stops_after(q, change, &d.plans);
+                    self.iteration.decided(stops, Instant::now())
+                }
+                Next::Done => break,
+            };
         }
+        self.summary.rounds_cut = self.iteration.rounds_cut;
         it.late.sort();
         it.late.dedup();
         it

@@ -4,6 +4,8 @@
 //!   failsafe once, then hold zero once per sample until a pose steps again);
 //! - [`Neighbours`]: the neighbours' liveliness (lost and back, whom a step waits for);
 //! - [`WaitEstimate`]: the adaptive deadline's estimate of how long a wait takes;
+//! - [`Iteration`]: Algorithm 1's iteration of one step over the network, as what to do next
+//!   (wait for the neighbours' inputs until a time, solve a round, decide, done);
 //! - [`step_deadline`] and [`LateNotice`]: a step's deadline and the throttle of the late-plan
 //!   events.
 
@@ -233,6 +235,173 @@ impl LateNotice {
     }
 }
 
+/// What a step's iteration waits for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Awaiting {
+    /// The awaited neighbours' inputs of round q (their warm starts for q = 1).
+    Round(u32),
+    /// The awaited neighbours' answers to round q, for the decision after it.
+    Decision(u32),
+}
+
+/// What the driver of a step's iteration does next ([`Iteration`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Next {
+    /// Take inputs until the awaited ones have come or `until`; then [`Iteration::waited`].
+    Wait { what: Awaiting, until: Instant },
+    /// Solve round q on the inputs there are (late ones replaced) and publish its plan; then
+    /// [`Iteration::solved`].
+    Solve(u32),
+    /// Decide after round q on the answers there are (Algorithm 1's stop); then
+    /// [`Iteration::decided`].
+    Decide(u32),
+    /// The step's iteration is over.
+    Done,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Round,
+    Decision,
+    Over,
+}
+
+/// Algorithm 1's iteration of one step over the network, sans-IO: round q solves on the
+/// neighbours' plans that came by the deadline, the decision after it waits for their answers,
+/// up to q_max rounds. The deadline ends the iteration after its round (the round always
+/// runs, so the step has its solve). With the adaptive deadline (real time), from the waits
+/// measured so far ([`WaitEstimate`]): round 1 runs at once on the plans of the step before
+/// when the warm starts would come after the deadline; a round is the last when its answers,
+/// or the next round, would end after it. The estimates persist from step to step.
+#[derive(Debug, Default, Clone)]
+pub struct Iteration {
+    /// The time a Nash round takes, the neighbours' answer and a solve.
+    pub round_time: WaitEstimate,
+    /// The time the neighbours' warm starts take to arrive after this robot's.
+    pub warm_start_wait: WaitEstimate,
+    /// Waits and rounds the adaptive deadline cut, over all steps.
+    pub rounds_cut: u64,
+    q: u32,
+    q_max: u32,
+    deadline: Option<Instant>,
+    adaptive: bool,
+    phase: Option<Phase>,
+    started: Option<Instant>,
+    /// Round 1's wait was cut (not a measurement of the warm starts' time).
+    cut_warm: bool,
+    /// The last wait's inputs all came.
+    ready: bool,
+    solve_started: Option<Instant>,
+    published: Option<Instant>,
+}
+
+impl Iteration {
+    /// Starts a step's iteration of at most `q_max` rounds at `now`.
+    pub fn begin(&mut self, q_max: u32, deadline: Instant, adaptive: bool, now: Instant) -> Next {
+        self.q = 1;
+        self.q_max = q_max;
+        self.deadline = Some(deadline);
+        self.adaptive = adaptive;
+        self.started = Some(now);
+        self.ready = false;
+        if q_max == 0 {
+            self.phase = Some(Phase::Over);
+            return Next::Done;
+        }
+        self.round_wait(now)
+    }
+
+    fn round_wait(&mut self, now: Instant) -> Next {
+        let Some(deadline) = self.deadline else {
+            return self.done();
+        };
+        self.phase = Some(Phase::Round);
+        self.cut_warm = false;
+        let mut until = deadline;
+        if self.adaptive && self.q == 1 && self.warm_start_wait.skip(now, deadline) {
+            self.rounds_cut += 1;
+            self.cut_warm = true;
+            until = now;
+        }
+        Next::Wait {
+            what: Awaiting::Round(self.q),
+            until,
+        }
+    }
+
+    fn done(&mut self) -> Next {
+        self.phase = Some(Phase::Over);
+        Next::Done
+    }
+
+    /// The wait ended at `now`; `ready` when all awaited inputs came.
+    pub fn waited(&mut self, ready: bool, now: Instant) -> Next {
+        self.ready = ready;
+        match self.phase {
+            Some(Phase::Round) => {
+                if self.adaptive && self.q == 1 && !self.cut_warm {
+                    let from = self.started.unwrap_or(now);
+                    let waited = now.saturating_duration_since(from).as_secs_f64();
+                    self.warm_start_wait.record(0.0, waited, ready);
+                }
+                Next::Solve(self.q)
+            }
+            Some(Phase::Decision) => {
+                let (t0, published) = (
+                    self.solve_started.unwrap_or(now),
+                    self.published.unwrap_or(now),
+                );
+                let work = published.saturating_duration_since(t0).as_secs_f64();
+                let waited = now.saturating_duration_since(published).as_secs_f64();
+                self.round_time.record(work, waited, ready);
+                Next::Decide(self.q)
+            }
+            Some(Phase::Over) | None => Next::Done,
+        }
+    }
+
+    /// Round q's solve started at `started` and its plan went out at `published`.
+    pub fn solved(&mut self, started: Instant, published: Instant) -> Next {
+        if self.phase != Some(Phase::Round) || !self.ready {
+            return self.done();
+        }
+        let Some(deadline) = self.deadline else {
+            return self.done();
+        };
+        self.solve_started = Some(started);
+        self.published = Some(published);
+        if self.adaptive && self.round_time.skip(published, deadline) {
+            self.rounds_cut += 1;
+            return self.done();
+        }
+        self.phase = Some(Phase::Decision);
+        Next::Wait {
+            what: Awaiting::Decision(self.q),
+            until: deadline,
+        }
+    }
+
+    /// The decision after round q at `now`: `stops` is Algorithm 1's stop on the answers there
+    /// are (`RobotController::stops_after`).
+    pub fn decided(&mut self, stops: bool, now: Instant) -> Next {
+        if self.phase != Some(Phase::Decision) || !self.ready || stops {
+            return self.done();
+        }
+        let Some(deadline) = self.deadline else {
+            return self.done();
+        };
+        if self.adaptive && self.round_time.ends_after(now, deadline) {
+            self.rounds_cut += 1;
+            return self.done();
+        }
+        self.q += 1;
+        if self.q > self.q_max {
+            return self.done();
+        }
+        self.round_wait(now)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -370,5 +539,134 @@ mod tests {
         assert!(!n.tell(a, t0 + Duration::from_millis(999)));
         assert!(n.tell(a, t0 + Duration::from_secs(1)));
         assert!(!n.tell(a, t0 + Duration::from_millis(1500)));
+    }
+
+    fn ms(n: u64) -> Duration {
+        Duration::from_millis(n)
+    }
+
+    #[test]
+    fn a_step_iterates_round_by_round_until_its_stop_or_q_max() {
+        let t0 = Instant::now();
+        let deadline = t0 + ms(40);
+        let mut it = Iteration::default();
+        // Every neighbour answers at once and nobody stops: q_max = 3 rounds.
+        let mut next = it.begin(3, deadline, false, t0);
+        let mut seen = Vec::new();
+        let mut now = t0;
+        while next != Next::Done {
+            seen.push(next);
+            now += ms(1);
+            next = match next {
+                Next::Wait { .. } => it.waited(true, now),
+                Next::Solve(_) => it.solved(now - ms(1), now),
+                Next::Decide(_) => it.decided(false, now),
+                Next::Done => unreachable!(),
+            };
+        }
+        let wait = |what| Next::Wait {
+            what,
+            until: deadline,
+        };
+        let mut want = Vec::new();
+        for q in 1..=3 {
+            want.extend([
+                wait(Awaiting::Round(q)),
+                Next::Solve(q),
+                wait(Awaiting::Decision(q)),
+                Next::Decide(q),
+            ]);
+        }
+        assert_eq!(seen, want);
+        assert_eq!(it.rounds_cut, 0);
+        // Algorithm 1's stop after round 1 ends it there.
+        let mut it = Iteration::default();
+        it.begin(3, deadline, false, t0);
+        it.waited(true, t0);
+        it.solved(t0, t0);
+        assert_eq!(it.waited(true, t0), Next::Decide(1));
+        assert_eq!(it.decided(true, t0), Next::Done);
+    }
+
+    #[test]
+    fn the_deadline_ends_a_step_after_the_round_it_cut() {
+        let t0 = Instant::now();
+        let deadline = t0 + ms(40);
+        let mut it = Iteration::default();
+        it.begin(5, deadline, false, t0);
+        it.waited(true, t0 + ms(2));
+        it.solved(t0 + ms(2), t0 + ms(7));
+        it.waited(true, t0 + ms(10));
+        it.decided(false, t0 + ms(10));
+        // Round 2's plans do not come by the deadline: round 2 still solves (late ones
+        // replaced), and the step ends after it without waiting for answers.
+        assert_eq!(it.waited(false, deadline), Next::Solve(2));
+        assert_eq!(it.solved(deadline, deadline + ms(5)), Next::Done);
+        // Answers cut by the deadline: the decision is made on what came, then it ends.
+        let mut it = Iteration::default();
+        it.begin(5, deadline, false, t0);
+        it.waited(true, t0);
+        it.solved(t0, t0 + ms(5));
+        assert_eq!(it.waited(false, deadline), Next::Decide(1));
+        assert_eq!(it.decided(false, deadline), Next::Done);
+    }
+
+    #[test]
+    fn the_adaptive_deadline_cuts_the_warm_start_wait_and_the_rounds_it_cannot_finish() {
+        let t0 = Instant::now();
+        let ts = ms(50);
+        let mut it = Iteration::default();
+        // Step 1: the warm starts do not come; the deadline (40 ms) cuts the wait after 40 ms,
+        // taken as 80 ms.
+        let d1 = t0 + ms(40);
+        assert_eq!(
+            it.begin(3, d1, true, t0),
+            Next::Wait {
+                what: Awaiting::Round(1),
+                until: d1
+            }
+        );
+        assert_eq!(it.waited(false, d1), Next::Solve(1));
+        assert_eq!(it.solved(d1, d1 + ms(5)), Next::Done);
+        assert!((it.warm_start_wait.seconds().unwrap() - 0.080).abs() < 1e-9);
+        // Step 2: 80 ms ends after its deadline, so round 1 runs at once on the plans there
+        // are, and the cut wait is no measurement.
+        let t1 = t0 + ts;
+        let d2 = t1 + ms(40);
+        assert_eq!(
+            it.begin(3, d2, true, t1),
+            Next::Wait {
+                what: Awaiting::Round(1),
+                until: t1
+            }
+        );
+        assert_eq!(it.rounds_cut, 1);
+        let estimate = it.warm_start_wait.seconds().unwrap();
+        assert_eq!(it.waited(false, t1), Next::Solve(1));
+        assert_eq!(it.warm_start_wait.seconds().unwrap(), estimate);
+        // A round that took 5 ms of solve and 30 ms for the answers: with 35 ms measured, a
+        // further round from the decision at 35 ms would end after the 40 ms deadline.
+        let mut it = Iteration::default();
+        it.begin(3, d1, true, t0);
+        it.waited(true, t0);
+        it.solved(t0, t0 + ms(5));
+        assert_eq!(it.waited(true, t0 + ms(35)), Next::Decide(1));
+        assert_eq!(it.decided(false, t0 + ms(35)), Next::Done);
+        assert_eq!(it.rounds_cut, 1);
+        // With 35 ms measured, a round whose plan goes out at 10 ms does not wait for answers.
+        it.begin(3, d1, true, t0);
+        it.waited(true, t0 + ms(5));
+        assert_eq!(it.solved(t0 + ms(5), t0 + ms(10)), Next::Done);
+        assert_eq!(it.rounds_cut, 2);
+        // Without the adaptive deadline the same estimates change nothing.
+        it.begin(3, d1, false, t0);
+        it.waited(true, t0 + ms(5));
+        assert_eq!(
+            it.solved(t0 + ms(5), t0 + ms(10)),
+            Next::Wait {
+                what: Awaiting::Decision(1),
+                until: d1
+            }
+        );
     }
 }

@@ -35,9 +35,14 @@ fn text(o: &Output) -> String {
 }
 
 fn record(out: &Path) {
-    let o = fleet(&[
+    record_of(&scenario(), out, &[]);
+}
+
+/// `fleet experiment SCENARIO --record` of ADRFC into `out`, with `extra` options.
+fn record_of(scenario: &Path, out: &Path, extra: &[&str]) {
+    let mut args = vec![
         "experiment",
-        scenario().to_str().unwrap(),
+        scenario.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
         "--methods",
@@ -46,7 +51,9 @@ fn record(out: &Path) {
         STEPS,
         "--quiet",
         "--record",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let o = fleet(&args);
     assert!(o.status.success(), "{}", text(&o));
 }
 
@@ -181,20 +188,7 @@ fn a_recording_with_late_plans_resimulates_exactly() {
     );
     let lossy = out.join("lossy.toml");
     std::fs::write(&lossy, toml).unwrap();
-    let o = fleet(&[
-        "experiment",
-        lossy.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--methods",
-        "ADRFC",
-        "--steps",
-        STEPS,
-        "--quiet",
-        "--record",
-        "--no-rrd",
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
+    record_of(&lossy, &out, &["--no-rrd"]);
     let mcap = out.join("ADRFC.mcap");
     let rec = recorder::read::parse(&std::fs::read(&mcap).unwrap()).unwrap();
     let late: usize = rec

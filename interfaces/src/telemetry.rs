@@ -64,6 +64,27 @@ pub struct Heartbeat {
     pub latched_by: Vec<crate::orders::LatchRef>,
 }
 
+impl Heartbeat {
+    /// `sender`'s heartbeat in `state`, stamped 0, number 0, disarmed, no reason, latch or
+    /// version (a sample for tools and tests; a component's come from [`Telemetry::beat`]).
+    pub fn new(sender: Sender, state: ComponentState) -> Heartbeat {
+        Heartbeat {
+            header: Header {
+                stamp: crate::ids::Stamp(0),
+                seq: 0,
+                sender,
+            },
+            state,
+            reason: String::new(),
+            armed: false,
+            uptime: 0.0,
+            version: String::new(),
+            sent: None,
+            latched_by: Vec::new(),
+        }
+    }
+}
+
 /// Messages one receiver got from one sender on one stream.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct LinkStat {

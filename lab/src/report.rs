@@ -156,23 +156,13 @@ pub fn from_messages<'a>(
             rs.theta_ref.push(t.reference[2]);
             rs.v.push(t.v);
             rs.w.push(t.w);
-            rs.u_e1.push(t.u_e[0]);
-            rs.u_e2.push(t.u_e[1]);
             rs.f_d.push(s.robots[n].disturbance.at(k));
-            rs.f_hat.push(st.f_hat);
-            rs.x_e.push(st.phi_e[0]);
-            rs.y_e.push(st.phi_e[1]);
-            rs.theta_e.push(st.phi_e[2]);
-            rs.theta_e_hat.push(st.phi_hat[2]);
-            rs.mode.push(st.mode);
-            rs.solver_status.push(st.solver_status);
-            rs.nash_rounds.push(st.nash_rounds);
+            rs.push_step(t.u_e, st);
             // The time in the step's Nash rounds, as the controller measured it (recordings made
             // before `solve_time` meant that hold the whole step's compute time here).
             rs.step_ms.push(st.solve_time * 1e3);
             rs.late_plans.push(t.late.len() as u32);
             rs.stepped.push(true);
-            rs.safety.push(st.safety);
         }
         e_f.push(formation_error(&topology, &thetas));
     }

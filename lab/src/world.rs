@@ -132,6 +132,23 @@ pub struct RobotSeries {
     pub safety: Vec<SafetyAction>,
 }
 
+impl RobotSeries {
+    /// The controller's side of a step's row: the input u_e it chose and its state.
+    pub fn push_step(&mut self, u_e: [f64; 2], s: &interfaces::msg::ControllerState) {
+        self.u_e1.push(u_e[0]);
+        self.u_e2.push(u_e[1]);
+        self.f_hat.push(s.f_hat);
+        self.x_e.push(s.phi_e[0]);
+        self.y_e.push(s.phi_e[1]);
+        self.theta_e.push(s.phi_e[2]);
+        self.theta_e_hat.push(s.phi_hat[2]);
+        self.mode.push(s.mode);
+        self.solver_status.push(s.solver_status);
+        self.nash_rounds.push(s.nash_rounds);
+        self.safety.push(s.safety);
+    }
+}
+
 /// A method's run.
 #[derive(Debug, Clone, Serialize)]
 pub struct Series {
@@ -828,20 +845,7 @@ impl<'a> Lockstep<'a> {
         rs.late_plans.push(st.late[i].len() as u32);
         rs.stepped.push(st.stepping[i]);
         match row {
-            Some(out) => {
-                let s = &out.state;
-                rs.u_e1.push(out.u_e[0]);
-                rs.u_e2.push(out.u_e[1]);
-                rs.f_hat.push(s.f_hat);
-                rs.x_e.push(s.phi_e[0]);
-                rs.y_e.push(s.phi_e[1]);
-                rs.theta_e.push(s.phi_e[2]);
-                rs.theta_e_hat.push(s.phi_hat[2]);
-                rs.mode.push(s.mode);
-                rs.solver_status.push(s.solver_status);
-                rs.nash_rounds.push(s.nash_rounds);
-                rs.safety.push(s.safety);
-            }
+            Some(out) => rs.push_step(out.u_e, &out.state),
             None => {
                 // No step: the error against the virtual robot as it is, the estimate as the
                 // (possibly stale) controller holds it.

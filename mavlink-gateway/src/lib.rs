@@ -1237,14 +1237,10 @@ fn announce(cfg: &GatewayConfig, target: std::net::SocketAddr) {
 
 /// The orders the core gave, each on its key as `issuer`.
 fn publish_orders(session: &zenoh::Session, keys: &Keys, issuer: &str, orders: &[Order]) {
-    use zenoh::Wait;
     for o in orders {
         let (key, payload) = order_message(keys, issuer, o);
         if let Ok(p) = payload {
-            let _ = session
-                .put(key, p)
-                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                .wait();
+            let _ = node::put_json(session, key, p);
         }
     }
 }
@@ -1379,7 +1375,7 @@ pub fn fuzz_target() -> interfaces::fuzz::Target {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use interfaces::{Header, Sender};
+    use interfaces::Sender;
 
     /// CRC-16/MCRF4XX (MAVLink's X.25 checksum), written from the MAVLink spec, not the crate.
     fn x25(bytes: &[u8]) -> u16 {
@@ -1527,22 +1523,13 @@ mod tests {
     }
 
     fn bridge_beat(system: u16, state: ComponentState, armed: bool) -> Vec<u8> {
+        let sender = Sender {
+            system,
+            component: Component::RobotBridge,
+        };
         codec::encode(&Heartbeat {
-            header: Header {
-                stamp: Stamp(0),
-                seq: 1,
-                sender: Sender {
-                    system,
-                    component: Component::RobotBridge,
-                },
-            },
-            state,
-            reason: String::new(),
             armed,
-            uptime: 0.0,
-            version: String::new(),
-            sent: None,
-            latched_by: Vec::new(),
+            ..Heartbeat::new(sender, state)
         })
         .unwrap()
     }

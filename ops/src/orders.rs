@@ -14,7 +14,6 @@ use interfaces::{Component, RobotId, Stamp};
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::mpsc::channel;
 use std::time::{Duration, Instant};
-use zenoh::Wait;
 
 /// What is asked of the bridges.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -320,10 +319,7 @@ pub fn send(
             if let Some(releases) = first {
                 payload = encode(order, now(), releases)?;
             }
-            session
-                .put(&key, payload.clone())
-                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                .wait()
+            node::put_json(session, key.as_str(), payload.clone())
                 .map_err(|e| OpsError::Zenoh(e.to_string()))?;
         }
         if let Ok(i) = rx.recv_timeout(Duration::from_millis(10)) {
@@ -357,27 +353,19 @@ fn encode(order: Order, stamp: Stamp, releases: Vec<LatchRef>) -> Result<Vec<u8>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use interfaces::{Header, Sender};
+    use interfaces::Sender;
 
     const MS: Duration = Duration::from_millis(1);
 
     fn beat(system: u16, state: ComponentState, armed: bool, latched_by: Vec<LatchRef>) -> Heard {
+        let sender = Sender {
+            system,
+            component: Component::RobotBridge,
+        };
         Heard::Beat(Heartbeat {
-            header: Header {
-                stamp: Stamp(0),
-                seq: 0,
-                sender: Sender {
-                    system,
-                    component: Component::RobotBridge,
-                },
-            },
-            state,
-            reason: String::new(),
             armed,
-            uptime: 0.0,
-            version: String::new(),
-            sent: None,
             latched_by,
+            ..Heartbeat::new(sender, state)
         })
     }
 

@@ -348,26 +348,18 @@ pub fn subscribe(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use interfaces::{Header, Sender, Stamp};
+    use interfaces::Sender;
     use std::time::Duration;
 
     fn beat(system: u16, c: Component, state: ComponentState) -> Heartbeat {
+        let sender = Sender {
+            system,
+            component: c,
+        };
         Heartbeat {
-            header: Header {
-                stamp: Stamp(0),
-                seq: 1,
-                sender: Sender {
-                    system,
-                    component: c,
-                },
-            },
-            state,
             reason: "r".into(),
-            armed: false,
             uptime: 1.0,
-            version: "0".into(),
-            latched_by: Vec::new(),
-            sent: None,
+            ..Heartbeat::new(sender, state)
         }
     }
 

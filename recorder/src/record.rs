@@ -15,8 +15,8 @@ use interfaces::telemetry::{counters, ComponentState, Telemetry};
 use interfaces::{Component, Sender, Stamp};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{sync_channel, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::RecvTimeoutError;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
@@ -193,13 +193,6 @@ fn show(
     }
 }
 
-/// Queues one received message for the writer; a full queue drops it and counts the drop.
-fn enqueue(tx: &SyncSender<Item>, dropped: &AtomicU64, key: &str, payload: Vec<u8>) {
-    if let Err(TrySendError::Full(_)) = tx.try_send((key.to_owned(), payload, now_ns())) {
-        dropped.fetch_add(1, Ordering::Relaxed);
-    }
-}
-
 /// (key, payload, receive time in ns).
 type Item = (String, Vec<u8>, u64);
 
@@ -248,7 +241,6 @@ pub fn record(
     net: &NetSettings,
     stop: Arc<AtomicBool>,
 ) -> Result<RecordReport, RecordError> {
-    let z = |e: zenoh::Error| RecordError::Zenoh(e.to_string());
     let recording_name = opts
         .out
         .file_stem()
@@ -263,31 +255,26 @@ pub fn record(
         )?)
     };
     let session = open_session(net)?;
-    let (tx, rx) = sync_channel::<Item>(opts.queue.max(1));
-    let dropped = Arc::new(AtomicU64::new(0));
-    let d2 = Arc::clone(&dropped);
-    let tx2 = tx.clone();
-    let sub = session
-        .declare_subscriber(opts.keys.everything())
-        .callback(move |sample| {
-            let payload = sample.payload().to_bytes().into_owned();
-            enqueue(&tx, &d2, sample.key_expr().as_str(), payload);
-        })
-        .wait()
-        .map_err(z)?;
+    let (queue, rx) = node::Bounded::<Item>::new(opts.queue);
+    let zn = |e: node::NodeError| RecordError::Zenoh(e.to_string());
+    let sub = node::subscribe_into(&session, &opts.keys.everything(), queue.clone(), |k, b| {
+        Some((k.to_owned(), b, now_ns()))
+    })
+    .map_err(zn)?;
     // Liveliness tokens (present ones first): recorded on their keys, lost peers shown in Rerun.
-    let d3 = Arc::clone(&dropped);
-    let alive = session
-        .liveliness()
-        .declare_subscriber(opts.keys.liveliness_all())
-        .history(true)
-        .callback(move |sample| {
-            let up = sample.kind() == zenoh::sample::SampleKind::Put;
-            let payload = crate::sink::liveliness_payload(up).to_vec();
-            enqueue(&tx2, &d3, sample.key_expr().as_str(), payload);
-        })
-        .wait()
-        .map_err(z)?;
+    let alive = node::liveliness_into(
+        &session,
+        &opts.keys.liveliness_all(),
+        queue.clone(),
+        |k, up| {
+            Some((
+                k.to_owned(),
+                crate::sink::liveliness_payload(up).to_vec(),
+                now_ns(),
+            ))
+        },
+    )
+    .map_err(zn)?;
     let keys = opts.keys.clone();
     let (flush_every, duration, min_free) = (opts.flush_every, opts.duration, opts.min_free);
     let mut files = Rolling::open(opts)?;
@@ -318,7 +305,7 @@ pub fn record(
     let mut free_mb = free_bytes(&files.path).map_or(-1.0, |b| (b >> 20) as f64);
     while !stop.load(Ordering::Relaxed) && duration.is_none_or(|d| start.elapsed() < d) {
         let reason = format!("recording into {}", files.path.display());
-        let c = status_counters(messages, dropped.load(Ordering::Relaxed), bytes, free_mb);
+        let c = status_counters(messages, queue.dropped(), bytes, free_mb);
         beat.tick(ComponentState::Active, reason, c);
         match rx.recv_timeout(Duration::from_millis(20)) {
             Ok(first) => {
@@ -356,11 +343,11 @@ pub fn record(
                     break;
                 }
             }
-            files.maybe_roll(dropped.load(Ordering::Relaxed))?;
+            files.maybe_roll(queue.dropped())?;
         }
     }
     let reason = stopped.clone().unwrap_or_else(|| "stopping".into());
-    let c = status_counters(messages, dropped.load(Ordering::Relaxed), bytes, free_mb);
+    let c = status_counters(messages, queue.dropped(), bytes, free_mb);
     beat.tick(ComponentState::Poweroff, reason, c);
     drop(beat);
     let _ = token.undeclare().wait();
@@ -374,7 +361,7 @@ pub fn record(
     }
     files.close_current()?;
     let mut report = files.report;
-    report.dropped = dropped.load(Ordering::Relaxed);
+    report.dropped = queue.dropped();
     report.stopped = stopped;
     if let Some(r) = rerun {
         report.rerun_entries = r.finish()?;

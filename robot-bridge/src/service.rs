@@ -136,6 +136,8 @@ struct Io<'a> {
     cmd: Receiver<Vec<u8>>,
     orders: Receiver<(String, Vec<u8>)>,
     _subs: [Subscriber<()>; 2],
+    /// The two queues' drop counts (a flood beyond QUEUE waiting).
+    dropped: [node::Drops; 2],
     tel: Telemetry,
     started: Instant,
     events: u64,
@@ -165,12 +167,12 @@ impl<'a> Io<'a> {
         let (keys, robot) = (&cfg.keys, cfg.bridge.robot);
         // Bounded: a flood of commands or orders cannot grow the bridge without limit (the
         // newest are dropped once QUEUE are waiting; commands come at 1/Ts).
-        let (cmd_sub, cmd) =
+        let (cmd_sub, cmd, cmd_q) =
             node::subscribe_bounded(session, &keys.robot(robot, Stream::Cmd), QUEUE, |_, b| {
                 Some(b)
             })
             .map_err(z)?;
-        let (orders_sub, orders) =
+        let (orders_sub, orders, orders_q) =
             node::subscribe_bounded(session, &keys.orders(), QUEUE, |k, b| {
                 Some((k.to_owned(), b))
             })
@@ -197,6 +199,7 @@ impl<'a> Io<'a> {
             cmd,
             orders,
             _subs: subs,
+            dropped: [cmd_q.drops(), orders_q.drops()],
             tel: Telemetry::new(
                 Sender {
                     system: robot.0,
@@ -234,11 +237,7 @@ impl<'a> Io<'a> {
     /// Publishes an already numbered message.
     fn send<T: Serialize>(&self, stream: Stream, msg: &T) {
         if let Ok(b) = codec::encode(msg) {
-            let _ = self
-                .session
-                .put(self.keys.robot(self.robot, stream), b)
-                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-                .wait();
+            let _ = node::put_json(self.session, self.keys.robot(self.robot, stream), b);
         }
     }
 
@@ -447,6 +446,7 @@ impl<'a> Io<'a> {
         extra: &[(&str, f64)],
     ) {
         let c = core.counters();
+        let dropped: u64 = self.dropped.iter().map(node::Drops::get).sum();
         let now = self.started.elapsed().as_secs_f64();
         self.tel.note_wall_clock(interfaces::clock::system_stamp());
         let out = self.tel.update(now, stamp, state, reason, || {
@@ -460,6 +460,7 @@ impl<'a> Io<'a> {
                     ("watchdog_stops", c.watchdog_stops as f64),
                     ("mismatched", (c.mismatched + self.orders_mismatched) as f64),
                     ("orders_refused", self.gate.refused as f64),
+                    ("inputs_dropped", dropped as f64),
                     ("latched", if self.gate.latched() { 1.0 } else { 0.0 }),
                 ]
                 .into_iter()

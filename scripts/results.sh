@@ -154,7 +154,7 @@ if want live; then
   labelled out/live/bench-live.md \
     "**The paper's four robots** (\`fleet bench-live scenarios/paper.toml --steps 600\`)" out/live/paper.md \
     "**A generated line of 16** (\`fleet scenario circle --robots 16\`, then \`fleet bench-live\` of it, 600 steps)" out/live/line16.md
-  table bench-live "fleet bench-live (paper and a line of 16, 600 steps)" out/live/bench-live.md
+  table bench-live "fleet bench-live scenarios/paper.toml --steps 600, and of a generated line of 16" out/live/bench-live.md
 fi
 if want robust; then
   # Real-time runs under a pose delay, with the delay compensation (the default) and without.
@@ -175,7 +175,7 @@ if want robust; then
     out/robust/robust.md
 fi
 if want alpha; then
-  # The barrier condition's alpha on a generated line of 32 (VMRs 0.67 m apart): ADRFC's
+  # The barrier condition's alpha on a generated line of 32 (VMRs 0.66 m apart): ADRFC's
   # convergence step and robot-steps in the fallback per seed, alpha 0.5 and 1.
   mkdir -p out/alpha
   if $RUN; then

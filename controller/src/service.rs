@@ -10,7 +10,8 @@ use crate::online::nash::PlanBook;
 use crate::online::node::{RobotController, StepOutput};
 use crate::online::safety::Filtered;
 use crate::watch::{
-    late_by, step_deadline, Awaiting, Change, Iteration, LateNotice, Neighbours, Next, PoseWatch,
+    late_by, latency_after, step_deadline, Awaiting, Change, Delayed, Iteration, LateNotice,
+    Neighbours, Next, PoseWatch,
 };
 use interfaces::clock::Clock;
 use interfaces::codec;
@@ -169,7 +170,7 @@ struct Live<'a> {
     /// stack: real processes see the faults a lockstep run would).
     inj: Injector,
     /// Delayed messages and when they arrive.
-    held: Vec<(Instant, Held)>,
+    held: Delayed<Held>,
     /// Message faults since the last step's events: (stream, sender, kind) -> count.
     injected: BTreeMap<(FaultStream, Option<RobotId>, FaultKind), u32>,
     /// The late-plan events' throttle.
@@ -226,7 +227,7 @@ impl<'a> Live<'a> {
             recent: VecDeque::new(),
             fallbacks: 0,
             inj: Injector::of(s),
-            held: Vec::new(),
+            held: Delayed::default(),
             injected: BTreeMap::new(),
             late_notice: LateNotice::default(),
         }
@@ -444,7 +445,7 @@ impl<'a> Live<'a> {
             self.release(h);
         } else {
             self.held
-                .push((Instant::now() + Duration::from_secs_f64(delay), h));
+                .hold(Instant::now() + Duration::from_secs_f64(delay), h);
         }
     }
 
@@ -459,15 +460,7 @@ impl<'a> Live<'a> {
 
     /// Delayed messages whose time has come.
     fn release_due(&mut self) {
-        if self.held.is_empty() {
-            return;
-        }
-        let now = Instant::now();
-        let (due, later): (Vec<_>, Vec<_>) = std::mem::take(&mut self.held)
-            .into_iter()
-            .partition(|(t, _)| *t <= now);
-        self.held = later;
-        for (_, h) in due {
+        for h in self.held.due(Instant::now()) {
             self.release(h);
         }
     }
@@ -684,7 +677,7 @@ impl<'a> Live<'a> {
                 return false;
             }
             let mut slice = (deadline - now).min(Duration::from_millis(50));
-            if let Some(t) = self.held.iter().map(|(t, _)| *t).min() {
+            if let Some(t) = self.held.next() {
                 slice = slice.min(t.saturating_duration_since(now));
             }
             match self.rx.recv_timeout(slice) {
@@ -924,10 +917,7 @@ impl<'a> Live<'a> {
         };
         self.put(Stream::Cmd, &cmd);
         if self.cfg.clock == Clock::Realtime {
-            let l = system_stamp().0.saturating_sub(stamp.0) as f64 * 1e-9;
-            if l.is_finite() && l < 1.0 {
-                self.latency = Some(self.latency.map_or(l, |e| 0.8 * e + 0.2 * l));
-            }
+            self.latency = latency_after(self.latency, stamp, system_stamp());
         }
     }
 

@@ -7,7 +7,9 @@
 //! - [`Iteration`]: Algorithm 1's iteration of one step over the network, as what to do next
 //!   (wait for the neighbours' inputs until a time, solve a round, decide, done);
 //! - [`step_deadline`] and [`LateNotice`]: a step's deadline and the throttle of the late-plan
-//!   events.
+//!   events;
+//! - [`latency_after`] and [`Delayed`]: the pose-to-command latency estimate, and the messages
+//!   the injection layer delays.
 
 use interfaces::clock::Clock;
 use interfaces::{RobotId, Stamp};
@@ -402,6 +404,55 @@ impl Iteration {
     }
 }
 
+/// The pose-to-command latency estimate (s): a running average of each command's time from
+/// its frame's capture stamp (`frame`) to its leaving (`sent`, the system clock), 20 % of the
+/// way per command. A latency of a second or more is no measurement (named choice: a stalled
+/// machine must not steer the delay compensation); a frame stamped after the command left (a
+/// camera's clock ahead of this one) counts as no latency.
+pub fn latency_after(estimate: Option<f64>, frame: Stamp, sent: Stamp) -> Option<f64> {
+    let l = sent.0.saturating_sub(frame.0) as f64 * 1e-9;
+    if !(l.is_finite() && l < 1.0) {
+        return estimate;
+    }
+    Some(estimate.map_or(l, |e| 0.8 * e + 0.2 * l))
+}
+
+/// Messages the injection layer delays (`[faults]`): each released once its time comes.
+#[derive(Debug, Clone)]
+pub struct Delayed<T> {
+    held: Vec<(Instant, T)>,
+}
+
+impl<T> Default for Delayed<T> {
+    fn default() -> Self {
+        Delayed { held: Vec::new() }
+    }
+}
+
+impl<T> Delayed<T> {
+    /// Holds `x` until `at`.
+    pub fn hold(&mut self, at: Instant, x: T) {
+        self.held.push((at, x));
+    }
+
+    /// The messages due at `now`, in the order they were held.
+    pub fn due(&mut self, now: Instant) -> Vec<T> {
+        if self.held.is_empty() {
+            return Vec::new();
+        }
+        let (due, later): (Vec<_>, Vec<_>) = std::mem::take(&mut self.held)
+            .into_iter()
+            .partition(|(t, _)| *t <= now);
+        self.held = later;
+        due.into_iter().map(|(_, x)| x).collect()
+    }
+
+    /// When the next one is due.
+    pub fn next(&self) -> Option<Instant> {
+        self.held.iter().map(|(t, _)| *t).min()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -668,5 +719,38 @@ mod tests {
                 until: d1
             }
         );
+    }
+
+    #[test]
+    fn the_latency_estimate_and_the_delayed_messages() {
+        let at = |ms: u64| Stamp(1_000_000_000_000 + ms * 1_000_000);
+        let e = latency_after(None, at(0), at(10));
+        assert!(
+            (e.unwrap() - 0.010).abs() < 1e-12,
+            "the first measurement is the estimate"
+        );
+        let e = latency_after(e, at(100), at(120));
+        assert!((e.unwrap() - (0.8 * 0.010 + 0.2 * 0.020)).abs() < 1e-12);
+        assert_eq!(
+            latency_after(e, at(100), at(1200)),
+            e,
+            "a second or more: ignored"
+        );
+        let ahead = latency_after(e, at(100), at(50)).unwrap();
+        assert!(
+            (ahead - 0.8 * e.unwrap()).abs() < 1e-12,
+            "a frame from the future: 0"
+        );
+        let t0 = Instant::now();
+        let mut d = Delayed::default();
+        assert_eq!(d.next(), None);
+        d.hold(t0 + ms(20), "b");
+        d.hold(t0 + ms(10), "a");
+        d.hold(t0 + ms(20), "c");
+        assert_eq!(d.next(), Some(t0 + ms(10)));
+        assert!(d.due(t0 + ms(9)).is_empty());
+        assert_eq!(d.due(t0 + ms(10)), ["a"]);
+        assert_eq!(d.due(t0 + ms(30)), ["b", "c"]);
+        assert_eq!(d.next(), None);
     }
 }

@@ -844,12 +844,8 @@ impl Run {
         let mut beat = Beat::new(run_start);
         let mut table = TableOut::new();
         let ts = s.sampling_period.get();
-        // Real time ends by the clock. A stepped run has no pace of its own (a rendered camera
-        // in a debug build takes 0.4 s a step): it fails only when no step is made for longer
-        // than the controllers' default --stepped-timeout (30 s), so that a silent neighbour is
-        // first reported by them.
-        let stall_limit = Duration::from_secs(45);
-        let mut progress = (0u64, Instant::now());
+        let mut end =
+            supervise::RunEnd::new(cfg.clock == Clock::Realtime, cfg.steps, ts, run_start);
         let last_step = cfg.steps.saturating_sub(1);
         let mut interrupted = false;
         loop {
@@ -875,17 +871,15 @@ impl Run {
             self.render_deaths();
             let live = self.sup.live_controllers();
             // Done when every live controller's last trace is out (it follows the command and
-            // the state, so the recorder has the whole step too); in real time also once the
-            // camera's last frame is a second old (a dropped pose means no command for it).
-            let finished = !live.is_empty()
-                && (self.view.traced_through(&live, last_step)
-                    || (cfg.clock == Clock::Realtime
-                        && run_start.elapsed().as_secs_f64() > cfg.steps as f64 * ts + 1.0));
+            // the state, so the recorder has the whole step too), or as [`RunEnd`] says.
+            let traced = self.view.traced_through(&live, last_step);
+            let ending = end.check(Instant::now(), frame, live.len(), traced);
+            let finished = ending == Some(supervise::Ending::Finished);
             table.show(&self.view, finished);
             if finished {
                 break;
             }
-            if live.is_empty() && run_start.elapsed() > Duration::from_secs(2) {
+            if ending == Some(supervise::Ending::NoController) {
                 self.fail("every controller is gone".into());
                 break;
             }
@@ -894,13 +888,9 @@ impl Run {
                 estop(session, &keys, issuer, self.view.ids());
                 break;
             }
-            if frame > progress.0 {
-                progress = (frame, Instant::now());
-            }
-            if cfg.clock == Clock::Stepped && progress.1.elapsed() > stall_limit {
+            if let Some(supervise::Ending::Stalled { seconds, frame }) = ending {
                 self.fail(format!(
-                    "the run made no step for {:.0} s (stalled at step {frame} of {})",
-                    stall_limit.as_secs_f64(),
+                    "the run made no step for {seconds:.0} s (stalled at step {frame} of {})",
                     cfg.steps
                 ));
                 break;
@@ -1009,12 +999,8 @@ impl Starter {
     }
 
     fn maybe_send(&self, session: &zenoh::Session) {
-        if self
-            .last
-            .get()
-            .is_none_or(|t| t.elapsed() > Duration::from_millis(500))
-        {
-            let _ = session.put(&self.key, self.order.clone()).wait();
+        if supervise::resend_due(self.last.get(), Instant::now()) {
+            let _ = node::put_json(session, self.key.as_str(), self.order.clone());
             self.last.set(Some(Instant::now()));
         }
     }

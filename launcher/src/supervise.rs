@@ -255,6 +255,77 @@ impl Supervisor {
     }
 }
 
+/// Why the run phase ends ([`RunEnd::check`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Ending {
+    /// Every live controller traced the last step, or real time is over.
+    Finished,
+    /// No controller is left (after the first seconds, in which they come up).
+    NoController,
+    /// A stepped run made no step for `seconds`, at `frame`.
+    Stalled { seconds: f64, frame: u64 },
+}
+
+/// When the run phase of `fleet up` ends, sans-IO. Real time ends by the clock, a second after
+/// the last frame was due (a dropped pose means no command for it). A stepped run has no pace
+/// of its own (a rendered camera in a debug build takes a large part of a second a step): it
+/// fails only when no step is made for longer than the controllers' default
+/// `--stepped-timeout` (30 s), so that a silent neighbour is first reported by them.
+#[derive(Debug, Clone)]
+pub struct RunEnd {
+    realtime: bool,
+    started: Instant,
+    /// Real time's length: the run's steps times Ts, plus a second.
+    length: Duration,
+    /// The last frame that moved, and when.
+    progress: (u64, Instant),
+}
+
+impl RunEnd {
+    /// No step for this long ends a stepped run.
+    pub const STALL: Duration = Duration::from_secs(45);
+    /// No controller left after this long ends a run.
+    pub const NONE_LEFT: Duration = Duration::from_secs(2);
+
+    /// A run of `steps` samples of `ts` seconds that starts at `now`.
+    pub fn new(realtime: bool, steps: u64, ts: f64, now: Instant) -> RunEnd {
+        RunEnd {
+            realtime,
+            started: now,
+            length: Duration::from_secs_f64((steps as f64 * ts + 1.0).max(0.0)),
+            progress: (0, now),
+        }
+    }
+
+    /// At `now`, with the camera at `frame`, `live` controllers and whether they all traced
+    /// the last step: why the run ends, if it does.
+    pub fn check(&mut self, now: Instant, frame: u64, live: usize, traced: bool) -> Option<Ending> {
+        let elapsed = now.saturating_duration_since(self.started);
+        if live > 0 && (traced || (self.realtime && elapsed > self.length)) {
+            return Some(Ending::Finished);
+        }
+        if live == 0 && elapsed > Self::NONE_LEFT {
+            return Some(Ending::NoController);
+        }
+        if frame > self.progress.0 {
+            self.progress = (frame, now);
+        }
+        if !self.realtime && now.saturating_duration_since(self.progress.1) > Self::STALL {
+            return Some(Ending::Stalled {
+                seconds: Self::STALL.as_secs_f64(),
+                frame,
+            });
+        }
+        None
+    }
+}
+
+/// Whether a repeated order (the start signal, until the first pose) is due again at `now`:
+/// at once, then every 500 ms.
+pub fn resend_due(last: Option<Instant>, now: Instant) -> bool {
+    last.is_none_or(|t| now.saturating_duration_since(t) > Duration::from_millis(500))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -446,5 +517,46 @@ mod tests {
         s.token(k.liveliness(1, Component::Controller), false);
         assert!(s.lost(t0 + Duration::from_millis(1200)).is_empty());
         assert_eq!(s.lost(t0 + Duration::from_millis(2200)), [1]);
+    }
+
+    #[test]
+    fn the_run_ends_when_traced_by_the_clock_without_controllers_or_when_stalled() {
+        let t0 = Instant::now();
+        let s = Duration::from_secs;
+        // Real time, 100 steps of 50 ms: over 6 s after the start.
+        let mut rt = RunEnd::new(true, 100, 0.05, t0);
+        assert_eq!(rt.check(t0 + s(1), 20, 4, false), None);
+        assert_eq!(
+            rt.check(t0 + s(6), 100, 4, false),
+            None,
+            "at the length: not yet"
+        );
+        let late = t0 + Duration::from_millis(6001);
+        assert_eq!(rt.check(late, 100, 4, false), Some(Ending::Finished));
+        assert_eq!(rt.check(t0 + s(3), 60, 4, true), Some(Ending::Finished));
+        // No controller: a grace of 2 s for them to come up.
+        assert_eq!(rt.check(t0 + s(1), 0, 0, false), None);
+        assert_eq!(rt.check(t0 + s(3), 0, 0, false), Some(Ending::NoController));
+        // Stepped: the clock never ends it; 45 s without a new frame does, counted from the
+        // last frame that moved.
+        let mut st = RunEnd::new(false, 100, 0.05, t0);
+        assert_eq!(st.check(t0 + s(40), 10, 4, false), None);
+        assert_eq!(
+            st.check(t0 + s(80), 10, 4, false),
+            None,
+            "45 s after frame 10, not yet"
+        );
+        assert_eq!(
+            st.check(t0 + s(86), 10, 4, false),
+            Some(Ending::Stalled {
+                seconds: 45.0,
+                frame: 10
+            })
+        );
+        assert_eq!(st.check(t0 + s(500), 100, 4, true), Some(Ending::Finished));
+        // The start signal: at once, then every 500 ms.
+        assert!(resend_due(None, t0));
+        assert!(!resend_due(Some(t0), t0 + Duration::from_millis(500)));
+        assert!(resend_due(Some(t0), t0 + Duration::from_millis(501)));
     }
 }

@@ -2,9 +2,11 @@
 //! - [`open`]: a Zenoh session from [`NetSettings`] (mode, endpoints, TLS, access control);
 //! - [`stop_flag`]: a flag that SIGINT and SIGTERM raise, which every loop polls;
 //! - [`token`], [`liveliness_into`], [`subscribe_into`]: liveliness tokens, and liveliness and data
-//!   subscriptions delivered into a channel the service's single loop drains;
-//! - [`Telemetry`] output: [`publish_telemetry`] puts what `interfaces::telemetry` returns on
-//!   each stream's key;
+//!   subscriptions delivered into a [`Queue`] the service's single loop drains: a channel, or a
+//!   [`Bounded`] queue that drops the newest when full and counts the drops
+//!   ([`subscribe_bounded`]);
+//! - [`put_json`]: a message put with the contract's JSON encoding; [`Telemetry`] output:
+//!   [`publish_telemetry`] puts what `interfaces::telemetry` returns on each stream's key;
 //! - [`log`]: the log, through `tracing`.
 
 pub mod log;

@@ -8,7 +8,6 @@ use crate::read::Recording;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use zenoh::Wait;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
@@ -64,13 +63,12 @@ pub fn replay(
                 return Ok(sent);
             }
             let m = &rec.messages[i];
-            session
-                .put(m.topic.as_str(), m.data.clone())
-                .wait()
-                .map_err(|e| ReplayError::Put {
+            node::put_json(session, m.topic.as_str(), m.data.clone()).map_err(|e| {
+                ReplayError::Put {
                     key: m.topic.clone(),
                     message: e.to_string(),
-                })?;
+                }
+            })?;
             sent += 1;
             progress(sent);
         }

@@ -11,7 +11,10 @@ for f in pathlib.Path('.').glob('*/src/**/*.rs'):
     if str(f).startswith(('vendor', 'target', 'tests/')):
         continue
     lines = f.read_text().split('\n')
-    stop = next((i for i, l in enumerate(lines) if l.startswith('#[cfg(test)]')), len(lines))
+    # The test module: `#[cfg(test)]` then `mod` (a `#[cfg(test)] use` is not one).
+    stop = next((i for i, l in enumerate(lines)
+                 if l.startswith('#[cfg(test)]') and i + 1 < len(lines)
+                 and re.match(r'(pub )?mod ', lines[i + 1])), len(lines))
     for i, l in enumerate(lines[:stop]):
         m = re.match(r'^(\s*)(pub(\([a-z]+\))? )?(const )?(async )?fn (\w+)', l)
         if not m or l.rstrip().endswith(';'):

@@ -1,8 +1,8 @@
 //! Recordings of the stack's messages: an MCAP sink (one channel per key, JSON messages, the
 //! JSON Schema of each message type, Foxglove `PoseInFrame` twins of the poses, zstd chunks
 //! closed often for crash safety), the pure message-to-Rerun mapping and its sinks (file, live
-//! viewer), the Zenoh `record` loop, reading back, conversion to `.rrd`, replay, and the
-//! throughput benchmark.
+//! viewer), the Zenoh `record` loop, reading back, conversion to `.rrd` and to the `ros2`
+//! profile (`ros2_face`, through the `ros2` crate's face), replay, and the throughput benchmark.
 
 pub mod bench;
 pub mod convert;
@@ -11,5 +11,6 @@ pub mod read;
 pub mod record;
 pub mod replay;
 pub mod rerun_sink;
+pub mod ros2_face;
 pub mod sink;
 pub mod visual;

@@ -1,7 +1,7 @@
 //! `recorder`: MCAP and Rerun recordings of the stack's messages.
 
 use anyhow::Context as _;
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
 use interfaces::config::Scenario;
 use interfaces::keys::Keys;
 use interfaces::launch::RecorderRecord;
@@ -11,6 +11,15 @@ use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Duration;
+
+/// What `convert` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ConvertTo {
+    /// A Rerun recording.
+    Rrd,
+    /// An MCAP of the ros2 profile (ros2msg schemas, CDR messages).
+    Ros2,
+}
 
 #[derive(Parser, Debug)]
 #[command(
@@ -43,14 +52,23 @@ enum Command {
         /// The .mcap file.
         file: PathBuf,
     },
-    /// Convert an MCAP recording into a Rerun .rrd file (the mapping of the live viewer; the
-    /// scenario comes from the recording's metadata unless --scenario is given).
+    /// Convert an MCAP recording into a Rerun .rrd file (the mapping of the live viewer), or
+    /// with `--to ros2` into an MCAP of the ros2 profile, as rosbag2 writes one (CDR messages of
+    /// geometry_msgs, nav_msgs, tf2_msgs, std_msgs, diagnostic_msgs and sensor_msgs on
+    /// /robot<i>/{pose,odom,cmd_vel,plan}, /tf, /formation_error, /diagnostics and
+    /// /camera/image/compressed). The scenario comes from the recording's metadata unless
+    /// --scenario is given.
     Convert {
         /// The .mcap file.
         file: PathBuf,
-        /// Output .rrd file.
-        #[arg(long)]
-        rrd: PathBuf,
+        /// Output file (or --rrd for a Rerun one).
+        out: Option<PathBuf>,
+        /// What to write.
+        #[arg(long, value_enum, default_value = "rrd")]
+        to: ConvertTo,
+        /// Output .rrd file (the same as OUT with --to rrd).
+        #[arg(long, conflicts_with = "out")]
+        rrd: Option<PathBuf>,
         /// Scenario (TOML) to use instead of the recording's.
         #[arg(long)]
         scenario: Option<PathBuf>,
@@ -176,9 +194,14 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
         Command::Info { file } => info(&file),
         Command::Convert {
             file,
+            out,
+            to,
             rrd,
             scenario,
         } => {
+            let Some(out) = out.or(rrd) else {
+                anyhow::bail!("convert: give the output file (OUT, or --rrd for a Rerun file)");
+            };
             let rec = recorder::read::load(&file)?;
             if let Some(cut) = &rec.truncated {
                 tracing::info!(
@@ -187,15 +210,31 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
                 );
             }
             let scenario = scenario.map(Scenario::from_file).transpose()?;
-            let r = recorder::convert::to_rrd(&rec, &rrd, scenario)
-                .with_context(|| format!("converting {} into {}", file.display(), rrd.display()))?;
-            tracing::info!(
-                "{} messages ({} outside the robot streams) -> {} Rerun entries in {}",
-                r.messages,
-                r.unmapped,
-                r.entries,
-                rrd.display()
-            );
+            let context = || format!("converting {} into {}", file.display(), out.display());
+            match to {
+                ConvertTo::Rrd => {
+                    let r =
+                        recorder::convert::to_rrd(&rec, &out, scenario).with_context(context)?;
+                    tracing::info!(
+                        "{} messages ({} outside the robot streams) -> {} Rerun entries in {}",
+                        r.messages,
+                        r.unmapped,
+                        r.entries,
+                        out.display()
+                    );
+                }
+                ConvertTo::Ros2 => {
+                    let r =
+                        recorder::ros2_face::to_ros2(&rec, &out, scenario).with_context(context)?;
+                    let written: u64 = r.written.values().sum();
+                    tracing::info!(
+                        "{} messages -> {written} ROS 2 messages on {} topics in {}",
+                        r.messages,
+                        r.written.len(),
+                        out.display()
+                    );
+                }
+            }
             Ok(ExitCode::SUCCESS)
         }
         Command::Replay {

@@ -415,17 +415,14 @@ impl Mapper {
             return Vec::new();
         }
         self.last_ef_step = Some(k);
-        let mut sums: BTreeMap<RobotId, f64> = BTreeMap::new();
         let (mut strips, mut colors) = (Vec::new(), Vec::new());
         for edge in &s.fleet.edges {
             let (a, b) = (self.poses[&edge.i].1, self.poses[&edge.j].1);
             let err = wrap(a[2] - b[2] - edge.theta_r.get()).abs();
-            *sums.entry(edge.i).or_default() += err;
-            *sums.entry(edge.j).or_default() += err;
             strips.push(vec![p2(a[0], a[1]), p2(b[0], b[1])]);
             colors.push(error_color(err, FORMATION_RED_AT));
         }
-        let e_f = sums.values().map(|x| x * x).sum::<f64>().sqrt();
+        let e_f = formation_error(s, |id| self.poses.get(&id).map(|(_, p)| p[2]));
         vec![
             e(
                 "world/formation".into(),
@@ -763,6 +760,22 @@ impl Mapper {
             )],
         }
     }
+}
+
+/// E_f of Section IV-B from each robot's heading (`theta(id)`; an edge with a robot without
+/// one counts nothing): each robot's sum of |theta_i - theta_j - theta^r_ij| over its edges,
+/// then the root of the sum of squares over robots.
+pub fn formation_error(s: &Scenario, theta: impl Fn(RobotId) -> Option<f64>) -> f64 {
+    let mut sums: BTreeMap<RobotId, f64> = BTreeMap::new();
+    for edge in &s.fleet.edges {
+        let (Some(a), Some(b)) = (theta(edge.i), theta(edge.j)) else {
+            continue;
+        };
+        let err = wrap(a - b - edge.theta_r.get()).abs();
+        *sums.entry(edge.i).or_default() += err;
+        *sums.entry(edge.j).or_default() += err;
+    }
+    sums.values().map(|x| x * x).sum::<f64>().sqrt()
 }
 
 #[cfg(test)]

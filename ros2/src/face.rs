@@ -71,9 +71,12 @@ const IMAGE: &str = "/camera/image/compressed";
 /// The fixed frame of poses and TF.
 pub const WORLD: &str = "world";
 
-/// One sample to put: its key, its CDR payload and its attachment.
+/// One sample to put: its topic and type, its key, its CDR payload and its attachment.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Sample {
+    /// The fully qualified topic (`/robot1/pose`).
+    pub topic: String,
+    pub ty: &'static TypeDescription,
     pub key: String,
     pub payload: Vec<u8>,
     pub attachment: [u8; 33],
@@ -155,8 +158,10 @@ impl Face {
             .collect()
     }
 
-    fn sample(p: &mut Publisher, m: &impl Message, now_ns: i64) -> Sample {
+    fn sample<M: Message>(p: &mut Publisher, m: &M, now_ns: i64) -> Sample {
         Sample {
+            topic: p.topic.clone(),
+            ty: M::TYPE,
             key: p.key.clone(),
             payload: m.to_cdr(),
             attachment: p.next_attachment(now_ns),

@@ -148,9 +148,10 @@ pub fn attachment(sequence: i64, source_ns: i64, gid: &[u8; 16]) -> [u8; 33] {
     a
 }
 
-/// A publisher: its data key, its token, its GID and its sequence.
+/// A publisher: its topic, data key, token, GID and sequence.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Publisher {
+    pub topic: String,
     pub key: String,
     pub token: String,
     pub gid: [u8; 16],
@@ -162,6 +163,7 @@ impl Publisher {
     pub fn new(node: &Node, id: u64, topic: &str, t: &'static TypeDescription, qos: Qos) -> Self {
         let token = node.publisher_token(id, topic, t, qos);
         Publisher {
+            topic: topic.to_owned(),
             key: data_key(node.domain, topic, t),
             gid: gid(&token),
             token,

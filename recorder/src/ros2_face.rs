@@ -1,0 +1,251 @@
+//! The stack's messages through the ROS 2 face (`ros2::face`): [`Feed`] decodes each message on
+//! its key and returns the ROS 2 samples it makes (the E_f of a frame once every robot's pose
+//! of it came, a plan's predicted poses from the scenario's virtual robots); [`to_ros2`]
+//! writes a recording as an MCAP of the `ros2` profile that ROS 2 tools play.
+
+use crate::read::Recording;
+use interfaces::codec;
+use interfaces::config::Scenario;
+use interfaces::keys::{Keys, Stream};
+use interfaces::msg::{CameraImage, Command, Odom, Plan, Pose};
+use interfaces::telemetry::{Heartbeat, Status};
+use interfaces::RobotId;
+use ros2::face::{predicted_poses, Face, FaceSettings, Sample};
+use std::collections::BTreeMap;
+use std::io::BufWriter;
+use std::path::Path;
+
+/// The ROS 2 face's input side: the stack's messages by key, into samples.
+#[derive(Debug)]
+pub struct Feed {
+    face: Face,
+    keys: Keys,
+    scenario: Scenario,
+    /// Each robot's virtual robot and the step it is at (plans come in step order).
+    vmrs: BTreeMap<RobotId, (u64, plant::VirtualRobot)>,
+    /// Each robot's last pose: (frame, theta).
+    poses: BTreeMap<RobotId, (u64, f64)>,
+    last_e_f: Option<u64>,
+}
+
+impl Feed {
+    /// The face of `scenario`'s robots in `domain`, their topics under `/<prefix><i>`, for a
+    /// session whose Zenoh id displays as `zid`.
+    pub fn new(scenario: Scenario, keys: Keys, domain: u32, prefix: &str, zid: &str) -> Feed {
+        let robots = scenario.robots.iter().map(|r| r.id).collect();
+        let settings = FaceSettings {
+            domain,
+            prefix: prefix.to_owned(),
+            robots,
+        };
+        Feed {
+            face: Face::new(settings, zid),
+            keys,
+            scenario,
+            vmrs: BTreeMap::new(),
+            poses: BTreeMap::new(),
+            last_e_f: None,
+        }
+    }
+
+    /// The liveliness tokens of the node and its publishers.
+    pub fn tokens(&self) -> Vec<String> {
+        self.face.tokens()
+    }
+
+    /// The samples of one message on `key` (none for a key or payload the face does not show).
+    pub fn take(&mut self, key: &str, payload: &[u8], now_ns: i64) -> Vec<Sample> {
+        if self.keys.parse_camera_image(key).is_some() {
+            return codec::decode::<CameraImage>(payload)
+                .ok()
+                .and_then(|i| {
+                    let png = i.image_bytes().ok()?;
+                    self.face.image(i.header.stamp, png, now_ns)
+                })
+                .into_iter()
+                .collect();
+        }
+        let Some(o) = self.keys.parse_origin(key) else {
+            return Vec::new();
+        };
+        match o.stream {
+            Stream::Pose => match codec::decode::<Pose>(payload) {
+                Ok(p) if p.robot == o.robot => {
+                    let mut out = self.face.pose(&p, now_ns);
+                    out.extend(self.e_f(&p, now_ns));
+                    out
+                }
+                _ => Vec::new(),
+            },
+            Stream::Odom => one(codec::decode::<Odom>(payload)
+                .ok()
+                .filter(|m| m.robot == o.robot)
+                .and_then(|m| self.face.odom(&m, now_ns))),
+            Stream::Cmd => one(codec::decode::<Command>(payload)
+                .ok()
+                .filter(|m| m.robot == o.robot)
+                .and_then(|m| self.face.command(&m, now_ns))),
+            // The final plan of a step: the one the robot acts on.
+            Stream::Plan => one(codec::decode::<Plan>(payload)
+                .ok()
+                .filter(|m| m.robot == o.robot && m.done)
+                .and_then(|m| self.plan(&m, now_ns))),
+            Stream::Heartbeat => one(codec::decode::<Heartbeat>(payload)
+                .ok()
+                .and_then(|h| self.face.heartbeat(&h, now_ns))),
+            Stream::Status => {
+                if let Ok(s) = codec::decode::<Status>(payload) {
+                    self.face.status(&s);
+                }
+                Vec::new()
+            }
+            _ => Vec::new(),
+        }
+    }
+
+    fn plan(&mut self, m: &Plan, now_ns: i64) -> Option<Sample> {
+        let index = self.scenario.robots.iter().position(|r| r.id == m.robot)?;
+        let ts = self.scenario.sampling_period.get();
+        let (at, vmr) = self
+            .vmrs
+            .entry(m.robot)
+            .or_insert_with(|| (0, plant::VirtualRobot::of_scenario(&self.scenario, index)));
+        if m.step < *at {
+            // A step before the cached one (a restarted controller): from step 0 again.
+            *at = 0;
+            *vmr = plant::VirtualRobot::of_scenario(&self.scenario, index);
+        }
+        while *at < m.step {
+            vmr.step(ts);
+            *at += 1;
+        }
+        let poses = predicted_poses(vmr.clone(), ts, &m.phi_hat);
+        self.face.plan(m.robot, m.header.stamp, &poses, now_ns)
+    }
+
+    /// E_f of Section IV-B once every robot has a pose of the frame.
+    fn e_f(&mut self, p: &Pose, now_ns: i64) -> Option<Sample> {
+        self.poses.insert(p.robot, (p.frame, p.theta));
+        let k = p.frame;
+        if self.last_e_f == Some(k)
+            || !self
+                .scenario
+                .robots
+                .iter()
+                .all(|r| self.poses.get(&r.id).is_some_and(|(f, _)| *f == k))
+        {
+            return None;
+        }
+        self.last_e_f = Some(k);
+        let e_f = crate::visual::formation_error(&self.scenario, |id| {
+            self.poses.get(&id).map(|(_, th)| *th)
+        });
+        self.face.formation_error(e_f, now_ns)
+    }
+}
+
+fn one(s: Option<Sample>) -> Vec<Sample> {
+    s.into_iter().collect()
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum Ros2Error {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Mcap(#[from] mcap::McapError),
+    #[error("the recording holds no scenario: give one with --scenario")]
+    NoScenario,
+    #[error("the scenario in the recording's metadata: {0}")]
+    Scenario(#[from] interfaces::config::ConfigError),
+}
+
+/// What a conversion to the `ros2` profile wrote.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Ros2Report {
+    /// Messages read from the recording.
+    pub messages: u64,
+    /// ROS 2 messages written, per topic.
+    pub written: BTreeMap<String, u64>,
+}
+
+/// `offered_qos_profiles` of a reliable, volatile keep-last publisher of `depth`, as rosbag2
+/// writes it (the QoS's version 9 form: strings for the policies).
+fn qos_yaml(reliable: bool, depth: u32) -> String {
+    format!(
+        "- history: keep_last\n  depth: {depth}\n  reliability: {}\n  durability: volatile\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: automatic\n  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false",
+        if reliable { "reliable" } else { "best_effort" }
+    )
+}
+
+/// Writes the ROS 2 messages of `rec` to `out`: an MCAP of the `ros2` profile, a `ros2msg`
+/// schema per type and a `cdr` channel per topic (with its QoS and type hash), each message
+/// at its recorded times. `scenario` overrides the recording's.
+pub fn to_ros2(
+    rec: &Recording,
+    out: &Path,
+    scenario: Option<Scenario>,
+) -> Result<Ros2Report, Ros2Error> {
+    let scenario = match scenario {
+        Some(s) => s,
+        None => crate::convert::scenario_of(rec)?.ok_or(Ros2Error::NoScenario)?,
+    };
+    let keys = crate::convert::keys_of(rec);
+    // No session: the id only enters the tokens and the GIDs, which a file does not carry.
+    let mut feed = Feed::new(scenario, keys, 0, "robot", "0");
+    let file = std::fs::File::create(out).map_err(|source| Ros2Error::Io {
+        path: out.display().to_string(),
+        source,
+    })?;
+    let mut w = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .chunk_size(Some(1 << 20))
+        .profile("ros2")
+        .create(BufWriter::new(file))?;
+    let mut schemas: BTreeMap<&'static str, u16> = BTreeMap::new();
+    let mut channels: BTreeMap<String, (u16, u32)> = BTreeMap::new();
+    let mut report = Ros2Report::default();
+    for m in &rec.messages {
+        report.messages += 1;
+        for s in feed.take(&m.topic, &m.data, m.log_time as i64) {
+            let schema = match schemas.get(s.ty.name) {
+                Some(&id) => id,
+                None => {
+                    let id =
+                        w.add_schema(s.ty.name, "ros2msg", s.ty.ros2msg_schema().as_bytes())?;
+                    schemas.insert(s.ty.name, id);
+                    id
+                }
+            };
+            if !channels.contains_key(&s.topic) {
+                let reliable = s.topic != "/camera/image/compressed";
+                let meta = BTreeMap::from([
+                    (
+                        "offered_qos_profiles".to_owned(),
+                        qos_yaml(reliable, if reliable { 10 } else { 1 }),
+                    ),
+                    ("topic_type_hash".to_owned(), s.ty.hash()),
+                ]);
+                let id = w.add_channel(schema, &s.topic, "cdr", &meta)?;
+                channels.insert(s.topic.clone(), (id, 0));
+            }
+            let Some(c) = channels.get_mut(&s.topic) else {
+                continue;
+            };
+            c.1 += 1;
+            let header = mcap::records::MessageHeader {
+                channel_id: c.0,
+                sequence: c.1,
+                log_time: m.log_time,
+                publish_time: m.publish_time,
+            };
+            w.write_to_known_channel(&header, &s.payload)?;
+            *report.written.entry(s.topic).or_default() += 1;
+        }
+    }
+    w.finish()?;
+    Ok(report)
+}

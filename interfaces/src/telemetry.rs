@@ -29,6 +29,18 @@ pub enum ComponentState {
 }
 
 impl ComponentState {
+    /// The state's name, as the JSON writes it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ComponentState::Boot => "boot",
+            ComponentState::Standby => "standby",
+            ComponentState::Active => "active",
+            ComponentState::Critical => "critical",
+            ComponentState::Emergency => "emergency",
+            ComponentState::Poweroff => "poweroff",
+        }
+    }
+
     /// MAVLink's MAV_STATE value.
     pub fn mav_state(self) -> u8 {
         match self {

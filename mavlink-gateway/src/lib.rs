@@ -1183,33 +1183,36 @@ pub fn run(
     Ok(())
 }
 
+/// The streams the gateway subscribes to (and its fuzz target feeds).
+const GATEWAY_STREAMS: [Stream; 7] = [
+    Stream::Heartbeat,
+    Stream::Status,
+    Stream::Pose,
+    Stream::Odom,
+    Stream::StateChange,
+    Stream::Event,
+    Stream::ControllerEvent,
+];
+
 /// The robots' telemetry, poses, odometry and events, with the origin their key names.
 fn subscribe(
     session: &zenoh::Session,
     keys: &Keys,
     tx: std::sync::mpsc::Sender<(Origin, Vec<u8>)>,
 ) -> Result<Vec<zenoh::pubsub::Subscriber<()>>, GatewayError> {
-    [
-        Stream::Heartbeat,
-        Stream::Status,
-        Stream::Pose,
-        Stream::Odom,
-        Stream::StateChange,
-        Stream::Event,
-        Stream::ControllerEvent,
-    ]
-    .into_iter()
-    .map(|stream| {
-        let k = keys.clone();
-        node::subscribe_into(
-            session,
-            &keys.all_robots(stream),
-            tx.clone(),
-            move |key, b| k.parse_origin(key).map(|o| (o, b)),
-        )
-        .map_err(|e| GatewayError::Zenoh(e.to_string()))
-    })
-    .collect()
+    GATEWAY_STREAMS
+        .into_iter()
+        .map(|stream| {
+            let k = keys.clone();
+            node::subscribe_into(
+                session,
+                &keys.all_robots(stream),
+                tx.clone(),
+                move |key, b| k.parse_origin(key).map(|o| (o, b)),
+            )
+            .map_err(|e| GatewayError::Zenoh(e.to_string()))
+        })
+        .collect()
 }
 
 /// What the gateway sends where, and what a ground station may do.
@@ -1755,15 +1758,7 @@ mod tests {
             if n % 3 == 0 {
                 d.truncate((rnd() as usize) % d.len());
             }
-            for st in [
-                Stream::Heartbeat,
-                Stream::Status,
-                Stream::Pose,
-                Stream::Odom,
-                Stream::StateChange,
-                Stream::Event,
-                Stream::ControllerEvent,
-            ] {
+            for st in GATEWAY_STREAMS {
                 let origin = Origin {
                     robot: RobotId((rnd() % 300) as u16),
                     stream: st,

@@ -173,14 +173,7 @@ impl View {
 }
 
 pub fn state_name(s: ComponentState) -> &'static str {
-    match s {
-        ComponentState::Boot => "boot",
-        ComponentState::Standby => "standby",
-        ComponentState::Active => "active",
-        ComponentState::Critical => "critical",
-        ComponentState::Emergency => "emergency",
-        ComponentState::Poweroff => "poweroff",
-    }
+    s.as_str()
 }
 
 /// The counters a row shows, per component (all of them are in `--json`).

@@ -309,7 +309,7 @@ impl Face {
             status: vec![msg::DiagnosticStatus {
                 level,
                 name: format!("{}-{}", who.component.as_str(), who.system),
-                message: format!("{}: {}", state_name(hb.state), hb.reason),
+                message: format!("{}: {}", hb.state.as_str(), hb.reason),
                 hardware_id,
                 values,
             }],
@@ -363,16 +363,5 @@ fn header(stamp: Stamp, frame: &str) -> msg::Header {
     msg::Header {
         stamp: msg::Time::from_nanos(stamp.0),
         frame_id: frame.into(),
-    }
-}
-
-fn state_name(s: ComponentState) -> &'static str {
-    match s {
-        ComponentState::Boot => "boot",
-        ComponentState::Standby => "standby",
-        ComponentState::Active => "active",
-        ComponentState::Critical => "critical",
-        ComponentState::Emergency => "emergency",
-        ComponentState::Poweroff => "poweroff",
     }
 }

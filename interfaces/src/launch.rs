@@ -207,9 +207,33 @@ pub struct RecorderRecord {
     /// `fleet resim` and `fleet report` need not be told).
     #[arg(long, value_enum, ignore_case = true)]
     pub method: Option<Method>,
+    /// Publish the ROS 2 face on this ROS_DOMAIN_ID (0 to 232), as a node `adrfc` through
+    /// rmw_zenoh's wire format; default: the scenario's `[ros2]`, else off.
+    #[arg(long, value_name = "DOMAIN", value_parser = clap::value_parser!(u32).range(0..=i64::from(crate::config::MAX_ROS2_DOMAIN)))]
+    pub ros2: Option<u32>,
+    /// With --ros2: robot i's topics are under /<PREFIX><i>.
+    #[arg(long, value_name = "PREFIX", requires = "ros2")]
+    pub ros2_prefix: Option<String>,
 }
 
 impl RecorderRecord {
+    /// The ROS 2 face these options ask for: --ros2 (and --ros2-prefix), else `scenario`'s.
+    pub fn ros2_face(
+        &self,
+        scenario: Option<&crate::config::Scenario>,
+    ) -> Option<crate::config::Ros2Params> {
+        match self.ros2 {
+            Some(domain_id) => Some(crate::config::Ros2Params {
+                domain_id,
+                prefix: self
+                    .ros2_prefix
+                    .clone()
+                    .unwrap_or_else(|| crate::config::DEFAULT_ROS2_PREFIX.into()),
+            }),
+            None => scenario.and_then(|s| s.ros2.clone()),
+        }
+    }
+
     /// `record` and the options, as the recorder parses them.
     pub fn argv(&self) -> Vec<String> {
         let mut a = vec![
@@ -222,6 +246,8 @@ impl RecorderRecord {
         opt(&mut a, "--scenario", path(&self.scenario));
         opt(&mut a, "--design", path(&self.design));
         opt(&mut a, "--method", self.method.map(|m| m.name()));
+        opt(&mut a, "--ros2", self.ros2.map(|d| d.to_string()));
+        opt(&mut a, "--ros2-prefix", self.ros2_prefix.clone());
         a
     }
 }

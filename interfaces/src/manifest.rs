@@ -254,6 +254,9 @@ struct ManifestFile {
     security: Security,
     #[serde(default)]
     mavlink: MavlinkSection,
+    /// The ROS 2 face; none: the scenario's `[ros2]`, if any.
+    #[serde(default)]
+    ros2: Option<crate::config::Ros2Params>,
     hosts: Vec<Host>,
 }
 
@@ -322,6 +325,9 @@ pub struct Manifest {
     pub zenoh: ZenohSection,
     pub security: Security,
     pub mavlink: MavlinkSection,
+    /// The ROS 2 face (the manifest's `[ros2]`, else the scenario's): the recorder publishes
+    /// it, and the access-control policy lets the recorder alone put on its keys.
+    pub ros2: Option<crate::config::Ros2Params>,
     pub hosts: Vec<Host>,
 }
 
@@ -441,6 +447,11 @@ impl Manifest {
             errors.push(field("clock", e.clone()));
         }
         check_settings(&raw, &mut errors);
+        if let Some(r) = &raw.ros2 {
+            for (f, message) in r.problems() {
+                errors.push(field(format!("ros2.{f}"), message));
+            }
+        }
         check_hosts(&raw, &scenario, &scenario_file, &mut errors);
         if !errors.is_empty() {
             return Err(ConfigError::Invalid {
@@ -448,6 +459,7 @@ impl Manifest {
                 errors,
             });
         }
+        let ros2 = raw.ros2.clone().or_else(|| scenario.ros2.clone());
         Ok(Manifest {
             file: file.to_owned(),
             name: raw.name,
@@ -469,6 +481,7 @@ impl Manifest {
                 key: raw.mavlink.key.map(|k| dir.join(k)),
                 ..raw.mavlink
             },
+            ros2,
             hosts: raw
                 .hosts
                 .into_iter()
@@ -871,17 +884,32 @@ impl Manifest {
     pub fn access_control(&self) -> serde_json::Value {
         use serde_json::json;
         let mut p = Policy::new(self.keys().namespace());
+        let ros2 = self.ros2.as_ref().map(|r| Ros2Keys::of(r.domain_id));
         for (id, _) in self.identities() {
-            let g = self.grant(&id);
+            let mut g = self.grant(&id);
+            // The ROS 2 face is the recorder's: it alone puts on the domain's keys.
+            if let (Some(r), Component::Recorder) = (&ros2, id.component) {
+                g.publish.push(r.data.clone());
+                g.tokens.push(r.tokens.clone());
+                g.watch = vec![r.data.clone(), r.tokens.clone()];
+            }
             p.add(id.common_name(), g);
         }
         for o in &self.security.operators {
             let cn = format!("{}{o}", crate::orders::OPERATOR_PREFIX);
-            let g = Grant {
+            let mut g = Grant {
                 publish: vec![format!("{}/fleet/order/{cn}/*", p.ns)],
                 read: self.fleet_reads(),
                 tokens: Vec::new(),
+                watch: Vec::new(),
             };
+            // ROS 2 tools on the LAN hold an operator's certificate: they read the face and
+            // declare their nodes' tokens, and publish nothing there.
+            if let Some(r) = &ros2 {
+                g.read.push(r.data.clone());
+                g.tokens.push(r.tokens.clone());
+                g.watch = vec![r.data.clone(), r.tokens.clone()];
+            }
             p.add(cn, g);
         }
         json!({
@@ -935,6 +963,7 @@ impl Manifest {
                     )
                     .collect();
                 Grant {
+                    watch: Vec::new(),
                     publish,
                     read,
                     tokens: vec![
@@ -944,6 +973,7 @@ impl Manifest {
                 }
             }
             Component::RobotBridge => Grant {
+                watch: Vec::new(),
                 publish: own(&[
                     "odom",
                     "truth",
@@ -955,6 +985,7 @@ impl Manifest {
                 tokens: vec![format!("{ns}/alive/{sys}/robot-bridge")],
             },
             Component::CameraLocalizer => Grant {
+                watch: Vec::new(),
                 publish: vec![
                     r("*", "pose"),
                     r("0", "poses"),
@@ -967,12 +998,14 @@ impl Manifest {
                 tokens: vec![format!("{ns}/alive/0/camera-localizer")],
             },
             Component::Recorder => Grant {
+                watch: Vec::new(),
                 publish: vec![r("0", "telemetry/*/recorder")],
                 read: vec![k.everything()],
                 tokens: vec![format!("{ns}/alive/0/recorder")],
             },
             // The MAVLink gateway shows positions and events besides telemetry.
             Component::Fleet if sys == self.ground => Grant {
+                watch: Vec::new(),
                 publish: vec![
                     format!("{ns}/fleet/order/{cn}/*"),
                     r("0", "telemetry/*/fleet"),
@@ -981,6 +1014,7 @@ impl Manifest {
                 tokens: Vec::new(),
             },
             Component::Fleet => Grant {
+                watch: Vec::new(),
                 publish: [OrderKind::Engage, OrderKind::Disarm]
                     .iter()
                     .map(|o| k.order(&cn, *o))
@@ -997,6 +1031,24 @@ struct Grant {
     publish: Vec<String>,
     read: Vec<String>,
     tokens: Vec<String>,
+    /// Keys outside the namespace whose liveliness it watches and whose declarations it is
+    /// told of (the ROS 2 face's).
+    watch: Vec<String>,
+}
+
+/// The key expressions of rmw_zenoh's data and liveliness tokens in a ROS 2 domain.
+struct Ros2Keys {
+    data: String,
+    tokens: String,
+}
+
+impl Ros2Keys {
+    fn of(domain: u32) -> Ros2Keys {
+        Ros2Keys {
+            data: format!("{domain}/**"),
+            tokens: format!("@ros2_lv/{domain}/**"),
+        }
+    }
 }
 
 /// The router's access-control policy being written: a subject per certificate name, its rules
@@ -1061,7 +1113,10 @@ impl Policy {
         rule(
             json!(["declare_liveliness_subscriber", "liveliness_query"]),
             json!(["ingress"]),
-            &[format!("{ns}/alive/**"), format!("{ns}/ready/**")],
+            &[format!("{ns}/alive/**"), format!("{ns}/ready/**")]
+                .into_iter()
+                .chain(g.watch.iter().cloned())
+                .collect::<Vec<_>>(),
             "l",
         );
         rule(
@@ -1072,7 +1127,9 @@ impl Policy {
                 "reply"
             ]),
             json!(["egress"]),
-            &[format!("{ns}/**")],
+            &std::iter::once(format!("{ns}/**"))
+                .chain(g.watch.iter().cloned())
+                .collect::<Vec<_>>(),
             "d",
         );
         self.policies

@@ -431,3 +431,69 @@ fn real_hardware_needs_real_time_and_the_recorder_stays_on_the_ground() {
         other => panic!("{other:?}"),
     }
 }
+
+#[test]
+fn the_ros2_face_is_the_recorders_alone_and_operators_read_it() {
+    let m = with("ros2", |t| {
+        t.replace("[mavlink]", "[ros2]\ndomain_id = 7\n\n[mavlink]")
+            .replace("# operators = [\"alice\"]", "operators = [\"alice\"]")
+    })
+    .unwrap();
+    assert_eq!(m.ros2.as_ref().map(|r| r.domain_id), Some(7));
+    let acl = m.access_control();
+    let put = |cn: &str, key: &str| allowed(&acl, cn, "ingress", "put", key);
+    let sub = |cn: &str, key: &str| allowed(&acl, cn, "ingress", "declare_subscriber", key);
+    let token = |cn: &str, key: &str| allowed(&acl, cn, "ingress", "liveliness_token", key);
+    let pose = "7/robot1/pose/geometry_msgs::msg::dds_::PoseStamped_/RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8";
+    let cmd_vel = "7/robot1/cmd_vel/geometry_msgs::msg::dds_::Twist_/RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a";
+    let node = "@ros2_lv/7/aaaa/0/0/NN/%/%/adrfc";
+    assert!(put("recorder-0", pose));
+    assert!(token("recorder-0", node));
+    // Nobody else, operators included, may put on the domain or pose as the face's node.
+    for cn in [
+        "controller-1",
+        "robot-bridge-1",
+        "camera-localizer-0",
+        "fleet-ground",
+        "fleet-robot1",
+        "operator-alice",
+        "intruder-0",
+    ] {
+        assert!(!put(cn, pose), "{cn}");
+        assert!(!put(cn, cmd_vel), "{cn}");
+    }
+    for cn in ["controller-1", "robot-bridge-1", "camera-localizer-0"] {
+        assert!(!token(cn, node), "{cn}");
+    }
+    // No component of the stack subscribes to a ROS 2 key: no ROS 2 input reaches a base.
+    for cn in [
+        "controller-1",
+        "robot-bridge-1",
+        "camera-localizer-0",
+        "fleet-ground",
+    ] {
+        assert!(!sub(cn, cmd_vel), "{cn}");
+        assert!(!sub(cn, pose), "{cn}");
+    }
+    // ROS 2 tools hold an operator's certificate: they read the face and declare their nodes.
+    assert!(sub("operator-alice", pose));
+    assert!(token("operator-alice", "@ros2_lv/7/bbbb/0/0/NN/%/%/rviz"));
+    assert!(allowed(&acl, "operator-alice", "egress", "put", pose));
+    // Another domain is nobody's.
+    assert!(!put("recorder-0", "8/robot1/pose/x/y"));
+    assert!(!sub("operator-alice", "8/robot1/pose/x/y"));
+}
+
+#[test]
+fn a_bad_ros2_section_is_named() {
+    let e = with("ros2bad", |t| {
+        t.replace(
+            "[mavlink]",
+            "[ros2]\ndomain_id = 300\nprefix = \"9r\"\n\n[mavlink]",
+        )
+    })
+    .unwrap_err();
+    let f = fields(&e);
+    assert!(f.contains(&"ros2.domain_id".to_owned()), "{f:?}");
+    assert!(f.contains(&"ros2.prefix".to_owned()), "{f:?}");
+}

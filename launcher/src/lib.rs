@@ -59,6 +59,9 @@ pub struct UpConfig {
     /// With a manifest: start only this host's components (the ground host's launcher also
     /// holds the router and waits for every component, wherever it runs); None: all of them.
     pub host: Option<String>,
+    /// The ROS 2 face the recorder publishes (`fleet up --ros2`, the manifest's or the
+    /// scenario's `[ros2]`); None: off.
+    pub ros2: Option<interfaces::config::Ros2Params>,
 }
 
 impl UpConfig {
@@ -89,6 +92,7 @@ impl UpConfig {
             rendered_camera: None,
             manifest: None,
             host: None,
+            ros2: None,
         }
     }
 }
@@ -236,6 +240,8 @@ impl Planner<'_> {
                 scenario: Some(cfg.scenario_file.clone()),
                 design: Some(cfg.design_file.clone()),
                 method: Some(cfg.method),
+                ros2: cfg.ros2.as_ref().map(|r| r.domain_id),
+                ros2_prefix: cfg.ros2.as_ref().map(|r| r.prefix.clone()),
             }
             .argv(),
             token: (0, Component::Recorder),
@@ -510,6 +516,13 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         cfg.steps,
         recording.display()
     );
+    if let Some(r) = &cfg.ros2 {
+        tracing::info!(
+            "ROS 2 face on domain {0}: ROS_DOMAIN_ID={0} RMW_IMPLEMENTATION=rmw_zenoh_cpp ros2 topic list (topics /{1}<i>/pose, odom, cmd_vel, plan, /tf, /formation_error, /diagnostics)",
+            r.domain_id,
+            r.prefix
+        );
+    }
     if let Err(e) = arm(&session, &keys, &issuer, run.view.ids(), &run.sup) {
         run.stop_all();
         return Err(e);

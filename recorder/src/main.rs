@@ -148,6 +148,11 @@ struct RecordArgs {
     /// Messages queued between Zenoh and the writer; beyond, messages are dropped and counted.
     #[arg(long, default_value_t = 100_000)]
     queue: usize,
+    /// json: the stack's messages (what fleet report, resim, convert and replay read); ros2:
+    /// the ROS 2 face's CDR messages, as rosbag2 writes them (needs --scenario; the domain and
+    /// prefix of --ros2, if given).
+    #[arg(long, value_enum, default_value = "json")]
+    profile: recorder::record::Profile,
 }
 
 /// `500M`, `20k`, `1G` or plain bytes.
@@ -294,6 +299,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
 
 /// `record`: everything under the namespace into MCAP (and Rerun) until a stop.
 fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
+    let ros2_cli = a.launch.clone();
     let RecordArgs {
         launch:
             RecorderRecord {
@@ -303,6 +309,8 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
                 scenario,
                 design,
                 method,
+                ros2: _,
+                ros2_prefix: _,
             },
         rerun_connect,
         namespace,
@@ -316,10 +324,13 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         split_duration,
         min_free_mb,
         queue,
+        profile,
     } = a;
+    let mut manifest_ros2 = None;
     let (net, namespace) = match manifest {
         Some(m) => {
             let m = interfaces::manifest::Manifest::from_file(&m)?;
+            manifest_ros2 = m.ros2.clone();
             let id = interfaces::manifest::Identity {
                 component: interfaces::Component::Recorder,
                 system: "0".into(),
@@ -343,6 +354,20 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         }
         None => (None, None),
     };
+    // --ros2, else the manifest's, else the scenario's.
+    let ros2 = if ros2_cli.ros2.is_some() {
+        ros2_cli.ros2_face(None)
+    } else {
+        manifest_ros2.or_else(|| ros2_cli.ros2_face(scenario.as_ref()))
+    };
+    if (ros2.is_some() || profile == recorder::record::Profile::Ros2) && scenario.is_none() {
+        anyhow::bail!("--ros2 and --profile ros2 need --scenario: the face maps the scenario's robots and plans");
+    }
+    if let Some(r) = &ros2 {
+        if let Some((field, why)) = r.problems().into_iter().next() {
+            anyhow::bail!("--ros2-prefix ({field}): {why}");
+        }
+    }
     let design_text = design
         .as_deref()
         .map(|p| read_text(p, "design"))
@@ -381,6 +406,8 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         rerun: targets,
         scenario,
         queue,
+        profile,
+        ros2,
     };
     let r = recorder::record::record(opts, &net, stop)
         .with_context(|| format!("recording into {}", out.display()))?;
@@ -397,6 +424,13 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
             String::new()
         }
     );
+    if r.ros2_sent + r.ros2_failed > 0 {
+        tracing::info!(
+            "ROS 2 face: {} samples put, {} failed",
+            r.ros2_sent,
+            r.ros2_failed
+        );
+    }
     if let Some(why) = r.stopped {
         tracing::info!("{why}");
         return Ok(ExitCode::from(3));
@@ -468,6 +502,8 @@ mod tests {
             scenario: Some("runs/s.toml".into()),
             design: Some("runs/design.json".into()),
             method: Some(interfaces::config::Method::Cm1),
+            ros2: Some(3),
+            ros2_prefix: Some("tb".into()),
         };
         let argv: Vec<String> = std::iter::once("recorder".to_owned())
             .chain(launch.argv())
@@ -476,5 +512,13 @@ mod tests {
             panic!("{argv:?} is not `record`");
         };
         assert_eq!(got.launch, launch);
+    }
+
+    #[test]
+    fn a_ros2_domain_out_of_range_is_refused_by_name() {
+        let e = Cli::try_parse_from(["recorder", "record", "--out", "a.mcap", "--ros2", "233"])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--ros2") && e.contains("233"), "{e}");
     }
 }

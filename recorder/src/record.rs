@@ -7,8 +7,9 @@
 //! blocked by a slow disk), and the count is reported at the end and on every file roll-over.
 
 use crate::rerun_sink::{RerunError, RerunSink, Target};
+use crate::ros2_face::{Bag, Feed, Live, Ros2Error};
 use crate::sink::{Counts, McapSink, SinkError};
-use interfaces::config::Scenario;
+use interfaces::config::{Ros2Params, Scenario};
 use interfaces::keys::Keys;
 use interfaces::net::NetSettings;
 use interfaces::telemetry::{counters, ComponentState, Telemetry};
@@ -27,8 +28,24 @@ pub enum RecordError {
     Sink(#[from] SinkError),
     #[error(transparent)]
     Rerun(#[from] RerunError),
+    #[error("ROS 2: {0}")]
+    Ros2(#[from] Ros2Error),
+    #[error("the ROS 2 face and the ros2 profile need the scenario (--scenario)")]
+    NoScenario,
     #[error("Zenoh: {0}")]
     Zenoh(String),
+}
+
+/// What a recording file holds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum Profile {
+    /// The stack's JSON messages on their keys, with their JSON Schemas (what `fleet report`,
+    /// `fleet resim`, `convert` and `replay` read).
+    #[default]
+    Json,
+    /// The ros2 profile: the ROS 2 face's CDR messages with ros2msg schemas, as rosbag2
+    /// writes them (`ros2 bag play` plays it).
+    Ros2,
 }
 
 /// When to roll over to the next numbered file.
@@ -63,6 +80,10 @@ pub struct RecordOptions {
     pub scenario: Option<Scenario>,
     /// Capacity of the queue between Zenoh and the writer (messages).
     pub queue: usize,
+    /// What the files hold.
+    pub profile: Profile,
+    /// The ROS 2 face to publish live, if any.
+    pub ros2: Option<Ros2Params>,
 }
 
 /// What a recording did.
@@ -77,6 +98,9 @@ pub struct RecordReport {
     pub stopped: Option<String>,
     /// Entries logged to Rerun.
     pub rerun_entries: u64,
+    /// Samples the live ROS 2 face put, and those whose put failed.
+    pub ros2_sent: u64,
+    pub ros2_failed: u64,
 }
 
 fn now_ns() -> u64 {
@@ -104,9 +128,47 @@ pub fn free_bytes(path: &Path) -> Option<u64> {
     Some(st.blocks_available() as u64 * st.fragment_size() as u64)
 }
 
+/// One file being written, in either profile.
+enum FileSink {
+    Json(McapSink),
+    Ros2(Bag),
+}
+
+impl FileSink {
+    fn create(opts: &RecordOptions, path: &Path) -> Result<FileSink, RecordError> {
+        Ok(match opts.profile {
+            Profile::Json => FileSink::Json(McapSink::create(
+                path,
+                opts.keys.clone(),
+                opts.metadata.clone(),
+            )?),
+            Profile::Ros2 => FileSink::Ros2(Bag::create(path, opts.metadata.clone())?),
+        })
+    }
+
+    fn flush(&mut self) -> Result<(), RecordError> {
+        match self {
+            FileSink::Json(s) => s.flush()?,
+            FileSink::Ros2(b) => b.flush()?,
+        }
+        Ok(())
+    }
+
+    fn finish(self) -> Result<Counts, RecordError> {
+        Ok(match self {
+            FileSink::Json(s) => s.finish()?,
+            FileSink::Ros2(b) => Counts {
+                messages: b.finish()?,
+            },
+        })
+    }
+}
+
 struct Rolling {
     opts: RecordOptions,
-    sink: Option<McapSink>,
+    sink: Option<FileSink>,
+    /// The ros2 profile's face (its state outlives each file).
+    feed: Option<Feed>,
     path: PathBuf,
     opened: Instant,
     index: usize,
@@ -114,18 +176,33 @@ struct Rolling {
 }
 
 impl Rolling {
-    fn open(opts: RecordOptions) -> Result<Rolling, SinkError> {
+    fn open(opts: RecordOptions) -> Result<Rolling, RecordError> {
         let path = if opts.split.active() {
             numbered(&opts.out, 0)
         } else {
             opts.out.clone()
         };
-        let sink = McapSink::create(&path, opts.keys.clone(), opts.metadata.clone())?;
+        let feed = match opts.profile {
+            Profile::Json => None,
+            Profile::Ros2 => {
+                let s = opts.scenario.clone().ok_or(RecordError::NoScenario)?;
+                let (domain, prefix) = opts
+                    .ros2
+                    .as_ref()
+                    .map_or((0, interfaces::config::DEFAULT_ROS2_PREFIX), |r| {
+                        (r.domain_id, r.prefix.as_str())
+                    });
+                // A file carries no tokens or GIDs: no session id enters it.
+                Some(Feed::new(s, opts.keys.clone(), domain, prefix, "0"))
+            }
+        };
+        let sink = FileSink::create(&opts, &path)?;
         let mut report = RecordReport::default();
         report.files.push(path.clone());
         Ok(Rolling {
             opts,
             sink: Some(sink),
+            feed,
             path,
             opened: Instant::now(),
             index: 0,
@@ -133,11 +210,26 @@ impl Rolling {
         })
     }
 
-    fn sink(&mut self) -> &mut McapSink {
+    fn sink(&mut self) -> &mut FileSink {
         self.sink.as_mut().expect("a sink is open until finish")
     }
 
-    fn close_current(&mut self) -> Result<(), SinkError> {
+    /// Records one message received at `t` (ns).
+    fn record(&mut self, key: &str, payload: &[u8], t: u64) -> Result<(), RecordError> {
+        match self.sink.as_mut().expect("a sink is open until finish") {
+            FileSink::Json(s) => s.record(key, payload, t)?,
+            FileSink::Ros2(b) => {
+                if let Some(f) = self.feed.as_mut() {
+                    for s in f.take(key, payload, t as i64) {
+                        b.write(&s, t, t)?;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn close_current(&mut self) -> Result<(), RecordError> {
         if let Some(s) = self.sink.take() {
             for (k, v) in s.finish()?.messages {
                 *self.report.counts.messages.entry(k).or_insert(0) += v;
@@ -147,7 +239,7 @@ impl Rolling {
     }
 
     /// Rolls over when the current file is past its size or age.
-    fn maybe_roll(&mut self, dropped: u64) -> Result<(), SinkError> {
+    fn maybe_roll(&mut self, dropped: u64) -> Result<(), RecordError> {
         let split = self.opts.split;
         let big = split
             .size
@@ -159,11 +251,7 @@ impl Rolling {
         self.close_current()?;
         self.index += 1;
         self.path = numbered(&self.opts.out, self.index);
-        self.sink = Some(McapSink::create(
-            &self.path,
-            self.opts.keys.clone(),
-            self.opts.metadata.clone(),
-        )?);
+        self.sink = Some(FileSink::create(&self.opts, &self.path)?);
         self.opened = Instant::now();
         self.report.files.push(self.path.clone());
         tracing::info!(
@@ -277,6 +365,20 @@ pub fn record(
     .map_err(zn)?;
     let keys = opts.keys.clone();
     let (flush_every, duration, min_free) = (opts.flush_every, opts.duration, opts.min_free);
+    let mut face = match &opts.ros2 {
+        Some(r) => {
+            let s = opts.scenario.clone().ok_or(RecordError::NoScenario)?;
+            Some(Live::declare(
+                &session,
+                s,
+                keys.clone(),
+                r.domain_id,
+                &r.prefix,
+            )?)
+        }
+        None => None,
+    };
+    let face_of = opts.ros2.clone();
     let mut files = Rolling::open(opts)?;
     // Announced once the file is open and every subscription is in place: a launcher waiting
     // for it knows that from now on everything is recorded.
@@ -286,6 +388,13 @@ pub fn record(
     )
     .map_err(|e| RecordError::Zenoh(e.to_string()))?;
     tracing::info!("recording into {}", files.path.display());
+    if let Some(r) = face_of {
+        tracing::info!(
+            "ROS 2 face on domain {}: a node adrfc, robot i's topics under /{}<i>",
+            r.domain_id,
+            r.prefix
+        );
+    }
     let start = Instant::now();
     let mut last_flush = Instant::now();
     let mut stopped = None;
@@ -320,8 +429,11 @@ pub fn record(
                             beat.tel.links.observe_named(&h.header, &name);
                         }
                     }
-                    files.sink().record(&key, &payload, t)?;
+                    files.record(&key, &payload, t)?;
                     show(rerun.as_mut(), &keys, &key, &payload, t)?;
+                    if let Some(f) = face.as_mut() {
+                        f.take(&key, &payload, t as i64);
+                    }
                 }
             }
             Err(RecvTimeoutError::Timeout) => {}
@@ -350,19 +462,23 @@ pub fn record(
     let c = status_counters(messages, queue.dropped(), bytes, free_mb);
     beat.tick(ComponentState::Poweroff, reason, c);
     drop(beat);
+    let (ros2_sent, ros2_failed) = face.as_ref().map_or((0, 0), |f| (f.sent, f.failed));
+    drop(face);
     let _ = token.undeclare().wait();
     drop(sub);
     drop(alive);
     let _ = session.close().wait();
     // What was queued before the subscriber went away is still recorded.
     for (key, payload, t) in rx.try_iter() {
-        files.sink().record(&key, &payload, t)?;
+        files.record(&key, &payload, t)?;
         show(rerun.as_mut(), &keys, &key, &payload, t)?;
     }
     files.close_current()?;
     let mut report = files.report;
     report.dropped = queue.dropped();
     report.stopped = stopped;
+    report.ros2_sent = ros2_sent;
+    report.ros2_failed = ros2_failed;
     if let Some(r) = rerun {
         report.rerun_entries = r.finish()?;
     }

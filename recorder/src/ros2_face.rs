@@ -161,6 +161,8 @@ pub enum Ros2Error {
     NoScenario,
     #[error("the scenario in the recording's metadata: {0}")]
     Scenario(#[from] interfaces::config::ConfigError),
+    #[error("Zenoh: {0}")]
+    Zenoh(String),
 }
 
 /// What a conversion to the `ros2` profile wrote.
@@ -181,9 +183,109 @@ fn qos_yaml(reliable: bool, depth: u32) -> String {
     )
 }
 
-/// Writes the ROS 2 messages of `rec` to `out`: an MCAP of the `ros2` profile, a `ros2msg`
-/// schema per type and a `cdr` channel per topic (with its QoS and type hash), each message
-/// at its recorded times. `scenario` overrides the recording's.
+/// An MCAP of the `ros2` profile being written: a `ros2msg` schema per type and a `cdr`
+/// channel per topic (with its QoS and type hash), as rosbag2 writes one.
+pub struct Bag {
+    w: mcap::Writer<BufWriter<std::fs::File>>,
+    schemas: BTreeMap<&'static str, u16>,
+    /// Per topic: channel id, sequence.
+    channels: BTreeMap<String, (u16, u32)>,
+}
+
+impl std::fmt::Debug for Bag {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Bag")
+            .field("channels", &self.channels.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Bag {
+    /// Creates `out` (zstd chunks of at most 1 MiB), with `metadata` as the stack's metadata
+    /// record (rosbag2 reads only its own, `rosbag2`, and skips others).
+    pub fn create(out: &Path, metadata: BTreeMap<String, String>) -> Result<Bag, Ros2Error> {
+        let file = std::fs::File::create(out).map_err(|source| Ros2Error::Io {
+            path: out.display().to_string(),
+            source,
+        })?;
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .chunk_size(Some(1 << 20))
+            .profile("ros2")
+            .create(BufWriter::new(file))?;
+        if !metadata.is_empty() {
+            w.write_metadata(&mcap::records::Metadata {
+                name: "adrfc".into(),
+                metadata,
+            })?;
+        }
+        Ok(Bag {
+            w,
+            schemas: BTreeMap::new(),
+            channels: BTreeMap::new(),
+        })
+    }
+
+    /// Writes one sample, received at `log_time` and published at `publish_time` (ns).
+    pub fn write(&mut self, s: &Sample, log_time: u64, publish_time: u64) -> Result<(), Ros2Error> {
+        let schema = match self.schemas.get(s.ty.name) {
+            Some(&id) => id,
+            None => {
+                let id =
+                    self.w
+                        .add_schema(s.ty.name, "ros2msg", s.ty.ros2msg_schema().as_bytes())?;
+                self.schemas.insert(s.ty.name, id);
+                id
+            }
+        };
+        if !self.channels.contains_key(&s.topic) {
+            let qos = s.qos;
+            let meta = BTreeMap::from([
+                (
+                    "offered_qos_profiles".to_owned(),
+                    qos_yaml(qos.reliable, qos.depth),
+                ),
+                ("topic_type_hash".to_owned(), s.ty.hash()),
+            ]);
+            let id = self.w.add_channel(schema, &s.topic, "cdr", &meta)?;
+            self.channels.insert(s.topic.clone(), (id, 0));
+        }
+        let Some(c) = self.channels.get_mut(&s.topic) else {
+            return Ok(());
+        };
+        c.1 += 1;
+        let header = mcap::records::MessageHeader {
+            channel_id: c.0,
+            sequence: c.1,
+            log_time,
+            publish_time,
+        };
+        self.w.write_to_known_channel(&header, &s.payload)?;
+        Ok(())
+    }
+
+    /// Messages written so far, per topic.
+    pub fn counts(&self) -> BTreeMap<String, u64> {
+        self.channels
+            .iter()
+            .map(|(t, (_, n))| (t.clone(), u64::from(*n)))
+            .collect()
+    }
+
+    /// Closes the current chunk and flushes it to disk.
+    pub fn flush(&mut self) -> Result<(), Ros2Error> {
+        Ok(self.w.flush()?)
+    }
+
+    /// Writes the summary and closes the file.
+    pub fn finish(mut self) -> Result<BTreeMap<String, u64>, Ros2Error> {
+        self.w.finish()?;
+        Ok(self.counts())
+    }
+}
+
+/// Writes the ROS 2 messages of `rec` to `out`: an MCAP of the `ros2` profile ([`Bag`]), each
+/// message at its recorded times. `scenario` overrides the recording's.
 pub fn to_ros2(
     rec: &Recording,
     out: &Path,
@@ -196,56 +298,102 @@ pub fn to_ros2(
     let keys = crate::convert::keys_of(rec);
     // No session: the id only enters the tokens and the GIDs, which a file does not carry.
     let mut feed = Feed::new(scenario, keys, 0, "robot", "0");
-    let file = std::fs::File::create(out).map_err(|source| Ros2Error::Io {
-        path: out.display().to_string(),
-        source,
-    })?;
-    let mut w = mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .chunk_size(Some(1 << 20))
-        .profile("ros2")
-        .create(BufWriter::new(file))?;
-    let mut schemas: BTreeMap<&'static str, u16> = BTreeMap::new();
-    let mut channels: BTreeMap<String, (u16, u32)> = BTreeMap::new();
+    let mut bag = Bag::create(out, BTreeMap::new())?;
     let mut report = Ros2Report::default();
     for m in &rec.messages {
         report.messages += 1;
         for s in feed.take(&m.topic, &m.data, m.log_time as i64) {
-            let schema = match schemas.get(s.ty.name) {
-                Some(&id) => id,
-                None => {
-                    let id =
-                        w.add_schema(s.ty.name, "ros2msg", s.ty.ros2msg_schema().as_bytes())?;
-                    schemas.insert(s.ty.name, id);
-                    id
-                }
-            };
-            if !channels.contains_key(&s.topic) {
-                let reliable = s.topic != "/camera/image/compressed";
-                let meta = BTreeMap::from([
-                    (
-                        "offered_qos_profiles".to_owned(),
-                        qos_yaml(reliable, if reliable { 10 } else { 1 }),
-                    ),
-                    ("topic_type_hash".to_owned(), s.ty.hash()),
-                ]);
-                let id = w.add_channel(schema, &s.topic, "cdr", &meta)?;
-                channels.insert(s.topic.clone(), (id, 0));
-            }
-            let Some(c) = channels.get_mut(&s.topic) else {
-                continue;
-            };
-            c.1 += 1;
-            let header = mcap::records::MessageHeader {
-                channel_id: c.0,
-                sequence: c.1,
-                log_time: m.log_time,
-                publish_time: m.publish_time,
-            };
-            w.write_to_known_channel(&header, &s.payload)?;
-            *report.written.entry(s.topic).or_default() += 1;
+            bag.write(&s, m.log_time, m.publish_time)?;
         }
     }
-    w.finish()?;
+    report.written = bag.finish()?;
     Ok(report)
+}
+
+/// The ROS 2 face on a live Zenoh session (`recorder record --ros2`): the node's and its
+/// publishers' liveliness tokens (what `ros2 topic list` and rmw_zenoh's subscribers look
+/// for), and every sample put on its key with its attachment.
+///
+/// CHOICE: every publisher drops rather than blocks when a link is congested (rmw_zenoh does
+/// the same for keep-last publishers): a slow ROS 2 subscriber must never hold up the
+/// recording loop that feeds the face.
+pub struct Live {
+    feed: Feed,
+    session: zenoh::Session,
+    publishers: BTreeMap<String, zenoh::pubsub::Publisher<'static>>,
+    _tokens: Vec<zenoh::liveliness::LivelinessToken>,
+    /// Samples put.
+    pub sent: u64,
+    /// Samples whose put failed.
+    pub failed: u64,
+}
+
+impl std::fmt::Debug for Live {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Live")
+            .field("publishers", &self.publishers.len())
+            .field("sent", &self.sent)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Live {
+    /// Declares the node `adrfc` of `domain` and its publishers on `session`.
+    pub fn declare(
+        session: &zenoh::Session,
+        scenario: Scenario,
+        keys: Keys,
+        domain: u32,
+        prefix: &str,
+    ) -> Result<Live, Ros2Error> {
+        let zid = session.zid().to_string();
+        let feed = Feed::new(scenario, keys, domain, prefix, &zid);
+        let tokens = feed
+            .tokens()
+            .iter()
+            .map(|t| node::token(session, t).map_err(|e| Ros2Error::Zenoh(e.to_string())))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Live {
+            feed,
+            session: session.clone(),
+            publishers: BTreeMap::new(),
+            _tokens: tokens,
+            sent: 0,
+            failed: 0,
+        })
+    }
+
+    /// Puts the samples of one message of the stack received at `now_ns`.
+    pub fn take(&mut self, key: &str, payload: &[u8], now_ns: i64) {
+        use zenoh::Wait;
+        for s in self.feed.take(key, payload, now_ns) {
+            if !self.publishers.contains_key(&s.key) {
+                match self
+                    .session
+                    .declare_publisher(s.key.clone())
+                    .congestion_control(zenoh::qos::CongestionControl::Drop)
+                    .wait()
+                {
+                    Ok(p) => {
+                        self.publishers.insert(s.key.clone(), p);
+                    }
+                    Err(e) => {
+                        tracing::warn!("ROS 2 face: declaring a publisher on {}: {e}", s.key);
+                        self.failed += 1;
+                        continue;
+                    }
+                }
+            }
+            let Some(p) = self.publishers.get(&s.key) else {
+                continue;
+            };
+            match p.put(s.payload).attachment(s.attachment.to_vec()).wait() {
+                Ok(()) => self.sent += 1,
+                Err(e) => {
+                    self.failed += 1;
+                    tracing::debug!("ROS 2 face: put on {}: {e}", s.key);
+                }
+            }
+        }
+    }
 }

@@ -359,3 +359,128 @@ fn replay_republishes_with_the_recorded_spacing() {
     );
     let _ = session.close().wait();
 }
+
+/// The x of a `geometry_msgs/msg/PoseStamped` in CDR: after the encapsulation header, the
+/// stamp (2 x 4 bytes) and the frame id (a 4-byte length, "world" and its NUL), aligned to 8
+/// from the end of the header.
+fn pose_stamped_x(cdr: &[u8]) -> f64 {
+    assert_eq!(&cdr[..4], &[0, 1, 0, 0], "CDR little endian");
+    assert_eq!(&cdr[12..22], b"\x06\0\0\0world\0");
+    f64::from_le_bytes(cdr[28..36].try_into().unwrap())
+}
+
+#[test]
+fn the_ros2_face_goes_live_and_the_ros2_profile_is_recorded() {
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/paper.toml");
+    let (session, keys, mut rec, out, _) = start(
+        "ros2",
+        &["--scenario", scenario, "--ros2", "9", "--profile", "ros2"],
+    );
+    // The node's token and robot 2's pose publisher's, as rmw_zenoh's graph cache reads them.
+    let tokens = session
+        .liveliness()
+        .declare_subscriber("@ros2_lv/9/**")
+        .history(true)
+        .wait()
+        .unwrap();
+    let data = session.declare_subscriber("9/**").wait().unwrap();
+    let pose_key = "9/robot2/pose/geometry_msgs::msg::dds_::PoseStamped_/RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8";
+    let mut names = Vec::new();
+    wait_until("the face's tokens", || {
+        while let Ok(Some(s)) = tokens.try_recv() {
+            names.push(s.key_expr().as_str().to_owned());
+        }
+        names.iter().any(|t| t.ends_with("/NN/%/%/adrfc"))
+            && names.iter().any(|t| {
+                t.contains("/MP/%/%/adrfc/%robot2%pose/geometry_msgs::msg::dds_::PoseStamped_/")
+            })
+    });
+    // Poses until the face's subscription route is up and the first CDR pose arrives.
+    let mut got = Vec::new();
+    let mut k = 0;
+    wait_until("CDR poses on the ROS 2 key", || {
+        publish_pose(&session, &keys, k);
+        k += 1;
+        while let Ok(Some(s)) = data.try_recv() {
+            if s.key_expr().as_str() == pose_key {
+                let a = s
+                    .attachment()
+                    .expect("rmw_zenoh drops a sample without one");
+                got.push((s.payload().to_bytes().to_vec(), a.to_bytes().to_vec()));
+            }
+        }
+        got.len() >= 3
+    });
+    for (cdr, a) in &got {
+        assert_eq!(a.len(), 33, "sequence, source timestamp, GID");
+        let source_ns = i64::from_le_bytes(a[8..16].try_into().unwrap());
+        assert!(
+            source_ns > 1_600_000_000_000_000_000,
+            "a system time: {source_ns}"
+        );
+        assert_eq!(a[16], 16, "a GID of 16 bytes");
+        assert_eq!(&a[17..], &got[0].1[17..], "one publisher, one GID");
+        let x = pose_stamped_x(cdr);
+        assert!(
+            x >= 0.0 && (x * 10.0 - (x * 10.0).round()).abs() < 1e-9,
+            "{x}"
+        );
+    }
+    let seqs: Vec<i64> = got
+        .iter()
+        .map(|(_, a)| i64::from_le_bytes(a[..8].try_into().unwrap()))
+        .collect();
+    assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
+    signal(&rec.0, "-TERM");
+    assert!(rec.0.wait().unwrap().success());
+    // The file is of the ros2 profile: the same poses as CDR, with their ros2msg schema.
+    let bytes = std::fs::read(&out).unwrap();
+    let profile = mcap::read::LinearReader::new(&bytes)
+        .unwrap()
+        .find_map(|r| match r.unwrap() {
+            mcap::records::Record::Header(h) => Some(h.profile),
+            _ => None,
+        });
+    assert_eq!(profile.as_deref(), Some("ros2"));
+    let xs: Vec<f64> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/robot2/pose")
+        .map(|m| {
+            let s = m.channel.schema.as_ref().unwrap();
+            assert_eq!(
+                (
+                    s.name.as_str(),
+                    s.encoding.as_str(),
+                    m.channel.message_encoding.as_str()
+                ),
+                ("geometry_msgs/msg/PoseStamped", "ros2msg", "cdr")
+            );
+            pose_stamped_x(&m.data)
+        })
+        .collect();
+    assert_eq!(xs.len() as u64, k, "every pose published");
+    for (n, x) in xs.iter().enumerate() {
+        assert!((x - 0.1 * n as f64).abs() < 1e-12, "{n}: {x}");
+    }
+    let _ = session.close().wait();
+}
+
+fn publish_pose(session: &zenoh::Session, keys: &Keys, k: u64) {
+    let p = Pose {
+        header: header(k),
+        robot: RobotId(2),
+        frame: k,
+        x: 0.1 * k as f64,
+        y: 0.0,
+        theta: 0.2,
+        quality: 1.0,
+    };
+    session
+        .put(
+            keys.robot(RobotId(2), Stream::Pose),
+            codec::encode(&p).unwrap(),
+        )
+        .wait()
+        .unwrap();
+}

@@ -80,6 +80,8 @@ pub struct Sample {
     pub key: String,
     pub payload: Vec<u8>,
     pub attachment: [u8; 33],
+    /// Its publisher's QoS (reliable ones are never dropped by the sender's queue).
+    pub qos: Qos,
 }
 
 /// The face's state: the node, its publishers (entity ids in a fixed order: the node 0,
@@ -165,6 +167,7 @@ impl Face {
             key: p.key.clone(),
             payload: m.to_cdr(),
             attachment: p.next_attachment(now_ns),
+            qos: p.qos,
         }
     }
 

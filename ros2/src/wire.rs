@@ -155,6 +155,7 @@ pub struct Publisher {
     pub key: String,
     pub token: String,
     pub gid: [u8; 16],
+    pub qos: Qos,
     sequence: i64,
 }
 
@@ -167,6 +168,7 @@ impl Publisher {
             key: data_key(node.domain, topic, t),
             gid: gid(&token),
             token,
+            qos,
             sequence: 0,
         }
     }

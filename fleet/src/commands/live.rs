@@ -75,6 +75,16 @@ pub enum Command {
         /// The camera config of --camera rendered.
         #[arg(long, default_value = "scenarios/camera/paper.toml")]
         camera_config: PathBuf,
+        /// Show the fleet to ROS 2 tools: the recorder publishes poses, odometry, commands,
+        /// plans, TF, E_f and diagnostics as a ROS 2 node `adrfc` through rmw_zenoh's wire
+        /// format on this ROS_DOMAIN_ID (default 0; see docs/src/guide/ros2.md). Default: the
+        /// manifest's or the scenario's `[ros2]`, else off.
+        #[arg(long, value_name = "DOMAIN", num_args = 0..=1, default_missing_value = "0",
+              value_parser = clap::value_parser!(u32).range(0..=i64::from(interfaces::config::MAX_ROS2_DOMAIN)))]
+        ros2: Option<u32>,
+        /// With --ros2: robot i's topics are under /<PREFIX><i> (default robot).
+        #[arg(long, value_name = "PREFIX", requires = "ros2")]
+        ros2_prefix: Option<String>,
         #[command(flatten)]
         net: interfaces::cli::NetArgs,
     },
@@ -96,9 +106,11 @@ pub fn run(command: Command) -> ExitCode {
             deadline,
             camera,
             camera_config,
+            ros2,
+            ros2_prefix,
             mut net,
         } => {
-            let manifest = match net.manifest() {
+            let mut manifest = match net.manifest() {
                 Ok(m) => m,
                 Err(e) => {
                     tracing::error!("{e}");
@@ -143,6 +155,28 @@ pub fn run(command: Command) -> ExitCode {
             let design = design.or(manifest.as_ref().and_then(|m| m.design.clone()));
             let steps = steps.or(manifest.as_ref().and_then(|m| m.steps));
             let rendered = (camera == CameraKind::Rendered).then_some(camera_config);
+            // --ros2, else the manifest's (which falls back on its scenario's), else the
+            // scenario's. With a manifest the router's policy is made from it: it must hold
+            // the face that runs.
+            let ros2 = match ros2 {
+                Some(domain_id) => Some(interfaces::config::Ros2Params {
+                    domain_id,
+                    prefix: ros2_prefix
+                        .unwrap_or_else(|| interfaces::config::DEFAULT_ROS2_PREFIX.into()),
+                }),
+                None => manifest
+                    .as_ref()
+                    .map_or_else(|| s.ros2.clone(), |m| m.ros2.clone()),
+            };
+            if let Some(r) = &ros2 {
+                if let Some((field, why)) = r.problems().into_iter().next() {
+                    tracing::error!("--ros2-prefix ({field}): {why}");
+                    return ExitCode::from(2);
+                }
+            }
+            if let Some(m) = manifest.as_mut() {
+                m.ros2 = ros2.clone();
+            }
             match up(
                 &s,
                 &scenario,
@@ -159,6 +193,7 @@ pub fn run(command: Command) -> ExitCode {
                 rendered,
                 net,
                 manifest,
+                ros2,
             ) {
                 Ok(code) => code,
                 Err(e) => {
@@ -187,6 +222,7 @@ pub(crate) fn up(
     rendered: Option<PathBuf>,
     net: interfaces::cli::NetArgs,
     manifest: Option<interfaces::manifest::Manifest>,
+    ros2: Option<interfaces::config::Ros2Params>,
 ) -> anyhow::Result<ExitCode> {
     launcher::check(s, file, clock, go_timeout, cmd_timeout, deadline)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -210,6 +246,7 @@ pub(crate) fn up(
         rendered_camera: rendered,
         host: net_host.clone(),
         manifest,
+        ros2,
     };
     if let (Some(m), Some(h)) = (&cfg.manifest, &net_host) {
         if *h != m.ground {

@@ -51,6 +51,61 @@ pub struct Scenario {
     /// The barrier-certificate safety filter (a named addition to the paper; on by default).
     #[serde(default, skip_serializing_if = "is_default")]
     pub safety: SafetyParams,
+    /// The stack's ROS 2 face (docs/src/guide/ros2.md): off unless this table is given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ros2: Option<Ros2Params>,
+}
+
+/// `[ros2]`: the ROS 2 face publishes the fleet's streams as a ROS 2 node would through
+/// rmw_zenoh, on this domain.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Ros2Params {
+    /// ROS_DOMAIN_ID of the ROS 2 tools that look (0 to 232).
+    pub domain_id: u32,
+    /// Robot i's topics are under `/<prefix><i>` (`/robot1/pose`).
+    #[serde(default = "default_ros2_prefix")]
+    pub prefix: String,
+}
+
+/// The largest ROS_DOMAIN_ID ROS 2 accepts.
+pub const MAX_ROS2_DOMAIN: u32 = 232;
+
+/// The robots' namespaces, `/robot<i>`.
+pub const DEFAULT_ROS2_PREFIX: &str = "robot";
+
+fn default_ros2_prefix() -> String {
+    DEFAULT_ROS2_PREFIX.into()
+}
+
+impl Ros2Params {
+    /// Why these settings cannot name ROS 2 topics, if they cannot: (field, message).
+    pub fn problems(&self) -> Vec<(&'static str, String)> {
+        let mut out = Vec::new();
+        if self.domain_id > MAX_ROS2_DOMAIN {
+            out.push((
+                "domain_id",
+                format!(
+                    "{} is out of range: ROS_DOMAIN_ID is 0 to {MAX_ROS2_DOMAIN}",
+                    self.domain_id
+                ),
+            ));
+        }
+        // A ROS name token: a letter, then letters, digits and underscores.
+        let mut chars = self.prefix.chars();
+        let ok = chars.next().is_some_and(|c| c.is_ascii_alphabetic())
+            && chars.all(|c| c.is_ascii_alphanumeric() || c == '_');
+        if !ok {
+            out.push((
+                "prefix",
+                format!(
+                    "`{}` is not a ROS name token (a letter, then letters, digits or `_`)",
+                    self.prefix
+                ),
+            ));
+        }
+        out
+    }
 }
 
 /// Every robot is a disc of this radius around its pose; two bodies are in contact when their

@@ -222,6 +222,11 @@ impl Scenario {
         self.validate_bodies_and_filter(&mut v);
         self.validate_parameters(&mut v);
         self.validate_faults(&mut v);
+        if let Some(r) = &self.ros2 {
+            for (field, message) in r.problems() {
+                v.err(format!("ros2.{field}"), message);
+            }
+        }
         v.errors
     }
 

@@ -878,6 +878,11 @@ impl Manifest {
     ///   agents, the doctor, operator commands on a robot computer) may publish its own
     ///   `engage` and `disarm` only. All of them read telemetry, poses, odometry and events.
     ///
+    /// - with `[ros2]`, the recorder alone puts on the ROS 2 domain's keys (`<domain>/**`) and
+    ///   declares its tokens (`@ros2_lv/<domain>/**`); operators (ROS 2 tools on the LAN) read
+    ///   them and declare their own nodes' tokens. No identity's grant reads a ROS 2 key into
+    ///   the stack.
+    ///
     /// Every identity may declare its own liveliness tokens and watch everyone's: declarations
     /// carry key names only, and the launcher's go/no-go and the controllers' `--wait-for` need
     /// them.

@@ -583,7 +583,8 @@ fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
         .replace(
             "enabled = true",
             "enabled = true\noperators = [\"alice\", \"eve\"]",
-        );
+        )
+        .replace("[security]", "[ros2]\ndomain_id = 5\n\n[security]");
     std::fs::write(&manifest, &text).unwrap();
     let m = manifest.to_str().unwrap();
     let fleet_cmd = |args: &[&str]| {
@@ -760,6 +761,57 @@ fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
         camera["counters"]["mismatched"].as_f64().unwrap() > 0.0,
         "{camera}"
     );
+
+    // The ROS 2 face (the manifest's `[ros2]`, the recorder's): an operator's certificate, as a
+    // ROS 2 tool on the LAN holds, reads it; the thief's puts on its keys (as the face's pose
+    // and cmd_vel) reach nobody, and the thief reads nothing of it.
+    let (ac, ak) = cert("operator-alice", "operator-alice");
+    let counter = |c: &Path, k: &Path, secs: &str| {
+        lan.command("intruder", &bin("zclient"))
+            .args(["--connect", &router, "--tls"])
+            .args([&ca, c, k])
+            .args(["--ns", &ns, "count", "5/**", secs, "forged"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .map(Proc)
+            .unwrap()
+    };
+    let reader = counter(&ac, &ak, "6");
+    let stolen = counter(&b2c, &b2k, "6");
+    for topic in [
+        "robot1/pose/geometry_msgs::msg::dds_::PoseStamped_/RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8",
+        "robot1/cmd_vel/geometry_msgs::msg::dds_::Twist_/RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a",
+    ] {
+        thief(format!("5/{topic}"), "forged".into());
+    }
+    let counted = |mut p: Proc| {
+        let mut out = String::new();
+        p.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+        let _ = p.wait();
+        serde_json::from_str::<serde_json::Value>(out.trim())
+            .unwrap_or_else(|e| panic!("zclient count: {e}: {out}"))
+    };
+    let (read_ok, read_stolen) = (counted(reader), counted(stolen));
+    assert!(read_ok["samples"].as_u64() > Some(10), "{read_ok}");
+    assert_eq!(read_ok["attached"], read_ok["samples"], "{read_ok}");
+    assert_eq!(
+        read_ok["marked"], 0,
+        "the thief's put reached a reader: {read_ok}"
+    );
+    assert!(
+        read_ok["keys"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|k| k.as_str().is_some_and(|k| k.starts_with("5/robot1/pose/"))),
+        "{read_ok}"
+    );
+    assert_eq!(
+        read_stolen["samples"], 0,
+        "a bridge's certificate read the face: {read_stolen}"
+    );
+    all_stopped_and_latched(&watch("1.5"), "after the ROS 2 face's checks");
 
     // At the handshake: the revoked operator, an expired certificate of the lab's CA, and one
     // of another CA, all with names the policy knows.

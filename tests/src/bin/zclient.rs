@@ -14,6 +14,8 @@
 //!   ROBOTS (`1,2`) every 50 ms, valid AHEAD s (default 0.5), numbered from FIRST_SEQ (default
 //!   1) in SESSION (default now);
 //! - `put KEY JSON COUNT`: publishes JSON on KEY COUNT times, 50 ms apart;
+//! - `count KEYEXPR SECONDS MARKER`: subscribes to KEYEXPR; prints one JSON object: the
+//!   samples, those with an attachment, those whose payload is MARKER, and the keys;
 //! - `serve SECONDS`: only holds the session (a router with `--mode router --listen`).
 
 use std::collections::BTreeMap;
@@ -216,12 +218,46 @@ fn main() {
             }
             println!("put {n}");
         }
+        Some("count") => {
+            let (Some(expr), Some(marker)) = (a.get(1), a.get(3)) else {
+                eprintln!("zclient count KEYEXPR SECONDS MARKER");
+                std::process::exit(2);
+            };
+            let (tx, rx) = std::sync::mpsc::channel::<(String, Vec<u8>, bool)>();
+            let _sub = session
+                .declare_subscriber(expr.clone())
+                .callback(move |s| {
+                    let _ = tx.send((
+                        s.key_expr().as_str().to_owned(),
+                        s.payload().to_bytes().into_owned(),
+                        s.attachment().is_some(),
+                    ));
+                })
+                .wait()
+                .expect("a subscriber");
+            let until = Instant::now() + secs(a.get(2));
+            let (mut samples, mut attached, mut marked) = (0u64, 0u64, 0u64);
+            let mut keys = std::collections::BTreeSet::new();
+            while let Some(left) = until.checked_duration_since(Instant::now()) {
+                let Ok((key, b, att)) = rx.recv_timeout(left) else {
+                    break;
+                };
+                samples += 1;
+                attached += u64::from(att);
+                marked += u64::from(b == marker.as_bytes());
+                keys.insert(key);
+            }
+            println!(
+                "{}",
+                serde_json::json!({"samples": samples, "attached": attached, "marked": marked, "keys": keys})
+            );
+        }
         Some("serve") => {
             println!("serving");
             std::thread::sleep(secs(a.get(1)));
         }
         _ => {
-            eprintln!("zclient: watch | drive | put | serve");
+            eprintln!("zclient: watch | drive | put | count | serve");
             std::process::exit(2);
         }
     }

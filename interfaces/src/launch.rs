@@ -208,7 +208,8 @@ pub struct RecorderRecord {
     #[arg(long, value_enum, ignore_case = true)]
     pub method: Option<Method>,
     /// Publish the ROS 2 face on this ROS_DOMAIN_ID (0 to 232), as a node `adrfc` through
-    /// rmw_zenoh's wire format; default: the scenario's `[ros2]`, else off.
+    /// rmw_zenoh's wire format; default: the manifest's `[ros2]`, else the scenario's, else
+    /// off.
     #[arg(long, value_name = "DOMAIN", value_parser = clap::value_parser!(u32).range(0..=i64::from(crate::config::MAX_ROS2_DOMAIN)))]
     pub ros2: Option<u32>,
     /// With --ros2: robot i's topics are under /<PREFIX><i>.

@@ -452,6 +452,14 @@ impl Manifest {
                 errors.push(field(format!("ros2.{f}"), message));
             }
         }
+        if let Some(why) = raw
+            .ros2
+            .as_ref()
+            .or(scenario.ros2.as_ref())
+            .and_then(|r| r.clash_with(&raw.namespace))
+        {
+            errors.push(field("namespace", why));
+        }
         check_hosts(&raw, &scenario, &scenario_file, &mut errors);
         if !errors.is_empty() {
             return Err(ConfigError::Invalid {
@@ -880,8 +888,8 @@ impl Manifest {
     ///
     /// - with `[ros2]`, the recorder alone puts on the ROS 2 domain's keys (`<domain>/**`) and
     ///   declares its tokens (`@ros2_lv/<domain>/**`); operators (ROS 2 tools on the LAN) read
-    ///   them and declare their own nodes' tokens. No identity's grant reads a ROS 2 key into
-    ///   the stack.
+    ///   them and watch the tokens, and declare none. No identity's grant reads a ROS 2 key
+    ///   into the stack.
     ///
     /// Every identity may declare its own liveliness tokens and watch everyone's: declarations
     /// carry key names only, and the launcher's go/no-go and the controllers' `--wait-for` need
@@ -909,10 +917,10 @@ impl Manifest {
                 watch: Vec::new(),
             };
             // ROS 2 tools on the LAN hold an operator's certificate: they read the face and
-            // declare their nodes' tokens, and publish nothing there.
+            // its graph, and put nothing there. Their own nodes' tokens are refused too: the
+            // policy cannot tell a token of their own from one posing as the face's node.
             if let Some(r) = &ros2 {
                 g.read.push(r.data.clone());
-                g.tokens.push(r.tokens.clone());
                 g.watch = vec![r.data.clone(), r.tokens.clone()];
             }
             p.add(cn, g);

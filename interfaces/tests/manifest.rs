@@ -462,7 +462,13 @@ fn the_ros2_face_is_the_recorders_alone_and_operators_read_it() {
         assert!(!put(cn, pose), "{cn}");
         assert!(!put(cn, cmd_vel), "{cn}");
     }
-    for cn in ["controller-1", "robot-bridge-1", "camera-localizer-0"] {
+    for cn in [
+        "controller-1",
+        "robot-bridge-1",
+        "camera-localizer-0",
+        "fleet-ground",
+        "operator-alice",
+    ] {
         assert!(!token(cn, node), "{cn}");
     }
     // No component of the stack subscribes to a ROS 2 key: no ROS 2 input reaches a base.
@@ -475,9 +481,22 @@ fn the_ros2_face_is_the_recorders_alone_and_operators_read_it() {
         assert!(!sub(cn, cmd_vel), "{cn}");
         assert!(!sub(cn, pose), "{cn}");
     }
-    // ROS 2 tools hold an operator's certificate: they read the face and declare their nodes.
+    // ROS 2 tools hold an operator's certificate: they read the face and watch its graph.
     assert!(sub("operator-alice", pose));
-    assert!(token("operator-alice", "@ros2_lv/7/bbbb/0/0/NN/%/%/rviz"));
+    assert!(allowed(
+        &acl,
+        "operator-alice",
+        "ingress",
+        "declare_liveliness_subscriber",
+        node
+    ));
+    assert!(allowed(
+        &acl,
+        "operator-alice",
+        "egress",
+        "liveliness_token",
+        node
+    ));
     assert!(allowed(&acl, "operator-alice", "egress", "put", pose));
     // Another domain is nobody's.
     assert!(!put("recorder-0", "8/robot1/pose/x/y"));
@@ -496,4 +515,15 @@ fn a_bad_ros2_section_is_named() {
     let f = fields(&e);
     assert!(f.contains(&"ros2.domain_id".to_owned()), "{f:?}");
     assert!(f.contains(&"ros2.prefix".to_owned()), "{f:?}");
+}
+
+#[test]
+fn a_namespace_under_the_ros2_keys_is_refused() {
+    // Its keys would be the domain's: the recorder's grant to put there would cover orders.
+    let e = with("ros2ns", |t| {
+        t.replace("[mavlink]", "[ros2]\ndomain_id = 5\n\n[mavlink]")
+            .replace("namespace = \"adrfc\"", "namespace = \"5\"")
+    })
+    .unwrap_err();
+    assert!(fields(&e).contains(&"namespace".to_owned()), "{e}");
 }

@@ -518,7 +518,7 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
     );
     if let Some(r) = &cfg.ros2 {
         tracing::info!(
-            "ROS 2 face on domain {0}: ROS_DOMAIN_ID={0} RMW_IMPLEMENTATION=rmw_zenoh_cpp ros2 topic list (topics /{1}<i>/pose, odom, cmd_vel, plan, /tf, /formation_error, /diagnostics)",
+            "ROS 2 face on domain {0}: ROS_DOMAIN_ID={0} RMW_IMPLEMENTATION=rmw_zenoh_cpp ros2 topic list (topics /{1}<i>/pose, odom, cmd_vel, plan, /tf, /formation_error, /diagnostics, /camera/image/compressed)",
             r.domain_id,
             r.prefix
         );

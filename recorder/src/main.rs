@@ -72,6 +72,10 @@ enum Command {
         /// Scenario (TOML) to use instead of the recording's.
         #[arg(long)]
         scenario: Option<PathBuf>,
+        /// With --to ros2: robot i's topics under /<PREFIX><i> (default: the scenario's [ros2]
+        /// prefix, else robot).
+        #[arg(long, value_name = "PREFIX")]
+        ros2_prefix: Option<String>,
     },
     /// Republish a recording's messages on Zenoh with their original spacing.
     Replay {
@@ -149,8 +153,8 @@ struct RecordArgs {
     #[arg(long, default_value_t = 100_000)]
     queue: usize,
     /// json: the stack's messages (what fleet report, resim, convert and replay read); ros2:
-    /// the ROS 2 face's CDR messages, as rosbag2 writes them (needs --scenario; the domain and
-    /// prefix of --ros2, if given).
+    /// the ROS 2 face's CDR messages, as rosbag2 writes them (needs the scenario; the prefix of
+    /// --ros2-prefix, the manifest's or the scenario's [ros2], else robot).
     #[arg(long, value_enum, default_value = "json")]
     profile: recorder::record::Profile,
 }
@@ -203,6 +207,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
             to,
             rrd,
             scenario,
+            ros2_prefix,
         } => {
             let Some(out) = out.or(rrd) else {
                 anyhow::bail!("convert: give the output file (OUT, or --rrd for a Rerun file)");
@@ -229,8 +234,18 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
                     );
                 }
                 ConvertTo::Ros2 => {
+                    if let Some(p) = &ros2_prefix {
+                        let check = interfaces::config::Ros2Params {
+                            domain_id: 0,
+                            prefix: p.clone(),
+                        };
+                        if let Some((_, why)) = check.problems().into_iter().next() {
+                            anyhow::bail!("--ros2-prefix: {why}");
+                        }
+                    }
                     let r =
-                        recorder::ros2_face::to_ros2(&rec, &out, scenario).with_context(context)?;
+                        recorder::ros2_face::to_ros2(&rec, &out, scenario, ros2_prefix.as_deref())
+                            .with_context(context)?;
                     let written: u64 = r.written.values().sum();
                     tracing::info!(
                         "{} messages -> {written} ROS 2 messages on {} topics in {}",
@@ -326,11 +341,12 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         queue,
         profile,
     } = a;
-    let mut manifest_ros2 = None;
+    let (mut manifest_ros2, mut manifest_scenario) = (None, None);
     let (net, namespace) = match manifest {
         Some(m) => {
             let m = interfaces::manifest::Manifest::from_file(&m)?;
             manifest_ros2 = m.ros2.clone();
+            manifest_scenario = Some(m.scenario_file.clone());
             let id = interfaces::manifest::Identity {
                 component: interfaces::Component::Recorder,
                 system: "0".into(),
@@ -346,6 +362,8 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         ),
     };
     let stop = stop_flag()?;
+    // --scenario, else the manifest's.
+    let scenario = scenario.or(manifest_scenario);
     let (scenario_text, scenario) = match &scenario {
         Some(p) => {
             let text = read_text(p, "scenario")?;
@@ -361,11 +379,14 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         manifest_ros2.or_else(|| ros2_cli.ros2_face(scenario.as_ref()))
     };
     if (ros2.is_some() || profile == recorder::record::Profile::Ros2) && scenario.is_none() {
-        anyhow::bail!("--ros2 and --profile ros2 need --scenario: the face maps the scenario's robots and plans");
+        anyhow::bail!("--ros2 and --profile ros2 need --scenario (or --manifest): the face maps the scenario's robots and plans");
     }
     if let Some(r) = &ros2 {
         if let Some((field, why)) = r.problems().into_iter().next() {
             anyhow::bail!("--ros2-prefix ({field}): {why}");
+        }
+        if let Some(why) = r.clash_with(&namespace) {
+            anyhow::bail!("--ros2 {}: {why}", r.domain_id);
         }
     }
     let design_text = design

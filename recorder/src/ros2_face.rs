@@ -59,8 +59,9 @@ impl Feed {
             return codec::decode::<CameraImage>(payload)
                 .ok()
                 .and_then(|i| {
-                    let png = i.image_bytes().ok()?;
-                    self.face.image(i.header.stamp, png, now_ns)
+                    let bytes = i.image_bytes().ok()?;
+                    self.face
+                        .image(i.header.stamp, &i.frame_id, &i.format, bytes, now_ns)
                 })
                 .into_iter()
                 .collect();
@@ -115,6 +116,13 @@ impl Feed {
             *at = 0;
             *vmr = plant::VirtualRobot::of_scenario(&self.scenario, index);
         }
+        let n = m.step - *at;
+        if n > MAX_STEPPED {
+            // Eq. (1) over the whole gap at once: a plan far ahead (a recorder started late, or a
+            // step number off the wire) costs one step, not a loop as long as its number.
+            vmr.pose = plant::unicycle_step(vmr.pose, vmr.v, vmr.w, n as f64 * ts);
+            *at = m.step;
+        }
         while *at < m.step {
             vmr.step(ts);
             *at += 1;
@@ -143,6 +151,10 @@ impl Feed {
         self.face.formation_error(e_f, now_ns)
     }
 }
+
+/// Gaps up to this many steps are stepped sample by sample, as the controllers' virtual robots
+/// are; longer ones in one step of eq. (1).
+const MAX_STEPPED: u64 = 10_000;
 
 fn one(s: Option<Sample>) -> Vec<Sample> {
     s.into_iter().collect()
@@ -285,19 +297,27 @@ impl Bag {
 }
 
 /// Writes the ROS 2 messages of `rec` to `out`: an MCAP of the `ros2` profile ([`Bag`]), each
-/// message at its recorded times. `scenario` overrides the recording's.
+/// message at its recorded times. `scenario` overrides the recording's; robot i's topics are
+/// under `/<prefix><i>`, `prefix` else the scenario's `[ros2] prefix`, else `robot`.
 pub fn to_ros2(
     rec: &Recording,
     out: &Path,
     scenario: Option<Scenario>,
+    prefix: Option<&str>,
 ) -> Result<Ros2Report, Ros2Error> {
     let scenario = match scenario {
         Some(s) => s,
         None => crate::convert::scenario_of(rec)?.ok_or(Ros2Error::NoScenario)?,
     };
     let keys = crate::convert::keys_of(rec);
+    let prefix = prefix.map(str::to_owned).unwrap_or_else(|| {
+        scenario.ros2.as_ref().map_or_else(
+            || interfaces::config::DEFAULT_ROS2_PREFIX.to_owned(),
+            |r| r.prefix.clone(),
+        )
+    });
     // No session: the id only enters the tokens and the GIDs, which a file does not carry.
-    let mut feed = Feed::new(scenario, keys, 0, "robot", "0");
+    let mut feed = Feed::new(scenario, keys, 0, &prefix, "0");
     let mut bag = Bag::create(out, BTreeMap::new())?;
     let mut report = Ros2Report::default();
     for m in &rec.messages {
@@ -322,7 +342,7 @@ pub struct Live {
     session: zenoh::Session,
     publishers: BTreeMap<String, zenoh::pubsub::Publisher<'static>>,
     _tokens: Vec<zenoh::liveliness::LivelinessToken>,
-    /// Samples put.
+    /// Samples handed to Zenoh (what its queues drop under congestion is not counted here).
     pub sent: u64,
     /// Samples whose put failed.
     pub failed: u64,

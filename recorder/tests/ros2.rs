@@ -113,7 +113,7 @@ fn a_recording_converts_to_the_ros2_profile() {
     sink.finish().unwrap();
 
     let rec = recorder::read::load(&mcap_in).unwrap();
-    let report = recorder::ros2_face::to_ros2(&rec, &mcap_out, None).unwrap();
+    let report = recorder::ros2_face::to_ros2(&rec, &mcap_out, None, None).unwrap();
     // The poses' Foxglove twins are read too, and make nothing.
     assert_eq!(report.messages, rec.messages.len() as u64);
     assert_eq!(report.messages, STEPS * 4 * 3);
@@ -184,5 +184,61 @@ fn a_recording_converts_to_the_ros2_profile() {
         seen += 1;
     }
     assert_eq!(seen, STEPS * 4);
+    // Another prefix names every robot topic and TF frame after it.
+    let tb = dir.join("run-tb.mcap");
+    let report = recorder::ros2_face::to_ros2(&rec, &tb, None, Some("tb")).unwrap();
+    assert_eq!(report.written["/tb1/pose"], STEPS);
+    assert!(!report.written.keys().any(|t| t.starts_with("/robot")));
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_plan_far_ahead_is_placed_in_one_step_of_eq_1() {
+    let s = interfaces::config::Scenario::from_toml_str(
+        include_str!("../../scenarios/paper.toml"),
+        "paper.toml",
+    )
+    .unwrap();
+    let keys = Keys::default();
+    let mut feed = recorder::ros2_face::Feed::new(s.clone(), keys.clone(), 0, "robot", "0");
+    let plan = |step: u64| interfaces::msg::Plan {
+        header: header(0, 1, Component::Controller),
+        robot: RobotId(1),
+        step,
+        round: 1,
+        y_e: [0.0; 3],
+        y_hat: [0.0; 3],
+        phi_hat: vec![[0.0; 3]; 3],
+        u_e: vec![[0.0; 2]; 2],
+        change: 0.0,
+        done: true,
+    };
+    let key = keys.robot(RobotId(1), Stream::Plan);
+    // A step number off the wire as large as it gets: one step, not u64::MAX of them.
+    let out = feed.take(&key, &codec::encode(&plan(u64::MAX)).unwrap(), 0);
+    assert_eq!(out.len(), 1);
+    // A plan 20 000 steps on lies where the virtual robot stepped one sample at a time does.
+    let out = feed.take(&key, &codec::encode(&plan(20_000)).unwrap(), 0);
+    let mut vmr = plant::VirtualRobot::of_scenario(&s, 0);
+    for _ in 0..20_000 {
+        vmr.step(s.sampling_period.get());
+    }
+    let p = &out[0].payload;
+    // nav_msgs/Path: header (stamp, "world"), then the poses' count and the first PoseStamped.
+    let mut off = 4 + 8 + 4 + 6; // after "world\0"
+    off += (4 - (off - 4) % 4) % 4;
+    let n = u32::from_le_bytes(p[off..off + 4].try_into().unwrap());
+    assert_eq!(n, 3, "one pose per phi_hat");
+    off += 4;
+    // The first pose's header: stamp and "world\0", then its position, 8-aligned.
+    off += 8 + 4 + 6;
+    off += (8 - (off - 4) % 8) % 8;
+    let x = f64::from_le_bytes(p[off..off + 8].try_into().unwrap());
+    let y = f64::from_le_bytes(p[off + 8..off + 16].try_into().unwrap());
+    // phi_hat = 0: the robot is where its virtual robot is.
+    assert!(
+        (x - vmr.pose.x).abs() < 1e-9 && (y - vmr.pose.y).abs() < 1e-9,
+        "{x} {y} vs {:?}",
+        vmr.pose
+    );
 }

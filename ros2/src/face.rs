@@ -320,12 +320,19 @@ impl Face {
         self.fleet_sample(DIAGNOSTICS, &m, now_ns)
     }
 
-    /// A camera image (PNG bytes), frame `camera`.
-    pub fn image(&mut self, stamp: Stamp, png: Vec<u8>, now_ns: i64) -> Option<Sample> {
+    /// A camera image: its encoded bytes, in its format (`png`), in its frame.
+    pub fn image(
+        &mut self,
+        stamp: Stamp,
+        frame_id: &str,
+        format: &str,
+        data: Vec<u8>,
+        now_ns: i64,
+    ) -> Option<Sample> {
         let m = msg::CompressedImage {
-            header: header(stamp, "camera"),
-            format: "png".into(),
-            data: png,
+            header: header(stamp, frame_id),
+            format: format.to_owned(),
+            data,
         };
         self.fleet_sample(IMAGE, &m, now_ns)
     }

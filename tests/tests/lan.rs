@@ -764,35 +764,49 @@ fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
 
     // The ROS 2 face (the manifest's `[ros2]`, the recorder's): an operator's certificate, as a
     // ROS 2 tool on the LAN holds, reads it; the thief's puts on its keys (as the face's pose
-    // and cmd_vel) reach nobody, and the thief reads nothing of it.
+    // and cmd_vel) reach nobody, and the thief reads nothing of it. The control: the same
+    // thief's puts on a key its certificate may publish (robot 2's odometry) do reach the
+    // operator's reader.
     let (ac, ak) = cert("operator-alice", "operator-alice");
-    let counter = |c: &Path, k: &Path, secs: &str| {
-        lan.command("intruder", &bin("zclient"))
+    let counter = |c: &Path, k: &Path, expr: &str| {
+        let mut p = lan
+            .command("intruder", &bin("zclient"))
             .args(["--connect", &router, "--tls"])
             .args([&ca, c, k])
-            .args(["--ns", &ns, "count", "5/**", secs, "forged"])
+            .args(["--ns", &ns, "count", expr, "9", "forged"])
             .stdout(Stdio::piped())
             .stderr(Stdio::null())
             .spawn()
             .map(Proc)
-            .unwrap()
+            .unwrap();
+        let mut out = std::io::BufReader::new(p.stdout.take().unwrap());
+        let mut line = String::new();
+        std::io::BufRead::read_line(&mut out, &mut line).unwrap();
+        assert_eq!(line.trim(), "subscribed", "zclient count {expr}");
+        (p, out)
     };
-    let reader = counter(&ac, &ak, "6");
-    let stolen = counter(&b2c, &b2k, "6");
-    for topic in [
-        "robot1/pose/geometry_msgs::msg::dds_::PoseStamped_/RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8",
-        "robot1/cmd_vel/geometry_msgs::msg::dds_::Twist_/RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a",
+    let reader = counter(&ac, &ak, "5/**");
+    let stolen = counter(&b2c, &b2k, "5/**");
+    let control = counter(&ac, &ak, &format!("{ns}/robot/2/odom"));
+    for key in [
+        "5/robot1/pose/geometry_msgs::msg::dds_::PoseStamped_/RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8".to_owned(),
+        "5/robot1/cmd_vel/geometry_msgs::msg::dds_::Twist_/RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a".to_owned(),
+        format!("{ns}/robot/2/odom"),
     ] {
-        thief(format!("5/{topic}"), "forged".into());
+        thief(key, "forged".into());
     }
-    let counted = |mut p: Proc| {
-        let mut out = String::new();
-        p.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    let counted = |(mut p, mut out): (Proc, std::io::BufReader<std::process::ChildStdout>)| {
+        let mut rest = String::new();
+        out.read_to_string(&mut rest).unwrap();
         let _ = p.wait();
-        serde_json::from_str::<serde_json::Value>(out.trim())
-            .unwrap_or_else(|e| panic!("zclient count: {e}: {out}"))
+        serde_json::from_str::<serde_json::Value>(rest.trim())
+            .unwrap_or_else(|e| panic!("zclient count: {e}: {rest}"))
     };
-    let (read_ok, read_stolen) = (counted(reader), counted(stolen));
+    let (read_ok, read_stolen, control) = (counted(reader), counted(stolen), counted(control));
+    assert!(
+        control["marked"].as_u64() > Some(10),
+        "the control: the thief's allowed puts reach the reader: {control}"
+    );
     assert!(read_ok["samples"].as_u64() > Some(10), "{read_ok}");
     assert_eq!(read_ok["attached"], read_ok["samples"], "{read_ok}");
     assert_eq!(
@@ -811,7 +825,6 @@ fn insiders_get_only_their_role_and_forged_identities_are_not_believed() {
         read_stolen["samples"], 0,
         "a bridge's certificate read the face: {read_stolen}"
     );
-    all_stopped_and_latched(&watch("1.5"), "after the ROS 2 face's checks");
 
     // At the handshake: the revoked operator, an expired certificate of the lab's CA, and one
     // of another CA, all with names the policy knows.

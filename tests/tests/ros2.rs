@@ -5,7 +5,7 @@
 
 use e2e_tests::{bin, scenario_path, tmp, Net};
 use interfaces::keys::{Keys, Stream};
-use interfaces::msg::{Command, Pose};
+use interfaces::msg::{Command, Odom, Pose};
 use std::collections::BTreeMap;
 use std::process::Command as Process;
 use std::sync::{Arc, Mutex};
@@ -20,6 +20,8 @@ const TWIST: &str = "geometry_msgs::msg::dds_::Twist_/RIHS01_9c45bf16fe0983d80e3
 /// `@ros2_lv/<domain>/<zid>/<nid>/<eid>/<kind>/<enclave>/<namespace>/<node>[/<topic>/<type>/<hash>/<qos>]`.
 #[derive(Debug, Clone)]
 struct Token {
+    /// The whole key (its XXH3-128 is the publisher's GID).
+    key: String,
     zid: String,
     kind: String,
     node: String,
@@ -38,6 +40,7 @@ fn parse_token(key: &str) -> Token {
         "the root enclave and namespace: {key}"
     );
     Token {
+        key: key.to_owned(),
         zid: c[2].to_owned(),
         kind: c[5].to_owned(),
         node: c[8].to_owned(),
@@ -185,6 +188,13 @@ fn ros2_tools_see_the_poses_and_commands_of_the_json_streams() {
         );
         assert!(seen.iter().all(|s| s.1 == seen[0].1), "{key}: one GID");
         assert!(gids.insert(seen[0].1), "{key}: a GID of its own");
+        // rmw_zenoh's GID: XXH3-128 of the publisher's token, low 64 bits first.
+        let token = &publishers[*key].key;
+        assert_eq!(
+            seen[0].1,
+            xxhash_rust::xxh3::xxh3_128(token.as_bytes()).to_le_bytes(),
+            "{key}: the GID of {token}"
+        );
     }
     for i in 1..=4 {
         for t in ["pose", "odom", "cmd_vel", "plan"] {
@@ -243,6 +253,49 @@ fn ros2_tools_see_the_poses_and_commands_of_the_json_streams() {
             assert_eq!((p.header.stamp.0, p.x, p.y), (*ns, *x, *y), "robot {i}");
             assert!(
                 (interfaces::angle::wrap(p.theta - th)).abs() < 1e-12,
+                "robot {i}"
+            );
+        }
+        // The bridge's odometry, as Odometry.
+        let odoms: Vec<Odom> = rec
+            .topic(&keys.robot(id, Stream::Odom))
+            .map(|m| interfaces::codec::decode(&m.data).unwrap())
+            .collect();
+        let live: Vec<(u64, [f64; 5])> = samples
+            .iter()
+            .filter(|(k, _, _)| {
+                k.starts_with(&format!(
+                    "{DOMAIN}/robot{i}/odom/nav_msgs::msg::dds_::Odometry_/"
+                ))
+            })
+            .map(|(_, b, _)| {
+                let mut c = Cdr::new(b);
+                let ns = u64::from(c.u32()) * 1_000_000_000 + u64::from(c.u32());
+                assert_eq!(c.string(), format!("robot{i}/odom"));
+                assert_eq!(c.string(), format!("robot{i}/base_link"));
+                let (x, y, _z) = (c.f64(), c.f64(), c.f64());
+                let (_, _, qz, qw) = (c.f64(), c.f64(), c.f64(), c.f64());
+                let _covariance: Vec<f64> = (0..36).map(|_| c.f64()).collect();
+                let (v, _, _, _, _, w) = (c.f64(), c.f64(), c.f64(), c.f64(), c.f64(), c.f64());
+                let _covariance: Vec<f64> = (0..36).map(|_| c.f64()).collect();
+                assert_eq!(c.at, b.len());
+                (ns, [x, y, 2.0 * qz.atan2(qw), v, w])
+            })
+            .collect();
+        assert!(!live.is_empty(), "robot {i}: no odometry");
+        let from = odoms
+            .iter()
+            .position(|o| o.header.stamp.0 == live[0].0)
+            .expect("the first live odometry is one of the recording's");
+        assert_eq!(live.len(), odoms.len() - from, "robot {i}");
+        for (o, (ns, [x, y, th, v, w])) in odoms[from..].iter().zip(&live) {
+            assert_eq!(
+                (o.header.stamp.0, o.x, o.y, o.v, o.w),
+                (*ns, *x, *y, *v, *w),
+                "robot {i}"
+            );
+            assert!(
+                interfaces::angle::wrap(o.theta - th).abs() < 1e-12,
                 "robot {i}"
             );
         }

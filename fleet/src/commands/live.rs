@@ -173,6 +173,14 @@ pub fn run(command: Command) -> ExitCode {
                     tracing::error!("--ros2-prefix ({field}): {why}");
                     return ExitCode::from(2);
                 }
+                let ns = manifest.as_ref().map_or_else(
+                    || net.keys().namespace().to_owned(),
+                    |m| m.namespace.clone(),
+                );
+                if let Some(why) = r.clash_with(&ns) {
+                    tracing::error!("--ros2 {}: {why}", r.domain_id);
+                    return ExitCode::from(2);
+                }
             }
             if let Some(m) = manifest.as_mut() {
                 m.ros2 = ros2.clone();

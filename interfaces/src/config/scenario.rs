@@ -79,6 +79,21 @@ fn default_ros2_prefix() -> String {
 }
 
 impl Ros2Params {
+    /// Why the stack's key namespace `ns` cannot share the network with this face, if it
+    /// cannot: the domain's keys (`<domain>/**`) or rmw_zenoh's tokens (`@ros2_lv/**`) would
+    /// hold the stack's own keys, and the recorder's grant to put on them would cover orders
+    /// and commands.
+    pub fn clash_with(&self, ns: &str) -> Option<String> {
+        let first = ns.split('/').next().unwrap_or(ns);
+        (first == self.domain_id.to_string() || first == "@ros2_lv").then(|| {
+            format!(
+                "the namespace `{ns}` lies under the ROS 2 face's keys (`{}/**`, `@ros2_lv/**`): \
+                 choose another namespace or another ROS 2 domain",
+                self.domain_id
+            )
+        })
+    }
+
     /// Why these settings cannot name ROS 2 topics, if they cannot: (field, message).
     pub fn problems(&self) -> Vec<(&'static str, String)> {
         let mut out = Vec::new();

@@ -14,8 +14,9 @@
 //!   ROBOTS (`1,2`) every 50 ms, valid AHEAD s (default 0.5), numbered from FIRST_SEQ (default
 //!   1) in SESSION (default now);
 //! - `put KEY JSON COUNT`: publishes JSON on KEY COUNT times, 50 ms apart;
-//! - `count KEYEXPR SECONDS MARKER`: subscribes to KEYEXPR; prints one JSON object: the
-//!   samples, those with an attachment, those whose payload is MARKER, and the keys;
+//! - `count KEYEXPR SECONDS MARKER`: subscribes to KEYEXPR and prints `subscribed`; then, after
+//!   SECONDS, one JSON object: the samples, those with an attachment, those whose payload is
+//!   MARKER, and the keys;
 //! - `serve SECONDS`: only holds the session (a router with `--mode router --listen`).
 
 use std::collections::BTreeMap;
@@ -235,6 +236,8 @@ fn main() {
                 })
                 .wait()
                 .expect("a subscriber");
+            // The subscription is declared: a caller may start what it wants counted.
+            println!("subscribed");
             let until = Instant::now() + secs(a.get(2));
             let (mut samples, mut attached, mut marked) = (0u64, 0u64, 0u64);
             let mut keys = std::collections::BTreeSet::new();

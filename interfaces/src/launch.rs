@@ -215,7 +215,47 @@ pub struct RecorderRecord {
     /// With --ros2: robot i's topics are under /<PREFIX><i>.
     #[arg(long, value_name = "PREFIX", requires = "ros2")]
     pub ros2_prefix: Option<String>,
+    /// Serve the Rerun web viewer here (HTTP; default 127.0.0.1:9090), with a live stream of
+    /// the .rrd's entities and blueprint on --web-grpc-port: a read-only view for any browser
+    /// that reaches the address.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_WEB)]
+    pub web: Option<std::net::SocketAddr>,
+    /// With --web: the port of the viewer's gRPC stream (default 9876), on --web's address.
+    #[arg(long, value_name = "PORT", requires = "web")]
+    pub web_grpc_port: Option<u16>,
+    /// Serve the stream over the Foxglove WebSocket protocol here (default 127.0.0.1:8765):
+    /// the MCAP file's channels and schemas, read-only.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_FOXGLOVE)]
+    pub foxglove: Option<std::net::SocketAddr>,
 }
+
+/// The host a browser reaches a view bound to `addr` at: loopback for a loopback or
+/// unspecified bind (`0.0.0.0`: use the machine's name or address on the LAN instead).
+pub fn view_host(addr: std::net::SocketAddr) -> String {
+    let ip = addr.ip();
+    if ip.is_unspecified() || ip.is_loopback() {
+        "127.0.0.1".into()
+    } else {
+        ip.to_string()
+    }
+}
+
+/// The web viewer's URL: the page at `addr`, told where its gRPC stream is (`+` written
+/// `%2B`, which the page would read as a space).
+pub fn web_url(addr: std::net::SocketAddr, grpc_port: u16) -> String {
+    let host = view_host(addr);
+    format!(
+        "http://{host}:{}/?url=rerun%2Bhttp://{host}:{grpc_port}/proxy",
+        addr.port()
+    )
+}
+
+/// `--web` without an address: loopback only.
+pub const DEFAULT_WEB: &str = "127.0.0.1:9090";
+/// The web viewer's gRPC stream, Rerun's default port.
+pub const DEFAULT_WEB_GRPC_PORT: u16 = 9876;
+/// `--foxglove` without an address: loopback only, Foxglove's default port.
+pub const DEFAULT_FOXGLOVE: &str = "127.0.0.1:8765";
 
 impl RecorderRecord {
     /// The ROS 2 face these options ask for: --ros2 (and --ros2-prefix), else `scenario`'s.
@@ -249,6 +289,13 @@ impl RecorderRecord {
         opt(&mut a, "--method", self.method.map(|m| m.name()));
         opt(&mut a, "--ros2", self.ros2.map(|d| d.to_string()));
         opt(&mut a, "--ros2-prefix", self.ros2_prefix.clone());
+        opt(&mut a, "--web", self.web.map(|w| w.to_string()));
+        opt(
+            &mut a,
+            "--web-grpc-port",
+            self.web_grpc_port.map(|p| p.to_string()),
+        );
+        opt(&mut a, "--foxglove", self.foxglove.map(|w| w.to_string()));
         a
     }
 }

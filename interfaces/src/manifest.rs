@@ -174,6 +174,13 @@ pub enum ComponentSpec {
         /// Also write a Rerun `.rrd` next to the MCAP file.
         #[serde(default = "yes")]
         rrd: bool,
+        /// Serve the Rerun web viewer at this address (`"0.0.0.0:9090"`: any host on the LAN
+        /// may look); none: not served.
+        #[serde(default)]
+        web: Option<std::net::SocketAddr>,
+        /// Serve the Foxglove WebSocket view at this address; none: not served.
+        #[serde(default)]
+        foxglove: Option<std::net::SocketAddr>,
     },
 }
 

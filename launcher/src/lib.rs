@@ -62,6 +62,33 @@ pub struct UpConfig {
     /// The ROS 2 face the recorder publishes (`fleet up --ros2`, the manifest's or the
     /// scenario's `[ros2]`); None: off.
     pub ros2: Option<interfaces::config::Ros2Params>,
+    /// The browser views the recorder serves (`fleet up --web`, `--foxglove`; with a manifest
+    /// these win over its recorder entry's).
+    pub views: Views,
+}
+
+/// The views the recorder serves: `fleet up`'s, else the manifest's recorder entry's.
+fn recorder_views(cfg: &UpConfig) -> Views {
+    let entry = cfg.manifest.as_ref().and_then(|m| {
+        m.components().into_iter().find_map(|(_, c)| match c {
+            ComponentSpec::Recorder { web, foxglove, .. } => Some((*web, *foxglove)),
+            _ => None,
+        })
+    });
+    let (web, foxglove) = entry.unwrap_or_default();
+    Views {
+        web: cfg.views.web.or(web),
+        web_grpc_port: cfg.views.web_grpc_port,
+        foxglove: cfg.views.foxglove.or(foxglove),
+    }
+}
+
+/// The recorder's browser views: the Rerun web viewer and its gRPC port, Foxglove.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Views {
+    pub web: Option<std::net::SocketAddr>,
+    pub web_grpc_port: Option<u16>,
+    pub foxglove: Option<std::net::SocketAddr>,
 }
 
 impl UpConfig {
@@ -93,6 +120,7 @@ impl UpConfig {
             manifest: None,
             host: None,
             ros2: None,
+            views: Views::default(),
         }
     }
 }
@@ -163,7 +191,7 @@ pub const SIM_STATE_DIR: &str = "state";
 fn plan(cfg: &UpConfig, s: &Scenario) -> Vec<Planned> {
     let p = Planner { cfg, s };
     let Some(m) = &cfg.manifest else {
-        let mut out = vec![p.recorder(cfg.rrd, None)];
+        let mut out = vec![p.recorder(cfg.rrd, &cfg.views, None)];
         for r in &s.robots {
             out.push(p.bridge(r.id.0, None, cfg.cmd_timeout, None));
             out.push(p.controller(r.id.0, cfg.deadline, None));
@@ -185,7 +213,9 @@ fn plan(cfg: &UpConfig, s: &Scenario) -> Vec<Planned> {
             let host = Some(h.name.clone());
             let id = c.system();
             match c {
-                ComponentSpec::Recorder { rrd } => p.recorder(*rrd && cfg.rrd, host),
+                ComponentSpec::Recorder { rrd, .. } => {
+                    p.recorder(*rrd && cfg.rrd, &recorder_views(cfg), host)
+                }
                 ComponentSpec::RobotBridge {
                     serial,
                     cmd_timeout,
@@ -228,7 +258,7 @@ struct Planner<'a> {
 }
 
 impl Planner<'_> {
-    fn recorder(&self, rrd: bool, host: Option<String>) -> Planned {
+    fn recorder(&self, rrd: bool, views: &Views, host: Option<String>) -> Planned {
         let cfg = self.cfg;
         Planned {
             name: "recorder".into(),
@@ -242,6 +272,9 @@ impl Planner<'_> {
                 method: Some(cfg.method),
                 ros2: cfg.ros2.as_ref().map(|r| r.domain_id),
                 ros2_prefix: cfg.ros2.as_ref().map(|r| r.prefix.clone()),
+                web: views.web,
+                web_grpc_port: views.web.and(views.web_grpc_port),
+                foxglove: views.foxglove,
             }
             .argv(),
             token: (0, Component::Recorder),
@@ -516,6 +549,23 @@ pub fn run(cfg: &UpConfig, s: &Scenario, stop_flag: Arc<AtomicBool>) -> Result<U
         cfg.steps,
         recording.display()
     );
+    let views = recorder_views(cfg);
+    if let Some(w) = views.web {
+        let port = views
+            .web_grpc_port
+            .unwrap_or(interfaces::launch::DEFAULT_WEB_GRPC_PORT);
+        tracing::info!(
+            "Rerun web viewer (read-only): {}",
+            interfaces::launch::web_url(w, port)
+        );
+    }
+    if let Some(f) = views.foxglove {
+        tracing::info!(
+            "Foxglove (read-only): ws://{}:{} (Foxglove: Open connection, Foxglove WebSocket)",
+            interfaces::launch::view_host(f),
+            f.port()
+        );
+    }
     if let Some(r) = &cfg.ros2 {
         tracing::info!(
             "ROS 2 face on domain {0}: ROS_DOMAIN_ID={0} RMW_IMPLEMENTATION=rmw_zenoh_cpp ros2 topic list (topics /{1}<i>/pose, odom, cmd_vel, plan, /tf, /formation_error, /diagnostics, /camera/image/compressed)",

@@ -13,4 +13,5 @@ pub mod replay;
 pub mod rerun_sink;
 pub mod ros2_face;
 pub mod sink;
+pub mod views;
 pub mod visual;

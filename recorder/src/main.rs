@@ -157,6 +157,17 @@ struct RecordArgs {
     /// --ros2-prefix, the manifest's or the scenario's [ros2], else robot).
     #[arg(long, value_enum, default_value = "json")]
     profile: recorder::record::Profile,
+    /// With --web: the history the gRPC stream keeps for viewers that join late (MiB): the
+    /// blueprint and the arena always, then the newest data that fits. The page's own memory
+    /// is the browser's (Rerun's default 2.5 GB; its Settings panel changes it).
+    #[arg(long, default_value_t = 512)]
+    web_memory_mb: u64,
+    /// With --foxglove: messages queued per client; a slow client's oldest are dropped.
+    #[arg(long, default_value_t = 1024)]
+    foxglove_backlog: usize,
+    /// With --foxglove: at most this many camera images per second per camera (0: all).
+    #[arg(long, default_value_t = 2.0)]
+    foxglove_image_hz: f64,
 }
 
 /// `500M`, `20k`, `1G` or plain bytes.
@@ -326,6 +337,9 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
                 method,
                 ros2: _,
                 ros2_prefix: _,
+                web,
+                web_grpc_port,
+                foxglove,
             },
         rerun_connect,
         namespace,
@@ -340,6 +354,9 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         min_free_mb,
         queue,
         profile,
+        web_memory_mb,
+        foxglove_backlog,
+        foxglove_image_hz,
     } = a;
     let (mut manifest_ros2, mut manifest_scenario) = (None, None);
     let (net, namespace) = match manifest {
@@ -429,6 +446,16 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         queue,
         profile,
         ros2,
+        web: web.map(|addr| recorder::views::WebSettings {
+            addr,
+            grpc_port: web_grpc_port.unwrap_or(interfaces::launch::DEFAULT_WEB_GRPC_PORT),
+            memory_limit: web_memory_mb << 20,
+        }),
+        foxglove: foxglove.map(|addr| recorder::views::FoxgloveSettings {
+            addr,
+            backlog: foxglove_backlog,
+            image_hz: foxglove_image_hz.max(0.0),
+        }),
     };
     let r = recorder::record::record(opts, &net, stop)
         .with_context(|| format!("recording into {}", out.display()))?;
@@ -445,6 +472,15 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
             String::new()
         }
     );
+    let v = &r.views;
+    if v.web_dropped + v.foxglove_dropped + v.images_throttled > 0 {
+        tracing::info!(
+            "views: {} messages dropped for the web viewer, {} for Foxglove (queues full); {} images over Foxglove's rate limit",
+            v.web_dropped,
+            v.foxglove_dropped,
+            v.images_throttled
+        );
+    }
     if r.ros2_sent + r.ros2_failed > 0 {
         tracing::info!(
             "ROS 2 face: {} samples put, {} failed",
@@ -525,6 +561,9 @@ mod tests {
             method: Some(interfaces::config::Method::Cm1),
             ros2: Some(3),
             ros2_prefix: Some("tb".into()),
+            web: Some("0.0.0.0:9091".parse().unwrap()),
+            web_grpc_port: Some(9877),
+            foxglove: Some("127.0.0.1:8766".parse().unwrap()),
         };
         let argv: Vec<String> = std::iter::once("recorder".to_owned())
             .chain(launch.argv())

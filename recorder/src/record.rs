@@ -30,6 +30,8 @@ pub enum RecordError {
     Rerun(#[from] RerunError),
     #[error("ROS 2: {0}")]
     Ros2(#[from] Ros2Error),
+    #[error(transparent)]
+    View(#[from] crate::views::ViewError),
     #[error("the ROS 2 face and the ros2 profile need the scenario (--scenario)")]
     NoScenario,
     #[error("Zenoh: {0}")]
@@ -84,6 +86,10 @@ pub struct RecordOptions {
     pub profile: Profile,
     /// The ROS 2 face to publish live, if any.
     pub ros2: Option<Ros2Params>,
+    /// The Rerun web viewer to serve, if any.
+    pub web: Option<crate::views::WebSettings>,
+    /// The Foxglove WebSocket server, if any.
+    pub foxglove: Option<crate::views::FoxgloveSettings>,
 }
 
 /// What a recording did.
@@ -101,6 +107,8 @@ pub struct RecordReport {
     /// Samples the live ROS 2 face put, and those whose put failed.
     pub ros2_sent: u64,
     pub ros2_failed: u64,
+    /// What the browser views dropped.
+    pub views: crate::views::ViewReport,
 }
 
 fn now_ns() -> u64 {
@@ -379,6 +387,14 @@ pub fn record(
         None => None,
     };
     let face_of = opts.ros2.clone();
+    // Bound before the token: once the recorder is announced, its views are listening.
+    let views = crate::views::Views::start(
+        opts.web.clone(),
+        opts.foxglove.clone(),
+        &keys,
+        &recording_name,
+        opts.scenario.clone(),
+    )?;
     let mut files = Rolling::open(opts)?;
     // Announced once the file is open and every subscription is in place: a launcher waiting
     // for it knows that from now on everything is recorded.
@@ -388,6 +404,16 @@ pub fn record(
     )
     .map_err(|e| RecordError::Zenoh(e.to_string()))?;
     tracing::info!("recording into {}", files.path.display());
+    if let Some(w) = views.web() {
+        tracing::info!("Rerun web viewer: {}", w.url());
+    }
+    if let Some(f) = views.foxglove() {
+        tracing::info!(
+            "Foxglove WebSocket server: ws://{}:{}",
+            interfaces::launch::view_host(f.addr),
+            f.addr.port()
+        );
+    }
     if let Some(r) = face_of {
         tracing::info!(
             "ROS 2 face on domain {}: a node adrfc, robot i's topics under /{}<i>",
@@ -434,6 +460,7 @@ pub fn record(
                     if let Some(f) = face.as_mut() {
                         f.take(&key, &payload, t as i64);
                     }
+                    views.offer(&key, &payload, t);
                 }
             }
             Err(RecvTimeoutError::Timeout) => {}
@@ -464,6 +491,7 @@ pub fn record(
     drop(beat);
     let (ros2_sent, ros2_failed) = face.as_ref().map_or((0, 0), |f| (f.sent, f.failed));
     drop(face);
+    let view_report = views.finish();
     let _ = token.undeclare().wait();
     drop(sub);
     drop(alive);
@@ -479,6 +507,7 @@ pub fn record(
     report.stopped = stopped;
     report.ros2_sent = ros2_sent;
     report.ros2_failed = ros2_failed;
+    report.views = view_report;
     if let Some(r) = rerun {
         report.rerun_entries = r.finish()?;
     }

@@ -40,6 +40,15 @@ pub enum Target {
     Connect(String),
     /// Start the `rerun` viewer (on PATH) and connect to it.
     Spawn,
+    /// Serve a gRPC stream that viewers connect to (the web viewer's page among them),
+    /// keeping at most `memory_limit` bytes of history for viewers that join late.
+    Serve {
+        bind_ip: String,
+        port: u16,
+        memory_limit: u64,
+        /// Browser origins allowed besides localhost (`http://host:*`).
+        origins: Vec<String>,
+    },
 }
 
 /// The viewer layout: the floor on the left (the camera's images in a second tab); E_f, the per-quantity plots and the events on the
@@ -196,6 +205,20 @@ impl RerunSink {
                 })?,
                 Target::Connect(url) => b.connect_grpc_opts(url.clone())?,
                 Target::Spawn => b.spawn()?,
+                Target::Serve {
+                    bind_ip,
+                    port,
+                    memory_limit,
+                    origins,
+                } => b.serve_grpc_opts(
+                    bind_ip,
+                    *port,
+                    rerun::ServerOptions {
+                        memory_limit: rerun::MemoryLimit::from_bytes(*memory_limit),
+                        cors_allowed_origins: origins.clone(),
+                        ..Default::default()
+                    },
+                )?,
             };
             blueprint().send(&rec, BlueprintActivation::default())?;
             streams.push(rec);

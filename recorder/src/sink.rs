@@ -267,6 +267,38 @@ struct Twin {
     seq: u32,
 }
 
+/// What the channel of a key carries: its schema (name, JSON Schema), if it has one, and
+/// whether a `<key>/foxglove` twin of it carries `foxglove.PoseInFrame` (poses and truths).
+/// The MCAP file and the Foxglove server make the same channels from it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChannelOf {
+    pub schema: Option<(String, String)>,
+    pub twin: bool,
+}
+
+/// The channel of `key` (see [`ChannelOf`]).
+pub fn channel_of(keys: &Keys, key: &str) -> ChannelOf {
+    let stream = keys.parse_robot(key).map(|(_, s)| s);
+    let schema = match stream {
+        Some(s) => schema_of(s),
+        None if keys.parse_liveliness(key).is_some() => Some((
+            LIVELINESS_SCHEMA_NAME.to_owned(),
+            LIVELINESS_SCHEMA.to_owned(),
+        )),
+        // Camera images carry foxglove.CompressedImage's fields: Foxglove shows them by
+        // this name.
+        None if keys.parse_camera_image(key).is_some() => Some((
+            "foxglove.CompressedImage".to_owned(),
+            codec::schema_text::<interfaces::msg::CameraImage>(),
+        )),
+        None => None,
+    };
+    ChannelOf {
+        schema,
+        twin: matches!(stream, Some(Stream::Pose | Stream::Truth)),
+    }
+}
+
 pub struct McapSink {
     writer: mcap::Writer<BufWriter<File>>,
     keys: Keys,
@@ -330,23 +362,9 @@ impl McapSink {
 
     /// Creates the channel of `key` (and of its Foxglove twin for poses).
     fn new_channel(&mut self, key: &str) -> Result<(), SinkError> {
-        let stream = self.keys.parse_robot(key).map(|(_, s)| s);
-        let schema = match stream {
-            Some(s) => schema_of(s),
-            None if self.keys.parse_liveliness(key).is_some() => Some((
-                LIVELINESS_SCHEMA_NAME.to_owned(),
-                LIVELINESS_SCHEMA.to_owned(),
-            )),
-            // Camera images carry foxglove.CompressedImage's fields: Foxglove shows them by
-            // this name.
-            None if self.keys.parse_camera_image(key).is_some() => Some((
-                "foxglove.CompressedImage".to_owned(),
-                codec::schema_text::<interfaces::msg::CameraImage>(),
-            )),
-            None => None,
-        };
+        let ChannelOf { schema, twin } = channel_of(&self.keys, key);
         let id = self.add_channel(key, schema)?;
-        let twin = if matches!(stream, Some(Stream::Pose | Stream::Truth)) {
+        let twin = if twin {
             let topic = format!("{key}/foxglove");
             let schema = (
                 "foxglove.PoseInFrame".to_owned(),

@@ -85,6 +85,17 @@ pub enum Command {
         /// With --ros2: robot i's topics are under /<PREFIX><i> (default robot).
         #[arg(long, value_name = "PREFIX", requires = "ros2")]
         ros2_prefix: Option<String>,
+        /// The recorder serves the Rerun web viewer here (default 127.0.0.1:9090; 0.0.0.0:9090
+        /// for the LAN), a read-only live view for any browser: fleet up prints its URL.
+        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = interfaces::launch::DEFAULT_WEB)]
+        web: Option<std::net::SocketAddr>,
+        /// With --web: the port of the viewer's gRPC stream (default 9876).
+        #[arg(long, value_name = "PORT", requires = "web")]
+        web_grpc_port: Option<u16>,
+        /// The recorder serves a Foxglove WebSocket view here (default 127.0.0.1:8765): the
+        /// recording's channels, read-only.
+        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = interfaces::launch::DEFAULT_FOXGLOVE)]
+        foxglove: Option<std::net::SocketAddr>,
         #[command(flatten)]
         net: interfaces::cli::NetArgs,
     },
@@ -108,6 +119,9 @@ pub fn run(command: Command) -> ExitCode {
             camera_config,
             ros2,
             ros2_prefix,
+            web,
+            web_grpc_port,
+            foxglove,
             mut net,
         } => {
             let mut manifest = match net.manifest() {
@@ -202,6 +216,11 @@ pub fn run(command: Command) -> ExitCode {
                 net,
                 manifest,
                 ros2,
+                launcher::Views {
+                    web,
+                    web_grpc_port,
+                    foxglove,
+                },
             ) {
                 Ok(code) => code,
                 Err(e) => {
@@ -231,6 +250,7 @@ pub(crate) fn up(
     net: interfaces::cli::NetArgs,
     manifest: Option<interfaces::manifest::Manifest>,
     ros2: Option<interfaces::config::Ros2Params>,
+    views: launcher::Views,
 ) -> anyhow::Result<ExitCode> {
     launcher::check(s, file, clock, go_timeout, cmd_timeout, deadline)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -255,6 +275,7 @@ pub(crate) fn up(
         host: net_host.clone(),
         manifest,
         ros2,
+        views,
     };
     if let (Some(m), Some(h)) = (&cfg.manifest, &net_host) {
         if *h != m.ground {

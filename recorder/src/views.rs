@@ -1,0 +1,332 @@
+//! Live views for any browser: the Rerun web viewer, served over HTTP with a live gRPC stream of
+//! the same entities and blueprint as the `.rrd`, and a Foxglove WebSocket server with the same
+//! channels and schemas as the MCAP file.
+//!
+//! Each view runs on a thread of its own, fed from the recording loop through a bounded queue
+//! that drops the newest when full and counts it. CHOICE: a slow browser must never hold up
+//! the recording. Rerun's gRPC server applies back-pressure to a slow viewer, and that would
+//! block `log` calls; the Foxglove server drops the oldest messages of a slow client on its own.
+
+use crate::rerun_sink::{RerunError, RerunSink, Target};
+use crate::sink::{channel_of, pose_in_frame, ChannelOf, POSE_IN_FRAME_SCHEMA};
+use interfaces::codec;
+use interfaces::config::Scenario;
+use interfaces::keys::Keys;
+use interfaces::msg::Pose;
+use node::Queue as _;
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// (key, payload, receive time in ns).
+type Item = (String, Vec<u8>, u64);
+
+/// Messages queued between the recording loop and each view.
+pub const VIEW_QUEUE: usize = 20_000;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ViewError {
+    #[error(transparent)]
+    Rerun(#[from] RerunError),
+    #[error("the Rerun web viewer on {addr}: {why}")]
+    WebViewer { addr: SocketAddr, why: String },
+    #[error("the Foxglove server on {addr}: {why}")]
+    Foxglove { addr: SocketAddr, why: String },
+}
+
+/// `--web`: where the viewer's page and its gRPC stream listen, and the stream's memory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WebSettings {
+    /// The page (HTTP).
+    pub addr: SocketAddr,
+    /// The gRPC stream the page connects to (same address, this port).
+    pub grpc_port: u16,
+    /// What the gRPC server keeps for viewers that join late (bytes): the blueprint and the
+    /// arena always, then the newest data that fits.
+    pub memory_limit: u64,
+}
+
+impl WebSettings {
+    /// The URL to open (`interfaces::launch::web_url`).
+    pub fn url(&self) -> String {
+        interfaces::launch::web_url(self.addr, self.grpc_port)
+    }
+
+    /// The host a browser reaches the page at.
+    pub fn host(&self) -> String {
+        interfaces::launch::view_host(self.addr)
+    }
+}
+
+/// `--foxglove`: where the server listens, each client's queue, the images' rate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FoxgloveSettings {
+    pub addr: SocketAddr,
+    /// Messages queued per client; when full, the client's oldest are dropped.
+    pub backlog: usize,
+    /// At most this many images per second per camera channel (0: no limit).
+    pub image_hz: f64,
+}
+
+/// A view's thread and its queue.
+struct Fed {
+    queue: node::Bounded<Item>,
+    thread: Option<std::thread::JoinHandle<u64>>,
+}
+
+/// The views being served.
+pub struct Views {
+    web: Option<(Fed, WebSettings)>,
+    foxglove: Option<(Fed, FoxgloveSettings)>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl std::fmt::Debug for Views {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Views")
+            .field("web", &self.web.as_ref().map(|w| &w.1))
+            .field("foxglove", &self.foxglove.as_ref().map(|w| &w.1))
+            .finish_non_exhaustive()
+    }
+}
+
+/// What the views did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ViewReport {
+    /// Messages the recording loop could not queue for the Rerun web view, and for Foxglove.
+    pub web_dropped: u64,
+    pub foxglove_dropped: u64,
+    /// Images the Foxglove rate limit left out.
+    pub images_throttled: u64,
+}
+
+impl Views {
+    /// Starts the views asked for; the listeners are bound when this returns.
+    pub fn start(
+        web: Option<WebSettings>,
+        foxglove: Option<FoxgloveSettings>,
+        keys: &Keys,
+        recording_name: &str,
+        scenario: Option<Scenario>,
+    ) -> Result<Views, ViewError> {
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let web = match web {
+            Some(w) => Some((
+                start_web(&w, keys, recording_name, scenario, stop.clone())?,
+                w,
+            )),
+            None => None,
+        };
+        let foxglove = match foxglove {
+            Some(f) => Some((start_foxglove(&f, keys, stop.clone())?, f)),
+            None => None,
+        };
+        Ok(Views {
+            web,
+            foxglove,
+            stop,
+        })
+    }
+
+    pub fn web(&self) -> Option<&WebSettings> {
+        self.web.as_ref().map(|w| &w.1)
+    }
+
+    pub fn foxglove(&self) -> Option<&FoxgloveSettings> {
+        self.foxglove.as_ref().map(|f| &f.1)
+    }
+
+    /// Queues one message for every view (never blocks).
+    pub fn offer(&self, key: &str, payload: &[u8], t: u64) {
+        for fed in [
+            self.web.as_ref().map(|w| &w.0),
+            self.foxglove.as_ref().map(|f| &f.0),
+        ]
+        .into_iter()
+        .flatten()
+        {
+            fed.queue.offer((key.to_owned(), payload.to_vec(), t));
+        }
+    }
+
+    /// Stops the views once what is queued is shown.
+    pub fn finish(mut self) -> ViewReport {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let mut r = ViewReport::default();
+        if let Some((mut fed, _)) = self.web.take() {
+            r.web_dropped = fed.queue.dropped();
+            if let Some(t) = fed.thread.take() {
+                let _ = t.join();
+            }
+        }
+        if let Some((mut fed, _)) = self.foxglove.take() {
+            r.foxglove_dropped = fed.queue.dropped();
+            if let Some(t) = fed.thread.take() {
+                r.images_throttled = t.join().unwrap_or(0);
+            }
+        }
+        r
+    }
+}
+
+/// Takes items until `stop` is set and the queue is empty.
+fn drain(rx: &Receiver<Item>, stop: &std::sync::atomic::AtomicBool, mut f: impl FnMut(Item)) {
+    loop {
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(item) => f(item),
+            Err(RecvTimeoutError::Timeout) => {
+                if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    return;
+                }
+            }
+            Err(RecvTimeoutError::Disconnected) => return,
+        }
+    }
+}
+
+fn start_web(
+    w: &WebSettings,
+    keys: &Keys,
+    recording_name: &str,
+    scenario: Option<Scenario>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+) -> Result<Fed, ViewError> {
+    let bad = |why: String| ViewError::WebViewer { addr: w.addr, why };
+    let target = Target::Serve {
+        bind_ip: w.addr.ip().to_string(),
+        port: w.grpc_port,
+        memory_limit: w.memory_limit,
+        // The page's origin, as a browser on the LAN names it.
+        origins: vec![format!("http://{}:*", w.host())],
+    };
+    let mut sink = RerunSink::open(&[target], recording_name, scenario)?;
+    let server = rerun::serve_web_viewer(rerun::web_viewer::WebViewerConfig {
+        bind_ip: w.addr.ip().to_string(),
+        web_port: w.addr.port().into(),
+        connect_to: vec![format!("rerun+http://{}:{}/proxy", w.host(), w.grpc_port)],
+        open_browser: false,
+        ..Default::default()
+    })
+    .map_err(|e| bad(e.to_string()))?;
+    let (queue, rx) = node::Bounded::<Item>::new(VIEW_QUEUE);
+    let keys = keys.clone();
+    let thread = std::thread::Builder::new()
+        .name("rerun-web".into())
+        .spawn(move || {
+            let _server = server;
+            drain(&rx, &stop, |(key, payload, t)| {
+                if let Err(e) = sink.ingest_key(&keys, &key, &payload, t) {
+                    tracing::debug!("web view: {key}: {e}");
+                }
+            });
+            let _ = sink.finish();
+            0
+        })
+        .map_err(|e| bad(e.to_string()))?;
+    Ok(Fed {
+        queue,
+        thread: Some(thread),
+    })
+}
+
+/// A Foxglove channel of a key, and its pose twin.
+struct FoxChannel {
+    raw: Arc<foxglove::RawChannel>,
+    twin: Option<Arc<foxglove::RawChannel>>,
+    /// The last image sent (ns), for the rate limit.
+    last_image: Option<u64>,
+}
+
+fn start_foxglove(
+    f: &FoxgloveSettings,
+    keys: &Keys,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+) -> Result<Fed, ViewError> {
+    let bad = |why: String| ViewError::Foxglove { addr: f.addr, why };
+    let ctx = foxglove::Context::new();
+    let server = foxglove::WebSocketServer::new()
+        .name("adrfc")
+        .context(&ctx)
+        .bind(f.addr.ip().to_string(), f.addr.port())
+        .message_backlog_size(f.backlog.max(1))
+        .start_blocking()
+        .map_err(|e| bad(e.to_string()))?;
+    let (queue, rx) = node::Bounded::<Item>::new(VIEW_QUEUE);
+    let keys = keys.clone();
+    let min_gap = (f.image_hz > 0.0).then(|| (1e9 / f.image_hz) as u64);
+    let thread = std::thread::Builder::new()
+        .name("foxglove".into())
+        .spawn(move || {
+            let mut channels: HashMap<String, Option<FoxChannel>> = HashMap::new();
+            let mut throttled = 0u64;
+            drain(&rx, &stop, |(key, payload, t)| {
+                let ch = channels
+                    .entry(key.clone())
+                    .or_insert_with(|| fox_channel(&ctx, &keys, &key));
+                let Some(ch) = ch else {
+                    return;
+                };
+                if let (true, Some(gap)) = (keys.parse_camera_image(&key).is_some(), min_gap) {
+                    if ch
+                        .last_image
+                        .is_some_and(|last| t < last.saturating_add(gap))
+                    {
+                        throttled += 1;
+                        return;
+                    }
+                    ch.last_image = Some(t);
+                }
+                let meta = foxglove::PartialMetadata::with_log_time(t);
+                ch.raw.log_with_meta(&payload, meta);
+                if let Some(twin) = &ch.twin {
+                    if let Ok(p) = codec::decode::<Pose>(&payload) {
+                        twin.log_with_meta(&pose_in_frame(&p), meta);
+                    }
+                }
+            });
+            let _ = server.stop();
+            throttled
+        })
+        .map_err(|e| bad(e.to_string()))?;
+    Ok(Fed {
+        queue,
+        thread: Some(thread),
+    })
+}
+
+/// The channel of `key` as the MCAP file has it (JSON with its JSON Schema, a
+/// `foxglove.PoseInFrame` twin for poses); none when it cannot be made.
+fn fox_channel(ctx: &Arc<foxglove::Context>, keys: &Keys, key: &str) -> Option<FoxChannel> {
+    let ChannelOf { schema, twin } = channel_of(keys, key);
+    let build =
+        |topic: &str, schema: Option<(String, String)>| {
+            foxglove::ChannelBuilder::new(topic)
+                .context(ctx)
+                .message_encoding("json")
+                .schema(schema.map(|(name, text)| {
+                    foxglove::Schema::new(name, "jsonschema", text.into_bytes())
+                }))
+                .build_raw()
+                .map_err(|e| tracing::warn!("Foxglove channel {topic}: {e}"))
+                .ok()
+        };
+    let raw = build(key, schema)?;
+    let twin = if twin {
+        build(
+            &format!("{key}/foxglove"),
+            Some((
+                "foxglove.PoseInFrame".into(),
+                POSE_IN_FRAME_SCHEMA.to_owned(),
+            )),
+        )
+    } else {
+        None
+    };
+    Some(FoxChannel {
+        raw,
+        twin,
+        last_image: None,
+    })
+}

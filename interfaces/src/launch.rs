@@ -215,9 +215,16 @@ pub struct RecorderRecord {
     /// With --ros2: robot i's topics are under /<PREFIX><i>.
     #[arg(long, value_name = "PREFIX", requires = "ros2")]
     pub ros2_prefix: Option<String>,
-    /// Serve the Rerun web viewer here (HTTP; default 127.0.0.1:9090), with a live stream of
-    /// the .rrd's entities and blueprint on --web-grpc-port: a read-only view for any browser
-    /// that reaches the address.
+    #[command(flatten)]
+    pub views: ViewArgs,
+}
+
+/// The recorder's browser views (`recorder record`, `recorder replay`, `fleet up`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::Args)]
+pub struct ViewArgs {
+    /// Serve the Rerun web viewer here (HTTP; default 127.0.0.1:9090, 0.0.0.0:9090 for the
+    /// LAN), with a live stream of the .rrd's entities and blueprint on --web-grpc-port: a
+    /// read-only view for any browser that reaches the address.
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_WEB)]
     pub web: Option<std::net::SocketAddr>,
     /// With --web: the port of the viewer's gRPC stream (default 9876), on --web's address.
@@ -227,6 +234,21 @@ pub struct RecorderRecord {
     /// the MCAP file's channels and schemas, read-only.
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_FOXGLOVE)]
     pub foxglove: Option<std::net::SocketAddr>,
+}
+
+impl ViewArgs {
+    /// The options, as the recorder parses them.
+    pub fn argv(&self) -> Vec<String> {
+        let mut a = Vec::new();
+        opt(&mut a, "--web", self.web.map(|w| w.to_string()));
+        opt(
+            &mut a,
+            "--web-grpc-port",
+            self.web.and(self.web_grpc_port).map(|p| p.to_string()),
+        );
+        opt(&mut a, "--foxglove", self.foxglove.map(|w| w.to_string()));
+        a
+    }
 }
 
 /// The host a browser reaches a view bound to `addr` at: loopback for a loopback or
@@ -289,13 +311,7 @@ impl RecorderRecord {
         opt(&mut a, "--method", self.method.map(|m| m.name()));
         opt(&mut a, "--ros2", self.ros2.map(|d| d.to_string()));
         opt(&mut a, "--ros2-prefix", self.ros2_prefix.clone());
-        opt(&mut a, "--web", self.web.map(|w| w.to_string()));
-        opt(
-            &mut a,
-            "--web-grpc-port",
-            self.web_grpc_port.map(|p| p.to_string()),
-        );
-        opt(&mut a, "--foxglove", self.foxglove.map(|w| w.to_string()));
+        a.extend(self.views.argv());
         a
     }
 }

@@ -83,13 +83,7 @@ fn recorder_views(cfg: &UpConfig) -> Views {
     }
 }
 
-/// The recorder's browser views: the Rerun web viewer and its gRPC port, Foxglove.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct Views {
-    pub web: Option<std::net::SocketAddr>,
-    pub web_grpc_port: Option<u16>,
-    pub foxglove: Option<std::net::SocketAddr>,
-}
+pub use interfaces::launch::ViewArgs as Views;
 
 impl UpConfig {
     /// A benchmark's run on this machine: ADRFC, no Rerun file, the default go timeout,
@@ -272,9 +266,7 @@ impl Planner<'_> {
                 method: Some(cfg.method),
                 ros2: cfg.ros2.as_ref().map(|r| r.domain_id),
                 ros2_prefix: cfg.ros2.as_ref().map(|r| r.prefix.clone()),
-                web: views.web,
-                web_grpc_port: views.web.and(views.web_grpc_port),
-                foxglove: views.foxglove,
+                views: *views,
             }
             .argv(),
             token: (0, Component::Recorder),

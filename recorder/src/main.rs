@@ -93,6 +93,9 @@ enum Command {
         /// Zenoh endpoints to connect to (repeatable); default tcp/127.0.0.1:7447.
         #[arg(long)]
         connect: Vec<String>,
+        /// Also serve the replayed messages to browsers, as `record` does.
+        #[command(flatten)]
+        views: interfaces::launch::ViewArgs,
     },
     /// Benchmark sustained recording throughput: the recorder's MCAP sink against the raw mcap
     /// writer on the same messages (a 4-robot formation's traffic), zstd, 1 MiB chunks.
@@ -274,9 +277,41 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
             looped,
             listen,
             connect,
+            views,
         } => {
             use zenoh::Wait;
             let rec = recorder::read::load(&file)?;
+            let served = recorder::views::Views::start(
+                views.web.map(|addr| recorder::views::WebSettings {
+                    addr,
+                    grpc_port: views
+                        .web_grpc_port
+                        .unwrap_or(interfaces::launch::DEFAULT_WEB_GRPC_PORT),
+                    memory_limit: 512 << 20,
+                }),
+                views
+                    .foxglove
+                    .map(|addr| recorder::views::FoxgloveSettings {
+                        addr,
+                        backlog: 1024,
+                        image_hz: 2.0,
+                    }),
+                &recorder::convert::keys_of(&rec),
+                &file
+                    .file_stem()
+                    .map_or_else(|| "replay".into(), |s| s.to_string_lossy().into_owned()),
+                recorder::convert::scenario_of(&rec)?,
+            )?;
+            if let Some(w) = served.web() {
+                tracing::info!("Rerun web viewer: {}", w.url());
+            }
+            if let Some(f) = served.foxglove() {
+                tracing::info!(
+                    "Foxglove WebSocket server: ws://{}:{}",
+                    interfaces::launch::view_host(f.addr),
+                    f.addr.port()
+                );
+            }
             let stop = stop_flag()?;
             let net = interfaces::net::NetSettings::with_endpoints(listen, connect);
             let session =
@@ -291,11 +326,22 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
                 file.display(),
                 if looped { ", looping" } else { "" }
             );
-            let sent = recorder::replay::replay(&rec, &session, speed, looped, &stop, |n| {
+            let sent = recorder::replay::replay(&rec, &session, speed, looped, &stop, |n, m| {
+                served.offer(&m.topic, &m.data, m.log_time);
                 if n % 10_000 == 0 {
                     tracing::info!("{n} sent");
                 }
             })?;
+            if served.web().is_some() || served.foxglove().is_some() {
+                // The views keep what they were sent: serve them until told to stop.
+                tracing::info!(
+                    "replay done, {sent} messages sent; serving the views until SIGINT / SIGTERM"
+                );
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+            }
+            served.finish();
             let _ = session.close().wait();
             tracing::info!("replay done, {sent} messages sent");
             Ok(ExitCode::SUCCESS)
@@ -337,9 +383,7 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
                 method,
                 ros2: _,
                 ros2_prefix: _,
-                web,
-                web_grpc_port,
-                foxglove,
+                views,
             },
         rerun_connect,
         namespace,
@@ -446,16 +490,20 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         queue,
         profile,
         ros2,
-        web: web.map(|addr| recorder::views::WebSettings {
+        web: views.web.map(|addr| recorder::views::WebSettings {
             addr,
-            grpc_port: web_grpc_port.unwrap_or(interfaces::launch::DEFAULT_WEB_GRPC_PORT),
+            grpc_port: views
+                .web_grpc_port
+                .unwrap_or(interfaces::launch::DEFAULT_WEB_GRPC_PORT),
             memory_limit: web_memory_mb << 20,
         }),
-        foxglove: foxglove.map(|addr| recorder::views::FoxgloveSettings {
-            addr,
-            backlog: foxglove_backlog,
-            image_hz: foxglove_image_hz.max(0.0),
-        }),
+        foxglove: views
+            .foxglove
+            .map(|addr| recorder::views::FoxgloveSettings {
+                addr,
+                backlog: foxglove_backlog,
+                image_hz: foxglove_image_hz.max(0.0),
+            }),
     };
     let r = recorder::record::record(opts, &net, stop)
         .with_context(|| format!("recording into {}", out.display()))?;
@@ -561,9 +609,11 @@ mod tests {
             method: Some(interfaces::config::Method::Cm1),
             ros2: Some(3),
             ros2_prefix: Some("tb".into()),
-            web: Some("0.0.0.0:9091".parse().unwrap()),
-            web_grpc_port: Some(9877),
-            foxglove: Some("127.0.0.1:8766".parse().unwrap()),
+            views: interfaces::launch::ViewArgs {
+                web: Some("0.0.0.0:9091".parse().unwrap()),
+                web_grpc_port: Some(9877),
+                foxglove: Some("127.0.0.1:8766".parse().unwrap()),
+            },
         };
         let argv: Vec<String> = std::iter::once("recorder".to_owned())
             .chain(launch.argv())

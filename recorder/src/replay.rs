@@ -45,7 +45,7 @@ pub fn replay(
     speed: f64,
     looped: bool,
     stop: &Arc<AtomicBool>,
-    mut progress: impl FnMut(u64),
+    mut progress: impl FnMut(u64, &crate::read::Recorded),
 ) -> Result<u64, ReplayError> {
     let plan = schedule(rec, speed)?;
     let mut sent = 0u64;
@@ -70,7 +70,7 @@ pub fn replay(
                 }
             })?;
             sent += 1;
-            progress(sent);
+            progress(sent, m);
         }
         if !looped || plan.is_empty() {
             return Ok(sent);

@@ -85,17 +85,9 @@ pub enum Command {
         /// With --ros2: robot i's topics are under /<PREFIX><i> (default robot).
         #[arg(long, value_name = "PREFIX", requires = "ros2")]
         ros2_prefix: Option<String>,
-        /// The recorder serves the Rerun web viewer here (default 127.0.0.1:9090; 0.0.0.0:9090
-        /// for the LAN), a read-only live view for any browser: fleet up prints its URL.
-        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = interfaces::launch::DEFAULT_WEB)]
-        web: Option<std::net::SocketAddr>,
-        /// With --web: the port of the viewer's gRPC stream (default 9876).
-        #[arg(long, value_name = "PORT", requires = "web")]
-        web_grpc_port: Option<u16>,
-        /// The recorder serves a Foxglove WebSocket view here (default 127.0.0.1:8765): the
-        /// recording's channels, read-only.
-        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = interfaces::launch::DEFAULT_FOXGLOVE)]
-        foxglove: Option<std::net::SocketAddr>,
+        /// The recorder's browser views (fleet up prints their URLs).
+        #[command(flatten)]
+        views: interfaces::launch::ViewArgs,
         #[command(flatten)]
         net: interfaces::cli::NetArgs,
     },
@@ -119,9 +111,7 @@ pub fn run(command: Command) -> ExitCode {
             camera_config,
             ros2,
             ros2_prefix,
-            web,
-            web_grpc_port,
-            foxglove,
+            views,
             mut net,
         } => {
             let mut manifest = match net.manifest() {
@@ -216,11 +206,7 @@ pub fn run(command: Command) -> ExitCode {
                 net,
                 manifest,
                 ros2,
-                launcher::Views {
-                    web,
-                    web_grpc_port,
-                    foxglove,
-                },
+                views,
             ) {
                 Ok(code) => code,
                 Err(e) => {

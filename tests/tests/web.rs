@@ -1,0 +1,278 @@
+//! `fleet up --web --foxglove` on loopback, watched as a browser and a Foxglove client would:
+//! the Rerun web viewer's page and its wasm over HTTP, and a Foxglove WebSocket client written
+//! here from the ws-protocol spec (`foxglove.sdk.v1`: serverInfo, advertise, subscribe, binary
+//! message data) that receives robot 1's poses while the run goes on. A second client
+//! subscribes to everything and never reads: it is throttled (its backlog loses messages),
+//! and the run keeps its deadlines.
+
+use e2e_tests::{bin, scenario_path, tmp, Net};
+use interfaces::keys::{Keys, Stream};
+use interfaces::msg::{ControllerEvent, ControllerEventKind, Pose};
+use std::collections::BTreeMap;
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::process::{Command as Process, Stdio};
+use std::time::{Duration, Instant};
+use tungstenite::client::IntoClientRequest;
+use tungstenite::Message;
+use zenoh::Wait;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// GET `path` from 127.0.0.1:`port`: (status, body).
+fn get(port: u16, path: &str) -> (u16, Vec<u8>) {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).unwrap();
+    let end = raw
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("an HTTP response");
+    let head = String::from_utf8_lossy(&raw[..end]).into_owned();
+    let status = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    let mut body = raw[end + 4..].to_vec();
+    if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
+        body = dechunk(&body);
+    }
+    (status, body)
+}
+
+/// A chunked body's bytes (RFC 9112 7.1: hex size, CRLF, data, CRLF; a zero size ends it).
+fn dechunk(mut b: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let line = b
+            .windows(2)
+            .position(|w| w == b"\r\n")
+            .expect("a chunk size");
+        let size = std::str::from_utf8(&b[..line]).unwrap();
+        let size = usize::from_str_radix(size.split(';').next().unwrap().trim(), 16).unwrap();
+        if size == 0 {
+            return out;
+        }
+        out.extend_from_slice(&b[line + 2..line + 2 + size]);
+        b = &b[line + 2 + size + 2..];
+    }
+}
+
+type Ws = tungstenite::WebSocket<TcpStream>;
+
+/// A Foxglove client on `port` (`foxglove.sdk.v1`), its socket's receive buffer `rcvbuf`
+/// bytes when given (set before it connects).
+fn foxglove_client(port: u16, rcvbuf: Option<usize>) -> Ws {
+    use nix::sys::socket::{self, sockopt, AddressFamily, SockFlag, SockType, SockaddrIn};
+    let fd = socket::socket(
+        AddressFamily::Inet,
+        SockType::Stream,
+        SockFlag::empty(),
+        None,
+    )
+    .unwrap();
+    if let Some(n) = rcvbuf {
+        socket::setsockopt(&fd, sockopt::RcvBuf, &n).unwrap();
+    }
+    socket::connect(
+        std::os::fd::AsRawFd::as_raw_fd(&fd),
+        &SockaddrIn::new(127, 0, 0, 1, port),
+    )
+    .unwrap();
+    let stream = TcpStream::from(fd);
+    stream
+        .set_read_timeout(Some(Duration::from_secs(30)))
+        .unwrap();
+    let mut req = format!("ws://127.0.0.1:{port}")
+        .into_client_request()
+        .unwrap();
+    req.headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let (ws, resp) = tungstenite::client::client(req, stream).unwrap();
+    assert_eq!(
+        resp.headers()
+            .get("Sec-WebSocket-Protocol")
+            .and_then(|v| v.to_str().ok()),
+        Some("foxglove.sdk.v1")
+    );
+    ws
+}
+
+/// Reads until the server has advertised every topic `wanted` accepts `n` of: topic -> channel id.
+fn advertised(ws: &mut Ws, n: usize, wanted: impl Fn(&str) -> bool) -> BTreeMap<String, u64> {
+    let mut channels = BTreeMap::new();
+    let until = Instant::now() + Duration::from_secs(60);
+    while channels.values().count() < n {
+        assert!(Instant::now() < until, "advertised so far: {channels:?}");
+        let Message::Text(t) = ws.read().unwrap() else {
+            continue;
+        };
+        let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+        if v["op"] == "advertise" {
+            for c in v["channels"].as_array().unwrap() {
+                let topic = c["topic"].as_str().unwrap();
+                if wanted(topic) {
+                    assert_eq!(c["encoding"], "json", "{c}");
+                    assert!(c["schemaName"].is_string(), "{c}");
+                    channels.insert(topic.to_owned(), c["id"].as_u64().unwrap());
+                }
+            }
+        }
+    }
+    channels
+}
+
+fn subscribe(ws: &mut Ws, channels: &[(u64, u64)]) {
+    let subs: Vec<serde_json::Value> = channels
+        .iter()
+        .map(|(sub, ch)| serde_json::json!({"id": sub, "channelId": ch}))
+        .collect();
+    ws.send(Message::Text(
+        serde_json::json!({"op": "subscribe", "subscriptions": subs})
+            .to_string()
+            .into(),
+    ))
+    .unwrap();
+}
+
+#[test]
+fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it() {
+    let net = Net::new("web");
+    let out = tmp("web");
+    let (web, grpc, fox) = (free_port(), free_port(), free_port());
+    let steps = 400u64;
+    let session = net.session();
+    let keys = Keys::new(net.namespace.clone());
+    let recorder_up = session
+        .liveliness()
+        .declare_subscriber(keys.liveliness(0, interfaces::Component::Recorder))
+        .history(true)
+        .wait()
+        .unwrap();
+    let up = Process::new(bin("fleet"))
+        .arg("up")
+        .arg(scenario_path())
+        .args(["--out", out.to_str().unwrap(), "--no-rrd"])
+        .args(["--clock", "realtime", "--steps", &steps.to_string()])
+        .args(["--web", &format!("127.0.0.1:{web}")])
+        .args(["--web-grpc-port", &grpc.to_string()])
+        .args(["--foxglove", &format!("127.0.0.1:{fox}")])
+        .args(net.args())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The recorder announces itself once its views listen.
+    recorder_up
+        .recv_timeout(Duration::from_secs(120))
+        .unwrap()
+        .expect("the recorder's token");
+
+    // The page and its wasm, as a browser fetches them.
+    let (status, page) = get(web, "/");
+    let page = String::from_utf8_lossy(&page);
+    assert_eq!(status, 200, "{page}");
+    assert!(page.contains("re_viewer"), "{page}");
+    let (status, wasm) = get(web, "/re_viewer_bg.wasm");
+    assert_eq!(status, 200);
+    assert!(wasm.len() > 1_000_000, "{} bytes", wasm.len());
+    assert_eq!(&wasm[..4], b"\0asm", "a wasm module");
+
+    // A client that never reads, with a small socket buffer: it subscribes to everything
+    // advertised so far and then stalls.
+    let pose1 = keys.robot(interfaces::RobotId(1), Stream::Pose);
+    let mut stalled = foxglove_client(fox, Some(4096));
+    let all = advertised(&mut stalled, 12, |t| t.starts_with(keys.namespace()));
+    let subs: Vec<(u64, u64)> = all
+        .values()
+        .enumerate()
+        .map(|(i, c)| (i as u64, *c))
+        .collect();
+    subscribe(&mut stalled, &subs);
+
+    // A client that reads: robot 1's poses, as they come.
+    let mut ws = foxglove_client(fox, None);
+    let ch = advertised(&mut ws, 1, |t| t == pose1)[&pose1];
+    subscribe(&mut ws, &[(7, ch)]);
+    let mut frames = Vec::new();
+    let until = Instant::now() + Duration::from_secs(60);
+    while frames.len() < 100 {
+        assert!(Instant::now() < until, "{} poses", frames.len());
+        let Message::Binary(b) = ws.read().unwrap() else {
+            continue;
+        };
+        // Message Data: opcode 0x01, subscription id (u32 LE), log time (u64 LE), payload.
+        assert_eq!(b[0], 0x01);
+        assert_eq!(u32::from_le_bytes(b[1..5].try_into().unwrap()), 7);
+        let t = u64::from_le_bytes(b[5..13].try_into().unwrap());
+        let p: Pose = interfaces::codec::decode(&b[13..]).unwrap();
+        assert_eq!(p.robot.0, 1);
+        assert!(t > 1_600_000_000_000_000_000, "a receive time: {t}");
+        frames.push(p.frame);
+    }
+    assert!(frames.windows(2).all(|w| w[1] > w[0]), "{frames:?}");
+    drop(ws);
+
+    let o = up.wait_with_output().unwrap();
+    let all_out = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        e2e_tests::ran_to_the_end(o.status.success(), &all_out),
+        "{all_out}"
+    );
+    assert!(
+        all_out.contains(&format!(
+            "http://127.0.0.1:{web}/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy"
+        )),
+        "{all_out}"
+    );
+
+    // The stalled client got less than the run published on its channels: the server
+    // dropped for it. The run kept its deadlines all the same.
+    let rec = recorder::read::load(&out.join("run.mcap")).unwrap();
+    let published: usize = all.keys().map(|t| rec.topic(t).count()).sum();
+    let mut got = 0usize;
+    stalled
+        .get_mut()
+        .set_read_timeout(Some(Duration::from_secs(2)))
+        .unwrap();
+    while let Ok(m) = stalled.read() {
+        got += usize::from(m.is_binary());
+    }
+    eprintln!("the stalled client received {got} of {published} messages");
+    assert!(got < published, "{got} of {published}");
+    let late = rec
+        .messages
+        .iter()
+        .filter(|m| {
+            keys.parse_robot(&m.topic)
+                .is_some_and(|(_, s)| s == Stream::ControllerEvent)
+        })
+        .filter(|m| {
+            interfaces::codec::decode::<ControllerEvent>(&m.data)
+                .is_ok_and(|e| e.kind == ControllerEventKind::LateStep)
+        })
+        .count();
+    assert_eq!(late, 0, "late steps with a stalled client");
+    let _ = session.close().wait();
+    std::fs::remove_dir_all(&out).ok();
+}

@@ -108,17 +108,18 @@ try:
     if not pages:
         raise SystemExit("headless Chromium did not open the page")
     ws = Ws(pages[0]["webSocketDebuggerUrl"])
-    # The viewer draws into a canvas once its wasm has started.
+    # The page's canvas is hidden until the viewer's wasm has started and draws into it.
     started = time.time()
     while True:
         r = call(ws, 1, "Runtime.evaluate",
-                 {"expression": "document.querySelectorAll('canvas').length", "returnByValue": True})
+                 {"expression": "document.querySelectorAll('canvas:not(.hidden)').length",
+                  "returnByValue": True})
         if r.get("result", {}).get("value", 0) > 0:
             break
         if time.time() - started > 120:
-            raise SystemExit("the page drew no canvas within 120 s")
+            raise SystemExit("the viewer did not start within 120 s")
         time.sleep(0.5)
-    print(f"canvas after {time.time() - started:.1f} s; waiting {args.wait:.0f} s for the stream")
+    print(f"viewer started after {time.time() - started:.1f} s; waiting {args.wait:.0f} s for the stream")
     time.sleep(args.wait)
     shot = call(ws, 2, "Page.captureScreenshot", {"format": "png"})
     with open(args.out, "wb") as f:

@@ -251,12 +251,21 @@ impl ViewArgs {
     }
 }
 
-/// The host a browser reaches a view bound to `addr` at: loopback for a loopback or
-/// unspecified bind (`0.0.0.0`: use the machine's name or address on the LAN instead).
+/// The host a browser reaches a view bound to `addr` at: 127.0.0.1 for a loopback bind, this
+/// machine's name for an unspecified one (`0.0.0.0`: any host on the LAN may look), else the
+/// address (IPv6 in brackets).
 pub fn view_host(addr: std::net::SocketAddr) -> String {
     let ip = addr.ip();
-    if ip.is_unspecified() || ip.is_loopback() {
+    if ip.is_loopback() {
         "127.0.0.1".into()
+    } else if ip.is_unspecified() {
+        std::fs::read_to_string("/proc/sys/kernel/hostname")
+            .ok()
+            .map(|h| h.trim().to_owned())
+            .filter(|h| !h.is_empty())
+            .unwrap_or_else(|| "127.0.0.1".into())
+    } else if ip.is_ipv6() {
+        format!("[{ip}]")
     } else {
         ip.to_string()
     }
@@ -313,5 +322,24 @@ impl RecorderRecord {
         opt(&mut a, "--ros2-prefix", self.ros2_prefix.clone());
         a.extend(self.views.argv());
         a
+    }
+}
+
+#[cfg(test)]
+mod view_tests {
+    use super::*;
+
+    #[test]
+    fn view_urls_name_a_host_a_browser_can_reach() {
+        let at = |s: &str| s.parse::<std::net::SocketAddr>().unwrap();
+        assert_eq!(
+            web_url(at("127.0.0.1:9090"), 9876),
+            "http://127.0.0.1:9090/?url=rerun%2Bhttp://127.0.0.1:9876/proxy"
+        );
+        assert_eq!(view_host(at("192.168.50.1:9090")), "192.168.50.1");
+        assert_eq!(view_host(at("[fd00::1]:9090")), "[fd00::1]");
+        // An unspecified bind is reached by the machine's name, never as 0.0.0.0.
+        let any = view_host(at("0.0.0.0:9090"));
+        assert!(!any.is_empty() && any != "0.0.0.0", "{any}");
     }
 }

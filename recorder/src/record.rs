@@ -491,7 +491,6 @@ pub fn record(
     drop(beat);
     let (ros2_sent, ros2_failed) = face.as_ref().map_or((0, 0), |f| (f.sent, f.failed));
     drop(face);
-    let view_report = views.finish();
     let _ = token.undeclare().wait();
     drop(sub);
     drop(alive);
@@ -502,6 +501,8 @@ pub fn record(
         show(rerun.as_mut(), &keys, &key, &payload, t)?;
     }
     files.close_current()?;
+    // After the file is closed: a view that fell behind cannot cost the recording its end.
+    let view_report = views.finish();
     let mut report = files.report;
     report.dropped = queue.dropped();
     report.stopped = stopped;

@@ -158,32 +158,46 @@ impl Views {
         if let Some((mut fed, _)) = self.web.take() {
             r.web_dropped = fed.queue.dropped();
             if let Some(t) = fed.thread.take() {
-                let _ = t.join();
+                let _ = join_within(t, "Rerun web");
             }
         }
         if let Some((mut fed, _)) = self.foxglove.take() {
             r.foxglove_dropped = fed.queue.dropped();
             if let Some(t) = fed.thread.take() {
-                r.images_throttled = t.join().unwrap_or(0);
+                r.images_throttled = join_within(t, "Foxglove").unwrap_or(0);
             }
         }
         r
     }
 }
 
-/// Takes items until `stop` is set and the queue is empty.
+/// Takes items until `stop` is set (what is still queued then is left: a view that fell
+/// behind must not hold up the end of the recording).
 fn drain(rx: &Receiver<Item>, stop: &std::sync::atomic::AtomicBool, mut f: impl FnMut(Item)) {
-    loop {
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
         match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(item) => f(item),
-            Err(RecvTimeoutError::Timeout) => {
-                if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                    return;
-                }
-            }
+            Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => return,
         }
     }
+}
+
+/// How long the end of a recording waits for a view's thread (a stalled viewer can hold
+/// Rerun's sender); past it the thread is left to the process's exit.
+const VIEW_JOIN: Duration = Duration::from_secs(3);
+
+/// Joins `t` within [`VIEW_JOIN`]; its result, or None.
+fn join_within(t: std::thread::JoinHandle<u64>, what: &str) -> Option<u64> {
+    let until = std::time::Instant::now() + VIEW_JOIN;
+    while !t.is_finished() {
+        if std::time::Instant::now() >= until {
+            tracing::info!("the {what} view did not stop within {VIEW_JOIN:?}: left running");
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    t.join().ok()
 }
 
 fn start_web(
@@ -194,12 +208,26 @@ fn start_web(
     stop: Arc<std::sync::atomic::AtomicBool>,
 ) -> Result<Fed, ViewError> {
     let bad = |why: String| ViewError::WebViewer { addr: w.addr, why };
+    // Rerun binds its gRPC port on a thread of its own and only logs a failure: a port taken
+    // is found here, by name.
+    std::net::TcpListener::bind((w.addr.ip(), w.grpc_port)).map_err(|e| {
+        bad(format!(
+            "its gRPC port {} is not free ({e}); give another with --web-grpc-port",
+            w.grpc_port
+        ))
+    })?;
     let target = Target::Serve {
         bind_ip: w.addr.ip().to_string(),
         port: w.grpc_port,
         memory_limit: w.memory_limit,
-        // The page's origin, as a browser on the LAN names it.
-        origins: vec![format!("http://{}:*", w.host())],
+        // A page loaded from a LAN name or address has that origin: with a bind beyond
+        // loopback every origin may read the stream, which anyone reaching the address can
+        // read anyway.
+        origins: if w.addr.ip().is_loopback() {
+            Vec::new()
+        } else {
+            vec!["*".into()]
+        },
     };
     let mut sink = RerunSink::open(&[target], recording_name, scenario)?;
     let server = rerun::serve_web_viewer(rerun::web_viewer::WebViewerConfig {

@@ -205,6 +205,7 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
         .map(|(i, c)| (i as u64, *c))
         .collect();
     subscribe(&mut stalled, &subs);
+    let subscribed_at = interfaces::clock::system_stamp().0;
 
     // A client that reads: robot 1's poses, as they come.
     let mut ws = foxglove_client(fox, None);
@@ -249,7 +250,12 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
     // The stalled client got less than the run published on its channels: the server
     // dropped for it. The run kept its deadlines all the same.
     let rec = recorder::read::load(&out.join("run.mcap")).unwrap();
-    let published: usize = all.keys().map(|t| rec.topic(t).count()).sum();
+    // What the recorder received on those channels after the stalled client subscribed (the
+    // server is sent each message as it is received).
+    let published: usize = all
+        .keys()
+        .map(|t| rec.topic(t).filter(|m| m.log_time > subscribed_at).count())
+        .sum();
     let mut got = 0usize;
     stalled
         .get_mut()
@@ -259,6 +265,7 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
         got += usize::from(m.is_binary());
     }
     eprintln!("the stalled client received {got} of {published} messages");
+    assert!(published > 1000, "{published}");
     assert!(got < published, "{got} of {published}");
     let late = rec
         .messages

@@ -306,11 +306,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
                 tracing::info!("Rerun web viewer: {}", w.url());
             }
             if let Some(f) = served.foxglove() {
-                tracing::info!(
-                    "Foxglove WebSocket server: ws://{}:{}",
-                    interfaces::launch::view_host(f.addr),
-                    f.addr.port()
-                );
+                tracing::info!("Foxglove WebSocket server: {}", f.url());
             }
             let stop = stop_flag()?;
             let net = interfaces::net::NetSettings::with_endpoints(listen, connect);

@@ -408,11 +408,7 @@ pub fn record(
         tracing::info!("Rerun web viewer: {}", w.url());
     }
     if let Some(f) = views.foxglove() {
-        tracing::info!(
-            "Foxglove WebSocket server: ws://{}:{}",
-            interfaces::launch::view_host(f.addr),
-            f.addr.port()
-        );
+        tracing::info!("Foxglove WebSocket server: {}", f.url());
     }
     if let Some(r) = face_of {
         tracing::info!(

@@ -70,6 +70,17 @@ pub struct FoxgloveSettings {
     pub image_hz: f64,
 }
 
+impl FoxgloveSettings {
+    /// The URL a Foxglove app connects to.
+    pub fn url(&self) -> String {
+        format!(
+            "ws://{}:{}",
+            interfaces::launch::view_host(self.addr),
+            self.addr.port()
+        )
+    }
+}
+
 /// A view's thread and its queue.
 struct Fed {
     queue: node::Bounded<Item>,

@@ -115,22 +115,7 @@ fn count(path: &Path, topic: &str) -> u64 {
 fn publish(session: &zenoh::Session, keys: &Keys, poses: u64, commands: u64) {
     for k in 0..poses.max(commands) {
         if k < poses {
-            let p = Pose {
-                header: header(k),
-                robot: RobotId(2),
-                frame: k,
-                x: 0.1 * k as f64,
-                y: 0.0,
-                theta: 0.2,
-                quality: 1.0,
-            };
-            session
-                .put(
-                    keys.robot(RobotId(2), Stream::Pose),
-                    codec::encode(&p).unwrap(),
-                )
-                .wait()
-                .unwrap();
+            publish_pose(session, keys, k);
         }
         if k < commands {
             let c = Command {

@@ -278,70 +278,7 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
             listen,
             connect,
             views,
-        } => {
-            use zenoh::Wait;
-            let rec = recorder::read::load(&file)?;
-            let served = recorder::views::Views::start(
-                views.web.map(|addr| recorder::views::WebSettings {
-                    addr,
-                    grpc_port: views
-                        .web_grpc_port
-                        .unwrap_or(interfaces::launch::DEFAULT_WEB_GRPC_PORT),
-                    memory_limit: 512 << 20,
-                }),
-                views
-                    .foxglove
-                    .map(|addr| recorder::views::FoxgloveSettings {
-                        addr,
-                        backlog: 1024,
-                        image_hz: 2.0,
-                    }),
-                &recorder::convert::keys_of(&rec),
-                &file
-                    .file_stem()
-                    .map_or_else(|| "replay".into(), |s| s.to_string_lossy().into_owned()),
-                recorder::convert::scenario_of(&rec)?,
-            )?;
-            if let Some(w) = served.web() {
-                tracing::info!("Rerun web viewer: {}", w.url());
-            }
-            if let Some(f) = served.foxglove() {
-                tracing::info!("Foxglove WebSocket server: {}", f.url());
-            }
-            let stop = stop_flag()?;
-            let net = interfaces::net::NetSettings::with_endpoints(listen, connect);
-            let session =
-                recorder::record::open_session(&net).context("opening the Zenoh session")?;
-            let total = rec
-                .messages
-                .iter()
-                .filter(|m| !m.topic.ends_with("/foxglove"))
-                .count();
-            tracing::info!(
-                "replaying {total} messages of {} at {speed}x{}",
-                file.display(),
-                if looped { ", looping" } else { "" }
-            );
-            let sent = recorder::replay::replay(&rec, &session, speed, looped, &stop, |n, m| {
-                served.offer(&m.topic, &m.data, m.log_time);
-                if n % 10_000 == 0 {
-                    tracing::info!("{n} sent");
-                }
-            })?;
-            if served.web().is_some() || served.foxglove().is_some() {
-                // The views keep what they were sent: serve them until told to stop.
-                tracing::info!(
-                    "replay done, {sent} messages sent; serving the views until SIGINT / SIGTERM"
-                );
-                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                    std::thread::sleep(Duration::from_millis(100));
-                }
-            }
-            served.finish();
-            let _ = session.close().wait();
-            tracing::info!("replay done, {sent} messages sent");
-            Ok(ExitCode::SUCCESS)
-        }
+        } => replay(&file, speed, looped, listen, connect, &views),
         Command::Bench { steps, runs, dir } => {
             let r = recorder::bench::run(&dir, steps, runs)?;
             node::outln!(
@@ -363,6 +300,73 @@ fn run(command: Command) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+/// `replay`: a recording back onto Zenoh (and to the views asked for).
+fn replay(
+    file: &Path,
+    speed: f64,
+    looped: bool,
+    listen: Vec<String>,
+    connect: Vec<String>,
+    views: &interfaces::launch::ViewArgs,
+) -> anyhow::Result<ExitCode> {
+    use zenoh::Wait;
+    let rec = recorder::read::load(file)?;
+    let (web, foxglove) = recorder::views::settings_of(views, 512, 1024, 2.0);
+    let served = recorder::views::Views::start(
+        web,
+        foxglove,
+        &recorder::convert::keys_of(&rec),
+        &file
+            .file_stem()
+            .map_or_else(|| "replay".into(), |s| s.to_string_lossy().into_owned()),
+        recorder::convert::scenario_of(&rec)?,
+    )?;
+    served.announce();
+    let stop = stop_flag()?;
+    let net = interfaces::net::NetSettings::with_endpoints(listen, connect);
+    let session = recorder::record::open_session(&net).context("opening the Zenoh session")?;
+    let total = rec
+        .messages
+        .iter()
+        .filter(|m| !m.topic.ends_with("/foxglove"))
+        .count();
+    tracing::info!(
+        "replaying {total} messages of {} at {speed}x{}",
+        file.display(),
+        if looped { ", looping" } else { "" }
+    );
+    let sent = recorder::replay::replay(&rec, &session, speed, looped, &stop, |n, m| {
+        served.offer(&m.topic, &m.data, m.log_time);
+        if n % 10_000 == 0 {
+            tracing::info!("{n} sent");
+        }
+    })?;
+    if served.web().is_some() || served.foxglove().is_some() {
+        // The views keep what they were sent: serve them until told to stop.
+        tracing::info!(
+            "replay done, {sent} messages sent; serving the views until SIGINT / SIGTERM"
+        );
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+    served.finish();
+    let _ = session.close().wait();
+    tracing::info!("replay done, {sent} messages sent");
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Refuses a ROS 2 face whose prefix is no ROS name or whose domain holds `namespace`.
+fn check_ros2(r: &interfaces::config::Ros2Params, namespace: &str) -> anyhow::Result<()> {
+    if let Some((field, why)) = r.problems().into_iter().next() {
+        anyhow::bail!("--ros2-prefix ({field}): {why}");
+    }
+    if let Some(why) = r.clash_with(namespace) {
+        anyhow::bail!("--ros2 {}: {why}", r.domain_id);
+    }
+    Ok(())
 }
 
 /// `record`: everything under the namespace into MCAP (and Rerun) until a stop.
@@ -439,12 +443,7 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("--ros2 and --profile ros2 need --scenario (or --manifest): the face maps the scenario's robots and plans");
     }
     if let Some(r) = &ros2 {
-        if let Some((field, why)) = r.problems().into_iter().next() {
-            anyhow::bail!("--ros2-prefix ({field}): {why}");
-        }
-        if let Some(why) = r.clash_with(&namespace) {
-            anyhow::bail!("--ros2 {}: {why}", r.domain_id);
-        }
+        check_ros2(r, &namespace)?;
     }
     let design_text = design
         .as_deref()
@@ -468,6 +467,8 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
     if rerun_spawn {
         targets.push(Target::Spawn);
     }
+    let (web, foxglove) =
+        recorder::views::settings_of(&views, web_memory_mb, foxglove_backlog, foxglove_image_hz);
     let opts = recorder::record::RecordOptions {
         out: out.clone(),
         keys: Keys::new(namespace),
@@ -486,23 +487,16 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         queue,
         profile,
         ros2,
-        web: views.web.map(|addr| recorder::views::WebSettings {
-            addr,
-            grpc_port: views
-                .web_grpc_port
-                .unwrap_or(interfaces::launch::DEFAULT_WEB_GRPC_PORT),
-            memory_limit: web_memory_mb << 20,
-        }),
-        foxglove: views
-            .foxglove
-            .map(|addr| recorder::views::FoxgloveSettings {
-                addr,
-                backlog: foxglove_backlog,
-                image_hz: foxglove_image_hz.max(0.0),
-            }),
+        web,
+        foxglove,
     };
     let r = recorder::record::record(opts, &net, stop)
         .with_context(|| format!("recording into {}", out.display()))?;
+    Ok(log_report(r))
+}
+
+/// The recording's summary in the log; exit status 3 when low disk space stopped it.
+fn log_report(r: recorder::record::RecordReport) -> ExitCode {
     let total: u64 = r.counts.messages.values().sum();
     let files: Vec<String> = r.files.iter().map(|p| p.display().to_string()).collect();
     tracing::info!(
@@ -534,9 +528,9 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(why) = r.stopped {
         tracing::info!("{why}");
-        return Ok(ExitCode::from(3));
+        return ExitCode::from(3);
     }
-    Ok(ExitCode::SUCCESS)
+    ExitCode::SUCCESS
 }
 
 /// `info`: a recording's metadata, channels and counts.

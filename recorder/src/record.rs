@@ -246,6 +246,31 @@ impl Rolling {
         Ok(())
     }
 
+    /// Closes the current chunk, reads the free disk space into `free_mb`, and says why
+    /// recording must stop when it fell below `min_free`; else rolls over when due.
+    fn flush_and_check(
+        &mut self,
+        min_free: u64,
+        dropped: u64,
+        free_mb: &mut f64,
+    ) -> Result<Option<String>, RecordError> {
+        self.sink().flush()?;
+        if let Some(free) = free_bytes(&self.path) {
+            *free_mb = (free >> 20) as f64;
+            if free < min_free {
+                return Ok(Some(format!(
+                    "free disk space on the file system of {} fell to {} MiB, below the \
+                     --min-free-mb limit of {} MiB; recording stopped",
+                    self.path.display(),
+                    free >> 20,
+                    min_free >> 20
+                )));
+            }
+        }
+        self.maybe_roll(dropped)?;
+        Ok(None)
+    }
+
     /// Rolls over when the current file is past its size or age.
     fn maybe_roll(&mut self, dropped: u64) -> Result<(), RecordError> {
         let split = self.opts.split;
@@ -331,6 +356,21 @@ impl Beat<'_> {
     }
 }
 
+/// The live ROS 2 face `opts` ask for, declared on `session`.
+fn live_face(opts: &RecordOptions, session: &zenoh::Session) -> Result<Option<Live>, RecordError> {
+    let Some(r) = &opts.ros2 else {
+        return Ok(None);
+    };
+    let s = opts.scenario.clone().ok_or(RecordError::NoScenario)?;
+    Ok(Some(Live::declare(
+        session,
+        s,
+        opts.keys.clone(),
+        r.domain_id,
+        &r.prefix,
+    )?))
+}
+
 /// Records until `stop` is set, `opts.duration` has passed or free disk space runs low.
 pub fn record(
     opts: RecordOptions,
@@ -341,15 +381,9 @@ pub fn record(
         .out
         .file_stem()
         .map_or_else(|| "recording".into(), |s| s.to_string_lossy().into_owned());
-    let mut rerun = if opts.rerun.is_empty() {
-        None
-    } else {
-        Some(RerunSink::open(
-            &opts.rerun,
-            &recording_name,
-            opts.scenario.clone(),
-        )?)
-    };
+    let mut rerun = (!opts.rerun.is_empty())
+        .then(|| RerunSink::open(&opts.rerun, &recording_name, opts.scenario.clone()))
+        .transpose()?;
     let session = open_session(net)?;
     let (queue, rx) = node::Bounded::<Item>::new(opts.queue);
     let zn = |e: node::NodeError| RecordError::Zenoh(e.to_string());
@@ -373,19 +407,7 @@ pub fn record(
     .map_err(zn)?;
     let keys = opts.keys.clone();
     let (flush_every, duration, min_free) = (opts.flush_every, opts.duration, opts.min_free);
-    let mut face = match &opts.ros2 {
-        Some(r) => {
-            let s = opts.scenario.clone().ok_or(RecordError::NoScenario)?;
-            Some(Live::declare(
-                &session,
-                s,
-                keys.clone(),
-                r.domain_id,
-                &r.prefix,
-            )?)
-        }
-        None => None,
-    };
+    let mut face = live_face(&opts, &session)?;
     let face_of = opts.ros2.clone();
     // Bound before the token: once the recorder is announced, its views are listening.
     let views = crate::views::Views::start(
@@ -404,12 +426,7 @@ pub fn record(
     )
     .map_err(|e| RecordError::Zenoh(e.to_string()))?;
     tracing::info!("recording into {}", files.path.display());
-    if let Some(w) = views.web() {
-        tracing::info!("Rerun web viewer: {}", w.url());
-    }
-    if let Some(f) = views.foxglove() {
-        tracing::info!("Foxglove WebSocket server: {}", f.url());
-    }
+    views.announce();
     if let Some(r) = face_of {
         tracing::info!(
             "ROS 2 face on domain {}: a node adrfc, robot i's topics under /{}<i>",
@@ -463,22 +480,11 @@ pub fn record(
             Err(RecvTimeoutError::Disconnected) => break,
         }
         if last_flush.elapsed() >= flush_every {
-            files.sink().flush()?;
             last_flush = Instant::now();
-            if let Some(free) = free_bytes(&files.path) {
-                free_mb = (free >> 20) as f64;
-                if free < min_free {
-                    stopped = Some(format!(
-                        "free disk space on the file system of {} fell to {} MiB, below the \
-                         --min-free-mb limit of {} MiB; recording stopped",
-                        files.path.display(),
-                        free >> 20,
-                        min_free >> 20
-                    ));
-                    break;
-                }
+            stopped = files.flush_and_check(min_free, queue.dropped(), &mut free_mb)?;
+            if stopped.is_some() {
+                break;
             }
-            files.maybe_roll(queue.dropped())?;
         }
     }
     let reason = stopped.clone().unwrap_or_else(|| "stopping".into());

@@ -81,6 +81,29 @@ impl FoxgloveSettings {
     }
 }
 
+/// The views `args` ask for: the web viewer's stream keeping `web_memory_mb` MiB of history,
+/// Foxglove with a `backlog` per client and at most `image_hz` images per second.
+pub fn settings_of(
+    args: &interfaces::launch::ViewArgs,
+    web_memory_mb: u64,
+    backlog: usize,
+    image_hz: f64,
+) -> (Option<WebSettings>, Option<FoxgloveSettings>) {
+    let web = args.web.map(|addr| WebSettings {
+        addr,
+        grpc_port: args
+            .web_grpc_port
+            .unwrap_or(interfaces::launch::DEFAULT_WEB_GRPC_PORT),
+        memory_limit: web_memory_mb.saturating_mul(1 << 20),
+    });
+    let foxglove = args.foxglove.map(|addr| FoxgloveSettings {
+        addr,
+        backlog,
+        image_hz: image_hz.max(0.0),
+    });
+    (web, foxglove)
+}
+
 /// A view's thread and its queue.
 struct Fed {
     queue: node::Bounded<Item>,
@@ -139,6 +162,16 @@ impl Views {
             foxglove,
             stop,
         })
+    }
+
+    /// Logs where each view is served.
+    pub fn announce(&self) {
+        if let Some(w) = self.web() {
+            tracing::info!("Rerun web viewer: {}", w.url());
+        }
+        if let Some(f) = self.foxglove() {
+            tracing::info!("Foxglove WebSocket server: {}", f.url());
+        }
     }
 
     pub fn web(&self) -> Option<&WebSettings> {

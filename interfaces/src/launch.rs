@@ -220,7 +220,7 @@ pub struct RecorderRecord {
 }
 
 /// The recorder's browser views (`recorder record`, `recorder replay`, `fleet up`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::Args)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, clap::Args)]
 pub struct ViewArgs {
     /// Serve the Rerun web viewer here (HTTP; default 127.0.0.1:9090, 0.0.0.0:9090 for the
     /// LAN), with a live stream of the .rrd's entities and blueprint on --web-grpc-port: a
@@ -230,11 +230,65 @@ pub struct ViewArgs {
     /// With --web: the port of the viewer's gRPC stream (default 9876), on --web's address.
     #[arg(long, value_name = "PORT", requires = "web")]
     pub web_grpc_port: Option<u16>,
+    /// With the web viewer served: the history its gRPC stream keeps for viewers that join
+    /// late (MiB; default 512, 0: none): the blueprint and the arena always, then the newest
+    /// data that fits. The page keeps at most --web-viewer-memory-mb.
+    #[arg(long, value_name = "MIB")]
+    pub web_memory_mb: Option<u64>,
+    /// With the web viewer served: the most the page keeps before it drops its oldest data
+    /// (MiB; default 1024), when the browser has no setting of its own.
+    #[arg(long, value_name = "MIB", value_parser = clap::value_parser!(u64).range(64..))]
+    pub web_viewer_memory_mb: Option<u64>,
     /// Serve the stream over the Foxglove WebSocket protocol here (default 127.0.0.1:8765):
     /// the MCAP file's channels and schemas, read-only.
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = DEFAULT_FOXGLOVE)]
     pub foxglove: Option<std::net::SocketAddr>,
+    /// With Foxglove served: messages queued per client (default 1024); a slow client's
+    /// oldest are dropped, and counted.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    pub foxglove_backlog: Option<u64>,
+    /// With Foxglove served: at most this many camera images per second per camera (default
+    /// 2; 0: all).
+    #[arg(long, value_name = "HZ", value_parser = rate)]
+    pub foxglove_image_hz: Option<f64>,
 }
+
+/// The fields of `v` out of the ranges the command line allows: (field, why).
+pub fn view_problems(v: &ViewArgs) -> Vec<(&'static str, String)> {
+    let mut out = Vec::new();
+    if v.web_viewer_memory_mb.is_some_and(|m| m < 64) {
+        out.push(("web_viewer_memory_mb", "at least 64 (MiB)".to_owned()));
+    }
+    if v.foxglove_backlog
+        .is_some_and(|n| !(1..=1_000_000).contains(&n))
+    {
+        out.push(("foxglove_backlog", "1 to 1 000 000 messages".to_owned()));
+    }
+    if let Some(h) = v.foxglove_image_hz {
+        if let Err(why) = rate(&h.to_string()) {
+            out.push(("foxglove_image_hz", why));
+        }
+    }
+    out
+}
+
+/// A rate: finite, not negative.
+fn rate(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        _ => Err(format!("{s:?} is not a rate (a number of Hz, 0 or more)")),
+    }
+}
+
+/// The server-side history of the web viewer's stream without --web-memory-mb (MiB).
+pub const DEFAULT_WEB_MEMORY_MB: u64 = 512;
+/// What the page keeps without --web-viewer-memory-mb (MiB): with the recorder's 512 MiB and
+/// a browser, within a 4 GB ground laptop.
+pub const DEFAULT_WEB_VIEWER_MEMORY_MB: u64 = 1024;
+/// A Foxglove client's backlog without --foxglove-backlog (the crate's own default).
+pub const DEFAULT_FOXGLOVE_BACKLOG: u64 = 1024;
+/// Camera images per second per camera to Foxglove without --foxglove-image-hz.
+pub const DEFAULT_FOXGLOVE_IMAGE_HZ: f64 = 2.0;
 
 impl ViewArgs {
     /// The options, as the recorder parses them.
@@ -246,8 +300,41 @@ impl ViewArgs {
             "--web-grpc-port",
             self.web.and(self.web_grpc_port).map(|p| p.to_string()),
         );
+        opt(
+            &mut a,
+            "--web-memory-mb",
+            self.web_memory_mb.map(|m| m.to_string()),
+        );
+        opt(
+            &mut a,
+            "--web-viewer-memory-mb",
+            self.web_viewer_memory_mb.map(|m| m.to_string()),
+        );
         opt(&mut a, "--foxglove", self.foxglove.map(|w| w.to_string()));
+        opt(
+            &mut a,
+            "--foxglove-backlog",
+            self.foxglove_backlog.map(|n| n.to_string()),
+        );
+        opt(
+            &mut a,
+            "--foxglove-image-hz",
+            self.foxglove_image_hz.map(|h| h.to_string()),
+        );
         a
+    }
+
+    /// Each option of `self`, else `other`'s (the command line over the manifest).
+    pub fn or(self, other: ViewArgs) -> ViewArgs {
+        ViewArgs {
+            web: self.web.or(other.web),
+            web_grpc_port: self.web_grpc_port.or(other.web_grpc_port),
+            web_memory_mb: self.web_memory_mb.or(other.web_memory_mb),
+            web_viewer_memory_mb: self.web_viewer_memory_mb.or(other.web_viewer_memory_mb),
+            foxglove: self.foxglove.or(other.foxglove),
+            foxglove_backlog: self.foxglove_backlog.or(other.foxglove_backlog),
+            foxglove_image_hz: self.foxglove_image_hz.or(other.foxglove_image_hz),
+        }
     }
 }
 

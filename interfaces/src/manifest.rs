@@ -178,9 +178,24 @@ pub enum ComponentSpec {
         /// may look); none: not served.
         #[serde(default)]
         web: Option<std::net::SocketAddr>,
+        /// The web viewer's gRPC stream port (default 9876).
+        #[serde(default)]
+        web_grpc_port: Option<u16>,
+        /// The history the stream keeps for late viewers, MiB (default 512).
+        #[serde(default)]
+        web_memory_mb: Option<u64>,
+        /// What the page keeps, MiB (default 1024, at least 64).
+        #[serde(default)]
+        web_viewer_memory_mb: Option<u64>,
         /// Serve the Foxglove WebSocket view at this address; none: not served.
         #[serde(default)]
         foxglove: Option<std::net::SocketAddr>,
+        /// Messages queued per Foxglove client (default 1024, 1 to 1 000 000).
+        #[serde(default)]
+        foxglove_backlog: Option<u64>,
+        /// Camera images per second per camera to Foxglove (default 2; 0: all).
+        #[serde(default)]
+        foxglove_image_hz: Option<f64>,
     },
 }
 
@@ -189,6 +204,31 @@ fn yes() -> bool {
 }
 
 impl ComponentSpec {
+    /// A recorder entry's browser views (None for other components).
+    pub fn recorder_views(&self) -> Option<crate::launch::ViewArgs> {
+        match *self {
+            ComponentSpec::Recorder {
+                web,
+                web_grpc_port,
+                web_memory_mb,
+                web_viewer_memory_mb,
+                foxglove,
+                foxglove_backlog,
+                foxglove_image_hz,
+                ..
+            } => Some(crate::launch::ViewArgs {
+                web,
+                web_grpc_port,
+                web_memory_mb,
+                web_viewer_memory_mb,
+                foxglove,
+                foxglove_backlog,
+                foxglove_image_hz,
+            }),
+            _ => None,
+        }
+    }
+
     pub fn component(&self) -> Component {
         match self {
             ComponentSpec::RobotBridge { .. } => Component::RobotBridge,
@@ -1392,6 +1432,11 @@ fn check_hosts(
         }
         for (c, spec) in host.components.iter().enumerate() {
             let at = format!("{at}.components[{c}]");
+            if let Some(v) = spec.recorder_views() {
+                for (f, why) in crate::launch::view_problems(&v) {
+                    errors.push(field(format!("{at}.{f}"), why));
+                }
+            }
             if let ComponentSpec::RobotBridge { robot, .. }
             | ComponentSpec::Controller { robot, .. } = spec
             {

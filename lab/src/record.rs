@@ -64,7 +64,11 @@ impl<P: FnMut(u64)> Recording<P> {
         progress: P,
     ) -> Result<Recording<P>, RecordError> {
         let keys = Keys::default();
-        let mcap = McapSink::create(&dir.join(format!("{name}.mcap")), keys.clone(), metadata)?;
+        let mcap = McapSink::create(&dir.join(format!("{name}.mcap")), keys.clone(), metadata)?
+            .with_scene(recorder::scene::Scene::new(
+                keys.clone(),
+                Some(scenario.clone()),
+            ));
         let rerun = if rrd {
             Some(RerunSink::file(
                 &dir.join(format!("{name}.rrd")),

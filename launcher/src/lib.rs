@@ -70,17 +70,11 @@ pub struct UpConfig {
 /// The views the recorder serves: `fleet up`'s, else the manifest's recorder entry's.
 fn recorder_views(cfg: &UpConfig) -> Views {
     let entry = cfg.manifest.as_ref().and_then(|m| {
-        m.components().into_iter().find_map(|(_, c)| match c {
-            ComponentSpec::Recorder { web, foxglove, .. } => Some((*web, *foxglove)),
-            _ => None,
-        })
+        m.components()
+            .into_iter()
+            .find_map(|(_, c)| c.recorder_views())
     });
-    let (web, foxglove) = entry.unwrap_or_default();
-    Views {
-        web: cfg.views.web.or(web),
-        web_grpc_port: cfg.views.web_grpc_port,
-        foxglove: cfg.views.foxglove.or(foxglove),
-    }
+    cfg.views.or(entry.unwrap_or_default())
 }
 
 pub use interfaces::launch::ViewArgs as Views;

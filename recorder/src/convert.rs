@@ -68,7 +68,7 @@ pub fn to_rrd(
     let mut sink = RerunSink::file(out, &name, scenario)?;
     let mut report = ConvertReport::default();
     for m in &rec.messages {
-        if m.topic.ends_with("/foxglove") {
+        if crate::scene::is_derived(&m.topic) {
             continue;
         }
         report.messages += 1;

@@ -160,17 +160,6 @@ struct RecordArgs {
     /// --ros2-prefix, the manifest's or the scenario's [ros2], else robot).
     #[arg(long, value_enum, default_value = "json")]
     profile: recorder::record::Profile,
-    /// With --web: the history the gRPC stream keeps for viewers that join late (MiB): the
-    /// blueprint and the arena always, then the newest data that fits. The page's own memory
-    /// is the browser's (Rerun's default 2.5 GB; its Settings panel changes it).
-    #[arg(long, default_value_t = 512)]
-    web_memory_mb: u64,
-    /// With --foxglove: messages queued per client; a slow client's oldest are dropped.
-    #[arg(long, default_value_t = 1024)]
-    foxglove_backlog: usize,
-    /// With --foxglove: at most this many camera images per second per camera (0: all).
-    #[arg(long, default_value_t = 2.0)]
-    foxglove_image_hz: f64,
 }
 
 /// `500M`, `20k`, `1G` or plain bytes.
@@ -313,11 +302,12 @@ fn replay(
 ) -> anyhow::Result<ExitCode> {
     use zenoh::Wait;
     let rec = recorder::read::load(file)?;
-    let (web, foxglove) = recorder::views::settings_of(views, 512, 1024, 2.0);
-    let served = recorder::views::Views::start(
+    let (web, foxglove) = recorder::views::settings_of(views);
+    let keys = recorder::convert::keys_of(&rec);
+    let mut served = recorder::views::Views::start(
         web,
         foxglove,
-        &recorder::convert::keys_of(&rec),
+        &keys,
         &file
             .file_stem()
             .map_or_else(|| "replay".into(), |s| s.to_string_lossy().into_owned()),
@@ -330,7 +320,7 @@ fn replay(
     let total = rec
         .messages
         .iter()
-        .filter(|m| !m.topic.ends_with("/foxglove"))
+        .filter(|m| !recorder::scene::is_derived(&m.topic))
         .count();
     tracing::info!(
         "replaying {total} messages of {} at {speed}x{}",
@@ -338,7 +328,7 @@ fn replay(
         if looped { ", looping" } else { "" }
     );
     let sent = recorder::replay::replay(&rec, &session, speed, looped, &stop, |n, m| {
-        served.offer(&m.topic, &m.data, m.log_time);
+        served.offer(&keys, &m.topic, &m.data, m.log_time);
         if n % 10_000 == 0 {
             tracing::info!("{n} sent");
         }
@@ -398,9 +388,6 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
         min_free_mb,
         queue,
         profile,
-        web_memory_mb,
-        foxglove_backlog,
-        foxglove_image_hz,
     } = a;
     let (mut manifest_ros2, mut manifest_scenario) = (None, None);
     let (net, namespace) = match manifest {
@@ -467,8 +454,7 @@ fn record(a: RecordArgs) -> anyhow::Result<ExitCode> {
     if rerun_spawn {
         targets.push(Target::Spawn);
     }
-    let (web, foxglove) =
-        recorder::views::settings_of(&views, web_memory_mb, foxglove_backlog, foxglove_image_hz);
+    let (web, foxglove) = recorder::views::settings_of(&views);
     let opts = recorder::record::RecordOptions {
         out: out.clone(),
         keys: Keys::new(namespace),
@@ -511,12 +497,13 @@ fn log_report(r: recorder::record::RecordReport) -> ExitCode {
         }
     );
     let v = &r.views;
-    if v.web_dropped + v.foxglove_dropped + v.images_throttled > 0 {
+    if v.web_dropped + v.foxglove_dropped + v.images_throttled + v.foxglove_client_dropped > 0 {
         tracing::info!(
-            "views: {} messages dropped for the web viewer, {} for Foxglove (queues full); {} images over Foxglove's rate limit",
+            "views: {} messages dropped for the web viewer, {} for Foxglove (queues full); {} images over Foxglove's rate limit; {} messages dropped by the Foxglove server for slow clients",
             v.web_dropped,
             v.foxglove_dropped,
-            v.images_throttled
+            v.images_throttled,
+            v.foxglove_client_dropped
         );
     }
     if r.ros2_sent + r.ros2_failed > 0 {
@@ -602,7 +589,11 @@ mod tests {
             views: interfaces::launch::ViewArgs {
                 web: Some("0.0.0.0:9091".parse().unwrap()),
                 web_grpc_port: Some(9877),
+                web_memory_mb: Some(0),
+                web_viewer_memory_mb: Some(300),
                 foxglove: Some("127.0.0.1:8766".parse().unwrap()),
+                foxglove_backlog: Some(7),
+                foxglove_image_hz: Some(0.5),
             },
         };
         let argv: Vec<String> = std::iter::once("recorder".to_owned())

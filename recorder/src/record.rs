@@ -145,11 +145,11 @@ enum FileSink {
 impl FileSink {
     fn create(opts: &RecordOptions, path: &Path) -> Result<FileSink, RecordError> {
         Ok(match opts.profile {
-            Profile::Json => FileSink::Json(McapSink::create(
-                path,
-                opts.keys.clone(),
-                opts.metadata.clone(),
-            )?),
+            Profile::Json => FileSink::Json(
+                McapSink::create(path, opts.keys.clone(), opts.metadata.clone())?.with_scene(
+                    crate::scene::Scene::new(opts.keys.clone(), opts.scenario.clone()),
+                ),
+            ),
             Profile::Ros2 => FileSink::Ros2(Bag::create(path, opts.metadata.clone())?),
         })
     }
@@ -410,7 +410,7 @@ pub fn record(
     let mut face = live_face(&opts, &session)?;
     let face_of = opts.ros2.clone();
     // Bound before the token: once the recorder is announced, its views are listening.
-    let views = crate::views::Views::start(
+    let mut views = crate::views::Views::start(
         opts.web.clone(),
         opts.foxglove.clone(),
         &keys,
@@ -473,7 +473,7 @@ pub fn record(
                     if let Some(f) = face.as_mut() {
                         f.take(&key, &payload, t as i64);
                     }
-                    views.offer(&key, &payload, t);
+                    views.offer(&keys, &key, &payload, t);
                 }
             }
             Err(RecvTimeoutError::Timeout) => {}

@@ -27,7 +27,7 @@ pub fn schedule(rec: &Recording, speed: f64) -> Result<Vec<(Duration, usize)>, R
         .messages
         .iter()
         .enumerate()
-        .filter(|(_, m)| !m.topic.ends_with("/foxglove"))
+        .filter(|(_, m)| !crate::scene::is_derived(&m.topic))
         .map(|(i, m)| {
             let dt = (m.log_time - first) as f64 * 1e-9 / speed;
             (Duration::from_secs_f64(dt), i)

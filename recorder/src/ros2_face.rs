@@ -10,7 +10,7 @@ use interfaces::keys::{Keys, Stream};
 use interfaces::msg::{CameraImage, Command, Odom, Plan, Pose};
 use interfaces::telemetry::{Heartbeat, Status};
 use interfaces::RobotId;
-use ros2::face::{predicted_poses, Face, FaceSettings, Sample};
+use ros2::face::{Face, FaceSettings, Sample};
 use std::collections::BTreeMap;
 use std::io::BufWriter;
 use std::path::Path;
@@ -21,8 +21,7 @@ pub struct Feed {
     face: Face,
     keys: Keys,
     scenario: Scenario,
-    /// Each robot's virtual robot and the step it is at (plans come in step order).
-    vmrs: BTreeMap<RobotId, (u64, plant::VirtualRobot)>,
+    plans: crate::visual::PlanPoses,
     /// Each robot's last pose: (frame, theta).
     poses: BTreeMap<RobotId, (u64, f64)>,
     last_e_f: Option<u64>,
@@ -42,7 +41,7 @@ impl Feed {
             face: Face::new(settings, zid),
             keys,
             scenario,
-            vmrs: BTreeMap::new(),
+            plans: Default::default(),
             poses: BTreeMap::new(),
             last_e_f: None,
         }
@@ -105,29 +104,7 @@ impl Feed {
     }
 
     fn plan(&mut self, m: &Plan, now_ns: i64) -> Option<Sample> {
-        let index = self.scenario.robots.iter().position(|r| r.id == m.robot)?;
-        let ts = self.scenario.sampling_period.get();
-        let (at, vmr) = self
-            .vmrs
-            .entry(m.robot)
-            .or_insert_with(|| (0, plant::VirtualRobot::of_scenario(&self.scenario, index)));
-        if m.step < *at {
-            // A step before the cached one (a restarted controller): from step 0 again.
-            *at = 0;
-            *vmr = plant::VirtualRobot::of_scenario(&self.scenario, index);
-        }
-        let n = m.step - *at;
-        if n > MAX_STEPPED {
-            // Eq. (1) over the whole gap at once: a plan far ahead (a recorder started late, or a
-            // step number off the wire) costs one step, not a loop as long as its number.
-            vmr.pose = plant::unicycle_step(vmr.pose, vmr.v, vmr.w, n as f64 * ts);
-            *at = m.step;
-        }
-        while *at < m.step {
-            vmr.step(ts);
-            *at += 1;
-        }
-        let poses = predicted_poses(vmr.clone(), ts, &m.phi_hat);
+        let poses = self.plans.of(&self.scenario, m)?;
         self.face.plan(m.robot, m.header.stamp, &poses, now_ns)
     }
 
@@ -151,10 +128,6 @@ impl Feed {
         self.face.formation_error(e_f, now_ns)
     }
 }
-
-/// Gaps up to this many steps are stepped sample by sample, as the controllers' virtual robots
-/// are; longer ones in one step of eq. (1).
-const MAX_STEPPED: u64 = 10_000;
 
 fn one(s: Option<Sample>) -> Vec<Sample> {
     s.into_iter().collect()

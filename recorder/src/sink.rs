@@ -303,6 +303,8 @@ pub struct McapSink {
     writer: mcap::Writer<BufWriter<File>>,
     keys: Keys,
     channels: HashMap<String, Chan>,
+    /// With a scene: its derived topics (`crate::scene`) are recorded too.
+    scene: Option<crate::scene::Scene>,
 }
 
 impl std::fmt::Debug for McapSink {
@@ -337,7 +339,14 @@ impl McapSink {
             writer,
             keys,
             channels: HashMap::new(),
+            scene: None,
         })
+    }
+
+    /// Records the Foxglove scene and log derived from what is recorded (`crate::scene`).
+    pub fn with_scene(mut self, scene: crate::scene::Scene) -> McapSink {
+        self.scene = Some(scene);
+        self
     }
 
     fn add_channel(
@@ -418,6 +427,44 @@ impl McapSink {
         if let Some((h, data)) = twin {
             self.writer.write_to_known_channel(&h, &data)?;
         }
+        let derived = match self.scene.as_mut() {
+            Some(scene) => scene.take(key, payload, log_time),
+            None => Vec::new(),
+        };
+        for d in derived {
+            self.record_derived(&d, log_time, publish_time)?;
+        }
+        Ok(())
+    }
+
+    fn record_derived(
+        &mut self,
+        d: &crate::scene::Derived,
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<(), SinkError> {
+        if !self.channels.contains_key(d.topic) {
+            let id = self.add_channel(d.topic, crate::scene::schema_of(d.topic))?;
+            self.channels.insert(
+                d.topic.to_owned(),
+                Chan {
+                    id,
+                    seq: 0,
+                    twin: None,
+                },
+            );
+        }
+        let Some(c) = self.channels.get_mut(d.topic) else {
+            return Ok(());
+        };
+        c.seq += 1;
+        let header = mcap::records::MessageHeader {
+            channel_id: c.id,
+            sequence: c.seq,
+            log_time,
+            publish_time,
+        };
+        self.writer.write_to_known_channel(&header, &d.payload)?;
         Ok(())
     }
 

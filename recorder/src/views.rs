@@ -8,6 +8,7 @@
 //! block `log` calls; the Foxglove server drops the oldest messages of a slow client on its own.
 
 use crate::rerun_sink::{RerunError, RerunSink, Target};
+use crate::scene::Scene;
 use crate::sink::{channel_of, pose_in_frame, ChannelOf, POSE_IN_FRAME_SCHEMA};
 use interfaces::codec;
 use interfaces::config::Scenario;
@@ -16,8 +17,10 @@ use interfaces::msg::Pose;
 use node::Queue as _;
 use std::collections::HashMap;
 use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::Arc;
+use std::thread::JoinHandle;
 use std::time::Duration;
 
 /// (key, payload, receive time in ns).
@@ -25,6 +28,8 @@ type Item = (String, Vec<u8>, u64);
 
 /// Messages queued between the recording loop and each view.
 pub const VIEW_QUEUE: usize = 20_000;
+/// Payload bytes queued between the recording loop and each view (camera images are large).
+pub const VIEW_QUEUE_BYTES: u64 = 64 << 20;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ViewError {
@@ -46,6 +51,9 @@ pub struct WebSettings {
     /// What the gRPC server keeps for viewers that join late (bytes): the blueprint and the
     /// arena always, then the newest data that fits.
     pub memory_limit: u64,
+    /// What the page keeps before dropping its oldest data (bytes), unless the browser has a
+    /// setting of its own.
+    pub viewer_memory_limit: u64,
 }
 
 impl WebSettings {
@@ -81,40 +89,88 @@ impl FoxgloveSettings {
     }
 }
 
-/// The views `args` ask for: the web viewer's stream keeping `web_memory_mb` MiB of history,
-/// Foxglove with a `backlog` per client and at most `image_hz` images per second.
+/// The views `args` ask for, with the defaults of `interfaces::launch` for what they leave out.
 pub fn settings_of(
     args: &interfaces::launch::ViewArgs,
-    web_memory_mb: u64,
-    backlog: usize,
-    image_hz: f64,
 ) -> (Option<WebSettings>, Option<FoxgloveSettings>) {
+    use interfaces::launch as l;
+    let mib = |m: u64| m.saturating_mul(1 << 20);
     let web = args.web.map(|addr| WebSettings {
         addr,
-        grpc_port: args
-            .web_grpc_port
-            .unwrap_or(interfaces::launch::DEFAULT_WEB_GRPC_PORT),
-        memory_limit: web_memory_mb.saturating_mul(1 << 20),
+        grpc_port: args.web_grpc_port.unwrap_or(l::DEFAULT_WEB_GRPC_PORT),
+        memory_limit: mib(args.web_memory_mb.unwrap_or(l::DEFAULT_WEB_MEMORY_MB)),
+        viewer_memory_limit: mib(args
+            .web_viewer_memory_mb
+            .unwrap_or(l::DEFAULT_WEB_VIEWER_MEMORY_MB)),
     });
     let foxglove = args.foxglove.map(|addr| FoxgloveSettings {
         addr,
-        backlog,
-        image_hz: image_hz.max(0.0),
+        backlog: args
+            .foxglove_backlog
+            .unwrap_or(l::DEFAULT_FOXGLOVE_BACKLOG)
+            .max(1) as usize,
+        image_hz: args
+            .foxglove_image_hz
+            .unwrap_or(l::DEFAULT_FOXGLOVE_IMAGE_HZ)
+            .max(0.0),
     });
     (web, foxglove)
 }
 
-/// A view's thread and its queue.
+/// A view's thread and its queue (bounded in messages and in bytes).
 struct Fed {
     queue: node::Bounded<Item>,
-    thread: Option<std::thread::JoinHandle<u64>>,
+    /// Payload bytes queued and not yet taken.
+    bytes: Arc<AtomicU64>,
+    /// Messages dropped because [`VIEW_QUEUE_BYTES`] were queued.
+    over_bytes: AtomicU64,
+    thread: Option<std::thread::JoinHandle<Counted>>,
+}
+
+impl Fed {
+    fn new(queue: node::Bounded<Item>, bytes: Arc<AtomicU64>, thread: JoinHandle<Counted>) -> Fed {
+        Fed {
+            queue,
+            bytes,
+            over_bytes: AtomicU64::new(0),
+            thread: Some(thread),
+        }
+    }
+
+    /// Queues one message unless the queue is full in messages or in bytes (counted).
+    fn offer(&self, key: &str, payload: &[u8], t: u64) {
+        let n = payload.len() as u64;
+        if self.bytes.load(Ordering::Relaxed).saturating_add(n) > VIEW_QUEUE_BYTES {
+            self.over_bytes.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        let before = self.queue.dropped();
+        self.queue.offer((key.to_owned(), payload.to_vec(), t));
+        if self.queue.dropped() == before {
+            self.bytes.fetch_add(n, Ordering::Relaxed);
+        }
+    }
+
+    fn dropped(&self) -> u64 {
+        self.queue.dropped() + self.over_bytes.load(Ordering::Relaxed)
+    }
+}
+
+/// What a view's thread counted.
+#[derive(Debug, Clone, Copy, Default)]
+struct Counted {
+    /// Messages the Foxglove server dropped for slow clients.
+    client_dropped: u64,
 }
 
 /// The views being served.
 pub struct Views {
     web: Option<(Fed, WebSettings)>,
     foxglove: Option<(Fed, FoxgloveSettings)>,
-    stop: Arc<std::sync::atomic::AtomicBool>,
+    /// The last camera image queued for Foxglove per key (ns), for its rate limit.
+    last_image: HashMap<String, u64>,
+    images_throttled: u64,
+    stop: Arc<AtomicBool>,
 }
 
 impl std::fmt::Debug for Views {
@@ -129,11 +185,14 @@ impl std::fmt::Debug for Views {
 /// What the views did.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct ViewReport {
-    /// Messages the recording loop could not queue for the Rerun web view, and for Foxglove.
+    /// Messages the recording loop could not queue for the Rerun web view, and for Foxglove
+    /// (the queue full in messages or in bytes).
     pub web_dropped: u64,
     pub foxglove_dropped: u64,
     /// Images the Foxglove rate limit left out.
     pub images_throttled: u64,
+    /// Messages the Foxglove server dropped for clients that fell behind (their oldest).
+    pub foxglove_client_dropped: u64,
 }
 
 impl Views {
@@ -145,21 +204,23 @@ impl Views {
         recording_name: &str,
         scenario: Option<Scenario>,
     ) -> Result<Views, ViewError> {
-        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let stop = Arc::new(AtomicBool::new(false));
         let web = match web {
             Some(w) => Some((
-                start_web(&w, keys, recording_name, scenario, stop.clone())?,
+                start_web(&w, keys, recording_name, scenario.clone(), stop.clone())?,
                 w,
             )),
             None => None,
         };
         let foxglove = match foxglove {
-            Some(f) => Some((start_foxglove(&f, keys, stop.clone())?, f)),
+            Some(f) => Some((start_foxglove(&f, keys, scenario, stop.clone())?, f)),
             None => None,
         };
         Ok(Views {
             web,
             foxglove,
+            last_image: HashMap::new(),
+            images_throttled: 0,
             stop,
         })
     }
@@ -182,33 +243,48 @@ impl Views {
         self.foxglove.as_ref().map(|f| &f.1)
     }
 
-    /// Queues one message for every view (never blocks).
-    pub fn offer(&self, key: &str, payload: &[u8], t: u64) {
-        for fed in [
-            self.web.as_ref().map(|w| &w.0),
-            self.foxglove.as_ref().map(|f| &f.0),
-        ]
-        .into_iter()
-        .flatten()
-        {
-            fed.queue.offer((key.to_owned(), payload.to_vec(), t));
+    /// Queues one message for every view (never blocks). Messages derived from others (a
+    /// recording's scene, log and pose twins) are not: each view derives its own.
+    pub fn offer(&mut self, keys: &Keys, key: &str, payload: &[u8], t: u64) {
+        if crate::scene::is_derived(key) {
+            return;
+        }
+        if let Some((fed, _)) = &self.web {
+            fed.offer(key, payload, t);
+        }
+        if let Some((fed, f)) = &self.foxglove {
+            // Images over the rate are left out before they are queued.
+            if f.image_hz > 0.0 && keys.parse_camera_image(key).is_some() {
+                let gap = (1e9 / f.image_hz) as u64;
+                let last = self.last_image.get(key).copied();
+                if last.is_some_and(|l| t < l.saturating_add(gap)) {
+                    self.images_throttled += 1;
+                    return;
+                }
+                self.last_image.insert(key.to_owned(), t);
+            }
+            fed.offer(key, payload, t);
         }
     }
 
     /// Stops the views once what is queued is shown.
     pub fn finish(mut self) -> ViewReport {
-        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        let mut r = ViewReport::default();
+        self.stop.store(true, Ordering::Relaxed);
+        let mut r = ViewReport {
+            images_throttled: self.images_throttled,
+            ..ViewReport::default()
+        };
         if let Some((mut fed, _)) = self.web.take() {
-            r.web_dropped = fed.queue.dropped();
+            r.web_dropped = fed.dropped();
             if let Some(t) = fed.thread.take() {
                 let _ = join_within(t, "Rerun web");
             }
         }
         if let Some((mut fed, _)) = self.foxglove.take() {
-            r.foxglove_dropped = fed.queue.dropped();
+            r.foxglove_dropped = fed.dropped();
             if let Some(t) = fed.thread.take() {
-                r.images_throttled = join_within(t, "Foxglove").unwrap_or(0);
+                r.foxglove_client_dropped =
+                    join_within(t, "Foxglove").map_or(0, |c| c.client_dropped);
             }
         }
         r
@@ -217,10 +293,13 @@ impl Views {
 
 /// Takes items until `stop` is set (what is still queued then is left: a view that fell
 /// behind must not hold up the end of the recording).
-fn drain(rx: &Receiver<Item>, stop: &std::sync::atomic::AtomicBool, mut f: impl FnMut(Item)) {
-    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+fn drain(rx: &Receiver<Item>, stop: &AtomicBool, bytes: &AtomicU64, mut f: impl FnMut(Item)) {
+    while !stop.load(Ordering::Relaxed) {
         match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(item) => f(item),
+            Ok(item) => {
+                bytes.fetch_sub(item.1.len() as u64, Ordering::Relaxed);
+                f(item)
+            }
             Err(RecvTimeoutError::Timeout) => {}
             Err(RecvTimeoutError::Disconnected) => return,
         }
@@ -232,7 +311,7 @@ fn drain(rx: &Receiver<Item>, stop: &std::sync::atomic::AtomicBool, mut f: impl 
 const VIEW_JOIN: Duration = Duration::from_secs(3);
 
 /// Joins `t` within [`VIEW_JOIN`]; its result, or None.
-fn join_within(t: std::thread::JoinHandle<u64>, what: &str) -> Option<u64> {
+fn join_within<T>(t: JoinHandle<T>, what: &str) -> Option<T> {
     let until = std::time::Instant::now() + VIEW_JOIN;
     while !t.is_finished() {
         if std::time::Instant::now() >= until {
@@ -249,7 +328,7 @@ fn start_web(
     keys: &Keys,
     recording_name: &str,
     scenario: Option<Scenario>,
-    stop: Arc<std::sync::atomic::AtomicBool>,
+    stop: Arc<AtomicBool>,
 ) -> Result<Fed, ViewError> {
     let bad = |why: String| ViewError::WebViewer { addr: w.addr, why };
     // Rerun binds its gRPC port on a thread of its own and only logs a failure: a port taken
@@ -274,47 +353,39 @@ fn start_web(
         },
     };
     let mut sink = RerunSink::open(&[target], recording_name, scenario)?;
-    let server = rerun::serve_web_viewer(rerun::web_viewer::WebViewerConfig {
-        bind_ip: w.addr.ip().to_string(),
-        web_port: w.addr.port().into(),
-        connect_to: vec![format!("rerun+http://{}:{}/proxy", w.host(), w.grpc_port)],
-        open_browser: false,
-        ..Default::default()
-    })
-    .map_err(|e| bad(e.to_string()))?;
+    let page = crate::page::Page::serve(w.addr, w.grpc_port, w.viewer_memory_limit, stop.clone())
+        .map_err(|e| bad(e.to_string()))?;
     let (queue, rx) = node::Bounded::<Item>::new(VIEW_QUEUE);
     let keys = keys.clone();
+    let bytes = Arc::new(AtomicU64::new(0));
+    let queued = bytes.clone();
     let thread = std::thread::Builder::new()
         .name("rerun-web".into())
         .spawn(move || {
-            let _server = server;
-            drain(&rx, &stop, |(key, payload, t)| {
+            let _page = page;
+            drain(&rx, &stop, &queued, |(key, payload, t)| {
                 if let Err(e) = sink.ingest_key(&keys, &key, &payload, t) {
                     tracing::debug!("web view: {key}: {e}");
                 }
             });
             let _ = sink.finish();
-            0
+            Counted::default()
         })
         .map_err(|e| bad(e.to_string()))?;
-    Ok(Fed {
-        queue,
-        thread: Some(thread),
-    })
+    Ok(Fed::new(queue, bytes, thread))
 }
 
 /// A Foxglove channel of a key, and its pose twin.
 struct FoxChannel {
     raw: Arc<foxglove::RawChannel>,
     twin: Option<Arc<foxglove::RawChannel>>,
-    /// The last image sent (ns), for the rate limit.
-    last_image: Option<u64>,
 }
 
 fn start_foxglove(
     f: &FoxgloveSettings,
     keys: &Keys,
-    stop: Arc<std::sync::atomic::AtomicBool>,
+    scenario: Option<Scenario>,
+    stop: Arc<AtomicBool>,
 ) -> Result<Fed, ViewError> {
     let bad = |why: String| ViewError::Foxglove { addr: f.addr, why };
     let ctx = foxglove::Context::new();
@@ -327,66 +398,70 @@ fn start_foxglove(
         .map_err(|e| bad(e.to_string()))?;
     let (queue, rx) = node::Bounded::<Item>::new(VIEW_QUEUE);
     let keys = keys.clone();
-    let min_gap = (f.image_hz > 0.0).then(|| (1e9 / f.image_hz) as u64);
+    let bytes = Arc::new(AtomicU64::new(0));
+    let queued = bytes.clone();
     let thread = std::thread::Builder::new()
         .name("foxglove".into())
         .spawn(move || {
             let mut channels: HashMap<String, Option<FoxChannel>> = HashMap::new();
-            let mut throttled = 0u64;
-            drain(&rx, &stop, |(key, payload, t)| {
+            let mut derived: HashMap<&'static str, Option<Arc<foxglove::RawChannel>>> =
+                HashMap::new();
+            let mut scene = Scene::new(keys.clone(), scenario);
+            drain(&rx, &stop, &queued, |(key, payload, t)| {
+                let meta = foxglove::PartialMetadata::with_log_time(t);
                 let ch = channels
                     .entry(key.clone())
                     .or_insert_with(|| fox_channel(&ctx, &keys, &key));
-                let Some(ch) = ch else {
-                    return;
-                };
-                if let (true, Some(gap)) = (keys.parse_camera_image(&key).is_some(), min_gap) {
-                    if ch
-                        .last_image
-                        .is_some_and(|last| t < last.saturating_add(gap))
-                    {
-                        throttled += 1;
-                        return;
+                if let Some(ch) = ch {
+                    ch.raw.log_with_meta(&payload, meta);
+                    if let Some(twin) = &ch.twin {
+                        if let Ok(p) = codec::decode::<Pose>(&payload) {
+                            twin.log_with_meta(&pose_in_frame(&p), meta);
+                        }
                     }
-                    ch.last_image = Some(t);
                 }
-                let meta = foxglove::PartialMetadata::with_log_time(t);
-                ch.raw.log_with_meta(&payload, meta);
-                if let Some(twin) = &ch.twin {
-                    if let Ok(p) = codec::decode::<Pose>(&payload) {
-                        twin.log_with_meta(&pose_in_frame(&p), meta);
+                for d in scene.take(&key, &payload, t) {
+                    let ch = derived.entry(d.topic).or_insert_with(|| {
+                        fox_build(&ctx, d.topic, crate::scene::schema_of(d.topic))
+                    });
+                    if let Some(ch) = ch {
+                        ch.log_with_meta(&d.payload, meta);
                     }
                 }
             });
+            let client_dropped = server.dropped_messages();
             let _ = server.stop();
-            throttled
+            Counted { client_dropped }
         })
         .map_err(|e| bad(e.to_string()))?;
-    Ok(Fed {
-        queue,
-        thread: Some(thread),
-    })
+    Ok(Fed::new(queue, bytes, thread))
+}
+
+/// A JSON channel on `topic` with its JSON Schema (name, text); none when it cannot be made.
+fn fox_build(
+    ctx: &Arc<foxglove::Context>,
+    topic: &str,
+    schema: Option<(String, String)>,
+) -> Option<Arc<foxglove::RawChannel>> {
+    foxglove::ChannelBuilder::new(topic)
+        .context(ctx)
+        .message_encoding("json")
+        .schema(
+            schema.map(|(name, text)| foxglove::Schema::new(name, "jsonschema", text.into_bytes())),
+        )
+        .build_raw()
+        .map_err(|e| tracing::warn!("Foxglove channel {topic}: {e}"))
+        .ok()
 }
 
 /// The channel of `key` as the MCAP file has it (JSON with its JSON Schema, a
 /// `foxglove.PoseInFrame` twin for poses); none when it cannot be made.
 fn fox_channel(ctx: &Arc<foxglove::Context>, keys: &Keys, key: &str) -> Option<FoxChannel> {
     let ChannelOf { schema, twin } = channel_of(keys, key);
-    let build =
-        |topic: &str, schema: Option<(String, String)>| {
-            foxglove::ChannelBuilder::new(topic)
-                .context(ctx)
-                .message_encoding("json")
-                .schema(schema.map(|(name, text)| {
-                    foxglove::Schema::new(name, "jsonschema", text.into_bytes())
-                }))
-                .build_raw()
-                .map_err(|e| tracing::warn!("Foxglove channel {topic}: {e}"))
-                .ok()
-        };
-    let raw = build(key, schema)?;
+    let raw = fox_build(ctx, key, schema)?;
     let twin = if twin {
-        build(
+        fox_build(
+            ctx,
             &format!("{key}/foxglove"),
             Some((
                 "foxglove.PoseInFrame".into(),
@@ -396,9 +471,5 @@ fn fox_channel(ctx: &Arc<foxglove::Context>, keys: &Keys, key: &str) -> Option<F
     } else {
         None
     };
-    Some(FoxChannel {
-        raw,
-        twin,
-        last_image: None,
-    })
+    Some(FoxChannel { raw, twin })
 }

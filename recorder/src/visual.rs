@@ -10,6 +10,7 @@
 //! - `plots/formation/E_f`; `plots/error/<id>/{x_e,y_e,theta_e,theta_e_hat}`;
 //!   `plots/disturbance/<id>/{f_d,f_hat}`; `plots/input/<id>/{v_a,v_max,v_min,w_a,w_max,w_min}`;
 //!   `plots/solver/<id>/{solve_time_ms,nash_rounds,fallbacks,saturated}`;
+//! - `world/plans/<id>` the final plan of each step: the poses it predicts (with a scenario);
 //! - `events/<id>` text: bridge events, infeasible solves, fallbacks, lost peers.
 
 use interfaces::angle::wrap;
@@ -18,8 +19,8 @@ use interfaces::config::Scenario;
 use interfaces::keys::Stream;
 use interfaces::msg::{
     BridgeEvent, BridgeEventKind, CameraEvent, CameraEventKind, CameraImage, Command, ControlMode,
-    ControllerEvent, ControllerEventKind, ControllerState, FaultEvent, Odom, Pose, SolveStatus,
-    StepTrace, TagOutline,
+    ControllerEvent, ControllerEventKind, ControllerState, FaultEvent, Odom, Plan, Pose,
+    SolveStatus, StepTrace, TagOutline,
 };
 use interfaces::telemetry::{ComponentState, Heartbeat, StateChange};
 use interfaces::RobotId;
@@ -129,6 +130,47 @@ pub struct Mapper {
     last_ef_step: Option<u64>,
     /// Robots whose body touches another's at their latest pose.
     touching: BTreeSet<RobotId>,
+    plans: PlanPoses,
+}
+
+/// Gaps up to this many steps are stepped sample by sample, as the controllers' virtual robots
+/// are; longer ones in one step of eq. (1).
+const MAX_STEPPED: u64 = 10_000;
+
+/// The world poses plans predict: each robot's virtual robot, stepped to the plan's step (plans
+/// come in step order), and `ros2::face::predicted_poses`.
+#[derive(Debug, Clone, Default)]
+pub struct PlanPoses {
+    vmrs: BTreeMap<RobotId, (u64, plant::VirtualRobot)>,
+}
+
+impl PlanPoses {
+    /// The poses of `m`, l = 0..=P; None for a robot `s` does not have.
+    pub fn of(&mut self, s: &Scenario, m: &Plan) -> Option<Vec<[f64; 3]>> {
+        let index = s.robots.iter().position(|r| r.id == m.robot)?;
+        let ts = s.sampling_period.get();
+        let (at, vmr) = self
+            .vmrs
+            .entry(m.robot)
+            .or_insert_with(|| (0, plant::VirtualRobot::of_scenario(s, index)));
+        if m.step < *at {
+            // A step before the cached one (a restarted controller): from step 0 again.
+            *at = 0;
+            *vmr = plant::VirtualRobot::of_scenario(s, index);
+        }
+        let n = m.step - *at;
+        if n > MAX_STEPPED {
+            // Eq. (1) over the whole gap at once: a plan far ahead (a recorder started late, or a
+            // step number off the wire) costs one step, not a loop as long as its number.
+            vmr.pose = plant::unicycle_step(vmr.pose, vmr.v, vmr.w, n as f64 * ts);
+            *at = m.step;
+        }
+        while *at < m.step {
+            vmr.step(ts);
+            *at += 1;
+        }
+        Some(ros2::face::predicted_poses(vmr.clone(), ts, &m.phi_hat))
+    }
 }
 
 /// The colour of a body in contact.
@@ -285,6 +327,12 @@ impl Mapper {
             // state. Telemetry has no shapes yet. A frame of poses repeats the poses.
             Stream::Heartbeat => Some(self.heartbeat(decode!(Heartbeat, "heartbeat"))),
             Stream::StateChange => Some(self.state_change(decode!(StateChange, "state change"))),
+            // The final plan of a step (the one the robot acts on), placed through the
+            // scenario's virtual robots.
+            Stream::Plan if self.scenario.is_some() => {
+                let m = decode!(Plan, "plan");
+                m.done.then(|| self.plan(m))
+            }
             Stream::Plan | Stream::Status | Stream::Poses => None,
         }
     }
@@ -402,6 +450,27 @@ impl Mapper {
 
     /// Formation edges and E_f of Section IV-B, once every robot of the scenario has a pose of
     /// step `k`.
+    fn plan(&mut self, m: Plan) -> Frame {
+        let time = self.time(m.header.stamp.0);
+        let poses = match &self.scenario {
+            Some(s) => self.plans.of(s, &m).unwrap_or_default(),
+            None => Vec::new(),
+        };
+        let c = robot_color(m.robot);
+        Frame {
+            step: Some(m.step),
+            time,
+            entries: vec![e(
+                format!("world/plans/{}", m.robot.0),
+                Shape::Lines {
+                    strips: vec![poses.iter().map(|q| p2(q[0], q[1])).collect()],
+                    colors: vec![[c[0], c[1], c[2], 200]],
+                    radius: 0.012,
+                },
+            )],
+        }
+    }
+
     fn formation(&mut self, k: u64) -> Vec<Entry> {
         let Some(s) = &self.scenario else {
             return Vec::new();

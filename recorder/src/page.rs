@@ -1,0 +1,252 @@
+//! The Rerun web viewer's page, served by the recorder: the files bundled in the `rerun` crate
+//! (`re_web_viewer_server::WebViewerData`), on a `tiny_http` server as Rerun's own is, with two
+//! differences that a viewer on the LAN needs:
+//!
+//! - a bare `/` (no `?url=`) is redirected to the page told where the live stream is, at the
+//!   host name the browser used (`http://ground:9090` works, not only the printed URL);
+//! - the page seeds the viewer's memory limit (Rerun's `AppOptions.memory_limit`, kept in the
+//!   browser's local storage under `app`) when the browser has no state of its own: Rerun
+//!   gives no URL parameter for it, and its default in a browser is 2.5 GB.
+
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+#[derive(Debug, thiserror::Error)]
+pub enum PageError {
+    #[error("the viewer's files: {0}")]
+    Data(String),
+    #[error("cannot listen on {addr}: {why}")]
+    Bind { addr: SocketAddr, why: String },
+}
+
+/// The page's server; it stops when `stop` is set or this is dropped.
+#[derive(Debug)]
+pub struct Page {
+    thread: Option<std::thread::JoinHandle<()>>,
+    done: Arc<AtomicBool>,
+}
+
+impl Drop for Page {
+    fn drop(&mut self) {
+        self.done.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Page {
+    /// Serves the page at `addr`; its stream is on `grpc_port` of the host the browser used.
+    pub fn serve(
+        addr: SocketAddr,
+        grpc_port: u16,
+        viewer_memory_limit: u64,
+        stop: Arc<AtomicBool>,
+    ) -> Result<Page, PageError> {
+        let data = re_web_viewer_server::WebViewerData::load(None)
+            .map_err(|e| PageError::Data(e.to_string()))?;
+        let index = seeded_index(data.index_html(), viewer_memory_limit);
+        let server = tiny_http::Server::http(addr).map_err(|e| PageError::Bind {
+            addr,
+            why: e.to_string(),
+        })?;
+        let done = Arc::new(AtomicBool::new(false));
+        let finished = done.clone();
+        let fallback_host = interfaces::launch::view_host(addr);
+        let thread = std::thread::Builder::new()
+            .name("web-page".into())
+            .spawn(move || {
+                while !stop.load(Ordering::Relaxed) && !finished.load(Ordering::Relaxed) {
+                    let Ok(Some(request)) = server.recv_timeout(Duration::from_millis(100)) else {
+                        continue;
+                    };
+                    let host = host_of(&request).unwrap_or_else(|| fallback_host.clone());
+                    let answer = answer(request.url(), &host, grpc_port, &index, &data);
+                    let _ = respond(request, answer);
+                }
+            })
+            .map_err(|e| PageError::Bind {
+                addr,
+                why: e.to_string(),
+            })?;
+        Ok(Page {
+            thread: Some(thread),
+            done,
+        })
+    }
+}
+
+/// What a request gets.
+#[derive(Debug, PartialEq)]
+pub enum Answer<'a> {
+    /// 302 to this location.
+    Redirect(String),
+    File {
+        mime: &'static str,
+        bytes: &'a [u8],
+    },
+    NotFound,
+}
+
+/// The answer to a request for `url` (path and query) from a browser that reached the page at
+/// `host`.
+pub fn answer<'a>(
+    url: &str,
+    host: &str,
+    grpc_port: u16,
+    index: &'a [u8],
+    data: &'a re_web_viewer_server::WebViewerData,
+) -> Answer<'a> {
+    let (path, query) = url.split_once('?').unwrap_or((url, ""));
+    let file = |mime, bytes| Answer::File { mime, bytes };
+    match path {
+        "/" | "/index.html" if !query.split('&').any(|p| p.starts_with("url=")) => {
+            let sep = if query.is_empty() { "" } else { "&" };
+            Answer::Redirect(format!(
+                "/?{query}{sep}url=rerun%2Bhttp://{host}:{grpc_port}/proxy"
+            ))
+        }
+        "/" | "/index.html" => file("text/html", index),
+        "/favicon.ico" => file("image/x-icon", data.favicon()),
+        "/apple-touch-icon.png" => file("image/png", data.apple_touch_icon()),
+        "/sw.js" => file("text/javascript", data.sw_js()),
+        "/re_viewer.js" => file("text/javascript", data.viewer_js()),
+        "/re_viewer_bg.wasm" => file("application/wasm", data.viewer_wasm()),
+        "/signed-in" => file("text/html", data.signed_in_html()),
+        "/signed-out" => file("text/html", data.signed_out_html()),
+        _ => Answer::NotFound,
+    }
+}
+
+/// The host part of the request's `Host` header, when it is a plain name or address (it goes
+/// into a `Location` header and a URL: anything else is not trusted).
+fn host_of(request: &tiny_http::Request) -> Option<String> {
+    let value = request
+        .headers()
+        .iter()
+        .find(|h| h.field.equiv("Host"))?
+        .value
+        .as_str()
+        .to_owned();
+    host_part(&value)
+}
+
+/// `ground:9090` → `ground`, `[::1]:9090` → `[::1]`; None for what is not a host name or an
+/// address.
+pub fn host_part(value: &str) -> Option<String> {
+    let host = if value.starts_with('[') {
+        &value[..=value.find(']')?]
+    } else {
+        value.split(':').next()?
+    };
+    let plain = host
+        .chars()
+        .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '_' | '[' | ']' | ':'));
+    (!host.is_empty() && plain).then(|| host.to_owned())
+}
+
+fn respond(request: tiny_http::Request, answer: Answer<'_>) -> std::io::Result<()> {
+    let header = |k: &str, v: &str| tiny_http::Header::from_bytes(k.as_bytes(), v.as_bytes()).ok();
+    match answer {
+        Answer::Redirect(to) => {
+            let mut r = tiny_http::Response::empty(302);
+            if let Some(h) = header("Location", &to) {
+                r.add_header(h);
+            }
+            request.respond(r)
+        }
+        Answer::File { mime, bytes } => {
+            let mut r = tiny_http::Response::from_data(bytes);
+            if let Some(h) = header("Content-Type", mime) {
+                r.add_header(h);
+            }
+            // The page shows the wasm's download progress from this (it is sent chunked).
+            if let Some(h) = header("rerun-final-length", &bytes.len().to_string()) {
+                r.add_header(h);
+            }
+            request.respond(r)
+        }
+        Answer::NotFound => request.respond(tiny_http::Response::empty(404)),
+    }
+}
+
+/// The key under which the viewer keeps its state in the browser (eframe's `APP_KEY`).
+pub const APP_STATE_KEY: &str = "app";
+
+/// The viewer's state that sets only its memory limit (RON, as Rerun stores it: every other
+/// field keeps its default).
+pub fn memory_state(limit: u64) -> String {
+    format!("(app_options:(memory_limit:Some({limit})))")
+}
+
+/// `index.html` with a first script that seeds the viewer's memory limit when the browser has
+/// no viewer state for this page yet (a user's own Settings are left alone).
+pub fn seeded_index(index: &[u8], limit: u64) -> Vec<u8> {
+    let script = format!(
+        "<script>try{{if(localStorage.getItem(\"{APP_STATE_KEY}\")===null){{localStorage.setItem(\"{APP_STATE_KEY}\",\"{}\");}}}}catch(e){{}}</script>",
+        memory_state(limit)
+    );
+    let text = String::from_utf8_lossy(index);
+    match text.find("<head>") {
+        Some(i) => {
+            let at = i + "<head>".len();
+            format!("{}{script}{}", &text[..at], &text[at..]).into_bytes()
+        }
+        None => format!("{script}{text}").into_bytes(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bare_page_is_sent_to_the_stream_at_the_name_the_browser_used() {
+        let data = re_web_viewer_server::WebViewerData::load(None).unwrap();
+        let index = seeded_index(data.index_html(), 1 << 30);
+        assert_eq!(
+            answer("/", "ground", 9876, &index, &data),
+            Answer::Redirect("/?url=rerun%2Bhttp://ground:9876/proxy".into())
+        );
+        assert_eq!(
+            answer("/?renderer=webgl", "10.0.0.2", 9000, &index, &data),
+            Answer::Redirect("/?renderer=webgl&url=rerun%2Bhttp://10.0.0.2:9000/proxy".into())
+        );
+        let Answer::File { mime, bytes } = answer(
+            "/?url=rerun%2Bhttp://ground:9876/proxy",
+            "ground",
+            9876,
+            &index,
+            &data,
+        ) else {
+            panic!("the page");
+        };
+        assert_eq!(mime, "text/html");
+        let page = String::from_utf8_lossy(bytes);
+        assert!(page.contains("(app_options:(memory_limit:Some(1073741824)))"));
+        // Seeded before the viewer's own scripts run.
+        assert!(page.find("localStorage.setItem").unwrap() < page.find("re_viewer.js").unwrap());
+        assert!(matches!(
+            answer("/re_viewer_bg.wasm", "x", 1, &index, &data),
+            Answer::File { mime: "application/wasm", bytes } if bytes.starts_with(b"\0asm")
+        ));
+        assert_eq!(
+            answer("/../etc/passwd", "x", 1, &index, &data),
+            Answer::NotFound
+        );
+    }
+
+    #[test]
+    fn only_plain_hosts_are_trusted() {
+        assert_eq!(host_part("ground:9090").as_deref(), Some("ground"));
+        assert_eq!(host_part("ground").as_deref(), Some("ground"));
+        assert_eq!(host_part("[::1]:9090").as_deref(), Some("[::1]"));
+        assert_eq!(host_part("10.0.0.2:80").as_deref(), Some("10.0.0.2"));
+        assert_eq!(host_part("evil\r\nX: y"), None);
+        assert_eq!(host_part("a/b"), None);
+        assert_eq!(host_part(""), None);
+        assert_eq!(host_part("[::1"), None);
+    }
+}

@@ -2,7 +2,8 @@
 # A real browser on the served Rerun web viewer: installs Debian's Chromium when it is missing,
 # starts `fleet up --web` on the paper scenario (real time), opens the page in headless
 # Chromium (software WebGL), waits for the viewer to draw and the stream to fill it, and takes
-# a screenshot. Says where it wrote it.
+# a screenshot. Says where it wrote it. The browser opens the bare address (the page sends it
+# on to the stream), and what the viewer kept of its memory limit is printed after the shot.
 #
 #   scripts/check-web.sh                     # -> out/web/web-viewer.png
 #   OUT=docs/src/images/web-viewer.png scripts/check-web.sh
@@ -41,6 +42,8 @@ for _ in $(seq 1 600); do
     sleep 0.2
 done
 [ -n "${URL:-}" ] || { echo "fleet up printed no viewer URL" >&2; exit 1; }
-echo "viewer: $URL"
-python3 scripts/screenshot.py "$URL" "$OUT" --wait "$WAIT"
+echo "viewer: $URL (opening http://127.0.0.1:$PORT/)"
+python3 scripts/screenshot.py "http://127.0.0.1:$PORT/" "$OUT" --wait "$WAIT" --state app \
+    | tee out/web/screenshot.log
+grep -o 'memory_limit:[A-Za-z]*([0-9]*)' out/web/screenshot.log | sed 's/^/viewer /' || echo "the viewer kept no memory limit" >&2
 echo "screenshot: $OUT"

@@ -3,7 +3,10 @@
 seconds, and writes a PNG screenshot, through the DevTools protocol (Python's standard library
 only: a minimal WebSocket client, RFC 6455, for the protocol's JSON messages).
 
-    python3 scripts/screenshot.py URL OUT.png [--wait 20] [--size 1600x900]
+    python3 scripts/screenshot.py URL OUT.png [--wait 20] [--size 1600x900] [--state KEY]
+
+With --state KEY, after the shot the page is left (so that the viewer saves its state) and the
+origin's local storage item KEY is printed: what the viewer kept of its settings.
 """
 import argparse
 import base64
@@ -23,6 +26,7 @@ ap.add_argument("out")
 ap.add_argument("--wait", type=float, default=20.0, help="seconds after the canvas appears")
 ap.add_argument("--size", default="1600x900")
 ap.add_argument("--port", type=int, default=9333, help="DevTools port")
+ap.add_argument("--state", help="print this local storage item after leaving the page")
 args = ap.parse_args()
 w, h = args.size.split("x")
 
@@ -125,6 +129,16 @@ try:
     with open(args.out, "wb") as f:
         f.write(base64.b64decode(shot["data"]))
     print(f"wrote {args.out}")
+    if args.state:
+        # Leaving the page makes the viewer save its state; another file of the same origin
+        # reads it back.
+        origin = "/".join(args.url.split("/")[:3])
+        call(ws, 3, "Page.navigate", {"url": origin + "/favicon.ico"})
+        time.sleep(2)
+        r = call(ws, 4, "Runtime.evaluate",
+                 {"expression": f"localStorage.getItem({json.dumps(args.state)})",
+                  "returnByValue": True})
+        print(f"local storage {args.state}: {r.get('result', {}).get('value')}")
 finally:
     proc.terminate()
     proc.wait(timeout=10)

@@ -527,3 +527,53 @@ fn a_namespace_under_the_ros2_keys_is_refused() {
     .unwrap_err();
     assert!(fields(&e).contains(&"namespace".to_owned()), "{e}");
 }
+
+#[test]
+fn the_recorders_views_come_from_its_entry_and_the_command_line_wins() {
+    let entry = r#"{ kind = "recorder", rrd = true, web = "0.0.0.0:9090", web_memory_mb = 256, foxglove = "0.0.0.0:8765", foxglove_image_hz = 0.5 }"#;
+    let m = with("views", |t| {
+        t.replace(r#"{ kind = "recorder", rrd = true }"#, entry)
+    })
+    .unwrap();
+    let views = m
+        .components()
+        .into_iter()
+        .find_map(|(_, c)| c.recorder_views())
+        .expect("the recorder's entry");
+    assert_eq!(views.web, Some("0.0.0.0:9090".parse().unwrap()));
+    assert_eq!(views.web_memory_mb, Some(256));
+    assert_eq!(views.foxglove, Some("0.0.0.0:8765".parse().unwrap()));
+    assert_eq!(views.foxglove_image_hz, Some(0.5));
+    assert_eq!(views.foxglove_backlog, None);
+    // `fleet up --web 127.0.0.1:9999` over the manifest; what it leaves out is the entry's.
+    let cli = interfaces::launch::ViewArgs {
+        web: Some("127.0.0.1:9999".parse().unwrap()),
+        ..Default::default()
+    };
+    let merged = cli.or(views);
+    assert_eq!(merged.web, cli.web);
+    assert_eq!(merged.web_memory_mb, Some(256));
+    assert_eq!(merged.foxglove, views.foxglove);
+    // And the recorder is told all of it.
+    let argv = merged.argv().join(" ");
+    assert!(argv.contains("--web 127.0.0.1:9999"), "{argv}");
+    assert!(argv.contains("--web-memory-mb 256"), "{argv}");
+    assert!(argv.contains("--foxglove-image-hz 0.5"), "{argv}");
+
+    let bad = r#"{ kind = "recorder", foxglove = "127.0.0.1:8765", foxglove_backlog = 0, foxglove_image_hz = -1.0, web_viewer_memory_mb = 8 }"#;
+    let e = with("bad-views", |t| {
+        t.replace(r#"{ kind = "recorder", rrd = true }"#, bad)
+    })
+    .unwrap_err();
+    let f = fields(&e);
+    for name in [
+        "foxglove_backlog",
+        "foxglove_image_hz",
+        "web_viewer_memory_mb",
+    ] {
+        assert!(
+            f.iter().any(|x| x.ends_with(&format!("].{name}"))),
+            "{name} in {f:?}"
+        );
+    }
+}

@@ -303,8 +303,9 @@ pub struct McapSink {
     writer: mcap::Writer<BufWriter<File>>,
     keys: Keys,
     channels: HashMap<String, Chan>,
-    /// With a scene: its derived topics (`crate::scene`) are recorded too.
-    scene: Option<crate::scene::Scene>,
+    /// With a scene: its derived topics (`crate::scene`) are recorded too (boxed: the mapping's
+    /// state is large beside the writer's).
+    scene: Option<Box<crate::scene::Scene>>,
 }
 
 impl std::fmt::Debug for McapSink {
@@ -345,7 +346,7 @@ impl McapSink {
 
     /// Records the Foxglove scene and log derived from what is recorded (`crate::scene`).
     pub fn with_scene(mut self, scene: crate::scene::Scene) -> McapSink {
-        self.scene = Some(scene);
+        self.scene = Some(Box::new(scene));
         self
     }
 

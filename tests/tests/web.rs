@@ -1,9 +1,11 @@
 //! `fleet up --web --foxglove` on loopback, watched as a browser and a Foxglove client would:
-//! the Rerun web viewer's page and its wasm over HTTP, and a Foxglove WebSocket client written
-//! here from the ws-protocol spec (`foxglove.sdk.v1`: serverInfo, advertise, subscribe, binary
-//! message data) that receives robot 1's poses while the run goes on. A second client
-//! subscribes to everything and never reads: it is throttled (its backlog loses messages),
-//! and the run keeps its deadlines.
+//! the Rerun web viewer's page (a bare `/` sent on to the stream) and its wasm over HTTP, and a
+//! Foxglove WebSocket client written here from the ws-protocol spec (`foxglove.sdk.v1`:
+//! serverInfo, advertise, subscribe, binary message data) that receives robot 1's poses and
+//! the scene that draws them while the run goes on. A second client subscribes to everything
+//! and never reads: it is throttled (its backlog loses messages, which the recorder counts),
+//! and the run keeps its deadlines. `recorder replay --web --foxglove` serves a recording the
+//! same way.
 
 use e2e_tests::{bin, scenario_path, tmp, Net};
 use interfaces::keys::{Keys, Stream};
@@ -25,8 +27,8 @@ fn free_port() -> u16 {
         .port()
 }
 
-/// GET `path` from 127.0.0.1:`port`: (status, body).
-fn get(port: u16, path: &str) -> (u16, Vec<u8>) {
+/// GET `path` from 127.0.0.1:`port`: (status, head, body).
+fn get(port: u16, path: &str) -> (u16, String, Vec<u8>) {
     let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
     write!(
@@ -53,7 +55,7 @@ fn get(port: u16, path: &str) -> (u16, Vec<u8>) {
     {
         body = dechunk(&body);
     }
-    (status, body)
+    (status, head, body)
 }
 
 /// A chunked body's bytes (RFC 9112 7.1: hex size, CRLF, data, CRLF; a zero size ends it).
@@ -151,6 +153,94 @@ fn subscribe(ws: &mut Ws, channels: &[(u64, u64)]) {
     .unwrap();
 }
 
+/// Subscribes `ws` to robot 1's poses (`pose1`) and Foxglove's scene, and reads until it has
+/// `n` poses and 20 scene updates of robot 1; checks that each drawn robot stands where its
+/// pose of the same stamp put it. The poses' frames, in arrival order.
+fn watch_robot_1(ws: &mut Ws, pose1: &str, n: usize) -> Vec<u64> {
+    let scene = recorder::scene::SCENE_TOPIC;
+    let chs = advertised(ws, 2, |t| t == pose1 || t == scene);
+    subscribe(ws, &[(7, chs[pose1]), (8, chs[scene])]);
+    let mut frames = Vec::new();
+    // Robot 1's drawn position per stamp, and its pose's.
+    let (mut drawn, mut posed) = (BTreeMap::new(), BTreeMap::new());
+    let until = Instant::now() + Duration::from_secs(60);
+    while frames.len() < n || drawn.len() < 20 {
+        assert!(
+            Instant::now() < until,
+            "{} poses, {} drawn",
+            frames.len(),
+            drawn.len()
+        );
+        let Message::Binary(b) = ws.read().unwrap() else {
+            continue;
+        };
+        // Message Data: opcode 0x01, subscription id (u32 LE), log time (u64 LE), payload.
+        assert_eq!(b[0], 0x01);
+        let sub = u32::from_le_bytes(b[1..5].try_into().unwrap());
+        let t = u64::from_le_bytes(b[5..13].try_into().unwrap());
+        assert!(t > 0, "a log time");
+        if sub == 8 {
+            let v: serde_json::Value = serde_json::from_slice(&b[13..]).unwrap();
+            for e in v["entities"].as_array().unwrap() {
+                if e["id"] == "world/robots/1" {
+                    let ts = &e["timestamp"];
+                    let stamp =
+                        ts["sec"].as_u64().unwrap() * 1_000_000_000 + ts["nsec"].as_u64().unwrap();
+                    let at = &e["spheres"][0]["pose"]["position"];
+                    drawn.insert(
+                        stamp,
+                        (at["x"].as_f64().unwrap(), at["y"].as_f64().unwrap()),
+                    );
+                }
+            }
+            continue;
+        }
+        assert_eq!(sub, 7);
+        let p: Pose = interfaces::codec::decode(&b[13..]).unwrap();
+        assert_eq!(p.robot.0, 1);
+        posed.insert(p.header.stamp.0, (p.x, p.y));
+        frames.push(p.frame);
+    }
+    // To f32, as drawn.
+    let matched: Vec<_> = drawn
+        .iter()
+        .filter_map(|(s, d)| posed.get(s).map(|p| (d, p)))
+        .collect();
+    assert!(
+        matched.len() >= 10,
+        "{} of {} drawn",
+        matched.len(),
+        drawn.len()
+    );
+    for ((dx, dy), (px, py)) in matched {
+        assert!((dx - px).abs() < 1e-5 && (dy - py).abs() < 1e-5);
+    }
+    frames
+}
+
+/// The page at `/` is sent on to the stream on `grpc`; the page it is sent to seeds the
+/// viewer's memory limit of `viewer_mib`.
+fn check_page(web: u16, grpc: u16, viewer_mib: u64) {
+    let (status, head, _) = get(web, "/");
+    assert_eq!(status, 302, "{head}");
+    let location = head
+        .lines()
+        .find_map(|l| l.strip_prefix("Location: "))
+        .unwrap_or_else(|| panic!("no Location in {head}"));
+    assert_eq!(
+        location,
+        format!("/?url=rerun%2Bhttp://127.0.0.1:{grpc}/proxy")
+    );
+    let (status, _, page) = get(web, location);
+    let page = String::from_utf8_lossy(&page);
+    assert_eq!(status, 200, "{page}");
+    assert!(page.contains("re_viewer"), "{page}");
+    assert!(
+        page.contains(&format!("memory_limit:Some({})", viewer_mib << 20)),
+        "the viewer memory limit is seeded"
+    );
+}
+
 #[test]
 fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it() {
     let net = Net::new("web");
@@ -184,12 +274,10 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
         .unwrap()
         .expect("the recorder's token");
 
-    // The page and its wasm, as a browser fetches them.
-    let (status, page) = get(web, "/");
-    let page = String::from_utf8_lossy(&page);
-    assert_eq!(status, 200, "{page}");
-    assert!(page.contains("re_viewer"), "{page}");
-    let (status, wasm) = get(web, "/re_viewer_bg.wasm");
+    // The page and its wasm, as a browser fetches them: a bare address is sent on to the
+    // page told where the stream is, at the host the browser used.
+    check_page(web, grpc, interfaces::launch::DEFAULT_WEB_VIEWER_MEMORY_MB);
+    let (status, _, wasm) = get(web, "/re_viewer_bg.wasm");
     assert_eq!(status, 200);
     assert!(wasm.len() > 1_000_000, "{} bytes", wasm.len());
     assert_eq!(&wasm[..4], b"\0asm", "a wasm module");
@@ -207,26 +295,9 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
     subscribe(&mut stalled, &subs);
     let subscribed_at = interfaces::clock::system_stamp().0;
 
-    // A client that reads: robot 1's poses, as they come.
+    // A client that reads: robot 1's poses, as they come, and the scene that draws them.
     let mut ws = foxglove_client(fox, None);
-    let ch = advertised(&mut ws, 1, |t| t == pose1)[&pose1];
-    subscribe(&mut ws, &[(7, ch)]);
-    let mut frames = Vec::new();
-    let until = Instant::now() + Duration::from_secs(60);
-    while frames.len() < 100 {
-        assert!(Instant::now() < until, "{} poses", frames.len());
-        let Message::Binary(b) = ws.read().unwrap() else {
-            continue;
-        };
-        // Message Data: opcode 0x01, subscription id (u32 LE), log time (u64 LE), payload.
-        assert_eq!(b[0], 0x01);
-        assert_eq!(u32::from_le_bytes(b[1..5].try_into().unwrap()), 7);
-        let t = u64::from_le_bytes(b[5..13].try_into().unwrap());
-        let p: Pose = interfaces::codec::decode(&b[13..]).unwrap();
-        assert_eq!(p.robot.0, 1);
-        assert!(t > 1_600_000_000_000_000_000, "a receive time: {t}");
-        frames.push(p.frame);
-    }
+    let frames = watch_robot_1(&mut ws, &pose1, 100);
     assert!(frames.windows(2).all(|w| w[1] > w[0]), "{frames:?}");
     drop(ws);
 
@@ -267,6 +338,22 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
     eprintln!("the stalled client received {got} of {published} messages");
     assert!(published > 1000, "{published}");
     assert!(got < published, "{got} of {published}");
+    // The recorder counted what its server dropped for that client.
+    let log = std::fs::read_dir(out.join("logs"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .find(|e| e.file_name().to_string_lossy().starts_with("recorder"))
+        .map(|e| std::fs::read_to_string(e.path()).unwrap())
+        .expect("the recorder's log");
+    let dropped: u64 = log
+        .lines()
+        .find_map(|l| {
+            let (head, _) = l.split_once(" messages dropped by the Foxglove server")?;
+            head.rsplit(' ').next()?.parse().ok()
+        })
+        .unwrap_or_else(|| panic!("no count of the server's drops in\n{log}"));
+    eprintln!("the recorder counted {dropped} messages dropped for slow clients");
+    assert!(dropped > 0);
     let late = rec
         .messages
         .iter()
@@ -281,5 +368,91 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
         .count();
     assert_eq!(late, 0, "late steps with a stalled client");
     let _ = session.close().wait();
+    std::fs::remove_dir_all(&out).ok();
+}
+
+#[test]
+fn a_replayed_recording_is_served_to_a_browser_and_to_foxglove() {
+    use recorder::sink::McapSink;
+    let out = tmp("web-replay");
+    std::fs::create_dir_all(&out).unwrap();
+    let file = out.join("run.mcap");
+    let ns = format!("replay{}", std::process::id());
+    let keys = Keys::new(ns.clone());
+    let scenario_text = std::fs::read_to_string(scenario_path()).unwrap();
+    let scenario = interfaces::config::Scenario::from_file(scenario_path()).unwrap();
+    let meta = recorder::sink::metadata(&ns, Some(("paper.toml", &scenario_text)), None, None);
+    let mut sink = McapSink::create(&file, keys.clone(), meta)
+        .unwrap()
+        .with_scene(recorder::scene::Scene::new(keys.clone(), Some(scenario)));
+    for k in 0..400u64 {
+        for id in 1..=4u16 {
+            let t = 1_000_000_000 + k * 50_000_000;
+            let p = Pose {
+                header: interfaces::Header {
+                    stamp: interfaces::Stamp(t),
+                    seq: k,
+                    sender: interfaces::Sender {
+                        system: 0,
+                        component: interfaces::Component::CameraLocalizer,
+                    },
+                },
+                robot: interfaces::RobotId(id),
+                frame: k,
+                x: f64::from(id) + 0.01 * k as f64,
+                y: -0.5,
+                theta: 0.1,
+                quality: 1.0,
+            };
+            let key = keys.robot(interfaces::RobotId(id), Stream::Pose);
+            sink.record(&key, &interfaces::codec::encode(&p).unwrap(), t)
+                .unwrap();
+        }
+    }
+    let counts = sink.finish().unwrap();
+    // The file has the scene too (drawn again, not replayed, by the views).
+    assert_eq!(counts.messages[recorder::scene::SCENE_TOPIC], 1600);
+
+    let (web, grpc, fox) = (free_port(), free_port(), free_port());
+    let mut replay = Process::new(bin("recorder"))
+        .args(["replay", file.to_str().unwrap(), "--loop", "--speed", "2"])
+        .args(["--listen", &format!("tcp/127.0.0.1:{}", free_port())])
+        .args(["--web", &format!("127.0.0.1:{web}")])
+        .args(["--web-grpc-port", &grpc.to_string()])
+        .args(["--web-viewer-memory-mb", "300"])
+        .args(["--foxglove", &format!("127.0.0.1:{fox}")])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The views are announced once they listen.
+    let stderr = std::io::BufReader::new(replay.stderr.take().unwrap());
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in stderr.lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let until = Instant::now() + Duration::from_secs(60);
+    loop {
+        let line = rx
+            .recv_timeout(until.saturating_duration_since(Instant::now()))
+            .expect("the views announced");
+        if line.contains("Foxglove WebSocket server") {
+            break;
+        }
+    }
+    check_page(web, grpc, 300);
+    let mut ws = foxglove_client(fox, None);
+    let pose1 = keys.robot(interfaces::RobotId(1), Stream::Pose);
+    let frames = watch_robot_1(&mut ws, &pose1, 50);
+    assert!(frames.iter().all(|f| *f < 400), "{frames:?}");
+    drop(ws);
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(replay.id() as i32),
+        nix::sys::signal::Signal::SIGTERM,
+    )
+    .unwrap();
+    assert!(replay.wait().unwrap().success());
     std::fs::remove_dir_all(&out).ok();
 }

@@ -1,0 +1,140 @@
+//! A viewer that joins the web view's stream late, read with Rerun's own gRPC client (what the
+//! page runs): it gets the blueprint, the arena and the newest state of every robot, while the
+//! stream's history stays within its memory limit (the oldest poses are gone).
+
+use interfaces::codec;
+use interfaces::config::Scenario;
+use interfaces::keys::{Keys, Stream};
+use interfaces::msg::Pose;
+use interfaces::{Component, Header, RobotId, Sender, Stamp};
+use recorder::views::{Views, WebSettings};
+use rerun::log::{Chunk, LogMsg};
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn scenario() -> Scenario {
+    Scenario::from_file(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/paper.toml"
+    ))
+    .unwrap()
+}
+
+/// Robot `id`'s pose of camera frame `k` (20 frames a second).
+fn pose(id: u16, k: u64) -> Vec<u8> {
+    codec::encode(&Pose {
+        header: Header {
+            stamp: Stamp(1_000_000_000 + k * 50_000_000),
+            seq: k,
+            sender: Sender {
+                system: 0,
+                component: Component::CameraLocalizer,
+            },
+        },
+        robot: RobotId(id),
+        frame: k,
+        x: f64::from(id) + 0.001 * k as f64,
+        y: 0.0,
+        theta: 0.0,
+        quality: 1.0,
+    })
+    .unwrap()
+}
+
+#[test]
+fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
+    let grpc = free_port();
+    let web = WebSettings {
+        addr: format!("127.0.0.1:{}", free_port()).parse().unwrap(),
+        grpc_port: grpc,
+        // Far less than what is logged (the history counts encoded bytes: the trails, which
+        // repeat themselves, compress well; 4 MiB kept all of it): the oldest must go.
+        memory_limit: 256 << 10,
+        viewer_memory_limit: 256 << 20,
+    };
+    let keys = Keys::default();
+    let mut views = Views::start(Some(web), None, &keys, "late", Some(scenario())).unwrap();
+    let frames = 1500u64;
+    let robots = [1u16, 2, 3, 4];
+    for k in 0..frames {
+        for id in robots {
+            views.offer(
+                &keys,
+                &keys.robot(RobotId(id), Stream::Pose),
+                &pose(id, k),
+                0,
+            );
+        }
+        if k % 100 == 0 {
+            // At the pace of a queue that never fills: this test is about the stream.
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    let last_time = ((frames - 1) * 50_000_000) as i64;
+
+    // Joins now, after everything was logged.
+    let runtime = tokio::runtime::Runtime::new().unwrap();
+    let handle = re_async::AsyncRuntimeHandle::new_native(runtime.handle().clone());
+    let uri: re_uri::ProxyUri = format!("rerun+http://127.0.0.1:{grpc}/proxy")
+        .parse()
+        .unwrap();
+    let rx = re_grpc_client::stream(&handle, uri);
+    let (mut blueprint, mut arena) = (false, false);
+    // Per robot: the earliest and latest time of its position seen.
+    let mut seen: BTreeMap<String, (i64, i64)> = BTreeMap::new();
+    let newest = |seen: &BTreeMap<String, (i64, i64)>| {
+        robots.iter().all(|id| {
+            seen.get(&format!("/world/robots/{id}"))
+                .is_some_and(|r| r.1 == last_time)
+        })
+    };
+    let until = Instant::now() + Duration::from_secs(120);
+    while !(blueprint && arena && newest(&seen)) {
+        assert!(
+            Instant::now() < until,
+            "blueprint {blueprint}, arena {arena}, robots {seen:?}"
+        );
+        let Ok(msg) = rx.recv_timeout(Duration::from_millis(500)) else {
+            continue;
+        };
+        let Some(re_log_channel::DataSourceMessage::LogMsg(msg)) = msg.data() else {
+            continue;
+        };
+        match msg {
+            LogMsg::SetStoreInfo(info) => {
+                blueprint |= info.info.store_id.is_blueprint();
+            }
+            LogMsg::ArrowMsg(store, arrow) if !store.is_blueprint() => {
+                let chunk = Chunk::from_arrow_msg(arrow).unwrap();
+                let path = chunk.entity_path().to_string();
+                if path == "/world/arena" {
+                    arena = true;
+                }
+                if let Some(t) = chunk.timelines().get(&"time".into()) {
+                    let r = t.time_range();
+                    let e = seen.entry(path).or_insert((i64::MAX, i64::MIN));
+                    e.0 = e.0.min(r.min().as_i64());
+                    e.1 = e.1.max(r.max().as_i64());
+                }
+            }
+            _ => {}
+        }
+    }
+    // The oldest poses were dropped from the history that a late viewer is sent.
+    for id in robots {
+        let (first, _) = seen[&format!("/world/robots/{id}")];
+        assert!(
+            first > 0,
+            "robot {id}: first pose still in the history: {seen:?}"
+        );
+    }
+    views.finish();
+}

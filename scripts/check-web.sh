@@ -3,7 +3,8 @@
 # starts `fleet up --web` on the paper scenario (real time), opens the page in headless
 # Chromium (software WebGL), waits for the viewer to draw and the stream to fill it, and takes
 # a screenshot. Says where it wrote it. The browser opens the bare address (the page sends it
-# on to the stream), and what the viewer kept of its memory limit is printed after the shot.
+# on to the stream), and the memory limit the viewer saved in its settings is printed after the
+# shot (it fails when the viewer saved none).
 #
 #   scripts/check-web.sh                     # -> out/web/web-viewer.png
 #   OUT=docs/src/images/web-viewer.png scripts/check-web.sh
@@ -45,5 +46,11 @@ done
 echo "viewer: $URL (opening http://127.0.0.1:$PORT/)"
 python3 scripts/screenshot.py "http://127.0.0.1:$PORT/" "$OUT" --wait "$WAIT" --state app \
     | tee out/web/screenshot.log
-grep -o 'memory_limit:[A-Za-z]*([0-9]*)' out/web/screenshot.log | sed 's/^/viewer /' || echo "the viewer kept no memory limit" >&2
-echo "screenshot: $OUT"
+# The page seeds `(app_options:(memory_limit:Some(N)))` only; a state with the viewer's own
+# fields (its time panel) was written back by the viewer, which therefore read the seed.
+STATE=$(grep '^local storage app:' out/web/screenshot.log || true)
+case "$STATE" in
+    *time_panel*memory_limit:Some\(*\)*|*memory_limit:Some\(*\)*time_panel*)
+        echo "viewer kept $(echo "$STATE" | grep -o 'memory_limit:Some([0-9]*)')" ;;
+    *) echo "the viewer did not save a memory limit: ${STATE:-no state}" >&2; exit 1 ;;
+esac

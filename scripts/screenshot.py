@@ -5,8 +5,8 @@ only: a minimal WebSocket client, RFC 6455, for the protocol's JSON messages).
 
     python3 scripts/screenshot.py URL OUT.png [--wait 20] [--size 1600x900] [--state KEY]
 
-With --state KEY, after the shot the page is left (so that the viewer saves its state) and the
-origin's local storage item KEY is printed: what the viewer kept of its settings.
+With --state KEY, after the shot the page's local storage item KEY is printed once the viewer
+has saved its settings there (it does every 30 s): what the viewer kept of them.
 """
 import argparse
 import base64
@@ -47,7 +47,7 @@ class Ws:
     def __init__(self, url):
         host, rest = url[len("ws://"):].split("/", 1)
         h, p = host.split(":")
-        self.s = socket.create_connection((h, int(p)), timeout=60)
+        self.s = socket.create_connection((h, int(p)), timeout=180)
         key = base64.b64encode(os.urandom(16)).decode()
         self.s.sendall((f"GET /{rest} HTTP/1.1\r\nHost: {host}\r\nUpgrade: websocket\r\n"
                         f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
@@ -130,15 +130,18 @@ try:
         f.write(base64.b64decode(shot["data"]))
     print(f"wrote {args.out}")
     if args.state:
-        # Leaving the page makes the viewer save its state; another file of the same origin
-        # reads it back.
-        origin = "/".join(args.url.split("/")[:3])
-        call(ws, 3, "Page.navigate", {"url": origin + "/favicon.ico"})
-        time.sleep(2)
-        r = call(ws, 4, "Runtime.evaluate",
-                 {"expression": f"localStorage.getItem({json.dumps(args.state)})",
-                  "returnByValue": True})
-        print(f"local storage {args.state}: {r.get('result', {}).get('value')}")
+        # The viewer saves its state every 30 s: poll the page's local storage until the item
+        # holds more than what the page seeded (at most 60 s).
+        value, until = None, time.time() + 60
+        while time.time() < until:
+            r = call(ws, 3, "Runtime.evaluate",
+                     {"expression": f"localStorage.getItem({json.dumps(args.state)})",
+                      "returnByValue": True})
+            value = r.get("result", {}).get("value")
+            if value and "time_panel" in value:
+                break
+            time.sleep(5)
+        print(f"local storage {args.state}: {value}")
 finally:
     proc.terminate()
     proc.wait(timeout=10)

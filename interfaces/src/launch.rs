@@ -231,9 +231,9 @@ pub struct ViewArgs {
     #[arg(long, value_name = "PORT", requires = "web")]
     pub web_grpc_port: Option<u16>,
     /// With the web viewer served: the history its gRPC stream keeps for viewers that join
-    /// late (MiB; default 512, 0: none): the blueprint and the arena always, then the newest
-    /// data that fits. The page keeps at most --web-viewer-memory-mb.
-    #[arg(long, value_name = "MIB")]
+    /// late (MiB; default 256, at least 16): the blueprint and the arena always, then the
+    /// newest data that fits. The page keeps at most --web-viewer-memory-mb.
+    #[arg(long, value_name = "MIB", value_parser = clap::value_parser!(u64).range(16..))]
     pub web_memory_mb: Option<u64>,
     /// With the web viewer served: the most the page keeps before it drops its oldest data
     /// (MiB; default 1024), when the browser has no setting of its own.
@@ -256,6 +256,10 @@ pub struct ViewArgs {
 /// The fields of `v` out of the ranges the command line allows: (field, why).
 pub fn view_problems(v: &ViewArgs) -> Vec<(&'static str, String)> {
     let mut out = Vec::new();
+    // Rerun keeps no history at all, not even the blueprint, with a limit of 0.
+    if v.web_memory_mb.is_some_and(|m| m < 16) {
+        out.push(("web_memory_mb", "at least 16 (MiB)".to_owned()));
+    }
     if v.web_viewer_memory_mb.is_some_and(|m| m < 64) {
         out.push(("web_viewer_memory_mb", "at least 64 (MiB)".to_owned()));
     }
@@ -281,9 +285,9 @@ fn rate(s: &str) -> Result<f64, String> {
 }
 
 /// The server-side history of the web viewer's stream without --web-memory-mb (MiB).
-pub const DEFAULT_WEB_MEMORY_MB: u64 = 512;
-/// What the page keeps without --web-viewer-memory-mb (MiB): with the recorder's 512 MiB and
-/// a browser, within a 4 GB ground laptop.
+pub const DEFAULT_WEB_MEMORY_MB: u64 = 256;
+/// What the page keeps without --web-viewer-memory-mb (MiB): with the recorder's history of
+/// 256 MiB and a browser, within a 4 GB ground laptop.
 pub const DEFAULT_WEB_VIEWER_MEMORY_MB: u64 = 1024;
 /// A Foxglove client's backlog without --foxglove-backlog (the crate's own default).
 pub const DEFAULT_FOXGLOVE_BACKLOG: u64 = 1024;

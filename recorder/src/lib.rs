@@ -8,6 +8,7 @@
 
 pub mod bench;
 pub mod convert;
+pub mod gate;
 pub mod info;
 pub mod page;
 pub mod read;

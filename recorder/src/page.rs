@@ -45,9 +45,9 @@ impl Page {
         viewer_memory_limit: u64,
         stop: Arc<AtomicBool>,
     ) -> Result<Page, PageError> {
-        let data = re_web_viewer_server::WebViewerData::load(None)
-            .map_err(|e| PageError::Data(e.to_string()))?;
-        let index = seeded_index(data.index_html(), viewer_memory_limit);
+        let data = viewer_data()?;
+        let index: &'static [u8] =
+            Box::leak(seeded_index(data.index_html(), viewer_memory_limit).into_boxed_slice());
         let server = tiny_http::Server::http(addr).map_err(|e| PageError::Bind {
             addr,
             why: e.to_string(),
@@ -55,6 +55,7 @@ impl Page {
         let done = Arc::new(AtomicBool::new(false));
         let finished = done.clone();
         let fallback_host = interfaces::launch::view_host(addr);
+        let open = Arc::new(std::sync::atomic::AtomicUsize::new(0));
         let thread = std::thread::Builder::new()
             .name("web-page".into())
             .spawn(move || {
@@ -62,9 +63,25 @@ impl Page {
                     let Ok(Some(request)) = server.recv_timeout(Duration::from_millis(100)) else {
                         continue;
                     };
-                    let host = host_of(&request).unwrap_or_else(|| fallback_host.clone());
-                    let answer = answer(request.url(), &host, grpc_port, &index, &data);
-                    let _ = respond(request, answer);
+                    // A thread per request: a browser that reads the 40 MB wasm slowly holds
+                    // up no other.
+                    if open.load(Ordering::Relaxed) >= MAX_REQUESTS {
+                        let _ = request.respond(tiny_http::Response::empty(503));
+                        continue;
+                    }
+                    open.fetch_add(1, Ordering::Relaxed);
+                    let (open, fallback) = (open.clone(), fallback_host.clone());
+                    let spawned = std::thread::Builder::new()
+                        .name("web-page-req".into())
+                        .spawn(move || {
+                            let host = host_of(&request).unwrap_or(fallback);
+                            let answer = answer(request.url(), &host, grpc_port, index, data);
+                            let _ = respond(request, answer);
+                            open.fetch_sub(1, Ordering::Relaxed);
+                        });
+                    if spawned.is_err() {
+                        tracing::debug!("web page: no thread for a request");
+                    }
                 }
             })
             .map_err(|e| PageError::Bind {
@@ -78,27 +95,42 @@ impl Page {
     }
 }
 
+/// Requests served at once; beyond, 503.
+pub const MAX_REQUESTS: usize = 32;
+
+/// The viewer's files, loaded once (they are the crate's, borrowed for the process's life).
+fn viewer_data() -> Result<&'static re_web_viewer_server::WebViewerData, PageError> {
+    static DATA: std::sync::OnceLock<&'static re_web_viewer_server::WebViewerData> =
+        std::sync::OnceLock::new();
+    if let Some(d) = DATA.get() {
+        return Ok(d);
+    }
+    let d = re_web_viewer_server::WebViewerData::load(None)
+        .map_err(|e| PageError::Data(e.to_string()))?;
+    Ok(DATA.get_or_init(|| Box::leak(Box::new(d))))
+}
+
 /// What a request gets.
 #[derive(Debug, PartialEq)]
-pub enum Answer<'a> {
+pub enum Answer {
     /// 302 to this location.
     Redirect(String),
     File {
         mime: &'static str,
-        bytes: &'a [u8],
+        bytes: &'static [u8],
     },
     NotFound,
 }
 
 /// The answer to a request for `url` (path and query) from a browser that reached the page at
 /// `host`.
-pub fn answer<'a>(
+pub fn answer(
     url: &str,
     host: &str,
     grpc_port: u16,
-    index: &'a [u8],
-    data: &'a re_web_viewer_server::WebViewerData,
-) -> Answer<'a> {
+    index: &'static [u8],
+    data: &'static re_web_viewer_server::WebViewerData,
+) -> Answer {
     let (path, query) = url.split_once('?').unwrap_or((url, ""));
     let file = |mime, bytes| Answer::File { mime, bytes };
     match path {
@@ -147,7 +179,7 @@ pub fn host_part(value: &str) -> Option<String> {
     (!host.is_empty() && plain).then(|| host.to_owned())
 }
 
-fn respond(request: tiny_http::Request, answer: Answer<'_>) -> std::io::Result<()> {
+fn respond(request: tiny_http::Request, answer: Answer) -> std::io::Result<()> {
     let header = |k: &str, v: &str| tiny_http::Header::from_bytes(k.as_bytes(), v.as_bytes()).ok();
     match answer {
         Answer::Redirect(to) => {
@@ -158,7 +190,14 @@ fn respond(request: tiny_http::Request, answer: Answer<'_>) -> std::io::Result<(
             request.respond(r)
         }
         Answer::File { mime, bytes } => {
-            let mut r = tiny_http::Response::from_data(bytes);
+            // Read in place: the wasm is 40 MB.
+            let mut r = tiny_http::Response::new(
+                tiny_http::StatusCode(200),
+                Vec::new(),
+                std::io::Cursor::new(bytes),
+                Some(bytes.len()),
+                None,
+            );
             if let Some(h) = header("Content-Type", mime) {
                 r.add_header(h);
             }
@@ -204,22 +243,23 @@ mod tests {
 
     #[test]
     fn a_bare_page_is_sent_to_the_stream_at_the_name_the_browser_used() {
-        let data = re_web_viewer_server::WebViewerData::load(None).unwrap();
-        let index = seeded_index(data.index_html(), 1 << 30);
+        let data = viewer_data().unwrap();
+        let index: &'static [u8] =
+            Box::leak(seeded_index(data.index_html(), 1 << 30).into_boxed_slice());
         assert_eq!(
-            answer("/", "ground", 9876, &index, &data),
+            answer("/", "ground", 9876, index, data),
             Answer::Redirect("/?url=rerun%2Bhttp://ground:9876/proxy".into())
         );
         assert_eq!(
-            answer("/?renderer=webgl", "10.0.0.2", 9000, &index, &data),
+            answer("/?renderer=webgl", "10.0.0.2", 9000, index, data),
             Answer::Redirect("/?renderer=webgl&url=rerun%2Bhttp://10.0.0.2:9000/proxy".into())
         );
         let Answer::File { mime, bytes } = answer(
             "/?url=rerun%2Bhttp://ground:9876/proxy",
             "ground",
             9876,
-            &index,
-            &data,
+            index,
+            data,
         ) else {
             panic!("the page");
         };
@@ -229,11 +269,11 @@ mod tests {
         // Seeded before the viewer's own scripts run.
         assert!(page.find("localStorage.setItem").unwrap() < page.find("re_viewer.js").unwrap());
         assert!(matches!(
-            answer("/re_viewer_bg.wasm", "x", 1, &index, &data),
+            answer("/re_viewer_bg.wasm", "x", 1, index, data),
             Answer::File { mime: "application/wasm", bytes } if bytes.starts_with(b"\0asm")
         ));
         assert_eq!(
-            answer("/../etc/passwd", "x", 1, &index, &data),
+            answer("/../etc/passwd", "x", 1, index, data),
             Answer::NotFound
         );
     }

@@ -169,11 +169,17 @@ fn log_entry(rec: &RecordingStream, en: &Entry) -> rerun::RecordingStreamResult<
 }
 
 /// The mapping and the streams it feeds (one per target).
+/// An entity's newest entry and the step and time it was logged at.
+type Latest = (Option<u64>, f64, Entry);
+
 pub struct RerunSink {
     mapper: Mapper,
     streams: Vec<RecordingStream>,
     /// Entries logged.
     pub logged: u64,
+    /// With `keeping_latest`: the newest entry of every entity but the text events, and the
+    /// step and time it was logged at, for `snapshot`.
+    latest: Option<std::collections::BTreeMap<String, Latest>>,
 }
 
 impl std::fmt::Debug for RerunSink {
@@ -227,6 +233,7 @@ impl RerunSink {
             mapper: Mapper::new(scenario),
             streams,
             logged: 0,
+            latest: None,
         };
         let statics = sink.mapper.statics();
         for rec in &sink.streams {
@@ -248,7 +255,39 @@ impl RerunSink {
         RerunSink::open(&[Target::File(path.into())], recording_name, scenario)
     }
 
+    /// Keeps the newest entry of every entity, so that `snapshot` can log them again.
+    pub fn keeping_latest(mut self) -> RerunSink {
+        self.latest = Some(Default::default());
+        self
+    }
+
+    /// Logs the newest entry of every entity again, at the step and time it had (the text
+    /// events are history, not state, and are not repeated).
+    pub fn snapshot(&mut self) -> Result<(), RerunError> {
+        let Some(latest) = &self.latest else {
+            return Ok(());
+        };
+        for (step, time, en) in latest.values() {
+            for rec in &self.streams {
+                rec.reset_time();
+                if let Some(k) = step {
+                    rec.set_time_sequence("step", *k as i64);
+                }
+                rec.set_duration_secs("time", *time);
+                log_entry(rec, en)?;
+            }
+        }
+        Ok(())
+    }
+
     fn log_frame(&mut self, f: &Frame) -> Result<(), RerunError> {
+        if let Some(latest) = self.latest.as_mut() {
+            for en in &f.entries {
+                if !matches!(en.shape, crate::visual::Shape::Text { .. }) {
+                    latest.insert(en.path.clone(), (f.step, f.time, en.clone()));
+                }
+            }
+        }
         for rec in &self.streams {
             rec.reset_time();
             if let Some(k) = f.step {

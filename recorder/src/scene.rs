@@ -54,14 +54,25 @@ pub struct Derived {
 pub struct Scene {
     mapper: Mapper,
     keys: Keys,
+    /// The floor's outline (with a scenario), sent with the first update and then every
+    /// [`ARENA_EVERY`] (Foxglove keeps no history for a client that joins late).
+    arena: Option<Vec<Vec<[f32; 2]>>>,
+    updates: u64,
 }
+
+/// Scene updates between two showings of the arena.
+pub const ARENA_EVERY: u64 = 1000;
 
 impl Scene {
     /// `scenario` adds what messages do not carry (formation edges, plans' poses, body radius).
     pub fn new(keys: Keys, scenario: Option<Scenario>) -> Scene {
+        let mapper = Mapper::new(scenario).without_paths();
+        let arena = mapper.arena();
         Scene {
-            mapper: Mapper::new(scenario),
+            mapper,
             keys,
+            arena,
+            updates: 0,
         }
     }
 
@@ -86,7 +97,28 @@ impl Scene {
             return Vec::new();
         };
         let stamp = crate::sink::stamp_of(payload).unwrap_or(t);
-        derive(&frame, stamp)
+        let mut out = derive(&frame, stamp);
+        if out.first().is_some_and(|d| d.topic == SCENE_TOPIC) {
+            if self.updates.is_multiple_of(ARENA_EVERY) {
+                if let Some(strips) = &self.arena {
+                    let lines = Shape::Lines {
+                        strips: strips.clone(),
+                        colors: vec![[150, 150, 150, 255]],
+                        radius: 0.005,
+                    };
+                    let arena = Frame {
+                        entries: vec![Entry {
+                            path: "world/arena".into(),
+                            shape: lines,
+                        }],
+                        ..Frame::default()
+                    };
+                    out.extend(derive(&arena, stamp));
+                }
+            }
+            self.updates += 1;
+        }
+        out
     }
 }
 
@@ -454,8 +486,21 @@ mod tests {
             &codec::encode(&pose).unwrap(),
             7,
         );
-        assert_eq!(out.len(), 1);
+        // The robot's update, then the arena with the first update.
+        assert_eq!(out.len(), 2);
         assert_eq!(out[0].topic, SCENE_TOPIC);
+        let arena = json(&out[1]);
+        assert_eq!(arena["entities"][0]["id"], "world/arena");
+        let interfaces::config::Reference::Circle { centre, radius, .. } = &scenario().reference;
+        let (cx, cy, rr) = (centre[0].get(), centre[1].get(), radius.get());
+        let circle = arena["entities"][0]["lines"][0]["points"]
+            .as_array()
+            .unwrap();
+        assert!(circle.len() > 90);
+        for p in circle {
+            let (x, y) = (p["x"].as_f64().unwrap(), p["y"].as_f64().unwrap());
+            assert!(((x - cx).hypot(y - cy) - rr).abs() < 1e-4, "{p}");
+        }
         let v = json(&out[0]);
         let entities = v["entities"].as_array().unwrap();
         let by_id = |id: &str| entities.iter().find(|e| e["id"] == id).unwrap();
@@ -499,6 +544,13 @@ mod tests {
         ] {
             assert!(robot[k].is_array(), "{k}");
         }
+        // The next update has no arena (it comes again after ARENA_EVERY updates).
+        let next = scene.take(
+            &keys.robot(RobotId(1), Stream::Pose),
+            &codec::encode(&pose).unwrap(),
+            8,
+        );
+        assert_eq!(next.len(), 1);
         // The message on another robot's key is not shown (as in the Rerun view).
         let other = scene.take(
             &keys.robot(RobotId(2), Stream::Pose),

@@ -28,8 +28,11 @@ type Item = (String, Vec<u8>, u64);
 
 /// Messages queued between the recording loop and each view.
 pub const VIEW_QUEUE: usize = 20_000;
+/// The web view logs the newest state of every entity again every this many messages (about
+/// 10 s of the paper scenario's four robots).
+pub const SNAPSHOT_EVERY: u64 = 20_000;
 /// Payload bytes queued between the recording loop and each view (camera images are large).
-pub const VIEW_QUEUE_BYTES: u64 = 64 << 20;
+pub const VIEW_QUEUE_BYTES: u64 = 32 << 20;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ViewError {
@@ -54,6 +57,8 @@ pub struct WebSettings {
     /// What the page keeps before dropping its oldest data (bytes), unless the browser has a
     /// setting of its own.
     pub viewer_memory_limit: u64,
+    /// The newest state of every entity is logged again every this many messages.
+    pub snapshot_every: u64,
 }
 
 impl WebSettings {
@@ -102,6 +107,7 @@ pub fn settings_of(
         viewer_memory_limit: mib(args
             .web_viewer_memory_mb
             .unwrap_or(l::DEFAULT_WEB_VIEWER_MEMORY_MB)),
+        snapshot_every: SNAPSHOT_EVERY,
     });
     let foxglove = args.foxglove.map(|addr| FoxgloveSettings {
         addr,
@@ -161,6 +167,8 @@ impl Fed {
 struct Counted {
     /// Messages the Foxglove server dropped for slow clients.
     client_dropped: u64,
+    /// Messages still queued when the view stopped (not shown).
+    left: u64,
 }
 
 /// The views being served.
@@ -170,6 +178,7 @@ pub struct Views {
     /// The last camera image queued for Foxglove per key (ns), for its rate limit.
     last_image: HashMap<String, u64>,
     images_throttled: u64,
+    web_upstream: Option<SocketAddr>,
     stop: Arc<AtomicBool>,
 }
 
@@ -205,15 +214,23 @@ impl Views {
         scenario: Option<Scenario>,
     ) -> Result<Views, ViewError> {
         let stop = Arc::new(AtomicBool::new(false));
-        let web = match web {
-            Some(w) => Some((
-                start_web(&w, keys, recording_name, scenario.clone(), stop.clone())?,
-                w,
-            )),
-            None => None,
+        let (web, web_upstream) = match web {
+            Some(w) => {
+                let (fed, up) =
+                    start_web(&w, keys, recording_name, scenario.clone(), stop.clone())?;
+                (Some((fed, w)), Some(up))
+            }
+            None => (None, None),
         };
         let foxglove = match foxglove {
-            Some(f) => Some((start_foxglove(&f, keys, scenario, stop.clone())?, f)),
+            Some(f) => match start_foxglove(&f, keys, scenario, stop.clone()) {
+                Ok(fed) => Some((fed, f)),
+                Err(e) => {
+                    // The web view started already: it stops with this error.
+                    stop.store(true, Ordering::Relaxed);
+                    return Err(e);
+                }
+            },
             None => None,
         };
         Ok(Views {
@@ -221,6 +238,7 @@ impl Views {
             foxglove,
             last_image: HashMap::new(),
             images_throttled: 0,
+            web_upstream,
             stop,
         })
     }
@@ -267,33 +285,55 @@ impl Views {
         }
     }
 
-    /// Stops the views once what is queued is shown.
+    /// Stops the views, within [`VIEW_JOIN`] for all of them. What was still queued for a
+    /// view is not shown, and is counted with its drops.
     pub fn finish(mut self) -> ViewReport {
         self.stop.store(true, Ordering::Relaxed);
+        let until = std::time::Instant::now() + VIEW_JOIN;
         let mut r = ViewReport {
             images_throttled: self.images_throttled,
             ..ViewReport::default()
         };
         if let Some((mut fed, _)) = self.web.take() {
-            r.web_dropped = fed.dropped();
-            if let Some(t) = fed.thread.take() {
-                let _ = join_within(t, "Rerun web");
-            }
+            let c = fed
+                .thread
+                .take()
+                .and_then(|t| join_within(t, "Rerun web", until));
+            r.web_dropped = fed.dropped() + c.map_or(0, |c| c.left);
         }
         if let Some((mut fed, _)) = self.foxglove.take() {
-            r.foxglove_dropped = fed.dropped();
-            if let Some(t) = fed.thread.take() {
-                r.foxglove_client_dropped =
-                    join_within(t, "Foxglove").map_or(0, |c| c.client_dropped);
-            }
+            let c = fed
+                .thread
+                .take()
+                .and_then(|t| join_within(t, "Foxglove", until));
+            r.foxglove_dropped = fed.dropped() + c.map_or(0, |c| c.left);
+            r.foxglove_client_dropped = c.map_or(0, |c| c.client_dropped);
         }
         r
     }
+
+    /// Where Rerun's server listens behind the gate (loopback): for a native client, as tests
+    /// use it.
+    pub fn web_upstream(&self) -> Option<SocketAddr> {
+        self.web_upstream
+    }
 }
 
-/// Takes items until `stop` is set (what is still queued then is left: a view that fell
-/// behind must not hold up the end of the recording).
-fn drain(rx: &Receiver<Item>, stop: &AtomicBool, bytes: &AtomicU64, mut f: impl FnMut(Item)) {
+impl Drop for Views {
+    /// Views dropped without `finish` (an error in the recording loop) stop too.
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Takes items until `stop` is set; what is still queued then is left, and counted: a view
+/// that fell behind must not hold up the end of the recording.
+fn drain(
+    rx: &Receiver<Item>,
+    stop: &AtomicBool,
+    bytes: &AtomicU64,
+    mut f: impl FnMut(Item),
+) -> u64 {
     while !stop.load(Ordering::Relaxed) {
         match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(item) => {
@@ -301,18 +341,18 @@ fn drain(rx: &Receiver<Item>, stop: &AtomicBool, bytes: &AtomicU64, mut f: impl 
                 f(item)
             }
             Err(RecvTimeoutError::Timeout) => {}
-            Err(RecvTimeoutError::Disconnected) => return,
+            Err(RecvTimeoutError::Disconnected) => return 0,
         }
     }
+    rx.try_iter().count() as u64
 }
 
-/// How long the end of a recording waits for a view's thread (a stalled viewer can hold
-/// Rerun's sender); past it the thread is left to the process's exit.
+/// How long the end of a recording waits for the views' threads, all together (a stalled
+/// viewer can hold Rerun's sender); past it a thread is left to the process's exit.
 const VIEW_JOIN: Duration = Duration::from_secs(3);
 
-/// Joins `t` within [`VIEW_JOIN`]; its result, or None.
-fn join_within<T>(t: JoinHandle<T>, what: &str) -> Option<T> {
-    let until = std::time::Instant::now() + VIEW_JOIN;
+/// Joins `t` by `until`; its result, or None.
+fn join_within<T>(t: JoinHandle<T>, what: &str, until: std::time::Instant) -> Option<T> {
     while !t.is_finished() {
         if std::time::Instant::now() >= until {
             tracing::info!("the {what} view did not stop within {VIEW_JOIN:?}: left running");
@@ -329,19 +369,28 @@ fn start_web(
     recording_name: &str,
     scenario: Option<Scenario>,
     stop: Arc<AtomicBool>,
-) -> Result<Fed, ViewError> {
+) -> Result<(Fed, SocketAddr), ViewError> {
     let bad = |why: String| ViewError::WebViewer { addr: w.addr, why };
-    // Rerun binds its gRPC port on a thread of its own and only logs a failure: a port taken
-    // is found here, by name.
-    std::net::TcpListener::bind((w.addr.ip(), w.grpc_port)).map_err(|e| {
+    // Rerun's server, on loopback behind the gate (`crate::gate`): browsers reach the gate,
+    // which lets only reads through. Rerun binds on a thread of its own and only logs a
+    // failure, so its port is one the system just handed out.
+    let upstream = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map_err(|e| bad(format!("no loopback port for the stream: {e}")))?;
+    let gate = crate::gate::Gate::serve(
+        SocketAddr::new(w.addr.ip(), w.grpc_port),
+        upstream,
+        stop.clone(),
+    )
+    .map_err(|e| {
         bad(format!(
             "its gRPC port {} is not free ({e}); give another with --web-grpc-port",
             w.grpc_port
         ))
     })?;
     let target = Target::Serve {
-        bind_ip: w.addr.ip().to_string(),
-        port: w.grpc_port,
+        bind_ip: "127.0.0.1".into(),
+        port: upstream.port(),
         memory_limit: w.memory_limit,
         // A page loaded from a LAN name or address has that origin: with a bind beyond
         // loopback every origin may read the stream, which anyone reaching the address can
@@ -352,9 +401,10 @@ fn start_web(
             vec!["*".into()]
         },
     };
-    let mut sink = RerunSink::open(&[target], recording_name, scenario)?;
+    let mut sink = RerunSink::open(&[target], recording_name, scenario)?.keeping_latest();
     let page = crate::page::Page::serve(w.addr, w.grpc_port, w.viewer_memory_limit, stop.clone())
         .map_err(|e| bad(e.to_string()))?;
+    let snapshot_every = w.snapshot_every.max(1);
     let (queue, rx) = node::Bounded::<Item>::new(VIEW_QUEUE);
     let keys = keys.clone();
     let bytes = Arc::new(AtomicU64::new(0));
@@ -362,17 +412,30 @@ fn start_web(
     let thread = std::thread::Builder::new()
         .name("rerun-web".into())
         .spawn(move || {
-            let _page = page;
-            drain(&rx, &stop, &queued, |(key, payload, t)| {
+            let (_page, _gate) = (page, gate);
+            let mut taken = 0u64;
+            let left = drain(&rx, &stop, &queued, |(key, payload, t)| {
                 if let Err(e) = sink.ingest_key(&keys, &key, &payload, t) {
                     tracing::debug!("web view: {key}: {e}");
                 }
+                // The stream's history drops its oldest first, whatever the entity: every so
+                // often the newest state of every entity is logged again, so that a viewer
+                // that joins late finds all of it in the history.
+                taken += 1;
+                if taken.is_multiple_of(snapshot_every) {
+                    if let Err(e) = sink.snapshot() {
+                        tracing::debug!("web view: snapshot: {e}");
+                    }
+                }
             });
             let _ = sink.finish();
-            Counted::default()
+            Counted {
+                left,
+                ..Counted::default()
+            }
         })
         .map_err(|e| bad(e.to_string()))?;
-    Ok(Fed::new(queue, bytes, thread))
+    Ok((Fed::new(queue, bytes, thread), upstream))
 }
 
 /// A Foxglove channel of a key, and its pose twin.
@@ -407,7 +470,7 @@ fn start_foxglove(
             let mut derived: HashMap<&'static str, Option<Arc<foxglove::RawChannel>>> =
                 HashMap::new();
             let mut scene = Scene::new(keys.clone(), scenario);
-            drain(&rx, &stop, &queued, |(key, payload, t)| {
+            let left = drain(&rx, &stop, &queued, |(key, payload, t)| {
                 let meta = foxglove::PartialMetadata::with_log_time(t);
                 let ch = channels
                     .entry(key.clone())
@@ -431,7 +494,10 @@ fn start_foxglove(
             });
             let client_dropped = server.dropped_messages();
             let _ = server.stop();
-            Counted { client_dropped }
+            Counted {
+                client_dropped,
+                left,
+            }
         })
         .map_err(|e| bad(e.to_string()))?;
     Ok(Fed::new(queue, bytes, thread))

@@ -28,6 +28,11 @@ use std::collections::{BTreeMap, BTreeSet};
 
 /// Longest trail and reference path kept per robot (points).
 pub const TRAIL_POINTS: usize = 4000;
+/// A trail (and a reference path) is shown again every this many points. CHOICE: each showing
+/// carries the whole path, so showing it at every pose sent the square of the run's length
+/// until the cap; every 10th sends a tenth of that, and at 20 poses a second the trail follows
+/// its robot within half a second (the last showing of a run may miss its last 9 points).
+pub const TRAIL_EVERY: usize = 10;
 
 /// RGBA.
 pub type Rgba = [u8; 4];
@@ -125,12 +130,14 @@ pub struct Mapper {
     scenario: Option<Scenario>,
     t0: Option<u64>,
     poses: BTreeMap<RobotId, (u64, [f64; 3])>,
-    trails: BTreeMap<RobotId, Vec<[f32; 2]>>,
-    paths: BTreeMap<RobotId, Vec<[f32; 2]>>,
+    trails: BTreeMap<RobotId, Trail>,
+    paths: BTreeMap<RobotId, Trail>,
     last_ef_step: Option<u64>,
     /// Robots whose body touches another's at their latest pose.
     touching: BTreeSet<RobotId>,
     plans: PlanPoses,
+    /// Trails and reference paths are left out (`without_paths`).
+    no_paths: bool,
 }
 
 /// Gaps up to this many steps are stepped sample by sample, as the controllers' virtual robots
@@ -186,11 +193,26 @@ fn disc(c: [f64; 2], r: f64) -> Vec<[f32; 2]> {
         .collect()
 }
 
-fn push_bounded(v: &mut Vec<[f32; 2]>, p: [f32; 2]) {
-    if v.len() >= TRAIL_POINTS {
-        v.drain(..TRAIL_POINTS / 4);
+/// A path of at most [`TRAIL_POINTS`] and the points added to it.
+#[derive(Debug, Clone, Default)]
+struct Trail {
+    points: Vec<[f32; 2]>,
+    added: usize,
+}
+
+impl Trail {
+    /// Adds `p`; the path to show when it is due (the first point, then every
+    /// [`TRAIL_EVERY`]th).
+    fn push(&mut self, p: [f32; 2]) -> Option<Vec<[f32; 2]>> {
+        if self.points.len() >= TRAIL_POINTS {
+            self.points.drain(..TRAIL_POINTS / 4);
+        }
+        self.points.push(p);
+        self.added += 1;
+        (self.added - 1)
+            .is_multiple_of(TRAIL_EVERY)
+            .then(|| self.points.clone())
     }
-    v.push(p);
 }
 
 fn p2(x: f64, y: f64) -> [f32; 2] {
@@ -217,6 +239,13 @@ impl Mapper {
             scenario,
             ..Mapper::default()
         }
+    }
+
+    /// The same mapping without the trails and reference paths (for a view that draws them
+    /// its own way: `scene`).
+    pub fn without_paths(mut self) -> Mapper {
+        self.no_paths = true;
+        self
     }
 
     /// The floor's frame for the world view: the reference circle, and a box around it with a
@@ -351,8 +380,11 @@ impl Mapper {
         let time = self.time(p.header.stamp.0);
         let c = robot_color(id);
         let at = p2(p.x, p.y);
-        let trail = self.trails.entry(id).or_default();
-        push_bounded(trail, at);
+        let trail = if self.no_paths {
+            None
+        } else {
+            self.trails.entry(id).or_default().push(at)
+        };
         let mut entries = vec![
             e(
                 format!("world/robots/{}", id.0),
@@ -371,15 +403,17 @@ impl Mapper {
                     color: c,
                 },
             ),
-            e(
+        ];
+        if let Some(strip) = trail {
+            entries.push(e(
                 format!("world/robots/{}/trail", id.0),
                 Shape::Lines {
-                    strips: vec![trail.clone()],
+                    strips: vec![strip],
                     colors: vec![c],
                     radius: 0.01,
                 },
-            ),
-        ];
+            ));
+        }
         self.poses.insert(id, (p.frame, [p.x, p.y, p.theta]));
         // The body, red while it overlaps another robot's at the same frame (the figure of
         // interfaces::body: centre distance below two radii).
@@ -448,8 +482,7 @@ impl Mapper {
         }
     }
 
-    /// Formation edges and E_f of Section IV-B, once every robot of the scenario has a pose of
-    /// step `k`.
+    /// A final plan: the poses it predicts (`PlanPoses`), as a line.
     fn plan(&mut self, m: Plan) -> Frame {
         let time = self.time(m.header.stamp.0);
         let poses = match &self.scenario {
@@ -471,6 +504,8 @@ impl Mapper {
         }
     }
 
+    /// Formation edges and E_f of Section IV-B, once every robot of the scenario has a pose of
+    /// step `k`.
     fn formation(&mut self, k: u64) -> Vec<Entry> {
         let Some(s) = &self.scenario else {
             return Vec::new();
@@ -606,32 +641,36 @@ impl Mapper {
         let id = t.robot;
         let time = self.time(t.stamp.0);
         let at = p2(t.reference[0], t.reference[1]);
-        let path = self.paths.entry(id).or_default();
-        push_bounded(path, at);
+        let path = if self.no_paths {
+            None
+        } else {
+            self.paths.entry(id).or_default().push(at)
+        };
         let c = robot_color(id);
         let faded = [c[0], c[1], c[2], 110];
+        let mut entries = vec![e(
+            format!("world/vmr/{}", id.0),
+            Shape::Points {
+                positions: vec![at],
+                radius: 0.04,
+                color: faded,
+                label: Some(format!("VMR {}", id.0)),
+            },
+        )];
+        if let Some(strip) = path {
+            entries.push(e(
+                format!("world/reference/{}", id.0),
+                Shape::Lines {
+                    strips: vec![strip],
+                    colors: vec![faded],
+                    radius: 0.005,
+                },
+            ));
+        }
         Frame {
             step: Some(t.step),
             time,
-            entries: vec![
-                e(
-                    format!("world/vmr/{}", id.0),
-                    Shape::Points {
-                        positions: vec![at],
-                        radius: 0.04,
-                        color: faded,
-                        label: Some(format!("VMR {}", id.0)),
-                    },
-                ),
-                e(
-                    format!("world/reference/{}", id.0),
-                    Shape::Lines {
-                        strips: vec![path.clone()],
-                        colors: vec![faded],
-                        radius: 0.005,
-                    },
-                ),
-            ],
+            entries,
         }
     }
 
@@ -1075,10 +1114,26 @@ mod tests {
             .ingest(RobotId(1), Stream::Pose, &pose(1, 8, 0.0))
             .unwrap();
         assert!((f.time - 0.05).abs() < 1e-12);
+        // The trail is shown with the first pose and then every TRAIL_EVERY poses, each time
+        // whole.
+        assert!(find(&f, "world/robots/1/trail").is_none());
+        for k in 9..7 + TRAIL_EVERY as u64 {
+            let f = m
+                .ingest(RobotId(1), Stream::Pose, &pose(1, k, 0.0))
+                .unwrap();
+            assert!(find(&f, "world/robots/1/trail").is_none(), "pose {k}");
+        }
+        let f = m
+            .ingest(
+                RobotId(1),
+                Stream::Pose,
+                &pose(1, 7 + TRAIL_EVERY as u64, 0.0),
+            )
+            .unwrap();
         let Some(Shape::Lines { strips, .. }) = find(&f, "world/robots/1/trail") else {
             panic!()
         };
-        assert_eq!(strips[0].len(), 2);
+        assert_eq!(strips[0].len(), TRAIL_EVERY + 1);
     }
 
     #[test]

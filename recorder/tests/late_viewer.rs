@@ -1,5 +1,6 @@
 //! A viewer that joins the web view's stream late, read with Rerun's own gRPC client (what the
-//! page runs): it gets the blueprint, the arena and the newest state of every robot, while the
+//! page runs, here natively on the server behind the gate): it gets the blueprint, the arena
+//! and the newest state of every entity, even one logged once at the start, while the
 //! stream's history stays within its memory limit (the oldest poses are gone).
 
 use interfaces::codec;
@@ -49,6 +50,27 @@ fn pose(id: u16, k: u64) -> Vec<u8> {
     .unwrap()
 }
 
+/// Robot 1's true pose (from its simulated base).
+fn truth() -> Vec<u8> {
+    codec::encode(&Pose {
+        header: Header {
+            stamp: Stamp(1_000_000_000),
+            seq: 0,
+            sender: Sender {
+                system: 1,
+                component: Component::RobotBridge,
+            },
+        },
+        robot: RobotId(1),
+        frame: 0,
+        x: 0.5,
+        y: 0.5,
+        theta: 0.0,
+        quality: 1.0,
+    })
+    .unwrap()
+}
+
 #[test]
 fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
     let grpc = free_port();
@@ -59,11 +81,14 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
         // repeat themselves, compress well; 4 MiB kept all of it): the oldest must go.
         memory_limit: 256 << 10,
         viewer_memory_limit: 256 << 20,
+        snapshot_every: 1000,
     };
     let keys = Keys::default();
     let mut views = Views::start(Some(web), None, &keys, "late", Some(scenario())).unwrap();
     let frames = 1500u64;
     let robots = [1u16, 2, 3, 4];
+    // Robot 1's simulated base reports its true pose once, at the start.
+    views.offer(&keys, &keys.robot(RobotId(1), Stream::Truth), &truth(), 0);
     for k in 0..frames {
         for id in robots {
             views.offer(
@@ -83,9 +108,8 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
     // Joins now, after everything was logged.
     let runtime = tokio::runtime::Runtime::new().unwrap();
     let handle = re_async::AsyncRuntimeHandle::new_native(runtime.handle().clone());
-    let uri: re_uri::ProxyUri = format!("rerun+http://127.0.0.1:{grpc}/proxy")
-        .parse()
-        .unwrap();
+    let upstream = views.web_upstream().unwrap();
+    let uri: re_uri::ProxyUri = format!("rerun+http://{upstream}/proxy").parse().unwrap();
     let rx = re_grpc_client::stream(&handle, uri);
     let (mut blueprint, mut arena) = (false, false);
     // Per robot: the earliest and latest time of its position seen.
@@ -97,10 +121,11 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
         })
     };
     let until = Instant::now() + Duration::from_secs(120);
-    while !(blueprint && arena && newest(&seen)) {
+    let truth_seen = |seen: &BTreeMap<String, (i64, i64)>| seen.contains_key("/world/truth/1");
+    while !(blueprint && arena && newest(&seen) && truth_seen(&seen)) {
         assert!(
             Instant::now() < until,
-            "blueprint {blueprint}, arena {arena}, robots {seen:?}"
+            "blueprint {blueprint}, arena {arena}, entities {seen:?}"
         );
         let Ok(msg) = rx.recv_timeout(Duration::from_millis(500)) else {
             continue;
@@ -128,7 +153,9 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
             _ => {}
         }
     }
-    // The oldest poses were dropped from the history that a late viewer is sent.
+    // The oldest poses were dropped from the history that a late viewer is sent; the truth
+    // logged once is there again (its snapshot), at the time it had.
+    assert_eq!(seen["/world/truth/1"].0, 0);
     for id in robots {
         let (first, _) = seen[&format!("/world/robots/{id}")];
         assert!(

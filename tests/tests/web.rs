@@ -58,6 +58,33 @@ fn get(port: u16, path: &str) -> (u16, String, Vec<u8>) {
     (status, head, body)
 }
 
+/// POST a gRPC-web request of an empty message to `path` on 127.0.0.1:`port`: the status
+/// and the first bytes of the answer (a stream's answer does not end: only its start is read).
+fn grpc_web_post(port: u16, path: &str) -> (u16, Vec<u8>) {
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    write!(
+        s,
+        "POST {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\ncontent-type: application/grpc-web+proto\r\nx-grpc-web: 1\r\nContent-Length: 5\r\n\r\n"
+    )
+    .unwrap();
+    s.write_all(&[0, 0, 0, 0, 0]).unwrap();
+    let mut got = Vec::new();
+    let mut buf = [0u8; 4096];
+    while !got.windows(4).any(|w| w == b"\r\n\r\n") {
+        match s.read(&mut buf) {
+            Ok(0) | Err(_) => break,
+            Ok(n) => got.extend_from_slice(&buf[..n]),
+        }
+    }
+    let status = String::from_utf8_lossy(&got)
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    (status, got)
+}
+
 /// A chunked body's bytes (RFC 9112 7.1: hex size, CRLF, data, CRLF; a zero size ends it).
 fn dechunk(mut b: &[u8]) -> Vec<u8> {
     let mut out = Vec::new();
@@ -246,7 +273,7 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
     let net = Net::new("web");
     let out = tmp("web");
     let (web, grpc, fox) = (free_port(), free_port(), free_port());
-    let steps = 400u64;
+    let steps = 600u64;
     let session = net.session();
     let keys = Keys::new(net.namespace.clone());
     let recorder_up = session
@@ -277,16 +304,37 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
     // The page and its wasm, as a browser fetches them: a bare address is sent on to the
     // page told where the stream is, at the host the browser used.
     check_page(web, grpc, interfaces::launch::DEFAULT_WEB_VIEWER_MEMORY_MB);
+    // The stream lets the page read and no one write.
+    let proxy = "/rerun.sdk_comms.v1alpha1.MessageProxyService";
+    let (status, head) = grpc_web_post(grpc, &format!("{proxy}/ReadMessages"));
+    assert_eq!(status, 200, "{}", String::from_utf8_lossy(&head));
+    assert!(
+        String::from_utf8_lossy(&head)
+            .to_ascii_lowercase()
+            .contains("application/grpc-web"),
+        "{}",
+        String::from_utf8_lossy(&head)
+    );
+    for write in ["WriteMessages", "WriteTable"] {
+        let (status, head) = grpc_web_post(grpc, &format!("{proxy}/{write}"));
+        assert_eq!(status, 403, "{write}: {}", String::from_utf8_lossy(&head));
+    }
     let (status, _, wasm) = get(web, "/re_viewer_bg.wasm");
     assert_eq!(status, 200);
     assert!(wasm.len() > 1_000_000, "{} bytes", wasm.len());
     assert_eq!(&wasm[..4], b"\0asm", "a wasm module");
 
-    // A client that never reads, with a small socket buffer: it subscribes to everything
-    // advertised so far and then stalls.
     let pose1 = keys.robot(interfaces::RobotId(1), Stream::Pose);
+    // A client that reads: robot 1's poses, as they come, and the scene that draws them.
+    let mut ws = foxglove_client(fox, None);
+    let frames = watch_robot_1(&mut ws, &pose1, 100);
+    assert!(frames.windows(2).all(|w| w[1] > w[0]), "{frames:?}");
+    drop(ws);
+
+    // A client that never reads, with a small socket buffer: once the run goes, it subscribes
+    // to every channel of the stack (each robot's traces and plans among them) and stalls.
     let mut stalled = foxglove_client(fox, Some(4096));
-    let all = advertised(&mut stalled, 12, |t| t.starts_with(keys.namespace()));
+    let all = advertised(&mut stalled, 40, |t| t.starts_with(keys.namespace()));
     let subs: Vec<(u64, u64)> = all
         .values()
         .enumerate()
@@ -295,11 +343,57 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
     subscribe(&mut stalled, &subs);
     let subscribed_at = interfaces::clock::system_stamp().0;
 
-    // A client that reads: robot 1's poses, as they come, and the scene that draws them.
-    let mut ws = foxglove_client(fox, None);
-    let frames = watch_robot_1(&mut ws, &pose1, 100);
-    assert!(frames.windows(2).all(|w| w[1] > w[0]), "{frames:?}");
-    drop(ws);
+    // The stalled client stalls 12 s in all, then reads while the run goes on. The server drops
+    // the oldest of its backlog: past what its socket held from the start, what it reads next
+    // is from just before it began to read, not from when its backlog filled.
+    let stall_end = Instant::now()
+        + Duration::from_secs(12).saturating_sub(Duration::from_nanos(
+            interfaces::clock::system_stamp()
+                .0
+                .saturating_sub(subscribed_at),
+        ));
+    std::thread::sleep(stall_end.saturating_duration_since(Instant::now()));
+    let resumed_at = interfaces::clock::system_stamp().0;
+    stalled
+        .get_mut()
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .unwrap();
+    let mut times = Vec::new();
+    let until = Instant::now() + Duration::from_secs(30);
+    while Instant::now() < until && times.last().is_none_or(|t| *t < resumed_at) {
+        let Ok(m) = stalled.read() else {
+            break;
+        };
+        if let Message::Binary(b) = m {
+            times.push(u64::from_le_bytes(b[5..13].try_into().unwrap()));
+        }
+    }
+    // The first jump of more than 2 s: what the socket held, then the backlog's newest.
+    let rel = |t: u64| t.saturating_sub(subscribed_at) as f64 * 1e-9;
+    eprintln!(
+        "the stalled client read {} messages from {:.1} s to {:.1} s after it subscribed, resumed at {:.1} s; largest gap {:.1} s",
+        times.len(),
+        times.first().map_or(0.0, |t| rel(*t)),
+        times.last().map_or(0.0, |t| rel(*t)),
+        rel(resumed_at),
+        times.windows(2).map(|w| w[1].saturating_sub(w[0])).max().unwrap_or(0) as f64 * 1e-9
+    );
+    let jump = times
+        .windows(2)
+        .position(|w| w[1] > w[0] + 2_000_000_000)
+        .unwrap_or_else(|| {
+            panic!(
+                "no gap in what the stalled client got: {} messages",
+                times.len()
+            )
+        });
+    let after = times[jump + 1];
+    assert!(
+        after + 3_000_000_000 > resumed_at,
+        "after the gap came a message {:.1} s older than the resumption: the newest were dropped",
+        (resumed_at - after) as f64 * 1e-9
+    );
+    let mut got = times.len();
 
     let o = up.wait_with_output().unwrap();
     let all_out = format!(
@@ -327,7 +421,6 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
         .keys()
         .map(|t| rec.topic(t).filter(|m| m.log_time > subscribed_at).count())
         .sum();
-    let mut got = 0usize;
     stalled
         .get_mut()
         .set_read_timeout(Some(Duration::from_secs(2)))
@@ -411,7 +504,11 @@ fn a_replayed_recording_is_served_to_a_browser_and_to_foxglove() {
     }
     let counts = sink.finish().unwrap();
     // The file has the scene too (drawn again, not replayed, by the views).
-    assert_eq!(counts.messages[recorder::scene::SCENE_TOPIC], 1600);
+    // A robot's update per pose, and the arena with the first and every ARENA_EVERY-th.
+    assert_eq!(
+        counts.messages[recorder::scene::SCENE_TOPIC],
+        1600 + 1600u64.div_ceil(recorder::scene::ARENA_EVERY)
+    );
 
     let (web, grpc, fox) = (free_port(), free_port(), free_port());
     let mut replay = Process::new(bin("recorder"))

@@ -235,6 +235,11 @@ pub struct ViewArgs {
     /// newest data that fits. The page keeps at most --web-viewer-memory-mb.
     #[arg(long, value_name = "MIB", value_parser = clap::value_parser!(u64).range(16..))]
     pub web_memory_mb: Option<u64>,
+    /// With the web viewer served: each entity is sent at most this many times a second
+    /// (default 10; 0: every message; the .rrd keeps all). A viewer that cannot keep up with
+    /// the stream grows without bound: this is what bounds its input.
+    #[arg(long, value_name = "HZ", value_parser = rate)]
+    pub web_hz: Option<f64>,
     /// With the web viewer served: the most the page keeps before it drops its oldest data
     /// (MiB; default 1024), when the browser has no setting of its own.
     #[arg(long, value_name = "MIB", value_parser = clap::value_parser!(u64).range(64..))]
@@ -273,6 +278,11 @@ pub fn view_problems(v: &ViewArgs) -> Vec<(&'static str, String)> {
             out.push(("foxglove_image_hz", why));
         }
     }
+    if let Some(h) = v.web_hz {
+        if let Err(why) = rate(&h.to_string()) {
+            out.push(("web_hz", why));
+        }
+    }
     out
 }
 
@@ -289,6 +299,9 @@ pub const DEFAULT_WEB_MEMORY_MB: u64 = 256;
 /// What the page keeps without --web-viewer-memory-mb (MiB): with the recorder's history of
 /// 256 MiB and a browser, within a 4 GB ground laptop.
 pub const DEFAULT_WEB_VIEWER_MEMORY_MB: u64 = 1024;
+/// Updates per second of each entity to the web viewer without --web-hz: half the camera's
+/// 20 Hz, which a software-rendered viewer on a 2-core machine could not keep up with.
+pub const DEFAULT_WEB_HZ: f64 = 10.0;
 /// A Foxglove client's backlog without --foxglove-backlog (the crate's own default).
 pub const DEFAULT_FOXGLOVE_BACKLOG: u64 = 1024;
 /// Camera images per second per camera to Foxglove without --foxglove-image-hz.
@@ -309,6 +322,7 @@ impl ViewArgs {
             "--web-memory-mb",
             self.web_memory_mb.map(|m| m.to_string()),
         );
+        opt(&mut a, "--web-hz", self.web_hz.map(|h| h.to_string()));
         opt(
             &mut a,
             "--web-viewer-memory-mb",
@@ -334,6 +348,7 @@ impl ViewArgs {
             web: self.web.or(other.web),
             web_grpc_port: self.web_grpc_port.or(other.web_grpc_port),
             web_memory_mb: self.web_memory_mb.or(other.web_memory_mb),
+            web_hz: self.web_hz.or(other.web_hz),
             web_viewer_memory_mb: self.web_viewer_memory_mb.or(other.web_viewer_memory_mb),
             foxglove: self.foxglove.or(other.foxglove),
             foxglove_backlog: self.foxglove_backlog.or(other.foxglove_backlog),

@@ -187,6 +187,9 @@ pub enum ComponentSpec {
         /// What the page keeps, MiB (default 1024, at least 64).
         #[serde(default)]
         web_viewer_memory_mb: Option<u64>,
+        /// Updates per second of each entity to the web viewer (default 10; 0: all).
+        #[serde(default)]
+        web_hz: Option<f64>,
         /// Serve the Foxglove WebSocket view at this address; none: not served.
         #[serde(default)]
         foxglove: Option<std::net::SocketAddr>,
@@ -212,6 +215,7 @@ impl ComponentSpec {
                 web_grpc_port,
                 web_memory_mb,
                 web_viewer_memory_mb,
+                web_hz,
                 foxglove,
                 foxglove_backlog,
                 foxglove_image_hz,
@@ -220,6 +224,7 @@ impl ComponentSpec {
                 web,
                 web_grpc_port,
                 web_memory_mb,
+                web_hz,
                 web_viewer_memory_mb,
                 foxglove,
                 foxglove_backlog,

@@ -590,6 +590,7 @@ mod tests {
                 web: Some("0.0.0.0:9091".parse().unwrap()),
                 web_grpc_port: Some(9877),
                 web_memory_mb: Some(32),
+                web_hz: Some(4.0),
                 web_viewer_memory_mb: Some(300),
                 foxglove: Some("127.0.0.1:8766".parse().unwrap()),
                 foxglove_backlog: Some(7),

@@ -180,6 +180,9 @@ pub struct RerunSink {
     /// With `keeping_latest`: the newest entry of every entity but the text events, and the
     /// step and time it was logged at, for `snapshot`.
     latest: Option<std::collections::BTreeMap<String, Latest>>,
+    /// With `at_most_hz`: the shortest gap (s, data time) between two entries of one entity,
+    /// and when each was last logged.
+    min_gap: Option<(f64, std::collections::HashMap<String, f64>)>,
 }
 
 impl std::fmt::Debug for RerunSink {
@@ -234,6 +237,7 @@ impl RerunSink {
             streams,
             logged: 0,
             latest: None,
+            min_gap: None,
         };
         let statics = sink.mapper.statics();
         for rec in &sink.streams {
@@ -280,25 +284,53 @@ impl RerunSink {
         Ok(())
     }
 
+    /// Logs each entity at most `hz` times a second of data time (0: every entry); the text
+    /// events are all logged. For a live view whose viewer must keep up with the stream.
+    pub fn at_most_hz(mut self, hz: f64) -> RerunSink {
+        self.min_gap = (hz > 0.0 && hz.is_finite()).then(|| (1.0 / hz, Default::default()));
+        self
+    }
+
     fn log_frame(&mut self, f: &Frame) -> Result<(), RerunError> {
         if let Some(latest) = self.latest.as_mut() {
             for en in &f.entries {
-                if !matches!(en.shape, crate::visual::Shape::Text { .. }) {
+                if !matches!(en.shape, Shape::Text { .. }) {
                     latest.insert(en.path.clone(), (f.step, f.time, en.clone()));
                 }
             }
         }
+        let due: Vec<&Entry> = match self.min_gap.as_mut() {
+            None => f.entries.iter().collect(),
+            Some((gap, last)) => f
+                .entries
+                .iter()
+                .filter(|en| {
+                    if matches!(en.shape, Shape::Text { .. }) {
+                        return true;
+                    }
+                    // Due after the gap (to a microsecond: times are sums of samples), or
+                    // when time went back (a replay's loop).
+                    let due = last
+                        .get(&en.path)
+                        .is_none_or(|t| f.time >= t + *gap - 1e-6 || f.time < *t);
+                    if due {
+                        last.insert(en.path.clone(), f.time);
+                    }
+                    due
+                })
+                .collect(),
+        };
         for rec in &self.streams {
             rec.reset_time();
             if let Some(k) = f.step {
                 rec.set_time_sequence("step", k as i64);
             }
             rec.set_duration_secs("time", f.time);
-            for en in &f.entries {
+            for en in &due {
                 log_entry(rec, en)?;
             }
         }
-        self.logged += f.entries.len() as u64;
+        self.logged += due.len() as u64;
         Ok(())
     }
 

@@ -59,6 +59,8 @@ pub struct WebSettings {
     pub viewer_memory_limit: u64,
     /// The newest state of every entity is logged again every this many messages.
     pub snapshot_every: u64,
+    /// Each entity is sent at most this many times a second (0: every message).
+    pub max_hz: f64,
 }
 
 impl WebSettings {
@@ -108,6 +110,7 @@ pub fn settings_of(
             .web_viewer_memory_mb
             .unwrap_or(l::DEFAULT_WEB_VIEWER_MEMORY_MB)),
         snapshot_every: SNAPSHOT_EVERY,
+        max_hz: args.web_hz.unwrap_or(l::DEFAULT_WEB_HZ).max(0.0),
     });
     let foxglove = args.foxglove.map(|addr| FoxgloveSettings {
         addr,
@@ -401,7 +404,9 @@ fn start_web(
             vec!["*".into()]
         },
     };
-    let mut sink = RerunSink::open(&[target], recording_name, scenario)?.keeping_latest();
+    let mut sink = RerunSink::open(&[target], recording_name, scenario)?
+        .keeping_latest()
+        .at_most_hz(w.max_hz);
     let page = crate::page::Page::serve(w.addr, w.grpc_port, w.viewer_memory_limit, stop.clone())
         .map_err(|e| bad(e.to_string()))?;
     let snapshot_every = w.snapshot_every.max(1);

@@ -82,6 +82,8 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
         memory_limit: 256 << 10,
         viewer_memory_limit: 256 << 20,
         snapshot_every: 1000,
+        // Every message: the test counts on the newest pose of each robot.
+        max_hz: 0.0,
     };
     let keys = Keys::default();
     let mut views = Views::start(Some(web), None, &keys, "late", Some(scenario())).unwrap();

@@ -151,3 +151,54 @@ fn converted_recording_decodes_with_rerun() {
     assert_eq!(rows.get("/events/2"), Some(&1));
     assert_eq!(rows.get("/events/3"), Some(&1));
 }
+
+#[test]
+fn a_rate_limited_sink_logs_each_entity_at_most_that_often_and_every_event() {
+    let dir = std::env::temp_dir().join(format!("rrd-hz{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let rrd = dir.join("hz.rrd");
+    let keys = Keys::default();
+    let mut sink = recorder::rerun_sink::RerunSink::file(&rrd, "hz", None)
+        .unwrap()
+        .at_most_hz(5.0);
+    // 100 poses of robot 1, 20 a second (5 s), and an event with each.
+    let frames = 100u64;
+    for k in 0..frames {
+        let pose = Pose {
+            header: header(k, 0, Component::CameraLocalizer),
+            robot: RobotId(1),
+            frame: k,
+            x: 0.01 * k as f64,
+            y: 0.0,
+            theta: 0.0,
+            quality: 1.0,
+        };
+        let t = k * 50_000_000;
+        sink.ingest_key(
+            &keys,
+            &keys.robot(RobotId(1), Stream::Pose),
+            &codec::encode(&pose).unwrap(),
+            t,
+        )
+        .unwrap();
+        let ev = BridgeEvent {
+            header: header(k, 1, Component::RobotBridge),
+            robot: RobotId(1),
+            kind: BridgeEventKind::WatchdogStop,
+            detail: format!("stop {k}"),
+        };
+        sink.ingest_key(
+            &keys,
+            &keys.robot(RobotId(1), Stream::Event),
+            &codec::encode(&ev).unwrap(),
+            t,
+        )
+        .unwrap();
+    }
+    sink.finish().unwrap();
+    let (rows, _) = decode(&rrd);
+    // 5 s at 5 Hz: the poses at 0, 0.2, ..., 4.8 s (one every 4th of 20 Hz).
+    assert_eq!(rows.get("/world/robots/1"), Some(&(frames / 4)), "{rows:?}");
+    assert_eq!(rows.get("/events/1"), Some(&frames), "{rows:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -544,3 +544,41 @@ fn fox_channel(ctx: &Arc<foxglove::Context>, keys: &Keys, key: &str) -> Option<F
     };
     Some(FoxChannel { raw, twin })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn camera_images_over_the_rate_are_left_out_before_they_are_queued() {
+        let addr = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .unwrap();
+        let f = FoxgloveSettings {
+            addr,
+            backlog: 16,
+            image_hz: 2.0,
+        };
+        let keys = Keys::default();
+        let mut views = Views::start(None, Some(f), &keys, "t", None).unwrap();
+        // 10 images a second for a second, on two cameras, and poses, which are not limited.
+        for k in 0..10u64 {
+            let t = k * 100_000_000;
+            for camera in [0u16, 1] {
+                views.offer(&keys, &keys.camera_image(camera), b"{}", t);
+            }
+            views.offer(
+                &keys,
+                &keys.robot(interfaces::RobotId(1), interfaces::keys::Stream::Pose),
+                b"{}",
+                t,
+            );
+        }
+        let r = views.finish();
+        // Per camera: sent at 0 and 0.5 s, the other 8 left out.
+        assert_eq!(r.images_throttled, 16);
+        // Queued: 4 images and 10 poses; what the view had not shown when it stopped is
+        // counted as dropped, and no more.
+        assert!(r.foxglove_dropped <= 14, "{r:?}");
+    }
+}

@@ -31,6 +31,7 @@ ap.add_argument("--web-port", type=int, default=9090)
 ap.add_argument("--foxglove-port", type=int, default=8765)
 ap.add_argument("--window", default="1600,900", help="the browser's window, W,H")
 ap.add_argument("--phase", choices=["live", "replay", "both"], default="both")
+ap.add_argument("--web-hz", help="the views' --web-hz (default: the recorder's)")
 ap.add_argument("--browser-live", action="store_true",
                 help="also open the browser during the live run (on this machine as well)")
 args = ap.parse_args()
@@ -171,6 +172,8 @@ def open_browser(profile):
 
 
 views = ["--web", f"127.0.0.1:{args.web_port}", "--foxglove", f"127.0.0.1:{args.foxglove_port}"]
+if args.web_hz is not None:
+    views += ["--web-hz", args.web_hz]
 run = os.path.join(args.out, "run")
 profile = tempfile.mkdtemp(prefix="adrfc-chromium-")
 procs = []

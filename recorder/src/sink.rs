@@ -299,6 +299,22 @@ pub fn channel_of(keys: &Keys, key: &str) -> ChannelOf {
     }
 }
 
+/// The header of a channel's next message: its sequence counted on.
+fn next_header(
+    channel_id: u16,
+    seq: &mut u32,
+    log_time: u64,
+    publish_time: u64,
+) -> mcap::records::MessageHeader {
+    *seq += 1;
+    mcap::records::MessageHeader {
+        channel_id,
+        sequence: *seq,
+        log_time,
+        publish_time,
+    }
+}
+
 pub struct McapSink {
     writer: mcap::Writer<BufWriter<File>>,
     keys: Keys,
@@ -404,23 +420,11 @@ impl McapSink {
         let Some(c) = self.channels.get_mut(key) else {
             return Ok(());
         };
-        c.seq += 1;
-        let header = mcap::records::MessageHeader {
-            channel_id: c.id,
-            sequence: c.seq,
-            log_time,
-            publish_time,
-        };
+        let header = next_header(c.id, &mut c.seq, log_time, publish_time);
         let twin = c.twin.as_mut().and_then(|t| {
             let p = codec::decode::<Pose>(payload).ok()?;
-            t.seq += 1;
             Some((
-                mcap::records::MessageHeader {
-                    channel_id: t.id,
-                    sequence: t.seq,
-                    log_time,
-                    publish_time,
-                },
+                next_header(t.id, &mut t.seq, log_time, publish_time),
                 pose_in_frame(&p),
             ))
         });
@@ -458,13 +462,7 @@ impl McapSink {
         let Some(c) = self.channels.get_mut(d.topic) else {
             return Ok(());
         };
-        c.seq += 1;
-        let header = mcap::records::MessageHeader {
-            channel_id: c.id,
-            sequence: c.seq,
-            log_time,
-            publish_time,
-        };
+        let header = next_header(c.id, &mut c.seq, log_time, publish_time);
         self.writer.write_to_known_channel(&header, &d.payload)?;
         Ok(())
     }

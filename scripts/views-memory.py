@@ -7,6 +7,10 @@ processes). Writes a CSV and
 prints the first, largest and last samples.
 
     python3 scripts/views-memory.py [--minutes 10] [--bin target/release] [--out out/views-memory]
+        [--phase live|replay|both] [--window 800,450] [--web-hz N] [--viewer-mb N]
+
+The replay phase replays the live phase's recording (in --out) at 1x to the browser alone.
+The CSV has the browser's total, its page's (renderer) and its GPU process's share.
 
 Python's standard library only; Chromium as scripts/check-web.sh installs it.
 """
@@ -29,9 +33,12 @@ ap.add_argument("--bin", default="target/release")
 ap.add_argument("--out", default="out/views-memory")
 ap.add_argument("--web-port", type=int, default=9090)
 ap.add_argument("--foxglove-port", type=int, default=8765)
-ap.add_argument("--window", default="1600,900", help="the browser's window, W,H")
+ap.add_argument("--window", default="800,450",
+                help="the browser's window, W,H (a software renderer on 2 cores keeps up with "
+                     "800,450 and not with 1600,900)")
 ap.add_argument("--phase", choices=["live", "replay", "both"], default="both")
 ap.add_argument("--web-hz", help="the views' --web-hz (default: the recorder's)")
+ap.add_argument("--viewer-mb", help="the views' --web-viewer-memory-mb (default: the recorder's)")
 ap.add_argument("--browser-live", action="store_true",
                 help="also open the browser during the live run (on this machine as well)")
 args = ap.parse_args()
@@ -125,18 +132,24 @@ def sample_loop(proc, recorder_parts, profile, fox, csv_path):
     """Samples until `proc` ends: the recorder (the process whose command line has all of
     `recorder_parts`), the browser of `profile`, the Foxglove client's count."""
     csv = open(csv_path, "w")
-    csv.write("seconds,recorder_mib,browser_mib,foxglove_messages\n")
+    csv.write("seconds,recorder_mib,browser_mib,renderer_mib,gpu_mib,foxglove_messages\n")
     samples, t0 = [], time.time()
     while proc.poll() is None:
         rec = sum(pss_kib(p) for p in pids_with(*recorder_parts)) / 1024
         page = sum(pss_kib(p) for p in pids_with(profile)) / 1024 if profile else 0.0
+        # Which of the browser's processes holds it: the page's (the viewer's wasm heap) or
+        # the GPU process (software rendering here).
+        renderer = sum(pss_kib(p) for p in pids_with(profile, "--type=renderer")) / 1024 \
+            if profile else 0.0
+        gpu = sum(pss_kib(p) for p in pids_with(profile, "--type=gpu-process")) / 1024 \
+            if profile else 0.0
         n = fox.messages if fox else 0
         t = time.time() - t0
         samples.append((t, rec, page))
-        csv.write(f"{t:.0f},{rec:.1f},{page:.1f},{n}\n")
+        csv.write(f"{t:.0f},{rec:.1f},{page:.1f},{renderer:.1f},{gpu:.1f},{n}\n")
         csv.flush()
-        print(f"{t:6.0f} s  recorder {rec:7.1f} MiB  browser {page:7.1f} MiB  "
-              f"foxglove {n} messages", flush=True)
+        print(f"{t:6.0f} s  recorder {rec:7.1f} MiB  browser {page:7.1f} MiB (page "
+              f"{renderer:.0f}, GPU {gpu:.0f})  foxglove {n} messages", flush=True)
         time.sleep(10)
     live = [s for s in samples if s[1] > 0]
     if not live:
@@ -174,6 +187,8 @@ def open_browser(profile):
 views = ["--web", f"127.0.0.1:{args.web_port}", "--foxglove", f"127.0.0.1:{args.foxglove_port}"]
 if args.web_hz is not None:
     views += ["--web-hz", args.web_hz]
+if args.viewer_mb is not None:
+    views += ["--web-viewer-memory-mb", args.viewer_mb]
 run = os.path.join(args.out, "run")
 profile = tempfile.mkdtemp(prefix="adrfc-chromium-")
 procs = []

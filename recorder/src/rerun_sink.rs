@@ -9,9 +9,12 @@ use interfaces::keys::{Keys, Stream};
 use interfaces::RobotId;
 use rerun::blueprint::components::{PanelState, PlayState};
 use rerun::blueprint::{
-    Blueprint, BlueprintActivation, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView,
-    Tabs, TextLogView, TimePanel, TimeSeriesView, Vertical,
+    Blueprint, BlueprintActivation, BlueprintPanel, ContainerLike, Horizontal, SelectionPanel,
+    Spatial2DView, Tabs, TextLogView, TimePanel, TimeSeriesView, Vertical,
 };
+use rerun::datatypes::{TimeInt, TimeRange, TimeRangeBoundary, VisibleTimeRange};
+use rerun::external::re_sdk_types::blueprint::archetypes::VisibleTimeRanges;
+use rerun::log::{ChunkBatcherConfig, LogMsg};
 use rerun::{RecordingStream, RecordingStreamBuilder};
 use std::path::Path;
 
@@ -51,13 +54,46 @@ pub enum Target {
     },
 }
 
-/// The viewer layout: the floor on the left (the camera's images in a second tab); E_f, the per-quantity plots and the events on the
-/// right. The floor view's origin is the root, so that the mirror logged at `world` (the
-/// floor's y axis is up, a 2D view's is down) applies; the blueprint and selection panels start
-/// collapsed, and the time cursor follows the data to its end.
-pub fn blueprint() -> Blueprint {
-    let plots = |name: &str, origin: &str| TimeSeriesView::new(name).with_origin(origin).into();
-    Blueprint::new(Horizontal::new([
+/// How much of the past a live view's plots show: the last minute before the time cursor.
+/// A plot of the whole run costs the viewer more with every frame; a file's view keeps the
+/// whole run.
+pub const LIVE_WINDOW_S: f64 = 60.0;
+
+/// How long a served stream gathers rows into chunks before it sends them (the SDK's default
+/// for a live stream is 8 ms: a chunk per row, about a thousand a second here). The web viewer
+/// ingests whole chunks, and one a second per entity is what a viewer without a GPU kept up
+/// with; the view lags by up to this much.
+pub const LIVE_FLUSH_S: f64 = 1.0;
+
+fn live_batches() -> ChunkBatcherConfig {
+    ChunkBatcherConfig {
+        flush_tick: std::time::Duration::from_secs_f64(LIVE_FLUSH_S),
+        ..ChunkBatcherConfig::LOW_LATENCY
+    }
+}
+
+/// The viewer layout: the floor on the left (the camera's images in a second tab); E_f, the
+/// per-quantity plots and the events on the right. The floor view's origin is the root, so that
+/// the mirror logged at `world` (the floor's y axis is up, a 2D view's is down) applies; the
+/// blueprint and selection panels start collapsed, and the time cursor follows the data to its
+/// end. Also the blueprint paths of the plots (`view/<id>`), for their visible time ranges.
+pub fn blueprint() -> (Blueprint, Vec<String>) {
+    let mut plot_paths = Vec::new();
+    let mut plots = |name: &str, origin: &str| {
+        let view: ContainerLike = TimeSeriesView::new(name).with_origin(origin).into();
+        if let ContainerLike::View(v) = &view {
+            plot_paths.push(v.blueprint_path().to_string());
+        }
+        view
+    };
+    let formation = plots("formation error E_f", "/plots/formation");
+    let tabs = [
+        plots("tracking errors", "/plots/error"),
+        plots("disturbance f_d and estimate", "/plots/disturbance"),
+        plots("inputs v_a, w_a and limits", "/plots/input"),
+        plots("solver", "/plots/solver"),
+    ];
+    let bp = Blueprint::new(Horizontal::new([
         // The camera's images (pixels, y down) with the detected tags, in a tab of their own.
         Tabs::new([
             Spatial2DView::new("floor (x right, y up)")
@@ -68,14 +104,8 @@ pub fn blueprint() -> Blueprint {
         ])
         .into(),
         Vertical::new([
-            plots("formation error E_f", "/plots/formation"),
-            Tabs::new([
-                plots("tracking errors", "/plots/error"),
-                plots("disturbance f_d and estimate", "/plots/disturbance"),
-                plots("inputs v_a, w_a and limits", "/plots/input"),
-                plots("solver", "/plots/solver"),
-            ])
-            .into(),
+            formation,
+            Tabs::new(tabs).into(),
             TextLogView::new("events").with_origin("/events").into(),
         ])
         .into(),
@@ -86,7 +116,68 @@ pub fn blueprint() -> Blueprint {
         TimePanel::new()
             .with_timeline("step")
             .with_play_state(PlayState::Following),
-    )
+    );
+    (bp, plot_paths)
+}
+
+/// The visible time range of a plot showing the last `window` seconds before the cursor, on
+/// both timelines (`step` of `ts` seconds, `time` in nanoseconds).
+fn last_seconds(window: f64, ts: f64) -> VisibleTimeRanges {
+    let range = |timeline: &str, back: i64| VisibleTimeRange {
+        timeline: timeline.into(),
+        range: TimeRange {
+            start: TimeRangeBoundary::CursorRelative(TimeInt(-back)),
+            end: TimeRangeBoundary::AT_CURSOR,
+        },
+    };
+    VisibleTimeRanges::new([
+        range("step", (window / ts).ceil() as i64),
+        range("time", (window * 1e9) as i64),
+    ])
+}
+
+/// Sends the blueprint to `rec`. With `window` (s), the plots show only that much of the past
+/// (`last_seconds`, with the step of `ts` seconds).
+///
+/// The SDK's blueprint builder sets no view property but a graph's, so its messages are
+/// captured in memory and the plots' ranges are added to the same blueprint store before it is
+/// sent and activated.
+fn send_blueprint(rec: &RecordingStream, window: Option<f64>, ts: f64) -> Result<(), RerunError> {
+    let (bp, plot_paths) = blueprint();
+    let (mem, storage) = RecordingStreamBuilder::new(APP_ID).memory()?;
+    bp.send(&mem, BlueprintActivation::default())?;
+    let mut msgs = Vec::new();
+    let mut activation = None;
+    for m in storage.take() {
+        match m {
+            LogMsg::BlueprintActivationCommand(c) => activation = Some(c),
+            m if m.store_id().is_blueprint() => msgs.push(m),
+            _ => {}
+        }
+    }
+    let Some(activation) = activation else {
+        return Err(RerunError::Flush("the blueprint was not captured".into()));
+    };
+    if let Some(window) = window {
+        let id = activation.blueprint_id.clone();
+        let (extra, storage) = RecordingStreamBuilder::new(id.application_id().clone())
+            .recording_id(id.recording_id().clone())
+            .blueprint()
+            .memory()?;
+        // The blueprint's own time, as the SDK's builder sets it.
+        extra.set_time_sequence("blueprint", 0);
+        for p in &plot_paths {
+            extra.log(format!("{p}/VisibleTimeRanges"), &last_seconds(window, ts))?;
+        }
+        msgs.extend(
+            storage
+                .take()
+                .into_iter()
+                .filter(|m| matches!(m, LogMsg::ArrowMsg(store, _) if *store == id)),
+        );
+    }
+    rec.send_blueprint(msgs, activation);
+    Ok(())
 }
 
 /// Logs the floor's static frame: y mirrored once at the root of the world (a 2D view draws y
@@ -219,7 +310,7 @@ impl RerunSink {
                     port,
                     memory_limit,
                     origins,
-                } => b.serve_grpc_opts(
+                } => b.batcher_config(live_batches()).serve_grpc_opts(
                     bind_ip,
                     *port,
                     rerun::ServerOptions {
@@ -229,7 +320,11 @@ impl RerunSink {
                     },
                 )?,
             };
-            blueprint().send(&rec, BlueprintActivation::default())?;
+            // A file keeps the whole run in its plots; a served stream's viewer sees the last
+            // minute (LIVE_WINDOW_S).
+            let window = matches!(t, Target::Serve { .. }).then_some(LIVE_WINDOW_S);
+            let ts = scenario.as_ref().map_or(0.05, |s| s.sampling_period.get());
+            send_blueprint(&rec, window, ts)?;
             streams.push(rec);
         }
         let mut sink = RerunSink {

@@ -12,6 +12,11 @@
 //!   `plots/solver/<id>/{solve_time_ms,nash_rounds,fallbacks,saturated}`;
 //! - `world/plans/<id>` the final plan of each step: the poses it predicts (with a scenario);
 //! - `events/<id>` text: bridge events, infeasible solves, fallbacks, lost peers.
+//!
+//! Timelines: `step`, the formation step (a pose's frame, a command's, state's or trace's
+//! step); a base's own samples, which come at the base's rate (the true pose on the
+//! real-time clock, the odometry), go with the newest step seen (`base_step`). `time`: seconds
+//! since the first message's stamp.
 
 use interfaces::angle::wrap;
 use interfaces::codec;
@@ -23,7 +28,7 @@ use interfaces::msg::{
     SolveStatus, StepTrace, TagOutline,
 };
 use interfaces::telemetry::{ComponentState, Heartbeat, StateChange};
-use interfaces::RobotId;
+use interfaces::{RobotId, Stamp};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// Longest trail and reference path kept per robot (points).
@@ -138,6 +143,9 @@ pub struct Mapper {
     plans: PlanPoses,
     /// Trails and reference paths are left out (`without_paths`).
     no_paths: bool,
+    /// The newest formation step of a pose, command, state or trace: where a base's own
+    /// samples (true pose, odometry), which count at their own rate, go on the `step` timeline.
+    newest_step: Option<u64>,
 }
 
 /// Gaps up to this many steps are stepped sample by sample, as the controllers' virtual robots
@@ -339,7 +347,7 @@ impl Mapper {
                 }
             };
         }
-        match stream {
+        let frame = match stream {
             Stream::Pose => Some(self.pose(decode!(Pose, "pose"))),
             Stream::Truth => Some(self.truth(decode!(Pose, "truth"))),
             Stream::Cmd => Some(self.command(decode!(Command, "cmd"))),
@@ -363,6 +371,31 @@ impl Mapper {
                 m.done.then(|| self.plan(m))
             }
             Stream::Plan | Stream::Status | Stream::Poses => None,
+        };
+        if matches!(
+            stream,
+            Stream::Pose | Stream::Cmd | Stream::State | Stream::Trace
+        ) {
+            if let Some(k) = frame.as_ref().and_then(|f| f.step) {
+                self.newest_step = Some(self.newest_step.map_or(k, |n| n.max(k)));
+            }
+        }
+        frame
+    }
+
+    /// The `step` of a base's true pose, frame `frame` stamped `stamp`: on the stepped clock
+    /// (its stamp is `Stamp::of_step(frame, Ts)` of the scenario) the base steps with the
+    /// formation, and the frame is the step; on the real-time clock it samples at its own rate
+    /// (the simulated base at its pacer's), and the sample goes with the newest formation step.
+    fn base_step(&self, frame: u64, stamp: Stamp) -> Option<u64> {
+        let stepped = self
+            .scenario
+            .as_ref()
+            .is_some_and(|s| Stamp::of_step(frame, s.sampling_period.get()) == stamp);
+        if stepped {
+            Some(frame)
+        } else {
+            self.newest_step
         }
     }
 
@@ -542,7 +575,7 @@ impl Mapper {
 
     fn truth(&mut self, p: Pose) -> Frame {
         Frame {
-            step: Some(p.frame),
+            step: self.base_step(p.frame, p.header.stamp),
             time: self.time(p.header.stamp.0),
             entries: vec![e(
                 format!("world/truth/{}", p.robot.0),
@@ -855,7 +888,8 @@ impl Mapper {
 
     fn odom(&mut self, o: Odom) -> Frame {
         Frame {
-            step: None,
+            // Odometry has no frame; it comes at the base's own rate (real-time clock only).
+            step: self.newest_step,
             time: self.time(o.header.stamp.0),
             entries: vec![e(
                 format!("world/odom/{}", o.robot.0),
@@ -1070,6 +1104,72 @@ mod tests {
             quality: 1.0,
         })
         .unwrap()
+    }
+
+    /// Robot 1's true pose of frame `frame` from its base, stamped `stamp`.
+    fn truth(frame: u64, stamp: Stamp) -> Vec<u8> {
+        codec::encode(&Pose {
+            header: Header {
+                stamp,
+                seq: frame,
+                sender: Sender {
+                    system: 1,
+                    component: Component::RobotBridge,
+                },
+            },
+            robot: RobotId(1),
+            frame,
+            x: 1.0,
+            y: 0.0,
+            theta: 0.0,
+            quality: 1.0,
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn a_base_sample_goes_on_the_formation_step() {
+        let mut m = Mapper::new(Some(scenario()));
+        // Before any formation step, a real-time sample has no step.
+        let at = |m: &mut Mapper, frame: u64, stamp: u64| {
+            m.ingest(RobotId(1), Stream::Truth, &truth(frame, Stamp(stamp)))
+                .unwrap()
+                .step
+        };
+        assert_eq!(at(&mut m, 5, 1_700_000_000_000_000_000), None);
+        m.ingest(RobotId(1), Stream::Pose, &pose(1, 40, 0.0))
+            .unwrap();
+        m.ingest(RobotId(2), Stream::Pose, &pose(2, 41, 0.0))
+            .unwrap();
+        // The simulated base in real time counts its frames at its own rate (3 per step):
+        // its frame 123 goes with the newest step, not at step 123.
+        assert_eq!(at(&mut m, 123, 1_700_000_000_050_000_000), Some(41));
+        // On the stepped clock, frame k is stamped k Ts (50 ms here) and is step k.
+        assert_eq!(at(&mut m, 7, 350_000_000), Some(7));
+        // Odometry has no frame: with the newest step.
+        let odom = codec::encode(&Odom {
+            header: Header {
+                stamp: Stamp(1_700_000_000_060_000_000),
+                seq: 0,
+                sender: Sender {
+                    system: 1,
+                    component: Component::RobotBridge,
+                },
+            },
+            robot: RobotId(1),
+            x: 0.0,
+            y: 0.0,
+            theta: 0.0,
+            v: 0.0,
+            w: 0.0,
+            battery: 16.7,
+            bumpers: 0,
+            wheel_drops: 0,
+            cliffs: 0,
+        })
+        .unwrap();
+        let f = m.ingest(RobotId(1), Stream::Odom, &odom).unwrap();
+        assert_eq!(f.step, Some(41));
     }
 
     fn find<'a>(f: &'a Frame, path: &str) -> Option<&'a Shape> {

@@ -1,7 +1,8 @@
 //! A viewer that joins the web view's stream late, read with Rerun's own gRPC client (what the
-//! page runs, here natively on the server behind the gate): it gets the blueprint, the arena
-//! and the newest state of every entity, even one logged once at the start, while the
-//! stream's history stays within its memory limit (the oldest poses are gone).
+//! page runs, here natively on the server behind the gate): it gets the blueprint with the
+//! plots' window of the last minute, the arena and the newest state of every entity, even one
+//! logged once at the start, while the stream's history stays within its memory limit (the
+//! oldest poses are gone).
 
 use interfaces::codec;
 use interfaces::config::Scenario;
@@ -9,6 +10,9 @@ use interfaces::keys::{Keys, Stream};
 use interfaces::msg::Pose;
 use interfaces::{Component, Header, RobotId, Sender, Stamp};
 use recorder::views::{Views, WebSettings};
+use rerun::blueprint::components::VisibleTimeRange;
+use rerun::datatypes::{TimeInt, TimeRangeBoundary};
+use rerun::external::re_sdk_types::blueprint::archetypes::VisibleTimeRanges;
 use rerun::log::{Chunk, LogMsg};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -101,8 +105,9 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
             );
         }
         if k % 100 == 0 {
-            // At the pace of a queue that never fills: this test is about the stream.
-            std::thread::sleep(Duration::from_millis(20));
+            // At a pace the queue keeps up with, and over several of the stream's chunk
+            // periods (LIVE_FLUSH_S): the history drops whole chunks, oldest first.
+            std::thread::sleep(Duration::from_millis(400));
         }
     }
     let last_time = ((frames - 1) * 50_000_000) as i64;
@@ -114,6 +119,8 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
     let uri: re_uri::ProxyUri = format!("rerun+http://{upstream}/proxy").parse().unwrap();
     let rx = re_grpc_client::stream(&handle, uri);
     let (mut blueprint, mut arena) = (false, false);
+    // The plots' visible time ranges, by blueprint path.
+    let mut ranges: BTreeMap<String, Vec<VisibleTimeRange>> = BTreeMap::new();
     // Per robot: the earliest and latest time of its position seen.
     let mut seen: BTreeMap<String, (i64, i64)> = BTreeMap::new();
     let newest = |seen: &BTreeMap<String, (i64, i64)>| {
@@ -124,10 +131,10 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
     };
     let until = Instant::now() + Duration::from_secs(120);
     let truth_seen = |seen: &BTreeMap<String, (i64, i64)>| seen.contains_key("/world/truth/1");
-    while !(blueprint && arena && newest(&seen) && truth_seen(&seen)) {
+    while !(blueprint && arena && newest(&seen) && truth_seen(&seen) && ranges.len() == 5) {
         assert!(
             Instant::now() < until,
-            "blueprint {blueprint}, arena {arena}, entities {seen:?}"
+            "blueprint {blueprint}, arena {arena}, ranges {ranges:?}, entities {seen:?}"
         );
         let Ok(msg) = rx.recv_timeout(Duration::from_millis(500)) else {
             continue;
@@ -139,7 +146,17 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
             LogMsg::SetStoreInfo(info) => {
                 blueprint |= info.info.store_id.is_blueprint();
             }
-            LogMsg::ArrowMsg(store, arrow) if !store.is_blueprint() => {
+            LogMsg::ArrowMsg(store, arrow) if store.is_blueprint() => {
+                let chunk = Chunk::from_arrow_msg(arrow).unwrap();
+                let path = chunk.entity_path().to_string();
+                if path.ends_with("/VisibleTimeRanges") {
+                    let id = VisibleTimeRanges::descriptor_ranges().component;
+                    for row in chunk.iter_component::<VisibleTimeRange>(id) {
+                        ranges.insert(path.clone(), row.to_vec());
+                    }
+                }
+            }
+            LogMsg::ArrowMsg(_, arrow) => {
                 let chunk = Chunk::from_arrow_msg(arrow).unwrap();
                 let path = chunk.entity_path().to_string();
                 if path == "/world/arena" {
@@ -164,6 +181,22 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
             first > 0,
             "robot {id}: first pose still in the history: {seen:?}"
         );
+    }
+    // Each of the five plots shows the last minute before the cursor: 1200 steps of 50 ms,
+    // 60 s on the time timeline (ns).
+    for (path, r) in &ranges {
+        let back: BTreeMap<String, (TimeRangeBoundary, TimeRangeBoundary)> = r
+            .iter()
+            .map(|v| (v.0.timeline.to_string(), (v.0.range.start, v.0.range.end)))
+            .collect();
+        let last = |n: i64| {
+            (
+                TimeRangeBoundary::CursorRelative(TimeInt(-n)),
+                TimeRangeBoundary::AT_CURSOR,
+            )
+        };
+        assert_eq!(back["step"], last(1200), "{path}");
+        assert_eq!(back["time"], last(60_000_000_000), "{path}");
     }
     views.finish();
 }

@@ -25,23 +25,25 @@ fn header(k: u64, system: u16, c: Component) -> Header {
     }
 }
 
-/// Entity path -> rows, for the recording store and the blueprint store.
-fn decode(path: &std::path::Path) -> (BTreeMap<String, u64>, u64) {
+/// Entity path -> rows of the recording store, and the entity paths of the blueprint store.
+fn decode(path: &std::path::Path) -> (BTreeMap<String, u64>, Vec<String>) {
     let file = std::fs::File::open(path).unwrap();
     let mut rows = BTreeMap::new();
-    let mut blueprint_msgs = 0;
+    let mut blueprint = Vec::new();
     for msg in re_log_encoding::DecoderApp::decode_lazy(BufReader::new(file)) {
         let msg = msg.unwrap();
-        if msg.store_id().kind() == rerun::StoreKind::Blueprint {
-            blueprint_msgs += 1;
+        let LogMsg::ArrowMsg(store, arrow) = &msg else {
             continue;
-        }
-        if let LogMsg::ArrowMsg(_, arrow) = &msg {
-            let chunk = Chunk::from_arrow_msg(arrow).unwrap();
-            *rows.entry(chunk.entity_path().to_string()).or_insert(0) += chunk.num_rows() as u64;
+        };
+        let chunk = Chunk::from_arrow_msg(arrow).unwrap();
+        let path = chunk.entity_path().to_string();
+        if store.kind() == rerun::StoreKind::Blueprint {
+            blueprint.push(path);
+        } else {
+            *rows.entry(path).or_insert(0) += chunk.num_rows() as u64;
         }
     }
-    (rows, blueprint_msgs)
+    (rows, blueprint)
 }
 
 #[test]
@@ -122,7 +124,16 @@ fn converted_recording_decodes_with_rerun() {
     assert_eq!(report.unmapped, 0);
 
     let (rows, blueprint) = decode(&rrd);
-    assert!(blueprint > 0, "the blueprint is in the file");
+    assert!(
+        blueprint.iter().any(|p| p.ends_with("/ViewContents")),
+        "the blueprint is in the file: {blueprint:?}"
+    );
+    // A file's plots show the whole run: no visible time range is set (a served stream's
+    // are the last minute, `late_viewer`).
+    assert!(
+        !blueprint.iter().any(|p| p.ends_with("/VisibleTimeRanges")),
+        "{blueprint:?}"
+    );
     for r in 1..=4 {
         assert_eq!(
             rows.get(&format!("/world/robots/{r}")),

@@ -12,7 +12,7 @@ use interfaces::keys::{Keys, Stream};
 use interfaces::msg::{ControllerEvent, ControllerEventKind, Pose};
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
-use std::net::TcpStream;
+use std::net::{SocketAddr, TcpStream};
 use std::process::{Command as Process, Stdio};
 use std::time::{Duration, Instant};
 use tungstenite::client::IntoClientRequest;
@@ -29,11 +29,20 @@ fn free_port() -> u16 {
 
 /// GET `path` from 127.0.0.1:`port`: (status, head, body).
 fn get(port: u16, path: &str) -> (u16, String, Vec<u8>) {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    get_from(
+        ([127, 0, 0, 1], port).into(),
+        &format!("127.0.0.1:{port}"),
+        path,
+    )
+}
+
+/// GET `path` from `addr`, naming it `host` (the `Host` header a browser sends).
+fn get_from(addr: SocketAddr, host: &str, path: &str) -> (u16, String, Vec<u8>) {
+    let mut s = TcpStream::connect(addr).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
     write!(
         s,
-        "GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\n\r\n"
+        "GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
     )
     .unwrap();
     let mut raw = Vec::new();
@@ -61,11 +70,16 @@ fn get(port: u16, path: &str) -> (u16, String, Vec<u8>) {
 /// POST a gRPC-web request of an empty message to `path` on 127.0.0.1:`port`: the status
 /// and the first bytes of the answer (a stream's answer does not end: only its start is read).
 fn grpc_web_post(port: u16, path: &str) -> (u16, Vec<u8>) {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    grpc_web_post_to(([127, 0, 0, 1], port).into(), "", path)
+}
+
+/// The same to `addr`, with the extra header lines `headers` (each ending in CRLF).
+fn grpc_web_post_to(addr: SocketAddr, headers: &str, path: &str) -> (u16, Vec<u8>) {
+    let mut s = TcpStream::connect(addr).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
     write!(
         s,
-        "POST {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\ncontent-type: application/grpc-web+proto\r\nx-grpc-web: 1\r\nContent-Length: 5\r\n\r\n"
+        "POST {path} HTTP/1.1\r\nHost: {addr}\r\n{headers}content-type: application/grpc-web+proto\r\nx-grpc-web: 1\r\nContent-Length: 5\r\n\r\n"
     )
     .unwrap();
     s.write_all(&[0, 0, 0, 0, 0]).unwrap();
@@ -464,17 +478,16 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
     std::fs::remove_dir_all(&out).ok();
 }
 
-#[test]
-fn a_replayed_recording_is_served_to_a_browser_and_to_foxglove() {
+/// A recording of 400 frames of four robots' poses (with the scene), in `out`: the file and
+/// the keys it was recorded under.
+fn recording(out: &std::path::Path, ns: &str) -> (std::path::PathBuf, Keys) {
     use recorder::sink::McapSink;
-    let out = tmp("web-replay");
-    std::fs::create_dir_all(&out).unwrap();
+    std::fs::create_dir_all(out).unwrap();
     let file = out.join("run.mcap");
-    let ns = format!("replay{}", std::process::id());
-    let keys = Keys::new(ns.clone());
+    let keys = Keys::new(ns.to_owned());
     let scenario_text = std::fs::read_to_string(scenario_path()).unwrap();
     let scenario = interfaces::config::Scenario::from_file(scenario_path()).unwrap();
-    let meta = recorder::sink::metadata(&ns, Some(("paper.toml", &scenario_text)), None, None);
+    let meta = recorder::sink::metadata(ns, Some(("paper.toml", &scenario_text)), None, None);
     let mut sink = McapSink::create(&file, keys.clone(), meta)
         .unwrap()
         .with_scene(recorder::scene::Scene::new(keys.clone(), Some(scenario)));
@@ -510,6 +523,13 @@ fn a_replayed_recording_is_served_to_a_browser_and_to_foxglove() {
         1600 + 1600u64.div_ceil(recorder::scene::ARENA_EVERY)
     );
 
+    (file, keys)
+}
+
+#[test]
+fn a_replayed_recording_is_served_to_a_browser_and_to_foxglove() {
+    let out = tmp("web-replay");
+    let (file, keys) = recording(&out, &format!("replay{}", std::process::id()));
     let (web, grpc, fox) = (free_port(), free_port(), free_port());
     let mut replay = Process::new(bin("recorder"))
         .args(["replay", file.to_str().unwrap(), "--loop", "--speed", "2"])
@@ -551,5 +571,134 @@ fn a_replayed_recording_is_served_to_a_browser_and_to_foxglove() {
     )
     .unwrap();
     assert!(replay.wait().unwrap().success());
+    std::fs::remove_dir_all(&out).ok();
+}
+
+/// Runs `f` on a thread inside the network namespace `ns` (its sockets are that host's).
+fn on_host<T: Send + 'static>(ns: &str, f: impl FnOnce() -> T + Send + 'static) -> T {
+    let path = format!("/run/netns/{ns}");
+    std::thread::spawn(move || {
+        let fd = std::fs::File::open(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        nix::sched::setns(&fd, nix::sched::CloneFlags::CLONE_NEWNET).unwrap();
+        f()
+    })
+    .join()
+    .unwrap()
+}
+
+/// The TCP ports listening on an address other than loopback, in the calling thread's
+/// network namespace (`/proc/thread-self/net/tcp` and `tcp6`, state 0A).
+fn ports_open_beyond_loopback() -> std::collections::BTreeSet<u16> {
+    let mut ports = std::collections::BTreeSet::new();
+    for table in ["tcp", "tcp6"] {
+        let text = std::fs::read_to_string(format!("/proc/thread-self/net/{table}")).unwrap();
+        for line in text.lines().skip(1) {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            let (Some(local), Some(state)) = (f.get(1), f.get(3)) else {
+                continue;
+            };
+            let Some((ip, port)) = local.split_once(':') else {
+                continue;
+            };
+            // 127.0.0.1 is 0100007F (little-endian words); ::1 is 0...01000000.
+            let loopback = ip == "0100007F" || ip == "00000000000000000000000001000000";
+            if *state == "0A" && !loopback {
+                ports.insert(u16::from_str_radix(port, 16).unwrap());
+            }
+        }
+    }
+    ports
+}
+
+/// The served views across hosts (network namespaces): a laptop opens `http://ground:9090`
+/// as a browser would. The page sends it on to the stream at `ground`, the name the browser
+/// used, and the stream answers the page's origin. From the laptop the stream can be read
+/// and not written, and the ground host listens beyond loopback on the page's port and the
+/// gate's only (Rerun's own server, which takes writes, is on loopback).
+#[test]
+fn a_laptop_on_the_lan_opens_the_view_by_the_ground_name_and_cannot_write_to_it() {
+    let (ground, laptop) = ("10.78.0.1", "10.78.0.2");
+    let Some(lan) = e2e_tests::lan_or_skip("w", &[("ground", ground), ("laptop", laptop)]) else {
+        return;
+    };
+    let out = tmp("web-lan");
+    let (file, _) = recording(&out, &format!("weblan{}", std::process::id()));
+    // Each host has its own ports: the defaults.
+    let mut replay = e2e_tests::Proc(
+        lan.command("ground", &bin("recorder"))
+            .args(["replay", file.to_str().unwrap(), "--loop"])
+            .args(["--listen", "tcp/127.0.0.1:7447"])
+            .args(["--web", "0.0.0.0:9090"])
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let stderr = std::io::BufReader::new(replay.stderr.take().unwrap());
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in stderr.lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let until = Instant::now() + Duration::from_secs(60);
+    loop {
+        let line = rx
+            .recv_timeout(until.saturating_duration_since(Instant::now()))
+            .expect("the web view announced");
+        if line.contains("Rerun web viewer") {
+            break;
+        }
+    }
+
+    let page: SocketAddr = format!("{ground}:9090").parse().unwrap();
+    let stream: SocketAddr = format!("{ground}:9876").parse().unwrap();
+    on_host(&lan.ns("laptop"), move || {
+        // The browser asks for ground:9090 and is sent on to the stream on ground.
+        let (status, head, _) = get_from(page, "ground:9090", "/");
+        assert_eq!(status, 302, "{head}");
+        let location = head
+            .lines()
+            .find_map(|l| l.strip_prefix("Location: "))
+            .unwrap_or_else(|| panic!("no Location in {head}"));
+        assert_eq!(location, "/?url=rerun%2Bhttp://ground:9876/proxy");
+        let (status, _, body) = get_from(page, "ground:9090", location);
+        assert_eq!(status, 200);
+        assert!(String::from_utf8_lossy(&body).contains("re_viewer"));
+
+        // The page's origin is http://ground:9090, not the stream's: its preflight and its
+        // read are allowed by CORS.
+        let proxy = "/rerun.sdk_comms.v1alpha1.MessageProxyService";
+        let origin = "Origin: http://ground:9090\r\n";
+        let mut s = TcpStream::connect(stream).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+        write!(
+            s,
+            "OPTIONS {proxy}/ReadMessages HTTP/1.1\r\nHost: ground:9876\r\n{origin}Access-Control-Request-Method: POST\r\nAccess-Control-Request-Headers: content-type,x-grpc-web\r\nConnection: close\r\n\r\n"
+        )
+        .unwrap();
+        let mut pre = Vec::new();
+        let _ = s.read_to_end(&mut pre);
+        let pre = String::from_utf8_lossy(&pre).to_ascii_lowercase();
+        assert!(pre.starts_with("http/1.1 200"), "{pre}");
+        assert!(pre.contains("access-control-allow-origin"), "{pre}");
+        let (status, head) = grpc_web_post_to(stream, origin, &format!("{proxy}/ReadMessages"));
+        let head = String::from_utf8_lossy(&head).to_ascii_lowercase();
+        assert_eq!(status, 200, "{head}");
+        assert!(head.contains("application/grpc-web"), "{head}");
+        assert!(head.contains("access-control-allow-origin"), "{head}");
+        // A host on the LAN cannot write into what every viewer is shown.
+        for write in ["WriteMessages", "WriteTable"] {
+            let (status, head) = grpc_web_post_to(stream, origin, &format!("{proxy}/{write}"));
+            assert_eq!(status, 403, "{write}: {}", String::from_utf8_lossy(&head));
+        }
+    });
+    let open = on_host(&lan.ns("ground"), ports_open_beyond_loopback);
+    assert_eq!(
+        open,
+        [9090, 9876].into_iter().collect(),
+        "listening beyond loopback"
+    );
+    drop(replay);
     std::fs::remove_dir_all(&out).ok();
 }

@@ -10,7 +10,8 @@ prints the first, largest and last samples.
         [--phase live|replay|both] [--window 800,450] [--web-hz N] [--viewer-mb N]
 
 The replay phase replays the live phase's recording (in --out) at 1x to the browser alone.
-The CSV has the browser's total, its page's (renderer) and its GPU process's share.
+The CSV has the browser's total, its page's (renderer) and its GPU process's share; the
+browser's console goes to OUT/browser.log (the page's reloads among it).
 
 Python's standard library only; Chromium as scripts/check-web.sh installs it.
 """
@@ -180,8 +181,8 @@ def open_browser(profile):
     return subprocess.Popen(
         [chromium, "--headless=new", "--no-sandbox", "--use-angle=swiftshader",
          "--enable-unsafe-swiftshader", f"--window-size={args.window}", f"--user-data-dir={profile}",
-         "--no-first-run", f"http://127.0.0.1:{args.web_port}/"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+         "--no-first-run", "--enable-logging=stderr", "--v=0", f"http://127.0.0.1:{args.web_port}/"],
+        stdout=subprocess.DEVNULL, stderr=open(os.path.join(args.out, "browser.log"), "w"))
 
 
 views = ["--web", f"127.0.0.1:{args.web_port}", "--foxglove", f"127.0.0.1:{args.foxglove_port}"]

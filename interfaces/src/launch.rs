@@ -231,7 +231,7 @@ pub struct ViewArgs {
     #[arg(long, value_name = "PORT", requires = "web")]
     pub web_grpc_port: Option<u16>,
     /// With the web viewer served: the history its gRPC stream keeps for viewers that join
-    /// late (MiB; default 256, at least 16): the blueprint and the arena always, then the
+    /// late (MiB; default 64, at least 16): the blueprint and the arena always, then the
     /// newest data that fits. The page keeps at most --web-viewer-memory-mb.
     #[arg(long, value_name = "MIB", value_parser = clap::value_parser!(u64).range(16..))]
     pub web_memory_mb: Option<u64>,
@@ -241,7 +241,8 @@ pub struct ViewArgs {
     #[arg(long, value_name = "HZ", value_parser = rate)]
     pub web_hz: Option<f64>,
     /// With the web viewer served: the most the page keeps before it drops its oldest data
-    /// (MiB; default 1024), when the browser has no setting of its own.
+    /// (MiB; default 1024), when the browser has no setting of its own. The page reloads
+    /// itself once the viewer's heap passes four fifths of it.
     #[arg(long, value_name = "MIB", value_parser = clap::value_parser!(u64).range(64..))]
     pub web_viewer_memory_mb: Option<u64>,
     /// Serve the stream over the Foxglove WebSocket protocol here (default 127.0.0.1:8765):
@@ -294,10 +295,12 @@ fn rate(s: &str) -> Result<f64, String> {
     }
 }
 
-/// The server-side history of the web viewer's stream without --web-memory-mb (MiB).
-pub const DEFAULT_WEB_MEMORY_MB: u64 = 256;
-/// What the page keeps without --web-viewer-memory-mb (MiB): with the recorder's history of
-/// 256 MiB and a browser, within a 4 GB ground laptop.
+/// The server-side history of the web viewer's stream without --web-memory-mb (MiB). A viewer
+/// that joins (or a page that reloads) takes in the whole history at once, and decodes it to
+/// several times its size: 256 MiB of it took a page to its 1 GiB limit within 15 s.
+pub const DEFAULT_WEB_MEMORY_MB: u64 = 64;
+/// What the page keeps without --web-viewer-memory-mb (MiB): with the recorder's history and
+/// a browser, within a 4 GB ground laptop.
 pub const DEFAULT_WEB_VIEWER_MEMORY_MB: u64 = 1024;
 /// Updates per second of each entity to the web viewer without --web-hz: half the camera's
 /// 20 Hz, which a software-rendered viewer on a 2-core machine could not keep up with.

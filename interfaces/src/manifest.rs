@@ -181,7 +181,7 @@ pub enum ComponentSpec {
         /// The web viewer's gRPC stream port (default 9876).
         #[serde(default)]
         web_grpc_port: Option<u16>,
-        /// The history the stream keeps for late viewers, MiB (default 256, at least 16).
+        /// The history the stream keeps for late viewers, MiB (default 64, at least 16).
         #[serde(default)]
         web_memory_mb: Option<u64>,
         /// What the page keeps, MiB (default 1024, at least 64).

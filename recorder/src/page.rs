@@ -6,7 +6,9 @@
 //!   host name the browser used (`http://ground:9090` works, not only the printed URL);
 //! - the page seeds the viewer's memory limit (Rerun's `AppOptions.memory_limit`, kept in the
 //!   browser's local storage under `app`) when the browser has no state of its own: Rerun
-//!   gives no URL parameter for it, and its default in a browser is 2.5 GB.
+//!   gives no URL parameter for it, and its default in a browser is 2.5 GB;
+//! - a watchdog reloads the page once the viewer's heap passes four fifths of that limit
+//!   (`reload_at`): at its limit the viewer's heap grew without bound.
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -220,14 +222,41 @@ pub fn memory_state(limit: u64) -> String {
     format!("(app_options:(memory_limit:Some({limit})))")
 }
 
+/// The viewer's heap (its wasm memory) at which the page reloads itself: four fifths of the
+/// viewer's memory limit, at least 256 MiB (under it, a page that had just started would
+/// reload). The viewer's own answer at its limit is to drop its oldest data, but measured
+/// here it freed nothing ("GC result: -1.9 KiB") while its heap ran from 1 to 4 GiB in a
+/// minute, and a wasm heap is never given back: a reload is. The viewer counts more than its
+/// heap (it reached its limit of 1 GiB with a heap under 858 MiB), so the reload comes soon
+/// after the viewer reaches its limit rather than before. The reloaded page joins the stream
+/// again as a late viewer does (`views`: the history and the newest state of every entity),
+/// with the layout the viewer saved.
+pub fn reload_at(limit: u64) -> u64 {
+    (limit / 5 * 4).max(256 << 20)
+}
+
 /// `index.html` with a first script that seeds the viewer's memory limit when the browser has
-/// no viewer state for this page yet (a user's own Settings are left alone).
+/// no viewer state for this page yet (a user's own Settings are left alone), and a watchdog
+/// after the viewer's loader that reloads the page once the viewer's heap passes
+/// `reload_at(limit)`. The loader (`wasm_bindgen`, a global of `re_viewer.js`) resolves to the
+/// module's exports, its memory among them; the watchdog wraps it to keep that memory.
 pub fn seeded_index(index: &[u8], limit: u64) -> Vec<u8> {
     let script = format!(
         "<script>try{{if(localStorage.getItem(\"{APP_STATE_KEY}\")===null){{localStorage.setItem(\"{APP_STATE_KEY}\",\"{}\");}}}}catch(e){{}}</script>",
         memory_state(limit)
     );
-    let text = String::from_utf8_lossy(index);
+    let watchdog = format!(
+        "<script>(function(){{if(typeof wasm_bindgen!==\"function\")return;const init=wasm_bindgen;\
+wasm_bindgen=Object.assign(function(arg){{return init(arg).then(function(wasm){{\
+const memory=wasm&&wasm.memory;if(memory){{setInterval(function(){{\
+if(memory.buffer.byteLength>{max}){{console.warn(\"adrfc: the viewer's heap passed {max} bytes: reloading\");location.reload();}}\
+}},{WATCHDOG_MS});}}return wasm;}});}},init);}})();</script>",
+        max = reload_at(limit)
+    );
+    let mut text = String::from_utf8_lossy(index).into_owned();
+    if let Some(i) = text.find(VIEWER_LOADER) {
+        text.insert_str(i + VIEWER_LOADER.len(), &watchdog);
+    }
     match text.find("<head>") {
         Some(i) => {
             let at = i + "<head>".len();
@@ -236,6 +265,12 @@ pub fn seeded_index(index: &[u8], limit: u64) -> Vec<u8> {
         None => format!("{script}{text}").into_bytes(),
     }
 }
+
+/// The tag of the viewer's loader in Rerun's `index.html`, after which the watchdog goes.
+const VIEWER_LOADER: &str = "<script src=\"re_viewer.js\"></script>";
+
+/// How often the watchdog looks at the viewer's heap.
+const WATCHDOG_MS: u32 = 2000;
 
 #[cfg(test)]
 mod tests {
@@ -268,6 +303,15 @@ mod tests {
         assert!(page.contains("(app_options:(memory_limit:Some(1073741824)))"));
         // Seeded before the viewer's own scripts run.
         assert!(page.find("localStorage.setItem").unwrap() < page.find("re_viewer.js").unwrap());
+        // The watchdog wraps the loader once it is defined, before the page calls it, and
+        // reloads past four fifths of the limit.
+        let watchdog = page
+            .find("wasm_bindgen=Object.assign")
+            .expect("the watchdog");
+        assert!(page.find(VIEWER_LOADER).unwrap() < watchdog);
+        assert!(watchdog < page.find("wasm_bindgen(res)").unwrap());
+        assert!(page.contains("memory.buffer.byteLength>858993456"));
+        assert_eq!(reload_at(64 << 20), 256 << 20);
         assert!(matches!(
             answer("/re_viewer_bg.wasm", "x", 1, index, data),
             Answer::File { mime: "application/wasm", bytes } if bytes.starts_with(b"\0asm")

@@ -478,6 +478,28 @@ fn a_browser_and_foxglove_clients_watch_a_run_and_a_stalled_one_does_not_slow_it
     std::fs::remove_dir_all(&out).ok();
 }
 
+/// Waits (at most 60 s) for a line of `child`'s stderr that contains `what`; the rest of its
+/// stderr is read on and dropped, so that the child never blocks on it.
+fn wait_for_line(child: &mut std::process::Child, what: &str) {
+    let stderr = std::io::BufReader::new(child.stderr.take().unwrap());
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in stderr.lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let until = Instant::now() + Duration::from_secs(60);
+    loop {
+        let line = rx
+            .recv_timeout(until.saturating_duration_since(Instant::now()))
+            .unwrap_or_else(|_| panic!("no {what:?} within 60 s"));
+        if line.contains(what) {
+            return;
+        }
+    }
+}
+
 /// A recording of 400 frames of four robots' poses (with the scene), in `out`: the file and
 /// the keys it was recorded under.
 fn recording(out: &std::path::Path, ns: &str) -> (std::path::PathBuf, Keys) {
@@ -542,23 +564,7 @@ fn a_replayed_recording_is_served_to_a_browser_and_to_foxglove() {
         .spawn()
         .unwrap();
     // The views are announced once they listen.
-    let stderr = std::io::BufReader::new(replay.stderr.take().unwrap());
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        use std::io::BufRead;
-        for line in stderr.lines().map_while(Result::ok) {
-            let _ = tx.send(line);
-        }
-    });
-    let until = Instant::now() + Duration::from_secs(60);
-    loop {
-        let line = rx
-            .recv_timeout(until.saturating_duration_since(Instant::now()))
-            .expect("the views announced");
-        if line.contains("Foxglove WebSocket server") {
-            break;
-        }
-    }
+    wait_for_line(&mut replay, "Foxglove WebSocket server");
     check_page(web, grpc, 300);
     let mut ws = foxglove_client(fox, None);
     let pose1 = keys.robot(interfaces::RobotId(1), Stream::Pose);
@@ -633,23 +639,7 @@ fn a_laptop_on_the_lan_opens_the_view_by_the_ground_name_and_cannot_write_to_it(
             .spawn()
             .unwrap(),
     );
-    let stderr = std::io::BufReader::new(replay.stderr.take().unwrap());
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        use std::io::BufRead;
-        for line in stderr.lines().map_while(Result::ok) {
-            let _ = tx.send(line);
-        }
-    });
-    let until = Instant::now() + Duration::from_secs(60);
-    loop {
-        let line = rx
-            .recv_timeout(until.saturating_duration_since(Instant::now()))
-            .expect("the web view announced");
-        if line.contains("Rerun web viewer") {
-            break;
-        }
-    }
+    wait_for_line(&mut replay, "Rerun web viewer");
 
     let page: SocketAddr = format!("{ground}:9090").parse().unwrap();
     let stream: SocketAddr = format!("{ground}:9876").parse().unwrap();

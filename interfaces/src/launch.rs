@@ -231,8 +231,8 @@ pub struct ViewArgs {
     #[arg(long, value_name = "PORT", requires = "web")]
     pub web_grpc_port: Option<u16>,
     /// With the web viewer served: the history its gRPC stream keeps for viewers that join
-    /// late (MiB; default 64, at least 16): the blueprint and the arena always, then the
-    /// newest data that fits. The page keeps at most --web-viewer-memory-mb.
+    /// late (MiB; default 64, at least 16, under a quarter of --web-viewer-memory-mb): the
+    /// blueprint and the arena always, then the newest data that fits.
     #[arg(long, value_name = "MIB", value_parser = clap::value_parser!(u64).range(16..))]
     pub web_memory_mb: Option<u64>,
     /// With the web viewer served: each entity is sent at most this many times a second
@@ -299,8 +299,8 @@ fn rate(s: &str) -> Result<f64, String> {
 /// that joins (or a page that reloads) takes in the whole history at once, and decodes it to
 /// several times its size: 256 MiB of it took a page to its 1 GiB limit within 15 s.
 pub const DEFAULT_WEB_MEMORY_MB: u64 = 64;
-/// What the page keeps without --web-viewer-memory-mb (MiB): with the recorder's history and
-/// a browser, within a 4 GB ground laptop.
+/// What the page keeps without --web-viewer-memory-mb (MiB); the page reloads itself at four
+/// fifths of it (`recorder::page::reload_at`).
 pub const DEFAULT_WEB_VIEWER_MEMORY_MB: u64 = 1024;
 /// Updates per second of each entity to the web viewer without --web-hz: half the camera's
 /// 20 Hz, which a software-rendered viewer on a 2-core machine could not keep up with.

@@ -1,5 +1,5 @@
 //! The Rerun web viewer's page, served by the recorder: the files bundled in the `rerun` crate
-//! (`re_web_viewer_server::WebViewerData`), on a `tiny_http` server as Rerun's own is, with two
+//! (`re_web_viewer_server::WebViewerData`), on a `tiny_http` server as Rerun's own is, with three
 //! differences that a viewer on the LAN needs:
 //!
 //! - a bare `/` (no `?url=`) is redirected to the page told where the live stream is, at the
@@ -223,16 +223,17 @@ pub fn memory_state(limit: u64) -> String {
 }
 
 /// The viewer's heap (its wasm memory) at which the page reloads itself: four fifths of the
-/// viewer's memory limit, at least 256 MiB (under it, a page that had just started would
-/// reload). The viewer's own answer at its limit is to drop its oldest data, but measured
+/// viewer's memory limit as the recorder seeds it (a limit set in the browser is not read),
+/// at least 256 MiB (under it, a page that had just started would reload) and at most 3 GiB
+/// (a wasm32 heap ends at 4 GiB). The viewer's own answer at its limit is to drop its oldest data, but measured
 /// here it freed nothing ("GC result: -1.9 KiB") while its heap ran from 1 to 4 GiB in a
 /// minute, and a wasm heap is never given back: a reload is. The viewer counts more than its
-/// heap (it reached its limit of 1 GiB with a heap under 858 MiB), so the reload comes soon
+/// heap (it reached its limit of 1 GiB with a heap under 819 MiB), so the reload comes soon
 /// after the viewer reaches its limit rather than before. The reloaded page joins the stream
 /// again as a late viewer does (`views`: the history and the newest state of every entity),
-/// with the layout the viewer saved.
+/// and with the served layout.
 pub fn reload_at(limit: u64) -> u64 {
-    (limit / 5 * 4).max(256 << 20)
+    (limit / 5 * 4).clamp(256 << 20, 3 << 30)
 }
 
 /// `index.html` with a first script that seeds the viewer's memory limit when the browser has
@@ -312,6 +313,7 @@ mod tests {
         assert!(watchdog < page.find("wasm_bindgen(res)").unwrap());
         assert!(page.contains("memory.buffer.byteLength>858993456"));
         assert_eq!(reload_at(64 << 20), 256 << 20);
+        assert_eq!(reload_at(8 << 30), 3 << 30);
         assert!(matches!(
             answer("/re_viewer_bg.wasm", "x", 1, index, data),
             Answer::File { mime: "application/wasm", bytes } if bytes.starts_with(b"\0asm")

@@ -218,6 +218,20 @@ impl Views {
     ) -> Result<Views, ViewError> {
         let stop = Arc::new(AtomicBool::new(false));
         let (web, web_upstream) = match web {
+            Some(w) if w.memory_limit.saturating_mul(4) >= w.viewer_memory_limit => {
+                // A page that joins, or reloads (`page::reload_at`), takes in the whole
+                // history at once and decodes it to several times its size.
+                return Err(ViewError::WebViewer {
+                    addr: w.addr,
+                    why: format!(
+                        "--web-memory-mb ({} MiB) must be under a quarter of \
+                         --web-viewer-memory-mb ({} MiB): a page that joins or reloads takes \
+                         in the whole history at once",
+                        w.memory_limit >> 20,
+                        w.viewer_memory_limit >> 20
+                    ),
+                });
+            }
             Some(w) => {
                 let (fed, up) =
                     start_web(&w, keys, recording_name, scenario.clone(), stop.clone())?;
@@ -548,6 +562,27 @@ fn fox_channel(ctx: &Arc<foxglove::Context>, keys: &Keys, key: &str) -> Option<F
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_history_of_a_quarter_of_the_pages_limit_or_more_is_refused() {
+        let web = WebSettings {
+            addr: "127.0.0.1:1".parse().unwrap(),
+            grpc_port: 1,
+            memory_limit: 256 << 20,
+            viewer_memory_limit: 1 << 30,
+            snapshot_every: SNAPSHOT_EVERY,
+            max_hz: 10.0,
+        };
+        let Err(e) = Views::start(Some(web), None, &Keys::default(), "x", None) else {
+            panic!("a page that reloads would take in a history of its whole limit");
+        };
+        let e = e.to_string();
+        assert!(
+            e.contains("--web-memory-mb (256 MiB)")
+                && e.contains("--web-viewer-memory-mb (1024 MiB)"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn camera_images_over_the_rate_are_left_out_before_they_are_queued() {

@@ -143,7 +143,7 @@ pub struct Mapper {
     plans: PlanPoses,
     /// Trails and reference paths are left out (`without_paths`).
     no_paths: bool,
-    /// The newest formation step of a pose, command, state or trace: where a base's own
+    /// The formation step of the newest pose, command, state or trace: where a base's own
     /// samples (true pose, odometry), which count at their own rate, go on the `step` timeline.
     newest_step: Option<u64>,
 }
@@ -377,7 +377,9 @@ impl Mapper {
             Stream::Pose | Stream::Cmd | Stream::State | Stream::Trace
         ) {
             if let Some(k) = frame.as_ref().and_then(|f| f.step) {
-                self.newest_step = Some(self.newest_step.map_or(k, |n| n.max(k)));
+                // The newest that arrived, not the largest: a restarted controller counts
+                // from 0 again.
+                self.newest_step = Some(k);
             }
         }
         frame

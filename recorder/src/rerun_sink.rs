@@ -59,6 +59,10 @@ pub enum Target {
 /// whole run.
 pub const LIVE_WINDOW_S: f64 = 60.0;
 
+/// The step (s) the window's `step` range assumes when no scenario names one: the camera's
+/// 20 Hz of the shipped scenarios.
+const WINDOW_TS_WITHOUT_SCENARIO: f64 = 0.05;
+
 /// How long a served stream gathers rows into chunks before it sends them (the SDK's default
 /// for a live stream is 8 ms: a chunk per row, about a thousand a second here). The web viewer
 /// ingests whole chunks, and one a second per entity is what a viewer without a GPU kept up
@@ -323,7 +327,9 @@ impl RerunSink {
             // A file keeps the whole run in its plots; a served stream's viewer sees the last
             // minute (LIVE_WINDOW_S).
             let window = matches!(t, Target::Serve { .. }).then_some(LIVE_WINDOW_S);
-            let ts = scenario.as_ref().map_or(0.05, |s| s.sampling_period.get());
+            let ts = scenario
+                .as_ref()
+                .map_or(WINDOW_TS_WITHOUT_SCENARIO, |s| s.sampling_period.get());
             send_blueprint(&rec, window, ts)?;
             streams.push(rec);
         }

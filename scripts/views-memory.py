@@ -8,6 +8,7 @@ prints the first, largest and last samples.
 
     python3 scripts/views-memory.py [--minutes 10] [--bin target/release] [--out out/views-memory]
         [--phase live|replay|both] [--window 800,450] [--web-hz N] [--viewer-mb N]
+        [--history-mb N]
 
 The replay phase replays the live phase's recording (in --out) at 1x to the browser alone.
 The CSV has the browser's total, its page's (renderer) and its GPU process's share; the
@@ -40,6 +41,7 @@ ap.add_argument("--window", default="800,450",
 ap.add_argument("--phase", choices=["live", "replay", "both"], default="both")
 ap.add_argument("--web-hz", help="the views' --web-hz (default: the recorder's)")
 ap.add_argument("--viewer-mb", help="the views' --web-viewer-memory-mb (default: the recorder's)")
+ap.add_argument("--history-mb", help="the views' --web-memory-mb (default: the recorder's)")
 ap.add_argument("--browser-live", action="store_true",
                 help="also open the browser during the live run (on this machine as well)")
 args = ap.parse_args()
@@ -190,6 +192,8 @@ if args.web_hz is not None:
     views += ["--web-hz", args.web_hz]
 if args.viewer_mb is not None:
     views += ["--web-viewer-memory-mb", args.viewer_mb]
+if args.history_mb is not None:
+    views += ["--web-memory-mb", args.history_mb]
 run = os.path.join(args.out, "run")
 profile = tempfile.mkdtemp(prefix="adrfc-chromium-")
 procs = []
@@ -246,3 +250,11 @@ finally:
             except subprocess.TimeoutExpired:
                 p.kill()
     shutil.rmtree(profile, ignore_errors=True)
+    # What the viewer said about its memory: its limit reached, and the page's reloads.
+    console = os.path.join(args.out, "browser.log")
+    if os.path.exists(console):
+        with open(console, errors="replace") as f:
+            text = f.read()
+        print(f"browser console ({console}): the viewer reached its memory limit "
+              f"{text.count('Reached memory limit')} time(s); the page reloaded itself "
+              f"{text.count('adrfc: the viewer')} time(s)")

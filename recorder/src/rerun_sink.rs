@@ -3,7 +3,7 @@
 //! (`--rerun-spawn`), with a blueprint sent from code.
 
 use crate::sink::liveliness_payload;
-use crate::visual::{Entry, Frame, Level, Mapper, Shape};
+use crate::visual::{Entry, Frame, Level, Mapper, PathShape, Shape};
 use interfaces::config::Scenario;
 use interfaces::keys::{Keys, Stream};
 use interfaces::RobotId;
@@ -68,6 +68,15 @@ const WINDOW_TS_WITHOUT_SCENARIO: f64 = 0.05;
 /// ingests whole chunks, and one a second per entity is what a viewer without a GPU kept up
 /// with; the view lags by up to this much.
 pub const LIVE_FLUSH_S: f64 = 1.0;
+
+/// A live view's trails and reference paths: the last minute of poses at the camera's 20 Hz
+/// (as the plots' LIVE_WINDOW_S), shown again once a second. Each showing carries the whole
+/// path and stays in the stream's history for viewers that join late: a file's paths, 4000
+/// points twice a second, are 512 kB a second for the four robots' trails and references.
+pub const LIVE_PATHS: PathShape = PathShape {
+    points: 1200,
+    every: 20,
+};
 
 fn live_batches() -> ChunkBatcherConfig {
     ChunkBatcherConfig {
@@ -203,9 +212,28 @@ fn color(c: [u8; 4]) -> rerun::Color {
     rerun::Color::from_unmultiplied_rgba(c[0], c[1], c[2], c[3])
 }
 
-/// Logs one entry; the stream's timeline cursor is already set.
-fn log_entry(rec: &RecordingStream, en: &Entry) -> rerun::RecordingStreamResult<()> {
+/// Whether `en` shows the present of the floor (a robot, a path, a plan, an image) rather
+/// than a history (a plot's sample, a text event).
+fn is_present(en: &Entry) -> bool {
+    !matches!(en.shape, Shape::Text { .. } | Shape::Scalar(_))
+        && (en.path.starts_with("world/") || en.path.starts_with("camera/"))
+}
+
+/// Logs one entry; the stream's timeline cursor is already set. With `as_static`, the entry
+/// replaces the entity's last one instead of adding to its history.
+fn log_entry(
+    rec: &RecordingStream,
+    en: &Entry,
+    as_static: bool,
+) -> rerun::RecordingStreamResult<()> {
     let path = en.path.as_str();
+    let put = |a: &dyn rerun::AsComponents| {
+        if as_static {
+            rec.log_static(path, a)
+        } else {
+            rec.log(path, a)
+        }
+    };
     match &en.shape {
         Shape::Points {
             positions,
@@ -219,41 +247,37 @@ fn log_entry(rec: &RecordingStream, en: &Entry) -> rerun::RecordingStreamResult<
             if let Some(l) = label {
                 p = p.with_labels([l.as_str()]);
             }
-            rec.log(path, &p)
+            put(&p)
         }
         Shape::Arrows {
             origins,
             vectors,
             color: c,
-        } => rec.log(
-            path,
-            &rerun::Arrows2D::from_vectors(vectors.iter().copied())
-                .with_origins(origins.iter().copied())
-                .with_colors([color(*c)]),
-        ),
+        } => put(&rerun::Arrows2D::from_vectors(vectors.iter().copied())
+            .with_origins(origins.iter().copied())
+            .with_colors([color(*c)])),
         Shape::Lines {
             strips,
             colors,
             radius,
-        } => rec.log(
-            path,
+        } => put(
             &rerun::LineStrips2D::new(strips.iter().map(|s| s.iter().copied()))
                 .with_colors(colors.iter().map(|c| color(*c)))
                 .with_radii([*radius]),
         ),
-        Shape::Scalar(v) => rec.log(path, &rerun::Scalars::single(*v)),
+        Shape::Scalar(v) => put(&rerun::Scalars::single(*v)),
         Shape::Text { level, text } => {
             let l = match level {
                 Level::Info => rerun::TextLogLevel::INFO,
                 Level::Warn => rerun::TextLogLevel::WARN,
                 Level::Error => rerun::TextLogLevel::ERROR,
             };
-            rec.log(path, &rerun::TextLog::new(text.as_str()).with_level(l))
+            put(&rerun::TextLog::new(text.as_str()).with_level(l))
         }
-        Shape::Image { bytes, media_type } => rec.log(
-            path,
-            &rerun::EncodedImage::from_file_contents(bytes.clone()).with_media_type(*media_type),
-        ),
+        Shape::Image { bytes, media_type } => {
+            put(&rerun::EncodedImage::from_file_contents(bytes.clone())
+                .with_media_type(*media_type))
+        }
         Shape::SeriesStyle { name, color: c } => rec.log_static(
             path,
             &rerun::SeriesLines::new()
@@ -278,6 +302,8 @@ pub struct RerunSink {
     /// With `at_most_hz`: the shortest gap (s, data time) between two entries of one entity,
     /// and when each was last logged.
     min_gap: Option<(f64, std::collections::HashMap<String, f64>)>,
+    /// With `present_floor`: the floor's entities are logged static.
+    present: bool,
 }
 
 impl std::fmt::Debug for RerunSink {
@@ -339,12 +365,13 @@ impl RerunSink {
             logged: 0,
             latest: None,
             min_gap: None,
+            present: false,
         };
         let statics = sink.mapper.statics();
         for rec in &sink.streams {
             log_floor(rec, &sink.mapper)?;
             for en in &statics {
-                log_entry(rec, en)?;
+                log_entry(rec, en, false)?;
             }
         }
         sink.logged += statics.len() as u64;
@@ -366,12 +393,20 @@ impl RerunSink {
         self
     }
 
-    /// Logs the newest entry of every entity again, at the step and time it had (the text
-    /// events are history, not state, and are not repeated).
+    /// Logs the floor's frame, the plots' styles and the newest entry of every entity again,
+    /// at the step and time it had (the text events are history, not state, and are not
+    /// repeated).
     pub fn snapshot(&mut self) -> Result<(), RerunError> {
         let Some(latest) = &self.latest else {
             return Ok(());
         };
+        let statics = self.mapper.statics();
+        for rec in &self.streams {
+            log_floor(rec, &self.mapper)?;
+            for en in &statics {
+                log_entry(rec, en, false)?;
+            }
+        }
         for (step, time, en) in latest.values() {
             for rec in &self.streams {
                 rec.reset_time();
@@ -379,10 +414,24 @@ impl RerunSink {
                     rec.set_time_sequence("step", *k as i64);
                 }
                 rec.set_duration_secs("time", *time);
-                log_entry(rec, en)?;
+                log_entry(rec, en, self.present && is_present(en))?;
             }
         }
         Ok(())
+    }
+
+    /// Logs the floor's entities (`world/`, `camera/`: robots, paths, plans, images) static, so
+    /// that each entry replaces the last: a live view holds the present of the floor, not its
+    /// history, and its viewer's memory does not grow with them. The plots and the text events
+    /// keep their history.
+    ///
+    /// CHOICE: a live view's floor cannot be scrubbed back; the `.rrd` file and the MCAP
+    /// recording keep it all. The viewer's own drop at its memory limit did not free memory
+    /// on this stream (the guide's "Memory"), so what it holds is bounded at the source.
+    pub fn present_floor(mut self) -> RerunSink {
+        self.present = true;
+        self.mapper = self.mapper.with_paths(LIVE_PATHS);
+        self
     }
 
     /// Logs each entity at most `hz` times a second of data time (0: every entry); the text
@@ -428,7 +477,7 @@ impl RerunSink {
             }
             rec.set_duration_secs("time", f.time);
             for en in &due {
-                log_entry(rec, en)?;
+                log_entry(rec, en, self.present && is_present(en))?;
             }
         }
         self.logged += due.len() as u64;

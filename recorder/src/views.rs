@@ -420,6 +420,7 @@ fn start_web(
     };
     let mut sink = RerunSink::open(&[target], recording_name, scenario)?
         .keeping_latest()
+        .present_floor()
         .at_most_hz(w.max_hz);
     let page = crate::page::Page::serve(w.addr, w.grpc_port, w.viewer_memory_limit, stop.clone())
         .map_err(|e| bad(e.to_string()))?;

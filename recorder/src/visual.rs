@@ -39,6 +39,24 @@ pub const TRAIL_POINTS: usize = 4000;
 /// its robot within half a second (the last showing of a run may miss its last 9 points).
 pub const TRAIL_EVERY: usize = 10;
 
+/// How long a path is and how often it is shown again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PathShape {
+    /// The most points kept (a quarter of them go at once when it is full).
+    pub points: usize,
+    /// Shown with the first point, then every this many.
+    pub every: usize,
+}
+
+impl Default for PathShape {
+    fn default() -> PathShape {
+        PathShape {
+            points: TRAIL_POINTS,
+            every: TRAIL_EVERY,
+        }
+    }
+}
+
 /// RGBA.
 pub type Rgba = [u8; 4];
 
@@ -143,6 +161,8 @@ pub struct Mapper {
     plans: PlanPoses,
     /// Trails and reference paths are left out (`without_paths`).
     no_paths: bool,
+    /// The trails' and reference paths' length and rate (`with_paths`).
+    path_shape: PathShape,
     /// The formation step of the newest pose, command, state or trace: where a base's own
     /// samples (true pose, odometry), which count at their own rate, go on the `step` timeline.
     newest_step: Option<u64>,
@@ -201,7 +221,7 @@ fn disc(c: [f64; 2], r: f64) -> Vec<[f32; 2]> {
         .collect()
 }
 
-/// A path of at most [`TRAIL_POINTS`] and the points added to it.
+/// A path of at most `shape.points` and the points added to it.
 #[derive(Debug, Clone, Default)]
 struct Trail {
     points: Vec<[f32; 2]>,
@@ -210,15 +230,15 @@ struct Trail {
 
 impl Trail {
     /// Adds `p`; the path to show when it is due (the first point, then every
-    /// [`TRAIL_EVERY`]th).
-    fn push(&mut self, p: [f32; 2]) -> Option<Vec<[f32; 2]>> {
-        if self.points.len() >= TRAIL_POINTS {
-            self.points.drain(..TRAIL_POINTS / 4);
+    /// `shape.every`th).
+    fn push(&mut self, p: [f32; 2], shape: PathShape) -> Option<Vec<[f32; 2]>> {
+        if self.points.len() >= shape.points {
+            self.points.drain(..shape.points.div_ceil(4));
         }
         self.points.push(p);
         self.added += 1;
         (self.added - 1)
-            .is_multiple_of(TRAIL_EVERY)
+            .is_multiple_of(shape.every)
             .then(|| self.points.clone())
     }
 }
@@ -253,6 +273,16 @@ impl Mapper {
     /// its own way: `scene`).
     pub fn without_paths(mut self) -> Mapper {
         self.no_paths = true;
+        self
+    }
+
+    /// Trails and reference paths of another length and rate than [`TRAIL_POINTS`] and
+    /// [`TRAIL_EVERY`] (at least one point, shown at least every point).
+    pub fn with_paths(mut self, shape: PathShape) -> Mapper {
+        self.path_shape = PathShape {
+            points: shape.points.max(1),
+            every: shape.every.max(1),
+        };
         self
     }
 
@@ -418,7 +448,7 @@ impl Mapper {
         let trail = if self.no_paths {
             None
         } else {
-            self.trails.entry(id).or_default().push(at)
+            self.trails.entry(id).or_default().push(at, self.path_shape)
         };
         let mut entries = vec![
             e(
@@ -679,7 +709,7 @@ impl Mapper {
         let path = if self.no_paths {
             None
         } else {
-            self.paths.entry(id).or_default().push(at)
+            self.paths.entry(id).or_default().push(at, self.path_shape)
         };
         let c = robot_color(id);
         let faded = [c[0], c[1], c[2], 110];
@@ -1236,6 +1266,41 @@ mod tests {
             panic!()
         };
         assert_eq!(strips[0].len(), TRAIL_EVERY + 1);
+    }
+
+    #[test]
+    fn a_path_of_another_shape_is_shown_at_its_rate_and_kept_to_its_length() {
+        let mut m = Mapper::new(None).with_paths(PathShape {
+            points: 8,
+            every: 3,
+        });
+        // Pose k (from 0) is at x = k: what a showing holds is read off its points.
+        let at_x = |k: u64| {
+            let mut p: Pose = codec::decode(&pose(1, k, 0.0)).unwrap();
+            p.x = k as f64;
+            codec::encode(&p).unwrap()
+        };
+        let mut shown = Vec::new();
+        for k in 0..20u64 {
+            let f = m.ingest(RobotId(1), Stream::Pose, &at_x(k)).unwrap();
+            if let Some(Shape::Lines { strips, .. }) = find(&f, "world/robots/1/trail") {
+                let xs: Vec<f32> = strips[0].iter().map(|p| p[0]).collect();
+                shown.push((k, xs));
+            }
+        }
+        let at: Vec<u64> = shown.iter().map(|(k, _)| *k).collect();
+        assert_eq!(at, [0, 3, 6, 9, 12, 15, 18]);
+        // Full at 8 points, it drops the oldest 2 (a quarter) before it adds the next: pose 18
+        // found 10 to 17 and kept 12 to 17.
+        for (k, xs) in &shown {
+            assert!(xs.len() <= 8, "pose {k}: {xs:?}");
+            assert_eq!(*xs.last().unwrap(), *k as f32, "pose {k}");
+            assert!(
+                xs.windows(2).all(|w| w[1] == w[0] + 1.0),
+                "pose {k}: {xs:?}"
+            );
+        }
+        assert_eq!(shown[6].1, [12.0, 13.0, 14.0, 15.0, 16.0, 17.0, 18.0]);
     }
 
     #[test]

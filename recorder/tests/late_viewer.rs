@@ -2,7 +2,7 @@
 //! page runs, here natively on the server behind the gate): it gets the blueprint with the
 //! plots' window of the last minute, the arena and the newest state of every entity, even one
 //! logged once at the start, while the stream's history stays within its memory limit (the
-//! oldest poses are gone).
+//! oldest poses are gone). The floor's entities come static: each replaces the last.
 
 use interfaces::codec;
 use interfaces::config::Scenario;
@@ -110,7 +110,8 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
             std::thread::sleep(Duration::from_millis(400));
         }
     }
-    let last_time = ((frames - 1) * 50_000_000) as i64;
+    // Robot `id`'s x at frame `k`, as `pose` puts it.
+    let x = |id: u16, k: u64| (f64::from(id) + 0.001 * k as f64) as f32;
 
     // Joins now, after everything was logged.
     let runtime = tokio::runtime::Runtime::new().unwrap();
@@ -121,16 +122,16 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
     let (mut blueprint, mut arena) = (false, false);
     // The plots' visible time ranges, by blueprint path.
     let mut ranges: BTreeMap<String, Vec<VisibleTimeRange>> = BTreeMap::new();
-    // Per robot: the earliest and latest time of its position seen.
-    let mut seen: BTreeMap<String, (i64, i64)> = BTreeMap::new();
-    let newest = |seen: &BTreeMap<String, (i64, i64)>| {
-        robots.iter().all(|id| {
+    // Per robot (and robot 1's truth): the least and greatest x of its position seen.
+    let mut seen: BTreeMap<String, (f32, f32)> = BTreeMap::new();
+    let newest = |seen: &BTreeMap<String, (f32, f32)>| {
+        robots.iter().all(|&id| {
             seen.get(&format!("/world/robots/{id}"))
-                .is_some_and(|r| r.1 == last_time)
+                .is_some_and(|r| (r.1 - x(id, frames - 1)).abs() < 1e-5)
         })
     };
     let until = Instant::now() + Duration::from_secs(120);
-    let truth_seen = |seen: &BTreeMap<String, (i64, i64)>| seen.contains_key("/world/truth/1");
+    let truth_seen = |seen: &BTreeMap<String, (f32, f32)>| seen.contains_key("/world/truth/1");
     while !(blueprint && arena && newest(&seen) && truth_seen(&seen) && ranges.len() == 5) {
         assert!(
             Instant::now() < until,
@@ -162,23 +163,37 @@ fn a_late_viewer_gets_the_blueprint_the_arena_and_the_newest_state() {
                 if path == "/world/arena" {
                     arena = true;
                 }
-                if let Some(t) = chunk.timelines().get(&"time".into()) {
-                    let r = t.time_range();
-                    let e = seen.entry(path).or_insert((i64::MAX, i64::MIN));
-                    e.0 = e.0.min(r.min().as_i64());
-                    e.1 = e.1.max(r.max().as_i64());
+                if path.starts_with("/world/") {
+                    // The present of the floor, not a history.
+                    assert!(
+                        chunk.is_static(),
+                        "{path} on {:?}",
+                        chunk.timelines().keys().collect::<Vec<_>>()
+                    );
+                }
+                let id = rerun::Points2D::descriptor_positions().component;
+                if path.starts_with("/world/robots/") && !path.contains("/heading")
+                    || path == "/world/truth/1"
+                {
+                    for row in chunk.iter_component::<rerun::components::Position2D>(id) {
+                        for p in row.iter() {
+                            let e = seen.entry(path.clone()).or_insert((f32::MAX, f32::MIN));
+                            e.0 = e.0.min(p.x());
+                            e.1 = e.1.max(p.x());
+                        }
+                    }
                 }
             }
             _ => {}
         }
     }
     // The oldest poses were dropped from the history that a late viewer is sent; the truth
-    // logged once is there again (its snapshot), at the time it had.
-    assert_eq!(seen["/world/truth/1"].0, 0);
+    // logged once is there again (its snapshot).
+    assert_eq!(seen["/world/truth/1"], (0.5, 0.5));
     for id in robots {
-        let (first, _) = seen[&format!("/world/robots/{id}")];
+        let (least, _) = seen[&format!("/world/robots/{id}")];
         assert!(
-            first > 0,
+            least > x(id, 0),
             "robot {id}: first pose still in the history: {seen:?}"
         );
     }

@@ -544,3 +544,46 @@ impl RerunSink {
         Ok(self.logged)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn entry(path: &str, shape: Shape) -> Entry {
+        Entry {
+            path: path.into(),
+            shape,
+        }
+    }
+
+    #[test]
+    fn the_floor_is_served_as_its_present_and_the_plots_and_events_as_history() {
+        let point = || Shape::Points {
+            positions: vec![[0.0, 0.0]],
+            radius: 0.1,
+            color: [0, 0, 0, 255],
+            label: None,
+        };
+        let text = || Shape::Text {
+            level: Level::Info,
+            text: "x".into(),
+        };
+        assert!(is_present(&entry("world/robots/1", point())));
+        assert!(is_present(&entry(
+            "camera/0/image",
+            Shape::Image {
+                bytes: vec![1, 2],
+                media_type: "image/png",
+            }
+        )));
+        assert!(!is_present(&entry(
+            "plots/formation/E_f",
+            Shape::Scalar(1.0)
+        )));
+        assert!(!is_present(&entry("events/1", text())));
+        // A camera's log is events, even under `camera/`.
+        assert!(!is_present(&entry("camera/0/log", text())));
+        // Only the floor's and the camera's entities.
+        assert!(!is_present(&entry("worlds/1", point())));
+    }
+}

@@ -1301,6 +1301,21 @@ mod tests {
             );
         }
         assert_eq!(shown[6].1, [12.0, 13.0, 14.0, 15.0, 16.0, 17.0, 18.0]);
+        // Under four points a full path still drops one (a quarter rounded down would be
+        // none, and the path would grow without end).
+        let mut m = Mapper::new(None).with_paths(PathShape {
+            points: 2,
+            every: 1,
+        });
+        for k in 0..6u64 {
+            let f = m.ingest(RobotId(1), Stream::Pose, &at_x(k)).unwrap();
+            let Some(Shape::Lines { strips, .. }) = find(&f, "world/robots/1/trail") else {
+                panic!("pose {k}: no trail")
+            };
+            let xs: Vec<f32> = strips[0].iter().map(|p| p[0]).collect();
+            let want: Vec<f32> = (k.saturating_sub(1)..=k).map(|j| j as f32).collect();
+            assert_eq!(xs, want, "pose {k}");
+        }
     }
 
     #[test]

@@ -367,15 +367,20 @@ impl RerunSink {
             min_gap: None,
             present: false,
         };
-        let statics = sink.mapper.statics();
-        for rec in &sink.streams {
-            log_floor(rec, &sink.mapper)?;
+        sink.logged += sink.log_statics()? as u64;
+        Ok(sink)
+    }
+
+    /// Logs the floor's frame and the plots' styles to every stream; the number of styles.
+    fn log_statics(&self) -> Result<usize, RerunError> {
+        let statics = self.mapper.statics();
+        for rec in &self.streams {
+            log_floor(rec, &self.mapper)?;
             for en in &statics {
                 log_entry(rec, en, false)?;
             }
         }
-        sink.logged += statics.len() as u64;
-        Ok(sink)
+        Ok(statics.len())
     }
 
     /// A sink writing one `.rrd` file.
@@ -400,13 +405,7 @@ impl RerunSink {
         let Some(latest) = &self.latest else {
             return Ok(());
         };
-        let statics = self.mapper.statics();
-        for rec in &self.streams {
-            log_floor(rec, &self.mapper)?;
-            for en in &statics {
-                log_entry(rec, en, false)?;
-            }
-        }
+        self.log_statics()?;
         for (step, time, en) in latest.values() {
             for rec in &self.streams {
                 rec.reset_time();
